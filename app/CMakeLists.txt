@@ -1,0 +1,21 @@
+# app/: composition root. micromanip-cli (headless) and micromanip (GUI).
+set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS
+             ${PROJECT_SOURCE_DIR}/resources/configs/workstation.sim.json)
+file(READ ${PROJECT_SOURCE_DIR}/resources/configs/workstation.sim.json UMANIP_DEFAULT_CONFIG)
+configure_file(DefaultConfig.h.in ${PROJECT_BINARY_DIR}/generated/app/DefaultConfig.h @ONLY)
+
+# The headless runner: argument parsing, config loading, experiments. Tests link it too.
+umanip_module(umanip_app_cli
+  SOURCES cli/Params.cpp cli/Experiment.cpp cli/Experiments.cpp cli/Config.cpp cli/Cli.cpp
+          cli/Commands.cpp
+  LIBS umanip_core)
+
+add_executable(micromanip-cli cli_main.cpp)
+target_link_libraries(micromanip-cli PRIVATE umanip_app_cli umanip_warnings)
+
+if(UMANIP_BUILD_GUI)
+  add_executable(micromanip gui_main.cpp)
+  target_link_libraries(micromanip PRIVATE umanip_ui umanip_app_cli umanip_warnings)
+  install(TARGETS micromanip RUNTIME DESTINATION bin)
+endif()
+install(TARGETS micromanip-cli RUNTIME DESTINATION bin)

@@ -1,0 +1,12 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// The list of experiments this build knows. Each experiment lives in its own file and exposes a
+// register function; add yours here.
+#include "app/cli/Experiment.h"
+
+namespace umanip {
+
+void registerExperiments(ExperimentRegistry& registry) {
+  (void)registry;
+}
+
+}  // namespace umanip

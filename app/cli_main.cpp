@@ -1,0 +1,12 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// micromanip-cli: see app/cli/Cli.h.
+#include <iostream>
+#include <string>
+#include <vector>
+
+#include "app/cli/Cli.h"
+
+int main(int argc, char** argv) {
+  std::vector<std::string> args(argv + 1, argv + argc);
+  return umanip::runCli(args, std::cout, std::cerr);
+}

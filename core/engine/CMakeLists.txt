@@ -1,0 +1,4 @@
+# Engine: the control-loop thread, tasks, safety supervisor, run logging.
+umanip_module(umanip_engine
+  SOURCES RunFolder.cpp
+  LIBS umanip_devices_api)

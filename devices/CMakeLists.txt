@@ -1,0 +1,3 @@
+# devices/: interfaces (api), the simulated workstation (sim), real backends (aravis, pigcs).
+# No Qt here: CMake links none.
+add_subdirectory(api)

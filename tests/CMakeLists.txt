@@ -1,0 +1,28 @@
+# tests/: GoogleTest, one folder per layer, plus end-to-end (sim), GUI (ui) and benchmarks (bench).
+# Labels: unit, sim, aravis, ui, hw (never in CI). ./dev test runs all but hw.
+find_package(GTest REQUIRED)
+include(GoogleTest)
+
+# umanip_add_gtest(NAME SOURCES ... LIBS ... LABELS ...): one test program; each TEST is one ctest
+# test carrying the labels.
+function(umanip_add_gtest name)
+  cmake_parse_arguments(T "" "" "SOURCES;LIBS;LABELS" ${ARGN})
+  add_executable(${name} ${T_SOURCES})
+  target_link_libraries(${name} PRIVATE ${T_LIBS} GTest::gtest GTest::gtest_main umanip_warnings)
+  target_include_directories(${name} PRIVATE ${PROJECT_SOURCE_DIR})
+  gtest_discover_tests(${name} DISCOVERY_MODE PRE_TEST
+                       PROPERTIES LABELS "${T_LABELS}" ENVIRONMENT "QT_QPA_PLATFORM=offscreen")
+endfunction()
+
+umanip_add_gtest(test_devices_api
+  SOURCES unit/devices/StatusTest.cpp unit/devices/ClockTest.cpp
+          unit/devices/DeviceLifecycleTest.cpp unit/devices/StageChecksTest.cpp
+  LIBS umanip_devices_api LABELS unit)
+
+umanip_add_gtest(test_app_cli
+  SOURCES unit/app/ParamsTest.cpp unit/app/CliTest.cpp unit/engine/RunFolderTest.cpp
+  LIBS umanip_app_cli LABELS unit)
+
+if(UMANIP_BUILD_BENCH)
+  add_subdirectory(bench)
+endif()
