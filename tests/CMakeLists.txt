@@ -23,6 +23,10 @@ umanip_add_gtest(test_app_cli
   SOURCES unit/app/ParamsTest.cpp unit/app/CliTest.cpp unit/engine/RunFolderTest.cpp
   LIBS umanip_app_cli LABELS unit)
 
+umanip_add_gtest(test_control
+  SOURCES unit/control/InteractionMatrixTest.cpp unit/control/ServoLawTest.cpp
+  LIBS umanip_control LABELS unit)
+
 if(UMANIP_BUILD_BENCH)
   add_subdirectory(bench)
 endif()

@@ -1,0 +1,167 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+#include "core/control/ServoLaw.h"
+
+#include <cmath>
+
+#include <Eigen/Dense>
+
+#include "devices/api/Checks.h"
+
+namespace umanip {
+
+std::string_view servoLawName(ServoLawKind k) noexcept {
+  switch (k) {
+    case ServoLawKind::Proportional:
+      return "proportional";
+    case ServoLawKind::Optimal:
+      return "optimal";
+    case ServoLawKind::Predictive:
+      return "predictive";
+  }
+  return "?";
+}
+
+Expected<ServoLawKind> parseServoLaw(std::string_view name) {
+  for (auto k : {ServoLawKind::Proportional, ServoLawKind::Optimal, ServoLawKind::Predictive}) {
+    if (servoLawName(k) == name) {
+      return k;
+    }
+  }
+  return makeError(
+      ErrorCode::InvalidArgument,
+      "controller=" + std::string(name) + " is not one of proportional, optimal, predictive");
+}
+
+Status checkGains(const ServoGains& g) {
+  constexpr std::string_view who = "servo gains";
+  if (Status s = checkPositive(who, "lambda_per_s", g.lambda_per_s); !s) {
+    return s;
+  }
+  for (int i = 0; i < 2; ++i) {
+    if (Status s = checkPositive(who, "q_diag", g.q_diag(i)); !s) {
+      return s;
+    }
+  }
+  if (g.l_diag.empty()) {
+    return makeError(ErrorCode::InvalidArgument, "servo gains: l_diag is empty");
+  }
+  for (double l : g.l_diag) {
+    if (Status s = checkPositive(who, "l_diag", l); !s) {
+      return s;
+    }
+  }
+  if (Status s = checkInRange(who, "gain_far", g.gain_far, 1e-6, 1.0); !s) {
+    return s;
+  }
+  if (Status s = checkInRange(who, "gain_near", g.gain_near, 1e-6, 1.0); !s) {
+    return s;
+  }
+  if (Status s = checkPositive(who, "gain_scale_px", g.gain_scale_px); !s) {
+    return s;
+  }
+  for (double v : g.v_max_um_s) {
+    if (Status s = checkPositive(who, "v_max_um_s", v); !s) {
+      return s;
+    }
+  }
+  return {};
+}
+
+Eigen::VectorXd saturateVelocity(const Eigen::VectorXd& v_um_s,
+                                 const std::vector<double>& v_max_um_s) {
+  double scale = 1.0;
+  for (Eigen::Index i = 0; i < v_um_s.size() && i < static_cast<Eigen::Index>(v_max_um_s.size());
+       ++i) {
+    const double a = std::abs(v_um_s(i));
+    if (a > v_max_um_s[static_cast<std::size_t>(i)]) {
+      scale = std::min(scale, v_max_um_s[static_cast<std::size_t>(i)] / a);
+    }
+  }
+  return v_um_s * scale;
+}
+
+Expected<Eigen::VectorXd> ServoLaw::velocityUmS(const ServoInput& in) const {
+  if (Status s = checkJacobian(in.jacobian); !s) {
+    return s;
+  }
+  if (Status s = checkPositive("servo law", "period_s", in.period_s); !s) {
+    return s;
+  }
+  if (!in.s_px.allFinite() || !in.s_star_px.allFinite() || !in.s_star_next_px.allFinite()) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "servo law: a feature or target is not finite (s_px=" +
+                         formatNumber(in.s_px.x()) + "," + formatNumber(in.s_px.y()) + ")");
+  }
+  return saturateVelocity(compute(in), m_gains.v_max_um_s);
+}
+
+namespace {
+
+class ProportionalLaw final : public ServoLaw {
+ public:
+  explicit ProportionalLaw(ServoGains g) : ServoLaw(std::move(g)) {}
+  ServoLawKind kind() const noexcept override { return ServoLawKind::Proportional; }
+  bool wantsPrediction() const noexcept override { return false; }
+  Eigen::VectorXd compute(const ServoInput& in) const override {
+    const Eigen::Vector2d e = in.s_px - in.s_star_px;
+    return -m_gains.lambda_per_s * pseudoInverse(in.jacobian) * e;
+  }
+};
+
+class OptimalLaw final : public ServoLaw {
+ public:
+  explicit OptimalLaw(ServoGains g) : ServoLaw(std::move(g)) {}
+  ServoLawKind kind() const noexcept override { return ServoLawKind::Optimal; }
+  bool wantsPrediction() const noexcept override { return false; }
+  Eigen::VectorXd compute(const ServoInput& in) const override {
+    const Eigen::Index n = in.jacobian.cols();
+    const Eigen::MatrixXd tj = in.period_s * in.jacobian;
+    const Eigen::Matrix2d q = m_gains.q_diag.asDiagonal();
+    Eigen::VectorXd l(n);
+    for (Eigen::Index i = 0; i < n; ++i) {
+      const auto k = std::min(static_cast<std::size_t>(i), m_gains.l_diag.size() - 1);
+      l(i) = m_gains.l_diag[k];
+    }
+    const Eigen::MatrixXd a = tj.transpose() * q * tj + Eigen::MatrixXd(l.asDiagonal());
+    const Eigen::Vector2d e = in.s_px - in.s_star_next_px;
+    return -a.ldlt().solve(tj.transpose() * q * e);
+  }
+};
+
+class PredictiveLaw final : public ServoLaw {
+ public:
+  explicit PredictiveLaw(ServoGains g) : ServoLaw(std::move(g)) {}
+  ServoLawKind kind() const noexcept override { return ServoLawKind::Predictive; }
+  bool wantsPrediction() const noexcept override { return true; }
+  Eigen::VectorXd compute(const ServoInput& in) const override {
+    const Eigen::Vector2d e = in.s_star_px - in.s_px;
+    const double r = e.norm() / m_gains.gain_scale_px;
+    const double g = m_gains.gain_near + (m_gains.gain_far - m_gains.gain_near) * (r / (1.0 + r));
+    const Eigen::Vector2d image_v =
+        (in.s_star_next_px - in.s_star_px) / in.period_s + g * e / in.period_s;
+    return pseudoInverse(in.jacobian) * image_v;
+  }
+};
+
+}  // namespace
+
+Expected<std::unique_ptr<ServoLaw>> makeServoLaw(ServoLawKind kind, const ServoGains& gains) {
+  if (Status s = checkGains(gains); !s) {
+    return s;
+  }
+  std::unique_ptr<ServoLaw> law;
+  switch (kind) {
+    case ServoLawKind::Proportional:
+      law = std::make_unique<ProportionalLaw>(gains);
+      break;
+    case ServoLawKind::Optimal:
+      law = std::make_unique<OptimalLaw>(gains);
+      break;
+    case ServoLawKind::Predictive:
+      law = std::make_unique<PredictiveLaw>(gains);
+      break;
+  }
+  return law;
+}
+
+}  // namespace umanip

@@ -1,0 +1,171 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+#include <gtest/gtest.h>
+
+#include "core/control/ServoLaw.h"
+#include "core/control/Trajectory.h"
+
+namespace umanip {
+namespace {
+
+ImageJacobian diagJacobian(double k) {
+  ImageJacobian j(2, 3);
+  j << k, 0, 0, 0, k, 0;
+  return j;
+}
+
+/// Ideal integrator plant with one frame of measurement latency; returns the error after n steps.
+double simulate(const ServoLaw& law, double k_px_um, int n, bool predict,
+                double* first_v = nullptr) {
+  const double T = 1.0 / 30.0;
+  Eigen::Vector2d s(0, 0), s_prev(0, 0);
+  const Eigen::Vector2d target(50, 0);
+  for (int i = 0; i < n; ++i) {
+    ServoInput in;
+    in.jacobian = diagJacobian(k_px_um);
+    in.period_s = T;
+    in.s_star_px = target;
+    in.s_star_next_px = target;
+    // The frame shows the position one period ago; prediction adds the motion since (exact here).
+    in.s_px = predict ? s : s_prev;
+    auto v = law.velocityUmS(in);
+    EXPECT_TRUE(v);
+    if (i == 0 && first_v) {
+      *first_v = (*v)(0);
+    }
+    s_prev = s;
+    s += T * (in.jacobian * *v);
+  }
+  return (s - target).norm();
+}
+
+TEST(ServoLaw, NamesRoundTripAndBadNamesAreRefused) {
+  for (auto k : {ServoLawKind::Proportional, ServoLawKind::Optimal, ServoLawKind::Predictive}) {
+    auto p = parseServoLaw(servoLawName(k));
+    ASSERT_TRUE(p);
+    EXPECT_EQ(*p, k);
+  }
+  auto bad = parseServoLaw("pid");
+  ASSERT_FALSE(bad);
+  EXPECT_NE(bad.error().message().find("controller=pid"), std::string::npos);
+}
+
+TEST(ServoLaw, ProportionalIsMinusLambdaPinvE) {
+  ServoGains g;
+  g.lambda_per_s = 2.0;
+  auto law = makeServoLaw(ServoLawKind::Proportional, g);
+  ASSERT_TRUE(law);
+  ServoInput in;
+  in.jacobian = diagJacobian(0.5);
+  in.s_px = {10, 4};
+  in.s_star_px = {0, 0};
+  auto v = (*law)->velocityUmS(in);
+  ASSERT_TRUE(v);
+  EXPECT_NEAR((*v)(0), -2.0 * 10 / 0.5, 1e-9);
+  EXPECT_NEAR((*v)(1), -2.0 * 4 / 0.5, 1e-9);
+  EXPECT_NEAR((*v)(2), 0.0, 1e-12);
+}
+
+TEST(ServoLaw, OptimalMatchesClosedForm37) {
+  ServoGains g;  // thesis Q = diag(0.9, 0.9), L = diag(0.025, 0.05)
+  auto law = makeServoLaw(ServoLawKind::Optimal, g);
+  ASSERT_TRUE(law);
+  ImageJacobian j(2, 2);
+  j << 3.0, 0.0, 0.0, 3.0;
+  ServoInput in;
+  in.jacobian = j;
+  in.period_s = 0.1;
+  in.s_px = {10, 10};
+  in.s_star_next_px = {0, 0};
+  auto v = (*law)->velocityUmS(in);
+  ASSERT_TRUE(v);
+  // Scalar per axis: v = -(T j Q) / ((T j)^2 Q + l) e
+  EXPECT_NEAR((*v)(0), -(0.3 * 0.9) / (0.09 * 0.9 + 0.025) * 10, 1e-9);
+  EXPECT_NEAR((*v)(1), -(0.3 * 0.9) / (0.09 * 0.9 + 0.05) * 10, 1e-9);
+}
+
+TEST(ServoLaw, SaturationKeepsDirection) {
+  Eigen::VectorXd v(3);
+  v << 300, -150, 0;
+  Eigen::VectorXd s = saturateVelocity(v, {100, 100, 100});
+  EXPECT_NEAR(s(0), 100, 1e-12);
+  EXPECT_NEAR(s(1), -50, 1e-12);
+  ServoGains g;
+  g.v_max_um_s = {100, 100, 100};
+  auto law = makeServoLaw(ServoLawKind::Predictive, g);
+  ASSERT_TRUE(law);
+  double v0 = 0;
+  simulate(**law, 0.3, 1, true, &v0);
+  EXPECT_NEAR(v0, 100.0, 1e-9);
+}
+
+TEST(ServoLaw, PredictiveConvergesInFewFramesWithPrediction) {
+  auto law = makeServoLaw(ServoLawKind::Predictive, ServoGains{});
+  ASSERT_TRUE(law);
+  EXPECT_LT(simulate(**law, 0.32, 8, true), 1.0);
+  EXPECT_LT(simulate(**law, 0.32, 40, true), 1e-3);
+}
+
+TEST(ServoLaw, ThesisLawsConvergeOnAnIdealPlant) {
+  auto p = makeServoLaw(ServoLawKind::Proportional, ServoGains{});
+  ASSERT_TRUE(p);
+  EXPECT_LT(simulate(**p, 0.32, 120, false), 0.1);
+}
+
+TEST(ServoLaw, RefusesBadInput) {
+  ServoGains g;
+  g.gain_far = 1.5;
+  auto law = makeServoLaw(ServoLawKind::Predictive, g);
+  ASSERT_FALSE(law);
+  EXPECT_NE(law.error().message().find("gain_far"), std::string::npos);
+  auto ok = makeServoLaw(ServoLawKind::Predictive, ServoGains{});
+  ServoInput in;
+  in.jacobian = diagJacobian(0.3);
+  in.period_s = 0.0;
+  EXPECT_FALSE((*ok)->velocityUmS(in));
+  in.period_s = 0.03;
+  in.s_px.x() = std::nan("");
+  EXPECT_FALSE((*ok)->velocityUmS(in));
+}
+
+TEST(Trajectory, PathsStartAtOriginAndVelocityIsTheDerivative) {
+  for (auto kind : {PathKind::Circle, PathKind::Square, PathKind::Sine}) {
+    TrajectorySpec s;
+    s.kind = kind;
+    s.origin_px = {100, 200};
+    s.size_px = 30;
+    s.period_s = 4;
+    s.length_px = 60;
+    auto t = Trajectory::create(s);
+    ASSERT_TRUE(t) << pathKindName(kind);
+    EXPECT_TRUE(t->positionPx(0).isApprox(s.origin_px, 1e-12)) << pathKindName(kind);
+    for (double ts : {0.3, 1.3, 2.7, 3.6}) {
+      const double h = 1e-6;
+      Eigen::Vector2d fd = (t->positionPx(ts + h) - t->positionPx(ts - h)) / (2 * h);
+      EXPECT_TRUE(fd.isApprox(t->velocityPxS(ts), 1e-5)) << pathKindName(kind) << " t=" << ts;
+    }
+  }
+  TrajectorySpec bad;
+  bad.kind = PathKind::Circle;
+  bad.period_s = 0;
+  auto b = Trajectory::create(bad);
+  ASSERT_FALSE(b);
+  EXPECT_NE(b.error().message().find("period_s"), std::string::npos);
+  auto k = parsePathKind("zigzag");
+  ASSERT_FALSE(k);
+  EXPECT_NE(k.error().message().find("zigzag"), std::string::npos);
+}
+
+TEST(Trajectory, SquareVisitsItsCorners) {
+  TrajectorySpec s;
+  s.kind = PathKind::Square;
+  s.size_px = 40;
+  s.period_s = 8;
+  auto t = Trajectory::create(s);
+  ASSERT_TRUE(t);
+  EXPECT_TRUE(t->positionPx(2).isApprox(Eigen::Vector2d(40, 0)));
+  EXPECT_TRUE(t->positionPx(4).isApprox(Eigen::Vector2d(40, 40)));
+  EXPECT_TRUE(t->positionPx(6).isApprox(Eigen::Vector2d(0, 40)));
+}
+
+}  // namespace
+}  // namespace umanip
