@@ -2,6 +2,7 @@
 # umanip_core is all of them.
 add_subdirectory(control)
 add_subdirectory(engine)
+add_subdirectory(vision)
 
 add_library(umanip_core INTERFACE)
-target_link_libraries(umanip_core INTERFACE umanip_control umanip_engine)
+target_link_libraries(umanip_core INTERFACE umanip_control umanip_engine umanip_vision)

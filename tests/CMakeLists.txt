@@ -27,6 +27,11 @@ umanip_add_gtest(test_control
   SOURCES unit/control/InteractionMatrixTest.cpp unit/control/ServoLawTest.cpp
   LIBS umanip_control LABELS unit)
 
+umanip_add_gtest(test_vision
+  SOURCES unit/vision/SpheresTest.cpp unit/vision/ProbeTest.cpp unit/vision/FocusTest.cpp
+          unit/vision/TrackingTest.cpp unit/vision/BadInputTest.cpp
+  LIBS umanip_vision LABELS unit)
+
 if(UMANIP_BUILD_BENCH)
   add_subdirectory(bench)
 endif()

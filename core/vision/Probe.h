@@ -1,0 +1,74 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// End-effector features (thesis 3.1.1, "End Effector Detection").
+//  - Top view: the probe is a dark strip with two parallel edges of known slope (known from the
+//    home position). Canny edges whose gradient is normal to the known axis are split by gradient
+//    sign into the two sides, each side's edge points are moved to sub-pixel along the gradient
+//    (parabola through the gradient magnitude), the two lines are fitted jointly (common
+//    direction, two offsets; total least squares with iterative 3-sigma outlier rejection), and
+//    the tip is the first edge along the mid-line: the half-level crossing between the probe's
+//    gray level and the background, interpolated to sub-pixel.
+//  - Side view: template matching with the zero-mean normalized cross-correlation
+//    (TM_CCOEFF_NORMED; the thesis's (3.1) is wrong, DESIGN.md errata), the template cut at the
+//    home position with the tip marked in it, the peak refined to sub-pixel by a least-squares
+//    quadratic over its 3x3 neighbourhood.
+// Free functions, reentrant; any thread.
+#pragma once
+
+#include <opencv2/core/mat.hpp>
+
+#include "devices/api/Status.h"
+
+namespace umanip::vision {
+
+struct ProbeTopParams {
+  /// Direction of the probe axis in the image, from the holder towards the tip (rad; u right,
+  /// v down, so 0 points right and +pi/2 points down).
+  double axis_angle_rad = 0.0;
+  /// Edge pixels whose edge direction is within this of the axis are kept.
+  double angle_tolerance_rad = 0.07;
+  /// Accepted distance between the two parallel edges (the probe's width in the image).
+  double min_width_px = 3.0;
+  double max_width_px = 200.0;
+  double canny_low = 20.0;
+  double canny_high = 60.0;
+  double smoothing_sigma_px = 1.0;
+};
+
+struct ProbeTip {
+  double u_px = 0.0;
+  double v_px = 0.0;
+  double axis_angle_rad = 0.0;  ///< fitted direction of the two edges (towards the tip)
+  double width_px = 0.0;        ///< fitted distance between the edges
+  int edge_points = 0;          ///< inliers of the two-line fit
+};
+
+/// The probe tip in a top-view image, searched in `roi` (empty: the whole image). Errors: bad
+/// image or ROI, all-black/saturated, no pair of parallel edges of the known slope and an
+/// accepted width, or no tip (the edges run out of the ROI).
+Expected<ProbeTip> detectProbeTipTop(const cv::Mat& image, const ProbeTopParams& params,
+                                     const cv::Rect& roi = {});
+
+/// A side-view probe template: the patch cut from the home image and the tip inside it.
+struct ProbeTemplate {
+  cv::Mat patch;          ///< CV_8UC1, owned copy
+  double tip_u_px = 0.0;  ///< tip position relative to the patch's top-left pixel
+  double tip_v_px = 0.0;
+};
+
+/// Cuts the template `patch` from `home_image` (where the tip is at (tip_u_px, tip_v_px) in
+/// image coordinates). Errors: bad image, patch not inside it or smaller than 8x8, a flat patch.
+Expected<ProbeTemplate> makeProbeTemplate(const cv::Mat& home_image, const cv::Rect& patch,
+                                          double tip_u_px, double tip_v_px);
+
+struct TemplateMatch {
+  double tip_u_px = 0.0;  ///< the template's tip at the refined best match, image coordinates
+  double tip_v_px = 0.0;
+  double score = 0.0;  ///< TM_CCOEFF_NORMED peak in [-1, 1]
+};
+
+/// Best match of `tmpl` within `search_roi` (empty: whole image). Errors: bad image or ROI, a
+/// template larger than the search region, or a peak score below `min_score` (not found).
+Expected<TemplateMatch> matchProbeTemplate(const cv::Mat& image, const ProbeTemplate& tmpl,
+                                           const cv::Rect& search_roi = {}, double min_score = 0.6);
+
+}  // namespace umanip::vision

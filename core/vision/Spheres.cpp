@@ -1,0 +1,445 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+#include "core/vision/Spheres.h"
+
+#include <algorithm>
+#include <cmath>
+#include <numbers>
+#include <string>
+
+#include <Eigen/Dense>
+#include <opencv2/imgproc.hpp>
+
+#include "core/vision/ImageChecks.h"
+#include "core/vision/Sampling.h"
+
+namespace umanip::vision {
+
+namespace {
+
+constexpr double kPi = std::numbers::pi;
+constexpr double kMomentAgreementPx = 0.35;
+
+Status checkParams(const SphereDetectorParams& p) {
+  auto bad = [](const std::string& what) {
+    return makeError(ErrorCode::InvalidArgument, "detectSpheres: " + what);
+  };
+  if (!(p.expected_radius_px >= 0.0) || !std::isfinite(p.expected_radius_px)) {
+    return bad("expected_radius_px=" + std::to_string(p.expected_radius_px) + " must be >= 0");
+  }
+  if (p.expected_radius_px == 0.0 &&
+      !(p.min_radius_px > 0.0 && p.max_radius_px > p.min_radius_px)) {
+    return bad("radius range [" + std::to_string(p.min_radius_px) + ", " +
+               std::to_string(p.max_radius_px) + "] px is empty");
+  }
+  if (!(p.min_area_ratio > 0.0 && p.max_area_ratio > p.min_area_ratio)) {
+    return bad("area ratio range [" + std::to_string(p.min_area_ratio) + ", " +
+               std::to_string(p.max_area_ratio) + "] is empty");
+  }
+  if (!(p.threshold_fraction > 0.0 && p.threshold_fraction < 1.0)) {
+    return bad("threshold_fraction=" + std::to_string(p.threshold_fraction) + " is outside (0, 1)");
+  }
+  if (!(p.background_level >= 0.0 && p.background_level <= 255.0)) {
+    return bad("background_level=" + std::to_string(p.background_level) + " is outside [0, 255]");
+  }
+  if (!(p.smoothing_sigma_px >= 0.0 && p.smoothing_sigma_px <= 10.0)) {
+    return bad("smoothing_sigma_px=" + std::to_string(p.smoothing_sigma_px) +
+               " is outside [0, 10]");
+  }
+  return {};
+}
+
+double modeLevel(const Histogram256& h) {
+  // 5-bin moving sum, mode, then the mean of +-6 levels around it.
+  int best = 0;
+  long long best_count = -1;
+  for (int g = 2; g < 254; ++g) {
+    const long long s = h[g - 2] + h[g - 1] + h[g] + h[g + 1] + h[g + 2];
+    if (s > best_count) {
+      best_count = s;
+      best = g;
+    }
+  }
+  double sum = 0.0;
+  double n = 0.0;
+  for (int g = std::max(0, best - 6); g <= std::min(255, best + 6); ++g) {
+    sum += static_cast<double>(g) * static_cast<double>(h[g]);
+    n += static_cast<double>(h[g]);
+  }
+  return n > 0.0 ? sum / n : static_cast<double>(best);
+}
+
+struct Circle {
+  double cx = 0.0;
+  double cy = 0.0;
+  double r = 0.0;
+};
+
+/// Algebraic (Kasa) circle fit.
+bool kasaFit(const std::vector<Eigen::Vector2d>& pts, Circle& c) {
+  if (pts.size() < 3) {
+    return false;
+  }
+  Eigen::Vector2d mean = Eigen::Vector2d::Zero();
+  for (const auto& p : pts) {
+    mean += p;
+  }
+  mean /= static_cast<double>(pts.size());
+  Eigen::Matrix3d A = Eigen::Matrix3d::Zero();
+  Eigen::Vector3d b = Eigen::Vector3d::Zero();
+  for (const auto& p : pts) {
+    const Eigen::Vector2d q = p - mean;
+    const Eigen::Vector3d row(q.x(), q.y(), 1.0);
+    const double rhs = -(q.squaredNorm());
+    A += row * row.transpose();
+    b += row * rhs;
+  }
+  const Eigen::Vector3d s = A.ldlt().solve(b);
+  const double cx = -0.5 * s(0);
+  const double cy = -0.5 * s(1);
+  const double r2 = cx * cx + cy * cy - s(2);
+  if (!(r2 > 0.0) || !std::isfinite(r2)) {
+    return false;
+  }
+  c = {cx + mean.x(), cy + mean.y(), std::sqrt(r2)};
+  return true;
+}
+
+/// Gauss-Newton on sum (|p - c| - r)^2.
+void geometricFit(const std::vector<Eigen::Vector2d>& pts, Circle& c) {
+  for (int it = 0; it < 6; ++it) {
+    Eigen::Matrix3d JtJ = Eigen::Matrix3d::Zero();
+    Eigen::Vector3d Jtr = Eigen::Vector3d::Zero();
+    for (const auto& p : pts) {
+      const double dx = p.x() - c.cx;
+      const double dy = p.y() - c.cy;
+      const double d = std::hypot(dx, dy);
+      if (d < 1e-9) {
+        continue;
+      }
+      const Eigen::Vector3d J(-dx / d, -dy / d, -1.0);
+      const double res = d - c.r;
+      JtJ += J * J.transpose();
+      Jtr += J * res;
+    }
+    const Eigen::Vector3d step = JtJ.ldlt().solve(-Jtr);
+    if (!step.allFinite()) {
+      return;
+    }
+    c.cx += step(0);
+    c.cy += step(1);
+    c.r += step(2);
+    if (step.norm() < 1e-5) {
+      return;
+    }
+  }
+}
+
+/// Edge points along rays from (cx, cy), searching radii in [r_lo, r_hi].
+void castRays(const cv::Mat& img, double cx, double cy, double r_lo, double r_hi, int n_rays,
+              std::vector<Eigen::Vector2d>& out) {
+  out.clear();
+  const double h = r_hi - r_lo > 12.0 ? 0.5 : 0.25;
+  const int n = static_cast<int>((r_hi - r_lo) / h) + 1;
+  if (n < 5) {
+    return;
+  }
+  std::vector<double> prof(static_cast<std::size_t>(n));
+  std::vector<double> der(static_cast<std::size_t>(n));
+  for (int k = 0; k < n_rays; ++k) {
+    const double a = 2.0 * kPi * (k + 0.5) / n_rays;
+    const double ca = std::cos(a);
+    const double sa = std::sin(a);
+    bool ok = true;
+    for (int i = 0; i < n && ok; ++i) {
+      const double r = r_lo + i * h;
+      ok = detail::sampleBilinear(img, cx + r * ca, cy + r * sa, prof[static_cast<std::size_t>(i)]);
+    }
+    if (!ok) {
+      continue;
+    }
+    int best = -1;
+    double best_d = 0.0;
+    for (int i = 1; i + 1 < n; ++i) {
+      const double d =
+          prof[static_cast<std::size_t>(i + 1)] - prof[static_cast<std::size_t>(i - 1)];
+      der[static_cast<std::size_t>(i)] = d;
+      if (d > best_d) {
+        best_d = d;
+        best = i;
+      }
+    }
+    // A real edge rises by several gray levels per pixel; interior peaks need both neighbours.
+    if (best < 2 || best > n - 3 || best_d / (2.0 * h) < 2.0) {
+      continue;
+    }
+    const double off = detail::parabolaPeak(der[static_cast<std::size_t>(best - 1)], best_d,
+                                            der[static_cast<std::size_t>(best + 1)]);
+    const double r_edge = r_lo + (best + off) * h;
+    out.emplace_back(cx + r_edge * ca, cy + r_edge * sa);
+  }
+}
+
+/// Robust circle fit: Kasa, Gauss-Newton, drop points beyond 3 robust sigmas, refit.
+bool robustCircle(std::vector<Eigen::Vector2d>& pts, Circle& c, double& rms) {
+  if (!kasaFit(pts, c)) {
+    return false;
+  }
+  geometricFit(pts, c);
+  for (int pass = 0; pass < 2; ++pass) {
+    std::vector<double> absres;
+    absres.reserve(pts.size());
+    for (const auto& p : pts) {
+      absres.push_back(std::abs(std::hypot(p.x() - c.cx, p.y() - c.cy) - c.r));
+    }
+    std::vector<double> sorted = absres;
+    std::nth_element(sorted.begin(), sorted.begin() + static_cast<long>(sorted.size() / 2),
+                     sorted.end());
+    const double mad = sorted[sorted.size() / 2];
+    const double cut = std::max(3.0 * 1.4826 * mad, 0.25);
+    std::vector<Eigen::Vector2d> kept;
+    kept.reserve(pts.size());
+    for (std::size_t i = 0; i < pts.size(); ++i) {
+      if (absres[i] <= cut) {
+        kept.push_back(pts[i]);
+      }
+    }
+    if (kept.size() == pts.size() || kept.size() < 8) {
+      break;
+    }
+    pts.swap(kept);
+    geometricFit(pts, c);
+  }
+  double ss = 0.0;
+  for (const auto& p : pts) {
+    const double res = std::hypot(p.x() - c.cx, p.y() - c.cy) - c.r;
+    ss += res * res;
+  }
+  rms = std::sqrt(ss / static_cast<double>(pts.size()));
+  return std::isfinite(c.cx) && std::isfinite(c.cy) && c.r > 0.0;
+}
+
+/// Centroid of (background - I) over a disc window around (u, v), re-centred and repeated. Signed
+/// weights: the noise of the background pixels averages out instead of pulling the centroid to
+/// the window centre, and a symmetric profile (dark rim, bright centre) keeps its centre.
+bool momentCentre(const cv::Mat& img, double bg, double win_r, double& u, double& v) {
+  for (int it = 0; it < 3; ++it) {
+    const int x0 = static_cast<int>(std::floor(u - win_r));
+    const int x1 = static_cast<int>(std::ceil(u + win_r));
+    const int y0 = static_cast<int>(std::floor(v - win_r));
+    const int y1 = static_cast<int>(std::ceil(v + win_r));
+    if (x0 < 0 || y0 < 0 || x1 >= img.cols || y1 >= img.rows) {
+      return false;
+    }
+    double sw = 0.0;
+    double su = 0.0;
+    double sv = 0.0;
+    const double r2 = win_r * win_r;
+    for (int y = y0; y <= y1; ++y) {
+      const std::uint8_t* row = img.ptr<std::uint8_t>(y);
+      const double dy = y - v;
+      for (int x = x0; x <= x1; ++x) {
+        const double dx = x - u;
+        if (dx * dx + dy * dy > r2) {
+          continue;
+        }
+        const double w = bg - row[x];
+        sw += w;
+        su += w * x;
+        sv += w * y;
+      }
+    }
+    if (!(sw > 1.0)) {
+      return false;
+    }
+    const double nu = su / sw;
+    const double nv = sv / sw;
+    if (std::hypot(nu - u, nv - v) > 0.5 * win_r) {
+      return false;
+    }
+    u = nu;
+    v = nv;
+  }
+  return true;
+}
+
+}  // namespace
+
+Expected<double> backgroundLevel(const cv::Mat& region) {
+  if (Status s = checkMono8(region, "backgroundLevel"); !s) {
+    return s;
+  }
+  const Histogram256 h = histogram(region, region.total() > 40000 ? 2 : 1);
+  if (Status s = checkExposure(h, "backgroundLevel"); !s) {
+    return s;
+  }
+  return modeLevel(h);
+}
+
+Expected<Sphere> refineSphere(const cv::Mat& smoothed, double u0_px, double v0_px, double r0_px) {
+  if (Status s = checkMono8(smoothed, "refineSphere"); !s) {
+    return s;
+  }
+  if (!(r0_px > 0.5) || !std::isfinite(u0_px) || !std::isfinite(v0_px)) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "refineSphere: start radius r0_px=" + std::to_string(r0_px) + " is not > 0.5");
+  }
+  std::vector<Eigen::Vector2d> pts;
+  Circle c{u0_px, v0_px, r0_px};
+  double rms = 0.0;
+  for (int pass = 0; pass < 2; ++pass) {
+    const double half = pass == 0 ? std::max(3.0, 0.45 * c.r) : std::max(2.0, 0.25 * c.r);
+    const double r_lo = std::max(0.5, c.r - half);
+    const double r_hi = c.r + half;
+    const int n_rays = std::clamp(static_cast<int>(2.0 * kPi * c.r), 24, 128);
+    castRays(smoothed, c.cx, c.cy, r_lo, r_hi, n_rays, pts);
+    if (pts.size() < 8 || static_cast<int>(pts.size()) * 2 < n_rays) {
+      return makeError(ErrorCode::NotSupported,
+                       "refineSphere: only " + std::to_string(pts.size()) + " of " +
+                           std::to_string(n_rays) + " rays found an edge near (" +
+                           std::to_string(u0_px) + ", " + std::to_string(v0_px) + ")");
+    }
+    Circle fitted;
+    if (!robustCircle(pts, fitted, rms)) {
+      return makeError(ErrorCode::NotSupported, "refineSphere: the circle fit is degenerate");
+    }
+    c = fitted;
+  }
+  return Sphere{c.cx, c.cy, c.r, rms, static_cast<int>(pts.size())};
+}
+
+Expected<SphereDetections> detectSpheres(const cv::Mat& image, const SphereDetectorParams& params,
+                                         const cv::Rect& roi_in) {
+  if (Status s = checkMono8(image, "detectSpheres"); !s) {
+    return s;
+  }
+  if (Status s = checkParams(params); !s) {
+    return s;
+  }
+  auto roi_or = resolveRoi(image, roi_in, "detectSpheres");
+  if (!roi_or) {
+    return roi_or.error();
+  }
+  const cv::Rect roi = *roi_or;
+  if (roi.width < 5 || roi.height < 5) {
+    return makeError(ErrorCode::OutOfRange, "detectSpheres: ROI of " + std::to_string(roi.width) +
+                                                "x" + std::to_string(roi.height) +
+                                                " px is too small");
+  }
+
+  // Smooth a slightly padded region so the ROI's own border is not distorted.
+  const int pad =
+      params.smoothing_sigma_px > 0.0 ? detail::kernelSize(params.smoothing_sigma_px) / 2 + 1 : 1;
+  const cv::Rect padded = clipRoi(
+      image.size(), cv::Rect(roi.x - pad, roi.y - pad, roi.width + 2 * pad, roi.height + 2 * pad));
+  cv::Mat smoothed;
+  if (params.smoothing_sigma_px > 0.0) {
+    const int k = detail::kernelSize(params.smoothing_sigma_px);
+    cv::GaussianBlur(image(padded), smoothed, cv::Size(k, k), params.smoothing_sigma_px,
+                     params.smoothing_sigma_px, cv::BORDER_REPLICATE);
+  } else {
+    smoothed = image(padded);
+  }
+  const cv::Point off = roi.tl() - padded.tl();
+  const cv::Mat sm_roi = smoothed(cv::Rect(off.x, off.y, roi.width, roi.height));
+
+  SphereDetections out;
+  const Histogram256 h = histogram(sm_roi, sm_roi.total() > 40000 ? 2 : 1);
+  if (Status s = checkExposure(h, "detectSpheres"); !s) {
+    return s;
+  }
+  out.background_level = params.background_level > 0.0 ? params.background_level : modeLevel(h);
+  out.threshold = params.threshold_fraction * out.background_level;
+
+  cv::Mat bin;
+  cv::threshold(sm_roi, bin, out.threshold, 255, cv::THRESH_BINARY_INV);
+  std::vector<std::vector<cv::Point>> contours;
+  std::vector<cv::Vec4i> hierarchy;
+  cv::findContours(bin, contours, hierarchy, cv::RETR_CCOMP, cv::CHAIN_APPROX_SIMPLE);
+
+  const double r_exp = params.expected_radius_px;
+  for (std::size_t i = 0; i < contours.size(); ++i) {
+    if (hierarchy[i][3] >= 0) {
+      continue;  // a hole (the bright lens-effect centre): belongs to its outline
+    }
+    const auto& c = contours[i];
+    const cv::Rect br = cv::boundingRect(c);
+    // Pixel-centre polygon area + half the perimeter ~ the pixel count of the blob.
+    const double area = cv::contourArea(c) + 0.5 * cv::arcLength(c, true) + 1.0;
+    const double r_eq = std::sqrt(area / kPi);
+    bool too_small = false;
+    bool too_large = false;
+    if (r_exp > 0.0) {
+      // The 90 % contour of a blurred edge lies about a pixel outside it.
+      const double r_thr = r_exp + 1.0;
+      const double ratio = area / (kPi * r_thr * r_thr);
+      too_small = ratio < params.min_area_ratio;
+      too_large = ratio > params.max_area_ratio;
+    } else {
+      too_small = r_eq < params.min_radius_px;
+      too_large = r_eq > params.max_radius_px * 1.3;
+    }
+    if (too_small) {
+      ++out.rejected_small;
+      continue;
+    }
+    if (br.x <= 0 || br.y <= 0 || br.x + br.width >= roi.width || br.y + br.height >= roi.height) {
+      ++out.rejected_border;
+      continue;
+    }
+    if (too_large) {
+      ++out.rejected_large;
+      continue;
+    }
+    cv::Point2f enc_c;
+    float enc_r = 0.0F;
+    cv::minEnclosingCircle(c, enc_c, enc_r);
+    const double enc = static_cast<double>(enc_r) + 0.5;
+    const double fill = area / (kPi * enc * enc);
+    if (fill < params.min_fill_ratio) {
+      ++out.rejected_shape;
+      continue;
+    }
+    const cv::Moments m = cv::moments(c);
+    if (m.m00 <= 0.0) {
+      ++out.rejected_shape;
+      continue;
+    }
+    const double u0 = m.m10 / m.m00 + off.x;
+    const double v0 = m.m01 / m.m00 + off.y;
+    const double r0 = std::max(1.0, r_eq - 0.5);
+    auto sph = refineSphere(smoothed, u0, v0, r0);
+    if (!sph || sph->fit_rms_px > params.max_fit_rms_px ||
+        std::hypot(sph->u_px - u0, sph->v_px - v0) > 0.5 * r0 + 1.0 || sph->radius_px < 0.6 * r0 ||
+        sph->radius_px > 1.4 * r0 + 1.0) {
+      ++out.rejected_shape;
+      continue;
+    }
+    if (r_exp == 0.0 &&
+        (sph->radius_px < params.min_radius_px || sph->radius_px > params.max_radius_px)) {
+      sph->radius_px < params.min_radius_px ? ++out.rejected_small : ++out.rejected_large;
+      continue;
+    }
+    Sphere s = *sph;
+    s.u_px += padded.x;
+    s.v_px += padded.y;
+    {
+      // The intensity centroid of the raw image uses every pixel of the disc, not only the edge:
+      // several times less noisy. A neighbour or speck inside its window pulls it away from the
+      // edge fit, which then stays.
+      double u = s.u_px;
+      double v = s.v_px;
+      if (momentCentre(image, out.background_level, s.radius_px + 3.0, u, v) &&
+          std::hypot(u - s.u_px, v - s.v_px) < kMomentAgreementPx) {
+        s.u_px = u;
+        s.v_px = v;
+      }
+    }
+    out.spheres.push_back(s);
+  }
+  std::sort(out.spheres.begin(), out.spheres.end(), [](const Sphere& a, const Sphere& b) {
+    return a.v_px != b.v_px ? a.v_px < b.v_px : a.u_px < b.u_px;
+  });
+  return out;
+}
+
+}  // namespace umanip::vision

@@ -1,0 +1,87 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// Backlit microsphere detection (thesis 3.1.1): smoothing, background level from the histogram,
+// threshold at 90 % of it, contours in a two-level hierarchy (outline + bright lens-effect hole),
+// single spheres kept by area and shape (clusters and dust rejected), then a sub-pixel circle.
+//
+// Sub-pixel method (instead of the thesis's Hough transform, whose centre is good to ~0.4 px), two
+// estimates cross-checked:
+//  1. EDGE-POINT CIRCLE FIT. From the contour centroid, rays are cast every few degrees; along
+//     each ray the smoothed image is sampled bilinearly and the outer edge (the strongest
+//     dark-to-bright rise, rim to background) is located to sub-pixel by a parabola through the
+//     derivative peak. A circle is fitted to the edge points (algebraic Kasa fit, then
+//     Gauss-Newton on the geometric distance with 3-sigma outlier rejection); the rays are recast
+//     once from the refined centre. This gives the RADIUS, and a centre robust to clutter.
+//  2. INTENSITY MOMENTS. The centroid of (background - I) over a disc window of radius r + 3 on
+//     the raw image, re-centred three times (signed weights, so background noise does not pull it
+//     to the window centre). It uses every pixel of the disc and is several times less noisy than
+//     the edge fit (synthetic tests: 0.01-0.04 px vs 0.04-0.1 px); it is the reported CENTRE
+//     unless it disagrees with the edge fit by more than 0.35 px (something else in the window).
+//
+// Free functions, reentrant; any thread.
+#pragma once
+
+#include <vector>
+
+#include <opencv2/core/mat.hpp>
+
+#include "devices/api/Status.h"
+
+namespace umanip::vision {
+
+struct SphereDetectorParams {
+  /// A priori sphere radius in the image (diameter_um * M / pixel_um / 2); 0: use the range below.
+  double expected_radius_px = 0.0;
+  /// Without an expected radius: accepted radius range.
+  double min_radius_px = 2.0;
+  double max_radius_px = 80.0;
+  /// Accepted contour area relative to pi * (expected_radius + 1)^2 (the 90 % contour lies about
+  /// a pixel outside the blurred edge; a two-sphere cluster is at about 2).
+  double min_area_ratio = 0.45;
+  double max_area_ratio = 1.7;
+  /// Shape: contour area / area of its minimum enclosing circle (1 for a disc, 0.5 for a pair).
+  double min_fill_ratio = 0.72;
+  /// Threshold = threshold_fraction * background level (thesis: 90 %).
+  double threshold_fraction = 0.9;
+  /// Background gray level; 0: found from the histogram (its mode, refined).
+  double background_level = 0.0;
+  /// Gaussian smoothing sigma before thresholding and edge sampling (0: none).
+  double smoothing_sigma_px = 1.0;
+  /// Refined circles whose RMS edge residual exceeds this are rejected as not round.
+  double max_fit_rms_px = 0.9;
+};
+
+/// One single sphere. Image coordinates: u right, v down, pixel centres at integers.
+struct Sphere {
+  double u_px = 0.0;
+  double v_px = 0.0;
+  double radius_px = 0.0;
+  double fit_rms_px = 0.0;  ///< RMS distance of the used edge points to the circle
+  int edge_points = 0;      ///< edge points kept by the fit
+};
+
+struct SphereDetections {
+  std::vector<Sphere> spheres;  ///< sorted by v, then u
+  double background_level = 0.0;
+  double threshold = 0.0;
+  int rejected_small = 0;   ///< dust and specks below the area range
+  int rejected_large = 0;   ///< clusters and large dust above it
+  int rejected_shape = 0;   ///< area in range but not round (touching pairs, odd dust)
+  int rejected_border = 0;  ///< cut by the image or ROI border
+};
+
+/// Background gray level of a CV_8UC1 region from its histogram: the mode of the (5-bin
+/// smoothed) histogram, refined by the mean of the bins within +-6 levels of it. The region must
+/// pass checkExposure (all-black / saturated / flat is an error).
+Expected<double> backgroundLevel(const cv::Mat& region);
+
+/// Detects single spheres in `roi` of `image` (an empty ROI = the whole frame). Errors: empty or
+/// non-CV_8UC1 image, ROI not inside the frame, an all-black, saturated or flat image, or
+/// inconsistent parameters. No sphere found is not an error (an empty list).
+Expected<SphereDetections> detectSpheres(const cv::Mat& image, const SphereDetectorParams& params,
+                                         const cv::Rect& roi = {});
+
+/// The refinement step alone: the sub-pixel circle near (u0, v0) with a radius near r0, on an
+/// already smoothed CV_8UC1 image. Errors when too few edge points are found.
+Expected<Sphere> refineSphere(const cv::Mat& smoothed, double u0_px, double v0_px, double r0_px);
+
+}  // namespace umanip::vision
