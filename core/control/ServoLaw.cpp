@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 #include "core/control/ServoLaw.h"
 
+#include <algorithm>
 #include <cmath>
 
 #include <Eigen/Dense>
@@ -77,7 +78,14 @@ Eigen::VectorXd saturateVelocity(const Eigen::VectorXd& v_um_s,
       scale = std::min(scale, v_max_um_s[static_cast<std::size_t>(i)] / a);
     }
   }
-  return v_um_s * scale;
+  Eigen::VectorXd out = v_um_s * scale;
+  // Scaling can land one ulp above the maximum; pin the saturated axis to it exactly.
+  for (Eigen::Index i = 0; i < out.size() && i < static_cast<Eigen::Index>(v_max_um_s.size());
+       ++i) {
+    const double m = v_max_um_s[static_cast<std::size_t>(i)];
+    out(i) = std::clamp(out(i), -m, m);
+  }
+  return out;
 }
 
 Expected<Eigen::VectorXd> ServoLaw::velocityUmS(const ServoInput& in) const {

@@ -1,0 +1,148 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// The engine (DESIGN.md "Data flow and threads"): one tick per frame of the tick camera. A tick
+//   1. reads the emergency-stop flag, 2. applies queued commands, 3. takes the newest frame of each
+//   camera (older ones were dropped by the mailbox and are counted), reads the stages and drains
+//   the force sensors, 4. runs perception, 5. checks device health and the watchdogs, 6. steps the
+//   active task, 7. lets the safety supervisor veto its commands, 8. actuates, 9. records a sample
+//   and publishes one immutable Snapshot.
+// Two ways to run it:
+//   lockstep (ManualClock; tests, the headless runner): runTicks(n) on the calling thread advances
+//     the clock by one period, calls workstation.advanceTo(t), and ticks, as fast as possible.
+//   real time (start()/stop(); the GUI): its own std::thread sleeps to each frame time; with a
+//     ManualClock it advances it by one period per tick (a simulator paced at wall-clock speed),
+//     with a real clock it reads it; it calls advanceTo when the workstation has one.
+// Thread safety: pushCommand, latestSnapshot, emergencyStop, resetEmergencyStop, isRunning: any
+// thread. initialize, runTicks, runUntil, start, stop: one controlling thread (not the engine's);
+// runTicks/runUntil are refused while the real-time thread runs.
+#pragma once
+
+#include <atomic>
+#include <chrono>
+#include <condition_variable>
+#include <deque>
+#include <functional>
+#include <map>
+#include <memory>
+#include <mutex>
+#include <thread>
+#include <vector>
+
+#include "core/control/ServoLaw.h"
+#include "core/engine/Commands.h"
+#include "core/engine/DeviceHandle.h"
+#include "core/engine/Perception.h"
+#include "core/engine/SafetySupervisor.h"
+#include "core/engine/Snapshot.h"
+#include "core/engine/Task.h"
+#include "devices/api/Workstation.h"
+
+namespace umanip {
+
+class RunFolder;
+
+struct EngineConfig {
+  std::string tick_camera = "fine";  ///< the top camera whose frame rate sets the tick
+  double frame_period_s = 0.0;       ///< 0: 1 / tick camera's frameRateHz()
+  SafetyConfig safety;
+  JacobianStore jacobians;  ///< (camera, stage) -> px per um
+  ServoGains gains;         ///< for the servo commands
+  /// Extra CSV columns in samples.csv, filled on the engine thread after each tick (the
+  /// experiments log ground truth this way).
+  std::vector<std::string> extra_sample_columns;
+  std::function<std::vector<double>(const Snapshot&)> extra_sample;
+  std::size_t recent_events = 32;  ///< kept in each snapshot
+};
+
+class Engine {
+ public:
+  /// perception may be null (no features). run may be null (no run folder).
+  Engine(Workstation& workstation, EngineConfig config, std::shared_ptr<Perception> perception,
+         RunFolder* run = nullptr);
+  ~Engine();
+  Engine(const Engine&) = delete;
+  Engine& operator=(const Engine&) = delete;
+
+  /// Checks the config and the devices (the tick camera exists, stages have axes), builds the
+  /// device wrappers, opens samples.csv. Devices must already be active. Call once.
+  Status initialize();
+
+  /// Lockstep: n ticks on the calling thread. Needs a ManualClock. Stops early and returns the
+  /// error if the clock or the simulator refuses to advance.
+  Status runTicks(std::size_t n);
+  /// Lockstep until pred(snapshot) holds or max_ticks passed; true when pred held.
+  Expected<bool> runUntil(const std::function<bool(const Snapshot&)>& pred, std::size_t max_ticks);
+
+  /// Real time: starts the engine thread; stop() joins it (and stops every stage).
+  Status start();
+  void stop();
+  bool isRunning() const noexcept { return m_running.load(); }
+
+  void pushCommand(Command command);
+  SnapshotPtr latestSnapshot() const;
+  /// Sets the latched emergency-stop flag and stops every stage now, from the calling thread.
+  void emergencyStop();
+  /// Clears the emergency stop (and the latch it caused) at the next tick.
+  void resetEmergencyStop();
+
+  double periodS() const noexcept { return m_period_s; }
+  const SafetySupervisor& supervisor() const noexcept { return m_supervisor; }
+
+ private:
+  void tick();
+  void applyCommand(Command& c, SafetyActions& actions);
+  void startTask(std::shared_ptr<Task> task, SafetyActions& actions);
+  void endTask(TaskPhase phase, std::string message);
+  void execute(SafetyActions& actions);
+  void actuate(const std::vector<StageCommand>& commands);
+  void event(EngineEvent e);
+  void stopAllStages();
+  void threadMain();
+  TaskContext context() const;
+
+  Workstation& m_ws;
+  EngineConfig m_config;
+  std::shared_ptr<Perception> m_perception;
+  RunFolder* m_run;
+  SafetySupervisor m_supervisor;
+  bool m_initialized = false;
+  double m_period_s = 1.0 / 30.0;
+
+  // Engine-thread state.
+  std::map<std::string, std::unique_ptr<StageHandle>> m_stages;
+  std::vector<std::unique_ptr<DeviceHandle>> m_others;  ///< cameras, sensors, zoom, light
+  std::map<std::string, FramePtr> m_latest_frames;
+  std::map<std::string, Timestamp> m_last_frame_time;
+  std::map<std::string, std::uint64_t> m_frames_received, m_frames_dropped, m_last_sequence;
+  std::map<std::string, Timestamp> m_last_sample_time;
+  std::map<std::string, double> m_latest_force;
+  StageHistory m_history{128};
+  PerceptionOutput m_perceived;
+  std::shared_ptr<Task> m_task;
+  TaskState m_task_state;
+  ServoTelemetry m_servo;
+  std::vector<Overlay> m_task_overlays;
+  std::map<std::string, std::vector<double>> m_last_velocity_cmd;
+  std::deque<EngineEvent> m_events;
+  TickTiming m_timing;
+  double m_jitter_sq_sum = 0.0;
+  std::optional<Timestamp> m_prev_tick;
+  std::optional<std::chrono::steady_clock::time_point> m_prev_wall;
+  std::uint64_t m_tick = 0;
+  bool m_estop_seen = false;
+  bool m_samples_open = false;
+
+  // Cross-thread.
+  mutable std::mutex m_command_mutex;
+  std::vector<Command> m_commands;
+  mutable std::mutex m_snapshot_mutex;
+  SnapshotPtr m_snapshot;
+  std::atomic<bool> m_estop{false};
+  std::atomic<bool> m_estop_reset{false};
+  std::atomic<bool> m_running{false};
+  std::atomic<bool> m_stop_requested{false};
+  std::mutex m_thread_mutex;
+  std::condition_variable m_thread_cv;
+  std::thread m_thread;
+};
+
+}  // namespace umanip

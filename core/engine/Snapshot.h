@@ -1,0 +1,165 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// What the engine publishes once per tick: one immutable Snapshot, shared by pointer
+// (std::shared_ptr<const Snapshot>) with the UI and the headless runner. Plain data only: frames by
+// shared pointer, overlays as shapes in image pixels per camera, no callbacks, no device access.
+#pragma once
+
+#include <cstdint>
+#include <map>
+#include <string>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "devices/api/Camera.h"
+#include "devices/api/Device.h"
+#include "devices/api/ForceSensor.h"
+
+namespace umanip {
+
+struct PointPx {
+  double u_px = 0.0;
+  double v_px = 0.0;
+};
+
+struct Rgba {
+  std::uint8_t r = 255, g = 255, b = 255, a = 255;
+};
+
+/// A shape to draw over one camera's image, in that image's pixels.
+struct Overlay {
+  enum class Shape : std::uint8_t {
+    Point,      ///< points[0]
+    Circle,     ///< centre points[0], radius_px
+    Rectangle,  ///< corners points[0] (min u, min v) and points[1] (max u, max v)
+    Polyline,   ///< points, open
+  };
+  Shape shape = Shape::Point;
+  std::string camera;  ///< "coarse", "fine", "side"
+  std::vector<PointPx> points;
+  double radius_px = 0.0;
+  double line_width_px = 1.0;
+  Rgba colour;
+  std::string label;  ///< "target", "probe_tip", "roi", "path"
+};
+
+/// A tracked image feature (probe tip, gripper centre, a sphere).
+struct FeatureState {
+  std::string name;
+  std::string camera;
+  PointPx position;
+  bool valid = false;
+  double frame_t_s = 0.0;  ///< mid-exposure time of the frame it was measured in
+};
+
+struct CameraView {
+  std::string camera;
+  FramePtr frame;                     ///< newest frame received (may be from an earlier tick)
+  bool new_this_tick = false;         ///< a fresh frame arrived at this tick
+  double last_frame_age_s = 0.0;      ///< now minus the time the newest frame was received
+  std::uint64_t frames_received = 0;  ///< frames the engine took
+  std::uint64_t frames_dropped = 0;   ///< frames never processed: mailbox drops + sequence gaps
+};
+
+struct StageView {
+  std::string stage;
+  std::vector<double> position_um;     ///< encoders, read this tick
+  std::vector<double> command_v_um_s;  ///< velocity command sent this tick (zeros when none)
+};
+
+struct ForceView {
+  std::string sensor;
+  std::vector<ForceSample> samples;  ///< samples that arrived since the previous tick
+  double latest_uN = 0.0;
+  bool stale = false;
+};
+
+enum class TaskPhase : std::uint8_t { Idle, Running, Succeeded, Failed, Cancelled };
+std::string_view taskPhaseName(TaskPhase p) noexcept;
+
+struct TaskState {
+  std::string name;  ///< "servo-to-point", "trajectory"; empty when none has run
+  TaskPhase phase = TaskPhase::Idle;
+  double progress = 0.0;                             ///< [0, 1]
+  std::string message;                               ///< why it failed, what it is doing
+  nlohmann::json result = nlohmann::json::object();  ///< set when it ended
+};
+
+/// Live numbers of the running servo task, for plots and experiments.
+struct ServoTelemetry {
+  bool active = false;
+  std::string camera, feature, stage;
+  PointPx measured;       ///< the feature as the tracker saw it (one frame old)
+  PointPx predicted;      ///< predicted to the present (equals measured for the thesis laws)
+  PointPx target;         ///< s*(k)
+  double error_px = 0.0;  ///< |s*(k) - predicted|
+  std::vector<double> command_v_um_s;
+  bool settled = false;
+};
+
+struct DeviceHealth {
+  std::string label;
+  std::string kind;
+  LifecycleState state = LifecycleState::Unconfigured;
+  std::uint64_t errors = 0;  ///< failed calls through the engine's wrapper
+  std::uint64_t faults = 0;  ///< faults the device reported
+  std::string last_error;
+};
+
+struct TickTiming {
+  double nominal_period_s = 0.0;
+  double last_period_s = 0.0;         ///< clock time between this tick and the previous one
+  double jitter_rms_s = 0.0;          ///< RMS of (period - nominal) over the run
+  double jitter_max_s = 0.0;          ///< max |period - nominal|
+  double last_tick_duration_s = 0.0;  ///< wall time the tick's work took
+  double max_tick_duration_s = 0.0;
+  std::uint64_t overruns = 0;  ///< ticks whose work took longer than the nominal period
+  std::uint64_t ticks = 0;
+};
+
+enum class TripKind : std::uint8_t {
+  None,
+  SoftLimit,
+  VelocityLimit,
+  ForceStop,
+  StaleFrame,
+  StaleSensor,
+  EmergencyStop,
+  DeviceFault,
+};
+std::string_view tripKindName(TripKind k) noexcept;
+
+struct SafetyState {
+  bool emergency_stop = false;  ///< latched until Engine::resetEmergencyStop()
+  bool latched = false;         ///< motion is disabled until a ResetSafety command
+  TripKind latch_kind = TripKind::None;
+  std::string latch_reason;
+  bool force_warning = false;  ///< a force is above its warn threshold (velocity is reduced)
+  std::uint64_t trips = 0;
+};
+
+struct EngineEvent {
+  double t_s = 0.0;
+  std::string type;  ///< "trip", "soft_limit_refused", "task_started", "task_ended", ...
+  std::string message;
+  nlohmann::json details = nlohmann::json::object();
+};
+
+struct Snapshot {
+  std::uint64_t tick = 0;
+  double t_s = 0.0;
+  std::map<std::string, CameraView> cameras;
+  std::vector<Overlay> overlays;
+  std::map<std::string, FeatureState> features;
+  std::map<std::string, StageView> stages;
+  std::map<std::string, ForceView> forces;
+  TaskState task;
+  ServoTelemetry servo;
+  std::vector<DeviceHealth> devices;
+  TickTiming timing;
+  SafetyState safety;
+  std::vector<EngineEvent> recent_events;  ///< the last few events, newest last
+};
+using SnapshotPtr = std::shared_ptr<const Snapshot>;
+
+}  // namespace umanip
