@@ -32,6 +32,10 @@ umanip_add_gtest(test_vision
           unit/vision/TrackingTest.cpp unit/vision/BadInputTest.cpp
   LIBS umanip_vision LABELS unit)
 
+umanip_add_gtest(test_engine
+  SOURCES unit/engine/EngineTest.cpp
+  LIBS umanip_engine opencv_core LABELS unit)
+
 if(UMANIP_BUILD_BENCH)
   add_subdirectory(bench)
 endif()
