@@ -1,2 +1,6 @@
 # Google Benchmark programs, named bench_*; ./dev bench builds them in release and runs them all.
 find_package(benchmark REQUIRED)
+
+add_executable(bench_vision bench_vision.cpp)
+target_link_libraries(bench_vision PRIVATE umanip_vision benchmark::benchmark umanip_warnings)
+target_include_directories(bench_vision PRIVATE ${PROJECT_SOURCE_DIR})
