@@ -3,12 +3,16 @@
 find_package(GTest REQUIRED)
 include(GoogleTest)
 
-# umanip_add_gtest(NAME SOURCES ... LIBS ... LABELS ...): one test program; each TEST is one ctest
-# test carrying the labels.
+# umanip_add_gtest(NAME SOURCES ... LIBS ... LABELS ... [OWN_MAIN]): one test program; each TEST is
+# one ctest test carrying the labels. OWN_MAIN: the sources bring main() (widget tests need a
+# QApplication first).
 function(umanip_add_gtest name)
-  cmake_parse_arguments(T "" "" "SOURCES;LIBS;LABELS" ${ARGN})
+  cmake_parse_arguments(T "OWN_MAIN" "" "SOURCES;LIBS;LABELS" ${ARGN})
   add_executable(${name} ${T_SOURCES})
-  target_link_libraries(${name} PRIVATE ${T_LIBS} GTest::gtest GTest::gtest_main umanip_warnings)
+  if(NOT T_OWN_MAIN)
+    target_link_libraries(${name} PRIVATE GTest::gtest_main)
+  endif()
+  target_link_libraries(${name} PRIVATE ${T_LIBS} GTest::gtest umanip_warnings)
   target_include_directories(${name} PRIVATE ${PROJECT_SOURCE_DIR})
   gtest_discover_tests(${name} DISCOVERY_MODE PRE_TEST
                        PROPERTIES LABELS "${T_LABELS}" ENVIRONMENT "QT_QPA_PLATFORM=offscreen")
