@@ -1,3 +1,4 @@
 # devices/: interfaces (api), the simulated workstation (sim), real backends (aravis, pigcs).
 # No Qt here: CMake links none.
 add_subdirectory(api)
+add_subdirectory(sim)

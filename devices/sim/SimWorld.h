@@ -1,0 +1,194 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// The simulated workstation (issue 3): one SimWorld holds the physics (stages, contacts, embryo,
+// force sensors), the optics (three cameras, zoom/focus, backlight) and the faults, and is the
+// ground truth every algorithm of core/ is measured against. It is an independent implementation:
+// it never calls core/ (DESIGN.md).
+//
+// World frame: micrometres, x-y in the sample plane, z up, the glass surface at z = 0.
+//
+// Camera model (thesis 4.7, 4.10, 4.11), ONE convention for the whole project:
+//   objective frame   p_o = R p_w + (tx, ty, *)       R = Rz(alpha) * Ry(beta) * Rx(gamma)
+//                     (exactly the matrix printed under (4.7): alpha turns about the optical axis,
+//                     beta and gamma tilt it; angles in degrees in configs and truth)
+//   weak perspective  (u', v') = M (x_o, y_o)          undistorted sensor coordinates in um,
+//                                                       relative to the image centre
+//   radial distortion u' = u (1 + kappa1 r^2), v' = v (1 + kappa1 r^2), r^2 = u^2 + v^2, where
+//                     (u, v) are the distorted (observed) sensor coordinates in um (DESIGN errata)
+//   pixels            u_px = cx + u / pixel_um, v_px = cy + v / pixel_um, cx = (width - 1) / 2,
+//                     cy = (height - 1) / 2: pixel centres sit at integer coordinates, so the
+//                     intensity centroid of a blob is directly comparable with project().
+//   depth             d = r3 . (p_w - f_w) along the optical axis from the focal plane; f_w is
+//                     (0, 0, focus_z_um) for the top cameras and (0, focus_z_um, 0) for the side
+//                     camera (CameraTruth::focus_z_um then holds the world y in focus).
+// Defaults: top cameras near R = I (image u along world +x, v along world +y); the side camera
+// looks along world y at the x-z plane with gamma = -90.6, alpha = 180.4 (an upright image: world
+// +z is up in the image, world +x to the left), cf. table 5.5's gamma near -90.
+//
+// Time: the world only moves when advanceTo(t) is called (lockstep with a ManualClock, or paced by
+// a SteadyClock in the GUI). A frame's timestamp is its mid-exposure time; it is published to the
+// camera's mailbox one frame period later.
+//
+// Thread safety: every SimWorld method locks the world's mutex and may be called from any thread;
+// advanceTo renders frames under that lock, so callers other than the engine should expect to wait
+// a few milliseconds. The devices of SimWorkstation follow the threading rules of devices/api.
+#pragma once
+
+#include <cstdint>
+#include <memory>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include <Eigen/Core>
+#include <nlohmann/json.hpp>
+#include <opencv2/core/mat.hpp>
+
+#include "devices/api/Clock.h"
+#include "devices/api/Status.h"
+#include "devices/api/Workstation.h"
+
+namespace umanip::sim {
+
+/// True parameters of one simulated camera, now.
+struct CameraTruth {
+  std::string name;
+  int width = 0, height = 0;
+  double pixel_um = 0;  ///< sensor cell
+  double M = 0;         ///< total magnification now (fine: 1.2*zoom; changes while zooming)
+  double kappa1_per_um2 = 0, alpha_deg = 0, beta_deg = 0, gamma_deg = 0, tx_um = 0, ty_um = 0;
+  double focus_z_um = 0;  ///< world z in focus (side camera: world y in focus)
+  double na = 0;          ///< numerical aperture now
+  double dof_um = 0;      ///< depth of field lambda/NA^2 + e/(M NA)
+  double um_per_px = 0;   ///< pixel_um / M: object-space size of one pixel
+};
+
+struct SphereTruth {
+  int id = 0;
+  double x_um = 0, y_um = 0, z_um = 0;  ///< centre (z = radius: resting on the glass)
+  double diameter_um = 0;
+  bool in_cluster = false;  ///< touches another sphere
+};
+
+struct ImagePoint {
+  double u_px = 0, v_px = 0;
+};
+
+/// A sphere to place (sample-stage frame = world frame while the sample stage is at its start).
+struct SphereSpec {
+  double x_um = 0, y_um = 0;
+  double diameter_um = 70;
+};
+
+/// Contact state of the probe, for tests and the truth JSON.
+struct ContactTruth {
+  int sphere_id = -1;           ///< sphere touched by the probe, or -1
+  double probe_force_uN = 0;    ///< true force along the probe sensor axis (before noise)
+  double gripper_force_uN = 0;  ///< true force along the gripper sensor axis
+  bool probe_on_glass = false;  ///< the tip is pressed on the glass
+  double embryo_indentation_um = 0;
+  double embryo_force_uN = 0;  ///< F = m x'' + b x' + k1 x + k2 x^3 now
+};
+
+/// Zebrafish embryo (thesis 4.4, 5.2.3): chorion sphere; membrane force model parameters.
+struct EmbryoSpec {
+  double x_um = 0, y_um = 0;  ///< centre in the sample frame; z = radius
+  double diameter_um = 1400;
+  double m_uN_s2_per_um = 0.0;  ///< m of F = m x'' + b x' + k1 x + k2 x^3
+  double b_uN_s_per_um = 1.2;
+  double k1_uN_per_um = 5.9;
+  double k2_uN_per_um3 = 4e-5;
+  bool gripper_penetration = false;  ///< held-embryo drift x*(t) = x(t) - max (1 - e^-rate t)
+  double penetration_max_um = 25;
+  double penetration_rate_per_s = 0.05;
+};
+
+namespace detail {
+struct World;
+}
+
+/// The single source of truth; all sim devices share one.
+class SimWorld {
+ public:
+  /// simConfig: the "sim" object of the workstation config (missing keys take the defaults of
+  /// resources/configs/workstation.sim.json). Bad values are refused with the key and the value.
+  static Expected<std::shared_ptr<SimWorld>> create(const nlohmann::json& simConfig,
+                                                    std::uint64_t seed);
+  ~SimWorld();
+  SimWorld(const SimWorld&) = delete;
+  SimWorld& operator=(const SimWorld&) = delete;
+
+  /// Runs physics (stages, contacts, sensors) up to t and renders the frames whose exposure
+  /// times fall in (now, t]. A t before now() is refused (InvalidArgument).
+  Status advanceTo(Timestamp t);
+  Timestamp now() const;
+
+  // ---- ground truth ----
+  CameraTruth cameraTruth(const std::string& camera) const;  ///< "coarse" | "fine" | "side"
+  /// Image point of a world point, or nullopt when it falls outside the image (or unknown camera).
+  std::optional<ImagePoint> project(const std::string& camera,
+                                    const Eigen::Vector3d& world_um) const;
+  /// Same, without the image-bounds test.
+  std::optional<ImagePoint> projectUnbounded(const std::string& camera,
+                                             const Eigen::Vector3d& world_um) const;
+  std::vector<SphereTruth> spheres() const;
+  Eigen::Vector3d probeTipUm() const;       ///< world position of the probe tip (as deflected)
+  Eigen::Vector3d gripperCentreUm() const;  ///< centre of the gripper opening
+  double gripperOpeningUm() const;
+  ContactTruth contact() const;
+  /// The true (noise-free) stage position per axis, in the stage's own coordinates.
+  std::vector<double> stageTruthUm(const std::string& stage) const;
+  double zoomNow() const;
+  double focusNowUm() const;
+  /// The snapshot --truth JSON of the current state (issue 3's schema, plus contact and tools).
+  nlohmann::json truthJson(const std::string& camera) const;
+  /// Renders the current state (tests, snapshot). Empty Mat for an unknown camera.
+  cv::Mat renderNow(const std::string& camera, bool noise);
+
+  // ---- scene control (tests and experiments) ----
+  /// Replaces every sphere (ids 0..n-1 in order); no dust or cluster is added.
+  void setSpheres(const std::vector<SphereSpec>& spheres);
+  void clearDust();
+  void setEmbryo(std::optional<EmbryoSpec> embryo);
+  /// "none" | "squares" | "circles": lithographic calibration glass on the sample (4.2.1).
+  Status setCalibrationGlass(const std::string& kind, double pitch_um, double feature_um);
+  /// Teleports a stage (no dynamics; the stage is at rest on that target). Limits are checked.
+  Status placeStageUm(const std::string& stage, const std::vector<double>& position_um);
+  /// Teleports the probe so that its tip is at world_um (placeStageUm on "probe").
+  Status placeProbeTipUm(const Eigen::Vector3d& world_um);
+  Status setGripperOpeningUm(double opening_um);
+  /// Noise in camera frames and force samples (on by default).
+  void setNoise(bool enabled);
+  /// Probe/gripper tools drawn in the frames (tests of an isolated sphere hide them).
+  void setToolsVisible(bool visible);
+
+  // ---- faults on demand (same meaning as the "faults" config object) ----
+  Status setFrameDropRate(const std::string& camera, double rate);
+  Status disconnectCameraAt(const std::string& camera, Timestamp t);
+  Status stallStageAt(const std::string& stage, Timestamp t);
+  Status failStageAt(const std::string& stage, Timestamp t);
+  Status saturateForceAt(const std::string& sensor, Timestamp t);
+  Status freezeForceAt(const std::string& sensor, Timestamp t);
+
+  /// Internal state shared with the sim devices (devices/sim only).
+  detail::World& impl() { return *m_w; }
+
+ private:
+  explicit SimWorld(std::unique_ptr<detail::World> w);
+  std::unique_ptr<detail::World> m_w;
+};
+
+struct SimWorkstation {
+  Workstation devices;  ///< cameras "coarse","fine","side", stages "probe","gripper","sample",
+                        ///< force "probe","gripper", zoomFocus, light; clock; advanceTo
+  std::shared_ptr<SimWorld> world;
+};
+
+/// Builds, configures and activates every simulated device. `clock` drives time: a ManualClock for
+/// lockstep headless runs, a SteadyClock for the GUI; in both cases the owner calls
+/// devices.advanceTo(clock->now()) once per tick, and camera frames, stage motion and force
+/// samples appear as simulated time passes. Cameras are streaming when this returns.
+/// workstationConfig: the whole config; its "sim" object configures the world.
+Expected<SimWorkstation> makeSimWorkstation(const nlohmann::json& workstationConfig,
+                                            std::uint64_t seed, std::shared_ptr<Clock> clock);
+
+}  // namespace umanip::sim
