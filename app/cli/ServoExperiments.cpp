@@ -1,0 +1,558 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+#include "app/cli/ServoExperiments.h"
+
+#include <cmath>
+
+#include <Eigen/Dense>
+
+#include "core/engine/RunFolder.h"
+#include "core/vision/Probe.h"
+#include "core/vision/Tracking.h"
+
+namespace umanip {
+
+namespace {
+
+/// Probe-tip perception: core/vision's top-view tip detector inside the Kalman ROI tracker, on the
+/// fine camera. The feature is the raw detection (sub-pixel) of the newest frame, stamped with the
+/// frame's exposure time; the servo task compensates the frame's age itself.
+class ProbeTipPerception final : public Perception {
+ public:
+  ProbeTipPerception(vision::ProbeTopParams params, const ImageJacobian& j, double period_s,
+                     int roi_half_px)
+      : m_period_s(period_s) {
+    vision::TrackerConfig tc;
+    Eigen::Matrix<double, 2, 3> j3 = Eigen::Matrix<double, 2, 3>::Zero();
+    for (Eigen::Index c = 0; c < std::min<Eigen::Index>(3, j.cols()); ++c) {
+      j3.col(c) = j.col(c);
+    }
+    tc.motion = vision::ImageMotion::fromJacobian(j3);
+    m_tracker = std::make_unique<vision::FeatureTracker>(
+        "probe_tip",
+        [params](const cv::Mat& img, const cv::Rect& roi) -> Expected<Eigen::Vector2d> {
+          auto tip = vision::detectProbeTipTop(img, params, roi);
+          if (!tip) {
+            return tip.error();
+          }
+          return Eigen::Vector2d(tip->u_px, tip->v_px);
+        },
+        tc, roi_half_px);
+  }
+  /// The engine whose last command feeds the tracker's motion model (set after construction).
+  void setEngine(const Engine* e) { m_engine = e; }
+
+  void perceive(const PerceptionInput& in, PerceptionOutput& out) override {
+    auto it = in.new_frames.find("fine");
+    if (it != in.new_frames.end() && it->second) {
+      Eigen::Vector3d v = Eigen::Vector3d::Zero();
+      if (m_engine) {
+        auto s = m_engine->latestSnapshot();
+        auto st = s ? s->stages.find("probe") : decltype(s->stages.end()){};
+        if (s && st != s->stages.end()) {
+          for (std::size_t i = 0; i < 3 && i < st->second.command_v_um_s.size(); ++i) {
+            v(static_cast<Eigen::Index>(i)) = st->second.command_v_um_s[i];
+          }
+        }
+      }
+      auto f = m_tracker->step(it->second->image, m_period_s, v);
+      m_last = FeatureState{};
+      m_last.name = "probe_tip";
+      m_last.camera = "fine";
+      if (f && f->detected) {
+        m_last.valid = true;
+        m_last.position = {f->measured_px.x(), f->measured_px.y()};
+        m_last.frame_t_s = toSeconds(it->second->timestamp);
+      }
+      if (f) {
+        const cv::Rect& r = f->roi;
+        out.overlays.push_back(
+            {Overlay::Shape::Rectangle,
+             "fine",
+             {{double(r.x), double(r.y)}, {double(r.x + r.width), double(r.y + r.height)}},
+             0.0,
+             1.0,
+             {255, 200, 0, 255},
+             "roi"});
+      }
+    }
+    if (!m_last.name.empty()) {
+      out.features[m_last.name] = m_last;
+    }
+  }
+
+ private:
+  double m_period_s;
+  std::unique_ptr<vision::FeatureTracker> m_tracker;
+  const Engine* m_engine = nullptr;
+  FeatureState m_last;
+};
+
+Eigen::Vector2d toVec(const sim::ImagePoint& p) {
+  return {p.u_px, p.v_px};
+}
+
+}  // namespace
+
+std::optional<PointPx> ServoRig::truthTipPx() const {
+  auto p = sim.world->projectUnbounded("fine", sim.world->probeTipUm());
+  if (!p) {
+    return std::nullopt;
+  }
+  return PointPx{p->u_px, p->v_px};
+}
+
+Status safetyStatus(const Snapshot& s) {
+  if (!s.safety.latched) {
+    return {};
+  }
+  const std::string why =
+      std::string(tripKindName(s.safety.latch_kind)) + ": " + s.safety.latch_reason;
+  return makeError(s.safety.latch_kind == TripKind::DeviceFault ? ErrorCode::HardwareFault
+                                                                : ErrorCode::SafetyStop,
+                   "safety stop (" + why + ")");
+}
+
+Expected<std::unique_ptr<ServoRig>> makeServoRig(const nlohmann::json& config, std::uint64_t seed,
+                                                 const ServoRigOptions& opt) {
+  auto rig = std::make_unique<ServoRig>();
+  rig->clock = std::make_shared<ManualClock>();
+  auto sw = sim::makeSimWorkstation(config, seed, rig->clock);
+  if (!sw) {
+    return sw.error();
+  }
+  rig->sim = std::move(*sw);
+  auto& world = *rig->sim.world;
+  auto& ws = rig->sim.devices;
+  // Zoom, then wait (simulated time) for the motor.
+  if (ws.zoomFocus) {
+    if (Status s = ws.zoomFocus->setZoom(opt.zoom); !s) {
+      return s;
+    }
+    for (int i = 0; i < 2000 && ws.zoomFocus->zoomMoving(); ++i) {
+      (void)rig->clock->advance(fromSeconds(0.01));
+      if (Status s = ws.advanceTo(rig->clock->now()); !s) {
+        return s;
+      }
+    }
+  }
+  const sim::CameraTruth cam = world.cameraTruth("fine");
+  rig->um_per_px = cam.um_per_px;
+  rig->width_px = cam.width;
+  rig->height_px = cam.height;
+  // Place the tip at the start pixel, in focus: invert the (affine) projection at the focal plane.
+  const double z = cam.focus_z_um;
+  auto p0 = world.projectUnbounded("fine", {0, 0, z});
+  auto px = world.projectUnbounded("fine", {100, 0, z});
+  auto py = world.projectUnbounded("fine", {0, 100, z});
+  if (!p0 || !px || !py) {
+    return makeError(ErrorCode::Internal, "servo rig: the fine camera does not project");
+  }
+  Eigen::Matrix2d a;
+  a.col(0) = (toVec(*px) - toVec(*p0)) / 100.0;
+  a.col(1) = (toVec(*py) - toVec(*p0)) / 100.0;
+  Eigen::Vector2d want = opt.image_centre_start
+                             ? Eigen::Vector2d((cam.width - 1) / 2.0, (cam.height - 1) / 2.0)
+                             : Eigen::Vector2d(opt.start_px.u_px, opt.start_px.v_px);
+  Eigen::Vector2d xy = a.inverse() * (want - toVec(*p0));
+  if (Status s = world.placeProbeTipUm({xy.x(), xy.y(), z}); !s) {
+    return s.withContext("servo rig: placing the probe tip");
+  }
+  // The image-to-stage Jacobian by finite differences of the true optics and stage (standing in
+  // for the calibration of issue 4).
+  const std::vector<double> s0 = world.stageTruthUm("probe");
+  auto tip0 = world.projectUnbounded("fine", world.probeTipUm());
+  rig->jacobian = ImageJacobian::Zero(2, 3);
+  for (int i = 0; i < 3 && i < static_cast<int>(s0.size()); ++i) {
+    std::vector<double> s1 = s0;
+    s1[static_cast<std::size_t>(i)] += 5.0;
+    if (Status s = world.placeStageUm("probe", s1); !s) {
+      return s.withContext("servo rig: jacobian");
+    }
+    auto tip1 = world.projectUnbounded("fine", world.probeTipUm());
+    rig->jacobian.col(i) = (toVec(*tip1) - toVec(*tip0)) / 5.0;
+  }
+  (void)world.placeStageUm("probe", s0);
+  // The probe's direction in the image, from the holder to the tip: the tip detector needs it.
+  // The probe approaches along its own axis; find the axis by scanning once on a clean frame.
+  cv::Mat img = world.renderNow("fine", false);
+  // The ROI must hold a stretch of the probe's edges: it grows with the magnification.
+  const int roi_half = static_cast<int>(std::max(46.0, 40.0 * opt.zoom));
+  vision::ProbeTopParams params;
+  double best = 1e9;
+  for (int k = 0; k < 72; ++k) {
+    vision::ProbeTopParams p;
+    p.axis_angle_rad = -M_PI + k * (2 * M_PI / 72);
+    p.angle_tolerance_rad = 0.06;
+    // Must work in a tracking ROI around the tip, not only on the full frame.
+    const int half = roi_half;
+    const cv::Rect roi(static_cast<int>(tip0->u_px) - half, static_cast<int>(tip0->v_px) - half,
+                       2 * half + 1, 2 * half + 1);
+    auto tip = vision::detectProbeTipTop(img, p, roi & cv::Rect(0, 0, img.cols, img.rows));
+    if (tip) {
+      const double d = std::hypot(tip->u_px - tip0->u_px, tip->v_px - tip0->v_px);
+      if (d < best) {
+        best = d;
+        params = p;
+      }
+    }
+  }
+  if (best > 3.0) {
+    return makeError(ErrorCode::Internal,
+                     "servo rig: the probe tip detector did not find the tip in the fine view "
+                     "(best distance " +
+                         std::to_string(best) + " px)");
+  }
+  EngineConfig ec = opt.engine;
+  ec.tick_camera = "fine";
+  ec.jacobians[{"fine", "probe"}] = rig->jacobian;
+  if (ec.safety.force.empty() && ws.forceSensors.count("probe")) {
+    const double range = ws.forceSensors.at("probe")->rangeUN();
+    ec.safety.force["probe"] = {0.56 * range, 0.8 * range, "probe", 20.0};
+  }
+  const double fps = ws.cameras.at("fine")->frameRateHz();
+  auto perception =
+      std::make_shared<ProbeTipPerception>(params, rig->jacobian, 1.0 / fps, roi_half);
+  rig->engine = std::make_unique<Engine>(ws, ec, perception, opt.run);
+  perception->setEngine(rig->engine.get());
+  if (Status s = rig->engine->initialize(); !s) {
+    return s;
+  }
+  // Frames exposed before the tip was placed are still in flight: tick until the tracker has
+  // (re)acquired the tip where it truly is.
+  bool seen = false;
+  for (int i = 0; i < 30 && !seen; ++i) {
+    if (Status s = rig->engine->runTicks(1); !s) {
+      return s;
+    }
+    auto snap = rig->engine->latestSnapshot();
+    auto f = snap->features.find("probe_tip");
+    seen = f != snap->features.end() && f->second.valid &&
+           std::hypot(f->second.position.u_px - tip0->u_px, f->second.position.v_px - tip0->v_px) <
+               5.0;
+  }
+  if (!seen) {
+    return makeError(ErrorCode::Internal, "servo rig: the tracker does not see the probe tip");
+  }
+  return rig;
+}
+
+namespace {
+
+struct Stats {
+  double mean = 0, stddev = 0, rms = 0, max = 0;
+};
+Stats stats(const std::vector<double>& v) {
+  Stats s;
+  if (v.empty()) {
+    return s;
+  }
+  for (double x : v) {
+    s.mean += x;
+    s.rms += x * x;
+    s.max = std::max(s.max, x);
+  }
+  s.mean /= double(v.size());
+  s.rms = std::sqrt(s.rms / double(v.size()));
+  double var = 0;
+  for (double x : v) {
+    var += (x - s.mean) * (x - s.mean);
+  }
+  s.stddev = std::sqrt(var / double(v.size()));
+  return s;
+}
+
+/// Runs the engine with a task until it ends (or max_ticks), recording the true error every
+/// tick. Returns the status of a safety stop.
+struct TruthSample {
+  double t_s;
+  Eigen::Vector2d truth_px;
+  Eigen::Vector2d target_px;
+  double v_max_um_s;
+};
+
+Status runRecorded(ServoRig& rig, std::size_t max_ticks, std::vector<TruthSample>& out,
+                   const std::function<void(double)>& progress) {
+  for (std::size_t i = 0; i < max_ticks; ++i) {
+    if (Status s = rig.engine->runTicks(1); !s) {
+      return s;
+    }
+    auto snap = rig.engine->latestSnapshot();
+    if (Status s = safetyStatus(*snap); !s) {
+      return s;
+    }
+    if (snap->task.phase == TaskPhase::Failed) {
+      return makeError(ErrorCode::Internal, "servo task failed: " + snap->task.message);
+    }
+    if (snap->servo.active) {
+      auto t = rig.truthTipPx();
+      double vmax = 0;
+      for (double v : snap->servo.command_v_um_s) {
+        vmax = std::max(vmax, std::abs(v));
+      }
+      if (t) {
+        out.push_back({snap->t_s,
+                       {t->u_px, t->v_px},
+                       {snap->servo.target.u_px, snap->servo.target.v_px},
+                       vmax});
+      }
+    }
+    if (progress) {
+      progress(double(i) / double(max_ticks));
+    }
+    if (snap->task.phase != TaskPhase::Running && i > 2) {
+      break;
+    }
+  }
+  return {};
+}
+
+std::vector<ParamSpec> controllerParam() {
+  return {{"controller",
+           ParamType::Text,
+           "predictive",
+           0,
+           0,
+           {"predictive", "optimal", "proportional"},
+           "",
+           "servo law: predictive (ours: latency compensation + feed-forward), optimal (3.7, "
+           "thesis Q/L), proportional (3.4)"}};
+}
+
+ParamSpec zoomParam() {
+  return {"zoom", ParamType::Number, 1.0, 0.75, 11.25, {}, "", "total zoom of the fine camera"};
+}
+
+EngineConfig engineConfigFrom(ExperimentContext& ctx,
+                              std::function<std::optional<PointPx>()> truth) {
+  EngineConfig ec;
+  ec.extra_sample_columns = {"truth_u_px", "truth_v_px"};
+  ec.extra_sample = [truth](const Snapshot&) {
+    auto t = truth();
+    return t ? std::vector<double>{t->u_px, t->v_px} : std::vector<double>{};
+  };
+  (void)ctx;
+  return ec;
+}
+
+Expected<ExperimentOutcome> runServoStep(ExperimentContext& ctx) {
+  const double zoom = ctx.params.number("zoom");
+  const double step = ctx.params.number("step_px");
+  const std::string axis = ctx.params.text("axis");
+  auto law = parseServoLaw(ctx.params.text("controller"));
+  if (!law) {
+    return law.error();
+  }
+  Eigen::Vector2d dir = axis == "x"   ? Eigen::Vector2d(1, 0)
+                        : axis == "y" ? Eigen::Vector2d(0, 1)
+                                      : Eigen::Vector2d(1, 1).normalized();
+  ServoRig* rp = nullptr;
+  ServoRigOptions opt;
+  opt.zoom = zoom;
+  opt.run = ctx.run;
+  opt.engine = engineConfigFrom(ctx, [&rp] { return rp ? rp->truthTipPx() : std::nullopt; });
+  // Start half a step before the centre, so the step is centred in the view.
+  opt.image_centre_start = true;
+  auto rig0 = makeServoRig(ctx.config, ctx.seed, opt);
+  if (!rig0) {
+    return rig0.error();
+  }
+  const double w = (*rig0)->width_px, h = (*rig0)->height_px;
+  if (std::abs(step * dir.x()) > w - 40 || std::abs(step * dir.y()) > h - 40) {
+    return makeError(ErrorCode::InvalidArgument, "step_px=" + std::to_string(step) +
+                                                     " is larger than the fine field of view (" +
+                                                     std::to_string(int(w)) + "x" +
+                                                     std::to_string(int(h)) + " px)");
+  }
+  rig0 = Expected<std::unique_ptr<ServoRig>>(makeError(ErrorCode::Internal, "rebuilt"));
+  const Eigen::Vector2d centre((w - 1) / 2.0, (h - 1) / 2.0);
+  const Eigen::Vector2d start = centre - 0.5 * step * dir;
+  opt.image_centre_start = false;
+  opt.start_px = {start.x(), start.y()};
+  auto rig = makeServoRig(ctx.config, ctx.seed, opt);
+  if (!rig) {
+    return rig.error();
+  }
+  rp = rig->get();
+  auto t0 = (*rig)->truthTipPx();
+  const Eigen::Vector2d target = Eigen::Vector2d(t0->u_px, t0->v_px) + step * dir;
+  ServoToPointCommand c;
+  c.target = {target.x(), target.y()};
+  c.law = *law;
+  c.finish_when_settled = false;
+  c.timeout_s = 2.0;
+  (*rig)->engine->pushCommand(c);
+  std::vector<TruthSample> samples;
+  const auto ticks =
+      static_cast<std::size_t>(std::ceil(c.timeout_s / (*rig)->engine->periodS())) + 5;
+  if (Status s = runRecorded(**rig, ticks, samples, [&](double f) { ctx.progress(f, "servoing"); });
+      !s) {
+    return s;
+  }
+  if (samples.empty()) {
+    return makeError(ErrorCode::Internal, "servo-step: no samples recorded");
+  }
+  const double ts0 = samples.front().t_s - (*rig)->engine->periodS();
+  // Settling: the first time after which the true error stays within 1 px.
+  std::size_t settled_at = samples.size();
+  for (std::size_t i = samples.size(); i-- > 0;) {
+    if ((samples[i].truth_px - target).norm() > 1.0) {
+      break;
+    }
+    settled_at = i;
+  }
+  const bool settled = settled_at < samples.size();
+  const double settling = settled ? samples[settled_at].t_s - ts0 : std::nan("");
+  std::vector<double> errs;
+  Eigen::Vector2d mean_e = Eigen::Vector2d::Zero();
+  std::vector<Eigen::Vector2d> evec;
+  double overshoot = 0, vmax = 0;
+  for (std::size_t i = 0; i < samples.size(); ++i) {
+    const Eigen::Vector2d e = samples[i].truth_px - target;
+    overshoot = std::max(overshoot, e.dot(dir));
+    vmax = std::max(vmax, samples[i].v_max_um_s);
+    if (settled && i >= settled_at) {
+      errs.push_back(e.norm());
+      evec.push_back(e);
+      mean_e += e;
+    }
+  }
+  double prec_px = 0;
+  if (!evec.empty()) {
+    mean_e /= double(evec.size());
+    for (const auto& e : evec) {
+      prec_px += (e - mean_e).squaredNorm();
+    }
+    prec_px = std::sqrt(prec_px / double(evec.size()));
+  }
+  const Stats es = stats(errs);
+  const double upx = (*rig)->um_per_px;
+  ExperimentOutcome out;
+  out.metrics = {{"settling_time_s", settled ? nlohmann::json(settling) : nlohmann::json()},
+                 {"accuracy_um", es.mean * upx},
+                 {"precision_um", prec_px * upx},
+                 {"accuracy_px", es.mean},
+                 {"overshoot_px", overshoot},
+                 {"max_velocity_um_s", vmax}};
+  out.ground_truth = {
+      {"um_per_px", upx},
+      {"zoom", zoom},
+      {"start_px", {t0->u_px, t0->v_px}},
+      {"target_px", {target.x(), target.y()}},
+      {"final_truth_px", {samples.back().truth_px.x(), samples.back().truth_px.y()}},
+      {"precision_px", prec_px},
+      {"frame_period_s", (*rig)->engine->periodS()}};
+  const double goal = zoom >= 4.0 ? 0.12 : 0.25;
+  out.passed = settled && settling <= goal && es.mean <= 0.5 && prec_px <= 0.1;
+  ctx.progress(1.0, "done");
+  return out;
+}
+
+Expected<ExperimentOutcome> runServoTrack(ExperimentContext& ctx) {
+  const double zoom = ctx.params.number("zoom");
+  auto kind = parsePathKind(ctx.params.text("path"));
+  if (!kind) {
+    return kind.error();
+  }
+  auto law = parseServoLaw(ctx.params.text("controller"));
+  if (!law) {
+    return law.error();
+  }
+  ServoRig* rp = nullptr;
+  ServoRigOptions opt;
+  opt.zoom = zoom;
+  opt.run = ctx.run;
+  opt.engine = engineConfigFrom(ctx, [&rp] { return rp ? rp->truthTipPx() : std::nullopt; });
+  // Paths of 5.1.1 (figs 5.4-5.6), sized to the view: circle radius / square side / sine amplitude.
+  TrajectoryCommand c;
+  c.path.kind = *kind;
+  c.path.size_px = *kind == PathKind::Square ? 80.0 : 40.0;
+  c.path.period_s = 8.0;
+  c.path.length_px = 120.0;
+  c.path.direction_px = {1, 0};
+  c.duration_s = 8.0;
+  c.law = *law;
+  opt.image_centre_start = false;
+  // Start so that the path stays centred: circle centre one radius to the left of the start.
+  ServoRigOptions probe = opt;
+  probe.image_centre_start = true;
+  auto rig0 = makeServoRig(ctx.config, ctx.seed, probe);
+  if (!rig0) {
+    return rig0.error();
+  }
+  const double w = (*rig0)->width_px, h = (*rig0)->height_px;
+  rig0 = Expected<std::unique_ptr<ServoRig>>(makeError(ErrorCode::Internal, "rebuilt"));
+  Eigen::Vector2d centre((w - 1) / 2.0, (h - 1) / 2.0);
+  Eigen::Vector2d start = centre;
+  if (*kind == PathKind::Circle) {
+    start.x() += c.path.size_px;
+  } else if (*kind == PathKind::Square) {
+    start -= Eigen::Vector2d(c.path.size_px / 2, c.path.size_px / 2);
+  } else if (*kind == PathKind::Sine) {
+    start.x() -= c.path.length_px / 2;
+  }
+  opt.start_px = {start.x(), start.y()};
+  auto rig = makeServoRig(ctx.config, ctx.seed, opt);
+  if (!rig) {
+    return rig.error();
+  }
+  rp = rig->get();
+  (*rig)->engine->pushCommand(c);
+  std::vector<TruthSample> samples;
+  const auto ticks =
+      static_cast<std::size_t>(std::ceil(c.duration_s / (*rig)->engine->periodS())) + 5;
+  if (Status s = runRecorded(**rig, ticks, samples, [&](double f) { ctx.progress(f, "tracking"); });
+      !s) {
+    return s;
+  }
+  std::vector<double> errs;
+  for (const auto& s : samples) {
+    errs.push_back((s.truth_px - s.target_px).norm());
+  }
+  const Stats es = stats(errs);
+  const double upx = (*rig)->um_per_px;
+  ExperimentOutcome out;
+  out.metrics = {{"accuracy_um", es.mean * upx},
+                 {"precision_um", es.stddev * upx},
+                 {"rms_error_px", es.rms},
+                 {"max_error_px", es.max}};
+  out.ground_truth = {{"um_per_px", upx},
+                      {"zoom", zoom},
+                      {"path", std::string(pathKindName(*kind))},
+                      {"size_px", c.path.size_px},
+                      {"period_s", c.path.period_s},
+                      {"samples", samples.size()}};
+  out.passed = !errs.empty() && es.rms <= 0.5;
+  ctx.progress(1.0, "done");
+  return out;
+}
+
+}  // namespace
+
+void registerServoExperiments(ExperimentRegistry& registry) {
+  Experiment step;
+  step.name = "servo-step";
+  step.summary = "visual servoing step response of the probe tip in the fine view (table 5.1)";
+  step.params = {
+      zoomParam(),
+      {"step_px", ParamType::Number, 50.0, 1.0, 2000.0, {}, "px", "step size in the fine image"},
+      {"axis", ParamType::Text, "x", 0, 0, {"x", "y", "xy"}, "", "step direction (xy: diagonal)"}};
+  for (auto& p : controllerParam()) {
+    step.params.push_back(p);
+  }
+  step.run = runServoStep;
+  (void)registry.add(std::move(step));
+
+  Experiment track;
+  track.name = "servo-track";
+  track.summary = "visual servoing trajectory following in the fine view (table 5.2)";
+  track.params = {
+      {"path", ParamType::Text, "circle", 0, 0, {"circle", "square", "sine"}, "", "trajectory"},
+      zoomParam()};
+  for (auto& p : controllerParam()) {
+    track.params.push_back(p);
+  }
+  track.run = runServoTrack;
+  (void)registry.add(std::move(track));
+}
+
+}  // namespace umanip

@@ -1,0 +1,150 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// The closed loop on the simulated workstation (issue 5): converges, respects the safety limits, is
+// deterministic for a seed, and every safety trip fires. Errors against the simulator's truth.
+#include <gtest/gtest.h>
+
+#include "app/DefaultConfig.h"
+#include "app/cli/ServoExperiments.h"
+
+namespace umanip {
+namespace {
+
+nlohmann::json config() {
+  return nlohmann::json::parse(kDefaultWorkstationConfigJson);
+}
+
+std::unique_ptr<ServoRig> rig(std::uint64_t seed = 7, EngineConfig ec = {}) {
+  ServoRigOptions o;
+  o.engine = std::move(ec);
+  auto r = makeServoRig(config(), seed, o);
+  EXPECT_TRUE(r) << r.status().toString();
+  return r ? std::move(*r) : nullptr;
+}
+
+ServoToPointCommand stepBy(const ServoRig& r, double du, double dv) {
+  auto t = r.truthTipPx();
+  ServoToPointCommand c;
+  c.target = {t->u_px + du, t->v_px + dv};
+  return c;
+}
+
+bool ended(const Snapshot& s) {
+  return s.task.phase != TaskPhase::Running && s.tick > 4;
+}
+
+TEST(ServoSim, ConvergesToTheTargetInTruth) {
+  auto r = rig();
+  ASSERT_TRUE(r);
+  auto c = stepBy(*r, 50, 0);
+  r->engine->pushCommand(c);
+  auto done = r->engine->runUntil(ended, 300);
+  ASSERT_TRUE(done && *done);
+  auto s = r->engine->latestSnapshot();
+  EXPECT_EQ(s->task.phase, TaskPhase::Succeeded) << s->task.message;
+  auto t = r->truthTipPx();
+  EXPECT_NEAR(t->u_px, c.target.u_px, 1.0);
+  EXPECT_NEAR(t->v_px, c.target.v_px, 1.0);
+  EXPECT_FALSE(s->safety.latched);
+}
+
+TEST(ServoSim, DeterministicForASeed) {
+  auto run = [] {
+    auto r = rig(11);
+    r->engine->pushCommand(stepBy(*r, 30, -20));
+    EXPECT_TRUE(r->engine->runTicks(20));
+    auto t = r->truthTipPx();
+    return std::pair{t->u_px, t->v_px};
+  };
+  EXPECT_EQ(run(), run());
+}
+
+TEST(ServoSim, RespectsTheVelocityLimit) {
+  EngineConfig ec;
+  ec.safety.velocity_limits_um_s["probe"] = {150, 150, 150};
+  auto r = rig(3, ec);
+  ASSERT_TRUE(r);
+  r->engine->pushCommand(stepBy(*r, 60, 30));
+  double vmax = 0;
+  for (int i = 0; i < 200; ++i) {
+    ASSERT_TRUE(r->engine->runTicks(1));
+    auto s = r->engine->latestSnapshot();
+    for (double v : s->servo.command_v_um_s) {
+      vmax = std::max(vmax, std::abs(v));
+    }
+    if (ended(*s)) {
+      break;
+    }
+  }
+  EXPECT_LE(vmax, 150.0 + 1e-9);
+  EXPECT_FALSE(r->engine->latestSnapshot()->safety.latched);
+  EXPECT_EQ(r->engine->latestSnapshot()->task.phase, TaskPhase::Succeeded);
+}
+
+TEST(ServoSim, TargetBeyondASoftLimitIsRefused) {
+  auto probe = rig(5);
+  ASSERT_TRUE(probe);
+  const auto p = probe->sim.world->stageTruthUm("probe");
+  EngineConfig ec;
+  ec.safety.soft_limits["probe"] = {
+      {p[0] - 20, p[0] + 20}, {p[1] - 20, p[1] + 20}, {p[2] - 100, p[2] + 100}};
+  auto r = rig(5, ec);
+  r->engine->pushCommand(stepBy(*r, 100, 0));
+  ASSERT_TRUE(r->engine->runTicks(2));
+  auto s = r->engine->latestSnapshot();
+  EXPECT_EQ(s->task.phase, TaskPhase::Failed);
+  EXPECT_NE(s->task.message.find("soft limits"), std::string::npos) << s->task.message;
+  EXPECT_NEAR(r->sim.world->stageTruthUm("probe")[0], p[0], 0.5);
+}
+
+TEST(ServoSim, ForceAboveTheStopThresholdTrips) {
+  EngineConfig ec;
+  ec.safety.force["probe"] = {0.5, 1.0, "probe", 10.0};  // far below the sensor noise floor? no:
+  auto r = rig(9, ec);
+  ASSERT_TRUE(r);
+  ASSERT_TRUE(r->sim.world->saturateForceAt("probe", r->clock->now() + fromSeconds(0.1)));
+  r->engine->pushCommand(stepBy(*r, 50, 0));
+  auto tripped = r->engine->runUntil([](const Snapshot& s) { return s.safety.latched; }, 60);
+  ASSERT_TRUE(tripped && *tripped);
+  EXPECT_EQ(r->engine->latestSnapshot()->safety.latch_kind, TripKind::ForceStop);
+  EXPECT_EQ(safetyStatus(*r->engine->latestSnapshot()).code(), ErrorCode::SafetyStop);
+}
+
+TEST(ServoSim, FramesThatStopArrivingTrip) {
+  auto r = rig(13);
+  ASSERT_TRUE(r);
+  ASSERT_TRUE(r->sim.world->disconnectCameraAt("fine", r->clock->now() + fromSeconds(0.1)));
+  r->engine->pushCommand(stepBy(*r, 60, 0));
+  auto tripped = r->engine->runUntil([](const Snapshot& s) { return s.safety.latched; }, 60);
+  ASSERT_TRUE(tripped && *tripped);
+  const auto kind = r->engine->latestSnapshot()->safety.latch_kind;
+  EXPECT_TRUE(kind == TripKind::StaleFrame || kind == TripKind::DeviceFault) << tripKindName(kind);
+}
+
+TEST(ServoSim, StageFaultTripsAndMapsToExit3) {
+  auto r = rig(17);
+  ASSERT_TRUE(r);
+  ASSERT_TRUE(r->sim.world->failStageAt("probe", r->clock->now() + fromSeconds(0.1)));
+  r->engine->pushCommand(stepBy(*r, 60, 0));
+  auto tripped = r->engine->runUntil([](const Snapshot& s) { return s.safety.latched; }, 60);
+  ASSERT_TRUE(tripped && *tripped);
+  EXPECT_EQ(r->engine->latestSnapshot()->safety.latch_kind, TripKind::DeviceFault);
+  EXPECT_EQ(safetyStatus(*r->engine->latestSnapshot()).code(), ErrorCode::HardwareFault);
+}
+
+TEST(ServoSim, EmergencyStopMidMove) {
+  auto r = rig(19);
+  ASSERT_TRUE(r);
+  r->engine->pushCommand(stepBy(*r, 80, 0));
+  ASSERT_TRUE(r->engine->runTicks(3));
+  r->engine->emergencyStop();
+  ASSERT_TRUE(r->engine->runTicks(10));  // decelerating to rest
+  const auto p = r->sim.world->stageTruthUm("probe");
+  ASSERT_TRUE(r->engine->runTicks(10));
+  EXPECT_NEAR(r->sim.world->stageTruthUm("probe")[0], p[0], 0.05);
+  auto s = r->engine->latestSnapshot();
+  EXPECT_EQ(s->safety.latch_kind, TripKind::EmergencyStop);
+  EXPECT_EQ(s->task.phase, TaskPhase::Failed);
+}
+
+}  // namespace
+}  // namespace umanip
