@@ -284,36 +284,109 @@ Expected<ProbeTip> detectProbeTipTop(const cv::Mat& image, const ProbeTopParams&
                          std::to_string(bg) + ")");
   }
   const double half = 0.5 * (probe_level + bg);
-  double prev = probe_level;
-  double prev_t = t_start;
-  const double t_end = t_start + std::hypot(roi.width, roi.height);
-  for (double tt = t_start; tt < t_end; tt += h) {
-    const Eigen::Vector2d q = at(tt);
-    if (q.x() < off.x || q.y() < off.y || q.x() > off.x + roi.width - 1 ||
-        q.y() > off.y + roi.height - 1) {
-      break;
+  const double t_limit = t_start + std::hypot(roi.width, roi.height);
+  // First half-level crossing along the line parallel to the mid-line at offset s (px).
+  auto crossing = [&](double s_off, double& t_out) {
+    double prev = probe_level;
+    double prev_t = t_start;
+    for (double tt = t_start; tt < t_limit; tt += h) {
+      const Eigen::Vector2d q = at(tt) + s_off * nf;
+      if (q.x() < off.x || q.y() < off.y || q.x() > off.x + roi.width - 1 ||
+          q.y() > off.y + roi.height - 1) {
+        return false;
+      }
+      double v = 0.0;
+      if (!detail::sampleBilinear(sm, q.x(), q.y(), v)) {
+        return false;
+      }
+      if (v >= half) {
+        const double frac = v > prev ? (half - prev) / (v - prev) : 0.0;
+        t_out = prev_t + frac * (tt - prev_t);
+        return true;
+      }
+      prev = v;
+      prev_t = tt;
     }
-    double v = 0.0;
-    if (!detail::sampleBilinear(sm, q.x(), q.y(), v)) {
-      break;
-    }
-    if (v >= half) {
-      const double frac = v > prev ? (half - prev) / (v - prev) : 0.0;
-      const double t_tip = prev_t + frac * (tt - prev_t);
-      const Eigen::Vector2d tip = at(t_tip);
-      ProbeTip out;
-      out.u_px = tip.x() + padded.x;
-      out.v_px = tip.y() + padded.y;
-      out.axis_angle_rad = std::atan2(af.y(), af.x());
-      out.width_px = width;
-      out.edge_points = static_cast<int>(in.size());
-      return out;
-    }
-    prev = v;
-    prev_t = tt;
+    return false;
+  };
+  double t_mid = 0.0;
+  if (!crossing(0.0, t_mid)) {
+    return makeError(
+        ErrorCode::NotSupported,
+        std::string(who) + ": the probe's mid-line runs out of the ROI before its tip");
   }
-  return makeError(ErrorCode::NotSupported,
-                   std::string(who) + ": the probe's mid-line runs out of the ROI before its tip");
+  // The end's outline t(s) across the width: flat (a tipless cantilever: the tip is the mid-line
+  // crossing, the thesis's rule), a symmetric point (two lines meeting inside), or a chisel (one
+  // slanted line meeting a side edge). The apex is the intersection of the fitted lines.
+  double s_tip = 0.0;
+  double t_tip = t_mid;
+  {
+    const double hw = 0.5 * width;
+    std::vector<Eigen::Vector2d> prof;  // (s, t)
+    for (double so = -(hw - 1.5); so <= hw - 1.5 + 1e-9; so += 0.5) {
+      double tt = 0.0;
+      if (crossing(so, tt)) {
+        prof.emplace_back(so, tt);
+      }
+    }
+    if (prof.size() >= 5) {
+      std::size_t imax = 0;
+      double tmin = 1e300;
+      for (std::size_t i = 0; i < prof.size(); ++i) {
+        if (prof[i].y() > prof[imax].y()) {
+          imax = i;
+        }
+        tmin = std::min(tmin, prof[i].y());
+      }
+      auto fitLine = [](const std::vector<Eigen::Vector2d>& q, double& a0, double& b1) {
+        // t = a + b s, least squares
+        if (q.size() < 3) {
+          return false;
+        }
+        Eigen::Matrix2d A = Eigen::Matrix2d::Zero();
+        Eigen::Vector2d y = Eigen::Vector2d::Zero();
+        for (const auto& p : q) {
+          const Eigen::Vector2d r(1.0, p.x());
+          A += r * r.transpose();
+          y += r * p.y();
+        }
+        const Eigen::Vector2d x = A.ldlt().solve(y);
+        a0 = x(0);
+        b1 = x(1);
+        return x.allFinite();
+      };
+      if (prof[imax].y() - tmin > 1.0) {
+        std::vector<Eigen::Vector2d> left(prof.begin(), prof.begin() + static_cast<long>(imax));
+        std::vector<Eigen::Vector2d> right(prof.begin() + static_cast<long>(imax) + 1, prof.end());
+        double al = 0, bl = 0, ar = 0, br = 0;
+        const bool okl = fitLine(left, al, bl) && bl > 0.2;
+        const bool okr = fitLine(right, ar, br) && br < -0.2;
+        if (okl && okr) {
+          s_tip = (ar - al) / (bl - br);
+          t_tip = al + bl * s_tip;
+        } else if (okl) {  // rises towards +s: the apex is on the +n side edge
+          s_tip = cf[1] - c_mid;
+          t_tip = al + bl * s_tip;
+        } else if (okr) {
+          s_tip = cf[0] - c_mid;
+          t_tip = ar + br * s_tip;
+        }
+        if (!(std::abs(s_tip) <= hw + 1.0) || !(t_tip >= t_mid - 1.0) ||
+            !(t_tip <= prof[imax].y() + hw)) {
+          s_tip = prof[imax].x();  // the fit went astray: the outline's farthest sample
+          t_tip = prof[imax].y();
+        }
+      }
+    }
+  }
+  const Eigen::Vector2d tip = at(t_tip) + s_tip * nf;
+  ProbeTip out;
+  out.u_px = tip.x() + padded.x;
+  out.v_px = tip.y() + padded.y;
+  out.axis_angle_rad = std::atan2(af.y(), af.x());
+  out.width_px = width;
+  out.edge_points = static_cast<int>(in.size());
+  return out;
 }
 
 Expected<ProbeTemplate> makeProbeTemplate(const cv::Mat& home_image, const cv::Rect& patch,

@@ -6,7 +6,10 @@
 //    (parabola through the gradient magnitude), the two lines are fitted jointly (common
 //    direction, two offsets; total least squares with iterative 3-sigma outlier rejection), and
 //    the tip is the first edge along the mid-line: the half-level crossing between the probe's
-//    gray level and the background, interpolated to sub-pixel.
+//    gray level and the background, interpolated to sub-pixel. That is exact for a flat end; for
+//    a pointed end the crossings along lines parallel to the mid-line give the end's outline, and
+//    the tip is where its fitted lines meet (two slanted lines, or a slanted line and a side
+//    edge for a chisel-shaped end such as the simulator's).
 //  - Side view: template matching with the zero-mean normalized cross-correlation
 //    (TM_CCOEFF_NORMED; the thesis's (3.1) is wrong, DESIGN.md errata), the template cut at the
 //    home position with the tip marked in it, the peak refined to sub-pixel by a least-squares

@@ -1,0 +1,343 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// Experiment "detect" (issue 4): core/vision's detectors measured against the simulator's ground
+// truth. Over N random simulated scenes on the fine top camera (zoom Z, spheres of D um, noise):
+// sphere centres/radii, recall and precision of single spheres (clusters and dust must be
+// rejected), the probe tip in the top view, the probe tip in the side view by template matching
+// (template cut at the home position), and the sphere tracker on a sequence with the sample stage
+// moving at a commanded velocity. Metrics: center_rmse_px, center_max_px, radius_rmse_px, recall,
+// precision, tip_rmse_px, tip_max_px, side_tip_rmse_px, track_rmse_px, frames.
+#include <algorithm>
+#include <cmath>
+#include <numbers>
+#include <optional>
+#include <random>
+#include <string>
+#include <vector>
+
+#include <Eigen/Dense>
+#include <nlohmann/json.hpp>
+
+#include "app/cli/Experiment.h"
+#include "core/vision/Probe.h"
+#include "core/vision/Spheres.h"
+#include "core/vision/Tracking.h"
+#include "devices/sim/SimWorld.h"
+
+namespace umanip {
+
+void registerDetectExperiment(ExperimentRegistry& registry);
+
+namespace {
+
+using sim::SimWorld;
+
+struct Accum {
+  double se = 0.0;
+  double max = 0.0;
+  int n = 0;
+  void add(double e) {
+    se += e * e;
+    max = std::max(max, e);
+    ++n;
+  }
+  double rmse() const { return n > 0 ? std::sqrt(se / n) : 0.0; }
+};
+
+nlohmann::json simConfig(const nlohmann::json& config, double zoom, double sphere_um,
+                         double noise_dn) {
+  nlohmann::json s = config.contains("sim") ? config["sim"] : nlohmann::json::object();
+  s["zoom_focus"]["zoom"] = zoom;
+  s["zoom_focus"]["focus_um"] = 0.5 * sphere_um;  // the operator focuses on the spheres
+  s["scene"]["sphere_diameter_um"] = sphere_um;
+  s["scene"]["sphere_count"] = 20;
+  s["noise"] = noise_dn > 0.0;
+  if (noise_dn > 0.0) {
+    s["cameras"]["fine"]["read_noise_dn"] = noise_dn;
+    s["cameras"]["side"]["read_noise_dn"] = noise_dn;
+  }
+  return s;
+}
+
+/// The world point (on z = z_um) that the camera sees at pixel (u, v): Gauss-Newton on project().
+std::optional<Eigen::Vector3d> backProject(const SimWorld& w, const std::string& cam, double u,
+                                           double v, double z_um) {
+  Eigen::Vector3d p(0, 0, z_um);
+  for (int it = 0; it < 8; ++it) {
+    auto q = w.projectUnbounded(cam, p);
+    auto qx = w.projectUnbounded(cam, p + Eigen::Vector3d(1, 0, 0));
+    auto qy = w.projectUnbounded(cam, p + Eigen::Vector3d(0, 1, 0));
+    if (!q || !qx || !qy) {
+      return std::nullopt;
+    }
+    Eigen::Matrix2d J;
+    J << qx->u_px - q->u_px, qy->u_px - q->u_px, qx->v_px - q->v_px, qy->v_px - q->v_px;
+    const Eigen::Vector2d r(u - q->u_px, v - q->v_px);
+    p.head<2>() += J.inverse() * r;
+    if (r.norm() < 1e-4) {
+      break;
+    }
+  }
+  return p;
+}
+
+/// The probe axis (holder -> tip) direction in the camera's image, from the probe's geometry.
+double probeAxisAngle(const SimWorld& w, const nlohmann::json& simcfg, const std::string& cam) {
+  const double az =
+      simcfg.value("/probe/azimuth_deg"_json_pointer, 200.0) * std::numbers::pi / 180.0;
+  const double tl = simcfg.value("/probe/tilt_deg"_json_pointer, 20.0) * std::numbers::pi / 180.0;
+  const Eigen::Vector3d back(std::cos(az) * std::cos(tl), std::sin(az) * std::cos(tl),
+                             std::sin(tl));
+  const Eigen::Vector3d tip = w.probeTipUm();
+  auto a = w.projectUnbounded(cam, tip);
+  auto b = w.projectUnbounded(cam, tip + 200.0 * back);
+  if (!a || !b) {
+    return 0.0;
+  }
+  return std::atan2(a->v_px - b->v_px, a->u_px - b->u_px);
+}
+
+Expected<ExperimentOutcome> runDetect(ExperimentContext& ctx) {
+  const int frames = static_cast<int>(ctx.params.integer("frames"));
+  const double zoom = ctx.params.number("zoom");
+  const double sphere_um = ctx.params.number("sphere_um");
+  const double noise_dn = ctx.params.number("noise_dn");
+  const nlohmann::json simcfg = simConfig(ctx.config, zoom, sphere_um, noise_dn);
+  const std::string cam = "fine";
+
+  Accum centre;
+  Accum radius;
+  Accum tip;
+  Accum side_tip;
+  Accum track;
+  int isolated_truth = 0;
+  int isolated_found = 0;
+  int detections = 0;
+  int true_detections = 0;
+  int tip_failures = 0;
+  int side_failures = 0;
+  int frames_done = 0;
+  nlohmann::json truth_frames = nlohmann::json::array();
+  std::mt19937_64 rng(ctx.seed);
+
+  for (int f = 0; f < frames; ++f) {
+    auto world_or = SimWorld::create(simcfg, ctx.seed + static_cast<std::uint64_t>(f) * 7919U);
+    if (!world_or) {
+      return world_or.error().withContext("detect: sim config");
+    }
+    SimWorld& w = **world_or;
+    const sim::CameraTruth ct = w.cameraTruth(cam);
+    const double r_exp = 0.5 * sphere_um / ct.um_per_px;
+
+    // ---- spheres -------------------------------------------------------------------------------
+    // The probe is parked at the image's right edge so it does not hide spheres.
+    std::uniform_real_distribution<double> uu(0.2, 0.8);
+    auto tip_world = backProject(w, cam, uu(rng) * ct.width, uu(rng) * ct.height, 5.0);
+    if (tip_world) {
+      (void)w.placeProbeTipUm(*tip_world);
+    }
+    const cv::Mat img = w.renderNow(cam, noise_dn > 0.0);
+    const nlohmann::json truth = w.truthJson(cam);
+    vision::SphereDetectorParams dp;
+    dp.expected_radius_px = r_exp;
+    auto det = vision::detectSpheres(img, dp);
+    if (!det) {
+      return det.error().withContext("detect: frame " + std::to_string(f));
+    }
+    const auto& ts = truth["spheres"];
+    const double margin = r_exp + 4.0;
+    std::vector<bool> claimed(det->spheres.size(), false);
+    for (const auto& t : ts) {
+      const double tu = t["u_px"];
+      const double tv = t["v_px"];
+      const bool isolated = !t["in_cluster"].get<bool>();
+      const bool inside =
+          tu > margin && tv > margin && tu < ct.width - 1 - margin && tv < ct.height - 1 - margin;
+      // The probe may hide or touch a sphere: those are not scored either way.
+      const double tip_d = std::hypot(tu - truth["probe_tip"]["u_px"].get<double>(),
+                                      tv - truth["probe_tip"]["v_px"].get<double>());
+      double bd = 1e9;
+      std::size_t bj = 0;
+      for (std::size_t j = 0; j < det->spheres.size(); ++j) {
+        const double d = std::hypot(det->spheres[j].u_px - tu, det->spheres[j].v_px - tv);
+        if (d < bd) {
+          bd = d;
+          bj = j;
+        }
+      }
+      const bool hit = bd < 0.5 * r_exp;
+      if (hit && isolated) {
+        claimed[bj] = true;
+      }
+      if (!isolated || !inside || tip_d < 4 * r_exp + 60.0) {
+        continue;
+      }
+      ++isolated_truth;
+      if (hit) {
+        ++isolated_found;
+        centre.add(bd);
+        radius.add(std::abs(det->spheres[bj].radius_px - t["radius_px"].get<double>()));
+      }
+    }
+    for (std::size_t j = 0; j < det->spheres.size(); ++j) {
+      const auto& s = det->spheres[j];
+      const double tip_d = std::hypot(s.u_px - truth["probe_tip"]["u_px"].get<double>(),
+                                      s.v_px - truth["probe_tip"]["v_px"].get<double>());
+      if (tip_d < 4 * r_exp + 60.0) {
+        continue;
+      }
+      ++detections;
+      true_detections += claimed[j] ? 1 : 0;
+    }
+
+    // ---- probe tip, top view
+    // ---------------------------------------------------------------------
+    vision::ProbeTopParams pp;
+    pp.axis_angle_rad = probeAxisAngle(w, simcfg, cam);
+    const double width_px = simcfg.value("/probe/width_um"_json_pointer, 40.0) / ct.um_per_px;
+    pp.min_width_px = 0.7 * width_px;
+    pp.max_width_px = 1.3 * width_px;
+    const double tu = truth["probe_tip"]["u_px"];
+    const double tv = truth["probe_tip"]["v_px"];
+    // The tracker's ROI: around the tip's predicted position (here: truth + up to 10 px error).
+    std::uniform_real_distribution<double> jitter(-10.0, 10.0);
+    const int half = static_cast<int>(std::max(60.0, 2.5 * width_px));
+    const cv::Rect roi = cv::Rect(static_cast<int>(tu + jitter(rng)) - half,
+                                  static_cast<int>(tv + jitter(rng)) - half, 2 * half, 2 * half) &
+                         cv::Rect(0, 0, img.cols, img.rows);
+    auto t_top = vision::detectProbeTipTop(img, pp, roi);
+    if (t_top) {
+      tip.add(std::hypot(t_top->u_px - tu, t_top->v_px - tv));
+    } else {
+      ++tip_failures;
+    }
+
+    // ---- probe tip, side view (template at the home position) -----------------------------------
+    {
+      const Eigen::Vector3d home = w.probeTipUm();
+      const cv::Mat side_home = w.renderNow("side", noise_dn > 0.0);
+      auto hp = w.project("side", home);
+      std::uniform_real_distribution<double> dmove(-80.0, 80.0);
+      const Eigen::Vector3d moved = home + Eigen::Vector3d(dmove(rng), 0.0, 0.5 * dmove(rng) + 40);
+      if (hp && w.placeProbeTipUm(moved)) {
+        const cv::Mat side_img = w.renderNow("side", noise_dn > 0.0);
+        auto mp = w.project("side", w.probeTipUm());
+        const cv::Rect patch =
+            cv::Rect(static_cast<int>(hp->u_px) - 40, static_cast<int>(hp->v_px) - 30, 80, 60) &
+            cv::Rect(0, 0, side_home.cols, side_home.rows);
+        auto tmpl = vision::makeProbeTemplate(side_home, patch, hp->u_px, hp->v_px);
+        auto m = tmpl ? vision::matchProbeTemplate(side_img, *tmpl)
+                      : Expected<vision::TemplateMatch>(tmpl.error());
+        if (m && mp) {
+          side_tip.add(std::hypot(m->tip_u_px - mp->u_px, m->tip_v_px - mp->v_px));
+        } else {
+          ++side_failures;
+        }
+      } else {
+        ++side_failures;
+      }
+    }
+    truth_frames.push_back(
+        {{"frame", f}, {"spheres", ts.size()}, {"probe_tip", truth["probe_tip"]}, {"M", ct.M}});
+    ++frames_done;
+    if (ctx.progress) {
+      ctx.progress(0.8 * (f + 1) / frames, "frame " + std::to_string(f + 1));
+    }
+  }
+
+  // ---- tracking on a moving sequence
+  // --------------------------------------------------------------
+  {
+    auto world_or = SimWorld::create(simcfg, ctx.seed + 1000003U);
+    if (!world_or) {
+      return world_or.error();
+    }
+    SimWorld& w = **world_or;
+    (void)w.setToolsVisible(false);
+    const sim::CameraTruth ct = w.cameraTruth(cam);
+    vision::SphereDetectorParams dp;
+    dp.expected_radius_px = 0.5 * sphere_um / ct.um_per_px;
+    vision::TrackerConfig tc;
+    tc.motion = vision::ImageMotion::fromScale(1.0 / ct.um_per_px);  // the residual is learnt
+    vision::SphereTracker tracker(dp, tc);
+    const double dt = 1.0 / 30.0;
+    const Eigen::Vector3d v_um_s(150.0, -90.0, 0.0);
+    std::vector<double> p0 = w.stageTruthUm("sample");
+    const int n_track = std::max(10, frames);
+    for (int k = 0; k < n_track; ++k) {
+      std::vector<double> p = p0;
+      p[0] += v_um_s.x() * dt * k;
+      p[1] += v_um_s.y() * dt * k;
+      if (!w.placeStageUm("sample", p)) {
+        break;
+      }
+      const cv::Mat img = w.renderNow(cam, noise_dn > 0.0);
+      auto tracks = tracker.step(img, dt, k == 0 ? Eigen::Vector3d::Zero() : v_um_s);
+      if (!tracks) {
+        return tracks.error().withContext("detect: tracking frame " + std::to_string(k));
+      }
+      if (k < 3) {
+        continue;  // let the filter settle
+      }
+      const nlohmann::json truth = w.truthJson(cam);
+      for (const auto& t : *tracks) {
+        if (!t.detected) {
+          continue;
+        }
+        double bd = 1e9;
+        for (const auto& s : truth["spheres"]) {
+          bd = std::min(
+              bd, std::hypot(t.u_px - s["u_px"].get<double>(), t.v_px - s["v_px"].get<double>()));
+        }
+        if (bd < dp.expected_radius_px) {
+          track.add(bd);
+        }
+      }
+    }
+  }
+
+  ExperimentOutcome out;
+  const double recall = isolated_truth > 0 ? double(isolated_found) / isolated_truth : 0.0;
+  const double precision = detections > 0 ? double(true_detections) / detections : 0.0;
+  out.metrics = {{"center_rmse_px", centre.rmse()}, {"center_max_px", centre.max},
+                 {"radius_rmse_px", radius.rmse()}, {"recall", recall},
+                 {"precision", precision},          {"tip_rmse_px", tip.rmse()},
+                 {"tip_max_px", tip.max},           {"side_tip_rmse_px", side_tip.rmse()},
+                 {"track_rmse_px", track.rmse()},   {"frames", frames_done}};
+  out.ground_truth = {{"isolated_spheres", isolated_truth},
+                      {"detections", detections},
+                      {"tip_failures", tip_failures},
+                      {"side_tip_failures", side_failures},
+                      {"track_samples", track.n},
+                      {"zoom", zoom},
+                      {"sphere_um", sphere_um},
+                      {"noise_dn", noise_dn},
+                      {"frames", truth_frames}};
+  out.passed = centre.n > 0 && centre.rmse() <= 0.1 && recall >= 0.99 && precision >= 0.99 &&
+               tip.n > 0 && tip.rmse() <= 0.2 && tip_failures == 0;
+  return out;
+}
+
+}  // namespace
+
+void registerDetectExperiment(ExperimentRegistry& registry) {
+  Experiment e;
+  e.name = "detect";
+  e.summary = "vision vs simulator truth: sphere centres, recall/precision, probe tip, tracking";
+  e.params = {
+      {"frames", ParamType::Integer, 20, 1, 2000, {}, "", "random scenes (and tracking frames)"},
+      {"zoom", ParamType::Number, 2.0, 0.75, 11.25, {}, "", "fine camera zoom (M = 1.2 zoom)"},
+      {"sphere_um", ParamType::Number, 40.0, 8.0, 70.0, {}, "um", "sphere diameter"},
+      {"noise_dn",
+       ParamType::Number,
+       1.0,
+       0.0,
+       20.0,
+       {},
+       "DN",
+       "camera read noise (shot noise on too); 0 turns all noise off"},
+  };
+  e.run = runDetect;
+  (void)registry.add(std::move(e));
+}
+
+}  // namespace umanip
