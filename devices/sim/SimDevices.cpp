@@ -207,10 +207,17 @@ class SimStage final : public Stage {
  protected:
   Status onConfigure(const DeviceConfig&) override {
     std::lock_guard lock(w().mutex);
-    m_s.faulted = false;  // re-configure recovers from a fault (the stall is cleared as well)
+    // Re-configure recovers from a fault that has happened (the stall is cleared as well);
+    // faults scheduled for later stay armed.
+    auto fired = [&](std::optional<Timestamp>& at) {
+      if (at && *at <= w().now) {
+        at.reset();
+      }
+    };
+    fired(m_s.stall_at);
+    fired(m_s.error_at);
+    m_s.faulted = false;
     m_s.stalled = false;
-    m_s.stall_at.reset();
-    m_s.error_at.reset();
     m_s.stall_time_s = 0;
     m_s.fault.reset();
     stopLocked();

@@ -1,0 +1,256 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// Physics of the simulator: stages (limits, speed, acceleration, lag), pushing, collisions,
+// lift-off, the embryo membrane model, force sensors.
+#include <algorithm>
+#include <cmath>
+
+#include <gtest/gtest.h>
+
+#include "tests/unit/sim/SimTestUtil.h"
+
+namespace umanip::sim::test {
+namespace {
+
+nlohmann::json emptyScene() {
+  return {{"scene", {{"sphere_count", 0}, {"cluster_count", 0}, {"dust_count", 0}}}};
+}
+
+TEST(SimStage, OutOfRangeTargetsAreRefusedNotClamped) {
+  auto rig = makeRig();
+  Stage& s = rig->stage("probe");
+  auto before = *s.targetUm();
+  std::vector<double> bad{7500, 15000.01, 7500};
+  Status st = s.moveAbsoluteUm(bad);
+  EXPECT_EQ(st.code(), ErrorCode::OutOfRange);
+  EXPECT_NE(st.message().find("y_um=15000.01"), std::string::npos) << st.message();
+  EXPECT_EQ(*s.targetUm(), before);
+  std::vector<double> fast{1500.5, 0, 0};
+  EXPECT_EQ(s.setVelocityUmS(fast).code(), ErrorCode::OutOfRange);
+}
+
+TEST(SimStage, PositionMoveAccelCruiseSettleWithinRepeatability) {
+  auto rig = makeRig();
+  Stage& s = rig->stage("probe");
+  auto p0 = rig->world().stageTruthUm("probe");
+  std::vector<double> target{p0[0] + 3000, p0[1], p0[2]};
+  ASSERT_TRUE(s.moveAbsoluteUm(target).ok());
+  double prev = p0[0], vmax_seen = 0;
+  const double dt = 0.001;
+  double t_half = -1;
+  for (int i = 0; i < 3000; ++i) {
+    rig->run(dt, dt);
+    double x = rig->world().stageTruthUm("probe")[0];
+    vmax_seen = std::max(vmax_seen, (x - prev) / dt);
+    if (t_half < 0 && x > p0[0] + 1500) {
+      t_half = (i + 1) * dt;
+    }
+    prev = x;
+  }
+  EXPECT_LE(vmax_seen, 1500.0 * (1 + 1e-9));  // speed limit holds
+  EXPECT_GT(vmax_seen, 1400.0);               // and it does cruise
+  // 3 mm at 1.5 mm/s with 10 mm/s^2: 2.15 s; half way after about 1.08 s (+ servo lag).
+  EXPECT_NEAR(t_half, 1.075, 0.03);
+  EXPECT_TRUE(*s.onTarget());
+  auto enc = *s.positionUm();
+  EXPECT_NEAR(enc[0], target[0], 0.1);  // 0.1 um repeatability
+  EXPECT_NEAR(rig->world().stageTruthUm("probe")[0], target[0], 0.1);
+}
+
+TEST(SimStage, VelocityModeFollowsWithFiniteAccelerationAndStopsAtTheLimit) {
+  auto rig = makeRig();
+  Stage& s = rig->stage("probe");
+  std::vector<double> v{0, 0, 1500};
+  ASSERT_TRUE(s.setVelocityUmS(v).ok());
+  rig->run(0.05, 0.001);
+  double z = rig->world().stageTruthUm("probe")[2];
+  // after 50 ms with 10 mm/s^2 the reference has covered at most a t^2 / 2 = 12.5 um
+  EXPECT_LT(z - 7500, 12.6);
+  EXPECT_GT(z - 7500, 5.0);
+  rig->run(6.0, 0.01);
+  auto p = rig->world().stageTruthUm("probe");
+  EXPECT_LE(p[2], 15000.0);
+  EXPECT_NEAR(p[2], 15000.0, 1e-6);
+  ASSERT_TRUE(s.stop().ok());
+}
+
+TEST(SimStage, ServoLagMakesTheVisualLoopRealistic) {
+  auto rig = makeRig();
+  Stage& s = rig->stage("probe");
+  std::vector<double> v{200, 0, 0};
+  ASSERT_TRUE(s.setVelocityUmS(v).ok());
+  rig->run(1.0, 1.0 / 30);
+  double x = rig->world().stageTruthUm("probe")[0] - 7500;
+  // 200 um/s for 1 s, minus acceleration (v^2 / 2a = 2 um) and servo lag (v tau = 1 um)
+  EXPECT_NEAR(x, 200 - 2 - 1, 0.5);
+}
+
+TEST(SimStage, NotReferencedRefusesAbsoluteMovesUntilReferenced) {
+  auto rig = makeRig({{"stage_defaults", {{"referenced", false}}}});
+  Stage& s = rig->stage("gripper");
+  EXPECT_FALSE(s.isReferenced());
+  std::vector<double> t{100, 100, 100};
+  EXPECT_EQ(s.moveAbsoluteUm(t).code(), ErrorCode::InvalidState);
+  ASSERT_TRUE(s.reference().ok());
+  rig->run(1.0, 0.01);
+  EXPECT_TRUE(s.isReferenced());
+  EXPECT_TRUE(s.moveAbsoluteUm(t).ok());
+}
+
+class Pushing : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    rig = makeRig(emptyScene());
+    ASSERT_TRUE(rig);
+  }
+  /// Pushes along +x at 50 um/s for dt_s from a tip start point.
+  void push(Eigen::Vector3d tip, double dt_s, double vx = 50.0) {
+    ASSERT_TRUE(rig->world().placeProbeTipUm(tip).ok());
+    std::vector<double> v{vx, 0, 0};
+    ASSERT_TRUE(rig->stage("probe").setVelocityUmS(v).ok());
+    for (int i = 0; i < static_cast<int>(dt_s * 100); ++i) {
+      rig->run(0.01, 0.01);
+      max_force = std::max(max_force, rig->world().contact().probe_force_uN);
+    }
+  }
+  std::unique_ptr<Rig> rig;
+  double max_force = 0;
+};
+
+TEST_F(Pushing, UntouchedSphereDoesNotMove) {
+  SimWorld& w = rig->world();
+  w.setSpheres({{0, 0, 70}, {200, 200, 40}});
+  push({-300, -150, 20}, 3.0);  // passes 150 um away from both
+  auto s = w.spheres();
+  EXPECT_EQ(s[0].x_um, 0.0);
+  EXPECT_EQ(s[0].y_um, 0.0);
+  EXPECT_EQ(s[1].x_um, 200.0);
+  EXPECT_EQ(s[1].y_um, 200.0);
+  EXPECT_EQ(max_force, 0.0);
+}
+
+TEST_F(Pushing, CentredPushMovesAlongThePushLine) {
+  SimWorld& w = rig->world();
+  w.setSpheres({{0, 0, 70}});
+  push({-100, 0, 20}, 4.0);  // contact after ~1.3 s, then 2.7 s of pushing
+  auto s = w.spheres()[0];
+  EXPECT_GT(s.x_um, 100.0);
+  EXPECT_NEAR(s.y_um, 0.0, 1e-6);
+  // The sphere keeps touching the tip: centre = tip + R + contact radius (+ small penetration).
+  EXPECT_NEAR(s.x_um - w.probeTipUm().x(), 35 + 3, 0.5);
+  EXPECT_EQ(w.contact().sphere_id, 0);
+  // The force sensor sees the sliding friction along its (tilted) axis: positive, a few uN.
+  EXPECT_GT(max_force, 0.5);
+  EXPECT_LT(max_force, 5.0);
+}
+
+TEST_F(Pushing, OffCentrePushDeflectsSideways) {
+  SimWorld& w = rig->world();
+  w.setSpheres({{0, 0, 70}});
+  push({-100, 15, 20}, 4.0);  // the tip passes 15 um above the centre line
+  auto s = w.spheres()[0];
+  EXPECT_LT(s.y_um, -5.0);  // pushed away from the tip's side
+  EXPECT_GT(s.x_um, 5.0);
+}
+
+TEST_F(Pushing, ProbeAboveTheSphereLiftsOffAndPassesOver) {
+  SimWorld& w = rig->world();
+  w.setSpheres({{0, 0, 70}});
+  push({-100, 0, 75}, 4.0);
+  auto s = w.spheres()[0];
+  EXPECT_EQ(s.x_um, 0.0);
+  EXPECT_EQ(max_force, 0.0);
+}
+
+TEST_F(Pushing, PushedSphereShovesTheNextOne) {
+  SimWorld& w = rig->world();
+  w.setSpheres({{0, 0, 70}, {90, 0, 70}});
+  push({-100, 0, 20}, 5.0);
+  auto s = w.spheres();
+  EXPECT_GT(s[1].x_um, 110.0);
+  EXPECT_GE(s[1].x_um - s[0].x_um, 70.0 - 1e-6);  // no interpenetration
+}
+
+TEST_F(Pushing, ProbeOnTheGlassDeflectsAndLoadsTheSensor) {
+  SimWorld& w = rig->world();
+  w.setSpheres({});
+  ASSERT_TRUE(w.placeProbeTipUm({0, 0, -2}).ok());
+  EXPECT_TRUE(w.contact().probe_on_glass);
+  EXPECT_NEAR(w.probeTipUm().z(), 0.0, 1e-12);
+  // 50 uN/um * 2 um along an axis tilted 20 deg down: 100 sin(20 deg)
+  EXPECT_NEAR(w.contact().probe_force_uN, 100 * std::sin(20 * M_PI / 180), 1e-9);
+}
+
+TEST(SimEmbryo, MembraneForceMatchesTheModelForARampIndentation) {
+  auto rig = makeRig(emptyScene());
+  SimWorld& w = rig->world();
+  EmbryoSpec e;
+  e.x_um = 0;
+  e.y_um = 0;
+  e.diameter_um = 1400;
+  e.b_uN_s_per_um = 1.2;
+  e.k1_uN_per_um = 5.9;
+  e.k2_uN_per_um3 = 4e-5;
+  w.setEmbryo(e);
+  // Probe at the equator height, 30 um outside the membrane, pushing +x at 20 um/s.
+  ASSERT_TRUE(w.placeProbeTipUm({-700 - 3 - 30, 0, 700}).ok());
+  std::vector<double> v{20, 0, 0};
+  ASSERT_TRUE(rig->stage("probe").setVelocityUmS(v).ok());
+  std::vector<double> xs, fs;
+  const double dt = 0.01;
+  for (int i = 0; i < 600; ++i) {
+    rig->run(dt, dt);
+    xs.push_back(w.contact().embryo_indentation_um);
+    fs.push_back(w.contact().embryo_force_uN);
+  }
+  EXPECT_NEAR(xs.back(), 20 * 6 - 30 - 0.12, 0.1);  // minus acceleration and servo lag
+  int checked = 0;
+  for (std::size_t i = 1; i < xs.size(); ++i) {
+    if (xs[i - 1] <= 1.0) {
+      continue;
+    }
+    double xd = (xs[i] - xs[i - 1]) / dt;
+    double model = 1.2 * xd + 5.9 * xs[i] + 4e-5 * std::pow(xs[i], 3);
+    EXPECT_NEAR(fs[i], model, 1e-6 * std::max(1.0, model)) << "sample " << i;
+    ++checked;
+  }
+  EXPECT_GT(checked, 200);
+  // The force sensor reads it (projected on its axis, tared at zero load) within its noise.
+  auto last = *rig->force("probe").latestSample();
+  double axis_x = std::cos(20 * M_PI / 180);  // pointing +x, tilted 20 deg down (azimuth 200)
+  EXPECT_NEAR(last.force_uN, fs.back() * axis_x * std::cos(20 * M_PI / 180), 3.0);
+}
+
+TEST(SimEmbryo, GripperPenetrationRelaxesTheIndentation) {
+  auto rig = makeRig(emptyScene());
+  SimWorld& w = rig->world();
+  EmbryoSpec e;
+  e.gripper_penetration = true;
+  e.penetration_max_um = 25;
+  e.penetration_rate_per_s = 0.5;
+  w.setEmbryo(e);
+  ASSERT_TRUE(w.placeProbeTipUm({-700 - 3 + 60, 0, 700}).ok());  // 60 um geometric indentation
+  rig->run(10.0, 0.01);
+  EXPECT_NEAR(w.contact().embryo_indentation_um, 60 - 25 * (1 - std::exp(-0.5 * 10.0)), 0.05);
+}
+
+TEST(SimForce, SamplesAt1kHzWithResolutionNoiseAndTare) {
+  auto rig = makeRig(emptyScene());
+  ForceSensor& f = rig->force("gripper");
+  rig->run(0.5, 0.01);
+  auto s = *f.takeSamples();
+  EXPECT_EQ(s.size(), 501u);  // t = 0, 1, ..., 500 ms
+  for (std::size_t i = 1; i < s.size(); ++i) {
+    EXPECT_EQ((s[i].t - s[i - 1].t).count(), 1000000);
+  }
+  double mean = 0;
+  for (auto& x : s) {
+    mean += x.force_uN / static_cast<double>(s.size());
+    double steps = x.force_uN / 0.01;
+    EXPECT_NEAR(steps, std::round(steps), 1e-6);  // quantised to the resolution
+  }
+  EXPECT_NEAR(mean, 0.0, 0.01);
+  EXPECT_TRUE(f.tare().ok());
+}
+
+}  // namespace
+}  // namespace umanip::sim::test
