@@ -7,8 +7,8 @@ configure_file(DefaultConfig.h.in ${PROJECT_BINARY_DIR}/generated/app/DefaultCon
 # The headless runner: argument parsing, config loading, experiments. Tests link it too.
 umanip_module(umanip_app_cli
   SOURCES cli/Params.cpp cli/Experiment.cpp cli/Experiments.cpp cli/Config.cpp cli/Cli.cpp
-          cli/Commands.cpp
-  LIBS umanip_core)
+          cli/Commands.cpp cli/DetectExperiment.cpp cli/SnapshotCommand.cpp cli/ServoExperiments.cpp
+  LIBS umanip_core umanip_devices_sim opencv_imgcodecs)
 
 add_executable(micromanip-cli cli_main.cpp)
 target_link_libraries(micromanip-cli PRIVATE umanip_app_cli umanip_warnings)

@@ -4,8 +4,16 @@
 
 namespace umanip {
 
+// app/cli/SnapshotCommand.cpp
+int snapshotCommand(const std::vector<std::string>& args, std::ostream& out, std::ostream& err);
+
 const std::vector<CliCommand>& extraCliCommands() {
-  static const std::vector<CliCommand> commands = {};
+  static const std::vector<CliCommand> commands = {
+      {"snapshot",
+       "--camera coarse|fine|side --out FILE.png [--seed N] [--set k=v]... [--truth FILE.json]: "
+       "one simulated frame and its ground truth",
+       &snapshotCommand},
+  };
   return commands;
 }
 
