@@ -143,10 +143,15 @@ struct View {
   }
 };
 
-/// Multiplies S by the Gaussian-blurred radial profile T(r / R) centred at (uc, vc).
 template <typename Profile>
-void renderRadial(const View& v, double uc, double vc, double R_px, double sigma_px, double extent,
-                  Profile&& T) {
+std::vector<float> blurredProfile(double R_px, double sigma_px, double extent, double h_out,
+                                  int n_out, Profile&& T);
+
+/// Multiplies S by the Gaussian-blurred radial profile T(r / R) centred at (uc, vc); profile_id
+/// names T for the cache.
+template <typename Profile>
+void renderRadial(const View& v, int profile_id, double uc, double vc, double R_px, double sigma_px,
+                  double extent, Profile&& T) {
   cv::Mat& S = *v.S;
   const double rmax = extent * R_px + 4.0 * sigma_px + 1.0;
   const int u0 = std::max(0, static_cast<int>(std::floor(uc - rmax)));
@@ -157,35 +162,20 @@ void renderRadial(const View& v, double uc, double vc, double R_px, double sigma
     return;
   }
   // Blurred profile B(r) = 1 + int (T(r') - 1) K(r, r') dr', K the radial Gaussian kernel:
-  // K = r'/s^2 exp(-(r - r')^2 / 2s^2) I0e(r r' / s^2).
-  const double s2 = sigma_px * sigma_px;
-  const double h_in = std::clamp(0.3 * sigma_px, 0.02, std::max(0.02, std::min(1.0, R_px / 20.0)));
+  // K = r'/s^2 exp(-(r - r')^2 / 2s^2) I0e(r r' / s^2). Cached per (profile, R, sigma): a static
+  // or translating object costs only its pixel loop.
   const double h_out = std::clamp(0.3 * sigma_px, 0.05, 2.0);
-  const double rin_max = extent * R_px;
-  const int n_in = std::max(1, static_cast<int>(std::ceil(rin_max / h_in)));
-  std::vector<double> rin(n_in), tin(n_in);
-  for (int j = 0; j < n_in; ++j) {
-    rin[j] = (j + 0.5) * rin_max / n_in;
-    tin[j] = T(rin[j] / R_px) - 1.0;
-  }
-  const double hj = rin_max / n_in;
   const int n_out = static_cast<int>(std::ceil(rmax / h_out)) + 2;
-  std::vector<float> prof(n_out);
-  for (int i = 0; i < n_out; ++i) {
-    double r = i * h_out;
-    int j0 = std::max(0, static_cast<int>((r - 5 * sigma_px) / hj));
-    int j1 = std::min(n_in - 1, static_cast<int>((r + 5 * sigma_px) / hj) + 1);
-    double acc = 0;
-    for (int j = j0; j <= j1; ++j) {
-      if (tin[j] == 0.0) {
-        continue;
-      }
-      double rp = rin[j];
-      double dr = r - rp;
-      acc += tin[j] * (rp / s2) * std::exp(-dr * dr / (2 * s2)) * besselI0e(r * rp / s2);
+  auto key = std::make_tuple(profile_id, R_px, sigma_px);
+  auto& cache = v.w->profile_cache;
+  auto hit = cache.find(key);
+  if (hit == cache.end()) {
+    if (cache.size() > 512) {
+      cache.clear();
     }
-    prof[i] = static_cast<float>(1.0 + acc * hj);
+    hit = cache.emplace(key, blurredProfile(R_px, sigma_px, extent, h_out, n_out, T)).first;
   }
+  const std::vector<float>& prof = hit->second;
   const float inv_h = static_cast<float>(1.0 / h_out);
   for (int y = v0; y <= v1; ++y) {
     float* row = S.ptr<float>(y);
@@ -202,6 +192,38 @@ void renderRadial(const View& v, double uc, double vc, double R_px, double sigma
       row[x] *= prof[i] + w * (prof[i + 1] - prof[i]);
     }
   }
+}
+
+template <typename Profile>
+std::vector<float> blurredProfile(double R_px, double sigma_px, double extent, double h_out,
+                                  int n_out, Profile&& T) {
+  const double s2 = sigma_px * sigma_px;
+  const double h_in = std::clamp(0.3 * sigma_px, 0.02, std::max(0.02, std::min(1.0, R_px / 20.0)));
+  const double rin_max = extent * R_px;
+  const int n_in = std::max(1, static_cast<int>(std::ceil(rin_max / h_in)));
+  std::vector<double> rin(n_in), tin(n_in);
+  for (int j = 0; j < n_in; ++j) {
+    rin[j] = (j + 0.5) * rin_max / n_in;
+    tin[j] = T(rin[j] / R_px) - 1.0;
+  }
+  const double hj = rin_max / n_in;
+  std::vector<float> prof(n_out);
+  for (int i = 0; i < n_out; ++i) {
+    double r = i * h_out;
+    int j0 = std::max(0, static_cast<int>((r - 5 * sigma_px) / hj));
+    int j1 = std::min(n_in - 1, static_cast<int>((r + 5 * sigma_px) / hj) + 1);
+    double acc = 0;
+    for (int j = j0; j <= j1; ++j) {
+      if (tin[j] == 0.0) {
+        continue;
+      }
+      double rp = rin[j];
+      double dr = r - rp;
+      acc += tin[j] * (rp / s2) * std::exp(-dr * dr / (2 * s2)) * besselI0e(r * rp / s2);
+    }
+    prof[i] = static_cast<float>(1.0 + acc * hj);
+  }
+  return prof;
 }
 
 struct P2 {
@@ -317,10 +339,29 @@ void renderSolid(const View& v, const std::vector<Eigen::Vector3d>& verts, doubl
     if (empty || lo > hi) {
       continue;
     }
+    // Deep inside (every edge farther than 6 sigma): plain transmission, no edge evaluation.
+    double ilo = lo, ihi = hi;
+    bool inner = true;
+    for (const auto& e : edges) {
+      double rhs = -6.0 * smax - (e.ny * y - e.c);
+      if (std::abs(e.nx) < 1e-12) {
+        inner = inner && rhs >= 0;
+      } else if (e.nx > 0) {
+        ihi = std::min(ihi, rhs / e.nx);
+      } else {
+        ilo = std::max(ilo, rhs / e.nx);
+      }
+    }
+    const int xi0 = inner ? static_cast<int>(std::ceil(ilo)) : 1;
+    const int xi1 = inner ? static_cast<int>(std::floor(ihi)) : 0;
     float* row = S.ptr<float>(y);
     const int x0 = std::max(0, static_cast<int>(std::floor(lo)));
     const int x1 = std::min(S.cols - 1, static_cast<int>(std::ceil(hi)));
     for (int x = x0; x <= x1; ++x) {
+      if (x >= xi0 && x <= xi1) {
+        row[x] *= tin;
+        continue;
+      }
       double sd = -1e300;
       for (const auto& e : edges) {
         sd = std::max(sd, e.nx * x + e.ny * y - e.c);
@@ -417,7 +458,7 @@ void renderSpheres(const View& v) {
         ip.v_px > v.c->height + ext) {
       continue;
     }
-    renderRadial(v, ip.u_px, ip.v_px, R_px, sig, kSphereExtent, sphereTransmission);
+    renderRadial(v, 0, ip.u_px, ip.v_px, R_px, sig, kSphereExtent, sphereTransmission);
   }
 }
 
@@ -519,14 +560,25 @@ void renderCalibrationGlass(const View& v) {
   if ((i1 - i0) * (j1 - j0) > 200000) {
     return;  // features far below a pixel: nothing to see
   }
-  double th = w.stages.at("sample").axes[2].pos * kDeg;
   for (long i = i0; i <= i1; ++i) {
     for (long j = j0; j <= j1; ++j) {
       Eigen::Vector2d cs(i * pitch, j * pitch);
       Eigen::Vector2d cw = w.sampleToWorld(cs);
       std::vector<Eigen::Vector3d> base;
       if (w.glass_kind == "circles") {
-        base = ellipse(Eigen::Vector3d(cw.x(), cw.y(), 0), 0.5 * f, 0.5 * f, th, 24);
+        // A chrome disc: a flat radial profile, exactly blurred (and cached: all discs alike).
+        Eigen::Vector3d c3(cw.x(), cw.y(), 0);
+        ImagePoint ip = v.px(c3);
+        double r_px = 0.5 * f / v.t.um_per_px * v.distortionScale(ip);
+        double sig = v.sigmaPx(v.depth(c3));
+        double ext = r_px + 4 * sig + 2;
+        if (ip.u_px < -ext || ip.v_px < -ext || ip.u_px > v.c->width + ext ||
+            ip.v_px > v.c->height + ext) {
+          continue;
+        }
+        renderRadial(v, 1, ip.u_px, ip.v_px, r_px, sig, 1.0,
+                     [](double rho) { return rho < 1.0 ? 0.12 : 1.0; });
+        continue;
       } else {
         for (auto [a, b] :
              {std::pair{-1, -1}, std::pair{1, -1}, std::pair{1, 1}, std::pair{-1, 1}}) {

@@ -12,6 +12,7 @@
 #include <mutex>
 #include <optional>
 #include <string>
+#include <tuple>
 #include <vector>
 
 #include <Eigen/Core>
@@ -257,6 +258,8 @@ struct World {
   std::vector<char> sliding_prev;                               ///< per sphere: slid last step
   Eigen::Vector3d probe_tip_true = Eigen::Vector3d::Zero();     ///< after glass deflection
   std::vector<float> normal_table;                              ///< N(0,1), size power of two
+  /// Blurred radial profiles by (profile id, radius px, sigma px): render cache.
+  mutable std::map<std::tuple<int, double, double>, std::vector<float>> profile_cache;
 
   // ---- helpers (mutex held) ----
   Eigen::Vector3d stageXyz(const std::string& stage) const;

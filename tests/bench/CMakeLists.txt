@@ -4,3 +4,7 @@ find_package(benchmark REQUIRED)
 add_executable(bench_vision bench_vision.cpp)
 target_link_libraries(bench_vision PRIVATE umanip_vision benchmark::benchmark umanip_warnings)
 target_include_directories(bench_vision PRIVATE ${PROJECT_SOURCE_DIR})
+
+add_executable(bench_render bench_render.cpp)
+target_link_libraries(bench_render PRIVATE umanip_devices_sim benchmark::benchmark umanip_warnings)
+target_include_directories(bench_render PRIVATE ${PROJECT_SOURCE_DIR})
