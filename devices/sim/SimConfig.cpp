@@ -27,8 +27,28 @@ const nlohmann::json* ConfigReader::find(const char* key) const {
   if (m_j == nullptr || !m_j->is_object()) {
     return nullptr;
   }
+  if (m_seen != nullptr) {
+    m_seen->insert(m_path + "." + key);
+  }
   auto it = m_j->find(key);
   return it == m_j->end() ? nullptr : &*it;
+}
+
+Status checkUnknownKeys(const nlohmann::json& j, const std::string& path,
+                        const std::set<std::string>& seen) {
+  if (!j.is_object()) {
+    return {};
+  }
+  for (auto it = j.begin(); it != j.end(); ++it) {
+    std::string p = path + "." + it.key();
+    if (seen.count(p) == 0) {
+      return makeError(ErrorCode::InvalidArgument, p + " is not a known key");
+    }
+    if (Status s = checkUnknownKeys(it.value(), p, seen); !s) {
+      return s;
+    }
+  }
+  return {};
 }
 
 bool ConfigReader::has(const char* key) const {
@@ -136,11 +156,11 @@ std::vector<double> ConfigReader::vec(const char* key, const std::vector<double>
 ConfigReader ConfigReader::child(const char* key) const {
   const nlohmann::json* v = find(key);
   if (v != nullptr && !v->is_object()) {
-    ConfigReader r(nullptr, m_path + "." + key, m_err);
+    ConfigReader r(nullptr, m_path + "." + key, m_err, m_seen);
     r.fail("", "=" + v->dump() + " is not an object");
     return r;
   }
-  return ConfigReader(v, m_path + "." + key, m_err);
+  return ConfigReader(v, m_path + "." + key, m_err, m_seen);
 }
 
 }  // namespace umanip::sim::detail

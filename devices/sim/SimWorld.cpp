@@ -676,7 +676,8 @@ Expected<std::shared_ptr<SimWorld>> SimWorld::create(const nlohmann::json& simCo
   auto w = std::make_unique<World>();
   w->seed = seed;
   Status err;
-  ConfigReader root(&simConfig, "sim", &err);
+  std::set<std::string> seen;
+  ConfigReader root(&simConfig, "sim", &err, &seen);
   w->dt_s = root.num("physics_dt_s", 0.001, 1e-5, 0.01);
   w->noise = root.flag("noise", true);
 
@@ -771,7 +772,8 @@ Expected<std::shared_ptr<SimWorld>> SimWorld::create(const nlohmann::json& simCo
   w->glass_feature_um = sc.num("glass_feature_um", 50, 0.5, 1e5);
   w->glass_kind = glass;
   ConfigReader er = sc.child("embryo");
-  if (er.flag("enabled", false)) {
+  {
+    bool enabled = er.flag("enabled", false);
     EmbryoSpec e;
     e.x_um = er.num("x_um", 0, -1e5, 1e5);
     e.y_um = er.num("y_um", 0, -1e5, 1e5);
@@ -783,7 +785,9 @@ Expected<std::shared_ptr<SimWorld>> SimWorld::create(const nlohmann::json& simCo
     e.gripper_penetration = er.flag("gripper_penetration", false);
     e.penetration_max_um = er.num("penetration_max_um", 25, 0, 1e4);
     e.penetration_rate_per_s = er.num("penetration_rate_per_s", 0.05, 0, 1e3);
-    w->embryo = detail::EmbryoState{e};
+    if (enabled) {
+      w->embryo = detail::EmbryoState{e};
+    }
   }
 
   ConfigReader flt = root.child("faults");
@@ -807,6 +811,9 @@ Expected<std::shared_ptr<SimWorld>> SimWorld::create(const nlohmann::json& simCo
   }
   if (!err) {
     return err;
+  }
+  if (Status s = detail::checkUnknownKeys(simConfig, "sim", seen); !s) {
+    return s;
   }
 
   detail::Rng rng(detail::mixSeed(seed, detail::hashName("scene")));

@@ -11,6 +11,7 @@
 #include <map>
 #include <mutex>
 #include <optional>
+#include <set>
 #include <string>
 #include <tuple>
 #include <vector>
@@ -293,8 +294,9 @@ struct World {
 /// Reads numbers and flags from a config object, remembering the first error (with the key path).
 class ConfigReader {
  public:
-  ConfigReader(const nlohmann::json* j, std::string path, Status* err)
-      : m_j(j), m_path(std::move(path)), m_err(err) {}
+  ConfigReader(const nlohmann::json* j, std::string path, Status* err,
+               std::set<std::string>* seen = nullptr)
+      : m_j(j), m_path(std::move(path)), m_err(err), m_seen(seen) {}
   double num(const char* key, double def, double lo, double hi, bool open_lo = false);
   int integer(const char* key, int def, int lo, int hi);
   bool flag(const char* key, bool def);
@@ -312,6 +314,12 @@ class ConfigReader {
   const nlohmann::json* m_j;
   std::string m_path;
   Status* m_err;
+  std::set<std::string>* m_seen;  ///< every key path looked up (unknown-key check)
 };
+
+/// InvalidArgument naming the first key of j (recursively) that no reader looked up: a typo in a
+/// config must not be silently ignored.
+Status checkUnknownKeys(const nlohmann::json& j, const std::string& path,
+                        const std::set<std::string>& seen);
 
 }  // namespace umanip::sim::detail

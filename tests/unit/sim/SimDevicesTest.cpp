@@ -2,6 +2,7 @@
 // The sim devices through devices/api: frame latency and the mailbox, config errors, faults on
 // demand (dropped frames, disconnect, stall, controller error, saturation, frozen sensor).
 #include <cmath>
+#include <fstream>
 
 #include <gtest/gtest.h>
 
@@ -61,6 +62,37 @@ TEST(SimConfig, BadValuesNameTheKeyAndTheValue) {
       makeSimWorkstation({{"sim", {{"stages", {{"probe", {{"initial_um", {1, 2}}}}}}}}}, 1, clock);
   ASSERT_FALSE(ws3);
   EXPECT_NE(ws3.error().message().find("sim.stages.probe.initial_um"), std::string::npos);
+}
+
+TEST(SimConfig, UnknownKeysAreRefused) {
+  auto clock = std::make_shared<ManualClock>();
+  auto ws = makeSimWorkstation({{"sim", {{"cameras", {{"fine", {{"pixle_um", 4.0}}}}}}}}, 1, clock);
+  ASSERT_FALSE(ws);
+  EXPECT_NE(ws.error().message().find("sim.cameras.fine.pixle_um is not a known key"),
+            std::string::npos)
+      << ws.error().message();
+  auto ws2 =
+      makeSimWorkstation({{"sim", {{"stages", {{"probe", {{"theta_max_deg", 3.0}}}}}}}}, 1, clock);
+  ASSERT_FALSE(ws2);
+}
+
+TEST(SimConfig, TheShippedConfigHoldsTheCodeDefaults) {
+  std::string here = __FILE__;
+  std::string root = here.substr(0, here.rfind("/tests/unit/sim/"));
+  std::ifstream f(root + "/resources/configs/workstation.sim.json");
+  ASSERT_TRUE(f) << root;
+  nlohmann::json cfg = nlohmann::json::parse(f);
+  ASSERT_TRUE(cfg.contains("sim"));
+  auto a = makeRig(cfg["sim"], 9, false);
+  auto b = makeRig(nlohmann::json::object(), 9, false);
+  ASSERT_TRUE(a && b);
+  for (const char* cam : {"fine", "coarse", "side"}) {
+    EXPECT_EQ(a->world().truthJson(cam).dump(), b->world().truthJson(cam).dump()) << cam;
+    EXPECT_EQ(
+        cv::norm(a->world().renderNow(cam, true), b->world().renderNow(cam, true), cv::NORM_INF),
+        0.0)
+        << cam;
+  }
 }
 
 TEST(SimFaults, DroppedFramesAreCounted) {
