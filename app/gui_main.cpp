@@ -1,6 +1,10 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // micromanip: the operator GUI on the configured workstation (simulated by default).
-//   micromanip [--config FILE] [--set key=value]... [--screenshot FILE.png --quit-after MS]
+//   micromanip [--config FILE] [--seed N] [--set key=value]... [--screenshot FILE.png]
+//              [--quit-after MS]
+// Composition: the workstation and the engine with the vision pipeline (the servo rig shared with
+// the headless experiments), the engine's real-time thread, one EngineBridge, the window.
+// Shutdown is ordered: window, bridge, engine thread (joined; it stops every stage), devices.
 #include <iostream>
 #include <string_view>
 
@@ -10,7 +14,34 @@
 
 #include "app/Version.h"
 #include "app/cli/Config.h"
+#include "app/cli/Params.h"
+#include "app/cli/ServoExperiments.h"
+#include "ui/EngineBridge.h"
 #include "ui/MainWindow.h"
+
+namespace {
+
+std::vector<umanip::ParamSpec> guiParams() {
+  using umanip::ParamType;
+  return {
+      {"zoom", ParamType::Number, 1.0, 0.75, 11.25, {}, "", "zoom of the fine camera at start"},
+      {"law",
+       ParamType::Text,
+       "predictive",
+       -INFINITY,
+       INFINITY,
+       {"predictive", "optimal", "proportional"},
+       "",
+       "servo law of the click-to-servo and trajectory commands"},
+  };
+}
+
+int fail(const std::string& msg, int code = 2) {
+  std::cerr << "micromanip: " << msg << '\n';
+  return code;
+}
+
+}  // namespace
 
 int main(int argc, char** argv) {
   // Answer --version without a display, and render screenshots on the offscreen platform when
@@ -36,51 +67,91 @@ int main(int argc, char** argv) {
   QCommandLineParser parser;
   parser.setApplicationDescription(QStringLiteral("MicroManip operator window"));
   parser.addHelpOption();
-  parser.addVersionOption();
   QCommandLineOption configOpt(QStringLiteral("config"), QStringLiteral("Workstation config JSON."),
                                QStringLiteral("FILE"));
+  QCommandLineOption seedOpt(QStringLiteral("seed"), QStringLiteral("Simulator seed."),
+                             QStringLiteral("N"), QStringLiteral("1"));
+  QCommandLineOption setOpt(QStringLiteral("set"),
+                            QStringLiteral("key=value (zoom, law); repeatable."),
+                            QStringLiteral("KEY=VALUE"));
   QCommandLineOption screenshotOpt(QStringLiteral("screenshot"),
                                    QStringLiteral("Save the window to FILE.png and exit."),
                                    QStringLiteral("FILE"));
   QCommandLineOption quitOpt(QStringLiteral("quit-after"),
                              QStringLiteral("Exit after MS milliseconds (screenshot first)."),
                              QStringLiteral("MS"));
-  parser.addOption(configOpt);
-  parser.addOption(screenshotOpt);
-  parser.addOption(quitOpt);
+  for (const auto* o : {&configOpt, &seedOpt, &setOpt, &screenshotOpt, &quitOpt}) {
+    parser.addOption(*o);
+  }
   parser.process(app);
 
   nlohmann::json config = umanip::defaultWorkstationConfig();
   if (parser.isSet(configOpt)) {
     auto loaded = umanip::loadWorkstationConfig(parser.value(configOpt).toStdString());
     if (!loaded) {
-      std::cerr << "micromanip: " << loaded.error().message() << '\n';
-      return 2;
+      return fail(loaded.error().message());
     }
     config = *loaded;
   }
-  std::string name = config.value("/workstation/name"_json_pointer, std::string("workstation"));
-
-  umanip::MainWindow window(QString::fromStdString(name));
-  window.show();
-
+  bool seedOk = false;
+  qulonglong seed = parser.value(seedOpt).toULongLong(&seedOk);
+  if (!seedOk) {
+    return fail("--seed " + parser.value(seedOpt).toStdString() +
+                ": expected a non-negative integer");
+  }
+  std::vector<std::string> sets;
+  for (const QString& s : parser.values(setOpt)) {
+    sets.push_back(s.toStdString());
+  }
+  auto params = umanip::parseParams(guiParams(), sets);
+  if (!params) {
+    return fail(params.error().message());
+  }
+  int quitMs = -1;
   if (parser.isSet(quitOpt) || parser.isSet(screenshotOpt)) {
     bool ok = true;
-    int ms = parser.isSet(quitOpt) ? parser.value(quitOpt).toInt(&ok) : 1000;
-    if (!ok || ms < 0) {
-      std::cerr << "micromanip: --quit-after " << parser.value(quitOpt).toStdString()
-                << ": expected a non-negative number of milliseconds\n";
-      return 2;
+    quitMs = parser.isSet(quitOpt) ? parser.value(quitOpt).toInt(&ok) : 1000;
+    if (!ok || quitMs < 0) {
+      return fail("--quit-after " + parser.value(quitOpt).toStdString() +
+                  ": expected a non-negative number of milliseconds");
     }
-    QString shot = parser.value(screenshotOpt);
-    QTimer::singleShot(ms, &app, [&window, &app, shot] {
-      if (!shot.isEmpty() && !window.grab().save(shot)) {
-        std::cerr << "micromanip: cannot write screenshot " << shot.toStdString() << '\n';
-        app.exit(2);
-        return;
-      }
-      app.quit();
-    });
   }
-  return app.exec();
+
+  umanip::ServoRigOptions options;
+  options.zoom = params->number("zoom");
+  auto rig = umanip::makeServoRig(config, seed, options);
+  if (!rig) {
+    return fail("cannot start the workstation: " + rig.error().toString(),
+                umanip::exitCodeFor(rig.error()));
+  }
+  umanip::Engine& engine = *(*rig)->engine;
+  if (umanip::Status s = engine.start(); !s) {
+    return fail("cannot start the engine: " + s.toString(), umanip::exitCodeFor(s));
+  }
+
+  std::string name = config.value("/workstation/name"_json_pointer, std::string("workstation"));
+  int rc = 0;
+  {
+    umanip::EngineBridge bridge(engine);
+    bridge.setServoLaw(*umanip::parseServoLaw(params->text("law")));
+    umanip::MainWindow window(QString::fromStdString(name), &bridge);
+    window.show();
+    if (quitMs >= 0) {
+      QString shot = parser.value(screenshotOpt);
+      QTimer::singleShot(quitMs, &app, [&window, &app, &bridge, shot] {
+        bridge.poll();  // paint the newest state, not the one of the last timer tick
+        QApplication::processEvents();
+        if (!shot.isEmpty() && !window.grab().save(shot)) {
+          std::cerr << "micromanip: cannot write screenshot " << shot.toStdString() << '\n';
+          app.exit(2);
+          return;
+        }
+        app.quit();
+      });
+    }
+    rc = app.exec();
+  }
+  engine.stop();
+  (void)(*rig)->sim.devices.shutdownAll();
+  return rc;
 }

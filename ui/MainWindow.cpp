@@ -1,42 +1,319 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 #include "ui/MainWindow.h"
 
+#include <QAction>
+#include <QComboBox>
+#include <QDockWidget>
 #include <QGridLayout>
+#include <QKeySequence>
+#include <QLabel>
+#include <QProgressBar>
+#include <QPushButton>
+#include <QShortcut>
 #include <QStatusBar>
+#include <QToolBar>
+#include <QVBoxLayout>
 #include <QWidget>
+#include <qcustomplot.h>
 
-#include "ui/CameraView.h"
+#include "ui/CameraWidget.h"
+#include "ui/EngineBridge.h"
+#include "ui/ImageConvert.h"
 
 namespace umanip {
 
-MainWindow::MainWindow(const QString& workstationName, QWidget* parent) : QMainWindow(parent) {
+namespace {
+
+QVector<ViewOverlay> overlaysFor(const Snapshot& s, const std::string& camera) {
+  QVector<ViewOverlay> out;
+  for (const Overlay& o : s.overlays) {
+    if (o.camera != camera) {
+      continue;
+    }
+    ViewOverlay v;
+    switch (o.shape) {
+      case Overlay::Shape::Point:
+        v.kind = ViewOverlay::Kind::Point;
+        break;
+      case Overlay::Shape::Circle:
+        v.kind = ViewOverlay::Kind::Circle;
+        break;
+      case Overlay::Shape::Rectangle:
+        v.kind = ViewOverlay::Kind::Rect;
+        break;
+      case Overlay::Shape::Polyline:
+        v.kind = ViewOverlay::Kind::Polyline;
+        break;
+    }
+    for (const PointPx& p : o.points) {
+      v.points.push_back(QPointF(p.u_px, p.v_px));
+    }
+    v.radius_px = o.radius_px;
+    v.color = QColor(o.colour.r, o.colour.g, o.colour.b, o.colour.a);
+    out.push_back(std::move(v));
+  }
+  return out;
+}
+
+QString phaseText(const TaskState& t) {
+  if (t.name.empty()) {
+    return QObject::tr("no task");
+  }
+  return QStringLiteral("%1: %2").arg(QString::fromStdString(t.name),
+                                      QString::fromLatin1(taskPhaseName(t.phase).data()));
+}
+
+}  // namespace
+
+MainWindow::MainWindow(const QString& workstationName, EngineBridge* bridge, QWidget* parent)
+    : QMainWindow(parent), m_bridge(bridge) {
   setWindowTitle(tr("MicroManip - %1").arg(workstationName));
   auto* central = new QWidget(this);
   auto* grid = new QGridLayout(central);
-  m_fine = new CameraView(tr("fine (top, zoom)"), central);
-  m_coarse = new CameraView(tr("coarse (top)"), central);
-  m_side = new CameraView(tr("side"), central);
-  grid->addWidget(m_fine, 0, 0, 2, 1);
-  grid->addWidget(m_coarse, 0, 1);
-  grid->addWidget(m_side, 1, 1);
+  grid->setContentsMargins(4, 4, 4, 4);
+  auto* fine = new CameraWidget(QStringLiteral("fine"), tr("fine (top, zoom)"), central);
+  auto* coarse = new CameraWidget(QStringLiteral("coarse"), tr("coarse (top)"), central);
+  auto* side = new CameraWidget(QStringLiteral("side"), tr("side"), central);
+  m_views = {{QStringLiteral("fine"), fine},
+             {QStringLiteral("coarse"), coarse},
+             {QStringLiteral("side"), side}};
+  grid->addWidget(fine, 0, 0, 2, 1);
+  grid->addWidget(coarse, 0, 1);
+  grid->addWidget(side, 1, 1);
   grid->setColumnStretch(0, 2);
   grid->setColumnStretch(1, 1);
   setCentralWidget(central);
-  statusBar()->showMessage(workstationName);
-  resize(1280, 800);
+
+  buildToolbar();
+  auto* dock = new QDockWidget(tr("Status"), this);
+  dock->setObjectName(QStringLiteral("status_dock"));
+  dock->setFeatures(QDockWidget::DockWidgetMovable);
+  dock->setWidget(buildStatusPanel());
+  addDockWidget(Qt::RightDockWidgetArea, dock);
+
+  m_clock = new QLabel(this);
+  statusBar()->addWidget(new QLabel(workstationName, this));
+  statusBar()->addPermanentWidget(m_clock);
+  resize(1400, 820);
+
+  if (!m_bridge) {
+    for (CameraWidget* v : m_views) {
+      v->setMessage(tr("no engine: workstation not started"));
+    }
+    return;
+  }
+  connect(m_bridge, &EngineBridge::snapshotUpdated, this, &MainWindow::showSnapshot);
+  connect(m_bridge, &EngineBridge::engineEvent, this, &MainWindow::onEngineEvent);
+  connect(m_bridge, &EngineBridge::commandRefused, this,
+          [this](const QString& r) { statusBar()->showMessage(r, 5000); });
+  connect(fine, &CameraWidget::clicked, this, [this](double u, double v) {
+    m_bridge->servoTo(QStringLiteral("fine"), u, v);
+    statusBar()->showMessage(tr("servo to (%1, %2) px").arg(u, 0, 'f', 1).arg(v, 0, 'f', 1), 3000);
+  });
 }
 
-CameraView* MainWindow::view(const QString& camera) const {
-  if (camera == QLatin1String("fine")) {
-    return m_fine;
+void MainWindow::buildToolbar() {
+  QToolBar* tb = addToolBar(tr("Tasks"));
+  tb->setObjectName(QStringLiteral("tasks_toolbar"));
+  tb->setMovable(false);
+  m_servoClick = tb->addAction(tr("Servo to click"));
+  m_servoClick->setCheckable(true);
+  m_servoClick->setToolTip(tr("Click a target on the fine view: the probe tip servoes to it"));
+  connect(m_servoClick, &QAction::toggled, this,
+          [this](bool on) { m_views.value(QStringLiteral("fine"))->setPicking(on); });
+  tb->addSeparator();
+  tb->addWidget(new QLabel(tr(" Law "), tb));
+  m_law = new QComboBox(tb);
+  m_law->addItems(
+      {QStringLiteral("predictive"), QStringLiteral("optimal"), QStringLiteral("proportional")});
+  m_law->setToolTip(
+      tr("predictive: latency-compensated with feed-forward; optimal (3.7) and "
+         "proportional (3.4): the thesis laws"));
+  tb->addWidget(m_law);
+  connect(m_law, &QComboBox::currentTextChanged, this, [this](const QString& name) {
+    if (auto k = parseServoLaw(name.toStdString()); k && m_bridge) {
+      m_bridge->setServoLaw(*k);
+    }
+  });
+  tb->addSeparator();
+  m_path = new QComboBox(tb);
+  m_path->addItems({QStringLiteral("circle"), QStringLiteral("square"), QStringLiteral("sine")});
+  tb->addWidget(m_path);
+  QAction* traj = tb->addAction(tr("Run trajectory"));
+  traj->setToolTip(tr("Follow the chosen path (40 px, 8 s period) from where the tip is"));
+  connect(traj, &QAction::triggered, this, [this] {
+    if (m_bridge) {
+      m_bridge->startTrajectory(m_path->currentText(), 40.0, 8.0, 8.0);
+    }
+  });
+  QAction* cancel = tb->addAction(tr("Cancel"));
+  connect(cancel, &QAction::triggered, this, [this] {
+    if (m_bridge) {
+      m_bridge->cancelTask();
+    }
+  });
+  QAction* reset = tb->addAction(tr("Reset safety"));
+  reset->setToolTip(tr("Clear a latched safety trip (force stop, watchdog, device fault)"));
+  connect(reset, &QAction::triggered, this, [this] {
+    if (m_bridge) {
+      m_bridge->resetSafety();
+    }
+  });
+
+  auto* spacer = new QWidget(tb);
+  spacer->setSizePolicy(QSizePolicy::Expanding, QSizePolicy::Preferred);
+  tb->addWidget(spacer);
+  m_estop = new QPushButton(tr("EMERGENCY STOP (Esc)"), tb);
+  m_estop->setObjectName(QStringLiteral("emergency_stop"));
+  m_estop->setMinimumHeight(40);
+  m_estop->setStyleSheet(QStringLiteral(
+      "QPushButton{background:#c62828;color:white;font-weight:bold;padding:4px 16px;}"));
+  tb->addWidget(m_estop);
+  connect(m_estop, &QPushButton::clicked, this, &MainWindow::onEmergencyButton);
+  auto* esc = new QShortcut(QKeySequence(Qt::Key_Escape), this);
+  esc->setContext(Qt::ApplicationShortcut);
+  connect(esc, &QShortcut::activated, this, [this] {
+    if (m_bridge && !m_estopLatched) {
+      m_bridge->emergencyStop();
+    }
+  });
+}
+
+QWidget* MainWindow::buildStatusPanel() {
+  auto* panel = new QWidget(this);
+  auto* lay = new QVBoxLayout(panel);
+  m_task = new QLabel(tr("no task"), panel);
+  m_task->setWordWrap(true);
+  m_progress = new QProgressBar(panel);
+  m_progress->setRange(0, 1000);
+  m_progress->setTextVisible(false);
+  m_safety = new QLabel(panel);
+  m_safety->setWordWrap(true);
+  m_numbers = new QLabel(panel);
+  m_numbers->setTextFormat(Qt::PlainText);
+  m_numbers->setFont(QFont(QStringLiteral("monospace"), 9));
+  m_forcePlot = new QCustomPlot(panel);
+  m_forcePlot->setMinimumSize(300, 180);
+  m_forcePlot->addGraph();
+  m_forcePlot->xAxis->setLabel(tr("t (s)"));
+  m_forcePlot->yAxis->setLabel(tr("probe force (uN)"));
+  lay->addWidget(m_task);
+  lay->addWidget(m_progress);
+  lay->addWidget(m_safety);
+  lay->addWidget(m_numbers);
+  lay->addWidget(m_forcePlot, 1);
+  panel->setMinimumWidth(320);
+  return panel;
+}
+
+void MainWindow::onEmergencyButton() {
+  if (!m_bridge) {
+    return;
   }
-  if (camera == QLatin1String("coarse")) {
-    return m_coarse;
+  if (m_estopLatched) {
+    m_bridge->resetEmergencyStop();
+  } else {
+    m_bridge->emergencyStop();
   }
-  if (camera == QLatin1String("side")) {
-    return m_side;
+}
+
+void MainWindow::onEngineEvent(const QString& type, const QString& message) {
+  statusBar()->showMessage(message.isEmpty() ? type : type + QStringLiteral(": ") + message, 8000);
+}
+
+void MainWindow::showSnapshot(umanip::SnapshotPtr snapshot) {
+  if (!snapshot) {
+    return;
   }
-  return nullptr;
+  const Snapshot& s = *snapshot;
+  for (auto it = m_views.begin(); it != m_views.end(); ++it) {
+    auto cam = s.cameras.find(it.key().toStdString());
+    if (cam == s.cameras.end() || !cam->second.frame) {
+      it.value()->setMessage(tr("no frames from camera '%1'").arg(it.key()));
+      continue;
+    }
+    it.value()->setFrame(toQImage(cam->second.frame), overlaysFor(s, cam->first));
+  }
+
+  m_task->setText(phaseText(s.task) +
+                  (s.task.message.empty()
+                       ? QString()
+                       : QStringLiteral("\n") + QString::fromStdString(s.task.message)));
+  m_progress->setValue(static_cast<int>(s.task.progress * 1000.0));
+
+  bool latched = s.safety.emergency_stop;
+  if (latched != m_estopLatched) {
+    m_estopLatched = latched;
+    m_estop->setText(latched ? tr("RESET EMERGENCY STOP") : tr("EMERGENCY STOP (Esc)"));
+    m_estop->setStyleSheet(
+        latched ? QStringLiteral("QPushButton{background:#f9a825;color:black;font-weight:bold;"
+                                 "padding:4px 16px;}")
+                : QStringLiteral("QPushButton{background:#c62828;color:white;font-weight:bold;"
+                                 "padding:4px 16px;}"));
+  }
+  QString safety;
+  if (s.safety.emergency_stop) {
+    safety = tr("EMERGENCY STOP latched: all motion disabled");
+  } else if (s.safety.latched) {
+    safety = tr("Safety trip (%1): %2")
+                 .arg(QString::fromLatin1(tripKindName(s.safety.latch_kind).data()),
+                      QString::fromStdString(s.safety.latch_reason));
+  } else {
+    safety = s.safety.force_warning ? tr("force warning: velocity reduced") : tr("safety: ok");
+  }
+  m_safety->setText(safety);
+  m_safety->setStyleSheet(s.safety.emergency_stop || s.safety.latched
+                              ? QStringLiteral("color:#c62828;font-weight:bold;")
+                              : QString());
+
+  QString n;
+  if (s.servo.active) {
+    n += QStringLiteral("servo error %1 px%2\n")
+             .arg(s.servo.error_px, 0, 'f', 2)
+             .arg(s.servo.settled ? tr(" (settled)") : QString());
+  }
+  n += QStringLiteral("tick %1  period %2 ms\njitter rms %3 ms  max %4 ms\noverruns %5\n")
+           .arg(s.timing.ticks)
+           .arg(s.timing.last_period_s * 1e3, 0, 'f', 1)
+           .arg(s.timing.jitter_rms_s * 1e3, 0, 'f', 2)
+           .arg(s.timing.jitter_max_s * 1e3, 0, 'f', 2)
+           .arg(s.timing.overruns);
+  for (const auto& [name, cam] : s.cameras) {
+    n += QStringLiteral("%1: %2 frames, %3 dropped\n")
+             .arg(QString::fromStdString(name))
+             .arg(cam.frames_received)
+             .arg(cam.frames_dropped);
+  }
+  for (const auto& [name, f] : s.forces) {
+    n += QStringLiteral("force %1: %2 uN%3\n")
+             .arg(QString::fromStdString(name))
+             .arg(f.latest_uN, 0, 'f', 1)
+             .arg(f.stale ? tr(" (stale)") : QString());
+  }
+  m_numbers->setText(n);
+
+  auto probe = s.forces.find("probe");
+  if (probe != s.forces.end() && !probe->second.samples.empty()) {
+    QCPGraph* g = m_forcePlot->graph(0);
+    for (const ForceSample& fs : probe->second.samples) {
+      g->addData(toSeconds(fs.t), fs.force_uN);
+    }
+    double t1 = toSeconds(probe->second.samples.back().t);
+    g->data()->removeBefore(t1 - 10.0);
+    m_forcePlot->xAxis->setRange(t1 - 10.0, t1);
+    m_forcePlot->yAxis->rescale();
+    double lo = m_forcePlot->yAxis->range().lower;
+    double hi = m_forcePlot->yAxis->range().upper;
+    if (hi - lo < 2.0) {
+      m_forcePlot->yAxis->setRange((lo + hi) / 2.0 - 1.0, (lo + hi) / 2.0 + 1.0);
+    }
+    m_forcePlot->replot(QCustomPlot::rpQueuedReplot);
+  }
+  m_clock->setText(tr("t = %1 s").arg(s.t_s, 0, 'f', 2));
+}
+
+CameraWidget* MainWindow::view(const QString& camera) const {
+  return m_views.value(camera);
 }
 
 }  // namespace umanip

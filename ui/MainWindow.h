@@ -1,25 +1,61 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
-// The operator window: three camera views (coarse, fine, side) and a status bar.
+// The operator window: the three live camera views with the engine's overlays, a toolbar to start
+// a servo step (click a target on the fine view) or a trajectory, the task's progress, the
+// always-visible emergency stop (also Esc) that latches until reset, and live numbers (servo
+// error, loop timing, dropped frames, safety state, probe force plot).
 #pragma once
 
 #include <QMainWindow>
+#include <QMap>
+
+#include "core/engine/Snapshot.h"
+
+class QAction;
+class QComboBox;
+class QLabel;
+class QProgressBar;
+class QPushButton;
+class QCustomPlot;
 
 namespace umanip {
 
-class CameraView;
+class CameraWidget;
+class EngineBridge;
 
 /// GUI thread only.
 class MainWindow : public QMainWindow {
   Q_OBJECT
  public:
-  explicit MainWindow(const QString& workstationName, QWidget* parent = nullptr);
+  /// bridge may be null (a window with no engine: views say so).
+  MainWindow(const QString& workstationName, EngineBridge* bridge, QWidget* parent = nullptr);
 
-  CameraView* view(const QString& camera) const;
+  CameraWidget* view(const QString& camera) const;
+  QPushButton* emergencyButton() const { return m_estop; }
+  QAction* servoClickAction() const { return m_servoClick; }
+  QProgressBar* progressBar() const { return m_progress; }
+
+ public slots:
+  void showSnapshot(umanip::SnapshotPtr snapshot);
 
  private:
-  CameraView* m_coarse = nullptr;
-  CameraView* m_fine = nullptr;
-  CameraView* m_side = nullptr;
+  void buildToolbar();
+  QWidget* buildStatusPanel();
+  void onEmergencyButton();
+  void onEngineEvent(const QString& type, const QString& message);
+
+  EngineBridge* m_bridge;
+  QMap<QString, CameraWidget*> m_views;
+  QAction* m_servoClick = nullptr;
+  QComboBox* m_law = nullptr;
+  QComboBox* m_path = nullptr;
+  QPushButton* m_estop = nullptr;
+  QProgressBar* m_progress = nullptr;
+  QLabel* m_task = nullptr;
+  QLabel* m_numbers = nullptr;
+  QLabel* m_safety = nullptr;
+  QLabel* m_clock = nullptr;
+  QCustomPlot* m_forcePlot = nullptr;
+  bool m_estopLatched = false;
 };
 
 }  // namespace umanip

@@ -2,11 +2,15 @@
 // The list of experiments this build knows. Each experiment lives in its own file and exposes a
 // register function; add yours here.
 #include "app/cli/Experiment.h"
+#include "app/cli/ServoExperiments.h"
 
 namespace umanip {
 
+void registerDetectExperiment(ExperimentRegistry& registry);  // DetectExperiment.cpp
+
 void registerExperiments(ExperimentRegistry& registry) {
-  (void)registry;
+  registerServoExperiments(registry);
+  registerDetectExperiment(registry);
 }
 
 }  // namespace umanip

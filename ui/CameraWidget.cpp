@@ -1,0 +1,138 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+#include "ui/CameraWidget.h"
+
+#include <QMouseEvent>
+#include <QPaintEvent>
+#include <QPainter>
+#include <QPainterPath>
+
+namespace umanip {
+
+CameraWidget::CameraWidget(QString camera, QString title, QWidget* parent)
+    : QWidget(parent),
+      m_camera(std::move(camera)),
+      m_title(std::move(title)),
+      m_message(tr("waiting for frames")) {
+  setMinimumSize(160, 120);
+  setSizePolicy(QSizePolicy::Expanding, QSizePolicy::Expanding);
+}
+
+void CameraWidget::setFrame(const QImage& img, QVector<ViewOverlay> overlays) {
+  m_image = img;
+  m_overlays = std::move(overlays);
+  update();
+}
+
+void CameraWidget::setMessage(const QString& message) {
+  m_message = message;
+  if (!message.isEmpty()) {
+    m_image = QImage();
+  }
+  update();
+}
+
+void CameraWidget::setPicking(bool on) {
+  m_picking = on;
+  setCursor(on ? Qt::CrossCursor : Qt::ArrowCursor);
+}
+
+QRectF CameraWidget::imageRect() const {
+  if (m_image.isNull()) {
+    return QRectF(rect());
+  }
+  QSizeF s = QSizeF(m_image.size()).scaled(QSizeF(size()), Qt::KeepAspectRatio);
+  return {(width() - s.width()) / 2.0, (height() - s.height()) / 2.0, s.width(), s.height()};
+}
+
+QPointF CameraWidget::widgetFromImage(QPointF image_px) const {
+  if (m_image.isNull()) {
+    return image_px;
+  }
+  QRectF r = imageRect();
+  double s = r.width() / m_image.width();
+  return {r.left() + image_px.x() * s, r.top() + image_px.y() * s};
+}
+
+QPointF CameraWidget::imageFromWidget(QPointF widget_pos) const {
+  if (m_image.isNull()) {
+    return widget_pos;
+  }
+  QRectF r = imageRect();
+  double s = m_image.width() / r.width();
+  return {(widget_pos.x() - r.left()) * s, (widget_pos.y() - r.top()) * s};
+}
+
+void CameraWidget::mousePressEvent(QMouseEvent* event) {
+  if (!m_picking || m_image.isNull() || event->button() != Qt::LeftButton) {
+    QWidget::mousePressEvent(event);
+    return;
+  }
+  QPointF p = imageFromWidget(event->position());
+  if (p.x() < 0 || p.y() < 0 || p.x() >= m_image.width() || p.y() >= m_image.height()) {
+    return;  // outside the image: not a target
+  }
+  emit clicked(p.x(), p.y());
+}
+
+void CameraWidget::paintEvent(QPaintEvent* /*event*/) {
+  QPainter p(this);
+  p.fillRect(rect(), QColor(24, 24, 28));
+  if (!m_image.isNull()) {
+    QRectF r = imageRect();
+    p.setRenderHint(QPainter::SmoothPixmapTransform, true);
+    p.drawImage(r, m_image);
+    p.setRenderHint(QPainter::Antialiasing, true);
+    p.save();
+    p.translate(r.topLeft());
+    double s = r.width() / m_image.width();
+    p.scale(s, s);
+    for (const ViewOverlay& o : m_overlays) {
+      QPen pen(o.color);
+      pen.setCosmetic(true);
+      pen.setWidthF(1.5);
+      p.setPen(pen);
+      p.setBrush(Qt::NoBrush);
+      switch (o.kind) {
+        case ViewOverlay::Kind::Point:
+          if (!o.points.isEmpty()) {
+            double h = o.radius_px > 0 ? o.radius_px : 6.0 / s;
+            QPointF c = o.points.front();
+            p.drawLine(c - QPointF(h, 0), c + QPointF(h, 0));
+            p.drawLine(c - QPointF(0, h), c + QPointF(0, h));
+          }
+          break;
+        case ViewOverlay::Kind::Circle:
+          if (!o.points.isEmpty()) {
+            p.drawEllipse(o.points.front(), o.radius_px, o.radius_px);
+          }
+          break;
+        case ViewOverlay::Kind::Rect:
+          if (o.points.size() >= 2) {
+            p.drawRect(QRectF(o.points[0], o.points[1]).normalized());
+          }
+          break;
+        case ViewOverlay::Kind::Polyline:
+          if (o.points.size() >= 2) {
+            p.drawPolyline(o.points.constData(), static_cast<int>(o.points.size()));
+          }
+          break;
+        case ViewOverlay::Kind::Text:
+          if (!o.points.isEmpty()) {
+            p.save();
+            p.resetTransform();
+            p.drawText(widgetFromImage(o.points.front()), o.text);
+            p.restore();
+          }
+          break;
+      }
+    }
+    p.restore();
+  } else {
+    p.setPen(QColor(170, 170, 170));
+    p.drawText(rect(), Qt::AlignCenter, m_message);
+  }
+  p.setPen(QColor(255, 220, 90));
+  p.drawText(QRect(8, 4, width() - 16, 20), Qt::AlignLeft | Qt::AlignVCenter, m_title);
+}
+
+}  // namespace umanip

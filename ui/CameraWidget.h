@@ -1,0 +1,67 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// One live camera view: paints the newest frame scaled to fit (aspect kept), the engine's overlays
+// in image pixel coordinates on top, and reports clicks in image pixels (for picking targets).
+#pragma once
+
+#include <QColor>
+#include <QImage>
+#include <QPointF>
+#include <QRectF>
+#include <QString>
+#include <QVector>
+#include <QWidget>
+
+namespace umanip {
+
+/// One overlay item in image pixel coordinates, as the view draws it.
+struct ViewOverlay {
+  enum class Kind { Point, Circle, Rect, Polyline, Text };
+  Kind kind = Kind::Point;
+  QVector<QPointF> points;  ///< Point/Text: 1; Circle: centre; Rect: 2 corners; Polyline: n
+  double radius_px = 0.0;   ///< Circle radius; Point marker half-size
+  QColor color = Qt::green;
+  QString text;
+};
+
+/// GUI thread only.
+class CameraWidget : public QWidget {
+  Q_OBJECT
+ public:
+  explicit CameraWidget(QString camera, QString title, QWidget* parent = nullptr);
+
+  /// Shows img (which must own its pixels) with the given overlays.
+  void setFrame(const QImage& img, QVector<ViewOverlay> overlays = {});
+  /// The text drawn while there is no image ("waiting for frames", a fault).
+  void setMessage(const QString& message);
+  /// When on, a left click emits clicked(u_px, v_px) and the cursor becomes a cross.
+  void setPicking(bool on);
+
+  const QString& camera() const { return m_camera; }
+  const QString& title() const { return m_title; }
+  bool hasImage() const { return !m_image.isNull(); }
+  const QImage& image() const { return m_image; }
+  /// Widget position of an image pixel coordinate (for tests that click a target).
+  QPointF widgetFromImage(QPointF image_px) const;
+  QPointF imageFromWidget(QPointF widget_pos) const;
+
+  QSize sizeHint() const override { return {512, 384}; }
+
+ signals:
+  void clicked(double u_px, double v_px);
+
+ protected:
+  void paintEvent(QPaintEvent* event) override;
+  void mousePressEvent(QMouseEvent* event) override;
+
+ private:
+  QRectF imageRect() const;
+
+  QString m_camera;
+  QString m_title;
+  QString m_message;
+  QImage m_image;
+  QVector<ViewOverlay> m_overlays;
+  bool m_picking = false;
+};
+
+}  // namespace umanip

@@ -1,0 +1,59 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// The one object through which the UI reaches the engine (DESIGN.md): commands in, snapshots out.
+// A QTimer on the GUI thread polls Engine::latestSnapshot() at display rate and emits
+// snapshotUpdated only when the engine ticked since the last poll, so signal traffic is bounded
+// whatever the engine's rate, and the engine never waits on the GUI.
+#pragma once
+
+#include <QObject>
+#include <QString>
+#include <QTimer>
+
+#include "core/engine/Engine.h"
+
+Q_DECLARE_METATYPE(umanip::SnapshotPtr)
+
+namespace umanip {
+
+/// GUI thread only. The engine must outlive the bridge.
+class EngineBridge : public QObject {
+  Q_OBJECT
+ public:
+  explicit EngineBridge(Engine& engine, QObject* parent = nullptr, int poll_hz = 30);
+
+  /// The newest snapshot the bridge has seen (null before the first tick).
+  SnapshotPtr snapshot() const { return m_last; }
+  /// The law used by the servo commands (the operator's choice).
+  void setServoLaw(ServoLawKind law) { m_law = law; }
+  ServoLawKind servoLaw() const { return m_law; }
+
+ public slots:
+  /// Servo the probe tip to (u_px, v_px) of camera.
+  void servoTo(const QString& camera, double u_px, double v_px);
+  /// Follow a trajectory ("circle", "square", "sine") of size_px from where the tip is.
+  void startTrajectory(const QString& path, double size_px, double period_s, double duration_s);
+  void cancelTask();
+  /// Latched: motion stays disabled until resetEmergencyStop().
+  void emergencyStop();
+  void resetEmergencyStop();
+  /// Clears a latched safety trip (force stop, watchdog, device fault).
+  void resetSafety();
+  /// Polls the engine now (the timer calls it; tests may too).
+  void poll();
+
+ signals:
+  void snapshotUpdated(umanip::SnapshotPtr snapshot);
+  /// An engine event newer than the previous poll ("trip", "task_ended", ...).
+  void engineEvent(const QString& type, const QString& message);
+  /// A command the bridge refused before sending (bad path name, ...).
+  void commandRefused(const QString& reason);
+
+ private:
+  Engine& m_engine;
+  QTimer m_timer;
+  SnapshotPtr m_last;
+  double m_last_event_t_s = -1.0;
+  ServoLawKind m_law = ServoLawKind::Predictive;
+};
+
+}  // namespace umanip
