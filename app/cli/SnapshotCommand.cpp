@@ -12,6 +12,7 @@
 #include <vector>
 
 #include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
 
 #include "app/cli/Config.h"
 #include "app/cli/Experiment.h"
@@ -37,6 +38,7 @@ std::vector<ParamSpec> snapshotParams() {
       {"sphere_diameter_um", ParamType::Number, 70.0, 8, 70, {}, "um", "microsphere diameter"},
       {"sphere_count", ParamType::Integer, 12, 0, 500, {}, "", "isolated spheres"},
       {"dust_count", ParamType::Integer, 14, 0, 2000, {}, "", "dust specks"},
+      {"cluster_count", ParamType::Integer, 2, 0, 50, {}, "", "touching sphere clusters"},
       {"calibration_glass",
        ParamType::Text,
        "none",
@@ -60,11 +62,12 @@ int snapshotCommand(const std::vector<std::string>& args, std::ostream& out, std
   std::string camera, out_png;
   std::optional<std::string> truth_file, config_file;
   std::uint64_t seed = 1;
+  double scale = 1.0;
   std::vector<std::string> sets;
   for (std::size_t i = 0; i < args.size(); ++i) {
     const std::string& a = args[i];
     if (a == "--camera" || a == "--out" || a == "--seed" || a == "--set" || a == "--truth" ||
-        a == "--config") {
+        a == "--config" || a == "--scale") {
       if (i + 1 >= args.size()) {
         return usage(err, a + " needs a value");
       }
@@ -79,6 +82,12 @@ int snapshotCommand(const std::vector<std::string>& args, std::ostream& out, std
         config_file = v;
       } else if (a == "--set") {
         sets.push_back(v);
+      } else if (a == "--scale") {
+        auto res = std::from_chars(v.data(), v.data() + v.size(), scale);
+        if (v.empty() || res.ec != std::errc() || res.ptr != v.data() + v.size() ||
+            !(scale > 0.05 && scale <= 1.0)) {
+          return usage(err, "--scale " + v + ": expected a number in (0.05, 1]");
+        }
       } else {
         auto res = std::from_chars(v.data(), v.data() + v.size(), seed);
         if (v.empty() || res.ec != std::errc() || res.ptr != v.data() + v.size()) {
@@ -87,7 +96,9 @@ int snapshotCommand(const std::vector<std::string>& args, std::ostream& out, std
       }
     } else if (a == "--help" || a == "-h") {
       out << "usage: micromanip-cli snapshot --camera coarse|fine|side --out FILE.png [--seed N]\n"
-             "       [--config FILE] [--set key=value]... [--truth FILE.json]\nparameters:\n"
+             "       [--config FILE] [--set key=value]... [--truth FILE.json] [--scale F]\n"
+             "--scale F writes a thumbnail (F in (0.05, 1]); the truth stays in full-size pixels\n"
+             "parameters:\n"
           << describeParams(snapshotParams());
       return kExitRan;
     } else {
@@ -128,6 +139,7 @@ int snapshotCommand(const std::vector<std::string>& args, std::ostream& out, std
   setIf("sphere_diameter_um", "/scene/sphere_diameter_um", p.number("sphere_diameter_um"));
   setIf("sphere_count", "/scene/sphere_count", p.integer("sphere_count"));
   setIf("dust_count", "/scene/dust_count", p.integer("dust_count"));
+  setIf("cluster_count", "/scene/cluster_count", p.integer("cluster_count"));
   setIf("calibration_glass", "/scene/calibration_glass", p.text("calibration_glass"));
   setIf("embryo", "/scene/embryo/enabled", p.flag("embryo"));
 
@@ -163,6 +175,11 @@ int snapshotCommand(const std::vector<std::string>& args, std::ostream& out, std
   cv::Mat img = world.renderNow(camera, p.flag("noise"));
   nlohmann::json truth = world.truthJson(camera);
   (void)ws->devices.shutdownAll();
+  if (scale != 1.0) {  // a thumbnail (README); the truth stays in full-resolution pixels
+    cv::Mat small;
+    cv::resize(img, small, cv::Size(), scale, scale, cv::INTER_AREA);
+    img = small;
+  }
   try {
     if (!cv::imwrite(out_png, img)) {
       return usage(err, "cannot write " + out_png);

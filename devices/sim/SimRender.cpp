@@ -741,6 +741,12 @@ nlohmann::json World::truthJson(const CameraState& c) const {
   json out = {{"camera", cam},   {"spheres", sph},          {"probe_tip", probeJ},
               {"gripper", grip}, {"contact", contactJ},     {"t_s", toSeconds(now)},
               {"zoom", zf.zoom}, {"focus_um", zf.focus_um}, {"light", light}};
+  if (glass_kind != "none") {
+    out["calibration_glass"] = {{"kind", glass_kind},
+                                {"pitch_um", glass_pitch_um},
+                                {"feature_um", glass_feature_um},
+                                {"note", "features centred at sample-frame (i, j) * pitch, z = 0"}};
+  }
   if (embryo) {
     Eigen::Vector2d ep = sampleToWorld(Eigen::Vector2d(embryo->spec.x_um, embryo->spec.y_um));
     auto eip = projectPx(c, Eigen::Vector3d(ep.x(), ep.y(), 0.5 * embryo->spec.diameter_um), false);

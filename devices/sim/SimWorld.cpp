@@ -818,6 +818,10 @@ Expected<std::shared_ptr<SimWorld>> SimWorld::create(const nlohmann::json& simCo
 
   detail::Rng rng(detail::mixSeed(seed, detail::hashName("scene")));
   auto overlaps = [&](const Eigen::Vector2d& p, double d, double gap) {
+    if (w->embryo && (p - Eigen::Vector2d(w->embryo->spec.x_um, w->embryo->spec.y_um)).norm() <
+                         0.5 * (w->embryo->spec.diameter_um + d) + gap) {
+      return true;  // nothing under the embryo
+    }
     for (const auto& s : w->spheres) {
       if ((s.p - p).norm() < 0.5 * (s.d_um + d) + gap) {
         return true;
