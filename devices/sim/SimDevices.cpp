@@ -4,6 +4,7 @@
 // SimWorld::advanceTo. Faults raised by the physics (a stall, a disconnect) are reported by the
 // devices themselves in pollFault(), which the workstation's advanceTo calls after each step, so
 // the world never calls into a device under its own lock.
+#include <atomic>
 #include <cmath>
 
 #include "devices/api/Checks.h"
@@ -68,9 +69,9 @@ class SimCamera final : public Camera {
   }
 
   void pollFault() {
-    if (m_c.disconnected_flag.load() && !m_reported &&
-        (state() == LifecycleState::Active || state() == LifecycleState::Inactive)) {
-      m_reported = true;
+    if (m_c.disconnected_flag.load() &&
+        (state() == LifecycleState::Active || state() == LifecycleState::Inactive) &&
+        !m_reported.exchange(true)) {
       (void)reportFault(makeError(ErrorCode::NotConnected, "camera disconnected (injected fault)"));
     }
   }
@@ -136,7 +137,7 @@ class SimCamera final : public Camera {
   World& w() const { return m_world->impl(); }
   std::shared_ptr<SimWorld> m_world;
   detail::CameraState& m_c;
-  bool m_reported = false;
+  std::atomic<bool> m_reported{false};  // latestFrame() may run on any thread
 };
 
 class SimStage final : public Stage {

@@ -511,7 +511,11 @@ void renderEmbryo(const View& v) {
       t *= 1.0 - ring_amp * std::exp(-sd * sd / (2 * ring_eff * ring_eff));  // chorion
       double yd = std::hypot(x - yu, y - yv) - yolk_r;
       double yolk = 1.0 - Phi(yd / std::max(sig, 1.5));
-      double mott = 0.06 * std::sin(0.11 * x + 0.07 * y) * std::sin(0.05 * x - 0.13 * y);
+      // Yolk granularity: a few incommensurate waves in the embryo's own frame (moves with it).
+      double ex = (x - ip.u_px) / R_px, ey = (y - ip.v_px) / R_px;
+      double mott = 0.035 * std::sin(23.0 * ex + 7.0 * ey + 1.3) * std::sin(5.0 * ex - 19.0 * ey) +
+                    0.025 * std::sin(41.0 * ex - 29.0 * ey + 0.4) +
+                    0.02 * std::sin(13.0 * ex + 37.0 * ey + 2.1);
       t *= 1.0 - yolk * (0.5 + mott);
       row[x] *= static_cast<float>(t);
     }

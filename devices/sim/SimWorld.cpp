@@ -474,6 +474,20 @@ void World::stepContacts(double dt) {
       break;
     }
   }
+  // Spheres shoved by the pushed one slide too: their friction reaches the probe through the
+  // chain (along the probe's push direction, quasi-statically).
+  if (ct.sphere_id >= 0) {
+    Eigen::Vector2d push = (pt - prev_probe_sample);
+    if (push.norm() > 1e-12) {
+      push.normalize();
+      for (std::size_t i = 0; i < spheres.size(); ++i) {
+        if (moved[i] && spheres[i].id != ct.sphere_id) {
+          Eigen::Vector2d fw = rot_ws * (push * contact.kinetic_force_uN_per_um * spheres[i].d_um);
+          f_obj += Eigen::Vector3d(fw.x(), fw.y(), 0);
+        }
+      }
+    }
+  }
   sliding_prev.assign(moved.begin(), moved.end());
   prev_probe_sample = pt;
 

@@ -163,11 +163,15 @@ TEST_F(Pushing, ProbeAboveTheSphereLiftsOffAndPassesOver) {
 
 TEST_F(Pushing, PushedSphereShovesTheNextOne) {
   SimWorld& w = rig->world();
+  w.setSpheres({{0, 0, 70}});
+  push({-100, 0, 20}, 3.0);
+  double single = w.contact().probe_force_uN;
   w.setSpheres({{0, 0, 70}, {90, 0, 70}});
   push({-100, 0, 20}, 5.0);
   auto s = w.spheres();
   EXPECT_GT(s[1].x_um, 110.0);
-  EXPECT_GE(s[1].x_um - s[0].x_um, 70.0 - 1e-6);  // no interpenetration
+  EXPECT_GE(s[1].x_um - s[0].x_um, 70.0 - 1e-6);        // no interpenetration
+  EXPECT_GT(w.contact().probe_force_uN, 1.5 * single);  // the chain's friction reaches the probe
 }
 
 TEST_F(Pushing, ProbeOnTheGlassDeflectsAndLoadsTheSensor) {
