@@ -609,6 +609,11 @@ void World::exposeFrame(CameraState& c) {
   frame->exposure_us = c.exposure_us;
   frame->gain_db = c.gain_db;
   frame->camera = c.name;
+  c.frame_truth.emplace_back(c.sequence, truthJson(c));
+  c.frame_truth.back().second["sequence"] = c.sequence;
+  while (c.frame_truth.size() > 16) {
+    c.frame_truth.pop_front();
+  }
   c.pending.push_back(
       {std::move(frame), t + Duration{static_cast<std::int64_t>(std::llround(1e9 / c.fps))}});
 }
@@ -1013,6 +1018,19 @@ nlohmann::json SimWorld::truthJson(const std::string& camera) const {
     return nlohmann::json::object();
   }
   return m_w->truthJson(it->second);
+}
+
+nlohmann::json SimWorld::frameTruthJson(const std::string& camera, std::uint64_t sequence) const {
+  std::lock_guard lock(m_w->mutex);
+  auto it = m_w->cameras.find(camera);
+  if (it != m_w->cameras.end()) {
+    for (const auto& [seq, j] : it->second.frame_truth) {
+      if (seq == sequence) {
+        return j;
+      }
+    }
+  }
+  return nullptr;
 }
 
 cv::Mat SimWorld::renderNow(const std::string& camera, bool noise) {

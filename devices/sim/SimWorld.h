@@ -141,6 +141,9 @@ class SimWorld {
   double focusNowUm() const;
   /// The snapshot --truth JSON of the current state (issue 3's schema, plus contact and tools).
   nlohmann::json truthJson(const std::string& camera) const;
+  /// The truth JSON of a streamed frame at its mid-exposure time (what the frame shows, not
+  /// what the world is now), for the last 16 frames of a camera; null when unknown or too old.
+  nlohmann::json frameTruthJson(const std::string& camera, std::uint64_t sequence) const;
   /// Renders the current state (tests, snapshot). Empty Mat for an unknown camera.
   cv::Mat renderNow(const std::string& camera, bool noise);
 

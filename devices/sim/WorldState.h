@@ -100,6 +100,7 @@ struct CameraState {
     Timestamp available;
   };
   std::deque<Pending> pending;  ///< rendered, waiting for their latency to pass
+  std::deque<std::pair<std::uint64_t, nlohmann::json>> frame_truth;  ///< last frames' truth
 
   // faults
   double drop_rate = 0;

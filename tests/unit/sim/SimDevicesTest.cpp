@@ -37,6 +37,23 @@ TEST(SimCamera, FramesAreStampedMidExposureAndArriveOnePeriodLater) {
   EXPECT_EQ(st.dropped, g->sequence - 2);
 }
 
+TEST(SimCamera, FrameTruthIsTheStateAtMidExposure) {
+  auto rig = makeRig({}, 3, true);
+  std::vector<double> v{300, 0, 0};
+  ASSERT_TRUE(rig->stage("probe").setVelocityUmS(v).ok());
+  rig->run(1.0);  // 30 frames: the first ones are no longer kept
+  FramePtr f = rig->camera("fine").latestFrame();
+  ASSERT_TRUE(f);
+  nlohmann::json t = rig->world().frameTruthJson("fine", f->sequence);
+  ASSERT_FALSE(t.is_null());
+  EXPECT_NEAR(t["t_s"].get<double>(), toSeconds(f->timestamp), 1e-9);
+  // The probe has moved on since: about 300 um/s x (latency 33 ms + up to one tick).
+  double lag = rig->world().probeTipUm().x() - t["probe_tip"]["x_um"].get<double>();
+  EXPECT_GT(lag, 300 * 0.03);
+  EXPECT_LT(lag, 300 * 0.07);
+  EXPECT_TRUE(rig->world().frameTruthJson("fine", 1).is_null());  // too old
+}
+
 TEST(SimCamera, ExposureAndLightSetTheBackground) {
   auto rig = makeRig();
   rig->world().setToolsVisible(false);
