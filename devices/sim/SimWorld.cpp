@@ -601,6 +601,14 @@ void World::exposeFrame(CameraState& c) {
     ++c.stats.dropped;  // lost on the wire
     return;
   }
+  const Duration period{static_cast<std::int64_t>(std::llround(1e9 / c.fps))};
+  if (c.drop_rate == 0 && frameTime(c, c.frame_index) + period <= advance_target) {
+    // The next frame is published before this advanceTo returns, so nobody can take this one:
+    // it counts as dropped without being rendered (large GUI steps, 100 fps at a 30 Hz tick).
+    std::lock_guard lock(c.mailbox_mutex);
+    ++c.stats.dropped;
+    return;
+  }
   auto frame = std::make_shared<Frame>();
   frame->image = render(c, noise, detail::mixSeed(seed, detail::hashName(c.name) ^ c.sequence));
   frame->sequence = c.sequence;
@@ -636,6 +644,7 @@ Status World::advance(Timestamp t) {
                          " ns is before now=" + std::to_string(now.count()) + " ns");
   }
   const std::int64_t dt_ns = std::max<std::int64_t>(1000, std::llround(dt_s * 1e9));
+  advance_target = t;
   while (now < t) {
     Timestamp next{((now.count() / dt_ns) + 1) * dt_ns};
     next = std::min(next, t);

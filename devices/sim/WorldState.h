@@ -236,6 +236,7 @@ struct World {
   mutable std::mutex mutex;
   std::uint64_t seed = 1;
   Timestamp now{0};
+  Timestamp advance_target{0};  ///< t of the advanceTo in progress
   double dt_s = 0.001;
   bool noise = true;
   bool tools_visible = true;
