@@ -2,3 +2,6 @@
 # No Qt here: CMake links none.
 add_subdirectory(api)
 add_subdirectory(sim)
+if(ARAVIS_FOUND)
+  add_subdirectory(aravis)
+endif()

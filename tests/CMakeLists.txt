@@ -44,6 +44,12 @@ umanip_add_gtest(test_sim
   SOURCES unit/sim/SimOpticsTest.cpp unit/sim/SimPhysicsTest.cpp unit/sim/SimDevicesTest.cpp
   LIBS umanip_devices_sim LABELS sim)
 
+if(TARGET umanip_devices_aravis)
+  umanip_add_gtest(test_aravis
+    SOURCES aravis/AravisCameraTest.cpp
+    LIBS umanip_devices_aravis LABELS aravis)
+endif()
+
 if(UMANIP_BUILD_BENCH)
   add_subdirectory(bench)
 endif()
