@@ -308,6 +308,25 @@ void renderSolid(const View& v, const std::vector<Eigen::Vector3d>& verts, doubl
     edges.push_back({nx, ny, nx * a.x + ny * a.y});
   }
   cv::Mat& S = *v.S;
+  // Only the part inside the image matters: the largest sigma there is at a hull vertex inside
+  // the image or at an image corner (sigma follows a plane), which keeps the margin of a long,
+  // tilted tool (whose far end is very blurred and far away) small.
+  {
+    auto sigAt = [&](double x, double y) {
+      return v.sigmaPx(plane(0) + plane(1) * x + plane(2) * y);
+    };
+    double sin = 0;
+    for (auto [x, y] : {std::pair{0.0, 0.0}, std::pair{S.cols - 1.0, 0.0},
+                        std::pair{0.0, S.rows - 1.0}, std::pair{S.cols - 1.0, S.rows - 1.0}}) {
+      sin = std::max(sin, sigAt(x, y));
+    }
+    for (const auto& q : hull) {
+      if (q.x >= 0 && q.y >= 0 && q.x <= S.cols - 1 && q.y <= S.rows - 1) {
+        sin = std::max(sin, sigAt(q.x, q.y));
+      }
+    }
+    smax = std::min(smax, sin);
+  }
   const double m = 4.5 * smax + 1.0;
   double ymin = 1e300, ymax = -1e300;
   for (const auto& q : hull) {
@@ -441,6 +460,12 @@ void renderDust(const View& v) {
     }
     auto base = ellipse(c, d.a_um, d.b_um, d.angle_rad + th, 14);
     renderSolid(v, prism(base, 0.5), d.transmission);
+    if (d.a2_um > 0) {
+      Eigen::Vector2d q = w.sampleToWorld(d.p + d.lobe_offset);
+      auto lobe =
+          ellipse(Eigen::Vector3d(q.x(), q.y(), 0), d.a2_um, d.b2_um, d.angle_rad + 1.1 + th, 12);
+      renderSolid(v, prism(lobe, 0.5), std::sqrt(d.transmission));  // overlap darkens
+    }
   }
 }
 

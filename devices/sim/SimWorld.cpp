@@ -749,7 +749,7 @@ Expected<std::shared_ptr<SimWorld>> SimWorld::create(const nlohmann::json& simCo
   auto& pg = w->probe;
   pg.width_um = pr.num("width_um", 40, 0, 1e4, true);
   pg.taper_um = pr.num("taper_um", 60, 0, 1e4);
-  pg.length_um = pr.num("length_um", 3000, 1, 1e5);
+  pg.length_um = pr.num("length_um", 12000, 1, 1e5);
   pg.thickness_um = pr.num("thickness_um", 6, 0, 1e4, true);
   pg.azimuth_deg = pr.num("azimuth_deg", 200, -360, 360);
   pg.tilt_deg = pr.num("tilt_deg", 20, 0, 89);
@@ -757,7 +757,7 @@ Expected<std::shared_ptr<SimWorld>> SimWorld::create(const nlohmann::json& simCo
   ConfigReader gr = root.child("gripper");
   auto& gg = w->gripper;
   gg.jaw_width_um = gr.num("jaw_width_um", 60, 0, 1e4, true);
-  gg.jaw_length_um = gr.num("jaw_length_um", 1500, 0, 1e5, true);
+  gg.jaw_length_um = gr.num("jaw_length_um", 8000, 0, 1e5, true);
   gg.jaw_height_um = gr.num("jaw_height_um", 60, 0, 1e4, true);
   gg.azimuth_deg = gr.num("azimuth_deg", -10, -360, 360);
   gg.opening_um = gr.num("opening_um", 200, 0, 1e4);
@@ -903,6 +903,12 @@ Expected<std::shared_ptr<SimWorld>> SimWorld::create(const nlohmann::json& simCo
     ds.b_um = size * rng.uniform(0.3, 1.0);
     ds.angle_rad = rng.uniform(0, std::numbers::pi);
     ds.transmission = rng.uniform(0.25, 0.8);
+    if (rng.uniform() < 0.4) {  // an irregular speck: a second, overlapping lobe
+      double ang = rng.uniform(0, 2 * std::numbers::pi);
+      ds.lobe_offset = 0.8 * size * Eigen::Vector2d(std::cos(ang), std::sin(ang));
+      ds.a2_um = size * rng.uniform(0.3, 0.8);
+      ds.b2_um = ds.a2_um * rng.uniform(0.4, 1.0);
+    }
     w->dust.push_back(ds);
   }
   // Normal table for camera noise: 4096 quantiles of N(0, 1), read at a random index per pixel

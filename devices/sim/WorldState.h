@@ -185,10 +185,13 @@ struct SphereState {
 struct DustState {
   Eigen::Vector2d p = Eigen::Vector2d::Zero();  ///< sample frame
   double a_um = 5, b_um = 3, angle_rad = 0, transmission = 0.5;
+  /// Optional second lobe (irregular specks): offset from p, semi-axes; a2_um = 0 for none.
+  Eigen::Vector2d lobe_offset = Eigen::Vector2d::Zero();
+  double a2_um = 0, b2_um = 0;
 };
 
 struct ProbeGeom {
-  double width_um = 40, taper_um = 60, length_um = 3000, thickness_um = 6;
+  double width_um = 40, taper_um = 60, length_um = 12000, thickness_um = 6;
   double azimuth_deg = 200;  ///< direction from the tip back to the holder, in the x-y plane
   double tilt_deg = 20;      ///< holder tilt above the glass
   double contact_radius_um = 3;
@@ -196,7 +199,7 @@ struct ProbeGeom {
 };
 
 struct GripperGeom {
-  double jaw_width_um = 60, jaw_length_um = 1500, jaw_height_um = 60;
+  double jaw_width_um = 60, jaw_length_um = 8000, jaw_height_um = 60;
   double azimuth_deg = -10;  ///< direction from the jaw tips back to the holder
   double opening_um = 200;
   double transmission = 0.05;
