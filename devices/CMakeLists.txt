@@ -2,6 +2,7 @@
 # No Qt here: CMake links none.
 add_subdirectory(api)
 add_subdirectory(sim)
+add_subdirectory(pigcs)
 if(ARAVIS_FOUND)
   add_subdirectory(aravis)
 endif()

@@ -44,6 +44,10 @@ umanip_add_gtest(test_sim
   SOURCES unit/sim/SimOpticsTest.cpp unit/sim/SimPhysicsTest.cpp unit/sim/SimDevicesTest.cpp
   LIBS umanip_devices_sim LABELS sim)
 
+umanip_add_gtest(test_pigcs
+  SOURCES pigcs/PiStageTest.cpp
+  LIBS umanip_devices_pigcs LABELS unit)
+
 if(TARGET umanip_devices_aravis)
   umanip_add_gtest(test_aravis
     SOURCES aravis/AravisCameraTest.cpp

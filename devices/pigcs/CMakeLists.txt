@@ -1,0 +1,3 @@
+#PI controllers through the GCS 2 ASCII protocol(TCP or serial), plain POSIX.
+umanip_module(
+    umanip_devices_pigcs SOURCES GcsTransport.cpp GcsClient.cpp PiStage.cpp LIBS umanip_devices_api)

@@ -1,0 +1,197 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+#include "devices/pigcs/GcsTransport.h"
+
+#include <arpa/inet.h>
+#include <cerrno>
+#include <cstring>
+#include <fcntl.h>
+#include <netdb.h>
+#include <netinet/in.h>
+#include <netinet/tcp.h>
+#include <poll.h>
+#include <sys/socket.h>
+#include <termios.h>
+#include <unistd.h>
+
+namespace umanip::pigcs {
+
+namespace {
+
+std::string errnoText() {
+  return std::strerror(errno);
+}
+
+/// A file descriptor transport (socket or tty) with a receive buffer.
+class FdTransport final : public GcsTransport {
+ public:
+  FdTransport(int fd, std::string name) : m_fd(fd), m_name(std::move(name)) {}
+  ~FdTransport() override { ::close(m_fd); }
+
+  Status write(const std::string& bytes) override {
+    std::size_t done = 0;
+    while (done < bytes.size()) {
+      ssize_t n = ::write(m_fd, bytes.data() + done, bytes.size() - done);
+      if (n < 0) {
+        if (errno == EINTR || errno == EAGAIN) {
+          continue;
+        }
+        return makeError(ErrorCode::NotConnected, m_name + ": write failed: " + errnoText());
+      }
+      done += static_cast<std::size_t>(n);
+    }
+    return {};
+  }
+
+  Expected<std::string> readLine(std::chrono::milliseconds timeout) override {
+    auto deadline = std::chrono::steady_clock::now() + timeout;
+    for (;;) {
+      auto nl = m_buffer.find('\n');
+      if (nl != std::string::npos) {
+        std::string line = m_buffer.substr(0, nl + 1);
+        m_buffer.erase(0, nl + 1);
+        return line;
+      }
+      auto left = std::chrono::duration_cast<std::chrono::milliseconds>(
+          deadline - std::chrono::steady_clock::now());
+      if (left.count() <= 0) {
+        return makeError(ErrorCode::Timeout,
+                         m_name + ": no answer within " + std::to_string(timeout.count()) + " ms");
+      }
+      pollfd p{m_fd, POLLIN, 0};
+      int r = ::poll(&p, 1, static_cast<int>(left.count()));
+      if (r < 0 && errno != EINTR) {
+        return makeError(ErrorCode::NotConnected, m_name + ": poll failed: " + errnoText());
+      }
+      if (r > 0) {
+        char buf[512];
+        ssize_t n = ::read(m_fd, buf, sizeof buf);
+        if (n == 0) {
+          return makeError(ErrorCode::NotConnected,
+                           m_name + ": connection closed by the controller");
+        }
+        if (n < 0 && errno != EINTR && errno != EAGAIN) {
+          return makeError(ErrorCode::NotConnected, m_name + ": read failed: " + errnoText());
+        }
+        if (n > 0) {
+          m_buffer.append(buf, static_cast<std::size_t>(n));
+        }
+      }
+    }
+  }
+
+  void drain() override {
+    m_buffer.clear();
+    char buf[512];
+    pollfd p{m_fd, POLLIN, 0};
+    while (::poll(&p, 1, 0) > 0 && ::read(m_fd, buf, sizeof buf) > 0) {
+    }
+  }
+
+  std::string describe() const override { return m_name; }
+
+ private:
+  int m_fd;
+  std::string m_name;
+  std::string m_buffer;
+};
+
+speed_t baudConstant(int baud) {
+  switch (baud) {
+    case 9600:
+      return B9600;
+    case 19200:
+      return B19200;
+    case 38400:
+      return B38400;
+    case 57600:
+      return B57600;
+    case 115200:
+      return B115200;
+    case 230400:
+      return B230400;
+    case 460800:
+      return B460800;
+    default:
+      return 0;
+  }
+}
+
+}  // namespace
+
+Expected<std::unique_ptr<GcsTransport>> connectTcp(const std::string& host, int port,
+                                                   std::chrono::milliseconds timeout) {
+  const std::string name = "tcp " + host + ":" + std::to_string(port);
+  if (port <= 0 || port > 65535) {
+    return makeError(ErrorCode::InvalidArgument, name + ": port must be in [1, 65535]");
+  }
+  addrinfo hints{};
+  hints.ai_family = AF_UNSPEC;
+  hints.ai_socktype = SOCK_STREAM;
+  addrinfo* res = nullptr;
+  if (int rc = ::getaddrinfo(host.c_str(), std::to_string(port).c_str(), &hints, &res); rc != 0) {
+    return makeError(ErrorCode::NotConnected, name + ": " + ::gai_strerror(rc));
+  }
+  std::string last = "no address";
+  for (addrinfo* ai = res; ai; ai = ai->ai_next) {
+    int fd = ::socket(ai->ai_family, ai->ai_socktype | SOCK_CLOEXEC | SOCK_NONBLOCK, 0);
+    if (fd < 0) {
+      last = errnoText();
+      continue;
+    }
+    int rc = ::connect(fd, ai->ai_addr, ai->ai_addrlen);
+    if (rc < 0 && errno == EINPROGRESS) {
+      pollfd p{fd, POLLOUT, 0};
+      rc = ::poll(&p, 1, static_cast<int>(timeout.count())) == 1 ? 0 : -1;
+      int soerr = 0;
+      socklen_t len = sizeof soerr;
+      if (rc == 0 && (::getsockopt(fd, SOL_SOCKET, SO_ERROR, &soerr, &len) < 0 || soerr != 0)) {
+        errno = soerr;
+        rc = -1;
+      } else if (rc < 0) {
+        errno = ETIMEDOUT;
+      }
+    }
+    if (rc == 0) {
+      int one = 1;
+      ::setsockopt(fd, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);  // small request/answer lines
+      ::freeaddrinfo(res);
+      return std::unique_ptr<GcsTransport>(new FdTransport(fd, name));
+    }
+    last = errnoText();
+    ::close(fd);
+  }
+  ::freeaddrinfo(res);
+  return makeError(ErrorCode::NotConnected, name + ": cannot connect: " + last);
+}
+
+Expected<std::unique_ptr<GcsTransport>> openSerial(const std::string& device, int baud) {
+  const std::string name = "serial " + device;
+  speed_t speed = baudConstant(baud);
+  if (speed == 0) {
+    return makeError(ErrorCode::InvalidArgument,
+                     name + ": baud=" + std::to_string(baud) + " is not a supported rate");
+  }
+  int fd = ::open(device.c_str(), O_RDWR | O_NOCTTY | O_CLOEXEC | O_NONBLOCK);
+  if (fd < 0) {
+    return makeError(ErrorCode::NotConnected, name + ": cannot open: " + errnoText());
+  }
+  termios t{};
+  if (::tcgetattr(fd, &t) != 0) {
+    std::string e = errnoText();
+    ::close(fd);
+    return makeError(ErrorCode::NotConnected, name + ": not a serial port: " + e);
+  }
+  ::cfmakeraw(&t);
+  t.c_cflag |= CLOCAL | CREAD;
+  t.c_cflag &= ~static_cast<tcflag_t>(CSTOPB | CRTSCTS);
+  ::cfsetispeed(&t, speed);
+  ::cfsetospeed(&t, speed);
+  if (::tcsetattr(fd, TCSANOW, &t) != 0) {
+    std::string e = errnoText();
+    ::close(fd);
+    return makeError(ErrorCode::NotConnected, name + ": cannot configure: " + e);
+  }
+  return std::unique_ptr<GcsTransport>(new FdTransport(fd, name + "@" + std::to_string(baud)));
+}
+
+}  // namespace umanip::pigcs

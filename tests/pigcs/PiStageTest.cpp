@@ -1,0 +1,208 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// The PI GCS driver against a GCS peer on loopback (GcsPeer.h): identification and travel limits
+// from the controller, unit conversion (um <-> mm), moves and on-target, velocity mode as a
+// bounded look-ahead move, controller errors with PI's text, the emergency stop byte, and
+// timeouts/disconnects as device faults. Real sockets: waits are bounded and assert on state.
+#include <chrono>
+#include <thread>
+
+#include <gtest/gtest.h>
+
+#include "devices/pigcs/GcsClient.h"
+#include "devices/pigcs/PiStage.h"
+#include "tests/pigcs/GcsPeer.h"
+
+namespace umanip::pigcs {
+namespace {
+
+DeviceConfig stageConfig(int port) {
+  return {{"transport", "tcp"},
+          {"host", "127.0.0.1"},
+          {"port", port},
+          {"timeout_ms", 300},
+          {"axes",
+           {{{"name", "x"}, {"id", "1"}, {"max_velocity_um_s", 1500}},
+            {{"name", "y"}, {"id", "2"}, {"max_velocity_um_s", 1500}},
+            {{"name", "z"}, {"id", "3"}, {"max_velocity_um_s", 1500}}}}};
+}
+
+bool waitOnTarget(PiStage& s, std::chrono::milliseconds limit = std::chrono::seconds(5)) {
+  auto until = std::chrono::steady_clock::now() + limit;
+  while (std::chrono::steady_clock::now() < until) {
+    auto ont = s.onTarget();
+    if (ont && *ont) {
+      return true;
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  return false;
+}
+
+TEST(GcsClientTest, NumbersUseAPointAndSixDecimals) {
+  EXPECT_EQ(formatGcsNumber(1.5), "1.500000");
+  EXPECT_EQ(formatGcsNumber(-0.0000504), "-0.000050");
+  EXPECT_EQ(gcsErrorText(7), "position out of limits");
+  EXPECT_EQ(gcsErrorCode(7), ErrorCode::OutOfRange);
+  EXPECT_EQ(gcsErrorCode(5), ErrorCode::InvalidState);
+  EXPECT_EQ(gcsErrorCode(504), ErrorCode::HardwareFault);
+}
+
+TEST(GcsClientTest, ReadsMultiLineAnswersAndErrors) {
+  test::GcsPeer peer;
+  auto t = connectTcp("127.0.0.1", peer.port(), std::chrono::milliseconds(300));
+  ASSERT_TRUE(t) << t.error().toString();
+  GcsClient c(std::move(*t), std::chrono::milliseconds(300));
+  auto sai = c.query("SAI?");
+  ASSERT_TRUE(sai) << sai.error().toString();
+  EXPECT_EQ(*sai, (std::vector<std::string>{"1", "2", "3"}));
+  auto tmx = c.queryAxisValues("TMX? 1 3");
+  ASSERT_TRUE(tmx);
+  EXPECT_DOUBLE_EQ(tmx->at("3"), 15.0);
+  Status s = c.command("FOO 1");
+  EXPECT_EQ(s.code(), ErrorCode::InvalidArgument);
+  EXPECT_NE(s.message().find("controller error 2 (unknown command)"), std::string::npos)
+      << s.message();
+  auto err = c.lastError();
+  ASSERT_TRUE(err);
+  EXPECT_EQ(*err, 0);  // ERR? reset it
+  auto ready = c.queryChar(7);
+  ASSERT_TRUE(ready);
+  EXPECT_EQ(static_cast<unsigned char>(ready->back()), 0xB1);
+}
+
+TEST(PiStageTest, ConfiguresLimitsFromTheController) {
+  test::GcsPeer peer;
+  PiStage stage("probe");
+  ASSERT_TRUE(stage.configure(stageConfig(peer.port())).ok());
+  EXPECT_NE(stage.identity().find("C-884"), std::string::npos);
+  ASSERT_EQ(stage.axisCount(), 3u);
+  EXPECT_DOUBLE_EQ(stage.axes()[0].min_um, 0.0);
+  EXPECT_DOUBLE_EQ(stage.axes()[2].max_um, 15000.0);  // 15 mm travel
+  EXPECT_FALSE(stage.isReferenced());
+  EXPECT_TRUE(stage.shutdown().ok());
+}
+
+TEST(PiStageTest, BadConfigAndNoControllerAreClearErrors) {
+  PiStage a("probe");
+  DeviceConfig noAxes = stageConfig(1);
+  noAxes.erase("axes");
+  EXPECT_EQ(a.configure(noAxes).code(), ErrorCode::InvalidArgument);
+  PiStage b("probe");
+  DeviceConfig badTransport = stageConfig(1);
+  badTransport["transport"] = "carrier-pigeon";
+  Status s = b.configure(badTransport);
+  EXPECT_NE(s.message().find("transport=carrier-pigeon"), std::string::npos) << s.message();
+  // Nothing listens on this port: NotConnected naming the address.
+  int port;
+  {
+    test::GcsPeer gone;
+    port = gone.port();
+  }
+  PiStage c("probe");
+  s = c.configure(stageConfig(port));
+  EXPECT_EQ(s.code(), ErrorCode::NotConnected) << s.toString();
+  EXPECT_NE(s.message().find("127.0.0.1:" + std::to_string(port)), std::string::npos);
+  test::GcsPeer peer;
+  PiStage d("probe");
+  DeviceConfig missingAxis = stageConfig(peer.port());
+  missingAxis["axes"][2]["id"] = "9";
+  s = d.configure(missingAxis);
+  EXPECT_NE(s.message().find("no axis '9'"), std::string::npos) << s.message();
+}
+
+TEST(PiStageTest, MovesInMicrometresAndReachesTarget) {
+  test::GcsPeer peer;
+  PiStage stage("probe");
+  ASSERT_TRUE(stage.configure(stageConfig(peer.port())).ok());
+  ASSERT_TRUE(stage.activate().ok());
+  EXPECT_TRUE(peer.axis("1").servo);
+  // Not referenced: the controller refuses with error 5, reported with PI's text.
+  std::vector<double> t{7600.0, 7400.0, 7500.5};
+  Status s = stage.moveAbsoluteUm(t);
+  EXPECT_EQ(s.code(), ErrorCode::InvalidState) << s.toString();
+  EXPECT_NE(s.message().find("move without reference"), std::string::npos);
+  ASSERT_TRUE(stage.reference().ok());
+  EXPECT_TRUE(stage.isReferenced());
+  ASSERT_TRUE(stage.moveAbsoluteUm(t).ok());
+  EXPECT_NEAR(peer.axis("1").target, 7.6, 1e-9);  // mm on the wire
+  ASSERT_TRUE(waitOnTarget(stage));
+  auto pos = stage.positionUm();
+  ASSERT_TRUE(pos);
+  EXPECT_NEAR((*pos)[0], 7600.0, 1e-3);
+  EXPECT_NEAR((*pos)[2], 7500.5, 1e-3);
+  auto tgt = stage.targetUm();
+  ASSERT_TRUE(tgt);
+  EXPECT_NEAR((*tgt)[1], 7400.0, 1e-3);
+  // Outside travel: refused by the Stage base before anything is sent.
+  std::size_t sent = peer.log().size();
+  std::vector<double> far{16000.0, 7400.0, 7500.0};
+  EXPECT_EQ(stage.moveAbsoluteUm(far).code(), ErrorCode::OutOfRange);
+  EXPECT_EQ(peer.log().size(), sent);
+  EXPECT_TRUE(stage.shutdown().ok());
+}
+
+TEST(PiStageTest, VelocityModeIsABoundedLookAheadMove) {
+  test::GcsPeer peer;
+  peer.setReferenced(true);
+  PiStage stage("probe");
+  ASSERT_TRUE(stage.configure(stageConfig(peer.port())).ok());
+  ASSERT_TRUE(stage.activate().ok());
+  std::vector<double> v{500.0, -200.0, 0.0};
+  ASSERT_TRUE(stage.setVelocityUmS(v).ok());
+  // Target = position + v * 0.1 s: if commands stop, the stage stops 50 um further at most.
+  auto a = peer.axis("1");
+  EXPECT_NEAR(a.target - 7.5, 0.05, 0.002);
+  EXPECT_NEAR(a.vel, 0.5, 1e-9);
+  EXPECT_NEAR(peer.axis("2").target - 7.5, -0.02, 0.002);
+  EXPECT_NEAR(peer.axis("3").target, 7.5, 1e-6);  // zero velocity holds position
+  ASSERT_TRUE(waitOnTarget(stage));
+  auto pos = stage.positionUm();
+  ASSERT_TRUE(pos);
+  EXPECT_NEAR((*pos)[0], 7550.0, 2.0);
+  std::vector<double> tooFast{1600.0, 0.0, 0.0};
+  EXPECT_EQ(stage.setVelocityUmS(tooFast).code(), ErrorCode::OutOfRange);
+}
+
+TEST(PiStageTest, StopSendsStopAllAndClearsTheStopError) {
+  test::GcsPeer peer;
+  peer.setReferenced(true);
+  PiStage stage("probe");
+  ASSERT_TRUE(stage.configure(stageConfig(peer.port())).ok());
+  ASSERT_TRUE(stage.activate().ok());
+  std::vector<double> t{14000.0, 7500.0, 7500.0};
+  ASSERT_TRUE(stage.moveAbsoluteUm(t).ok());
+  std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  ASSERT_TRUE(stage.stop().ok());
+  auto log = peer.log();
+  ASSERT_GE(log.size(), 2u);
+  EXPECT_EQ(log[log.size() - 2], "#24");
+  EXPECT_EQ(log.back(), "ERR?");
+  auto a = peer.axis("1");
+  EXPECT_LT(a.target, 14.0);  // the target was dropped where the axis stood
+  EXPECT_TRUE(waitOnTarget(stage));
+  EXPECT_TRUE(stage.halt().ok());
+}
+
+TEST(PiStageTest, SilenceAndDisconnectAreDeviceFaults) {
+  test::GcsPeer peer;
+  peer.setReferenced(true);
+  PiStage stage("probe");
+  ASSERT_TRUE(stage.configure(stageConfig(peer.port())).ok());
+  ASSERT_TRUE(stage.activate().ok());
+  peer.setSilent(true);
+  auto pos = stage.positionUm();
+  ASSERT_FALSE(pos);
+  EXPECT_EQ(pos.error().code(), ErrorCode::Timeout);
+  EXPECT_EQ(stage.state(), LifecycleState::Unconfigured);  // left Active: the engine must stop
+  EXPECT_EQ(stage.faultCount(), 1u);
+  // Recovery is a re-configure, once the controller answers again.
+  peer.setSilent(false);
+  peer.disconnect();
+  std::this_thread::sleep_for(std::chrono::milliseconds(60));
+  ASSERT_TRUE(stage.configure(stageConfig(peer.port())).ok());
+  ASSERT_TRUE(stage.activate().ok());
+  EXPECT_TRUE(stage.positionUm().hasValue());
+}
+
+}  // namespace
+}  // namespace umanip::pigcs
