@@ -36,6 +36,10 @@ umanip_add_gtest(test_vision
           unit/vision/TrackingTest.cpp unit/vision/BadInputTest.cpp
   LIBS umanip_vision LABELS unit)
 
+umanip_add_gtest(test_sim_vision
+  SOURCES sim/vision/VisionSimTest.cpp
+  LIBS umanip_vision umanip_devices_sim LABELS sim)
+
 umanip_add_gtest(test_engine
   SOURCES unit/engine/EngineTest.cpp
   LIBS umanip_engine opencv_core LABELS unit)

@@ -130,10 +130,25 @@ Expected<ExperimentOutcome> runDetect(ExperimentContext& ctx) {
 
     // ---- spheres -------------------------------------------------------------------------------
     // The probe is parked at the image's right edge so it does not hide spheres.
+    // The tip is placed where no sphere lies under or against its end (the accuracy case).
     std::uniform_real_distribution<double> uu(0.2, 0.8);
-    auto tip_world = backProject(w, cam, uu(rng) * ct.width, uu(rng) * ct.height, 5.0);
-    if (tip_world) {
-      (void)w.placeProbeTipUm(*tip_world);
+    const double clear_um = simcfg.value("/probe/taper_um"_json_pointer, 60.0) +
+                            simcfg.value("/probe/width_um"_json_pointer, 40.0);
+    const std::vector<sim::SphereTruth> truth_spheres = w.spheres();
+    for (int tries = 0; tries < 200; ++tries) {
+      auto tip_world = backProject(w, cam, uu(rng) * ct.width, uu(rng) * ct.height, 5.0);
+      if (!tip_world) {
+        continue;
+      }
+      bool clear = true;
+      for (const auto& s : truth_spheres) {
+        clear = clear && std::hypot(s.x_um - tip_world->x(), s.y_um - tip_world->y()) >
+                             0.5 * s.diameter_um + clear_um;
+      }
+      if (clear || tries == 199) {
+        (void)w.placeProbeTipUm(*tip_world);
+        break;
+      }
     }
     const cv::Mat img = w.renderNow(cam, noise_dn > 0.0);
     const nlohmann::json truth = w.truthJson(cam);
@@ -212,18 +227,32 @@ Expected<ExperimentOutcome> runDetect(ExperimentContext& ctx) {
     }
 
     // ---- probe tip, side view (template at the home position) -----------------------------------
+    // Home: the tip well above the glass (the horizon and the spheres on it are not part of the
+    // probe). The template holds the probe's end: a stretch of the probe behind the tip and some
+    // background beyond it, so that it is unique along the probe.
     {
-      const Eigen::Vector3d home = w.probeTipUm();
+      const Eigen::Vector3d top_tip = w.probeTipUm();
+      const Eigen::Vector3d home(top_tip.x(), top_tip.y(), 150.0);
+      const bool placed = static_cast<bool>(w.placeProbeTipUm(home));
       const cv::Mat side_home = w.renderNow("side", noise_dn > 0.0);
-      auto hp = w.project("side", home);
+      auto hp = w.project("side", w.probeTipUm());
+      const double side_axis = probeAxisAngle(w, simcfg, "side");
       std::uniform_real_distribution<double> dmove(-80.0, 80.0);
-      const Eigen::Vector3d moved = home + Eigen::Vector3d(dmove(rng), 0.0, 0.5 * dmove(rng) + 40);
-      if (hp && w.placeProbeTipUm(moved)) {
+      std::uniform_real_distribution<double> dlift(-40.0, 60.0);
+      const Eigen::Vector3d moved = w.probeTipUm() + Eigen::Vector3d(dmove(rng), 0.0, dlift(rng));
+      if (placed && hp && w.placeProbeTipUm(moved)) {
         const cv::Mat side_img = w.renderNow("side", noise_dn > 0.0);
         auto mp = w.project("side", w.probeTipUm());
-        const cv::Rect patch =
-            cv::Rect(static_cast<int>(hp->u_px) - 40, static_cast<int>(hp->v_px) - 30, 80, 60) &
-            cv::Rect(0, 0, side_home.cols, side_home.rows);
+        // Bounding box of the tip + 20 px beyond it and 60 px back along the probe, plus 12 px.
+        const double au = std::cos(side_axis);
+        const double av = std::sin(side_axis);
+        const double u0 = std::min(hp->u_px + 20.0 * au, hp->u_px - 60.0 * au) - 12.0;
+        const double u1 = std::max(hp->u_px + 20.0 * au, hp->u_px - 60.0 * au) + 12.0;
+        const double v0 = std::min(hp->v_px + 20.0 * av, hp->v_px - 60.0 * av) - 12.0;
+        const double v1 = std::max(hp->v_px + 20.0 * av, hp->v_px - 60.0 * av) + 12.0;
+        const cv::Rect patch = cv::Rect(static_cast<int>(u0), static_cast<int>(v0),
+                                        static_cast<int>(u1 - u0), static_cast<int>(v1 - v0)) &
+                               cv::Rect(0, 0, side_home.cols, side_home.rows);
         auto tmpl = vision::makeProbeTemplate(side_home, patch, hp->u_px, hp->v_px);
         auto m = tmpl ? vision::matchProbeTemplate(side_img, *tmpl)
                       : Expected<vision::TemplateMatch>(tmpl.error());

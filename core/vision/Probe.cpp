@@ -18,6 +18,8 @@ namespace umanip::vision {
 
 namespace {
 
+constexpr double kPiP = 3.14159265358979323846;
+
 bool sampleBilinearF(const cv::Mat& img, double x, double y, double& out) {
   const double fx = std::floor(x);
   const double fy = std::floor(y);
@@ -68,6 +70,290 @@ std::vector<std::pair<double, int>> offsetPeaks(const std::vector<double>& d, do
     peaks.resize(static_cast<std::size_t>(k));
   }
   return peaks;
+}
+
+/// Total least squares line n . p = c through (s, t) points; false when degenerate.
+struct Line2 {
+  Eigen::Vector2d n = Eigen::Vector2d::UnitX();
+  double c = 0.0;
+  std::size_t inliers = 0;
+  double rms = 0.0;
+};
+
+bool fitLineRobust(std::vector<Eigen::Vector2d> q, Line2& line) {
+  for (int it = 0; it < 3; ++it) {
+    if (q.size() < 4) {
+      return false;
+    }
+    Eigen::Vector2d mean = Eigen::Vector2d::Zero();
+    for (const auto& p : q) {
+      mean += p;
+    }
+    mean /= static_cast<double>(q.size());
+    Eigen::Matrix2d S = Eigen::Matrix2d::Zero();
+    for (const auto& p : q) {
+      S += (p - mean) * (p - mean).transpose();
+    }
+    Eigen::SelfAdjointEigenSolver<Eigen::Matrix2d> es(S);
+    // The points must spread along the line: its extent at least 2 px.
+    if (!(es.eigenvalues()(1) > 1.0 * static_cast<double>(q.size()) / 3.0)) {
+      return false;
+    }
+    line.n = es.eigenvectors().col(0);
+    line.c = line.n.dot(mean);
+    std::vector<double> res;
+    res.reserve(q.size());
+    for (const auto& p : q) {
+      res.push_back(std::abs(line.n.dot(p) - line.c));
+    }
+    std::vector<double> sorted = res;
+    std::nth_element(sorted.begin(), sorted.begin() + static_cast<long>(sorted.size() / 2),
+                     sorted.end());
+    const double cut = std::max(3.0 * 1.4826 * sorted[sorted.size() / 2], 0.1);
+    std::vector<Eigen::Vector2d> kept;
+    for (std::size_t i = 0; i < q.size(); ++i) {
+      if (res[i] <= cut) {
+        kept.push_back(q[i]);
+      }
+    }
+    if (kept.size() == q.size()) {
+      break;
+    }
+    q.swap(kept);
+  }
+  double ss = 0.0;
+  for (const auto& p : q) {
+    ss += (line.n.dot(p) - line.c) * (line.n.dot(p) - line.c);
+  }
+  line.inliers = q.size();
+  line.rms = std::sqrt(ss / static_cast<double>(std::max<std::size_t>(q.size(), 1)));
+  return line.n.allFinite() && std::isfinite(line.c);
+}
+
+/// The tip in (s, t) coordinates (s across the mid-line, t along the axis towards the tip).
+struct EndFit {
+  double s = 0.0;
+  double t = 0.0;
+};
+
+/// Fits the end of the probe. `img` is the smoothed float image; `box` the ROI inside it; af/nf
+/// the axis and the normal; the mid-line is nf . p = c_mid; hw the half-width; t_mid the mid-line
+/// crossing. The end's outline is sampled on rays from a point one and a half widths inside the
+/// body (half-level crossings, local levels re-estimated once), split at its farthest point into
+/// two sides, each fitted with a robust straight line (the points within a corner-rounding
+/// distance of the apex are left out); a side with no end points is the body's side edge (a
+/// chisel end). Two lines meeting at a clear angle: their intersection (a pointed or chisel end);
+/// nearly parallel lines (a flat end): the crossing of their common line with the mid-line (the
+/// thesis's "first edge along the mid-line"). Falls back to the mid-line crossing when the fit is
+/// inconsistent.
+EndFit fitEnd(const cv::Mat& img, const cv::Rect& box, const Eigen::Vector2d& af,
+              const Eigen::Vector2d& nf, double c_mid, double hw, double t_mid, double dark,
+              double bright, double smooth_sigma) {
+  EndFit fallback{0.0, t_mid};
+  const double back = std::max(3.0 * hw, 6.0);
+  const Eigen::Vector2d c0 = c_mid * nf + (t_mid - back) * af;
+  const double r_max = back + 4.0 * hw + 10.0;
+  const double h = 0.2;
+  const int n_rays = std::clamp(static_cast<int>(std::ceil(kPiP * (back + hw) / 0.5)), 48, 720);
+  const double phi_max = 85.0 * kPiP / 180.0;
+  auto inside = [&](const Eigen::Vector2d& q) {
+    return q.x() >= box.x && q.y() >= box.y && q.x() <= box.x + box.width - 1 &&
+           q.y() <= box.y + box.height - 1;
+  };
+  struct Hit {
+    Eigen::Vector2d q;
+    double r = 0.0;
+    Eigen::Vector2d dir;
+    int ray = 0;
+  };
+  double lo_level = dark;
+  double hi_level = bright;
+  std::vector<Hit> hits;
+  for (int pass = 0; pass < 2; ++pass) {
+    hits.clear();
+    const double half = 0.5 * (lo_level + hi_level);
+    std::vector<double> outside_levels;
+    std::vector<double> inside_levels;
+    for (int k = 0; k < n_rays; ++k) {
+      const double phi = -phi_max + 2.0 * phi_max * (k + 0.5) / n_rays;
+      const Eigen::Vector2d dir = std::cos(phi) * af + std::sin(phi) * nf;
+      double prev = 0.0;
+      double prev_r = 0.0;
+      bool have_prev = false;
+      bool found = false;
+      for (double r = 0.0; r < r_max; r += h) {
+        const Eigen::Vector2d q = c0 + r * dir;
+        double v = 0.0;
+        if (!inside(q) || !sampleBilinearF(img, q.x(), q.y(), v)) {
+          break;
+        }
+        if (!have_prev) {
+          if (v >= half) {
+            break;  // the ray starts outside the probe: nothing to learn
+          }
+          have_prev = true;
+        } else if (v >= half) {
+          const double frac = v > prev ? (half - prev) / (v - prev) : 0.0;
+          const double rc = prev_r + frac * (r - prev_r);
+          hits.push_back({c0 + rc * dir, rc, dir, k});
+          found = true;
+          break;
+        }
+        prev = v;
+        prev_r = r;
+      }
+      if (found) {
+        const Hit& hit = hits.back();
+        const double d_level = 3.0 * smooth_sigma + 3.0;
+        double vo = 0.0;
+        double vi = 0.0;
+        const Eigen::Vector2d qo = hit.q + d_level * hit.dir;
+        const Eigen::Vector2d qi = hit.q - d_level * hit.dir;
+        if (inside(qo) && sampleBilinearF(img, qo.x(), qo.y(), vo)) {
+          outside_levels.push_back(vo);
+        }
+        if (hit.r > d_level && sampleBilinearF(img, qi.x(), qi.y(), vi)) {
+          inside_levels.push_back(vi);
+        }
+      }
+    }
+    if (pass == 0) {
+      auto median = [](std::vector<double>& x, double def) {
+        if (x.size() < 5) {
+          return def;
+        }
+        std::nth_element(x.begin(), x.begin() + static_cast<long>(x.size() / 2), x.end());
+        return x[x.size() / 2];
+      };
+      lo_level = median(inside_levels, dark);
+      hi_level = median(outside_levels, bright);
+      if (!(hi_level - lo_level > 10.0)) {
+        lo_level = dark;
+        hi_level = bright;
+      }
+    }
+  }
+  // The outline is continuous from ray to ray; a jump means something else (a sphere touching
+  // the probe, dust) closes the gap to the background. Keep the continuous run through the
+  // mid-line ray.
+  {
+    const double max_jump = 3.0;
+    std::size_t best = hits.size();
+    for (std::size_t i = 0; i < hits.size(); ++i) {
+      if (best == hits.size() ||
+          std::abs(hits[i].ray - n_rays / 2) < std::abs(hits[best].ray - n_rays / 2)) {
+        best = i;
+      }
+    }
+    if (best == hits.size()) {
+      return fallback;
+    }
+    std::size_t a = best;
+    while (a > 0 && hits[a].ray - hits[a - 1].ray <= 3 &&
+           std::abs(hits[a].r - hits[a - 1].r) <= max_jump) {
+      --a;
+    }
+    std::size_t b = best;
+    while (b + 1 < hits.size() && hits[b + 1].ray - hits[b].ray <= 3 &&
+           std::abs(hits[b + 1].r - hits[b].r) <= max_jump) {
+      ++b;
+    }
+    hits = std::vector<Hit>(hits.begin() + static_cast<long>(a),
+                            hits.begin() + static_cast<long>(b) + 1);
+  }
+  // (s, t) of the hits; the end points are those off the body's side edges.
+  std::vector<Eigen::Vector2d> end_pts;
+  for (const auto& hit : hits) {
+    const Eigen::Vector2d st(hit.q.dot(nf) - c_mid, hit.q.dot(af));
+    if (std::abs(st.x()) < hw - 0.75 && st.y() > t_mid - back + 1.0) {
+      end_pts.push_back(st);
+    }
+  }
+  if (end_pts.size() < 5) {
+    return fallback;
+  }
+  // One straight end (flat, or a chisel meeting a side edge): a single line fits all of it.
+  {
+    // Away from the corners with the side edges, which the blur rounds.
+    std::vector<Eigen::Vector2d> mid_pts;
+    for (const auto& p : end_pts) {
+      if (std::abs(p.x()) < hw - 1.5 - 2.0 * smooth_sigma) {
+        mid_pts.push_back(p);
+      }
+    }
+    Line2 one;
+    if (mid_pts.size() >= 5 && fitLineRobust(mid_pts, one) && one.rms < 0.35 &&
+        static_cast<double>(one.inliers) >= 0.85 * static_cast<double>(mid_pts.size())) {
+      if (one.n.y() < 0.0) {
+        one.n = -one.n;
+        one.c = -one.c;
+      }
+      EndFit out;
+      if (one.n.y() > std::cos(15.0 * kPiP / 180.0)) {
+        out = {0.0, one.c / one.n.y()};  // flat: its crossing with the mid-line
+      } else {
+        // Chisel: the apex is where the line meets the side edge farther along the axis.
+        const double s_side = one.n.x() < 0.0 ? hw : -hw;
+        out = {s_side, (one.c - one.n.x() * s_side) / one.n.y()};
+      }
+      if (std::isfinite(out.t) && std::abs(out.t - t_mid) < 4.0 * hw + 2.0) {
+        return out;
+      }
+    }
+  }
+  std::size_t imax = 0;
+  for (std::size_t i = 0; i < end_pts.size(); ++i) {
+    if (end_pts[i].y() > end_pts[imax].y()) {
+      imax = i;
+    }
+  }
+  const Eigen::Vector2d apex0 = end_pts[imax];
+  const double excl = 1.0 + 1.5 * smooth_sigma;
+  std::vector<Eigen::Vector2d> left;
+  std::vector<Eigen::Vector2d> right;
+  for (const auto& p : end_pts) {
+    if ((p - apex0).norm() < excl) {
+      continue;
+    }
+    (p.x() < apex0.x() ? left : right).push_back(p);
+  }
+  Line2 ll;
+  Line2 lr;
+  bool okl = fitLineRobust(left, ll);
+  bool okr = fitLineRobust(right, lr);
+  // A side without end points of its own: the body's side edge (s = -hw or +hw) closes it.
+  if (!okl && okr) {
+    ll.n = Eigen::Vector2d(1.0, 0.0);
+    ll.c = -hw;
+    okl = true;
+  } else if (okl && !okr) {
+    lr.n = Eigen::Vector2d(1.0, 0.0);
+    lr.c = hw;
+    okr = true;
+  }
+  if (!okl || !okr) {
+    return fallback;
+  }
+  const double sin_angle = ll.n.x() * lr.n.y() - ll.n.y() * lr.n.x();
+  EndFit out;
+  if (std::abs(sin_angle) < 0.26) {
+    // Flat end: one line through every end point, crossed with the mid-line s = 0.
+    Line2 all;
+    if (!fitLineRobust(end_pts, all) || std::abs(all.n.y()) < 0.5) {
+      return fallback;
+    }
+    out = {0.0, all.c / all.n.y()};
+  } else {
+    Eigen::Matrix2d A;
+    A << ll.n.transpose(), lr.n.transpose();
+    const Eigen::Vector2d x = A.partialPivLu().solve(Eigen::Vector2d(ll.c, lr.c));
+    out = {x.x(), x.y()};
+  }
+  if (!std::isfinite(out.s) || !std::isfinite(out.t) || std::abs(out.s) > hw + 1.0 ||
+      std::hypot(out.s - apex0.x(), out.t - apex0.y()) > 2.0 * excl + 2.0) {
+    return fallback;
+  }
+  return out;
 }
 
 }  // namespace
@@ -315,70 +601,20 @@ Expected<ProbeTip> detectProbeTipTop(const cv::Mat& image, const ProbeTopParams&
         ErrorCode::NotSupported,
         std::string(who) + ": the probe's mid-line runs out of the ROI before its tip");
   }
-  // The end's outline t(s) across the width: flat (a tipless cantilever: the tip is the mid-line
-  // crossing, the thesis's rule), a symmetric point (two lines meeting inside), or a chisel (one
-  // slanted line meeting a side edge). The apex is the intersection of the fitted lines.
-  double s_tip = 0.0;
-  double t_tip = t_mid;
-  {
-    const double hw = 0.5 * width;
-    std::vector<Eigen::Vector2d> prof;  // (s, t)
-    for (double so = -(hw - 1.5); so <= hw - 1.5 + 1e-9; so += 0.5) {
-      double tt = 0.0;
-      if (crossing(so, tt)) {
-        prof.emplace_back(so, tt);
-      }
-    }
-    if (prof.size() >= 5) {
-      std::size_t imax = 0;
-      double tmin = 1e300;
-      for (std::size_t i = 0; i < prof.size(); ++i) {
-        if (prof[i].y() > prof[imax].y()) {
-          imax = i;
-        }
-        tmin = std::min(tmin, prof[i].y());
-      }
-      auto fitLine = [](const std::vector<Eigen::Vector2d>& q, double& a0, double& b1) {
-        // t = a + b s, least squares
-        if (q.size() < 3) {
-          return false;
-        }
-        Eigen::Matrix2d A = Eigen::Matrix2d::Zero();
-        Eigen::Vector2d y = Eigen::Vector2d::Zero();
-        for (const auto& p : q) {
-          const Eigen::Vector2d r(1.0, p.x());
-          A += r * r.transpose();
-          y += r * p.y();
-        }
-        const Eigen::Vector2d x = A.ldlt().solve(y);
-        a0 = x(0);
-        b1 = x(1);
-        return x.allFinite();
-      };
-      if (prof[imax].y() - tmin > 1.0) {
-        std::vector<Eigen::Vector2d> left(prof.begin(), prof.begin() + static_cast<long>(imax));
-        std::vector<Eigen::Vector2d> right(prof.begin() + static_cast<long>(imax) + 1, prof.end());
-        double al = 0, bl = 0, ar = 0, br = 0;
-        const bool okl = fitLine(left, al, bl) && bl > 0.2;
-        const bool okr = fitLine(right, ar, br) && br < -0.2;
-        if (okl && okr) {
-          s_tip = (ar - al) / (bl - br);
-          t_tip = al + bl * s_tip;
-        } else if (okl) {  // rises towards +s: the apex is on the +n side edge
-          s_tip = cf[1] - c_mid;
-          t_tip = al + bl * s_tip;
-        } else if (okr) {
-          s_tip = cf[0] - c_mid;
-          t_tip = ar + br * s_tip;
-        }
-        if (!(std::abs(s_tip) <= hw + 1.0) || !(t_tip >= t_mid - 1.0) ||
-            !(t_tip <= prof[imax].y() + hw)) {
-          s_tip = prof[imax].x();  // the fit went astray: the outline's farthest sample
-          t_tip = prof[imax].y();
-        }
-      }
-    }
+  // The end's outline, sampled on rays cast from inside the body (a convex end is star-shaped
+  // from there), its straight pieces fitted, and the tip where they meet.
+  cv::Mat smf;
+  image(padded).convertTo(smf, CV_32F);
+  if (params.smoothing_sigma_px > 0.0) {
+    const int k = detail::kernelSize(params.smoothing_sigma_px);
+    cv::GaussianBlur(smf, smf, cv::Size(k, k), params.smoothing_sigma_px, params.smoothing_sigma_px,
+                     cv::BORDER_REPLICATE);
   }
+  const cv::Rect inner_box(off.x, off.y, roi.width, roi.height);
+  const EndFit end = fitEnd(smf, inner_box, af, nf, c_mid, 0.5 * width, t_mid, probe_level, bg,
+                            params.smoothing_sigma_px);
+  const double s_tip = end.s;
+  const double t_tip = end.t;
   const Eigen::Vector2d tip = at(t_tip) + s_tip * nf;
   ProbeTip out;
   out.u_px = tip.x() + padded.x;
