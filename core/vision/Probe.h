@@ -4,12 +4,17 @@
 //    home position). Canny edges whose gradient is normal to the known axis are split by gradient
 //    sign into the two sides, each side's edge points are moved to sub-pixel along the gradient
 //    (parabola through the gradient magnitude), the two lines are fitted jointly (common
-//    direction, two offsets; total least squares with iterative 3-sigma outlier rejection), and
-//    the tip is the first edge along the mid-line: the half-level crossing between the probe's
-//    gray level and the background, interpolated to sub-pixel. That is exact for a flat end; for
-//    a pointed end the crossings along lines parallel to the mid-line give the end's outline, and
-//    the tip is where its fitted lines meet (two slanted lines, or a slanted line and a side
-//    edge for a chisel-shaped end such as the simulator's).
+//    direction, two offsets; total least squares with iterative 3-sigma outlier rejection). The
+//    first half-level crossing along the mid-line gives the end's position; the end's outline is
+//    then sampled by half-level crossings on rays cast from inside the body (local probe and
+//    background levels), only the run continuous with the mid-line ray is kept (a sphere or speck
+//    touching the probe breaks the run), and its straight pieces are fitted with robust lines:
+//    one line across the axis = a flat end (tip = its crossing with the mid-line, the thesis's
+//    rule), one slanted line = a chisel (tip = where it meets the side edge), two lines = a point
+//    (tip = their intersection; the simulator's end: a symmetric point whose one side is nearly
+//    horizontal in the image). The tip is the apex of the SILHOUETTE: for a probe of some
+//    thickness in a slightly tilted camera that is the tip of the face nearer the camera
+//    (simulator, zoom 4: 0.17 px from the lower face's tip).
 //  - Side view: template matching with the zero-mean normalized cross-correlation
 //    (TM_CCOEFF_NORMED; the thesis's (3.1) is wrong, DESIGN.md errata), the template cut at the
 //    home position with the tip marked in it, the peak refined to sub-pixel by a least-squares
