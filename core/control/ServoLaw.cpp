@@ -60,6 +60,11 @@ Status checkGains(const ServoGains& g) {
   if (Status s = checkPositive(who, "gain_scale_px", g.gain_scale_px); !s) {
     return s;
   }
+  if (!std::isfinite(g.accel_um_s2) || g.accel_um_s2 < 0.0) {
+    return makeError(
+        ErrorCode::InvalidArgument,
+        "servo gains: accel_um_s2=" + formatNumber(g.accel_um_s2) + " must be finite and >= 0");
+  }
   for (double v : g.v_max_um_s) {
     if (Status s = checkPositive(who, "v_max_um_s", v); !s) {
       return s;
@@ -95,6 +100,13 @@ Expected<Eigen::VectorXd> ServoLaw::velocityUmS(const ServoInput& in) const {
   if (Status s = checkPositive("servo law", "period_s", in.period_s); !s) {
     return s;
   }
+  if (in.v_now_um_s.size() != 0 &&
+      (in.v_now_um_s.size() != in.jacobian.cols() || !in.v_now_um_s.allFinite())) {
+    return makeError(ErrorCode::InvalidArgument, "servo law: v_now_um_s has " +
+                                                     std::to_string(in.v_now_um_s.size()) +
+                                                     " entries (or a non-finite one) for " +
+                                                     std::to_string(in.jacobian.cols()) + " axes");
+  }
   if (!in.s_px.allFinite() || !in.s_star_px.allFinite() || !in.s_star_next_px.allFinite()) {
     return makeError(ErrorCode::InvalidArgument,
                      "servo law: a feature or target is not finite (s_px=" +
@@ -123,16 +135,17 @@ class OptimalLaw final : public ServoLaw {
   bool wantsPrediction() const noexcept override { return false; }
   Eigen::VectorXd compute(const ServoInput& in) const override {
     const Eigen::Index n = in.jacobian.cols();
-    const Eigen::MatrixXd tj = in.period_s * in.jacobian;
+    // u = T v (um per period): see the header for this reading of (3.7)'s units.
+    const Eigen::MatrixXd& j = in.jacobian;
     const Eigen::Matrix2d q = m_gains.q_diag.asDiagonal();
     Eigen::VectorXd l(n);
     for (Eigen::Index i = 0; i < n; ++i) {
       const auto k = std::min(static_cast<std::size_t>(i), m_gains.l_diag.size() - 1);
       l(i) = m_gains.l_diag[k];
     }
-    const Eigen::MatrixXd a = tj.transpose() * q * tj + Eigen::MatrixXd(l.asDiagonal());
+    const Eigen::MatrixXd a = j.transpose() * q * j + Eigen::MatrixXd(l.asDiagonal());
     const Eigen::Vector2d e = in.s_px - in.s_star_next_px;
-    return -a.ldlt().solve(tj.transpose() * q * e);
+    return -a.ldlt().solve(j.transpose() * q * e) / in.period_s;
   }
 };
 
@@ -145,9 +158,28 @@ class PredictiveLaw final : public ServoLaw {
     const Eigen::Vector2d e = in.s_star_px - in.s_px;
     const double r = e.norm() / m_gains.gain_scale_px;
     const double g = m_gains.gain_near + (m_gains.gain_far - m_gains.gain_near) * (r / (1.0 + r));
-    const Eigen::Vector2d image_v =
-        (in.s_star_next_px - in.s_star_px) / in.period_s + g * e / in.period_s;
-    return pseudoInverse(in.jacobian) * image_v;
+    const auto jp = pseudoInverse(in.jacobian);
+    const Eigen::VectorXd d_um = jp * e;
+    const Eigen::VectorXd v_ff = jp * (in.s_star_next_px - in.s_star_px) / in.period_s;
+    const double T = in.period_s;
+    const double a = m_gains.accel_um_s2;
+    Eigen::VectorXd v = v_ff;
+    for (Eigen::Index i = 0; i < d_um.size(); ++i) {
+      const double d = std::abs(d_um(i));
+      double speed = g * d / T;
+      if (a > 0.0) {
+        // Distance left after this period if the speed ramps linearly from v_now to the new
+        // command: d - (v_now + v) T / 2 (along d); the new speed must still be able to stop in it:
+        // v^2 = 2 a (d - (v_now + v) T / 2), solved for v >= 0.
+        const double v_now =
+            in.v_now_um_s.size() > i ? std::copysign(1.0, d_um(i)) * in.v_now_um_s(i) : 0.0;
+        const double rest = std::max(0.0, d - 0.5 * v_now * T);
+        const double v_brake = 0.5 * (-a * T + std::sqrt(a * a * T * T + 8.0 * a * rest));
+        speed = std::min(speed, v_brake);
+      }
+      v(i) += std::copysign(speed, d_um(i));
+    }
+    return v;
   }
 };
 

@@ -2,14 +2,27 @@
 // Image-based visual servo laws of thesis 3.1.3, and ours. Every law maps the feature error in
 // the image to stage axis velocities (um/s) through the image-to-stage Jacobian J (px per um,
 // 2 x n axes; see InteractionMatrix.h), then saturates:
-//   proportional (3.4):  v = -lambda J^+ (s - s*)
-//   optimal      (3.7):  v = -(T J^T Q T J + L)^-1 T J^T Q (s(k) - s*(k+1))   [(3.7) writes J for
-//   L_s] predictive   (ours): v = J^+ [ (s*(k+1) - s*(k)) / T  +  g(|e|) (s*(k) - s_hat(k)) / T ]
-// "predictive" is a one-step (deadbeat-like) law with trajectory feed-forward, fed with s_hat, the
-// feature position predicted to the present (the measured feature is one frame old; the servo task
-// adds the stage's encoder motion since the frame's exposure). Its gain g falls from gain_far to
-// gain_near as the error shrinks (ViSP's adaptive gain idea), trading speed far from the target
-// for low noise at it.
+//   proportional (3.4): v = -lambda J^+ (s - s*)
+//   optimal      (3.7): v = -(1/T) (J^T Q J + L)^-1 J^T Q (s(k) - s*(k+1))   [(3.7) writes J for
+//   L_s] predictive   (ours): see below.
+// Units of (3.7) (our reading, tested in ServoLawTest): (3.6) penalises the image error in px and
+// the control; with the control taken as the stage DISPLACEMENT over one period, u = T v in um,
+// (3.5) reads s(k+1) = s(k) + J u(k) and minimising (3.6) gives u = -(J^T Q J + L)^-1 J^T Q e,
+// i.e. the law above with L in px^2 per um^2. That is the only reading in which the thesis's
+// L = diag(0.025, 0.05) is neither negligible nor dominant at its magnifications: J^T Q J is
+// 0.06 px^2/um^2 at 1x and 0.96 at 4x here, so the law moves 70 % (1x) and 97 % (4x) of the
+// error per frame. Taken literally with v in um/s, T J^T Q T J is 7e-5 and L dominates (a 12 s
+// time constant at 1x); with v in mm/s, L is 1e-4 of J^T Q J and the law is a deadbeat one.
+// "predictive" (ours) works in stage space: d = J^+ (s*(k) - s_hat(k)) per axis, with s_hat the
+// feature predicted to the present (the measured feature is one frame old; the servo task adds the
+// stage's encoder motion since the frame's exposure), and commands per axis
+//   v = J^+ (s*(k+1) - s*(k)) / T  +  sign(d) min( g(|e|) |d| / T,  v_brake(|d|, v_now) )
+// where the linear term is a one-step (deadbeat-like) gain g that falls from gain_far to gain_near
+// as the error shrinks (ViSP's adaptive gain idea: speed far from the target, low noise at it),
+// and v_brake is the largest speed from which the stage can still stop at the target with the
+// acceleration accel_um_s2 after the next period (a time-optimal "square-root" profile, so the
+// acceleration limit of the stage does not turn a fast law into overshoot). accel_um_s2 = 0: no
+// braking term.
 #pragma once
 
 #include <memory>
@@ -36,7 +49,8 @@ struct ServoGains {
   double gain_far = 0.85;                   ///< predictive: g for large errors
   double gain_near = 0.35;                  ///< predictive: g at the target
   double gain_scale_px = 4.0;               ///< predictive: |e| where g is half way
-  std::vector<double> v_max_um_s;           ///< per axis saturation; empty = none
+  double accel_um_s2 = 0.0;        ///< predictive: deceleration to plan the braking with; 0 = none
+  std::vector<double> v_max_um_s;  ///< per axis saturation; empty = none
 };
 /// Checks ranges; the error names the field and value.
 Status checkGains(const ServoGains& g);
@@ -47,6 +61,8 @@ struct ServoInput {
   Eigen::Vector2d s_star_next_px{0.0, 0.0};  ///< desired one period ahead, s*(k+1)
   ImageJacobian jacobian;                    ///< px per um, 2 x n
   double period_s = 1.0 / 30.0;              ///< T
+  /// The stage's velocity now (the last command), one per Jacobian column; empty = at rest.
+  Eigen::VectorXd v_now_um_s;
 };
 
 /// Scales v uniformly so that no axis exceeds its maximum (keeps the direction). Empty = no limit.

@@ -151,6 +151,7 @@ TaskStep ServoTask::step(const TaskContext& ctx) {
   tel.target = toPoint(target);
   if (!s) {
     ++m_lost;
+    m_last_v_um_s = Eigen::VectorXd::Zero(m_jacobian.cols());
     out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, zero});
     tel.command_v_um_s = zero;
     out.servo = tel;
@@ -170,6 +171,9 @@ TaskStep ServoTask::step(const TaskContext& ctx) {
   in.s_star_next_px = m_trajectory->positionPx(t + ctx.period_s);
   in.jacobian = m_jacobian;
   in.period_s = ctx.period_s;
+  in.v_now_um_s = m_last_v_um_s.size() == m_jacobian.cols()
+                      ? m_last_v_um_s
+                      : Eigen::VectorXd(Eigen::VectorXd::Zero(m_jacobian.cols()));
   auto v = m_law->velocityUmS(in);
   if (!v) {
     out.phase = TaskPhase::Failed;
@@ -178,8 +182,10 @@ TaskStep ServoTask::step(const TaskContext& ctx) {
     return out;
   }
   std::vector<double> cmd = zero;
+  m_last_v_um_s = Eigen::VectorXd::Zero(m_jacobian.cols());
   for (Eigen::Index i = 0; i < v->size() && static_cast<std::size_t>(i) < cmd.size(); ++i) {
     cmd[static_cast<std::size_t>(i)] = (*v)(i)*ctx.velocity_scale;
+    m_last_v_um_s(i) = cmd[static_cast<std::size_t>(i)];
     m_max_v_um_s = std::max(m_max_v_um_s, std::abs(cmd[static_cast<std::size_t>(i)]));
   }
   const double err = (target - *s).norm();

@@ -65,7 +65,7 @@ TEST(ServoLaw, ProportionalIsMinusLambdaPinvE) {
   EXPECT_NEAR((*v)(2), 0.0, 1e-12);
 }
 
-TEST(ServoLaw, OptimalMatchesClosedForm37) {
+TEST(ServoLaw, OptimalMatchesClosedForm37WithTheControlAsADisplacementPerPeriod) {
   ServoGains g;  // thesis Q = diag(0.9, 0.9), L = diag(0.025, 0.05)
   auto law = makeServoLaw(ServoLawKind::Optimal, g);
   ASSERT_TRUE(law);
@@ -78,9 +78,70 @@ TEST(ServoLaw, OptimalMatchesClosedForm37) {
   in.s_star_next_px = {0, 0};
   auto v = (*law)->velocityUmS(in);
   ASSERT_TRUE(v);
-  // Scalar per axis: v = -(T j Q) / ((T j)^2 Q + l) e
-  EXPECT_NEAR((*v)(0), -(0.3 * 0.9) / (0.09 * 0.9 + 0.025) * 10, 1e-9);
-  EXPECT_NEAR((*v)(1), -(0.3 * 0.9) / (0.09 * 0.9 + 0.05) * 10, 1e-9);
+  // Scalar per axis, u = T v minimises q (e + j u)^2 + l u^2: u = -(j q) / (j^2 q + l) e.
+  EXPECT_NEAR((*v)(0), -(3.0 * 0.9) / (9.0 * 0.9 + 0.025) * 10 / 0.1, 1e-9);
+  EXPECT_NEAR((*v)(1), -(3.0 * 0.9) / (9.0 * 0.9 + 0.05) * 10 / 0.1, 1e-9);
+}
+
+TEST(ServoLaw, OptimalMinimisesCost36AndItsPerFrameGainDoesNotDependOnT) {
+  ServoGains g;
+  auto law = makeServoLaw(ServoLawKind::Optimal, g);
+  ASSERT_TRUE(law);
+  const double k = 0.258;  // px per um of the default fine camera at 1x
+  for (double T : {1.0 / 30.0, 1.0 / 60.0}) {
+    ServoInput in;
+    in.jacobian = diagJacobian(k).leftCols(2);
+    in.period_s = T;
+    in.s_px = {50, -20};
+    auto v = (*law)->velocityUmS(in);
+    ASSERT_TRUE(v);
+    // The fraction of the error removed in one period, s(k+1) - s* = (1 - g) e.
+    const Eigen::Vector2d next = in.s_px + T * (in.jacobian * *v);
+    EXPECT_NEAR(1.0 - next.x() / in.s_px.x(), 0.9 * k * k / (0.9 * k * k + 0.025), 1e-9);
+    EXPECT_NEAR(1.0 - next.y() / in.s_px.y(), 0.9 * k * k / (0.9 * k * k + 0.05), 1e-9);
+    // (3.6) with u = T v is minimal at the law's output: any perturbation costs more.
+    auto cost = [&](const Eigen::Vector2d& u) {
+      const Eigen::Vector2d e = in.s_px + in.jacobian * u;
+      return 0.9 * e.squaredNorm() + 0.025 * u.x() * u.x() + 0.05 * u.y() * u.y();
+    };
+    const Eigen::Vector2d u = T * *v;
+    for (const Eigen::Vector2d& d : {Eigen::Vector2d(1, 0), Eigen::Vector2d(0, -1)}) {
+      EXPECT_LT(cost(u), cost(u + 0.5 * d));
+      EXPECT_LT(cost(u), cost(u - 0.5 * d));
+    }
+  }
+}
+
+TEST(ServoLaw, PredictiveBrakesWithinTheAccelerationLimit) {
+  ServoGains g;
+  g.accel_um_s2 = 8000.0;
+  g.v_max_um_s = {1500, 1500, 1500};
+  auto law = makeServoLaw(ServoLawKind::Predictive, g);
+  ASSERT_TRUE(law);
+  // A rate-limited plant (the stage follows the command at most a T per period), measured
+  // without latency: the law must stop without overshoot at 10000 um/s^2 of real acceleration.
+  const double T = 1.0 / 30.0, k = 0.258, a_plant = 10000.0;
+  double p = 0.0, vel = 0.0, max_p = 0.0;
+  const double target_um = 50.0 / k;
+  for (int i = 0; i < 60; ++i) {
+    ServoInput in;
+    in.jacobian = diagJacobian(k);
+    in.period_s = T;
+    in.s_px = {k * p, 0};
+    in.s_star_px = in.s_star_next_px = {50, 0};
+    in.v_now_um_s = Eigen::Vector3d(vel, 0, 0);
+    auto v = (*law)->velocityUmS(in);
+    ASSERT_TRUE(v);
+    // Exact integration of the ramp towards the command at a_plant within the period.
+    const int sub = 100;
+    for (int s = 0; s < sub; ++s) {
+      vel += std::clamp((*v)(0) - vel, -a_plant * T / sub, a_plant * T / sub);
+      p += vel * T / sub;
+    }
+    max_p = std::max(max_p, p);
+  }
+  EXPECT_NEAR(p, target_um, 0.05);
+  EXPECT_LT(max_p - target_um, 1.0 / k);  // less than one pixel of overshoot
 }
 
 TEST(ServoLaw, SaturationKeepsDirection) {
