@@ -8,7 +8,12 @@ configure_file(DefaultConfig.h.in ${PROJECT_BINARY_DIR}/generated/app/DefaultCon
 umanip_module(umanip_app_cli
   SOURCES cli/Params.cpp cli/Experiment.cpp cli/Experiments.cpp cli/Config.cpp cli/Cli.cpp
           cli/Commands.cpp cli/DetectExperiment.cpp cli/SnapshotCommand.cpp cli/ServoExperiments.cpp
-  LIBS umanip_core umanip_devices_sim opencv_imgcodecs)
+          cli/WorkstationFactory.cpp cli/CheckCommand.cpp
+  LIBS umanip_core umanip_devices_sim umanip_devices_pigcs opencv_imgcodecs)
+if(TARGET umanip_devices_aravis)
+  target_link_libraries(umanip_app_cli PUBLIC umanip_devices_aravis)
+  target_compile_definitions(umanip_app_cli PRIVATE UMANIP_WITH_ARAVIS)
+endif()
 
 add_executable(micromanip-cli cli_main.cpp)
 target_link_libraries(micromanip-cli PRIVATE umanip_app_cli umanip_warnings)

@@ -56,6 +56,9 @@ if(TARGET umanip_devices_aravis)
   umanip_add_gtest(test_aravis
     SOURCES aravis/AravisCameraTest.cpp
     LIBS umanip_devices_aravis LABELS aravis)
+  umanip_add_gtest(test_lab
+    SOURCES aravis/LabWorkstationTest.cpp
+    LIBS umanip_app_cli LABELS aravis)
 endif()
 
 if(UMANIP_BUILD_BENCH)

@@ -6,6 +6,8 @@ namespace umanip {
 
 // app/cli/SnapshotCommand.cpp
 int snapshotCommand(const std::vector<std::string>& args, std::ostream& out, std::ostream& err);
+// app/cli/CheckCommand.cpp
+int checkCommand(const std::vector<std::string>& args, std::ostream& out, std::ostream& err);
 
 const std::vector<CliCommand>& extraCliCommands() {
   static const std::vector<CliCommand> commands = {
@@ -13,6 +15,8 @@ const std::vector<CliCommand>& extraCliCommands() {
        "--camera coarse|fine|side --out FILE.png [--seed N] [--set k=v]... [--truth FILE.json]: "
        "one simulated frame and its ground truth",
        &snapshotCommand},
+      {"check", "[--config FILE] [--seed N]: connect to every device of the workstation and report",
+       &checkCommand},
   };
   return commands;
 }

@@ -1,0 +1,65 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// micromanip-cli check [--config FILE] [--seed N]: connect to every device of the configured
+// workstation (simulated or lab), print what each is (state, axes and travel, image size,
+// position) as one JSON object, and shut everything down again. A lab engineer's first command
+// after wiring a workstation. Exit 0 all devices up, 2 bad config, 3 a device failed.
+#include <charconv>
+#include <ostream>
+#include <string>
+#include <vector>
+
+#include "app/cli/Config.h"
+#include "app/cli/Experiment.h"
+#include "app/cli/WorkstationFactory.h"
+
+namespace umanip {
+
+int checkCommand(const std::vector<std::string>& args, std::ostream& out, std::ostream& err) {
+  nlohmann::json config = defaultWorkstationConfig();
+  std::uint64_t seed = 1;
+  for (std::size_t i = 0; i < args.size(); ++i) {
+    const std::string& a = args[i];
+    if ((a == "--config" || a == "--seed") && i + 1 >= args.size()) {
+      err << "micromanip-cli check: " << a << " needs a value\n";
+      return kExitUsage;
+    }
+    if (a == "--config") {
+      auto loaded = loadWorkstationConfig(args[++i]);
+      if (!loaded) {
+        err << "micromanip-cli check: " << loaded.error().message() << '\n';
+        return kExitUsage;
+      }
+      config = *loaded;
+    } else if (a == "--seed") {
+      const std::string& v = args[++i];
+      auto res = std::from_chars(v.data(), v.data() + v.size(), seed);
+      if (v.empty() || res.ec != std::errc() || res.ptr != v.data() + v.size()) {
+        err << "micromanip-cli check: --seed " << v << ": expected a non-negative integer\n";
+        return kExitUsage;
+      }
+    } else {
+      err << "micromanip-cli check: unexpected argument '" << a << "'\n";
+      return kExitUsage;
+    }
+  }
+  std::string backend = config.value("/workstation/backend"_json_pointer, std::string("sim"));
+  auto ws = buildWorkstation(config, seed, std::make_shared<SteadyClock>());
+  if (!ws) {
+    out << nlohmann::json{{"backend", backend}, {"ok", false}, {"error", ws.error().toString()}}
+               .dump(2)
+        << '\n';
+    err << "micromanip-cli check: " << ws.error().toString() << '\n';
+    int code = exitCodeFor(ws.error());
+    return code == kExitRan ? kExitDevice : code;
+  }
+  nlohmann::json devices = describeWorkstation(ws->devices);
+  bool ok = true;
+  for (const auto& d : devices) {
+    ok = ok && d.value("state", std::string()) == "active" && !d.contains("error");
+  }
+  out << nlohmann::json{{"backend", backend}, {"ok", ok}, {"devices", devices}}.dump(2) << '\n';
+  (void)ws->devices.shutdownAll();
+  return ok ? kExitRan : kExitDevice;
+}
+
+}  // namespace umanip
