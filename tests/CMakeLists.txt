@@ -61,6 +61,12 @@ if(TARGET umanip_devices_aravis)
     LIBS umanip_app_cli LABELS aravis)
 endif()
 
+if(UMANIP_BUILD_GUI)
+  umanip_add_gtest(test_ui OWN_MAIN
+    SOURCES ui/main.cpp ui/MainWindowTest.cpp
+    LIBS umanip_ui umanip_app_cli Qt6::Test LABELS ui)
+endif()
+
 if(UMANIP_BUILD_BENCH)
   add_subdirectory(bench)
 endif()

@@ -1,0 +1,175 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// The operator window against the simulated workstation, the engine driven in lockstep by the
+// test (so the test is deterministic): a click on the fine view servoes the probe tip there; the
+// emergency stop halts a move and latches until reset. Truth is the simulator's, not the tracker's.
+#include <cmath>
+#include <optional>
+
+#include <gtest/gtest.h>
+
+#include <QApplication>
+#include <QProgressBar>
+#include <QPushButton>
+#include <QSignalSpy>
+#include <QTest>
+
+#include "app/cli/Config.h"
+#include "app/cli/ServoExperiments.h"
+#include "ui/CameraWidget.h"
+#include "ui/EngineBridge.h"
+#include "ui/MainWindow.h"
+
+namespace umanip {
+namespace {
+
+class MainWindowTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    ServoRigOptions opt;
+    opt.zoom = 1.0;
+    // Seed 1 starts the tip clear of spheres; a sphere touching the tip at the start biases the
+    // rig's probe-axis estimate (see the closing note of this change).
+    auto r = makeServoRig(defaultWorkstationConfig(), 1, opt);
+    ASSERT_TRUE(r) << r.error().toString();
+    rig = std::move(*r);
+    bridge = std::make_unique<EngineBridge>(*rig->engine);
+    window = std::make_unique<MainWindow>(QStringLiteral("test"), bridge.get());
+    window->resize(1400, 820);
+    window->show();
+    ASSERT_TRUE(QTest::qWaitForWindowExposed(window.get()));
+    step(2);
+  }
+  void TearDown() override {
+    window.reset();
+    bridge.reset();
+    if (rig) {
+      (void)rig->sim.devices.shutdownAll();
+    }
+  }
+  /// n engine ticks, then one bridge poll and the resulting repaint.
+  void step(int n) {
+    ASSERT_TRUE(rig->engine->runTicks(static_cast<std::size_t>(n)).ok());
+    bridge->poll();
+    QApplication::processEvents();
+  }
+  /// The first of the candidate offsets from the tip whose target is clear of every sphere (the
+  /// probe tip is not pushed into spheres here: pushing is its own task).
+  std::optional<QPointF> clearTarget(const std::vector<QPointF>& offsets) const {
+    auto tip = rig->truthTipPx();
+    for (const QPointF& d : offsets) {
+      QPointF t(tip->u_px + d.x(), tip->v_px + d.y());
+      bool clear = true;
+      for (const auto& sp : rig->sim.world->spheres()) {
+        auto c = rig->sim.world->projectUnbounded("fine", {sp.x_um, sp.y_um, sp.z_um});
+        const double r_px = 0.5 * sp.diameter_um / rig->um_per_px;
+        clear = clear && c && std::hypot(c->u_px - t.x(), c->v_px - t.y()) > r_px + 40.0;
+      }
+      if (clear) {
+        return t;
+      }
+    }
+    return std::nullopt;
+  }
+  double truthErrorPx(double u, double v) const {
+    auto tip = rig->truthTipPx();
+    return tip ? std::hypot(tip->u_px - u, tip->v_px - v) : 1e9;
+  }
+  void clickFine(double u, double v) {
+    CameraWidget* fine = window->view(QStringLiteral("fine"));
+    ASSERT_TRUE(fine->hasImage());
+    QPointF w = fine->widgetFromImage(QPointF(u, v));
+    QTest::mouseClick(fine, Qt::LeftButton, Qt::NoModifier, w.toPoint());
+  }
+
+  std::unique_ptr<ServoRig> rig;
+  std::unique_ptr<EngineBridge> bridge;
+  std::unique_ptr<MainWindow> window;
+};
+
+TEST_F(MainWindowTest, ShowsAllThreeCameras) {
+  for (const char* cam : {"fine", "coarse", "side"}) {
+    EXPECT_TRUE(window->view(QString::fromLatin1(cam))->hasImage()) << cam;
+  }
+}
+
+TEST_F(MainWindowTest, ClickOnFineViewServoesTheTipThere) {
+  auto tip0 = rig->truthTipPx();
+  ASSERT_TRUE(tip0);
+  // The click lands on a widget pixel: the target is where that pixel maps back to.
+  std::vector<QPointF> offsets;
+  for (double r : {70.0, 100.0, 140.0, 180.0}) {
+    for (int k = 0; k < 12; ++k) {
+      offsets.push_back({r * std::cos(k * M_PI / 6), r * std::sin(k * M_PI / 6)});
+    }
+  }
+  auto target = clearTarget(offsets);
+  ASSERT_TRUE(target) << "no target clear of spheres near the tip";
+  const double want_u = target->x(), want_v = target->y();
+  window->servoClickAction()->setChecked(true);
+  CameraWidget* fine = window->view(QStringLiteral("fine"));
+  QSignalSpy spy(fine, &CameraWidget::clicked);
+  clickFine(want_u, want_v);
+  ASSERT_EQ(spy.count(), 1);
+  const double u = spy.at(0).at(0).toDouble(), v = spy.at(0).at(1).toDouble();
+  // Widget pixels are coarser than image pixels (the view is scaled down).
+  EXPECT_LT(std::hypot(u - want_u, v - want_v), 2.0);
+  for (int i = 0; i < 150 && bridge->snapshot()->task.phase != TaskPhase::Succeeded; ++i) {
+    step(1);
+  }
+  ASSERT_EQ(bridge->snapshot()->task.phase, TaskPhase::Succeeded)
+      << bridge->snapshot()->task.message;
+  // Settled within 1 px by the tracker's measure; by truth within 1 px plus the tracker's error.
+  EXPECT_LT(truthErrorPx(u, v), 1.5);
+  EXPECT_EQ(window->progressBar()->value(), 1000);
+}
+
+TEST_F(MainWindowTest, ClicksAreIgnoredUnlessPickingIsOn) {
+  CameraWidget* fine = window->view(QStringLiteral("fine"));
+  QSignalSpy spy(fine, &CameraWidget::clicked);
+  clickFine(100, 100);
+  EXPECT_EQ(spy.count(), 0);
+  step(5);
+  EXPECT_TRUE(bridge->snapshot()->task.name.empty());
+}
+
+TEST_F(MainWindowTest, EmergencyStopHaltsAMoveAndLatchesUntilReset) {
+  auto tip0 = rig->truthTipPx();
+  ASSERT_TRUE(tip0);
+  window->servoClickAction()->setChecked(true);
+  clickFine(tip0->u_px + 200.0, tip0->v_px);
+  step(4);  // moving now
+  ASSERT_EQ(bridge->snapshot()->task.phase, TaskPhase::Running);
+  QTest::mouseClick(window->emergencyButton(), Qt::LeftButton);
+  step(1);
+  auto s = bridge->snapshot();
+  EXPECT_TRUE(s->safety.emergency_stop);
+  EXPECT_NE(s->task.phase, TaskPhase::Running);
+  EXPECT_EQ(window->emergencyButton()->text(), QStringLiteral("RESET EMERGENCY STOP"));
+  // The stage stops: after it has decelerated the tip no longer moves, and clicks move nothing.
+  step(10);
+  auto stopped = rig->truthTipPx();
+  clickFine(tip0->u_px, tip0->v_px + 100.0);
+  step(20);
+  auto later = rig->truthTipPx();
+  ASSERT_TRUE(stopped && later);
+  EXPECT_LT(std::hypot(later->u_px - stopped->u_px, later->v_px - stopped->v_px), 0.2);
+  EXPECT_TRUE(bridge->snapshot()->safety.emergency_stop);
+  // Reset: the button clears the latch and motion is possible again.
+  QTest::mouseClick(window->emergencyButton(), Qt::LeftButton);
+  step(2);
+  EXPECT_FALSE(bridge->snapshot()->safety.emergency_stop);
+  EXPECT_EQ(window->emergencyButton()->text(), QStringLiteral("EMERGENCY STOP (Esc)"));
+  clickFine(stopped->u_px + 40.0, stopped->v_px);
+  step(60);
+  EXPECT_EQ(bridge->snapshot()->task.phase, TaskPhase::Succeeded)
+      << bridge->snapshot()->task.message;
+}
+
+TEST_F(MainWindowTest, EscapeKeyIsTheEmergencyStop) {
+  QTest::keyClick(window.get(), Qt::Key_Escape);
+  step(1);
+  EXPECT_TRUE(bridge->snapshot()->safety.emergency_stop);
+}
+
+}  // namespace
+}  // namespace umanip
