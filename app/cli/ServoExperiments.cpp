@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 #include "app/cli/ServoExperiments.h"
 
+#include <algorithm>
 #include <cmath>
 
 #include <Eigen/Dense>
@@ -8,19 +9,32 @@
 #include "core/engine/RunFolder.h"
 #include "core/vision/Probe.h"
 #include "core/vision/Tracking.h"
+#include "devices/api/Checks.h"
 
 namespace umanip {
 
 namespace {
 
 /// Probe-tip perception: core/vision's top-view tip detector inside the Kalman ROI tracker, on the
-/// fine camera. The feature is the raw detection (sub-pixel) of the newest frame, stamped with the
-/// frame's exposure time; the servo task compensates the frame's age itself.
+/// fine camera, fused with the probe stage's encoders. The tip is rigid on the stage, so its image
+/// position is s = c + J p (p: encoders at the frame's exposure, J: the image-to-stage Jacobian)
+/// with one unknown offset c. c is set from the first detection and then follows the detections
+/// that agree with it within gate_px through a low-pass (averaging the detector's noise and its
+/// position-dependent bias); a detection further off is an outlier (a sphere or dust under the
+/// tip corrupts the edge fit) and is not used. After max_rejected outliers in a row c is
+/// re-acquired from the detections. The feature is c + J p at the frame's mid-exposure time,
+/// stamped with it; the servo task compensates the frame's age itself.
+struct TipFusionParams {
+  double gate_px = 1.5;
+  double offset_gain = 0.1;
+  int max_rejected = 60;
+};
+
 class ProbeTipPerception final : public Perception {
  public:
   ProbeTipPerception(vision::ProbeTopParams params, const ImageJacobian& j, double period_s,
-                     int roi_half_px)
-      : m_period_s(period_s) {
+                     int roi_half_px, TipFusionParams fusion = {})
+      : m_period_s(period_s), m_j(j), m_fusion(fusion) {
     vision::TrackerConfig tc;
     Eigen::Matrix<double, 2, 3> j3 = Eigen::Matrix<double, 2, 3>::Zero();
     for (Eigen::Index c = 0; c < std::min<Eigen::Index>(3, j.cols()); ++c) {
@@ -38,30 +52,65 @@ class ProbeTipPerception final : public Perception {
         },
         tc, roi_half_px);
   }
-  /// The engine whose last command feeds the tracker's motion model (set after construction).
+  /// The engine whose last command and encoders feed the tracker and the fusion (set after
+  /// construction).
   void setEngine(const Engine* e) { m_engine = e; }
+  /// Outlier detections so far (diagnostics).
+  int rejected() const noexcept { return m_rejected_total; }
 
   void perceive(const PerceptionInput& in, PerceptionOutput& out) override {
-    auto it = in.new_frames.find("fine");
-    if (it != in.new_frames.end() && it->second) {
-      Eigen::Vector3d v = Eigen::Vector3d::Zero();
-      if (m_engine) {
-        auto s = m_engine->latestSnapshot();
-        auto st = s ? s->stages.find("probe") : decltype(s->stages.end()){};
-        if (s && st != s->stages.end()) {
-          for (std::size_t i = 0; i < 3 && i < st->second.command_v_um_s.size(); ++i) {
-            v(static_cast<Eigen::Index>(i)) = st->second.command_v_um_s[i];
-          }
+    Eigen::Vector3d v = Eigen::Vector3d::Zero();
+    if (m_engine) {
+      auto s = m_engine->latestSnapshot();
+      auto st = s ? s->stages.find("probe") : decltype(s->stages.end()){};
+      if (s && st != s->stages.end()) {
+        for (std::size_t i = 0; i < 3 && i < st->second.command_v_um_s.size(); ++i) {
+          v(static_cast<Eigen::Index>(i)) = st->second.command_v_um_s[i];
+        }
+        if (!st->second.position_um.empty()) {
+          m_history.record("probe", fromSeconds(s->t_s), st->second.position_um);
         }
       }
+    }
+    auto it = in.new_frames.find("fine");
+    if (it != in.new_frames.end() && it->second) {
       auto f = m_tracker->step(it->second->image, m_period_s, v);
+      const Timestamp tf = it->second->timestamp;
       m_last = FeatureState{};
       m_last.name = "probe_tip";
       m_last.camera = "fine";
-      if (f && f->detected) {
+      auto p = m_history.positionAt("probe", tf);
+      std::optional<Eigen::Vector2d> jp;
+      if (p && static_cast<Eigen::Index>(p->size()) >= m_j.cols()) {
+        jp = m_j * Eigen::Map<const Eigen::VectorXd>(p->data(), m_j.cols());
+      }
+      if (f && f->detected && jp) {
+        const Eigen::Vector2d det = f->measured_px;
+        if (!m_offset) {
+          m_offset = det - *jp;
+        } else {
+          const Eigen::Vector2d r = det - (*m_offset + *jp);
+          if (r.norm() <= m_fusion.gate_px) {
+            *m_offset += m_fusion.offset_gain * r;
+            m_rejected_in_row = 0;
+          } else {
+            ++m_rejected_total;
+            if (++m_rejected_in_row >= m_fusion.max_rejected) {
+              m_offset = det - *jp;  // re-acquire
+              m_rejected_in_row = 0;
+            }
+          }
+        }
+      }
+      if (m_offset && jp) {
+        const Eigen::Vector2d sp = *m_offset + *jp;
         m_last.valid = true;
+        m_last.position = {sp.x(), sp.y()};
+        m_last.frame_t_s = toSeconds(tf);
+      } else if (f && f->detected) {
+        m_last.valid = true;  // no encoders yet: the raw detection
         m_last.position = {f->measured_px.x(), f->measured_px.y()};
-        m_last.frame_t_s = toSeconds(it->second->timestamp);
+        m_last.frame_t_s = toSeconds(tf);
       }
       if (f) {
         const cv::Rect& r = f->roi;
@@ -82,16 +131,45 @@ class ProbeTipPerception final : public Perception {
 
  private:
   double m_period_s;
+  ImageJacobian m_j;
+  TipFusionParams m_fusion;
   std::unique_ptr<vision::FeatureTracker> m_tracker;
   const Engine* m_engine = nullptr;
+  StageHistory m_history{16};
+  std::optional<Eigen::Vector2d> m_offset;
+  int m_rejected_in_row = 0;
+  int m_rejected_total = 0;
   FeatureState m_last;
 };
+
+/// The stage's rated acceleration from the workstation config (the stage's own entry, else the
+/// defaults); 0 when the config does not say.
+double stageAccelerationUmS2(const nlohmann::json& config, const std::string& stage) {
+  const auto sim = config.find("sim");
+  if (sim == config.end() || !sim->is_object()) {
+    return 0.0;
+  }
+  for (const nlohmann::json* o :
+       {sim->contains("stages") && (*sim)["stages"].contains(stage) ? &(*sim)["stages"][stage]
+                                                                    : nullptr,
+        sim->contains("stage_defaults") ? &(*sim)["stage_defaults"] : nullptr}) {
+    if (o && o->is_object() && o->contains("acceleration_um_s2") &&
+        (*o)["acceleration_um_s2"].is_number()) {
+      return (*o)["acceleration_um_s2"].get<double>();
+    }
+  }
+  return 0.0;
+}
 
 Eigen::Vector2d toVec(const sim::ImagePoint& p) {
   return {p.u_px, p.v_px};
 }
 
 }  // namespace
+
+int probeRoiHalfPx(double zoom) {
+  return static_cast<int>(std::max(46.0, 24.0 * zoom));
+}
 
 std::optional<PointPx> ServoRig::truthTipPx() const {
   auto p = sim.world->projectUnbounded("fine", sim.world->probeTipUm());
@@ -172,38 +250,80 @@ Expected<std::unique_ptr<ServoRig>> makeServoRig(const nlohmann::json& config, s
     rig->jacobian.col(i) = (toVec(*tip1) - toVec(*tip0)) / 5.0;
   }
   (void)world.placeStageUm("probe", s0);
-  // The probe's direction in the image, from the holder to the tip: the tip detector needs it.
-  // The probe approaches along its own axis; find the axis by scanning once on a clean frame.
-  cv::Mat img = world.renderNow("fine", false);
-  // The ROI must hold a stretch of the probe's edges: it grows with the magnification.
-  const int roi_half = static_cast<int>(std::max(46.0, 40.0 * opt.zoom));
-  vision::ProbeTopParams params;
-  double best = 1e9;
-  for (int k = 0; k < 72; ++k) {
-    vision::ProbeTopParams p;
-    p.axis_angle_rad = -M_PI + k * (2 * M_PI / 72);
-    p.angle_tolerance_rad = 0.06;
-    // Must work in a tracking ROI around the tip, not only on the full frame.
-    const int half = roi_half;
-    const cv::Rect roi(static_cast<int>(tip0->u_px) - half, static_cast<int>(tip0->v_px) - half,
-                       2 * half + 1, 2 * half + 1);
-    auto tip = vision::detectProbeTipTop(img, p, roi & cv::Rect(0, 0, img.cols, img.rows));
-    if (tip) {
-      const double d = std::hypot(tip->u_px - tip0->u_px, tip->v_px - tip0->v_px);
-      if (d < best) {
-        best = d;
-        params = p;
-      }
+  // Frames exposed before the tip was placed (and while the Jacobian was probed) are still in
+  // flight: let them be delivered (and dropped by the mailbox) before the engine sees a frame.
+  {
+    const double fps_now = ws.cameras.at("fine")->frameRateHz();
+    (void)rig->clock->advance(fromSeconds(3.0 / fps_now));
+    if (Status s = ws.advanceTo(rig->clock->now()); !s) {
+      return s;
     }
   }
-  if (best > 3.0) {
+  // The probe's direction in the image (from the holder to the tip), which the tip detector needs,
+  // is found once on a full frame without any truth: scan the directions, keep the one whose two
+  // parallel edges gather the most edge points, and take the detector's fitted direction.
+  cv::Mat img = world.renderNow("fine", true);
+  // The ROI must hold a stretch of the probe's edges: it grows with the magnification.
+  const int roi_half = probeRoiHalfPx(opt.zoom);
+  vision::ProbeTopParams params;
+  int best_points = 0;
+  constexpr int kDirections = 36;
+  for (int k = 0; k < kDirections; ++k) {
+    vision::ProbeTopParams p;
+    p.axis_angle_rad = -M_PI + k * (2 * M_PI / kDirections);
+    p.angle_tolerance_rad = M_PI / kDirections;
+    auto tip = vision::detectProbeTipTop(img, p);
+    if (tip && tip->edge_points > best_points) {
+      best_points = tip->edge_points;
+      params.axis_angle_rad = tip->axis_angle_rad;
+    }
+  }
+  params.angle_tolerance_rad = 0.06;
+  if (best_points == 0) {
     return makeError(ErrorCode::Internal,
-                     "servo rig: the probe tip detector did not find the tip in the fine view "
-                     "(best distance " +
-                         std::to_string(best) + " px)");
+                     "servo rig: the probe tip detector did not find the probe in the fine view");
+  }
+  // The two edges do not say which way the probe points: of the two directions, keep the one
+  // whose tip has the dark probe behind it and the bright background ahead of it.
+  {
+    cv::Mat gray;
+    img.convertTo(gray, CV_64F);
+    auto at = [&gray](double u, double v) {
+      const int x = std::clamp(static_cast<int>(std::lround(u)), 0, gray.cols - 1);
+      const int y = std::clamp(static_cast<int>(std::lround(v)), 0, gray.rows - 1);
+      return gray.at<double>(y, x);
+    };
+    double best_contrast = -1e300;
+    const double base = params.axis_angle_rad;
+    for (double flip : {0.0, M_PI}) {
+      vision::ProbeTopParams p = params;
+      p.axis_angle_rad = std::remainder(base + flip, 2 * M_PI);
+      auto tip = vision::detectProbeTipTop(img, p);
+      if (!tip) {
+        continue;
+      }
+      const double du = std::cos(tip->axis_angle_rad), dv = std::sin(tip->axis_angle_rad);
+      const double reach = std::max(4.0, 0.5 * tip->width_px);
+      const double contrast = at(tip->u_px + reach * du, tip->v_px + reach * dv) -
+                              at(tip->u_px - reach * du, tip->v_px - reach * dv);
+      if (contrast > best_contrast) {
+        best_contrast = contrast;
+        params.axis_angle_rad = tip->axis_angle_rad;
+      }
+    }
+    if (best_contrast <= 0.0) {
+      return makeError(ErrorCode::Internal,
+                       "servo rig: the probe tip detector did not find the probe's tip in the fine "
+                       "view (no end with the probe behind it)");
+    }
   }
   EngineConfig ec = opt.engine;
   ec.tick_camera = "fine";
+  if (ec.gains.accel_um_s2 == 0.0) {
+    // The predictive law brakes with a margin below the stage's rated acceleration.
+    constexpr double kAccelMargin = 0.85;
+    ec.gains.accel_um_s2 = kAccelMargin * stageAccelerationUmS2(config, "probe");
+  }
   ec.jacobians[{"fine", "probe"}] = rig->jacobian;
   if (ec.safety.force.empty() && ws.forceSensors.count("probe")) {
     const double range = ws.forceSensors.at("probe")->rangeUN();
@@ -270,8 +390,10 @@ struct TruthSample {
   double v_max_um_s;
 };
 
+/// not_settled_is_result: a point task that times out unsettled is a measured result (servo-step
+/// reports it), not an error.
 Status runRecorded(ServoRig& rig, std::size_t max_ticks, std::vector<TruthSample>& out,
-                   const std::function<void(double)>& progress) {
+                   const std::function<void(double)>& progress, bool not_settled_is_result) {
   for (std::size_t i = 0; i < max_ticks; ++i) {
     if (Status s = rig.engine->runTicks(1); !s) {
       return s;
@@ -280,7 +402,8 @@ Status runRecorded(ServoRig& rig, std::size_t max_ticks, std::vector<TruthSample
     if (Status s = safetyStatus(*snap); !s) {
       return s;
     }
-    if (snap->task.phase == TaskPhase::Failed) {
+    if (snap->task.phase == TaskPhase::Failed &&
+        !(not_settled_is_result && snap->task.message.rfind("not settled", 0) == 0)) {
       return makeError(ErrorCode::Internal, "servo task failed: " + snap->task.message);
     }
     if (snap->servo.active) {
@@ -357,11 +480,20 @@ Expected<ExperimentOutcome> runServoStep(ExperimentContext& ctx) {
     return rig0.error();
   }
   const double w = (*rig0)->width_px, h = (*rig0)->height_px;
-  if (std::abs(step * dir.x()) > w - 40 || std::abs(step * dir.y()) > h - 40) {
-    return makeError(ErrorCode::InvalidArgument, "step_px=" + std::to_string(step) +
-                                                     " is larger than the fine field of view (" +
-                                                     std::to_string(int(w)) + "x" +
-                                                     std::to_string(int(h)) + " px)");
+  // Both ends of the step must lie in the view with the tracking window around the tip and a
+  // window's worth of the probe behind it (the detector fits the probe's edges): a margin of two
+  // window half-sizes on each side.
+  const double margin = 4.0 * probeRoiHalfPx(zoom);
+  if (std::abs(step * dir.x()) > w - margin || std::abs(step * dir.y()) > h - margin) {
+    return makeError(
+        ErrorCode::InvalidArgument,
+        "step_px=" + formatNumber(step) + " (axis=" + axis +
+            ") is larger than the fine field of view allows at zoom=" + formatNumber(zoom) +
+            ": at most " +
+            formatNumber(
+                std::floor(std::min(dir.x() != 0 ? (w - margin) / std::abs(dir.x()) : 1e9,
+                                    dir.y() != 0 ? (h - margin) / std::abs(dir.y()) : 1e9))) +
+            " px in a " + std::to_string(int(w)) + "x" + std::to_string(int(h)) + " px view");
   }
   rig0 = Expected<std::unique_ptr<ServoRig>>(makeError(ErrorCode::Internal, "rebuilt"));
   const Eigen::Vector2d centre((w - 1) / 2.0, (h - 1) / 2.0);
@@ -379,19 +511,21 @@ Expected<ExperimentOutcome> runServoStep(ExperimentContext& ctx) {
   c.target = {target.x(), target.y()};
   c.law = *law;
   c.finish_when_settled = false;
-  c.timeout_s = 2.0;
+  c.timeout_s = 3.0;
   (*rig)->engine->pushCommand(c);
   std::vector<TruthSample> samples;
   const auto ticks =
       static_cast<std::size_t>(std::ceil(c.timeout_s / (*rig)->engine->periodS())) + 5;
-  if (Status s = runRecorded(**rig, ticks, samples, [&](double f) { ctx.progress(f, "servoing"); });
+  if (Status s = runRecorded(
+          **rig, ticks, samples, [&](double f) { ctx.progress(f, "servoing"); }, true);
       !s) {
     return s;
   }
   if (samples.empty()) {
     return makeError(ErrorCode::Internal, "servo-step: no samples recorded");
   }
-  const double ts0 = samples.front().t_s - (*rig)->engine->periodS();
+  // The reference steps at the first tick of the task (the first sample): time zero.
+  const double ts0 = samples.front().t_s;
   // Settling: the first time after which the true error stays within 1 px.
   std::size_t settled_at = samples.size();
   for (std::size_t i = samples.size(); i-- > 0;) {
@@ -427,10 +561,12 @@ Expected<ExperimentOutcome> runServoStep(ExperimentContext& ctx) {
   const Stats es = stats(errs);
   const double upx = (*rig)->um_per_px;
   ExperimentOutcome out;
-  out.metrics = {{"settling_time_s", settled ? nlohmann::json(settling) : nlohmann::json()},
-                 {"accuracy_um", es.mean * upx},
-                 {"precision_um", prec_px * upx},
-                 {"accuracy_px", es.mean},
+  // Not settled: there is no settled part to measure accuracy and precision over (null).
+  auto ifSettled = [settled](double x) { return settled ? nlohmann::json(x) : nlohmann::json(); };
+  out.metrics = {{"settling_time_s", ifSettled(settling)},
+                 {"accuracy_um", ifSettled(es.mean * upx)},
+                 {"precision_um", ifSettled(prec_px * upx)},
+                 {"accuracy_px", ifSettled(es.mean)},
                  {"overshoot_px", overshoot},
                  {"max_velocity_um_s", vmax}};
   out.ground_truth = {
@@ -500,7 +636,8 @@ Expected<ExperimentOutcome> runServoTrack(ExperimentContext& ctx) {
   std::vector<TruthSample> samples;
   const auto ticks =
       static_cast<std::size_t>(std::ceil(c.duration_s / (*rig)->engine->periodS())) + 5;
-  if (Status s = runRecorded(**rig, ticks, samples, [&](double f) { ctx.progress(f, "tracking"); });
+  if (Status s = runRecorded(
+          **rig, ticks, samples, [&](double f) { ctx.progress(f, "tracking"); }, false);
       !s) {
     return s;
   }

@@ -40,6 +40,10 @@ struct ServoRigOptions {
 Expected<std::unique_ptr<ServoRig>> makeServoRig(const nlohmann::json& config, std::uint64_t seed,
                                                  const ServoRigOptions& options);
 
+/// Half-size of the probe-tip tracking window at a zoom (it must hold a stretch of the probe's
+/// edges, so it grows with the magnification).
+int probeRoiHalfPx(double zoom);
+
 /// An error for a latched safety trip of the engine: HardwareFault for a device fault (exit 3),
 /// SafetyStop otherwise (exit 4); Ok when nothing tripped.
 Status safetyStatus(const Snapshot& s);

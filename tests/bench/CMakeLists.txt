@@ -8,3 +8,7 @@ target_include_directories(bench_vision PRIVATE ${PROJECT_SOURCE_DIR})
 add_executable(bench_render bench_render.cpp)
 target_link_libraries(bench_render PRIVATE umanip_devices_sim benchmark::benchmark umanip_warnings)
 target_include_directories(bench_render PRIVATE ${PROJECT_SOURCE_DIR})
+
+add_executable(bench_engine bench_engine.cpp)
+target_link_libraries(bench_engine PRIVATE umanip_app_cli benchmark::benchmark umanip_warnings)
+target_include_directories(bench_engine PRIVATE ${PROJECT_SOURCE_DIR})
