@@ -5,7 +5,8 @@
 // rejected), the probe tip in the top view, the probe tip in the side view by template matching
 // (template cut at the home position), and the sphere tracker on a sequence with the sample stage
 // moving at a commanded velocity. Metrics: center_rmse_px, center_max_px, radius_rmse_px, recall,
-// precision, tip_rmse_px, tip_max_px, side_tip_rmse_px, track_rmse_px, frames.
+// precision, tip_rmse_px, tip_max_px, side_tip_rmse_px, track_rmse_px, frames. The sphere matching
+// rule (what counts as an isolated sphere) is spelled out at the matching code below.
 #include <algorithm>
 #include <cmath>
 #include <numbers>
@@ -16,6 +17,7 @@
 
 #include <Eigen/Dense>
 #include <nlohmann/json.hpp>
+#include <opencv2/core.hpp>
 
 #include "app/cli/Experiment.h"
 #include "core/vision/Probe.h"
@@ -113,6 +115,12 @@ Expected<ExperimentOutcome> runDetect(ExperimentContext& ctx) {
   int isolated_found = 0;
   int detections = 0;
   int true_detections = 0;
+  int false_cluster = 0;
+  int false_other = 0;
+  struct {
+    int cluster = 0, border = 0, near_sphere = 0, tool = 0, dust = 0;
+  } excluded;
+  nlohmann::json missed = nlohmann::json::array();
   int tip_failures = 0;
   int side_failures = 0;
   int frames_done = 0;
@@ -158,50 +166,125 @@ Expected<ExperimentOutcome> runDetect(ExperimentContext& ctx) {
     if (!det) {
       return det.error().withContext("detect: frame " + std::to_string(f));
     }
+    // What touches what, from noise-free renders of the same scene with and without the tools
+    // and the dust: a pixel that changes by more than 2 DN belongs to that object's image.
+    const cv::Mat with_tools = w.renderNow(cam, false);
+    (void)w.setToolsVisible(false);
+    const cv::Mat no_tools = w.renderNow(cam, false);
+    w.clearDust();  // dust is only drawn in the top views; the side view below is unaffected
+    const cv::Mat bare = w.renderNow(cam, false);
+    (void)w.setToolsVisible(true);
+    cv::Mat tool_mask;
+    cv::Mat dust_mask;
+    cv::absdiff(with_tools, no_tools, tool_mask);
+    cv::absdiff(no_tools, bare, dust_mask);
+    auto touches = [](const cv::Mat& mask, double u, double v, double r) {
+      const cv::Rect box =
+          cv::Rect(static_cast<int>(std::floor(u - r)), static_cast<int>(std::floor(v - r)),
+                   static_cast<int>(2 * r) + 2, static_cast<int>(2 * r) + 2) &
+          cv::Rect(0, 0, mask.cols, mask.rows);
+      for (int y = box.y; y < box.y + box.height; ++y) {
+        for (int x = box.x; x < box.x + box.width; ++x) {
+          if (mask.at<std::uint8_t>(y, x) > 2 && std::hypot(x - u, y - v) <= r) {
+            return true;
+          }
+        }
+      }
+      return false;
+    };
+
+    // The matching rule. A truth sphere is SCORED (an "isolated sphere" the detector must find)
+    // when it is not in a cluster, its image (disc of 1.15 r, the halo, + 3 px of blur) lies
+    // inside the frame, reaches no tool and no dust speck, and its rim is at least 3 px from any
+    // other sphere's rim. An
+    // isolated sphere that fails one of these is UNSCORED: finding it or not counts neither
+    // way. A detection within r_exp / 2 of a scored sphere is a true positive; within r_exp / 2
+    // of an unscored isolated sphere it is not counted; any other detection (a cluster half,
+    // dust, something on a tool) is a false positive.
     const auto& ts = truth["spheres"];
-    const double margin = r_exp + 4.0;
-    std::vector<bool> claimed(det->spheres.size(), false);
+    enum class Kind { Scored, Unscored, Cluster };
+    std::vector<Kind> kinds;
     for (const auto& t : ts) {
       const double tu = t["u_px"];
       const double tv = t["v_px"];
-      const bool isolated = !t["in_cluster"].get<bool>();
+      const double tr = t["radius_px"];
+      const double reach = 1.15 * tr + 3.0;
+      if (t["in_cluster"].get<bool>()) {
+        kinds.push_back(Kind::Cluster);
+        ++excluded.cluster;
+        continue;
+      }
+      bool near_sphere = false;
+      for (const auto& o : ts) {
+        if (o["id"] != t["id"]) {
+          const double d = std::hypot(o["u_px"].get<double>() - tu, o["v_px"].get<double>() - tv);
+          near_sphere = near_sphere || d < tr + o["radius_px"].get<double>() + 3.0;
+        }
+      }
       const bool inside =
-          tu > margin && tv > margin && tu < ct.width - 1 - margin && tv < ct.height - 1 - margin;
-      // The probe may hide or touch a sphere: those are not scored either way.
-      const double tip_d = std::hypot(tu - truth["probe_tip"]["u_px"].get<double>(),
-                                      tv - truth["probe_tip"]["v_px"].get<double>());
+          tu > reach && tv > reach && tu < ct.width - 1 - reach && tv < ct.height - 1 - reach;
+      Kind k = Kind::Unscored;
+      if (!inside) {
+        ++excluded.border;
+      } else if (near_sphere) {
+        ++excluded.near_sphere;
+      } else if (touches(tool_mask, tu, tv, reach)) {
+        ++excluded.tool;
+      } else if (touches(dust_mask, tu, tv, reach)) {
+        ++excluded.dust;
+      } else {
+        k = Kind::Scored;
+      }
+      kinds.push_back(k);
+    }
+    for (std::size_t j = 0; j < det->spheres.size(); ++j) {
+      const auto& s = det->spheres[j];
+      double bd = 1e9;
+      std::size_t bi = 0;
+      for (std::size_t i = 0; i < ts.size(); ++i) {
+        const double d =
+            std::hypot(s.u_px - ts[i]["u_px"].get<double>(), s.v_px - ts[i]["v_px"].get<double>());
+        if (d < bd) {
+          bd = d;
+          bi = i;
+        }
+      }
+      const bool hit = bd < 0.5 * r_exp;
+      if (hit && kinds[bi] == Kind::Unscored) {
+        continue;
+      }
+      ++detections;
+      if (hit && kinds[bi] == Kind::Scored) {
+        ++true_detections;
+      } else if (hit) {
+        ++false_cluster;
+      } else {
+        ++false_other;
+      }
+    }
+    for (std::size_t i = 0; i < ts.size(); ++i) {
+      if (kinds[i] != Kind::Scored) {
+        continue;
+      }
+      const auto& t = ts[i];
+      ++isolated_truth;
       double bd = 1e9;
       std::size_t bj = 0;
       for (std::size_t j = 0; j < det->spheres.size(); ++j) {
-        const double d = std::hypot(det->spheres[j].u_px - tu, det->spheres[j].v_px - tv);
+        const double d = std::hypot(det->spheres[j].u_px - t["u_px"].get<double>(),
+                                    det->spheres[j].v_px - t["v_px"].get<double>());
         if (d < bd) {
           bd = d;
           bj = j;
         }
       }
-      const bool hit = bd < 0.5 * r_exp;
-      if (hit && isolated) {
-        claimed[bj] = true;
-      }
-      if (!isolated || !inside || tip_d < 4 * r_exp + 60.0) {
-        continue;
-      }
-      ++isolated_truth;
-      if (hit) {
+      if (bd < 0.5 * r_exp) {
         ++isolated_found;
         centre.add(bd);
         radius.add(std::abs(det->spheres[bj].radius_px - t["radius_px"].get<double>()));
+      } else {
+        missed.push_back({{"frame", f}, {"id", t["id"]}, {"u_px", t["u_px"]}, {"v_px", t["v_px"]}});
       }
-    }
-    for (std::size_t j = 0; j < det->spheres.size(); ++j) {
-      const auto& s = det->spheres[j];
-      const double tip_d = std::hypot(s.u_px - truth["probe_tip"]["u_px"].get<double>(),
-                                      s.v_px - truth["probe_tip"]["v_px"].get<double>());
-      if (tip_d < 4 * r_exp + 60.0) {
-        continue;
-      }
-      ++detections;
-      true_detections += claimed[j] ? 1 : 0;
     }
 
     // ---- probe tip, top view
@@ -334,6 +417,14 @@ Expected<ExperimentOutcome> runDetect(ExperimentContext& ctx) {
                  {"track_rmse_px", track.rmse()},   {"frames", frames_done}};
   out.ground_truth = {{"isolated_spheres", isolated_truth},
                       {"detections", detections},
+                      {"false_on_cluster", false_cluster},
+                      {"false_other", false_other},
+                      {"cluster_members", excluded.cluster},
+                      {"unscored_border", excluded.border},
+                      {"unscored_near_sphere", excluded.near_sphere},
+                      {"unscored_touching_tool", excluded.tool},
+                      {"unscored_touching_dust", excluded.dust},
+                      {"missed", missed},
                       {"tip_failures", tip_failures},
                       {"side_tip_failures", side_failures},
                       {"track_samples", track.n},

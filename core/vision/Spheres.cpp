@@ -41,6 +41,15 @@ Status checkParams(const SphereDetectorParams& p) {
   if (!(p.background_level >= 0.0 && p.background_level <= 255.0)) {
     return bad("background_level=" + std::to_string(p.background_level) + " is outside [0, 255]");
   }
+  if (!(p.radius_tolerance > 0.0) || !(p.min_lens_radius_px >= 0.0) ||
+      !(p.min_lens_contrast >= 0.0 && p.min_lens_contrast < 1.0) || p.min_consensus < 2 ||
+      !(p.depth_tolerance > 0.0)) {
+    return bad("dust tests: radius_tolerance=" + std::to_string(p.radius_tolerance) +
+               " min_lens_radius_px=" + std::to_string(p.min_lens_radius_px) +
+               " min_lens_contrast=" + std::to_string(p.min_lens_contrast) +
+               " min_consensus=" + std::to_string(p.min_consensus) +
+               " depth_tolerance=" + std::to_string(p.depth_tolerance) + " are not all valid");
+  }
   if (!(p.smoothing_sigma_px >= 0.0 && p.smoothing_sigma_px <= 10.0)) {
     return bad("smoothing_sigma_px=" + std::to_string(p.smoothing_sigma_px) +
                " is outside [0, 10]");
@@ -262,6 +271,37 @@ bool momentCentre(const cv::Mat& img, double bg, double win_r, double& u, double
   return true;
 }
 
+/// Mean radial profile of the smoothed image around (u, v) out to radius r (16 rays, 0.5 px
+/// steps): lens contrast and central depth (see Sphere). False when a ray leaves the image.
+bool radialProfile(const cv::Mat& img, double bg, double u, double v, double r, double& lens,
+                   double& depth) {
+  constexpr int kRays = 16;
+  double centre = 0.0;
+  if (!detail::sampleBilinear(img, u, v, centre)) {
+    return false;
+  }
+  double i_min = centre;
+  for (double rr = 0.5; rr <= r; rr += 0.5) {
+    double sum = 0.0;
+    for (int k = 0; k < kRays; ++k) {
+      const double a = 2.0 * kPi * k / kRays;
+      double s = 0.0;
+      if (!detail::sampleBilinear(img, u + rr * std::cos(a), v + rr * std::sin(a), s)) {
+        return false;
+      }
+      sum += s;
+    }
+    i_min = std::min(i_min, sum / kRays);
+  }
+  const double dark = bg - i_min;
+  if (!(dark > 1.0) || !(bg > 0.0)) {
+    return false;
+  }
+  lens = (centre - i_min) / dark;
+  depth = dark / bg;
+  return true;
+}
+
 }  // namespace
 
 Expected<double> backgroundLevel(const cv::Mat& region) {
@@ -304,7 +344,13 @@ Expected<Sphere> refineSphere(const cv::Mat& smoothed, double u0_px, double v0_p
     }
     c = fitted;
   }
-  return Sphere{c.cx, c.cy, c.r, rms, static_cast<int>(pts.size())};
+  Sphere out;
+  out.u_px = c.cx;
+  out.v_px = c.cy;
+  out.radius_px = c.r;
+  out.fit_rms_px = rms;
+  out.edge_points = static_cast<int>(pts.size());
+  return out;
 }
 
 Expected<SphereDetections> detectSpheres(const cv::Mat& image, const SphereDetectorParams& params,
@@ -357,6 +403,7 @@ Expected<SphereDetections> detectSpheres(const cv::Mat& image, const SphereDetec
   cv::findContours(bin, contours, hierarchy, cv::RETR_CCOMP, cv::CHAIN_APPROX_SIMPLE);
 
   const double r_exp = params.expected_radius_px;
+  std::vector<bool> unresolved;  // parallel to out.spheres
   for (std::size_t i = 0; i < contours.size(); ++i) {
     if (hierarchy[i][3] >= 0) {
       continue;  // a hole (the bright lens-effect centre): belongs to its outline
@@ -419,6 +466,21 @@ Expected<SphereDetections> detectSpheres(const cv::Mat& image, const SphereDetec
       sph->radius_px < params.min_radius_px ? ++out.rejected_small : ++out.rejected_large;
       continue;
     }
+    if (r_exp > 0.0 && std::abs(sph->radius_px - r_exp) > params.radius_tolerance * r_exp + 0.15) {
+      ++out.rejected_dust;
+      continue;
+    }
+    if (!radialProfile(smoothed, out.background_level, sph->u_px, sph->v_px, sph->radius_px,
+                       sph->lens_contrast, sph->depth)) {
+      ++out.rejected_shape;
+      continue;
+    }
+    const bool resolved =
+        params.min_lens_radius_px > 0.0 && sph->radius_px >= params.min_lens_radius_px;
+    if (resolved && sph->lens_contrast < params.min_lens_contrast) {
+      ++out.rejected_dust;
+      continue;
+    }
     Sphere s = *sph;
     s.u_px += padded.x;
     s.v_px += padded.y;
@@ -435,6 +497,31 @@ Expected<SphereDetections> detectSpheres(const cv::Mat& image, const SphereDetec
       }
     }
     out.spheres.push_back(s);
+    unresolved.push_back(!resolved);
+  }
+  // Depth consensus of the unresolved candidates (see the header).
+  {
+    std::vector<double> depths;
+    for (std::size_t i = 0; i < out.spheres.size(); ++i) {
+      if (unresolved[i]) {
+        depths.push_back(out.spheres[i].depth);
+      }
+    }
+    if (static_cast<int>(depths.size()) >= params.min_consensus) {
+      std::nth_element(depths.begin(), depths.begin() + static_cast<long>(depths.size() / 2),
+                       depths.end());
+      const double median = depths[depths.size() / 2];
+      std::vector<Sphere> kept;
+      for (std::size_t i = 0; i < out.spheres.size(); ++i) {
+        if (unresolved[i] &&
+            std::abs(out.spheres[i].depth - median) > params.depth_tolerance * median) {
+          ++out.rejected_dust;
+        } else {
+          kept.push_back(out.spheres[i]);
+        }
+      }
+      out.spheres.swap(kept);
+    }
   }
   std::sort(out.spheres.begin(), out.spheres.end(), [](const Sphere& a, const Sphere& b) {
     return a.v_px != b.v_px ? a.v_px < b.v_px : a.u_px < b.u_px;

@@ -17,6 +17,20 @@
 //     the edge fit (synthetic tests: 0.01-0.04 px vs 0.04-0.1 px); it is the reported CENTRE
 //     unless it disagrees with the edge fit by more than 0.35 px (something else in the window).
 //
+// Dust rejection after the fit (dust specks of sphere size pass the area and shape filters):
+//  - RADIUS: with an expected radius, the fitted radius must lie within radius_tolerance of it
+//    (+ 0.15 px); sphere diameters vary by about 1 %, dust sizes by a factor of ten.
+//  - LENS EFFECT: a backlit polystyrene sphere focuses light into a bright centre, far above the
+//    dark rim; dust is dark all over. When the sphere is resolved (radius >= min_lens_radius_px),
+//    the mean radial profile of the smoothed image must rise from its minimum back towards the
+//    background at the centre: (I(0) - I_min) / (background - I_min) >= min_lens_contrast
+//    (simulator: spheres 0.5-1.1, dust below 0.1).
+//  - UNRESOLVED spheres (smaller radius: the PSF fills the lens) all look alike, being the same
+//    size and material under the same optics, while dust varies in darkness: with at least
+//    min_consensus candidates in the region, those whose central depth (background - I_min) /
+//    background departs from the median by more than depth_tolerance are rejected. With fewer
+//    candidates (a tracking ROI) this test is skipped: small dust can then pass.
+//
 // Free functions, reentrant; any thread.
 #pragma once
 
@@ -48,6 +62,14 @@ struct SphereDetectorParams {
   double smoothing_sigma_px = 1.0;
   /// Refined circles whose RMS edge residual exceeds this are rejected as not round.
   double max_fit_rms_px = 0.9;
+  /// With an expected radius: accepted |radius - expected| / expected (plus 0.15 px).
+  double radius_tolerance = 0.1;
+  /// Lens-effect test for spheres at least this large (0: never; see the header).
+  double min_lens_radius_px = 4.0;
+  double min_lens_contrast = 0.25;
+  /// Depth-consensus test of unresolved spheres: minimum number of candidates, relative tolerance.
+  int min_consensus = 5;
+  double depth_tolerance = 0.05;
 };
 
 /// One single sphere. Image coordinates: u right, v down, pixel centres at integers.
@@ -55,8 +77,10 @@ struct Sphere {
   double u_px = 0.0;
   double v_px = 0.0;
   double radius_px = 0.0;
-  double fit_rms_px = 0.0;  ///< RMS distance of the used edge points to the circle
-  int edge_points = 0;      ///< edge points kept by the fit
+  double fit_rms_px = 0.0;     ///< RMS distance of the used edge points to the circle
+  int edge_points = 0;         ///< edge points kept by the fit
+  double lens_contrast = 0.0;  ///< (I(0) - I_min) / (background - I_min) of the radial profile
+  double depth = 0.0;          ///< (background - I_min) / background
 };
 
 struct SphereDetections {
@@ -67,6 +91,7 @@ struct SphereDetections {
   int rejected_large = 0;   ///< clusters and large dust above it
   int rejected_shape = 0;   ///< area in range but not round (touching pairs, odd dust)
   int rejected_border = 0;  ///< cut by the image or ROI border
+  int rejected_dust = 0;  ///< round and of sphere size, but no lens effect / wrong radius or depth
 };
 
 /// Background gray level of a CV_8UC1 region from its histogram: the mode of the (5-bin
