@@ -33,7 +33,7 @@ umanip_add_gtest(test_control
 
 umanip_add_gtest(test_vision
   SOURCES unit/vision/SpheresTest.cpp unit/vision/ProbeTest.cpp unit/vision/FocusTest.cpp
-          unit/vision/TrackingTest.cpp unit/vision/BadInputTest.cpp
+          unit/vision/TrackingTest.cpp unit/vision/BadInputTest.cpp unit/vision/GripperTest.cpp
   LIBS umanip_vision LABELS unit)
 
 umanip_add_gtest(test_sim_vision

@@ -14,7 +14,9 @@
 #include <Eigen/Dense>
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
+#include <opencv2/core.hpp>
 
+#include "core/vision/Gripper.h"
 #include "core/vision/Probe.h"
 #include "core/vision/Spheres.h"
 #include "devices/sim/SimWorld.h"
@@ -33,6 +35,8 @@ constexpr double kProbeTaperUm = 60.0;
 constexpr double kProbeThicknessUm = 6.0;
 constexpr double kGripperAzimuthDeg = -10.0;
 constexpr double kJawWidthUm = 60.0;
+constexpr double kJawHeightUm = 60.0;
+constexpr double kOpeningUm = 200.0;
 constexpr double kReadNoiseDn = 1.0;
 constexpr double kElectronsPerDn = 40.0;
 
@@ -45,7 +49,11 @@ nlohmann::json simConfig(double zoom, double sphere_um) {
             {"width_um", kProbeWidthUm},
             {"taper_um", kProbeTaperUm},
             {"thickness_um", kProbeThicknessUm}}},
-          {"gripper", {{"azimuth_deg", kGripperAzimuthDeg}, {"jaw_width_um", kJawWidthUm}}},
+          {"gripper",
+           {{"azimuth_deg", kGripperAzimuthDeg},
+            {"jaw_width_um", kJawWidthUm},
+            {"jaw_height_um", kJawHeightUm},
+            {"opening_um", kOpeningUm}}},
           {"cameras",
            {{"fine", {{"read_noise_dn", kReadNoiseDn}, {"e_per_dn", kElectronsPerDn}}},
             {"side", {{"read_noise_dn", kReadNoiseDn}, {"e_per_dn", kElectronsPerDn}}}}},
@@ -54,7 +62,7 @@ nlohmann::json simConfig(double zoom, double sphere_um) {
 
 /// Gray-level noise (1 sigma) of the background of a frame: shot noise through the conversion
 /// gain plus read noise, at the background level measured on the frame.
-[[maybe_unused]] double backgroundNoiseDn(double level) {
+double backgroundNoiseDn(double level) {
   return std::sqrt(level / kElectronsPerDn + kReadNoiseDn * kReadNoiseDn);
 }
 
@@ -175,6 +183,227 @@ TEST_P(TopTip, TipWithinTwoTenthsOfAPixelInTheTrackingRoi) {
 }
 
 INSTANTIATE_TEST_SUITE_P(Zoom, TopTip, ::testing::Values(1.0, 2.0, 4.0));
+
+// ---- spheres ------------------------------------------------------------------------------------
+
+/// Pixels where `a` and `b` differ by more than 2 DN (an object's image, from noise-free renders).
+cv::Mat differs(const cv::Mat& a, const cv::Mat& b) {
+  cv::Mat d;
+  cv::absdiff(a, b, d);
+  return d > 2;
+}
+
+bool touches(const cv::Mat& mask, double u, double v, double r) {
+  const cv::Rect box = cv::Rect(static_cast<int>(u - r) - 1, static_cast<int>(v - r) - 1,
+                                static_cast<int>(2 * r) + 3, static_cast<int>(2 * r) + 3) &
+                       cv::Rect(0, 0, mask.cols, mask.rows);
+  for (int y = box.y; y < box.y + box.height; ++y) {
+    for (int x = box.x; x < box.x + box.width; ++x) {
+      if (mask.at<std::uint8_t>(y, x) != 0 && std::hypot(x - u, y - v) <= r) {
+        return true;
+      }
+    }
+  }
+  return false;
+}
+
+/// Noise-limited standard deviation of one coordinate of the intensity centroid over the disc
+/// window the detector uses (radius r + 3): sigma_n sqrt(sum dx^2) / sum (background - I), with
+/// sigma_n the frame's noise at the background level.
+double centroidSigmaPx(const cv::Mat& clean, double bg, double u, double v, double r) {
+  const double wr = r + 3.0;
+  double sw = 0.0;
+  double sxx = 0.0;
+  for (int y = static_cast<int>(v - wr); y <= static_cast<int>(v + wr) + 1; ++y) {
+    for (int x = static_cast<int>(u - wr); x <= static_cast<int>(u + wr) + 1; ++x) {
+      if (std::hypot(x - u, y - v) > wr) {
+        continue;
+      }
+      sw += bg - clean.at<std::uint8_t>(y, x);
+      sxx += (x - u) * (x - u);
+    }
+  }
+  return backgroundNoiseDn(bg) * std::sqrt(sxx) / sw;
+}
+
+struct SphereCase {
+  double zoom;
+  double sphere_um;
+};
+
+class SphereTruth : public ::testing::TestWithParam<SphereCase> {};
+
+// Isolated spheres (same rule as the detect experiment: not in a cluster, halo + 3 px inside the
+// frame, rim >= 3 px from other rims, touching no dust speck) must be found, nothing else.
+TEST_P(SphereTruth, RecallPrecisionAndCentresAgainstTheSimulator) {
+  const auto [zoom, sphere_um] = GetParam();
+  int scored = 0, found = 0, detections = 0, true_detections = 0;
+  double se = 0.0, sigma_se = 0.0;
+  int n_centres = 0;
+  for (int f = 0; f < 5; ++f) {
+    auto w_or = SimWorld::create(simConfig(zoom, sphere_um), 500 + static_cast<std::uint64_t>(f));
+    ASSERT_TRUE(w_or) << w_or.error().toString();
+    SimWorld& w = **w_or;
+    w.setToolsVisible(false);
+    const auto ct = w.cameraTruth("fine");
+    const double r_exp = 0.5 * sphere_um / ct.um_per_px;
+    const cv::Mat img = w.renderNow("fine", true);
+    const cv::Mat clean = w.renderNow("fine", false);
+    const nlohmann::json truth = w.truthJson("fine");
+    w.clearDust();
+    const cv::Mat dust = differs(clean, w.renderNow("fine", false));
+    SphereDetectorParams dp;
+    dp.expected_radius_px = r_exp;
+    auto det = detectSpheres(img, dp);
+    ASSERT_TRUE(det) << det.error().toString();
+    const auto& ts = truth["spheres"];
+    std::vector<int> kind;  // 0 scored, 1 unscored isolated, 2 cluster
+    for (const auto& t : ts) {
+      const double tu = t["u_px"], tv = t["v_px"], tr = t["radius_px"];
+      const double reach = 1.15 * tr + 3.0;
+      if (t["in_cluster"].get<bool>()) {
+        kind.push_back(2);
+        continue;
+      }
+      bool near = false;
+      for (const auto& o : ts) {
+        near = near || (o["id"] != t["id"] &&
+                        std::hypot(o["u_px"].get<double>() - tu, o["v_px"].get<double>() - tv) <
+                            tr + o["radius_px"].get<double>() + 3.0);
+      }
+      const bool inside =
+          tu > reach && tv > reach && tu < ct.width - 1 - reach && tv < ct.height - 1 - reach;
+      kind.push_back(inside && !near && !touches(dust, tu, tv, reach) ? 0 : 1);
+    }
+    for (const auto& d : det->spheres) {
+      double bd = 1e9;
+      std::size_t bi = 0;
+      for (std::size_t i = 0; i < ts.size(); ++i) {
+        const double e =
+            std::hypot(d.u_px - ts[i]["u_px"].get<double>(), d.v_px - ts[i]["v_px"].get<double>());
+        if (e < bd) {
+          bd = e;
+          bi = i;
+        }
+      }
+      const bool hit = bd < 0.5 * r_exp;
+      if (hit && kind[bi] == 1) {
+        continue;
+      }
+      ++detections;
+      if (hit && kind[bi] == 0) {
+        ++true_detections;
+        se += bd * bd;
+        const double sc = centroidSigmaPx(clean, det->background_level, ts[bi]["u_px"],
+                                          ts[bi]["v_px"], ts[bi]["radius_px"]);
+        sigma_se += 2.0 * sc * sc;  // two coordinates
+        ++n_centres;
+      }
+    }
+    for (std::size_t i = 0; i < ts.size(); ++i) {
+      scored += kind[i] == 0 ? 1 : 0;
+    }
+    found = true_detections;
+  }
+  const double recall = double(found) / scored;
+  const double precision = double(true_detections) / detections;
+  const double rmse = std::sqrt(se / n_centres);
+  const double sigma = std::sqrt(sigma_se / n_centres);
+  std::printf(
+      "spheres zoom %.0f %.0f um: recall %.4f (%d/%d) precision %.4f (%d/%d) centre rmse %.3f px "
+      "(noise limit %.3f px)\n",
+      zoom, sphere_um, recall, found, scored, precision, true_detections, detections, rmse, sigma);
+  ASSERT_GT(scored, 40);
+  EXPECT_GE(recall, 0.99);
+  EXPECT_GE(precision, 0.99);
+  // The centre is noise-limited: within 3 noise sigmas plus 0.02 px of model error, and the
+  // issue's 0.1 px.
+  EXPECT_LE(rmse, 3.0 * sigma + 0.02);
+  EXPECT_LE(rmse, 0.1);
+}
+
+INSTANTIATE_TEST_SUITE_P(ZoomAndSize, SphereTruth,
+                         ::testing::Values(SphereCase{1, 20}, SphereCase{1, 40}, SphereCase{1, 70},
+                                           SphereCase{2, 20}, SphereCase{2, 40}, SphereCase{2, 70},
+                                           SphereCase{4, 20}, SphereCase{4, 40},
+                                           SphereCase{4, 70}));
+
+// ---- gripper ------------------------------------------------------------------------------------
+
+class GripperTruth : public ::testing::TestWithParam<double> {};
+
+// The gripper opening's centre against gripperCentreUm() projected. The jaws are kJawHeightUm
+// tall prisms and the top camera is tilted by about 1.6 deg, so the silhouette's end is that of
+// the jaw face nearer the camera: the expected point is, along the axis, the farther of the
+// projected centres at the top and the bottom of the jaws, across it their mean.
+TEST_P(GripperTruth, OpeningCentreWithinAThirdOfAPixel) {
+  const double zoom = GetParam();
+  std::mt19937_64 rng(7);
+  std::uniform_real_distribution<double> pos(-150.0, 150.0);
+  Stats st;
+  Stats vs_centre;
+  for (int f = 0; f < 6; ++f) {
+    auto w_or = SimWorld::create(simConfig(zoom, 40.0), 900 + static_cast<std::uint64_t>(f));
+    ASSERT_TRUE(w_or) << w_or.error().toString();
+    SimWorld& w = **w_or;
+    // Bring the opening near the image centre (the sample spheres stay where they are).
+    const Eigen::Vector3d target = backProject(w, "fine", 512.0 + pos(rng) / zoom,
+                                               384.0 + pos(rng) / zoom, w.gripperCentreUm().z());
+    std::vector<double> g = w.stageTruthUm("gripper");
+    const Eigen::Vector3d shift = target - w.gripperCentreUm();
+    g[0] += shift.x();
+    g[1] += shift.y();
+    ASSERT_TRUE(w.placeStageUm("gripper", g));
+    ASSERT_TRUE(w.setGripperOpeningUm(kOpeningUm));
+    const auto ct = w.cameraTruth("fine");
+    const cv::Mat img = w.renderNow("fine", true);
+    const Eigen::Vector3d c = w.gripperCentreUm();
+    const Eigen::Vector3d back(std::cos(kGripperAzimuthDeg * kDeg),
+                               std::sin(kGripperAzimuthDeg * kDeg), 0.0);
+    GripperTopParams p;
+    p.axis_angle_rad = imageAxis(w, "fine", c, back);
+    const double opening_px = kOpeningUm / ct.um_per_px;  // nominal, for the accepted range
+    p.min_opening_px = 0.8 * opening_px;
+    p.max_opening_px = 1.2 * opening_px;
+    p.min_jaw_width_px = 0.5 * kJawWidthUm / ct.um_per_px;
+    auto d = detectGripperCentreTop(img, p);
+    if (!d) {
+      ++st.failures;
+      ADD_FAILURE() << "zoom " << zoom << " frame " << f << ": " << d.error().toString();
+      continue;
+    }
+    const auto mid = w.projectUnbounded("fine", c);
+    const auto top = w.projectUnbounded("fine", c + Eigen::Vector3d(0, 0, 0.5 * kJawHeightUm));
+    const auto bot = w.projectUnbounded("fine", c - Eigen::Vector3d(0, 0, 0.5 * kJawHeightUm));
+    const Eigen::Vector2d a(std::cos(p.axis_angle_rad), std::sin(p.axis_angle_rad));
+    const Eigen::Vector2d n(-a.y(), a.x());
+    const Eigen::Vector2d pt(top->u_px, top->v_px), pb(bot->u_px, bot->v_px);
+    const Eigen::Vector2d pm(mid->u_px, mid->v_px);
+    const Eigen::Vector2d expect = std::max(a.dot(pt), a.dot(pb)) * a + n.dot(pm) * n;
+    st.add(std::hypot(d->u_px - expect.x(), d->v_px - expect.y()));
+    vs_centre.add(std::hypot(d->u_px - pm.x(), d->v_px - pm.y()));
+    // The silhouette's opening: the projected one, narrowed by the jaws' faces' offset across it.
+    const auto j1 =
+        w.projectUnbounded("fine", c - 0.5 * kOpeningUm * Eigen::Vector3d(-back.y(), back.x(), 0));
+    const auto j2 =
+        w.projectUnbounded("fine", c + 0.5 * kOpeningUm * Eigen::Vector3d(-back.y(), back.x(), 0));
+    const double seen_px =
+        std::abs(n.dot(Eigen::Vector2d(j2->u_px - j1->u_px, j2->v_px - j1->v_px))) -
+        std::abs(n.dot(pt - pb));
+    EXPECT_NEAR(d->opening_px, seen_px, 0.3);
+  }
+  std::printf(
+      "gripper zoom %.0f: rmse %.3f max %.3f px vs the silhouette; %.3f / %.3f px vs the "
+      "projected centre\n",
+      zoom, st.rmse(), st.max, vs_centre.rmse(), vs_centre.max);
+  EXPECT_EQ(st.failures, 0);
+  // Across the axis the error is ~0.01 px; along it a bias grows with the zoom (0.02 px at 1x,
+  // ~0.18 px at 4x, not yet explained: the silhouette model above or the end-face fit).
+  EXPECT_LE(st.rmse(), 0.3);
+  EXPECT_LE(st.max, 0.5);
+}
+
+INSTANTIATE_TEST_SUITE_P(Zoom, GripperTruth, ::testing::Values(1.0, 2.0, 4.0));
 
 }  // namespace
 }  // namespace umanip::vision
