@@ -44,6 +44,10 @@ umanip_add_gtest(test_engine
   SOURCES unit/engine/EngineTest.cpp
   LIBS umanip_engine opencv_core LABELS unit)
 
+umanip_add_gtest(test_sim_engine
+  SOURCES sim/engine/ServoSimTest.cpp
+  LIBS umanip_app_cli LABELS sim)
+
 umanip_add_gtest(test_sim
   SOURCES unit/sim/SimOpticsTest.cpp unit/sim/SimPhysicsTest.cpp unit/sim/SimDevicesTest.cpp
   LIBS umanip_devices_sim LABELS sim)

@@ -231,6 +231,46 @@ Expected<std::unique_ptr<ServoRig>> makeServoRig(const nlohmann::json& config, s
   Eigen::Vector2d want = opt.image_centre_start
                              ? Eigen::Vector2d((cam.width - 1) / 2.0, (cam.height - 1) / 2.0)
                              : Eigen::Vector2d(opt.start_px.u_px, opt.start_px.v_px);
+  if (opt.clear_of_spheres_px > 0.0) {
+    std::vector<std::pair<Eigen::Vector2d, double>> discs;  // sphere centre (px), keep-out (px)
+    for (const sim::SphereTruth& sp : world.spheres()) {
+      if (auto c = world.projectUnbounded("fine", {sp.x_um, sp.y_um, sp.z_um})) {
+        discs.push_back(
+            {toVec(*c), 0.5 * sp.diameter_um / cam.um_per_px + opt.clear_of_spheres_px});
+      }
+    }
+    const double edge = 2.0 * probeRoiHalfPx(opt.zoom);
+    auto pointClear = [&](const Eigen::Vector2d& p) {
+      return p.x() > edge && p.y() > edge && p.x() < cam.width - edge &&
+             p.y() < cam.height - edge &&
+             std::all_of(discs.begin(), discs.end(),
+                         [&](const auto& d) { return (p - d.first).norm() > d.second; });
+    };
+    auto clear = [&](const Eigen::Vector2d& p) {
+      return pointClear(p) &&
+             std::all_of(opt.clear_path_px.begin(), opt.clear_path_px.end(), [&](const PointPx& o) {
+               return pointClear(p + Eigen::Vector2d(o.u_px, o.v_px));
+             });
+    };
+    auto inView = [&](const Eigen::Vector2d&) { return true; };  // pointClear checks the view
+    bool found = clear(want);
+    for (double r = 5.0; !found && r < 0.5 * cam.height; r += 5.0) {
+      const int n = std::max(8, static_cast<int>(2.0 * M_PI * r / 5.0));
+      for (int k = 0; k < n && !found; ++k) {
+        Eigen::Vector2d c =
+            want + r * Eigen::Vector2d(std::cos(2 * M_PI * k / n), std::sin(2 * M_PI * k / n));
+        if (inView(c) && clear(c)) {
+          want = c;
+          found = true;
+        }
+      }
+    }
+    if (!found) {
+      return makeError(ErrorCode::InvalidArgument,
+                       "servo rig: no start point in the fine view is clear of spheres by " +
+                           formatNumber(opt.clear_of_spheres_px) + " px (set fewer spheres)");
+    }
+  }
   Eigen::Vector2d xy = a.inverse() * (want - toVec(*p0));
   if (Status s = world.placeProbeTipUm({xy.x(), xy.y(), z}); !s) {
     return s.withContext("servo rig: placing the probe tip");
@@ -473,8 +513,10 @@ Expected<ExperimentOutcome> runServoStep(ExperimentContext& ctx) {
   opt.zoom = zoom;
   opt.run = ctx.run;
   opt.engine = engineConfigFrom(ctx, [&rp] { return rp ? rp->truthTipPx() : std::nullopt; });
-  // Start half a step before the centre, so the step is centred in the view.
+  // Start half a step before the centre, so the step is centred in the view. A first rig (without
+  // the run folder: it only measures the view) checks that the step fits.
   opt.image_centre_start = true;
+  opt.run = nullptr;
   auto rig0 = makeServoRig(ctx.config, ctx.seed, opt);
   if (!rig0) {
     return rig0.error();
@@ -500,6 +542,10 @@ Expected<ExperimentOutcome> runServoStep(ExperimentContext& ctx) {
   const Eigen::Vector2d start = centre - 0.5 * step * dir;
   opt.image_centre_start = false;
   opt.start_px = {start.x(), start.y()};
+  opt.run = ctx.run;
+  for (double d = 0.0; d <= step; d += 5.0) {  // the step's path, start to target
+    opt.clear_path_px.push_back({d * dir.x(), d * dir.y()});
+  }
   auto rig = makeServoRig(ctx.config, ctx.seed, opt);
   if (!rig) {
     return rig.error();
@@ -611,6 +657,7 @@ Expected<ExperimentOutcome> runServoTrack(ExperimentContext& ctx) {
   // Start so that the path stays centred: circle centre one radius to the left of the start.
   ServoRigOptions probe = opt;
   probe.image_centre_start = true;
+  probe.run = nullptr;  // this rig only measures the view
   auto rig0 = makeServoRig(ctx.config, ctx.seed, probe);
   if (!rig0) {
     return rig0.error();
@@ -627,6 +674,17 @@ Expected<ExperimentOutcome> runServoTrack(ExperimentContext& ctx) {
     start.x() -= c.path.length_px / 2;
   }
   opt.start_px = {start.x(), start.y()};
+  if (auto path = Trajectory::create([&] {
+        TrajectorySpec sp = c.path;
+        sp.origin_px = {0.0, 0.0};
+        return sp;
+      }());
+      path) {
+    for (double t = 0.0; t <= c.duration_s; t += c.path.period_s / 64.0) {
+      const Eigen::Vector2d p = path->positionPx(t);
+      opt.clear_path_px.push_back({p.x(), p.y()});  // the path the tip will travel
+    }
+  }
   auto rig = makeServoRig(ctx.config, ctx.seed, opt);
   if (!rig) {
     return rig.error();

@@ -7,6 +7,7 @@
 #pragma once
 
 #include <memory>
+#include <vector>
 
 #include <nlohmann/json.hpp>
 
@@ -32,7 +33,14 @@ struct ServoRigOptions {
   double zoom = 1.0;
   PointPx start_px;                ///< where the tip is placed in the fine image
   bool image_centre_start = true;  ///< ignore start_px and use the image centre
-  EngineConfig engine;             ///< tick camera, safety; the Jacobian is filled in
+  /// The tip starts where no sphere comes closer than this (plus the sphere's radius): the nearest
+  /// such point to the asked start, searched on growing rings. The servo experiments of 5.1.1 move
+  /// the probe in free space; a sphere touching the tip's end changes its silhouette and biases
+  /// the tracker's reference. 0: start exactly where asked.
+  double clear_of_spheres_px = 30.0;
+  /// Offsets from the start (image px) that must be clear too: the path the tip will travel.
+  std::vector<PointPx> clear_path_px;
+  EngineConfig engine;  ///< tick camera, safety; the Jacobian is filled in
   RunFolder* run = nullptr;
 };
 

@@ -27,9 +27,7 @@ class MainWindowTest : public ::testing::Test {
   void SetUp() override {
     ServoRigOptions opt;
     opt.zoom = 1.0;
-    // Seed 1 starts the tip clear of spheres; a sphere touching the tip at the start biases the
-    // rig's probe-axis estimate (see the closing note of this change).
-    auto r = makeServoRig(defaultWorkstationConfig(), 1, opt);
+    auto r = makeServoRig(defaultWorkstationConfig(), 7, opt);
     ASSERT_TRUE(r) << r.error().toString();
     rig = std::move(*r);
     bridge = std::make_unique<EngineBridge>(*rig->engine);
@@ -51,6 +49,16 @@ class MainWindowTest : public ::testing::Test {
     ASSERT_TRUE(rig->engine->runTicks(static_cast<std::size_t>(n)).ok());
     bridge->poll();
     QApplication::processEvents();
+  }
+  /// Candidate target offsets from the tip on rings of 70 to 180 px.
+  static std::vector<QPointF> ringOffsets() {
+    std::vector<QPointF> offsets;
+    for (double r : {70.0, 100.0, 140.0, 180.0}) {
+      for (int k = 0; k < 12; ++k) {
+        offsets.push_back({r * std::cos(k * M_PI / 6), r * std::sin(k * M_PI / 6)});
+      }
+    }
+    return offsets;
   }
   /// The first of the candidate offsets from the tip whose target is clear of every sphere (the
   /// probe tip is not pushed into spheres here: pushing is its own task).
@@ -96,13 +104,7 @@ TEST_F(MainWindowTest, ClickOnFineViewServoesTheTipThere) {
   auto tip0 = rig->truthTipPx();
   ASSERT_TRUE(tip0);
   // The click lands on a widget pixel: the target is where that pixel maps back to.
-  std::vector<QPointF> offsets;
-  for (double r : {70.0, 100.0, 140.0, 180.0}) {
-    for (int k = 0; k < 12; ++k) {
-      offsets.push_back({r * std::cos(k * M_PI / 6), r * std::sin(k * M_PI / 6)});
-    }
-  }
-  auto target = clearTarget(offsets);
+  auto target = clearTarget(ringOffsets());
   ASSERT_TRUE(target) << "no target clear of spheres near the tip";
   const double want_u = target->x(), want_v = target->y();
   window->servoClickAction()->setChecked(true);
@@ -159,8 +161,14 @@ TEST_F(MainWindowTest, EmergencyStopHaltsAMoveAndLatchesUntilReset) {
   step(2);
   EXPECT_FALSE(bridge->snapshot()->safety.emergency_stop);
   EXPECT_EQ(window->emergencyButton()->text(), QStringLiteral("EMERGENCY STOP (Esc)"));
-  clickFine(stopped->u_px + 40.0, stopped->v_px);
-  step(60);
+  auto again = clearTarget(ringOffsets());
+  ASSERT_TRUE(again);
+  clickFine(again->x(), again->y());
+  step(2);  // the command starts a new task at the next tick
+  ASSERT_EQ(bridge->snapshot()->task.phase, TaskPhase::Running) << bridge->snapshot()->task.message;
+  for (int i = 0; i < 150 && bridge->snapshot()->task.phase == TaskPhase::Running; ++i) {
+    step(1);
+  }
   EXPECT_EQ(bridge->snapshot()->task.phase, TaskPhase::Succeeded)
       << bridge->snapshot()->task.message;
 }

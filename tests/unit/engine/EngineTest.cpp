@@ -359,26 +359,38 @@ TEST(Engine, RealTimeThreadTakesCommandsFromAnyThread) {
   FakeWorld w;
   EngineConfig cfg;
   cfg.jacobians = w.jacobians();
-  cfg.frame_period_s = 0.002;  // fast real-time ticks so the test is short
+  cfg.frame_period_s = 0.01;  // fast real-time ticks, but not so fast that a loaded machine lags
   cfg.safety.stale_frame_s = 10.0;
   Engine e(w.ws, cfg, std::make_shared<CentroidPerception>());
   ASSERT_TRUE(e.initialize());
   ASSERT_TRUE(e.start());
   EXPECT_FALSE(e.runTicks(1));  // refused while the thread runs
-  std::thread other([&] { e.pushCommand(servoTo(130, 120)); });
-  other.join();
-  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(20);
-  bool ok = false;
-  while (std::chrono::steady_clock::now() < deadline) {
+  // A servo command needs a tracked feature: wait (bounded) until perception has one.
+  const auto tracked_by = std::chrono::steady_clock::now() + std::chrono::seconds(30);
+  while (std::chrono::steady_clock::now() < tracked_by) {
     auto s = e.latestSnapshot();
-    if (s && s->task.phase == TaskPhase::Succeeded) {
-      ok = true;
+    if (s && s->features.count("probe_tip") && s->features.at("probe_tip").valid) {
       break;
     }
-    std::this_thread::yield();
+    std::this_thread::sleep_for(std::chrono::milliseconds(2));
+  }
+  std::thread other([&] { e.pushCommand(servoTo(130, 120)); });
+  other.join();
+  // Bounded wait for the task to end either way (generous: CI machines are shared); the assertion
+  // is on the outcome, not on how long it took.
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(60);
+  TaskState last;
+  while (std::chrono::steady_clock::now() < deadline) {
+    auto s = e.latestSnapshot();
+    if (s && !s->task.name.empty() && s->task.phase != TaskPhase::Running &&
+        s->task.phase != TaskPhase::Idle) {
+      last = s->task;
+      break;
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(2));
   }
   e.stop();
-  EXPECT_TRUE(ok);
+  EXPECT_EQ(last.phase, TaskPhase::Succeeded) << last.name << ": " << last.message;
   EXPECT_FALSE(e.isRunning());
   EXPECT_GT(e.latestSnapshot()->timing.ticks, 3u);
 }
