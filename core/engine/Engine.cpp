@@ -693,7 +693,10 @@ void Engine::tick() {
     v.new_this_tick = pin.new_frames[label] != nullptr;
     v.last_frame_age_s = frame_age[label];
     v.frames_received = m_frames_received[label];
-    v.frames_dropped = m_frames_dropped[label] + (cam ? cam->streamStats().dropped : 0);
+    // Sequence gaps alone: every exposed frame has a number, so a gap is a frame the engine never
+    // processed, whether it was replaced in the mailbox or lost on the way. Adding the camera's own
+    // drop counter would count mailbox drops twice and frames from before the engine started.
+    v.frames_dropped = m_frames_dropped[label];
     snap->cameras[label] = std::move(v);
   }
   snap->overlays = m_perceived.overlays;

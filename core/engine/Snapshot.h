@@ -58,7 +58,8 @@ struct CameraView {
   bool new_this_tick = false;         ///< a fresh frame arrived at this tick
   double last_frame_age_s = 0.0;      ///< now minus the time the newest frame was received
   std::uint64_t frames_received = 0;  ///< frames the engine took
-  std::uint64_t frames_dropped = 0;   ///< frames never processed: mailbox drops + sequence gaps
+  std::uint64_t frames_dropped = 0;   ///< frames exposed since the engine's first one that it
+                                      ///< never processed (gaps in Frame::sequence)
 };
 
 struct StageView {

@@ -412,3 +412,30 @@ TEST(SafetySupervisor, RefusalNamesStageAxisValueAndLimits) {
 
 }  // namespace
 }  // namespace umanip
+
+namespace umanip {
+namespace {
+
+TEST(Engine, DroppedFramesAreSequenceGapsSinceTheEngineStarted) {
+  FakeWorld w;
+  // Frames exposed before the engine runs are not the engine's drops.
+  for (int i = 0; i < 5; ++i) {
+    w.camera->publish(100, 120, Timestamp{0});
+  }
+  EngineConfig cfg;
+  cfg.jacobians = w.jacobians();
+  Engine e(w.ws, cfg, std::make_shared<CentroidPerception>());
+  ASSERT_TRUE(e.initialize());
+  ASSERT_TRUE(e.runTicks(3));
+  EXPECT_EQ(e.latestSnapshot()->cameras.at("fine").frames_dropped, 0u);
+  // One extra frame exposed between two ticks is replaced in the mailbox before the engine takes
+  // it: exactly one drop, counted once.
+  w.camera->publish(100, 120, w.clock->now());
+  ASSERT_TRUE(e.runTicks(1));
+  EXPECT_EQ(e.latestSnapshot()->cameras.at("fine").frames_dropped, 1u);
+  ASSERT_TRUE(e.runTicks(3));
+  EXPECT_EQ(e.latestSnapshot()->cameras.at("fine").frames_dropped, 1u);
+}
+
+}  // namespace
+}  // namespace umanip

@@ -129,7 +129,10 @@ class FakeCamera final : public Camera {
     m_mailbox.reset();
     return f;
   }
-  StreamStats streamStats() const override { return {}; }
+  StreamStats streamStats() const override {
+    std::lock_guard l(m_mutex);
+    return m_stats;
+  }
   /// Publishes a frame showing the dot at (u, v), exposed at t.
   void publish(double u_px, double v_px, Timestamp t) {
     auto f = std::make_shared<Frame>();
@@ -145,6 +148,9 @@ class FakeCamera final : public Camera {
     f->timestamp = t;
     f->camera = label();
     std::lock_guard l(m_mutex);
+    if (m_mailbox) {
+      ++m_stats.dropped;  // replaced before anyone took it, as real cameras count
+    }
     m_mailbox = std::move(f);
   }
 
@@ -160,7 +166,8 @@ class FakeCamera final : public Camera {
   Status doStopStream() override { return {}; }
 
  private:
-  std::mutex m_mutex;
+  mutable std::mutex m_mutex;
+  StreamStats m_stats;
   FramePtr m_mailbox;
   std::uint64_t m_seq = 0;
 };
