@@ -33,6 +33,14 @@ std::vector<umanip::ParamSpec> guiParams() {
        {"predictive", "optimal", "proportional"},
        "",
        "servo law of the click-to-servo and trajectory commands"},
+      {"trajectory",
+       ParamType::Text,
+       "none",
+       -INFINITY,
+       INFINITY,
+       {"none", "circle", "square", "sine"},
+       "",
+       "start following this path at launch (demonstrations, screenshots)"},
   };
 }
 
@@ -72,7 +80,7 @@ int main(int argc, char** argv) {
   QCommandLineOption seedOpt(QStringLiteral("seed"), QStringLiteral("Simulator seed."),
                              QStringLiteral("N"), QStringLiteral("1"));
   QCommandLineOption setOpt(QStringLiteral("set"),
-                            QStringLiteral("key=value (zoom, law); repeatable."),
+                            QStringLiteral("key=value (zoom, law, trajectory); repeatable."),
                             QStringLiteral("KEY=VALUE"));
   QCommandLineOption screenshotOpt(QStringLiteral("screenshot"),
                                    QStringLiteral("Save the window to FILE.png and exit."),
@@ -136,6 +144,9 @@ int main(int argc, char** argv) {
     bridge.setServoLaw(*umanip::parseServoLaw(params->text("law")));
     umanip::MainWindow window(QString::fromStdString(name), &bridge);
     window.show();
+    if (params->text("trajectory") != "none") {
+      bridge.startTrajectory(QString::fromStdString(params->text("trajectory")), 40.0, 8.0, 60.0);
+    }
     if (quitMs >= 0) {
       QString shot = parser.value(screenshotOpt);
       QTimer::singleShot(quitMs, &app, [&window, &app, &bridge, shot] {
