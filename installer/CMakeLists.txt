@@ -4,7 +4,10 @@ if(UMANIP_BUILD_GUI)
   install(FILES org.micromanip.MicroManip.metainfo.xml DESTINATION share/metainfo)
 endif()
 install(FILES ${PROJECT_SOURCE_DIR}/resources/configs/workstation.sim.json
+              ${PROJECT_SOURCE_DIR}/resources/configs/workstation.lab.example.json
         DESTINATION share/micromanip/configs)
+# USB3 Vision cameras for the logged-in user (Debian's Aravis ships no rules).
+install(FILES udev/70-micromanip-usb3vision.rules DESTINATION lib/udev/rules.d)
 
 set(CPACK_GENERATOR "DEB")
 set(CPACK_PACKAGE_NAME "micromanip")
