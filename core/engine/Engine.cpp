@@ -380,46 +380,46 @@ void Engine::endTask(TaskPhase phase, std::string message) {
   m_servo.active = false;
 }
 
+ServoTaskConfig Engine::servoConfig(const std::string& camera, const std::string& feature,
+                                    const std::string& stage, ServoLawKind law) const {
+  ServoTaskConfig cfg;
+  cfg.camera = camera;
+  cfg.feature = feature;
+  cfg.stage = stage;
+  cfg.law = law;
+  cfg.gains = m_config.gains;
+  return cfg;
+}
+
+void Engine::startServoTask(const std::string& name, const ServoTaskConfig& cfg, double t_s,
+                            SafetyActions& actions) {
+  auto task = ServoTask::create(cfg);
+  if (!task) {
+    m_task_state = {name, TaskPhase::Failed, 0.0, task.error().message(), {}};
+    event({t_s, "task_refused", task.error().message(), {}});
+    return;
+  }
+  startTask(*task, actions);
+}
+
 void Engine::applyCommand(Command& command, SafetyActions& actions) {
   const double t_s = m_ws.clock->nowSeconds();
   std::visit(
       Overloaded{
           [&](ServoToPointCommand& c) {
-            ServoTaskConfig cfg;
-            cfg.camera = c.camera;
-            cfg.feature = c.feature;
-            cfg.stage = c.stage;
-            cfg.law = c.law;
-            cfg.gains = m_config.gains;
+            ServoTaskConfig cfg = servoConfig(c.camera, c.feature, c.stage, c.law);
             cfg.target = c.target;
             cfg.tolerance_px = c.tolerance_px;
             cfg.hold_s = c.hold_s;
             cfg.timeout_s = c.timeout_s;
             cfg.finish_when_settled = c.finish_when_settled;
-            auto task = ServoTask::create(cfg);
-            if (!task) {
-              m_task_state = {"servo-to-point", TaskPhase::Failed, 0.0, task.error().message(), {}};
-              event({t_s, "task_refused", task.error().message(), {}});
-              return;
-            }
-            startTask(*task, actions);
+            startServoTask("servo-to-point", cfg, t_s, actions);
           },
           [&](TrajectoryCommand& c) {
-            ServoTaskConfig cfg;
-            cfg.camera = c.camera;
-            cfg.feature = c.feature;
-            cfg.stage = c.stage;
-            cfg.law = c.law;
-            cfg.gains = m_config.gains;
+            ServoTaskConfig cfg = servoConfig(c.camera, c.feature, c.stage, c.law);
             cfg.path = c.path;
             cfg.timeout_s = c.duration_s;
-            auto task = ServoTask::create(cfg);
-            if (!task) {
-              m_task_state = {"trajectory", TaskPhase::Failed, 0.0, task.error().message(), {}};
-              event({t_s, "task_refused", task.error().message(), {}});
-              return;
-            }
-            startTask(*task, actions);
+            startServoTask("trajectory", cfg, t_s, actions);
           },
           [&](StartTaskCommand& c) { startTask(std::move(c.task), actions); },
           [&](CancelTaskCommand&) {

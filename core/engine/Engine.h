@@ -32,6 +32,7 @@
 #include "core/engine/DeviceHandle.h"
 #include "core/engine/Perception.h"
 #include "core/engine/SafetySupervisor.h"
+#include "core/engine/ServoTask.h"
 #include "core/engine/Snapshot.h"
 #include "core/engine/Task.h"
 #include "devices/api/Workstation.h"
@@ -90,6 +91,10 @@ class Engine {
  private:
   void tick();
   void applyCommand(Command& c, SafetyActions& actions);
+  ServoTaskConfig servoConfig(const std::string& camera, const std::string& feature,
+                              const std::string& stage, ServoLawKind law) const;
+  void startServoTask(const std::string& name, const ServoTaskConfig& cfg, double t_s,
+                      SafetyActions& actions);
   void startTask(std::shared_ptr<Task> task, SafetyActions& actions);
   void endTask(TaskPhase phase, std::string message);
   void execute(SafetyActions& actions);

@@ -20,22 +20,9 @@ namespace {
 
 constexpr double kPiP = 3.14159265358979323846;
 
+/// Bilinear sample of a CV_32FC1 image.
 bool sampleBilinearF(const cv::Mat& img, double x, double y, double& out) {
-  const double fx = std::floor(x);
-  const double fy = std::floor(y);
-  const int x0 = static_cast<int>(fx);
-  const int y0 = static_cast<int>(fy);
-  if (x0 < 0 || y0 < 0 || x0 + 1 >= img.cols || y0 + 1 >= img.rows) {
-    return false;
-  }
-  const double ax = x - fx;
-  const double ay = y - fy;
-  const float* r0 = img.ptr<float>(y0) + x0;
-  const float* r1 = img.ptr<float>(y0 + 1) + x0;
-  const double top = r0[0] + ax * (r0[1] - r0[0]);
-  const double bottom = r1[0] + ax * (r1[1] - r1[0]);
-  out = top + ay * (bottom - top);
-  return true;
+  return detail::sampleBilinearAs<float>(img, x, y, out);
 }
 
 struct EdgePoint {

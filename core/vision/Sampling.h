@@ -9,8 +9,10 @@
 
 namespace umanip::vision::detail {
 
-/// Bilinear sample of a CV_8UC1 image at (x, y); false when the 2x2 neighbourhood is outside.
-inline bool sampleBilinear(const cv::Mat& img, double x, double y, double& out) {
+/// Bilinear sample of a single-channel image of pixel type T (std::uint8_t for CV_8UC1, float for
+/// CV_32FC1) at (x, y); false when the 2x2 neighbourhood is outside.
+template <typename T>
+inline bool sampleBilinearAs(const cv::Mat& img, double x, double y, double& out) {
   const double fx = std::floor(x);
   const double fy = std::floor(y);
   const int x0 = static_cast<int>(fx);
@@ -20,12 +22,17 @@ inline bool sampleBilinear(const cv::Mat& img, double x, double y, double& out) 
   }
   const double ax = x - fx;
   const double ay = y - fy;
-  const std::uint8_t* r0 = img.ptr<std::uint8_t>(y0) + x0;
-  const std::uint8_t* r1 = img.ptr<std::uint8_t>(y0 + 1) + x0;
-  const double top = r0[0] + ax * (r0[1] - r0[0]);
-  const double bottom = r1[0] + ax * (r1[1] - r1[0]);
+  const T* r0 = img.ptr<T>(y0) + x0;
+  const T* r1 = img.ptr<T>(y0 + 1) + x0;
+  const double top = r0[0] + ax * (double(r0[1]) - double(r0[0]));
+  const double bottom = r1[0] + ax * (double(r1[1]) - double(r1[0]));
   out = top + ay * (bottom - top);
   return true;
+}
+
+/// Bilinear sample of a CV_8UC1 image.
+inline bool sampleBilinear(const cv::Mat& img, double x, double y, double& out) {
+  return sampleBilinearAs<std::uint8_t>(img, x, y, out);
 }
 
 /// Vertex offset in [-0.5, 0.5] of the parabola through (-1, a), (0, b), (1, c); 0 if degenerate.
