@@ -144,8 +144,8 @@ Status PiStage::onConfigure(const DeviceConfig& config) {
   for (const auto& id : ids) {
     if (std::find(sai->begin(), sai->end(), id) == sai->end()) {
       m_client.reset();
-      return makeError(ErrorCode::InvalidArgument, who + ": the controller has no axis '" + id +
-                                                       "' (it has: " + known + ")");
+      return makeError(ErrorCode::InvalidArgument,
+                       who + ": the controller has no axis '" + id + "' (it has: " + known + ")");
     }
   }
   auto tmn = m_client->queryAxisValues("TMN? " + axisIds());
