@@ -3,7 +3,6 @@
 // workstation (simulated or lab), print what each is (state, axes and travel, image size,
 // position) as one JSON object, and shut everything down again. A lab engineer's first command
 // after wiring a workstation. Exit 0 all devices up, 2 bad config, 3 a device failed.
-#include <charconv>
 #include <ostream>
 #include <string>
 #include <vector>
@@ -31,12 +30,12 @@ int checkCommand(const std::vector<std::string>& args, std::ostream& out, std::o
       }
       config = *loaded;
     } else if (a == "--seed") {
-      const std::string& v = args[++i];
-      auto res = std::from_chars(v.data(), v.data() + v.size(), seed);
-      if (v.empty() || res.ec != std::errc() || res.ptr != v.data() + v.size()) {
-        err << "micromanip-cli check: --seed " << v << ": expected a non-negative integer\n";
+      auto s = parseSeed(args[++i]);
+      if (!s) {
+        err << "micromanip-cli check: " << s.error().message() << '\n';
         return kExitUsage;
       }
+      seed = *s;
     } else {
       err << "micromanip-cli check: unexpected argument '" << a << "'\n";
       return kExitUsage;

@@ -1,7 +1,6 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 #include "app/cli/Cli.h"
 
-#include <charconv>
 #include <chrono>
 #include <cstdio>
 #include <iostream>
@@ -94,12 +93,11 @@ int cmdRun(const ExperimentRegistry& registry, const std::vector<std::string>& a
       } else if (a == "--set") {
         ra.sets.push_back(*v);
       } else {
-        std::uint64_t s = 0;
-        auto res = std::from_chars(v->data(), v->data() + v->size(), s);
-        if (v->empty() || res.ec != std::errc() || res.ptr != v->data() + v->size()) {
-          return usageError(err, "--seed " + *v + ": expected a non-negative integer");
+        auto s = parseSeed(*v);
+        if (!s) {
+          return usageError(err, s.error().message());
         }
-        ra.seed = s;
+        ra.seed = *s;
       }
     } else if (a == "--json") {
       ra.compact = true;

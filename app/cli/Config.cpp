@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 #include "app/cli/Config.h"
 
+#include <charconv>
 #include <fstream>
 #include <sstream>
 
@@ -38,6 +39,16 @@ Expected<nlohmann::json> parseJsonText(const std::string& text, const std::strin
     return makeError(ErrorCode::InvalidArgument,
                      origin + ":" + std::to_string(line) + ":" + std::to_string(col) + ": " + what);
   }
+}
+
+Expected<std::uint64_t> parseSeed(const std::string& text) {
+  std::uint64_t seed = 0;
+  auto res = std::from_chars(text.data(), text.data() + text.size(), seed);
+  if (text.empty() || res.ec != std::errc() || res.ptr != text.data() + text.size()) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "--seed " + text + ": expected a non-negative integer");
+  }
+  return seed;
 }
 
 Expected<nlohmann::json> loadWorkstationConfig(const std::filesystem::path& file) {

@@ -3,7 +3,9 @@
 // (resources/configs/workstation.sim.json, compiled in) or a JSON file given with --config.
 #pragma once
 
+#include <cstdint>
 #include <filesystem>
+#include <string>
 
 #include <nlohmann/json.hpp>
 
@@ -18,6 +20,10 @@ const nlohmann::json& defaultWorkstationConfig();
 /// The file's objects are merged over the default (RFC 7386 merge patch), so a file may give
 /// only what it changes.
 Expected<nlohmann::json> loadWorkstationConfig(const std::filesystem::path& file);
+
+/// The value of a --seed option: a non-negative integer. The error is "--seed <text>: expected a
+/// non-negative integer" (every sub-command reports it the same way).
+Expected<std::uint64_t> parseSeed(const std::string& text);
 
 /// Parses JSON text; errors are "<origin>:<line>:<column>: <what>".
 Expected<nlohmann::json> parseJsonText(const std::string& text, const std::string& origin);

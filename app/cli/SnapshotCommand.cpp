@@ -89,10 +89,11 @@ int snapshotCommand(const std::vector<std::string>& args, std::ostream& out, std
           return usage(err, "--scale " + v + ": expected a number in (0.05, 1]");
         }
       } else {
-        auto res = std::from_chars(v.data(), v.data() + v.size(), seed);
-        if (v.empty() || res.ec != std::errc() || res.ptr != v.data() + v.size()) {
-          return usage(err, "--seed " + v + ": expected a non-negative integer");
+        auto s = parseSeed(v);
+        if (!s) {
+          return usage(err, s.error().message());
         }
+        seed = *s;
       }
     } else if (a == "--help" || a == "-h") {
       out << "usage: micromanip-cli snapshot --camera coarse|fine|side --out FILE.png [--seed N]\n"
