@@ -6,7 +6,10 @@
 // (template cut at the home position), and the sphere tracker on a sequence with the sample stage
 // moving at a commanded velocity. Metrics: center_rmse_px, center_max_px, radius_rmse_px, recall,
 // precision, tip_rmse_px, tip_max_px, side_tip_rmse_px, track_rmse_px, frames. The sphere matching
-// rule (what counts as an isolated sphere) is spelled out at the matching code below.
+// rule (what counts as an isolated sphere) is spelled out at the matching code below. The top-view
+// tip is scored against the tip the camera sees (the silhouette's end, SimWorld::probeTipApex);
+// ground_truth.tip_vs_lower_edge_rmse_px gives the same detections against the lower face's tip
+// (probe_tip.u_px/v_px), which is up to 0.17 px away at 4x.
 #include <algorithm>
 #include <cmath>
 #include <numbers>
@@ -109,6 +112,7 @@ Expected<ExperimentOutcome> runDetect(ExperimentContext& ctx) {
   Accum centre;
   Accum radius;
   Accum tip;
+  Accum tip_vs_edge;
   Accum side_tip;
   Accum track;
   int isolated_truth = 0;
@@ -294,8 +298,8 @@ Expected<ExperimentOutcome> runDetect(ExperimentContext& ctx) {
     const double width_px = simcfg.value("/probe/width_um"_json_pointer, 40.0) / ct.um_per_px;
     pp.min_width_px = 0.7 * width_px;
     pp.max_width_px = 1.3 * width_px;
-    const double tu = truth["probe_tip"]["u_px"];
-    const double tv = truth["probe_tip"]["v_px"];
+    const double tu = truth["probe_tip"]["apex_u_px"];
+    const double tv = truth["probe_tip"]["apex_v_px"];
     // The tracker's ROI: around the tip's predicted position (here: truth + up to 10 px error).
     std::uniform_real_distribution<double> jitter(-10.0, 10.0);
     const int half = static_cast<int>(std::max(60.0, 2.5 * width_px));
@@ -305,6 +309,8 @@ Expected<ExperimentOutcome> runDetect(ExperimentContext& ctx) {
     auto t_top = vision::detectProbeTipTop(img, pp, roi);
     if (t_top) {
       tip.add(std::hypot(t_top->u_px - tu, t_top->v_px - tv));
+      tip_vs_edge.add(std::hypot(t_top->u_px - truth["probe_tip"]["u_px"].get<double>(),
+                                 t_top->v_px - truth["probe_tip"]["v_px"].get<double>()));
     } else {
       ++tip_failures;
     }
@@ -426,6 +432,7 @@ Expected<ExperimentOutcome> runDetect(ExperimentContext& ctx) {
                       {"unscored_touching_dust", excluded.dust},
                       {"missed", missed},
                       {"tip_failures", tip_failures},
+                      {"tip_vs_lower_edge_rmse_px", tip_vs_edge.rmse()},
                       {"side_tip_failures", side_failures},
                       {"track_samples", track.n},
                       {"zoom", zoom},

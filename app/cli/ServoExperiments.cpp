@@ -172,7 +172,8 @@ int probeRoiHalfPx(double zoom) {
 }
 
 std::optional<PointPx> ServoRig::truthTipPx() const {
-  auto p = sim.world->projectUnbounded("fine", sim.world->probeTipUm());
+  // The tip as the camera sees it (the servoed feature); see SimWorld::probeTipApex.
+  auto p = sim.world->probeTipApex("fine");
   if (!p) {
     return std::nullopt;
   }

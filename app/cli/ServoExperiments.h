@@ -25,7 +25,8 @@ struct ServoRig {
   double um_per_px = 0.0;  ///< object-space size of one fine-camera pixel
   int width_px = 0, height_px = 0;
 
-  /// The true probe tip in the fine image (nullopt when outside it).
+  /// The true probe tip as the fine camera sees it (SimWorld::probeTipApex: the end of the
+  /// silhouette, not the lower edge), unbounded by the image.
   std::optional<PointPx> truthTipPx() const;
 };
 

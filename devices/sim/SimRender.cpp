@@ -691,6 +691,27 @@ cv::Mat World::render(CameraState& c, bool with_noise, std::uint64_t noise_seed)
   return out;
 }
 
+std::optional<ImagePoint> World::probeApexPx(const CameraState& c) const {
+  // The probe is a prism: its end is an edge from the lower face's tip (probe_tip_true) up to the
+  // upper face's tip, thickness_um higher. A camera sees whichever end of that edge projects
+  // farther along the probe's image axis (from the holder towards the tip); in a tilted camera
+  // the two ends lie a fraction of a pixel apart, about 0.17 px at 4x in the fine camera.
+  const double az = probe.azimuth_deg * kDeg, tl = probe.tilt_deg * kDeg;
+  const Eigen::Vector3d back(std::cos(az) * std::cos(tl), std::sin(az) * std::cos(tl),
+                             std::sin(tl));
+  const Eigen::Vector3d hi_tip = probe_tip_true + Eigen::Vector3d(0, 0, probe.thickness_um);
+  auto lo = projectPx(c, probe_tip_true, false);
+  auto hi = projectPx(c, hi_tip, false);
+  auto behind = projectPx(c, probe_tip_true + probe.taper_um * back, false);
+  if (!lo || !hi || !behind) {
+    return std::nullopt;
+  }
+  const double au = lo->u_px - behind->u_px, av = lo->v_px - behind->v_px;
+  const double along_lo = au * lo->u_px + av * lo->v_px;
+  const double along_hi = au * hi->u_px + av * hi->v_px;
+  return along_hi > along_lo ? hi : lo;
+}
+
 nlohmann::json World::truthJson(const CameraState& c) const {
   using nlohmann::json;
   CameraTruth t = truth(c);
@@ -746,8 +767,11 @@ nlohmann::json World::truthJson(const CameraState& c) const {
                    {"depth_um", depthUm(c, Eigen::Vector3d(p.x(), p.y(), R))}});
   }
   auto tip = projectPx(c, probe_tip_true, false);
+  auto apex = probeApexPx(c);
   json probeJ = {{"u_px", tip->u_px},
                  {"v_px", tip->v_px},
+                 {"apex_u_px", apex ? apex->u_px : tip->u_px},
+                 {"apex_v_px", apex ? apex->v_px : tip->v_px},
                  {"in_image", projectPx(c, probe_tip_true, true).has_value()},
                  {"x_um", probe_tip_true.x()},
                  {"y_um", probe_tip_true.y()},

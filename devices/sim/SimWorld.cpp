@@ -989,6 +989,15 @@ Eigen::Vector3d SimWorld::probeTipUm() const {
   return m_w->probe_tip_true;
 }
 
+std::optional<ImagePoint> SimWorld::probeTipApex(const std::string& camera) const {
+  std::lock_guard lock(m_w->mutex);
+  auto it = m_w->cameras.find(camera);
+  if (it == m_w->cameras.end()) {
+    return std::nullopt;
+  }
+  return m_w->probeApexPx(it->second);
+}
+
 Eigen::Vector3d SimWorld::gripperCentreUm() const {
   std::lock_guard lock(m_w->mutex);
   return m_w->gripperCentre();

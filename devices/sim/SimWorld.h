@@ -131,7 +131,14 @@ class SimWorld {
   std::optional<ImagePoint> projectUnbounded(const std::string& camera,
                                              const Eigen::Vector3d& world_um) const;
   std::vector<SphereTruth> spheres() const;
-  Eigen::Vector3d probeTipUm() const;       ///< world position of the probe tip (as deflected)
+  Eigen::Vector3d probeTipUm() const;  ///< world position of the probe tip (as deflected)
+  /// Where a camera sees the probe's tip: the end of the probe's silhouette along its image axis.
+  /// probeTipUm() is the tip of the probe's lower face (the point that touches the glass); the
+  /// probe is thickness_um thick, and in a slightly tilted camera the tip of its upper face can
+  /// project a fraction of a pixel farther out. The visible one is what an image-based detector
+  /// measures, so it is the truth for tip detection and image-based servoing. Truth JSON:
+  /// probe_tip.apex_u_px / apex_v_px. nullopt for an unknown camera.
+  std::optional<ImagePoint> probeTipApex(const std::string& camera) const;
   Eigen::Vector3d gripperCentreUm() const;  ///< centre of the gripper opening
   double gripperOpeningUm() const;
   ContactTruth contact() const;

@@ -280,6 +280,9 @@ struct World {
   std::optional<ImagePoint> projectPx(const CameraState& c, const Eigen::Vector3d& w,
                                       bool bounded) const;
   double depthUm(const CameraState& c, const Eigen::Vector3d& w) const;
+  /// The image of the probe's end as a camera sees it: the end of the silhouette along the
+  /// probe's image axis (see SimWorld::probeTipApex).
+  std::optional<ImagePoint> probeApexPx(const CameraState& c) const;
   /// Gaussian PSF sigma in pixels for a depth from the focal plane.
   double blurPx(const CameraState& c, double depth_um) const;
 

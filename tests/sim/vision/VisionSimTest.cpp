@@ -158,6 +158,12 @@ TEST_P(TopTip, TipWithinTwoTenthsOfAPixelInTheTrackingRoi) {
     ProbeTopParams p;
     p.axis_angle_rad = imageAxis(w, "fine", w.probeTipUm(), probeBack());
     const Eigen::Vector2d apex = silhouetteApex(w, p.axis_angle_rad);
+    // The simulator's own truth for the visible tip (what the detect experiment and the servo
+    // experiments score against) is the same point.
+    const auto sim_apex = w.probeTipApex("fine");
+    ASSERT_TRUE(sim_apex);
+    EXPECT_NEAR(sim_apex->u_px, apex.x(), 1e-9);
+    EXPECT_NEAR(sim_apex->v_px, apex.y(), 1e-9);
     // The servo's ROI: it grows with the magnification.
     const int half = static_cast<int>(std::max(46.0, 40.0 * zoom));
     const cv::Rect roi =

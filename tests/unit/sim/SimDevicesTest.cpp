@@ -202,7 +202,7 @@ TEST(SimTruth, SnapshotTruthJsonHasTheIssueSchema) {
        {"id", "u_px", "v_px", "radius_px", "x_um", "y_um", "diameter_um", "in_cluster"}) {
     EXPECT_TRUE(t["spheres"][0].contains(k)) << k;
   }
-  for (const char* k : {"u_px", "v_px", "x_um", "y_um", "z_um"}) {
+  for (const char* k : {"u_px", "v_px", "apex_u_px", "apex_v_px", "x_um", "y_um", "z_um"}) {
     EXPECT_TRUE(t["probe_tip"].contains(k)) << k;
   }
   bool cluster = false;
