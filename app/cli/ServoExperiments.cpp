@@ -142,9 +142,10 @@ class ProbeTipPerception final : public Perception {
   FeatureState m_last;
 };
 
-/// The stage's rated acceleration from the workstation config (the stage's own entry, else the
-/// defaults); 0 when the config does not say.
-double stageAccelerationUmS2(const nlohmann::json& config, const std::string& stage) {
+/// A number of a simulated stage from the workstation config (the stage's own entry, else the
+/// stage defaults), e.g. its rated acceleration; 0 when the config does not say.
+double simStageNumber(const nlohmann::json& config, const std::string& stage,
+                      const std::string& key) {
   const auto sim = config.find("sim");
   if (sim == config.end() || !sim->is_object()) {
     return 0.0;
@@ -153,9 +154,8 @@ double stageAccelerationUmS2(const nlohmann::json& config, const std::string& st
        {sim->contains("stages") && (*sim)["stages"].contains(stage) ? &(*sim)["stages"][stage]
                                                                     : nullptr,
         sim->contains("stage_defaults") ? &(*sim)["stage_defaults"] : nullptr}) {
-    if (o && o->is_object() && o->contains("acceleration_um_s2") &&
-        (*o)["acceleration_um_s2"].is_number()) {
-      return (*o)["acceleration_um_s2"].get<double>();
+    if (o && o->is_object() && o->contains(key) && (*o)[key].is_number()) {
+      return (*o)[key].get<double>();
     }
   }
   return 0.0;
@@ -361,9 +361,12 @@ Expected<std::unique_ptr<ServoRig>> makeServoRig(const nlohmann::json& config, s
   EngineConfig ec = opt.engine;
   ec.tick_camera = "fine";
   if (ec.gains.accel_um_s2 == 0.0) {
-    // The predictive law brakes with a margin below the stage's rated acceleration.
-    constexpr double kAccelMargin = 0.85;
-    ec.gains.accel_um_s2 = kAccelMargin * stageAccelerationUmS2(config, "probe");
+    // The predictive law models the stage's velocity ramp and lag, and plans its braking with a
+    // margin below the rated acceleration.
+    constexpr double kAccelMargin = 0.95;
+    ec.gains.stage_accel_um_s2 = simStageNumber(config, "probe", "acceleration_um_s2");
+    ec.gains.stage_lag_s = simStageNumber(config, "probe", "servo_lag_s");
+    ec.gains.accel_um_s2 = kAccelMargin * ec.gains.stage_accel_um_s2;
   }
   ec.jacobians[{"fine", "probe"}] = rig->jacobian;
   if (ec.safety.force.empty() && ws.forceSensors.count("probe")) {
@@ -433,8 +436,12 @@ struct TruthSample {
 
 /// not_settled_is_result: a point task that times out unsettled is a measured result (servo-step
 /// reports it), not an error.
+/// truth_dt_s > 0: the true tip is also sampled between ticks, every truth_dt_s of simulated time
+/// (on the simulator's physics grid), with the tick's target: a settling time measured at frame
+/// times only would be quantised to a frame period (33 ms at 30 Hz).
 Status runRecorded(ServoRig& rig, std::size_t max_ticks, std::vector<TruthSample>& out,
-                   const std::function<void(double)>& progress, bool not_settled_is_result) {
+                   const std::function<void(double)>& progress, bool not_settled_is_result,
+                   double truth_dt_s = 0.0) {
   for (std::size_t i = 0; i < max_ticks; ++i) {
     if (Status s = rig.engine->runTicks(1); !s) {
       return s;
@@ -453,11 +460,24 @@ Status runRecorded(ServoRig& rig, std::size_t max_ticks, std::vector<TruthSample
       for (double v : snap->servo.command_v_um_s) {
         vmax = std::max(vmax, std::abs(v));
       }
+      const Eigen::Vector2d target(snap->servo.target.u_px, snap->servo.target.v_px);
       if (t) {
-        out.push_back({snap->t_s,
-                       {t->u_px, t->v_px},
-                       {snap->servo.target.u_px, snap->servo.target.v_px},
-                       vmax});
+        out.push_back({snap->t_s, {t->u_px, t->v_px}, target, vmax});
+      }
+      if (truth_dt_s > 0.0 && snap->task.phase == TaskPhase::Running) {
+        const double next_tick = snap->t_s + rig.engine->periodS();
+        for (double ts = (std::floor(snap->t_s / truth_dt_s) + 1.0) * truth_dt_s;
+             ts < next_tick - 1e-6; ts += truth_dt_s) {
+          if (Status s = rig.clock->set(fromSeconds(ts)); !s) {
+            return s;
+          }
+          if (Status s = rig.sim.devices.advanceTo(rig.clock->now()); !s) {
+            return s.withContext("servo experiment: simulator");
+          }
+          if (auto tt = rig.truthTipPx()) {
+            out.push_back({ts, {tt->u_px, tt->v_px}, target, vmax});
+          }
+        }
       }
     }
     if (progress) {
@@ -496,6 +516,27 @@ EngineConfig engineConfigFrom(ExperimentContext& ctx,
   };
   (void)ctx;
   return ec;
+}
+
+/// The least time in which one stage axis can bring a point `distance_um` away to within band_um
+/// of it and keep it there: accelerate at accel to at most v_max, and enter the band with no more
+/// speed than can be stopped inside it (v^2 <= 2 accel * 2 band). No controller on this stage can
+/// settle faster; one that stops at the target (no overshoot) needs a little more.
+double leastSettlingS(double distance_um, double band_um, double accel, double v_max) {
+  const double dist = distance_um - band_um;
+  if (dist <= 0.0) {
+    return 0.0;
+  }
+  const double v_in = std::min(std::sqrt(4.0 * accel * band_um), v_max);
+  if (2.0 * accel * dist <= v_in * v_in) {
+    return std::sqrt(2.0 * dist / accel);  // the band is reached while still accelerating
+  }
+  const double v_peak = std::sqrt(accel * dist + 0.5 * v_in * v_in);
+  if (v_peak <= v_max) {
+    return (2.0 * v_peak - v_in) / accel;
+  }
+  const double ramps = (2.0 * v_max * v_max - v_in * v_in) / (2.0 * accel);
+  return (2.0 * v_max - v_in) / accel + (dist - ramps) / v_max;
 }
 
 Expected<ExperimentOutcome> runServoStep(ExperimentContext& ctx) {
@@ -563,8 +604,10 @@ Expected<ExperimentOutcome> runServoStep(ExperimentContext& ctx) {
   std::vector<TruthSample> samples;
   const auto ticks =
       static_cast<std::size_t>(std::ceil(c.timeout_s / (*rig)->engine->periodS())) + 5;
+  // The truth between frames, on the simulator's 1 ms physics grid.
+  constexpr double kTruthDtS = 0.001;
   if (Status s = runRecorded(
-          **rig, ticks, samples, [&](double f) { ctx.progress(f, "servoing"); }, true);
+          **rig, ticks, samples, [&](double f) { ctx.progress(f, "servoing"); }, true, kTruthDtS);
       !s) {
     return s;
   }
@@ -607,6 +650,18 @@ Expected<ExperimentOutcome> runServoStep(ExperimentContext& ctx) {
   }
   const Stats es = stats(errs);
   const double upx = (*rig)->um_per_px;
+  // The physical bound: each probe axis moves its share of the step (J^+, as the servo does) and
+  // its share of the 1 px band, at the stage's rated acceleration and velocity.
+  double least_s = 0.0;
+  {
+    const double accel = simStageNumber(ctx.config, "probe", "acceleration_um_s2");
+    const double v_max = simStageNumber(ctx.config, "probe", "max_velocity_um_s");
+    const Eigen::VectorXd d_um = pseudoInverse((*rig)->jacobian) * (step * dir);
+    for (Eigen::Index i = 0; accel > 0.0 && v_max > 0.0 && i < d_um.size(); ++i) {
+      const double d = std::abs(d_um(i));
+      least_s = std::max(least_s, leastSettlingS(d, d / step, accel, v_max));
+    }
+  }
   ExperimentOutcome out;
   // Not settled: there is no settled part to measure accuracy and precision over (null).
   auto ifSettled = [settled](double x) { return settled ? nlohmann::json(x) : nlohmann::json(); };
@@ -615,7 +670,8 @@ Expected<ExperimentOutcome> runServoStep(ExperimentContext& ctx) {
                  {"precision_um", ifSettled(prec_px * upx)},
                  {"accuracy_px", ifSettled(es.mean)},
                  {"overshoot_px", overshoot},
-                 {"max_velocity_um_s", vmax}};
+                 {"max_velocity_um_s", vmax},
+                 {"least_settling_time_s", least_s > 0.0 ? nlohmann::json(least_s) : nullptr}};
   out.ground_truth = {
       {"um_per_px", upx},
       {"zoom", zoom},

@@ -65,6 +65,14 @@ Status checkGains(const ServoGains& g) {
         ErrorCode::InvalidArgument,
         "servo gains: accel_um_s2=" + formatNumber(g.accel_um_s2) + " must be finite and >= 0");
   }
+  for (auto [name, x] : {std::pair<const char*, double>{"stage_accel_um_s2", g.stage_accel_um_s2},
+                         {"stage_lag_s", g.stage_lag_s}}) {
+    if (!std::isfinite(x) || x < 0.0) {
+      return makeError(
+          ErrorCode::InvalidArgument,
+          "servo gains: " + std::string(name) + "=" + formatNumber(x) + " must be finite and >= 0");
+    }
+  }
   for (double v : g.v_max_um_s) {
     if (Status s = checkPositive(who, "v_max_um_s", v); !s) {
       return s;
@@ -72,6 +80,34 @@ Status checkGains(const ServoGains& g) {
   }
   return {};
 }
+
+Eigen::VectorXd rampVelocity(const Eigen::VectorXd& from, const Eigen::VectorXd& to,
+                             double accel_um_s2, double dt_s) {
+  if (from.size() != to.size() || accel_um_s2 <= 0.0) {
+    return to;
+  }
+  const double dv = accel_um_s2 * dt_s;
+  Eigen::VectorXd out = to;
+  for (Eigen::Index i = 0; i < to.size(); ++i) {
+    out(i) = from(i) + std::clamp(to(i) - from(i), -dv, dv);
+  }
+  return out;
+}
+
+namespace {
+
+/// One axis of a stage that ramps its velocity at `ramp` towards a command v, then holds it:
+/// the distance covered over T from velocity v0, and the velocity at the end.
+struct RampMotion {
+  double distance = 0, v_end = 0;
+};
+RampMotion rampMotion(double v0, double v, double ramp, double T) {
+  const double t1 = std::min(T, std::abs(v - v0) / ramp);
+  const double v1 = v0 + std::copysign(ramp * t1, v - v0);
+  return {0.5 * (v0 + v1) * t1 + v1 * (T - t1), v1};
+}
+
+}  // namespace
 
 Eigen::VectorXd saturateVelocity(const Eigen::VectorXd& v_um_s,
                                  const std::vector<double>& v_max_um_s) {
@@ -167,7 +203,30 @@ class PredictiveLaw final : public ServoLaw {
     for (Eigen::Index i = 0; i < d_um.size(); ++i) {
       const double d = std::abs(d_um(i));
       double speed = g * d / T;
-      if (a > 0.0) {
+      const double ramp = m_gains.stage_accel_um_s2;
+      if (a > 0.0 && ramp > 0.0) {
+        // The largest command v in [0, speed] after which the stage, ramping to v at `ramp` and
+        // holding it for the rest of the period, can still stop at the target decelerating at a:
+        // v_end^2 <= 2 a (rest - distance(v)). The left side grows and the right side shrinks with
+        // v, so bisection finds it.
+        const double v_now =
+            in.v_now_um_s.size() > i ? std::copysign(1.0, d_um(i)) * in.v_now_um_s(i) : 0.0;
+        const double rest = d - m_gains.stage_lag_s * v_now;
+        auto fits = [&](double vc) {
+          const RampMotion m = rampMotion(v_now, vc, ramp, T);
+          return std::max(0.0, m.v_end) * std::max(0.0, m.v_end) <= 2.0 * a * (rest - m.distance);
+        };
+        if (!fits(0.0)) {
+          speed = 0.0;  // brake as hard as the stage can
+        } else if (!fits(speed)) {
+          double lo = 0.0, hi = speed;
+          for (int it = 0; it < 40; ++it) {
+            const double mid = 0.5 * (lo + hi);
+            (fits(mid) ? lo : hi) = mid;
+          }
+          speed = lo;
+        }
+      } else if (a > 0.0) {
         // Distance left after this period if the speed ramps linearly from v_now to the new
         // command: d - (v_now + v) T / 2 (along d); the new speed must still be able to stop in it:
         // v^2 = 2 a (d - (v_now + v) T / 2), solved for v >= 0.

@@ -19,10 +19,13 @@
 //   v = J^+ (s*(k+1) - s*(k)) / T  +  sign(d) min( g(|e|) |d| / T,  v_brake(|d|, v_now) )
 // where the linear term is a one-step (deadbeat-like) gain g that falls from gain_far to gain_near
 // as the error shrinks (ViSP's adaptive gain idea: speed far from the target, low noise at it),
-// and v_brake is the largest speed from which the stage can still stop at the target with the
-// acceleration accel_um_s2 after the next period (a time-optimal "square-root" profile, so the
-// acceleration limit of the stage does not turn a fast law into overshoot). accel_um_s2 = 0: no
-// braking term.
+// and v_brake is the largest command after which the stage can still stop at the target with the
+// deceleration accel_um_s2 (a time-optimal "square-root" profile, so the acceleration limit of the
+// stage does not turn a fast law into overshoot). accel_um_s2 = 0: no braking term. With
+// stage_accel_um_s2 known, v_brake uses the stage's own motion over the period (ramp to the
+// command at that rate, then hold it) and the distance left is counted from the stage's
+// reference, stage_lag_s * v ahead of the measured position; otherwise a linear speed ramp over
+// the period.
 #pragma once
 
 #include <memory>
@@ -49,7 +52,14 @@ struct ServoGains {
   double gain_far = 0.85;                   ///< predictive: g for large errors
   double gain_near = 0.35;                  ///< predictive: g at the target
   double gain_scale_px = 4.0;               ///< predictive: |e| where g is half way
-  double accel_um_s2 = 0.0;        ///< predictive: deceleration to plan the braking with; 0 = none
+  double accel_um_s2 = 0.0;  ///< predictive: deceleration to plan the braking with; 0 = none
+  /// predictive: the stage's own velocity ramp (its rated acceleration): a new velocity command
+  /// is reached at this rate, then held. 0 = unknown: the speed is taken to ramp linearly over the
+  /// period.
+  double stage_accel_um_s2 = 0.0;
+  /// predictive: the stage's position lag behind its own reference (first order, s): the
+  /// reference is v * lag ahead of the measured position. 0 = none.
+  double stage_lag_s = 0.0;
   std::vector<double> v_max_um_s;  ///< per axis saturation; empty = none
 };
 /// Checks ranges; the error names the field and value.
@@ -61,9 +71,15 @@ struct ServoInput {
   Eigen::Vector2d s_star_next_px{0.0, 0.0};  ///< desired one period ahead, s*(k+1)
   ImageJacobian jacobian;                    ///< px per um, 2 x n
   double period_s = 1.0 / 30.0;              ///< T
-  /// The stage's velocity now (the last command), one per Jacobian column; empty = at rest.
+  /// The stage's velocity now, one per Jacobian column; empty = at rest. The servo task passes the
+  /// last command ramped at gains.stage_accel_um_s2 (rampVelocity), or the last command itself.
   Eigen::VectorXd v_now_um_s;
 };
+
+/// The velocity a stage reaches after dt when it ramps from `from` towards the command `to` at
+/// accel_um_s2 per axis (0 = at once).
+Eigen::VectorXd rampVelocity(const Eigen::VectorXd& from, const Eigen::VectorXd& to,
+                             double accel_um_s2, double dt_s);
 
 /// Scales v uniformly so that no axis exceeds its maximum (keeps the direction). Empty = no limit.
 Eigen::VectorXd saturateVelocity(const Eigen::VectorXd& v_um_s,

@@ -187,7 +187,14 @@ Status Engine::runTicks(std::size_t n) {
   }
   const Duration period = fromSeconds(m_period_s);
   for (std::size_t i = 0; i < n; ++i) {
-    if (Status s = clock->advance(period); !s) {
+    // Lockstep ticks fall on a grid one period apart, from the first tick on. A caller may move
+    // the clock (and the simulator) part of the way to the next tick in between, e.g. to sample
+    // the simulator's ground truth finer than the frame rate, without moving the grid. A clock
+    // already past the next tick (the caller skipped time) ticks one period after now.
+    const Timestamp now = clock->now();
+    const Timestamp target =
+        m_next_lockstep_tick && *m_next_lockstep_tick >= now ? *m_next_lockstep_tick : now + period;
+    if (Status s = clock->set(target); !s) {
       return s;
     }
     if (m_ws.advanceTo) {
@@ -196,6 +203,7 @@ Status Engine::runTicks(std::size_t n) {
       }
     }
     tick();
+    m_next_lockstep_tick = target + period;
   }
   return {};
 }

@@ -7,7 +7,9 @@
 //   and publishes one immutable Snapshot.
 // Two ways to run it:
 //   lockstep (ManualClock; tests, the headless runner): runTicks(n) on the calling thread advances
-//     the clock by one period, calls workstation.advanceTo(t), and ticks, as fast as possible.
+//     the clock to the next tick (one period after the last), calls workstation.advanceTo(t), and
+//     ticks, as fast as possible. Between calls the caller may advance the clock and the
+//     workstation by less than a period (finer ground-truth sampling); the tick grid stays.
 //   real time (start()/stop(); the GUI): its own std::thread sleeps to each frame time; with a
 //     ManualClock it advances it by one period per tick (a simulator paced at wall-clock speed),
 //     with a real clock it reads it; it calls advanceTo when the workstation has one.
@@ -24,6 +26,7 @@
 #include <map>
 #include <memory>
 #include <mutex>
+#include <optional>
 #include <thread>
 #include <vector>
 
@@ -111,6 +114,7 @@ class Engine {
   SafetySupervisor m_supervisor;
   bool m_initialized = false;
   double m_period_s = 1.0 / 30.0;
+  std::optional<Timestamp> m_next_lockstep_tick;  ///< runTicks's grid (see runTicks)
 
   // Engine-thread state.
   std::map<std::string, std::unique_ptr<StageHandle>> m_stages;

@@ -171,9 +171,17 @@ TaskStep ServoTask::step(const TaskContext& ctx) {
   in.s_star_next_px = m_trajectory->positionPx(t + ctx.period_s);
   in.jacobian = m_jacobian;
   in.period_s = ctx.period_s;
-  in.v_now_um_s = m_last_v_um_s.size() == m_jacobian.cols()
-                      ? m_last_v_um_s
-                      : Eigen::VectorXd(Eigen::VectorXd::Zero(m_jacobian.cols()));
+  // The stage's velocity now: the last command, reached at the stage's rated acceleration when
+  // the law knows it (the command of one period ago may still be ramping).
+  const Eigen::VectorXd last_cmd = m_last_v_um_s.size() == m_jacobian.cols()
+                                       ? m_last_v_um_s
+                                       : Eigen::VectorXd(Eigen::VectorXd::Zero(m_jacobian.cols()));
+  if (m_model_v_um_s.size() != m_jacobian.cols()) {
+    m_model_v_um_s = Eigen::VectorXd::Zero(m_jacobian.cols());
+  }
+  m_model_v_um_s =
+      rampVelocity(m_model_v_um_s, last_cmd, m_law->gains().stage_accel_um_s2, ctx.period_s);
+  in.v_now_um_s = m_model_v_um_s;
   auto v = m_law->velocityUmS(in);
   if (!v) {
     out.phase = TaskPhase::Failed;

@@ -62,7 +62,8 @@ class ServoTask final : public Task {
   std::optional<double> m_settle_time_s;
   double m_last_error_px = 0.0;
   double m_max_v_um_s = 0.0;
-  Eigen::VectorXd m_last_v_um_s;  ///< the last velocity commanded (the law's v_now)
+  Eigen::VectorXd m_last_v_um_s;   ///< the last velocity commanded
+  Eigen::VectorXd m_model_v_um_s;  ///< the stage's modelled velocity now (the law's v_now)
   std::deque<PointPx> m_travelled;
 };
 

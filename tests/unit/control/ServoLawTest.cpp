@@ -1,4 +1,8 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+
 #include <gtest/gtest.h>
 
 #include "core/control/ServoLaw.h"
@@ -144,6 +148,86 @@ TEST(ServoLaw, PredictiveBrakesWithinTheAccelerationLimit) {
   EXPECT_LT(max_p - target_um, 1.0 / k);  // less than one pixel of overshoot
 }
 
+TEST(ServoLaw, RampVelocityMovesAtMostAccelTimesDtPerAxis) {
+  Eigen::VectorXd from(3), to(3);
+  from << 0, 100, -50;
+  to << 1000, 90, 50;
+  const Eigen::VectorXd r = rampVelocity(from, to, 3000.0, 0.01);
+  EXPECT_NEAR(r(0), 30.0, 1e-12);                    // ramping
+  EXPECT_NEAR(r(1), 90.0, 1e-12);                    // reached
+  EXPECT_NEAR(r(2), -20.0, 1e-12);                   // ramping
+  EXPECT_EQ(rampVelocity(from, to, 0.0, 0.01), to);  // unknown rate: at once
+}
+
+/// A stage that ramps its reference velocity to each command at a_plant and whose position
+/// follows the reference with a first-order lag, integrated in 1 ms steps; the law sees the exact
+/// position each period (the latency is the prediction's business) and the modelled velocity, as
+/// the servo task passes it. Returns the settling time (within 1 px to stay) and the overshoot.
+struct StepResponse {
+  double settle_s = -1, overshoot_um = 0, final_um = 0;
+};
+StepResponse rampPlantStep(const ServoLaw& law, double k, double target_um, double a_plant,
+                           double lag_s) {
+  const double T = 1.0 / 30.0;
+  const int sub = 100;
+  double ref = 0, vel = 0, pos = 0;
+  Eigen::VectorXd model_v = Eigen::VectorXd::Zero(3), last = Eigen::VectorXd::Zero(3);
+  StepResponse out;
+  double last_outside = 0;
+  for (int i = 0; i < 90; ++i) {
+    ServoInput in;
+    in.jacobian = diagJacobian(k);
+    in.period_s = T;
+    in.s_px = {k * pos, 0};
+    in.s_star_px = in.s_star_next_px = {k * target_um, 0};
+    model_v = rampVelocity(model_v, last, law.gains().stage_accel_um_s2, T);
+    in.v_now_um_s = model_v;
+    auto v = law.velocityUmS(in);
+    EXPECT_TRUE(v);
+    last = *v;
+    for (int s = 0; s < sub; ++s) {
+      vel += std::clamp((*v)(0) - vel, -a_plant * T / sub, a_plant * T / sub);
+      ref += vel * T / sub;
+      pos += (ref - pos) * (1.0 - std::exp(-(T / sub) / lag_s));
+      out.overshoot_um = std::max(out.overshoot_um, pos - target_um);
+      if (std::abs(pos - target_um) * k > 1.0) {
+        last_outside = (i * sub + s + 1) * T / sub;
+      }
+    }
+  }
+  out.settle_s = last_outside;
+  out.final_um = pos;
+  return out;
+}
+
+TEST(ServoLaw, PredictiveWithTheStageModelStopsWithoutOvershootNearTheTimeOptimum) {
+  // The default sim stage at the fine camera's 1x and 4x scales (px per um), a 50 px step.
+  const double a_plant = 10000.0, lag = 0.005;
+  for (double k : {0.258, 1.032}) {
+    ServoGains g;
+    g.stage_accel_um_s2 = a_plant;
+    g.stage_lag_s = lag;
+    g.accel_um_s2 = 0.95 * a_plant;
+    g.v_max_um_s = {1500, 1500, 1500};
+    auto law = makeServoLaw(ServoLawKind::Predictive, g);
+    ASSERT_TRUE(law);
+    const double target_um = 50.0 / k;
+    const StepResponse r = rampPlantStep(**law, k, target_um, a_plant, lag);
+    // The fastest a stage can stop at the target: bang-bang at a_plant; it enters the 1 px band
+    // sqrt(2 band / a) before it stops; plus the lag. The law plans its braking at 95 % of
+    // a_plant and switches only at frame times (30 Hz): allow 5 % and half a frame on top.
+    const double band = 1.0 / k;
+    const double ideal =
+        2.0 * std::sqrt(target_um / a_plant) - std::sqrt(2.0 * band / a_plant) + lag;
+    EXPECT_LE(r.settle_s, 1.05 * ideal + 0.5 / 30.0) << "k " << k << " ideal " << ideal;
+    EXPECT_LT(r.overshoot_um * k, 0.1) << "k " << k;
+    EXPECT_NEAR(r.final_um, target_um, 0.01 / k) << "k " << k;
+    std::printf(
+        "k %.3f px/um: settled in %.3f s (stop-at-target optimum %.3f s), overshoot %.3f px\n", k,
+        r.settle_s, ideal, r.overshoot_um * k);
+  }
+}
+
 TEST(ServoLaw, SaturationKeepsDirection) {
   Eigen::VectorXd v(3);
   v << 300, -150, 0;
@@ -178,6 +262,11 @@ TEST(ServoLaw, RefusesBadInput) {
   auto law = makeServoLaw(ServoLawKind::Predictive, g);
   ASSERT_FALSE(law);
   EXPECT_NE(law.error().message().find("gain_far"), std::string::npos);
+  ServoGains lag;
+  lag.stage_lag_s = -0.001;
+  auto bad_lag = makeServoLaw(ServoLawKind::Predictive, lag);
+  ASSERT_FALSE(bad_lag);
+  EXPECT_NE(bad_lag.error().message().find("stage_lag_s"), std::string::npos);
   auto ok = makeServoLaw(ServoLawKind::Predictive, ServoGains{});
   ServoInput in;
   in.jacobian = diagJacobian(0.3);
