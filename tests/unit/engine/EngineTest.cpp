@@ -89,6 +89,25 @@ TEST(Engine, PublishesSnapshotsWithFeaturesAndTiming) {
   EXPECT_FALSE(s->safety.latched);
 }
 
+TEST(Engine, LockstepTicksStayOnTheirGridWhenTheCallerAdvancesTimeBetweenThem) {
+  Rig r;
+  const Timestamp t2 = r.world.clock->now();  // the last tick
+  const Duration T = fromSeconds(r.engine->periodS());
+  // Part of a period (a finer ground-truth sample): the next tick is still one period after.
+  ASSERT_TRUE(r.world.clock->advance(T * 2 / 5));
+  ASSERT_TRUE(r.engine->runTicks(1));
+  EXPECT_EQ(r.world.clock->now(), t2 + T);
+  // Exactly to the next tick time: it ticks there.
+  ASSERT_TRUE(r.world.clock->set(t2 + 2 * T));
+  ASSERT_TRUE(r.engine->runTicks(1));
+  EXPECT_EQ(r.world.clock->now(), t2 + 2 * T);
+  // Past the next tick (the caller skipped time): one period after now, and the grid follows.
+  ASSERT_TRUE(r.world.clock->set(t2 + 4 * T + T / 2));
+  ASSERT_TRUE(r.engine->runTicks(2));
+  EXPECT_EQ(r.world.clock->now(), t2 + 6 * T + T / 2);
+  EXPECT_NEAR(r.snap()->t_s, toSeconds(t2 + 6 * T + T / 2), 1e-9);
+}
+
 TEST(Engine, PredictiveServoSettlesA50PxStepInAFewFrames) {
   Rig r;
   r.engine->pushCommand(servoTo(150, 120));
