@@ -13,6 +13,12 @@
 // 0.06 px^2/um^2 at 1x and 0.96 at 4x here, so the law moves 70 % (1x) and 97 % (4x) of the
 // error per frame. Taken literally with v in um/s, T J^T Q T J is 7e-5 and L dominates (a 12 s
 // time constant at 1x); with v in mm/s, L is 1e-4 of J^T Q J and the law is a deadbeat one.
+// Check against table 5.1: with one frame of measurement latency, e(k+1) = e(k) - g e(k-1) has
+// poles of modulus sqrt(g); at 1x (g = 0.71, modulus 0.84) a 50 px step is within 1 px after 20
+// frames, 0.67 s on an ideal plant (thesis: 0.80 s); at 4x (g = 0.97) it needs ~10 s (thesis:
+// 0.45 s), so the thesis's 4x scale or gains must have differed. On the simulated stage (about
+// 1.5 frames of effective latency with the exposure and the acceleration ramp, and a law asking
+// for 4 mm/s against the stage's 1.5 mm/s) it does not settle: see README, servo-step.
 // "predictive" (ours) works in stage space: d = J^+ (s*(k) - s_hat(k)) per axis, with s_hat the
 // feature predicted to the present (the measured feature is one frame old; the servo task adds the
 // stage's encoder motion since the frame's exposure), and commands per axis

@@ -256,6 +256,27 @@ TEST(ServoLaw, ThesisLawsConvergeOnAnIdealPlant) {
   EXPECT_LT(simulate(**p, 0.32, 120, false), 0.1);
 }
 
+TEST(ServoLaw, OptimalWithThesisGainsSettlesIn20FramesAt1xOnAnIdealPlantWithOneFrameLatency) {
+  // Our reading of (3.7) against the thesis's 0.80 s at 1x (table 5.1): a per-frame gain of 0.71
+  // at the default fine camera's 1x scale and one frame of measurement latency, e(k+1) = e(k) -
+  // g e(k-1), poles of modulus sqrt(g) = 0.84: a 50 px step is within 1 px after 20 frames
+  // (0.67 s), not after 15. At 4x (g = 0.97, modulus 0.99) the same plant needs about 10 s.
+  auto law = makeServoLaw(ServoLawKind::Optimal, ServoGains{});
+  ASSERT_TRUE(law);
+  // The last frame at which the error is above 1 px, over 400 frames (the error oscillates).
+  auto settle_frames = [&](double k) {
+    int last_out = 0;
+    for (int n = 1; n <= 400; ++n) {
+      if (simulate(**law, k, n, false) > 1.0) {
+        last_out = n;
+      }
+    }
+    return last_out;
+  };
+  EXPECT_EQ(settle_frames(0.258), 20);
+  EXPECT_GT(settle_frames(1.032), 250);
+}
+
 TEST(ServoLaw, RefusesBadInput) {
   ServoGains g;
   g.gain_far = 1.5;
