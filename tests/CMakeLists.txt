@@ -37,7 +37,7 @@ umanip_add_gtest(test_vision
   LIBS umanip_vision LABELS unit)
 
 umanip_add_gtest(test_sim_vision
-  SOURCES sim/vision/VisionSimTest.cpp
+  SOURCES sim/vision/VisionSimTest.cpp sim/vision/ProbeSideSimTest.cpp
   LIBS umanip_vision umanip_devices_sim LABELS sim)
 
 umanip_add_gtest(test_engine

@@ -343,6 +343,206 @@ EndFit fitEnd(const cv::Mat& img, const cv::Rect& box, const Eigen::Vector2d& af
   return out;
 }
 
+/// Keys' cubic convolution kernel (a = -0.5) and its derivative, for t >= 0.
+double keys(double t) {
+  return t <= 1.0 ? (1.5 * t - 2.5) * t * t + 1.0
+                  : (t < 2.0 ? ((-0.5 * t + 2.5) * t - 4.0) * t + 2.0 : 0.0);
+}
+double keysDerivative(double t) {
+  return t <= 1.0 ? (4.5 * t - 5.0) * t : (t < 2.0 ? (-1.5 * t + 5.0) * t - 4.0 : 0.0);
+}
+
+/// Weights of the 4 taps at -1, 0, 1, 2 for a sample at fraction f in [0, 1), and their
+/// derivatives with respect to f.
+void cubicWeights(double f, std::array<double, 4>& w, std::array<double, 4>& dw) {
+  w = {keys(1.0 + f), keys(f), keys(1.0 - f), keys(2.0 - f)};
+  dw = {keysDerivative(1.0 + f), keysDerivative(f), -keysDerivative(1.0 - f),
+        -keysDerivative(2.0 - f)};
+}
+
+/// The sub-pixel shift (dx, dy) of `patch` from its integer placement at (x0, y0) in `image` that
+/// maximises the zero-mean NCC, by Gauss-Newton on T(x) = a I(x + d) + b (minimising that residual
+/// over a, b, d is maximising the NCC: the residual is |T - mean T|^2 (1 - NCC^2)). I(x + d) is
+/// the bicubic (Keys) interpolant, exact to the float: one shift for the whole patch makes it a
+/// separable 4-tap filter (cv::remap would round positions to 1/32 px), and its gradient is the
+/// interpolant's own. Both images are first smoothed by a 1-px Gaussian (the template's rim, where
+/// that needs pixels outside it, is left out): interpolating white noise lowers its energy by up to
+/// 36 % at half-pixel shifts, a pull towards half-pixel positions that, along the probe's axis
+/// where the signal's curvature is weak, moved the estimate by 0.2 px rms with the simulator's
+/// noise; after the 1-px smoothing no noise is left near the Nyquist frequency for the
+/// interpolation to change. False (leaving dx, dy) when the normal equations are singular or the
+/// iteration leaves the integer peak's neighbourhood (3 px) or does not settle.
+///
+/// Why not a quadratic through the score's 3x3 neighbourhood: the side-view probe is a thin bar
+/// (a few pixels across, tilted about 20 deg in the image), so the score is a narrow ridge along
+/// the probe's axis, falling ~0.2 per pixel across it and ~0.005 along it. The integer peak lands
+/// anywhere along the ridge (up to 2 px from the true one) and no quadratic over +-1 px models it:
+/// errors up to 1.2 px along the axis, periodic in the sub-pixel position (simulator, side camera,
+/// noise off; this fit: 0.01 px, and 0.02-0.03 px with noise, the Cramer-Rao bound's level).
+bool refineZncc(const cv::Mat& image, const cv::Mat& patch, int x0, int y0, double& dx,
+                double& dy) {
+  constexpr double kMaxShift = 3.0;  // from the integer peak
+  constexpr int kMargin = 5;         // |floor(shift)| <= 3, plus the taps at -1 and +2
+  constexpr double kSmoothPx = 1.0;  // pre-filter sigma (see above)
+  constexpr int kb = 3;              // its kernel radius: the template's rim it cannot use
+  // The template's interior (where its pre-filtered values are exact) and where it lies.
+  const int w = patch.cols - 2 * kb;
+  const int h = patch.rows - 2 * kb;
+  if (w < 4 || h < 4) {
+    return false;
+  }
+  const int xi = x0 + kb;
+  const int yi = y0 + kb;
+  const int pad = kMargin + kb;
+  const cv::Rect want(xi - pad, yi - pad, w + 2 * pad, h + 2 * pad);
+  const cv::Rect have = want & cv::Rect(0, 0, image.cols, image.rows);
+  if (have.width < w || have.height < h) {
+    return false;
+  }
+  cv::Mat src;
+  cv::copyMakeBorder(image(have), src, have.y - want.y, want.br().y - have.br().y, have.x - want.x,
+                     want.br().x - have.br().x, cv::BORDER_REPLICATE);
+  src.convertTo(src, CV_64F);
+  cv::GaussianBlur(src, src, cv::Size(2 * kb + 1, 2 * kb + 1), kSmoothPx, kSmoothPx,
+                   cv::BORDER_REPLICATE);
+  src = src(cv::Rect(kb, kb, w + 2 * kMargin, h + 2 * kMargin));
+  cv::Mat tf;
+  patch.convertTo(tf, CV_64F);
+  cv::GaussianBlur(tf, tf, cv::Size(2 * kb + 1, 2 * kb + 1), kSmoothPx, kSmoothPx,
+                   cv::BORDER_REPLICATE);
+  tf = tf(cv::Rect(kb, kb, w, h)).clone();
+  cv::Mat hv(h + 3, w, CV_64F);  // horizontal pass: value and d/dx, rows -1 .. h + 1
+  cv::Mat hd(h + 3, w, CV_64F);
+  cv::Mat iv(h, w, CV_64F);  // I(x + d) and its gradient
+  cv::Mat gx(h, w, CV_64F);
+  cv::Mat gy(h, w, CV_64F);
+  double px = 0.0;
+  double py = 0.0;
+  double a = 1.0;
+  double b = 0.0;
+  for (int it = 0; it < 30; ++it) {
+    const double fxf = std::floor(px);
+    const double fyf = std::floor(py);
+    const int ix = static_cast<int>(fxf);
+    const int iy = static_cast<int>(fyf);
+    std::array<double, 4> wx{}, dwx{}, wy{}, dwy{};
+    cubicWeights(px - fxf, wx, dwx);
+    cubicWeights(py - fyf, wy, dwy);
+    for (int j = 0; j < h + 3; ++j) {
+      const double* sr = src.ptr<double>(kMargin + iy - 1 + j) + kMargin + ix - 1;
+      double* vr = hv.ptr<double>(j);
+      double* dr = hd.ptr<double>(j);
+      for (int i = 0; i < w; ++i) {
+        vr[i] = wx[0] * sr[i] + wx[1] * sr[i + 1] + wx[2] * sr[i + 2] + wx[3] * sr[i + 3];
+        dr[i] = dwx[0] * sr[i] + dwx[1] * sr[i + 1] + dwx[2] * sr[i + 2] + dwx[3] * sr[i + 3];
+      }
+    }
+    for (int j = 0; j < h; ++j) {
+      const double* v[4] = {hv.ptr<double>(j), hv.ptr<double>(j + 1), hv.ptr<double>(j + 2),
+                            hv.ptr<double>(j + 3)};
+      const double* d[4] = {hd.ptr<double>(j), hd.ptr<double>(j + 1), hd.ptr<double>(j + 2),
+                            hd.ptr<double>(j + 3)};
+      double* ir = iv.ptr<double>(j);
+      double* xr = gx.ptr<double>(j);
+      double* yr = gy.ptr<double>(j);
+      for (int i = 0; i < w; ++i) {
+        ir[i] = wy[0] * v[0][i] + wy[1] * v[1][i] + wy[2] * v[2][i] + wy[3] * v[3][i];
+        xr[i] = wy[0] * d[0][i] + wy[1] * d[1][i] + wy[2] * d[2][i] + wy[3] * d[3][i];
+        yr[i] = dwy[0] * v[0][i] + dwy[1] * v[1][i] + dwy[2] * v[2][i] + dwy[3] * v[3][i];
+      }
+    }
+    if (it == 0) {
+      // Gain and offset at the integer peak: the least-squares T = a I + b.
+      cv::Scalar mi, si, mt, st;
+      cv::meanStdDev(iv, mi, si);
+      cv::meanStdDev(tf, mt, st);
+      if (!(si[0] > 1e-6)) {
+        return false;
+      }
+      cv::Mat prod = (iv - mi[0]).mul(tf - mt[0]);
+      a = cv::mean(prod)[0] / (si[0] * si[0]);
+      b = mt[0] - a * mi[0];
+    }
+    Eigen::Matrix4d H = Eigen::Matrix4d::Zero();
+    Eigen::Vector4d g = Eigen::Vector4d::Zero();
+    for (int j = 0; j < h; ++j) {
+      const double* ir = iv.ptr<double>(j);
+      const double* xr = gx.ptr<double>(j);
+      const double* yr = gy.ptr<double>(j);
+      const double* tr = tf.ptr<double>(j);
+      for (int i = 0; i < w; ++i) {
+        const Eigen::Vector4d J(a * xr[i], a * yr[i], ir[i], 1.0);
+        H.selfadjointView<Eigen::Lower>().rankUpdate(J);
+        g += (a * ir[i] + b - tr[i]) * J;
+      }
+    }
+    H = H.selfadjointView<Eigen::Lower>();
+    Eigen::LDLT<Eigen::Matrix4d> ldlt(H);
+    if (ldlt.info() != Eigen::Success ||
+        !(ldlt.vectorD().minCoeff() > 1e-12 * H.diagonal().maxCoeff())) {
+      return false;
+    }
+    const Eigen::Vector4d step = -ldlt.solve(g);
+    if (!step.allFinite()) {
+      return false;
+    }
+    px += step(0);
+    py += step(1);
+    a += step(2);
+    b += step(3);
+    if (!(std::abs(px) <= kMaxShift && std::abs(py) <= kMaxShift)) {
+      return false;
+    }
+    if (std::hypot(step(0), step(1)) < 1e-4) {
+      dx = px;
+      dy = py;
+      return true;
+    }
+  }
+  return false;
+}
+
+/// The peak of the least-squares quadratic over the 3x3 neighbourhood of the integer peak `at`
+/// of a score map (a parabola per axis when that has no maximum nearby).
+void quadraticPeak(const cv::Mat& res, const cv::Point& at, double& dx, double& dy) {
+  if (!(at.x > 0 && at.y > 0 && at.x + 1 < res.cols && at.y + 1 < res.rows)) {
+    return;
+  }
+  // f = c0 + c1 x + c2 y + c3 x^2 + c4 xy + c5 y^2 on the grid x = i, y = j in {-1, 0, 1}.
+  double s[3][3];
+  for (int j = -1; j <= 1; ++j) {
+    for (int i = -1; i <= 1; ++i) {
+      s[j + 1][i + 1] = res.at<float>(at.y + j, at.x + i);
+    }
+  }
+  double c1 = 0, c2 = 0, c3 = 0, c4 = 0, c5 = 0, sum = 0;
+  for (int j = -1; j <= 1; ++j) {
+    for (int i = -1; i <= 1; ++i) {
+      const double f = s[j + 1][i + 1];
+      sum += f;
+      c1 += i * f;
+      c2 += j * f;
+      c3 += i * i * f;
+      c4 += i * j * f;
+      c5 += j * j * f;
+    }
+  }
+  const double b = c1 / 6.0;
+  const double c = c2 / 6.0;
+  const double e = c4 / 4.0;
+  const double d = (c3 - 2.0 * sum / 3.0) / 2.0;  // (sum i^2 f)/2 - (sum f)/3
+  const double f2 = (c5 - 2.0 * sum / 3.0) / 2.0;
+  const double det = 4.0 * d * f2 - e * e;
+  if (d < 0.0 && det > 0.0) {
+    dx = (-2.0 * f2 * b + e * c) / det;
+    dy = (-2.0 * d * c + e * b) / det;
+  }
+  if (!(std::abs(dx) <= 1.0 && std::abs(dy) <= 1.0)) {
+    dx = detail::parabolaPeak(s[1][0], s[1][1], s[1][2]);
+    dy = detail::parabolaPeak(s[0][1], s[1][1], s[2][1]);
+  }
+}
+
 }  // namespace
 
 Expected<ProbeTip> detectProbeTipTop(const cv::Mat& image, const ProbeTopParams& params,
@@ -682,47 +882,18 @@ Expected<TemplateMatch> matchProbeTemplate(const cv::Mat& image, const ProbeTemp
                      std::string(who) + ": best score " + std::to_string(max_v) + " is below " +
                          std::to_string(min_score) + ": the probe is not in the search region");
   }
+  // Sub-pixel: Gauss-Newton maximisation of the same score (see refineZncc), started from the
+  // integer peak; the quadratic over the 3x3 neighbourhood only when that fails.
   double dx = 0.0;
   double dy = 0.0;
-  if (max_l.x > 0 && max_l.y > 0 && max_l.x + 1 < res.cols && max_l.y + 1 < res.rows) {
-    // Least-squares quadratic f = c0 + c1 x + c2 y + c3 x^2 + c4 xy + c5 y^2 on the 3x3 grid.
-    double s[3][3];
-    for (int j = -1; j <= 1; ++j) {
-      for (int i = -1; i <= 1; ++i) {
-        s[j + 1][i + 1] = res.at<float>(max_l.y + j, max_l.x + i);
-      }
-    }
-    double c1 = 0, c2 = 0, c3 = 0, c4 = 0, c5 = 0, sum = 0;
-    for (int j = -1; j <= 1; ++j) {
-      for (int i = -1; i <= 1; ++i) {
-        const double f = s[j + 1][i + 1];
-        sum += f;
-        c1 += i * f;
-        c2 += j * f;
-        c3 += i * i * f;
-        c4 += i * j * f;
-        c5 += j * j * f;
-      }
-    }
-    // Closed form for the 3x3 grid: x = i, y = j in {-1, 0, 1}.
-    const double b = c1 / 6.0;
-    const double c = c2 / 6.0;
-    const double e = c4 / 4.0;
-    const double d = (c3 - 2.0 * sum / 3.0) / 2.0;  // (sum i^2 f)/2 - (sum f)/3
-    const double f2 = (c5 - 2.0 * sum / 3.0) / 2.0;
-    const double det = 4.0 * d * f2 - e * e;
-    if (d < 0.0 && det > 0.0) {
-      dx = (-2.0 * f2 * b + e * c) / det;
-      dy = (-2.0 * d * c + e * b) / det;
-    }
-    if (!(std::abs(dx) <= 1.0 && std::abs(dy) <= 1.0)) {
-      dx = detail::parabolaPeak(s[1][0], s[1][1], s[1][2]);
-      dy = detail::parabolaPeak(s[0][1], s[1][1], s[2][1]);
-    }
+  const int x0 = roi->x + max_l.x;
+  const int y0 = roi->y + max_l.y;
+  if (!refineZncc(image, tmpl.patch, x0, y0, dx, dy)) {
+    quadraticPeak(res, max_l, dx, dy);
   }
   TemplateMatch m;
-  m.tip_u_px = roi->x + max_l.x + dx + tmpl.tip_u_px;
-  m.tip_v_px = roi->y + max_l.y + dy + tmpl.tip_v_px;
+  m.tip_u_px = x0 + dx + tmpl.tip_u_px;
+  m.tip_v_px = y0 + dy + tmpl.tip_v_px;
   m.score = max_v;
   return m;
 }

@@ -17,8 +17,10 @@
 //    (simulator, zoom 4: 0.17 px from the lower face's tip).
 //  - Side view: template matching with the zero-mean normalized cross-correlation
 //    (TM_CCOEFF_NORMED; the thesis's (3.1) is wrong, DESIGN.md errata), the template cut at the
-//    home position with the tip marked in it, the peak refined to sub-pixel by a least-squares
-//    quadratic over its 3x3 neighbourhood.
+//    home position with the tip marked in it, the integer peak refined to sub-pixel by maximising
+//    the same score over continuous shifts (Gauss-Newton on a bicubic interpolant of both images
+//    smoothed by 1 px). Not a quadratic through the 3x3 scores: the side-view probe is a thin bar,
+//    its score a narrow ridge along the axis, and such a fit errs by up to 1.2 px along it.
 // Free functions, reentrant; any thread.
 #pragma once
 
