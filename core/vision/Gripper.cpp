@@ -40,6 +40,17 @@ struct Pair {
   double wb = 0.0;
 };
 
+// The background next to an edge: the median of kWindowSamples samples from kFarPx beyond the
+// edge. The background is not flat (vignetting: 4 % from the centre to the corners in the
+// simulator), and with the image-wide level the half level was 1-2 DN too low near the image
+// centre: the jaws' inner edges and ends 0.03-0.06 px into the jaws (simulator, any zoom). A local
+// level off the image-wide one by more than kLocalTolerance is something else (a sphere's rim or
+// centre beyond the end, in the gap) and the image-wide level is used.
+constexpr double kFarPx = 12.0;
+constexpr int kFarSamples = static_cast<int>(kFarPx / kStepPx);
+constexpr double kLocalTolerance = 0.06;
+constexpr int kWindowSamples = 8;
+
 double median(std::vector<double> v) {
   if (v.empty()) {
     return 0.0;
@@ -89,6 +100,81 @@ bool fitEdge(std::vector<std::pair<double, double>> pts, double& c0, double& c1,
   }
   kept = static_cast<int>(pts.size());
   return pts.size() >= 4;
+}
+
+// fitLineLmeds keeps the points within this of its line (at least): only gross departures
+// (a sphere or speck at some depths: pixels) are its to remove; small ones are fitEdge's.
+constexpr double kLmedsMinCutPx = 0.5;
+
+/// s = c0 + c1 t through the points, robust to up to half of them lying off the line (a sphere
+/// or speck touching a jaw's end lengthens it at some depths only, and those points can form a
+/// trend of their own that a least-squares fit with 3-sigma rejection follows: simulator, zoom 2,
+/// a jaw end fitted 12 px short): the line through two of the points with the least median
+/// residual, then fitEdge on the points near it.
+bool fitLineLmeds(const std::vector<std::pair<double, double>>& pts, double& c0, double& c1,
+                  int& kept) {
+  const std::size_t n = pts.size();
+  if (n < 4) {
+    return false;
+  }
+  double best_med = std::numeric_limits<double>::infinity();
+  double b0 = 0.0;
+  double b1 = 0.0;
+  std::vector<double> res(n);
+  for (std::size_t i = 0; i < n; ++i) {
+    for (std::size_t j = i + 1; j < n; ++j) {
+      const double dt = pts[j].first - pts[i].first;
+      if (!(std::abs(dt) > 1e-6)) {
+        continue;
+      }
+      const double k1 = (pts[j].second - pts[i].second) / dt;
+      const double k0 = pts[i].second - k1 * pts[i].first;
+      for (std::size_t k = 0; k < n; ++k) {
+        res[k] = std::abs(pts[k].second - k0 - k1 * pts[k].first);
+      }
+      const double med = median(res);
+      if (med < best_med) {
+        best_med = med;
+        b0 = k0;
+        b1 = k1;
+      }
+    }
+  }
+  if (!std::isfinite(best_med)) {
+    return false;
+  }
+  const double cut = std::max(3.0 * 1.4826 * best_med, kLmedsMinCutPx);
+  std::vector<std::pair<double, double>> in;
+  for (const auto& p : pts) {
+    if (std::abs(p.second - b0 - b1 * p.first) <= cut) {
+      in.push_back(p);
+    }
+  }
+  if (2 * in.size() < n) {
+    return false;
+  }
+  return fitEdge(std::move(in), c0, c1, kept);
+}
+
+/// The median of `samples` when it is within kLocalTolerance of the image-wide background `bg`,
+/// otherwise `bg`.
+double localBackground(std::vector<double> samples, double bg) {
+  const double m = median(std::move(samples));
+  return std::abs(m - bg) <= kLocalTolerance * bg ? m : bg;
+}
+
+/// localBackground of prof[first .. last]; `bg` when that is outside the profile or has a NaN.
+double windowBackground(const std::vector<double>& prof, int first, int last, double bg) {
+  if (first < 0 || last < first || last >= static_cast<int>(prof.size())) {
+    return bg;
+  }
+  std::vector<double> w(prof.begin() + first, prof.begin() + last + 1);
+  for (double x : w) {
+    if (std::isnan(x)) {
+      return bg;
+    }
+  }
+  return localBackground(std::move(w), bg);
 }
 
 }  // namespace
@@ -192,9 +278,18 @@ Expected<GripperCentre> detectGripperCentreTop(const cv::Mat& image, const Gripp
           gap < params.min_opening_px || gap > params.max_opening_px) {
         continue;
       }
-      // Half-level crossings: from A's darkest sample forward, from B's darkest backward.
-      const double la = 0.5 * (bg + a.min);
-      const double lb = 0.5 * (bg + b.min);
+      // Half-level crossings: from A's darkest sample forward, from B's darkest backward. The
+      // half level lies between the run's darkest value and the background next to its edge:
+      // kWindowSamples from kFarPx into the gap, when the gap leaves that far from both runs.
+      const int a_first = a.i1 + kFarSamples;
+      const int b_last = b.i0 - kFarSamples;
+      const bool wide = a_first + kWindowSamples - 1 <= b_last;
+      const double bg_a =
+          wide ? windowBackground(prof, a_first, a_first + kWindowSamples - 1, bg) : bg;
+      const double bg_b =
+          wide ? windowBackground(prof, b_last - kWindowSamples + 1, b_last, bg) : bg;
+      const double la = 0.5 * (bg_a + a.min);
+      const double lb = 0.5 * (bg_b + b.min);
       int ia = a.imin;
       while (ia + 1 < b.i0 && prof[static_cast<std::size_t>(ia + 1)] < la) {
         ++ia;
@@ -302,11 +397,10 @@ Expected<GripperCentre> detectGripperCentreTop(const cv::Mat& image, const Gripp
   const double t_start = median(ts);
   auto jawTip = [&](double c0, double c1, double side, double jaw_min, double jaw_w,
                     double& t_tip) {
-    const double level = 0.5 * (bg + jaw_min);
     const double d_first = 2.0 * params.smoothing_sigma_px + 2.0;
     const double d_last = std::max(d_first + 2.0, std::min(0.6 * jaw_w, d_first + 12.0));
-    std::vector<std::pair<double, double>> pts;  // (depth, t)
-    for (double depth = d_first; depth <= d_last; depth += 1.0) {
+    // The first crossing of `level` along +t from t_start at `depth` inside the jaw, or NaN.
+    auto crossing = [&](double depth, double level) {
       double prev = 0.0;
       bool have_prev = false;
       for (double t = t_start; t <= reach; t += 0.25) {
@@ -316,17 +410,45 @@ Expected<GripperCentre> detectGripperCentreTop(const cv::Mat& image, const Gripp
           break;  // left the ROI inside the jaw: no end here
         }
         if (have_prev && prev < level && val >= level) {
-          pts.emplace_back(depth, t - 0.25 + 0.25 * (level - prev) / (val - prev));
-          break;
+          return t - 0.25 + 0.25 * (level - prev) / (val - prev);
         }
         prev = val;
         have_prev = true;
+      }
+      return kNaN;
+    };
+    // First with the image-wide background, then again with the background beyond this end: the
+    // median of the samples kFarPx beyond the first crossings at all depths (a sphere touching the
+    // end at a few depths does not move it).
+    std::vector<double> depths;
+    std::vector<double> beyond;
+    for (double depth = d_first; depth <= d_last; depth += 1.0) {
+      const double t_end = crossing(depth, 0.5 * (bg + jaw_min));
+      if (std::isnan(t_end)) {
+        continue;
+      }
+      depths.push_back(depth);
+      for (int k = 0; k < kWindowSamples; ++k) {
+        const double t = t_end + kFarPx + k * kStepPx;
+        double val = 0.0;
+        if (at(t, c0 + c1 * t - side * depth, val)) {
+          beyond.push_back(val);
+        }
+      }
+    }
+    const bool enough = !beyond.empty() && 2 * beyond.size() >= kWindowSamples * depths.size();
+    const double level = 0.5 * ((enough ? localBackground(std::move(beyond), bg) : bg) + jaw_min);
+    std::vector<std::pair<double, double>> pts;  // (depth, t)
+    for (double depth : depths) {
+      const double t_end = crossing(depth, level);
+      if (!std::isnan(t_end)) {
+        pts.emplace_back(depth, t_end);
       }
     }
     double e0 = 0.0;
     double e1 = 0.0;
     int n = 0;
-    if (!fitEdge(pts, e0, e1, n)) {
+    if (!fitLineLmeds(pts, e0, e1, n)) {
       return false;
     }
     t_tip = e0;

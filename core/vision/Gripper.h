@@ -7,15 +7,21 @@
 // axis, 1 px apart, are sampled on the smoothed image; on each, the dark runs (below 90 % of the
 // background, as for the spheres) are found, and a bright gap of an accepted width between two
 // dark runs at least a jaw wide gives two inner-edge points, located to sub-pixel at the half level
-// between the background and the run's darkest value. The pairs that agree with the most common
-// mid-line (a sphere or speck in the gap makes other pairs) are kept and each inner edge is fitted
-// with a robust line. Each jaw's end is then found by half-level crossings along the axis at a
-// few depths inside the jaw; a line through them (the end face, possibly slanted) meets the inner
-// edge at the jaw's tip corner. The centre is the midpoint of the two corners. With level jaws
+// between the run's darkest value and the background next to the edge (12 px into the gap: the
+// backlight is not flat, and an image-wide level put the edges 0.03-0.06 px into the jaws). The
+// pairs that agree with the most common mid-line (a sphere or speck in the gap makes other pairs)
+// are kept and each inner edge is fitted with a robust line. Each jaw's end is then found by
+// half-level crossings along the axis at a few depths inside the jaw (the background taken beyond
+// the end); a line through them (the end face, possibly slanted; least-median-of-squares first, so
+// that a sphere touching the end at some depths does not tilt it) meets the inner edge at the
+// jaw's tip corner. The centre is the midpoint of the two corners. With level jaws
 // (level_tips_tolerance_px), two ends that disagree mean a speck or sphere lengthens one of them:
 // the shorter end is taken for both.
-// Like the probe tip, this is the apex of the SILHOUETTE: for jaws of some height seen by a
-// slightly tilted camera, the end nearer the camera can stick out by a fraction of a pixel.
+// Like the probe tip, this is the corner of the SILHOUETTE: jaws of some height seen by a slightly
+// tilted camera show the bottom face's outline swept by the image of the jaw's height, so each
+// outline edge moves outwards by a fraction of a pixel or not at all, and with a slanted end face
+// the corner is neither the top face's nor the bottom face's (simulator, 4x: 0.23 px along the
+// axis from the farther of the two; tests/sim/vision/VisionSimTest.cpp, jawSilhouetteCorner).
 //
 // Free function, reentrant; any thread.
 #pragma once

@@ -1,8 +1,8 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // core/vision against the simulator's ground truth (issue 4, "what must be true"): single-sphere
 // recall/precision and centres, the probe tip in the top view (full frame and tracking ROI), the
-// side-view tip by template matching, the gripper-opening centre. Default simulated frames, noise
-// on; tolerances follow the configured noise.
+// gripper-opening centre (the side-view tip: ProbeSideSimTest.cpp). Default simulated frames,
+// noise on; tolerances follow the configured noise.
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
@@ -336,34 +336,95 @@ INSTANTIATE_TEST_SUITE_P(ZoomAndSize, SphereTruth,
 
 // ---- gripper ------------------------------------------------------------------------------------
 
-class GripperTruth : public ::testing::TestWithParam<double> {};
+// The simulator's jaw tip (devices/sim/SimRender.cpp, renderGripper): the outer edge of the end
+// face starts this fraction of a jaw width behind the inner corner (a slightly slanted end).
+constexpr double kJawTaper = 0.3;
 
-// The gripper opening's centre against gripperCentreUm() projected. The jaws are kJawHeightUm
-// tall prisms and the top camera is tilted by about 1.6 deg, so the silhouette's end is that of
-// the jaw face nearer the camera: the expected point is, along the axis, the farther of the
-// projected centres at the top and the bottom of the jaws, across it their mean.
-TEST_P(GripperTruth, OpeningCentreWithinAThirdOfAPixel) {
-  const double zoom = GetParam();
+/// The inner tip corner of a jaw's SILHOUETTE in the fine camera (side -1 / +1: the jaw on the
+/// -open / +open side of the gripper centre). A jaw is a prism kJawHeightUm tall; under weak
+/// perspective its silhouette is its bottom face's outline P swept by d, the image of
+/// (0, 0, kJawHeightUm): the Minkowski sum P + [0, d], whose every edge is P's edge moved out along
+/// its outward normal n by max(0, n . d). The detector intersects its line fits of the inner edge
+/// and of the end face, so the visible corner is the intersection of those two moved lines. With
+/// the slanted end that is in general neither the top nor the bottom face's corner: at 4x, where
+/// the tilted camera puts the jaws' top 1.55 px across the axis and 0.71 px along it from their
+/// bottom, the midpoint of the two corners lies 0.23 px farther along the axis than the farther of
+/// the top and bottom centres (what this test expected before, and the 0.18 px "bias" it saw).
+Eigen::Vector2d jawSilhouetteCorner(const SimWorld& w, int side) {
+  auto px = [&](const Eigen::Vector3d& p) {
+    const auto q = w.projectUnbounded("fine", p);
+    return Eigen::Vector2d(q->u_px, q->v_px);
+  };
+  const Eigen::Vector3d c = w.gripperCentreUm();
+  const Eigen::Vector3d back(std::cos(kGripperAzimuthDeg * kDeg),
+                             std::sin(kGripperAzimuthDeg * kDeg), 0.0);
+  const Eigen::Vector3d open(-back.y(), back.x(), 0.0);
+  const Eigen::Vector3d inner =
+      c + side * 0.5 * kOpeningUm * open - Eigen::Vector3d(0, 0, 0.5 * kJawHeightUm);
+  const Eigen::Vector3d outer_end =
+      inner + side * kJawWidthUm * open + kJawTaper * kJawWidthUm * back;
+  const Eigen::Vector2d p = px(inner);
+  const Eigen::Vector2d d = px(inner + Eigen::Vector3d(0, 0, kJawHeightUm)) - p;
+  const Eigen::Vector2d along = (px(inner + 1000.0 * back) - p).normalized();  // inner edge
+  const Eigen::Vector2d across = (px(outer_end) - p).normalized();             // end face
+  Eigen::Vector2d n_inner(-along.y(), along.x());
+  Eigen::Vector2d n_end(-across.y(), across.x());
+  if (n_inner.dot(px(c) - p) < 0.0) {
+    n_inner = -n_inner;  // outward: into the opening
+  }
+  if (n_end.dot(-along) < 0.0) {
+    n_end = -n_end;  // outward: towards the tips
+  }
+  Eigen::Matrix2d A;
+  A << n_inner.transpose(), n_end.transpose();
+  return A.inverse() * Eigen::Vector2d(n_inner.dot(p) + std::max(0.0, n_inner.dot(d)),
+                                       n_end.dot(p) + std::max(0.0, n_end.dot(d)));
+}
+
+struct GripperRun {
+  Stats centre;          ///< vs the midpoint of the two silhouette corners
+  Stats vs_projected;    ///< vs gripperCentreUm() projected (for the record)
+  double along_sum = 0;  ///< signed error along the axis, summed
+  double opening_max_err = 0;
+};
+
+/// Six frames: the gripper opening brought near the image centre (+-150 px / zoom), detected,
+/// compared with the silhouette. `clear`: no sphere within reach of the jaw tips and no dust.
+GripperRun runGripper(double zoom, bool clear) {
+  GripperRun out;
   std::mt19937_64 rng(7);
   std::uniform_real_distribution<double> pos(-150.0, 150.0);
-  Stats st;
-  Stats vs_centre;
   for (int f = 0; f < 6; ++f) {
     auto w_or = SimWorld::create(simConfig(zoom, 40.0), 900 + static_cast<std::uint64_t>(f));
-    ASSERT_TRUE(w_or) << w_or.error().toString();
+    EXPECT_TRUE(w_or) << w_or.error().toString();
+    if (!w_or) {
+      ++out.centre.failures;
+      continue;
+    }
     SimWorld& w = **w_or;
-    // Bring the opening near the image centre (the sample spheres stay where they are).
     const Eigen::Vector3d target = backProject(w, "fine", 512.0 + pos(rng) / zoom,
                                                384.0 + pos(rng) / zoom, w.gripperCentreUm().z());
     std::vector<double> g = w.stageTruthUm("gripper");
     const Eigen::Vector3d shift = target - w.gripperCentreUm();
     g[0] += shift.x();
     g[1] += shift.y();
-    ASSERT_TRUE(w.placeStageUm("gripper", g));
-    ASSERT_TRUE(w.setGripperOpeningUm(kOpeningUm));
+    EXPECT_TRUE(w.placeStageUm("gripper", g));
+    EXPECT_TRUE(w.setGripperOpeningUm(kOpeningUm));
+    const Eigen::Vector3d c = w.gripperCentreUm();
+    if (clear) {
+      // Keep the spheres whose outline stays 15 um clear of a circle around both jaw tips.
+      std::vector<sim::SphereSpec> keep;
+      for (const auto& sp : w.spheres()) {
+        if (std::hypot(sp.x_um - c.x(), sp.y_um - c.y()) >
+            0.5 * kOpeningUm + kJawWidthUm + 0.5 * sp.diameter_um + 15.0) {
+          keep.push_back({sp.x_um, sp.y_um, sp.diameter_um});
+        }
+      }
+      w.setSpheres(keep);
+      w.clearDust();
+    }
     const auto ct = w.cameraTruth("fine");
     const cv::Mat img = w.renderNow("fine", true);
-    const Eigen::Vector3d c = w.gripperCentreUm();
     const Eigen::Vector3d back(std::cos(kGripperAzimuthDeg * kDeg),
                                std::sin(kGripperAzimuthDeg * kDeg), 0.0);
     GripperTopParams p;
@@ -374,39 +435,77 @@ TEST_P(GripperTruth, OpeningCentreWithinAThirdOfAPixel) {
     p.min_jaw_width_px = 0.5 * kJawWidthUm / ct.um_per_px;
     auto d = detectGripperCentreTop(img, p);
     if (!d) {
-      ++st.failures;
+      ++out.centre.failures;
       ADD_FAILURE() << "zoom " << zoom << " frame " << f << ": " << d.error().toString();
       continue;
     }
-    const auto mid = w.projectUnbounded("fine", c);
-    const auto top = w.projectUnbounded("fine", c + Eigen::Vector3d(0, 0, 0.5 * kJawHeightUm));
-    const auto bot = w.projectUnbounded("fine", c - Eigen::Vector3d(0, 0, 0.5 * kJawHeightUm));
     const Eigen::Vector2d a(std::cos(p.axis_angle_rad), std::sin(p.axis_angle_rad));
     const Eigen::Vector2d n(-a.y(), a.x());
-    const Eigen::Vector2d pt(top->u_px, top->v_px), pb(bot->u_px, bot->v_px);
-    const Eigen::Vector2d pm(mid->u_px, mid->v_px);
-    const Eigen::Vector2d expect = std::max(a.dot(pt), a.dot(pb)) * a + n.dot(pm) * n;
-    st.add(std::hypot(d->u_px - expect.x(), d->v_px - expect.y()));
-    vs_centre.add(std::hypot(d->u_px - pm.x(), d->v_px - pm.y()));
-    // The silhouette's opening: the projected one, narrowed by the jaws' faces' offset across it.
+    const Eigen::Vector2d expect = 0.5 * (jawSilhouetteCorner(w, -1) + jawSilhouetteCorner(w, 1));
+    const Eigen::Vector2d got(d->u_px, d->v_px);
+    out.centre.add((got - expect).norm());
+    out.along_sum += a.dot(got - expect);
+    const auto mid = w.projectUnbounded("fine", c);
+    out.vs_projected.add(std::hypot(d->u_px - mid->u_px, d->v_px - mid->v_px));
+    // The silhouette's opening: the projected one, narrowed by the jaws' top-to-bottom offset
+    // across the axis (one jaw's inner edge moves into the opening by it, the other's not at all).
     const auto j1 =
         w.projectUnbounded("fine", c - 0.5 * kOpeningUm * Eigen::Vector3d(-back.y(), back.x(), 0));
     const auto j2 =
         w.projectUnbounded("fine", c + 0.5 * kOpeningUm * Eigen::Vector3d(-back.y(), back.x(), 0));
+    const auto top = w.projectUnbounded("fine", c + Eigen::Vector3d(0, 0, 0.5 * kJawHeightUm));
+    const auto bot = w.projectUnbounded("fine", c - Eigen::Vector3d(0, 0, 0.5 * kJawHeightUm));
     const double seen_px =
         std::abs(n.dot(Eigen::Vector2d(j2->u_px - j1->u_px, j2->v_px - j1->v_px))) -
-        std::abs(n.dot(pt - pb));
-    EXPECT_NEAR(d->opening_px, seen_px, 0.3);
+        std::abs(n.dot(Eigen::Vector2d(top->u_px - bot->u_px, top->v_px - bot->v_px)));
+    out.opening_max_err = std::max(out.opening_max_err, std::abs(d->opening_px - seen_px));
   }
+  return out;
+}
+
+class GripperTruth : public ::testing::TestWithParam<double> {};
+
+// The accuracy case: nothing touches the jaws. Expected: the midpoint of the silhouette's two
+// inner tip corners (jawSilhouetteCorner). The detector's error is then its own: 0.005-0.01 px
+// without noise; with the configured noise each inner-edge and end point is located to ~0.02 px
+// (2.6 DN of noise on edges of ~220 DN blurred by ~1.5 px) and each corner comes from line fits
+// over tens to hundreds of them, ~0.01 px: measured 0.03 px at most. Bounds: 0.05 px rms, 0.1 px
+// max, and the mean error along the axis (a bias, averaged over the frames) within 0.03 px.
+// Before the vignetting fix (image-wide background level) that mean was -0.04 px; against the
+// older expectation (the along-axis max of the top and bottom corners) it was +0.18 px at 4x.
+TEST_P(GripperTruth, CentreAtTheSilhouetteCornersWhenNothingTouchesTheJaws) {
+  const double zoom = GetParam();
+  const GripperRun r = runGripper(zoom, true);
+  const double bias = r.centre.n > 0 ? r.along_sum / r.centre.n : 0.0;
   std::printf(
-      "gripper zoom %.0f: rmse %.3f max %.3f px vs the silhouette; %.3f / %.3f px vs the "
-      "projected centre\n",
-      zoom, st.rmse(), st.max, vs_centre.rmse(), vs_centre.max);
-  EXPECT_EQ(st.failures, 0);
-  // Across the axis the error is ~0.01 px; along it a bias grows with the zoom (0.02 px at 1x,
-  // ~0.18 px at 4x, not yet explained: the silhouette model above or the end-face fit).
-  EXPECT_LE(st.rmse(), 0.3);
-  EXPECT_LE(st.max, 0.5);
+      "gripper zoom %.0f, clear: rmse %.3f max %.3f px vs the silhouette (along-axis mean %+.3f "
+      "px); %.3f / %.3f px vs the projected centre; opening within %.3f px\n",
+      zoom, r.centre.rmse(), r.centre.max, bias, r.vs_projected.rmse(), r.vs_projected.max,
+      r.opening_max_err);
+  EXPECT_EQ(r.centre.failures, 0);
+  EXPECT_LE(r.centre.rmse(), 0.05);
+  EXPECT_LE(r.centre.max, 0.1);
+  EXPECT_LE(std::abs(bias), 0.03);
+  EXPECT_LE(r.opening_max_err, 0.1);
+}
+
+// The sphere field left in place: a sphere touching a jaw's end changes that end's silhouette
+// (its dark rim lengthens it) by a fraction of a pixel, below what the level-jaws check can tell
+// from the geometry (bigger disagreements take the shorter end; a sphere seen at some depths only
+// is left out of the end's line fit). Measured: 0.11 px rms, 0.21 px max (zoom 2). Bounds: 0.2 px
+// rms, 0.35 px max.
+TEST_P(GripperTruth, CentreWithTheSphereFieldAroundTheJaws) {
+  const double zoom = GetParam();
+  const GripperRun r = runGripper(zoom, false);
+  std::printf(
+      "gripper zoom %.0f, spheres: rmse %.3f max %.3f px vs the silhouette; %.3f / %.3f px vs "
+      "the projected centre; opening within %.3f px\n",
+      zoom, r.centre.rmse(), r.centre.max, r.vs_projected.rmse(), r.vs_projected.max,
+      r.opening_max_err);
+  EXPECT_EQ(r.centre.failures, 0);
+  EXPECT_LE(r.centre.rmse(), 0.2);
+  EXPECT_LE(r.centre.max, 0.35);
+  EXPECT_LE(r.opening_max_err, 0.1);
 }
 
 INSTANTIATE_TEST_SUITE_P(Zoom, GripperTruth, ::testing::Values(1.0, 2.0, 4.0));
