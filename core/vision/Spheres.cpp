@@ -2,6 +2,7 @@
 #include "core/vision/Spheres.h"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <numbers>
 #include <string>
@@ -77,6 +78,52 @@ double modeLevel(const Histogram256& h) {
   return n > 0.0 ? sum / n : static_cast<double>(best);
 }
 
+/// Gray-level histogram of a CV_8UC1 region on every `step`-th row and column, counted into four
+/// interleaved partial histograms (a run of equal background pixels would otherwise serialise on
+/// one counter).
+Histogram256 sampledHistogram(const cv::Mat& region, int step) {
+  std::array<std::array<std::uint32_t, 256>, 4> part{};
+  for (int y = 0; y < region.rows; y += step) {
+    const std::uint8_t* row = region.ptr<std::uint8_t>(y);
+    int x = 0;
+    for (; x + 3 * step < region.cols; x += 4 * step) {
+      ++part[0][row[x]];
+      ++part[1][row[x + step]];
+      ++part[2][row[x + 2 * step]];
+      ++part[3][row[x + 3 * step]];
+    }
+    for (; x < region.cols; x += step) {
+      ++part[0][row[x]];
+    }
+  }
+  Histogram256 h{};
+  for (std::size_t g = 0; g < 256; ++g) {
+    h[g] = static_cast<long long>(part[0][g]) + part[1][g] + part[2][g] + part[3][g];
+  }
+  return h;
+}
+
+/// Sampling step for the background histogram: about 40000 samples or more (every pixel of a
+/// small region, every fourth row and column of a full frame).
+int histogramStep(const cv::Mat& region) {
+  const double n = static_cast<double>(region.total());
+  return std::clamp(static_cast<int>(std::sqrt(n / 40000.0)), 1, 4);
+}
+
+/// A CV_8UC1 view of `size` into `buf`, which only grows (ROI and full-frame calls alternate).
+cv::Mat scratch(cv::Mat& buf, const cv::Size& size) {
+  if (buf.rows < size.height || buf.cols < size.width) {
+    buf.create(std::max(buf.rows, size.height), std::max(buf.cols, size.width), CV_8UC1);
+  }
+  return buf(cv::Rect(0, 0, size.width, size.height));
+}
+
+/// Smoothing kernel size: the Gaussian truncated at 2 sigma (odd, >= 3). The taps beyond carry
+/// under 1 % of the weight for sigma = 1 px, and the blur is the largest full-frame cost.
+int smoothingKernelSize(double sigma) {
+  return std::max(3, 2 * static_cast<int>(std::ceil(2.0 * sigma)) + 1);
+}
+
 struct Circle {
   double cx = 0.0;
   double cy = 0.0;
@@ -121,7 +168,7 @@ void geometricFit(const std::vector<Eigen::Vector2d>& pts, Circle& c) {
     for (const auto& p : pts) {
       const double dx = p.x() - c.cx;
       const double dy = p.y() - c.cy;
-      const double d = std::hypot(dx, dy);
+      const double d = std::sqrt(dx * dx + dy * dy);
       if (d < 1e-9) {
         continue;
       }
@@ -143,25 +190,82 @@ void geometricFit(const std::vector<Eigen::Vector2d>& pts, Circle& c) {
   }
 }
 
-/// Edge points along rays from (cx, cy), searching radii in [r_lo, r_hi].
-void castRays(const cv::Mat& img, double cx, double cy, double r_lo, double r_hi, int n_rays,
-              std::vector<Eigen::Vector2d>& out) {
+/// Unit directions of n rays at angles 2 pi (k + 0.5) / n, computed once per n and thread.
+const std::vector<cv::Point2d>& rayDirections(int n_rays) {
+  thread_local std::vector<std::vector<cv::Point2d>> cache;
+  const auto n = static_cast<std::size_t>(n_rays);
+  if (cache.size() <= n) {
+    cache.resize(n + 1);
+  }
+  std::vector<cv::Point2d>& dirs = cache[n];
+  if (dirs.empty()) {
+    dirs.reserve(n);
+    for (int k = 0; k < n_rays; ++k) {
+      const double a = 2.0 * kPi * (k + 0.5) / n_rays;
+      dirs.emplace_back(std::cos(a), std::sin(a));
+    }
+  }
+  return dirs;
+}
+
+/// True when bilinear sampling at (x, y) needs no bounds check (with a margin for the rounding of
+/// the points between two such ends of a ray segment; the inside is convex).
+inline bool safeToSample(const cv::Mat& img, double x, double y) {
+  constexpr double kEps = 1e-6;
+  return x >= kEps && y >= kEps && x < img.cols - 1 - kEps && y < img.rows - 1 - kEps;
+}
+
+/// Bilinear sample without the bounds check (x, y >= 0 and inside), in fixed point: the position
+/// to 1/2048 px, the result in units of 2^-22 gray levels (exact for those positions).
+constexpr int kFracBits = 11;
+constexpr double kFracScale = 1 << kFracBits;
+constexpr double kSampleUnit = 1.0 / (1 << (2 * kFracBits));
+inline int sampleInsideFixed(const std::uint8_t* data, std::size_t step, double x, double y) {
+  constexpr int kMask = (1 << kFracBits) - 1;
+  const int ix = static_cast<int>(x * kFracScale + 0.5);
+  const int iy = static_cast<int>(y * kFracScale + 0.5);
+  const int fx = ix & kMask;
+  const int fy = iy & kMask;
+  const std::uint8_t* r0 =
+      data + static_cast<std::size_t>(iy >> kFracBits) * step + (ix >> kFracBits);
+  const std::uint8_t* r1 = r0 + step;
+  const int top = (r0[0] << kFracBits) + fx * (r0[1] - r0[0]);
+  const int bottom = (r1[0] << kFracBits) + fx * (r1[1] - r1[0]);
+  return (top << kFracBits) + fy * (bottom - top);
+}
+
+/// Edge points along n_rays rays from (cx, cy), searching radii in [r_lo, r_hi] in steps of h.
+void castRays(const cv::Mat& img, double cx, double cy, double r_lo, double r_hi, double h,
+              int n_rays, std::vector<Eigen::Vector2d>& out) {
   out.clear();
-  const double h = r_hi - r_lo > 12.0 ? 0.5 : 0.25;
   const int n = static_cast<int>((r_hi - r_lo) / h) + 1;
   if (n < 5) {
     return;
   }
-  std::vector<double> prof(static_cast<std::size_t>(n));
-  std::vector<double> der(static_cast<std::size_t>(n));
-  for (int k = 0; k < n_rays; ++k) {
-    const double a = 2.0 * kPi * (k + 0.5) / n_rays;
-    const double ca = std::cos(a);
-    const double sa = std::sin(a);
+  thread_local std::vector<double> prof;
+  thread_local std::vector<double> der;
+  prof.resize(static_cast<std::size_t>(n));
+  der.resize(static_cast<std::size_t>(n));
+  const std::uint8_t* data = img.ptr<std::uint8_t>(0);
+  const std::size_t step = img.step[0];
+  const double r_end = r_lo + (n - 1) * h;
+  for (const cv::Point2d& dir : rayDirections(n_rays)) {
+    const double ca = dir.x;
+    const double sa = dir.y;
     bool ok = true;
-    for (int i = 0; i < n && ok; ++i) {
-      const double r = r_lo + i * h;
-      ok = detail::sampleBilinear(img, cx + r * ca, cy + r * sa, prof[static_cast<std::size_t>(i)]);
+    if (safeToSample(img, cx + r_lo * ca, cy + r_lo * sa) &&
+        safeToSample(img, cx + r_end * ca, cy + r_end * sa)) {
+      for (int i = 0; i < n; ++i) {
+        const double r = r_lo + i * h;
+        prof[static_cast<std::size_t>(i)] =
+            kSampleUnit * sampleInsideFixed(data, step, cx + r * ca, cy + r * sa);
+      }
+    } else {
+      for (int i = 0; i < n && ok; ++i) {
+        const double r = r_lo + i * h;
+        ok = detail::sampleBilinear(img, cx + r * ca, cy + r * sa,
+                                    prof[static_cast<std::size_t>(i)]);
+      }
     }
     if (!ok) {
       continue;
@@ -188,25 +292,33 @@ void castRays(const cv::Mat& img, double cx, double cy, double r_lo, double r_hi
   }
 }
 
+/// Distance of p to the circle's centre minus its radius.
+inline double circleResidual(const Eigen::Vector2d& p, const Circle& c) {
+  const double dx = p.x() - c.cx;
+  const double dy = p.y() - c.cy;
+  return std::sqrt(dx * dx + dy * dy) - c.r;
+}
+
 /// Robust circle fit: Kasa, Gauss-Newton, drop points beyond 3 robust sigmas, refit.
 bool robustCircle(std::vector<Eigen::Vector2d>& pts, Circle& c, double& rms) {
   if (!kasaFit(pts, c)) {
     return false;
   }
   geometricFit(pts, c);
+  thread_local std::vector<double> absres;
+  thread_local std::vector<double> sorted;
+  thread_local std::vector<Eigen::Vector2d> kept;
   for (int pass = 0; pass < 2; ++pass) {
-    std::vector<double> absres;
-    absres.reserve(pts.size());
+    absres.clear();
     for (const auto& p : pts) {
-      absres.push_back(std::abs(std::hypot(p.x() - c.cx, p.y() - c.cy) - c.r));
+      absres.push_back(std::abs(circleResidual(p, c)));
     }
-    std::vector<double> sorted = absres;
+    sorted = absres;
     std::nth_element(sorted.begin(), sorted.begin() + static_cast<long>(sorted.size() / 2),
                      sorted.end());
     const double mad = sorted[sorted.size() / 2];
     const double cut = std::max(3.0 * 1.4826 * mad, 0.25);
-    std::vector<Eigen::Vector2d> kept;
-    kept.reserve(pts.size());
+    kept.clear();
     for (std::size_t i = 0; i < pts.size(); ++i) {
       if (absres[i] <= cut) {
         kept.push_back(pts[i]);
@@ -220,7 +332,7 @@ bool robustCircle(std::vector<Eigen::Vector2d>& pts, Circle& c, double& rms) {
   }
   double ss = 0.0;
   for (const auto& p : pts) {
-    const double res = std::hypot(p.x() - c.cx, p.y() - c.cy) - c.r;
+    const double res = circleResidual(p, c);
     ss += res * res;
   }
   rms = std::sqrt(ss / static_cast<double>(pts.size()));
@@ -239,23 +351,36 @@ bool momentCentre(const cv::Mat& img, double bg, double win_r, double& u, double
     if (x0 < 0 || y0 < 0 || x1 >= img.cols || y1 >= img.rows) {
       return false;
     }
+    // Row by row over the disc's span: integer sums of I and x * I, then the signed weights.
     double sw = 0.0;
     double su = 0.0;
     double sv = 0.0;
     const double r2 = win_r * win_r;
     for (int y = y0; y <= y1; ++y) {
-      const std::uint8_t* row = img.ptr<std::uint8_t>(y);
       const double dy = y - v;
-      for (int x = x0; x <= x1; ++x) {
-        const double dx = x - u;
-        if (dx * dx + dy * dy > r2) {
-          continue;
-        }
-        const double w = bg - row[x];
-        sw += w;
-        su += w * x;
-        sv += w * y;
+      const double rest = r2 - dy * dy;
+      if (rest < 0.0) {
+        continue;
       }
+      const double half = std::sqrt(rest);
+      const int xa = std::max(x0, static_cast<int>(std::ceil(u - half)));
+      const int xb = std::min(x1, static_cast<int>(std::floor(u + half)));
+      if (xb < xa) {
+        continue;
+      }
+      const std::uint8_t* row = img.ptr<std::uint8_t>(y);
+      std::uint32_t si = 0;
+      std::uint32_t sxi = 0;
+      for (int x = xa; x <= xb; ++x) {
+        si += row[x];
+        sxi += static_cast<std::uint32_t>(x - xa) * row[x];
+      }
+      const double n = xb - xa + 1;
+      const double sum_x = 0.5 * n * (xa + xb);
+      const double w_row = n * bg - si;
+      sw += w_row;
+      su += bg * sum_x - (static_cast<double>(sxi) + static_cast<double>(xa) * si);
+      sv += w_row * y;
     }
     if (!(sw > 1.0)) {
       return false;
@@ -280,13 +405,20 @@ bool radialProfile(const cv::Mat& img, double bg, double u, double v, double r, 
   if (!detail::sampleBilinear(img, u, v, centre)) {
     return false;
   }
+  static const std::array<cv::Point2d, kRays> dirs = [] {
+    std::array<cv::Point2d, kRays> d;
+    for (int k = 0; k < kRays; ++k) {
+      const double a = 2.0 * kPi * k / kRays;
+      d[static_cast<std::size_t>(k)] = {std::cos(a), std::sin(a)};
+    }
+    return d;
+  }();
   double i_min = centre;
   for (double rr = 0.5; rr <= r; rr += 0.5) {
     double sum = 0.0;
-    for (int k = 0; k < kRays; ++k) {
-      const double a = 2.0 * kPi * k / kRays;
+    for (const cv::Point2d& dir : dirs) {
       double s = 0.0;
-      if (!detail::sampleBilinear(img, u + rr * std::cos(a), v + rr * std::sin(a), s)) {
+      if (!detail::sampleBilinear(img, u + rr * dir.x, v + rr * dir.y, s)) {
         return false;
       }
       sum += s;
@@ -330,8 +462,12 @@ Expected<Sphere> refineSphere(const cv::Mat& smoothed, double u0_px, double v0_p
     const double half = pass == 0 ? std::max(3.0, 0.45 * c.r) : std::max(2.0, 0.25 * c.r);
     const double r_lo = std::max(0.5, c.r - half);
     const double r_hi = c.r + half;
-    const int n_rays = std::clamp(static_cast<int>(2.0 * kPi * c.r), 24, 128);
-    castRays(smoothed, c.cx, c.cy, r_lo, r_hi, n_rays, pts);
+    // The first pass only has to find the edge from the rough start: half the rays, and 0.5 px
+    // steps unless the sphere is small.
+    const int full_rays = std::clamp(static_cast<int>(2.0 * kPi * c.r), 24, 128);
+    const int n_rays = pass == 0 ? std::max(24, full_rays / 2) : full_rays;
+    const double h = r_hi - r_lo > (pass == 0 ? 6.5 : 12.0) ? 0.5 : 0.25;
+    castRays(smoothed, c.cx, c.cy, r_lo, r_hi, h, n_rays, pts);
     if (pts.size() < 8 || static_cast<int>(pts.size()) * 2 < n_rays) {
       return makeError(ErrorCode::NotSupported,
                        "refineSphere: only " + std::to_string(pts.size()) + " of " +
@@ -374,12 +510,16 @@ Expected<SphereDetections> detectSpheres(const cv::Mat& image, const SphereDetec
 
   // Smooth a slightly padded region so the ROI's own border is not distorted.
   const int pad =
-      params.smoothing_sigma_px > 0.0 ? detail::kernelSize(params.smoothing_sigma_px) / 2 + 1 : 1;
+      params.smoothing_sigma_px > 0.0 ? smoothingKernelSize(params.smoothing_sigma_px) / 2 + 1 : 1;
   const cv::Rect padded = clipRoi(
       image.size(), cv::Rect(roi.x - pad, roi.y - pad, roi.width + 2 * pad, roi.height + 2 * pad));
+  // Per-thread buffers: a full frame is not reallocated on every call.
+  thread_local cv::Mat smoothed_buf;
+  thread_local cv::Mat bin_buf;
   cv::Mat smoothed;
   if (params.smoothing_sigma_px > 0.0) {
-    const int k = detail::kernelSize(params.smoothing_sigma_px);
+    smoothed = scratch(smoothed_buf, padded.size());
+    const int k = smoothingKernelSize(params.smoothing_sigma_px);
     cv::GaussianBlur(image(padded), smoothed, cv::Size(k, k), params.smoothing_sigma_px,
                      params.smoothing_sigma_px, cv::BORDER_REPLICATE);
   } else {
@@ -389,14 +529,14 @@ Expected<SphereDetections> detectSpheres(const cv::Mat& image, const SphereDetec
   const cv::Mat sm_roi = smoothed(cv::Rect(off.x, off.y, roi.width, roi.height));
 
   SphereDetections out;
-  const Histogram256 h = histogram(sm_roi, sm_roi.total() > 40000 ? 2 : 1);
+  const Histogram256 h = sampledHistogram(sm_roi, histogramStep(sm_roi));
   if (Status s = checkExposure(h, "detectSpheres"); !s) {
     return s;
   }
   out.background_level = params.background_level > 0.0 ? params.background_level : modeLevel(h);
   out.threshold = params.threshold_fraction * out.background_level;
 
-  cv::Mat bin;
+  cv::Mat bin = scratch(bin_buf, sm_roi.size());
   cv::threshold(sm_roi, bin, out.threshold, 255, cv::THRESH_BINARY_INV);
   std::vector<std::vector<cv::Point>> contours;
   std::vector<cv::Vec4i> hierarchy;

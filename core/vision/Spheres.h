@@ -2,6 +2,9 @@
 // Backlit microsphere detection (thesis 3.1.1): smoothing, background level from the histogram,
 // threshold at 90 % of it, contours in a two-level hierarchy (outline + bright lens-effect hole),
 // single spheres kept by area and shape (clusters and dust rejected), then a sub-pixel circle.
+// Cost on a 1024x768 frame (tests/bench): the Gaussian (truncated at 2 sigma) and the contours
+// are the full-frame work; the histogram is sampled on a grid (every 4th row and column of a full
+// frame); everything after the contours works near each candidate only.
 //
 // Sub-pixel method (instead of the thesis's Hough transform, whose centre is good to ~0.4 px), two
 // estimates cross-checked:
@@ -9,8 +12,11 @@
 //     each ray the smoothed image is sampled bilinearly and the outer edge (the strongest
 //     dark-to-bright rise, rim to background) is located to sub-pixel by a parabola through the
 //     derivative peak. A circle is fitted to the edge points (algebraic Kasa fit, then
-//     Gauss-Newton on the geometric distance with 3-sigma outlier rejection); the rays are recast
-//     once from the refined centre. This gives the RADIUS, and a centre robust to clutter.
+//     Gauss-Newton on the geometric distance with 3-sigma outlier rejection). This first cast
+//     only has to find the edge from the rough start: half the rays, 0.5 px steps (0.25 px for
+//     radii under ~7 px). The rays are recast once from the refined centre, all of them, in a
+//     narrower band at 0.25 px steps (0.5 px for radii over ~24 px); that fit gives the RADIUS,
+//     and a centre robust to clutter.
 //  2. INTENSITY MOMENTS. The centroid of (background - I) over a disc window of radius r + 3 on
 //     the raw image, re-centred three times (signed weights, so background noise does not pull it
 //     to the window centre). It uses every pixel of the disc and is several times less noisy than
@@ -31,7 +37,8 @@
 //    background departs from the median by more than depth_tolerance are rejected. With fewer
 //    candidates (a tracking ROI) this test is skipped: small dust can then pass.
 //
-// Free functions, reentrant; any thread.
+// Free functions, reentrant; any thread. detectSpheres keeps per-thread scratch buffers (about
+// two bytes per pixel of the largest region seen by that thread) instead of allocating per call.
 #pragma once
 
 #include <vector>
@@ -58,7 +65,8 @@ struct SphereDetectorParams {
   double threshold_fraction = 0.9;
   /// Background gray level; 0: found from the histogram (its mode, refined).
   double background_level = 0.0;
-  /// Gaussian smoothing sigma before thresholding and edge sampling (0: none).
+  /// Gaussian smoothing sigma before thresholding and edge sampling (0: none); the kernel is
+  /// truncated at 2 sigma (5x5 for 1 px).
   double smoothing_sigma_px = 1.0;
   /// Refined circles whose RMS edge residual exceeds this are rejected as not round.
   double max_fit_rms_px = 0.9;

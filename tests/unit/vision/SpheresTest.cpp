@@ -96,6 +96,46 @@ TEST(SphereDetection, RoiOnlySeesItsOwnSphere) {
   EXPECT_NEAR(det->spheres[0].v_px, 49.2, 0.1);
 }
 
+// The detector keeps per-thread scratch buffers between calls: full frames and ROIs of other
+// sizes in any order must give the same answers as a first call. The spheres near the frame's
+// edges are sampled by rays that leave the image (the checked sampling path).
+TEST(SphereDetection, RepeatedCallsAndRoisGiveTheSameResult) {
+  SynthCanvas c(640, 480);
+  c.sphere(200.3, 200.7, 10.0);
+  c.sphere(400.6, 249.2, 10.0);
+  c.sphere(12.4, 240.1, 10.0);   // its rays reach past the left edge
+  c.sphere(320.2, 465.0, 10.0);  // its rays reach past the bottom edge
+  const cv::Mat img = c.finish(0.8, 2.0, 11);
+  SphereDetectorParams p;
+  p.expected_radius_px = 10.0;
+  auto first = detectSpheres(img, p);
+  ASSERT_TRUE(first) << first.error().toString();
+  ASSERT_EQ(first->spheres.size(), 4U);
+  auto roi = detectSpheres(img, p, cv::Rect(370, 220, 60, 60));
+  ASSERT_TRUE(roi) << roi.error().toString();
+  ASSERT_EQ(roi->spheres.size(), 1U);
+  EXPECT_NEAR(roi->spheres[0].u_px, 400.6, 0.1);
+  EXPECT_NEAR(roi->spheres[0].v_px, 249.2, 0.1);
+  cv::Mat larger(800, 1000, CV_8UC1, cv::Scalar(235));  // the buffers grow
+  img.copyTo(larger(cv::Rect(0, 0, img.cols, img.rows)));
+  auto big = detectSpheres(larger, p);
+  ASSERT_TRUE(big) << big.error().toString();
+  ASSERT_EQ(big->spheres.size(), first->spheres.size());
+  for (std::size_t i = 0; i < first->spheres.size(); ++i) {
+    EXPECT_NEAR(big->spheres[i].u_px, first->spheres[i].u_px, 0.05);
+    EXPECT_NEAR(big->spheres[i].v_px, first->spheres[i].v_px, 0.05);
+  }
+  auto again = detectSpheres(img, p);
+  ASSERT_TRUE(again) << again.error().toString();
+  ASSERT_EQ(again->spheres.size(), first->spheres.size());
+  for (std::size_t i = 0; i < first->spheres.size(); ++i) {
+    EXPECT_EQ(again->spheres[i].u_px, first->spheres[i].u_px);
+    EXPECT_EQ(again->spheres[i].v_px, first->spheres[i].v_px);
+    EXPECT_EQ(again->spheres[i].radius_px, first->spheres[i].radius_px);
+  }
+  EXPECT_EQ(again->background_level, first->background_level);
+}
+
 TEST(SphereDetection, WithoutExpectedRadiusUsesRange) {
   SynthCanvas c(200, 100);
   c.sphere(50.3, 50.7, 8.0);
