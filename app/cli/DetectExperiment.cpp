@@ -146,9 +146,26 @@ Expected<ExperimentOutcome> runDetect(ExperimentContext& ctx) {
     std::uniform_real_distribution<double> uu(0.2, 0.8);
     const double clear_um = simcfg.value("/probe/taper_um"_json_pointer, 60.0) +
                             simcfg.value("/probe/width_um"_json_pointer, 40.0);
+    // Dust is not in the truth, but its image is: the pixels that change when it is removed, in
+    // a twin world of the same seed (clearDust cannot be undone). A speck against the tip's end
+    // extends the probe's silhouette, and the detector then reports the speck's far end (once in
+    // 100 frames at 2x: 28 px): contact is another case, as for the spheres.
+    cv::Mat dust_img;
+    {
+      auto twin = SimWorld::create(simcfg, ctx.seed + static_cast<std::uint64_t>(f) * 7919U);
+      if (!twin) {
+        return twin.error().withContext("detect: sim config");
+      }
+      (*twin)->setToolsVisible(false);
+      const cv::Mat with_dust = (*twin)->renderNow(cam, false);
+      (*twin)->clearDust();
+      cv::absdiff(with_dust, (*twin)->renderNow(cam, false), dust_img);
+    }
     const std::vector<sim::SphereTruth> truth_spheres = w.spheres();
+    const double clear_px = clear_um / ct.um_per_px;
     for (int tries = 0; tries < 200; ++tries) {
-      auto tip_world = backProject(w, cam, uu(rng) * ct.width, uu(rng) * ct.height, 5.0);
+      const double tip_u = uu(rng) * ct.width, tip_v = uu(rng) * ct.height;
+      auto tip_world = backProject(w, cam, tip_u, tip_v, 5.0);
       if (!tip_world) {
         continue;
       }
@@ -157,6 +174,13 @@ Expected<ExperimentOutcome> runDetect(ExperimentContext& ctx) {
         clear = clear && std::hypot(s.x_um - tip_world->x(), s.y_um - tip_world->y()) >
                              0.5 * s.diameter_um + clear_um;
       }
+      const cv::Rect near_tip =
+          cv::Rect(static_cast<int>(tip_u - clear_px), static_cast<int>(tip_v - clear_px),
+                   static_cast<int>(2 * clear_px) + 1, static_cast<int>(2 * clear_px) + 1) &
+          cv::Rect(0, 0, dust_img.cols, dust_img.rows);
+      double dust_max = 0.0;
+      cv::minMaxLoc(dust_img(near_tip), nullptr, &dust_max);
+      clear = clear && dust_max <= 2.0;
       if (clear || tries == 199) {
         (void)w.placeProbeTipUm(*tip_world);
         break;
@@ -307,7 +331,11 @@ Expected<ExperimentOutcome> runDetect(ExperimentContext& ctx) {
                                   static_cast<int>(tv + jitter(rng)) - half, 2 * half, 2 * half) &
                          cv::Rect(0, 0, img.cols, img.rows);
     auto t_top = vision::detectProbeTipTop(img, pp, roi);
+    nlohmann::json tip_found = nullptr;
     if (t_top) {
+      tip_found = {{"u_px", t_top->u_px},
+                   {"v_px", t_top->v_px},
+                   {"error_px", std::hypot(t_top->u_px - tu, t_top->v_px - tv)}};
       tip.add(std::hypot(t_top->u_px - tu, t_top->v_px - tv));
       tip_vs_edge.add(std::hypot(t_top->u_px - truth["probe_tip"]["u_px"].get<double>(),
                                  t_top->v_px - truth["probe_tip"]["v_px"].get<double>()));
@@ -354,8 +382,12 @@ Expected<ExperimentOutcome> runDetect(ExperimentContext& ctx) {
         ++side_failures;
       }
     }
-    truth_frames.push_back(
-        {{"frame", f}, {"spheres", ts.size()}, {"probe_tip", truth["probe_tip"]}, {"M", ct.M}});
+    truth_frames.push_back({{"frame", f},
+                            {"seed", ctx.seed + static_cast<std::uint64_t>(f) * 7919U},
+                            {"spheres", ts.size()},
+                            {"probe_tip", truth["probe_tip"]},
+                            {"tip_detected", tip_found},
+                            {"M", ct.M}});
     ++frames_done;
     if (ctx.progress) {
       ctx.progress(0.8 * (f + 1) / frames, "frame " + std::to_string(f + 1));
