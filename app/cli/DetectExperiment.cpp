@@ -332,6 +332,7 @@ Expected<ExperimentOutcome> runDetect(ExperimentContext& ctx) {
                          cv::Rect(0, 0, img.cols, img.rows);
     auto t_top = vision::detectProbeTipTop(img, pp, roi);
     nlohmann::json tip_found = nullptr;
+    nlohmann::json side_found = nullptr;
     if (t_top) {
       tip_found = {{"u_px", t_top->u_px},
                    {"v_px", t_top->v_px},
@@ -346,14 +347,30 @@ Expected<ExperimentOutcome> runDetect(ExperimentContext& ctx) {
     // ---- probe tip, side view (template at the home position) -----------------------------------
     // Home: the tip well above the glass (the horizon and the spheres on it are not part of the
     // probe). The template holds the probe's end: a stretch of the probe behind the tip and some
-    // background beyond it, so that it is unique along the probe.
+    // background beyond it, so that it is unique along the probe. Home and the moved position keep
+    // that patch clear of the spheres' tops (10 um at the lowest move; a sphere inside the patch
+    // biased the match by 8 px) and inside the side view's middle half (the fine view at 1x is
+    // wider than the side view: a tip at its edge cut the patch and gave 16 px).
     {
       const Eigen::Vector3d top_tip = w.probeTipUm();
-      const Eigen::Vector3d home(top_tip.x(), top_tip.y(), 150.0);
+      const double side_axis = probeAxisAngle(w, simcfg, "side");
+      const sim::CameraTruth side_ct = w.cameraTruth("side");
+      const double below_um = (60.0 * std::abs(std::sin(side_axis)) + 13.0) * side_ct.um_per_px;
+      const double home_z = std::max(150.0, sphere_um + below_um + 50.0);
+      Eigen::Vector3d home(top_tip.x(), top_tip.y(), home_z);
+      {
+        auto a = w.projectUnbounded("side", home);
+        auto b = w.projectUnbounded("side", home + Eigen::Vector3d(100.0, 0.0, 0.0));
+        const double du_dx = a && b ? (b->u_px - a->u_px) / 100.0 : 0.0;
+        if (a && std::abs(du_dx) > 1e-9 &&
+            (a->u_px < 0.25 * side_ct.width || a->u_px > 0.75 * side_ct.width)) {
+          std::uniform_real_distribution<double> uside(0.3, 0.7);
+          home.x() += (uside(rng) * side_ct.width - a->u_px) / du_dx;
+        }
+      }
       const bool placed = static_cast<bool>(w.placeProbeTipUm(home));
       const cv::Mat side_home = w.renderNow("side", noise_dn > 0.0);
       auto hp = w.project("side", w.probeTipUm());
-      const double side_axis = probeAxisAngle(w, simcfg, "side");
       std::uniform_real_distribution<double> dmove(-80.0, 80.0);
       std::uniform_real_distribution<double> dlift(-40.0, 60.0);
       const Eigen::Vector3d moved = w.probeTipUm() + Eigen::Vector3d(dmove(rng), 0.0, dlift(rng));
@@ -375,6 +392,11 @@ Expected<ExperimentOutcome> runDetect(ExperimentContext& ctx) {
                       : Expected<vision::TemplateMatch>(tmpl.error());
         if (m && mp) {
           side_tip.add(std::hypot(m->tip_u_px - mp->u_px, m->tip_v_px - mp->v_px));
+          side_found = {{"u_px", m->tip_u_px},
+                        {"v_px", m->tip_v_px},
+                        {"truth_u_px", mp->u_px},
+                        {"truth_v_px", mp->v_px},
+                        {"error_px", std::hypot(m->tip_u_px - mp->u_px, m->tip_v_px - mp->v_px)}};
         } else {
           ++side_failures;
         }
@@ -387,6 +409,7 @@ Expected<ExperimentOutcome> runDetect(ExperimentContext& ctx) {
                             {"spheres", ts.size()},
                             {"probe_tip", truth["probe_tip"]},
                             {"tip_detected", tip_found},
+                            {"side_tip_detected", side_found},
                             {"M", ct.M}});
     ++frames_done;
     if (ctx.progress) {
