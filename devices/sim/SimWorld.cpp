@@ -1064,8 +1064,9 @@ cv::Mat SimWorld::renderNow(const std::string& camera, bool noise) {
     return {};
   }
   return m_w->render(it->second, noise,
-                     detail::mixSeed(m_w->seed, detail::hashName("renderNow:" + camera) ^
-                                                    static_cast<std::uint64_t>(m_w->now.count())));
+                     detail::mixSeed(detail::mixSeed(m_w->seed, m_w->render_now_calls++),
+                                     detail::hashName("renderNow:" + camera) ^
+                                         static_cast<std::uint64_t>(m_w->now.count())));
 }
 
 void SimWorld::setSpheres(const std::vector<SphereSpec>& spheres) {

@@ -151,7 +151,8 @@ class SimWorld {
   /// The truth JSON of a streamed frame at its mid-exposure time (what the frame shows, not
   /// what the world is now), for the last 16 frames of a camera; null when unknown or too old.
   nlohmann::json frameTruthJson(const std::string& camera, std::uint64_t sequence) const;
-  /// Renders the current state (tests, snapshot). Empty Mat for an unknown camera.
+  /// Renders the current state (tests, snapshot). Empty Mat for an unknown camera. Every call draws
+  /// fresh noise (like a camera), deterministic for the seed and the sequence of calls.
   cv::Mat renderNow(const std::string& camera, bool noise);
 
   // ---- scene control (tests and experiments) ----

@@ -238,6 +238,7 @@ struct EmbryoState {
 struct World {
   mutable std::mutex mutex;
   std::uint64_t seed = 1;
+  std::uint64_t render_now_calls = 0;  ///< renderNow's noise differs from call to call
   Timestamp now{0};
   Timestamp advance_target{0};  ///< t of the advanceTo in progress
   double dt_s = 0.001;

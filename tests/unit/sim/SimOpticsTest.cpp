@@ -208,6 +208,22 @@ TEST(SimOptics, SameSeedSameBytesDifferentSeedDifferentNoise) {
   }
 }
 
+TEST(SimOptics, RenderNowDrawsFreshNoiseEachCallLikeACamera) {
+  auto a = makeRig({}, 11, true);
+  auto b = makeRig({}, 11, true);
+  const cv::Mat a1 = a->world().renderNow("fine", true);
+  const cv::Mat a2 = a->world().renderNow("fine", true);
+  EXPECT_GT(cv::norm(a1, a2, cv::NORM_L1), 0.0);  // same time, new noise
+  EXPECT_EQ(cv::norm(a->world().renderNow("fine", false), a->world().renderNow("fine", false),
+                     cv::NORM_INF),
+            0.0);  // no noise: the same scene
+  // Deterministic for the seed and the sequence of calls.
+  const cv::Mat b1 = b->world().renderNow("fine", true);
+  const cv::Mat b2 = b->world().renderNow("fine", true);
+  EXPECT_EQ(cv::norm(a1, b1, cv::NORM_INF), 0.0);
+  EXPECT_EQ(cv::norm(a2, b2, cv::NORM_INF), 0.0);
+}
+
 TEST(SimOptics, NoiseHasTheConfiguredLevel) {
   auto rig = makeRig({{"scene", {{"sphere_count", 0}, {"cluster_count", 0}, {"dust_count", 0}}}});
   rig->world().setToolsVisible(false);
