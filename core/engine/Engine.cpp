@@ -134,6 +134,7 @@ Status Engine::initialize() {
   }
   if (m_ws.zoomFocus) {
     m_others.push_back(std::make_unique<DeviceHandle>(m_ws.zoomFocus, "zoomfocus"));
+    m_zoom_handle = m_others.back().get();
   }
   if (m_ws.light) {
     m_others.push_back(std::make_unique<DeviceHandle>(m_ws.light, "light"));
@@ -319,7 +320,9 @@ TaskContext Engine::context() const {
                      m_history,
                      m_supervisor.velocityLimits(),
                      m_config.jacobians,
-                     m_supervisor.velocityScale()};
+                     m_supervisor.velocityScale(),
+                     m_latest_frames,
+                     m_optics};
 }
 
 void Engine::startTask(std::shared_ptr<Task> task, SafetyActions& actions) {
@@ -627,6 +630,17 @@ void Engine::tick() {
       positions[label] = *p;
     }
   }
+  m_optics.reset();
+  if (m_ws.zoomFocus && m_ws.zoomFocus->isActive()) {
+    const ZoomFocus& zf = *m_ws.zoomFocus;
+    auto zoom = zf.zoom();
+    auto focus = zf.focusUm();
+    if (zoom && focus) {
+      m_optics =
+          OpticsView{*zoom,           zf.targetZoom(), zf.zoomMoving(), *focus, zf.focusMoving(),
+                     zf.minFocusUm(), zf.maxFocusUm()};
+    }
+  }
   std::map<std::string, std::vector<ForceSample>> forces;
   std::map<std::string, double> sample_age;
   for (const auto& [label, f] : m_ws.forceSensors) {
@@ -676,6 +690,17 @@ void Engine::tick() {
     execute(actions);
     if (!m_supervisor.latched()) {
       actuate(allowed);
+      if (step.focus_um) {
+        Status s = m_zoom_handle ? m_zoom_handle->require("setFocusUm")
+                                 : makeError(ErrorCode::InvalidState, "no focus drive");
+        if (s) {
+          s = m_zoom_handle->track(m_ws.zoomFocus->setFocusUm(*step.focus_um));
+        }
+        if (!s) {
+          step.phase = TaskPhase::Failed;
+          step.message = "focus: " + s.message();
+        }
+      }
     }
     if (m_task && step.phase != TaskPhase::Running) {
       endTask(step.phase, step.message);
@@ -710,6 +735,7 @@ void Engine::tick() {
   snap->overlays = m_perceived.overlays;
   snap->overlays.insert(snap->overlays.end(), m_task_overlays.begin(), m_task_overlays.end());
   snap->features = m_perceived.features;
+  snap->optics = m_optics;
   for (const auto& [label, p] : positions) {
     StageView sv{label, p, std::vector<double>(p.size(), 0.0)};
     auto vc = m_last_velocity_cmd.find(label);

@@ -119,6 +119,8 @@ class Engine {
   // Engine-thread state.
   std::map<std::string, std::unique_ptr<StageHandle>> m_stages;
   std::vector<std::unique_ptr<DeviceHandle>> m_others;  ///< cameras, sensors, zoom, light
+  DeviceHandle* m_zoom_handle = nullptr;                ///< the zoom/focus drive's, in m_others
+  std::optional<OpticsView> m_optics;                   ///< read this tick
   std::map<std::string, FramePtr> m_latest_frames;
   std::map<std::string, Timestamp> m_last_frame_time;
   std::map<std::string, std::uint64_t> m_frames_received, m_frames_dropped, m_last_sequence;

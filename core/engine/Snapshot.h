@@ -6,6 +6,7 @@
 
 #include <cstdint>
 #include <map>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -146,6 +147,16 @@ struct EngineEvent {
   nlohmann::json details = nlohmann::json::object();
 };
 
+/// The top microscope's zoom and focus drives as read this tick (absent without a drive).
+struct OpticsView {
+  double zoom = 0.0;
+  double target_zoom = 0.0;
+  bool zoom_moving = false;
+  double focus_um = 0.0;
+  bool focus_moving = false;
+  double focus_min_um = 0.0, focus_max_um = 0.0;
+};
+
 struct Snapshot {
   std::uint64_t tick = 0;
   double t_s = 0.0;
@@ -159,6 +170,7 @@ struct Snapshot {
   std::vector<DeviceHealth> devices;
   TickTiming timing;
   SafetyState safety;
+  std::optional<OpticsView> optics;
   std::vector<EngineEvent> recent_events;  ///< the last few events, newest last
 };
 using SnapshotPtr = std::shared_ptr<const Snapshot>;

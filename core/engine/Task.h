@@ -49,6 +49,10 @@ struct TaskContext {
   const std::map<std::string, std::vector<double>>& velocity_limits_um_s;  ///< per stage axis
   const JacobianStore& jacobians;
   double velocity_scale = 1.0;  ///< < 1 while a force warning is active
+  /// The newest frame of each camera (it may be older than this tick: check its sequence).
+  const std::map<std::string, FramePtr>& frames;
+  /// The zoom and focus drives now; nullopt without a drive or when it could not be read.
+  std::optional<OpticsView> optics;
 };
 
 struct StageCommand {
@@ -72,6 +76,9 @@ struct TaskStep {
   std::vector<StageCommand> commands;
   std::vector<Overlay> overlays;
   std::optional<ServoTelemetry> servo;
+  /// A new target for the focus drive (um). The drive refuses one outside its range; the engine
+  /// then fails the task with the drive's message (never clamps).
+  std::optional<double> focus_um;
 };
 
 class Task {

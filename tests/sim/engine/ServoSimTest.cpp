@@ -1,6 +1,9 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // The closed loop on the simulated workstation (issue 5): converges, respects the safety limits, is
 // deterministic for a seed, and every safety trip fires. Errors against the simulator's truth.
+#include <cmath>
+#include <set>
+
 #include <gtest/gtest.h>
 
 #include "app/DefaultConfig.h"
@@ -144,6 +147,71 @@ TEST(ServoSim, EmergencyStopMidMove) {
   auto s = r->engine->latestSnapshot();
   EXPECT_EQ(s->safety.latch_kind, TripKind::EmergencyStop);
   EXPECT_EQ(s->task.phase, TaskPhase::Failed);
+}
+
+/// Moves the focus drive to one target and succeeds once the drive has arrived (the engine's
+/// optics readout), noting which cameras' frames the task saw.
+class FocusToTask final : public Task {
+ public:
+  explicit FocusToTask(double target_um) : m_target(target_um) {}
+  std::string name() const override { return "focus-to"; }
+  Expected<std::vector<PlannedTarget>> start(const TaskContext&) override {
+    return std::vector<PlannedTarget>{};
+  }
+  TaskStep step(const TaskContext& ctx) override {
+    TaskStep s;
+    for (const auto& [camera, frame] : ctx.frames) {
+      if (frame) {
+        cameras_seen.insert(camera);
+      }
+    }
+    if (!m_sent) {
+      s.focus_um = m_target;
+      m_sent = true;
+    } else if (ctx.optics && !ctx.optics->focus_moving &&
+               std::abs(ctx.optics->focus_um - m_target) < 0.5) {
+      s.phase = TaskPhase::Succeeded;
+    }
+    return s;
+  }
+  std::vector<std::string> stages() const override { return {}; }
+  std::set<std::string> cameras_seen;
+
+ private:
+  double m_target;
+  bool m_sent = false;
+};
+
+TEST(ServoSim, TasksMoveTheFocusDriveAndSeeTheOpticsAndTheFrames) {
+  auto r = rig();
+  ASSERT_TRUE(r);
+  const double start = r->sim.world->focusNowUm();
+  auto task = std::make_shared<FocusToTask>(start + 60.0);
+  r->engine->pushCommand(StartTaskCommand{task});
+  auto done = r->engine->runUntil(ended, 120);
+  ASSERT_TRUE(done && *done);
+  auto s = r->engine->latestSnapshot();
+  EXPECT_EQ(s->task.phase, TaskPhase::Succeeded) << s->task.message;
+  EXPECT_NEAR(r->sim.world->focusNowUm(), start + 60.0, 0.5);  // the truth
+  ASSERT_TRUE(s->optics);
+  EXPECT_NEAR(s->optics->focus_um, start + 60.0, 0.5);
+  EXPECT_NEAR(s->optics->zoom, r->sim.world->zoomNow(), 1e-9);
+  EXPECT_EQ(task->cameras_seen, (std::set<std::string>{"coarse", "fine", "side"}));
+}
+
+TEST(ServoSim, AFocusTargetOutsideTheDriveFailsTheTaskWithTheDrivesReason) {
+  auto r = rig();
+  ASSERT_TRUE(r);
+  const double start = r->sim.world->focusNowUm();
+  auto task = std::make_shared<FocusToTask>(1e6);
+  r->engine->pushCommand(StartTaskCommand{task});
+  auto done = r->engine->runUntil(ended, 30);
+  ASSERT_TRUE(done && *done);
+  auto s = r->engine->latestSnapshot();
+  EXPECT_EQ(s->task.phase, TaskPhase::Failed);
+  EXPECT_NE(s->task.message.find("focus"), std::string::npos) << s->task.message;
+  EXPECT_NE(s->task.message.find("outside [-2000, 8000]"), std::string::npos) << s->task.message;
+  EXPECT_EQ(r->sim.world->focusNowUm(), start);  // refused, not clamped
 }
 
 }  // namespace
