@@ -190,6 +190,7 @@ QWidget* MainWindow::buildStatusPanel() {
   m_safety = new QLabel(panel);
   m_safety->setWordWrap(true);
   m_numbers = new QLabel(panel);
+  m_numbers->setObjectName(QStringLiteral("status_numbers"));
   m_numbers->setTextFormat(Qt::PlainText);
   m_numbers->setFont(QFont(QStringLiteral("monospace"), 9));
   m_forcePlot = new QCustomPlot(panel);
@@ -283,6 +284,13 @@ void MainWindow::showSnapshot(umanip::SnapshotPtr snapshot) {
              .arg(QString::fromStdString(name))
              .arg(cam.frames_received)
              .arg(cam.frames_dropped);
+  }
+  if (s.optics) {
+    n += QStringLiteral("zoom %1x%2  focus %3 um%4\n")
+             .arg(s.optics->zoom, 0, 'f', 2)
+             .arg(s.optics->zoom_moving ? tr(" (moving)") : QString())
+             .arg(s.optics->focus_um, 0, 'f', 1)
+             .arg(s.optics->focus_moving ? tr(" (moving)") : QString());
   }
   for (const auto& [name, f] : s.forces) {
     n += QStringLiteral("force %1: %2 uN%3\n")

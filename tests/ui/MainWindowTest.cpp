@@ -8,6 +8,7 @@
 #include <gtest/gtest.h>
 
 #include <QApplication>
+#include <QLabel>
 #include <QProgressBar>
 #include <QPushButton>
 #include <QSignalSpy>
@@ -98,6 +99,15 @@ TEST_F(MainWindowTest, ShowsAllThreeCameras) {
   for (const char* cam : {"fine", "coarse", "side"}) {
     EXPECT_TRUE(window->view(QString::fromLatin1(cam))->hasImage()) << cam;
   }
+}
+
+TEST_F(MainWindowTest, StatusShowsTheZoomAndFocusDrives) {
+  auto* numbers = window->findChild<QLabel*>(QStringLiteral("status_numbers"));
+  ASSERT_NE(numbers, nullptr);
+  const QString want = QStringLiteral("zoom %1x  focus %2 um")
+                           .arg(rig->sim.world->zoomNow(), 0, 'f', 2)
+                           .arg(rig->sim.world->focusNowUm(), 0, 'f', 1);
+  EXPECT_TRUE(numbers->text().contains(want)) << numbers->text().toStdString();
 }
 
 TEST_F(MainWindowTest, ClickOnFineViewServoesTheTipThere) {
