@@ -36,6 +36,14 @@ umanip_add_gtest(test_vision
           unit/vision/TrackingTest.cpp unit/vision/BadInputTest.cpp unit/vision/GripperTest.cpp
   LIBS umanip_vision LABELS unit)
 
+umanip_add_gtest(test_autofocus
+  SOURCES unit/vision/AutofocusTest.cpp
+  LIBS umanip_vision LABELS unit)
+
+umanip_add_gtest(test_sim_autofocus
+  SOURCES sim/vision/AutofocusSimTest.cpp
+  LIBS umanip_app_cli LABELS sim)
+
 umanip_add_gtest(test_sim_vision
   SOURCES sim/vision/VisionSimTest.cpp sim/vision/ProbeSideSimTest.cpp
   LIBS umanip_vision umanip_devices_sim LABELS sim)

@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // The list of experiments this build knows. Each experiment lives in its own file and exposes a
 // register function; add yours here.
+#include "app/cli/AutofocusExperiment.h"
 #include "app/cli/Experiment.h"
 #include "app/cli/ServoExperiments.h"
 
@@ -11,6 +12,7 @@ void registerDetectExperiment(ExperimentRegistry& registry);  // DetectExperimen
 void registerExperiments(ExperimentRegistry& registry) {
   registerServoExperiments(registry);
   registerDetectExperiment(registry);
+  registerAutofocusExperiment(registry);
 }
 
 }  // namespace umanip

@@ -1,0 +1,142 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// Autofocus (thesis 3.1.4) on simulator frames: the Fibonacci search over the focus drive finds
+// the simulator's true best focus within a fraction of the depth of field, and the three focus
+// measures peak at the truth on a sweep (normalized variance unimodal, cf. fig. 3.8).
+#include <algorithm>
+#include <cmath>
+#include <vector>
+
+#include <gtest/gtest.h>
+
+#include "app/cli/AutofocusExperiment.h"
+#include "app/cli/Config.h"
+#include "core/vision/Autofocus.h"
+
+namespace umanip {
+namespace {
+
+struct Case {
+  double zoom;
+  const char* target;
+  double start_offset_um;
+  double range_um;
+};
+
+TEST(AutofocusSim, FibonacciSearchFindsTheTrueFocusAtTwoZooms) {
+  const nlohmann::json config = defaultWorkstationConfig();
+  // The sphere over the thesis's 1750 um range; the glass (slow to render out of focus) over 500.
+  for (const Case& c : {Case{1.0, "sphere", 520.0, 1750.0}, Case{4.0, "sphere", -610.0, 1750.0},
+                        Case{4.0, "glass", 150.0, 500.0}}) {
+    AutofocusRigOptions opt;
+    opt.zoom = c.zoom;
+    opt.target = c.target;
+    opt.start_offset_um = c.start_offset_um;
+    auto rig = AutofocusRig::create(config, 11, opt);
+    ASSERT_TRUE(rig) << rig.error().toString();
+    AutofocusRig& r = **rig;
+    const double dof = r.dofUm();
+    const double range = c.range_um;
+    // The truth lies inside the searched range (the start is 0.3-0.35 range away).
+    const double a = r.startFocusUm() - 0.5 * range;
+    const double b = r.startFocusUm() + 0.5 * range;
+    ASSERT_GT(r.trueFocusUm(), a + 0.1 * range);
+    ASSERT_LT(r.trueFocusUm(), b - 0.1 * range);
+    auto found =
+        vision::fibonacciMaximize([&r](double f) { return r.measureAt(f); }, a, b, 0.25 * dof);
+    ASSERT_TRUE(found) << found.error().toString();
+    const double err = std::abs(found->best_x - r.trueFocusUm());
+    // The search's bound is one step (<= DOF/4); half a depth of field leaves room for the noise
+    // of the measure near its flat top and keeps the object inside the in-focus zone.
+    EXPECT_LE(err, 0.5 * dof) << "zoom " << c.zoom << " " << c.target << ": found " << found->best_x
+                              << " truth " << r.trueFocusUm() << " dof " << dof;
+    auto probe = vision::FibonacciSearch::create(a, b, 0.25 * dof);
+    ASSERT_TRUE(probe);
+    EXPECT_EQ(found->evaluations, probe->plannedEvaluations());
+    EXPECT_EQ(r.measurements(), found->evaluations);
+    EXPECT_GT(r.elapsedS(), 0.0);
+    EXPECT_GT(r.framesExposed(), found->evaluations);
+  }
+}
+
+TEST(AutofocusSim, TruthMatchesTheSimulatorsDepth) {
+  // The rig's truth (from the camera's angles) against the depth the simulator reports for the
+  // sphere: focus* = focus_now + depth / r33, r33 = cos(beta) cos(gamma).
+  AutofocusRigOptions opt;
+  opt.zoom = 4.0;
+  opt.target = "sphere";
+  opt.start_offset_um = 200.0;
+  auto rig = AutofocusRig::create(defaultWorkstationConfig(), 3, opt);
+  ASSERT_TRUE(rig) << rig.error().toString();
+  sim::SimWorld& w = (*rig)->world();
+  const nlohmann::json truth = w.truthJson("fine");
+  ASSERT_EQ(truth["spheres"].size(), 1U);
+  const sim::CameraTruth ct = w.cameraTruth("fine");
+  const double r33 = std::cos(ct.beta_deg * M_PI / 180.0) * std::cos(ct.gamma_deg * M_PI / 180.0);
+  const double expected = w.focusNowUm() + truth["spheres"][0]["depth_um"].get<double>() / r33;
+  EXPECT_NEAR((*rig)->trueFocusUm(), expected, 1e-6);
+  EXPECT_NEAR((*rig)->trueFocusUm(), 20.0, 1.0);  // the equator of a 40 um sphere, tilt aside
+}
+
+TEST(AutofocusSim, MeasuresPeakAtTheTruthOnASweep) {
+  AutofocusRigOptions opt;
+  opt.zoom = 4.0;
+  opt.target = "sphere";
+  opt.start_offset_um = -875.0;
+  auto rig = AutofocusRig::create(defaultWorkstationConfig(), 5, opt);
+  ASSERT_TRUE(rig) << rig.error().toString();
+  AutofocusRig& r = **rig;
+  const double dof = r.dofUm();
+  const double step = 0.25 * dof;
+  const vision::FocusMeasure measures[] = {vision::FocusMeasure::NormalizedVariance,
+                                           vision::FocusMeasure::Tenengrad,
+                                           vision::FocusMeasure::EnergyOfLaplacian};
+  std::vector<double> z;
+  std::vector<std::vector<double>> values(3);
+  // +-875 um around the truth (the thesis's 1750 um): steps of DOF/4 within 3 DOF, 5 times
+  // coarser beyond, symmetric about the truth.
+  std::vector<double> offsets;
+  for (double d = 3.0 * dof + 5.0 * step; d <= 875.0; d += 5.0 * step) {
+    offsets.push_back(d);
+    offsets.push_back(-d);
+  }
+  for (int k = -12; k <= 12; ++k) {
+    offsets.push_back(k * step);
+  }
+  std::sort(offsets.begin(), offsets.end());
+  for (double d : offsets) {
+    z.push_back(r.trueFocusUm() + d);
+    auto v = r.measureAt(z.back());
+    ASSERT_TRUE(v) << v.error().toString();
+    for (int m = 0; m < 3; ++m) {
+      auto mv = vision::focusMeasure(r.lastFrame()->image, measures[m], r.roi());
+      ASSERT_TRUE(mv) << mv.error().toString();
+      values[static_cast<std::size_t>(m)].push_back(*mv);
+    }
+    EXPECT_DOUBLE_EQ(values[0].back(), *v);
+  }
+  for (int m = 0; m < 3; ++m) {
+    const auto& v = values[static_cast<std::size_t>(m)];
+    const auto peak = std::max_element(v.begin(), v.end()) - v.begin();
+    // Within the depth of field the blur hardly changes (the simulator's defocus grows as d^2 / DOF
+    // there), so the peak's place is up to the noise: half a depth of field, as for the search.
+    EXPECT_LE(std::abs(z[static_cast<std::size_t>(peak)] - r.trueFocusUm()), 0.5 * dof)
+        << "measure " << m;
+    const double lo = *std::min_element(v.begin(), v.end());
+    const double range = v[static_cast<std::size_t>(peak)] - lo;
+    EXPECT_GT(range, 0.0);
+    if (m == 0) {
+      // Normalized variance is unimodal: it falls away from the peak on both sides, up to the
+      // noise (2 % of its range).
+      const double tol = 0.02 * range;
+      for (std::size_t i = static_cast<std::size_t>(peak) + 1; i < v.size(); ++i) {
+        EXPECT_LE(v[i], v[i - 1] + tol) << "above the peak at " << z[i];
+      }
+      for (std::size_t i = static_cast<std::size_t>(peak); i > 0; --i) {
+        EXPECT_LE(v[i - 1], v[i] + tol) << "below the peak at " << z[i - 1];
+      }
+    }
+  }
+}
+
+}  // namespace
+}  // namespace umanip
