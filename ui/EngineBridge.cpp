@@ -1,6 +1,10 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 #include "ui/EngineBridge.h"
 
+#include <algorithm>
+
+#include "core/engine/AutofocusTask.h"
+
 namespace umanip {
 
 EngineBridge::EngineBridge(Engine& engine, QObject* parent, int poll_hz)
@@ -34,6 +38,42 @@ void EngineBridge::startTrajectory(const QString& path, double size_px, double p
   c.law = m_law;
   c.duration_s = duration_s;
   m_engine.pushCommand(c);
+}
+
+void EngineBridge::autofocus(const QString& camera, double half_range_um, double resolution_um) {
+  const std::string cam = camera.toStdString();
+  if (!m_last || !m_last->optics) {
+    emit commandRefused(tr("autofocus: no focus drive"));
+    return;
+  }
+  auto view = m_last->cameras.find(cam);
+  if (view == m_last->cameras.end() || !view->second.frame) {
+    emit commandRefused(tr("autofocus: no frame from camera %1 yet").arg(camera));
+    return;
+  }
+  const cv::Size size = view->second.frame->image.size();
+  cv::Point2d centre(size.width / 2.0, size.height / 2.0);
+  auto tip = m_last->features.find("probe_tip");
+  if (tip != m_last->features.end() && tip->second.valid && tip->second.camera == cam) {
+    centre = {tip->second.position.u_px, tip->second.position.v_px};
+  }
+  constexpr int kHalf = 50;
+  const cv::Rect frame(0, 0, size.width, size.height);
+  AutofocusConfig c;
+  c.camera = cam;
+  c.roi = cv::Rect(static_cast<int>(centre.x) - kHalf, static_cast<int>(centre.y) - kHalf,
+                   2 * kHalf, 2 * kHalf) &
+          frame;
+  c.measure = vision::FocusMeasure::NormalizedVariance;
+  const OpticsView& o = *m_last->optics;
+  c.min_um = std::max(o.focus_min_um, o.focus_um - half_range_um);
+  c.max_um = std::min(o.focus_max_um, o.focus_um + half_range_um);
+  c.resolution_um = resolution_um;
+  if (Status s = checkAutofocusConfig(c); !s) {
+    emit commandRefused(QString::fromStdString(s.message()));
+    return;
+  }
+  m_engine.pushCommand(StartTaskCommand{std::make_shared<AutofocusTask>(c)});
 }
 
 void EngineBridge::cancelTask() {

@@ -33,6 +33,12 @@ class EngineBridge : public QObject {
   /// Follow a trajectory ("circle", "square", "sine") of size_px from where the tip is.
   void startTrajectory(const QString& path, double size_px, double period_s, double duration_s);
   void cancelTask();
+  /// Autofocus (thesis 3.1.4) on camera: a Fibonacci search within +-half_range_um of the focus
+  /// now (inside the drive's range) to resolution_um, normalized variance (the thesis's choice:
+  /// unimodal far from focus, where Tenengrad is noise-dominated) on a 100 x 100 px window around
+  /// the probe tip when it is tracked in that camera, else at the image centre. Refused (signal
+  /// commandRefused) without a focus drive or a frame.
+  void autofocus(const QString& camera, double half_range_um, double resolution_um);
   /// Latched: motion stays disabled until resetEmergencyStop().
   void emergencyStop();
   void resetEmergencyStop();

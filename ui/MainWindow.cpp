@@ -146,6 +146,16 @@ void MainWindow::buildToolbar() {
       m_bridge->startTrajectory(m_path->currentText(), 40.0, 8.0, 8.0);
     }
   });
+  QAction* focus = tb->addAction(tr("Autofocus"));
+  focus->setObjectName(QStringLiteral("autofocus"));
+  focus->setToolTip(
+      tr("Focus the fine view on the probe tip (or the image centre): Fibonacci search over "
+         "+-300 um of the focus drive, normalized variance, 5 um resolution"));
+  connect(focus, &QAction::triggered, this, [this] {
+    if (m_bridge) {
+      m_bridge->autofocus(QStringLiteral("fine"), 300.0, 5.0);
+    }
+  });
   QAction* cancel = tb->addAction(tr("Cancel"));
   connect(cancel, &QAction::triggered, this, [this] {
     if (m_bridge) {

@@ -7,6 +7,7 @@
 
 #include <gtest/gtest.h>
 
+#include <QAction>
 #include <QApplication>
 #include <QLabel>
 #include <QProgressBar>
@@ -108,6 +109,32 @@ TEST_F(MainWindowTest, StatusShowsTheZoomAndFocusDrives) {
                            .arg(rig->sim.world->zoomNow(), 0, 'f', 2)
                            .arg(rig->sim.world->focusNowUm(), 0, 'f', 1);
   EXPECT_TRUE(numbers->text().contains(want)) << numbers->text().toStdString();
+}
+
+TEST_F(MainWindowTest, AutofocusButtonRefocusesOnTheProbeTip) {
+  const double start = rig->sim.world->focusNowUm();
+  ASSERT_TRUE(rig->sim.devices.zoomFocus->setFocusUm(start + 250.0));
+  for (int i = 0; i < 40 && rig->sim.world->focusNowUm() != start + 250.0; ++i) {
+    step(1);
+  }
+  auto* action = window->findChild<QAction*>(QStringLiteral("autofocus"));
+  ASSERT_NE(action, nullptr);
+  action->trigger();
+  for (int i = 0; i < 60; ++i) {
+    step(10);
+    if (bridge->snapshot()->task.name == "autofocus" &&
+        bridge->snapshot()->task.phase != TaskPhase::Running) {
+      break;
+    }
+  }
+  auto s = bridge->snapshot();
+  ASSERT_EQ(s->task.name, "autofocus");
+  ASSERT_EQ(s->task.phase, TaskPhase::Succeeded) << s->task.message;
+  // The tip (its lower edge) is in focus when the focal plane is at its height, give or take the
+  // camera's small tilt; the window also holds the probe rising behind the tip at 20 degrees.
+  const sim::CameraTruth ct = rig->sim.world->cameraTruth("fine");
+  EXPECT_NEAR(rig->sim.world->focusNowUm(), rig->sim.world->probeTipUm().z(), 0.25 * ct.dof_um);
+  EXPECT_LT(std::abs(rig->sim.world->focusNowUm() - (start + 250.0)), 250.0);
 }
 
 TEST_F(MainWindowTest, ClickOnFineViewServoesTheTipThere) {

@@ -2,12 +2,14 @@
 // The closed loop on the simulated workstation (issue 5): converges, respects the safety limits, is
 // deterministic for a seed, and every safety trip fires. Errors against the simulator's truth.
 #include <cmath>
+#include <cstdio>
 #include <set>
 
 #include <gtest/gtest.h>
 
 #include "app/DefaultConfig.h"
 #include "app/cli/ServoExperiments.h"
+#include "core/engine/AutofocusTask.h"
 
 namespace umanip {
 namespace {
@@ -212,6 +214,117 @@ TEST(ServoSim, AFocusTargetOutsideTheDriveFailsTheTaskWithTheDrivesReason) {
   EXPECT_NE(s->task.message.find("focus"), std::string::npos) << s->task.message;
   EXPECT_NE(s->task.message.find("outside [-2000, 8000]"), std::string::npos) << s->task.message;
   EXPECT_EQ(r->sim.world->focusNowUm(), start);  // refused, not clamped
+}
+
+/// The focus drive position (world z of the focal plane) at which the fine camera sees a world
+/// point at zero depth: r3 . (p - (0, 0, f)) = 0 with R = Rz(alpha) Ry(beta) Rx(gamma).
+double inFocusUm(const sim::CameraTruth& t, const Eigen::Vector3d& p) {
+  const double b = t.beta_deg * M_PI / 180.0, g = t.gamma_deg * M_PI / 180.0;
+  const Eigen::Vector3d r3(-std::sin(b), std::cos(b) * std::sin(g), std::cos(b) * std::cos(g));
+  return r3.dot(p) / r3.z();
+}
+
+// The simulator's blur barely grows within half a depth of field of focus (a flat top one depth
+// of field wide), so a focus measure on a noisy frame peaks somewhere on that top. Tenengrad
+// averages the noise over gradients and peaks within a quarter of the depth of field; the
+// normalized variance (the thesis's choice) is noisier on a single frame (+-3 % here), and its
+// maximum can be anywhere on the flat top: within half the depth of field.
+struct AutofocusCase {
+  double zoom;
+  vision::FocusMeasure measure;
+  double tolerance_dof;
+};
+
+class AutofocusSim : public ::testing::TestWithParam<AutofocusCase> {};
+
+TEST_P(AutofocusSim, FindsTheSpheresFocusWithinTheFlatTopOfTheFocusCurve) {
+  {
+    const double zoom = GetParam().zoom;
+    ServoRigOptions o;
+    o.zoom = zoom;
+    auto made = makeServoRig(config(), 5, o);
+    ASSERT_TRUE(made) << made.error().toString();
+    ServoRig& r = **made;
+    const sim::CameraTruth ct = r.sim.world->cameraTruth("fine");
+    // A sphere well inside the view, away from the probe tip.
+    const auto tip = r.truthTipPx();
+    std::optional<sim::SphereTruth> pick;
+    cv::Rect roi;
+    for (const auto& sp : r.sim.world->spheres()) {
+      auto c = r.sim.world->project("fine", {sp.x_um, sp.y_um, sp.z_um});
+      const double rpx = 0.5 * sp.diameter_um / ct.um_per_px;
+      if (!c || sp.in_cluster || std::hypot(c->u_px - tip->u_px, c->v_px - tip->v_px) < 4 * rpx) {
+        continue;
+      }
+      const int half = static_cast<int>(1.6 * rpx) + 4;
+      const cv::Rect box(static_cast<int>(c->u_px) - half, static_cast<int>(c->v_px) - half,
+                         2 * half + 1, 2 * half + 1);
+      if ((box & cv::Rect(0, 0, ct.width, ct.height)) == box) {
+        pick = sp;
+        roi = box;
+        break;
+      }
+    }
+    ASSERT_TRUE(pick) << "zoom " << zoom;
+    const double truth = inFocusUm(ct, {pick->x_um, pick->y_um, pick->z_um});
+    AutofocusConfig ac;
+    ac.roi = roi;
+    ac.min_um = truth - 330.0;  // asymmetric around the truth
+    ac.max_um = truth + 410.0;
+    ac.resolution_um = 0.05 * ct.dof_um;
+    ac.measure = GetParam().measure;
+    auto task = std::make_shared<AutofocusTask>(ac);
+    r.engine->pushCommand(StartTaskCommand{task});
+    auto done = r.engine->runUntil(ended, 3000);
+    ASSERT_TRUE(done && *done) << "zoom " << zoom;
+    auto s = r.engine->latestSnapshot();
+    ASSERT_EQ(s->task.phase, TaskPhase::Succeeded) << s->task.message;
+    const nlohmann::json res = task->result();
+    const double found = res["best_focus_um"];
+    EXPECT_NEAR(found, truth, GetParam().tolerance_dof * ct.dof_um)
+        << "zoom " << zoom << " dof " << ct.dof_um;
+    EXPECT_NEAR(r.sim.world->focusNowUm(), found, 0.25 * ac.resolution_um);  // parked there
+    EXPECT_EQ(res["evaluations"].get<int>(), static_cast<int>(res["history"].size()));
+    std::printf(
+        "autofocus zoom %.0f %s: found %.1f um, truth %.1f um, dof %.1f um, %d "
+        "evaluations, %.2f s\n",
+        zoom, res["measure"].get<std::string>().c_str(), found, truth, ct.dof_um,
+        res["evaluations"].get<int>(), res["time_s"].get<double>());
+  }
+}
+
+INSTANTIATE_TEST_SUITE_P(
+    ZoomAndMeasure, AutofocusSim,
+    ::testing::Values(AutofocusCase{2.0, vision::FocusMeasure::Tenengrad, 0.25},
+                      AutofocusCase{4.0, vision::FocusMeasure::Tenengrad, 0.25},
+                      AutofocusCase{2.0, vision::FocusMeasure::NormalizedVariance, 0.5},
+                      AutofocusCase{4.0, vision::FocusMeasure::NormalizedVariance, 0.5}));
+
+TEST(ServoSim, AutofocusRefusesARangeOutsideTheDriveAndABadRoi) {
+  auto r = rig();
+  ASSERT_TRUE(r);
+  AutofocusConfig ac;
+  ac.min_um = -5000.0;  // the drive goes down to -2000
+  ac.max_um = 100.0;
+  r->engine->pushCommand(StartTaskCommand{std::make_shared<AutofocusTask>(ac)});
+  ASSERT_TRUE(r->engine->runTicks(2));
+  auto s = r->engine->latestSnapshot();
+  EXPECT_EQ(s->task.phase, TaskPhase::Failed);
+  EXPECT_NE(s->task.message.find("outside the focus drive"), std::string::npos) << s->task.message;
+  ac.min_um = 0.0;
+  ac.roi = cv::Rect(1000, 700, 100, 100);  // past the 1024 x 768 frame
+  r->engine->pushCommand(StartTaskCommand{std::make_shared<AutofocusTask>(ac)});
+  ASSERT_TRUE(r->engine->runTicks(2));
+  s = r->engine->latestSnapshot();
+  EXPECT_EQ(s->task.phase, TaskPhase::Failed);
+  EXPECT_NE(s->task.message.find("not inside"), std::string::npos) << s->task.message;
+  ac.roi = {};
+  ac.max_um = -1.0;  // empty range
+  r->engine->pushCommand(StartTaskCommand{std::make_shared<AutofocusTask>(ac)});
+  ASSERT_TRUE(r->engine->runTicks(2));
+  s = r->engine->latestSnapshot();
+  EXPECT_EQ(s->task.phase, TaskPhase::Failed);
+  EXPECT_NE(s->task.message.find("empty"), std::string::npos) << s->task.message;
 }
 
 }  // namespace
