@@ -18,6 +18,7 @@
 
 #include <Eigen/Dense>
 
+#include "app/cli/ErrorAccum.h"
 #include "core/vision/Autofocus.h"
 #include "devices/api/Checks.h"
 
@@ -232,17 +233,7 @@ Expected<double> AutofocusRig::measureAt(double focus_um) {
 
 namespace {
 
-struct Accum {
-  double se = 0.0;
-  double max = 0.0;
-  int n = 0;
-  void add(double e) {
-    se += e * e;
-    max = std::max(max, e);
-    ++n;
-  }
-  double rmse() const { return n > 0 ? std::sqrt(se / n) : 0.0; }
-};
+using Accum = ErrorAccum;
 
 /// The searched range must fit the drive for every random start: [nominal - 0.9 range,
 /// nominal + 0.9 range] inside the limits (0.4 range of start offset + half the range).

@@ -22,6 +22,7 @@
 #include <nlohmann/json.hpp>
 #include <opencv2/core.hpp>
 
+#include "app/cli/ErrorAccum.h"
 #include "app/cli/Experiment.h"
 #include "core/vision/Probe.h"
 #include "core/vision/Spheres.h"
@@ -36,17 +37,7 @@ namespace {
 
 using sim::SimWorld;
 
-struct Accum {
-  double se = 0.0;
-  double max = 0.0;
-  int n = 0;
-  void add(double e) {
-    se += e * e;
-    max = std::max(max, e);
-    ++n;
-  }
-  double rmse() const { return n > 0 ? std::sqrt(se / n) : 0.0; }
-};
+using Accum = ErrorAccum;
 
 nlohmann::json simConfig(const nlohmann::json& config, double zoom, double sphere_um,
                          double noise_dn) {
