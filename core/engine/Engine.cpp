@@ -297,6 +297,13 @@ void Engine::stopAllStages() {
     (void)h->stop();
   }
   m_last_velocity_cmd.clear();
+  // The focus drive moves the objective: hold it where it is (its interface has no stop; a new
+  // target at the present position ends the move).
+  if (m_ws.zoomFocus && m_ws.zoomFocus->isActive() && m_ws.zoomFocus->focusMoving()) {
+    if (auto f = m_ws.zoomFocus->focusUm()) {
+      (void)m_ws.zoomFocus->setFocusUm(*f);
+    }
+  }
 }
 
 void Engine::event(EngineEvent e) {

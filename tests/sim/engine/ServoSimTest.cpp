@@ -201,6 +201,23 @@ TEST(ServoSim, TasksMoveTheFocusDriveAndSeeTheOpticsAndTheFrames) {
   EXPECT_EQ(task->cameras_seen, (std::set<std::string>{"coarse", "fine", "side"}));
 }
 
+TEST(ServoSim, EmergencyStopHoldsTheFocusDriveMidMove) {
+  auto r = rig();
+  ASSERT_TRUE(r);
+  const double start = r->sim.world->focusNowUm();
+  r->engine->pushCommand(StartTaskCommand{std::make_shared<FocusToTask>(start + 500.0)});
+  ASSERT_TRUE(r->engine->runTicks(6));  // 1000 um/s: about 130 um on the way
+  const double mid = r->sim.world->focusNowUm();
+  ASSERT_GT(mid, start + 20.0);
+  ASSERT_LT(mid, start + 480.0);
+  r->engine->emergencyStop();
+  ASSERT_TRUE(r->engine->runTicks(20));
+  // One tick of motion at most after the stop (the flag is read at the next tick).
+  EXPECT_LT(r->sim.world->focusNowUm(), mid + 1000.0 / 30.0 + 1.0);
+  EXPECT_FALSE(r->engine->latestSnapshot()->optics->focus_moving);
+  EXPECT_TRUE(r->engine->latestSnapshot()->safety.latched);
+}
+
 TEST(ServoSim, AFocusTargetOutsideTheDriveFailsTheTaskWithTheDrivesReason) {
   auto r = rig();
   ASSERT_TRUE(r);
