@@ -560,6 +560,18 @@ void Engine::tick() {
   const Timestamp now = m_ws.clock->now();
   const double t_s = toSeconds(now);
   ++m_tick;
+  // The optics first: a task started by this tick's commands sees them.
+  m_optics.reset();
+  if (m_ws.zoomFocus && m_ws.zoomFocus->isActive()) {
+    const ZoomFocus& zf = *m_ws.zoomFocus;
+    auto zoom = zf.zoom();
+    auto focus = zf.focusUm();
+    if (zoom && focus) {
+      m_optics =
+          OpticsView{*zoom,           zf.targetZoom(), zf.zoomMoving(), *focus, zf.focusMoving(),
+                     zf.minFocusUm(), zf.maxFocusUm()};
+    }
+  }
   // Timing: the clock period in lockstep (exact), wall-clock period in real time.
   if (m_prev_tick) {
     // Lockstep: the clock's period (exact). Real time: the wall-clock period (the real jitter).
@@ -635,17 +647,6 @@ void Engine::tick() {
     if (p) {
       m_history.record(label, now, *p);
       positions[label] = *p;
-    }
-  }
-  m_optics.reset();
-  if (m_ws.zoomFocus && m_ws.zoomFocus->isActive()) {
-    const ZoomFocus& zf = *m_ws.zoomFocus;
-    auto zoom = zf.zoom();
-    auto focus = zf.focusUm();
-    if (zoom && focus) {
-      m_optics =
-          OpticsView{*zoom,           zf.targetZoom(), zf.zoomMoving(), *focus, zf.focusMoving(),
-                     zf.minFocusUm(), zf.maxFocusUm()};
     }
   }
   std::map<std::string, std::vector<ForceSample>> forces;
