@@ -19,6 +19,7 @@
 #include <Eigen/Dense>
 
 #include "app/cli/ErrorAccum.h"
+#include "core/engine/Engine.h"
 #include "core/vision/Autofocus.h"
 #include "devices/api/Checks.h"
 
@@ -186,6 +187,51 @@ double AutofocusRig::elapsedS() const {
   return toSeconds(m_clock->now() - m_t0);
 }
 
+Expected<nlohmann::json> AutofocusRig::runTask(const AutofocusConfig& config,
+                                               const std::function<void(double)>& progress) {
+  EngineConfig ec;
+  ec.tick_camera = "fine";  // the stale-frame watchdog watches it alone (the others are stopped)
+  Engine engine(m_sim.devices, ec, nullptr);
+  if (Status s = engine.initialize(); !s) {
+    return s.withContext("autofocus rig: engine");
+  }
+  // Two ticks first: the task starts with a frame to check its window against.
+  if (Status s = engine.runTicks(2); !s) {
+    return s;
+  }
+  auto task = std::make_shared<AutofocusTask>(config);
+  engine.pushCommand(StartTaskCommand{task});
+  const auto max_ticks =
+      static_cast<std::size_t>(std::ceil(config.timeout_s / engine.periodS())) + 10;
+  SnapshotPtr snap;
+  for (std::size_t i = 0; i < max_ticks; ++i) {
+    if (Status s = engine.runTicks(1); !s) {
+      return s;
+    }
+    snap = engine.latestSnapshot();
+    if (progress) {
+      progress(snap->task.progress);
+    }
+    if (snap->task.phase != TaskPhase::Running) {
+      break;
+    }
+  }
+  if (auto cam = snap->cameras.find("fine"); cam != snap->cameras.end() && cam->second.frame) {
+    m_last_frame = cam->second.frame;
+    m_last_seq = std::max(m_last_seq, cam->second.frame->sequence);
+    m_frames = static_cast<int>(m_last_seq - m_seq0);
+  }
+  if (snap->task.phase != TaskPhase::Succeeded) {
+    return makeError(
+        snap->safety.latched ? ErrorCode::SafetyStop : ErrorCode::Internal,
+        "autofocus task: " + (snap->task.message.empty() ? std::string(snap->safety.latch_reason)
+                                                         : snap->task.message));
+  }
+  nlohmann::json r = task->result();
+  m_measurements += r.value("evaluations", 0);
+  return r;
+}
+
 Expected<double> AutofocusRig::measureAt(double focus_um) {
   auto& ws = m_sim.devices;
   if (Status s = ws.zoomFocus->setFocusUm(focus_um); !s) {
@@ -305,45 +351,45 @@ Expected<ExperimentOutcome> runAutofocus(ExperimentContext& ctx) {
     }
     planned = search->plannedEvaluations();
     step_um = search->stepSize();
-    while (auto x = search->nextProbe()) {
-      auto v = rig.measureAt(*x);
-      if (!v) {
-        return v.error().withContext("autofocus trial " + std::to_string(t));
-      }
-      if (Status s = search->report(*x, *v); !s) {
-        return s;
-      }
+    // The engine's autofocus task, as the GUI runs it: it ends with the drive at the result.
+    AutofocusConfig ac;
+    ac.camera = "fine";
+    ac.roi = rig.roi();
+    ac.measure = opt.measure;
+    ac.min_um = a;
+    ac.max_um = b;
+    ac.resolution_um = resolution_um;
+    ac.timeout_s = 120.0;
+    auto result = rig.runTask(ac, [&](double f) {
       if (ctx.progress) {
-        ctx.progress(
-            (t + double(search->evaluations()) / planned) / trials,
-            "trial " + std::to_string(t + 1) + ", probe " + std::to_string(search->evaluations()));
+        ctx.progress((t + f) / trials, "trial " + std::to_string(t + 1));
       }
+    });
+    if (!result) {
+      return result.error().withContext("autofocus trial " + std::to_string(t));
     }
-    // The drive ends at the result, with a frame there (the focused image).
-    auto final_value = rig.measureAt(search->best());
-    if (!final_value) {
-      return final_value.error().withContext("autofocus trial " + std::to_string(t));
-    }
-    const double e = std::abs(search->best() - rig.trueFocusUm());
+    const double found = (*result)["best_focus_um"].get<double>();
+    const double e = std::abs(found - rig.trueFocusUm());
     err_um.add(e);
     err_dof.add(e / dof_um);
-    time_s += rig.elapsedS();
+    const double task_s = (*result)["time_s"].get<double>();
+    time_s += task_s;
     frames += rig.framesExposed();
-    evaluations += search->evaluations();
+    evaluations += (*result)["evaluations"].get<int>();
     nlohmann::json probes = nlohmann::json::array();
-    for (const auto& [px, pv] : search->history()) {
-      probes.push_back({{"focus_um", px}, {"value", pv}});
+    for (const auto& p : (*result)["history"]) {
+      probes.push_back({{"focus_um", p[0]}, {"value", p[1]}});
     }
     per_trial.push_back({{"seed", seed},
                          {"start_um", rig.startFocusUm()},
                          {"interval_um", {a, b}},
                          {"true_focus_um", rig.trueFocusUm()},
-                         {"found_um", search->best()},
+                         {"found_um", found},
                          {"error_um", e},
                          {"error_dof", e / dof_um},
-                         {"time_s", rig.elapsedS()},
+                         {"time_s", task_s},
                          {"frames", rig.framesExposed()},
-                         {"final_value", *final_value},
+                         {"best_value", (*result)["best_value"]},
                          {"probes", probes}});
   }
 

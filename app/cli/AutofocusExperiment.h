@@ -4,12 +4,15 @@
 // lithographic calibration glass or a single microsphere), a focus measure on a region of
 // interest, and the focus drive moved at its finite speed. Each measurement commands the drive,
 // advances simulated time until the drive has arrived and a frame whose whole exposure came after
-// the arrival has been delivered, and evaluates the measure on that frame. The truth is the drive
+// the arrival has been delivered, and evaluates the measure on that frame (measureAt, for sweeps),
+// or the engine runs its AutofocusTask, which does the same one tick at a time (runTask, what the
+// experiment measures). The truth is the drive
 // position at which the target's depth (SimWorld's convention: d = r3 . (p - (0, 0, focus))) is
 // zero, from the camera's true angles.
 #pragma once
 
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <string>
 
@@ -17,6 +20,7 @@
 #include <opencv2/core/types.hpp>
 
 #include "app/cli/Experiment.h"
+#include "core/engine/AutofocusTask.h"
 #include "core/vision/Focus.h"
 #include "devices/api/Clock.h"
 #include "devices/sim/SimWorld.h"
@@ -46,6 +50,11 @@ class AutofocusRig {
   /// focus measure on the ROI. Errors: focus_um outside the drive's limits (OutOfRange), no frame
   /// within 2 s after the arrival (Timeout), a focus-measure error.
   Expected<double> measureAt(double focus_um);
+  /// Runs the engine's AutofocusTask (what the GUI's Autofocus runs) on this workstation in
+  /// lockstep, and returns the task's result JSON (best_focus_um, best_value, evaluations,
+  /// error_bound_um, history, time_s). Errors: the engine's, or the task's failure message.
+  Expected<nlohmann::json> runTask(const AutofocusConfig& config,
+                                   const std::function<void(double)>& progress = {});
 
   double trueFocusUm() const noexcept { return m_true_focus_um; }
   double dofUm() const noexcept { return m_dof_um; }

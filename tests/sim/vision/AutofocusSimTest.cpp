@@ -58,6 +58,32 @@ TEST(AutofocusSim, FibonacciSearchFindsTheTrueFocusAtTwoZooms) {
   }
 }
 
+TEST(AutofocusSim, TheEnginesTaskFindsTheTrueFocusAndParksTheDriveThere) {
+  // What the experiment and the GUI run: AutofocusTask in the engine, one tick at a time.
+  AutofocusRigOptions opt;
+  opt.zoom = 4.0;
+  opt.start_offset_um = -430.0;
+  auto rig = AutofocusRig::create(defaultWorkstationConfig(), 11, opt);
+  ASSERT_TRUE(rig) << rig.error().toString();
+  AutofocusRig& r = **rig;
+  const double dof = r.dofUm();
+  AutofocusConfig ac;
+  ac.roi = r.roi();
+  ac.min_um = r.startFocusUm() - 875.0;
+  ac.max_um = r.startFocusUm() + 875.0;
+  ac.resolution_um = 0.25 * dof;
+  auto res = r.runTask(ac);
+  ASSERT_TRUE(res) << res.error().toString();
+  const double found = (*res)["best_focus_um"].get<double>();
+  EXPECT_LE(std::abs(found - r.trueFocusUm()), 0.5 * dof)
+      << "found " << found << " truth " << r.trueFocusUm() << " dof " << dof;
+  EXPECT_NEAR(r.world().focusNowUm(), found, 0.25 * ac.resolution_um);
+  auto planned = vision::FibonacciSearch::create(ac.min_um, ac.max_um, ac.resolution_um);
+  ASSERT_TRUE(planned);
+  EXPECT_EQ((*res)["evaluations"].get<int>(), planned->plannedEvaluations());
+  EXPECT_GT(r.framesExposed(), (*res)["evaluations"].get<int>());
+}
+
 TEST(AutofocusSim, TruthMatchesTheSimulatorsDepth) {
   // The rig's truth (from the camera's angles) against the depth the simulator reports for the
   // sphere: focus* = focus_now + depth / r33, r33 = cos(beta) cos(gamma).
