@@ -359,6 +359,7 @@ Expected<ExperimentOutcome> runAutofocus(ExperimentContext& ctx) {
     ac.min_um = a;
     ac.max_um = b;
     ac.resolution_um = resolution_um;
+    ac.coarse_step_um = ctx.params.number("coarse_step_dof") * dof_um;
     ac.timeout_s = 120.0;
     auto result = rig.runTask(ac, [&](double f) {
       if (ctx.progress) {
@@ -470,6 +471,16 @@ void registerAutofocusExperiment(ExperimentRegistry& registry) {
        "um",
        "sphere diameter (target=sphere)"},
       {"trials", ParamType::Integer, 5, 1, 200, {}, "", "random starts (and scenes)"},
+      {"coarse_step_dof",
+       ParamType::Number,
+       20.0,
+       0.0,
+       1000.0,
+       {},
+       "",
+       "coarse scan step in depths of field before the search, when the range is over two steps "
+       "(0: "
+       "the thesis's plain search)"},
   };
   e.validate = validateAutofocus;
   e.run = runAutofocus;

@@ -37,6 +37,11 @@ Status checkAutofocusConfig(const AutofocusConfig& c) {
   if (Status s = checkPositive(who, "timeout_s", c.timeout_s); !s) {
     return s;
   }
+  if (!std::isfinite(c.coarse_step_um) || c.coarse_step_um < 0.0) {
+    return makeError(
+        ErrorCode::InvalidArgument,
+        "autofocus: coarse_step_um=" + formatNumber(c.coarse_step_um) + " must be finite and >= 0");
+  }
   if (c.roi.width < 0 || c.roi.height < 0) {
     return makeError(ErrorCode::InvalidArgument, "autofocus: the ROI has a negative size");
   }
@@ -77,13 +82,32 @@ Expected<std::vector<PlannedTarget>> AutofocusTask::start(const TaskContext& ctx
                          std::to_string(size.width) + " x " + std::to_string(size.height) +
                          " frame");
   }
-  auto search =
-      vision::FibonacciSearch::create(m_config.min_um, m_config.max_um, m_config.resolution_um);
-  if (!search) {
-    return search.error().withContext("autofocus");
+  m_scan_points.clear();
+  m_scan.clear();
+  m_search.reset();
+  const double span = m_config.max_um - m_config.min_um;
+  if (m_config.coarse_step_um > 0.0 && span > 2.0 * m_config.coarse_step_um) {
+    const int n = static_cast<int>(std::ceil(span / m_config.coarse_step_um)) + 1;
+    for (int i = 0; i < n; ++i) {
+      m_scan_points.push_back(m_config.min_um + span * i / (n - 1));
+    }
+    // The search's bracket: two scan steps.
+    auto fine = vision::FibonacciSearch::create(0.0, 2.0 * span / (n - 1), m_config.resolution_um);
+    if (!fine) {
+      return fine.error().withContext("autofocus");
+    }
+    m_planned = n + fine->plannedEvaluations();
+    m_target_um = m_scan_points.front();
+  } else {
+    auto search =
+        vision::FibonacciSearch::create(m_config.min_um, m_config.max_um, m_config.resolution_um);
+    if (!search) {
+      return search.error().withContext("autofocus");
+    }
+    m_search = std::move(*search);
+    m_planned = m_search->plannedEvaluations();
+    m_target_um = *m_search->nextProbe();
   }
-  m_search = std::move(*search);
-  m_target_um = *m_search->nextProbe();
   m_phase = Phase::Move;
   m_commanded = false;
   m_start = ctx.now;
@@ -108,12 +132,12 @@ TaskStep AutofocusTask::step(const TaskContext& ctx) {
                         1.0,
                         {120, 220, 255, 255},
                         "autofocus"});
-  const int planned = std::max(1, m_search->plannedEvaluations());
-  s.progress = std::min(1.0, 0.95 * m_search->evaluations() / planned);
+  const int planned = std::max(1, m_planned);
+  const int done = static_cast<int>(m_scan.size()) + (m_search ? m_search->evaluations() : 0);
+  s.progress = std::min(1.0, 0.95 * done / planned);
   if (t_s > m_config.timeout_s) {
     return fail(s, "not done after " + formatNumber(m_config.timeout_s) + " s (" +
-                       std::to_string(m_search->evaluations()) + " of " + std::to_string(planned) +
-                       " measurements)");
+                       std::to_string(done) + " of " + std::to_string(planned) + " measurements)");
   }
   if (!ctx.optics) {
     return fail(s, "the focus drive cannot be read");
@@ -142,12 +166,16 @@ TaskStep AutofocusTask::step(const TaskContext& ctx) {
         s.progress = 1.0;
         m_result = {{"best_focus_um", m_search->best()},
                     {"best_value", m_search->bestValue()},
-                    {"evaluations", m_search->evaluations()},
+                    {"evaluations", done},
+                    {"coarse_scan_points", m_scan.size()},
                     {"error_bound_um", m_search->stepSize()},
                     {"measure", measureName(m_config.measure)},
                     {"camera", m_config.camera},
                     {"time_s", t_s}};
         nlohmann::json h = nlohmann::json::array();
+        for (const auto& [x, v] : m_scan) {
+          h.push_back({x, v});
+        }
         for (const auto& [x, v] : m_search->history()) {
           h.push_back({x, v});
         }
@@ -172,14 +200,40 @@ TaskStep AutofocusTask::step(const TaskContext& ctx) {
         return fail(s,
                     "measure at " + formatNumber(m_target_um) + " um: " + value.error().message());
       }
+      if (!m_search) {
+        // The coarse scan: the next point, or the search between the best one's neighbours.
+        m_scan.emplace_back(m_target_um, *value);
+        m_commanded = false;
+        m_phase = Phase::Move;
+        if (m_scan.size() < m_scan_points.size()) {
+          m_target_um = m_scan_points[m_scan.size()];
+          s.message = "coarse scan " + std::to_string(m_scan.size()) + " of " +
+                      std::to_string(m_scan_points.size());
+          return s;
+        }
+        const auto best =
+            std::max_element(m_scan.begin(), m_scan.end(),
+                             [](const auto& x, const auto& y) { return x.second < y.second; });
+        const std::size_t i = static_cast<std::size_t>(best - m_scan.begin());
+        const double lo = m_scan_points[i == 0 ? 0 : i - 1];
+        const double hi = m_scan_points[std::min(i + 1, m_scan_points.size() - 1)];
+        auto search = vision::FibonacciSearch::create(lo, hi, m_config.resolution_um);
+        if (!search) {
+          return fail(s, search.error().message());
+        }
+        m_search = std::move(*search);
+        m_target_um = *m_search->nextProbe();
+        s.message = "coarse scan done: best near " + formatNumber(std::round(best->first)) + " um";
+        return s;
+      }
       if (Status r = m_search->report(m_target_um, *value); !r) {
         return fail(s, r.message());
       }
       m_target_um = m_search->done() ? m_search->best() : *m_search->nextProbe();
       m_phase = m_search->done() ? Phase::Final : Phase::Move;
       m_commanded = false;
-      s.message = std::to_string(m_search->evaluations()) + " of " + std::to_string(planned) +
-                  " measurements";
+      s.message = std::to_string(static_cast<int>(m_scan.size()) + m_search->evaluations()) +
+                  " of " + std::to_string(planned) + " measurements";
       return s;
     }
     case Phase::Done:

@@ -2,15 +2,18 @@
 // The autofocus task (thesis 3.1.4): a Fibonacci search over the focus drive for the maximum of a
 // focus measure (normalized variance by default, the thesis's choice) on a region of one camera.
 // Per probe: command the drive, wait until it has arrived, wait for a frame whose exposure began
-// after the arrival, measure. When the search is done the drive goes to the best position and the
-// task succeeds once it is there. The result holds the best focus, the measure there, the number
-// of evaluations, the search's error bound and every (focus, measure) pair.
-// Fails (with the reason) on a bad config, a drive that refuses a target, no frames, a measure that
-// cannot be taken (a black or saturated region), or a timeout. Engine thread only (a Task).
+// after the arrival, measure. Optionally a coarse scan first (coarse_step_um). When the search is
+// done the drive goes to the best position and the task succeeds once it is there. The result holds
+// the best focus, the measure there, the number of evaluations, the search's error bound and every
+// (focus, measure) pair. Fails (with the reason) on a bad config, a drive that refuses a target, no
+// frames, a measure that cannot be taken (a black or saturated region), or a timeout. Engine thread
+// only (a Task).
 #pragma once
 
 #include <optional>
 #include <string>
+#include <utility>
+#include <vector>
 
 #include <opencv2/core/types.hpp>
 
@@ -26,6 +29,12 @@ struct AutofocusConfig {
   vision::FocusMeasure measure = vision::FocusMeasure::NormalizedVariance;
   double min_um = 0.0, max_um = 0.0;  ///< the search range (inside the drive's range)
   double resolution_um = 5.0;         ///< the search's error bound (thesis: 5 um steps)
+  /// > 0: first a coarse scan of the range at this step (endpoints included), then the Fibonacci
+  /// search between the best scan point's neighbours. Far from focus every measure is a flat,
+  /// noisy tail, and a Fibonacci search's first comparisons there are decided by noise; a step of
+  /// about ten depths of field keeps a scan point where the measure still rises. 0: the thesis's
+  /// plain search over the whole range.
+  double coarse_step_um = 0.0;
   double timeout_s = 60.0;
 };
 
@@ -47,7 +56,10 @@ class AutofocusTask final : public Task {
   TaskStep fail(TaskStep s, const std::string& why);
 
   AutofocusConfig m_config;
-  std::optional<vision::FibonacciSearch> m_search;
+  std::optional<vision::FibonacciSearch> m_search;  ///< after the scan, if any
+  std::vector<double> m_scan_points;                ///< the coarse scan, in order
+  std::vector<std::pair<double, double>> m_scan;    ///< (focus, measure) scanned so far
+  int m_planned = 1;                                ///< scan points + search evaluations
   Phase m_phase = Phase::Move;
   double m_target_um = 0.0;
   bool m_commanded = false;

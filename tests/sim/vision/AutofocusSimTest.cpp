@@ -4,6 +4,7 @@
 // measures peak at the truth on a sweep (normalized variance unimodal, cf. fig. 3.8).
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
 #include <vector>
 
 #include <gtest/gtest.h>
@@ -82,6 +83,35 @@ TEST(AutofocusSim, TheEnginesTaskFindsTheTrueFocusAndParksTheDriveThere) {
   ASSERT_TRUE(planned);
   EXPECT_EQ((*res)["evaluations"].get<int>(), planned->plannedEvaluations());
   EXPECT_GT(r.framesExposed(), (*res)["evaluations"].get<int>());
+}
+
+TEST(AutofocusSim, ACoarseScanFirstFindsFocusAtFullZoomOverTheThesissRange) {
+  // At 11.25x the 1750 um range is 170 depths of field of flat, noisy tail: a scan every 20
+  // depths of field keeps a point where the measure still rises, and the search runs between
+  // that point's neighbours.
+  for (std::uint64_t seed : {3U, 17U, 23758U}) {
+    AutofocusRigOptions opt;
+    opt.zoom = 11.25;
+    opt.start_offset_um = seed % 2 == 0 ? 610.0 : -540.0;
+    auto rig = AutofocusRig::create(defaultWorkstationConfig(), seed, opt);
+    ASSERT_TRUE(rig) << rig.error().toString();
+    AutofocusRig& r = **rig;
+    const double dof = r.dofUm();
+    AutofocusConfig ac;
+    ac.roi = r.roi();
+    ac.min_um = r.startFocusUm() - 875.0;
+    ac.max_um = r.startFocusUm() + 875.0;
+    ac.resolution_um = 0.25 * dof;
+    ac.coarse_step_um = 20.0 * dof;
+    auto res = r.runTask(ac);
+    ASSERT_TRUE(res) << res.error().toString();
+    const double found = (*res)["best_focus_um"].get<double>();
+    EXPECT_LE(std::abs(found - r.trueFocusUm()), 0.5 * dof)
+        << "seed " << seed << " found " << found << " truth " << r.trueFocusUm() << " dof " << dof;
+    const int scan = static_cast<int>(std::ceil(1750.0 / ac.coarse_step_um)) + 1;
+    EXPECT_EQ((*res)["coarse_scan_points"].get<int>(), scan);
+    EXPECT_EQ((*res)["evaluations"].get<int>(), static_cast<int>((*res)["history"].size()));
+  }
 }
 
 TEST(AutofocusSim, TruthMatchesTheSimulatorsDepth) {
