@@ -11,7 +11,6 @@
 
 #include <algorithm>
 #include <cmath>
-#include <numbers>
 #include <random>
 #include <string>
 #include <vector>
@@ -26,8 +25,6 @@
 namespace umanip {
 
 namespace {
-
-constexpr double kDeg = std::numbers::pi / 180.0;
 
 /// The simulator's glass squares are chrome prisms 0.1 um thick whose blur follows the depth of
 /// a plane fitted to their vertices (top and bottom): the plane sits at half the thickness.
@@ -132,11 +129,7 @@ Expected<std::unique_ptr<AutofocusRig>> AutofocusRig::create(const nlohmann::jso
                         static_cast<int>(std::lround(centre_px.y())) - h, 2 * h + 1, 2 * h + 1) &
                cv::Rect(0, 0, ct.width, ct.height);
 
-  // The truth: depth d(f) = r3 . (p - (0, 0, f)) = 0 with r3 the third row of
-  // Rz(alpha) Ry(beta) Rx(gamma) = (-sin b, cos b sin g, cos b cos g) (SimWorld.h's convention).
-  const double b = ct.beta_deg * kDeg;
-  const double g = ct.gamma_deg * kDeg;
-  const Eigen::Vector3d r3(-std::sin(b), std::cos(b) * std::sin(g), std::cos(b) * std::cos(g));
+  // The truth: the focus at which the target is at zero depth (SimWorld::focusForUm).
   Eigen::Vector3d target(xy.x(), xy.y(), z);
   if (opt.target == "sphere") {
     const std::vector<sim::SphereTruth> sp = w.spheres();
@@ -145,7 +138,11 @@ Expected<std::unique_ptr<AutofocusRig>> AutofocusRig::create(const nlohmann::jso
     }
     target = Eigen::Vector3d(sp[0].x_um, sp[0].y_um, sp[0].z_um);  // its centre: the equator
   }
-  rig->m_true_focus_um = r3.dot(target) / r3.z();
+  auto true_focus = w.focusForUm("fine", target);
+  if (!true_focus) {
+    return makeError(ErrorCode::Internal, "autofocus rig: no focus truth for the fine camera");
+  }
+  rig->m_true_focus_um = *true_focus;
   rig->m_dof_um = ct.dof_um;
   rig->m_start_um = w.focusNowUm();
 

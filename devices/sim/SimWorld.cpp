@@ -979,6 +979,17 @@ std::vector<SphereTruth> sphereTruths(const World& w) {
 }
 }  // namespace detail
 
+std::optional<double> SimWorld::focusForUm(const std::string& camera,
+                                           const Eigen::Vector3d& world_um) const {
+  std::lock_guard lock(m_w->mutex);
+  auto it = m_w->cameras.find(camera);
+  if (it == m_w->cameras.end() || !it->second.top) {
+    return std::nullopt;
+  }
+  const Eigen::Vector3d r3 = m_w->rotation(it->second).row(2).transpose();
+  return r3.dot(world_um) / r3.z();
+}
+
 std::vector<SphereTruth> SimWorld::spheres() const {
   std::lock_guard lock(m_w->mutex);
   return detail::sphereTruths(*m_w);

@@ -131,6 +131,11 @@ class SimWorld {
   std::optional<ImagePoint> projectUnbounded(const std::string& camera,
                                              const Eigen::Vector3d& world_um) const;
   std::vector<SphereTruth> spheres() const;
+  /// The focus drive position at which a top camera sees world_um at zero depth (in focus):
+  /// r3 . (p - (0, 0, f)) = 0, r3 the optical axis. nullopt for the side camera (fixed focus) or
+  /// an unknown camera.
+  std::optional<double> focusForUm(const std::string& camera,
+                                   const Eigen::Vector3d& world_um) const;
   Eigen::Vector3d probeTipUm() const;  ///< world position of the probe tip (as deflected)
   /// Where a camera sees the probe's tip: the end of the probe's silhouette along its image axis.
   /// probeTipUm() is the tip of the probe's lower face (the point that touches the glass); the

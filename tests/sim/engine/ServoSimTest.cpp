@@ -233,14 +233,6 @@ TEST(ServoSim, AFocusTargetOutsideTheDriveFailsTheTaskWithTheDrivesReason) {
   EXPECT_EQ(r->sim.world->focusNowUm(), start);  // refused, not clamped
 }
 
-/// The focus drive position (world z of the focal plane) at which the fine camera sees a world
-/// point at zero depth: r3 . (p - (0, 0, f)) = 0 with R = Rz(alpha) Ry(beta) Rx(gamma).
-double inFocusUm(const sim::CameraTruth& t, const Eigen::Vector3d& p) {
-  const double b = t.beta_deg * M_PI / 180.0, g = t.gamma_deg * M_PI / 180.0;
-  const Eigen::Vector3d r3(-std::sin(b), std::cos(b) * std::sin(g), std::cos(b) * std::cos(g));
-  return r3.dot(p) / r3.z();
-}
-
 // The simulator's blur barely grows within half a depth of field of focus (a flat top one depth
 // of field wide), so a focus measure on a noisy frame peaks somewhere on that top. Tenengrad
 // averages the noise over gradients and peaks within a quarter of the depth of field; the
@@ -283,7 +275,7 @@ TEST_P(AutofocusSim, FindsTheSpheresFocusWithinTheFlatTopOfTheFocusCurve) {
       }
     }
     ASSERT_TRUE(pick) << "zoom " << zoom;
-    const double truth = inFocusUm(ct, {pick->x_um, pick->y_um, pick->z_um});
+    const double truth = *r.sim.world->focusForUm("fine", {pick->x_um, pick->y_um, pick->z_um});
     AutofocusConfig ac;
     ac.roi = roi;
     ac.min_um = truth - 330.0;  // asymmetric around the truth
