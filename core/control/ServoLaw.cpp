@@ -60,17 +60,11 @@ Status checkGains(const ServoGains& g) {
   if (Status s = checkPositive(who, "gain_scale_px", g.gain_scale_px); !s) {
     return s;
   }
-  if (!std::isfinite(g.accel_um_s2) || g.accel_um_s2 < 0.0) {
-    return makeError(
-        ErrorCode::InvalidArgument,
-        "servo gains: accel_um_s2=" + formatNumber(g.accel_um_s2) + " must be finite and >= 0");
-  }
-  for (auto [name, x] : {std::pair<const char*, double>{"stage_accel_um_s2", g.stage_accel_um_s2},
+  for (auto [name, x] : {std::pair<std::string_view, double>{"accel_um_s2", g.accel_um_s2},
+                         {"stage_accel_um_s2", g.stage_accel_um_s2},
                          {"stage_lag_s", g.stage_lag_s}}) {
-    if (!std::isfinite(x) || x < 0.0) {
-      return makeError(
-          ErrorCode::InvalidArgument,
-          "servo gains: " + std::string(name) + "=" + formatNumber(x) + " must be finite and >= 0");
+    if (Status s = checkNonNegative(who, name, x); !s) {
+      return s;
     }
   }
   for (double v : g.v_max_um_s) {

@@ -37,10 +37,8 @@ Status checkAutofocusConfig(const AutofocusConfig& c) {
   if (Status s = checkPositive(who, "timeout_s", c.timeout_s); !s) {
     return s;
   }
-  if (!std::isfinite(c.coarse_step_um) || c.coarse_step_um < 0.0) {
-    return makeError(
-        ErrorCode::InvalidArgument,
-        "autofocus: coarse_step_um=" + formatNumber(c.coarse_step_um) + " must be finite and >= 0");
+  if (Status s = checkNonNegative(who, "coarse_step_um", c.coarse_step_um); !s) {
+    return s;
   }
   if (c.roi.width < 0 || c.roi.height < 0) {
     return makeError(ErrorCode::InvalidArgument, "autofocus: the ROI has a negative size");

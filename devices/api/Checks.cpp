@@ -45,6 +45,13 @@ Status checkPositive(std::string_view who, std::string_view field, double v) {
   return makeError(ErrorCode::InvalidArgument, head(who, field, v) + " must be a positive number");
 }
 
+Status checkNonNegative(std::string_view who, std::string_view field, double v) {
+  if (std::isfinite(v) && v >= 0.0) {
+    return {};
+  }
+  return makeError(ErrorCode::InvalidArgument, head(who, field, v) + " must be finite and >= 0");
+}
+
 Status checkInRange(std::string_view who, std::string_view field, double v, double lo, double hi) {
   if (Status s = checkFinite(who, field, v); !s) {
     return s;

@@ -15,6 +15,8 @@ std::string formatNumber(double v);
 
 Status checkFinite(std::string_view who, std::string_view field, double v);
 Status checkPositive(std::string_view who, std::string_view field, double v);
+/// Ok when v is finite and >= 0, else InvalidArgument "who: field=v must be finite and >= 0".
+Status checkNonNegative(std::string_view who, std::string_view field, double v);
 /// Ok when lo <= v <= hi (and v finite), else OutOfRange "who: field=v is outside [lo, hi]".
 Status checkInRange(std::string_view who, std::string_view field, double v, double lo, double hi);
 

@@ -76,6 +76,10 @@ TEST(ChecksTest, NamesFieldAndValue) {
   EXPECT_EQ(checkPositive("cam", "exposure_us", 0.0).code(), ErrorCode::InvalidArgument);
   EXPECT_TRUE(checkInRange("", "z", 15000.0, 0.0, 15000.0).ok());
   EXPECT_TRUE(checkPositive("", "e", 0.5).ok());
+  EXPECT_TRUE(checkNonNegative("", "lag_s", 0.0).ok());
+  EXPECT_EQ(checkNonNegative("gains", "lag_s", -0.001).message(),
+            "gains: lag_s=-0.001 must be finite and >= 0");
+  EXPECT_EQ(checkNonNegative("", "a", INFINITY).code(), ErrorCode::InvalidArgument);
   EXPECT_EQ(formatNumber(0.1), "0.1");
 }
 
