@@ -186,17 +186,14 @@ Expected<ExperimentOutcome> runDetect(ExperimentContext& ctx) {
       return det.error().withContext("detect: frame " + std::to_string(f));
     }
     // What touches what, from noise-free renders of the same scene with and without the tools
-    // and the dust: a pixel that changes by more than 2 DN belongs to that object's image.
+    // (and the dust image above): a pixel that changes by more than 2 DN belongs to that object.
     const cv::Mat with_tools = w.renderNow(cam, false);
     (void)w.setToolsVisible(false);
     const cv::Mat no_tools = w.renderNow(cam, false);
-    w.clearDust();  // dust is only drawn in the top views; the side view below is unaffected
-    const cv::Mat bare = w.renderNow(cam, false);
     (void)w.setToolsVisible(true);
     cv::Mat tool_mask;
-    cv::Mat dust_mask;
     cv::absdiff(with_tools, no_tools, tool_mask);
-    cv::absdiff(no_tools, bare, dust_mask);
+    const cv::Mat& dust_mask = dust_img;
     auto touches = [](const cv::Mat& mask, double u, double v, double r) {
       const cv::Rect box =
           cv::Rect(static_cast<int>(std::floor(u - r)), static_cast<int>(std::floor(v - r)),
