@@ -19,7 +19,6 @@
 
 #include "app/cli/ErrorAccum.h"
 #include "core/engine/Engine.h"
-#include "core/vision/Autofocus.h"
 #include "devices/api/Checks.h"
 
 namespace umanip {
@@ -184,6 +183,20 @@ double AutofocusRig::elapsedS() const {
   return toSeconds(m_clock->now() - m_t0);
 }
 
+AutofocusConfig AutofocusRig::taskConfig(double range_um, double resolution_um,
+                                         double coarse_step_um) const {
+  AutofocusConfig c;
+  c.camera = "fine";
+  c.roi = m_roi;
+  c.measure = m_opt.measure;
+  c.min_um = m_start_um - 0.5 * range_um;
+  c.max_um = m_start_um + 0.5 * range_um;
+  c.resolution_um = resolution_um;
+  c.coarse_step_um = coarse_step_um;
+  c.timeout_s = 120.0;
+  return c;
+}
+
 Expected<nlohmann::json> AutofocusRig::runTask(const AutofocusConfig& config,
                                                const std::function<void(double)>& progress) {
   EngineConfig ec;
@@ -333,31 +346,16 @@ Expected<ExperimentOutcome> runAutofocus(ExperimentContext& ctx) {
     // Default resolution: a quarter of the depth of field (the Fibonacci bound h <= resolution
     // then leaves three quarters of the tolerance below for the measure's noise).
     resolution_um = auto_resolution ? 0.25 * dof_um : ctx.params.number("resolution_um");
-    const double a = rig.startFocusUm() - 0.5 * range_um;
-    const double b = rig.startFocusUm() + 0.5 * range_um;
-    if (a < rig.minFocusUm() || b > rig.maxFocusUm()) {
-      return makeError(ErrorCode::OutOfRange, "range_um=" + formatNumber(range_um) + ": [" +
-                                                  formatNumber(a) + ", " + formatNumber(b) +
-                                                  "] um is beyond the focus drive's limits [" +
-                                                  formatNumber(rig.minFocusUm()) + ", " +
-                                                  formatNumber(rig.maxFocusUm()) + "] um");
-    }
-    auto search = vision::FibonacciSearch::create(a, b, resolution_um);
-    if (!search) {
-      return search.error().withContext("resolution_um=" + formatNumber(resolution_um));
-    }
-    planned = search->plannedEvaluations();
-    step_um = search->stepSize();
     // The engine's autofocus task, as the GUI runs it: it ends with the drive at the result.
-    AutofocusConfig ac;
-    ac.camera = "fine";
-    ac.roi = rig.roi();
-    ac.measure = opt.measure;
-    ac.min_um = a;
-    ac.max_um = b;
-    ac.resolution_um = resolution_um;
-    ac.coarse_step_um = ctx.params.number("coarse_step_dof") * dof_um;
-    ac.timeout_s = 120.0;
+    const AutofocusConfig ac =
+        rig.taskConfig(range_um, resolution_um, ctx.params.number("coarse_step_dof") * dof_um);
+    if (ac.min_um < rig.minFocusUm() || ac.max_um > rig.maxFocusUm()) {
+      return makeError(
+          ErrorCode::OutOfRange,
+          "range_um=" + formatNumber(range_um) + ": [" + formatNumber(ac.min_um) + ", " +
+              formatNumber(ac.max_um) + "] um is beyond the focus drive's limits [" +
+              formatNumber(rig.minFocusUm()) + ", " + formatNumber(rig.maxFocusUm()) + "] um");
+    }
     auto result = rig.runTask(ac, [&](double f) {
       if (ctx.progress) {
         ctx.progress((t + f) / trials, "trial " + std::to_string(t + 1));
@@ -367,6 +365,8 @@ Expected<ExperimentOutcome> runAutofocus(ExperimentContext& ctx) {
       return result.error().withContext("autofocus trial " + std::to_string(t));
     }
     const double found = (*result)["best_focus_um"].get<double>();
+    planned = (*result)["planned_evaluations"].get<int>();
+    step_um = (*result)["error_bound_um"].get<double>();
     const double e = std::abs(found - rig.trueFocusUm());
     err_um.add(e);
     err_dof.add(e / dof_um);
@@ -380,7 +380,7 @@ Expected<ExperimentOutcome> runAutofocus(ExperimentContext& ctx) {
     }
     per_trial.push_back({{"seed", seed},
                          {"start_um", rig.startFocusUm()},
-                         {"interval_um", {a, b}},
+                         {"interval_um", {ac.min_um, ac.max_um}},
                          {"true_focus_um", rig.trueFocusUm()},
                          {"found_um", found},
                          {"error_um", e},

@@ -50,6 +50,10 @@ class AutofocusRig {
   /// focus measure on the ROI. Errors: focus_um outside the drive's limits (OutOfRange), no frame
   /// within 2 s after the arrival (Timeout), a focus-measure error.
   Expected<double> measureAt(double focus_um);
+  /// The task's config for this rig: the fine camera, the rig's ROI and measure, range_um centred
+  /// on the start, and the given resolution and coarse step.
+  AutofocusConfig taskConfig(double range_um, double resolution_um,
+                             double coarse_step_um = 0.0) const;
   /// Runs the engine's AutofocusTask (what the GUI's Autofocus runs) on this workstation in
   /// lockstep, and returns the task's result JSON (best_focus_um, best_value, evaluations,
   /// error_bound_um, history, time_s). Errors: the engine's, or the task's failure message.

@@ -165,6 +165,7 @@ TaskStep AutofocusTask::step(const TaskContext& ctx) {
         m_result = {{"best_focus_um", m_search->best()},
                     {"best_value", m_search->bestValue()},
                     {"evaluations", done},
+                    {"planned_evaluations", m_planned},
                     {"coarse_scan_points", m_scan.size()},
                     {"error_bound_um", m_search->stepSize()},
                     {"measure", measureName(m_config.measure)},

@@ -68,11 +68,7 @@ TEST(AutofocusSim, TheEnginesTaskFindsTheTrueFocusAndParksTheDriveThere) {
   ASSERT_TRUE(rig) << rig.error().toString();
   AutofocusRig& r = **rig;
   const double dof = r.dofUm();
-  AutofocusConfig ac;
-  ac.roi = r.roi();
-  ac.min_um = r.startFocusUm() - 875.0;
-  ac.max_um = r.startFocusUm() + 875.0;
-  ac.resolution_um = 0.25 * dof;
+  const AutofocusConfig ac = r.taskConfig(1750.0, 0.25 * dof);
   auto res = r.runTask(ac);
   ASSERT_TRUE(res) << res.error().toString();
   const double found = (*res)["best_focus_um"].get<double>();
@@ -97,12 +93,7 @@ TEST(AutofocusSim, ACoarseScanFirstFindsFocusAtFullZoomOverTheThesissRange) {
     ASSERT_TRUE(rig) << rig.error().toString();
     AutofocusRig& r = **rig;
     const double dof = r.dofUm();
-    AutofocusConfig ac;
-    ac.roi = r.roi();
-    ac.min_um = r.startFocusUm() - 875.0;
-    ac.max_um = r.startFocusUm() + 875.0;
-    ac.resolution_um = 0.25 * dof;
-    ac.coarse_step_um = 20.0 * dof;
+    const AutofocusConfig ac = r.taskConfig(1750.0, 0.25 * dof, 20.0 * dof);
     auto res = r.runTask(ac);
     ASSERT_TRUE(res) << res.error().toString();
     const double found = (*res)["best_focus_um"].get<double>();
@@ -115,7 +106,7 @@ TEST(AutofocusSim, ACoarseScanFirstFindsFocusAtFullZoomOverTheThesissRange) {
 }
 
 TEST(AutofocusSim, TruthMatchesTheSimulatorsDepth) {
-  // The rig's truth (from the camera's angles) against the depth the simulator reports for the
+  // The rig's truth (SimWorld::focusForUm) against the depth the simulator reports for the
   // sphere: focus* = focus_now + depth / r33, r33 = cos(beta) cos(gamma).
   AutofocusRigOptions opt;
   opt.zoom = 4.0;
