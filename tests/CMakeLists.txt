@@ -31,6 +31,10 @@ umanip_add_gtest(test_control
   SOURCES unit/control/InteractionMatrixTest.cpp unit/control/ServoLawTest.cpp
   LIBS umanip_control LABELS unit)
 
+umanip_add_gtest(test_calibration
+  SOURCES unit/calibration/RotationTest.cpp
+  LIBS umanip_calibration LABELS unit)
+
 umanip_add_gtest(test_vision
   SOURCES unit/vision/SpheresTest.cpp unit/vision/ProbeTest.cpp unit/vision/FocusTest.cpp
           unit/vision/TrackingTest.cpp unit/vision/BadInputTest.cpp unit/vision/GripperTest.cpp
