@@ -32,8 +32,12 @@ umanip_add_gtest(test_control
   LIBS umanip_control LABELS unit)
 
 umanip_add_gtest(test_calibration
-  SOURCES unit/calibration/RotationTest.cpp
+  SOURCES unit/calibration/RotationTest.cpp unit/calibration/WeakPerspectiveTest.cpp
   LIBS umanip_calibration LABELS unit)
+
+umanip_add_gtest(test_calibration_sim
+  SOURCES sim/calibration/WeakPerspectiveSimTest.cpp
+  LIBS umanip_calibration umanip_devices_sim LABELS sim)
 
 umanip_add_gtest(test_vision
   SOURCES unit/vision/SpheresTest.cpp unit/vision/ProbeTest.cpp unit/vision/FocusTest.cpp
