@@ -39,6 +39,10 @@ umanip_add_gtest(test_calibration_sim
   SOURCES sim/calibration/WeakPerspectiveSimTest.cpp
   LIBS umanip_calibration umanip_devices_sim LABELS sim)
 
+umanip_add_gtest(test_estimation
+  SOURCES unit/estimation/RlsTest.cpp unit/estimation/OnlineCalibrationTest.cpp
+  LIBS umanip_estimation LABELS unit)
+
 umanip_add_gtest(test_vision
   SOURCES unit/vision/SpheresTest.cpp unit/vision/ProbeTest.cpp unit/vision/FocusTest.cpp
           unit/vision/TrackingTest.cpp unit/vision/BadInputTest.cpp unit/vision/GripperTest.cpp
