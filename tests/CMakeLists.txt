@@ -65,7 +65,7 @@ umanip_add_gtest(test_engine
   LIBS umanip_engine opencv_core LABELS unit)
 
 umanip_add_gtest(test_sim_engine
-  SOURCES sim/engine/ServoSimTest.cpp
+  SOURCES sim/engine/ServoSimTest.cpp sim/engine/VirtualPatternSimTest.cpp
   LIBS umanip_app_cli LABELS sim)
 
 umanip_add_gtest(test_sim

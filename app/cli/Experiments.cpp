@@ -2,6 +2,7 @@
 // The list of experiments this build knows. Each experiment lives in its own file and exposes a
 // register function; add yours here.
 #include "app/cli/AutofocusExperiment.h"
+#include "app/cli/CalibrationExperiment.h"
 #include "app/cli/Experiment.h"
 #include "app/cli/ServoExperiments.h"
 
@@ -13,6 +14,7 @@ void registerExperiments(ExperimentRegistry& registry) {
   registerServoExperiments(registry);
   registerDetectExperiment(registry);
   registerAutofocusExperiment(registry);
+  registerCalibrationExperiment(registry);
 }
 
 }  // namespace umanip

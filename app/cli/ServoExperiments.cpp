@@ -358,6 +358,7 @@ Expected<std::unique_ptr<ServoRig>> makeServoRig(const nlohmann::json& config, s
                        "view (no end with the probe behind it)");
     }
   }
+  rig->tip_params = params;
   EngineConfig ec = opt.engine;
   ec.tick_camera = "fine";
   if (ec.gains.accel_um_s2 == 0.0) {

@@ -13,6 +13,7 @@
 
 #include "app/cli/Experiment.h"
 #include "core/engine/Engine.h"
+#include "core/vision/Probe.h"
 #include "devices/sim/SimWorld.h"
 
 namespace umanip {
@@ -24,6 +25,7 @@ struct ServoRig {
   ImageJacobian jacobian;  ///< fine camera / probe stage, px per um
   double um_per_px = 0.0;  ///< object-space size of one fine-camera pixel
   int width_px = 0, height_px = 0;
+  vision::ProbeTopParams tip_params;  ///< the top-view tip detector's, found from the first frame
 
   /// The true probe tip as the fine camera sees it (SimWorld::probeTipApex: the end of the
   /// silhouette, not the lower edge), unbounded by the image.

@@ -329,7 +329,10 @@ TaskContext Engine::context() const {
                      m_config.jacobians,
                      m_supervisor.velocityScale(),
                      m_latest_frames,
-                     m_optics};
+                     m_optics,
+                     [this](const std::string& stage, const std::vector<double>& target_um) {
+                       return m_supervisor.checkTarget(stage, target_um);
+                     }};
 }
 
 void Engine::startTask(std::shared_ptr<Task> task, SafetyActions& actions) {
@@ -708,6 +711,16 @@ void Engine::tick() {
           step.phase = TaskPhase::Failed;
           step.message = "focus: " + s.message();
         }
+      }
+      for (const auto& [key, j] : step.jacobians) {
+        if (Status s = checkJacobian(j); !s) {
+          step.phase = TaskPhase::Failed;
+          step.message = "calibration result refused: " + s.message();
+          event({t_s, "jacobian_refused", s.message(), {}});
+          break;
+        }
+        m_config.jacobians[key] = j;
+        event({t_s, "jacobian_set", key.first + "/" + key.second, {{"source", m_task->name()}}});
       }
     }
     if (m_task && step.phase != TaskPhase::Running) {

@@ -5,6 +5,7 @@
 #pragma once
 
 #include <deque>
+#include <functional>
 #include <map>
 #include <optional>
 #include <string>
@@ -53,6 +54,10 @@ struct TaskContext {
   const std::map<std::string, FramePtr>& frames;
   /// The zoom and focus drives now; nullopt without a drive or when it could not be read.
   std::optional<OpticsView> optics;
+  /// The supervisor's soft-limit check of a stage target (the reason when it is outside): a task
+  /// that plans its targets as it goes checks each before commanding it.
+  std::function<Status(const std::string& stage, const std::vector<double>& target_um)>
+      check_target;
 };
 
 struct StageCommand {
@@ -79,6 +84,9 @@ struct TaskStep {
   /// A new target for the focus drive (um). The drive refuses one outside its range; the engine
   /// then fails the task with the drive's message (never clamps).
   std::optional<double> focus_um;
+  /// Calibration results: image-to-stage Jacobians the engine installs for later tasks (checked;
+  /// a refused one fails the task with the reason).
+  std::vector<std::pair<JacobianKey, ImageJacobian>> jacobians;
 };
 
 class Task {

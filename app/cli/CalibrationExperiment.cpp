@@ -1,0 +1,283 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+#include "app/cli/CalibrationExperiment.h"
+
+#include <algorithm>
+#include <cmath>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include <Eigen/Dense>
+
+#include "app/cli/ErrorAccum.h"
+#include "app/cli/ServoExperiments.h"
+#include "core/calibration/Rotation.h"
+#include "core/calibration/WeakPerspective.h"
+#include "core/engine/Commands.h"
+#include "core/engine/VirtualPatternTask.h"
+#include "devices/api/Checks.h"
+
+namespace umanip {
+
+namespace {
+
+constexpr double kDeg = M_PI / 180.0;
+
+double wrapDeg(double d) {
+  return std::remainder(d, 360.0);
+}
+
+/// Recovered against true parameters. For a coplanar pattern the tilt's sign is not observed: the
+/// angles are compared with the nearer of the two solutions.
+nlohmann::json compareWithTruth(const calib::CalibrationResult& cal, const sim::CameraTruth& t,
+                                nlohmann::json& ground_truth) {
+  const Eigen::Matrix3d R_true =
+      calib::rotationFromAngles(t.alpha_deg * kDeg, t.beta_deg * kDeg, t.gamma_deg * kDeg);
+  Eigen::Matrix3d R = cal.model.R;
+  bool mirrored = false;
+  if (cal.coplanar) {
+    if (auto sr = calib::scaledRotationFromBlock(R.topLeftCorner<2, 2>())) {
+      const Eigen::Matrix3d& other =
+          (sr->R - R).norm() < (sr->R_mirrored - R).norm() ? sr->R_mirrored : sr->R;
+      if ((other - R_true).norm() < (R - R_true).norm()) {
+        R = other;
+        mirrored = true;
+      }
+    }
+  }
+  const Eigen::Vector3d a = calib::anglesFromRotation(R) / kDeg;
+  ground_truth["camera"] = {{"M", t.M},
+                            {"kappa1_per_um2", t.kappa1_per_um2},
+                            {"alpha_deg", t.alpha_deg},
+                            {"beta_deg", t.beta_deg},
+                            {"gamma_deg", t.gamma_deg},
+                            {"um_per_px", t.um_per_px},
+                            {"dof_um", t.dof_um}};
+  ground_truth["tilt_sign_observed"] = !cal.coplanar;
+  ground_truth["compared_with_mirrored_tilt"] = mirrored;
+  return {{"M", cal.model.M},
+          {"M_error_pct", 100.0 * (cal.model.M - t.M) / t.M},
+          {"kappa1_per_um2", cal.model.kappa1_per_um2},
+          {"kappa1_error_per_um2", cal.model.kappa1_per_um2 - t.kappa1_per_um2},
+          {"alpha_deg", a(0)},
+          {"beta_deg", a(1)},
+          {"gamma_deg", a(2)},
+          {"alpha_error_deg", wrapDeg(a(0) - t.alpha_deg)},
+          {"beta_error_deg", wrapDeg(a(1) - t.beta_deg)},
+          {"gamma_error_deg", wrapDeg(a(2) - t.gamma_deg)},
+          {"reprojection_mean_px", cal.reprojection.mean_px},
+          {"reprojection_std_px", cal.reprojection.std_px},
+          {"reprojection_max_px", cal.reprojection.max_px},
+          {"reprojection_mean_um", cal.reprojection.mean_px * t.um_per_px},
+          {"reprojection_std_um", cal.reprojection.std_px * t.um_per_px},
+          {"reprojection_max_um", cal.reprojection.max_px * t.um_per_px}};
+}
+
+Expected<ExperimentOutcome> runVirtual(ExperimentContext& ctx) {
+  const double zoom = ctx.params.number("zoom");
+  ServoRigOptions opt;
+  opt.zoom = zoom;
+  opt.run = ctx.run;
+  opt.image_centre_start = true;
+  opt.clear_of_spheres_px = 0.0;
+  auto rig = makeServoRig(ctx.config, ctx.seed, opt);
+  if (!rig) {
+    return rig.error();
+  }
+  ServoRig& r = **rig;
+  sim::SimWorld& world = *r.sim.world;
+  // The thesis calibrates the probe in free space: no spheres or dust under the grid.
+  world.setSpheres({});
+  world.clearDust();
+  const auto& cam = r.sim.devices.cameras.at("fine");
+
+  VirtualPatternConfig vc;
+  vc.camera = "fine";
+  vc.stage = "probe";
+  vc.pixel_um = cam->pixelSizeUm();
+  vc.grid_u = static_cast<int>(ctx.params.integer("grid"));
+  vc.grid_v = vc.grid_u;
+  vc.span_fraction = ctx.params.number("span_fraction");
+  vc.frames_per_point = static_cast<int>(ctx.params.integer("frames_per_point"));
+  vc.layer_offsets_um.clear();
+  const int layers = static_cast<int>(ctx.params.integer("layers"));
+  for (int i = 0; i < layers; ++i) {
+    vc.layer_offsets_um.push_back(i * ctx.params.number("layer_step_um"));
+  }
+  const vision::ProbeTopParams tip = r.tip_params;
+  vc.locate = [tip](const cv::Mat& img, const cv::Rect& roi) -> Expected<Eigen::Vector2d> {
+    auto t = vision::detectProbeTipTop(img, tip, roi);
+    if (!t) {
+      return t.error();
+    }
+    return Eigen::Vector2d(t->u_px, t->v_px);
+  };
+  auto task = std::make_shared<VirtualPatternTask>(vc);
+  r.engine->pushCommand(StartTaskCommand{task});
+  const auto max_ticks = static_cast<std::size_t>(std::ceil(vc.timeout_s / r.engine->periodS()));
+  bool ended = false;
+  for (std::size_t i = 0; i < max_ticks && !ended; ++i) {
+    if (Status s = r.engine->runTicks(1); !s) {
+      return s;
+    }
+    auto snap = r.engine->latestSnapshot();
+    if (Status s = safetyStatus(*snap); !s) {
+      return s;
+    }
+    ended = i > 1 && snap->task.phase != TaskPhase::Running;
+    ctx.progress(snap->task.progress, snap->task.message);
+  }
+  auto snap = r.engine->latestSnapshot();
+  if (snap->task.phase != TaskPhase::Succeeded || !task->calibration()) {
+    return makeError(ErrorCode::Internal,
+                     "calibrate: the virtual pattern did not succeed: " + snap->task.message);
+  }
+  const calib::CalibrationResult& cal = *task->calibration();
+  ExperimentOutcome out;
+  out.metrics = compareWithTruth(cal, world.cameraTruth("fine"), out.ground_truth);
+  const nlohmann::json& res = snap->task.result;
+  out.metrics["points"] = res.value("points", 0);
+  out.metrics["dropped"] = res.value("dropped", 0);
+  out.metrics["time_s"] = res.value("time_s", 0.0);
+
+  // The calibrated Jacobian against the simulator's (finite differences of the true optics).
+  const ImageJacobian& j_true = r.jacobian;
+  auto jit = snap->task.result.find("jacobian_px_per_um");
+  ImageJacobian j_cal = ImageJacobian::Zero(2, j_true.cols());
+  if (jit != snap->task.result.end()) {
+    for (Eigen::Index row = 0; row < 2; ++row) {
+      for (Eigen::Index c = 0; c < j_true.cols(); ++c) {
+        j_cal(row, c) = (*jit)[static_cast<std::size_t>(row)][static_cast<std::size_t>(c)];
+      }
+    }
+  }
+  // The plane columns (x, y): the z column of a coplanar pattern is not observed (zero).
+  out.metrics["jacobian_error_pct"] =
+      100.0 * (j_cal.leftCols(2) - j_true.leftCols(2)).norm() / j_true.leftCols(2).norm();
+
+  // With the calibrated Jacobian (the engine installed it): a 50 px step, accuracy vs truth.
+  {
+    auto t0 = r.truthTipPx();
+    ServoToPointCommand c;
+    c.target = {t0->u_px + 50.0, t0->v_px};
+    c.timeout_s = 3.0;
+    r.engine->pushCommand(c);
+    for (int i = 0; i < static_cast<int>(3.5 / r.engine->periodS()); ++i) {
+      if (Status s = r.engine->runTicks(1); !s) {
+        return s;
+      }
+      auto sn = r.engine->latestSnapshot();
+      if (i > 1 && sn->task.phase != TaskPhase::Running) {
+        break;
+      }
+    }
+    auto sn = r.engine->latestSnapshot();
+    auto t1 = r.truthTipPx();
+    out.metrics["servo_settled"] = sn->task.phase == TaskPhase::Succeeded;
+    out.metrics["servo_error_px"] = std::hypot(t1->u_px - c.target.u_px, t1->v_px - c.target.v_px);
+  }
+
+  // Predictions at points the model was not calibrated on: the stage placed between the grid's
+  // points (half a cell off), the true visible tip against the model's projection of the encoders.
+  ErrorAccum held;
+  {
+    const auto s0 = world.stageTruthUm("probe");
+    std::vector<calib::Correspondence> grid = [&] {
+      std::vector<calib::Correspondence> v;
+      for (const auto& p : res.at("correspondences")) {
+        calib::Correspondence c;
+        c.world_um = Eigen::Vector3d(p[0].get<double>(), p[1].get<double>(), p[2].get<double>());
+        c.image_px = Eigen::Vector2d(p[3].get<double>(), p[4].get<double>());
+        v.push_back(c);
+      }
+      return v;
+    }();
+    Eigen::Vector3d lo = grid.front().world_um, hi = lo;
+    for (const auto& c : grid) {
+      lo = lo.cwiseMin(c.world_um);
+      hi = hi.cwiseMax(c.world_um);
+    }
+    const int n = vc.grid_u - 1;
+    for (int i = 0; i < n; ++i) {
+      for (int j = 0; j < n; ++j) {
+        std::vector<double> s = s0;
+        s[0] = lo.x() + (i + 0.5) * (hi.x() - lo.x()) / n;
+        s[1] = lo.y() + (j + 0.5) * (hi.y() - lo.y()) / n;
+        s[2] = lo.z();
+        if (Status st = world.placeStageUm("probe", s); !st) {
+          return st.withContext("calibrate: held-out point");
+        }
+        auto truth = world.probeTipApex("fine");
+        if (!truth) {
+          continue;
+        }
+        const Eigen::Vector2d pred = cal.model.projectPx(Eigen::Vector3d(s[0], s[1], s[2]));
+        held.add(std::hypot(pred.x() - truth->u_px, pred.y() - truth->v_px));
+      }
+    }
+  }
+  out.metrics["heldout_rms_px"] = held.rmse();
+  out.metrics["heldout_max_px"] = held.max;
+  out.ground_truth["heldout_points"] = held.n;
+  out.ground_truth["calibration"] = cal.toJson();
+  out.ground_truth["um_per_px"] = r.um_per_px;
+  out.ground_truth["zoom"] = zoom;
+  out.ground_truth["jacobian_true_px_per_um"] = {{j_true(0, 0), j_true(0, 1), j_true(0, 2)},
+                                                 {j_true(1, 0), j_true(1, 1), j_true(1, 2)}};
+  // Goals: the thesis's virtual-pattern reprojection at 3x was 0.67 um mean (table 5.7); ours
+  // must predict unseen points to 0.2 px and the magnification to 0.5 %.
+  out.passed = held.rmse() <= 0.2 && std::abs(out.metrics["M_error_pct"].get<double>()) <= 0.5 &&
+               out.metrics["servo_settled"].get<bool>();
+  ctx.progress(1.0, "done");
+  return out;
+}
+
+Expected<ExperimentOutcome> runCalibrate(ExperimentContext& ctx) {
+  const std::string pattern = ctx.params.text("pattern");
+  if (pattern == "virtual") {
+    return runVirtual(ctx);
+  }
+  return makeError(ErrorCode::InvalidArgument, "pattern=" + pattern + " is not supported");
+}
+
+}  // namespace
+
+void registerCalibrationExperiment(ExperimentRegistry& registry) {
+  Experiment e;
+  e.name = "calibrate";
+  e.summary = "optical calibration (5.2.1): weak-perspective model from a virtual or glass pattern";
+  e.params = {
+      {"pattern", ParamType::Text, "virtual", 0, 0, {"virtual"}, "", "calibration pattern"},
+      {"zoom", ParamType::Number, 3.0, 0.75, 11.25, {}, "", "total zoom of the fine camera"},
+      {"grid", ParamType::Integer, 5, 3, 15, {}, "", "virtual pattern: grid points per side"},
+      {"span_fraction",
+       ParamType::Number,
+       0.6,
+       0.1,
+       0.9,
+       {},
+       "",
+       "virtual pattern: fraction of the image the grid spans"},
+      {"layers",
+       ParamType::Integer,
+       1,
+       1,
+       3,
+       {},
+       "",
+       "virtual pattern: grid layers along z (2+: non-coplanar, the tilt's sign is observed)"},
+      {"layer_step_um", ParamType::Number, 20.0, 0.0, 500.0, {}, "um", "virtual pattern: z step"},
+      {"frames_per_point",
+       ParamType::Integer,
+       2,
+       1,
+       10,
+       {},
+       "",
+       "virtual pattern: frames averaged per point"},
+  };
+  e.run = runCalibrate;
+  (void)registry.add(std::move(e));
+}
+
+}  // namespace umanip

@@ -1,0 +1,174 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// The virtual-pattern calibration task (thesis 4.2.2) on the simulated workstation: it recovers the
+// fine camera's magnification and the stage-to-image Jacobian from nothing but the tip detector and
+// the encoders, installs the Jacobian in the engine, refuses targets outside the soft limits with
+// the supervisor's reason, and fails with the reason when it cannot see the tip.
+#include <cmath>
+
+#include <gtest/gtest.h>
+
+#include "app/DefaultConfig.h"
+#include "app/cli/ServoExperiments.h"
+#include "core/engine/VirtualPatternTask.h"
+
+namespace umanip {
+namespace {
+
+nlohmann::json config() {
+  return nlohmann::json::parse(kDefaultWorkstationConfigJson);
+}
+
+std::unique_ptr<ServoRig> rig(double zoom, EngineConfig ec = {}) {
+  ServoRigOptions o;
+  o.zoom = zoom;
+  o.engine = std::move(ec);
+  auto r = makeServoRig(config(), 5, o);
+  EXPECT_TRUE(r) << r.status().toString();
+  if (r) {
+    (*r)->sim.world->setSpheres({});
+    (*r)->sim.world->clearDust();
+  }
+  return r ? std::move(*r) : nullptr;
+}
+
+VirtualPatternConfig patternFor(const ServoRig& r) {
+  VirtualPatternConfig c;
+  c.pixel_um = r.sim.devices.cameras.at("fine")->pixelSizeUm();
+  const vision::ProbeTopParams p = r.tip_params;
+  c.locate = [p](const cv::Mat& img, const cv::Rect& roi) -> Expected<Eigen::Vector2d> {
+    auto t = vision::detectProbeTipTop(img, p, roi);
+    if (!t) {
+      return t.error();
+    }
+    return Eigen::Vector2d(t->u_px, t->v_px);
+  };
+  return c;
+}
+
+std::shared_ptr<VirtualPatternTask> run(ServoRig& r, const VirtualPatternConfig& c) {
+  auto task = std::make_shared<VirtualPatternTask>(c);
+  r.engine->pushCommand(StartTaskCommand{task});
+  auto done = r.engine->runUntil(
+      [](const Snapshot& s) { return s.tick > 3 && s.task.phase != TaskPhase::Running; },
+      static_cast<std::size_t>(c.timeout_s / r.engine->periodS()) + 10);
+  EXPECT_TRUE(done && *done);
+  return task;
+}
+
+TEST(VirtualPatternSim, RecoversTheMagnificationAndTheJacobian) {
+  auto r = rig(2.0);
+  ASSERT_TRUE(r);
+  const auto home = r->sim.world->stageTruthUm("probe");
+  auto task = run(*r, patternFor(*r));
+  auto s = r->engine->latestSnapshot();
+  ASSERT_EQ(s->task.phase, TaskPhase::Succeeded) << s->task.message;
+  ASSERT_TRUE(task->calibration());
+  const auto& cal = *task->calibration();
+  const auto truth = r->sim.world->cameraTruth("fine");
+  // Tolerances: the top-view tip detector's error is about 0.05 px per frame at 2x (`detect`
+  // experiment), 0.035 px with two frames averaged. 25 points spread over 0.6 of a 1024 px image
+  // fix the scale to about 0.035 / (614 * sqrt(25 / 2)) = 2e-5; the detector's bias changes across
+  // the field (vignetting, the probe's apex), so we allow 50 times that.
+  EXPECT_NEAR(cal.model.M, truth.M, 1e-3 * truth.M);
+  EXPECT_NEAR(cal.model.anglesDeg()(0), truth.alpha_deg, 0.05);
+  EXPECT_LT(cal.reprojection.mean_px, 0.1);
+  EXPECT_EQ(task->result().value("points", 0), 25);
+  // The Jacobian's x-y columns against the simulator's finite differences; the z column is not
+  // observed by one layer and is zero.
+  const nlohmann::json res = task->result();
+  const auto& jr = res.at("jacobian_px_per_um");
+  for (int row = 0; row < 2; ++row) {
+    for (int col = 0; col < 2; ++col) {
+      EXPECT_NEAR(jr[row][col].get<double>(), r->jacobian(row, col), 2e-3 * r->jacobian.norm())
+          << row << "," << col;
+    }
+    EXPECT_EQ(jr[row][2].get<double>(), 0.0);
+  }
+  // The engine installed it, and the stage is back where it started.
+  bool installed = false;
+  for (const auto& e : s->recent_events) {
+    installed = installed || (e.type == "jacobian_set" && e.message == "fine/probe");
+  }
+  EXPECT_TRUE(installed);
+  const auto end = r->sim.world->stageTruthUm("probe");
+  for (std::size_t i = 0; i < home.size(); ++i) {
+    EXPECT_NEAR(end[i], home[i], 0.5) << "axis " << i;
+  }
+}
+
+TEST(VirtualPatternSim, TwoLayersObserveTheTilt) {
+  auto r = rig(2.0);
+  ASSERT_TRUE(r);
+  auto c = patternFor(*r);
+  c.grid_u = c.grid_v = 4;
+  c.layer_offsets_um = {0.0, 50.0};  // well within the depth of field at 2x (about 0.25 mm)
+  auto task = run(*r, c);
+  auto s = r->engine->latestSnapshot();
+  ASSERT_EQ(s->task.phase, TaskPhase::Succeeded) << s->task.message;
+  ASSERT_TRUE(task->calibration());
+  EXPECT_FALSE(task->calibration()->coplanar);
+  EXPECT_EQ(task->result().value("points", 0), 32);
+  // The z column is observed now: a tilt of about 1 degree moves the image by about
+  // sin(1 deg) * M / pixel = 0.008 px per um (0.4 px over the 50 um between the layers, against
+  // the detector's 0.05 px); its sign and size follow the true camera.
+  const nlohmann::json res = task->result();
+  const auto& jr = res.at("jacobian_px_per_um");
+  for (int row = 0; row < 2; ++row) {
+    EXPECT_NEAR(jr[row][2].get<double>(), r->jacobian(row, 2),
+                0.3 * std::abs(r->jacobian(row, 2)) + 2e-4)
+        << "row " << row;
+  }
+}
+
+TEST(VirtualPatternSim, RefusesATargetOutsideTheSoftLimits) {
+  double home_x = 0.0;
+  {
+    auto probe = rig(2.0);
+    ASSERT_TRUE(probe);
+    home_x = probe->sim.world->stageTruthUm("probe")[0];
+  }
+  EngineConfig ec;
+  ec.safety.soft_limits["probe"] = {{home_x - 2000, home_x + 50}, {0, 15000}, {0, 15000}};
+  auto r = rig(2.0, ec);
+  ASSERT_TRUE(r);
+  run(*r, patternFor(*r));
+  auto s = r->engine->latestSnapshot();
+  EXPECT_EQ(s->task.phase, TaskPhase::Failed);
+  EXPECT_NE(s->task.message.find("outside the soft limits"), std::string::npos) << s->task.message;
+  EXPECT_LE(r->sim.world->stageTruthUm("probe")[0], home_x + 50 + 1e-6);  // never beyond
+}
+
+TEST(VirtualPatternSim, FailsWithTheReasonWhenTheTipIsNotSeen) {
+  auto r = rig(2.0);
+  ASSERT_TRUE(r);
+  r->sim.world->setToolsVisible(false);
+  ASSERT_TRUE(r->engine->runTicks(3));  // frames without the probe reach the engine
+  run(*r, patternFor(*r));
+  auto s = r->engine->latestSnapshot();
+  EXPECT_EQ(s->task.phase, TaskPhase::Failed);
+  EXPECT_NE(s->task.message.find("not found"), std::string::npos) << s->task.message;
+}
+
+TEST(VirtualPatternSim, RefusesABadConfig) {
+  VirtualPatternConfig c;
+  EXPECT_FALSE(checkVirtualPatternConfig(c));  // no locator, no pixel size
+  c.locate = [](const cv::Mat&, const cv::Rect&) -> Expected<Eigen::Vector2d> {
+    return Eigen::Vector2d(0, 0);
+  };
+  c.pixel_um = 4.65;
+  EXPECT_TRUE(checkVirtualPatternConfig(c));
+  c.grid_u = 1;
+  auto s = checkVirtualPatternConfig(c);
+  ASSERT_FALSE(s);
+  EXPECT_NE(s.message().find("too small"), std::string::npos) << s.message();
+  c.grid_u = 5;
+  c.span_fraction = 0.95;
+  EXPECT_FALSE(checkVirtualPatternConfig(c));
+  c.span_fraction = 0.6;
+  c.layer_offsets_um = {0.0, 20.0};
+  c.normal_axis = -1;
+  EXPECT_FALSE(checkVirtualPatternConfig(c));
+}
+
+}  // namespace
+}  // namespace umanip
