@@ -236,9 +236,9 @@ TEST(WeakPerspectiveTest, NoiseGivesErrorsAsPredictedByFirstOrderPropagation) {
   // Tolerances derived from the noise: each parameter's error must stay within 5 predicted
   // standard deviations (sigma_theta = sqrt(diag(sigma^2 (J^T J)^-1)), predictedCovariance), a
   // bound a Gaussian error exceeds with probability 6e-7; and over 24 seeds the RMS error must be
-  // within [0.6, 1.6] of the prediction (the RMS of 24 draws has a relative spread of
-  // 1/sqrt(48) = 14 %, so the band is about -3 and +4 of its standard deviations): the solver is
-  // as good as the data allow, not only unbiased.
+  // within [0.45, 1.65] of the prediction: the RMS of 24 Gaussian draws over their sd is
+  // sqrt(chi2_24 / 24), outside that band with probability 1e-5 on each side. So the solver is
+  // as good as the data allow (it reaches the Cramer-Rao bound), not only unbiased.
   const Camera c;
   const double sigma = 0.05;
   const int seeds = 24;
@@ -264,8 +264,8 @@ TEST(WeakPerspectiveTest, NoiseGivesErrorsAsPredictedByFirstOrderPropagation) {
     }
     const Vec7 rms = (sum2 / seeds).cwiseSqrt();
     for (int i = 0; i < 7; ++i) {
-      EXPECT_GT(rms(i), 0.6 * sd(i)) << names[i] << (coplanar ? " coplanar" : " two layers");
-      EXPECT_LT(rms(i), 1.6 * sd(i)) << names[i] << (coplanar ? " coplanar" : " two layers");
+      EXPECT_GT(rms(i), 0.45 * sd(i)) << names[i] << (coplanar ? " coplanar" : " two layers");
+      EXPECT_LT(rms(i), 1.65 * sd(i)) << names[i] << (coplanar ? " coplanar" : " two layers");
     }
     // Residual distances: E|e|^2 = 2 sigma^2 (1 - 7 / (2 N)) for N points and 7 parameters.
     const double n = static_cast<double>(world.size());
@@ -311,7 +311,79 @@ TEST(WeakPerspectiveTest, TheThirdDimensionObservesTheTiltSign) {
   auto noisy = calibrateWeakPerspective(observe(c, twoLayerGrid(), 0.05, 3), optionsFor(c));
   ASSERT_TRUE(noisy) << noisy.error().message();
   EXPECT_LT(noisy->model.R(0, 2), 0.0);
-  EXPECT_NEAR(noisy->model.anglesDeg()(1), c.beta_deg, 0.01);
+  // 5 sd of beta for this pattern and noise (0.0046 deg, the noise test's prediction).
+  EXPECT_NEAR(noisy->model.anglesDeg()(1), c.beta_deg, 0.025);
+}
+
+TEST(WeakPerspectiveTest, TurnedCamerasAndAnUntiltedOne) {
+  // alpha near 90 (table 5.3's pattern), a side-camera-like mounting (gamma near -90: a pattern in
+  // the world x-z plane), and a camera with no tilt at all, where the two tilt branches of a
+  // plane meet and the tilt enters the projection only to second order.
+  struct Case {
+    Camera c;
+    std::vector<Eigen::Vector3d> world;
+    const char* what;
+  };
+  std::vector<Eigen::Vector3d> xz;
+  for (const Eigen::Vector3d& p : coplanarGrid()) {
+    xz.emplace_back(p.x(), 0.0, p.y());
+  }
+  Camera a90;
+  a90.alpha_deg = 89.7;
+  Camera side;
+  side.alpha_deg = 179.6;
+  side.beta_deg = 1.2;
+  side.gamma_deg = -89.4;
+  side.ty = 470;
+  Camera untilted;
+  untilted.beta_deg = 0.0;
+  untilted.gamma_deg = 0.0;
+  for (const Case& k :
+       {Case{a90, coplanarGrid(), "alpha 89.7, plane"},
+        Case{a90, twoLayerGrid(), "alpha 89.7, two layers"}, Case{side, xz, "side-like, x-z plane"},
+        Case{untilted, coplanarGrid(), "untilted, plane"}}) {
+    CalibrationOptions o = optionsFor(k.c);
+    o.prior_R = matrix47(k.c.alpha_deg, k.c.beta_deg, k.c.gamma_deg);
+    auto r = calibrateWeakPerspective(observe(k.c, k.world), o);
+    ASSERT_TRUE(r) << k.what << ": " << r.error().message();
+    const Vec7 e = estimateOf(r->model), t = truthOf(k.c);
+    EXPECT_NEAR(e(0), t(0), 1e-9 * t(0)) << k.what;
+    EXPECT_NEAR(e(1), t(1), 1e-16) << k.what;
+    EXPECT_NEAR((r->model.R - o.prior_R.value()).norm(), 0.0, 1e-7) << k.what;
+    EXPECT_NEAR(e(5), t(5), 1e-6) << k.what;
+    EXPECT_NEAR(e(6), t(6), 1e-6) << k.what;
+    EXPECT_LT(r->reprojection.max_px, 1e-8) << k.what;
+    // With noise the rest is as precise as usual, and the optical axis is found within a bound
+    // derived from the noise. A tilt t seen through a plane shrinks the image by cos t in one
+    // direction: to first order in t when t is well away from 0 (the coplanar beta and gamma of
+    // the noise test have sd 0.06 deg, so 0.5 deg is 8 sd), but as 1 - t^2 / 2 for an untilted
+    // camera, whose tilt estimate is then sqrt(2 a) for an apparent anisotropy a of the image scale
+    // produced by the noise. a has sd sigma_a = sigma sqrt(1/x_rms^2 + 1/y_rms^2) / sqrt(N) (the
+    // two axes' scales, each a fit over N points of rms extent x_rms, y_rms px); 5 sigma_a give
+    // t <= sqrt(10 sigma_a).
+    auto noisy = calibrateWeakPerspective(observe(k.c, k.world, 0.05, 9), o);
+    ASSERT_TRUE(noisy) << k.what << ": " << noisy.error().message();
+    EXPECT_NEAR(noisy->model.M, k.c.M, 5 * 1.5e-4) << k.what;
+    EXPECT_LT(noisy->reprojection.rms_px, 0.09) << k.what;
+    const Eigen::Vector3d n = noisy->model.R.row(2).transpose();
+    const Eigen::Vector3d n0 = matrix47(k.c.alpha_deg, k.c.beta_deg, k.c.gamma_deg).row(2);
+    const double axis_deg = std::acos(std::min(1.0, n.dot(n0))) / kDeg;
+    double bound_deg = 0.5;
+    if (k.c.beta_deg == 0.0 && k.c.gamma_deg == 0.0) {
+      double x2 = 0, y2 = 0;
+      const auto obs = observe(k.c, k.world);
+      for (const Correspondence& p : obs) {
+        x2 += std::pow(p.image_px.x() - k.c.cx, 2);
+        y2 += std::pow(p.image_px.y() - k.c.cy, 2);
+      }
+      const double nn = static_cast<double>(obs.size());
+      const double sigma_a = 0.05 * std::sqrt(nn / x2 + nn / y2) / std::sqrt(nn);
+      bound_deg = std::sqrt(10.0 * sigma_a) / kDeg;
+      std::printf("[ measured ] untilted camera, plane, 0.05 px: tilt %.2f deg (bound %.2f)\n",
+                  axis_deg, bound_deg);
+    }
+    EXPECT_LT(axis_deg, bound_deg) << k.what << ": optical axis";
+  }
 }
 
 TEST(WeakPerspectiveTest, WithoutDistortionKappaIsZero) {
