@@ -293,29 +293,41 @@ double wrapQuarter(double a) {  // into [-pi/4, pi/4)
 Expected<Lattice> fitLattice(const std::vector<Blob>& blobs, const Eigen::Vector2d& centre,
                              const PatternOptions& o, std::string_view who) {
   const int n = static_cast<int>(blobs.size());
-  // Nearest-neighbour distances.
+  // Nearest-neighbour distances: blobs sorted by u, each scanned outwards until the u distance
+  // alone exceeds the best distance so far (O(n log n) for a lattice).
+  std::vector<int> order(static_cast<std::size_t>(n));
+  for (int k = 0; k < n; ++k) {
+    order[static_cast<std::size_t>(k)] = k;
+  }
+  std::sort(order.begin(), order.end(),
+            [&](int a, int b) { return blobs[a].c.x() < blobs[b].c.x(); });
+  auto at = [&](int r) -> const Eigen::Vector2d& {
+    return blobs[order[static_cast<std::size_t>(r)]].c;
+  };
   std::vector<double> nn(static_cast<std::size_t>(n), 1e300);
-  for (int a = 0; a < n; ++a) {
-    for (int b = 0; b < n; ++b) {
-      if (a != b) {
-        nn[static_cast<std::size_t>(a)] =
-            std::min(nn[static_cast<std::size_t>(a)], (blobs[a].c - blobs[b].c).norm());
-      }
+  for (int r = 0; r < n; ++r) {
+    double& best = nn[static_cast<std::size_t>(r)];
+    for (int q = r + 1; q < n && at(q).x() - at(r).x() < best; ++q) {
+      best = std::min(best, (at(q) - at(r)).norm());
+    }
+    for (int q = r - 1; q >= 0 && at(r).x() - at(q).x() < best; --q) {
+      best = std::min(best, (at(q) - at(r)).norm());
     }
   }
   const double pitch0 = median(nn);
-  // Neighbour offsets near one pitch; their angle modulo 90 degrees.
+  // Neighbour offsets near one pitch (both directions of each pair); their angle modulo 90 deg.
   std::vector<Eigen::Vector2d> offs;
   double s4 = 0, c4 = 0;
-  for (int a = 0; a < n; ++a) {
-    for (int b = 0; b < n; ++b) {
-      const Eigen::Vector2d d = blobs[b].c - blobs[a].c;
+  for (int r = 0; r < n; ++r) {
+    for (int q = r + 1; q < n && at(q).x() - at(r).x() < 1.3 * pitch0; ++q) {
+      const Eigen::Vector2d d = at(q) - at(r);
       const double len = d.norm();
-      if (a != b && len > 0.7 * pitch0 && len < 1.3 * pitch0) {
+      if (len > 0.7 * pitch0 && len < 1.3 * pitch0) {
         offs.push_back(d);
+        offs.push_back(-d);
         const double phi = std::atan2(d.y(), d.x());
-        s4 += std::sin(4 * phi);
-        c4 += std::cos(4 * phi);
+        s4 += 2.0 * std::sin(4 * phi);  // the same for -d
+        c4 += 2.0 * std::cos(4 * phi);
       }
     }
   }
@@ -488,14 +500,18 @@ struct Gradients {
   cv::Mat gx0, gy0;  ///< Sobel of the flat image itself
 };
 
-Gradients gradients(const cv::Mat& flat) {
+/// smoothed: gx, gy (the circles' edge fit); else gx0, gy0 (the squares' sides).
+Gradients gradients(const cv::Mat& flat, bool smoothed) {
   Gradients g;
-  cv::Mat s;
-  cv::GaussianBlur(flat, s, cv::Size(5, 5), 1.0, 1.0, cv::BORDER_REPLICATE);
-  cv::Sobel(s, g.gx, CV_32F, 1, 0, 3, 1.0 / 8.0, 0, cv::BORDER_REPLICATE);
-  cv::Sobel(s, g.gy, CV_32F, 0, 1, 3, 1.0 / 8.0, 0, cv::BORDER_REPLICATE);
-  cv::Sobel(flat, g.gx0, CV_32F, 1, 0, 3, 1.0 / 8.0, 0, cv::BORDER_REPLICATE);
-  cv::Sobel(flat, g.gy0, CV_32F, 0, 1, 3, 1.0 / 8.0, 0, cv::BORDER_REPLICATE);
+  if (smoothed) {
+    cv::Mat s;
+    cv::GaussianBlur(flat, s, cv::Size(5, 5), 1.0, 1.0, cv::BORDER_REPLICATE);
+    cv::Sobel(s, g.gx, CV_32F, 1, 0, 3, 1.0 / 8.0, 0, cv::BORDER_REPLICATE);
+    cv::Sobel(s, g.gy, CV_32F, 0, 1, 3, 1.0 / 8.0, 0, cv::BORDER_REPLICATE);
+  } else {
+    cv::Sobel(flat, g.gx0, CV_32F, 1, 0, 3, 1.0 / 8.0, 0, cv::BORDER_REPLICATE);
+    cv::Sobel(flat, g.gy0, CV_32F, 0, 1, 3, 1.0 / 8.0, 0, cv::BORDER_REPLICATE);
+  }
   return g;
 }
 
@@ -854,7 +870,7 @@ Expected<PatternDetection> detect(const cv::Mat& gray, const PatternOptions& o, 
   Gradients grad;
   const bool need_grad = kind == Kind::Squares || o.circle_method == CircleMethod::EdgeFit;
   if (need_grad) {
-    grad = gradients(prep->flat);
+    grad = gradients(prep->flat, kind == Kind::Circles);
   }
   struct Found {
     Eigen::Vector2i idx;

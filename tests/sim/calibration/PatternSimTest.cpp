@@ -19,6 +19,7 @@
 // kNoiseFactor * sqrt(bias^2 + spread^2) (+ 0.01 px): the RMS of a sum of a bias and a noise of
 // those sizes, with room for the sampling error of kDraws draws.
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <fstream>
@@ -220,6 +221,7 @@ struct Accuracy {
   double max_error_px = 0;
   double recall = 0;  ///< worst over the draws
   int features = 0;
+  double detect_ms = 0;  ///< slowest detection of the draws
 };
 
 /// Renders the scene noise-free and with kDraws noise draws; the statistics of the errors.
@@ -246,7 +248,12 @@ Accuracy measure(const Scene& s, const PatternOptions& o, std::uint64_t seed) {
   std::map<std::pair<int, int>, std::vector<Eigen::Vector2d>> per;
   std::vector<double> all;
   for (int k = 0; k < kDraws; ++k) {
-    auto det = detect(s, w->renderNow(s.camera, true), o);
+    const cv::Mat img = w->renderNow(s.camera, true);
+    const auto t0 = std::chrono::steady_clock::now();
+    auto det = detect(s, img, o);
+    acc.detect_ms = std::max(
+        acc.detect_ms,
+        std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
     EXPECT_TRUE(det) << what << ": " << (det ? "" : det.error().toString());
     if (!det) {
       return acc;
@@ -298,9 +305,9 @@ void runCases(const std::vector<Case>& cases, const char* label) {
     const double tol = kNoiseFactor * std::hypot(a.bias_rms_px, a.spread_rms_px) + 0.01;
     std::printf(
         "[%s] %-6s zoom %4.1f %-7s pitch %5.0f um: %3d features, recall %.3f, RMS %.3f px "
-        "(noise-free %.3f, spread over draws %.3f, max %.3f; tolerance %.3f)\n",
+        "(noise-free %.3f, spread over draws %.3f, max %.3f; tolerance %.3f), %.0f ms\n",
         label, s.camera.c_str(), s.zoom, s.kind.c_str(), s.pitch_um, a.features, a.recall,
-        a.noisy_rms_px, a.bias_rms_px, a.spread_rms_px, a.max_error_px, tol);
+        a.noisy_rms_px, a.bias_rms_px, a.spread_rms_px, a.max_error_px, tol, a.detect_ms);
     const std::string what = s.camera + " zoom " + std::to_string(s.zoom) + " " + s.kind;
     EXPECT_GE(a.recall, 0.98) << what;
     EXPECT_LE(a.bias_rms_px, c.max_bias_px) << what;
@@ -314,7 +321,8 @@ TEST(PatternSim, CircleCentresAcrossZoomsAndCameras) {
             {{"fine", 1.0, "circles", 100, 50}, 0.05},
             {{"fine", 3.0, "circles", 100, 50}, 0.05},
             {{"fine", 6.0, "circles", 50, 25}, 0.05},
-            {{"coarse", 3.0, "circles", 200, 100}, 0.05}},
+            {{"coarse", 3.0, "circles", 200, 100}, 0.05},
+            {{"coarse", 1.0, "circles", 500, 250}, 0.05}},
            "circles");
 }
 
@@ -323,7 +331,8 @@ TEST(PatternSim, SquareCornersAcrossZoomsAndCameras) {
             {{"fine", 1.0, "squares", 100, 50}, 0.05},
             {{"fine", 3.0, "squares", 100, 50}, 0.05},
             {{"fine", 6.0, "squares", 50, 25}, 0.05},
-            {{"coarse", 3.0, "squares", 200, 100}, 0.05}},
+            {{"coarse", 3.0, "squares", 200, 100}, 0.05},
+            {{"coarse", 1.0, "squares", 500, 250}, 0.05}},
            "squares");
 }
 
