@@ -956,4 +956,13 @@ Expected<PatternDetection> detectSquareGrid(const cv::Mat& gray, const PatternOp
   return detect(gray, options, Kind::Squares);
 }
 
+std::vector<Correspondence> toCorrespondences(const PatternDetection& detection) {
+  std::vector<Correspondence> out;
+  out.reserve(detection.features.size());
+  for (const auto& f : detection.features) {
+    out.push_back({f.pattern_um, f.image_px});
+  }
+  return out;
+}
+
 }  // namespace umanip::calib

@@ -53,6 +53,7 @@
 #include <Eigen/Core>
 #include <opencv2/core/mat.hpp>
 
+#include "core/calibration/WeakPerspective.h"
 #include "devices/api/Status.h"
 
 namespace umanip::calib {
@@ -104,6 +105,10 @@ struct PatternDetection {
 /// Errors: empty or wrong-type image, bad options, an image without contrast, fewer than
 /// min_features discs (the message says how many were found), an irregular lattice.
 Expected<PatternDetection> detectCircleGrid(const cv::Mat& gray, const PatternOptions& options);
+
+/// The features as calibration correspondences, world_um = pattern_um: the pattern's frame (origin
+/// at the index origin, x along i, y along j, z = 0 on the glass) is the calibration's world frame.
+std::vector<Correspondence> toCorrespondences(const PatternDetection& detection);
 
 /// Dark squares on a bright background: four features per square, its corners. Same inputs and
 /// errors as detectCircleGrid (min_features counts corners).

@@ -39,6 +39,8 @@
 #include <opencv2/imgproc.hpp>
 
 #include "core/calibration/PatternFeatures.h"
+#include "core/calibration/Rotation.h"
+#include "core/calibration/WeakPerspective.h"
 #include "devices/sim/SimWorld.h"
 
 namespace umanip::calib {
@@ -346,6 +348,40 @@ TEST(PatternSim, CircleMomentsBeatTheEdgeFit) {
               moments.noisy_rms_px, moments.bias_rms_px, edges.noisy_rms_px, edges.bias_rms_px);
   EXPECT_LT(moments.noisy_rms_px, edges.noisy_rms_px);
   EXPECT_LT(edges.noisy_rms_px, 0.2);
+}
+
+// The features feed the weak-perspective calibration directly (thesis 4.2.1 -> 4.2): the recovered
+// magnification, turn about the optical axis and distortion against the camera's truth. The
+// pattern frame is parallel to the world frame here (sample stage at theta = 0), so alpha is
+// comparable; the tilts of a plane are recovered only up to sign and are not checked.
+TEST(PatternSim, FeaturesCalibrateTheCamera) {
+  for (const Scene& s :
+       {Scene{"fine", 3.0, "circles", 100, 50}, Scene{"fine", 3.0, "squares", 100, 50},
+        Scene{"coarse", 3.0, "circles", 200, 100}}) {
+    auto w = makeWorld(s, 31);
+    ASSERT_TRUE(w);
+    auto det = detect(s, w->renderNow(s.camera, true), options(s));
+    ASSERT_TRUE(det) << det.error().toString();
+    const auto t = w->cameraTruth(s.camera);
+    CalibrationOptions co;
+    co.pixel_um = t.pixel_um;
+    co.cx_px = 0.5 * (t.width - 1);
+    co.cy_px = 0.5 * (t.height - 1);
+    co.prior_R = rotationFromAngles(t.alpha_deg * kDeg, t.beta_deg * kDeg, t.gamma_deg * kDeg);
+    auto cal = calibrateWeakPerspective(toCorrespondences(*det), co);
+    ASSERT_TRUE(cal) << cal.error().toString();
+    const Eigen::Vector3d ang = cal->model.anglesDeg();
+    std::printf(
+        "[calibrate] %s zoom %.1f %s: M %.5f (truth %.5f), alpha %.4f deg (%.4f), kappa1 "
+        "%.4g (%.4g), reprojection RMS %.3f px\n",
+        s.camera.c_str(), s.zoom, s.kind.c_str(), cal->model.M, t.M, ang.x(), t.alpha_deg,
+        cal->model.kappa1_per_um2, t.kappa1_per_um2, cal->reprojection.rms_px);
+    EXPECT_NEAR(cal->model.M / t.M, 1.0, 2e-4) << s.kind;
+    EXPECT_NEAR(ang.x(), t.alpha_deg, 0.005) << s.kind;
+    EXPECT_NEAR(cal->model.kappa1_per_um2, t.kappa1_per_um2, 0.1 * std::abs(t.kappa1_per_um2))
+        << s.kind;
+    EXPECT_LT(cal->reprojection.rms_px, s.kind == "circles" ? 0.05 : 0.2) << s.kind;
+  }
 }
 
 TEST(PatternSim, SampleFrameIsTheWorldFrameAtTheStart) {
