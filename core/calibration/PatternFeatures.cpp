@@ -492,9 +492,6 @@ Expected<Lattice> fitLattice(const std::vector<Blob>& blobs, const Eigen::Vector
 // ---------------------------------------------------------------------------------------------
 // Step 4: sub-pixel refinement.
 
-/// Directional derivative profile of the smoothed flat image along (p + s n), s in [-w, w] at
-/// steps h; the offset s of its maximum (log-parabola vertex) and its value. False when the
-/// profile leaves the image or the maximum is at an end.
 struct Gradients {
   cv::Mat gx, gy;    ///< Sobel of the smoothed flat image, per pixel
   cv::Mat gx0, gy0;  ///< Sobel of the flat image itself
@@ -515,6 +512,9 @@ Gradients gradients(const cv::Mat& flat, bool smoothed) {
   return g;
 }
 
+/// Directional derivative profile of the smoothed flat image along (p + s n), s in [-w, w] at
+/// steps h; the offset s of its maximum (log-parabola vertex) and its value. False when the
+/// profile leaves the image or the maximum is at an end.
 bool edgePeak(const Gradients& g, const Eigen::Vector2d& p, const Eigen::Vector2d& n, double w,
               double& s_out, double& peak_out) {
   constexpr double h = 0.5;
