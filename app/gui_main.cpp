@@ -13,6 +13,7 @@
 #include <QTimer>
 
 #include "app/Version.h"
+#include "app/cli/CalibrationExperiment.h"
 #include "app/cli/Config.h"
 #include "app/cli/Params.h"
 #include "app/cli/ServoExperiments.h"
@@ -142,6 +143,11 @@ int main(int argc, char** argv) {
   {
     umanip::EngineBridge bridge(engine);
     bridge.setServoLaw(*umanip::parseServoLaw(params->text("law")));
+    umanip::ServoRig& r = **rig;
+    bridge.setCalibrationTask([&r]() -> umanip::Expected<std::shared_ptr<umanip::Task>> {
+      return std::shared_ptr<umanip::Task>(
+          std::make_shared<umanip::VirtualPatternTask>(umanip::probeVirtualPattern(r)));
+    });
     umanip::MainWindow window(QString::fromStdString(name), &bridge);
     window.show();
     if (params->text("trajectory") != "none") {

@@ -76,6 +76,19 @@ void EngineBridge::autofocus(const QString& camera, double half_range_um, double
   m_engine.pushCommand(StartTaskCommand{std::make_shared<AutofocusTask>(c)});
 }
 
+void EngineBridge::calibrate() {
+  if (!m_calibration) {
+    emit commandRefused(tr("calibrate: this workstation has no calibration task"));
+    return;
+  }
+  auto task = m_calibration();
+  if (!task) {
+    emit commandRefused(QString::fromStdString(task.error().message()));
+    return;
+  }
+  m_engine.pushCommand(StartTaskCommand{*task});
+}
+
 void EngineBridge::cancelTask() {
   m_engine.pushCommand(CancelTaskCommand{});
 }

@@ -5,6 +5,9 @@
 // whatever the engine's rate, and the engine never waits on the GUI.
 #pragma once
 
+#include <functional>
+#include <memory>
+
 #include <QObject>
 #include <QString>
 #include <QTimer>
@@ -26,6 +29,10 @@ class EngineBridge : public QObject {
   /// The law used by the servo commands (the operator's choice).
   void setServoLaw(ServoLawKind law) { m_law = law; }
   ServoLawKind servoLaw() const { return m_law; }
+  /// Builds the workstation's calibration task (the composition root knows the detector and the
+  /// camera; the UI does not). Without one, calibrate() is refused.
+  using TaskFactory = std::function<Expected<std::shared_ptr<Task>>()>;
+  void setCalibrationTask(TaskFactory factory) { m_calibration = std::move(factory); }
 
  public slots:
   /// Servo the probe tip to (u_px, v_px) of camera.
@@ -39,6 +46,10 @@ class EngineBridge : public QObject {
   /// the probe tip when it is tracked in that camera, else at the image centre. Refused (signal
   /// commandRefused) without a focus drive or a frame.
   void autofocus(const QString& camera, double half_range_um, double resolution_um);
+  /// Calibrate the fine camera against the probe stage by a virtual pattern (thesis 4.2.2); on
+  /// success the engine uses the calibrated Jacobian for servoing. Refused (commandRefused)
+  /// without a calibration task for this workstation.
+  void calibrate();
   /// Latched: motion stays disabled until resetEmergencyStop().
   void emergencyStop();
   void resetEmergencyStop();
@@ -60,6 +71,7 @@ class EngineBridge : public QObject {
   SnapshotPtr m_last;
   double m_last_event_t_s = -1.0;
   ServoLawKind m_law = ServoLawKind::Predictive;
+  TaskFactory m_calibration;
 };
 
 }  // namespace umanip

@@ -156,6 +156,16 @@ void MainWindow::buildToolbar() {
       m_bridge->autofocus(QStringLiteral("fine"), 300.0, 5.0);
     }
   });
+  QAction* calibrate = tb->addAction(tr("Calibrate"));
+  calibrate->setObjectName(QStringLiteral("calibrate"));
+  calibrate->setToolTip(
+      tr("Calibrate the fine view against the probe stage: the probe traces a 5 x 5 grid over 60 % "
+         "of the image and the weak-perspective model is solved; servoing then uses it"));
+  connect(calibrate, &QAction::triggered, this, [this] {
+    if (m_bridge) {
+      m_bridge->calibrate();
+    }
+  });
   QAction* cancel = tb->addAction(tr("Cancel"));
   connect(cancel, &QAction::triggered, this, [this] {
     if (m_bridge) {
@@ -307,6 +317,18 @@ void MainWindow::showSnapshot(umanip::SnapshotPtr snapshot) {
              .arg(QString::fromStdString(name))
              .arg(f.latest_uN, 0, 'f', 1)
              .arg(f.stale ? tr(" (stale)") : QString());
+  }
+  if (s.task.name == "virtual-pattern" && s.task.phase == TaskPhase::Succeeded &&
+      s.task.result.contains("calibration")) {
+    const nlohmann::json& c = s.task.result["calibration"];
+    m_calibrationText =
+        tr("calibrated: M %1, reprojection %2 px mean (%3 points)")
+            .arg(c.value("/model/M"_json_pointer, 0.0), 0, 'f', 4)
+            .arg(c.value("/reprojection/mean_px"_json_pointer, 0.0), 0, 'f', 3)
+            .arg(s.task.result.value("points", 0) - s.task.result.value("dropped", 0));
+  }
+  if (!m_calibrationText.isEmpty()) {
+    n += m_calibrationText + QStringLiteral("\n");
   }
   m_numbers->setText(n);
 

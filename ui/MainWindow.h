@@ -52,6 +52,7 @@ class MainWindow : public QMainWindow {
   QProgressBar* m_progress = nullptr;
   QLabel* m_task = nullptr;
   QLabel* m_numbers = nullptr;
+  QString m_calibrationText;  ///< the last successful calibration, shown with the numbers
   QLabel* m_safety = nullptr;
   QLabel* m_clock = nullptr;
   QCustomPlot* m_forcePlot = nullptr;

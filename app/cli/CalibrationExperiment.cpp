@@ -73,6 +73,25 @@ nlohmann::json compareWithTruth(const calib::CalibrationResult& cal, const sim::
           {"reprojection_max_um", cal.reprojection.max_px * t.um_per_px}};
 }
 
+}  // namespace
+
+VirtualPatternConfig probeVirtualPattern(const ServoRig& rig, VirtualPatternConfig base) {
+  base.camera = "fine";
+  base.stage = "probe";
+  base.pixel_um = rig.sim.devices.cameras.at("fine")->pixelSizeUm();
+  const vision::ProbeTopParams tip = rig.tip_params;
+  base.locate = [tip](const cv::Mat& img, const cv::Rect& roi) -> Expected<Eigen::Vector2d> {
+    auto t = vision::detectProbeTipTop(img, tip, roi);
+    if (!t) {
+      return t.error();
+    }
+    return Eigen::Vector2d(t->u_px, t->v_px);
+  };
+  return base;
+}
+
+namespace {
+
 Expected<ExperimentOutcome> runVirtual(ExperimentContext& ctx) {
   const double zoom = ctx.params.number("zoom");
   ServoRigOptions opt;
@@ -86,15 +105,14 @@ Expected<ExperimentOutcome> runVirtual(ExperimentContext& ctx) {
   }
   ServoRig& r = **rig;
   sim::SimWorld& world = *r.sim.world;
-  // The thesis calibrates the probe in free space: no spheres or dust under the grid.
-  world.setSpheres({});
-  world.clearDust();
-  const auto& cam = r.sim.devices.cameras.at("fine");
+  // The thesis calibrates the probe in free space: no spheres or dust under the grid (scene=clear,
+  // the default); scene=configured keeps the config's spheres and dust, as an operator would have.
+  if (ctx.params.text("scene") == "clear") {
+    world.setSpheres({});
+    world.clearDust();
+  }
 
   VirtualPatternConfig vc;
-  vc.camera = "fine";
-  vc.stage = "probe";
-  vc.pixel_um = cam->pixelSizeUm();
   vc.grid_u = static_cast<int>(ctx.params.integer("grid"));
   vc.grid_v = vc.grid_u;
   vc.span_fraction = ctx.params.number("span_fraction");
@@ -104,14 +122,7 @@ Expected<ExperimentOutcome> runVirtual(ExperimentContext& ctx) {
   for (int i = 0; i < layers; ++i) {
     vc.layer_offsets_um.push_back(i * ctx.params.number("layer_step_um"));
   }
-  const vision::ProbeTopParams tip = r.tip_params;
-  vc.locate = [tip](const cv::Mat& img, const cv::Rect& roi) -> Expected<Eigen::Vector2d> {
-    auto t = vision::detectProbeTipTop(img, tip, roi);
-    if (!t) {
-      return t.error();
-    }
-    return Eigen::Vector2d(t->u_px, t->v_px);
-  };
+  vc = probeVirtualPattern(r, vc);
   auto task = std::make_shared<VirtualPatternTask>(vc);
   r.engine->pushCommand(StartTaskCommand{task});
   const auto max_ticks = static_cast<std::size_t>(std::ceil(vc.timeout_s / r.engine->periodS()));
@@ -249,7 +260,15 @@ void registerCalibrationExperiment(ExperimentRegistry& registry) {
   e.params = {
       {"pattern", ParamType::Text, "virtual", 0, 0, {"virtual"}, "", "calibration pattern"},
       {"zoom", ParamType::Number, 3.0, 0.75, 11.25, {}, "", "total zoom of the fine camera"},
-      {"grid", ParamType::Integer, 5, 3, 15, {}, "", "virtual pattern: grid points per side"},
+      {"scene",
+       ParamType::Text,
+       "clear",
+       0,
+       0,
+       {"clear", "configured"},
+       "",
+       "virtual pattern: clear (no spheres or dust, as in the thesis) or the config's scene"},
+      {"grid", ParamType::Integer, 5, 4, 15, {}, "", "virtual pattern: grid points per side"},
       {"span_fraction",
        ParamType::Number,
        0.6,

@@ -11,9 +11,18 @@
 // was not calibrated on.
 #pragma once
 
+#include <memory>
+
 #include "app/cli/Experiment.h"
+#include "app/cli/ServoExperiments.h"
+#include "core/engine/VirtualPatternTask.h"
 
 namespace umanip {
+
+/// The virtual-pattern calibration of the fine camera by the probe on a rig: `base` with the rig's
+/// top-view tip detector as the locator and the camera's pixel size filled in. The experiment, the
+/// GUI's Calibrate button and the tests use it.
+VirtualPatternConfig probeVirtualPattern(const ServoRig& rig, VirtualPatternConfig base = {});
 
 void registerCalibrationExperiment(ExperimentRegistry& registry);
 

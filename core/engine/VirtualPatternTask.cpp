@@ -37,11 +37,12 @@ Status checkVirtualPatternConfig(const VirtualPatternConfig& c) {
   if (Status s = checkPositive(kWho, "pixel_um", c.pixel_um); !s) {
     return s;
   }
-  if (c.grid_u < 2 || c.grid_v < 2 || c.grid_u * c.grid_v < 6) {
+  if (c.grid_u < 4 || c.grid_v < 4) {
     return makeError(ErrorCode::InvalidArgument,
                      "virtual pattern: a " + std::to_string(c.grid_u) + " x " +
                          std::to_string(c.grid_v) +
-                         " grid is too small to solve (at least 2 x 2 and 6 points)");
+                         " grid is too small (at least 4 x 4: with fewer points a mislocated one "
+                         "cannot be told from the model)");
   }
   if (Status s = checkInRange(kWho, "span_fraction", c.span_fraction, 0.05, 0.9); !s) {
     return s;
@@ -126,6 +127,8 @@ Expected<std::vector<PlannedTarget>> VirtualPatternTask::start(const TaskContext
   m_start = ctx.now;
   m_points.clear();
   m_boot_points.clear();
+  m_dropped = 0;
+  m_calibration.reset();
   m_result = nlohmann::json::object();
   std::vector<PlannedTarget> planned;
   for (const auto& st : m_stations) {
@@ -334,19 +337,25 @@ TaskStep VirtualPatternTask::finish(TaskStep s, double t_s) {
   if (!cal) {
     return fail(s, "calibration: " + cal.error().message());
   }
-  // Points far off the model (a speck on the tip, a sphere in the way): drop them once, solve
-  // again. "Far": five times the median error, and at least half a pixel.
-  std::vector<double> e = cal->reprojection.errors_px;
-  std::nth_element(e.begin(), e.begin() + static_cast<long>(e.size() / 2), e.end());
-  const double limit = std::max(0.5, 5.0 * e[e.size() / 2]);
-  std::vector<calib::Correspondence> kept;
-  for (std::size_t i = 0; i < m_points.size(); ++i) {
-    if (cal->reprojection.errors_px[i] <= limit) {
-      kept.push_back(m_points[i]);
+  // Points far off the model (a speck on the tip, a sphere in the way) are dropped, the worst
+  // first and one at a time (an outlier also pulls the fit towards itself and inflates its
+  // neighbours' errors), and the model is solved again, until none is left. "Far": five times the
+  // median error, and at least half a pixel. More than a fifth of the points off is a failure, not
+  // a calibration. This needs enough points for the median to be the good ones' (the config
+  // asks for a 4 x 4 grid at least).
+  std::vector<calib::Correspondence> kept = m_points;
+  for (int round = 0; round < static_cast<int>(m_points.size()) / 5 + 1; ++round) {
+    const std::vector<double>& err = cal->reprojection.errors_px;
+    std::vector<double> e = err;
+    std::nth_element(e.begin(), e.begin() + static_cast<long>(e.size() / 2), e.end());
+    const double limit = std::max(0.5, 5.0 * e[e.size() / 2]);
+    const auto worst =
+        static_cast<std::size_t>(std::max_element(err.begin(), err.end()) - err.begin());
+    if (err[worst] <= limit) {
+      break;
     }
-  }
-  m_dropped = static_cast<int>(m_points.size() - kept.size());
-  if (m_dropped > 0) {
+    kept.erase(kept.begin() + static_cast<long>(worst));
+    m_dropped = static_cast<int>(m_points.size() - kept.size());
     if (5 * m_dropped > static_cast<int>(m_points.size())) {
       return fail(s, std::to_string(m_dropped) + " of " + std::to_string(m_points.size()) +
                          " points are more than " + formatNumber(limit) +

@@ -13,11 +13,11 @@
 // at the target, wait for frames exposed after that, locate the feature in a window around where
 // the rough Jacobian predicts it (the whole frame if it is not there), and average
 // frames_per_point measurements. Then calibrateWeakPerspective; points whose reprojection error
-// is far above the rest (a speck on the tip, a sphere in the way) are dropped once and the model
-// is solved again. Layers (offsets along the stage's third axis) make the pattern non-coplanar,
-// which observes the tilt's sign and the Jacobian's column of that axis; with one layer that
-// column is not observed and is set to zero (the servo then leaves that axis alone).
-// Engine thread only (a Task).
+// is far above the rest (a speck on the tip, a sphere in the way) are dropped and the model is
+// solved again until none is left (more than a fifth of them off fails the task). Layers (offsets
+// along the stage's third axis) make the pattern non-coplanar, which observes the tilt's sign and
+// the Jacobian's column of that axis; with one layer that column is not observed and is set to zero
+// (the servo then leaves that axis alone). Engine thread only (a Task).
 #pragma once
 
 #include <functional>
@@ -42,7 +42,7 @@ struct VirtualPatternConfig {
   std::string stage = "probe";
   FeatureLocator locate;       ///< required
   double pixel_um = 0.0;       ///< the camera's sensor cell (Camera::pixelSizeUm), required
-  int grid_u = 5, grid_v = 5;  ///< grid points along the image's u and v (>= 2 each)
+  int grid_u = 5, grid_v = 5;  ///< grid points along the image's u and v (>= 4 each)
   double span_fraction = 0.6;  ///< of the image's width and height the grid spans, (0, 0.9]
   /// Offsets of the grid's layers along stage axis `normal_axis` (um); one layer: coplanar.
   std::vector<double> layer_offsets_um = {0.0};

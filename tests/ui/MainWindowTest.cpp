@@ -15,6 +15,7 @@
 #include <QSignalSpy>
 #include <QTest>
 
+#include "app/cli/CalibrationExperiment.h"
 #include "app/cli/Config.h"
 #include "app/cli/ServoExperiments.h"
 #include "ui/CameraWidget.h"
@@ -135,6 +136,53 @@ TEST_F(MainWindowTest, AutofocusButtonRefocusesOnTheProbeTip) {
   const sim::CameraTruth ct = rig->sim.world->cameraTruth("fine");
   EXPECT_NEAR(rig->sim.world->focusNowUm(), rig->sim.world->probeTipUm().z(), 0.25 * ct.dof_um);
   EXPECT_LT(std::abs(rig->sim.world->focusNowUm() - (start + 250.0)), 250.0);
+}
+
+TEST_F(MainWindowTest, CalibrateButtonCalibratesAndInstallsTheJacobian) {
+  // A small grid keeps the test short; the GUI's own factory uses the 5 x 5 default.
+  VirtualPatternConfig small;
+  small.grid_u = small.grid_v = 4;
+  small.frames_per_point = 1;
+  ServoRig& r = *rig;
+  bridge->setCalibrationTask([&r, small]() -> Expected<std::shared_ptr<Task>> {
+    return std::shared_ptr<Task>(
+        std::make_shared<VirtualPatternTask>(probeVirtualPattern(r, small)));
+  });
+  QSignalSpy events(bridge.get(), &EngineBridge::engineEvent);
+  auto* action = window->findChild<QAction*>(QStringLiteral("calibrate"));
+  ASSERT_NE(action, nullptr);
+  action->trigger();
+  for (int i = 0; i < 120; ++i) {
+    step(10);
+    if (bridge->snapshot()->task.name == "virtual-pattern" &&
+        bridge->snapshot()->task.phase != TaskPhase::Running) {
+      break;
+    }
+  }
+  auto s = bridge->snapshot();
+  ASSERT_EQ(s->task.name, "virtual-pattern");
+  ASSERT_EQ(s->task.phase, TaskPhase::Succeeded) << s->task.message;
+  bool installed = false;
+  for (const auto& args : events) {
+    installed = installed || (args.at(0).toString() == QStringLiteral("jacobian_set"));
+  }
+  EXPECT_TRUE(installed);
+  // The panel shows the calibrated magnification, which is the simulator's to 0.1 % (the tip
+  // detector's 0.05 px over a 600 px grid).
+  const double m_true = rig->sim.world->cameraTruth("fine").M;
+  const double m_cal = s->task.result["calibration"]["model"]["M"].get<double>();
+  EXPECT_NEAR(m_cal, m_true, 1e-3 * m_true);
+  auto* numbers = window->findChild<QLabel*>(QStringLiteral("status_numbers"));
+  ASSERT_NE(numbers, nullptr);
+  EXPECT_TRUE(numbers->text().contains(QStringLiteral("calibrated: M %1").arg(m_cal, 0, 'f', 4)))
+      << numbers->text().toStdString();
+}
+
+TEST_F(MainWindowTest, CalibrateWithoutATaskIsRefused) {
+  QSignalSpy refused(bridge.get(), &EngineBridge::commandRefused);
+  bridge->calibrate();
+  ASSERT_EQ(refused.size(), 1);
+  EXPECT_TRUE(refused.at(0).at(0).toString().contains(QStringLiteral("no calibration task")));
 }
 
 TEST_F(MainWindowTest, ClickOnFineViewServoesTheTipThere) {

@@ -8,8 +8,7 @@
 #include <gtest/gtest.h>
 
 #include "app/DefaultConfig.h"
-#include "app/cli/ServoExperiments.h"
-#include "core/engine/VirtualPatternTask.h"
+#include "app/cli/CalibrationExperiment.h"
 
 namespace umanip {
 namespace {
@@ -32,17 +31,7 @@ std::unique_ptr<ServoRig> rig(double zoom, EngineConfig ec = {}) {
 }
 
 VirtualPatternConfig patternFor(const ServoRig& r) {
-  VirtualPatternConfig c;
-  c.pixel_um = r.sim.devices.cameras.at("fine")->pixelSizeUm();
-  const vision::ProbeTopParams p = r.tip_params;
-  c.locate = [p](const cv::Mat& img, const cv::Rect& roi) -> Expected<Eigen::Vector2d> {
-    auto t = vision::detectProbeTipTop(img, p, roi);
-    if (!t) {
-      return t.error();
-    }
-    return Eigen::Vector2d(t->u_px, t->v_px);
-  };
-  return c;
+  return probeVirtualPattern(r);
 }
 
 std::shared_ptr<VirtualPatternTask> run(ServoRig& r, const VirtualPatternConfig& c) {
