@@ -72,6 +72,10 @@ umanip_add_gtest(test_pattern_sim
   SOURCES sim/calibration/PatternSimTest.cpp
   LIBS umanip_calibration umanip_devices_sim opencv_imgproc LABELS sim)
 
+umanip_add_gtest(test_online_calibration_sim
+  SOURCES sim/calibration/OnlineCalibrationSimTest.cpp
+  LIBS umanip_app_cli LABELS sim)
+
 umanip_add_gtest(test_sim
   SOURCES unit/sim/SimOpticsTest.cpp unit/sim/SimPhysicsTest.cpp unit/sim/SimDevicesTest.cpp
   LIBS umanip_devices_sim LABELS sim)

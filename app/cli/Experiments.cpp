@@ -4,6 +4,7 @@
 #include "app/cli/AutofocusExperiment.h"
 #include "app/cli/CalibrationExperiment.h"
 #include "app/cli/Experiment.h"
+#include "app/cli/OnlineCalibrationExperiment.h"
 #include "app/cli/ServoExperiments.h"
 
 namespace umanip {
@@ -14,6 +15,7 @@ void registerExperiments(ExperimentRegistry& registry) {
   registerServoExperiments(registry);
   registerDetectExperiment(registry);
   registerAutofocusExperiment(registry);
+  registerOnlineCalibrationExperiment(registry);
   registerCalibrationExperiment(registry);
 }
 
