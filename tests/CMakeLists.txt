@@ -66,6 +66,7 @@ umanip_add_gtest(test_engine
 
 umanip_add_gtest(test_sim_engine
   SOURCES sim/engine/ServoSimTest.cpp sim/engine/VirtualPatternSimTest.cpp
+          sim/calibration/CalibrateExperimentSimTest.cpp
   LIBS umanip_app_cli LABELS sim)
 
 umanip_add_gtest(test_pattern_sim

@@ -11,6 +11,7 @@
 
 #include "app/cli/ErrorAccum.h"
 #include "app/cli/ServoExperiments.h"
+#include "core/calibration/PatternFeatures.h"
 #include "core/calibration/Rotation.h"
 #include "core/calibration/WeakPerspective.h"
 #include "core/engine/Commands.h"
@@ -243,12 +244,136 @@ Expected<ExperimentOutcome> runVirtual(ExperimentContext& ctx) {
   return out;
 }
 
+/// A lithographic glass (4.2.1) under the fine camera, focused on it, the tools out of the view:
+/// one frame, its features detected, the model solved in the glass's frame (origin: the feature
+/// nearest the image centre).
+Expected<ExperimentOutcome> runGlass(ExperimentContext& ctx, const std::string& kind) {
+  const double zoom = ctx.params.number("zoom");
+  nlohmann::json simc = ctx.config.contains("sim") ? ctx.config["sim"] : nlohmann::json::object();
+  simc["zoom_focus"]["zoom"] = zoom;
+  auto w0 = sim::SimWorld::create(simc, ctx.seed);
+  if (!w0) {
+    return w0.error().withContext("calibrate");
+  }
+  // In focus on the glass (z = 0) at the image centre: the drive position comes from the world.
+  const auto focus = (*w0)->focusForUm("fine", {0, 0, 0});
+  if (!focus) {
+    return makeError(ErrorCode::Internal, "calibrate: no in-focus position for the fine camera");
+  }
+  simc["zoom_focus"]["focus_um"] = *focus;
+  auto w = sim::SimWorld::create(simc, ctx.seed);
+  if (!w) {
+    return w.error().withContext("calibrate");
+  }
+  sim::SimWorld& world = **w;
+  const sim::CameraTruth truth = world.cameraTruth("fine");
+  // The glass: the operator picks the one whose pitch suits the zoom (4.2.1: each magnification
+  // needs its own); by default the coarsest of the usual pitches with 10 features across the view.
+  double pitch = ctx.params.number("pitch_um");
+  if (pitch == 0.0) {
+    const double view_um = truth.width * truth.um_per_px;
+    pitch = 20.0;
+    for (double p : {500.0, 200.0, 100.0, 50.0, 20.0}) {
+      if (view_um / p >= 10.0) {
+        pitch = p;
+        break;
+      }
+    }
+  }
+  const double feature = 0.5 * pitch;
+  world.setSpheres({});
+  world.clearDust();
+  world.setToolsVisible(false);
+  if (Status st = world.setCalibrationGlass(kind, pitch, feature); !st) {
+    return st.withContext("calibrate");
+  }
+  ctx.progress(0.2, "detecting the " + kind);
+  const cv::Mat img = world.renderNow("fine", true);
+  calib::PatternOptions po;
+  po.pitch_um = pitch;
+  po.feature_um = feature;
+  auto det =
+      kind == "circles" ? calib::detectCircleGrid(img, po) : calib::detectSquareGrid(img, po);
+  if (!det) {
+    return det.error().withContext("calibrate: " + kind);
+  }
+  const std::vector<calib::Correspondence> pts = calib::toCorrespondences(*det);
+  calib::CalibrationOptions o;
+  o.pixel_um = truth.pixel_um;
+  o.cx_px = 0.5 * (truth.width - 1);
+  o.cy_px = 0.5 * (truth.height - 1);
+  ctx.progress(0.6, "solving");
+  auto cal = calib::calibrateWeakPerspective(pts, o);
+  if (!cal) {
+    return cal.error().withContext("calibrate: " + kind);
+  }
+  ExperimentOutcome out;
+  out.metrics = compareWithTruth(*cal, truth, out.ground_truth);
+  out.metrics["points"] = pts.size();
+  // The glass frame's origin is the feature nearest the image centre: which site of the glass it is
+  // (features at (i, j) * pitch in the world while the sample stage is at its start).
+  // (the disc, or the centre of the square whose corners are indexed (0, 0)).
+  Eigen::Vector2d origin_px = Eigen::Vector2d::Zero();
+  int in_origin = 0;
+  for (const auto& f : det->features) {
+    if (f.i == 0 && f.j == 0) {
+      origin_px += f.image_px;
+      ++in_origin;
+    }
+  }
+  origin_px /= std::max(1, in_origin);
+  Eigen::Vector3d site = Eigen::Vector3d::Zero();
+  double best = 1e300;
+  const long n_sites = static_cast<long>(std::ceil(0.6 * truth.width * truth.um_per_px / pitch));
+  for (long i = -n_sites; i <= n_sites; ++i) {
+    for (long j = -n_sites; j <= n_sites; ++j) {
+      const Eigen::Vector3d c(double(i) * pitch, double(j) * pitch, 0.0);
+      if (auto p = world.projectUnbounded("fine", c)) {
+        const double d = std::hypot(p->u_px - origin_px.x(), p->v_px - origin_px.y());
+        if (d < best) {
+          best = d;
+          site = c;
+        }
+      }
+    }
+  }
+  // Predictions over the whole view (the glass frame mapped back to the world through the origin
+  // site) against the simulator's projection: the map error, on points between the features too.
+  ErrorAccum held;
+  for (double fu = 0.05; fu < 1.0; fu += 0.1) {
+    for (double fv = 0.05; fv < 1.0; fv += 0.1) {
+      const Eigen::Vector2d px(fu * (truth.width - 1), fv * (truth.height - 1));
+      // The world point there, by the model's own inverse at z = 0 of the glass frame.
+      const Eigen::Vector2d und = cal->model.undistortUm(px) / cal->model.M;
+      const Eigen::Matrix2d a = cal->model.R.topLeftCorner<2, 2>();
+      const Eigen::Vector2d q =
+          a.inverse() * (und - Eigen::Vector2d(cal->model.tx_um, cal->model.ty_um));
+      auto p = world.projectUnbounded("fine", site + Eigen::Vector3d(q.x(), q.y(), 0));
+      if (p) {
+        held.add(std::hypot(p->u_px - px.x(), p->v_px - px.y()));
+      }
+    }
+  }
+  out.metrics["heldout_rms_px"] = held.rmse();
+  out.metrics["heldout_max_px"] = held.max;
+  out.ground_truth["heldout_points"] = held.n;
+  out.ground_truth["pitch_um"] = pitch;
+  out.ground_truth["feature_um"] = feature;
+  out.ground_truth["origin_site_um"] = {site.x(), site.y()};
+  out.ground_truth["lattice_rms_px"] = det->lattice_rms_px;
+  out.ground_truth["calibration"] = cal->toJson();
+  out.ground_truth["zoom"] = zoom;
+  out.passed = held.rmse() <= 0.2 && std::abs(out.metrics["M_error_pct"].get<double>()) <= 0.5;
+  ctx.progress(1.0, "done");
+  return out;
+}
+
 Expected<ExperimentOutcome> runCalibrate(ExperimentContext& ctx) {
   const std::string pattern = ctx.params.text("pattern");
   if (pattern == "virtual") {
     return runVirtual(ctx);
   }
-  return makeError(ErrorCode::InvalidArgument, "pattern=" + pattern + " is not supported");
+  return runGlass(ctx, pattern);
 }
 
 }  // namespace
@@ -258,7 +383,22 @@ void registerCalibrationExperiment(ExperimentRegistry& registry) {
   e.name = "calibrate";
   e.summary = "optical calibration (5.2.1): weak-perspective model from a virtual or glass pattern";
   e.params = {
-      {"pattern", ParamType::Text, "virtual", 0, 0, {"virtual"}, "", "calibration pattern"},
+      {"pattern",
+       ParamType::Text,
+       "virtual",
+       0,
+       0,
+       {"virtual", "circles", "squares"},
+       "",
+       "calibration pattern: the probe's virtual grid, or a glass of circles or squares"},
+      {"pitch_um",
+       ParamType::Number,
+       0.0,
+       0.0,
+       2000.0,
+       {},
+       "um",
+       "glass: feature pitch (0: the coarsest of 500/200/100/50/20 um with 10 across the view)"},
       {"zoom", ParamType::Number, 3.0, 0.75, 11.25, {}, "", "total zoom of the fine camera"},
       {"scene",
        ParamType::Text,
