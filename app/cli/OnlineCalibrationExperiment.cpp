@@ -10,8 +10,12 @@
 // mid-exposure time; the pair (encoders x, y, z = 0; detected centre, absolute px) is one update of
 // the online estimator. Frames without a detection are counted (missed_frames) and not used. After
 // the update of iteration change_at the zoom is commanded from zoom_from to zoom_to (it turns at
-// the drive's zoom_rate_per_s); while it turns the estimator forgets at lambda_moving. The focus
-// drive follows the sphere (SimWorld::focusForUm).
+// the drive's zoom_rate_per_s, 0.2 s for 0.9 -> 1.2 at 1.5/s); while it turns, and for hold_frames
+// updates after (frames exposed while it turned are still arriving, and the estimate lags the
+// moving M), the estimator forgets at lambda_moving. 0.5, a memory of about two frames, converged
+// fastest in a sweep (0.4 converges later: the few frames in memory span too short an arc of the
+// circle to pin P down). The focus drive follows the sphere (SimWorld::focusForUm, the truth
+// standing in for an autofocus).
 //
 // Metrics: converge_steps (iterations after change_at until the estimated M stays within 1 % of
 // the TRUE M of each frame to the end), converge_time_s (that many frame periods),
@@ -24,6 +28,7 @@
 #include <algorithm>
 #include <cmath>
 #include <limits>
+#include <optional>
 #include <string>
 #include <vector>
 
