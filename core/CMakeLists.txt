@@ -4,8 +4,9 @@ add_subdirectory(calibration)
 add_subdirectory(control)
 add_subdirectory(engine)
 add_subdirectory(estimation)
+add_subdirectory(planning)
 add_subdirectory(vision)
 
 add_library(umanip_core INTERFACE)
 target_link_libraries(umanip_core INTERFACE umanip_calibration umanip_control umanip_engine
-                                                umanip_estimation umanip_vision)
+                                                umanip_estimation umanip_planning umanip_vision)

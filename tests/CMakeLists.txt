@@ -43,6 +43,10 @@ umanip_add_gtest(test_estimation
   SOURCES unit/estimation/RlsTest.cpp unit/estimation/OnlineCalibrationTest.cpp
   LIBS umanip_estimation LABELS unit)
 
+umanip_add_gtest(test_planning
+  SOURCES unit/planning/PatternTest.cpp unit/planning/PushPlannerTest.cpp
+  LIBS umanip_planning LABELS unit)
+
 umanip_add_gtest(test_vision
   SOURCES unit/vision/SpheresTest.cpp unit/vision/ProbeTest.cpp unit/vision/FocusTest.cpp
           unit/vision/TrackingTest.cpp unit/vision/BadInputTest.cpp unit/vision/GripperTest.cpp

@@ -1,0 +1,431 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+#include "core/planning/PushPlanner.h"
+
+#include <algorithm>
+#include <cmath>
+#include <sstream>
+#include <string>
+
+#include "core/planning/Geometry.h"
+
+namespace umanip::plan {
+
+namespace {
+
+constexpr double kShrinkUm = 1e-6;  // how far inside a start (or target) a shrunk disk ends
+
+std::string pt(const Eigen::Vector2d& p) {
+  std::ostringstream s;
+  s << "(" << p.x() << ", " << p.y() << ")";
+  return s.str();
+}
+
+Status invalid(const std::string& m) {
+  return Status(ErrorCode::InvalidArgument, m);
+}
+
+bool inside(const PlannerConfig& cfg, const Eigen::Vector2d& p) {
+  return !cfg.workspace_um || cfg.workspace_um->contains(p);
+}
+
+double contactDistance(const PlannerConfig& cfg) {
+  return cfg.probe_radius_um + cfg.sphere_radius_um;
+}
+
+/// Probe-centre disks of the spheres; `pushed` gets the smaller clearance, `skip` is left out.
+std::vector<Disk> probeDisks(const PlannerConfig& cfg, const std::vector<Eigen::Vector2d>& spheres,
+                             int pushed, int skip) {
+  std::vector<Disk> out;
+  for (std::size_t j = 0; j < spheres.size(); ++j) {
+    if (static_cast<int>(j) == skip) {
+      continue;
+    }
+    const double c = static_cast<int>(j) == pushed
+                         ? std::min(cfg.clearance_um, cfg.approach_margin_um / 2.0)
+                         : cfg.clearance_um;
+    out.push_back({spheres[j], contactDistance(cfg) + c});
+  }
+  return out;
+}
+
+/// Shrinks every disk the point lies inside to end just inside the point.
+void shrinkAround(std::vector<Disk>& disks, const Eigen::Vector2d& p) {
+  for (Disk& d : disks) {
+    const double dist = (p - d.centre_um).norm();
+    if (dist < d.radius_um) {
+      d.radius_um = std::max(0.0, dist - kShrinkUm);
+    }
+  }
+}
+
+std::vector<Eigen::Vector2d> vias(const PlannerConfig& cfg, const std::vector<Disk>& disks) {
+  std::vector<Eigen::Vector2d> out;
+  for (const Disk& d : disks) {
+    for (const Eigen::Vector2d& v : ringAround(d, cfg.ring_sides)) {
+      if (inside(cfg, v) && pointClear(v, disks)) {
+        out.push_back(v);
+      }
+    }
+  }
+  return out;
+}
+
+Path makePath(std::vector<Eigen::Vector2d> pts) {
+  Path p;
+  p.length_um = polylineLength(pts);
+  p.points_um = std::move(pts);
+  return p;
+}
+
+Status checkFinite(const std::vector<Eigen::Vector2d>& spheres) {
+  for (std::size_t j = 0; j < spheres.size(); ++j) {
+    if (!spheres[j].allFinite()) {
+      return invalid("sphere " + std::to_string(j) + " is not finite: " + pt(spheres[j]));
+    }
+  }
+  return {};
+}
+
+/// The probe path among already-built disks (start shrinking done here).
+Expected<Path> probePathAmong(const PlannerConfig& cfg, std::vector<Disk> disks,
+                              const std::vector<int>& disk_sphere, const Eigen::Vector2d& start,
+                              const Eigen::Vector2d& goal) {
+  if (!inside(cfg, start) || !inside(cfg, goal)) {
+    return Status(ErrorCode::OutOfRange,
+                  "probe path " + pt(start) + " -> " + pt(goal) + " leaves the workspace");
+  }
+  for (std::size_t k = 0; k < disks.size(); ++k) {
+    const double dist = (goal - disks[k].centre_um).norm();
+    if (dist < disks[k].radius_um) {
+      std::ostringstream s;
+      s << "probe goal " << pt(goal) << " is " << dist << " um from sphere " << disk_sphere[k]
+        << ", inside its clearance (" << disks[k].radius_um << " um)";
+      return invalid(s.str());
+    }
+  }
+  shrinkAround(disks, start);
+  const auto clear = [&](const Eigen::Vector2d& a, const Eigen::Vector2d& b) {
+    return segmentClear(a, b, disks);
+  };
+  if (clear(start, goal)) {
+    return makePath({start, goal});
+  }
+  auto route = shortestPolyline(start, goal, vias(cfg, disks), clear, 0.0);
+  if (!route) {
+    return invalid("no collision-free probe path from " + pt(start) + " to " + pt(goal));
+  }
+  return makePath(std::move(*route));
+}
+
+}  // namespace
+
+Status validateConfig(const PlannerConfig& cfg) {
+  const auto bad = [](const char* name, double v, const char* need) {
+    std::ostringstream s;
+    s << "planner " << name << "=" << v << " must be " << need;
+    return invalid(s.str());
+  };
+  if (!std::isfinite(cfg.sphere_radius_um) || cfg.sphere_radius_um <= 0.0) {
+    return bad("sphere_radius_um", cfg.sphere_radius_um, "finite and > 0");
+  }
+  if (!std::isfinite(cfg.probe_radius_um) || cfg.probe_radius_um < 0.0) {
+    return bad("probe_radius_um", cfg.probe_radius_um, "finite and >= 0");
+  }
+  if (!std::isfinite(cfg.approach_margin_um) || cfg.approach_margin_um <= 0.0) {
+    return bad("approach_margin_um", cfg.approach_margin_um, "finite and > 0");
+  }
+  if (!std::isfinite(cfg.clearance_um) || cfg.clearance_um < 0.0) {
+    return bad("clearance_um", cfg.clearance_um, "finite and >= 0");
+  }
+  if (cfg.ring_sides < 6) {
+    return bad("ring_sides", cfg.ring_sides, ">= 6");
+  }
+  if (!std::isfinite(cfg.leg_penalty_um) || cfg.leg_penalty_um < 0.0) {
+    return bad("leg_penalty_um", cfg.leg_penalty_um, "finite and >= 0");
+  }
+  if (cfg.max_plan_evaluations < 1) {
+    return bad("max_plan_evaluations", cfg.max_plan_evaluations, ">= 1");
+  }
+  if (cfg.workspace_um && (cfg.workspace_um->isEmpty() || !cfg.workspace_um->min().allFinite() ||
+                           !cfg.workspace_um->max().allFinite())) {
+    return invalid("planner workspace_um " + pt(cfg.workspace_um->min()) + " - " +
+                   pt(cfg.workspace_um->max()) + " must be finite and non-empty");
+  }
+  return {};
+}
+
+Expected<Path> planProbePath(const PlannerConfig& cfg,
+                             const std::vector<Eigen::Vector2d>& spheres_um,
+                             const Eigen::Vector2d& start_um, const Eigen::Vector2d& goal_um,
+                             int pushed) {
+  if (Status s = validateConfig(cfg); !s) {
+    return s;
+  }
+  if (Status s = checkFinite(spheres_um); !s) {
+    return s;
+  }
+  if (!start_um.allFinite() || !goal_um.allFinite()) {
+    return invalid("probe path " + pt(start_um) + " -> " + pt(goal_um) + " is not finite");
+  }
+  std::vector<int> ids(spheres_um.size());
+  for (std::size_t j = 0; j < ids.size(); ++j) {
+    ids[j] = static_cast<int>(j);
+  }
+  return probePathAmong(cfg, probeDisks(cfg, spheres_um, pushed, -1), ids, start_um, goal_um);
+}
+
+Expected<PushPlan> planPush(const PlannerConfig& cfg,
+                            const std::vector<Eigen::Vector2d>& spheres_um, int sphere,
+                            const Eigen::Vector2d& target_um,
+                            const Eigen::Vector2d& probe_start_um) {
+  if (Status s = validateConfig(cfg); !s) {
+    return s;
+  }
+  if (sphere < 0 || sphere >= static_cast<int>(spheres_um.size())) {
+    return invalid("sphere index " + std::to_string(sphere) + " is outside [0, " +
+                   std::to_string(spheres_um.size()) + ")");
+  }
+  if (Status s = checkFinite(spheres_um); !s) {
+    return s;
+  }
+  if (!target_um.allFinite() || !probe_start_um.allFinite()) {
+    return invalid("target " + pt(target_um) + " or probe start " + pt(probe_start_um) +
+                   " is not finite");
+  }
+  if (!inside(cfg, target_um)) {
+    return Status(ErrorCode::OutOfRange, "target " + pt(target_um) + " is outside the workspace");
+  }
+  const Eigen::Vector2d from = spheres_um[static_cast<std::size_t>(sphere)];
+  const double diameter = 2.0 * cfg.sphere_radius_um;
+  std::vector<Disk> sphere_disks;  // the pushed sphere's centre against the others
+  for (std::size_t j = 0; j < spheres_um.size(); ++j) {
+    if (static_cast<int>(j) == sphere) {
+      continue;
+    }
+    const double d_goal = (target_um - spheres_um[j]).norm();
+    if (d_goal < diameter - kShrinkUm) {
+      std::ostringstream s;
+      s << "target " << pt(target_um) << " is occupied by sphere " << j << " (" << d_goal
+        << " um from it, less than a diameter)";
+      return invalid(s.str());
+    }
+    Disk d{spheres_um[j], diameter + cfg.clearance_um};
+    d.radius_um = std::min(d.radius_um, d_goal - kShrinkUm);
+    sphere_disks.push_back(d);
+  }
+  shrinkAround(sphere_disks, from);
+  const std::vector<Disk> sweep_disks = probeDisks(cfg, spheres_um, -1, sphere);
+  const double contact = contactDistance(cfg);
+  const double approach = contact + cfg.approach_margin_um;
+  // A leg a -> b: the sphere's centre along it, and the probe's from the approach point to the end.
+  const auto leg_ok = [&](const Eigen::Vector2d& a, const Eigen::Vector2d& b) {
+    const double len = (b - a).norm();
+    if (len <= 0.0) {
+      return false;
+    }
+    const Eigen::Vector2d u = (b - a) / len;
+    const Eigen::Vector2d p0 = a - approach * u;
+    const Eigen::Vector2d p1 = b - contact * u;
+    return inside(cfg, p0) && inside(cfg, p1) && segmentClear(a, b, sphere_disks) &&
+           segmentClear(p0, p1, sweep_disks);
+  };
+
+  PushPlan plan;
+  plan.sphere = sphere;
+  plan.target_um = target_um;
+  plan.probe_end_um = probe_start_um;
+  if ((target_um - from).norm() <= kShrinkUm) {
+    plan.sphere_path = makePath({from, target_um});
+    return plan;
+  }
+  std::vector<Eigen::Vector2d> route;
+  if (leg_ok(from, target_um)) {
+    route = {from, target_um};
+  } else {
+    // Vias round the obstacles, plus a fan round the start and the target: a sphere touching a
+    // neighbour can only leave sideways (the probe cannot get between them), and a close-packed
+    // target can only be entered from its free side.
+    std::vector<Eigen::Vector2d> via = vias(cfg, sphere_disks);
+    for (const Eigen::Vector2d& c : {from, target_um}) {
+      for (const Eigen::Vector2d& v :
+           ringAround({c, diameter + cfg.clearance_um}, cfg.ring_sides)) {
+        if (inside(cfg, v) && pointClear(v, sphere_disks)) {
+          via.push_back(v);
+        }
+      }
+    }
+    auto found = shortestPolyline(from, target_um, via, leg_ok, cfg.leg_penalty_um);
+    if (!found) {
+      return invalid("no collision-free push of sphere " + std::to_string(sphere) + " from " +
+                     pt(from) + " to " + pt(target_um));
+    }
+    route = std::move(*found);
+  }
+  plan.sphere_path = makePath(route);
+
+  std::vector<Eigen::Vector2d> now = spheres_um;
+  Eigen::Vector2d probe = probe_start_um;
+  for (std::size_t k = 1; k < route.size(); ++k) {
+    PushLeg leg;
+    leg.sphere_from_um = route[k - 1];
+    leg.sphere_to_um = route[k];
+    leg.direction = (leg.sphere_to_um - leg.sphere_from_um).normalized();
+    leg.approach_um = leg.sphere_from_um - approach * leg.direction;
+    leg.contact_um = leg.sphere_from_um - contact * leg.direction;
+    leg.probe_end_um = leg.sphere_to_um - contact * leg.direction;
+    now[static_cast<std::size_t>(sphere)] = leg.sphere_from_um;
+    std::vector<int> ids(now.size());
+    for (std::size_t j = 0; j < ids.size(); ++j) {
+      ids[j] = static_cast<int>(j);
+    }
+    auto path = probePathAmong(cfg, probeDisks(cfg, now, sphere, -1), ids, probe, leg.approach_um);
+    if (!path) {
+      return path.error().withContext("sphere " + std::to_string(sphere) + " leg " +
+                                      std::to_string(k) + " approach");
+    }
+    leg.probe_path = std::move(*path);
+    plan.probe_travel_um += leg.probe_path.length_um + (leg.probe_end_um - leg.approach_um).norm();
+    probe = leg.probe_end_um;
+    plan.legs.push_back(std::move(leg));
+  }
+  plan.probe_end_um = probe;
+  return plan;
+}
+
+namespace {
+
+struct OrderSearch {
+  const PlannerConfig& cfg;
+  const std::vector<Eigen::Vector2d>& targets;
+  const Assignment& assignment;
+  int evaluations = 0;
+  bool out_of_budget = false;
+  std::string last_refusal;
+  std::vector<PatternStep> best;
+
+  bool dfs(std::vector<Eigen::Vector2d>& spheres, std::vector<bool>& done,
+           const Eigen::Vector2d& probe, std::vector<PatternStep>& steps) {
+    if (steps.size() == targets.size()) {
+      best = steps;
+      return true;
+    }
+    std::vector<std::pair<double, PatternStep>> feasible;
+    for (std::size_t t = 0; t < targets.size(); ++t) {
+      if (done[t]) {
+        continue;
+      }
+      if (evaluations >= cfg.max_plan_evaluations) {
+        out_of_budget = true;
+        return false;
+      }
+      ++evaluations;
+      auto plan = planPush(cfg, spheres, assignment.sphere_for_target[t], targets[t], probe);
+      if (!plan) {
+        last_refusal = "target " + std::to_string(t) + ": " + plan.error().message();
+        continue;
+      }
+      const double cost = plan->probe_travel_um + plan->sphere_path.length_um;
+      feasible.push_back({cost, PatternStep{static_cast<int>(t), std::move(*plan)}});
+    }
+    std::stable_sort(feasible.begin(), feasible.end(),
+                     [](const auto& a, const auto& b) { return a.first < b.first; });
+    for (auto& [cost, step] : feasible) {
+      const auto t = static_cast<std::size_t>(step.target);
+      const auto s = static_cast<std::size_t>(step.push.sphere);
+      const Eigen::Vector2d before = spheres[s];
+      spheres[s] = targets[t];
+      done[t] = true;
+      const Eigen::Vector2d probe_after = step.push.probe_end_um;
+      steps.push_back(step);
+      if (dfs(spheres, done, probe_after, steps)) {
+        return true;
+      }
+      steps.pop_back();
+      done[t] = false;
+      spheres[s] = before;
+      if (out_of_budget) {
+        return false;
+      }
+    }
+    return false;
+  }
+};
+
+}  // namespace
+
+Expected<PatternPlan> planPattern(const PlannerConfig& cfg,
+                                  const std::vector<Eigen::Vector2d>& spheres_um,
+                                  const std::vector<Eigen::Vector2d>& targets_um,
+                                  const Assignment& assignment,
+                                  const Eigen::Vector2d& probe_start_um,
+                                  const std::optional<Eigen::Vector2d>& home_um) {
+  if (Status s = validateConfig(cfg); !s) {
+    return s;
+  }
+  if (Status s = checkFinite(spheres_um); !s) {
+    return s;
+  }
+  if (assignment.sphere_for_target.size() != targets_um.size()) {
+    return invalid("assignment has " + std::to_string(assignment.sphere_for_target.size()) +
+                   " entries for " + std::to_string(targets_um.size()) + " targets");
+  }
+  std::vector<bool> assigned(spheres_um.size(), false);
+  for (std::size_t t = 0; t < targets_um.size(); ++t) {
+    const int s = assignment.sphere_for_target[t];
+    if (s < 0 || s >= static_cast<int>(spheres_um.size()) ||
+        assigned[static_cast<std::size_t>(s)]) {
+      return invalid("assignment of target " + std::to_string(t) + " to sphere " +
+                     std::to_string(s) + " is out of range or repeated");
+    }
+    assigned[static_cast<std::size_t>(s)] = true;
+    if (!targets_um[t].allFinite()) {
+      return invalid("target " + std::to_string(t) + " is not finite: " + pt(targets_um[t]));
+    }
+  }
+  // A sphere outside the pattern never moves, so a target it sits on can never be reached.
+  for (std::size_t t = 0; t < targets_um.size(); ++t) {
+    for (std::size_t j = 0; j < spheres_um.size(); ++j) {
+      const double d = (targets_um[t] - spheres_um[j]).norm();
+      if (!assigned[j] && d < 2.0 * cfg.sphere_radius_um - kShrinkUm) {
+        std::ostringstream s;
+        s << "target " << t << " " << pt(targets_um[t]) << " is occupied by sphere " << j
+          << ", which is not in the pattern (" << d << " um away): move it first";
+        return invalid(s.str());
+      }
+    }
+  }
+  OrderSearch search{cfg, targets_um, assignment, 0, false, {}, {}};
+  std::vector<Eigen::Vector2d> spheres = spheres_um;
+  std::vector<bool> done(targets_um.size(), false);
+  std::vector<PatternStep> steps;
+  if (!search.dfs(spheres, done, probe_start_um, steps)) {
+    std::string m = search.out_of_budget ? "no push order found within max_plan_evaluations=" +
+                                               std::to_string(cfg.max_plan_evaluations)
+                                         : "no feasible push order";
+    if (!search.last_refusal.empty()) {
+      m += "; last refusal: " + search.last_refusal;
+    }
+    return invalid(m);
+  }
+  PatternPlan out;
+  out.steps = std::move(search.best);
+  out.final_spheres_um = spheres_um;
+  Eigen::Vector2d probe = probe_start_um;
+  for (const PatternStep& st : out.steps) {
+    out.final_spheres_um[static_cast<std::size_t>(st.push.sphere)] =
+        targets_um[static_cast<std::size_t>(st.target)];
+    out.probe_travel_um += st.push.probe_travel_um;
+    probe = st.push.probe_end_um;
+  }
+  if (home_um) {
+    auto home = planProbePath(cfg, out.final_spheres_um, probe, *home_um);
+    if (!home) {
+      return home.error().withContext("way home");
+    }
+    out.probe_travel_um += home->length_um;
+    out.home_path = std::move(*home);
+  }
+  return out;
+}
+
+}  // namespace umanip::plan
