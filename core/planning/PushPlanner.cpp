@@ -58,12 +58,23 @@ void shrinkAround(std::vector<Disk>& disks, const Eigen::Vector2d& p) {
   }
 }
 
-std::vector<Eigen::Vector2d> vias(const PlannerConfig& cfg, const std::vector<Disk>& disks) {
+/// Polygon vertices round every disk that are outside all of them. coarse: also the vertices of
+/// polygons with half and a quarter of the sides (farther out): fewer, longer legs round an
+/// obstacle, which matters for pushes (each leg costs a trip of the probe round the sphere).
+std::vector<Eigen::Vector2d> vias(const PlannerConfig& cfg, const std::vector<Disk>& disks,
+                                  bool coarse = false) {
+  std::vector<int> sides{cfg.ring_sides};
+  if (coarse) {
+    sides.push_back(std::max(4, cfg.ring_sides / 2));
+    sides.push_back(std::max(4, cfg.ring_sides / 4));
+  }
   std::vector<Eigen::Vector2d> out;
   for (const Disk& d : disks) {
-    for (const Eigen::Vector2d& v : ringAround(d, cfg.ring_sides)) {
-      if (inside(cfg, v) && pointClear(v, disks)) {
-        out.push_back(v);
+    for (int n : sides) {
+      for (const Eigen::Vector2d& v : ringAround(d, n)) {
+        if (inside(cfg, v) && pointClear(v, disks)) {
+          out.push_back(v);
+        }
       }
     }
   }
@@ -245,7 +256,7 @@ Expected<PushPlan> planPush(const PlannerConfig& cfg,
     // Vias round the obstacles, plus a fan round the start and the target: a sphere touching a
     // neighbour can only leave sideways (the probe cannot get between them), and a close-packed
     // target can only be entered from its free side.
-    std::vector<Eigen::Vector2d> via = vias(cfg, sphere_disks);
+    std::vector<Eigen::Vector2d> via = vias(cfg, sphere_disks, true);
     for (const Eigen::Vector2d& c : {from, target_um}) {
       for (const Eigen::Vector2d& v :
            ringAround({c, diameter + cfg.clearance_um}, cfg.ring_sides)) {

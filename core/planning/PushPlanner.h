@@ -14,7 +14,9 @@
 // edges 1e-6 um outside the disk), searched by A* for the shortest route; every edge taken is
 // checked exactly against every disk (segment-to-centre distance >= radius), so a returned path
 // is collision-free on this geometry by construction, whatever the polygon. The detour is within
-// 1/cos(pi/ring_sides) of the shortest one (16 sides: 2 %).
+// 1/cos(pi/ring_sides) of the shortest one (16 sides: 2 %). The sphere's graph also has the
+// vertices of coarser polygons (half, a quarter of the sides) and a fan round its start and target,
+// and each leg costs leg_penalty_um more: fewer legs, since the probe has to go round for each.
 // Starting inside a disk (the probe in contact after a push, spheres that touch): that disk is
 // shrunk to just inside the start, so a path never comes closer to it than it starts. A sphere's
 // target may lie closer to a placed sphere than the clearance (a close-packed pattern): that

@@ -188,8 +188,10 @@ TEST(PushPlanner, BlockedStraightPushGetsLegs) {
   const std::vector<V> spheres{{0, 0}, {300, 0}, {300, 500}};
   auto p = planPush(c, spheres, 0, {600, 0}, {-100, 0});
   ASSERT_TRUE(p) << p.error().toString();
-  EXPECT_GE(p->legs.size(), 2u);
+  // Over the obstacle and back down: two legs (not a walk round its polygon), 4 % longer.
+  EXPECT_EQ(p->legs.size(), 2u);
   EXPECT_GT(p->sphere_path.length_um, 600.0);
+  EXPECT_LT(p->sphere_path.length_um, 630.0);
   expectPushClear(c, spheres, *p);
 }
 
@@ -248,6 +250,27 @@ TEST(PushPlanner, ThreeSpheresIntoALine) {
     expectClear(plan->home_path->points_um, now[j],
                 c.probe_radius_um + c.sphere_radius_um + c.clearance_um, "home",
                 static_cast<int>(j));
+  }
+}
+
+TEST(PushPlanner, DenseFieldPatternIsCollisionFree) {
+  // 30 spheres scattered over 1.5 mm, five of them pushed into a row: every push checked against
+  // the spheres as they are at that moment (placed ones at their targets).
+  PlannerConfig c = config();
+  std::mt19937 rng(3);
+  const std::vector<V> spheres = randomSpheres(rng, 30, 1500.0, 90.0);
+  std::vector<V> targets;
+  for (int k = 0; k < 5; ++k) {
+    targets.emplace_back(450.0 + 150.0 * k, 1700.0);
+  }
+  auto a = assignSpheresToTargets(spheres, targets, 2 * c.sphere_radius_um);
+  ASSERT_TRUE(a);
+  auto plan = planPattern(c, spheres, targets, *a, {-200, -200}, V(-200, -200));
+  ASSERT_TRUE(plan) << plan.error().toString();
+  std::vector<V> now = spheres;
+  for (const PatternStep& st : plan->steps) {
+    expectPushClear(c, now, st.push);
+    now[static_cast<std::size_t>(st.push.sphere)] = targets[static_cast<std::size_t>(st.target)];
   }
 }
 
