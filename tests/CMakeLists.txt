@@ -43,6 +43,10 @@ umanip_add_gtest(test_estimation
   SOURCES unit/estimation/RlsTest.cpp unit/estimation/OnlineCalibrationTest.cpp
   LIBS umanip_estimation LABELS unit)
 
+umanip_add_gtest(test_membrane
+  SOURCES unit/estimation/MembraneModelTest.cpp
+  LIBS umanip_estimation LABELS unit)
+
 umanip_add_gtest(test_planning
   SOURCES unit/planning/PatternTest.cpp unit/planning/PushPlannerTest.cpp
   LIBS umanip_planning LABELS unit)
