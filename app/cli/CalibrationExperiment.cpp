@@ -37,13 +37,10 @@ nlohmann::json compareWithTruth(const calib::CalibrationResult& cal, const sim::
   Eigen::Matrix3d R = cal.model.R;
   bool mirrored = false;
   if (cal.coplanar) {
-    if (auto sr = calib::scaledRotationFromBlock(R.topLeftCorner<2, 2>())) {
-      const Eigen::Matrix3d& other =
-          (sr->R - R).norm() < (sr->R_mirrored - R).norm() ? sr->R_mirrored : sr->R;
-      if ((other - R_true).norm() < (R - R_true).norm()) {
-        R = other;
-        mirrored = true;
-      }
+    const Eigen::Matrix3d other = calib::mirrorTilt(R);
+    if ((other - R_true).norm() < (R - R_true).norm()) {
+      R = other;
+      mirrored = true;
     }
   }
   const Eigen::Vector3d a = calib::anglesFromRotation(R) / kDeg;

@@ -378,6 +378,27 @@ Expected<Lattice> fitLattice(const std::vector<Blob>& blobs, const Eigen::Vector
   lat.idx.assign(static_cast<std::size_t>(n), Eigen::Vector2i::Zero());
   lat.ok.assign(static_cast<std::size_t>(n), 0);
   std::vector<double> res(static_cast<std::size_t>(n), 0.0);
+  // Blob k at lattice coordinates q takes the nearest site if it is near enough and no closer blob
+  // holds it (a blob that loses its site to a closer one is dropped).
+  auto place = [&](int k, const Eigen::Vector2d& q, std::map<std::pair<int, int>, int>& site) {
+    const auto ks = static_cast<std::size_t>(k);
+    const Eigen::Vector2i r(static_cast<int>(std::lround(q.x())),
+                            static_cast<int>(std::lround(q.y())));
+    res[ks] = (q - r.cast<double>()).norm();
+    if (res[ks] > tol) {
+      return;
+    }
+    lat.idx[ks] = r;
+    auto [it, fresh] = site.emplace(std::pair{r.x(), r.y()}, k);
+    if (!fresh) {
+      if (res[ks] >= res[static_cast<std::size_t>(it->second)]) {
+        return;
+      }
+      lat.ok[static_cast<std::size_t>(it->second)] = 0;
+      it->second = k;
+    }
+    lat.ok[ks] = 1;
+  };
   // Grow: assign within a radius (in pitches), refit, double the radius.
   for (double radius = 2.5;; radius *= 2.0) {
     const Eigen::Matrix2d Li = lat.L.inverse();
@@ -391,23 +412,7 @@ Expected<Lattice> fitLattice(const std::vector<Blob>& blobs, const Eigen::Vector
         covered = false;
         continue;
       }
-      const Eigen::Vector2i r(static_cast<int>(std::lround(q.x())),
-                              static_cast<int>(std::lround(q.y())));
-      res[ks] = (q - r.cast<double>()).norm();
-      if (res[ks] > tol) {
-        continue;
-      }
-      lat.idx[ks] = r;
-      auto [it, fresh] = site.emplace(std::pair{r.x(), r.y()}, k);
-      if (!fresh) {
-        if (res[ks] < res[static_cast<std::size_t>(it->second)]) {
-          lat.ok[static_cast<std::size_t>(it->second)] = 0;
-          it->second = k;
-        } else {
-          continue;
-        }
-      }
-      lat.ok[ks] = 1;
+      place(k, q, site);
     }
     // Affine refit: c = o + L idx.
     Eigen::Matrix3d AtA = Eigen::Matrix3d::Zero();
@@ -441,23 +446,7 @@ Expected<Lattice> fitLattice(const std::vector<Blob>& blobs, const Eigen::Vector
       auto ks = static_cast<std::size_t>(k);
       lat.ok[ks] = 0;
       const Eigen::Vector2d q = Li * (blobs[k].c - lat.o);
-      const Eigen::Vector2i r(static_cast<int>(std::lround(q.x())),
-                              static_cast<int>(std::lround(q.y())));
-      res[ks] = (q - r.cast<double>()).norm();
-      if (res[ks] > tol) {
-        continue;
-      }
-      lat.idx[ks] = r;
-      auto [it, fresh] = site.emplace(std::pair{r.x(), r.y()}, k);
-      if (!fresh) {
-        if (res[ks] < res[static_cast<std::size_t>(it->second)]) {
-          lat.ok[static_cast<std::size_t>(it->second)] = 0;
-          it->second = k;
-        } else {
-          continue;
-        }
-      }
-      lat.ok[ks] = 1;
+      place(k, q, site);
     }
   }
   double se = 0;

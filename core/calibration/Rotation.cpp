@@ -47,6 +47,8 @@ Eigen::Matrix3d embed(const Eigen::Matrix2d& r2) {
   return r;
 }
 
+}  // namespace
+
 Eigen::Matrix3d mirrorTilt(const Eigen::Matrix3d& R) {
   Eigen::Matrix3d m = R;
   m(0, 2) = -R(0, 2);
@@ -54,8 +56,6 @@ Eigen::Matrix3d mirrorTilt(const Eigen::Matrix3d& R) {
   m.row(2) = m.row(0).cross(m.row(1));
   return m;
 }
-
-}  // namespace
 
 Expected<ScaledRotation> scaledRotationFromBlock(const Eigen::Matrix2d& A) {
   Eigen::JacobiSVD<Eigen::Matrix2d> svd(A, Eigen::ComputeFullU | Eigen::ComputeFullV);

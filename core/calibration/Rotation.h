@@ -31,6 +31,10 @@ struct ScaledRotation {
   Eigen::Matrix3d R_mirrored;
 };
 
+/// The same rotation with the tilt mirrored: r13 and r23 negated, the third row their rows' cross
+/// product. Both give the same 2x2 block, so weak perspective of a plane cannot tell them apart.
+Eigen::Matrix3d mirrorTilt(const Eigen::Matrix3d& R);
+
 /// Scale and rotation from a 2x2 block A = s * R[0:2, 0:2] (for example M * r_ij of (4.12), or
 /// r_ij / T_y of (4.13)). The third column takes the thesis's sign convention, r13 >= 0 and
 /// r23 = -sgn(r11 r21 + r12 r22) |r23| (4.15); the third row is the cross product of the first two.

@@ -88,14 +88,6 @@ PointProjection projectPoint(double M, double k, const Eigen::Matrix3d& R, const
   return pp;
 }
 
-Eigen::Matrix3d mirrorTilt(const Eigen::Matrix3d& R) {
-  Eigen::Matrix3d m = R;
-  m(0, 2) = -R(0, 2);
-  m(1, 2) = -R(1, 2);
-  m.row(2) = m.row(0).cross(m.row(1));
-  return m;
-}
-
 Eigen::Matrix3d expRotation(const Eigen::Vector3d& w) {
   const double a = w.norm();
   if (a == 0.0) {
