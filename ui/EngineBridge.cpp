@@ -89,6 +89,10 @@ void EngineBridge::calibrate() {
   m_engine.pushCommand(StartTaskCommand{*task});
 }
 
+void EngineBridge::setZoom(double zoom) {
+  m_engine.pushCommand(SetZoomCommand{zoom});
+}
+
 void EngineBridge::cancelTask() {
   m_engine.pushCommand(CancelTaskCommand{});
 }

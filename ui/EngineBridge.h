@@ -50,6 +50,9 @@ class EngineBridge : public QObject {
   /// success the engine uses the calibrated Jacobian for servoing. Refused (commandRefused)
   /// without a calibration task for this workstation.
   void calibrate();
+  /// Drive the fine camera's zoom; the engine reports "zoom_refused" with the reason when it is
+  /// outside the drive's range. Recalibrate afterwards: the Jacobian belongs to the old zoom.
+  void setZoom(double zoom);
   /// Latched: motion stays disabled until resetEmergencyStop().
   void emergencyStop();
   void resetEmergencyStop();

@@ -1,9 +1,12 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 #include "ui/MainWindow.h"
 
+#include <cmath>
+
 #include <QAction>
 #include <QComboBox>
 #include <QDockWidget>
+#include <QDoubleSpinBox>
 #include <QGridLayout>
 #include <QKeySequence>
 #include <QLabel>
@@ -154,6 +157,21 @@ void MainWindow::buildToolbar() {
   connect(focus, &QAction::triggered, this, [this] {
     if (m_bridge) {
       m_bridge->autofocus(QStringLiteral("fine"), 300.0, 5.0);
+    }
+  });
+  m_zoom = new QDoubleSpinBox(tb);
+  m_zoom->setObjectName(QStringLiteral("zoom"));
+  m_zoom->setPrefix(tr("zoom "));
+  m_zoom->setSuffix(QStringLiteral("x"));
+  m_zoom->setDecimals(2);
+  m_zoom->setRange(0.75, 11.25);
+  m_zoom->setSingleStep(0.25);
+  m_zoom->setKeyboardTracking(false);  // one command when the value is entered, not per digit
+  m_zoom->setToolTip(tr("Total zoom of the fine camera; recalibrate after a change"));
+  tb->addWidget(m_zoom);
+  connect(m_zoom, &QDoubleSpinBox::valueChanged, this, [this](double z) {
+    if (m_bridge && m_zoomFromUser) {
+      m_bridge->setZoom(z);
     }
   });
   QAction* calibrate = tb->addAction(tr("Calibrate"));
@@ -318,6 +336,18 @@ void MainWindow::showSnapshot(umanip::SnapshotPtr snapshot) {
              .arg(f.latest_uN, 0, 'f', 1)
              .arg(f.stale ? tr(" (stale)") : QString());
   }
+  if (s.optics && !m_zoom->hasFocus() && std::abs(m_zoom->value() - s.optics->target_zoom) > 1e-6) {
+    m_zoomFromUser = false;  // show the drive's target without commanding it again
+    m_zoom->setValue(s.optics->target_zoom);
+    m_zoomFromUser = true;
+  }
+  if (s.task.name == "virtual-pattern" && s.task.phase == TaskPhase::Succeeded &&
+      s.task.result.contains("calibration") && m_calibratedZoom == 0.0 && s.optics) {
+    m_calibratedZoom = s.optics->zoom;
+  }
+  if (s.task.name == "virtual-pattern" && s.task.phase == TaskPhase::Running) {
+    m_calibratedZoom = 0.0;
+  }
   if (s.task.name == "virtual-pattern" && s.task.phase == TaskPhase::Succeeded &&
       s.task.result.contains("calibration")) {
     const nlohmann::json& c = s.task.result["calibration"];
@@ -329,6 +359,12 @@ void MainWindow::showSnapshot(umanip::SnapshotPtr snapshot) {
   }
   if (!m_calibrationText.isEmpty()) {
     n += m_calibrationText + QStringLiteral("\n");
+    if (s.optics && m_calibratedZoom > 0.0 &&
+        std::abs(s.optics->target_zoom - m_calibratedZoom) > 1e-3 * m_calibratedZoom) {
+      n += tr("calibrated at zoom %1x, now %2x: recalibrate\n")
+               .arg(m_calibratedZoom, 0, 'f', 2)
+               .arg(s.optics->target_zoom, 0, 'f', 2);
+    }
   }
   m_numbers->setText(n);
 

@@ -12,6 +12,7 @@
 
 class QAction;
 class QComboBox;
+class QDoubleSpinBox;
 class QLabel;
 class QProgressBar;
 class QPushButton;
@@ -48,6 +49,9 @@ class MainWindow : public QMainWindow {
   QAction* m_servoClick = nullptr;
   QComboBox* m_law = nullptr;
   QComboBox* m_path = nullptr;
+  QDoubleSpinBox* m_zoom = nullptr;
+  double m_calibratedZoom = 0.0;  ///< the zoom of the last successful calibration (0: none)
+  bool m_zoomFromUser = true;     ///< false while the panel itself updates the zoom box
   QPushButton* m_estop = nullptr;
   QProgressBar* m_progress = nullptr;
   QLabel* m_task = nullptr;

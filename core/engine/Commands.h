@@ -59,8 +59,16 @@ struct SetJacobianCommand {
   ImageJacobian jacobian;
 };
 
+/// Drive the zoom to a total zoom (the drive refuses one outside its range: event
+/// "zoom_refused" with the reason). A Jacobian calibrated at another zoom is then wrong: the engine
+/// keeps it (servoing is refused by nothing) and the operator recalibrates; Snapshot::optics shows
+/// the zoom now and its target.
+struct SetZoomCommand {
+  double zoom = 1.0;
+};
+
 using Command =
     std::variant<ServoToPointCommand, TrajectoryCommand, StartTaskCommand, CancelTaskCommand,
-                 ResetSafetyCommand, MoveStageCommand, SetJacobianCommand>;
+                 ResetSafetyCommand, MoveStageCommand, SetJacobianCommand, SetZoomCommand>;
 
 }  // namespace umanip

@@ -478,6 +478,18 @@ void Engine::applyCommand(Command& command, SafetyActions& actions) {
             m_config.jacobians[{c.camera, c.stage}] = c.jacobian;
             event({t_s, "jacobian_set", c.camera + "/" + c.stage, {}});
           },
+          [&](SetZoomCommand& c) {
+            Status s = m_zoom_handle ? m_zoom_handle->require("setZoom")
+                                     : makeError(ErrorCode::InvalidState, "no zoom drive");
+            if (s) {
+              s = m_zoom_handle->track(m_ws.zoomFocus->setZoom(c.zoom));
+            }
+            if (!s) {
+              event({t_s, "zoom_refused", s.message(), {{"zoom", c.zoom}}});
+              return;
+            }
+            event({t_s, "zoom_set", formatNumber(c.zoom), {{"zoom", c.zoom}}});
+          },
       },
       command);
 }

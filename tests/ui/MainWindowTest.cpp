@@ -9,6 +9,7 @@
 
 #include <QAction>
 #include <QApplication>
+#include <QDoubleSpinBox>
 #include <QLabel>
 #include <QProgressBar>
 #include <QPushButton>
@@ -176,6 +177,28 @@ TEST_F(MainWindowTest, CalibrateButtonCalibratesAndInstallsTheJacobian) {
   ASSERT_NE(numbers, nullptr);
   EXPECT_TRUE(numbers->text().contains(QStringLiteral("calibrated: M %1").arg(m_cal, 0, 'f', 4)))
       << numbers->text().toStdString();
+}
+
+TEST_F(MainWindowTest, ZoomBoxDrivesTheZoomAndABadZoomIsRefused) {
+  auto* zoom = window->findChild<QDoubleSpinBox*>(QStringLiteral("zoom"));
+  ASSERT_NE(zoom, nullptr);
+  EXPECT_DOUBLE_EQ(zoom->value(), 1.0);
+  zoom->setValue(2.0);
+  // The simulated drive turns at 1.5 zoom per second: 1 -> 2 takes about 20 ticks at 30 Hz.
+  for (int i = 0; i < 10 && std::abs(rig->sim.world->zoomNow() - 2.0) > 1e-9; ++i) {
+    step(5);
+  }
+  EXPECT_NEAR(rig->sim.world->zoomNow(), 2.0, 1e-9);
+  QSignalSpy events(bridge.get(), &EngineBridge::engineEvent);
+  bridge->setZoom(20.0);  // outside the drive's 0.75-11.25
+  step(2);
+  bool refused = false;
+  for (const auto& args : events) {
+    refused = refused || args.at(0).toString() == QStringLiteral("zoom_refused");
+  }
+  EXPECT_TRUE(refused);
+  EXPECT_NEAR(rig->sim.world->zoomNow(), 2.0, 1e-9);
+  EXPECT_DOUBLE_EQ(zoom->value(), 2.0);
 }
 
 TEST_F(MainWindowTest, CalibrateWithoutATaskIsRefused) {
