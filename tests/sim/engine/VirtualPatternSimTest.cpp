@@ -90,6 +90,7 @@ TEST(VirtualPatternSim, TwoLayersObserveTheTilt) {
   ASSERT_TRUE(r);
   auto c = patternFor(*r);
   c.grid_u = c.grid_v = 4;
+  c.frames_per_point = 1;
   c.layer_offsets_um = {0.0, 50.0};  // well within the depth of field at 2x (about 0.25 mm)
   auto task = run(*r, c);
   auto s = r->engine->latestSnapshot();
