@@ -42,6 +42,14 @@ std::vector<umanip::ParamSpec> guiParams() {
        {"none", "circle", "square", "sine"},
        "",
        "start following this path at launch (demonstrations, screenshots)"},
+      {"calibrate",
+       ParamType::Bool,
+       false,
+       -INFINITY,
+       INFINITY,
+       {},
+       "",
+       "start the virtual-pattern calibration at launch (demonstrations, screenshots)"},
   };
 }
 
@@ -150,6 +158,9 @@ int main(int argc, char** argv) {
     });
     umanip::MainWindow window(QString::fromStdString(name), &bridge);
     window.show();
+    if (params->flag("calibrate")) {
+      bridge.calibrate();
+    }
     if (params->text("trajectory") != "none") {
       bridge.startTrajectory(QString::fromStdString(params->text("trajectory")), 40.0, 8.0, 60.0);
     }
