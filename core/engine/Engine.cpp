@@ -332,7 +332,17 @@ TaskContext Engine::context() const {
                      m_optics,
                      [this](const std::string& stage, const std::vector<double>& target_um) {
                        return m_supervisor.checkTarget(stage, target_um);
-                     }};
+                     },
+                     m_tick_forces,
+                     forceStops()};
+}
+
+std::map<std::string, double> Engine::forceStops() const {
+  std::map<std::string, double> stops;
+  for (const auto& [label, f] : m_supervisor.config().force) {
+    stops[label] = f.stop_uN;
+  }
+  return stops;
 }
 
 void Engine::startTask(std::shared_ptr<Task> task, SafetyActions& actions) {
@@ -677,6 +687,7 @@ void Engine::tick() {
     }
     sample_age[label] = toSeconds(now - m_last_sample_time[label]);
   }
+  m_tick_forces = forces;
 
   // 4. Perceive.
   m_perceived = PerceptionOutput{};

@@ -106,6 +106,7 @@ class Engine {
   void stopAllStages();
   void threadMain();
   TaskContext context() const;
+  std::map<std::string, double> forceStops() const;
 
   Workstation& m_ws;
   EngineConfig m_config;
@@ -126,6 +127,7 @@ class Engine {
   std::map<std::string, std::uint64_t> m_frames_received, m_frames_dropped, m_last_sequence;
   std::map<std::string, Timestamp> m_last_sample_time;
   std::map<std::string, double> m_latest_force;
+  std::map<std::string, std::vector<ForceSample>> m_tick_forces;  ///< drained this tick (tasks)
   StageHistory m_history{128};
   PerceptionOutput m_perceived;
   std::shared_ptr<Task> m_task;

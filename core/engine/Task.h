@@ -58,6 +58,13 @@ struct TaskContext {
   /// that plans its targets as it goes checks each before commanding it.
   std::function<Status(const std::string& stage, const std::vector<double>& target_um)>
       check_target;
+  /// The newest force samples per sensor label, oldest first: those drained this tick (in
+  /// Task::start, which runs before the drain, the previous tick's). A sensor with none this tick
+  /// has an empty entry or none; a task judges staleness from the samples' timestamps.
+  const std::map<std::string, std::vector<ForceSample>>& forces;
+  /// The supervisor's force stop threshold per sensor label (uN): a task that presses until a
+  /// force must stop below it (the supervisor would trip first).
+  std::map<std::string, double> force_stop_uN;
 };
 
 struct StageCommand {
