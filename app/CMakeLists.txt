@@ -9,7 +9,7 @@ umanip_module(umanip_app_cli
   SOURCES cli/Params.cpp cli/Experiment.cpp cli/Experiments.cpp cli/Config.cpp cli/Cli.cpp
           cli/Commands.cpp cli/DetectExperiment.cpp cli/SnapshotCommand.cpp cli/ServoExperiments.cpp
           cli/WorkstationFactory.cpp cli/CheckCommand.cpp cli/AutofocusExperiment.cpp
-          cli/OnlineCalibrationExperiment.cpp
+          cli/OnlineCalibrationExperiment.cpp cli/EmbryoExperiment.cpp
           cli/CalibrationExperiment.cpp
   LIBS umanip_core umanip_devices_sim umanip_devices_pigcs opencv_imgcodecs)
 if(TARGET umanip_devices_aravis)

@@ -51,6 +51,10 @@ umanip_add_gtest(test_planning
   SOURCES unit/planning/PatternTest.cpp unit/planning/PushPlannerTest.cpp
   LIBS umanip_planning LABELS unit)
 
+umanip_add_gtest(test_embryo_sim
+  SOURCES sim/estimation/EmbryoSimTest.cpp
+  LIBS umanip_app_cli LABELS sim)
+
 umanip_add_gtest(test_vision
   SOURCES unit/vision/SpheresTest.cpp unit/vision/ProbeTest.cpp unit/vision/FocusTest.cpp
           unit/vision/TrackingTest.cpp unit/vision/BadInputTest.cpp unit/vision/GripperTest.cpp

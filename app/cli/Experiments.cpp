@@ -3,6 +3,7 @@
 // register function; add yours here.
 #include "app/cli/AutofocusExperiment.h"
 #include "app/cli/CalibrationExperiment.h"
+#include "app/cli/EmbryoExperiment.h"
 #include "app/cli/Experiment.h"
 #include "app/cli/OnlineCalibrationExperiment.h"
 #include "app/cli/ServoExperiments.h"
@@ -17,6 +18,7 @@ void registerExperiments(ExperimentRegistry& registry) {
   registerAutofocusExperiment(registry);
   registerOnlineCalibrationExperiment(registry);
   registerCalibrationExperiment(registry);
+  registerEmbryoExperiment(registry);
 }
 
 }  // namespace umanip
