@@ -10,7 +10,7 @@ umanip_module(umanip_app_cli
           cli/Commands.cpp cli/DetectExperiment.cpp cli/SnapshotCommand.cpp cli/ServoExperiments.cpp
           cli/WorkstationFactory.cpp cli/CheckCommand.cpp cli/AutofocusExperiment.cpp
           cli/OnlineCalibrationExperiment.cpp cli/EmbryoExperiment.cpp
-          cli/CalibrationExperiment.cpp
+          cli/CalibrationExperiment.cpp cli/PushExperiment.cpp
   LIBS umanip_core umanip_devices_sim umanip_devices_pigcs opencv_imgcodecs)
 if(TARGET umanip_devices_aravis)
   target_link_libraries(umanip_app_cli PUBLIC umanip_devices_aravis)

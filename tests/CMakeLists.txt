@@ -81,6 +81,10 @@ umanip_add_gtest(test_sim_engine
           sim/calibration/CalibrateExperimentSimTest.cpp
   LIBS umanip_app_cli LABELS sim)
 
+umanip_add_gtest(test_push_sim
+  SOURCES sim/engine/PushSimTest.cpp
+  LIBS umanip_app_cli LABELS sim)
+
 umanip_add_gtest(test_pattern_sim
   SOURCES sim/calibration/PatternSimTest.cpp
   LIBS umanip_calibration umanip_devices_sim opencv_imgproc LABELS sim)

@@ -6,6 +6,7 @@
 #include "app/cli/EmbryoExperiment.h"
 #include "app/cli/Experiment.h"
 #include "app/cli/OnlineCalibrationExperiment.h"
+#include "app/cli/PushExperiment.h"
 #include "app/cli/ServoExperiments.h"
 
 namespace umanip {
@@ -19,6 +20,7 @@ void registerExperiments(ExperimentRegistry& registry) {
   registerOnlineCalibrationExperiment(registry);
   registerCalibrationExperiment(registry);
   registerEmbryoExperiment(registry);
+  registerPushExperiment(registry);
 }
 
 }  // namespace umanip
