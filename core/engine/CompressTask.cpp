@@ -322,6 +322,9 @@ TaskStep CompressTask::step(const TaskContext& ctx) {
     m_cancelled = true;
     if (m_recording && !m_reversal_row && !m_samples.empty()) {
       m_reversal_row = m_samples.size() - 1;
+      if (m_online) {
+        m_online->excludeRecent(m_config.derivative.half_window + 1);
+      }
     }
     m_phase = Phase::Return;
   }
@@ -352,8 +355,15 @@ TaskStep CompressTask::step(const TaskContext& ctx) {
     r.loading = !m_reversal_row.has_value();
     m_max_force_uN = std::max(m_max_force_uN, r.force_uN);
     m_max_indentation_um = std::max(m_max_indentation_um, r.x_um);
-    if (!r.held && m_online) {
-      (void)m_online->update(r.force_uN, r.x_um);
+    if (m_online) {
+      // Rows within half_window + 1 after the reversal are not fitted live either (see the fit).
+      const bool near_reversal =
+          m_reversal_row &&
+          m_samples.size() <
+              *m_reversal_row + static_cast<std::size_t>(m_config.derivative.half_window + 2);
+      if (!r.held) {
+        (void)m_online->update(r.force_uN, r.x_um, !near_reversal);
+      }
     }
     m_samples.push_back(r);
     if (m_reversal_row && r.x_um <= 0.0) {
@@ -450,6 +460,9 @@ TaskStep CompressTask::step(const TaskContext& ctx) {
       const bool force_reached = !samples.empty() && peak >= m_config.max_force_uN;
       if (force_reached || x >= m_config.max_indentation_um) {
         m_reversal_row = m_samples.size() - 1;
+        if (m_online) {
+          m_online->excludeRecent(m_config.derivative.half_window + 1);
+        }
         m_phase = Phase::Return;
         s.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, velocity(-1.0, ctx)});
         s.message = std::string("reversing: ") +

@@ -22,7 +22,10 @@
 // point, interpolated at that time (StageHistory). The fit leaves out rows whose averaging window
 // straddles the contact instant, rows within half_window + 1 ticks of the reversal (the smoothed
 // x' is wrong there: a smoothing artefact, not noise), rows out of contact (x <= 0) and ticks
-// without a sample. Under the supervisor's force warning the speed is scaled like every task's.
+// without a sample. The live RLS (telemetry, result "online") skips the same reversal rows but sees
+// the forces before the drift correction: a drift of 0.02 uN/s over a 70 s run looks like
+// hysteresis and biases its b by several %. Under the supervisor's force warning the speed is
+// scaled like every task's.
 //
 // Cancel: requestCancel() (any thread) makes the task return to its start at the same speed and end
 // Cancelled there. The engine's CancelTaskCommand ends it at once, stopping the stage where it is.

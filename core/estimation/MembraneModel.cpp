@@ -323,27 +323,34 @@ Expected<OnlineMembraneEstimator> OnlineMembraneEstimator::create(double rate_hz
   return OnlineMembraneEstimator(std::move(*rls), rate_hz, options, lambda);
 }
 
-Expected<bool> OnlineMembraneEstimator::update(double force_uN, double x_um) {
+void OnlineMembraneEstimator::excludeRecent(int n) {
+  for (auto it = m_window.rbegin(); it != m_window.rend() && n > 0; ++it, --n) {
+    it->fit = false;
+  }
+}
+
+Expected<bool> OnlineMembraneEstimator::update(double force_uN, double x_um, bool fit) {
   if (!std::isfinite(force_uN) || !std::isfinite(x_um)) {
     return bad("online sample force_uN=" + formatNumber(force_uN) + ", x_um=" + formatNumber(x_um) +
                " is not finite");
   }
   const auto w = static_cast<std::size_t>(2 * m_opt.half_window + 1);
-  m_window.emplace_back(force_uN, x_um);
+  m_window.push_back({force_uN, x_um, fit});
   if (m_window.size() > w) {
     m_window.pop_front();
   }
   if (m_window.size() < w) {
     return false;
   }
-  const auto& [f, x] = m_window[static_cast<std::size_t>(m_opt.half_window)];
-  if (x <= 0.0) {
+  const Entry& mid = m_window[static_cast<std::size_t>(m_opt.half_window)];
+  const double f = mid.force_uN, x = mid.x_um;
+  if (x <= 0.0 || !mid.fit) {
     return false;
   }
   double c1 = 0.0, c2 = 0.0;
   for (std::size_t j = 0; j < w; ++j) {
-    c1 += m_central(1, static_cast<Eigen::Index>(j)) * m_window[j].second;
-    c2 += m_central(2, static_cast<Eigen::Index>(j)) * m_window[j].second;
+    c1 += m_central(1, static_cast<Eigen::Index>(j)) * m_window[j].x_um;
+    c2 += m_central(2, static_cast<Eigen::Index>(j)) * m_window[j].x_um;
   }
   const Eigen::Vector4d phi = membraneRegressor(x, c1 * m_rate, 2.0 * c2 * m_rate * m_rate);
   Eigen::VectorXd yv(1);

@@ -136,7 +136,12 @@ class OnlineMembraneEstimator {
   static Expected<OnlineMembraneEstimator> create(double rate_hz, LocalPolyOptions options = {},
                                                   double lambda = 1.0, double delta = 1e-6);
   /// Adds a sample; refuses a non-finite one (state unchanged). Returns true when the RLS updated.
-  Expected<bool> update(double force_uN, double x_um);
+  /// fit = false: the sample fills the derivative window but is not fitted itself (a row whose
+  /// derivatives are known to be smoothing artefacts, near a velocity reversal).
+  Expected<bool> update(double force_uN, double x_um, bool fit = true);
+  /// Marks the last n samples added (not yet fitted: the estimator lags half_window samples) as
+  /// not to be fitted, for a reversal noticed after the fact.
+  void excludeRecent(int n);
   MembraneParams params() const { return MembraneParams::fromVector(m_rls.theta()); }
   long updates() const noexcept { return m_rls.updates(); }
   /// The a-priori prediction error of the last update (uN), NaN before one.
@@ -149,7 +154,11 @@ class OnlineMembraneEstimator {
   LocalPolyOptions m_opt;
   double m_lambda = 1.0;
   Eigen::MatrixXd m_central;  ///< 3 x (2h+1): smoothing, x', x'' weights at the centre
-  std::deque<std::pair<double, double>> m_window;  ///< (force, x)
+  struct Entry {
+    double force_uN, x_um;
+    bool fit;
+  };
+  std::deque<Entry> m_window;
   double m_last_error = 0.0;
 };
 

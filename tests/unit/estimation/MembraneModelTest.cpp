@@ -232,6 +232,19 @@ TEST(MembraneModel, OnlineEstimatorConvergesToTheTruth) {
     EXPECT_NEAR(got(j), kTruth.vector()(j), 5.0 * se(j));
   }
   EXPECT_FALSE(est->update(std::nan(""), 1.0));
+
+  // Samples marked not to fit (as given, or after the fact) fill the window but are not fitted.
+  auto skip = OnlineMembraneEstimator::create(rate, d, 1.0, 1e-9);
+  ASSERT_TRUE(skip);
+  for (std::size_t i = 0; i < 100; ++i) {
+    ASSERT_TRUE(skip->update(s.f[i], s.x[i], i % 10 != 0));
+  }
+  skip->excludeRecent(3);  // samples 97-99: not fitted yet (the lag is half_window = 6)
+  for (std::size_t i = 100; i < 120; ++i) {
+    ASSERT_TRUE(skip->update(s.f[i], s.x[i]));
+  }
+  // Centres 6..113 were fitted: 108, minus 10, 20, ..., 90 (added with fit = false) and 97-99.
+  EXPECT_EQ(skip->updates(), 108 - 9 - 3);
 }
 
 TEST(MembraneModel, BadInputIsRefusedWithTheProblemNamed) {
