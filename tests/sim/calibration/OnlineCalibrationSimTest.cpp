@@ -11,21 +11,13 @@
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
 
-#include "app/cli/Cli.h"
+#include "tests/sim/CliRun.h"
 
 namespace umanip {
 namespace {
 
-struct Result {
-  int code;
-  std::string out, err;
-};
-
-Result run(const std::vector<std::string>& args) {
-  std::ostringstream out, err;
-  const int code = runCli(args, out, err);
-  return {code, out.str(), err.str()};
-}
+using Result = testing::CliRun;
+constexpr auto& run = testing::runCliCapture;
 
 TEST(OnlineCalibrationSim, ConvergesToTheTrueMagnificationAfterTheZoomStep) {
   const Result r = run({"run", "online-calibration", "--seed", "3", "--json"});
