@@ -4,6 +4,7 @@
 #include <algorithm>
 
 #include "core/engine/AutofocusTask.h"
+#include "core/engine/PushTask.h"
 
 namespace umanip {
 
@@ -82,6 +83,20 @@ void EngineBridge::calibrate() {
     return;
   }
   auto task = m_calibration();
+  if (!task) {
+    emit commandRefused(QString::fromStdString(task.error().message()));
+    return;
+  }
+  m_engine.pushCommand(StartTaskCommand{*task});
+}
+
+void EngineBridge::pushSphere(const QString& camera, double sphere_u, double sphere_v,
+                              double target_u, double target_v) {
+  PushTaskConfig c;
+  c.camera = camera.toStdString();
+  c.sphere_px = {sphere_u, sphere_v};
+  c.target_px = {target_u, target_v};
+  auto task = PushTask::create(c);
   if (!task) {
     emit commandRefused(QString::fromStdString(task.error().message()));
     return;

@@ -50,6 +50,11 @@ class EngineBridge : public QObject {
   /// success the engine uses the calibrated Jacobian for servoing. Refused (commandRefused)
   /// without a calibration task for this workstation.
   void calibrate();
+  /// Push the sphere near (sphere_u, sphere_v) of camera to (target_u, target_v) with the probe
+  /// (thesis 3.3): planned around the other spheres, force-watched (core/engine/PushTask.h).
+  /// Refused (commandRefused) for a bad point.
+  void pushSphere(const QString& camera, double sphere_u, double sphere_v, double target_u,
+                  double target_v);
   /// Drive the fine camera's zoom; the engine reports "zoom_refused" with the reason when it is
   /// outside the drive's range. Recalibrate afterwards: the Jacobian belongs to the old zoom.
   void setZoom(double zoom);

@@ -110,6 +110,23 @@ MainWindow::MainWindow(const QString& workstationName, EngineBridge* bridge, QWi
   connect(m_bridge, &EngineBridge::commandRefused, this,
           [this](const QString& r) { statusBar()->showMessage(r, 5000); });
   connect(fine, &CameraWidget::clicked, this, [this](double u, double v) {
+    if (m_pushClick->isChecked()) {
+      if (!m_pushFrom) {
+        m_pushFrom = QPointF(u, v);
+        statusBar()->showMessage(
+            tr("sphere at (%1, %2) px: now click its target").arg(u, 0, 'f', 1).arg(v, 0, 'f', 1));
+        return;
+      }
+      m_bridge->pushSphere(QStringLiteral("fine"), m_pushFrom->x(), m_pushFrom->y(), u, v);
+      statusBar()->showMessage(tr("push the sphere at (%1, %2) px to (%3, %4) px")
+                                   .arg(m_pushFrom->x(), 0, 'f', 1)
+                                   .arg(m_pushFrom->y(), 0, 'f', 1)
+                                   .arg(u, 0, 'f', 1)
+                                   .arg(v, 0, 'f', 1),
+                               5000);
+      m_pushFrom.reset();
+      return;
+    }
     m_bridge->servoTo(QStringLiteral("fine"), u, v);
     statusBar()->showMessage(tr("servo to (%1, %2) px").arg(u, 0, 'f', 1).arg(v, 0, 'f', 1), 3000);
   });
@@ -122,8 +139,27 @@ void MainWindow::buildToolbar() {
   m_servoClick = tb->addAction(tr("Servo to click"));
   m_servoClick->setCheckable(true);
   m_servoClick->setToolTip(tr("Click a target on the fine view: the probe tip servoes to it"));
-  connect(m_servoClick, &QAction::toggled, this,
-          [this](bool on) { m_views.value(QStringLiteral("fine"))->setPicking(on); });
+  m_pushClick = tb->addAction(tr("Push sphere"));
+  m_pushClick->setObjectName(QStringLiteral("push_click"));
+  m_pushClick->setCheckable(true);
+  m_pushClick->setToolTip(
+      tr("Click a sphere on the fine view, then its target: the probe pushes it there around the "
+         "other spheres, watching the force"));
+  // One picking mode at a time; the view picks while either is on.
+  connect(m_servoClick, &QAction::toggled, this, [this](bool on) {
+    if (on) {
+      m_pushClick->setChecked(false);
+    }
+    m_views.value(QStringLiteral("fine"))->setPicking(on || m_pushClick->isChecked());
+  });
+  connect(m_pushClick, &QAction::toggled, this, [this](bool on) {
+    m_pushFrom.reset();
+    if (on) {
+      m_servoClick->setChecked(false);
+      statusBar()->showMessage(tr("click the sphere to push"));
+    }
+    m_views.value(QStringLiteral("fine"))->setPicking(on || m_servoClick->isChecked());
+  });
   tb->addSeparator();
   tb->addWidget(new QLabel(tr(" Law "), tb));
   m_law = new QComboBox(tb);

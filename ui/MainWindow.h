@@ -5,8 +5,11 @@
 // error, loop timing, dropped frames, safety state, probe force plot).
 #pragma once
 
+#include <optional>
+
 #include <QMainWindow>
 #include <QMap>
+#include <QPointF>
 
 #include "core/engine/Snapshot.h"
 
@@ -33,6 +36,7 @@ class MainWindow : public QMainWindow {
   CameraWidget* view(const QString& camera) const;
   QPushButton* emergencyButton() const { return m_estop; }
   QAction* servoClickAction() const { return m_servoClick; }
+  QAction* pushClickAction() const { return m_pushClick; }
   QProgressBar* progressBar() const { return m_progress; }
 
  public slots:
@@ -47,6 +51,8 @@ class MainWindow : public QMainWindow {
   EngineBridge* m_bridge;
   QMap<QString, CameraWidget*> m_views;
   QAction* m_servoClick = nullptr;
+  QAction* m_pushClick = nullptr;
+  std::optional<QPointF> m_pushFrom;  ///< the sphere picked, waiting for its target
   QComboBox* m_law = nullptr;
   QComboBox* m_path = nullptr;
   QDoubleSpinBox* m_zoom = nullptr;

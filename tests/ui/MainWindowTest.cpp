@@ -201,6 +201,38 @@ TEST_F(MainWindowTest, ZoomBoxDrivesTheZoomAndABadZoomIsRefused) {
   EXPECT_DOUBLE_EQ(zoom->value(), 2.0);
 }
 
+TEST_F(MainWindowTest, PushModeTakesASphereThenItsTargetAndStartsThePush) {
+  // The sphere nearest the tip, and a target 80 px beyond it (the push itself is test_push_sim's).
+  auto tip = rig->truthTipPx();
+  std::optional<QPointF> sphere;
+  double best = 1e300;
+  for (const auto& sp : rig->sim.world->spheres()) {
+    auto c = rig->sim.world->projectUnbounded("fine", {sp.x_um, sp.y_um, sp.z_um});
+    const double d = c ? std::hypot(c->u_px - tip->u_px, c->v_px - tip->v_px) : 1e300;
+    if (d < best && c->u_px > 100 && c->u_px < 900 && c->v_px > 100 && c->v_px < 660) {
+      best = d;
+      sphere = QPointF(c->u_px, c->v_px);
+    }
+  }
+  ASSERT_TRUE(sphere);
+  auto* push = window->findChild<QAction*>(QStringLiteral("push_click"));
+  ASSERT_NE(push, nullptr);
+  window->servoClickAction()->setChecked(true);
+  push->setChecked(true);
+  EXPECT_FALSE(window->servoClickAction()->isChecked());  // one picking mode at a time
+  clickFine(sphere->x(), sphere->y());
+  step(2);
+  EXPECT_NE(bridge->snapshot()->task.name, "push");  // one click picks the sphere only
+  clickFine(sphere->x() + 80.0, sphere->y());
+  step(3);
+  auto s = bridge->snapshot();
+  ASSERT_EQ(s->task.name, "push");
+  EXPECT_EQ(s->task.phase, TaskPhase::Running) << s->task.message;
+  bridge->cancelTask();
+  step(2);
+  EXPECT_EQ(bridge->snapshot()->task.phase, TaskPhase::Cancelled);
+}
+
 TEST_F(MainWindowTest, CalibrateWithoutATaskIsRefused) {
   QSignalSpy refused(bridge.get(), &EngineBridge::commandRefused);
   bridge->calibrate();
