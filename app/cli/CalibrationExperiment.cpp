@@ -151,15 +151,7 @@ Expected<ExperimentOutcome> runVirtual(ExperimentContext& ctx) {
 
   // The calibrated Jacobian against the simulator's (finite differences of the true optics).
   const ImageJacobian& j_true = r.jacobian;
-  auto jit = snap->task.result.find("jacobian_px_per_um");
-  ImageJacobian j_cal = ImageJacobian::Zero(2, j_true.cols());
-  if (jit != snap->task.result.end()) {
-    for (Eigen::Index row = 0; row < 2; ++row) {
-      for (Eigen::Index c = 0; c < j_true.cols(); ++c) {
-        j_cal(row, c) = (*jit)[static_cast<std::size_t>(row)][static_cast<std::size_t>(c)];
-      }
-    }
-  }
+  const ImageJacobian& j_cal = task->jacobian();
   // The plane columns (x, y): the z column of a coplanar pattern is not observed (zero).
   out.metrics["jacobian_error_pct"] =
       100.0 * (j_cal.leftCols(2) - j_true.leftCols(2)).norm() / j_true.leftCols(2).norm();
@@ -191,16 +183,7 @@ Expected<ExperimentOutcome> runVirtual(ExperimentContext& ctx) {
   ErrorAccum held;
   {
     const auto s0 = world.stageTruthUm("probe");
-    std::vector<calib::Correspondence> grid = [&] {
-      std::vector<calib::Correspondence> v;
-      for (const auto& p : res.at("correspondences")) {
-        calib::Correspondence c;
-        c.world_um = Eigen::Vector3d(p[0].get<double>(), p[1].get<double>(), p[2].get<double>());
-        c.image_px = Eigen::Vector2d(p[3].get<double>(), p[4].get<double>());
-        v.push_back(c);
-      }
-      return v;
-    }();
+    const std::vector<calib::Correspondence>& grid = task->points();
     Eigen::Vector3d lo = grid.front().world_um, hi = lo;
     for (const auto& c : grid) {
       lo = lo.cwiseMin(c.world_um);

@@ -169,16 +169,17 @@ Status VirtualPatternTask::planAfterBootstrap() {
     m_next = 0;
     return {};
   }
-  m_rough_j.col(0) = d0 / m_bootstrap_step_um;
-  m_rough_j.col(1) = d1 / m_bootstrap_step_um;
-  if (std::abs(m_rough_j.determinant()) < 1e-6 * m_rough_j.squaredNorm()) {
+  Eigen::Matrix2d rough_j;  // px per um on the plane axes
+  rough_j.col(0) = d0 / m_bootstrap_step_um;
+  rough_j.col(1) = d1 / m_bootstrap_step_um;
+  if (std::abs(rough_j.determinant()) < 1e-6 * rough_j.squaredNorm()) {
     return makeError(ErrorCode::InvalidState,
                      "stage axes " + std::to_string(m_config.plane_axes[0]) + " and " +
                          std::to_string(m_config.plane_axes[1]) +
                          " move the feature along one line in camera '" + m_config.camera + "'");
   }
-  m_home_px = b[0].image_px;
-  const Eigen::Matrix2d inv = m_rough_j.inverse();
+  const Eigen::Vector2d home_px = b[0].image_px;
+  const Eigen::Matrix2d inv = rough_j.inverse();
   const Eigen::Vector2d centre(0.5 * (m_image_size.width - 1), 0.5 * (m_image_size.height - 1));
   const Eigen::Vector2d span =
       m_config.span_fraction * Eigen::Vector2d(m_image_size.width - 1, m_image_size.height - 1);
@@ -190,7 +191,7 @@ Status VirtualPatternTask::planAfterBootstrap() {
         const Eigen::Vector2d p =
             centre + Eigen::Vector2d((double(i) / (m_config.grid_u - 1) - 0.5) * span.x(),
                                      (double(j) / (m_config.grid_v - 1) - 0.5) * span.y());
-        const Eigen::Vector2d d = inv * (p - m_home_px);
+        const Eigen::Vector2d d = inv * (p - home_px);
         Station st{m_home_um, p, true};
         st.target_um[static_cast<std::size_t>(m_config.plane_axes[0])] += d.x();
         st.target_um[static_cast<std::size_t>(m_config.plane_axes[1])] += d.y();

@@ -75,6 +75,10 @@ class VirtualPatternTask final : public Task {
   nlohmann::json result() const override;
   /// The calibration once the task succeeded.
   const std::optional<calib::CalibrationResult>& calibration() const { return m_calibration; }
+  /// The Jacobian installed on success (px per um, one column per stage axis; empty before).
+  const ImageJacobian& jacobian() const { return m_jacobian; }
+  /// The grid points measured (encoders, image), dropped outliers included.
+  const std::vector<calib::Correspondence>& points() const { return m_points; }
 
  private:
   struct Station {
@@ -95,8 +99,6 @@ class VirtualPatternTask final : public Task {
   std::size_t m_next = 0;  ///< index of the station being worked on
   bool m_bootstrap = true;
   double m_bootstrap_step_um = 0.0;
-  Eigen::Matrix2d m_rough_j = Eigen::Matrix2d::Zero();  ///< px per um on the plane axes
-  Eigen::Vector2d m_home_px = Eigen::Vector2d::Zero();
   Phase m_phase = Phase::Move;
   Timestamp m_start{0};
   Timestamp m_move_started{0};
