@@ -22,7 +22,6 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
-#include <fstream>
 #include <map>
 #include <memory>
 #include <numbers>
@@ -38,6 +37,7 @@
 #include <opencv2/core.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "app/DefaultConfig.h"
 #include "core/calibration/PatternFeatures.h"
 #include "core/calibration/Rotation.h"
 #include "core/calibration/WeakPerspective.h"
@@ -53,11 +53,7 @@ constexpr int kDraws = 4;
 constexpr double kNoiseFactor = 1.5;
 
 nlohmann::json shippedConfig() {
-  const std::string here = __FILE__;
-  const std::string root = here.substr(0, here.rfind("/tests/sim/calibration/"));
-  std::ifstream f(root + "/resources/configs/workstation.sim.json");
-  EXPECT_TRUE(f) << root;
-  return nlohmann::json::parse(f);
+  return nlohmann::json::parse(kDefaultWorkstationConfigJson);
 }
 
 struct Scene {

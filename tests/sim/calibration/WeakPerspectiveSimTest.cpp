@@ -6,7 +6,6 @@
 // three angles, t_x and t_y, for the fine and coarse top cameras and the side camera.
 #include <cmath>
 #include <cstdio>
-#include <fstream>
 #include <numbers>
 #include <string>
 #include <vector>
@@ -15,6 +14,7 @@
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
 
+#include "app/DefaultConfig.h"
 #include "core/calibration/Rotation.h"
 #include "core/calibration/WeakPerspective.h"
 #include "devices/sim/SimWorld.h"
@@ -25,11 +25,7 @@ namespace {
 constexpr double kDeg = std::numbers::pi / 180.0;
 
 nlohmann::json shippedSimConfig() {
-  const std::string here = __FILE__;
-  const std::string root = here.substr(0, here.rfind("/tests/sim/calibration/"));
-  std::ifstream f(root + "/resources/configs/workstation.sim.json");
-  EXPECT_TRUE(f) << root;
-  return nlohmann::json::parse(f)["sim"];
+  return nlohmann::json::parse(kDefaultWorkstationConfigJson)["sim"];
 }
 
 std::shared_ptr<sim::SimWorld> makeWorld(nlohmann::json config = shippedSimConfig()) {

@@ -52,6 +52,17 @@ Eigen::Vector3d circle(int k, double z = 35.0, double radius = 250.0, int per_re
   return {7500.0 + radius * std::cos(a), 7400.0 + radius * std::sin(a), z};
 }
 
+/// The decomposition (4.39) gives back the camera: M, the three angles and the stage frame's
+/// (tx, ty).
+void expectCamera(const ProjectionDecomposition& d, const Camera& cam) {
+  EXPECT_NEAR(d.M, cam.M, 1e-8);
+  EXPECT_NEAR(d.alpha_deg, cam.alpha_deg, 1e-6);
+  EXPECT_NEAR(d.beta_deg, cam.beta_deg, 1e-6);
+  EXPECT_NEAR(d.gamma_deg, cam.gamma_deg, 1e-6);
+  EXPECT_NEAR(d.tx_um, cam.stageT().x(), 1e-6);
+  EXPECT_NEAR(d.ty_um, cam.stageT().y(), 1e-6);
+}
+
 OnlineCalibrationOptions options(const Camera& c) {
   OnlineCalibrationOptions o;
   o.pixel_um = c.pixel_um;
@@ -82,12 +93,7 @@ TEST(OnlineCalibration, RecoversThePlanarProjectionAndItsDecomposition) {
   ASSERT_TRUE(d) << d.error().toString();
   EXPECT_FALSE(d->z_observed);
   EXPECT_NEAR(d->z_spread_um, 0.0, 1e-6);
-  EXPECT_NEAR(d->M, cam.M, 1e-8);
-  EXPECT_NEAR(d->alpha_deg, cam.alpha_deg, 1e-6);
-  EXPECT_NEAR(d->beta_deg, cam.beta_deg, 1e-6);
-  EXPECT_NEAR(d->gamma_deg, cam.gamma_deg, 1e-6);
-  EXPECT_NEAR(d->tx_um, cam.stageT().x(), 1e-6);
-  EXPECT_NEAR(d->ty_um, cam.stageT().y(), 1e-6);
+  expectCamera(*d, cam);
 }
 
 TEST(OnlineCalibration, WithMotionInZTheFullRowsAreUsedAndTheTiltSignIsObserved) {
@@ -105,12 +111,7 @@ TEST(OnlineCalibration, WithMotionInZTheFullRowsAreUsedAndTheTiltSignIsObserved)
   auto d = oc->decompose();
   ASSERT_TRUE(d) << d.error().toString();
   EXPECT_TRUE(d->z_observed);
-  EXPECT_NEAR(d->M, cam.M, 1e-8);
-  EXPECT_NEAR(d->alpha_deg, cam.alpha_deg, 1e-6);
-  EXPECT_NEAR(d->beta_deg, cam.beta_deg, 1e-6);
-  EXPECT_NEAR(d->gamma_deg, cam.gamma_deg, 1e-6);
-  EXPECT_NEAR(d->tx_um, cam.stageT().x(), 1e-6);
-  EXPECT_NEAR(d->ty_um, cam.stageT().y(), 1e-6);
+  expectCamera(*d, cam);
 }
 
 TEST(OnlineCalibration, PlanarMotionKeepsTheZColumnAtItsPrior) {
