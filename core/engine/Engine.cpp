@@ -76,7 +76,11 @@ Engine::Engine(Workstation& workstation, EngineConfig config,
       m_config(std::move(config)),
       m_perception(std::move(perception)),
       m_run(run),
-      m_supervisor(m_config.safety) {}
+      m_supervisor(m_config.safety) {
+  for (const auto& [label, f] : m_config.safety.force) {
+    m_force_stops[label] = f.stop_uN;
+  }
+}
 
 Engine::~Engine() {
   stop();
@@ -334,15 +338,7 @@ TaskContext Engine::context() const {
                        return m_supervisor.checkTarget(stage, target_um);
                      },
                      m_tick_forces,
-                     forceStops()};
-}
-
-std::map<std::string, double> Engine::forceStops() const {
-  std::map<std::string, double> stops;
-  for (const auto& [label, f] : m_supervisor.config().force) {
-    stops[label] = f.stop_uN;
-  }
-  return stops;
+                     m_force_stops};
 }
 
 void Engine::startTask(std::shared_ptr<Task> task, SafetyActions& actions) {

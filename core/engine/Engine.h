@@ -106,13 +106,13 @@ class Engine {
   void stopAllStages();
   void threadMain();
   TaskContext context() const;
-  std::map<std::string, double> forceStops() const;
 
   Workstation& m_ws;
   EngineConfig m_config;
   std::shared_ptr<Perception> m_perception;
   RunFolder* m_run;
   SafetySupervisor m_supervisor;
+  std::map<std::string, double> m_force_stops;  ///< the supervisor's stop per sensor (config)
   bool m_initialized = false;
   double m_period_s = 1.0 / 30.0;
   std::optional<Timestamp> m_next_lockstep_tick;  ///< runTicks's grid (see runTicks)

@@ -64,7 +64,7 @@ struct TaskContext {
   const std::map<std::string, std::vector<ForceSample>>& forces;
   /// The supervisor's force stop threshold per sensor label (uN): a task that presses until a
   /// force must stop below it (the supervisor would trip first).
-  std::map<std::string, double> force_stop_uN;
+  const std::map<std::string, double>& force_stop_uN;
 };
 
 struct StageCommand {
