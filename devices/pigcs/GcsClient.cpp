@@ -2,7 +2,6 @@
 #include "devices/pigcs/GcsClient.h"
 
 #include <charconv>
-#include <cstdio>
 
 namespace umanip::pigcs {
 
@@ -105,9 +104,11 @@ ErrorCode gcsErrorCode(int code) noexcept {
 }
 
 std::string formatGcsNumber(double v) {
-  char buf[64];
-  std::snprintf(buf, sizeof buf, "%.6f", v);  // the C locale's '.' (never setlocale'd here)
-  return buf;
+  // to_chars, not printf: QApplication calls setlocale(LC_ALL, ""), and under de_DE "%.6f" writes
+  // "12,500000", which the controller rejects (or reads as 12). 400 chars hold any double.
+  char buf[400];
+  auto res = std::to_chars(buf, buf + sizeof buf, v, std::chars_format::fixed, 6);
+  return std::string(buf, res.ptr);
 }
 
 GcsClient::GcsClient(std::unique_ptr<GcsTransport> transport, std::chrono::milliseconds timeout)
@@ -173,7 +174,12 @@ Expected<std::map<std::string, double>> GcsClient::queryAxisValues(const std::st
     double v = 0.0;
     const char* first = eq == std::string::npos ? nullptr : l.data() + eq + 1;
     const char* last = l.data() + l.size();
-    if (!first || std::from_chars(first, last, v).ec != std::errc()) {
+    // from_chars ignores the locale; the whole value must be a number ("7,5" is not 7).
+    std::from_chars_result res{};
+    if (first) {
+      res = std::from_chars(first, last, v);
+    }
+    if (!first || res.ec != std::errc() || res.ptr != last) {
       return makeError(ErrorCode::HardwareFault,
                        "'" + line + "': unexpected answer line '" + l + "'");
     }
@@ -190,7 +196,7 @@ Expected<int> GcsClient::lastError() {
   int code = 0;
   const std::string& l = lines->front();
   auto res = std::from_chars(l.data(), l.data() + l.size(), code);
-  if (lines->size() != 1 || res.ec != std::errc()) {
+  if (lines->size() != 1 || res.ec != std::errc() || res.ptr != l.data() + l.size()) {
     return makeError(ErrorCode::HardwareFault, "ERR?: unexpected answer '" + l + "'");
   }
   return code;

@@ -4,7 +4,8 @@
 // answer ends every line but the last with " \n". Set commands answer nothing: the client asks
 // ERR? after each (which also resets the controller's error) and turns a non-zero code into a
 // Status with PI's text. Single-character commands (#5 IsMoving, #7 IsControllerReady, #24
-// StopAll) are one byte with no terminator. Numbers are written with '.' whatever the locale.
+// StopAll) are one byte with no terminator. Numbers are written and read with '.' whatever the
+// locale (std::to_chars / std::from_chars).
 #pragma once
 
 #include <chrono>
@@ -51,7 +52,8 @@ class GcsClient {
   std::chrono::milliseconds m_timeout;
 };
 
-/// "%.6f": micrometre stages are driven in mm, so six decimals are 1 nm.
+/// Fixed, six decimals, always '.' (std::to_chars, whatever LC_NUMERIC says): micrometre stages are
+/// driven in mm, so six decimals are 1 nm.
 std::string formatGcsNumber(double v);
 
 }  // namespace umanip::pigcs

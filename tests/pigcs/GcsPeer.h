@@ -2,13 +2,14 @@
 // A small GCS 2 controller on 127.0.0.1 for the PI driver's tests: a real TCP peer, so the same
 // transport and parser run as against a C-884. It answers *IDN?, SAI?, TMN?, TMX?, SVO(?), FRF(?),
 // MOV(?), POS?, ONT?, VEL(?), HLT, STP, ERR? and the single bytes #5, #7, #24; it keeps PI's error
-// rules (ERR? resets; MOV without reference = 5, outside travel = 7, unknown command = 2; a
-// line with an error is not executed at all) and moves each axis toward its target at VEL in
-// wall-clock time. Fault injection: silence (no answers) and disconnect.
+// rules (ERR? resets; MOV without reference = 5, outside travel = 7, unknown command = 2, a
+// malformed number = 1; a line with an error is not executed at all) and moves each axis toward its
+// target at VEL in wall-clock time. Fault injection: silence (no answers) and disconnect.
 #pragma once
 
 #include <arpa/inet.h>
 #include <atomic>
+#include <charconv>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -87,10 +88,14 @@ class GcsPeer {
     }
   }
 
+  /// Locale-independent both ways, like a controller: the tests may run under LC_NUMERIC=de_DE.
   static std::string num(double v) {
-    char b[64];
-    std::snprintf(b, sizeof b, "%.6f", v);
-    return b;
+    char b[400];
+    return std::string(b, std::to_chars(b, b + sizeof b, v, std::chars_format::fixed, 6).ptr);
+  }
+  static bool parseNum(const std::string& s, double& v) {
+    auto res = std::from_chars(s.data(), s.data() + s.size(), v);
+    return res.ec == std::errc() && res.ptr == s.data() + s.size();
   }
 
   /// Answer lines joined with PI's continuation rule.
@@ -139,7 +144,12 @@ class GcsPeer {
           m_err = 15;
           return false;
         }
-        out.push_back({&m_axes.at(args[i]), std::stod(args[i + 1])});
+        double v = 0.0;
+        if (!parseNum(args[i + 1], v)) {
+          m_err = 1;  // parameter syntax error ("7,5" is not a number)
+          return false;
+        }
+        out.push_back({&m_axes.at(args[i]), v});
       }
       return true;
     };

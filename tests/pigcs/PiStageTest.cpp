@@ -2,8 +2,18 @@
 // The PI GCS driver against a GCS peer on loopback (GcsPeer.h): identification and travel limits
 // from the controller, unit conversion (um <-> mm), moves and on-target, velocity mode as a
 // bounded look-ahead move, controller errors with PI's text, the emergency stop byte, and
-// timeouts/disconnects as device faults. Real sockets: waits are bounded and assert on state.
+// timeouts/disconnects as device faults, numbers with '.' under a decimal-comma locale. Real
+// sockets: waits are bounded and assert on state.
 #include <chrono>
+#include <clocale>
+#include <cstdio>
+#include <cstdlib>
+#include <deque>
+#include <filesystem>
+#include <fstream>
+#include <optional>
+#include <sstream>
+#include <sys/wait.h>
 #include <thread>
 
 #include <gtest/gtest.h>
@@ -38,6 +48,97 @@ bool waitOnTarget(PiStage& s, std::chrono::milliseconds limit = std::chrono::sec
   return false;
 }
 
+/// LC_NUMERIC = de_DE.UTF-8 (decimal comma) for its lifetime, as QApplication's
+/// setlocale(LC_ALL, "") makes it on a German desktop: the installed locale if there is one,
+/// else one made with localedef into a temporary LOCPATH (a fresh Debian 12 has the `locales`
+/// sources but no de_DE generated). error() says why neither worked. Create it before any thread
+/// of the test starts and destroy it after they end: setlocale is process-wide.
+class CommaDecimalLocale {
+ public:
+  CommaDecimalLocale() {
+    if (use()) {
+      return;
+    }
+    if (const char* old = std::getenv("LOCPATH")) {
+      m_old_locpath = old;
+    }
+    std::string tmpl = (std::filesystem::temp_directory_path() / "umanip-locale-XXXXXX").string();
+    if (!::mkdtemp(tmpl.data())) {
+      m_error = "cannot create a temporary directory for the locale: " + tmpl;
+      return;
+    }
+    m_dir = tmpl;
+    const std::filesystem::path log = m_dir / "localedef.log";
+    const std::string cmd = "localedef -i de_DE -f UTF-8 '" + (m_dir / kName).string() + "' >'" +
+                            log.string() + "' 2>&1";
+    const int rc = std::system(cmd.c_str());  // exit 1: warnings only, the locale is written
+    ::setenv("LOCPATH", m_dir.c_str(), 1);
+    m_set_locpath = true;
+    if (use()) {
+      return;
+    }
+    std::ifstream in(log);
+    std::stringstream text;
+    text << in.rdbuf();
+    std::string out = text.str();
+    while (!out.empty() && out.back() == '\n') {
+      out.pop_back();
+    }
+    m_error = "cannot make the de_DE.UTF-8 locale this test needs: '" + cmd + "' exited with " +
+              std::to_string(WIFEXITED(rc) ? WEXITSTATUS(rc) : rc) + " (" + out +
+              "); localedef needs the Debian package 'locales' (./dev deps installs it)";
+  }
+  ~CommaDecimalLocale() {
+    std::setlocale(LC_NUMERIC, "C");
+    if (m_set_locpath) {
+      if (m_old_locpath) {
+        ::setenv("LOCPATH", m_old_locpath->c_str(), 1);
+      } else {
+        ::unsetenv("LOCPATH");
+      }
+    }
+    if (!m_dir.empty()) {
+      std::error_code ec;
+      std::filesystem::remove_all(m_dir, ec);
+    }
+  }
+  CommaDecimalLocale(const CommaDecimalLocale&) = delete;
+  CommaDecimalLocale& operator=(const CommaDecimalLocale&) = delete;
+
+  /// "" when the locale is in effect.
+  const std::string& error() const { return m_error; }
+
+ private:
+  static constexpr const char* kName = "de_DE.UTF-8";
+  static bool use() {
+    return std::setlocale(LC_NUMERIC, kName) && std::localeconv()->decimal_point[0] == ',';
+  }
+  std::filesystem::path m_dir;
+  std::optional<std::string> m_old_locpath;
+  bool m_set_locpath = false;
+  std::string m_error;
+};
+
+/// A transport that answers from a script, for malformed replies the peer never sends.
+class ScriptedTransport final : public GcsTransport {
+ public:
+  explicit ScriptedTransport(std::deque<std::string> answers) : m_answers(std::move(answers)) {}
+  Status write(const std::string&) override { return {}; }
+  Expected<std::string> readLine(std::chrono::milliseconds) override {
+    if (m_answers.empty()) {
+      return makeError(ErrorCode::Timeout, "script: no more answers");
+    }
+    std::string l = m_answers.front();
+    m_answers.pop_front();
+    return l;
+  }
+  void drain() override {}
+  std::string describe() const override { return "script"; }
+
+ private:
+  std::deque<std::string> m_answers;
+};
+
 TEST(GcsClientTest, NumbersUseAPointAndSixDecimals) {
   EXPECT_EQ(formatGcsNumber(1.5), "1.500000");
   EXPECT_EQ(formatGcsNumber(-0.0000504), "-0.000050");
@@ -45,6 +146,56 @@ TEST(GcsClientTest, NumbersUseAPointAndSixDecimals) {
   EXPECT_EQ(gcsErrorCode(7), ErrorCode::OutOfRange);
   EXPECT_EQ(gcsErrorCode(5), ErrorCode::InvalidState);
   EXPECT_EQ(gcsErrorCode(504), ErrorCode::HardwareFault);
+}
+
+TEST(GcsClientTest, NumbersAreWrittenWithAPointUnderADecimalCommaLocale) {
+  CommaDecimalLocale locale;
+  ASSERT_TRUE(locale.error().empty()) << locale.error();
+  char printed[16];
+  std::snprintf(printed, sizeof printed, "%.1f", 12.5);
+  ASSERT_STREQ(printed, "12,5");  // the locale is in effect: printf would write a comma
+  EXPECT_EQ(formatGcsNumber(12.5), "12.500000");
+  {
+    test::GcsPeer peer;
+    peer.setReferenced(true);
+    PiStage stage("probe");
+    ASSERT_TRUE(stage.configure(stageConfig(peer.port())).ok());
+    EXPECT_DOUBLE_EQ(stage.axes()[2].max_um, 15000.0);  // TMX? "3=15.000000" read back
+    ASSERT_TRUE(stage.activate().ok());
+    std::vector<double> t{7612.5, 7400.0, 7500.25};
+    Status s = stage.moveAbsoluteUm(t);
+    ASSERT_TRUE(s.ok()) << s.toString();
+    std::string mov;
+    for (const std::string& l : peer.log()) {
+      if (l.rfind("MOV ", 0) == 0) {
+        mov = l;
+      }
+    }
+    EXPECT_EQ(mov, "MOV 1 7.612500 2 7.400000 3 7.500250");
+    EXPECT_NEAR(peer.axis("1").target, 7.6125, 1e-9);
+    ASSERT_TRUE(waitOnTarget(stage));
+    auto pos = stage.positionUm();
+    ASSERT_TRUE(pos) << pos.error().toString();
+    EXPECT_NEAR((*pos)[0], 7612.5, 1e-3);
+    EXPECT_TRUE(stage.shutdown().ok());
+  }
+}
+
+TEST(GcsClientTest, AnAnswerMustBeAWholeNumberNotItsPrefix) {
+  // "7,500000" is what a printf under de_DE writes: from_chars alone would take the 7.
+  GcsClient c(std::make_unique<ScriptedTransport>(
+                  std::deque<std::string>{"1=7,500000\n", "0x\n", "1=7.500000\n"}),
+              std::chrono::milliseconds(100));
+  auto pos = c.queryAxisValues("POS? 1");
+  ASSERT_FALSE(pos);
+  EXPECT_EQ(pos.error().code(), ErrorCode::HardwareFault);
+  EXPECT_NE(pos.error().message().find("'1=7,500000'"), std::string::npos) << pos.error().message();
+  auto err = c.lastError();
+  ASSERT_FALSE(err);
+  EXPECT_NE(err.error().message().find("'0x'"), std::string::npos) << err.error().message();
+  auto ok = c.queryAxisValues("POS? 1");
+  ASSERT_TRUE(ok) << ok.error().toString();
+  EXPECT_DOUBLE_EQ(ok->at("1"), 7.5);
 }
 
 TEST(GcsClientTest, ReadsMultiLineAnswersAndErrors) {
