@@ -98,7 +98,7 @@ umanip_add_gtest(test_sim
   LIBS umanip_devices_sim LABELS sim)
 
 umanip_add_gtest(test_pigcs
-  SOURCES pigcs/PiStageTest.cpp
+  SOURCES pigcs/PiStageTest.cpp pigcs/GcsTransportTest.cpp
   LIBS umanip_devices_pigcs LABELS unit)
 
 if(TARGET umanip_devices_aravis)

@@ -24,13 +24,20 @@ std::string errnoText() {
 /// A file descriptor transport (socket or tty) with a receive buffer.
 class FdTransport final : public GcsTransport {
  public:
-  FdTransport(int fd, std::string name) : m_fd(fd), m_name(std::move(name)) {}
+  enum class Kind { Socket, Tty };
+
+  FdTransport(int fd, Kind kind, std::string name)
+      : m_fd(fd), m_kind(kind), m_name(std::move(name)) {}
   ~FdTransport() override { ::close(m_fd); }
 
   Status write(const std::string& bytes) override {
     std::size_t done = 0;
     while (done < bytes.size()) {
-      ssize_t n = ::write(m_fd, bytes.data() + done, bytes.size() - done);
+      // send(MSG_NOSIGNAL): writing to a controller that dropped the connection is EPIPE, not a
+      // SIGPIPE that kills the program. A tty has no send() and raises no SIGPIPE.
+      ssize_t n = m_kind == Kind::Socket
+                      ? ::send(m_fd, bytes.data() + done, bytes.size() - done, MSG_NOSIGNAL)
+                      : ::write(m_fd, bytes.data() + done, bytes.size() - done);
       if (n < 0) {
         if (errno == EINTR || errno == EAGAIN) {
           continue;
@@ -91,6 +98,7 @@ class FdTransport final : public GcsTransport {
 
  private:
   int m_fd;
+  Kind m_kind;
   std::string m_name;
   std::string m_buffer;
 };
@@ -155,7 +163,7 @@ Expected<std::unique_ptr<GcsTransport>> connectTcp(const std::string& host, int 
       int one = 1;
       ::setsockopt(fd, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);  // small request/answer lines
       ::freeaddrinfo(res);
-      return std::unique_ptr<GcsTransport>(new FdTransport(fd, name));
+      return std::unique_ptr<GcsTransport>(new FdTransport(fd, FdTransport::Kind::Socket, name));
     }
     last = errnoText();
     ::close(fd);
@@ -191,7 +199,8 @@ Expected<std::unique_ptr<GcsTransport>> openSerial(const std::string& device, in
     ::close(fd);
     return makeError(ErrorCode::NotConnected, name + ": cannot configure: " + e);
   }
-  return std::unique_ptr<GcsTransport>(new FdTransport(fd, name + "@" + std::to_string(baud)));
+  return std::unique_ptr<GcsTransport>(
+      new FdTransport(fd, FdTransport::Kind::Tty, name + "@" + std::to_string(baud)));
 }
 
 }  // namespace umanip::pigcs
