@@ -9,6 +9,7 @@
 #include <netinet/in.h>
 #include <netinet/tcp.h>
 #include <poll.h>
+#include <sys/ioctl.h>
 #include <sys/socket.h>
 #include <termios.h>
 #include <unistd.h>
@@ -28,7 +29,12 @@ class FdTransport final : public GcsTransport {
 
   FdTransport(int fd, Kind kind, std::string name)
       : m_fd(fd), m_kind(kind), m_name(std::move(name)) {}
-  ~FdTransport() override { ::close(m_fd); }
+  ~FdTransport() override {
+    if (m_kind == Kind::Tty) {
+      (void)::ioctl(m_fd, TIOCNXCL);  // the flag can outlive the close (a pty's does)
+    }
+    ::close(m_fd);
+  }
 
   Status write(const std::string& bytes) override {
     std::size_t done = 0;
@@ -181,6 +187,10 @@ Expected<std::unique_ptr<GcsTransport>> openSerial(const std::string& device, in
   }
   int fd = ::open(device.c_str(), O_RDWR | O_NOCTTY | O_CLOEXEC | O_NONBLOCK);
   if (fd < 0) {
+    if (errno == EBUSY) {
+      return makeError(ErrorCode::Busy, name + ": cannot open: " + errnoText() +
+                                            " (another program holds it exclusively)");
+    }
     return makeError(ErrorCode::NotConnected, name + ": cannot open: " + errnoText());
   }
   termios t{};
@@ -188,6 +198,13 @@ Expected<std::unique_ptr<GcsTransport>> openSerial(const std::string& device, in
     std::string e = errnoText();
     ::close(fd);
     return makeError(ErrorCode::NotConnected, name + ": not a serial port: " + e);
+  }
+  // Exclusive: a second program (a terminal, another instance) opening the port would read our
+  // answers and write commands in between ours. Root can still open it; others get EBUSY.
+  if (::ioctl(fd, TIOCEXCL) != 0) {
+    std::string e = errnoText();
+    ::close(fd);
+    return makeError(ErrorCode::NotConnected, name + ": cannot open exclusively (TIOCEXCL): " + e);
   }
   ::cfmakeraw(&t);
   t.c_cflag |= CLOCAL | CREAD;

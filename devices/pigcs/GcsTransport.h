@@ -27,7 +27,8 @@ class GcsTransport {
 /// Connects to host:port. Errors are NotConnected naming the address.
 Expected<std::unique_ptr<GcsTransport>> connectTcp(const std::string& host, int port,
                                                    std::chrono::milliseconds timeout);
-/// Opens a serial device (/dev/ttyUSB0) at baud, 8N1, raw.
+/// Opens a serial device (/dev/ttyUSB0) at baud, 8N1, raw, exclusively (TIOCEXCL, released on
+/// close). Busy if another program holds it so; other errors NotConnected naming the device.
 Expected<std::unique_ptr<GcsTransport>> openSerial(const std::string& device, int baud);
 
 }  // namespace umanip::pigcs
