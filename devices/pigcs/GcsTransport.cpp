@@ -22,13 +22,16 @@ std::string errnoText() {
   return std::strerror(errno);
 }
 
-/// A file descriptor transport (socket or tty) with a receive buffer.
+using Clock = std::chrono::steady_clock;
+
+/// A file descriptor transport (socket or tty) with a receive buffer. The descriptor is
+/// non-blocking; every wait is a poll() bounded by a deadline, never a retry loop.
 class FdTransport final : public GcsTransport {
  public:
   enum class Kind { Socket, Tty };
 
-  FdTransport(int fd, Kind kind, std::string name)
-      : m_fd(fd), m_kind(kind), m_name(std::move(name)) {}
+  FdTransport(int fd, Kind kind, std::string name, std::chrono::milliseconds write_timeout)
+      : m_fd(fd), m_kind(kind), m_name(std::move(name)), m_write_timeout(write_timeout) {}
   ~FdTransport() override {
     if (m_kind == Kind::Tty) {
       (void)::ioctl(m_fd, TIOCNXCL);  // the flag can outlive the close (a pty's does)
@@ -37,6 +40,7 @@ class FdTransport final : public GcsTransport {
   }
 
   Status write(const std::string& bytes) override {
+    const auto deadline = Clock::now() + m_write_timeout;
     std::size_t done = 0;
     while (done < bytes.size()) {
       // send(MSG_NOSIGNAL): writing to a controller that dropped the connection is EPIPE, not a
@@ -44,19 +48,35 @@ class FdTransport final : public GcsTransport {
       ssize_t n = m_kind == Kind::Socket
                       ? ::send(m_fd, bytes.data() + done, bytes.size() - done, MSG_NOSIGNAL)
                       : ::write(m_fd, bytes.data() + done, bytes.size() - done);
-      if (n < 0) {
-        if (errno == EINTR || errno == EAGAIN) {
-          continue;
-        }
+      if (n >= 0) {
+        done += static_cast<std::size_t>(n);
+        continue;
+      }
+      if (errno == EINTR) {
+        continue;
+      }
+      if (errno != EAGAIN && errno != EWOULDBLOCK) {
         return makeError(ErrorCode::NotConnected, m_name + ": write failed: " + errnoText());
       }
-      done += static_cast<std::size_t>(n);
+      // The output buffer is full (the controller does not read, or a flow-controlled line is
+      // held): sleep until it drains instead of retrying at once.
+      Status s = waitFor(POLLOUT, deadline);
+      if (s.code() == ErrorCode::Timeout) {
+        return makeError(ErrorCode::Timeout, m_name + ": cannot write within " +
+                                                 std::to_string(m_write_timeout.count()) + " ms (" +
+                                                 std::to_string(done) + " of " +
+                                                 std::to_string(bytes.size()) +
+                                                 " bytes sent; the controller does not read)");
+      }
+      if (!s) {
+        return s;
+      }
     }
     return {};
   }
 
   Expected<std::string> readLine(std::chrono::milliseconds timeout) override {
-    auto deadline = std::chrono::steady_clock::now() + timeout;
+    const auto deadline = Clock::now() + timeout;
     for (;;) {
       auto nl = m_buffer.find('\n');
       if (nl != std::string::npos) {
@@ -64,30 +84,25 @@ class FdTransport final : public GcsTransport {
         m_buffer.erase(0, nl + 1);
         return line;
       }
-      auto left = std::chrono::duration_cast<std::chrono::milliseconds>(
-          deadline - std::chrono::steady_clock::now());
-      if (left.count() <= 0) {
+      Status s = waitFor(POLLIN, deadline);
+      if (s.code() == ErrorCode::Timeout) {
         return makeError(ErrorCode::Timeout,
                          m_name + ": no answer within " + std::to_string(timeout.count()) + " ms");
       }
-      pollfd p{m_fd, POLLIN, 0};
-      int r = ::poll(&p, 1, static_cast<int>(left.count()));
-      if (r < 0 && errno != EINTR) {
-        return makeError(ErrorCode::NotConnected, m_name + ": poll failed: " + errnoText());
+      if (!s) {
+        return s;
       }
-      if (r > 0) {
-        char buf[512];
-        ssize_t n = ::read(m_fd, buf, sizeof buf);
-        if (n == 0) {
-          return makeError(ErrorCode::NotConnected,
-                           m_name + ": connection closed by the controller");
-        }
-        if (n < 0 && errno != EINTR && errno != EAGAIN) {
-          return makeError(ErrorCode::NotConnected, m_name + ": read failed: " + errnoText());
-        }
-        if (n > 0) {
-          m_buffer.append(buf, static_cast<std::size_t>(n));
-        }
+      char buf[512];
+      ssize_t n = ::read(m_fd, buf, sizeof buf);
+      if (n == 0) {
+        return makeError(ErrorCode::NotConnected, m_name + ": connection closed by the controller");
+      }
+      // EAGAIN after a readiness report (a spurious wake-up) goes back to sleep in waitFor.
+      if (n < 0 && errno != EINTR && errno != EAGAIN && errno != EWOULDBLOCK) {
+        return makeError(ErrorCode::NotConnected, m_name + ": read failed: " + errnoText());
+      }
+      if (n > 0) {
+        m_buffer.append(buf, static_cast<std::size_t>(n));
       }
     }
   }
@@ -103,9 +118,38 @@ class FdTransport final : public GcsTransport {
   std::string describe() const override { return m_name; }
 
  private:
+  /// Sleeps in poll() until the descriptor is ready for `events` (POLLIN or POLLOUT): Ok; a bare
+  /// Timeout at the deadline (the caller words it); NotConnected on a hang-up or error that comes
+  /// without the event, so a descriptor that reports only POLLHUP cannot make a caller spin.
+  Status waitFor(short events, Clock::time_point deadline) const {
+    for (;;) {
+      // Rounded up: a truncated 0 ms poll just before the deadline would return at once.
+      auto left = std::chrono::ceil<std::chrono::milliseconds>(deadline - Clock::now());
+      if (left.count() <= 0) {
+        return makeError(ErrorCode::Timeout, m_name + ": timed out");
+      }
+      pollfd p{m_fd, events, 0};
+      int r = ::poll(&p, 1, static_cast<int>(left.count()));
+      if (r < 0 && errno != EINTR) {
+        return makeError(ErrorCode::NotConnected, m_name + ": poll failed: " + errnoText());
+      }
+      if (r <= 0) {
+        continue;  // EINTR or the time is up: the deadline check decides
+      }
+      if (p.revents & events) {
+        return {};
+      }
+      if (p.revents & (POLLERR | POLLHUP | POLLNVAL)) {
+        return makeError(ErrorCode::NotConnected,
+                         m_name + ": connection lost (hang-up or error while waiting)");
+      }
+    }
+  }
+
   int m_fd;
   Kind m_kind;
   std::string m_name;
+  std::chrono::milliseconds m_write_timeout;
   std::string m_buffer;
 };
 
@@ -169,7 +213,8 @@ Expected<std::unique_ptr<GcsTransport>> connectTcp(const std::string& host, int 
       int one = 1;
       ::setsockopt(fd, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);  // small request/answer lines
       ::freeaddrinfo(res);
-      return std::unique_ptr<GcsTransport>(new FdTransport(fd, FdTransport::Kind::Socket, name));
+      return std::unique_ptr<GcsTransport>(
+          new FdTransport(fd, FdTransport::Kind::Socket, name, timeout));
     }
     last = errnoText();
     ::close(fd);
@@ -178,7 +223,8 @@ Expected<std::unique_ptr<GcsTransport>> connectTcp(const std::string& host, int 
   return makeError(ErrorCode::NotConnected, name + ": cannot connect: " + last);
 }
 
-Expected<std::unique_ptr<GcsTransport>> openSerial(const std::string& device, int baud) {
+Expected<std::unique_ptr<GcsTransport>> openSerial(const std::string& device, int baud,
+                                                   std::chrono::milliseconds timeout) {
   const std::string name = "serial " + device;
   speed_t speed = baudConstant(baud);
   if (speed == 0) {
@@ -217,7 +263,7 @@ Expected<std::unique_ptr<GcsTransport>> openSerial(const std::string& device, in
     return makeError(ErrorCode::NotConnected, name + ": cannot configure: " + e);
   }
   return std::unique_ptr<GcsTransport>(
-      new FdTransport(fd, FdTransport::Kind::Tty, name + "@" + std::to_string(baud)));
+      new FdTransport(fd, FdTransport::Kind::Tty, name + "@" + std::to_string(baud), timeout));
 }
 
 }  // namespace umanip::pigcs

@@ -16,6 +16,8 @@ namespace umanip::pigcs {
 class GcsTransport {
  public:
   virtual ~GcsTransport() = default;
+  /// Sends all of bytes; Timeout naming the device if the controller does not take them within
+  /// the transport's timeout (the line may then hold part of them: reconnect).
   virtual Status write(const std::string& bytes) = 0;
   /// Reads up to and including the next '\n'; Timeout if none arrives within timeout.
   virtual Expected<std::string> readLine(std::chrono::milliseconds timeout) = 0;
@@ -24,11 +26,14 @@ class GcsTransport {
   virtual std::string describe() const = 0;
 };
 
-/// Connects to host:port. Errors are NotConnected naming the address.
+/// Connects to host:port; timeout bounds the connect and every write. Errors are NotConnected
+/// naming the address.
 Expected<std::unique_ptr<GcsTransport>> connectTcp(const std::string& host, int port,
                                                    std::chrono::milliseconds timeout);
 /// Opens a serial device (/dev/ttyUSB0) at baud, 8N1, raw, exclusively (TIOCEXCL, released on
-/// close). Busy if another program holds it so; other errors NotConnected naming the device.
-Expected<std::unique_ptr<GcsTransport>> openSerial(const std::string& device, int baud);
+/// close); timeout bounds every write. Busy if another program holds it so; other errors
+/// NotConnected naming the device.
+Expected<std::unique_ptr<GcsTransport>> openSerial(const std::string& device, int baud,
+                                                   std::chrono::milliseconds timeout);
 
 }  // namespace umanip::pigcs

@@ -112,7 +112,7 @@ Status PiStage::onConfigure(const DeviceConfig& config) {
                    std::chrono::milliseconds(timeout_ms));
   } else if (transport == "serial") {
     t = openSerial(config.value("device", std::string("/dev/ttyUSB0")),
-                   config.value("baud", 115200));
+                   config.value("baud", 115200), std::chrono::milliseconds(timeout_ms));
   } else {
     return makeError(ErrorCode::InvalidArgument,
                      who + ": transport=" + transport + " (expected tcp or serial)");

@@ -11,7 +11,7 @@
 //
 // Config:
 //   "transport": "tcp" (+ "host", "port" = 50000) or "serial" (+ "device", "baud" = 115200)
-//   "timeout_ms": 2000               answer timeout
+//   "timeout_ms": 2000               answer timeout, and the bound on each write
 //   "axes": [{"name": "x", "id": "1", "max_velocity_um_s": 1500, "min_increment_um": 0.05}, ...]
 //   "units_per_um": 0.001            controller units per micrometre
 //   "velocity_lookahead_s": 0.1

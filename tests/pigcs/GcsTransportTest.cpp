@@ -9,8 +9,10 @@
 #include <cstdlib>
 #include <cstring>
 #include <fcntl.h>
+#include <future>
 #include <string>
 #include <sys/ioctl.h>
+#include <sys/resource.h>
 #include <sys/stat.h>
 #include <sys/wait.h>
 #include <termios.h>
@@ -49,6 +51,7 @@ class Pty {
   /// "" when the pty exists.
   const std::string& error() const { return m_error; }
   const std::string& slave() const { return m_slave; }
+  int master() const { return m_master; }
   void closeMaster() {
     if (m_master >= 0) {
       ::close(m_master);
@@ -61,6 +64,28 @@ class Pty {
   std::string m_slave;
   std::string m_error;
 };
+
+/// Wall and CPU time (user + system, the whole process: getrusage RUSAGE_SELF) of a call.
+struct Timed {
+  double wall_s = 0.0;
+  double cpu_s = 0.0;
+};
+
+double cpuSeconds() {
+  rusage u{};
+  ::getrusage(RUSAGE_SELF, &u);
+  auto s = [](const timeval& t) { return static_cast<double>(t.tv_sec) + 1e-6 * t.tv_usec; };
+  return s(u.ru_utime) + s(u.ru_stime);
+}
+
+template <typename F>
+Timed timed(F&& f) {
+  const auto wall0 = std::chrono::steady_clock::now();
+  const double cpu0 = cpuSeconds();
+  f();
+  return {std::chrono::duration<double>(std::chrono::steady_clock::now() - wall0).count(),
+          cpuSeconds() - cpu0};
+}
 
 /// TIOCGEXCL of the tty at path, through a descriptor of our own: 1 set, 0 clear, -1 the open
 /// failed with errno (EBUSY: the flag refused us, which only happens to a non-root process).
@@ -110,7 +135,7 @@ TEST(PiTransportTest, SerialPortsAreOpenedExclusivelyAndReleasedOnClose) {
   Pty pty;
   ASSERT_TRUE(pty.error().empty()) << pty.error();
   ASSERT_EQ(exclusiveFlag(pty.slave()), 0);  // a fresh pty is not exclusive
-  auto t = openSerial(pty.slave(), 115200);
+  auto t = openSerial(pty.slave(), 115200, milliseconds(300));
   ASSERT_TRUE(t) << t.error().toString();
   // Root (the tests' usual user) opens an exclusive tty anyway, so ask the tty itself; a
   // non-root run is refused the open, which is the same fact seen from outside.
@@ -127,7 +152,7 @@ TEST(PiTransportTest, SerialPortsAreOpenedExclusivelyAndReleasedOnClose) {
 TEST(PiTransportTest, ASecondProgramOnTheSamePortGetsBusyNamingIt) {
   Pty pty;
   ASSERT_TRUE(pty.error().empty()) << pty.error();
-  auto t = openSerial(pty.slave(), 115200);
+  auto t = openSerial(pty.slave(), 115200, milliseconds(300));
   ASSERT_TRUE(t) << t.error().toString();
   // The second program runs as a user without root's bypass: a child process that drops to
   // nobody (uid/gid 65534) and may open the pty by its mode, as a lab user may open
@@ -141,7 +166,7 @@ TEST(PiTransportTest, ASecondProgramOnTheSamePortGetsBusyNamingIt) {
     if (::geteuid() == 0 && (::setgid(65534) != 0 || ::setuid(65534) != 0)) {
       std::_Exit(4);
     }
-    auto second = openSerial(pty.slave(), 115200);
+    auto second = openSerial(pty.slave(), 115200, milliseconds(300));
     if (second) {
       std::_Exit(2);
     }
@@ -164,6 +189,67 @@ TEST(PiTransportTest, ASecondProgramOnTheSamePortGetsBusyNamingIt) {
     default:
       FAIL() << "the child exited with " << WEXITSTATUS(status);
   }
+}
+
+TEST(PiTransportTest, AWriteTheControllerDoesNotTakeTimesOutWithoutSpinning) {
+  Pty pty;
+  ASSERT_TRUE(pty.error().empty()) << pty.error();
+  const milliseconds timeout(300);
+  auto t = openSerial(pty.slave(), 115200, timeout);
+  ASSERT_TRUE(t) << t.error().toString();
+  const std::string big(1 << 20, 'x');  // far more than a pty buffers (tens of kB): EAGAIN
+  // The write runs in a thread, so that a transport that spins (or waits forever) fails the test
+  // instead of hanging it: the wait is bounded loosely, then the master is closed, which makes
+  // any write fail (EIO) and ends even a spinning loop.
+  std::promise<std::pair<Status, Timed>> result;
+  auto done = result.get_future();
+  std::thread writer([&] {
+    Status s;
+    Timed tm = timed([&] { s = (*t)->write(big); });
+    result.set_value({s, tm});
+  });
+  const bool returned =
+      done.wait_for(timeout + std::chrono::seconds(2)) == std::future_status::ready;
+  if (!returned) {
+    pty.closeMaster();
+  }
+  writer.join();
+  ASSERT_TRUE(returned) << "a write the controller does not read did not return within the "
+                        << timeout.count() << " ms timeout + 2 s";
+  auto [s, tm] = done.get();
+  EXPECT_EQ(s.code(), ErrorCode::Timeout) << s.toString();
+  EXPECT_NE(s.message().find(pty.slave()), std::string::npos) << s.message();
+  // It waited for the controller rather than giving up at once.
+  EXPECT_GE(tm.wall_s, 0.9 * std::chrono::duration<double>(timeout).count());
+  // Asleep in poll(), the process uses next to no CPU (~0.2 % here); a retry loop on EAGAIN
+  // uses a whole core, or what a loaded machine leaves it (50 % seen with 2 cores and 5 jobs).
+  EXPECT_LT(tm.cpu_s, 0.1 * tm.wall_s)
+      << "the write used " << tm.cpu_s << " s of CPU in " << tm.wall_s << " s: a busy wait";
+}
+
+TEST(PiTransportTest, SerialReadsWaitInPollAndSeeTheControllerGo) {
+  Pty pty;
+  ASSERT_TRUE(pty.error().empty()) << pty.error();
+  auto t = openSerial(pty.slave(), 115200, milliseconds(300));
+  ASSERT_TRUE(t) << t.error().toString();
+  const std::string answer = "1=7.500000\n";
+  ASSERT_EQ(::write(pty.master(), answer.data(), answer.size()),
+            static_cast<ssize_t>(answer.size()));
+  auto line = (*t)->readLine(milliseconds(300));
+  ASSERT_TRUE(line) << line.error().toString();
+  EXPECT_EQ(*line, answer);
+  // Nothing more comes: Timeout naming the port, slept through rather than spun through.
+  Expected<std::string> none = std::string();
+  Timed tm = timed([&] { none = (*t)->readLine(milliseconds(300)); });
+  ASSERT_FALSE(none);
+  EXPECT_EQ(none.error().code(), ErrorCode::Timeout) << none.error().toString();
+  EXPECT_NE(none.error().message().find(pty.slave()), std::string::npos);
+  EXPECT_LT(tm.cpu_s, 0.1 * tm.wall_s) << tm.cpu_s << " s of CPU in " << tm.wall_s << " s";
+  // The controller goes away (a USB adapter unplugged hangs the tty up alike): NotConnected.
+  pty.closeMaster();
+  auto gone = (*t)->readLine(milliseconds(300));
+  ASSERT_FALSE(gone);
+  EXPECT_EQ(gone.error().code(), ErrorCode::NotConnected) << gone.error().toString();
 }
 
 }  // namespace
