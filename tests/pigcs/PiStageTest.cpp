@@ -139,7 +139,7 @@ class ScriptedTransport final : public GcsTransport {
   std::deque<std::string> m_answers;
 };
 
-TEST(GcsClientTest, NumbersUseAPointAndSixDecimals) {
+TEST(PiGcsClientTest, NumbersUseAPointAndSixDecimals) {
   EXPECT_EQ(formatGcsNumber(1.5), "1.500000");
   EXPECT_EQ(formatGcsNumber(-0.0000504), "-0.000050");
   EXPECT_EQ(gcsErrorText(7), "position out of limits");
@@ -148,7 +148,7 @@ TEST(GcsClientTest, NumbersUseAPointAndSixDecimals) {
   EXPECT_EQ(gcsErrorCode(504), ErrorCode::HardwareFault);
 }
 
-TEST(GcsClientTest, NumbersAreWrittenWithAPointUnderADecimalCommaLocale) {
+TEST(PiGcsClientTest, NumbersAreWrittenWithAPointUnderADecimalCommaLocale) {
   CommaDecimalLocale locale;
   ASSERT_TRUE(locale.error().empty()) << locale.error();
   char printed[16];
@@ -181,7 +181,7 @@ TEST(GcsClientTest, NumbersAreWrittenWithAPointUnderADecimalCommaLocale) {
   }
 }
 
-TEST(GcsClientTest, AnAnswerMustBeAWholeNumberNotItsPrefix) {
+TEST(PiGcsClientTest, AnAnswerMustBeAWholeNumberNotItsPrefix) {
   // "7,500000" is what a printf under de_DE writes: from_chars alone would take the 7.
   GcsClient c(std::make_unique<ScriptedTransport>(
                   std::deque<std::string>{"1=7,500000\n", "0x\n", "1=7.500000\n"}),
@@ -198,7 +198,7 @@ TEST(GcsClientTest, AnAnswerMustBeAWholeNumberNotItsPrefix) {
   EXPECT_DOUBLE_EQ(ok->at("1"), 7.5);
 }
 
-TEST(GcsClientTest, ReadsMultiLineAnswersAndErrors) {
+TEST(PiGcsClientTest, ReadsMultiLineAnswersAndErrors) {
   test::GcsPeer peer;
   auto t = connectTcp("127.0.0.1", peer.port(), std::chrono::milliseconds(300));
   ASSERT_TRUE(t) << t.error().toString();
