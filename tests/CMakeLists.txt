@@ -33,6 +33,7 @@ umanip_add_gtest(test_control
 
 umanip_add_gtest(test_calibration
   SOURCES unit/calibration/RotationTest.cpp unit/calibration/WeakPerspectiveTest.cpp
+          unit/calibration/CalibrationStoreTest.cpp
   LIBS umanip_calibration LABELS unit)
 
 umanip_add_gtest(test_calibration_sim
