@@ -1,22 +1,26 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
-// micromanip: the operator GUI on the configured workstation (simulated by default).
-//   micromanip [--config FILE] [--seed N] [--set key=value]... [--screenshot FILE.png]
-//              [--quit-after MS]
-// Composition: the workstation and the engine with the vision pipeline (the servo rig shared with
-// the headless experiments), the engine's real-time thread, one EngineBridge, the window.
-// Shutdown is ordered: window, bridge, engine thread (joined; it stops every stage), devices.
+// micromanip: the operator window on the configured workstation (simulated by default, or a lab's
+// devices with a lab config).
+//   micromanip [--config FILE] [--seed N] [--set key=value]... [--record DIR | --no-record]
+//              [--screenshot FILE.png] [--quit-after MS]
+// Composition: the one device factory builds the workstation the config names, a Session is opened
+// on it (perception, engine, task factory, calibration store, session record), its engine runs
+// its real-time thread, one EngineBridge connects it to the window. Shutdown is ordered: window,
+// bridge, session (the engine thread joined, every stage stopped, the devices shut down).
 #include <iostream>
 #include <string_view>
 
 #include <QApplication>
 #include <QCommandLineParser>
+#include <QMessageBox>
 #include <QTimer>
 
 #include "app/Version.h"
-#include "app/cli/CalibrationExperiment.h"
-#include "app/cli/Config.h"
-#include "app/cli/Params.h"
-#include "app/cli/ServoExperiments.h"
+#include "app/session/Config.h"
+#include "app/session/ExitCodes.h"
+#include "app/session/Params.h"
+#include "app/session/Session.h"
+#include "app/workstation/WorkstationFactory.h"
 #include "ui/EngineBridge.h"
 #include "ui/MainWindow.h"
 
@@ -25,7 +29,14 @@ namespace {
 std::vector<umanip::ParamSpec> guiParams() {
   using umanip::ParamType;
   return {
-      {"zoom", ParamType::Number, 1.0, 0.75, 11.25, {}, "", "zoom of the fine camera at start"},
+      {"zoom",
+       ParamType::Number,
+       0.0,
+       0.0,
+       11.25,
+       {},
+       "",
+       "drive the zoom here at start (0: stay)"},
       {"law",
        ParamType::Text,
        "predictive",
@@ -41,7 +52,7 @@ std::vector<umanip::ParamSpec> guiParams() {
        INFINITY,
        {"none", "circle", "square", "sine"},
        "",
-       "start following this path at launch (demonstrations, screenshots)"},
+       "once the probe tip is found, follow this path (demonstrations, screenshots)"},
       {"calibrate",
        ParamType::Bool,
        false,
@@ -49,72 +60,97 @@ std::vector<umanip::ParamSpec> guiParams() {
        INFINITY,
        {},
        "",
-       "start the virtual-pattern calibration at launch (demonstrations, screenshots)"},
+       "once the probe tip is found, run the virtual-pattern calibration (demonstrations)"},
   };
 }
 
-int fail(const std::string& msg, int code = 2) {
+int fail(const std::string& msg, int code, bool dialog) {
   std::cerr << "micromanip: " << msg << '\n';
+  if (dialog) {
+    QMessageBox::critical(nullptr, QStringLiteral("MicroManip"), QString::fromStdString(msg));
+  }
   return code;
+}
+
+bool hasDisplay() {
+  return !qEnvironmentVariableIsEmpty("DISPLAY") ||
+         !qEnvironmentVariableIsEmpty("WAYLAND_DISPLAY") ||
+         !qEnvironmentVariableIsEmpty("QT_QPA_PLATFORM");
 }
 
 }  // namespace
 
 int main(int argc, char** argv) {
-  // Answer --version without a display, and render screenshots on the offscreen platform when
-  // there is no display to open.
-  bool wantsScreenshot = false;
+  // Answer --version without a display; render screenshots and print the help on the offscreen
+  // platform when there is no display to open (a window cannot open without one).
+  bool headless_ok = false;
   for (int i = 1; i < argc; ++i) {
     std::string_view a(argv[i]);
     if (a == "--version" || a == "-v") {
       std::cout << "micromanip " << umanip::kVersion << '\n';
       return 0;
     }
-    wantsScreenshot = wantsScreenshot || a == "--screenshot" || a.starts_with("--screenshot=");
+    headless_ok = headless_ok || a == "--help" || a == "-h" || a == "--help-all" ||
+                  a == "--screenshot" || a.starts_with("--screenshot=");
   }
-  if (wantsScreenshot && qEnvironmentVariableIsEmpty("DISPLAY") &&
-      qEnvironmentVariableIsEmpty("WAYLAND_DISPLAY") &&
-      qEnvironmentVariableIsEmpty("QT_QPA_PLATFORM")) {
+  if (headless_ok && !hasDisplay()) {
     qputenv("QT_QPA_PLATFORM", "offscreen");
+  }
+  if (!hasDisplay()) {
+    std::cerr
+        << "micromanip: no display (DISPLAY and WAYLAND_DISPLAY are unset): the window "
+           "cannot open; use micromanip-cli, or --screenshot FILE.png to render it offscreen\n";
+    return umanip::kExitUsage;
   }
   QApplication app(argc, argv);
   QApplication::setApplicationName(QStringLiteral("micromanip"));
   QApplication::setApplicationVersion(QString::fromLatin1(umanip::kVersion));
 
   QCommandLineParser parser;
-  parser.setApplicationDescription(QStringLiteral("MicroManip operator window"));
+  parser.setApplicationDescription(
+      QStringLiteral("MicroManip operator window: the workstation the config names (the simulated "
+                     "one by default)"));
   parser.addHelpOption();
   QCommandLineOption configOpt(QStringLiteral("config"), QStringLiteral("Workstation config JSON."),
                                QStringLiteral("FILE"));
   QCommandLineOption seedOpt(QStringLiteral("seed"), QStringLiteral("Simulator seed."),
                              QStringLiteral("N"), QStringLiteral("1"));
-  QCommandLineOption setOpt(QStringLiteral("set"),
-                            QStringLiteral("key=value (zoom, law, trajectory); repeatable."),
-                            QStringLiteral("KEY=VALUE"));
+  QCommandLineOption setOpt(
+      QStringLiteral("set"),
+      QStringLiteral("key=value (zoom, law, trajectory, calibrate); repeatable."),
+      QStringLiteral("KEY=VALUE"));
+  QCommandLineOption recordOpt(
+      QStringLiteral("record"),
+      QStringLiteral("Record the session in DIR (default: a new folder under "
+                     "$XDG_DATA_HOME/micromanip/runs)."),
+      QStringLiteral("DIR"));
+  QCommandLineOption noRecordOpt(QStringLiteral("no-record"),
+                                 QStringLiteral("Do not record the session."));
   QCommandLineOption screenshotOpt(QStringLiteral("screenshot"),
                                    QStringLiteral("Save the window to FILE.png and exit."),
                                    QStringLiteral("FILE"));
   QCommandLineOption quitOpt(QStringLiteral("quit-after"),
                              QStringLiteral("Exit after MS milliseconds (screenshot first)."),
                              QStringLiteral("MS"));
-  for (const auto* o : {&configOpt, &seedOpt, &setOpt, &screenshotOpt, &quitOpt}) {
+  for (const auto* o :
+       {&configOpt, &seedOpt, &setOpt, &recordOpt, &noRecordOpt, &screenshotOpt, &quitOpt}) {
     parser.addOption(*o);
   }
   parser.process(app);
+  const bool dialog = !parser.isSet(screenshotOpt) && !parser.isSet(quitOpt) &&
+                      qEnvironmentVariable("QT_QPA_PLATFORM") != QStringLiteral("offscreen");
 
   nlohmann::json config = umanip::defaultWorkstationConfig();
   if (parser.isSet(configOpt)) {
     auto loaded = umanip::loadWorkstationConfig(parser.value(configOpt).toStdString());
     if (!loaded) {
-      return fail(loaded.error().message());
+      return fail(loaded.error().message(), umanip::kExitUsage, dialog);
     }
     config = *loaded;
   }
-  bool seedOk = false;
-  qulonglong seed = parser.value(seedOpt).toULongLong(&seedOk);
-  if (!seedOk) {
-    return fail("--seed " + parser.value(seedOpt).toStdString() +
-                ": expected a non-negative integer");
+  auto seed = umanip::parseSeed(parser.value(seedOpt).toStdString());
+  if (!seed) {
+    return fail(seed.error().message(), umanip::kExitUsage, dialog);
   }
   std::vector<std::string> sets;
   for (const QString& s : parser.values(setOpt)) {
@@ -122,7 +158,12 @@ int main(int argc, char** argv) {
   }
   auto params = umanip::parseParams(guiParams(), sets);
   if (!params) {
-    return fail(params.error().message());
+    return fail(params.error().message(), umanip::kExitUsage, dialog);
+  }
+  if (params->number("zoom") != 0.0 && params->number("zoom") < 0.75) {
+    return fail("--set zoom=" + std::to_string(params->number("zoom")) +
+                    ": a zoom is 0.75 to 11.25 (0: leave it where it is)",
+                umanip::kExitUsage, dialog);
   }
   int quitMs = -1;
   if (parser.isSet(quitOpt) || parser.isSet(screenshotOpt)) {
@@ -130,40 +171,71 @@ int main(int argc, char** argv) {
     quitMs = parser.isSet(quitOpt) ? parser.value(quitOpt).toInt(&ok) : 1000;
     if (!ok || quitMs < 0) {
       return fail("--quit-after " + parser.value(quitOpt).toStdString() +
-                  ": expected a non-negative number of milliseconds");
+                      ": expected a non-negative number of milliseconds",
+                  umanip::kExitUsage, dialog);
     }
   }
 
-  umanip::ServoRigOptions options;
-  options.zoom = params->number("zoom");
-  auto rig = umanip::makeServoRig(config, seed, options);
-  if (!rig) {
-    return fail("cannot start the workstation: " + rig.error().toString(),
-                umanip::exitCodeFor(rig.error()));
+  // The workstation the config names, by the one factory; then the session on its devices.
+  auto built = umanip::buildWorkstation(config, *seed, umanip::clockFor(config));
+  if (!built) {
+    return fail("cannot start the workstation: " + built.error().toString(),
+                umanip::exitCodeFor(built.error()), dialog);
   }
-  umanip::Engine& engine = *(*rig)->engine;
-  if (umanip::Status s = engine.start(); !s) {
-    return fail("cannot start the engine: " + s.toString(), umanip::exitCodeFor(s));
+  umanip::SessionOptions so;
+  so.pacing = umanip::SessionOptions::Pacing::RealTime;
+  so.program = "micromanip";
+  if (parser.isSet(noRecordOpt)) {
+    so.record = umanip::SessionOptions::Record::None;
+  } else if (parser.isSet(recordOpt)) {
+    so.record = umanip::SessionOptions::Record::Folder;
+    so.record_dir = parser.value(recordOpt).toStdString();
+  }
+  so.record_extra = {{"seed", *seed}, {"params", params->toJson()}};
+  auto opened = umanip::Session::open(config, std::move(built->devices), so);
+  if (!opened) {
+    return fail("cannot open the session: " + opened.error().toString(),
+                umanip::exitCodeFor(opened.error()), dialog);
+  }
+  umanip::Session& session = **opened;
+  if (umanip::Status s = session.start(); !s) {
+    return fail("cannot start the engine: " + s.toString(), umanip::exitCodeFor(s), dialog);
+  }
+  if (params->number("zoom") > 0.0) {
+    session.engine().pushCommand(umanip::SetZoomCommand{params->number("zoom")});
   }
 
-  std::string name = config.value("/workstation/name"_json_pointer, std::string("workstation"));
   int rc = 0;
   {
-    umanip::EngineBridge bridge(engine);
-    bridge.setServoLaw(*umanip::parseServoLaw(params->text("law")));
-    umanip::ServoRig& r = **rig;
-    bridge.setCalibrationTask([&r]() -> umanip::Expected<std::shared_ptr<umanip::Task>> {
-      return std::shared_ptr<umanip::Task>(
-          std::make_shared<umanip::VirtualPatternTask>(umanip::probeVirtualPattern(r)));
-    });
-    umanip::MainWindow window(QString::fromStdString(name), &bridge);
+    umanip::EngineBridge bridge(session.engine(), session.tasks());
+    bridge.setServoLaw(QString::fromStdString(params->text("law")));
+    bridge.setFindProbeTip([&session] { session.findProbeTip(); });
+    umanip::MainWindow::SessionInfo info{QString::fromStdString(session.name()),
+                                         session.simulated(),
+                                         QString::fromStdString(session.recordDir().string())};
+    umanip::MainWindow window(info, &bridge);
     window.show();
-    if (params->flag("calibrate")) {
-      bridge.calibrate();
-    }
-    if (params->text("trajectory") != "none") {
-      bridge.startTrajectory(QString::fromStdString(params->text("trajectory")), 40.0, 8.0, 60.0);
-    }
+    // Demonstrations start once the probe tip is found (its image search takes a few frames).
+    const bool calibrate = params->flag("calibrate");
+    const QString trajectory = QString::fromStdString(params->text("trajectory"));
+    bool started = !calibrate && trajectory == QStringLiteral("none");
+    QObject::connect(&bridge, &umanip::EngineBridge::snapshotUpdated, &window,
+                     [&](umanip::SnapshotPtr s) {
+                       if (started || !s) {
+                         return;
+                       }
+                       auto tip = s->features.find("probe_tip");
+                       const bool zooming = s->optics && s->optics->zoom_moving;
+                       if (tip == s->features.end() || !tip->second.valid || zooming) {
+                         return;
+                       }
+                       started = true;
+                       if (calibrate) {
+                         bridge.calibrate();
+                       } else {
+                         bridge.startTrajectory(trajectory, 40.0, 8.0, 60.0);
+                       }
+                     });
     if (quitMs >= 0) {
       QString shot = parser.value(screenshotOpt);
       QTimer::singleShot(quitMs, &app, [&window, &app, &bridge, shot] {
@@ -179,7 +251,8 @@ int main(int argc, char** argv) {
     }
     rc = app.exec();
   }
-  engine.stop();
-  (void)(*rig)->sim.devices.shutdownAll();
+  if (umanip::Status s = session.close(); !s) {
+    std::cerr << "micromanip: closing the workstation: " << s.toString() << '\n';
+  }
   return rc;
 }

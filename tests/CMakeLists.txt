@@ -74,8 +74,8 @@ umanip_add_gtest(test_sim_vision
   LIBS umanip_vision umanip_devices_sim LABELS sim)
 
 umanip_add_gtest(test_engine
-  SOURCES unit/engine/EngineTest.cpp
-  LIBS umanip_engine opencv_core LABELS unit)
+  SOURCES unit/engine/EngineTest.cpp unit/engine/TaskApiTest.cpp
+  LIBS umanip_engine umanip_tasks opencv_core LABELS unit)
 
 umanip_add_gtest(test_sim_engine
   SOURCES sim/engine/ServoSimTest.cpp sim/engine/VirtualPatternSimTest.cpp

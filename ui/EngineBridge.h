@@ -2,37 +2,45 @@
 // The one object through which the UI reaches the engine (DESIGN.md): commands in, snapshots out.
 // A QTimer on the GUI thread polls Engine::latestSnapshot() at display rate and emits
 // snapshotUpdated only when the engine ticked since the last poll, so signal traffic is bounded
-// whatever the engine's rate, and the engine never waits on the GUI.
+// whatever the engine's rate, and the engine never waits on the GUI. Tasks start by name through
+// the Session's task factory (core/tasks/TaskFactory.h): the bridge knows no task class, and a new
+// task needs no change here.
 #pragma once
 
 #include <functional>
 #include <memory>
+
+#include <nlohmann/json.hpp>
 
 #include <QObject>
 #include <QString>
 #include <QTimer>
 
 #include "core/engine/Engine.h"
+#include "core/tasks/TaskFactory.h"
 
 Q_DECLARE_METATYPE(umanip::SnapshotPtr)
 
 namespace umanip {
 
-/// GUI thread only. The engine must outlive the bridge.
+/// GUI thread only. The engine and the task factory must outlive the bridge.
 class EngineBridge : public QObject {
   Q_OBJECT
  public:
-  explicit EngineBridge(Engine& engine, QObject* parent = nullptr, int poll_hz = 30);
+  EngineBridge(Engine& engine, const TaskFactory& tasks, QObject* parent = nullptr,
+               int poll_hz = 30);
 
   /// The newest snapshot the bridge has seen (null before the first tick).
   SnapshotPtr snapshot() const { return m_last; }
   /// The law used by the servo commands (the operator's choice).
-  void setServoLaw(ServoLawKind law) { m_law = law; }
-  ServoLawKind servoLaw() const { return m_law; }
-  /// Builds the workstation's calibration task (the composition root knows the detector and the
-  /// camera; the UI does not). Without one, calibrate() is refused.
-  using TaskFactory = std::function<Expected<std::shared_ptr<Task>>()>;
-  void setCalibrationTask(TaskFactory factory) { m_calibration = std::move(factory); }
+  void setServoLaw(const QString& law) { m_law = law; }
+  QString servoLaw() const { return m_law; }
+  const TaskFactory& tasks() const noexcept { return m_tasks; }
+  /// Starts the named task with its parameters (TaskFactory); returns its id, or 0 when the
+  /// factory refused it (signal commandRefused with the reason).
+  TaskId startTask(const std::string& name, const nlohmann::json& params);
+  /// How to make the session's perception search for the probe again (Session::findProbeTip).
+  void setFindProbeTip(std::function<void()> f) { m_find_tip = std::move(f); }
 
  public slots:
   /// Servo the probe tip to (u_px, v_px) of camera.
@@ -40,23 +48,21 @@ class EngineBridge : public QObject {
   /// Follow a trajectory ("circle", "square", "sine") of size_px from where the tip is.
   void startTrajectory(const QString& path, double size_px, double period_s, double duration_s);
   void cancelTask();
-  /// Autofocus (thesis 3.1.4) on camera: a Fibonacci search within +-half_range_um of the focus
-  /// now (inside the drive's range) to resolution_um, normalized variance (the thesis's choice:
-  /// unimodal far from focus, where Tenengrad is noise-dominated) on a 100 x 100 px window around
-  /// the probe tip when it is tracked in that camera, else at the image centre. Refused (signal
-  /// commandRefused) without a focus drive or a frame.
+  /// Search the probe camera's image for the probe again (it was moved by hand).
+  void findProbeTip();
+  /// Autofocus (thesis 3.1.4) on camera: the session's "autofocus" task within +-half_range_um
+  /// of the focus now, to resolution_um.
   void autofocus(const QString& camera, double half_range_um, double resolution_um);
-  /// Calibrate the fine camera against the probe stage by a virtual pattern (thesis 4.2.2); on
-  /// success the engine uses the calibrated Jacobian for servoing. Refused (commandRefused)
-  /// without a calibration task for this workstation.
+  /// Calibrate the probe's camera by a virtual pattern (thesis 4.2.2): the session's "calibrate"
+  /// task; on success the engine uses it at once and the session saves it.
   void calibrate();
   /// Push the sphere near (sphere_u, sphere_v) of camera to (target_u, target_v) with the probe
-  /// (thesis 3.3): planned around the other spheres, force-watched (core/engine/PushTask.h).
-  /// Refused (commandRefused) for a bad point.
+  /// (thesis 3.3): the session's "push" task.
   void pushSphere(const QString& camera, double sphere_u, double sphere_v, double target_u,
                   double target_v);
   /// Drive the fine camera's zoom; the engine reports "zoom_refused" with the reason when it is
-  /// outside the drive's range. Recalibrate afterwards: the Jacobian belongs to the old zoom.
+  /// outside the drive's range. The session's calibration keeper then installs that zoom's
+  /// Jacobian (or says it falls back).
   void setZoom(double zoom);
   /// Latched: motion stays disabled until resetEmergencyStop().
   void emergencyStop();
@@ -70,16 +76,17 @@ class EngineBridge : public QObject {
   void snapshotUpdated(umanip::SnapshotPtr snapshot);
   /// An engine event newer than the previous poll ("trip", "task_ended", ...).
   void engineEvent(const QString& type, const QString& message);
-  /// A command the bridge refused before sending (bad path name, ...).
+  /// A command the bridge refused before sending (bad parameters, no frame yet, ...).
   void commandRefused(const QString& reason);
 
  private:
   Engine& m_engine;
+  const TaskFactory& m_tasks;
   QTimer m_timer;
   SnapshotPtr m_last;
   double m_last_event_t_s = -1.0;
-  ServoLawKind m_law = ServoLawKind::Predictive;
-  TaskFactory m_calibration;
+  QString m_law = QStringLiteral("predictive");
+  std::function<void()> m_find_tip;
 };
 
 }  // namespace umanip

@@ -5,6 +5,7 @@
 
 #include <QAction>
 #include <QComboBox>
+#include <QDesktopServices>
 #include <QDockWidget>
 #include <QDoubleSpinBox>
 #include <QGridLayout>
@@ -15,6 +16,7 @@
 #include <QShortcut>
 #include <QStatusBar>
 #include <QToolBar>
+#include <QUrl>
 #include <QVBoxLayout>
 #include <QWidget>
 #include <qcustomplot.h>
@@ -68,9 +70,10 @@ QString phaseText(const TaskState& t) {
 
 }  // namespace
 
-MainWindow::MainWindow(const QString& workstationName, EngineBridge* bridge, QWidget* parent)
-    : QMainWindow(parent), m_bridge(bridge) {
-  setWindowTitle(tr("MicroManip - %1").arg(workstationName));
+MainWindow::MainWindow(const SessionInfo& session, EngineBridge* bridge, QWidget* parent)
+    : QMainWindow(parent), m_bridge(bridge), m_recordDir(session.record_dir) {
+  setWindowTitle(session.simulated ? tr("MicroManip - %1 - SIMULATED").arg(session.name)
+                                   : tr("MicroManip - %1").arg(session.name));
   auto* central = new QWidget(this);
   auto* grid = new QGridLayout(central);
   grid->setContentsMargins(4, 4, 4, 4);
@@ -95,7 +98,14 @@ MainWindow::MainWindow(const QString& workstationName, EngineBridge* bridge, QWi
   addDockWidget(Qt::RightDockWidgetArea, dock);
 
   m_clock = new QLabel(this);
-  statusBar()->addWidget(new QLabel(workstationName, this));
+  if (session.simulated) {
+    auto* sim = new QLabel(tr("SIMULATED"), this);
+    sim->setObjectName(QStringLiteral("simulated_label"));
+    sim->setStyleSheet(QStringLiteral("color:#1565c0;font-weight:bold;"));
+    sim->setToolTip(tr("A simulated workstation: no real device moves"));
+    statusBar()->addWidget(sim);
+  }
+  statusBar()->addWidget(new QLabel(session.name, this));
   statusBar()->addPermanentWidget(m_clock);
   resize(1400, 820);
 
@@ -170,8 +180,8 @@ void MainWindow::buildToolbar() {
          "proportional (3.4): the thesis laws"));
   tb->addWidget(m_law);
   connect(m_law, &QComboBox::currentTextChanged, this, [this](const QString& name) {
-    if (auto k = parseServoLaw(name.toStdString()); k && m_bridge) {
-      m_bridge->setServoLaw(*k);
+    if (m_bridge) {
+      m_bridge->setServoLaw(name);
     }
   });
   tb->addSeparator();
@@ -203,7 +213,9 @@ void MainWindow::buildToolbar() {
   m_zoom->setRange(0.75, 11.25);
   m_zoom->setSingleStep(0.25);
   m_zoom->setKeyboardTracking(false);  // one command when the value is entered, not per digit
-  m_zoom->setToolTip(tr("Total zoom of the fine camera; recalibrate after a change"));
+  m_zoom->setToolTip(
+      tr("Total zoom of the fine camera; the calibration of the new zoom is loaded from the store "
+         "(or the nearest zoom's, scaled, until you calibrate)"));
   tb->addWidget(m_zoom);
   connect(m_zoom, &QDoubleSpinBox::valueChanged, this, [this](double z) {
     if (m_bridge && m_zoomFromUser) {
@@ -226,6 +238,21 @@ void MainWindow::buildToolbar() {
       m_bridge->cancelTask();
     }
   });
+  QAction* findTip = tb->addAction(tr("Find tip"));
+  findTip->setObjectName(QStringLiteral("find_tip"));
+  findTip->setToolTip(tr("Search the fine view for the probe again (after moving it by hand)"));
+  connect(findTip, &QAction::triggered, this, [this] {
+    if (m_bridge) {
+      m_bridge->findProbeTip();
+    }
+  });
+  if (!m_recordDir.isEmpty()) {
+    QAction* folder = tb->addAction(tr("Run folder"));
+    folder->setObjectName(QStringLiteral("open_run_folder"));
+    folder->setToolTip(tr("Open this session's record: %1").arg(m_recordDir));
+    connect(folder, &QAction::triggered, this,
+            [this] { QDesktopServices::openUrl(QUrl::fromLocalFile(m_recordDir)); });
+  }
   QAction* reset = tb->addAction(tr("Reset safety"));
   reset->setToolTip(tr("Clear a latched safety trip (force stop, watchdog, device fault)"));
   connect(reset, &QAction::triggered, this, [this] {
@@ -266,6 +293,7 @@ QWidget* MainWindow::buildStatusPanel() {
   m_numbers = new QLabel(panel);
   m_numbers->setObjectName(QStringLiteral("status_numbers"));
   m_numbers->setTextFormat(Qt::PlainText);
+  m_numbers->setWordWrap(true);
   m_numbers->setFont(QFont(QStringLiteral("monospace"), 9));
   m_forcePlot = new QCustomPlot(panel);
   m_forcePlot->setMinimumSize(300, 180);
@@ -294,6 +322,15 @@ void MainWindow::onEmergencyButton() {
 
 void MainWindow::onEngineEvent(const QString& type, const QString& message) {
   statusBar()->showMessage(message.isEmpty() ? type : type + QStringLiteral(": ") + message, 8000);
+  // Where the servo's Jacobian came from: the store, a fallback, a bootstrap, a calibration.
+  static const QStringList kJacobianEvents = {
+      QStringLiteral("calibration_loaded"), QStringLiteral("calibration_fallback"),
+      QStringLiteral("jacobian_scaled"),    QStringLiteral("jacobian_bootstrapped"),
+      QStringLiteral("calibration_saved"),  QStringLiteral("calibration_not_saved"),
+      QStringLiteral("jacobian_cleared")};
+  if (kJacobianEvents.contains(type)) {
+    m_jacobianText = type + QStringLiteral(": ") + message;
+  }
 }
 
 void MainWindow::showSnapshot(umanip::SnapshotPtr snapshot) {
@@ -342,10 +379,13 @@ void MainWindow::showSnapshot(umanip::SnapshotPtr snapshot) {
                               : QString());
 
   QString n;
-  if (s.servo.active) {
+  auto err = s.task.telemetry.find("error_px");
+  if (s.task.phase == TaskPhase::Running && err != s.task.telemetry.end()) {
+    auto settled = s.task.telemetry.find("settled");
     n += QStringLiteral("servo error %1 px%2\n")
-             .arg(s.servo.error_px, 0, 'f', 2)
-             .arg(s.servo.settled ? tr(" (settled)") : QString());
+             .arg(err->second, 0, 'f', 2)
+             .arg(settled != s.task.telemetry.end() && settled->second > 0.5 ? tr(" (settled)")
+                                                                             : QString());
   }
   n += QStringLiteral("tick %1  period %2 ms\njitter rms %3 ms  max %4 ms\noverruns %5\n")
            .arg(s.timing.ticks)
@@ -378,13 +418,6 @@ void MainWindow::showSnapshot(umanip::SnapshotPtr snapshot) {
     m_zoomFromUser = true;
   }
   if (s.task.name == "virtual-pattern" && s.task.phase == TaskPhase::Succeeded &&
-      s.task.result.contains("calibration") && m_calibratedZoom == 0.0 && s.optics) {
-    m_calibratedZoom = s.optics->zoom;
-  }
-  if (s.task.name == "virtual-pattern" && s.task.phase == TaskPhase::Running) {
-    m_calibratedZoom = 0.0;
-  }
-  if (s.task.name == "virtual-pattern" && s.task.phase == TaskPhase::Succeeded &&
       s.task.result.contains("calibration")) {
     const nlohmann::json& c = s.task.result["calibration"];
     m_calibrationText =
@@ -395,12 +428,12 @@ void MainWindow::showSnapshot(umanip::SnapshotPtr snapshot) {
   }
   if (!m_calibrationText.isEmpty()) {
     n += m_calibrationText + QStringLiteral("\n");
-    if (s.optics && m_calibratedZoom > 0.0 &&
-        std::abs(s.optics->target_zoom - m_calibratedZoom) > 1e-3 * m_calibratedZoom) {
-      n += tr("calibrated at zoom %1x, now %2x: recalibrate\n")
-               .arg(m_calibratedZoom, 0, 'f', 2)
-               .arg(s.optics->target_zoom, 0, 'f', 2);
-    }
+  }
+  auto j = s.jacobians.find({"fine", "probe"});
+  n += j == s.jacobians.end() ? tr("image Jacobian: none yet (the first servo measures one)\n")
+                              : QString();
+  if (!m_jacobianText.isEmpty()) {
+    n += m_jacobianText + QStringLiteral("\n");
   }
   m_numbers->setText(n);
 

@@ -30,8 +30,15 @@ class EngineBridge;
 class MainWindow : public QMainWindow {
   Q_OBJECT
  public:
+  /// What the window shows of its session: the workstation's name, whether it is simulated (the
+  /// title and the status bar say SIMULATED), the session record's folder (File > Open run folder).
+  struct SessionInfo {
+    QString name;
+    bool simulated = true;
+    QString record_dir;
+  };
   /// bridge may be null (a window with no engine: views say so).
-  MainWindow(const QString& workstationName, EngineBridge* bridge, QWidget* parent = nullptr);
+  MainWindow(const SessionInfo& session, EngineBridge* bridge, QWidget* parent = nullptr);
 
   CameraWidget* view(const QString& camera) const;
   QPushButton* emergencyButton() const { return m_estop; }
@@ -56,13 +63,14 @@ class MainWindow : public QMainWindow {
   QComboBox* m_law = nullptr;
   QComboBox* m_path = nullptr;
   QDoubleSpinBox* m_zoom = nullptr;
-  double m_calibratedZoom = 0.0;  ///< the zoom of the last successful calibration (0: none)
-  bool m_zoomFromUser = true;     ///< false while the panel itself updates the zoom box
+  bool m_zoomFromUser = true;  ///< false while the panel itself updates the zoom box
   QPushButton* m_estop = nullptr;
   QProgressBar* m_progress = nullptr;
   QLabel* m_task = nullptr;
   QLabel* m_numbers = nullptr;
   QString m_calibrationText;  ///< the last successful calibration, shown with the numbers
+  QString m_jacobianText;     ///< where the servo's image Jacobian came from (the last such event)
+  QString m_recordDir;
   QLabel* m_safety = nullptr;
   QLabel* m_clock = nullptr;
   QCustomPlot* m_forcePlot = nullptr;

@@ -7,9 +7,9 @@
 #include <string>
 #include <vector>
 
-#include "app/cli/Config.h"
-#include "app/cli/Experiment.h"
-#include "app/cli/WorkstationFactory.h"
+#include "app/experiments/Experiment.h"
+#include "app/session/Config.h"
+#include "app/workstation/WorkstationFactory.h"
 
 namespace umanip {
 

@@ -6,9 +6,10 @@
 #include <iostream>
 #include <optional>
 
+#include "app/GitCommit.h"
 #include "app/Version.h"
-#include "app/cli/Config.h"
-#include "app/cli/Experiment.h"
+#include "app/experiments/Experiment.h"
+#include "app/session/Config.h"
 #include "core/engine/RunFolder.h"
 
 namespace umanip {
@@ -22,9 +23,11 @@ void printHelp(std::ostream& out) {
          "  --version            print the version\n"
          "  list                 print the experiments this build knows, one per line\n"
          "  run [EXPERIMENT] [--config FILE] [--seed N] [--set key=value]... [--out DIR] "
-         "[--json]\n"
+         "[--overwrite] [--json]\n"
          "                       run an experiment on the configured workstation (simulated by\n"
-         "                       default) and print one JSON object with its metrics\n"
+         "                       default) and print one JSON object with its metrics; --out DIR\n"
+         "                       records the run there (refused if DIR holds a run, unless\n"
+         "                       --overwrite)\n"
          "  help EXPERIMENT      the parameters of an experiment\n";
   for (const auto& c : extraCliCommands()) {
     out << "  " << c.name << std::string(c.name.size() < 21 ? 21 - c.name.size() : 1, ' ') << c.help
@@ -39,8 +42,24 @@ struct RunArgs {
   std::uint64_t seed = 1;
   std::vector<std::string> sets;
   std::optional<std::string> out;
+  bool overwrite = false;
   bool compact = false;
 };
+
+/// "--name=value" as the two arguments "--name" "value" (the window takes both forms too).
+std::vector<std::string> splitOptionValues(const std::vector<std::string>& args) {
+  std::vector<std::string> out;
+  for (const std::string& a : args) {
+    const auto eq = a.find('=');
+    if (a.rfind("--", 0) == 0 && eq != std::string::npos && eq > 2) {
+      out.push_back(a.substr(0, eq));
+      out.push_back(a.substr(eq + 1));
+    } else {
+      out.push_back(a);
+    }
+  }
+  return out;
+}
 
 int usageError(std::ostream& err, const std::string& msg) {
   err << "micromanip-cli: " << msg << '\n';
@@ -101,6 +120,8 @@ int cmdRun(const ExperimentRegistry& registry, const std::vector<std::string>& a
       }
     } else if (a == "--json") {
       ra.compact = true;
+    } else if (a == "--overwrite") {
+      ra.overwrite = true;
     } else if (!a.empty() && a[0] == '-') {
       return usageError(err, "unknown option '" + a + "' (try micromanip-cli help)");
     } else if (ra.experiment.empty()) {
@@ -144,15 +165,16 @@ int cmdRun(const ExperimentRegistry& registry, const std::vector<std::string>& a
 
   std::unique_ptr<RunFolder> folder;
   if (ra.out) {
-    auto f = RunFolder::create(*ra.out);
+    auto f = RunFolder::create(
+        *ra.out, ra.overwrite ? RunFolder::IfHoldsRun::Overwrite : RunFolder::IfHoldsRun::Refuse);
     if (!f) {
       return usageError(err, f.error().message());
     }
     folder = std::move(*f);
-    nlohmann::json effective = {{"experiment", exp->name},
-                                {"seed", ra.seed},
-                                {"params", params->toJson()},
-                                {"workstation", *config}};
+    nlohmann::json effective = {
+        {"program", "micromanip-cli"}, {"version", kVersion}, {"git_commit", kGitCommit},
+        {"experiment", exp->name},     {"seed", ra.seed},     {"params", params->toJson()},
+        {"workstation", *config}};
     if (Status s = folder->writeJson("config.json", effective); !s) {
       return usageError(err, s.message());
     }
@@ -204,8 +226,9 @@ std::string defaultExperimentName(const ExperimentRegistry& registry) {
   return registry.all().empty() ? std::string() : registry.all().front().name;
 }
 
-int runCli(const ExperimentRegistry& registry, const std::vector<std::string>& args,
+int runCli(const ExperimentRegistry& registry, const std::vector<std::string>& raw_args,
            std::ostream& out, std::ostream& err) {
+  const std::vector<std::string> args = splitOptionValues(raw_args);
   if (args.empty() || args[0] == "--help" || args[0] == "-h") {
     printHelp(args.empty() ? err : out);
     return args.empty() ? kExitUsage : kExitRan;

@@ -8,6 +8,8 @@ namespace umanip {
 int snapshotCommand(const std::vector<std::string>& args, std::ostream& out, std::ostream& err);
 // app/cli/CheckCommand.cpp
 int checkCommand(const std::vector<std::string>& args, std::ostream& out, std::ostream& err);
+// app/cli/CalibrationsCommand.cpp
+int calibrationsCommand(const std::vector<std::string>& args, std::ostream& out, std::ostream& err);
 
 const std::vector<CliCommand>& extraCliCommands() {
   static const std::vector<CliCommand> commands = {
@@ -17,6 +19,9 @@ const std::vector<CliCommand>& extraCliCommands() {
        &snapshotCommand},
       {"check", "[--config FILE] [--seed N]: connect to every device of the workstation and report",
        &checkCommand},
+      {"calibrations",
+       "[--store DIR]: the calibration store (every accepted calibration, and refused files)",
+       &calibrationsCommand},
   };
   return commands;
 }

@@ -14,9 +14,9 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
-#include "app/cli/Config.h"
-#include "app/cli/Experiment.h"
-#include "app/cli/Params.h"
+#include "app/experiments/Experiment.h"
+#include "app/session/Config.h"
+#include "app/session/Params.h"
 #include "devices/sim/SimWorld.h"
 
 namespace umanip {

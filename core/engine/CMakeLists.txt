@@ -1,6 +1,5 @@
-# Engine: the control-loop thread, tasks, safety supervisor, run logging.
+# Engine: the control-loop thread, the task API, the safety supervisor, run logging. It knows no
+# particular task and links only the device API, control and perception.
 umanip_module(umanip_engine
-  SOURCES RunFolder.cpp DeviceHandle.cpp SafetySupervisor.cpp ServoTask.cpp AutofocusTask.cpp
-          VirtualPatternTask.cpp CompressTask.cpp PushTask.cpp Engine.cpp
-  LIBS umanip_devices_api umanip_control umanip_vision umanip_calibration umanip_estimation
-       umanip_planning)
+  SOURCES RunFolder.cpp DeviceHandle.cpp SafetySupervisor.cpp Engine.cpp TaskRunner.cpp
+  LIBS umanip_devices_api umanip_control umanip_perception nlohmann_json::nlohmann_json)

@@ -5,7 +5,6 @@
 #include <cmath>
 
 #include "core/engine/RunFolder.h"
-#include "core/engine/ServoTask.h"
 #include "devices/api/Checks.h"
 
 namespace umanip {
@@ -44,6 +43,22 @@ std::string_view taskPhaseName(TaskPhase p) noexcept {
       return "failed";
     case TaskPhase::Cancelled:
       return "cancelled";
+  }
+  return "?";
+}
+
+std::string_view stopReasonName(StopReason r) noexcept {
+  switch (r) {
+    case StopReason::Cancelled:
+      return "cancelled";
+    case StopReason::Replaced:
+      return "replaced";
+    case StopReason::EmergencyStop:
+      return "emergency_stop";
+    case StopReason::SafetyTrip:
+      return "safety_trip";
+    case StopReason::Shutdown:
+      return "shutdown";
   }
   return "?";
 }
@@ -114,6 +129,16 @@ Status Engine::initialize() {
   if (Status s = checkInRange("engine", "frame_period_s", period, 1e-4, 10.0); !s) {
     return s;
   }
+  for (const auto& [key, j] : m_config.jacobians) {
+    if (Status s = checkJacobian(j); !s) {
+      return s.withContext("engine: jacobian " + key.first + "/" + key.second);
+    }
+  }
+  for (const auto& e : m_config.estimators) {
+    if (!e) {
+      return makeError(ErrorCode::InvalidArgument, "engine: a null estimator");
+    }
+  }
   m_period_s = period;
   m_timing.nominal_period_s = period;
   if (m_config.safety.watched_cameras.empty()) {
@@ -129,11 +154,14 @@ Status Engine::initialize() {
   for (const auto& [label, cam] : m_ws.cameras) {
     if (cam) {
       m_others.push_back(std::make_unique<DeviceHandle>(cam, "camera"));
+      m_camera_handles[label] = m_others.back().get();
+      m_stream_failures[label] = cam->streamStats().failures;
     }
   }
   for (const auto& [label, f] : m_ws.forceSensors) {
     if (f) {
       m_others.push_back(std::make_unique<DeviceHandle>(f, "force"));
+      m_force_handles[label] = m_others.back().get();
     }
   }
   if (m_ws.zoomFocus) {
@@ -151,18 +179,7 @@ Status Engine::initialize() {
     m_last_sample_time[label] = now;
   }
   if (m_run) {
-    std::vector<std::string> cols = {"t_s",           "tick",           "measured_u_px",
-                                     "measured_v_px", "predicted_u_px", "predicted_v_px",
-                                     "target_u_px",   "target_v_px",    "error_px",
-                                     "v0_um_s",       "v1_um_s",        "v2_um_s"};
-    for (const auto& [label, f] : m_ws.forceSensors) {
-      cols.push_back("force_" + label + "_uN");
-    }
-    cols.push_back("tick_duration_s");
-    for (const auto& c : m_config.extra_sample_columns) {
-      cols.push_back(c);
-    }
-    if (Status s = m_run->startSamples(cols); !s) {
+    if (Status s = m_run->startSamples({"t_s", "tick", "task_id", "name", "value"}); !s) {
       return s;
     }
     m_samples_open = true;
@@ -239,18 +256,20 @@ Status Engine::start() {
 }
 
 void Engine::stop() {
-  if (!m_running.load()) {
-    return;
+  if (m_running.load()) {
+    {
+      std::lock_guard lock(m_thread_mutex);
+      m_stop_requested = true;
+    }
+    m_thread_cv.notify_all();
+    if (m_thread.joinable()) {
+      m_thread.join();
+    }
+    m_running = false;
   }
-  {
-    std::lock_guard lock(m_thread_mutex);
-    m_stop_requested = true;
+  if (m_initialized && m_task) {
+    stopTask(StopReason::Shutdown, "the engine stopped");
   }
-  m_thread_cv.notify_all();
-  if (m_thread.joinable()) {
-    m_thread.join();
-  }
-  m_running = false;
   stopAllStages();
 }
 
@@ -277,9 +296,11 @@ void Engine::threadMain() {
   }
 }
 
-void Engine::pushCommand(Command command) {
+CommandId Engine::pushCommand(Command command) {
   std::lock_guard lock(m_command_mutex);
-  m_commands.push_back(std::move(command));
+  const CommandId id = m_next_command_id++;
+  m_commands.emplace_back(id, std::move(command));
+  return id;
 }
 
 SnapshotPtr Engine::latestSnapshot() const {
@@ -297,31 +318,46 @@ void Engine::resetEmergencyStop() {
 }
 
 void Engine::stopAllStages() {
+  const double t_s = m_ws.clock ? m_ws.clock->nowSeconds() : 0.0;
   for (auto& [label, h] : m_stages) {
-    (void)h->stop();
+    if (Status s = h->stop(); !s) {
+      event({t_s, "stop_failed", s.message(), {{"stage", label}}});
+    }
   }
   m_last_velocity_cmd.clear();
   // The focus drive moves the objective: hold it where it is (its interface has no stop; a new
   // target at the present position ends the move).
   if (m_ws.zoomFocus && m_ws.zoomFocus->isActive() && m_ws.zoomFocus->focusMoving()) {
     if (auto f = m_ws.zoomFocus->focusUm()) {
-      (void)m_ws.zoomFocus->setFocusUm(*f);
+      if (Status s = m_ws.zoomFocus->setFocusUm(*f); !s) {
+        event({t_s, "stop_failed", s.message(), {{"device", "zoomfocus"}}});
+      }
     }
   }
 }
 
 void Engine::event(EngineEvent e) {
-  if (m_run) {
+  if (m_run && !m_record_failed) {
     nlohmann::json j = {{"t_s", e.t_s}, {"type", e.type}, {"message", e.message}};
     if (!e.details.empty()) {
       j["details"] = e.details;
     }
-    (void)m_run->appendEvent(j);
+    if (Status s = m_run->appendEvent(j); !s) {
+      // The record cannot take it: say so once, where the operator sees it (the snapshot).
+      m_record_failed = true;
+      m_events.push_back({e.t_s, "record_failed", s.message(), {}});
+    }
   }
   m_events.push_back(std::move(e));
   while (m_events.size() > m_config.recent_events) {
     m_events.pop_front();
   }
+}
+
+void Engine::taskEvent(const TaskEvent& e, double t_s) {
+  nlohmann::json d = e.details.is_object() ? e.details : nlohmann::json::object();
+  d["task_id"] = m_task_id;
+  event({t_s, e.type, e.message, d});
 }
 
 TaskContext Engine::context() const {
@@ -338,31 +374,39 @@ TaskContext Engine::context() const {
                        return m_supervisor.checkTarget(stage, target_um);
                      },
                      m_tick_forces,
-                     m_force_stops};
+                     m_force_stops,
+                     m_task ? m_task_id : 0};
 }
 
-void Engine::startTask(std::shared_ptr<Task> task, SafetyActions& actions) {
+void Engine::startTask(std::shared_ptr<Task> task, TaskId id, SafetyActions& actions) {
   const double t_s = m_ws.clock->nowSeconds();
   if (!task) {
+    event({t_s, "task_refused", "no task", {{"task_id", id}}});
     return;
   }
-  if (m_task && m_task_state.phase == TaskPhase::Running) {
-    endTask(TaskPhase::Cancelled, "replaced by " + task->name());
+  if (m_task) {
+    stopTask(StopReason::Replaced, "replaced by " + task->name());
+    if (m_task) {
+      endTask(TaskPhase::Cancelled, "replaced by " + task->name());
+    }
   }
-  m_task_state = TaskState{task->name(), TaskPhase::Running, 0.0, "", nlohmann::json::object()};
+  m_task_state = TaskState{id, task->name(), TaskPhase::Running, false, 0.0, "", {}, {}};
   m_task_overlays.clear();
+  const nlohmann::json who = {{"task", task->name()}, {"task_id", id}};
   if (m_supervisor.latched() || m_estop.load()) {
     m_task_state.phase = TaskPhase::Failed;
     m_task_state.message = "refused: safety latched (" + m_supervisor.latch().reason + ")";
-    event({t_s, "task_refused", m_task_state.message, {{"task", task->name()}}});
+    event({t_s, "task_refused", m_task_state.message, who});
     return;
   }
   TaskContext ctx = context();
+  ctx.task_id = id;
   auto planned = task->start(ctx);
   if (!planned) {
     m_task_state.phase = TaskPhase::Failed;
     m_task_state.message = planned.error().message();
-    event({t_s, "task_refused", planned.error().message(), {{"task", task->name()}}});
+    m_task_state.result = task->result();
+    event({t_s, "task_refused", planned.error().message(), who});
     return;
   }
   for (const auto& p : *planned) {
@@ -370,90 +414,101 @@ void Engine::startTask(std::shared_ptr<Task> task, SafetyActions& actions) {
       m_task_state.phase = TaskPhase::Failed;
       m_task_state.message = s.message();
       m_task_state.result = {{"refused", true}, {"code", std::string(errorCodeName(s.code()))}};
-      actions.warnings.push_back(
-          {t_s, "soft_limit_refused", s.message(), {{"task", task->name()}}});
+      actions.warnings.push_back({t_s, "soft_limit_refused", s.message(), who});
       return;
     }
   }
   m_task = std::move(task);
-  event({t_s, "task_started", m_task->name(), {}});
+  m_task_id = id;
+  m_task_stopping = false;
+  event({t_s, "task_started", m_task->name(), who});
+}
+
+void Engine::stopTask(StopReason why, const std::string& message) {
+  if (!m_task) {
+    return;
+  }
+  const double t_s = m_ws.clock->nowSeconds();
+  const bool may_move = why == StopReason::Cancelled && !m_supervisor.latched() && !m_estop.load();
+  if (may_move && m_task_stopping) {  // a second cancel: at once
+    endTask(TaskPhase::Cancelled, message + " (again: stopped at once)");
+    return;
+  }
+  const bool winds_down = m_task->stop(context(), why) && may_move;
+  if (winds_down) {
+    m_task_stopping = true;
+    m_task_state.stopping = true;
+    event({t_s,
+           "task_stopping",
+           m_task->name() + ": " + message,
+           {{"task_id", m_task_id}, {"reason", std::string(stopReasonName(why))}}});
+    return;
+  }
+  endTask(why == StopReason::Cancelled || why == StopReason::Replaced ? TaskPhase::Cancelled
+                                                                      : TaskPhase::Failed,
+          message);
 }
 
 void Engine::endTask(TaskPhase phase, std::string message) {
   if (!m_task) {
     return;
   }
+  const double t_s = m_ws.clock->nowSeconds();
   for (const auto& st : m_task->stages()) {
     auto it = m_stages.find(st);
     // After a trip the stages are already stopped (or retracting): send nothing.
-    if (!m_supervisor.latched() && it != m_stages.end() && it->second->device().isActive()) {
+    if (!m_supervisor.latched() && !m_estop.load() && it != m_stages.end() &&
+        it->second->device().isActive()) {
       std::vector<double> zero(it->second->stage().axisCount(), 0.0);
-      (void)it->second->setVelocityUmS(zero);
+      if (Status s = it->second->setVelocityUmS(zero); !s) {
+        event({t_s, "stop_failed", s.message(), {{"stage", st}, {"task_id", m_task_id}}});
+      }
       m_last_velocity_cmd.erase(st);
     }
   }
   m_task_state.phase = phase;
+  m_task_state.stopping = false;
   m_task_state.message = std::move(message);
   m_task_state.result = m_task->result();
   if (phase == TaskPhase::Succeeded) {
     m_task_state.progress = 1.0;
   }
-  event({m_ws.clock->nowSeconds(),
+  event({t_s,
          "task_ended",
          m_task->name() + ": " + std::string(taskPhaseName(phase)) +
              (m_task_state.message.empty() ? "" : " (" + m_task_state.message + ")"),
-         {{"result", m_task_state.result}}});
+         {{"result", m_task_state.result},
+          {"task_id", m_task_id},
+          {"phase", std::string(taskPhaseName(phase))}}});
   m_task.reset();
-  m_servo.active = false;
+  m_task_stopping = false;
 }
 
-ServoTaskConfig Engine::servoConfig(const std::string& camera, const std::string& feature,
-                                    const std::string& stage, ServoLawKind law) const {
-  ServoTaskConfig cfg;
-  cfg.camera = camera;
-  cfg.feature = feature;
-  cfg.stage = stage;
-  cfg.law = law;
-  cfg.gains = m_config.gains;
-  return cfg;
-}
-
-void Engine::startServoTask(const std::string& name, const ServoTaskConfig& cfg, double t_s,
-                            SafetyActions& actions) {
-  auto task = ServoTask::create(cfg);
-  if (!task) {
-    m_task_state = {name, TaskPhase::Failed, 0.0, task.error().message(), {}};
-    event({t_s, "task_refused", task.error().message(), {}});
+void Engine::installJacobian(const JacobianKey& key, const ImageJacobian& j,
+                             const std::string& source, double t_s, bool* refused) {
+  if (Status s = checkJacobian(j); !s) {
+    event({t_s,
+           "jacobian_refused",
+           s.message(),
+           {{"camera", key.first}, {"stage", key.second}, {"source", source}}});
+    if (refused) {
+      *refused = true;
+    }
     return;
   }
-  startTask(*task, actions);
+  m_config.jacobians[key] = j;
+  event({t_s,
+         "jacobian_set",
+         key.first + "/" + key.second + " (" + source + ")",
+         {{"camera", key.first}, {"stage", key.second}, {"source", source}}});
 }
 
-void Engine::applyCommand(Command& command, SafetyActions& actions) {
+void Engine::applyCommand(Command& command, CommandId id, SafetyActions& actions) {
   const double t_s = m_ws.clock->nowSeconds();
   std::visit(
       Overloaded{
-          [&](ServoToPointCommand& c) {
-            ServoTaskConfig cfg = servoConfig(c.camera, c.feature, c.stage, c.law);
-            cfg.target = c.target;
-            cfg.tolerance_px = c.tolerance_px;
-            cfg.hold_s = c.hold_s;
-            cfg.timeout_s = c.timeout_s;
-            cfg.finish_when_settled = c.finish_when_settled;
-            startServoTask("servo-to-point", cfg, t_s, actions);
-          },
-          [&](TrajectoryCommand& c) {
-            ServoTaskConfig cfg = servoConfig(c.camera, c.feature, c.stage, c.law);
-            cfg.path = c.path;
-            cfg.timeout_s = c.duration_s;
-            startServoTask("trajectory", cfg, t_s, actions);
-          },
-          [&](StartTaskCommand& c) { startTask(std::move(c.task), actions); },
-          [&](CancelTaskCommand&) {
-            if (m_task) {
-              endTask(TaskPhase::Cancelled, "cancelled by the operator");
-            }
-          },
+          [&](StartTaskCommand& c) { startTask(std::move(c.task), id, actions); },
+          [&](CancelTaskCommand&) { stopTask(StopReason::Cancelled, "cancelled by the operator"); },
           [&](ResetSafetyCommand&) {
             if (m_estop.load()) {
               event({t_s, "safety_reset_refused", "the emergency stop is still engaged", {}});
@@ -469,7 +524,6 @@ void Engine::applyCommand(Command& command, SafetyActions& actions) {
             event({t_s, "safety_reset", "latch cleared", {}});
           },
           [&](MoveStageCommand& c) {
-            SafetyActions local;
             std::vector<StageCommand> cmds = {
                 {c.stage, StageCommand::Kind::MoveAbsolute, c.target_um}};
             std::map<std::string, std::vector<double>> none;
@@ -477,12 +531,16 @@ void Engine::applyCommand(Command& command, SafetyActions& actions) {
             actuate(allowed);
           },
           [&](SetJacobianCommand& c) {
-            if (Status s = checkJacobian(c.jacobian); !s) {
-              event({t_s, "jacobian_refused", s.message(), {}});
-              return;
+            installJacobian({c.camera, c.stage}, c.jacobian,
+                            c.source.empty() ? "command" : c.source, t_s, nullptr);
+          },
+          [&](ClearJacobianCommand& c) {
+            if (m_config.jacobians.erase({c.camera, c.stage}) > 0) {
+              event({t_s,
+                     "jacobian_cleared",
+                     c.camera + "/" + c.stage,
+                     {{"camera", c.camera}, {"stage", c.stage}}});
             }
-            m_config.jacobians[{c.camera, c.stage}] = c.jacobian;
-            event({t_s, "jacobian_set", c.camera + "/" + c.stage, {}});
           },
           [&](SetZoomCommand& c) {
             Status s = m_zoom_handle ? m_zoom_handle->require("setZoom")
@@ -501,9 +559,24 @@ void Engine::applyCommand(Command& command, SafetyActions& actions) {
 }
 
 void Engine::actuate(const std::vector<StageCommand>& commands) {
+  // The emergency stop may have been pressed while this tick was already past its first check:
+  // nothing reaches a stage after it (Engine::emergencyStop stopped them from its own thread).
+  if (m_estop.load()) {
+    if (!commands.empty()) {
+      event({m_ws.clock->nowSeconds(),
+             "command_dropped",
+             "emergency stop: " + std::to_string(commands.size()) + " stage command(s) not sent",
+             {}});
+    }
+    return;
+  }
   for (const auto& c : commands) {
     auto it = m_stages.find(c.stage);
     if (it == m_stages.end()) {
+      event({m_ws.clock->nowSeconds(),
+             "command_refused",
+             "no stage '" + c.stage + "' in this workstation",
+             {{"stage", c.stage}}});
       continue;
     }
     Status s;
@@ -516,6 +589,7 @@ void Engine::actuate(const std::vector<StageCommand>& commands) {
         break;
       case StageCommand::Kind::MoveAbsolute:
         s = it->second->moveAbsoluteUm(c.values);
+        m_last_velocity_cmd.erase(c.stage);
         break;
       case StageCommand::Kind::Halt:
         s = it->second->halt();
@@ -544,7 +618,9 @@ void Engine::execute(SafetyActions& actions) {
   for (const auto& st : actions.halt_stages) {
     auto it = m_stages.find(st);
     if (it != m_stages.end()) {
-      (void)it->second->halt();
+      if (Status s = it->second->halt(); !s) {
+        event({t_s, "halt_failed", s.message(), {{"stage", st}}});
+      }
       m_last_velocity_cmd.erase(st);
     }
   }
@@ -553,7 +629,7 @@ void Engine::execute(SafetyActions& actions) {
     if (it != m_stages.end()) {
       Status s = it->second->moveAbsoluteUm(target);
       event({t_s,
-             "retract",
+             s ? "retract" : "retract_failed",
              s ? "retracting stage '" + st + "'" : s.message(),
              {{"stage", st}, {"target_um", target}}});
     }
@@ -569,11 +645,149 @@ void Engine::execute(SafetyActions& actions) {
   }
   if (!actions.trips.empty() && m_task) {
     const Trip& first = actions.trips.front();
-    endTask(TaskPhase::Failed,
-            "safety stop (" + std::string(tripKindName(first.kind)) + "): " + first.reason);
-    m_task_state.result["trip"] = std::string(tripKindName(first.kind));
+    const std::string kind(tripKindName(first.kind));
+    stopTask(
+        first.kind == TripKind::EmergencyStop ? StopReason::EmergencyStop : StopReason::SafetyTrip,
+        "safety stop (" + kind + "): " + first.reason);
+    m_task_state.result["trip"] = kind;
   }
   actions = SafetyActions{};
+}
+
+void Engine::senseCameras(PerceptionInput& pin, std::map<std::string, double>& frame_age,
+                          Timestamp now) {
+  const double t_s = toSeconds(now);
+  for (const auto& [label, cam] : m_ws.cameras) {
+    FramePtr f = cam && cam->isActive() ? cam->latestFrame() : nullptr;
+    if (f) {
+      auto last = m_last_sequence.find(label);
+      if (last != m_last_sequence.end() && f->sequence > last->second + 1) {
+        m_frames_dropped[label] += f->sequence - last->second - 1;
+      }
+      m_last_sequence[label] = f->sequence;
+      ++m_frames_received[label];
+      m_latest_frames[label] = f;
+      m_last_frame_time[label] = now;
+    }
+    // Incomplete or corrupt frames the camera threw away: counted on its handle and logged, like a
+    // failed stage call.
+    if (cam) {
+      const std::uint64_t failures = cam->streamStats().failures;
+      std::uint64_t& seen = m_stream_failures[label];
+      if (failures > seen) {
+        const std::uint64_t n = failures - seen;
+        seen = failures;
+        auto h = m_camera_handles.find(label);
+        for (std::uint64_t k = 0; h != m_camera_handles.end() && k < n; ++k) {
+          (void)h->second->track(
+              makeError(ErrorCode::HardwareFault, "camera '" + label + "': incomplete frame"));
+        }
+        event({t_s,
+               "camera_frame_failed",
+               "camera '" + label + "': " + std::to_string(n) + " incomplete frame(s)",
+               {{"camera", label}, {"failures", failures}}});
+      }
+    }
+    pin.new_frames[label] = f;
+    frame_age[label] = toSeconds(now - m_last_frame_time[label]);
+  }
+  pin.latest_frames = m_latest_frames;
+}
+
+void Engine::senseForces(std::map<std::string, std::vector<ForceSample>>& forces,
+                         std::map<std::string, double>& sample_age, Timestamp now, double t_s) {
+  for (const auto& [label, f] : m_ws.forceSensors) {
+    if (f && f->isActive()) {
+      auto s = f->takeSamples();
+      if (!s) {
+        auto h = m_force_handles.find(label);
+        if (h != m_force_handles.end()) {
+          (void)h->second->track(s.status());
+        }
+        event({t_s, "force_read_failed", s.error().message(), {{"sensor", label}}});
+      } else if (!s->empty()) {
+        m_last_sample_time[label] = now;
+        m_latest_force[label] = s->back().force_uN;
+        forces[label] = std::move(*s);
+      }
+    }
+    sample_age[label] = toSeconds(now - m_last_sample_time[label]);
+  }
+  m_tick_forces = forces;
+}
+
+void Engine::runEstimators(double t_s) {
+  for (const auto& e : m_config.estimators) {
+    EstimatorStep st = e->update(context());
+    for (const auto& [key, j] : st.jacobians) {
+      installJacobian(key, j, e->name(), t_s, nullptr);
+    }
+    for (const auto& key : st.forget) {
+      if (m_config.jacobians.erase(key) > 0) {
+        event({t_s,
+               "jacobian_cleared",
+               key.first + "/" + key.second + " (" + e->name() + ")",
+               {{"camera", key.first}, {"stage", key.second}, {"source", e->name()}}});
+      }
+    }
+    for (const auto& ev : st.events) {
+      nlohmann::json d = ev.details.is_object() ? ev.details : nlohmann::json::object();
+      d["source"] = e->name();
+      event({t_s, ev.type, ev.message, d});
+    }
+    for (const auto& [k, v] : st.telemetry) {
+      m_estimator_telemetry[e->name() + "." + k] = v;
+    }
+  }
+}
+
+void Engine::stepTask(const std::map<std::string, std::vector<double>>& positions, double t_s,
+                      SafetyActions& actions) {
+  if (!m_task || m_supervisor.latched()) {
+    return;
+  }
+  TaskStep step = m_task->step(context());
+  m_task_overlays = std::move(step.overlays);
+  m_task_state.progress = step.progress;
+  m_task_state.message = step.message;
+  m_task_state.telemetry = std::move(step.telemetry);
+  for (const auto& e : step.events) {
+    taskEvent(e, t_s);
+  }
+  auto allowed = m_supervisor.filter(step.commands, positions, m_period_s, actions);
+  execute(actions);
+  if (!m_task) {
+    return;  // a trip ended it
+  }
+  if (!m_supervisor.latched()) {
+    actuate(allowed);
+    if (step.focus_um) {
+      Status s = m_zoom_handle ? m_zoom_handle->require("setFocusUm")
+                               : makeError(ErrorCode::InvalidState, "no focus drive");
+      if (s) {
+        s = m_zoom_handle->track(m_ws.zoomFocus->setFocusUm(*step.focus_um));
+      }
+      if (!s) {
+        step.phase = TaskPhase::Failed;
+        step.message = "focus: " + s.message();
+      }
+    }
+    for (const auto& [key, j] : step.jacobians) {
+      bool refused = false;
+      installJacobian(key, j, m_task->name(), t_s, &refused);
+      if (refused) {
+        step.phase = TaskPhase::Failed;
+        step.message = "calibration result refused: " + checkJacobian(j).message();
+        break;
+      }
+    }
+  }
+  if (m_task && step.phase != TaskPhase::Running) {
+    // A task winding down after a cancel ends Cancelled when its wind-down succeeded.
+    const TaskPhase phase =
+        m_task_stopping && step.phase == TaskPhase::Succeeded ? TaskPhase::Cancelled : step.phase;
+    endTask(phase, step.message);
+  }
 }
 
 void Engine::tick() {
@@ -593,7 +807,6 @@ void Engine::tick() {
                      zf.minFocusUm(), zf.maxFocusUm()};
     }
   }
-  // Timing: the clock period in lockstep (exact), wall-clock period in real time.
   if (m_prev_tick) {
     // Lockstep: the clock's period (exact). Real time: the wall-clock period (the real jitter).
     double period = m_running.load() && m_prev_wall
@@ -629,13 +842,13 @@ void Engine::tick() {
   execute(actions);
 
   // 2. Commands.
-  std::vector<Command> commands;
+  std::vector<std::pair<CommandId, Command>> commands;
   {
     std::lock_guard lock(m_command_mutex);
     commands.swap(m_commands);
   }
-  for (auto& c : commands) {
-    applyCommand(c, actions);
+  for (auto& [id, c] : commands) {
+    applyCommand(c, id, actions);
     execute(actions);
   }
 
@@ -643,22 +856,7 @@ void Engine::tick() {
   PerceptionInput pin;
   pin.now = now;
   std::map<std::string, double> frame_age;
-  for (const auto& [label, cam] : m_ws.cameras) {
-    FramePtr f = cam && cam->isActive() ? cam->latestFrame() : nullptr;
-    if (f) {
-      auto last = m_last_sequence.find(label);
-      if (last != m_last_sequence.end() && f->sequence > last->second + 1) {
-        m_frames_dropped[label] += f->sequence - last->second - 1;
-      }
-      m_last_sequence[label] = f->sequence;
-      ++m_frames_received[label];
-      m_latest_frames[label] = f;
-      m_last_frame_time[label] = now;
-    }
-    pin.new_frames[label] = f;
-    frame_age[label] = toSeconds(now - m_last_frame_time[label]);
-  }
-  pin.latest_frames = m_latest_frames;
+  senseCameras(pin, frame_age, now);
   std::map<std::string, std::vector<double>> positions;
   for (auto& [label, h] : m_stages) {
     if (!h->device().isActive()) {
@@ -672,24 +870,20 @@ void Engine::tick() {
   }
   std::map<std::string, std::vector<ForceSample>> forces;
   std::map<std::string, double> sample_age;
-  for (const auto& [label, f] : m_ws.forceSensors) {
-    if (f && f->isActive()) {
-      auto s = f->takeSamples();
-      if (s && !s->empty()) {
-        m_last_sample_time[label] = now;
-        m_latest_force[label] = s->back().force_uN;
-        forces[label] = std::move(*s);
-      }
-    }
-    sample_age[label] = toSeconds(now - m_last_sample_time[label]);
-  }
-  m_tick_forces = forces;
+  senseForces(forces, sample_age, now, t_s);
 
-  // 4. Perceive.
+  // 4. Perceive, then the background estimators.
   m_perceived = PerceptionOutput{};
   if (m_perception) {
+    pin.stages = &m_history;
+    pin.commanded_v_um_s = &m_last_velocity_cmd;
+    pin.jacobians = &m_config.jacobians;
     m_perception->perceive(pin, m_perceived);
+    for (const auto& [type, message] : m_perceived.events) {
+      event({t_s, type, message, {}});
+    }
   }
+  runEstimators(t_s);
 
   // 5. Health and watchdogs.
   for (auto& [label, h] : m_stages) {
@@ -708,44 +902,7 @@ void Engine::tick() {
   execute(actions);
 
   // 6-8. Task, supervisor, actuation.
-  if (m_task && !m_supervisor.latched()) {
-    TaskStep step = m_task->step(context());
-    m_task_overlays = std::move(step.overlays);
-    if (step.servo) {
-      m_servo = *step.servo;
-    }
-    m_task_state.progress = step.progress;
-    m_task_state.message = step.message;
-    auto allowed = m_supervisor.filter(step.commands, positions, m_period_s, actions);
-    execute(actions);
-    if (!m_supervisor.latched()) {
-      actuate(allowed);
-      if (step.focus_um) {
-        Status s = m_zoom_handle ? m_zoom_handle->require("setFocusUm")
-                                 : makeError(ErrorCode::InvalidState, "no focus drive");
-        if (s) {
-          s = m_zoom_handle->track(m_ws.zoomFocus->setFocusUm(*step.focus_um));
-        }
-        if (!s) {
-          step.phase = TaskPhase::Failed;
-          step.message = "focus: " + s.message();
-        }
-      }
-      for (const auto& [key, j] : step.jacobians) {
-        if (Status s = checkJacobian(j); !s) {
-          step.phase = TaskPhase::Failed;
-          step.message = "calibration result refused: " + s.message();
-          event({t_s, "jacobian_refused", s.message(), {}});
-          break;
-        }
-        m_config.jacobians[key] = j;
-        event({t_s, "jacobian_set", key.first + "/" + key.second, {{"source", m_task->name()}}});
-      }
-    }
-    if (m_task && step.phase != TaskPhase::Running) {
-      endTask(step.phase, step.message);
-    }
-  }
+  stepTask(positions, t_s, actions);
 
   // 9. Record and publish.
   const double duration = std::chrono::duration<double>(WallClock::now() - wall0).count();
@@ -754,7 +911,19 @@ void Engine::tick() {
   if (duration > m_period_s) {
     ++m_timing.overruns;
   }
+  SnapshotPtr snap = publish(pin, frame_age, positions, forces, sample_age, t_s);
+  if (m_samples_open) {
+    recordSamples(*snap, duration);
+  }
+  std::lock_guard lock(m_snapshot_mutex);
+  m_snapshot = std::move(snap);
+}
 
+SnapshotPtr Engine::publish(const PerceptionInput& pin,
+                            const std::map<std::string, double>& frame_age,
+                            const std::map<std::string, std::vector<double>>& positions,
+                            const std::map<std::string, std::vector<ForceSample>>& forces,
+                            const std::map<std::string, double>& sample_age, double t_s) {
   auto snap = std::make_shared<Snapshot>();
   snap->tick = m_tick;
   snap->t_s = t_s;
@@ -763,8 +932,9 @@ void Engine::tick() {
     v.camera = label;
     auto lf = m_latest_frames.find(label);
     v.frame = lf == m_latest_frames.end() ? nullptr : lf->second;
-    v.new_this_tick = pin.new_frames[label] != nullptr;
-    v.last_frame_age_s = frame_age[label];
+    auto nf = pin.new_frames.find(label);
+    v.new_this_tick = nf != pin.new_frames.end() && nf->second != nullptr;
+    v.last_frame_age_s = frame_age.at(label);
     v.frames_received = m_frames_received[label];
     // Sequence gaps alone: every exposed frame has a number, so a gap is a frame the engine never
     // processed, whether it was replaced in the mailbox or lost on the way. Adding the camera's own
@@ -792,12 +962,12 @@ void Engine::tick() {
       fv.samples = it->second;
     }
     fv.latest_uN = m_latest_force[label];
-    fv.stale = sample_age[label] > m_config.safety.stale_sensor_s;
+    fv.stale = sample_age.at(label) > m_config.safety.stale_sensor_s;
     snap->forces[label] = std::move(fv);
   }
   snap->task = m_task_state;
-  snap->servo = m_servo;
-  snap->servo.active = m_task != nullptr && m_servo.active;
+  snap->jacobians = m_config.jacobians;
+  snap->estimators = m_estimator_telemetry;
   for (const auto& [label, h] : m_stages) {
     snap->devices.push_back(h->health());
   }
@@ -812,76 +982,46 @@ void Engine::tick() {
   snap->safety.force_warning = m_supervisor.forceWarning();
   snap->safety.trips = m_supervisor.tripCount();
   snap->recent_events.assign(m_events.begin(), m_events.end());
-
-  if (m_samples_open) {
-    const ServoTelemetry& s = snap->servo;
-    std::vector<double> row = {t_s,
-                               static_cast<double>(m_tick),
-                               s.measured.u_px,
-                               s.measured.v_px,
-                               s.predicted.u_px,
-                               s.predicted.v_px,
-                               s.target.u_px,
-                               s.target.v_px,
-                               s.error_px};
-    for (std::size_t i = 0; i < 3; ++i) {
-      row.push_back(s.active && i < s.command_v_um_s.size() ? s.command_v_um_s[i] : 0.0);
-    }
-    for (const auto& [label, f] : m_ws.forceSensors) {
-      row.push_back(m_latest_force[label]);
-    }
-    row.push_back(duration);
-    if (m_config.extra_sample) {
-      auto extra = m_config.extra_sample(*snap);
-      extra.resize(m_config.extra_sample_columns.size(), std::nan(""));
-      row.insert(row.end(), extra.begin(), extra.end());
-    }
-    (void)m_run->appendSample(row);
-  }
-  std::lock_guard lock(m_snapshot_mutex);
-  m_snapshot = std::move(snap);
+  return snap;
 }
 
-void StageHistory::record(const std::string& stage, Timestamp t, std::vector<double> position_um) {
-  auto& q = m_entries[stage];
-  q.push_back({t, std::move(position_um)});
-  while (q.size() > m_capacity) {
-    q.pop_front();
-  }
-}
-
-std::optional<std::vector<double>> StageHistory::latest(const std::string& stage) const {
-  auto it = m_entries.find(stage);
-  if (it == m_entries.end() || it->second.empty()) {
-    return std::nullopt;
-  }
-  return it->second.back().p;
-}
-
-std::optional<std::vector<double>> StageHistory::positionAt(const std::string& stage,
-                                                            Timestamp t) const {
-  auto it = m_entries.find(stage);
-  if (it == m_entries.end() || it->second.empty()) {
-    return std::nullopt;
-  }
-  const auto& q = it->second;
-  if (t <= q.front().t) {
-    return q.front().p;
-  }
-  if (t >= q.back().t) {
-    return q.back().p;
-  }
-  for (std::size_t i = 1; i < q.size(); ++i) {
-    if (q[i].t >= t) {
-      const double a = toSeconds(t - q[i - 1].t) / toSeconds(q[i].t - q[i - 1].t);
-      std::vector<double> p = q[i - 1].p;
-      for (std::size_t k = 0; k < p.size() && k < q[i].p.size(); ++k) {
-        p[k] += a * (q[i].p[k] - p[k]);
+void Engine::recordSamples(const Snapshot& snap, double duration_s) {
+  std::vector<std::pair<std::string, double>> values;
+  for (const auto& [label, sv] : snap.stages) {
+    auto h = m_stages.find(label);
+    const std::vector<AxisInfo>* axes = h != m_stages.end() ? &h->second->stage().axes() : nullptr;
+    for (std::size_t i = 0; i < sv.position_um.size(); ++i) {
+      const std::string axis =
+          axes && i < axes->size() ? (*axes)[i].name : "axis" + std::to_string(i);
+      values.emplace_back("stage." + label + "." + axis + "_um", sv.position_um[i]);
+      if (i < sv.command_v_um_s.size()) {
+        values.emplace_back("stage." + label + ".v_" + axis + "_um_s", sv.command_v_um_s[i]);
       }
-      return p;
     }
   }
-  return q.back().p;
+  for (const auto& [label, f] : snap.forces) {
+    values.emplace_back("force." + label + "_uN", f.latest_uN);
+  }
+  values.emplace_back("tick_duration_s", duration_s);
+  if (m_task || snap.task.phase == TaskPhase::Running) {
+    for (const auto& [k, v] : snap.task.telemetry) {
+      values.emplace_back("task." + k, v);
+    }
+  }
+  for (const auto& [k, v] : snap.estimators) {
+    values.emplace_back(k, v);
+  }
+  if (m_config.extra_sample) {
+    for (const auto& [k, v] : m_config.extra_sample(snap)) {
+      values.emplace_back(k, v);
+    }
+  }
+  const TaskId id = snap.task.phase == TaskPhase::Running ? snap.task.id : 0;
+  if (Status s = m_run->appendNamedSamples(snap.t_s, snap.tick, id, values);
+      !s && !m_record_failed) {
+    m_record_failed = true;
+    event({snap.t_s, "record_failed", s.message(), {}});
+  }
 }
 
 }  // namespace umanip

@@ -2,9 +2,10 @@
 // The engine (DESIGN.md "Data flow and threads"): one tick per frame of the tick camera. A tick
 //   1. reads the emergency-stop flag, 2. applies queued commands, 3. takes the newest frame of each
 //   camera (older ones were dropped by the mailbox and are counted), reads the stages and drains
-//   the force sensors, 4. runs perception, 5. checks device health and the watchdogs, 6. steps the
-//   active task, 7. lets the safety supervisor veto its commands, 8. actuates, 9. records a sample
-//   and publishes one immutable Snapshot.
+//   the force sensors, 4. runs perception and the estimators, 5. checks device health and the
+//   watchdogs, 6. steps the active task, 7. lets the safety supervisor veto its commands, 8.
+//   checks the emergency-stop flag again and actuates, 9. records the samples and publishes one
+//   immutable Snapshot.
 // Two ways to run it:
 //   lockstep (ManualClock; tests, the headless runner): runTicks(n) on the calling thread advances
 //     the clock to the next tick (one period after the last), calls workstation.advanceTo(t), and
@@ -13,6 +14,11 @@
 //   real time (start()/stop(); the GUI): its own std::thread sleeps to each frame time; with a
 //     ManualClock it advances it by one period per tick (a simulator paced at wall-clock speed),
 //     with a real clock it reads it; it calls advanceTo when the workstation has one.
+// Tasks start by the one StartTaskCommand; pushCommand returns its id, which TaskState and the
+// task's events carry. Estimators (core/engine/Estimator.h) run every tick in the background.
+// samples.csv is long: one row per number per tick (t_s, tick, task_id, name, value): the stages'
+// encoders and commanded velocities, the forces, the tick's duration, the task's and the
+// estimators' telemetry, and the caller's extra numbers.
 // Thread safety: pushCommand, latestSnapshot, emergencyStop, resetEmergencyStop, isRunning: any
 // thread. initialize, runTicks, runUntil, start, stop: one controlling thread (not the engine's);
 // runTicks/runUntil are refused while the real-time thread runs.
@@ -30,14 +36,13 @@
 #include <thread>
 #include <vector>
 
-#include "core/control/ServoLaw.h"
 #include "core/engine/Commands.h"
 #include "core/engine/DeviceHandle.h"
-#include "core/engine/Perception.h"
+#include "core/engine/Estimator.h"
 #include "core/engine/SafetySupervisor.h"
-#include "core/engine/ServoTask.h"
 #include "core/engine/Snapshot.h"
 #include "core/engine/Task.h"
+#include "core/perception/Perception.h"
 #include "devices/api/Workstation.h"
 
 namespace umanip {
@@ -48,12 +53,12 @@ struct EngineConfig {
   std::string tick_camera = "fine";  ///< the top camera whose frame rate sets the tick
   double frame_period_s = 0.0;       ///< 0: 1 / tick camera's frameRateHz()
   SafetyConfig safety;
-  JacobianStore jacobians;  ///< (camera, stage) -> px per um
-  ServoGains gains;         ///< for the servo commands
-  /// Extra CSV columns in samples.csv, filled on the engine thread after each tick (the
-  /// experiments log ground truth this way).
-  std::vector<std::string> extra_sample_columns;
-  std::function<std::vector<double>(const Snapshot&)> extra_sample;
+  JacobianStore jacobians;  ///< (camera, stage) -> px per um, known at start
+  /// Background jobs, stepped every tick in this order.
+  std::vector<std::shared_ptr<Estimator>> estimators;
+  /// Extra numbers for samples.csv, computed on the engine thread after each tick (the
+  /// experiments log ground truth this way): name -> value.
+  std::function<std::map<std::string, double>(const Snapshot&)> extra_sample;
   std::size_t recent_events = 32;  ///< kept in each snapshot
 };
 
@@ -76,12 +81,13 @@ class Engine {
   /// Lockstep until pred(snapshot) holds or max_ticks passed; true when pred held.
   Expected<bool> runUntil(const std::function<bool(const Snapshot&)>& pred, std::size_t max_ticks);
 
-  /// Real time: starts the engine thread; stop() joins it (and stops every stage).
+  /// Real time: starts the engine thread; stop() joins it (stops the task and every stage).
   Status start();
   void stop();
   bool isRunning() const noexcept { return m_running.load(); }
 
-  void pushCommand(Command command);
+  /// Queues a command for the next tick; returns its id (for StartTaskCommand: the task's id).
+  CommandId pushCommand(Command command);
   SnapshotPtr latestSnapshot() const;
   /// Sets the latched emergency-stop flag and stops every stage now, from the calling thread.
   void emergencyStop();
@@ -93,19 +99,31 @@ class Engine {
 
  private:
   void tick();
-  void applyCommand(Command& c, SafetyActions& actions);
-  ServoTaskConfig servoConfig(const std::string& camera, const std::string& feature,
-                              const std::string& stage, ServoLawKind law) const;
-  void startServoTask(const std::string& name, const ServoTaskConfig& cfg, double t_s,
-                      SafetyActions& actions);
-  void startTask(std::shared_ptr<Task> task, SafetyActions& actions);
+  void applyCommand(Command& c, CommandId id, SafetyActions& actions);
+  void startTask(std::shared_ptr<Task> task, TaskId id, SafetyActions& actions);
+  /// Asks the running task to stop (Task::stop); ends it unless it winds down by itself.
+  void stopTask(StopReason why, const std::string& message);
   void endTask(TaskPhase phase, std::string message);
+  void installJacobian(const JacobianKey& key, const ImageJacobian& j, const std::string& source,
+                       double t_s, bool* refused);
   void execute(SafetyActions& actions);
   void actuate(const std::vector<StageCommand>& commands);
   void event(EngineEvent e);
+  void taskEvent(const TaskEvent& e, double t_s);
   void stopAllStages();
   void threadMain();
   TaskContext context() const;
+  void recordSamples(const Snapshot& snap, double duration_s);
+  void senseCameras(PerceptionInput& pin, std::map<std::string, double>& frame_age, Timestamp now);
+  void senseForces(std::map<std::string, std::vector<ForceSample>>& forces,
+                   std::map<std::string, double>& sample_age, Timestamp now, double t_s);
+  void runEstimators(double t_s);
+  void stepTask(const std::map<std::string, std::vector<double>>& positions, double t_s,
+                SafetyActions& actions);
+  SnapshotPtr publish(const PerceptionInput& pin, const std::map<std::string, double>& frame_age,
+                      const std::map<std::string, std::vector<double>>& positions,
+                      const std::map<std::string, std::vector<ForceSample>>& forces,
+                      const std::map<std::string, double>& sample_age, double t_s);
 
   Workstation& m_ws;
   EngineConfig m_config;
@@ -120,19 +138,23 @@ class Engine {
   // Engine-thread state.
   std::map<std::string, std::unique_ptr<StageHandle>> m_stages;
   std::vector<std::unique_ptr<DeviceHandle>> m_others;  ///< cameras, sensors, zoom, light
-  DeviceHandle* m_zoom_handle = nullptr;                ///< the zoom/focus drive's, in m_others
-  std::optional<OpticsView> m_optics;                   ///< read this tick
+  std::map<std::string, DeviceHandle*> m_camera_handles, m_force_handles;  ///< in m_others
+  DeviceHandle* m_zoom_handle = nullptr;  ///< the zoom/focus drive's, in m_others
+  std::optional<OpticsView> m_optics;     ///< read this tick
   std::map<std::string, FramePtr> m_latest_frames;
   std::map<std::string, Timestamp> m_last_frame_time;
   std::map<std::string, std::uint64_t> m_frames_received, m_frames_dropped, m_last_sequence;
+  std::map<std::string, std::uint64_t> m_stream_failures;  ///< StreamStats::failures seen
   std::map<std::string, Timestamp> m_last_sample_time;
   std::map<std::string, double> m_latest_force;
   std::map<std::string, std::vector<ForceSample>> m_tick_forces;  ///< drained this tick (tasks)
   StageHistory m_history{128};
   PerceptionOutput m_perceived;
   std::shared_ptr<Task> m_task;
+  TaskId m_task_id = 0;
+  bool m_task_stopping = false;
   TaskState m_task_state;
-  ServoTelemetry m_servo;
+  std::map<std::string, double> m_estimator_telemetry;
   std::vector<Overlay> m_task_overlays;
   std::map<std::string, std::vector<double>> m_last_velocity_cmd;
   std::deque<EngineEvent> m_events;
@@ -143,10 +165,12 @@ class Engine {
   std::uint64_t m_tick = 0;
   bool m_estop_seen = false;
   bool m_samples_open = false;
+  bool m_record_failed = false;  ///< a run-folder write failed (reported once)
 
   // Cross-thread.
   mutable std::mutex m_command_mutex;
-  std::vector<Command> m_commands;
+  std::vector<std::pair<CommandId, Command>> m_commands;
+  CommandId m_next_command_id = 1;
   mutable std::mutex m_snapshot_mutex;
   SnapshotPtr m_snapshot;
   std::atomic<bool> m_estop{false};

@@ -2,6 +2,7 @@
 #include "core/engine/RunFolder.h"
 
 #include <cerrno>
+#include <charconv>
 #include <cmath>
 #include <cstring>
 #include <fstream>
@@ -10,8 +11,61 @@ namespace umanip {
 
 namespace fs = std::filesystem;
 
-Expected<std::unique_ptr<RunFolder>> RunFolder::create(const fs::path& dir) {
+namespace {
+constexpr const char* kRunFiles[] = {"config.json", "events.jsonl", "samples.csv", "result.json"};
+
+/// A number as text without the locale: the shortest form that reads back exactly; "nan" for
+/// non-finite values.
+void appendNumber(std::string& out, double v) {
+  if (!std::isfinite(v)) {
+    out += "nan";
+    return;
+  }
+  char buf[32];
+  auto r = std::to_chars(buf, buf + sizeof buf, v);
+  out.append(buf, r.ptr);
+}
+}  // namespace
+
+std::string RunFolder::runFileIn(const fs::path& dir) {
+  for (const char* f : kRunFiles) {
+    std::error_code ec;
+    if (fs::exists(dir / f, ec)) {
+      return f;
+    }
+  }
+  return {};
+}
+
+Expected<std::unique_ptr<RunFolder>> RunFolder::createNumbered(const fs::path& parent,
+                                                               const std::string& stem) {
+  for (int n = 1; n < 10000; ++n) {
+    const fs::path dir = parent / (n == 1 ? stem : stem + "-" + std::to_string(n));
+    std::error_code ec;
+    if (!fs::exists(dir, ec)) {
+      return create(dir);
+    }
+  }
+  return makeError(ErrorCode::Io,
+                   "no free run folder name '" + stem + "-N' in '" + parent.string() + "'");
+}
+
+Expected<std::unique_ptr<RunFolder>> RunFolder::create(const fs::path& dir, IfHoldsRun if_run) {
   std::error_code ec;
+  if (const std::string held = runFileIn(dir); !held.empty()) {
+    if (if_run == IfHoldsRun::Refuse) {
+      return makeError(ErrorCode::InvalidArgument,
+                       "run folder '" + dir.string() + "' already holds a run (" + held +
+                           "): choose another folder or pass --overwrite");
+    }
+    for (const char* f : kRunFiles) {
+      fs::remove(dir / f, ec);
+      if (ec) {
+        return makeError(ErrorCode::Io, "cannot remove '" + (dir / f).string() +
+                                            "' to overwrite the run: " + ec.message());
+      }
+    }
+  }
   fs::create_directories(dir, ec);
   if (ec || !fs::is_directory(dir)) {
     return makeError(ErrorCode::Io, "cannot create run folder '" + dir.string() +
@@ -115,20 +169,46 @@ Status RunFolder::appendSample(const std::vector<double>& row) {
                                                      " columns");
   }
   std::string line;
-  char buf[32];
   for (std::size_t i = 0; i < row.size(); ++i) {
     if (i) {
       line += ',';
     }
-    if (std::isfinite(row[i])) {
-      std::snprintf(buf, sizeof buf, "%.9g", row[i]);
-      line += buf;
-    } else {
-      line += "nan";
-    }
+    appendNumber(line, row[i]);
   }
   line += '\n';
   if (std::fwrite(line.data(), 1, line.size(), m_samples) != line.size() ||
+      std::fflush(m_samples) != 0) {
+    return makeError(ErrorCode::Io, "cannot append to samples.csv in '" + m_dir.string() + "'");
+  }
+  return {};
+}
+
+Status RunFolder::appendNamedSamples(double t_s, std::uint64_t tick, std::uint64_t task_id,
+                                     const std::vector<std::pair<std::string, double>>& values) {
+  std::lock_guard lock(m_mutex);
+  if (!m_samples) {
+    return makeError(ErrorCode::InvalidState, "appendNamedSamples before startSamples");
+  }
+  if (m_columns != 5) {
+    return makeError(ErrorCode::InvalidState,
+                     "appendNamedSamples needs the columns t_s,tick,task_id,name,value");
+  }
+  std::string prefix;
+  appendNumber(prefix, t_s);
+  prefix += ',' + std::to_string(tick) + ',' + std::to_string(task_id) + ',';
+  std::string text;
+  for (const auto& [name, v] : values) {
+    if (name.find_first_of(",\n\"") != std::string::npos) {
+      return makeError(ErrorCode::InvalidArgument,
+                       "sample name '" + name + "' holds a comma, quote or newline");
+    }
+    text += prefix;
+    text += name;
+    text += ',';
+    appendNumber(text, v);
+    text += '\n';
+  }
+  if (std::fwrite(text.data(), 1, text.size(), m_samples) != text.size() ||
       std::fflush(m_samples) != 0) {
     return makeError(ErrorCode::Io, "cannot append to samples.csv in '" + m_dir.string() + "'");
   }

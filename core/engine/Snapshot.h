@@ -12,46 +12,12 @@
 
 #include <nlohmann/json.hpp>
 
+#include "core/perception/Perception.h"
 #include "devices/api/Camera.h"
 #include "devices/api/Device.h"
 #include "devices/api/ForceSensor.h"
 
 namespace umanip {
-
-struct PointPx {
-  double u_px = 0.0;
-  double v_px = 0.0;
-};
-
-struct Rgba {
-  std::uint8_t r = 255, g = 255, b = 255, a = 255;
-};
-
-/// A shape to draw over one camera's image, in that image's pixels.
-struct Overlay {
-  enum class Shape : std::uint8_t {
-    Point,      ///< points[0]
-    Circle,     ///< centre points[0], radius_px
-    Rectangle,  ///< corners points[0] (min u, min v) and points[1] (max u, max v)
-    Polyline,   ///< points, open
-  };
-  Shape shape = Shape::Point;
-  std::string camera;  ///< "coarse", "fine", "side"
-  std::vector<PointPx> points;
-  double radius_px = 0.0;
-  double line_width_px = 1.0;
-  Rgba colour;
-  std::string label;  ///< "target", "probe_tip", "roi", "path"
-};
-
-/// A tracked image feature (probe tip, gripper centre, a sphere).
-struct FeatureState {
-  std::string name;
-  std::string camera;
-  PointPx position;
-  bool valid = false;
-  double frame_t_s = 0.0;  ///< mid-exposure time of the frame it was measured in
-};
 
 struct CameraView {
   std::string camera;
@@ -79,24 +45,19 @@ struct ForceView {
 enum class TaskPhase : std::uint8_t { Idle, Running, Succeeded, Failed, Cancelled };
 std::string_view taskPhaseName(TaskPhase p) noexcept;
 
+/// Identifies one task of an engine: the number StartTaskCommand's push returned (0: none).
+using TaskId = std::uint64_t;
+
 struct TaskState {
-  std::string name;  ///< "servo-to-point", "trajectory"; empty when none has run
+  TaskId id = 0;     ///< the task's id; 0 when none has run
+  std::string name;  ///< "servo", "trajectory", "push"; empty when none has run
   TaskPhase phase = TaskPhase::Idle;
+  bool stopping = false;                             ///< cancelled, winding down (Task::stop)
   double progress = 0.0;                             ///< [0, 1]
   std::string message;                               ///< why it failed, what it is doing
   nlohmann::json result = nlohmann::json::object();  ///< set when it ended
-};
-
-/// Live numbers of the running servo task, for plots and experiments.
-struct ServoTelemetry {
-  bool active = false;
-  std::string camera, feature, stage;
-  PointPx measured;       ///< the feature as the tracker saw it (one frame old)
-  PointPx predicted;      ///< predicted to the present (equals measured for the thesis laws)
-  PointPx target;         ///< s*(k)
-  double error_px = 0.0;  ///< |s*(k) - predicted|
-  std::vector<double> command_v_um_s;
-  bool settled = false;
+  /// The running task's live numbers (TaskStep::telemetry) of this tick; kept after it ended.
+  std::map<std::string, double> telemetry;
 };
 
 struct DeviceHealth {
@@ -166,7 +127,10 @@ struct Snapshot {
   std::map<std::string, StageView> stages;
   std::map<std::string, ForceView> forces;
   TaskState task;
-  ServoTelemetry servo;
+  /// The image-to-stage Jacobians the engine holds (camera, stage) -> px per um.
+  JacobianStore jacobians;
+  /// The estimators' telemetry ("<estimator>.<key>" -> value).
+  std::map<std::string, double> estimators;
   std::vector<DeviceHealth> devices;
   TickTiming timing;
   SafetyState safety;

@@ -1,46 +1,28 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
-// A task is a small state machine stepped once per engine tick: it reads perception and the
-// stages, and returns stage commands, overlays and its status. The engine runs one at a time;
-// the safety supervisor checks whatever it asks for. Engine thread only.
+// The task API (DESIGN.md "Data flow and threads"): a task is a small state machine stepped once
+// per engine tick. It reads perception, the stages, the frames and the forces from its
+// TaskContext, and returns stage commands, overlays, telemetry and its status in a TaskStep. The
+// engine runs one at a time; the safety supervisor checks whatever it asks for. A task is started
+// by the one StartTaskCommand (core/engine/Commands.h), which returns its id; snapshots and events
+// carry that id. Writing a new task touches no file of the engine, the snapshot or the UI bridge.
+// Engine thread only.
 #pragma once
 
-#include <deque>
+#include <cstdint>
 #include <functional>
 #include <map>
 #include <optional>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include <nlohmann/json.hpp>
 
 #include "core/control/InteractionMatrix.h"
-#include "core/engine/Perception.h"
 #include "core/engine/Snapshot.h"
+#include "core/perception/Perception.h"
 
 namespace umanip {
-
-/// Encoder positions of every stage over the last ticks, to look up where a stage was when a
-/// frame was exposed (latency compensation).
-class StageHistory {
- public:
-  explicit StageHistory(std::size_t capacity = 64) : m_capacity(capacity) {}
-  void record(const std::string& stage, Timestamp t, std::vector<double> position_um);
-  /// Linear interpolation at t, clamped to the oldest/newest record; nullopt without records.
-  std::optional<std::vector<double>> positionAt(const std::string& stage, Timestamp t) const;
-  std::optional<std::vector<double>> latest(const std::string& stage) const;
-
- private:
-  struct Entry {
-    Timestamp t;
-    std::vector<double> p;
-  };
-  std::size_t m_capacity;
-  std::map<std::string, std::deque<Entry>> m_entries;
-};
-
-/// Image-to-stage Jacobians (px per um) by (camera, stage), from calibration.
-using JacobianKey = std::pair<std::string, std::string>;
-using JacobianStore = std::map<JacobianKey, ImageJacobian>;
 
 struct TaskContext {
   Timestamp now{0};
@@ -65,6 +47,8 @@ struct TaskContext {
   /// The supervisor's force stop threshold per sensor label (uN): a task that presses until a
   /// force must stop below it (the supervisor would trip first).
   const std::map<std::string, double>& force_stop_uN;
+  /// The id of the task being stepped (0 outside a task).
+  TaskId task_id = 0;
 };
 
 struct StageCommand {
@@ -81,13 +65,24 @@ struct PlannedTarget {
   std::vector<double> position_um;
 };
 
+/// Something a task wants in the run's events (a push done, a point dropped); the engine adds the
+/// time and the task's id.
+struct TaskEvent {
+  std::string type;
+  std::string message;
+  nlohmann::json details = nlohmann::json::object();
+};
+
 struct TaskStep {
   TaskPhase phase = TaskPhase::Running;
   double progress = 0.0;
   std::string message;
   std::vector<StageCommand> commands;
   std::vector<Overlay> overlays;
-  std::optional<ServoTelemetry> servo;
+  /// Live numbers (name -> value, units in the name: "error_px", "force_uN"): shown in the
+  /// snapshot (TaskState::telemetry) and logged to samples.csv every tick.
+  std::map<std::string, double> telemetry;
+  std::vector<TaskEvent> events;
   /// A new target for the focus drive (um). The drive refuses one outside its range; the engine
   /// then fails the task with the drive's message (never clamps).
   std::optional<double> focus_um;
@@ -95,6 +90,16 @@ struct TaskStep {
   /// a refused one fails the task with the reason).
   std::vector<std::pair<JacobianKey, ImageJacobian>> jacobians;
 };
+
+/// Why the engine stops a task before the task ended by itself.
+enum class StopReason : std::uint8_t {
+  Cancelled,      ///< the operator (or a caller) cancelled it: the stages may still move
+  Replaced,       ///< another task was started: the stages may still move
+  EmergencyStop,  ///< motion is disabled
+  SafetyTrip,     ///< the supervisor latched: motion is disabled
+  Shutdown,       ///< the engine stops: motion is disabled
+};
+std::string_view stopReasonName(StopReason r) noexcept;
 
 class Task {
  public:
@@ -104,6 +109,17 @@ class Task {
   /// against soft limits) or an error that refuses the task.
   virtual Expected<std::vector<PlannedTarget>> start(const TaskContext& ctx) = 0;
   virtual TaskStep step(const TaskContext& ctx) = 0;
+  /// Called when the engine stops the task before it ended (cancel, emergency stop, safety trip,
+  /// replacement, shutdown). For Cancelled, a task that must first bring its stage somewhere safe
+  /// (out of a membrane, back to its start) returns true: it keeps being stepped (the snapshot
+  /// says it is stopping) until its step ends it, and the engine reports it Cancelled; a second
+  /// cancel ends it at once. For every other reason, or when it returns false, the engine ends
+  /// it now and stops its stages; stop() lets it keep its record. Default: end now.
+  virtual bool stop(const TaskContext& ctx, StopReason why) {
+    (void)ctx;
+    (void)why;
+    return false;
+  }
   /// The stages this task moves (stopped when it ends, is cancelled or refused).
   virtual std::vector<std::string> stages() const = 0;
   /// Result JSON once ended (settling time, errors); may be called at any phase.

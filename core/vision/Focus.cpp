@@ -9,6 +9,30 @@
 
 namespace umanip::vision {
 
+std::string_view focusMeasureName(FocusMeasure m) noexcept {
+  switch (m) {
+    case FocusMeasure::Tenengrad:
+      return "tenengrad";
+    case FocusMeasure::EnergyOfLaplacian:
+      return "energy_of_laplacian";
+    case FocusMeasure::NormalizedVariance:
+      return "normalized_variance";
+  }
+  return "?";
+}
+
+Expected<FocusMeasure> parseFocusMeasure(std::string_view name) {
+  for (FocusMeasure m : {FocusMeasure::NormalizedVariance, FocusMeasure::Tenengrad,
+                         FocusMeasure::EnergyOfLaplacian}) {
+    if (name == focusMeasureName(m)) {
+      return m;
+    }
+  }
+  return makeError(ErrorCode::InvalidArgument,
+                   "measure=\"" + std::string(name) +
+                       "\" is not one of normalized_variance, tenengrad, energy_of_laplacian");
+}
+
 namespace {
 
 Expected<cv::Mat> focusRegion(const cv::Mat& image, const cv::Rect& roi_in, const char* who) {

@@ -9,6 +9,8 @@
 // Free functions, reentrant; any thread.
 #pragma once
 
+#include <string_view>
+
 #include <opencv2/core/mat.hpp>
 
 #include "devices/api/Status.h"
@@ -16,6 +18,10 @@
 namespace umanip::vision {
 
 enum class FocusMeasure { Tenengrad, EnergyOfLaplacian, NormalizedVariance };
+/// "tenengrad", "energy_of_laplacian", "normalized_variance".
+std::string_view focusMeasureName(FocusMeasure m) noexcept;
+/// The inverse; InvalidArgument naming the value and the choices.
+Expected<FocusMeasure> parseFocusMeasure(std::string_view name);
 
 /// The measure on `roi` of a CV_8UC1 image (empty ROI: the whole image). Errors: empty or
 /// non-CV_8UC1 image, ROI not inside the frame or smaller than 3x3, an all-black or saturated

@@ -163,6 +163,8 @@ class FeatureTracker {
                                 const Eigen::Vector3d& stage_v_um_s);
   const TrackedFeature& feature() const noexcept { return m_pub; }
   void reset();
+  /// A new stage-to-image motion model (a Jacobian installed or re-calibrated); the track stays.
+  void setMotion(const ImageMotion& motion) { m_cfg.motion = motion; }
 
  private:
   FeatureDetector m_detect;

@@ -21,6 +21,11 @@ struct AxisInfo {
   double max_velocity_um_s = 0.0;  ///< maximum commanded speed
   double min_increment_um = 0.0;   ///< minimum incremental motion (resolution of a move)
   bool rotary = false;
+  /// The axis's rated acceleration (um/s^2, deg/s^2 for a rotary axis) and the lag of its position
+  /// loop behind its reference (s): what a controller that plans its braking needs (the servo's
+  /// predictive law). From the controller or the device config; 0 = not known.
+  double acceleration_um_s2 = 0.0;
+  double servo_lag_s = 0.0;
 };
 
 /// Thread safety: commands and readouts from the engine thread; stop() from any thread (it is the

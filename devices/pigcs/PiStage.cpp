@@ -91,6 +91,10 @@ Status PiStage::onConfigure(const DeviceConfig& config) {
     std::string id = a.value("id", std::string());
     info.max_velocity_um_s = a.value("max_velocity_um_s", 1500.0);
     info.min_increment_um = a.value("min_increment_um", 0.05);
+    // The axis's dynamics as the lab measured or the datasheet gives them (the servo's predictive
+    // law plans its braking with them); 0 = not known (the law then assumes a linear ramp).
+    info.acceleration_um_s2 = a.value("acceleration_um_s2", 0.0);
+    info.servo_lag_s = a.value("servo_lag_s", 0.0);
     if (info.name.empty() || id.empty() || id.find(' ') != std::string::npos) {
       return makeError(
           ErrorCode::InvalidArgument,

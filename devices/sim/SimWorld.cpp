@@ -101,12 +101,15 @@ Status readStage(ConfigReader defaults, ConfigReader r, StageState& s, bool samp
       a.info.max_um = r.num("theta_max_deg", 180, -3600, 3600);
       a.info.max_velocity_um_s = r.num("theta_max_velocity_deg_s", 20, 0, 1e4, true);
       a.info.min_increment_um = r.num("theta_min_increment_deg", 0.001, 0, 10);
+      a.info.acceleration_um_s2 = 0.02 * s.accel_um_s2;  // as the physics moves it
     } else {
+      a.info.acceleration_um_s2 = s.accel_um_s2;
       a.info.min_um = tmin;
       a.info.max_um = tmax;
       a.info.max_velocity_um_s = vmax;
       a.info.min_increment_um = inc;
     }
+    a.info.servo_lag_s = s.servo_lag_s;
     s.axes.push_back(a);
   }
   std::vector<double> mid;
@@ -988,6 +991,59 @@ std::optional<double> SimWorld::focusForUm(const std::string& camera,
   }
   const Eigen::Vector3d r3 = m_w->rotation(it->second).row(2).transpose();
   return r3.dot(world_um) / r3.z();
+}
+
+std::optional<Eigen::Vector3d> SimWorld::worldAtPixel(const std::string& camera, double u_px,
+                                                      double v_px, double plane_um) const {
+  std::lock_guard lock(m_w->mutex);
+  auto it = m_w->cameras.find(camera);
+  if (it == m_w->cameras.end()) {
+    return std::nullopt;
+  }
+  const bool top = it->second.top;
+  // The two free world axes: x and y on a top camera's plane z, x and z on the side camera's y.
+  const int a = 0, b = top ? 1 : 2, fixed = top ? 2 : 1;
+  Eigen::Vector3d p = Eigen::Vector3d::Zero();
+  p(fixed) = plane_um;
+  for (int iter = 0; iter < 20; ++iter) {
+    auto q = m_w->projectPx(it->second, p, false);
+    Eigen::Vector3d pa = p, pb = p;
+    pa(a) += 1.0;
+    pb(b) += 1.0;
+    auto qa = m_w->projectPx(it->second, pa, false);
+    auto qb = m_w->projectPx(it->second, pb, false);
+    if (!q || !qa || !qb) {
+      return std::nullopt;
+    }
+    Eigen::Matrix2d J;
+    J << qa->u_px - q->u_px, qb->u_px - q->u_px, qa->v_px - q->v_px, qb->v_px - q->v_px;
+    const Eigen::Vector2d r(u_px - q->u_px, v_px - q->v_px);
+    if (r.norm() < 1e-6) {
+      return p;
+    }
+    const Eigen::Vector2d d = J.inverse() * r;
+    p(a) += d.x();
+    p(b) += d.y();
+  }
+  return std::nullopt;
+}
+
+std::optional<double> SimWorld::probeAxisImageAngle(const std::string& camera) const {
+  std::lock_guard lock(m_w->mutex);
+  auto it = m_w->cameras.find(camera);
+  if (it == m_w->cameras.end()) {
+    return std::nullopt;
+  }
+  const double az = m_w->probe.azimuth_deg * M_PI / 180.0;
+  const double tl = m_w->probe.tilt_deg * M_PI / 180.0;
+  const Eigen::Vector3d back(std::cos(az) * std::cos(tl), std::sin(az) * std::cos(tl),
+                             std::sin(tl));
+  auto tip = m_w->projectPx(it->second, m_w->probe_tip_true, false);
+  auto holder = m_w->projectPx(it->second, m_w->probe_tip_true + 200.0 * back, false);
+  if (!tip || !holder) {
+    return std::nullopt;
+  }
+  return std::atan2(tip->v_px - holder->v_px, tip->u_px - holder->u_px);
 }
 
 std::vector<SphereTruth> SimWorld::spheres() const {

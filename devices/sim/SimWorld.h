@@ -130,6 +130,15 @@ class SimWorld {
   /// Same, without the image-bounds test.
   std::optional<ImagePoint> projectUnbounded(const std::string& camera,
                                              const Eigen::Vector3d& world_um) const;
+  /// The world point a camera sees at pixel (u_px, v_px) on a plane: z = plane_um for the top
+  /// cameras, y = plane_um for the side camera (Gauss-Newton on the projection, distortion
+  /// included). nullopt for an unknown camera or when it does not converge. Experiments use it
+  /// to set up a scene where the view shows it (a probe tip at the image centre).
+  std::optional<Eigen::Vector3d> worldAtPixel(const std::string& camera, double u_px, double v_px,
+                                              double plane_um) const;
+  /// The probe's direction in a camera's image, from its holder towards its tip (rad; u right,
+  /// v down): the truth of where a tip detector's "ahead" is.
+  std::optional<double> probeAxisImageAngle(const std::string& camera) const;
   std::vector<SphereTruth> spheres() const;
   /// The focus drive position at which a top camera sees world_um at zero depth (in focus):
   /// r3 . (p - (0, 0, f)) = 0, r3 the optical axis. nullopt for the side camera (fixed focus) or

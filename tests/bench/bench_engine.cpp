@@ -13,25 +13,40 @@
 #include <benchmark/benchmark.h>
 
 #include "app/DefaultConfig.h"
-#include "app/cli/ServoExperiments.h"
+#include "app/experiments/ServoExperiments.h"
+#include "app/experiments/SimBench.h"
 
 namespace umanip {
 namespace {
 
-std::unique_ptr<ServoRig> makeRig() {
-  ServoRigOptions o;
-  auto r = makeServoRig(nlohmann::json::parse(kDefaultWorkstationConfigJson), 1, o);
-  return r ? std::move(*r) : nullptr;
+/// The servo experiments' bench at zoom 1: the tip at the view's centre, the session's Jacobian
+/// measured by its bootstrap.
+std::unique_ptr<SimBench> makeRig() {
+  SimBenchOptions o;
+  o.zoom = 1.0;
+  o.scene = [](sim::SimWorld& w) -> Status {
+    const sim::CameraTruth cam = w.cameraTruth("fine");
+    auto placed =
+        placeProbeTipClear(w, {0.5 * (cam.width - 1), 0.5 * (cam.height - 1)}, 30.0, {}, 1.0);
+    return placed ? Status() : placed.error();
+  };
+  auto b = openSimBench(nlohmann::json::parse(kDefaultWorkstationConfigJson), 1, o);
+  if (!b) {
+    return nullptr;
+  }
+  auto r = std::make_unique<SimBench>(std::move(*b));
+  if (!r->session->ensureJacobian("fine", "probe")) {
+    return nullptr;
+  }
+  return r;
 }
 
 /// A circle around the start: the servo task runs for the whole benchmark.
-TrajectoryCommand circle(double duration_s) {
-  TrajectoryCommand c;
-  c.path.kind = PathKind::Circle;
-  c.path.size_px = 40.0;
-  c.path.period_s = 8.0;
-  c.duration_s = duration_s;
-  return c;
+StartTaskCommand circle(SimBench& r, double duration_s) {
+  auto t = r.session->tasks().make(
+      "trajectory",
+      {{"path", "circle"}, {"size_px", 40.0}, {"period_s", 8.0}, {"duration_s", duration_s}});
+  return StartTaskCommand{t ? *t : nullptr};
 }
 
 void BM_EngineTick(benchmark::State& state) {
@@ -40,20 +55,20 @@ void BM_EngineTick(benchmark::State& state) {
     state.SkipWithError("servo rig could not be built");
     return;
   }
-  rig->engine->pushCommand(circle(1e6));
+  rig->engine().pushCommand(circle(*rig, 1e6));
   double engine_s = 0.0;
   std::int64_t n = 0;
   for (auto _ : state) {
-    if (Status s = rig->engine->runTicks(1); !s) {
+    if (Status s = rig->engine().runTicks(1); !s) {
       state.SkipWithError(s.toString().c_str());
       return;
     }
-    engine_s += rig->engine->latestSnapshot()->timing.last_tick_duration_s;
+    engine_s += rig->engine().latestSnapshot()->timing.last_tick_duration_s;
     ++n;
   }
   state.counters["engine_tick_us"] = n ? 1e6 * engine_s / double(n) : 0.0;
   state.counters["task_running"] =
-      rig->engine->latestSnapshot()->task.phase == TaskPhase::Running ? 1.0 : 0.0;
+      rig->engine().latestSnapshot()->task.phase == TaskPhase::Running ? 1.0 : 0.0;
 }
 BENCHMARK(BM_EngineTick)->Unit(benchmark::kMillisecond);
 
@@ -64,20 +79,20 @@ void BM_LoopJitterOneMinute(benchmark::State& state) {
       state.SkipWithError("servo rig could not be built");
       return;
     }
-    rig->engine->pushCommand(circle(1e6));
+    rig->engine().pushCommand(circle(*rig, 1e6));
     const double minute_s = 60.0;
-    const auto ticks = static_cast<std::uint64_t>(minute_s / rig->engine->periodS());
-    const std::uint64_t first = rig->engine->latestSnapshot()->timing.ticks;
-    if (Status s = rig->engine->start(); !s) {
+    const auto ticks = static_cast<std::uint64_t>(minute_s / rig->engine().periodS());
+    const std::uint64_t first = rig->engine().latestSnapshot()->timing.ticks;
+    if (Status s = rig->engine().start(); !s) {
       state.SkipWithError(s.toString().c_str());
       return;
     }
     // The engine thread paces itself; this thread only polls its snapshots (as the UI does).
-    while (rig->engine->latestSnapshot()->timing.ticks - first < ticks) {
+    while (rig->engine().latestSnapshot()->timing.ticks - first < ticks) {
       std::this_thread::sleep_for(std::chrono::milliseconds(50));
     }
-    rig->engine->stop();
-    const TickTiming t = rig->engine->latestSnapshot()->timing;
+    rig->engine().stop();
+    const TickTiming t = rig->engine().latestSnapshot()->timing;
     state.counters["jitter_rms_ms"] = 1e3 * t.jitter_rms_s;
     state.counters["jitter_max_ms"] = 1e3 * t.jitter_max_s;
     state.counters["overruns"] = double(t.overruns);

@@ -16,9 +16,9 @@
 #include <QSignalSpy>
 #include <QTest>
 
-#include "app/cli/CalibrationExperiment.h"
-#include "app/cli/Config.h"
-#include "app/cli/ServoExperiments.h"
+#include "app/experiments/ServoExperiments.h"
+#include "app/experiments/SimBench.h"
+#include "app/session/Config.h"
 #include "ui/CameraWidget.h"
 #include "ui/EngineBridge.h"
 #include "ui/MainWindow.h"
@@ -28,14 +28,32 @@ namespace {
 
 class MainWindowTest : public ::testing::Test {
  protected:
-  void SetUp() override {
-    ServoRigOptions opt;
-    opt.zoom = 1.0;
-    auto r = makeServoRig(defaultWorkstationConfig(), 7, opt);
-    ASSERT_TRUE(r) << r.error().toString();
-    rig = std::move(*r);
-    bridge = std::make_unique<EngineBridge>(*rig->engine);
-    window = std::make_unique<MainWindow>(QStringLiteral("test"), bridge.get());
+  void SetUp() override { open(true); }
+  /// The bench (zoom 1, the tip at the view's centre clear of spheres), its session's Jacobian
+  /// measured first unless measure_jacobian is false, and the window on its session.
+  void open(bool measure_jacobian) {
+    window.reset();
+    bridge.reset();
+    rig.reset();
+    SimBenchOptions o;
+    o.zoom = 1.0;
+    o.scene = [](sim::SimWorld& w) -> Status {
+      const sim::CameraTruth cam = w.cameraTruth("fine");
+      auto placed =
+          placeProbeTipClear(w, {0.5 * (cam.width - 1), 0.5 * (cam.height - 1)}, 30.0, {}, 1.0);
+      return placed ? Status() : placed.error();
+    };
+    auto b = openSimBench(defaultWorkstationConfig(), 7, o);
+    ASSERT_TRUE(b) << b.status().toString();
+    rig = std::make_unique<SimBench>(std::move(*b));
+    if (measure_jacobian) {
+      auto j = rig->session->ensureJacobian("fine", "probe");
+      ASSERT_TRUE(j) << j.status().toString();
+    }
+    bridge = std::make_unique<EngineBridge>(rig->engine(), rig->session->tasks());
+    bridge->setFindProbeTip([this] { rig->session->findProbeTip(); });
+    window = std::make_unique<MainWindow>(
+        MainWindow::SessionInfo{QStringLiteral("test"), true, QString()}, bridge.get());
     window->resize(1400, 820);
     window->show();
     ASSERT_TRUE(QTest::qWaitForWindowExposed(window.get()));
@@ -44,13 +62,11 @@ class MainWindowTest : public ::testing::Test {
   void TearDown() override {
     window.reset();
     bridge.reset();
-    if (rig) {
-      (void)rig->sim.devices.shutdownAll();
-    }
+    rig.reset();
   }
   /// n engine ticks, then one bridge poll and the resulting repaint.
   void step(int n) {
-    ASSERT_TRUE(rig->engine->runTicks(static_cast<std::size_t>(n)).ok());
+    ASSERT_TRUE(rig->engine().runTicks(static_cast<std::size_t>(n)).ok());
     bridge->poll();
     QApplication::processEvents();
   }
@@ -71,9 +87,9 @@ class MainWindowTest : public ::testing::Test {
     for (const QPointF& d : offsets) {
       QPointF t(tip->u_px + d.x(), tip->v_px + d.y());
       bool clear = true;
-      for (const auto& sp : rig->sim.world->spheres()) {
-        auto c = rig->sim.world->projectUnbounded("fine", {sp.x_um, sp.y_um, sp.z_um});
-        const double r_px = 0.5 * sp.diameter_um / rig->um_per_px;
+      for (const auto& sp : rig->world->spheres()) {
+        auto c = rig->world->projectUnbounded("fine", {sp.x_um, sp.y_um, sp.z_um});
+        const double r_px = 0.5 * sp.diameter_um / rig->world->cameraTruth("fine").um_per_px;
         clear = clear && c && std::hypot(c->u_px - t.x(), c->v_px - t.y()) > r_px + 40.0;
       }
       if (clear) {
@@ -82,6 +98,18 @@ class MainWindowTest : public ::testing::Test {
     }
     return std::nullopt;
   }
+  /// Steps until a task newer than `after` ended (or max_ticks); its state.
+  TaskState runNewTaskToEnd(TaskId after, int max_ticks) {
+    for (int i = 0; i < max_ticks; ++i) {
+      step(1);
+      const TaskState& t = bridge->snapshot()->task;
+      if (t.id > after && t.phase != TaskPhase::Running) {
+        return t;
+      }
+    }
+    return bridge->snapshot()->task;
+  }
+  TaskId lastTaskId() const { return bridge->snapshot()->task.id; }
   double truthErrorPx(double u, double v) const {
     auto tip = rig->truthTipPx();
     return tip ? std::hypot(tip->u_px - u, tip->v_px - v) : 1e9;
@@ -93,7 +121,7 @@ class MainWindowTest : public ::testing::Test {
     QTest::mouseClick(fine, Qt::LeftButton, Qt::NoModifier, w.toPoint());
   }
 
-  std::unique_ptr<ServoRig> rig;
+  std::unique_ptr<SimBench> rig;
   std::unique_ptr<EngineBridge> bridge;
   std::unique_ptr<MainWindow> window;
 };
@@ -108,15 +136,15 @@ TEST_F(MainWindowTest, StatusShowsTheZoomAndFocusDrives) {
   auto* numbers = window->findChild<QLabel*>(QStringLiteral("status_numbers"));
   ASSERT_NE(numbers, nullptr);
   const QString want = QStringLiteral("zoom %1x  focus %2 um")
-                           .arg(rig->sim.world->zoomNow(), 0, 'f', 2)
-                           .arg(rig->sim.world->focusNowUm(), 0, 'f', 1);
+                           .arg(rig->world->zoomNow(), 0, 'f', 2)
+                           .arg(rig->world->focusNowUm(), 0, 'f', 1);
   EXPECT_TRUE(numbers->text().contains(want)) << numbers->text().toStdString();
 }
 
 TEST_F(MainWindowTest, AutofocusButtonRefocusesOnTheProbeTip) {
-  const double start = rig->sim.world->focusNowUm();
-  ASSERT_TRUE(rig->sim.devices.zoomFocus->setFocusUm(start + 250.0));
-  for (int i = 0; i < 40 && rig->sim.world->focusNowUm() != start + 250.0; ++i) {
+  const double start = rig->world->focusNowUm();
+  ASSERT_TRUE(rig->session->devices().zoomFocus->setFocusUm(start + 250.0));
+  for (int i = 0; i < 40 && rig->world->focusNowUm() != start + 250.0; ++i) {
     step(1);
   }
   auto* action = window->findChild<QAction*>(QStringLiteral("autofocus"));
@@ -134,26 +162,17 @@ TEST_F(MainWindowTest, AutofocusButtonRefocusesOnTheProbeTip) {
   ASSERT_EQ(s->task.phase, TaskPhase::Succeeded) << s->task.message;
   // The tip (its lower edge) is in focus when the focal plane is at its height, give or take the
   // camera's small tilt; the window also holds the probe rising behind the tip at 20 degrees.
-  const sim::CameraTruth ct = rig->sim.world->cameraTruth("fine");
-  EXPECT_NEAR(rig->sim.world->focusNowUm(), rig->sim.world->probeTipUm().z(), 0.25 * ct.dof_um);
-  EXPECT_LT(std::abs(rig->sim.world->focusNowUm() - (start + 250.0)), 250.0);
+  const sim::CameraTruth ct = rig->world->cameraTruth("fine");
+  EXPECT_NEAR(rig->world->focusNowUm(), rig->world->probeTipUm().z(), 0.25 * ct.dof_um);
+  EXPECT_LT(std::abs(rig->world->focusNowUm() - (start + 250.0)), 250.0);
 }
 
 TEST_F(MainWindowTest, CalibrateButtonCalibratesAndInstallsTheJacobian) {
-  // A small grid keeps the test short; the GUI's own factory uses the 5 x 5 default.
-  VirtualPatternConfig small;
-  small.grid_u = small.grid_v = 4;
-  small.frames_per_point = 1;
-  ServoRig& r = *rig;
-  bridge->setCalibrationTask([&r, small]() -> Expected<std::shared_ptr<Task>> {
-    return std::shared_ptr<Task>(
-        std::make_shared<VirtualPatternTask>(probeVirtualPattern(r, small)));
-  });
   QSignalSpy events(bridge.get(), &EngineBridge::engineEvent);
   auto* action = window->findChild<QAction*>(QStringLiteral("calibrate"));
   ASSERT_NE(action, nullptr);
   action->trigger();
-  for (int i = 0; i < 120; ++i) {
+  for (int i = 0; i < 240; ++i) {
     step(10);
     if (bridge->snapshot()->task.name == "virtual-pattern" &&
         bridge->snapshot()->task.phase != TaskPhase::Running) {
@@ -170,7 +189,7 @@ TEST_F(MainWindowTest, CalibrateButtonCalibratesAndInstallsTheJacobian) {
   EXPECT_TRUE(installed);
   // The panel shows the calibrated magnification, which is the simulator's to 0.1 % (the tip
   // detector's 0.05 px over a 600 px grid).
-  const double m_true = rig->sim.world->cameraTruth("fine").M;
+  const double m_true = rig->world->cameraTruth("fine").M;
   const double m_cal = s->task.result["calibration"]["model"]["M"].get<double>();
   EXPECT_NEAR(m_cal, m_true, 1e-3 * m_true);
   auto* numbers = window->findChild<QLabel*>(QStringLiteral("status_numbers"));
@@ -185,10 +204,10 @@ TEST_F(MainWindowTest, ZoomBoxDrivesTheZoomAndABadZoomIsRefused) {
   EXPECT_DOUBLE_EQ(zoom->value(), 1.0);
   zoom->setValue(2.0);
   // The simulated drive turns at 1.5 zoom per second: 1 -> 2 takes about 20 ticks at 30 Hz.
-  for (int i = 0; i < 10 && std::abs(rig->sim.world->zoomNow() - 2.0) > 1e-9; ++i) {
+  for (int i = 0; i < 10 && std::abs(rig->world->zoomNow() - 2.0) > 1e-9; ++i) {
     step(5);
   }
-  EXPECT_NEAR(rig->sim.world->zoomNow(), 2.0, 1e-9);
+  EXPECT_NEAR(rig->world->zoomNow(), 2.0, 1e-9);
   QSignalSpy events(bridge.get(), &EngineBridge::engineEvent);
   bridge->setZoom(20.0);  // outside the drive's 0.75-11.25
   step(2);
@@ -197,7 +216,7 @@ TEST_F(MainWindowTest, ZoomBoxDrivesTheZoomAndABadZoomIsRefused) {
     refused = refused || args.at(0).toString() == QStringLiteral("zoom_refused");
   }
   EXPECT_TRUE(refused);
-  EXPECT_NEAR(rig->sim.world->zoomNow(), 2.0, 1e-9);
+  EXPECT_NEAR(rig->world->zoomNow(), 2.0, 1e-9);
   EXPECT_DOUBLE_EQ(zoom->value(), 2.0);
 }
 
@@ -206,8 +225,8 @@ TEST_F(MainWindowTest, PushModeTakesASphereThenItsTargetAndStartsThePush) {
   auto tip = rig->truthTipPx();
   std::optional<QPointF> sphere;
   double best = 1e300;
-  for (const auto& sp : rig->sim.world->spheres()) {
-    auto c = rig->sim.world->projectUnbounded("fine", {sp.x_um, sp.y_um, sp.z_um});
+  for (const auto& sp : rig->world->spheres()) {
+    auto c = rig->world->projectUnbounded("fine", {sp.x_um, sp.y_um, sp.z_um});
     const double d = c ? std::hypot(c->u_px - tip->u_px, c->v_px - tip->v_px) : 1e300;
     if (d < best && c->u_px > 100 && c->u_px < 900 && c->v_px > 100 && c->v_px < 660) {
       best = d;
@@ -233,11 +252,45 @@ TEST_F(MainWindowTest, PushModeTakesASphereThenItsTargetAndStartsThePush) {
   EXPECT_EQ(bridge->snapshot()->task.phase, TaskPhase::Cancelled);
 }
 
-TEST_F(MainWindowTest, CalibrateWithoutATaskIsRefused) {
+TEST_F(MainWindowTest, AnUnknownTaskOrABadParameterIsRefusedNamingIt) {
   QSignalSpy refused(bridge.get(), &EngineBridge::commandRefused);
-  bridge->calibrate();
+  EXPECT_EQ(bridge->startTask("no-such-task", nlohmann::json::object()), 0u);
   ASSERT_EQ(refused.size(), 1);
-  EXPECT_TRUE(refused.at(0).at(0).toString().contains(QStringLiteral("no calibration task")));
+  EXPECT_TRUE(
+      refused.at(0).at(0).toString().contains(QStringLiteral("unknown task 'no-such-task'")));
+  EXPECT_EQ(bridge->startTask("servo", {{"u_px", 10}, {"v_px", 10}, {"tolerance", 1}}), 0u);
+  ASSERT_EQ(refused.size(), 2);
+  EXPECT_TRUE(refused.at(1).at(0).toString().contains(QStringLiteral("'tolerance'")))
+      << refused.at(1).at(0).toString().toStdString();
+  const TaskId before = lastTaskId();
+  step(2);
+  EXPECT_EQ(lastTaskId(), before);  // nothing started
+}
+
+TEST_F(MainWindowTest, TheWindowSaysSimulated) {
+  EXPECT_TRUE(window->windowTitle().contains(QStringLiteral("SIMULATED")));
+  auto* label = window->findChild<QLabel*>(QStringLiteral("simulated_label"));
+  ASSERT_NE(label, nullptr);
+  EXPECT_EQ(label->text(), QStringLiteral("SIMULATED"));
+}
+
+TEST_F(MainWindowTest, AFirstClickWithoutAJacobianMeasuresOneThenServoes) {
+  open(false);
+  ASSERT_TRUE(bridge->snapshot()->jacobians.empty());
+  auto target = clearTarget(ringOffsets());
+  ASSERT_TRUE(target);
+  window->servoClickAction()->setChecked(true);
+  QSignalSpy events(bridge.get(), &EngineBridge::engineEvent);
+  clickFine(target->x(), target->y());
+  const TaskState t = runNewTaskToEnd(0, 400);
+  ASSERT_EQ(t.phase, TaskPhase::Succeeded) << t.message;
+  bool bootstrapped = false;
+  for (const auto& args : events) {
+    bootstrapped = bootstrapped || args.at(0).toString() == QStringLiteral("jacobian_bootstrapped");
+  }
+  EXPECT_TRUE(bootstrapped);
+  EXPECT_EQ(bridge->snapshot()->jacobians.count({"fine", "probe"}), 1u);
+  EXPECT_LT(truthErrorPx(target->x(), target->y()), 2.0);
 }
 
 TEST_F(MainWindowTest, ClickOnFineViewServoesTheTipThere) {
@@ -250,16 +303,14 @@ TEST_F(MainWindowTest, ClickOnFineViewServoesTheTipThere) {
   window->servoClickAction()->setChecked(true);
   CameraWidget* fine = window->view(QStringLiteral("fine"));
   QSignalSpy spy(fine, &CameraWidget::clicked);
+  const TaskId before = lastTaskId();
   clickFine(want_u, want_v);
   ASSERT_EQ(spy.count(), 1);
   const double u = spy.at(0).at(0).toDouble(), v = spy.at(0).at(1).toDouble();
   // Widget pixels are coarser than image pixels (the view is scaled down).
   EXPECT_LT(std::hypot(u - want_u, v - want_v), 2.0);
-  for (int i = 0; i < 150 && bridge->snapshot()->task.phase != TaskPhase::Succeeded; ++i) {
-    step(1);
-  }
-  ASSERT_EQ(bridge->snapshot()->task.phase, TaskPhase::Succeeded)
-      << bridge->snapshot()->task.message;
+  const TaskState t = runNewTaskToEnd(before, 150);
+  ASSERT_EQ(t.phase, TaskPhase::Succeeded) << t.message;
   // Settled within 1 px by the tracker's measure; by truth within 1 px plus the tracker's error.
   EXPECT_LT(truthErrorPx(u, v), 1.5);
   EXPECT_EQ(window->progressBar()->value(), 1000);
@@ -268,10 +319,11 @@ TEST_F(MainWindowTest, ClickOnFineViewServoesTheTipThere) {
 TEST_F(MainWindowTest, ClicksAreIgnoredUnlessPickingIsOn) {
   CameraWidget* fine = window->view(QStringLiteral("fine"));
   QSignalSpy spy(fine, &CameraWidget::clicked);
+  const TaskId before = lastTaskId();
   clickFine(100, 100);
   EXPECT_EQ(spy.count(), 0);
   step(5);
-  EXPECT_TRUE(bridge->snapshot()->task.name.empty());
+  EXPECT_EQ(lastTaskId(), before);
 }
 
 TEST_F(MainWindowTest, EmergencyStopHaltsAMoveAndLatchesUntilReset) {
@@ -303,13 +355,11 @@ TEST_F(MainWindowTest, EmergencyStopHaltsAMoveAndLatchesUntilReset) {
   EXPECT_EQ(window->emergencyButton()->text(), QStringLiteral("EMERGENCY STOP (Esc)"));
   auto again = clearTarget(ringOffsets());
   ASSERT_TRUE(again);
+  const TaskId before = lastTaskId();
   clickFine(again->x(), again->y());
   step(2);  // the command starts a new task at the next tick
   ASSERT_EQ(bridge->snapshot()->task.phase, TaskPhase::Running) << bridge->snapshot()->task.message;
-  for (int i = 0; i < 150 && bridge->snapshot()->task.phase == TaskPhase::Running; ++i) {
-    step(1);
-  }
-  EXPECT_EQ(bridge->snapshot()->task.phase, TaskPhase::Succeeded)
+  EXPECT_EQ(runNewTaskToEnd(before, 150).phase, TaskPhase::Succeeded)
       << bridge->snapshot()->task.message;
 }
 

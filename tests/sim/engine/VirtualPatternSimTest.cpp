@@ -8,7 +8,9 @@
 #include <gtest/gtest.h>
 
 #include "app/DefaultConfig.h"
-#include "app/cli/CalibrationExperiment.h"
+#include "app/experiments/ServoExperiments.h"
+#include "app/experiments/SimBench.h"
+#include "core/tasks/VirtualPatternTask.h"
 
 namespace umanip {
 namespace {
@@ -17,43 +19,53 @@ nlohmann::json config() {
   return nlohmann::json::parse(kDefaultWorkstationConfigJson);
 }
 
-std::unique_ptr<ServoRig> rig(double zoom, EngineConfig ec = {}) {
-  ServoRigOptions o;
+/// A clear scene (no spheres, no dust) at a zoom, the probe tip at the view's centre; the session
+/// found it by its search.
+std::unique_ptr<SimBench> bench(double zoom, std::optional<SafetyConfig> safety = std::nullopt,
+                                bool find_tip = true) {
+  SimBenchOptions o;
   o.zoom = zoom;
-  o.engine = std::move(ec);
-  auto r = makeServoRig(config(), 5, o);
-  EXPECT_TRUE(r) << r.status().toString();
-  if (r) {
-    (*r)->sim.world->setSpheres({});
-    (*r)->sim.world->clearDust();
+  o.safety = safety;
+  o.find_probe_tip = find_tip;
+  o.scene = [zoom](sim::SimWorld& w) -> Status {
+    w.setSpheres({});
+    w.clearDust();
+    const sim::CameraTruth cam = w.cameraTruth("fine");
+    auto placed =
+        placeProbeTipClear(w, {0.5 * (cam.width - 1), 0.5 * (cam.height - 1)}, 0.0, {}, zoom);
+    return placed ? Status() : placed.error();
+  };
+  auto b = openSimBench(config(), 5, o);
+  EXPECT_TRUE(b) << b.status().toString();
+  return b ? std::make_unique<SimBench>(std::move(*b)) : nullptr;
+}
+
+/// The session's calibration task with these parameters, run to its end.
+std::shared_ptr<VirtualPatternTask> run(SimBench& r, const nlohmann::json& params = {}) {
+  auto made =
+      r.session->tasks().make("calibrate", params.is_null() ? nlohmann::json::object() : params);
+  EXPECT_TRUE(made) << made.status().toString();
+  if (!made) {
+    return nullptr;
   }
-  return r ? std::move(*r) : nullptr;
-}
-
-VirtualPatternConfig patternFor(const ServoRig& r) {
-  return probeVirtualPattern(r);
-}
-
-std::shared_ptr<VirtualPatternTask> run(ServoRig& r, const VirtualPatternConfig& c) {
-  auto task = std::make_shared<VirtualPatternTask>(c);
-  r.engine->pushCommand(StartTaskCommand{task});
-  auto done = r.engine->runUntil(
-      [](const Snapshot& s) { return s.tick > 3 && s.task.phase != TaskPhase::Running; },
-      static_cast<std::size_t>(c.timeout_s / r.engine->periodS()) + 10);
-  EXPECT_TRUE(done && *done);
+  auto task = std::dynamic_pointer_cast<VirtualPatternTask>(*made);
+  auto st = r.session->run(task);
+  EXPECT_TRUE(st) << st.status().toString();
   return task;
 }
 
 TEST(VirtualPatternSim, RecoversTheMagnificationAndTheJacobian) {
-  auto r = rig(2.0);
+  auto r = bench(2.0);
   ASSERT_TRUE(r);
-  const auto home = r->sim.world->stageTruthUm("probe");
-  auto task = run(*r, patternFor(*r));
-  auto s = r->engine->latestSnapshot();
+  const auto home = r->world->stageTruthUm("probe");
+  const ImageJacobian j_true = trueProbeJacobian(*r->world);
+  auto task = run(*r);
+  ASSERT_TRUE(task);
+  auto s = r->engine().latestSnapshot();
   ASSERT_EQ(s->task.phase, TaskPhase::Succeeded) << s->task.message;
   ASSERT_TRUE(task->calibration());
   const auto& cal = *task->calibration();
-  const auto truth = r->sim.world->cameraTruth("fine");
+  const auto truth = r->world->cameraTruth("fine");
   // Tolerances: the top-view tip detector's error is about 0.05 px per frame at 2x (`detect`
   // experiment), 0.035 px with two frames averaged. 25 points spread over 0.6 of a 1024 px image
   // fix the scale to about 0.035 / (614 * sqrt(25 / 2)) = 2e-5; the detector's bias changes across
@@ -68,7 +80,7 @@ TEST(VirtualPatternSim, RecoversTheMagnificationAndTheJacobian) {
   const auto& jr = res.at("jacobian_px_per_um");
   for (int row = 0; row < 2; ++row) {
     for (int col = 0; col < 2; ++col) {
-      EXPECT_NEAR(jr[row][col].get<double>(), r->jacobian(row, col), 2e-3 * r->jacobian.norm())
+      EXPECT_NEAR(jr[row][col].get<double>(), j_true(row, col), 2e-3 * j_true.norm())
           << row << "," << col;
     }
     EXPECT_EQ(jr[row][2].get<double>(), 0.0);
@@ -76,24 +88,24 @@ TEST(VirtualPatternSim, RecoversTheMagnificationAndTheJacobian) {
   // The engine installed it, and the stage is back where it started.
   bool installed = false;
   for (const auto& e : s->recent_events) {
-    installed = installed || (e.type == "jacobian_set" && e.message == "fine/probe");
+    installed =
+        installed || (e.type == "jacobian_set" && e.message == "fine/probe (virtual-pattern)");
   }
   EXPECT_TRUE(installed);
-  const auto end = r->sim.world->stageTruthUm("probe");
+  const auto end = r->world->stageTruthUm("probe");
   for (std::size_t i = 0; i < home.size(); ++i) {
     EXPECT_NEAR(end[i], home[i], 0.5) << "axis " << i;
   }
 }
 
 TEST(VirtualPatternSim, TwoLayersObserveTheTilt) {
-  auto r = rig(2.0);
+  auto r = bench(2.0);
   ASSERT_TRUE(r);
-  auto c = patternFor(*r);
-  c.grid_u = c.grid_v = 4;
-  c.frames_per_point = 1;
-  c.layer_offsets_um = {0.0, 50.0};  // well within the depth of field at 2x (about 0.25 mm)
-  auto task = run(*r, c);
-  auto s = r->engine->latestSnapshot();
+  const ImageJacobian j_true = trueProbeJacobian(*r->world);
+  // Two layers 50 um apart: well within the depth of field at 2x (about 0.25 mm).
+  auto task = run(*r, {{"grid", 4}, {"frames_per_point", 1}, {"layers", 2}, {"layer_step_um", 50}});
+  ASSERT_TRUE(task);
+  auto s = r->engine().latestSnapshot();
   ASSERT_EQ(s->task.phase, TaskPhase::Succeeded) << s->task.message;
   ASSERT_TRUE(task->calibration());
   EXPECT_FALSE(task->calibration()->coplanar);
@@ -104,8 +116,7 @@ TEST(VirtualPatternSim, TwoLayersObserveTheTilt) {
   const nlohmann::json res = task->result();
   const auto& jr = res.at("jacobian_px_per_um");
   for (int row = 0; row < 2; ++row) {
-    EXPECT_NEAR(jr[row][2].get<double>(), r->jacobian(row, 2),
-                0.3 * std::abs(r->jacobian(row, 2)) + 2e-4)
+    EXPECT_NEAR(jr[row][2].get<double>(), j_true(row, 2), 0.3 * std::abs(j_true(row, 2)) + 2e-4)
         << "row " << row;
   }
 }
@@ -113,28 +124,28 @@ TEST(VirtualPatternSim, TwoLayersObserveTheTilt) {
 TEST(VirtualPatternSim, RefusesATargetOutsideTheSoftLimits) {
   double home_x = 0.0;
   {
-    auto probe = rig(2.0);
+    auto probe = bench(2.0);
     ASSERT_TRUE(probe);
-    home_x = probe->sim.world->stageTruthUm("probe")[0];
+    home_x = probe->world->stageTruthUm("probe")[0];
   }
-  EngineConfig ec;
-  ec.safety.soft_limits["probe"] = {{home_x - 2000, home_x + 50}, {0, 15000}, {0, 15000}};
-  auto r = rig(2.0, ec);
+  SafetyConfig safety;
+  safety.soft_limits["probe"] = {{home_x - 2000, home_x + 50}, {0, 15000}, {0, 15000}};
+  auto r = bench(2.0, safety);
   ASSERT_TRUE(r);
-  run(*r, patternFor(*r));
-  auto s = r->engine->latestSnapshot();
+  run(*r);
+  auto s = r->engine().latestSnapshot();
   EXPECT_EQ(s->task.phase, TaskPhase::Failed);
   EXPECT_NE(s->task.message.find("outside the soft limits"), std::string::npos) << s->task.message;
-  EXPECT_LE(r->sim.world->stageTruthUm("probe")[0], home_x + 50 + 1e-6);  // never beyond
+  EXPECT_LE(r->world->stageTruthUm("probe")[0], home_x + 50 + 1e-6);  // never beyond
 }
 
 TEST(VirtualPatternSim, FailsWithTheReasonWhenTheTipIsNotSeen) {
-  auto r = rig(2.0);
+  auto r = bench(2.0);
   ASSERT_TRUE(r);
-  r->sim.world->setToolsVisible(false);
-  ASSERT_TRUE(r->engine->runTicks(3));  // frames without the probe reach the engine
-  run(*r, patternFor(*r));
-  auto s = r->engine->latestSnapshot();
+  r->world->setToolsVisible(false);
+  ASSERT_TRUE(r->session->tick(3));  // frames without the probe reach the engine
+  run(*r);
+  auto s = r->engine().latestSnapshot();
   EXPECT_EQ(s->task.phase, TaskPhase::Failed);
   EXPECT_NE(s->task.message.find("not found"), std::string::npos) << s->task.message;
 }

@@ -21,9 +21,9 @@
 
 #include <gtest/gtest.h>
 
-#include "app/cli/EmbryoExperiment.h"
-#include "app/cli/Experiment.h"
-#include "app/cli/Params.h"
+#include "app/experiments/EmbryoExperiment.h"
+#include "app/experiments/Experiment.h"
+#include "app/session/Params.h"
 #include "core/estimation/MembraneModel.h"
 #include "devices/sim/SimWorld.h"
 

@@ -9,8 +9,8 @@
 
 #include <gtest/gtest.h>
 
-#include "app/cli/AutofocusExperiment.h"
-#include "app/cli/Config.h"
+#include "app/experiments/AutofocusExperiment.h"
+#include "app/session/Config.h"
 #include "core/vision/Autofocus.h"
 
 namespace umanip {

@@ -10,7 +10,7 @@
 #include <nlohmann/json.hpp>
 
 #include "app/cli/Cli.h"
-#include "app/cli/Experiment.h"
+#include "app/experiments/Experiment.h"
 
 namespace umanip {
 namespace {

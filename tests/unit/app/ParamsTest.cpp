@@ -1,7 +1,7 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 #include <gtest/gtest.h>
 
-#include "app/cli/Params.h"
+#include "app/session/Params.h"
 
 namespace umanip {
 namespace {

@@ -2,11 +2,15 @@
 #include <chrono>
 #include <filesystem>
 #include <fstream>
+#include <map>
+#include <set>
+#include <sstream>
 
 #include <gtest/gtest.h>
 
 #include "core/engine/Engine.h"
 #include "core/engine/RunFolder.h"
+#include "core/tasks/ServoTask.h"
 #include "tests/unit/engine/FakeDevices.h"
 
 namespace umanip {
@@ -57,11 +61,13 @@ struct Rig {
   }
 };
 
-ServoToPointCommand servoTo(double u, double v, ServoLawKind law = ServoLawKind::Predictive) {
-  ServoToPointCommand c;
-  c.target = {u, v};
+StartTaskCommand servoTo(double u, double v, ServoLawKind law = ServoLawKind::Predictive) {
+  ServoTaskConfig c;
+  c.target = PointPx{u, v};
   c.law = law;
-  return c;
+  auto t = ServoTask::create(c);
+  EXPECT_TRUE(t) << t.status().toString();
+  return StartTaskCommand{*t};
 }
 
 TEST(Engine, InitializeRefusesAMissingTickCamera) {
@@ -137,19 +143,24 @@ TEST(Engine, ThesisLawsConvergeSlowerOnTheSamePlant) {
 
 TEST(Engine, TrajectoryIsTrackedWithFeedForward) {
   Rig r;
-  TrajectoryCommand c;
-  c.path.kind = PathKind::Circle;
-  c.path.size_px = 30;
-  c.path.period_s = 3;
-  c.duration_s = 3;
-  r.engine->pushCommand(c);
+  ServoTaskConfig c;
+  TrajectorySpec path;
+  path.kind = PathKind::Circle;
+  path.size_px = 30;
+  path.period_s = 3;
+  c.path = path;
+  c.timeout_s = 3;
+  auto task = ServoTask::create(c);
+  ASSERT_TRUE(task);
+  r.engine->pushCommand(StartTaskCommand{*task});
   double sq = 0;
   int n = 0;
   for (int i = 0; i < 95; ++i) {
     ASSERT_TRUE(r.engine->runTicks(1));
     auto s = r.snap();
-    if (s->servo.active && i > 10) {
-      sq += s->servo.error_px * s->servo.error_px;
+    auto e = s->task.telemetry.find("error_px");
+    if (s->task.phase == TaskPhase::Running && e != s->task.telemetry.end() && i > 10) {
+      sq += e->second * e->second;
       ++n;
     }
   }
@@ -345,10 +356,9 @@ TEST(Engine, WritesEventsAndSamplesToTheRunFolder) {
   ASSERT_TRUE(folder);
   {
     EngineConfig cfg;
-    cfg.extra_sample_columns = {"truth_x_um"};
     Rig* rp = nullptr;
-    cfg.extra_sample = [&rp](const Snapshot&) {
-      return std::vector<double>{rp ? rp->world.shown[0] : 0.0};
+    cfg.extra_sample = [&rp](const Snapshot&) -> std::map<std::string, double> {
+      return {{"truth_x_um", rp ? rp->world.shown[0] : 0.0}};
     };
     Rig r(cfg, folder->get());
     rp = &r;
@@ -362,15 +372,33 @@ TEST(Engine, WritesEventsAndSamplesToTheRunFolder) {
   std::string all((std::istreambuf_iterator<char>(ev)), {});
   EXPECT_NE(all.find("\"task_started\""), std::string::npos);
   EXPECT_NE(all.find("emergency_stop"), std::string::npos);
+  // Long samples: one row per number per tick; every tick has the stage, the force, the tick's
+  // duration and the caller's extra number; the servo's telemetry while it runs, with its id.
   std::ifstream samples(dir / "samples.csv");
   std::string header;
   std::getline(samples, header);
-  EXPECT_NE(header.find("truth_x_um"), std::string::npos);
-  int rows = 0;
+  EXPECT_EQ(header, "t_s,tick,task_id,name,value");
+  std::map<std::string, int> rows;
+  std::set<std::string> task_ids;
   for (std::string line; std::getline(samples, line);) {
-    ++rows;
+    std::stringstream ss(line);
+    std::string t, tick, id, name, value;
+    std::getline(ss, t, ',');
+    std::getline(ss, tick, ',');
+    std::getline(ss, id, ',');
+    std::getline(ss, name, ',');
+    std::getline(ss, value, ',');
+    ++rows[name];
+    if (name == "task.error_px") {
+      task_ids.insert(id);
+    }
   }
-  EXPECT_EQ(rows, 23);
+  EXPECT_EQ(rows["truth_x_um"], 23);  // 2 ticks of the rig, 20, 1 after the e-stop
+  EXPECT_EQ(rows["stage.probe.x_um"], 23);
+  EXPECT_EQ(rows["force.probe_uN"], 23);
+  EXPECT_EQ(rows["tick_duration_s"], 23);
+  EXPECT_GE(rows["task.error_px"], 5);  // every tick of the servo, until it settled
+  EXPECT_EQ(task_ids, std::set<std::string>{"1"});
   std::filesystem::remove_all(dir);
 }
 

@@ -11,7 +11,7 @@
 
 #include <opencv2/core.hpp>
 
-#include "core/engine/Perception.h"
+#include "core/perception/Perception.h"
 #include "devices/api/Workstation.h"
 
 namespace umanip::testing {
@@ -20,7 +20,7 @@ class FakeStage final : public Stage {
  public:
   explicit FakeStage(std::string label) : Stage({std::move(label), "stage", "test", "fake", "1"}) {
     for (const char* n : {"x", "y", "z"}) {
-      m_axes.push_back({n, -5000.0, 5000.0, 2000.0, 0.01, false});
+      m_axes.push_back({n, -5000.0, 5000.0, 2000.0, 0.01, false, 0.0, 0.0});
     }
   }
   const std::vector<AxisInfo>& axes() const noexcept override { return m_axes; }
@@ -60,6 +60,7 @@ class FakeStage final : public Stage {
   }
   double tau_s = 0.005;
   bool fail_next_command = false;
+  bool fail_halt = false;  ///< halt() answers an error (and does nothing)
   int stops = 0, halts = 0;
 
  protected:
@@ -92,6 +93,9 @@ class FakeStage final : public Stage {
     return {};
   }
   Status doHalt() override {
+    if (fail_halt) {
+      return makeError(ErrorCode::Timeout, "halt: no answer (injected)");
+    }
     std::lock_guard l(m_mutex);
     ++halts;
     m_cmd.assign(3, 0.0);
@@ -132,6 +136,11 @@ class FakeCamera final : public Camera {
   StreamStats streamStats() const override {
     std::lock_guard l(m_mutex);
     return m_stats;
+  }
+  /// Counts frames the camera threw away as incomplete (a GigE camera losing packets).
+  void addFailures(std::uint64_t n) {
+    std::lock_guard l(m_mutex);
+    m_stats.failures += n;
   }
   /// Publishes a frame showing the dot at (u, v), exposed at t.
   void publish(double u_px, double v_px, Timestamp t) {
@@ -180,6 +189,10 @@ class FakeForce final : public ForceSensor {
   double resolutionUN() const noexcept override { return 0.1; }
   double sampleRateHz() const noexcept override { return 1000; }
   Expected<std::vector<ForceSample>> takeSamples() override {
+    if (fail_next_take) {
+      fail_next_take = false;
+      return makeError(ErrorCode::Timeout, "force sensor: no answer (injected)");
+    }
     std::lock_guard l(m_mutex);
     auto s = std::move(m_samples);
     m_samples.clear();
@@ -190,6 +203,7 @@ class FakeForce final : public ForceSensor {
     return m_latest;
   }
   std::uint64_t overflowCount() const noexcept override { return 0; }
+  bool fail_next_take = false;
   void push(ForceSample s) {
     std::lock_guard l(m_mutex);
     m_latest = s;

@@ -1,0 +1,398 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+#include "app/experiments/CalibrationExperiment.h"
+
+#include <algorithm>
+#include <cmath>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include <Eigen/Dense>
+
+#include "app/experiments/ErrorAccum.h"
+#include "app/experiments/ServoExperiments.h"
+#include "app/experiments/SimBench.h"
+#include "core/calibration/PatternFeatures.h"
+#include "core/calibration/Rotation.h"
+#include "core/calibration/WeakPerspective.h"
+#include "core/engine/Commands.h"
+#include "core/tasks/VirtualPatternTask.h"
+#include "devices/api/Checks.h"
+
+namespace umanip {
+
+namespace {
+
+constexpr double kDeg = M_PI / 180.0;
+
+double wrapDeg(double d) {
+  return std::remainder(d, 360.0);
+}
+
+/// Recovered against true parameters. For a coplanar pattern the tilt's sign is not observed: the
+/// angles are compared with the nearer of the two solutions.
+nlohmann::json compareWithTruth(const calib::CalibrationResult& cal, const sim::CameraTruth& t,
+                                nlohmann::json& ground_truth) {
+  const Eigen::Matrix3d R_true =
+      calib::rotationFromAngles(t.alpha_deg * kDeg, t.beta_deg * kDeg, t.gamma_deg * kDeg);
+  Eigen::Matrix3d R = cal.model.R;
+  bool mirrored = false;
+  if (cal.coplanar) {
+    const Eigen::Matrix3d other = calib::mirrorTilt(R);
+    if ((other - R_true).norm() < (R - R_true).norm()) {
+      R = other;
+      mirrored = true;
+    }
+  }
+  const Eigen::Vector3d a = calib::anglesFromRotation(R) / kDeg;
+  ground_truth["camera"] = {{"M", t.M},
+                            {"kappa1_per_um2", t.kappa1_per_um2},
+                            {"alpha_deg", t.alpha_deg},
+                            {"beta_deg", t.beta_deg},
+                            {"gamma_deg", t.gamma_deg},
+                            {"um_per_px", t.um_per_px},
+                            {"dof_um", t.dof_um}};
+  ground_truth["tilt_sign_observed"] = !cal.coplanar;
+  ground_truth["compared_with_mirrored_tilt"] = mirrored;
+  return {{"M", cal.model.M},
+          {"M_error_pct", 100.0 * (cal.model.M - t.M) / t.M},
+          {"kappa1_per_um2", cal.model.kappa1_per_um2},
+          {"kappa1_error_per_um2", cal.model.kappa1_per_um2 - t.kappa1_per_um2},
+          {"alpha_deg", a(0)},
+          {"beta_deg", a(1)},
+          {"gamma_deg", a(2)},
+          {"alpha_error_deg", wrapDeg(a(0) - t.alpha_deg)},
+          {"beta_error_deg", wrapDeg(a(1) - t.beta_deg)},
+          {"gamma_error_deg", wrapDeg(a(2) - t.gamma_deg)},
+          {"reprojection_mean_px", cal.reprojection.mean_px},
+          {"reprojection_std_px", cal.reprojection.std_px},
+          {"reprojection_max_px", cal.reprojection.max_px},
+          {"reprojection_mean_um", cal.reprojection.mean_px * t.um_per_px},
+          {"reprojection_std_um", cal.reprojection.std_px * t.um_per_px},
+          {"reprojection_max_um", cal.reprojection.max_px * t.um_per_px}};
+}
+
+Expected<ExperimentOutcome> runVirtual(ExperimentContext& ctx) {
+  const double zoom = ctx.params.number("zoom");
+  // The thesis calibrates the probe in free space: no spheres or dust under the grid (scene=clear,
+  // the default); scene=configured keeps the config's spheres and dust, as an operator would have.
+  const bool clear = ctx.params.text("scene") == "clear";
+  SimBenchOptions bo;
+  bo.zoom = zoom;
+  bo.run = ctx.run;
+  bo.scene = [&](sim::SimWorld& w) -> Status {
+    if (clear) {
+      w.setSpheres({});
+      w.clearDust();
+    }
+    const sim::CameraTruth cam = w.cameraTruth("fine");
+    auto placed = placeProbeTipClear(w, {0.5 * (cam.width - 1), 0.5 * (cam.height - 1)}, 0.0, {},
+                                     zoom);
+    return placed ? Status() : placed.error();
+  };
+  auto bench = openSimBench(ctx.config, ctx.seed, bo);
+  if (!bench) {
+    return bench.error();
+  }
+  SimBench& b = *bench;
+  sim::SimWorld& world = *b.world;
+
+  const int grid_n = static_cast<int>(ctx.params.integer("grid"));
+  nlohmann::json params = {{"grid", grid_n},
+                           {"span_fraction", ctx.params.number("span_fraction")},
+                           {"frames_per_point", ctx.params.integer("frames_per_point")},
+                           {"layers", ctx.params.integer("layers")},
+                           {"layer_step_um", ctx.params.number("layer_step_um")}};
+  auto made = b.session->tasks().make("calibrate", params);
+  if (!made) {
+    return made.error();
+  }
+  auto task = std::dynamic_pointer_cast<VirtualPatternTask>(*made);
+  if (!task) {
+    return makeError(ErrorCode::Internal, "calibrate: the session's calibrate task is not a "
+                                          "virtual pattern");
+  }
+  RunToEndOptions ro;
+  ro.progress = [&ctx](double f, const std::string& m) { ctx.progress(f, m); };
+  auto state = b.session->run(task, ro);
+  if (!state) {
+    return state.error();
+  }
+  if (Status s = safetyStatus(*b.engine().latestSnapshot()); !s) {
+    return s;
+  }
+  if (state->phase != TaskPhase::Succeeded || !task->calibration()) {
+    return makeError(ErrorCode::Internal,
+                     "calibrate: the virtual pattern did not succeed: " + state->message);
+  }
+  const calib::CalibrationResult& cal = *task->calibration();
+  ExperimentOutcome out;
+  out.metrics = compareWithTruth(cal, world.cameraTruth("fine"), out.ground_truth);
+  const nlohmann::json& res = state->result;
+  out.metrics["points"] = res.value("points", 0);
+  out.metrics["dropped"] = res.value("dropped", 0);
+  out.metrics["time_s"] = res.value("time_s", 0.0);
+
+  // The calibrated Jacobian against the simulator's (finite differences of the true optics).
+  const ImageJacobian j_true = trueProbeJacobian(world);
+  const ImageJacobian& j_cal = task->jacobian();
+  // The plane columns (x, y): the z column of a coplanar pattern is not observed (zero).
+  out.metrics["jacobian_error_pct"] =
+      100.0 * (j_cal.leftCols(2) - j_true.leftCols(2)).norm() / j_true.leftCols(2).norm();
+
+  // With the calibrated Jacobian (the engine installed it): a 50 px step, accuracy vs truth.
+  {
+    auto t0 = b.truthTipPx();
+    const PointPx target{t0->u_px + 50.0, t0->v_px};
+    auto sn = b.session->run("servo", {{"u_px", target.u_px}, {"v_px", target.v_px},
+                                       {"timeout_s", 3.0}});
+    if (!sn) {
+      return sn.error();
+    }
+    auto t1 = b.truthTipPx();
+    out.metrics["servo_settled"] = sn->phase == TaskPhase::Succeeded;
+    out.metrics["servo_error_px"] = std::hypot(t1->u_px - target.u_px, t1->v_px - target.v_px);
+  }
+
+  // Predictions at points the model was not calibrated on: the stage placed between the grid's
+  // points (half a cell off), the true visible tip against the model's projection of the encoders.
+  ErrorAccum held;
+  {
+    const auto s0 = world.stageTruthUm("probe");
+    const std::vector<calib::Correspondence>& grid = task->points();
+    Eigen::Vector3d lo = grid.front().world_um, hi = lo;
+    for (const auto& c : grid) {
+      lo = lo.cwiseMin(c.world_um);
+      hi = hi.cwiseMax(c.world_um);
+    }
+    const int n = grid_n - 1;
+    for (int i = 0; i < n; ++i) {
+      for (int j = 0; j < n; ++j) {
+        std::vector<double> s = s0;
+        s[0] = lo.x() + (i + 0.5) * (hi.x() - lo.x()) / n;
+        s[1] = lo.y() + (j + 0.5) * (hi.y() - lo.y()) / n;
+        s[2] = lo.z();
+        if (Status st = world.placeStageUm("probe", s); !st) {
+          return st.withContext("calibrate: held-out point");
+        }
+        auto truth = world.probeTipApex("fine");
+        if (!truth) {
+          continue;
+        }
+        const Eigen::Vector2d pred = cal.model.projectPx(Eigen::Vector3d(s[0], s[1], s[2]));
+        held.add(std::hypot(pred.x() - truth->u_px, pred.y() - truth->v_px));
+      }
+    }
+  }
+  out.metrics["heldout_rms_px"] = held.rmse();
+  out.metrics["heldout_max_px"] = held.max;
+  out.ground_truth["heldout_points"] = held.n;
+  out.ground_truth["calibration"] = cal.toJson();
+  out.ground_truth["um_per_px"] = world.cameraTruth("fine").um_per_px;
+  out.ground_truth["zoom"] = zoom;
+  out.ground_truth["jacobian_true_px_per_um"] = {{j_true(0, 0), j_true(0, 1), j_true(0, 2)},
+                                                 {j_true(1, 0), j_true(1, 1), j_true(1, 2)}};
+  // Goals: the thesis's virtual-pattern reprojection at 3x was 0.67 um mean (table 5.7); ours
+  // must predict unseen points to 0.2 px and the magnification to 0.5 %.
+  out.passed = held.rmse() <= 0.2 && std::abs(out.metrics["M_error_pct"].get<double>()) <= 0.5 &&
+               out.metrics["servo_settled"].get<bool>();
+  ctx.progress(1.0, "done");
+  return out;
+}
+
+/// A lithographic glass (4.2.1) under the fine camera, focused on it, the tools out of the view:
+/// one frame, its features detected, the model solved in the glass's frame (origin: the feature
+/// nearest the image centre).
+Expected<ExperimentOutcome> runGlass(ExperimentContext& ctx, const std::string& kind) {
+  const double zoom = ctx.params.number("zoom");
+  nlohmann::json simc = ctx.config.contains("sim") ? ctx.config["sim"] : nlohmann::json::object();
+  simc["zoom_focus"]["zoom"] = zoom;
+  auto w0 = sim::SimWorld::create(simc, ctx.seed);
+  if (!w0) {
+    return w0.error().withContext("calibrate");
+  }
+  // In focus on the glass (z = 0) at the image centre: the drive position comes from the world.
+  const auto focus = (*w0)->focusForUm("fine", {0, 0, 0});
+  if (!focus) {
+    return makeError(ErrorCode::Internal, "calibrate: no in-focus position for the fine camera");
+  }
+  simc["zoom_focus"]["focus_um"] = *focus;
+  auto w = sim::SimWorld::create(simc, ctx.seed);
+  if (!w) {
+    return w.error().withContext("calibrate");
+  }
+  sim::SimWorld& world = **w;
+  const sim::CameraTruth truth = world.cameraTruth("fine");
+  // The glass: the operator picks the one whose pitch suits the zoom (4.2.1: each magnification
+  // needs its own); by default the coarsest of the usual pitches with 10 features across the view.
+  double pitch = ctx.params.number("pitch_um");
+  if (pitch == 0.0) {
+    const double view_um = truth.width * truth.um_per_px;
+    pitch = 20.0;
+    for (double p : {500.0, 200.0, 100.0, 50.0, 20.0}) {
+      if (view_um / p >= 10.0) {
+        pitch = p;
+        break;
+      }
+    }
+  }
+  const double feature = 0.5 * pitch;
+  world.setSpheres({});
+  world.clearDust();
+  world.setToolsVisible(false);
+  if (Status st = world.setCalibrationGlass(kind, pitch, feature); !st) {
+    return st.withContext("calibrate");
+  }
+  ctx.progress(0.2, "detecting the " + kind);
+  const cv::Mat img = world.renderNow("fine", true);
+  calib::PatternOptions po;
+  po.pitch_um = pitch;
+  po.feature_um = feature;
+  auto det =
+      kind == "circles" ? calib::detectCircleGrid(img, po) : calib::detectSquareGrid(img, po);
+  if (!det) {
+    return det.error().withContext("calibrate: " + kind);
+  }
+  const std::vector<calib::Correspondence> pts = calib::toCorrespondences(*det);
+  calib::CalibrationOptions o;
+  o.pixel_um = truth.pixel_um;
+  o.cx_px = 0.5 * (truth.width - 1);
+  o.cy_px = 0.5 * (truth.height - 1);
+  ctx.progress(0.6, "solving");
+  auto cal = calib::calibrateWeakPerspective(pts, o);
+  if (!cal) {
+    return cal.error().withContext("calibrate: " + kind);
+  }
+  ExperimentOutcome out;
+  out.metrics = compareWithTruth(*cal, truth, out.ground_truth);
+  out.metrics["points"] = pts.size();
+  // The glass frame's origin is the feature nearest the image centre: which site of the glass it is
+  // (features at (i, j) * pitch in the world while the sample stage is at its start).
+  // (the disc, or the centre of the square whose corners are indexed (0, 0)).
+  Eigen::Vector2d origin_px = Eigen::Vector2d::Zero();
+  int in_origin = 0;
+  for (const auto& f : det->features) {
+    if (f.i == 0 && f.j == 0) {
+      origin_px += f.image_px;
+      ++in_origin;
+    }
+  }
+  origin_px /= std::max(1, in_origin);
+  Eigen::Vector3d site = Eigen::Vector3d::Zero();
+  double best = 1e300;
+  const long n_sites = static_cast<long>(std::ceil(0.6 * truth.width * truth.um_per_px / pitch));
+  for (long i = -n_sites; i <= n_sites; ++i) {
+    for (long j = -n_sites; j <= n_sites; ++j) {
+      const Eigen::Vector3d c(double(i) * pitch, double(j) * pitch, 0.0);
+      if (auto p = world.projectUnbounded("fine", c)) {
+        const double d = std::hypot(p->u_px - origin_px.x(), p->v_px - origin_px.y());
+        if (d < best) {
+          best = d;
+          site = c;
+        }
+      }
+    }
+  }
+  // Predictions over the whole view (the glass frame mapped back to the world through the origin
+  // site) against the simulator's projection: the map error, on points between the features too.
+  ErrorAccum held;
+  for (double fu = 0.05; fu < 1.0; fu += 0.1) {
+    for (double fv = 0.05; fv < 1.0; fv += 0.1) {
+      const Eigen::Vector2d px(fu * (truth.width - 1), fv * (truth.height - 1));
+      // The world point there, by the model's own inverse at z = 0 of the glass frame.
+      const Eigen::Vector2d und = cal->model.undistortUm(px) / cal->model.M;
+      const Eigen::Matrix2d a = cal->model.R.topLeftCorner<2, 2>();
+      const Eigen::Vector2d q =
+          a.inverse() * (und - Eigen::Vector2d(cal->model.tx_um, cal->model.ty_um));
+      auto p = world.projectUnbounded("fine", site + Eigen::Vector3d(q.x(), q.y(), 0));
+      if (p) {
+        held.add(std::hypot(p->u_px - px.x(), p->v_px - px.y()));
+      }
+    }
+  }
+  out.metrics["heldout_rms_px"] = held.rmse();
+  out.metrics["heldout_max_px"] = held.max;
+  out.ground_truth["heldout_points"] = held.n;
+  out.ground_truth["pitch_um"] = pitch;
+  out.ground_truth["feature_um"] = feature;
+  out.ground_truth["origin_site_um"] = {site.x(), site.y()};
+  out.ground_truth["lattice_rms_px"] = det->lattice_rms_px;
+  out.ground_truth["calibration"] = cal->toJson();
+  out.ground_truth["zoom"] = zoom;
+  out.passed = held.rmse() <= 0.2 && std::abs(out.metrics["M_error_pct"].get<double>()) <= 0.5;
+  ctx.progress(1.0, "done");
+  return out;
+}
+
+Expected<ExperimentOutcome> runCalibrate(ExperimentContext& ctx) {
+  const std::string pattern = ctx.params.text("pattern");
+  if (pattern == "virtual") {
+    return runVirtual(ctx);
+  }
+  return runGlass(ctx, pattern);
+}
+
+}  // namespace
+
+void registerCalibrationExperiment(ExperimentRegistry& registry) {
+  Experiment e;
+  e.name = "calibrate";
+  e.summary = "optical calibration (5.2.1): weak-perspective model from a virtual or glass pattern";
+  e.params = {
+      {"pattern",
+       ParamType::Text,
+       "virtual",
+       0,
+       0,
+       {"virtual", "circles", "squares"},
+       "",
+       "calibration pattern: the probe's virtual grid, or a glass of circles or squares"},
+      {"pitch_um",
+       ParamType::Number,
+       0.0,
+       0.0,
+       2000.0,
+       {},
+       "um",
+       "glass: feature pitch (0: the coarsest of 500/200/100/50/20 um with 10 across the view)"},
+      {"zoom", ParamType::Number, 3.0, 0.75, 11.25, {}, "", "total zoom of the fine camera"},
+      {"scene",
+       ParamType::Text,
+       "clear",
+       0,
+       0,
+       {"clear", "configured"},
+       "",
+       "virtual pattern: clear (no spheres or dust, as in the thesis) or the config's scene"},
+      {"grid", ParamType::Integer, 5, 4, 15, {}, "", "virtual pattern: grid points per side"},
+      {"span_fraction",
+       ParamType::Number,
+       0.6,
+       0.1,
+       0.9,
+       {},
+       "",
+       "virtual pattern: fraction of the image the grid spans"},
+      {"layers",
+       ParamType::Integer,
+       1,
+       1,
+       3,
+       {},
+       "",
+       "virtual pattern: grid layers along z (2+: non-coplanar, the tilt's sign is observed)"},
+      {"layer_step_um", ParamType::Number, 20.0, 0.0, 500.0, {}, "um", "virtual pattern: z step"},
+      {"frames_per_point",
+       ParamType::Integer,
+       2,
+       1,
+       10,
+       {},
+       "",
+       "virtual pattern: frames averaged per point"},
+  };
+  e.run = runCalibrate;
+  (void)registry.add(std::move(e));
+}
+
+}  // namespace umanip

@@ -1,0 +1,332 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// Experiment "embryo-compress" (thesis 5.2.3, model 4.40). Metrics: k1_uN_per_um, k2_uN_per_um3,
+// b_uN_s_per_um, m_uN_s2_per_um (null when the fit reports m unobservable, as it is under the
+// thesis's constant-speed loading), their relative errors against the simulator's truth in percent
+// (k1_error_pct, k2_error_pct, b_error_pct, m_error_pct; null when the parameter is unobservable
+// or its truth is 0), force_rms_uN (the model's force reconstruction against the measured force,
+// over the fitted samples), max_force_uN (along the push), max_indentation_um, time_s (simulated
+// time of the task: baseline, approach, compression, return), samples (ticks recorded). With --out
+// the engine's samples.csv carries the simulator's true indentation and membrane force per tick,
+// and compression.csv the task's record (one row a tick) with the model's force. The fine camera
+// renders 160 x 120 frames in this experiment (EmbryoRigOptions): it only paces the 30 Hz tick.
+#include "app/experiments/EmbryoExperiment.h"
+
+#include <cmath>
+#include <fstream>
+#include <iomanip>
+
+#include "app/experiments/SimBench.h"
+#include "core/engine/Engine.h"
+#include "core/engine/RunFolder.h"
+#include "devices/api/Checks.h"
+
+namespace umanip {
+
+namespace {
+
+constexpr double kDeg = M_PI / 180.0;
+/// Safety thresholds of the probe sensor as fractions of its range (as the servo rig's): the
+/// task's max force must stay below the stop.
+constexpr double kWarnFraction = 0.7;
+constexpr double kStopFraction = 0.8;
+
+double simNumber(const nlohmann::json& config, const std::string& ptr, double def) {
+  const auto p = nlohmann::json::json_pointer(ptr);
+  return config.contains(p) && config.at(p).is_number() ? config.at(p).get<double>() : def;
+}
+
+}  // namespace
+
+std::vector<double> probeSensingAxis(const nlohmann::json& config) {
+  const auto p = nlohmann::json::json_pointer("/sim/force/probe/axis");
+  if (config.contains(p) && config.at(p).is_array() && config.at(p).size() == 3) {
+    std::vector<double> a = config.at(p).get<std::vector<double>>();
+    const double n = std::sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2]);
+    if (n > 1e-9) {
+      for (double& x : a) {
+        x /= n;
+      }
+      return a;
+    }
+  }
+  // The probe's long axis, pointing from its back toward the tip.
+  const double az = simNumber(config, "/sim/probe/azimuth_deg", 200.0) * kDeg;
+  const double tl = simNumber(config, "/sim/probe/tilt_deg", 20.0) * kDeg;
+  return {-std::cos(az) * std::cos(tl), -std::sin(az) * std::cos(tl), -std::sin(tl)};
+}
+
+Expected<EmbryoRun> runEmbryoCompression(const nlohmann::json& config, std::uint64_t seed,
+                                         const EmbryoRigOptions& opt) {
+  // The push direction: the probe's own horizontal direction (so the load is along the probe).
+  const std::vector<double> axis = probeSensingAxis(config);
+  Eigen::Vector2d u(axis[0], axis[1]);
+  if (u.norm() < 1e-6) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "embryo rig: the probe's sensing axis is vertical: it cannot push sideways");
+  }
+  u.normalize();
+  sim::EmbryoSpec e = opt.embryo;
+  const double R = 0.5 * e.diameter_um;
+  const double rc = simNumber(config, "/sim/probe/contact_radius_um", 3.0);
+  const Eigen::Vector2d c(e.x_um, e.y_um);
+  const Eigen::Vector2d tip_xy = c - (R + rc + opt.gap_um) * u;
+  e.x_um += opt.embryo_offset_um * u.x();
+  e.y_um += opt.embryo_offset_um * u.y();
+
+  EmbryoRun run;
+  SimBenchOptions bo;
+  bo.run = opt.run;
+  bo.only_tick_camera = true;
+  bo.find_probe_tip = false;  // the compression uses the force sensor and the encoders only
+  if (opt.tick_camera_width_px > 0 && opt.tick_camera_height_px > 0) {
+    bo.config_patch = {{"sim",
+                        {{"cameras",
+                          {{"fine",
+                            {{"width", opt.tick_camera_width_px},
+                             {"height", opt.tick_camera_height_px}}}}}}}};
+  }
+  bo.scene = [&](sim::SimWorld& w) -> Status {
+    w.clearDust();
+    w.setEmbryo(e);
+    if (Status s = w.placeProbeTipUm({tip_xy.x(), tip_xy.y(), R}); !s) {
+      return s.withContext("embryo rig: placing the probe tip at the embryo's equator");
+    }
+    return {};
+  };
+  bo.extra_truth = [](const Snapshot&, const sim::SimWorld& w) -> std::map<std::string, double> {
+    const sim::ContactTruth ct = w.contact();
+    return {{"truth.indentation_um", ct.embryo_indentation_um},
+            {"truth.membrane_force_uN", ct.embryo_force_uN}};
+  };
+  const double range = simNumber(config, "/sim/force/probe/range_uN", 2000.0);
+  run.force_range_uN = range;
+  run.force_stop_uN = kStopFraction * range;
+  SafetyConfig safety;
+  safety.force["probe"] = {kWarnFraction * range, run.force_stop_uN, "probe", 20.0};
+  bo.safety = safety;
+  auto bench = openSimBench(config, seed, bo);
+  if (!bench) {
+    return bench.error().withContext("embryo rig");
+  }
+  SimBench& b = *bench;
+  Workstation& ws = b.session->devices();
+  if (!ws.forceSensors.count("probe") || !ws.stages.count("probe")) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "embryo rig: no probe stage or probe force sensor");
+  }
+  if (Status s = b.session->tick(2); !s) {
+    return s;
+  }
+  auto snap = b.engine().latestSnapshot();
+  auto st = snap->stages.find("probe");
+  if (st == snap->stages.end()) {
+    return makeError(ErrorCode::Internal, "embryo rig: the probe stage cannot be read");
+  }
+  run.start_um = st->second.position_um;
+  CompressConfig tc = opt.task;
+  tc.stage = "probe";
+  tc.sensor = "probe";
+  tc.direction.clear();
+  // The embryo's centre in the probe stage's frame: the stage moves the tip by as much as itself.
+  tc.toward_um = {run.start_um[0] + (c.x() - tip_xy.x()), run.start_um[1] + (c.y() - tip_xy.y())};
+  if (run.start_um.size() > 2) {
+    tc.toward_um.push_back(run.start_um[2]);
+  }
+  tc.sensor_axis = axis;
+  auto task = std::make_shared<CompressTask>(tc);
+  const double t0 = b.clock->nowSeconds();
+  bool cancel_sent = false;
+  RunToEndOptions ro;
+  ro.progress = opt.progress;
+  ro.on_tick = [&](const Snapshot&) -> Status {
+    if (opt.cancel_after_s > 0 && !cancel_sent && b.clock->nowSeconds() - t0 >= opt.cancel_after_s) {
+      b.engine().pushCommand(CancelTaskCommand{});  // the task returns to its start first
+      cancel_sent = true;
+    }
+    return {};
+  };
+  auto state = b.session->run(task, ro);
+  if (!state) {
+    return state.error();
+  }
+  snap = b.engine().latestSnapshot();
+  if (Status s = safetyStatus(*snap); !s) {
+    return s.withContext("embryo-compress");
+  }
+  run.phase = state->phase;
+  run.message = state->message;
+  run.result = task->result();
+  run.samples = task->samples();
+  run.time_s = b.clock->nowSeconds() - t0;
+  if (auto s2 = snap->stages.find("probe"); s2 != snap->stages.end()) {
+    run.end_um = s2->second.position_um;
+  }
+  if (opt.run) {
+    std::ofstream csv(opt.run->dir() / "compression.csv");
+    csv << "t_s,force_uN,reading_uN,x_um,loading,held,used,predicted_uN\n" << std::setprecision(10);
+    for (const CompressSample& r : run.samples) {
+      csv << r.t_s << ',' << r.force_uN << ',' << r.reading_uN << ',' << r.x_um << ','
+          << int(r.loading) << ',' << int(r.held) << ',' << int(r.used) << ',' << r.predicted_uN
+          << '\n';
+    }
+  }
+  return run;
+}
+
+namespace {
+
+nlohmann::json errorPct(const nlohmann::json& value, double truth) {
+  if (!value.is_number() || truth == 0.0) {
+    return nullptr;
+  }
+  return 100.0 * (value.get<double>() - truth) / truth;
+}
+
+Status validateEmbryo(const Params& p, const nlohmann::json& config) {
+  const double range = simNumber(config, "/sim/force/probe/range_uN", 2000.0);
+  if (p.wasSet("max_force_uN") && p.number("max_force_uN") >= kStopFraction * range) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "max_force_uN=" + formatNumber(p.number("max_force_uN")) +
+                         " is not below the probe sensor's safety stop (" +
+                         formatNumber(kStopFraction * range) + " uN, " +
+                         formatNumber(kStopFraction * 100) + " % of its " + formatNumber(range) +
+                         " uN range)");
+  }
+  return {};
+}
+
+Expected<ExperimentOutcome> runEmbryo(ExperimentContext& ctx) {
+  const auto& P = ctx.params;
+  EmbryoRigOptions opt;
+  opt.embryo.x_um = 0.0;
+  opt.embryo.y_um = 0.0;
+  opt.embryo.diameter_um = P.number("diameter_um");
+  opt.embryo.k1_uN_per_um = P.number("k1");
+  opt.embryo.k2_uN_per_um3 = P.number("k2");
+  opt.embryo.b_uN_s_per_um = P.number("b");
+  opt.embryo.m_uN_s2_per_um = P.number("m");
+  opt.gap_um = P.number("gap_um");
+  const double range = simNumber(ctx.config, "/sim/force/probe/range_uN", 2000.0);
+  opt.task.speed_um_s = P.number("speed_um_s");
+  // Default: half the sensor's range (the thesis presses until the force nears the range; the
+  // safety supervisor's warning starts at 70 % and its stop at 80 %).
+  opt.task.max_force_uN = P.wasSet("max_force_uN") ? P.number("max_force_uN") : 0.5 * range;
+  opt.task.max_indentation_um = P.number("max_indentation_um");
+  opt.task.max_approach_um = opt.gap_um + 100.0;
+  opt.run = ctx.run;
+  opt.progress = ctx.progress;
+  auto run = runEmbryoCompression(ctx.config, ctx.seed, opt);
+  if (!run) {
+    return run.error();
+  }
+  if (run->phase != TaskPhase::Succeeded) {
+    return makeError(ErrorCode::Internal, "embryo-compress: " + run->message);
+  }
+  const nlohmann::json& r = run->result;
+  const nlohmann::json& p = r["params"];
+  ExperimentOutcome out;
+  out.metrics = {{"k1_uN_per_um", p["k1_uN_per_um"]},
+                 {"k2_uN_per_um3", p["k2_uN_per_um3"]},
+                 {"b_uN_s_per_um", p["b_uN_s_per_um"]},
+                 {"m_uN_s2_per_um", p["m_uN_s2_per_um"]},
+                 {"k1_error_pct", errorPct(p["k1_uN_per_um"], opt.embryo.k1_uN_per_um)},
+                 {"k2_error_pct", errorPct(p["k2_uN_per_um3"], opt.embryo.k2_uN_per_um3)},
+                 {"b_error_pct", errorPct(p["b_uN_s_per_um"], opt.embryo.b_uN_s_per_um)},
+                 {"m_error_pct", errorPct(p["m_uN_s2_per_um"], opt.embryo.m_uN_s2_per_um)},
+                 {"force_rms_uN", r["force_rms_uN"]},
+                 {"max_force_uN", r["max_force_uN"]},
+                 {"max_indentation_um", r["max_indentation_um"]},
+                 {"time_s", r["time_s"]},
+                 {"samples", r["samples"]}};
+  out.ground_truth = {{"k1_uN_per_um", opt.embryo.k1_uN_per_um},
+                      {"k2_uN_per_um3", opt.embryo.k2_uN_per_um3},
+                      {"b_uN_s_per_um", opt.embryo.b_uN_s_per_um},
+                      {"m_uN_s2_per_um", opt.embryo.m_uN_s2_per_um},
+                      {"diameter_um", opt.embryo.diameter_um},
+                      {"speed_um_s", opt.task.speed_um_s},
+                      {"max_force_limit_uN", opt.task.max_force_uN},
+                      {"force_range_uN", run->force_range_uN},
+                      {"fit",
+                       {{"se", r["se"]},
+                        {"observable", r["observable"]},
+                        {"notes", r["notes"]},
+                        {"condition", r["condition"]},
+                        {"fit_samples", r["fit_samples"]},
+                        {"online", r.value("online", nlohmann::json())},
+                        {"stopped_by", r.value("stopped_by", "")},
+                        {"contact_travel_um", r["contact_travel_um"]},
+                        {"force_axis_cosine", r["force_axis_cosine"]}}}};
+  // Passed: k1 and k2 within 5 standard errors of the truth plus 1 % (k1) and 5 % (k2) for what
+  // the standard errors do not hold: the contact point's uncertainty (a few sensor samples of
+  // travel) and the tick averaging of a curved force.
+  auto within = [&](const char* key, double truth, double slack) {
+    const nlohmann::json& v = p[key];
+    const nlohmann::json& se = r["se"][key];
+    return v.is_number() && se.is_number() &&
+           std::abs(v.get<double>() - truth) <= 5.0 * se.get<double>() + slack * std::abs(truth);
+  };
+  out.passed = within("k1_uN_per_um", opt.embryo.k1_uN_per_um, 0.01) &&
+               within("k2_uN_per_um3", opt.embryo.k2_uN_per_um3, 0.05);
+  return out;
+}
+
+}  // namespace
+
+void registerEmbryoExperiment(ExperimentRegistry& registry) {
+  Experiment e;
+  e.name = "embryo-compress";
+  e.summary =
+      "zebrafish embryo compression (5.2.3): membrane model m, b, k1, k2 (4.40) vs sim truth";
+  e.params = {
+      {"speed_um_s",
+       ParamType::Number,
+       5.0,
+       0.1,
+       100.0,
+       {},
+       "um/s",
+       "probe speed in and out (thesis: 5)"},
+      {"max_force_uN",
+       ParamType::Number,
+       1000.0,
+       1.0,
+       1e6,
+       {},
+       "uN",
+       "press until this sensor reading (default: half the sensor range; below the 80 % safety "
+       "stop)"},
+      {"max_indentation_um",
+       ParamType::Number,
+       300.0,
+       1.0,
+       700.0,
+       {},
+       "um",
+       "or until this indentation"},
+      {"gap_um",
+       ParamType::Number,
+       20.0,
+       1.0,
+       500.0,
+       {},
+       "um",
+       "free travel to the membrane at the start"},
+      {"diameter_um",
+       ParamType::Number,
+       1400.0,
+       200.0,
+       3000.0,
+       {},
+       "um",
+       "embryo (chorion) diameter"},
+      {"k1", ParamType::Number, 5.9, 0.0, 1e4, {}, "uN/um", "true linear stiffness"},
+      {"k2", ParamType::Number, 4e-5, 0.0, 10.0, {}, "uN/um^3", "true cubic stiffness"},
+      {"b", ParamType::Number, 1.2, 0.0, 1e4, {}, "uN s/um", "true damping"},
+      {"m", ParamType::Number, 0.0, 0.0, 1e3, {}, "uN s^2/um", "true mass"},
+  };
+  e.validate = validateEmbryo;
+  e.run = runEmbryo;
+  (void)registry.add(std::move(e));
+}
+
+}  // namespace umanip

@@ -1,0 +1,526 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+#include "app/experiments/ServoExperiments.h"
+
+#include <algorithm>
+#include <cmath>
+
+#include <Eigen/Dense>
+
+#include "core/control/Trajectory.h"
+#include "core/tasks/JacobianBootstrap.h"
+#include "devices/api/Checks.h"
+
+namespace umanip {
+
+namespace {
+
+Eigen::Vector2d toVec(const sim::ImagePoint& p) {
+  return {p.u_px, p.v_px};
+}
+
+/// A number of a simulated stage from the workstation config (the stage's own entry, else the
+/// stage defaults), e.g. its rated acceleration; 0 when the config does not say. For the
+/// experiment's physical bound only.
+double simStageNumber(const nlohmann::json& config, const std::string& stage,
+                      const std::string& key) {
+  const auto sim = config.find("sim");
+  if (sim == config.end() || !sim->is_object()) {
+    return 0.0;
+  }
+  for (const nlohmann::json* o :
+       {sim->contains("stages") && (*sim)["stages"].contains(stage) ? &(*sim)["stages"][stage]
+                                                                    : nullptr,
+        sim->contains("stage_defaults") ? &(*sim)["stage_defaults"] : nullptr}) {
+    if (o && o->is_object() && o->contains(key) && (*o)[key].is_number()) {
+      return (*o)[key].get<double>();
+    }
+  }
+  return 0.0;
+}
+
+/// The fine camera's image size from the config (the view the experiment plans in).
+std::pair<double, double> fineViewPx(const nlohmann::json& config) {
+  return {config.value("/sim/cameras/fine/width"_json_pointer, 1024.0),
+          config.value("/sim/cameras/fine/height"_json_pointer, 768.0)};
+}
+
+}  // namespace
+
+Expected<PointPx> placeProbeTipClear(sim::SimWorld& world, PointPx want_px, double clear_px,
+                                     const std::vector<PointPx>& path_px, double zoom) {
+  const sim::CameraTruth cam = world.cameraTruth("fine");
+  Eigen::Vector2d want(want_px.u_px, want_px.v_px);
+  if (clear_px > 0.0) {
+    std::vector<std::pair<Eigen::Vector2d, double>> discs;  // sphere centre (px), keep-out (px)
+    for (const sim::SphereTruth& sp : world.spheres()) {
+      if (auto c = world.projectUnbounded("fine", {sp.x_um, sp.y_um, sp.z_um})) {
+        discs.push_back({toVec(*c), 0.5 * sp.diameter_um / cam.um_per_px + clear_px});
+      }
+    }
+    const double edge = 2.0 * probeRoiHalfPx(zoom);
+    auto pointClear = [&](const Eigen::Vector2d& p) {
+      return p.x() > edge && p.y() > edge && p.x() < cam.width - edge &&
+             p.y() < cam.height - edge &&
+             std::all_of(discs.begin(), discs.end(),
+                         [&](const auto& d) { return (p - d.first).norm() > d.second; });
+    };
+    auto clear = [&](const Eigen::Vector2d& p) {
+      return pointClear(p) && std::all_of(path_px.begin(), path_px.end(), [&](const PointPx& o) {
+               return pointClear(p + Eigen::Vector2d(o.u_px, o.v_px));
+             });
+    };
+    bool found = clear(want);
+    for (double r = 5.0; !found && r < 0.5 * cam.height; r += 5.0) {
+      const int n = std::max(8, static_cast<int>(2.0 * M_PI * r / 5.0));
+      for (int k = 0; k < n && !found; ++k) {
+        Eigen::Vector2d c =
+            want + r * Eigen::Vector2d(std::cos(2 * M_PI * k / n), std::sin(2 * M_PI * k / n));
+        if (clear(c)) {
+          want = c;
+          found = true;
+        }
+      }
+    }
+    if (!found) {
+      return makeError(ErrorCode::InvalidArgument,
+                       "no start point in the fine view is clear of spheres by " +
+                           formatNumber(clear_px) + " px (set fewer spheres)");
+    }
+  }
+  auto p = world.worldAtPixel("fine", want.x(), want.y(), cam.focus_z_um);
+  if (!p) {
+    return makeError(ErrorCode::Internal, "no world point under the fine camera's pixel");
+  }
+  if (Status s = world.placeProbeTipUm(*p); !s) {
+    return s.withContext("placing the probe tip");
+  }
+  return PointPx{want.x(), want.y()};
+}
+
+ImageJacobian trueProbeJacobian(const sim::SimWorld& world, const std::string& camera) {
+  const Eigen::Vector3d tip = world.probeTipUm();
+  ImageJacobian j = ImageJacobian::Zero(2, 3);
+  auto p0 = world.projectUnbounded(camera, tip);
+  for (int i = 0; i < 3 && p0; ++i) {
+    Eigen::Vector3d d = Eigen::Vector3d::Zero();
+    d(i) = 5.0;
+    if (auto p1 = world.projectUnbounded(camera, tip + d)) {
+      j.col(i) = (toVec(*p1) - toVec(*p0)) / 5.0;
+    }
+  }
+  return j;
+}
+
+namespace {
+
+struct Stats {
+  double mean = 0, stddev = 0, rms = 0, max = 0;
+};
+Stats stats(const std::vector<double>& v) {
+  Stats s;
+  if (v.empty()) {
+    return s;
+  }
+  for (double x : v) {
+    s.mean += x;
+    s.rms += x * x;
+    s.max = std::max(s.max, x);
+  }
+  s.mean /= double(v.size());
+  s.rms = std::sqrt(s.rms / double(v.size()));
+  double var = 0;
+  for (double x : v) {
+    var += (x - s.mean) * (x - s.mean);
+  }
+  s.stddev = std::sqrt(var / double(v.size()));
+  return s;
+}
+
+struct TruthSample {
+  double t_s;
+  Eigen::Vector2d truth_px;
+  Eigen::Vector2d target_px;
+  double v_max_um_s;
+};
+
+double telemetry(const Snapshot& s, const std::string& key, double fallback = 0.0) {
+  auto it = s.task.telemetry.find(key);
+  return it == s.task.telemetry.end() ? fallback : it->second;
+}
+
+/// Runs a servo task of the session to its end, recording the true tip every tick and, with
+/// truth_dt_s > 0, between ticks every truth_dt_s of simulated time (on the simulator's physics
+/// grid) with the tick's target: a settling time measured at frame times only would be quantised
+/// to a frame period (33 ms at 30 Hz). not_settled_is_result: a point task that times out
+/// unsettled is a measured result (servo-step reports it), not an error.
+Expected<std::vector<TruthSample>> runRecorded(SimBench& b, const std::string& task,
+                                               const nlohmann::json& params,
+                                               const std::function<void(double)>& progress,
+                                               bool not_settled_is_result,
+                                               double truth_dt_s = 0.0) {
+  std::vector<TruthSample> out;
+  RunToEndOptions ro;
+  ro.progress = [&progress](double f, const std::string&) {
+    if (progress) {
+      progress(f);
+    }
+  };
+  ro.on_tick = [&](const Snapshot& snap) -> Status {
+    if (snap.task.name != "servo" && snap.task.name != "trajectory") {
+      return {};
+    }
+    // The bootstrap (when the engine has no Jacobian) has no target yet.
+    if (!snap.task.telemetry.count("target_u_px") || snap.task.phase != TaskPhase::Running) {
+      return {};
+    }
+    const Eigen::Vector2d target(telemetry(snap, "target_u_px"), telemetry(snap, "target_v_px"));
+    const double vmax = telemetry(snap, "v_max_um_s");
+    if (auto t = b.truthTipPx()) {
+      out.push_back({snap.t_s, {t->u_px, t->v_px}, target, vmax});
+    }
+    if (truth_dt_s > 0.0) {
+      const double next_tick = snap.t_s + b.engine().periodS();
+      for (double ts = (std::floor(snap.t_s / truth_dt_s) + 1.0) * truth_dt_s;
+           ts < next_tick - 1e-6; ts += truth_dt_s) {
+        if (Status s = b.advanceTo(fromSeconds(ts)); !s) {
+          return s.withContext("servo experiment: simulator");
+        }
+        if (auto tt = b.truthTipPx()) {
+          out.push_back({ts, {tt->u_px, tt->v_px}, target, vmax});
+        }
+      }
+    }
+    return {};
+  };
+  auto st = b.session->run(task, params, ro);
+  if (!st) {
+    return st.error();
+  }
+  if (Status s = safetyStatus(*b.engine().latestSnapshot()); !s) {
+    return s;
+  }
+  if (st->phase == TaskPhase::Failed &&
+      !(not_settled_is_result && st->message.rfind("not settled", 0) == 0)) {
+    return makeError(ErrorCode::Internal, task + " task failed: " + st->message);
+  }
+  return out;
+}
+
+std::vector<ParamSpec> controllerParam() {
+  return {{"controller",
+           ParamType::Text,
+           "predictive",
+           0,
+           0,
+           {"predictive", "optimal", "proportional"},
+           "",
+           "servo law: predictive (ours: latency compensation + feed-forward), optimal (3.7, "
+           "thesis Q/L), proportional (3.4)"}};
+}
+
+ParamSpec zoomParam() {
+  return {"zoom", ParamType::Number, 1.0, 0.75, 11.25, {}, "", "total zoom of the fine camera"};
+}
+
+/// The least time in which one stage axis can bring a point `distance_um` away to within band_um
+/// of it and keep it there: accelerate at accel to at most v_max, and enter the band with no more
+/// speed than can be stopped inside it (v^2 <= 2 accel * 2 band). No controller on this stage can
+/// settle faster; one that stops at the target (no overshoot) needs a little more.
+double leastSettlingS(double distance_um, double band_um, double accel, double v_max) {
+  const double dist = distance_um - band_um;
+  if (dist <= 0.0) {
+    return 0.0;
+  }
+  const double v_in = std::min(std::sqrt(4.0 * accel * band_um), v_max);
+  if (2.0 * accel * dist <= v_in * v_in) {
+    return std::sqrt(2.0 * dist / accel);  // the band is reached while still accelerating
+  }
+  const double v_peak = std::sqrt(accel * dist + 0.5 * v_in * v_in);
+  if (v_peak <= v_max) {
+    return (2.0 * v_peak - v_in) / accel;
+  }
+  const double ramps = (2.0 * v_max * v_max - v_in * v_in) / (2.0 * accel);
+  return (2.0 * v_max - v_in) / accel + (dist - ramps) / v_max;
+}
+
+/// The bench of a servo experiment: the tip placed clear of spheres at start_px (with the path's
+/// offsets clear too), the session's Jacobian measured by its bootstrap (reported).
+Expected<SimBench> servoBench(ExperimentContext& ctx, double zoom, PointPx start_px,
+                              std::vector<PointPx> path_px, nlohmann::json& ground_truth) {
+  SimBenchOptions bo;
+  bo.zoom = zoom;
+  bo.run = ctx.run;
+  bo.extra_truth = [](const Snapshot&, const sim::SimWorld& w) -> std::map<std::string, double> {
+    auto t = w.probeTipApex("fine");
+    if (!t) {
+      return {};
+    }
+    return {{"truth.tip_u_px", t->u_px}, {"truth.tip_v_px", t->v_px}};
+  };
+  // The session's bootstrap moves the tip about 20 px each way around the start: clear too.
+  for (double du : {-25.0, 0.0, 25.0}) {
+    for (double dv : {-25.0, 0.0, 25.0}) {
+      path_px.push_back({du, dv});
+    }
+  }
+  bo.scene = [&](sim::SimWorld& w) -> Status {
+    auto placed = placeProbeTipClear(w, start_px, 30.0, path_px, zoom);
+    return placed ? Status() : placed.error();
+  };
+  auto b = openSimBench(ctx.config, ctx.seed, bo);
+  if (!b) {
+    return b.error();
+  }
+  auto j = b->session->ensureJacobian("fine", "probe");
+  if (!j) {
+    return j.error().withContext("servo experiment: the session's Jacobian");
+  }
+  const ImageJacobian jt = trueProbeJacobian(*b->world);
+  ground_truth["jacobian_session_px_per_um"] = jacobianToJson(*j);
+  ground_truth["jacobian_true_px_per_um"] = jacobianToJson(jt);
+  ground_truth["jacobian_error_pct"] =
+      100.0 * (j->leftCols(2) - jt.leftCols(2)).norm() / jt.leftCols(2).norm();
+  return b;
+}
+
+Expected<ExperimentOutcome> runServoStep(ExperimentContext& ctx) {
+  const double zoom = ctx.params.number("zoom");
+  const double step = ctx.params.number("step_px");
+  const std::string axis = ctx.params.text("axis");
+  auto law = parseServoLaw(ctx.params.text("controller"));
+  if (!law) {
+    return law.error();
+  }
+  Eigen::Vector2d dir = axis == "x"   ? Eigen::Vector2d(1, 0)
+                        : axis == "y" ? Eigen::Vector2d(0, 1)
+                                      : Eigen::Vector2d(1, 1).normalized();
+  const auto [w, h] = fineViewPx(ctx.config);
+  // Both ends of the step must lie in the view with the tracking window around the tip and a
+  // window's worth of the probe behind it (the detector fits the probe's edges): a margin of two
+  // window half-sizes on each side.
+  const double margin = 4.0 * probeRoiHalfPx(zoom);
+  if (std::abs(step * dir.x()) > w - margin || std::abs(step * dir.y()) > h - margin) {
+    return makeError(
+        ErrorCode::InvalidArgument,
+        "step_px=" + formatNumber(step) + " (axis=" + axis +
+            ") is larger than the fine field of view allows at zoom=" + formatNumber(zoom) +
+            ": at most " +
+            formatNumber(
+                std::floor(std::min(dir.x() != 0 ? (w - margin) / std::abs(dir.x()) : 1e9,
+                                    dir.y() != 0 ? (h - margin) / std::abs(dir.y()) : 1e9))) +
+            " px in a " + std::to_string(int(w)) + "x" + std::to_string(int(h)) + " px view");
+  }
+  // Start half a step before the centre, so the step is centred in the view; the step's path
+  // must be clear of spheres too.
+  const Eigen::Vector2d centre((w - 1) / 2.0, (h - 1) / 2.0);
+  const Eigen::Vector2d start = centre - 0.5 * step * dir;
+  std::vector<PointPx> path;
+  for (double d = 0.0; d <= step; d += 5.0) {
+    path.push_back({d * dir.x(), d * dir.y()});
+  }
+  nlohmann::json gt;
+  auto bench = servoBench(ctx, zoom, {start.x(), start.y()}, path, gt);
+  if (!bench) {
+    return bench.error();
+  }
+  SimBench& b = *bench;
+  auto t0 = b.truthTipPx();
+  if (!t0) {
+    return makeError(ErrorCode::Internal, "servo-step: the tip is not in the fine view");
+  }
+  const Eigen::Vector2d target = Eigen::Vector2d(t0->u_px, t0->v_px) + step * dir;
+  // The truth between frames, on the simulator's 1 ms physics grid.
+  constexpr double kTruthDtS = 0.001;
+  auto samples = runRecorded(
+      b, "servo",
+      {{"u_px", target.x()},
+       {"v_px", target.y()},
+       {"law", std::string(servoLawName(*law))},
+       {"finish_when_settled", false},
+       {"timeout_s", 3.0}},
+      [&](double f) { ctx.progress(f, "servoing"); }, true, kTruthDtS);
+  if (!samples) {
+    return samples.error();
+  }
+  if (samples->empty()) {
+    return makeError(ErrorCode::Internal, "servo-step: no samples recorded");
+  }
+  // The reference steps at the first tick of the servo (the first sample): time zero.
+  const double ts0 = samples->front().t_s;
+  // Settling: the first time after which the true error stays within 1 px.
+  std::size_t settled_at = samples->size();
+  for (std::size_t i = samples->size(); i-- > 0;) {
+    if (((*samples)[i].truth_px - target).norm() > 1.0) {
+      break;
+    }
+    settled_at = i;
+  }
+  const bool settled = settled_at < samples->size();
+  const double settling = settled ? (*samples)[settled_at].t_s - ts0 : std::nan("");
+  std::vector<double> errs;
+  Eigen::Vector2d mean_e = Eigen::Vector2d::Zero();
+  std::vector<Eigen::Vector2d> evec;
+  double overshoot = 0, vmax = 0;
+  for (std::size_t i = 0; i < samples->size(); ++i) {
+    const Eigen::Vector2d e = (*samples)[i].truth_px - target;
+    overshoot = std::max(overshoot, e.dot(dir));
+    vmax = std::max(vmax, (*samples)[i].v_max_um_s);
+    if (settled && i >= settled_at) {
+      errs.push_back(e.norm());
+      evec.push_back(e);
+      mean_e += e;
+    }
+  }
+  double prec_px = 0;
+  if (!evec.empty()) {
+    mean_e /= double(evec.size());
+    for (const auto& e : evec) {
+      prec_px += (e - mean_e).squaredNorm();
+    }
+    prec_px = std::sqrt(prec_px / double(evec.size()));
+  }
+  const Stats es = stats(errs);
+  const double upx = b.world->cameraTruth("fine").um_per_px;
+  // The physical bound: each probe axis moves its share of the step (J^+, as the servo does) and
+  // its share of the 1 px band, at the stage's rated acceleration and velocity.
+  double least_s = 0.0;
+  {
+    const double accel = simStageNumber(ctx.config, "probe", "acceleration_um_s2");
+    const double v_max = simStageNumber(ctx.config, "probe", "max_velocity_um_s");
+    const Eigen::VectorXd d_um = pseudoInverse(trueProbeJacobian(*b.world)) * (step * dir);
+    for (Eigen::Index i = 0; accel > 0.0 && v_max > 0.0 && i < d_um.size(); ++i) {
+      const double d = std::abs(d_um(i));
+      least_s = std::max(least_s, leastSettlingS(d, d / step, accel, v_max));
+    }
+  }
+  ExperimentOutcome out;
+  // Not settled: there is no settled part to measure accuracy and precision over (null).
+  auto ifSettled = [settled](double x) { return settled ? nlohmann::json(x) : nlohmann::json(); };
+  out.metrics = {{"settling_time_s", ifSettled(settling)},
+                 {"accuracy_um", ifSettled(es.mean * upx)},
+                 {"precision_um", ifSettled(prec_px * upx)},
+                 {"accuracy_px", ifSettled(es.mean)},
+                 {"overshoot_px", overshoot},
+                 {"max_velocity_um_s", vmax},
+                 {"least_settling_time_s", least_s > 0.0 ? nlohmann::json(least_s) : nullptr}};
+  out.ground_truth = gt;
+  out.ground_truth.update(
+      {{"um_per_px", upx},
+       {"zoom", zoom},
+       {"start_px", {t0->u_px, t0->v_px}},
+       {"target_px", {target.x(), target.y()}},
+       {"final_truth_px", {samples->back().truth_px.x(), samples->back().truth_px.y()}},
+       {"precision_px", prec_px},
+       {"frame_period_s", b.engine().periodS()}});
+  const double goal = zoom >= 4.0 ? 0.12 : 0.25;
+  out.passed = settled && settling <= goal && es.mean <= 0.5 && prec_px <= 0.1;
+  ctx.progress(1.0, "done");
+  return out;
+}
+
+Expected<ExperimentOutcome> runServoTrack(ExperimentContext& ctx) {
+  const double zoom = ctx.params.number("zoom");
+  auto kind = parsePathKind(ctx.params.text("path"));
+  if (!kind) {
+    return kind.error();
+  }
+  auto law = parseServoLaw(ctx.params.text("controller"));
+  if (!law) {
+    return law.error();
+  }
+  // Paths of 5.1.1 (figs 5.4-5.6), sized to the view: circle radius / square side / sine amplitude.
+  TrajectorySpec spec;
+  spec.kind = *kind;
+  spec.size_px = *kind == PathKind::Square ? 80.0 : 40.0;
+  spec.period_s = 8.0;
+  spec.length_px = 120.0;
+  spec.direction_px = {1, 0};
+  const double duration_s = 8.0;
+  const auto [w, h] = fineViewPx(ctx.config);
+  // Start so that the path stays centred: circle centre one radius to the left of the start.
+  Eigen::Vector2d start((w - 1) / 2.0, (h - 1) / 2.0);
+  if (*kind == PathKind::Circle) {
+    start.x() += spec.size_px;
+  } else if (*kind == PathKind::Square) {
+    start -= Eigen::Vector2d(spec.size_px / 2, spec.size_px / 2);
+  } else if (*kind == PathKind::Sine) {
+    start.x() -= spec.length_px / 2;
+  }
+  std::vector<PointPx> path;
+  if (auto traj = Trajectory::create(spec); traj) {
+    for (double t = 0.0; t <= duration_s; t += spec.period_s / 64.0) {
+      const Eigen::Vector2d p = traj->positionPx(t);
+      path.push_back({p.x(), p.y()});  // the path the tip will travel
+    }
+  }
+  nlohmann::json gt;
+  auto bench = servoBench(ctx, zoom, {start.x(), start.y()}, path, gt);
+  if (!bench) {
+    return bench.error();
+  }
+  SimBench& b = *bench;
+  auto samples = runRecorded(
+      b, "trajectory",
+      {{"path", std::string(pathKindName(*kind))},
+       {"size_px", spec.size_px},
+       {"period_s", spec.period_s},
+       {"length_px", spec.length_px},
+       {"duration_s", duration_s},
+       {"law", std::string(servoLawName(*law))}},
+      [&](double f) { ctx.progress(f, "tracking"); }, false);
+  if (!samples) {
+    return samples.error();
+  }
+  std::vector<double> errs;
+  for (const auto& s : *samples) {
+    errs.push_back((s.truth_px - s.target_px).norm());
+  }
+  const Stats es = stats(errs);
+  const double upx = b.world->cameraTruth("fine").um_per_px;
+  ExperimentOutcome out;
+  out.metrics = {{"accuracy_um", es.mean * upx},
+                 {"precision_um", es.stddev * upx},
+                 {"rms_error_px", es.rms},
+                 {"max_error_px", es.max}};
+  out.ground_truth = gt;
+  out.ground_truth.update({{"um_per_px", upx},
+                           {"zoom", zoom},
+                           {"path", std::string(pathKindName(*kind))},
+                           {"size_px", spec.size_px},
+                           {"period_s", spec.period_s},
+                           {"samples", samples->size()}});
+  out.passed = !errs.empty() && es.rms <= 0.5;
+  ctx.progress(1.0, "done");
+  return out;
+}
+
+}  // namespace
+
+void registerServoExperiments(ExperimentRegistry& registry) {
+  Experiment step;
+  step.name = "servo-step";
+  step.summary = "visual servoing step response of the probe tip in the fine view (table 5.1)";
+  step.params = {
+      zoomParam(),
+      {"step_px", ParamType::Number, 50.0, 1.0, 2000.0, {}, "px", "step size in the fine image"},
+      {"axis", ParamType::Text, "x", 0, 0, {"x", "y", "xy"}, "", "step direction (xy: diagonal)"}};
+  for (auto& p : controllerParam()) {
+    step.params.push_back(p);
+  }
+  step.run = runServoStep;
+  (void)registry.add(std::move(step));
+
+  Experiment track;
+  track.name = "servo-track";
+  track.summary = "visual servoing trajectory following in the fine view (table 5.2)";
+  track.params = {
+      {"path", ParamType::Text, "circle", 0, 0, {"circle", "square", "sine"}, "", "trajectory"},
+      zoomParam()};
+  for (auto& p : controllerParam()) {
+    track.params.push_back(p);
+  }
+  track.run = runServoTrack;
+  (void)registry.add(std::move(track));
+}
+
+}  // namespace umanip

@@ -1,0 +1,305 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// The session's task factory: each task of this workstation by name, built from JSON parameters
+// with what the session knows (the probe-tip pipeline's detector, the cameras' pixel sizes, the
+// servo gains from the stages' rated dynamics, the calibration keeper). The window's buttons and
+// the command line start tasks through these.
+#include <algorithm>
+#include <cmath>
+
+#include "app/session/CalibrationKeeper.h"
+#include "app/session/Session.h"
+#include "core/perception/ProbeTipPipeline.h"
+#include "core/tasks/AutofocusTask.h"
+#include "core/tasks/JacobianBootstrap.h"
+#include "core/tasks/PushTask.h"
+#include "core/tasks/ServoTask.h"
+#include "core/tasks/VirtualPatternTask.h"
+
+namespace umanip {
+
+namespace {
+
+/// Unwraps an Expected parameter into `out`, or returns its error from the maker.
+#define UMANIP_PARAM(out, expr) \
+  auto out##_or = (expr);       \
+  if (!out##_or) {              \
+    return out##_or.error();    \
+  }                             \
+  const auto out = *out##_or
+
+Expected<std::shared_ptr<Task>> asTask(Expected<std::shared_ptr<ServoTask>> t) {
+  if (!t) {
+    return t.error();
+  }
+  return std::shared_ptr<Task>(*t);
+}
+
+}  // namespace
+
+void Session::registerTasks() {
+  const std::string cam0 = m_probe_camera;
+  const std::string stage0 = m_probe_stage;
+  const ServoGains gains = m_gains;
+
+  (void)m_tasks.add(
+      "servo", "servo the probe tip to an image point (u_px, v_px) of a camera (thesis 5.1.1)",
+      [cam0, stage0, gains](const nlohmann::json& p) -> Expected<std::shared_ptr<Task>> {
+        const std::string t = "servo";
+        if (Status s = checkParamKeys(p, t,
+                                      {"camera", "u_px", "v_px", "law", "tolerance_px", "hold_s",
+                                       "timeout_s", "finish_when_settled"});
+            !s) {
+          return s;
+        }
+        if (!p.contains("u_px") || !p.contains("v_px")) {
+          return makeError(ErrorCode::InvalidArgument, "servo: needs u_px and v_px");
+        }
+        UMANIP_PARAM(camera, textParam(p, t, "camera", cam0));
+        UMANIP_PARAM(u, numberParam(p, t, "u_px", 0.0));
+        UMANIP_PARAM(v, numberParam(p, t, "v_px", 0.0));
+        UMANIP_PARAM(law_name, textParam(p, t, "law", "predictive"));
+        UMANIP_PARAM(tol, numberParam(p, t, "tolerance_px", 1.0));
+        UMANIP_PARAM(hold, numberParam(p, t, "hold_s", 0.1));
+        UMANIP_PARAM(timeout, numberParam(p, t, "timeout_s", 10.0));
+        UMANIP_PARAM(finish, boolParam(p, t, "finish_when_settled", true));
+        auto law = parseServoLaw(law_name);
+        if (!law) {
+          return law.error();
+        }
+        ServoTaskConfig c;
+        c.camera = camera;
+        c.stage = stage0;
+        c.law = *law;
+        c.gains = gains;
+        c.target = PointPx{u, v};
+        c.tolerance_px = tol;
+        c.hold_s = hold;
+        c.timeout_s = timeout;
+        c.finish_when_settled = finish;
+        return asTask(ServoTask::create(c));
+      });
+
+  (void)m_tasks.add(
+      "trajectory",
+      "follow a circle, square or sine with the probe tip from where it is (thesis 5.1.1)",
+      [cam0, stage0, gains](const nlohmann::json& p) -> Expected<std::shared_ptr<Task>> {
+        const std::string t = "trajectory";
+        if (Status s = checkParamKeys(
+                p, t, {"camera", "path", "size_px", "period_s", "duration_s", "length_px", "law"});
+            !s) {
+          return s;
+        }
+        UMANIP_PARAM(camera, textParam(p, t, "camera", cam0));
+        UMANIP_PARAM(path, textParam(p, t, "path", "circle"));
+        UMANIP_PARAM(size, numberParam(p, t, "size_px", 40.0));
+        UMANIP_PARAM(period, numberParam(p, t, "period_s", 8.0));
+        UMANIP_PARAM(duration, numberParam(p, t, "duration_s", 8.0));
+        UMANIP_PARAM(law_name, textParam(p, t, "law", "predictive"));
+        auto kind = parsePathKind(path);
+        if (!kind) {
+          return kind.error();
+        }
+        UMANIP_PARAM(length,
+                     numberParam(p, t, "length_px", *kind == PathKind::Sine ? 2.0 * size : 0.0));
+        auto law = parseServoLaw(law_name);
+        if (!law) {
+          return law.error();
+        }
+        ServoTaskConfig c;
+        c.camera = camera;
+        c.stage = stage0;
+        c.law = *law;
+        c.gains = gains;
+        TrajectorySpec spec;
+        spec.kind = *kind;
+        spec.size_px = size;
+        spec.period_s = period;
+        spec.length_px = length;
+        spec.direction_px = {1.0, 0.0};
+        c.path = spec;
+        c.timeout_s = duration;
+        return asTask(ServoTask::create(c));
+      });
+
+  (void)m_tasks.add("bootstrap", "measure the image Jacobian of a camera and stage by small moves",
+                    [cam0, stage0](const nlohmann::json& p) -> Expected<std::shared_ptr<Task>> {
+                      const std::string t = "bootstrap";
+                      if (Status s = checkParamKeys(p, t, {"camera", "stage"}); !s) {
+                        return s;
+                      }
+                      UMANIP_PARAM(camera, textParam(p, t, "camera", cam0));
+                      UMANIP_PARAM(stage, textParam(p, t, "stage", stage0));
+                      JacobianBootstrapConfig c;
+                      c.camera = camera;
+                      c.stage = stage;
+                      if (Status s = checkJacobianBootstrapConfig(c); !s) {
+                        return s;
+                      }
+                      return std::shared_ptr<Task>(std::make_shared<JacobianBootstrapTask>(c));
+                    });
+
+  Engine* engine = m_engine.get();
+  (void)m_tasks.add(
+      "autofocus",
+      "focus a camera by a Fibonacci search of the focus drive around its position now (3.1.4), "
+      "on a window around the probe tip when it is tracked there, else at the image centre",
+      [cam0, engine](const nlohmann::json& p) -> Expected<std::shared_ptr<Task>> {
+        const std::string t = "autofocus";
+        if (Status s = checkParamKeys(p, t,
+                                      {"camera", "half_range_um", "resolution_um", "measure",
+                                       "coarse_step_um", "window_px"});
+            !s) {
+          return s;
+        }
+        UMANIP_PARAM(camera, textParam(p, t, "camera", cam0));
+        UMANIP_PARAM(half, numberParam(p, t, "half_range_um", 300.0));
+        UMANIP_PARAM(res, numberParam(p, t, "resolution_um", 5.0));
+        UMANIP_PARAM(measure_name, textParam(p, t, "measure", "normalized_variance"));
+        UMANIP_PARAM(coarse, numberParam(p, t, "coarse_step_um", 0.0));
+        UMANIP_PARAM(window, numberParam(p, t, "window_px", 100.0));
+        auto measure = vision::parseFocusMeasure(measure_name);
+        if (!measure) {
+          return measure.error();
+        }
+        SnapshotPtr snap = engine->latestSnapshot();
+        if (!snap || !snap->optics) {
+          return makeError(ErrorCode::InvalidState,
+                           "autofocus: this workstation has no focus drive");
+        }
+        auto view = snap->cameras.find(camera);
+        if (view == snap->cameras.end() || !view->second.frame) {
+          return makeError(ErrorCode::InvalidState,
+                           "autofocus: no frame from camera '" + camera + "' yet");
+        }
+        const cv::Size size = view->second.frame->image.size();
+        cv::Point2d centre(size.width / 2.0, size.height / 2.0);
+        for (const auto& [name, f] : snap->features) {
+          if (name == "probe_tip" && f.valid && f.camera == camera) {
+            centre = {f.position.u_px, f.position.v_px};
+          }
+        }
+        const int halfw = std::max(8, static_cast<int>(std::lround(0.5 * window)));
+        AutofocusConfig c;
+        c.camera = camera;
+        c.roi = cv::Rect(static_cast<int>(centre.x) - halfw, static_cast<int>(centre.y) - halfw,
+                         2 * halfw, 2 * halfw) &
+                cv::Rect(0, 0, size.width, size.height);
+        c.measure = *measure;
+        const OpticsView& o = *snap->optics;
+        c.min_um = std::max(o.focus_min_um, o.focus_um - half);
+        c.max_um = std::min(o.focus_max_um, o.focus_um + half);
+        c.resolution_um = res;
+        c.coarse_step_um = coarse;
+        if (Status s = checkAutofocusConfig(c); !s) {
+          return s;
+        }
+        return std::shared_ptr<Task>(std::make_shared<AutofocusTask>(c));
+      });
+
+  std::shared_ptr<ProbeTipPipeline> tip = m_probe_tip;
+  std::shared_ptr<CalibrationKeeper> keeper = m_keeper;
+  const double pixel_um = m_devices.cameras.count(cam0) && m_devices.cameras.at(cam0)
+                              ? m_devices.cameras.at(cam0)->pixelSizeUm()
+                              : 0.0;
+  (void)m_tasks.add(
+      "calibrate",
+      "calibrate the probe's camera against the probe stage by a virtual pattern (4.2.2); the "
+      "result is used at once and saved to the calibration store",
+      [cam0, stage0, tip, keeper,
+       pixel_um](const nlohmann::json& p) -> Expected<std::shared_ptr<Task>> {
+        const std::string t = "calibrate";
+        if (Status s = checkParamKeys(
+                p, t, {"grid", "span_fraction", "layers", "layer_step_um", "frames_per_point"});
+            !s) {
+          return s;
+        }
+        if (!tip) {
+          return makeError(ErrorCode::InvalidState,
+                           "calibrate: this workstation has no probe camera and stage");
+        }
+        UMANIP_PARAM(grid, numberParam(p, t, "grid", 5));
+        UMANIP_PARAM(span, numberParam(p, t, "span_fraction", 0.6));
+        UMANIP_PARAM(layers, numberParam(p, t, "layers", 1));
+        UMANIP_PARAM(layer_step, numberParam(p, t, "layer_step_um", 20.0));
+        UMANIP_PARAM(frames, numberParam(p, t, "frames_per_point", 2));
+        if (grid != std::floor(grid) || layers != std::floor(layers) || layers < 1 ||
+            frames != std::floor(frames)) {
+          return makeError(ErrorCode::InvalidArgument,
+                           "calibrate: grid, layers and frames_per_point must be whole numbers");
+        }
+        VirtualPatternConfig c;
+        c.camera = cam0;
+        c.stage = stage0;
+        c.pixel_um = pixel_um;
+        c.grid_u = c.grid_v = static_cast<int>(grid);
+        c.span_fraction = span;
+        c.frames_per_point = static_cast<int>(frames);
+        c.layer_offsets_um.clear();
+        for (int i = 0; i < static_cast<int>(layers); ++i) {
+          c.layer_offsets_um.push_back(i * layer_step);
+        }
+        c.locate = [tip](const cv::Mat& img, const cv::Rect& roi) { return tip->locate(img, roi); };
+        const std::string cam = cam0, stage = stage0;
+        const int n_layers = static_cast<int>(layers);
+        c.accept = [keeper, cam, stage, n_layers](
+                       const calib::CalibrationResult& r, const ImageJacobian& j,
+                       std::optional<double> zoom, const nlohmann::json& result) {
+          nlohmann::json notes = {{"pattern", "virtual, probe"},
+                                  {"layers", n_layers},
+                                  {"points", result.value("points", 0)},
+                                  {"dropped", result.value("dropped", 0)}};
+          return keeper->accept(cam, stage, "virtual-pattern", r, j, zoom, notes);
+        };
+        if (Status s = checkVirtualPatternConfig(c); !s) {
+          return s;
+        }
+        return std::shared_ptr<Task>(std::make_shared<VirtualPatternTask>(c));
+      });
+
+  (void)m_tasks.add(
+      "push",
+      "push the sphere near an image point to a target point with the probe, planned round the "
+      "other spheres and watching the force (3.3)",
+      [cam0, stage0](const nlohmann::json& p) -> Expected<std::shared_ptr<Task>> {
+        const std::string t = "push";
+        if (Status s = checkParamKeys(p, t,
+                                      {"camera", "sphere_u_px", "sphere_v_px", "target_u_px",
+                                       "target_v_px", "sphere_diameter_um", "tolerance_um",
+                                       "force_limit_uN", "push_v_um_s", "probe_radius_um"});
+            !s) {
+          return s;
+        }
+        for (const char* k : {"sphere_u_px", "sphere_v_px", "target_u_px", "target_v_px"}) {
+          if (!p.contains(k)) {
+            return makeError(ErrorCode::InvalidArgument, std::string("push: needs ") + k);
+          }
+        }
+        UMANIP_PARAM(camera, textParam(p, t, "camera", cam0));
+        UMANIP_PARAM(su, numberParam(p, t, "sphere_u_px", 0.0));
+        UMANIP_PARAM(sv, numberParam(p, t, "sphere_v_px", 0.0));
+        UMANIP_PARAM(tu, numberParam(p, t, "target_u_px", 0.0));
+        UMANIP_PARAM(tv, numberParam(p, t, "target_v_px", 0.0));
+        UMANIP_PARAM(diameter, numberParam(p, t, "sphere_diameter_um", 70.0));
+        UMANIP_PARAM(tol, numberParam(p, t, "tolerance_um", 1.0));
+        UMANIP_PARAM(force, numberParam(p, t, "force_limit_uN", 400.0));
+        UMANIP_PARAM(speed, numberParam(p, t, "push_v_um_s", 20.0));
+        UMANIP_PARAM(probe_r, numberParam(p, t, "probe_radius_um", 3.0));
+        PushTaskConfig c;
+        c.camera = camera;
+        c.stage = stage0;
+        c.sphere_px = {su, sv};
+        c.target_px = {tu, tv};
+        c.sphere_diameter_um = diameter;
+        c.tolerance_um = tol;
+        c.force_limit_uN = force;
+        c.push_v_um_s = speed;
+        c.planner.probe_radius_um = probe_r;
+        auto task = PushTask::create(c);
+        if (!task) {
+          return task.error();
+        }
+        return std::shared_ptr<Task>(*task);
+      });
+}
+
+}  // namespace umanip

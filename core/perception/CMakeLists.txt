@@ -1,0 +1,6 @@
+# Perception: the pipelines the engine runs each tick (the probe tip with encoder fusion, ...),
+# built from core/vision, and the types they share with the engine (features, overlays, the stage
+# history, Jacobians).
+umanip_module(umanip_perception
+  SOURCES StageHistory.cpp ProbeTipPipeline.cpp
+  LIBS umanip_devices_api umanip_vision umanip_control Eigen3::Eigen)

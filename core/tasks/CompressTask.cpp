@@ -1,0 +1,651 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+#include "core/tasks/CompressTask.h"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <numeric>
+
+#include "devices/api/Checks.h"
+
+namespace umanip {
+
+namespace {
+
+constexpr std::string_view kWho = "compress";
+
+double dot(const std::vector<double>& a, const std::vector<double>& b) {
+  double s = 0.0;
+  for (std::size_t i = 0; i < std::min(a.size(), b.size()); ++i) {
+    s += a[i] * b[i];
+  }
+  return s;
+}
+
+double norm(const std::vector<double>& a) {
+  return std::sqrt(dot(a, a));
+}
+
+std::string listNumbers(const std::vector<double>& v) {
+  std::string s = "(";
+  for (std::size_t i = 0; i < v.size(); ++i) {
+    s += (i ? ", " : "") + formatNumber(v[i]);
+  }
+  return s + ")";
+}
+
+nlohmann::json orNull(double v, bool ok) {
+  return ok && std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(nullptr);
+}
+
+}  // namespace
+
+Status checkCompressConfig(const CompressConfig& c) {
+  if (c.stage.empty() || c.sensor.empty()) {
+    return makeError(ErrorCode::InvalidArgument, "compress: stage and sensor must be named");
+  }
+  if (Status s = checkPositive(kWho, "speed_um_s", c.speed_um_s); !s) {
+    return s;
+  }
+  if (Status s = checkPositive(kWho, "max_force_uN", c.max_force_uN); !s) {
+    return s;
+  }
+  if (Status s = checkPositive(kWho, "max_indentation_um", c.max_indentation_um); !s) {
+    return s;
+  }
+  if (Status s = checkPositive(kWho, "max_approach_um", c.max_approach_um); !s) {
+    return s;
+  }
+  if (Status s = checkPositive(kWho, "baseline_s", c.baseline_s); !s) {
+    return s;
+  }
+  if (Status s = checkPositive(kWho, "contact_sigma", c.contact_sigma); !s) {
+    return s;
+  }
+  if (Status s = checkPositive(kWho, "stale_s", c.stale_s); !s) {
+    return s;
+  }
+  if (Status s = checkPositive(kWho, "return_tolerance_um", c.return_tolerance_um); !s) {
+    return s;
+  }
+  if (Status s = checkNonNegative(kWho, "timeout_s", c.timeout_s); !s) {
+    return s;
+  }
+  if (Status s = checkInRange(kWho, "online_lambda", c.online_lambda, 1e-6, 1.0); !s) {
+    return s;
+  }
+  if (Status s = est::checkLocalPolyOptions(c.derivative); !s) {
+    return s.withContext("compress");
+  }
+  for (const auto* v : {&c.direction, &c.toward_um, &c.sensor_axis}) {
+    for (double x : *v) {
+      if (!std::isfinite(x)) {
+        return makeError(ErrorCode::InvalidArgument,
+                         "compress: a direction, toward_um or sensor_axis entry is not finite");
+      }
+    }
+  }
+  if (!c.direction.empty() && norm(c.direction) < 1e-9) {
+    return makeError(ErrorCode::InvalidArgument, "compress: direction is the zero vector");
+  }
+  if (c.direction.empty() && c.toward_um.size() < 2) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "compress: give a direction or toward_um (at least x and y)");
+  }
+  if (!c.sensor_axis.empty() && norm(c.sensor_axis) < 1e-9) {
+    return makeError(ErrorCode::InvalidArgument, "compress: sensor_axis is the zero vector");
+  }
+  return {};
+}
+
+CompressTask::CompressTask(CompressConfig config) : m_config(std::move(config)) {}
+
+Expected<std::vector<PlannedTarget>> CompressTask::start(const TaskContext& ctx) {
+  if (Status s = checkCompressConfig(m_config); !s) {
+    return s;
+  }
+  auto pos = ctx.stages.latest(m_config.stage);
+  if (!pos || pos->empty()) {
+    return makeError(ErrorCode::InvalidState,
+                     "compress: stage '" + m_config.stage + "' has no position yet");
+  }
+  m_start_um = *pos;
+  const std::size_t axes = pos->size();
+  m_dir.assign(axes, 0.0);
+  if (!m_config.direction.empty()) {
+    if (m_config.direction.size() > axes) {
+      return makeError(ErrorCode::InvalidArgument, "compress: direction has " +
+                                                       std::to_string(m_config.direction.size()) +
+                                                       " entries, the stage '" + m_config.stage +
+                                                       "' " + std::to_string(axes) + " axes");
+    }
+    std::copy(m_config.direction.begin(), m_config.direction.end(), m_dir.begin());
+  } else {
+    if (axes < 2) {
+      return makeError(ErrorCode::InvalidArgument, "compress: toward_um needs an x-y stage");
+    }
+    m_dir[0] = m_config.toward_um[0] - m_start_um[0];
+    m_dir[1] = m_config.toward_um[1] - m_start_um[1];
+    if (std::hypot(m_dir[0], m_dir[1]) < 1e-6) {
+      return makeError(ErrorCode::InvalidArgument, "compress: the stage is already at toward_um " +
+                                                       listNumbers(m_config.toward_um) +
+                                                       " in x-y: no direction");
+    }
+  }
+  const double n = norm(m_dir);
+  for (double& d : m_dir) {
+    d /= n;
+  }
+  m_cos = 1.0;
+  if (!m_config.sensor_axis.empty()) {
+    std::vector<double> ax(axes, 0.0);
+    std::copy_n(m_config.sensor_axis.begin(), std::min(axes, m_config.sensor_axis.size()),
+                ax.begin());
+    m_cos = dot(ax, m_dir) / norm(m_config.sensor_axis);
+    if (m_cos < 0.2) {
+      return makeError(ErrorCode::InvalidArgument,
+                       "compress: the sensing axis " + listNumbers(m_config.sensor_axis) +
+                           " makes a cosine of " + formatNumber(m_cos) + " with the direction " +
+                           listNumbers(m_dir) + " (< 0.2: the sensor would not see the push)");
+    }
+  }
+  auto vl = ctx.velocity_limits_um_s.find(m_config.stage);
+  if (vl != ctx.velocity_limits_um_s.end()) {
+    for (std::size_t i = 0; i < std::min(axes, vl->second.size()); ++i) {
+      if (std::abs(m_dir[i]) * m_config.speed_um_s > vl->second[i]) {
+        return makeError(ErrorCode::InvalidArgument,
+                         "compress: speed_um_s=" + formatNumber(m_config.speed_um_s) +
+                             " exceeds the velocity limit of axis " + std::to_string(i) + " (" +
+                             formatNumber(vl->second[i]) + " um/s)");
+      }
+    }
+  }
+  if (auto stop = ctx.force_stop_uN.find(m_config.sensor); stop != ctx.force_stop_uN.end()) {
+    if (m_config.max_force_uN >= stop->second) {
+      return makeError(ErrorCode::InvalidArgument,
+                       "compress: max_force_uN=" + formatNumber(m_config.max_force_uN) +
+                           " is not below the safety stop of sensor '" + m_config.sensor + "' (" +
+                           formatNumber(stop->second) + " uN)");
+    }
+  }
+  m_max_travel_um = m_config.max_approach_um + m_config.max_indentation_um;
+  std::vector<double> far = m_start_um;
+  for (std::size_t i = 0; i < axes; ++i) {
+    far[i] += m_dir[i] * m_max_travel_um;
+  }
+  m_timeout_s = m_config.timeout_s > 0.0
+                    ? m_config.timeout_s
+                    : 1.5 * (m_config.max_approach_um + 2.0 * m_config.max_indentation_um) /
+                              m_config.speed_um_s +
+                          m_config.baseline_s + 10.0;
+  auto online = est::OnlineMembraneEstimator::create(1.0 / ctx.period_s, m_config.derivative,
+                                                     m_config.online_lambda);
+  if (!online) {
+    return online.error();
+  }
+  m_online = std::move(*online);
+  m_start = ctx.now;
+  m_phase = Phase::Baseline;
+  m_result = nlohmann::json::object();
+  return std::vector<PlannedTarget>{{m_config.stage, far}};
+}
+
+TaskStep CompressTask::fail(TaskStep s, const std::string& why) {
+  s.phase = TaskPhase::Failed;
+  s.message = "compress: " + why;
+  s.commands.clear();
+  m_phase = Phase::Done;
+  m_result["error"] = s.message;
+  m_result["samples"] = m_samples.size();
+  m_result["max_force_uN"] = m_max_force_uN;
+  m_result["max_indentation_um"] = m_max_indentation_um;
+  return s;
+}
+
+std::optional<double> CompressTask::travelAt(const TaskContext& ctx, Timestamp t) const {
+  auto p = ctx.stages.positionAt(m_config.stage, t);
+  if (!p) {
+    return std::nullopt;
+  }
+  std::vector<double> d(p->size());
+  for (std::size_t i = 0; i < p->size() && i < m_start_um.size(); ++i) {
+    d[i] = (*p)[i] - m_start_um[i];
+  }
+  return dot(d, m_dir);
+}
+
+std::vector<double> CompressTask::velocity(double sign, const TaskContext& ctx) const {
+  std::vector<double> v(m_dir.size());
+  for (std::size_t i = 0; i < v.size(); ++i) {
+    v[i] = sign * m_config.speed_um_s * ctx.velocity_scale * m_dir[i];
+  }
+  return v;
+}
+
+// The contact instant: a change point on the raw samples of the detection tick and the one before,
+// between "the baseline" and "a jump c plus a ramp s (t - t_k)" (least squares over k).
+void CompressTask::refineContact(const TaskContext& ctx, const std::vector<ForceSample>& w) {
+  const std::size_t n = w.size();
+  std::size_t best_k = n - 1;
+  double best = std::numeric_limits<double>::infinity();
+  std::vector<double> f(n), t(n);
+  for (std::size_t i = 0; i < n; ++i) {
+    f[i] = w[i].force_uN - m_baseline_uN;
+    t[i] = toSeconds(w[i].t - m_start);
+  }
+  std::vector<double> pre(n + 1, 0.0);  // sum of f^2 before k
+  for (std::size_t i = 0; i < n; ++i) {
+    pre[i + 1] = pre[i] + f[i] * f[i];
+  }
+  for (std::size_t k = 1; k + 1 < n; ++k) {
+    // f = c + s tau on [k, n), tau = t - t_k.
+    double S1 = 0, St = 0, Stt = 0, Sf = 0, Stf = 0, Sff = 0;
+    for (std::size_t i = k; i < n; ++i) {
+      const double tau = t[i] - t[k];
+      S1 += 1;
+      St += tau;
+      Stt += tau * tau;
+      Sf += f[i];
+      Stf += tau * f[i];
+      Sff += f[i] * f[i];
+    }
+    const double det = S1 * Stt - St * St;
+    double sse = Sff;
+    if (det > 0) {
+      const double c = (Stt * Sf - St * Stf) / det;
+      const double s = (S1 * Stf - St * Sf) / det;
+      sse = Sff - c * Sf - s * Stf;
+    }
+    const double total = pre[k] + sse;
+    if (total < best) {
+      best = total;
+      best_k = k;
+    }
+  }
+  // Between the last baseline sample and the first loaded one.
+  const Timestamp tc =
+      best_k > 0 ? w[best_k - 1].t + (w[best_k].t - w[best_k - 1].t) / 2 : w[best_k].t;
+  m_contact_t_s = toSeconds(tc - m_start);
+  m_contact_travel_um = travelAt(ctx, tc).value_or(m_contact_travel_um);
+}
+
+TaskStep CompressTask::step(const TaskContext& ctx) {
+  TaskStep s;
+  if (m_phase == Phase::Done) {
+    s.phase = m_cancelled ? TaskPhase::Cancelled : TaskPhase::Succeeded;
+    s.progress = 1.0;
+    return s;
+  }
+  const double t_s = toSeconds(ctx.now - m_start);
+  if (t_s > m_timeout_s) {
+    return fail(s, "not done after " + formatNumber(std::round(m_timeout_s)) + " s");
+  }
+  auto pos = ctx.stages.latest(m_config.stage);
+  if (!pos) {
+    return fail(s, "stage '" + m_config.stage + "' cannot be read");
+  }
+  std::vector<double> d(pos->size());
+  for (std::size_t i = 0; i < d.size() && i < m_start_um.size(); ++i) {
+    d[i] = (*pos)[i] - m_start_um[i];
+  }
+  const double travel = dot(d, m_dir);
+
+  static const std::vector<ForceSample> kNone;
+  auto fit = ctx.forces.find(m_config.sensor);
+  const std::vector<ForceSample>& samples = fit == ctx.forces.end() ? kNone : fit->second;
+  if (!samples.empty()) {
+    m_last_sample_t = samples.back().t;
+  }
+  const double age = m_last_sample_t ? toSeconds(ctx.now - *m_last_sample_t) : t_s + ctx.period_s;
+  if (age > m_config.stale_s) {
+    return fail(s, "force sensor '" + m_config.sensor + "' is stale: no sample for " +
+                       formatNumber(std::round(age * 1000) / 1000) + " s (limit " +
+                       formatNumber(m_config.stale_s) + " s)");
+  }
+  double mean = 0.0, t_mean = 0.0, peak = -std::numeric_limits<double>::infinity();
+  for (const ForceSample& f : samples) {
+    if (f.saturated) {
+      return fail(s, "force sensor '" + m_config.sensor + "' saturated (reading " +
+                         formatNumber(f.force_uN) + " uN at its range limit)");
+    }
+    mean += f.force_uN;
+    t_mean += toSeconds(f.t - m_start);
+    peak = std::max(peak, f.force_uN);
+  }
+  if (!samples.empty()) {
+    mean /= static_cast<double>(samples.size());
+    t_mean /= static_cast<double>(samples.size());
+  }
+
+  if (m_cancel && !m_cancelled &&
+      (m_phase == Phase::Baseline || m_phase == Phase::Approach || m_phase == Phase::Compress)) {
+    m_cancelled = true;
+    if (m_recording && !m_reversal_row && !m_samples.empty()) {
+      m_reversal_row = m_samples.size() - 1;
+      if (m_online) {
+        m_online->excludeRecent(m_config.derivative.half_window + 1);
+      }
+    }
+    m_phase = Phase::Return;
+  }
+
+  // A row of the record (during and after the compression).
+  auto record = [&]() {
+    if (!m_recording) {
+      return;
+    }
+    CompressSample r;
+    Timestamp at;
+    if (samples.empty()) {
+      r.held = true;
+      r.t_s = m_samples.empty() ? t_s : m_samples.back().t_s + ctx.period_s;
+      r.reading_uN = m_samples.empty() ? 0.0 : m_samples.back().reading_uN;
+      at = m_start + fromSeconds(r.t_s);
+    } else {
+      r.t_s = t_mean;
+      r.reading_uN = mean - m_baseline_uN;
+      at = m_start + fromSeconds(t_mean);
+      // The tick's averaging window straddles the contact instant: not fitted.
+      if (toSeconds(samples.front().t - m_start) <= m_contact_t_s) {
+        r.held = true;
+      }
+    }
+    r.force_uN = r.reading_uN / m_cos;
+    r.x_um = travelAt(ctx, at).value_or(travel) - m_contact_travel_um;
+    r.loading = !m_reversal_row.has_value();
+    m_max_force_uN = std::max(m_max_force_uN, r.force_uN);
+    m_max_indentation_um = std::max(m_max_indentation_um, r.x_um);
+    if (m_online) {
+      // Rows within half_window + 1 after the reversal are not fitted live either (see the fit).
+      const bool near_reversal =
+          m_reversal_row &&
+          m_samples.size() <
+              *m_reversal_row + static_cast<std::size_t>(m_config.derivative.half_window + 2);
+      if (!r.held) {
+        (void)m_online->update(r.force_uN, r.x_um, !near_reversal);
+      }
+    }
+    m_samples.push_back(r);
+    if (m_reversal_row && r.x_um <= 0.0) {
+      if (++m_out_of_contact_rows > m_config.derivative.half_window) {
+        m_recording = false;  // off the membrane, a window's worth of rows past it
+      }
+    } else {
+      m_out_of_contact_rows = 0;
+    }
+  };
+
+  // The free return (off the membrane by a margin) and the hold at the start: the end baseline.
+  if ((m_phase == Phase::Return || m_phase == Phase::Settle || m_phase == Phase::Hold) &&
+      m_reversal_row &&
+      travel < m_contact_travel_um - std::max(1.0, 2.0 * m_config.speed_um_s * ctx.period_s)) {
+    for (const ForceSample& f : samples) {
+      m_post_sum += f.force_uN;
+      m_post_t_sum += toSeconds(f.t - m_start);
+      ++m_post_n;
+    }
+  }
+  switch (m_phase) {
+    case Phase::Baseline: {
+      for (const ForceSample& f : samples) {
+        m_baseline_raw.push_back(f.force_uN);
+        m_baseline_t_s += toSeconds(f.t - m_start);
+      }
+      if (!samples.empty()) {
+        m_baseline_means.push_back(mean);
+      }
+      s.message = "baseline";
+      s.progress = 0.02 * std::min(1.0, t_s / m_config.baseline_s);
+      if (t_s < m_config.baseline_s || m_baseline_means.size() < 5) {
+        break;
+      }
+      auto stats = [](const std::vector<double>& v) {
+        const double m = std::accumulate(v.begin(), v.end(), 0.0) / static_cast<double>(v.size());
+        double ss = 0.0;
+        for (double x : v) {
+          ss += (x - m) * (x - m);
+        }
+        return std::pair{
+            m, std::sqrt(ss / static_cast<double>(std::max<std::size_t>(1, v.size() - 1)))};
+      };
+      const auto [m_raw, s_raw] = stats(m_baseline_raw);
+      const auto [m_means, s_means] = stats(m_baseline_means);
+      (void)m_means;
+      m_baseline_uN = m_raw;
+      m_baseline_t_s /= static_cast<double>(m_baseline_raw.size());
+      m_sigma_raw_uN = s_raw;
+      const double per_tick =
+          static_cast<double>(m_baseline_raw.size()) / static_cast<double>(m_baseline_means.size());
+      // A tick mean's spread: measured, but not below what the raw spread implies (a short
+      // baseline under-estimates it about as often as not).
+      m_sigma_mean_uN = std::max(s_means, s_raw / std::sqrt(per_tick));
+      m_threshold_uN = std::max(m_config.contact_sigma * m_sigma_mean_uN, 1e-9);
+      m_phase = Phase::Approach;
+      s.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, velocity(1.0, ctx)});
+      s.message = "approach";
+      break;
+    }
+    case Phase::Approach: {
+      if (!samples.empty() && mean - m_baseline_uN > m_threshold_uN) {
+        std::vector<ForceSample> w = m_prev_tick;
+        w.insert(w.end(), samples.begin(), samples.end());
+        m_contact_travel_um = travel;
+        m_contact_t_s = t_mean;
+        if (w.size() >= 3) {
+          refineContact(ctx, w);
+        }
+        m_recording = true;
+        m_phase = Phase::Compress;
+        record();
+        s.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, velocity(1.0, ctx)});
+        s.message = "contact at " + formatNumber(std::round(m_contact_travel_um * 100) / 100) +
+                    " um of travel";
+        s.progress = 0.1;
+        break;
+      }
+      if (travel > m_config.max_approach_um) {
+        return fail(
+            s, "no contact within max_approach_um=" + formatNumber(m_config.max_approach_um) +
+                   " um of travel (the force stayed within " +
+                   formatNumber(std::round(m_threshold_uN * 1000) / 1000) + " uN of the baseline)");
+      }
+      s.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, velocity(1.0, ctx)});
+      s.message = "approach: " + formatNumber(std::round(travel)) + " um";
+      s.progress = 0.1 * std::clamp(travel / m_config.max_approach_um, 0.0, 1.0);
+      break;
+    }
+    case Phase::Compress: {
+      record();
+      const double x = m_samples.empty() ? 0.0 : m_samples.back().x_um;
+      const bool force_reached = !samples.empty() && peak >= m_config.max_force_uN;
+      if (force_reached || x >= m_config.max_indentation_um) {
+        m_reversal_row = m_samples.size() - 1;
+        if (m_online) {
+          m_online->excludeRecent(m_config.derivative.half_window + 1);
+        }
+        m_phase = Phase::Return;
+        s.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, velocity(-1.0, ctx)});
+        s.message = std::string("reversing: ") +
+                    (force_reached ? "max force reached" : "max indentation reached");
+        s.progress = 0.5;
+        m_result["stopped_by"] = force_reached ? "max_force" : "max_indentation";
+        break;
+      }
+      s.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, velocity(1.0, ctx)});
+      const auto p = m_online ? m_online->params() : est::MembraneParams{};
+      s.message = "compressing: " + formatNumber(std::round(m_samples.back().force_uN)) +
+                  " uN at " + formatNumber(std::round(x * 10) / 10) + " um (live k1 " +
+                  formatNumber(std::round(p.k1_uN_per_um * 100) / 100) + " uN/um)";
+      s.progress = 0.1 + 0.4 * std::clamp(std::max(peak / m_config.max_force_uN,
+                                                   x / m_config.max_indentation_um),
+                                          0.0, 1.0);
+      break;
+    }
+    case Phase::Return: {
+      record();
+      const double step_um = m_config.speed_um_s * ctx.period_s;
+      if (travel <= step_um) {
+        m_phase = Phase::Settle;
+        s.commands.push_back({m_config.stage, StageCommand::Kind::MoveAbsolute, m_start_um});
+        s.message = "back at the start";
+      } else {
+        s.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, velocity(-1.0, ctx)});
+        s.message = std::string(m_cancelled ? "cancelled: " : "") +
+                    "returning: " + formatNumber(std::round(travel)) + " um to go";
+      }
+      const double from =
+          std::max(travel, std::max(m_contact_travel_um + m_max_indentation_um, 1.0));
+      s.progress = 0.5 + 0.45 * std::clamp(1.0 - travel / from, 0.0, 1.0);
+      break;
+    }
+    case Phase::Settle: {
+      record();
+      double err = 0.0;
+      for (std::size_t i = 0; i < pos->size() && i < m_start_um.size(); ++i) {
+        err = std::max(err, std::abs((*pos)[i] - m_start_um[i]));
+      }
+      s.progress = 0.95;
+      if (err > m_config.return_tolerance_um) {
+        s.message = "settling at the start";
+        break;
+      }
+      if (m_cancelled) {
+        return finish(s, ctx);
+      }
+      m_phase = Phase::Hold;
+      m_hold_start_s = t_s;
+      s.message = "end baseline";
+      break;
+    }
+    case Phase::Hold: {
+      s.progress = 0.97;
+      s.message = "end baseline";
+      if (t_s - m_hold_start_s < m_config.baseline_s) {
+        break;
+      }
+      return finish(s, ctx);
+    }
+    case Phase::Done:
+      break;
+  }
+  m_prev_tick = samples;
+  return s;
+}
+
+TaskStep CompressTask::finish(TaskStep s, const TaskContext& ctx) {
+  m_phase = Phase::Done;
+  m_result["samples"] = m_samples.size();
+  m_result["max_force_uN"] = m_max_force_uN;
+  m_result["max_indentation_um"] = m_max_indentation_um;
+  m_result["contact_travel_um"] = m_contact_travel_um;
+  m_result["contact_time_s"] = m_contact_t_s;
+  m_result["baseline_uN"] = m_baseline_uN;
+  m_result["baseline_sigma_uN"] = m_sigma_raw_uN;
+  m_result["tick_sigma_uN"] = m_sigma_mean_uN;
+  m_result["threshold_uN"] = m_threshold_uN;
+  m_result["force_axis_cosine"] = m_cos;
+  m_result["direction"] = m_dir;
+  m_result["start_um"] = m_start_um;
+  m_result["speed_um_s"] = m_config.speed_um_s;
+  m_result["time_s"] = toSeconds(ctx.now - m_start);
+  if (m_cancelled) {
+    s.phase = TaskPhase::Cancelled;
+    s.progress = 1.0;
+    s.message = "cancelled: returned to the start";
+    m_result["cancelled"] = true;
+    return s;
+  }
+  if (!m_recording && m_samples.empty()) {
+    return fail(s, "nothing recorded");
+  }
+  // Drift: the sensor's offset moves between the two baselines (linearly, assumed); correct the
+  // rows for it. Without an end baseline (a contact at the start point) the rows keep the first.
+  double drift = 0.0;
+  if (m_post_n >= std::max<std::size_t>(10, m_baseline_raw.size() / 4)) {
+    const double post = m_post_sum / static_cast<double>(m_post_n);
+    const double t_post = m_post_t_sum / static_cast<double>(m_post_n);
+    if (t_post > m_baseline_t_s) {
+      drift = (post - m_baseline_uN) / (t_post - m_baseline_t_s);
+    }
+    m_result["end_baseline_uN"] = post;
+  }
+  m_result["drift_uN_per_s"] = drift;
+  m_max_force_uN = 0.0;
+  for (CompressSample& r : m_samples) {
+    if (!r.held) {
+      r.reading_uN -= drift * (r.t_s - m_baseline_t_s);
+      r.force_uN = r.reading_uN / m_cos;
+    }
+    m_max_force_uN = std::max(m_max_force_uN, r.force_uN);
+  }
+  m_result["max_force_uN"] = m_max_force_uN;
+  const std::size_t n = m_samples.size();
+  std::vector<double> f(n), x(n);
+  std::vector<bool> use(n);
+  const auto guard = static_cast<std::size_t>(m_config.derivative.half_window + 1);
+  for (std::size_t i = 0; i < n; ++i) {
+    f[i] = m_samples[i].force_uN;
+    x[i] = m_samples[i].x_um;
+    const bool near_reversal =
+        m_reversal_row && (i + guard > *m_reversal_row && i < *m_reversal_row + guard + 1);
+    use[i] = !m_samples[i].held && x[i] > 0.0 && !near_reversal;
+  }
+  est::MembraneFitOptions o;
+  o.derivative = m_config.derivative;
+  auto fit = est::fitMembrane(f, x, 1.0 / ctx.period_s, use, o);
+  if (!fit) {
+    return fail(s, "fit: " + fit.error().message());
+  }
+  for (std::size_t i = 0; i < n; ++i) {
+    m_samples[i].used = use[i];
+    m_samples[i].predicted_uN = fit->predicted_uN[i];
+  }
+  const auto th = fit->params.vector();
+  const std::array<const char*, 4> keys = {"m_uN_s2_per_um", "b_uN_s_per_um", "k1_uN_per_um",
+                                           "k2_uN_per_um3"};
+  nlohmann::json params = nlohmann::json::object(), se = nlohmann::json::object(),
+                 observable = nlohmann::json::object();
+  for (std::size_t j = 0; j < 4; ++j) {
+    params[keys[j]] = orNull(th(static_cast<Eigen::Index>(j)), fit->observable[j]);
+    se[keys[j]] = orNull(fit->se[j], fit->observable[j]);
+    observable[keys[j]] = fit->observable[j];
+  }
+  m_result["params"] = params;
+  m_result["se"] = se;
+  m_result["observable"] = observable;
+  m_result["notes"] = fit->notes;
+  m_result["fit_samples"] = fit->samples;
+  m_result["force_rms_uN"] = fit->residual_rms_uN;
+  m_result["measured_rms_uN"] = fit->force_rms_uN;
+  m_result["condition"] = fit->condition;
+  m_result["position_noise_um"] = fit->position_noise_um;
+  if (m_online) {
+    const auto p = m_online->params();
+    m_result["online"] = {{"m_uN_s2_per_um", p.m_uN_s2_per_um},
+                          {"b_uN_s_per_um", p.b_uN_s_per_um},
+                          {"k1_uN_per_um", p.k1_uN_per_um},
+                          {"k2_uN_per_um3", p.k2_uN_per_um3},
+                          {"updates", m_online->updates()}};
+  }
+  m_fit = std::move(*fit);
+  s.phase = TaskPhase::Succeeded;
+  s.progress = 1.0;
+  s.message = "compressed to " + formatNumber(std::round(m_max_force_uN)) +
+              " uN, k1 = " + formatNumber(std::round(th(2) * 1000) / 1000) + " uN/um";
+  return s;
+}
+
+bool CompressTask::stop(const TaskContext& ctx, StopReason why) {
+  (void)ctx;
+  if (why != StopReason::Cancelled || m_phase == Phase::Done) {
+    return false;
+  }
+  m_cancel = true;  // the next step turns back (or keeps returning)
+  return true;
+}
+
+nlohmann::json CompressTask::result() const {
+  return m_result;
+}
+
+}  // namespace umanip

@@ -1,0 +1,148 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// Embryo compression (thesis 5.2.3) and the membrane model fit (4.4): the probe stage moves along
+// a direction (default: toward a point, the embryo's centre, in x-y) at a constant speed (5 um/s)
+// with Velocity commands, finds contact from the force sensor, presses until a maximum force or
+// indentation, returns to where it started at the same speed, and fits F = m x'' + b x' + k1 x +
+// k2 x^3 to what it recorded (core/estimation/MembraneModel, batch at the end; an RLS runs live).
+//
+// Phases: baseline (still for baseline_s: the sensor's offset and noise), approach (until the
+// tick's mean force exceeds the baseline by contact_sigma standard deviations of a tick mean),
+// compress, return (velocity back; the last fraction of a period by a MoveAbsolute to the exact
+// start), hold (still for baseline_s: the end baseline), then the fit. The sensor's offset drifts
+// (0.02 uN/s in the simulator's config): the samples off the membrane on the way back and during
+// the hold give a second baseline, and the rows are corrected by the line through the two. A
+// constant force offset matters: at small indentations the fit explains it with k2 (0.1 uN is
+// several % of k2 at 50 um). The contact instant within the two ticks around detection is refined
+// by a change-point fit on the raw samples (constant baseline, then a jump plus a ramp), so the
+// indentation's origin is known to a few sensor samples rather than a tick.
+//
+// One row per tick: the mean of the tick's force samples (baseline subtracted, divided by the
+// cosine between the sensing axis and the motion, so it is the force along the motion), at the
+// samples' mean time, and the indentation x = encoder travel along the direction since the contact
+// point, interpolated at that time (StageHistory). The fit leaves out rows whose averaging window
+// straddles the contact instant, rows within half_window + 1 ticks of the reversal (the smoothed
+// x' is wrong there: a smoothing artefact, not noise), rows out of contact (x <= 0) and ticks
+// without a sample. The live RLS (telemetry, result "online") skips the same reversal rows but sees
+// the forces before the drift correction: a drift of 0.02 uN/s over a 70 s run looks like
+// hysteresis and biases its b by several %. Under the supervisor's force warning the speed is
+// scaled like every task's.
+//
+// Cancel (Task::stop with StopReason::Cancelled, from the engine's CancelTaskCommand): the task
+// returns to its start at the same speed and ends Cancelled there, so the probe never stays in the
+// membrane; a second cancel ends it at once, stopping the stage where it is. An emergency stop or a
+// safety trip ends it at once (motion is disabled).
+// Failures (the stage stops where it is): no contact within max_approach_um, a saturated or stale
+// force sensor, a timeout, a stage that cannot be read, a fit that cannot be made.
+// Engine thread only (a Task).
+#pragma once
+
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "core/engine/Task.h"
+#include "core/estimation/MembraneModel.h"
+
+namespace umanip {
+
+struct CompressConfig {
+  std::string stage = "probe";
+  std::string sensor = "probe";
+  /// Motion direction in the stage's frame (normalised); empty: toward toward_um in x-y.
+  std::vector<double> direction;
+  /// The point to move toward (the embryo's centre, stage frame), used when direction is empty.
+  std::vector<double> toward_um;
+  /// The sensor's sensing axis in the stage frame; empty: along the motion. The reading is divided
+  /// by its cosine with the direction (refused below 0.2: the sensor would not see the push).
+  std::vector<double> sensor_axis;
+  double speed_um_s = 5.0;          ///< thesis: 5 um/s in and out
+  double max_force_uN = 0.0;        ///< required, > 0, below the supervisor's stop threshold
+  double max_indentation_um = 300;  ///< stop pressing at this indentation too
+  double max_approach_um = 500;     ///< no contact within this travel: fail
+  double baseline_s = 0.5;
+  double contact_sigma = 5.0;
+  double stale_s = 0.1;  ///< no force sample for longer: fail
+  double return_tolerance_um = 0.5;
+  est::LocalPolyOptions derivative;
+  double online_lambda = 1.0;  ///< the live RLS's forgetting factor
+  double timeout_s = 0.0;      ///< 0: from the travel and the speed (with a 50 % margin + 10 s)
+};
+
+Status checkCompressConfig(const CompressConfig& c);
+
+/// One recorded tick.
+struct CompressSample {
+  double t_s = 0.0;         ///< since the task started (mean time of the tick's samples)
+  double force_uN = 0.0;    ///< along the motion, baseline subtracted
+  double reading_uN = 0.0;  ///< the sensor's mean reading, baseline subtracted
+  double x_um = 0.0;        ///< indentation (travel since the contact point)
+  bool loading = true;      ///< before the reversal
+  bool held = false;        ///< the tick had no sample (force repeated, not fitted)
+  bool used = false;        ///< entered the fit
+  double predicted_uN = 0.0;
+};
+
+class CompressTask final : public Task {
+ public:
+  explicit CompressTask(CompressConfig config);
+  std::string name() const override { return "compress"; }
+  Expected<std::vector<PlannedTarget>> start(const TaskContext& ctx) override;
+  TaskStep step(const TaskContext& ctx) override;
+  std::vector<std::string> stages() const override { return {m_config.stage}; }
+  nlohmann::json result() const override;
+
+  /// Cancelled: return to the start at the same speed, then end Cancelled (true). Other reasons:
+  /// end now (false).
+  bool stop(const TaskContext& ctx, StopReason why) override;
+  /// Every recorded row (after the task ended: with used and predicted_uN filled).
+  const std::vector<CompressSample>& samples() const noexcept { return m_samples; }
+  /// The batch fit, once the task succeeded.
+  const std::optional<est::MembraneFit>& fit() const noexcept { return m_fit; }
+
+ private:
+  enum class Phase { Baseline, Approach, Compress, Return, Settle, Hold, Done };
+  TaskStep fail(TaskStep s, const std::string& why);
+  TaskStep finish(TaskStep s, const TaskContext& ctx);
+  std::optional<double> travelAt(const TaskContext& ctx, Timestamp t) const;
+  void refineContact(const TaskContext& ctx, const std::vector<ForceSample>& window);
+  std::vector<double> velocity(double sign, const TaskContext& ctx) const;
+
+  CompressConfig m_config;
+  Phase m_phase = Phase::Baseline;
+  bool m_cancel = false;  ///< stop(Cancelled) asked for the return
+  bool m_cancelled = false;
+  Timestamp m_start{0};
+  std::vector<double> m_start_um;
+  std::vector<double> m_dir;
+  double m_cos = 1.0;
+  double m_timeout_s = 0.0;
+  // Force bookkeeping.
+  std::optional<Timestamp> m_last_sample_t;
+  std::vector<double> m_baseline_means;
+  std::vector<double> m_baseline_raw;
+  double m_baseline_uN = 0.0;
+  double m_baseline_t_s = 0.0;                  ///< mean time of the baseline's samples
+  double m_post_sum = 0.0, m_post_t_sum = 0.0;  ///< the end baseline (free return and hold)
+  std::size_t m_post_n = 0;
+  double m_hold_start_s = 0.0;
+  double m_sigma_mean_uN = 0.0;
+  double m_sigma_raw_uN = 0.0;
+  double m_threshold_uN = 0.0;
+  std::vector<ForceSample> m_prev_tick;
+  double m_last_mean_uN = 0.0;
+  // Contact and the record.
+  double m_contact_travel_um = 0.0;
+  double m_contact_t_s = 0.0;
+  double m_max_force_uN = 0.0;
+  double m_max_indentation_um = 0.0;
+  double m_max_travel_um = 0.0;
+  std::optional<std::size_t> m_reversal_row;
+  int m_out_of_contact_rows = 0;
+  bool m_recording = false;
+  std::vector<CompressSample> m_samples;
+  std::optional<est::OnlineMembraneEstimator> m_online;
+  std::optional<est::MembraneFit> m_fit;
+  nlohmann::json m_result = nlohmann::json::object();
+};
+
+}  // namespace umanip

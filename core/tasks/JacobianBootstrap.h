@@ -1,0 +1,109 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// The image-to-stage Jacobian from a few small moves, when nothing calibrated it yet (no entry in
+// the calibration store for this camera and zoom): the stage steps along each of its two image-
+// plane axes both ways and along the four diagonals, from where it is; the feature (the perception
+// pipeline's raw detection, never a fused position) is measured at each station in frames exposed
+// after the stage stood still; J and an offset are fitted to the nine stations by least squares,
+// dropping a disturbed station (residual above four times the median and 0.15 px: a speck at the
+// tip), and the stage goes back.
+// A first step that moves the feature less than min_px is made larger until it does (the scale is
+// not known: any zoom): to about 1.3 min_px from what it moved, or x4 when it moved too little to
+// tell. The column of the third axis is not observed (set to 0: a
+// servo leaves that axis alone), as with a one-layer virtual pattern. Every target is checked
+// against the supervisor's soft limits first (the task fails with its reason, never clamps).
+// A value type stepped once per tick by a task (JacobianBootstrapTask, or a servo task that finds
+// no Jacobian); engine thread.
+#pragma once
+
+#include <optional>
+#include <string>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "core/engine/Task.h"
+
+namespace umanip {
+
+struct JacobianBootstrapConfig {
+  std::string camera = "fine";
+  std::string stage = "probe";
+  std::string feature = "probe_tip";
+  int plane_axes[2] = {0, 1};  ///< the stage axes that move the feature across the image
+  double step_um = 10.0;       ///< first step; larger until the feature moves min_px
+  double min_px = 15.0;
+  double max_step_um = 2000.0;
+  int frames_per_point = 2;
+  double settle_tolerance_um = 0.3;  ///< encoders within this of the target, and still
+  double timeout_s = 30.0;
+};
+Status checkJacobianBootstrapConfig(const JacobianBootstrapConfig& c);
+
+class JacobianBootstrap {
+ public:
+  explicit JacobianBootstrap(JacobianBootstrapConfig config);
+
+  /// Starts from where the stage is; InvalidState without a position of the stage.
+  Status start(const TaskContext& ctx);
+  /// One tick: the stage commands to send now; done() once result() is set.
+  std::vector<StageCommand> step(const TaskContext& ctx);
+  bool done() const noexcept { return m_result.has_value(); }
+  /// The Jacobian (px per um, one column per stage axis, the third axis's 0), or why not.
+  const std::optional<Expected<ImageJacobian>>& result() const noexcept { return m_result; }
+  const std::string& message() const noexcept { return m_message; }
+  double progress() const noexcept;
+  double stepUm() const noexcept { return m_step_um; }
+  /// The largest residual of the stations kept (px) and how many were dropped.
+  double residualPx() const noexcept { return m_residual_px; }
+  int dropped() const noexcept { return m_dropped; }
+  const JacobianBootstrapConfig& config() const noexcept { return m_config; }
+
+ private:
+  struct Station {
+    std::vector<double> target_um;
+    bool measure = true;
+  };
+  void fail(const std::string& why);
+  void planStations();
+  void solve();
+
+  JacobianBootstrapConfig m_config;
+  std::vector<double> m_home_um;
+  std::vector<Station> m_stations;
+  std::size_t m_next = 0;
+  enum class Phase { Move, Settle, Measure } m_phase = Phase::Move;
+  Timestamp m_start{0};
+  Timestamp m_move_started{0};
+  std::optional<Timestamp> m_arrived;
+  std::optional<std::vector<double>> m_last_pos;
+  double m_last_frame_t_s = -1.0;
+  double m_step_um = 0.0;
+  std::vector<Eigen::Vector2d> m_samples_px;
+  std::vector<std::vector<double>> m_samples_um;
+  std::vector<std::pair<std::vector<double>, Eigen::Vector2d>> m_points;  ///< encoders, image
+  std::optional<Expected<ImageJacobian>> m_result;
+  std::optional<ImageJacobian> m_solved;
+  double m_residual_px = 0.0;
+  int m_dropped = 0;
+  std::string m_message;
+};
+
+/// The bootstrap as a task of its own ("jacobian-bootstrap"): on success the engine installs the
+/// Jacobian for (camera, stage). Result: {"jacobian_px_per_um", "step_um", "camera", "stage"}.
+class JacobianBootstrapTask final : public Task {
+ public:
+  explicit JacobianBootstrapTask(JacobianBootstrapConfig config) : m_boot(std::move(config)) {}
+  std::string name() const override { return "jacobian-bootstrap"; }
+  Expected<std::vector<PlannedTarget>> start(const TaskContext& ctx) override;
+  TaskStep step(const TaskContext& ctx) override;
+  std::vector<std::string> stages() const override { return {m_boot.config().stage}; }
+  nlohmann::json result() const override;
+
+ private:
+  JacobianBootstrap m_boot;
+};
+
+/// A Jacobian as JSON rows ([[...], [...]], px per um).
+nlohmann::json jacobianToJson(const ImageJacobian& j);
+
+}  // namespace umanip

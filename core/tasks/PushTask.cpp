@@ -1,0 +1,402 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+#include "core/tasks/PushTask.h"
+
+#include <algorithm>
+#include <cmath>
+#include <sstream>
+
+#include <Eigen/LU>
+
+#include "core/planning/Geometry.h"
+
+namespace umanip {
+
+namespace {
+
+bool finite(const PointPx& p) {
+  return std::isfinite(p.u_px) && std::isfinite(p.v_px);
+}
+
+std::string fmt(double v) {
+  std::ostringstream s;
+  s << v;
+  return s.str();
+}
+
+}  // namespace
+
+Expected<std::shared_ptr<PushTask>> PushTask::create(PushTaskConfig config) {
+  if (!finite(config.sphere_px) || !finite(config.target_px)) {
+    return makeError(ErrorCode::InvalidArgument, "push task: sphere_px or target_px not finite");
+  }
+  const std::pair<const char*, double> positive[] = {
+      {"search_radius_px", config.search_radius_px},
+      {"sphere_diameter_um", config.sphere_diameter_um},
+      {"travel_v_um_s", config.travel_v_um_s},
+      {"push_v_um_s", config.push_v_um_s},
+      {"gain_per_s", config.gain_per_s},
+      {"waypoint_tolerance_um", config.waypoint_tolerance_um},
+      {"backoff_um", config.backoff_um},
+      {"force_limit_uN", config.force_limit_uN},
+      {"tolerance_um", config.tolerance_um},
+      {"timeout_s", config.timeout_s}};
+  for (const auto& [name, v] : positive) {
+    if (!std::isfinite(v) || v <= 0.0) {
+      return makeError(ErrorCode::InvalidArgument, std::string("push task: ") + name + "=" +
+                                                       fmt(v) + " must be finite and > 0");
+    }
+  }
+  if (!std::isfinite(config.lift_um) || config.lift_um < 0.0 || config.max_pushes < 1 ||
+      (config.push_z_um && !std::isfinite(*config.push_z_um))) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "push task: lift_um must be >= 0, max_pushes >= 1, push_z_um finite");
+  }
+  config.planner.sphere_radius_um = config.sphere_diameter_um / 2.0;
+  if (Status s = plan::validateConfig(config.planner); !s) {
+    return s.withContext("push task");
+  }
+  return std::shared_ptr<PushTask>(new PushTask(std::move(config)));
+}
+
+Eigen::Vector2d PushTask::toStage(const PointPx& p) const {
+  const Eigen::Vector2d q(p.u_px, p.v_px);
+  return m_p0_um.head<2>() + m_a.inverse() * (q - m_tip0_px - m_jz * (m_z_push_um - m_p0_um.z()));
+}
+
+PointPx PushTask::toImage(const Eigen::Vector2d& xy_um) const {
+  const Eigen::Vector2d q =
+      m_tip0_px + m_a * (xy_um - m_p0_um.head<2>()) + m_jz * (m_z_push_um - m_p0_um.z());
+  return {q.x(), q.y()};
+}
+
+std::optional<PointPx> PushTask::detectNear(const TaskContext& ctx, const PointPx& near) const {
+  auto it = ctx.frames.find(m_config.camera);
+  if (it == ctx.frames.end() || !it->second) {
+    return std::nullopt;
+  }
+  const cv::Mat& img = it->second->image;
+  const double r = m_config.detector.expected_radius_px;
+  const int half = static_cast<int>(std::ceil(2.0 * r + m_config.search_radius_px));
+  cv::Rect roi(static_cast<int>(std::lround(near.u_px)) - half,
+               static_cast<int>(std::lround(near.v_px)) - half, 2 * half, 2 * half);
+  roi &= cv::Rect(0, 0, img.cols, img.rows);
+  if (roi.area() <= 0) {
+    return std::nullopt;
+  }
+  auto d = vision::detectSpheres(img, m_config.detector, roi);
+  if (!d) {
+    return std::nullopt;
+  }
+  std::optional<PointPx> best;
+  double best_d = m_config.search_radius_px;
+  for (const vision::Sphere& s : d->spheres) {
+    const double dist = std::hypot(s.u_px - near.u_px, s.v_px - near.v_px);
+    if (dist <= best_d) {
+      best_d = dist;
+      best = PointPx{s.u_px, s.v_px};
+    }
+  }
+  return best;
+}
+
+Status PushTask::queueNextLeg(const Eigen::Vector2d& probe_xy_um) {
+  std::vector<Eigen::Vector2d> spheres = m_others_um;
+  spheres.push_back(m_sphere_um);
+  const int idx = static_cast<int>(spheres.size()) - 1;
+  auto p = plan::planPush(m_config.planner, spheres, idx, m_target_um, probe_xy_um);
+  if (!p) {
+    return p.error().withContext("push task: planning push " + std::to_string(m_pushes + 1));
+  }
+  if (p->legs.empty()) {
+    return makeError(ErrorCode::Internal, "push task: the planner returned no leg");
+  }
+  const plan::PushLeg& leg = p->legs.front();
+  m_legs_planned = static_cast<int>(p->legs.size());
+  const double z = m_z_push_um;
+  for (std::size_t i = 1; i < leg.probe_path.points_um.size(); ++i) {
+    const Eigen::Vector2d& w = leg.probe_path.points_um[i];
+    m_waypoints.push_back({{w.x(), w.y(), z}, m_config.travel_v_um_s, false});
+  }
+  m_waypoints.push_back(
+      {{leg.probe_end_um.x(), leg.probe_end_um.y(), z}, m_config.push_v_um_s, true});
+  // Back off along the push line so the sphere is seen apart from the probe.
+  // As far as backoff_um if that is clear of the other spheres (the planner checked the push line
+  // back to the approach point only).
+  std::vector<plan::Disk> disks;
+  for (const Eigen::Vector2d& o : m_others_um) {
+    disks.push_back({o, m_config.planner.probe_radius_um + m_config.planner.sphere_radius_um +
+                            m_config.planner.clearance_um});
+  }
+  Eigen::Vector2d back = leg.probe_end_um - m_config.backoff_um * leg.direction;
+  if (!plan::segmentClear(leg.probe_end_um, back, disks)) {
+    back =
+        leg.probe_end_um -
+        std::min(m_config.backoff_um, (leg.probe_end_um - leg.approach_um).norm()) * leg.direction;
+  }
+  m_waypoints.push_back({{back.x(), back.y(), z}, m_config.travel_v_um_s, false});
+  m_expected_um = leg.sphere_to_um;
+  m_probe_travel_um += leg.probe_path.length_um + (leg.probe_end_um - leg.approach_um).norm();
+  std::ostringstream s;
+  s << "push " << m_pushes + 1 << ": leg 1 of " << p->legs.size() << ", sphere to ("
+    << leg.sphere_to_um.x() << ", " << leg.sphere_to_um.y() << ") um";
+  m_last_plan = s.str();
+  ++m_pushes;
+  return {};
+}
+
+Expected<std::vector<PlannedTarget>> PushTask::start(const TaskContext& ctx) {
+  auto jit = ctx.jacobians.find({m_config.camera, m_config.stage});
+  if (jit == ctx.jacobians.end() || jit->second.rows() != 2 || jit->second.cols() < 3) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "push task: no 2x3 image-to-stage jacobian for camera '" + m_config.camera +
+                         "' and stage '" + m_config.stage + "' (calibrate first)");
+  }
+  if (auto st = ctx.force_stop_uN.find(m_config.force_sensor);
+      st != ctx.force_stop_uN.end() && m_config.force_limit_uN >= st->second) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "push task: force_limit_uN=" + fmt(m_config.force_limit_uN) +
+                         " is not below the supervisor's stop threshold for '" +
+                         m_config.force_sensor + "' (" + fmt(st->second) + " uN)");
+  }
+  m_a = jit->second.leftCols<2>();
+  m_jz = jit->second.col(2);
+  if (!m_a.allFinite() || std::abs(m_a.determinant()) < 1e-9) {
+    return makeError(ErrorCode::InvalidArgument, "push task: the jacobian's x-y block is singular");
+  }
+  auto fit = ctx.perception.features.find(m_config.feature);
+  if (fit == ctx.perception.features.end() || !fit->second.valid) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "push task: feature '" + m_config.feature + "' is not tracked");
+  }
+  if (!ctx.stages.latest(m_config.stage) || ctx.stages.latest(m_config.stage)->size() < 3) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "push task: no x-y-z position for stage '" + m_config.stage + "'");
+  }
+  m_start = ctx.now;
+  m_phase = Phase::Anchor;
+  // The targets are planned once the stage stands still; each is checked then.
+  return std::vector<PlannedTarget>{};
+}
+
+Status PushTask::anchor(const TaskContext& ctx, const FeatureState& tip) {
+  auto pos = ctx.stages.positionAt(m_config.stage, fromSeconds(tip.frame_t_s));
+  if (!pos || pos->size() < 3) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "push task: no x-y-z position for stage '" + m_config.stage + "'");
+  }
+  m_tip0_px = {tip.position.u_px, tip.position.v_px};
+  m_p0_um = {(*pos)[0], (*pos)[1], (*pos)[2]};
+  auto now = ctx.stages.latest(m_config.stage);
+  m_z_push_um = m_config.push_z_um.value_or((*now)[2]);
+  const double px_per_um = std::sqrt(std::abs(m_a.determinant()));
+  m_config.detector.expected_radius_px = 0.5 * m_config.sphere_diameter_um * px_per_um;
+
+  // The sphere map, from the whole frame (thesis step 2).
+  auto it = ctx.frames.find(m_config.camera);
+  if (it == ctx.frames.end() || !it->second) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "push task: no frame from '" + m_config.camera + "'");
+  }
+  auto all = vision::detectSpheres(it->second->image, m_config.detector);
+  if (!all) {
+    return all.error().withContext("push task: detecting spheres");
+  }
+  std::optional<std::size_t> pushed;
+  double best = m_config.search_radius_px;
+  for (std::size_t i = 0; i < all->spheres.size(); ++i) {
+    const auto& s = all->spheres[i];
+    const double d = std::hypot(s.u_px - m_config.sphere_px.u_px, s.v_px - m_config.sphere_px.v_px);
+    if (d <= best) {
+      best = d;
+      pushed = i;
+    }
+  }
+  if (!pushed) {
+    return makeError(ErrorCode::InvalidArgument, "push task: no sphere detected within " +
+                                                     fmt(m_config.search_radius_px) + " px of (" +
+                                                     fmt(m_config.sphere_px.u_px) + ", " +
+                                                     fmt(m_config.sphere_px.v_px) + ")");
+  }
+  for (std::size_t i = 0; i < all->spheres.size(); ++i) {
+    const Eigen::Vector2d xy = toStage({all->spheres[i].u_px, all->spheres[i].v_px});
+    if (i == *pushed) {
+      m_sphere_um = xy;
+    } else {
+      m_others_um.push_back(xy);
+    }
+  }
+  m_target_um = toStage(m_config.target_px);
+  m_error_um = (m_target_um - m_sphere_um).norm();
+  m_initial_error_um = m_error_um;
+  // Down (or up) to the pushing height first, where the probe is.
+  m_waypoints.push_back({{(*now)[0], (*now)[1], m_z_push_um}, m_config.travel_v_um_s, false});
+  if (Status s = queueNextLeg({(*now)[0], (*now)[1]}); !s) {
+    return s;
+  }
+  std::vector<std::vector<double>> planned;
+  for (const Waypoint& w : m_waypoints) {
+    planned.push_back({w.p_um.x(), w.p_um.y(), w.p_um.z()});
+  }
+  planned.push_back({m_target_um.x(), m_target_um.y(), m_z_push_um + m_config.lift_um});
+  for (const auto& p : planned) {
+    if (ctx.check_target) {
+      if (Status s = ctx.check_target(m_config.stage, p); !s) {
+        return s;
+      }
+    }
+  }
+  return {};
+}
+
+TaskStep PushTask::step(const TaskContext& ctx) {
+  TaskStep out;
+  const std::vector<double> zero(3, 0.0);
+  const auto stop = [&](TaskPhase phase, std::string msg) {
+    out.phase = phase;
+    out.message = std::move(msg);
+    out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, zero});
+    return out;
+  };
+  const double t = toSeconds(ctx.now - m_start);
+  if (t > m_config.timeout_s) {
+    return stop(TaskPhase::Failed, "not done within " + fmt(m_config.timeout_s) + " s");
+  }
+  // Force first: whatever the phase, above the limit the probe stops.
+  if (auto f = ctx.forces.find(m_config.force_sensor); f != ctx.forces.end()) {
+    for (const ForceSample& s : f->second) {
+      m_max_force_uN = std::max(m_max_force_uN, std::abs(s.force_uN));
+    }
+  }
+  if (m_max_force_uN > m_config.force_limit_uN) {
+    return stop(TaskPhase::Failed, "force " + fmt(m_max_force_uN) +
+                                       " uN above force_limit_uN=" + fmt(m_config.force_limit_uN));
+  }
+  auto pos = ctx.stages.latest(m_config.stage);
+  if (!pos || pos->size() < 3) {
+    out.message = "waiting for the stage's position";
+    out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, zero});
+    return out;
+  }
+  const Eigen::Vector3d p((*pos)[0], (*pos)[1], (*pos)[2]);
+  if (m_phase == Phase::Anchor) {
+    // Still: the encoders moved less than 0.05 um since the last tick; then a tip measured in a
+    // frame whose exposure began after that.
+    const bool still = m_last_pos && (Eigen::Map<const Eigen::Vector3d>(m_last_pos->data()) - p)
+                                             .norm() < 0.05;
+    m_last_pos = *pos;
+    if (!still) {
+      m_still_since.reset();
+    } else if (!m_still_since) {
+      m_still_since = ctx.now;
+    }
+    auto fit = ctx.perception.features.find(m_config.feature);
+    auto frame = ctx.frames.find(m_config.camera);
+    const double exposure_s =
+        frame != ctx.frames.end() && frame->second ? 0.5e-6 * frame->second->exposure_us : 0.0;
+    out.message = "waiting for the probe to stand still";
+    out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, zero});
+    if (!m_still_since || fit == ctx.perception.features.end() || !fit->second.valid ||
+        fit->second.frame_t_s - exposure_s < toSeconds(*m_still_since)) {
+      if (t > 5.0) {
+        return stop(TaskPhase::Failed, "the probe did not stand still, or its tip was not seen, "
+                                       "within 5 s");
+      }
+      return out;
+    }
+    if (Status s = anchor(ctx, fit->second); !s) {
+      return stop(TaskPhase::Failed, s.message());
+    }
+    m_phase = Phase::Move;
+    out.commands.clear();
+    out.message = m_last_plan;
+    return out;
+  }
+  out.overlays.push_back({Overlay::Shape::Circle,
+                          m_config.camera,
+                          {m_config.target_px},
+                          m_config.detector.expected_radius_px,
+                          1.5,
+                          {255, 60, 60, 255},
+                          "push target"});
+  out.progress = std::clamp(1.0 - m_error_um / std::max(m_initial_error_um, 1e-9), 0.0, 1.0);
+
+  if (m_phase == Phase::Move || m_phase == Phase::Lift) {
+    while (!m_waypoints.empty() &&
+           (m_waypoints.front().p_um - p).norm() <= m_config.waypoint_tolerance_um) {
+      m_waypoints.pop_front();
+    }
+    if (m_waypoints.empty()) {
+      if (m_phase == Phase::Lift) {
+        m_phase = Phase::Done;
+        out.progress = 1.0;
+        return stop(TaskPhase::Succeeded, "sphere within " + fmt(m_error_um) + " um of the target");
+      }
+      m_phase = Phase::Measure;
+      // A frame exposed after the stage has come to rest (a few frame periods on).
+      m_measure_after = ctx.now + fromSeconds(3.0 * ctx.period_s);
+      out.message = "measuring the sphere";
+      out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, zero});
+      return out;
+    }
+    const Waypoint& w = m_waypoints.front();
+    Eigen::Vector3d v = m_config.gain_per_s * (w.p_um - p);
+    if (v.norm() > w.v_um_s) {
+      v *= w.v_um_s / v.norm();
+    }
+    v *= ctx.velocity_scale;
+    out.message = w.pushing ? "pushing: " + m_last_plan
+                            : (m_phase == Phase::Lift ? "lifting the probe" : "approaching");
+    out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, {v.x(), v.y(), v.z()}});
+    return out;
+  }
+  if (m_phase == Phase::Measure) {
+    out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, zero});
+    auto it = ctx.frames.find(m_config.camera);
+    if (it == ctx.frames.end() || !it->second || it->second->timestamp < m_measure_after) {
+      out.message = "measuring the sphere";
+      return out;
+    }
+    const Eigen::Vector2d expected = m_expected_um.value_or(m_sphere_um);
+    auto seen = detectNear(ctx, toImage(expected));
+    if (!seen) {
+      return stop(TaskPhase::Failed, "the pushed sphere is not seen near where it should be");
+    }
+    m_sphere_um = toStage(*seen);
+    m_error_um = (m_target_um - m_sphere_um).norm();
+    out.overlays.push_back({Overlay::Shape::Point,
+                            m_config.camera,
+                            {*seen},
+                            0.0,
+                            2.0,
+                            {60, 255, 60, 255},
+                            "pushed sphere"});
+    if (m_error_um <= m_config.tolerance_um) {
+      m_phase = Phase::Lift;
+      m_waypoints.push_back(
+          {{p.x(), p.y(), m_z_push_um + m_config.lift_um}, m_config.travel_v_um_s, false});
+      out.message = "lifting the probe";
+      return out;
+    }
+    if (m_pushes >= m_config.max_pushes) {
+      return stop(TaskPhase::Failed, "still " + fmt(m_error_um) + " um from the target after " +
+                                         std::to_string(m_pushes) + " pushes");
+    }
+    if (Status s = queueNextLeg(p.head<2>()); !s) {
+      return stop(TaskPhase::Failed, s.message());
+    }
+    m_phase = Phase::Move;
+    out.message = m_last_plan;
+    return out;
+  }
+  return stop(TaskPhase::Succeeded, "");
+}
+
+nlohmann::json PushTask::result() const {
+  return {{"pushes", m_pushes},
+          {"error_um", m_error_um},
+          {"max_force_uN", m_max_force_uN},
+          {"probe_travel_um", m_probe_travel_um},
+          {"legs_in_last_plan", m_legs_planned}};
+}
+
+}  // namespace umanip

@@ -1,0 +1,107 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// Pushing one microsphere to an image point with the probe (thesis 3.3.1 steps 5-8, 5.1.2). The
+// stage<->image mapping is the calibrated image-to-stage Jacobian (camera, stage) anchored at the
+// tracked probe tip once the stage stands still (a frame exposed while it moved pairs the image
+// with an encoder position interpolated between ticks, off by up to a micrometre or two); spheres are detected in the camera's frames and planned
+// around in stage micrometres (core/planning). The task then pushes leg by leg: the probe follows
+// the planned collision-free path to the approach point (straight velocity segments, so the stage
+// moves on the planned lines), pushes slowly along the push line while watching the force (above
+// force_limit_uN: stop and fail), backs off so the sphere is seen apart from the probe, detects
+// the sphere near where it should be and replans from where it really is, until its centre is
+// within tolerance_um of the target; then lifts the probe. Engine thread only.
+#pragma once
+
+#include <deque>
+#include <memory>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "core/engine/Task.h"
+#include "core/planning/PushPlanner.h"
+#include "core/vision/Spheres.h"
+
+namespace umanip {
+
+struct PushTaskConfig {
+  std::string camera = "fine";
+  std::string stage = "probe";
+  std::string feature = "probe_tip";  ///< the tracked tip that anchors the mapping at start
+  std::string force_sensor = "probe";
+  PointPx sphere_px;                ///< roughly where the sphere to push is
+  PointPx target_px;                ///< where its centre must end up
+  double search_radius_px = 40;     ///< the sphere is the nearest detection within this
+  double sphere_diameter_um = 70;   ///< thesis 5.1.2
+  plan::PlannerConfig planner;      ///< sphere_radius_um is replaced by sphere_diameter_um / 2
+  std::optional<double> push_z_um;  ///< stage z while pushing; unset: where the stage is at start
+  double lift_um = 60.0;            ///< the probe is lifted by this at the end
+  double travel_v_um_s = 150.0;     ///< along the probe paths
+  double push_v_um_s = 20.0;        ///< while pushing
+  double gain_per_s = 4.0;          ///< waypoint approach: v = gain * remaining, capped
+  double waypoint_tolerance_um = 0.3;
+  double backoff_um = 40.0;       ///< after a push, so the sphere is seen apart from the probe
+  double force_limit_uN = 400.0;  ///< |force| above this: stop and fail
+  double tolerance_um = 1.0;      ///< done when the detected centre is this close to the target
+  int max_pushes = 12;
+  double timeout_s = 180.0;
+  vision::SphereDetectorParams detector;  ///< expected_radius_px is set from the mapping
+};
+
+class PushTask final : public Task {
+ public:
+  /// Refuses non-finite points, non-positive speeds, tolerances, limits or a bad planner config.
+  static Expected<std::shared_ptr<PushTask>> create(PushTaskConfig config);
+
+  std::string name() const override { return "push"; }
+  Expected<std::vector<PlannedTarget>> start(const TaskContext& ctx) override;
+  TaskStep step(const TaskContext& ctx) override;
+  std::vector<std::string> stages() const override { return {m_config.stage}; }
+  nlohmann::json result() const override;
+
+ private:
+  struct Waypoint {
+    Eigen::Vector3d p_um;
+    double v_um_s = 0.0;
+    bool pushing = false;
+  };
+  enum class Phase { Anchor, Move, Measure, Lift, Done };
+
+  explicit PushTask(PushTaskConfig config) : m_config(std::move(config)) {}
+  Eigen::Vector2d toStage(const PointPx& p) const;
+  PointPx toImage(const Eigen::Vector2d& xy_um) const;
+  /// The sphere nearest `near_px` in the camera's newest frame (ROI around it), if any.
+  std::optional<PointPx> detectNear(const TaskContext& ctx, const PointPx& near_px) const;
+  /// Plans from the sphere's and the probe's positions now and queues the first leg.
+  Status queueNextLeg(const Eigen::Vector2d& probe_xy_um);
+  /// With the stage still and a frame exposed since: the mapping, the sphere map and the first
+  /// leg (each waypoint checked against the soft limits).
+  Status anchor(const TaskContext& ctx, const FeatureState& tip);
+
+  PushTaskConfig m_config;
+  Eigen::Matrix2d m_a;        ///< px per um, stage x-y
+  Eigen::Vector2d m_jz;       ///< px per um of stage z
+  Eigen::Vector2d m_tip0_px;  ///< the tip at start ...
+  Eigen::Vector3d m_p0_um;    ///< ... and the stage there
+  double m_z_push_um = 0.0;
+  Eigen::Vector2d m_target_um;
+  Eigen::Vector2d m_sphere_um;  ///< the pushed sphere (last measured)
+  std::vector<Eigen::Vector2d> m_others_um;
+  std::deque<Waypoint> m_waypoints;
+  Phase m_phase = Phase::Anchor;
+  std::optional<std::vector<double>> m_last_pos;  ///< Anchor: the encoders at the last tick
+  std::optional<Timestamp> m_still_since;         ///< Anchor: the stage has not moved since
+  Timestamp m_start{0};
+  Timestamp m_measure_after{0};
+  std::optional<Eigen::Vector2d> m_expected_um;  ///< where the sphere should be after this leg
+  int m_pushes = 0;
+  int m_legs_planned = 0;
+  double m_max_force_uN = 0.0;
+  double m_error_um = 0.0;
+  double m_initial_error_um = 0.0;
+  double m_probe_travel_um = 0.0;
+  std::string m_last_plan;
+};
+
+}  // namespace umanip

@@ -1,0 +1,83 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// Visual servoing as an engine task (thesis 3.1.3, 5.1.1): drive one tracked feature along a
+// Trajectory (a constant target for micropositioning) with one of the servo laws. The measured
+// feature is a frame old; for laws that want it (ours), the task predicts it to the present by
+// adding the stage's encoder motion since the frame's exposure, mapped through the Jacobian.
+// The Jacobian is the engine's (calibration store, calibration task); when the engine has none for
+// this camera and stage, the task first measures one by a bootstrap of small moves
+// (JacobianBootstrap), installs it, and then servoes. Telemetry: target_u_px/v_px, measured_*,
+// predicted_*, error_px, settled (0/1), v<i>_um_s, v_max_um_s. Engine thread only.
+#pragma once
+
+#include <deque>
+#include <memory>
+#include <optional>
+#include <string>
+
+#include "core/control/ServoLaw.h"
+#include "core/control/Trajectory.h"
+#include "core/engine/Task.h"
+#include "core/tasks/JacobianBootstrap.h"
+
+namespace umanip {
+
+struct ServoTaskConfig {
+  std::string camera = "fine";
+  std::string feature = "probe_tip";
+  std::string stage = "probe";
+  ServoLawKind law = ServoLawKind::Predictive;
+  ServoGains gains;
+  /// Target: a fixed point (micropositioning) or a path started at the feature (tracking).
+  std::optional<PointPx> target;
+  std::optional<TrajectorySpec> path;  ///< origin_px replaced by the feature at start
+  double tolerance_px = 1.0;
+  double hold_s = 0.1;
+  double timeout_s = 10.0;          ///< point: fail if not settled; path: its duration
+  bool finish_when_settled = true;  ///< point only
+  int max_lost_frames = 10;         ///< feature invalid this many ticks in a row: fail
+  /// No Jacobian in the engine: measure one first (camera, stage and feature are this task's);
+  /// false: refuse the task instead.
+  bool bootstrap_if_missing = true;
+  JacobianBootstrapConfig bootstrap;
+};
+
+class ServoTask final : public Task {
+ public:
+  /// Refuses a config without a target or path, or with bad gains (InvalidArgument).
+  static Expected<std::shared_ptr<ServoTask>> create(ServoTaskConfig config);
+
+  std::string name() const override { return m_config.path ? "trajectory" : "servo"; }
+  Expected<std::vector<PlannedTarget>> start(const TaskContext& ctx) override;
+  TaskStep step(const TaskContext& ctx) override;
+  std::vector<std::string> stages() const override { return {m_config.stage}; }
+  nlohmann::json result() const override;
+
+ private:
+  explicit ServoTask(ServoTaskConfig config, std::unique_ptr<ServoLaw> law)
+      : m_config(std::move(config)), m_law(std::move(law)) {}
+  /// The feature predicted to ctx.now (or as measured, for laws that do not want prediction).
+  std::optional<Eigen::Vector2d> estimate(const TaskContext& ctx, const FeatureState& f,
+                                          const ImageJacobian& j) const;
+  /// With the Jacobian known: the law's limits, the trajectory from the feature, the targets the
+  /// path will reach.
+  Expected<std::vector<PlannedTarget>> begin(const TaskContext& ctx, const ImageJacobian& j);
+  TaskStep servo(const TaskContext& ctx);
+
+  ServoTaskConfig m_config;
+  std::unique_ptr<ServoLaw> m_law;
+  std::optional<JacobianBootstrap> m_boot;  ///< measuring the Jacobian first
+  std::optional<Trajectory> m_trajectory;
+  ImageJacobian m_jacobian;
+  Timestamp m_start{0};
+  double m_initial_error_px = 0.0;
+  int m_lost = 0;
+  std::optional<double> m_within_since_s;  ///< task time the error entered the tolerance
+  std::optional<double> m_settle_time_s;
+  double m_last_error_px = 0.0;
+  double m_max_v_um_s = 0.0;
+  Eigen::VectorXd m_last_v_um_s;   ///< the last velocity commanded
+  Eigen::VectorXd m_model_v_um_s;  ///< the stage's modelled velocity now (the law's v_now)
+  std::deque<PointPx> m_travelled;
+};
+
+}  // namespace umanip

@@ -1,0 +1,429 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+#include "core/tasks/VirtualPatternTask.h"
+
+#include <algorithm>
+#include <cmath>
+
+#include <Eigen/LU>
+
+#include "devices/api/Checks.h"
+
+namespace umanip {
+
+namespace {
+
+constexpr std::string_view kWho = "virtual pattern";
+
+Eigen::Vector3d worldOf(const std::vector<double>& p) {
+  Eigen::Vector3d w = Eigen::Vector3d::Zero();
+  for (std::size_t i = 0; i < 3 && i < p.size(); ++i) {
+    w(static_cast<Eigen::Index>(i)) = p[i];
+  }
+  return w;
+}
+
+cv::Rect windowAround(const Eigen::Vector2d& c, int half, const cv::Size& size) {
+  const cv::Rect r(static_cast<int>(std::lround(c.x())) - half,
+                   static_cast<int>(std::lround(c.y())) - half, 2 * half + 1, 2 * half + 1);
+  return r & cv::Rect(0, 0, size.width, size.height);
+}
+
+}  // namespace
+
+Status checkVirtualPatternConfig(const VirtualPatternConfig& c) {
+  if (!c.locate) {
+    return makeError(ErrorCode::InvalidArgument, "virtual pattern: no feature locator");
+  }
+  if (Status s = checkPositive(kWho, "pixel_um", c.pixel_um); !s) {
+    return s;
+  }
+  if (c.grid_u < 4 || c.grid_v < 4) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "virtual pattern: a " + std::to_string(c.grid_u) + " x " +
+                         std::to_string(c.grid_v) +
+                         " grid is too small (at least 4 x 4: with fewer points a mislocated one "
+                         "cannot be told from the model)");
+  }
+  if (Status s = checkInRange(kWho, "span_fraction", c.span_fraction, 0.05, 0.9); !s) {
+    return s;
+  }
+  if (c.layer_offsets_um.empty()) {
+    return makeError(ErrorCode::InvalidArgument, "virtual pattern: no layer (give 0 for one)");
+  }
+  for (double z : c.layer_offsets_um) {
+    if (Status s = checkFinite(kWho, "layer_offsets_um", z); !s) {
+      return s;
+    }
+  }
+  if (c.layer_offsets_um.size() > 1 && c.normal_axis < 0) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "virtual pattern: layers need a third stage axis (normal_axis)");
+  }
+  if (c.plane_axes[0] < 0 || c.plane_axes[1] < 0 || c.plane_axes[0] == c.plane_axes[1] ||
+      c.normal_axis == c.plane_axes[0] || c.normal_axis == c.plane_axes[1] || c.plane_axes[0] > 2 ||
+      c.plane_axes[1] > 2 || c.normal_axis > 2) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "virtual pattern: plane axes " + std::to_string(c.plane_axes[0]) + ", " +
+                         std::to_string(c.plane_axes[1]) + " and normal axis " +
+                         std::to_string(c.normal_axis) + " must be distinct axes 0..2");
+  }
+  if (c.frames_per_point < 1) {
+    return makeError(ErrorCode::InvalidArgument, "virtual pattern: frames_per_point must be >= 1");
+  }
+  for (auto [name, v] : {std::pair{"bootstrap_step_um", c.bootstrap_step_um},
+                         std::pair{"min_bootstrap_px", c.min_bootstrap_px},
+                         std::pair{"max_bootstrap_step_um", c.max_bootstrap_step_um},
+                         std::pair{"settle_tolerance_um", c.settle_tolerance_um},
+                         std::pair{"timeout_s", c.timeout_s}}) {
+    if (Status s = checkPositive(kWho, name, v); !s) {
+      return s;
+    }
+  }
+  if (c.search_half_px < 4) {
+    return makeError(ErrorCode::InvalidArgument, "virtual pattern: search_half_px must be >= 4");
+  }
+  return {};
+}
+
+VirtualPatternTask::VirtualPatternTask(VirtualPatternConfig config) : m_config(std::move(config)) {}
+
+Expected<std::vector<PlannedTarget>> VirtualPatternTask::start(const TaskContext& ctx) {
+  if (Status s = checkVirtualPatternConfig(m_config); !s) {
+    return s;
+  }
+  auto frame = ctx.frames.find(m_config.camera);
+  if (frame == ctx.frames.end() || !frame->second) {
+    return makeError(ErrorCode::InvalidState,
+                     "virtual pattern: no frame from camera '" + m_config.camera + "' yet");
+  }
+  m_image_size = frame->second->image.size();
+  auto home = ctx.stages.latest(m_config.stage);
+  if (!home) {
+    return makeError(ErrorCode::InvalidState,
+                     "virtual pattern: no position of stage '" + m_config.stage + "' yet");
+  }
+  const int need = std::max({m_config.plane_axes[0], m_config.plane_axes[1],
+                             m_config.layer_offsets_um.size() > 1 ? m_config.normal_axis : 0});
+  if (static_cast<int>(home->size()) <= need) {
+    return makeError(ErrorCode::InvalidArgument, "virtual pattern: stage '" + m_config.stage +
+                                                     "' has " + std::to_string(home->size()) +
+                                                     " axes; the pattern uses axis " +
+                                                     std::to_string(need));
+  }
+  m_home_um = *home;
+  m_zoom = ctx.optics ? std::optional<double>(ctx.optics->zoom) : std::nullopt;
+  m_bootstrap = true;
+  m_bootstrap_step_um = m_config.bootstrap_step_um;
+  m_stations.clear();
+  m_stations.push_back({m_home_um, std::nullopt, true});
+  for (int a : m_config.plane_axes) {
+    Station st{m_home_um, std::nullopt, true};
+    st.target_um[static_cast<std::size_t>(a)] += m_bootstrap_step_um;
+    m_stations.push_back(st);
+  }
+  m_planned_points =
+      3 + m_config.grid_u * m_config.grid_v * static_cast<int>(m_config.layer_offsets_um.size());
+  m_next = 0;
+  m_phase = Phase::Move;
+  m_start = ctx.now;
+  m_points.clear();
+  m_boot_points.clear();
+  m_dropped = 0;
+  m_calibration.reset();
+  m_result = nlohmann::json::object();
+  std::vector<PlannedTarget> planned;
+  for (const auto& st : m_stations) {
+    planned.push_back({m_config.stage, st.target_um});
+  }
+  return planned;
+}
+
+TaskStep VirtualPatternTask::fail(TaskStep s, const std::string& why) {
+  s.phase = TaskPhase::Failed;
+  s.message = "virtual pattern: " + why;
+  m_result = {{"error", s.message}};
+  return s;
+}
+
+Status VirtualPatternTask::planAfterBootstrap() {
+  const auto& b = m_boot_points;
+  const Eigen::Vector2d d0 = b[1].image_px - b[0].image_px;
+  const Eigen::Vector2d d1 = b[2].image_px - b[0].image_px;
+  const double moved = std::min(d0.norm(), d1.norm());
+  if (moved < m_config.min_bootstrap_px) {
+    if (4.0 * m_bootstrap_step_um > m_config.max_bootstrap_step_um) {
+      return makeError(ErrorCode::InvalidState,
+                       "the feature moved only " + formatNumber(moved) + " px for a " +
+                           formatNumber(m_bootstrap_step_um) + " um move of stage '" +
+                           m_config.stage + "': is it the stage this camera sees?");
+    }
+    // A bigger step: keep the home measurement, redo the two moves.
+    m_bootstrap_step_um *= 4.0;
+    m_boot_points.resize(1);
+    m_stations.clear();
+    for (int a : m_config.plane_axes) {
+      Station st{m_home_um, std::nullopt, true};
+      st.target_um[static_cast<std::size_t>(a)] += m_bootstrap_step_um;
+      st.predicted_px = b[0].image_px + (a == m_config.plane_axes[0] ? d0 : d1) * 4.0;
+      m_stations.push_back(st);
+    }
+    m_next = 0;
+    return {};
+  }
+  Eigen::Matrix2d rough_j;  // px per um on the plane axes
+  rough_j.col(0) = d0 / m_bootstrap_step_um;
+  rough_j.col(1) = d1 / m_bootstrap_step_um;
+  if (std::abs(rough_j.determinant()) < 1e-6 * rough_j.squaredNorm()) {
+    return makeError(ErrorCode::InvalidState,
+                     "stage axes " + std::to_string(m_config.plane_axes[0]) + " and " +
+                         std::to_string(m_config.plane_axes[1]) +
+                         " move the feature along one line in camera '" + m_config.camera + "'");
+  }
+  const Eigen::Vector2d home_px = b[0].image_px;
+  const Eigen::Matrix2d inv = rough_j.inverse();
+  const Eigen::Vector2d centre(0.5 * (m_image_size.width - 1), 0.5 * (m_image_size.height - 1));
+  const Eigen::Vector2d span =
+      m_config.span_fraction * Eigen::Vector2d(m_image_size.width - 1, m_image_size.height - 1);
+  m_stations.clear();
+  for (double layer : m_config.layer_offsets_um) {
+    for (int j = 0; j < m_config.grid_v; ++j) {
+      for (int k = 0; k < m_config.grid_u; ++k) {
+        const int i = (j % 2 == 0) ? k : m_config.grid_u - 1 - k;  // serpentine: short moves
+        const Eigen::Vector2d p =
+            centre + Eigen::Vector2d((double(i) / (m_config.grid_u - 1) - 0.5) * span.x(),
+                                     (double(j) / (m_config.grid_v - 1) - 0.5) * span.y());
+        const Eigen::Vector2d d = inv * (p - home_px);
+        Station st{m_home_um, p, true};
+        st.target_um[static_cast<std::size_t>(m_config.plane_axes[0])] += d.x();
+        st.target_um[static_cast<std::size_t>(m_config.plane_axes[1])] += d.y();
+        if (m_config.normal_axis >= 0 && layer != 0.0) {
+          st.target_um[static_cast<std::size_t>(m_config.normal_axis)] += layer;
+        }
+        m_stations.push_back(st);
+      }
+    }
+  }
+  m_stations.push_back({m_home_um, std::nullopt, false});  // back where it started
+  m_bootstrap = false;
+  m_next = 0;
+  return {};
+}
+
+TaskStep VirtualPatternTask::step(const TaskContext& ctx) {
+  TaskStep s;
+  const double t_s = toSeconds(ctx.now - m_start);
+  for (const auto& p : m_points) {
+    s.overlays.push_back({Overlay::Shape::Circle,
+                          m_config.camera,
+                          {{p.image_px.x(), p.image_px.y()}},
+                          4.0,
+                          1.0,
+                          {80, 230, 120, 255},
+                          "pattern"});
+  }
+  const int measured = static_cast<int>(m_points.size() + m_boot_points.size());
+  s.progress = std::min(0.95, 0.95 * measured / std::max(1, m_planned_points));
+  if (t_s > m_config.timeout_s) {
+    return fail(s, "not done after " + formatNumber(m_config.timeout_s) + " s (" +
+                       std::to_string(m_points.size()) + " grid points measured)");
+  }
+  if (m_next >= m_stations.size()) {
+    return fail(s, "no station to go to (internal)");
+  }
+  const Station& st = m_stations[m_next];
+  const std::string where = m_bootstrap  ? "bootstrap point " + std::to_string(m_next + 1)
+                            : st.measure ? "grid point " + std::to_string(m_points.size() + 1) +
+                                               " of " + std::to_string(m_stations.size() - 1)
+                                         : "the start position";
+  switch (m_phase) {
+    case Phase::Move: {
+      if (ctx.check_target) {
+        if (Status r = ctx.check_target(m_config.stage, st.target_um); !r) {
+          return fail(s, where + ": " + r.message());
+        }
+      }
+      s.commands.push_back({m_config.stage, StageCommand::Kind::MoveAbsolute, st.target_um});
+      m_move_started = ctx.now;
+      m_last_pos.reset();
+      m_phase = Phase::Settle;
+      s.message = "moving to " + where;
+      return s;
+    }
+    case Phase::Settle: {
+      auto pos = ctx.stages.latest(m_config.stage);
+      if (!pos || pos->size() != st.target_um.size()) {
+        s.message = "waiting for the stage's position";
+        return s;
+      }
+      bool there = true, still = m_last_pos.has_value();
+      for (std::size_t i = 0; i < pos->size(); ++i) {
+        there = there && std::abs((*pos)[i] - st.target_um[i]) <= m_config.settle_tolerance_um;
+        still =
+            still && std::abs((*pos)[i] - (*m_last_pos)[i]) <= 0.25 * m_config.settle_tolerance_um;
+      }
+      m_last_pos = pos;
+      if (!(there && still)) {
+        if (toSeconds(ctx.now - m_move_started) > 20.0) {
+          return fail(s, "stage '" + m_config.stage + "' did not reach " + where + " within 20 s");
+        }
+        s.message = "moving to " + where;
+        return s;
+      }
+      if (!st.measure) {
+        return finish(s, t_s);
+      }
+      m_arrived = ctx.now;
+      m_samples_px.clear();
+      m_samples_um.clear();
+      m_phase = Phase::Measure;
+      [[fallthrough]];
+    }
+    case Phase::Measure: {
+      auto it = ctx.frames.find(m_config.camera);
+      const FramePtr frame = it == ctx.frames.end() ? nullptr : it->second;
+      // A frame whose exposure began after the stage was seen still at the target, one per sample.
+      if (!frame || frame->sequence == m_last_sequence ||
+          frame->timestamp - fromSeconds(0.5e-6 * frame->exposure_us) < *m_arrived) {
+        s.message = "waiting for a frame at " + where;
+        return s;
+      }
+      m_last_sequence = frame->sequence;
+      Expected<Eigen::Vector2d> found = makeError(ErrorCode::InvalidState, "not searched");
+      if (st.predicted_px) {
+        const cv::Rect roi = windowAround(*st.predicted_px, m_config.search_half_px, m_image_size);
+        if (!roi.empty()) {
+          found = m_config.locate(frame->image, roi);
+        }
+      }
+      if (!found) {
+        found = m_config.locate(frame->image, cv::Rect());
+      }
+      if (!found) {
+        return fail(s, where + ": the feature was not found (" + found.error().message() + ")");
+      }
+      auto at = ctx.stages.positionAt(m_config.stage, frame->timestamp);
+      m_samples_px.push_back(*found);
+      m_samples_um.push_back(at ? *at : st.target_um);
+      if (static_cast<int>(m_samples_px.size()) < m_config.frames_per_point) {
+        s.message = "measuring " + where;
+        return s;
+      }
+      calib::Correspondence c;
+      for (std::size_t k = 0; k < m_samples_px.size(); ++k) {
+        c.image_px += m_samples_px[k] / double(m_samples_px.size());
+        c.world_um += worldOf(m_samples_um[k]) / double(m_samples_um.size());
+      }
+      (m_bootstrap ? m_boot_points : m_points).push_back(c);
+      m_phase = Phase::Move;
+      ++m_next;
+      if (m_next == m_stations.size() && m_bootstrap) {
+        if (Status r = planAfterBootstrap(); !r) {
+          return fail(s, r.message());
+        }
+      }
+      s.message = "measured " + where;
+      return s;
+    }
+  }
+  return s;
+}
+
+TaskStep VirtualPatternTask::finish(TaskStep s, double t_s) {
+  calib::CalibrationOptions o;
+  o.pixel_um = m_config.pixel_um;
+  o.cx_px = 0.5 * (m_image_size.width - 1);
+  o.cy_px = 0.5 * (m_image_size.height - 1);
+  o.estimate_distortion = m_config.estimate_distortion;
+  o.prior_R = m_config.prior_R;
+  auto cal = calib::calibrateWeakPerspective(m_points, o);
+  if (!cal) {
+    return fail(s, "calibration: " + cal.error().message());
+  }
+  // Points far off the model (a speck on the tip, a sphere in the way) are dropped, the worst
+  // first and one at a time (an outlier also pulls the fit towards itself and inflates its
+  // neighbours' errors), and the model is solved again, until none is left. "Far": five times the
+  // median error, and at least half a pixel. More than a fifth of the points off is a failure, not
+  // a calibration. This needs enough points for the median to be the good ones' (the config
+  // asks for a 4 x 4 grid at least).
+  std::vector<calib::Correspondence> kept = m_points;
+  for (int round = 0; round < static_cast<int>(m_points.size()) / 5 + 1; ++round) {
+    const std::vector<double>& err = cal->reprojection.errors_px;
+    std::vector<double> e = err;
+    std::nth_element(e.begin(), e.begin() + static_cast<long>(e.size() / 2), e.end());
+    const double limit = std::max(0.5, 5.0 * e[e.size() / 2]);
+    const auto worst =
+        static_cast<std::size_t>(std::max_element(err.begin(), err.end()) - err.begin());
+    if (err[worst] <= limit) {
+      break;
+    }
+    kept.erase(kept.begin() + static_cast<long>(worst));
+    m_dropped = static_cast<int>(m_points.size() - kept.size());
+    if (5 * m_dropped > static_cast<int>(m_points.size())) {
+      return fail(s, std::to_string(m_dropped) + " of " + std::to_string(m_points.size()) +
+                         " points are more than " + formatNumber(limit) +
+                         " px off the model: the feature was mislocated (a speck or a sphere on "
+                         "it?)");
+    }
+    cal = calib::calibrateWeakPerspective(kept, o);
+    if (!cal) {
+      return fail(s, "calibration without the outliers: " + cal.error().message());
+    }
+  }
+  m_calibration = *cal;
+  Eigen::Vector3d centre = Eigen::Vector3d::Zero();
+  for (const auto& p : kept) {
+    centre += p.world_um / double(kept.size());
+  }
+  const Eigen::Matrix<double, 2, 3> j3 = cal->model.jacobianPxPerUm(centre);
+  const auto n = static_cast<Eigen::Index>(std::min<std::size_t>(3, m_home_um.size()));
+  m_jacobian = ImageJacobian::Zero(2, n);
+  m_jacobian.leftCols(n) = j3.leftCols(n);
+  if (cal->coplanar && m_config.normal_axis >= 0 && m_config.normal_axis < n) {
+    m_jacobian.col(m_config.normal_axis).setZero();  // not observed by one layer
+  }
+  s.jacobians.push_back({{m_config.camera, m_config.stage}, m_jacobian});
+  nlohmann::json corr = nlohmann::json::array();
+  for (const auto& p : m_points) {
+    corr.push_back(
+        {p.world_um.x(), p.world_um.y(), p.world_um.z(), p.image_px.x(), p.image_px.y()});
+  }
+  nlohmann::json jj = nlohmann::json::array();
+  for (Eigen::Index r = 0; r < 2; ++r) {
+    nlohmann::json row = nlohmann::json::array();
+    for (Eigen::Index c = 0; c < m_jacobian.cols(); ++c) {
+      row.push_back(m_jacobian(r, c));
+    }
+    jj.push_back(row);
+  }
+  m_result = {{"calibration", cal->toJson()},
+              {"jacobian_px_per_um", jj},
+              {"points", m_points.size()},
+              {"dropped", m_dropped},
+              {"bootstrap_step_um", m_bootstrap_step_um},
+              {"correspondences", corr},
+              {"camera", m_config.camera},
+              {"stage", m_config.stage},
+              {"time_s", t_s}};
+  if (m_config.accept) {
+    auto saved = m_config.accept(*cal, m_jacobian, m_zoom, m_result);
+    if (saved) {
+      m_result["saved_to"] = *saved;
+      s.events.push_back({"calibration_saved", *saved, {{"file", *saved}}});
+    } else {
+      m_result["not_saved"] = saved.error().message();
+      s.events.push_back({"calibration_not_saved", saved.error().message(), {}});
+    }
+  }
+  s.phase = TaskPhase::Succeeded;
+  s.progress = 1.0;
+  s.message = "calibrated: M = " + formatNumber(std::round(cal->model.M * 1e4) / 1e4) +
+              ", reprojection " + formatNumber(std::round(cal->reprojection.mean_px * 1e3) / 1e3) +
+              " px mean";
+  return s;
+}
+
+nlohmann::json VirtualPatternTask::result() const {
+  return m_result;
+}
+
+}  // namespace umanip
