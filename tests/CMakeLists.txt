@@ -18,6 +18,12 @@ function(umanip_add_gtest name)
                        PROPERTIES LABELS "${T_LABELS}" ENVIRONMENT "QT_QPA_PLATFORM=offscreen")
 endfunction()
 
+# DESIGN.md's layers and the truth firewall, checked on the sources.
+umanip_add_gtest(test_layering
+  SOURCES unit/layering/LayeringTest.cpp
+  LIBS LABELS unit)
+target_compile_definitions(test_layering PRIVATE UMANIP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+
 umanip_add_gtest(test_devices_api
   SOURCES unit/devices/StatusTest.cpp unit/devices/ClockTest.cpp
           unit/devices/DeviceLifecycleTest.cpp unit/devices/StageChecksTest.cpp
