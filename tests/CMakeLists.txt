@@ -88,6 +88,10 @@ umanip_add_gtest(test_sim_engine
           sim/calibration/CalibrateExperimentSimTest.cpp
   LIBS umanip_app_cli LABELS sim)
 
+umanip_add_gtest(test_session_sim
+  SOURCES sim/session/SessionSimTest.cpp
+  LIBS umanip_experiments LABELS sim)
+
 umanip_add_gtest(test_push_sim
   SOURCES sim/engine/PushSimTest.cpp
   LIBS umanip_app_cli LABELS sim)

@@ -86,7 +86,8 @@ Expected<SimBench> openSimBench(const nlohmann::json& config, std::uint64_t seed
   so.pacing = SessionOptions::Pacing::Lockstep;
   so.record_folder = opt.run;
   so.record = SessionOptions::Record::None;
-  so.store = SessionOptions::Store::None;
+  so.store = opt.store_dir ? SessionOptions::Store::Directory : SessionOptions::Store::None;
+  so.store_dir = opt.store_dir.value_or(std::filesystem::path());
   if (opt.extra_truth) {
     std::shared_ptr<const sim::SimWorld> world = b.world;
     auto extra = opt.extra_truth;

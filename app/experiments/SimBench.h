@@ -7,6 +7,7 @@
 // it (DESIGN.md "The truth firewall").
 #pragma once
 
+#include <filesystem>
 #include <functional>
 #include <memory>
 #include <optional>
@@ -36,6 +37,8 @@ struct SimBenchOptions {
   /// time series).
   std::function<std::map<std::string, double>(const Snapshot&, const sim::SimWorld&)> extra_truth;
   std::optional<SafetyConfig> safety;
+  /// A calibration store for the session (tests of the store); none by default.
+  std::optional<std::filesystem::path> store_dir;
   nlohmann::json config_patch = nlohmann::json::object();  ///< merged over the config first
 };
 

@@ -185,6 +185,76 @@ TEST(CliTest, FailedRunLeavesAnErrorEventAndNoResult) {
   fs::remove_all(dir);
 }
 
+TEST(CliTest, ASecondRunIntoTheSameFolderIsRefusedUnlessOverwrite) {
+  fs::path dir = fs::temp_directory_path() / "umanip_cli_second_run";
+  fs::remove_all(dir);
+  ASSERT_EQ(run({"run", "square", "--set", "x=2", "--out", dir.string()}).code, 0);
+  const std::string first = [&] {
+    std::ifstream f(dir / "result.json");
+    return std::string((std::istreambuf_iterator<char>(f)), {});
+  }();
+  Result again = run({"run", "square", "--set", "x=3", "--out", dir.string()});
+  EXPECT_EQ(again.code, 2);
+  EXPECT_NE(again.err.find(dir.string()), std::string::npos) << again.err;
+  EXPECT_NE(again.err.find("already holds a run"), std::string::npos) << again.err;
+  {
+    std::ifstream f(dir / "result.json");
+    EXPECT_EQ(std::string((std::istreambuf_iterator<char>(f)), {}), first);  // untouched
+  }
+  Result over = run({"run", "square", "--set", "x=3", "--out", dir.string(), "--overwrite"});
+  EXPECT_EQ(over.code, 0) << over.err;
+  std::ifstream f(dir / "result.json");
+  EXPECT_EQ(nlohmann::json::parse(f)["metrics"]["square"], 9.0);
+  std::ifstream cfg(dir / "config.json");
+  const auto c = nlohmann::json::parse(cfg);
+  EXPECT_FALSE(c["git_commit"].get<std::string>().empty());
+  EXPECT_FALSE(c["version"].get<std::string>().empty());
+  fs::remove_all(dir);
+}
+
+TEST(CliTest, OptionsTakeTheirValueAfterAnEqualsSignToo) {
+  fs::path cfg = fs::temp_directory_path() / "umanip_cli_eq_config.json";
+  {
+    std::ofstream f(cfg);
+    f << "{\"workstation\": {\"name\": \"eq test\"}}";
+  }
+  fs::path dir = fs::temp_directory_path() / "umanip_cli_eq_run";
+  fs::remove_all(dir);
+  Result r = run({"run", "square", "--config=" + cfg.string(), "--set=x=5", "--seed=9",
+                  "--out=" + dir.string()});
+  ASSERT_EQ(r.code, 0) << r.err;
+  const auto j = nlohmann::json::parse(r.out);
+  EXPECT_EQ(j["metrics"]["square"], 25.0);
+  EXPECT_EQ(j["seed"], 9);
+  std::ifstream c(dir / "config.json");
+  EXPECT_EQ(nlohmann::json::parse(c)["workstation"]["workstation"]["name"], "eq test");
+  EXPECT_EQ(run({"run", "square", "--config=/no/such/file.json"}).code, 2);
+  fs::remove_all(dir);
+  fs::remove(cfg);
+}
+
+TEST(CliTest, CalibrationsListsTheStoreAndItsRefusedFiles) {
+  fs::path store = fs::temp_directory_path() / "umanip_cli_store";
+  fs::remove_all(store);
+  fs::create_directories(store);
+  {
+    std::ofstream f(store / "broken.json");
+    f << "{ not json";
+  }
+  std::ostringstream out, err;
+  const int code = runCli({"calibrations", "--store", store.string()}, out, err);
+  EXPECT_EQ(code, 0) << err.str();
+  const auto j = nlohmann::json::parse(out.str());
+  EXPECT_EQ(j["calibrations"].size(), 0u);
+  ASSERT_EQ(j["problems"].size(), 1u);
+  EXPECT_NE(j["problems"][0]["message"].get<std::string>().find("broken.json:1:"),
+            std::string::npos);
+  EXPECT_NE(err.str().find("refused"), std::string::npos);
+  std::ostringstream o2, e2;
+  EXPECT_EQ(runCli({"calibrations", "--bogus"}, o2, e2), 2);
+  fs::remove_all(store);
+}
+
 TEST(CliTest, HelpListsParameters) {
   Result r = run({"help", "square"});
   EXPECT_EQ(r.code, 0);

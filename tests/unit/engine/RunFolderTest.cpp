@@ -7,6 +7,7 @@
 #include <gtest/gtest.h>
 
 #include "core/engine/RunFolder.h"
+#include "tests/common/CommaDecimalLocale.h"
 
 namespace umanip {
 namespace {
@@ -47,6 +48,38 @@ TEST(RunFolderTest, SamplesNeedAHeaderFirst) {
   ASSERT_TRUE(rf);
   EXPECT_EQ((*rf)->appendSample({1.0}).code(), ErrorCode::InvalidState);
   EXPECT_EQ((*rf)->startSamples({}).code(), ErrorCode::InvalidArgument);
+  fs::remove_all(dir);
+}
+
+TEST(RunFolderTest, NumberedFoldersNeverShareAName) {
+  fs::path parent = fs::temp_directory_path() / "umanip_runfolder_numbered";
+  fs::remove_all(parent);
+  auto a = RunFolder::createNumbered(parent, "2026-12-18T13-46-08Z");
+  auto b = RunFolder::createNumbered(parent, "2026-12-18T13-46-08Z");
+  auto c = RunFolder::createNumbered(parent, "2026-12-18T13-46-08Z");
+  ASSERT_TRUE(a && b && c);
+  EXPECT_EQ((*a)->dir().filename(), "2026-12-18T13-46-08Z");
+  EXPECT_EQ((*b)->dir().filename(), "2026-12-18T13-46-08Z-2");
+  EXPECT_EQ((*c)->dir().filename(), "2026-12-18T13-46-08Z-3");
+  fs::remove_all(parent);
+}
+
+TEST(RunFolderTest, LongSamplesAreOneRowPerNumberWithoutTheLocale) {
+  fs::path dir = fs::temp_directory_path() / "umanip_runfolder_long";
+  fs::remove_all(dir);
+  auto rf = RunFolder::create(dir);
+  ASSERT_TRUE(rf);
+  RunFolder& f = **rf;
+  // Under a decimal-comma locale (a German desktop), the numbers keep their point.
+  testing::CommaDecimalLocale comma;
+  ASSERT_EQ(comma.error(), "");
+  EXPECT_EQ(f.appendNamedSamples(0.0, 1, 0, {{"a", 1.0}}).code(), ErrorCode::InvalidState);
+  ASSERT_TRUE(f.startSamples({"t_s", "tick", "task_id", "name", "value"}).ok());
+  ASSERT_TRUE(f.appendNamedSamples(0.5, 3, 7, {{"stage.probe.x_um", 12.25}, {"e", 0.1}}).ok());
+  EXPECT_EQ(f.appendNamedSamples(0.5, 3, 7, {{"bad,name", 1.0}}).code(),
+            ErrorCode::InvalidArgument);
+  EXPECT_EQ(slurp(dir / "samples.csv"),
+            "t_s,tick,task_id,name,value\n0.5,3,7,stage.probe.x_um,12.25\n0.5,3,7,e,0.1\n");
   fs::remove_all(dir);
 }
 
