@@ -122,6 +122,22 @@ if(TARGET umanip_devices_aravis)
 endif()
 
 if(UMANIP_BUILD_GUI)
+  # The window's front door: --help answers without a display, and the window renders the
+  # simulated workstation (the probe found by its image, a trajectory run) to a screenshot.
+  add_test(NAME micromanip.HelpWithoutADisplay
+           COMMAND ${CMAKE_COMMAND} -E env --unset=DISPLAY --unset=WAYLAND_DISPLAY
+                   --unset=QT_QPA_PLATFORM $<TARGET_FILE:micromanip> --help)
+  set_tests_properties(micromanip.HelpWithoutADisplay PROPERTIES LABELS ui
+                       PASS_REGULAR_EXPRESSION "Usage:.*--config")
+  add_test(NAME micromanip.ScreenshotOfTheSimulatedWorkstation
+           COMMAND ${CMAKE_COMMAND} -E env QT_QPA_PLATFORM=offscreen
+                   XDG_DATA_HOME=${CMAKE_CURRENT_BINARY_DIR}/screenshot-xdg
+                   sh -c "rm -f shot.png && '$<TARGET_FILE:micromanip>' --set trajectory=circle \
+                          --screenshot shot.png --quit-after 6000 && test -s shot.png && \
+                          ls '${CMAKE_CURRENT_BINARY_DIR}/screenshot-xdg/micromanip/runs'/*/config.json"
+           WORKING_DIRECTORY ${CMAKE_CURRENT_BINARY_DIR})
+  set_tests_properties(micromanip.ScreenshotOfTheSimulatedWorkstation PROPERTIES LABELS ui)
+
   umanip_add_gtest(test_ui OWN_MAIN
     SOURCES ui/main.cpp ui/MainWindowTest.cpp
     LIBS umanip_ui umanip_app_cli Qt6::Test LABELS ui)

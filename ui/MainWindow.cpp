@@ -103,9 +103,9 @@ MainWindow::MainWindow(const SessionInfo& session, EngineBridge* bridge, QWidget
     sim->setObjectName(QStringLiteral("simulated_label"));
     sim->setStyleSheet(QStringLiteral("color:#1565c0;font-weight:bold;"));
     sim->setToolTip(tr("A simulated workstation: no real device moves"));
-    statusBar()->addWidget(sim);
+    statusBar()->addPermanentWidget(sim);  // permanent: a status message never hides it
   }
-  statusBar()->addWidget(new QLabel(session.name, this));
+  statusBar()->addPermanentWidget(new QLabel(session.name, this));
   statusBar()->addPermanentWidget(m_clock);
   resize(1400, 820);
 
