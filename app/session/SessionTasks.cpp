@@ -40,10 +40,18 @@ void Session::registerTasks() {
   const std::string cam0 = m_probe_camera;
   const std::string stage0 = m_probe_stage;
   const ServoGains gains = m_gains;
+  // The probe tip's locator (the pipeline's detector with the parameters its search found): what
+  // the Jacobian bootstrap and the virtual pattern measure with. Runs on the engine thread.
+  std::shared_ptr<ProbeTipPipeline> tip = m_probe_tip;
+  FeatureLocator locate_tip;
+  if (tip) {
+    locate_tip = [tip](const cv::Mat& img, const cv::Rect& roi) { return tip->locate(img, roi); };
+  }
 
   (void)m_tasks.add(
       "servo", "servo the probe tip to an image point (u_px, v_px) of a camera (thesis 5.1.1)",
-      [cam0, stage0, gains](const nlohmann::json& p) -> Expected<std::shared_ptr<Task>> {
+      [cam0, stage0, gains,
+       locate_tip](const nlohmann::json& p) -> Expected<std::shared_ptr<Task>> {
         const std::string t = "servo";
         if (Status s = checkParamKeys(p, t,
                                       {"camera", "u_px", "v_px", "law", "tolerance_px", "hold_s",
@@ -72,6 +80,7 @@ void Session::registerTasks() {
         c.law = *law;
         c.gains = gains;
         c.target = PointPx{u, v};
+        c.bootstrap.locate = locate_tip;
         c.tolerance_px = tol;
         c.hold_s = hold;
         c.timeout_s = timeout;
@@ -82,7 +91,8 @@ void Session::registerTasks() {
   (void)m_tasks.add(
       "trajectory",
       "follow a circle, square or sine with the probe tip from where it is (thesis 5.1.1)",
-      [cam0, stage0, gains](const nlohmann::json& p) -> Expected<std::shared_ptr<Task>> {
+      [cam0, stage0, gains,
+       locate_tip](const nlohmann::json& p) -> Expected<std::shared_ptr<Task>> {
         const std::string t = "trajectory";
         if (Status s = checkParamKeys(
                 p, t, {"camera", "path", "size_px", "period_s", "duration_s", "length_px", "law"});
@@ -117,26 +127,39 @@ void Session::registerTasks() {
         spec.length_px = length;
         spec.direction_px = {1.0, 0.0};
         c.path = spec;
+        c.bootstrap.locate = locate_tip;
         c.timeout_s = duration;
         return asTask(ServoTask::create(c));
       });
 
-  (void)m_tasks.add("bootstrap", "measure the image Jacobian of a camera and stage by small moves",
-                    [cam0, stage0](const nlohmann::json& p) -> Expected<std::shared_ptr<Task>> {
-                      const std::string t = "bootstrap";
-                      if (Status s = checkParamKeys(p, t, {"camera", "stage"}); !s) {
-                        return s;
-                      }
-                      UMANIP_PARAM(camera, textParam(p, t, "camera", cam0));
-                      UMANIP_PARAM(stage, textParam(p, t, "stage", stage0));
-                      JacobianBootstrapConfig c;
-                      c.camera = camera;
-                      c.stage = stage;
-                      if (Status s = checkJacobianBootstrapConfig(c); !s) {
-                        return s;
-                      }
-                      return std::shared_ptr<Task>(std::make_shared<JacobianBootstrapTask>(c));
-                    });
+  (void)m_tasks.add(
+      "bootstrap", "measure the image Jacobian of the probe's camera and stage by small moves",
+      [cam0, stage0, locate_tip](const nlohmann::json& p) -> Expected<std::shared_ptr<Task>> {
+        const std::string t = "bootstrap";
+        if (Status s = checkParamKeys(p, t, {"camera", "stage"}); !s) {
+          return s;
+        }
+        UMANIP_PARAM(camera, textParam(p, t, "camera", cam0));
+        UMANIP_PARAM(stage, textParam(p, t, "stage", stage0));
+        if (camera != cam0 || stage != stage0) {
+          return makeError(ErrorCode::InvalidArgument,
+                           "bootstrap: it measures the probe tip, in camera '" + cam0 +
+                               "' moved by stage '" + stage0 + "' (not " + camera + "/" + stage +
+                               ")");
+        }
+        if (!locate_tip) {
+          return makeError(ErrorCode::InvalidState,
+                           "bootstrap: this workstation tracks no probe tip");
+        }
+        JacobianBootstrapConfig c;
+        c.camera = camera;
+        c.stage = stage;
+        c.locate = locate_tip;
+        if (Status s = checkJacobianBootstrapConfig(c); !s) {
+          return s;
+        }
+        return std::shared_ptr<Task>(std::make_shared<JacobianBootstrapTask>(c));
+      });
 
   Engine* engine = m_engine.get();
   (void)m_tasks.add(
@@ -196,7 +219,6 @@ void Session::registerTasks() {
         return std::shared_ptr<Task>(std::make_shared<AutofocusTask>(c));
       });
 
-  std::shared_ptr<ProbeTipPipeline> tip = m_probe_tip;
   std::shared_ptr<CalibrationKeeper> keeper = m_keeper;
   const double pixel_um = m_devices.cameras.count(cam0) && m_devices.cameras.at(cam0)
                               ? m_devices.cameras.at(cam0)->pixelSizeUm()
@@ -205,7 +227,7 @@ void Session::registerTasks() {
       "calibrate",
       "calibrate the probe's camera against the probe stage by a virtual pattern (4.2.2); the "
       "result is used at once and saved to the calibration store",
-      [cam0, stage0, tip, keeper,
+      [cam0, stage0, tip, locate_tip, keeper,
        pixel_um](const nlohmann::json& p) -> Expected<std::shared_ptr<Task>> {
         const std::string t = "calibrate";
         if (Status s = checkParamKeys(
@@ -238,7 +260,7 @@ void Session::registerTasks() {
         for (int i = 0; i < static_cast<int>(layers); ++i) {
           c.layer_offsets_um.push_back(i * layer_step);
         }
-        c.locate = [tip](const cv::Mat& img, const cv::Rect& roi) { return tip->locate(img, roi); };
+        c.locate = locate_tip;
         const std::string cam = cam0, stage = stage0;
         const int n_layers = static_cast<int>(layers);
         c.accept = [keeper, cam, stage, n_layers](

@@ -32,17 +32,41 @@ std::optional<std::vector<double>> StageHistory::positionAt(const std::string& s
   if (t >= q.back().t) {
     return q.back().p;
   }
-  for (std::size_t i = 1; i < q.size(); ++i) {
-    if (q[i].t >= t) {
-      const double a = toSeconds(t - q[i - 1].t) / toSeconds(q[i].t - q[i - 1].t);
-      std::vector<double> p = q[i - 1].p;
-      for (std::size_t k = 0; k < p.size() && k < q[i].p.size(); ++k) {
-        p[k] += a * (q[i].p[k] - p[k]);
-      }
-      return p;
+  // Quadratic (Lagrange) interpolation through the two records around t and the nearer of their
+  // outer neighbours: an accelerating or braking stage moves on a parabola between ticks, and a
+  // straight line between two ticks 33 ms apart misses it by a * dt^2 / 8 (1.4 um at 10 mm/s^2),
+  // which paired frames exposed during a move with the wrong encoder position. Two records only:
+  // linear.
+  std::size_t i = 1;
+  while (i < q.size() && q[i].t < t) {
+    ++i;
+  }
+  std::size_t a = i - 1, b = i, c = i;
+  const bool before = i >= 2, after = i + 1 < q.size();
+  if (before && (!after || t - q[i - 2].t <= q[i + 1].t - t)) {
+    a = i - 2, b = i - 1, c = i;
+  } else if (after) {
+    a = i - 1, b = i, c = i + 1;
+  }
+  std::vector<double> p = q[i - 1].p;
+  if (a == b) {  // two records
+    const double f = toSeconds(t - q[i - 1].t) / toSeconds(q[i].t - q[i - 1].t);
+    for (std::size_t k = 0; k < p.size() && k < q[i].p.size(); ++k) {
+      p[k] += f * (q[i].p[k] - p[k]);
+    }
+    return p;
+  }
+  const double x = toSeconds(t - q[a].t), xb = toSeconds(q[b].t - q[a].t),
+               xc = toSeconds(q[c].t - q[a].t);
+  const double la = (x - xb) * (x - xc) / (xb * xc);
+  const double lb = x * (x - xc) / (xb * (xb - xc));
+  const double lc = x * (x - xb) / (xc * (xc - xb));
+  for (std::size_t k = 0; k < p.size(); ++k) {
+    if (k < q[a].p.size() && k < q[b].p.size() && k < q[c].p.size()) {
+      p[k] = la * q[a].p[k] + lb * q[b].p[k] + lc * q[c].p[k];
     }
   }
-  return q.back().p;
+  return p;
 }
 
 }  // namespace umanip

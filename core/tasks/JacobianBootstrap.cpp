@@ -32,9 +32,12 @@ Status checkJacobianBootstrapConfig(const JacobianBootstrapConfig& c) {
                      "jacobian bootstrap: plane axes " + std::to_string(c.plane_axes[0]) + " and " +
                          std::to_string(c.plane_axes[1]) + " must be two distinct axes");
   }
-  if (c.camera.empty() || c.stage.empty() || c.feature.empty()) {
+  if (c.camera.empty() || c.stage.empty()) {
     return makeError(ErrorCode::InvalidArgument,
-                     "jacobian bootstrap: camera, stage and feature must be named");
+                     "jacobian bootstrap: camera and stage must be named");
+  }
+  if (!c.locate) {
+    return makeError(ErrorCode::InvalidArgument, "jacobian bootstrap: no feature locator");
   }
   return {};
 }
@@ -78,7 +81,7 @@ Status JacobianBootstrap::start(const TaskContext& ctx) {
   m_result.reset();
   m_dropped = 0;
   m_next = 0;
-  m_phase = Phase::Move;
+  m_visit.reset();
   planStations();
   return {};
 }
@@ -157,122 +160,76 @@ void JacobianBootstrap::solve() {
 }
 
 std::vector<StageCommand> JacobianBootstrap::step(const TaskContext& ctx) {
-  std::vector<StageCommand> cmds;
   if (m_result) {
-    return cmds;
+    return {};
   }
   if (toSeconds(ctx.now - m_start) > m_config.timeout_s) {
     fail("not done after " + formatNumber(m_config.timeout_s) + " s");
-    return cmds;
+    return {};
   }
   const Station& st = m_stations[m_next];
-  const std::string where =
-      st.measure ? "station " + std::to_string(m_next + 1) + " of 9" : "the start position";
-  switch (m_phase) {
-    case Phase::Move:
-      if (ctx.check_target) {
-        if (Status r = ctx.check_target(m_config.stage, st.target_um); !r) {
-          fail(where + ": " + r.message());
-          return cmds;
-        }
-      }
-      cmds.push_back({m_config.stage, StageCommand::Kind::MoveAbsolute, st.target_um});
-      m_move_started = ctx.now;
-      m_last_pos.reset();
-      m_phase = Phase::Settle;
-      m_message = "measuring the image Jacobian: moving to " + where;
-      return cmds;
-    case Phase::Settle: {
-      auto pos = ctx.stages.latest(m_config.stage);
-      if (!pos || pos->size() != st.target_um.size()) {
-        return cmds;
-      }
-      bool there = true, still = m_last_pos.has_value();
-      for (std::size_t i = 0; i < pos->size(); ++i) {
-        there = there && std::abs((*pos)[i] - st.target_um[i]) <= m_config.settle_tolerance_um;
-        still =
-            still && std::abs((*pos)[i] - (*m_last_pos)[i]) <= 0.25 * m_config.settle_tolerance_um;
-      }
-      m_last_pos = pos;
-      if (!(there && still)) {
-        if (toSeconds(ctx.now - m_move_started) > 10.0) {
-          fail("stage '" + m_config.stage + "' did not reach " + where + " within 10 s");
-        }
-        return cmds;
-      }
-      if (!st.measure) {
-        m_result = m_solved ? Expected<ImageJacobian>(*m_solved)
-                            : Expected<ImageJacobian>(
-                                  makeError(ErrorCode::Internal, "jacobian bootstrap: not solved"));
-        m_message = "image Jacobian measured";
-        return cmds;
-      }
-      m_arrived = ctx.now;
-      m_samples_px.clear();
-      m_samples_um.clear();
-      m_phase = Phase::Measure;
-      m_message = "measuring the image Jacobian at " + where;
-      return cmds;
+  if (!m_visit) {
+    StationPlan plan;
+    plan.stage = m_config.stage;
+    plan.camera = m_config.camera;
+    plan.target_um = st.target_um;
+    plan.measure = st.measure;
+    plan.frames = m_config.frames_per_point;
+    plan.settle_tolerance_um = m_config.settle_tolerance_um;
+    plan.settle_timeout_s = 10.0;
+    plan.what =
+        st.measure ? "station " + std::to_string(m_next + 1) + " of 9" : "the start position";
+    // Where the feature should be: home's position plus the move through the rough Jacobian of
+    // the stations so far (none for the first two).
+    if (!m_points.empty()) {
+      plan.predicted_px = m_points.front().second;
     }
-    case Phase::Measure: {
-      auto fit = ctx.perception.features.find(m_config.feature);
-      auto frame = ctx.frames.find(m_config.camera);
-      const double exposure_s =
-          frame != ctx.frames.end() && frame->second ? 0.5e-6 * frame->second->exposure_us : 0.0;
-      if (fit == ctx.perception.features.end() || !fit->second.detected ||
-          fit->second.camera != m_config.camera || fit->second.frame_t_s == m_last_frame_t_s ||
-          fit->second.frame_t_s - exposure_s < toSeconds(*m_arrived)) {
-        if (toSeconds(ctx.now - *m_arrived) > 3.0) {
-          fail(where + ": the feature '" + m_config.feature + "' was not detected in camera '" +
-               m_config.camera + "' for 3 s");
-        }
-        return cmds;
+    m_visit.emplace(std::move(plan));
+  }
+  StationVisit::Step v = m_visit->step(ctx, m_config.locate);
+  m_message = "measuring the image Jacobian: " + v.message;
+  if (v.state == StationVisit::State::Failed) {
+    fail(v.message);
+    return {};
+  }
+  if (v.state == StationVisit::State::Busy) {
+    return std::move(v.commands);
+  }
+  if (!st.measure) {
+    m_visit.reset();
+    m_result = m_solved ? Expected<ImageJacobian>(*m_solved)
+                        : Expected<ImageJacobian>(
+                              makeError(ErrorCode::Internal, "jacobian bootstrap: not solved"));
+    m_message = "image Jacobian measured";
+    return std::move(v.commands);
+  }
+  m_points.emplace_back(m_visit->stageUm(), m_visit->imagePx());
+  m_visit.reset();
+  if (m_next == 1) {
+    // The first step: big enough to measure? Else larger, from home again.
+    const double moved = (m_points[1].second - m_points[0].second).norm();
+    if (moved < m_config.min_px) {
+      if (m_step_um >= m_config.max_step_um) {
+        fail("the feature moved only " + formatNumber(moved) + " px for a " +
+             formatNumber(m_step_um) + " um move of stage '" + m_config.stage +
+             "': is it the stage camera '" + m_config.camera + "' sees?");
+        return std::move(v.commands);
       }
-      m_last_frame_t_s = fit->second.frame_t_s;
-      auto at = ctx.stages.positionAt(m_config.stage, fromSeconds(fit->second.frame_t_s));
-      m_samples_px.emplace_back(fit->second.measured.u_px, fit->second.measured.v_px);
-      m_samples_um.push_back(at ? *at : st.target_um);
-      if (static_cast<int>(m_samples_px.size()) < m_config.frames_per_point) {
-        return cmds;
-      }
-      Eigen::Vector2d px = Eigen::Vector2d::Zero();
-      std::vector<double> um(m_samples_um.front().size(), 0.0);
-      for (std::size_t k = 0; k < m_samples_px.size(); ++k) {
-        px += m_samples_px[k] / double(m_samples_px.size());
-        for (std::size_t i = 0; i < um.size() && i < m_samples_um[k].size(); ++i) {
-          um[i] += m_samples_um[k][i] / double(m_samples_um.size());
-        }
-      }
-      m_points.emplace_back(um, px);
-      m_phase = Phase::Move;
-      if (m_next == 1) {
-        // The first step: big enough to measure? Else four times larger, from home again.
-        const double moved = (m_points[1].second - m_points[0].second).norm();
-        if (moved < m_config.min_px) {
-          if (m_step_um >= m_config.max_step_um) {
-            fail("the feature moved only " + formatNumber(moved) + " px for a " +
-                 formatNumber(m_step_um) + " um move of stage '" + m_config.stage +
-                 "': is it the stage camera '" + m_config.camera + "' sees?");
-            return cmds;
-          }
-          // Aim at a third more than min_px from what this step moved; x4 when it moved too
-          // little to measure (a larger jump could carry the tool into something).
-          m_step_um *= moved >= 3.0 ? std::clamp(1.3 * m_config.min_px / moved, 1.5, 8.0) : 4.0;
-          m_step_um = std::min(m_step_um, m_config.max_step_um);
-          m_points.resize(1);
-          planStations();
-          m_next = 1;
-          return cmds;
-        }
-      }
-      ++m_next;
-      if (m_next == m_stations.size() - 1) {
-        solve();
-      }
-      return cmds;
+      // Aim at a third more than min_px from what this step moved; x4 when it moved too little
+      // to measure (a larger jump could carry the tool into something).
+      m_step_um *= moved >= 3.0 ? std::clamp(1.3 * m_config.min_px / moved, 1.5, 8.0) : 4.0;
+      m_step_um = std::min(m_step_um, m_config.max_step_um);
+      m_points.resize(1);
+      planStations();
+      m_next = 1;
+      return std::move(v.commands);
     }
   }
-  return cmds;
+  ++m_next;
+  if (m_next == m_stations.size() - 1) {
+    solve();
+  }
+  return std::move(v.commands);
 }
 
 nlohmann::json jacobianToJson(const ImageJacobian& j) {

@@ -1,18 +1,17 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // The image-to-stage Jacobian from a few small moves, when nothing calibrated it yet (no entry in
 // the calibration store for this camera and zoom): the stage steps along each of its two image-
-// plane axes both ways and along the four diagonals, from where it is; the feature (the perception
-// pipeline's raw detection, never a fused position) is measured at each station in frames exposed
-// after the stage stood still; J and an offset are fitted to the nine stations by least squares,
-// dropping a disturbed station (residual above four times the median and 0.15 px: a speck at the
-// tip), and the stage goes back.
-// A first step that moves the feature less than min_px is made larger until it does (the scale is
-// not known: any zoom): to about 1.3 min_px from what it moved, or x4 when it moved too little to
-// tell. The column of the third axis is not observed (set to 0: a
-// servo leaves that axis alone), as with a one-layer virtual pattern. Every target is checked
-// against the supervisor's soft limits first (the task fails with its reason, never clamps).
-// A value type stepped once per tick by a task (JacobianBootstrapTask, or a servo task that finds
-// no Jacobian); engine thread.
+// plane axes both ways and along the four diagonals, from where it is; the feature is located at
+// each station (StationVisit: in frames exposed after the stage stood still, by the locator of the
+// perception pipeline, never a fused position that would already depend on a Jacobian); J and an
+// offset are fitted to the nine stations by least squares, dropping a disturbed station (residual
+// above four times the median and 0.15 px: a speck at the tip), and the stage goes back. A first
+// step that moves the feature less than min_px is made larger until it does (the scale is not
+// known: any zoom): to about 1.3 min_px from what it moved, or x4 when it moved too little to tell.
+// The column of the third axis is not observed (set to 0: a servo leaves that axis alone), as with
+// a one-layer virtual pattern. Every target is checked against the supervisor's soft limits first
+// (the task fails with its reason, never clamps). A value type stepped once per tick by a task
+// (JacobianBootstrapTask, or a servo task that finds no Jacobian); engine thread.
 #pragma once
 
 #include <optional>
@@ -22,13 +21,14 @@
 #include <Eigen/Core>
 
 #include "core/engine/Task.h"
+#include "core/tasks/StationVisit.h"
 
 namespace umanip {
 
 struct JacobianBootstrapConfig {
   std::string camera = "fine";
   std::string stage = "probe";
-  std::string feature = "probe_tip";
+  FeatureLocator locate;       ///< required: finds the feature in an image (the probe tip's)
   int plane_axes[2] = {0, 1};  ///< the stage axes that move the feature across the image
   double step_um = 10.0;       ///< first step; larger until the feature moves min_px
   double min_px = 15.0;
@@ -71,15 +71,9 @@ class JacobianBootstrap {
   std::vector<double> m_home_um;
   std::vector<Station> m_stations;
   std::size_t m_next = 0;
-  enum class Phase { Move, Settle, Measure } m_phase = Phase::Move;
+  std::optional<StationVisit> m_visit;  ///< at m_stations[m_next]
   Timestamp m_start{0};
-  Timestamp m_move_started{0};
-  std::optional<Timestamp> m_arrived;
-  std::optional<std::vector<double>> m_last_pos;
-  double m_last_frame_t_s = -1.0;
   double m_step_um = 0.0;
-  std::vector<Eigen::Vector2d> m_samples_px;
-  std::vector<std::vector<double>> m_samples_um;
   std::vector<std::pair<std::vector<double>, Eigen::Vector2d>> m_points;  ///< encoders, image
   std::optional<Expected<ImageJacobian>> m_result;
   std::optional<ImageJacobian> m_solved;

@@ -66,7 +66,7 @@ Expected<std::vector<PlannedTarget>> ServoTask::start(const TaskContext& ctx) {
   }
   auto jit = ctx.jacobians.find({m_config.camera, m_config.stage});
   if (jit == ctx.jacobians.end()) {
-    if (!m_config.bootstrap_if_missing) {
+    if (!m_config.bootstrap_if_missing || !m_config.bootstrap.locate) {
       return makeError(ErrorCode::InvalidArgument,
                        "servo task: no image-to-stage jacobian for camera '" + m_config.camera +
                            "' and stage '" + m_config.stage + "' (calibrate first)");
@@ -74,7 +74,6 @@ Expected<std::vector<PlannedTarget>> ServoTask::start(const TaskContext& ctx) {
     JacobianBootstrapConfig bc = m_config.bootstrap;
     bc.camera = m_config.camera;
     bc.stage = m_config.stage;
-    bc.feature = m_config.feature;
     m_boot.emplace(bc);
     if (Status s = m_boot->start(ctx); !s) {
       return s;
@@ -130,6 +129,7 @@ Expected<std::vector<PlannedTarget>> ServoTask::begin(const TaskContext& ctx,
       return t.error();
     }
     m_trajectory = *t;
+    m_anchor_path = true;
   } else {
     m_trajectory = Trajectory::constant(toVec(*m_config.target));
   }
@@ -196,7 +196,6 @@ TaskStep ServoTask::step(const TaskContext& ctx) {
 
 TaskStep ServoTask::servo(const TaskContext& ctx) {
   TaskStep out;
-  const double t = toSeconds(ctx.now - m_start);
   const std::size_t n_axes =
       ctx.stages.latest(m_config.stage).value_or(std::vector<double>{}).size();
   std::vector<double> zero(n_axes, 0.0);
@@ -205,6 +204,18 @@ TaskStep ServoTask::servo(const TaskContext& ctx) {
   if (fit != ctx.perception.features.end()) {
     s = estimate(ctx, fit->second, m_jacobian);
   }
+  // A path starts where the feature is at its first step: start() saw the previous tick's
+  // perception (the engine applies commands before it perceives), a frame older.
+  if (m_anchor_path && s && m_config.path) {
+    TrajectorySpec spec = *m_config.path;
+    spec.origin_px = *s;
+    if (auto tr = Trajectory::create(spec)) {
+      m_trajectory = *tr;
+    }
+    m_start = ctx.now;
+    m_anchor_path = false;
+  }
+  const double t = toSeconds(ctx.now - m_start);
   const Eigen::Vector2d target = m_trajectory->positionPx(t);
   out.telemetry["target_u_px"] = target.x();
   out.telemetry["target_v_px"] = target.y();

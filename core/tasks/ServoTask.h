@@ -35,8 +35,8 @@ struct ServoTaskConfig {
   double timeout_s = 10.0;          ///< point: fail if not settled; path: its duration
   bool finish_when_settled = true;  ///< point only
   int max_lost_frames = 10;         ///< feature invalid this many ticks in a row: fail
-  /// No Jacobian in the engine: measure one first (camera, stage and feature are this task's);
-  /// false: refuse the task instead.
+  /// No Jacobian in the engine: measure one first (camera and stage are this task's; the config's
+  /// locator finds the feature); false, or no locator: refuse the task instead.
   bool bootstrap_if_missing = true;
   JacobianBootstrapConfig bootstrap;
 };
@@ -67,6 +67,7 @@ class ServoTask final : public Task {
   std::unique_ptr<ServoLaw> m_law;
   std::optional<JacobianBootstrap> m_boot;  ///< measuring the Jacobian first
   std::optional<Trajectory> m_trajectory;
+  bool m_anchor_path = false;  ///< a path's origin is set again at the first servo step
   ImageJacobian m_jacobian;
   Timestamp m_start{0};
   double m_initial_error_px = 0.0;

@@ -22,12 +22,6 @@ Eigen::Vector3d worldOf(const std::vector<double>& p) {
   return w;
 }
 
-cv::Rect windowAround(const Eigen::Vector2d& c, int half, const cv::Size& size) {
-  const cv::Rect r(static_cast<int>(std::lround(c.x())) - half,
-                   static_cast<int>(std::lround(c.y())) - half, 2 * half + 1, 2 * half + 1);
-  return r & cv::Rect(0, 0, size.width, size.height);
-}
-
 }  // namespace
 
 Status checkVirtualPatternConfig(const VirtualPatternConfig& c) {
@@ -124,7 +118,7 @@ Expected<std::vector<PlannedTarget>> VirtualPatternTask::start(const TaskContext
   m_planned_points =
       3 + m_config.grid_u * m_config.grid_v * static_cast<int>(m_config.layer_offsets_um.size());
   m_next = 0;
-  m_phase = Phase::Move;
+  m_visit.reset();
   m_start = ctx.now;
   m_points.clear();
   m_boot_points.clear();
@@ -231,98 +225,44 @@ TaskStep VirtualPatternTask::step(const TaskContext& ctx) {
     return fail(s, "no station to go to (internal)");
   }
   const Station& st = m_stations[m_next];
-  const std::string where = m_bootstrap  ? "bootstrap point " + std::to_string(m_next + 1)
-                            : st.measure ? "grid point " + std::to_string(m_points.size() + 1) +
-                                               " of " + std::to_string(m_stations.size() - 1)
-                                         : "the start position";
-  switch (m_phase) {
-    case Phase::Move: {
-      if (ctx.check_target) {
-        if (Status r = ctx.check_target(m_config.stage, st.target_um); !r) {
-          return fail(s, where + ": " + r.message());
-        }
-      }
-      s.commands.push_back({m_config.stage, StageCommand::Kind::MoveAbsolute, st.target_um});
-      m_move_started = ctx.now;
-      m_last_pos.reset();
-      m_phase = Phase::Settle;
-      s.message = "moving to " + where;
-      return s;
-    }
-    case Phase::Settle: {
-      auto pos = ctx.stages.latest(m_config.stage);
-      if (!pos || pos->size() != st.target_um.size()) {
-        s.message = "waiting for the stage's position";
-        return s;
-      }
-      bool there = true, still = m_last_pos.has_value();
-      for (std::size_t i = 0; i < pos->size(); ++i) {
-        there = there && std::abs((*pos)[i] - st.target_um[i]) <= m_config.settle_tolerance_um;
-        still =
-            still && std::abs((*pos)[i] - (*m_last_pos)[i]) <= 0.25 * m_config.settle_tolerance_um;
-      }
-      m_last_pos = pos;
-      if (!(there && still)) {
-        if (toSeconds(ctx.now - m_move_started) > 20.0) {
-          return fail(s, "stage '" + m_config.stage + "' did not reach " + where + " within 20 s");
-        }
-        s.message = "moving to " + where;
-        return s;
-      }
-      if (!st.measure) {
-        return finish(s, t_s);
-      }
-      m_arrived = ctx.now;
-      m_samples_px.clear();
-      m_samples_um.clear();
-      m_phase = Phase::Measure;
-      [[fallthrough]];
-    }
-    case Phase::Measure: {
-      auto it = ctx.frames.find(m_config.camera);
-      const FramePtr frame = it == ctx.frames.end() ? nullptr : it->second;
-      // A frame whose exposure began after the stage was seen still at the target, one per sample.
-      if (!frame || frame->sequence == m_last_sequence ||
-          frame->timestamp - fromSeconds(0.5e-6 * frame->exposure_us) < *m_arrived) {
-        s.message = "waiting for a frame at " + where;
-        return s;
-      }
-      m_last_sequence = frame->sequence;
-      Expected<Eigen::Vector2d> found = makeError(ErrorCode::InvalidState, "not searched");
-      if (st.predicted_px) {
-        const cv::Rect roi = windowAround(*st.predicted_px, m_config.search_half_px, m_image_size);
-        if (!roi.empty()) {
-          found = m_config.locate(frame->image, roi);
-        }
-      }
-      if (!found) {
-        found = m_config.locate(frame->image, cv::Rect());
-      }
-      if (!found) {
-        return fail(s, where + ": the feature was not found (" + found.error().message() + ")");
-      }
-      auto at = ctx.stages.positionAt(m_config.stage, frame->timestamp);
-      m_samples_px.push_back(*found);
-      m_samples_um.push_back(at ? *at : st.target_um);
-      if (static_cast<int>(m_samples_px.size()) < m_config.frames_per_point) {
-        s.message = "measuring " + where;
-        return s;
-      }
-      calib::Correspondence c;
-      for (std::size_t k = 0; k < m_samples_px.size(); ++k) {
-        c.image_px += m_samples_px[k] / double(m_samples_px.size());
-        c.world_um += worldOf(m_samples_um[k]) / double(m_samples_um.size());
-      }
-      (m_bootstrap ? m_boot_points : m_points).push_back(c);
-      m_phase = Phase::Move;
-      ++m_next;
-      if (m_next == m_stations.size() && m_bootstrap) {
-        if (Status r = planAfterBootstrap(); !r) {
-          return fail(s, r.message());
-        }
-      }
-      s.message = "measured " + where;
-      return s;
+  if (!m_visit) {
+    StationPlan plan;
+    plan.stage = m_config.stage;
+    plan.camera = m_config.camera;
+    plan.target_um = st.target_um;
+    plan.measure = st.measure;
+    plan.predicted_px = st.predicted_px;
+    plan.frames = m_config.frames_per_point;
+    plan.settle_tolerance_um = m_config.settle_tolerance_um;
+    plan.search_half_px = m_config.search_half_px;
+    plan.what = m_bootstrap  ? "bootstrap point " + std::to_string(m_next + 1)
+                : st.measure ? "grid point " + std::to_string(m_points.size() + 1) + " of " +
+                                   std::to_string(m_stations.size() - 1)
+                             : "the start position";
+    m_visit.emplace(std::move(plan));
+  }
+  StationVisit::Step v = m_visit->step(ctx, m_config.locate);
+  s.commands = std::move(v.commands);
+  s.message = v.message;
+  if (v.state == StationVisit::State::Failed) {
+    return fail(s, v.message);
+  }
+  if (v.state == StationVisit::State::Busy) {
+    return s;
+  }
+  if (!st.measure) {
+    m_visit.reset();
+    return finish(s, t_s);
+  }
+  calib::Correspondence c;
+  c.image_px = m_visit->imagePx();
+  c.world_um = worldOf(m_visit->stageUm());
+  (m_bootstrap ? m_boot_points : m_points).push_back(c);
+  m_visit.reset();
+  ++m_next;
+  if (m_next == m_stations.size() && m_bootstrap) {
+    if (Status r = planAfterBootstrap(); !r) {
+      return fail(s, r.message());
     }
   }
   return s;

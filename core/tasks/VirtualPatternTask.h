@@ -31,11 +31,9 @@
 
 #include "core/calibration/WeakPerspective.h"
 #include "core/engine/Task.h"
+#include "core/tasks/StationVisit.h"
 
 namespace umanip {
-
-/// Finds the feature in an image, searching roi (empty: the whole image); px.
-using FeatureLocator = std::function<Expected<Eigen::Vector2d>(const cv::Mat&, const cv::Rect&)>;
 
 struct VirtualPatternConfig {
   std::string camera = "fine";
@@ -92,7 +90,6 @@ class VirtualPatternTask final : public Task {
     std::optional<Eigen::Vector2d> predicted_px;  ///< where the feature should be
     bool measure = true;                          ///< false: only go there (the return home)
   };
-  enum class Phase { Move, Settle, Measure };
   TaskStep fail(TaskStep s, const std::string& why);
   /// After the bootstrap stations: the rough Jacobian, a bigger bootstrap, or the grid.
   Status planAfterBootstrap();
@@ -103,17 +100,11 @@ class VirtualPatternTask final : public Task {
   cv::Size m_image_size;
   std::vector<Station> m_stations;
   std::optional<double> m_zoom;  ///< the zoom at start
-  std::size_t m_next = 0;  ///< index of the station being worked on
+  std::size_t m_next = 0;        ///< index of the station being worked on
   bool m_bootstrap = true;
   double m_bootstrap_step_um = 0.0;
-  Phase m_phase = Phase::Move;
+  std::optional<StationVisit> m_visit;  ///< at m_stations[m_next]
   Timestamp m_start{0};
-  Timestamp m_move_started{0};
-  std::optional<Timestamp> m_arrived;
-  std::optional<std::vector<double>> m_last_pos;
-  std::uint64_t m_last_sequence = 0;
-  std::vector<Eigen::Vector2d> m_samples_px;
-  std::vector<std::vector<double>> m_samples_um;
   std::vector<calib::Correspondence> m_points;  ///< grid points measured
   std::vector<calib::Correspondence> m_boot_points;
   int m_dropped = 0;

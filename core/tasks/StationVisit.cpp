@@ -1,0 +1,119 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+#include "core/tasks/StationVisit.h"
+
+#include <cmath>
+
+#include "devices/api/Checks.h"
+
+namespace umanip {
+
+namespace {
+
+cv::Rect windowAround(const Eigen::Vector2d& c, int half, const cv::Size& size) {
+  const cv::Rect r(static_cast<int>(std::lround(c.x())) - half,
+                   static_cast<int>(std::lround(c.y())) - half, 2 * half + 1, 2 * half + 1);
+  return r & cv::Rect(0, 0, size.width, size.height);
+}
+
+}  // namespace
+
+StationVisit::Step StationVisit::step(const TaskContext& ctx, const FeatureLocator& locate) {
+  Step s;
+  switch (m_phase) {
+    case Phase::Move:
+      if (ctx.check_target) {
+        if (Status r = ctx.check_target(m_plan.stage, m_plan.target_um); !r) {
+          s.state = State::Failed;
+          s.message = m_plan.what + ": " + r.message();
+          return s;
+        }
+      }
+      s.commands.push_back({m_plan.stage, StageCommand::Kind::MoveAbsolute, m_plan.target_um});
+      m_move_started = ctx.now;
+      m_last_pos.reset();
+      m_phase = Phase::Settle;
+      s.message = "moving to " + m_plan.what;
+      return s;
+    case Phase::Settle: {
+      auto pos = ctx.stages.latest(m_plan.stage);
+      if (!pos || pos->size() != m_plan.target_um.size()) {
+        s.message = "waiting for the stage's position";
+        return s;
+      }
+      bool there = true, still = m_last_pos.has_value();
+      for (std::size_t i = 0; i < pos->size(); ++i) {
+        there = there && std::abs((*pos)[i] - m_plan.target_um[i]) <= m_plan.settle_tolerance_um;
+        still =
+            still && std::abs((*pos)[i] - (*m_last_pos)[i]) <= 0.25 * m_plan.settle_tolerance_um;
+      }
+      m_last_pos = pos;
+      if (!(there && still)) {
+        if (toSeconds(ctx.now - m_move_started) > m_plan.settle_timeout_s) {
+          s.state = State::Failed;
+          s.message = "stage '" + m_plan.stage + "' did not reach " + m_plan.what + " within " +
+                      formatNumber(m_plan.settle_timeout_s) + " s";
+          return s;
+        }
+        s.message = "moving to " + m_plan.what;
+        return s;
+      }
+      if (!m_plan.measure) {
+        s.state = State::Done;
+        return s;
+      }
+      m_arrived = ctx.now;
+      m_px.clear();
+      m_um.clear();
+      m_phase = Phase::Measure;
+      [[fallthrough]];
+    }
+    case Phase::Measure: {
+      auto it = ctx.frames.find(m_plan.camera);
+      const FramePtr frame = it == ctx.frames.end() ? nullptr : it->second;
+      // A frame whose exposure began after the stage was seen still at the target, one per sample.
+      if (!frame || (m_last_sequence && frame->sequence == *m_last_sequence) ||
+          frame->timestamp - fromSeconds(0.5e-6 * frame->exposure_us) < *m_arrived) {
+        s.message = "waiting for a frame at " + m_plan.what;
+        return s;
+      }
+      m_last_sequence = frame->sequence;
+      Expected<Eigen::Vector2d> found = makeError(ErrorCode::InvalidState, "not searched");
+      if (m_plan.predicted_px) {
+        const cv::Rect roi =
+            windowAround(*m_plan.predicted_px, m_plan.search_half_px, frame->image.size());
+        if (!roi.empty()) {
+          found = locate(frame->image, roi);
+        }
+      }
+      if (!found) {
+        found = locate(frame->image, cv::Rect());
+      }
+      if (!found) {
+        s.state = State::Failed;
+        s.message = m_plan.what + ": the feature was not found (" + found.error().message() + ")";
+        return s;
+      }
+      auto at = ctx.stages.positionAt(m_plan.stage, frame->timestamp);
+      m_px.push_back(*found);
+      m_um.push_back(at ? *at : m_plan.target_um);
+      if (static_cast<int>(m_px.size()) < m_plan.frames) {
+        s.message = "measuring " + m_plan.what;
+        return s;
+      }
+      m_image_px = Eigen::Vector2d::Zero();
+      m_stage_um.assign(m_um.front().size(), 0.0);
+      for (std::size_t k = 0; k < m_px.size(); ++k) {
+        m_image_px += m_px[k] / double(m_px.size());
+        for (std::size_t i = 0; i < m_stage_um.size() && i < m_um[k].size(); ++i) {
+          m_stage_um[i] += m_um[k][i] / double(m_um.size());
+        }
+      }
+      s.state = State::Done;
+      s.message = "measured " + m_plan.what;
+      return s;
+    }
+  }
+  return s;
+}
+
+}  // namespace umanip

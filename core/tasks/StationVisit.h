@@ -1,0 +1,72 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// One station of a measuring move (the virtual pattern's grid points, the Jacobian bootstrap's
+// small moves): check the target against the supervisor's soft limits (refused with its reason,
+// never clamped), move there, wait until the encoders are at the target and still, then locate
+// the feature in `frames` frames whose exposure began after that (a frame exposed while the stage
+// moved shows it elsewhere), searching a window around the predicted position first and the whole
+// frame if it is not there, and average the image positions and the encoders at each frame's
+// exposure. A value type stepped once per tick by its task; engine thread.
+#pragma once
+
+#include <functional>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include <Eigen/Core>
+#include <opencv2/core/mat.hpp>
+#include <opencv2/core/types.hpp>
+
+#include "core/engine/Task.h"
+
+namespace umanip {
+
+/// Finds the feature in an image, searching roi (empty: the whole image); px.
+using FeatureLocator = std::function<Expected<Eigen::Vector2d>(const cv::Mat&, const cv::Rect&)>;
+
+struct StationPlan {
+  std::string stage;
+  std::string camera;
+  std::vector<double> target_um;
+  bool measure = true;                          ///< false: only go there (a return home)
+  std::optional<Eigen::Vector2d> predicted_px;  ///< where the feature should be
+  int frames = 2;                               ///< measurements averaged
+  double settle_tolerance_um = 0.3;             ///< at the target within this, and still
+  int search_half_px = 60;                      ///< the window around predicted_px
+  double settle_timeout_s = 20.0;               ///< the stage must arrive within this
+  std::string what = "the station";             ///< for messages ("grid point 3 of 25")
+};
+
+class StationVisit {
+ public:
+  explicit StationVisit(StationPlan plan) : m_plan(std::move(plan)) {}
+
+  enum class State : std::uint8_t { Busy, Done, Failed };
+  struct Step {
+    State state = State::Busy;
+    std::vector<StageCommand> commands;
+    std::string message;  ///< what it is doing, or why it failed
+  };
+  /// One tick. Done: measured() holds the mean (when the plan measures).
+  Step step(const TaskContext& ctx, const FeatureLocator& locate);
+
+  /// The mean image position (px) and encoder position (um per axis) of the measurements.
+  const Eigen::Vector2d& imagePx() const noexcept { return m_image_px; }
+  const std::vector<double>& stageUm() const noexcept { return m_stage_um; }
+  const StationPlan& plan() const noexcept { return m_plan; }
+
+ private:
+  enum class Phase : std::uint8_t { Move, Settle, Measure };
+  StationPlan m_plan;
+  Phase m_phase = Phase::Move;
+  Timestamp m_move_started{0};
+  std::optional<Timestamp> m_arrived;
+  std::optional<std::vector<double>> m_last_pos;
+  std::optional<std::uint64_t> m_last_sequence;
+  std::vector<Eigen::Vector2d> m_px;
+  std::vector<std::vector<double>> m_um;
+  Eigen::Vector2d m_image_px = Eigen::Vector2d::Zero();
+  std::vector<double> m_stage_um;
+};
+
+}  // namespace umanip
