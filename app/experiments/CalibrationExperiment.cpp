@@ -80,16 +80,7 @@ Expected<ExperimentOutcome> runVirtual(ExperimentContext& ctx) {
   SimBenchOptions bo;
   bo.zoom = zoom;
   bo.run = ctx.run;
-  bo.scene = [&](sim::SimWorld& w) -> Status {
-    if (clear) {
-      w.setSpheres({});
-      w.clearDust();
-    }
-    const sim::CameraTruth cam = w.cameraTruth("fine");
-    auto placed = placeProbeTipClear(w, {0.5 * (cam.width - 1), 0.5 * (cam.height - 1)}, 0.0, {},
-                                     zoom);
-    return placed ? Status() : placed.error();
-  };
+  bo.scene = probeAtViewCentre(zoom, 0.0, clear);
   auto bench = openSimBench(ctx.config, ctx.seed, bo);
   if (!bench) {
     return bench.error();
@@ -109,8 +100,9 @@ Expected<ExperimentOutcome> runVirtual(ExperimentContext& ctx) {
   }
   auto task = std::dynamic_pointer_cast<VirtualPatternTask>(*made);
   if (!task) {
-    return makeError(ErrorCode::Internal, "calibrate: the session's calibrate task is not a "
-                                          "virtual pattern");
+    return makeError(ErrorCode::Internal,
+                     "calibrate: the session's calibrate task is not a "
+                     "virtual pattern");
   }
   RunToEndOptions ro;
   ro.progress = [&ctx](double f, const std::string& m) { ctx.progress(f, m); };
@@ -144,8 +136,8 @@ Expected<ExperimentOutcome> runVirtual(ExperimentContext& ctx) {
   {
     auto t0 = b.truthTipPx();
     const PointPx target{t0->u_px + 50.0, t0->v_px};
-    auto sn = b.session->run("servo", {{"u_px", target.u_px}, {"v_px", target.v_px},
-                                       {"timeout_s", 3.0}});
+    auto sn =
+        b.session->run("servo", {{"u_px", target.u_px}, {"v_px", target.v_px}, {"timeout_s", 3.0}});
     if (!sn) {
       return sn.error();
     }

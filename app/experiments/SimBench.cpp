@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <cmath>
 
+#include "app/experiments/ServoExperiments.h"
 #include "app/workstation/WorkstationFactory.h"
 
 namespace umanip {
@@ -25,6 +26,20 @@ Status SimBench::advanceTo(Timestamp t) {
     return s;
   }
   return session->devices().advanceTo(clock->now());
+}
+
+std::function<Status(sim::SimWorld&)> probeAtViewCentre(double zoom, double clear_px,
+                                                        bool clear_scene) {
+  return [zoom, clear_px, clear_scene](sim::SimWorld& w) -> Status {
+    if (clear_scene) {
+      w.setSpheres({});
+      w.clearDust();
+    }
+    const sim::CameraTruth cam = w.cameraTruth("fine");
+    auto placed =
+        placeProbeTipClear(w, {0.5 * (cam.width - 1), 0.5 * (cam.height - 1)}, clear_px, {}, zoom);
+    return placed ? Status() : placed.error();
+  };
 }
 
 Expected<SimBench> openSimBench(const nlohmann::json& config, std::uint64_t seed,

@@ -54,6 +54,12 @@ struct SimBench {
   Status advanceTo(Timestamp t);
 };
 
+/// A scene for SimBenchOptions::scene: the probe tip in focus at the fine view's centre, or the
+/// nearest point there whose surroundings are clear of spheres by clear_px (0: exactly there), with
+/// the spheres and dust removed first when clear_scene.
+std::function<Status(sim::SimWorld&)> probeAtViewCentre(double zoom, double clear_px,
+                                                        bool clear_scene);
+
 Expected<SimBench> openSimBench(const nlohmann::json& config, std::uint64_t seed,
                                 const SimBenchOptions& options);
 

@@ -27,6 +27,24 @@ namespace {
   }                             \
   const auto out = *out##_or
 
+/// The part of a servo or trajectory task every maker sets alike: the camera, the probe's stage,
+/// the law by name, the gains, and the locator its Jacobian bootstrap measures with.
+Expected<ServoTaskConfig> servoBase(const std::string& camera, const std::string& stage,
+                                    const std::string& law_name, const ServoGains& gains,
+                                    const FeatureLocator& locate) {
+  auto law = parseServoLaw(law_name);
+  if (!law) {
+    return law.error();
+  }
+  ServoTaskConfig c;
+  c.camera = camera;
+  c.stage = stage;
+  c.law = *law;
+  c.gains = gains;
+  c.bootstrap.locate = locate;
+  return c;
+}
+
 Expected<std::shared_ptr<Task>> asTask(Expected<std::shared_ptr<ServoTask>> t) {
   if (!t) {
     return t.error();
@@ -70,17 +88,12 @@ void Session::registerTasks() {
         UMANIP_PARAM(hold, numberParam(p, t, "hold_s", 0.1));
         UMANIP_PARAM(timeout, numberParam(p, t, "timeout_s", 10.0));
         UMANIP_PARAM(finish, boolParam(p, t, "finish_when_settled", true));
-        auto law = parseServoLaw(law_name);
-        if (!law) {
-          return law.error();
+        auto base = servoBase(camera, stage0, law_name, gains, locate_tip);
+        if (!base) {
+          return base.error();
         }
-        ServoTaskConfig c;
-        c.camera = camera;
-        c.stage = stage0;
-        c.law = *law;
-        c.gains = gains;
+        ServoTaskConfig c = *base;
         c.target = PointPx{u, v};
-        c.bootstrap.locate = locate_tip;
         c.tolerance_px = tol;
         c.hold_s = hold;
         c.timeout_s = timeout;
@@ -111,15 +124,11 @@ void Session::registerTasks() {
         }
         UMANIP_PARAM(length,
                      numberParam(p, t, "length_px", *kind == PathKind::Sine ? 2.0 * size : 0.0));
-        auto law = parseServoLaw(law_name);
-        if (!law) {
-          return law.error();
+        auto base = servoBase(camera, stage0, law_name, gains, locate_tip);
+        if (!base) {
+          return base.error();
         }
-        ServoTaskConfig c;
-        c.camera = camera;
-        c.stage = stage0;
-        c.law = *law;
-        c.gains = gains;
+        ServoTaskConfig c = *base;
         TrajectorySpec spec;
         spec.kind = *kind;
         spec.size_px = size;
@@ -127,7 +136,6 @@ void Session::registerTasks() {
         spec.length_px = length;
         spec.direction_px = {1.0, 0.0};
         c.path = spec;
-        c.bootstrap.locate = locate_tip;
         c.timeout_s = duration;
         return asTask(ServoTask::create(c));
       });

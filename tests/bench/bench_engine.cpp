@@ -24,12 +24,7 @@ namespace {
 std::unique_ptr<SimBench> makeRig() {
   SimBenchOptions o;
   o.zoom = 1.0;
-  o.scene = [](sim::SimWorld& w) -> Status {
-    const sim::CameraTruth cam = w.cameraTruth("fine");
-    auto placed =
-        placeProbeTipClear(w, {0.5 * (cam.width - 1), 0.5 * (cam.height - 1)}, 30.0, {}, 1.0);
-    return placed ? Status() : placed.error();
-  };
+  o.scene = probeAtViewCentre(1.0, 30.0, false);
   auto b = openSimBench(nlohmann::json::parse(kDefaultWorkstationConfigJson), 1, o);
   if (!b) {
     return nullptr;

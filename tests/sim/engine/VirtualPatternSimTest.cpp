@@ -27,14 +27,7 @@ std::unique_ptr<SimBench> bench(double zoom, std::optional<SafetyConfig> safety 
   o.zoom = zoom;
   o.safety = safety;
   o.find_probe_tip = find_tip;
-  o.scene = [zoom](sim::SimWorld& w) -> Status {
-    w.setSpheres({});
-    w.clearDust();
-    const sim::CameraTruth cam = w.cameraTruth("fine");
-    auto placed =
-        placeProbeTipClear(w, {0.5 * (cam.width - 1), 0.5 * (cam.height - 1)}, 0.0, {}, zoom);
-    return placed ? Status() : placed.error();
-  };
+  o.scene = probeAtViewCentre(zoom, 0.0, true);
   auto b = openSimBench(config(), 5, o);
   EXPECT_TRUE(b) << b.status().toString();
   return b ? std::make_unique<SimBench>(std::move(*b)) : nullptr;

@@ -59,14 +59,7 @@ std::unique_ptr<SimBench> bench(double zoom, const fs::path& store) {
   SimBenchOptions o;
   o.zoom = zoom;
   o.store_dir = store;
-  o.scene = [zoom](sim::SimWorld& w) -> Status {
-    w.setSpheres({});
-    w.clearDust();
-    const sim::CameraTruth cam = w.cameraTruth("fine");
-    auto placed =
-        placeProbeTipClear(w, {0.5 * (cam.width - 1), 0.5 * (cam.height - 1)}, 0.0, {}, zoom);
-    return placed ? Status() : placed.error();
-  };
+  o.scene = probeAtViewCentre(zoom, 0.0, true);
   auto b = openSimBench(config(), 3, o);
   EXPECT_TRUE(b) << b.status().toString();
   return b ? std::make_unique<SimBench>(std::move(*b)) : nullptr;
