@@ -34,6 +34,12 @@ struct StreamStats {
   std::uint64_t delivered = 0;  ///< frames handed out by latestFrame()
   std::uint64_t dropped = 0;    ///< frames replaced in the mailbox before anyone took them, or lost
   std::uint64_t failures = 0;   ///< incomplete or corrupt frames
+  /// Transport statistics where the stream keeps them (GigE Vision: Aravis's GVSP receiver), 0
+  /// elsewhere: packets lost on the wire and asked for again, packets the camera did resend, and
+  /// packets still missing when a frame was given up (its frame is then a failure).
+  std::uint64_t resend_requests = 0;
+  std::uint64_t resent_packets = 0;
+  std::uint64_t missing_packets = 0;
 };
 
 /// Thread safety: latestFrame() and streamStats() may be called from any thread; settings and
