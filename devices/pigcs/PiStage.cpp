@@ -39,6 +39,18 @@ Status PiStage::check(const Status& s) const {
   return s.withContext(describe());
 }
 
+Status PiStage::stopAfterRefusal(const Status& s) {
+  if (s.ok() || s.code() == ErrorCode::NotConnected || s.code() == ErrorCode::Timeout) {
+    return check(s);
+  }
+  // GCS executes nothing of a refused line, so the axes go on toward the previous target (in
+  // velocity mode, the look-ahead target): stop them, and clear the stop's own error 10.
+  const bool stopped = m_client->sendChar(24).ok();
+  (void)m_client->lastError();
+  return makeError(s.code(), describe() + " (" + m_identity + "): " + s.message() +
+                                 (stopped ? "; motion stopped (#24)" : "; the stop (#24) failed"));
+}
+
 Expected<std::vector<double>> PiStage::queryAxesUm(const std::string& q) const {
   if (!m_client) {
     return makeError(ErrorCode::InvalidState, describe() + ": not connected");
@@ -59,10 +71,35 @@ Expected<std::vector<double>> PiStage::queryAxesUm(const std::string& q) const {
   return out;
 }
 
+const std::vector<FieldSpec>& PiStage::configFields() {
+  using namespace field;
+  static const std::vector<FieldSpec> fields = {
+      text("driver", {"pigcs"}),
+      text("transport", {"tcp", "serial"}),
+      text("host"),
+      integer("port", 1, 65535),
+      text("device"),
+      integer("baud", 300, 4'000'000),
+      integer("timeout_ms", 10, 60000),
+      number("units_per_um", 0.0, 1e6, false, true),
+      number("velocity_lookahead_s", 0.01, 2.0),
+      number("reference_timeout_s", 0.1, 3600),
+      // Referencing on activation (helper/labwindow's driver option): a boolean.
+      flag("reference_on_activate"),
+      objectList("axes",
+                 {text("name", {}, true), text("id", {}, true),
+                  number("max_velocity_um_s", 0.0, 1e6, false, true),
+                  number("min_increment_um", 0.0, 1e4, false, true),
+                  number("acceleration_um_s2", 0.0, 1e9), number("servo_lag_s", 0.0, 10.0)},
+                 true),
+  };
+  return fields;
+}
+
 Status PiStage::onConfigure(const DeviceConfig& config) {
   const std::string who = describe();
-  if (!config.is_object()) {
-    return makeError(ErrorCode::InvalidArgument, who + ": config must be a JSON object");
+  if (Status s = checkFields(config, "", configFields()); !s) {
+    return s.withContext(who);
   }
   const int timeout_ms = config.value("timeout_ms", 2000);
   if (timeout_ms < 10 || timeout_ms > 60000) {
@@ -235,10 +272,10 @@ Status PiStage::doMoveAbsoluteUm(std::span<const double> target_um) {
   for (const auto& a : m_axes) {
     vmax.push_back(a.max_velocity_um_s);
   }
-  if (Status s = check(m_client->command("VEL " + axisArgs(vmax))); !s) {
+  if (Status s = stopAfterRefusal(m_client->command("VEL " + axisArgs(vmax))); !s) {
     return s;
   }
-  return check(m_client->command("MOV " + axisArgs(target_um)));
+  return stopAfterRefusal(m_client->command("MOV " + axisArgs(target_um)));
 }
 
 Status PiStage::doSetVelocityUmS(std::span<const double> v_um_s) {
@@ -258,7 +295,7 @@ Status PiStage::doSetVelocityUmS(std::span<const double> v_um_s) {
     return s;
   }
   // One ERR? for both lines: a rejected VEL or MOV shows up here.
-  return check(m_client->command("MOV " + axisArgs(target)));
+  return stopAfterRefusal(m_client->command("MOV " + axisArgs(target)));
 }
 
 Status PiStage::doStop() {

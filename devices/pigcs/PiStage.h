@@ -27,6 +27,7 @@
 #include <string>
 #include <vector>
 
+#include "devices/api/ConfigFields.h"
 #include "devices/api/Stage.h"
 #include "devices/pigcs/GcsClient.h"
 
@@ -44,6 +45,8 @@ class PiStage final : public Stage {
   bool isReferenced() const noexcept override { return m_referenced; }
   /// The controller's *IDN? answer (after configure).
   const std::string& identity() const noexcept { return m_identity; }
+  /// The keys of a stage's config object, their types and ranges (the whole-file check uses it).
+  static const std::vector<FieldSpec>& configFields();
 
  protected:
   Status onConfigure(const DeviceConfig& config) override;
@@ -65,6 +68,9 @@ class PiStage final : public Stage {
   Expected<std::vector<double>> queryAxesUm(const std::string& q) const;
   /// A transport failure (not a controller answer) is a device fault: the stage leaves Active.
   Status check(const Status& s) const;
+  /// A motion command's result: a controller error (5 not referenced, 7 out of limits, 1 syntax,
+  /// ...) stops every axis (#24) and names the controller (*IDN?); m_io held.
+  Status stopAfterRefusal(const Status& s);
 
   mutable std::mutex m_io;  // serializes every exchange with the controller
   std::unique_ptr<GcsClient> m_client;

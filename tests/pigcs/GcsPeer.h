@@ -4,7 +4,8 @@
 // MOV(?), POS?, ONT?, VEL(?), HLT, STP, ERR? and the single bytes #5, #7, #24; it keeps PI's error
 // rules (ERR? resets; MOV without reference = 5, outside travel = 7, unknown command = 2, a
 // malformed number = 1; a line with an error is not executed at all) and moves each axis toward its
-// target at VEL in wall-clock time. Fault injection: silence (no answers) and disconnect.
+// target at VEL in wall-clock time. Fault injection: silence (no answers), disconnect, and a
+// controller error code on the next line of a command (failNext).
 #pragma once
 
 #include <arpa/inet.h>
@@ -59,6 +60,14 @@ class GcsPeer {
 
   int port() const { return m_port; }
   void setSilent(bool s) { m_silent = s; }
+  /// Error injection: the next line whose command is `command` ("MOV", "VEL", "FRF") is not
+  /// executed and sets the controller's error to `code` (5 not referenced, 7 out of limits, 10
+  /// stopped, 1 parameter syntax, ...), as a controller refusing it would.
+  void failNext(const std::string& command, int code) {
+    std::lock_guard l(m_mutex);
+    m_fail_command = command;
+    m_fail_code = code;
+  }
   void disconnect() { m_drop = true; }
   void setReferenced(bool r) {
     std::lock_guard l(m_mutex);
@@ -117,6 +126,11 @@ class GcsPeer {
     std::vector<std::string> args;
     for (std::string a; in >> a;) {
       args.push_back(a);
+    }
+    if (!m_fail_command.empty() && cmd == m_fail_command) {
+      m_fail_command.clear();
+      m_err = m_fail_code;
+      return {};
     }
     auto perAxis = [&](auto&& f) {
       std::vector<std::string> out;
@@ -336,6 +350,8 @@ class GcsPeer {
   std::map<std::string, Axis> m_axes;
   std::vector<std::string> m_log;
   int m_err = 0;
+  std::string m_fail_command;
+  int m_fail_code = 0;
   std::chrono::steady_clock::time_point m_last = std::chrono::steady_clock::now();
 };
 
