@@ -50,9 +50,16 @@ struct SetZoomCommand {
   double zoom = 1.0;
 };
 
+/// Zero a force sensor at its current load (ForceSensor::tare), on the engine thread between two
+/// drains of its samples. Event "force_tared", or "tare_refused" with the reason (no such sensor,
+/// not active, no sample yet).
+struct TareCommand {
+  std::string sensor;
+};
+
 using Command =
     std::variant<StartTaskCommand, CancelTaskCommand, ResetSafetyCommand, MoveStageCommand,
-                 SetJacobianCommand, ClearJacobianCommand, SetZoomCommand>;
+                 SetJacobianCommand, ClearJacobianCommand, SetZoomCommand, TareCommand>;
 
 /// The id of a pushed command; for a StartTaskCommand it is the task's id (TaskState::id).
 using CommandId = TaskId;

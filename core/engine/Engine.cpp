@@ -19,16 +19,6 @@ struct Overloaded : Ts... {
 template <class... Ts>
 Overloaded(Ts...) -> Overloaded<Ts...>;
 
-bool isDeviceFault(const Status& s) {
-  switch (s.code()) {
-    case ErrorCode::NotConnected:
-    case ErrorCode::Timeout:
-    case ErrorCode::HardwareFault:
-      return true;
-    default:
-      return false;
-  }
-}
 }  // namespace
 
 std::string_view taskPhaseName(TaskPhase p) noexcept {
@@ -542,6 +532,22 @@ void Engine::applyCommand(Command& command, CommandId id, SafetyActions& actions
                      {{"camera", c.camera}, {"stage", c.stage}}});
             }
           },
+          [&](TareCommand& c) {
+            // On the engine thread, between two drains of the sensor: the samples after it are
+            // tared, the ones before are not.
+            auto h = m_force_handles.find(c.sensor);
+            Status s = h == m_force_handles.end()
+                           ? makeError(ErrorCode::InvalidArgument,
+                                       "no force sensor '" + c.sensor + "' in this workstation")
+                           : h->second->require("tare");
+            if (s) {
+              s = h->second->track(m_ws.forceSensors.at(c.sensor)->tare());
+            }
+            event({t_s,
+                   s ? "force_tared" : "tare_refused",
+                   s ? c.sensor : s.message(),
+                   {{"sensor", c.sensor}}});
+          },
           [&](SetZoomCommand& c) {
             Status s = m_zoom_handle ? m_zoom_handle->require("setZoom")
                                      : makeError(ErrorCode::InvalidState, "no zoom drive");
@@ -597,14 +603,12 @@ void Engine::actuate(const std::vector<StageCommand>& commands) {
         break;
     }
     if (!s) {
-      const double t_s = m_ws.clock->nowSeconds();
-      if (isDeviceFault(s) || s.code() == ErrorCode::InvalidState) {
-        SafetyActions a;
-        m_supervisor.trip(TripKind::DeviceFault, s.message(), {{"stage", c.stage}}, a);
-        execute(a);
-      } else {
-        event({t_s, "command_refused", s.message(), {{"stage", c.stage}}});
-      }
+      // The supervisor allowed this command: a stage (or its controller) refusing it is a device
+      // fault whatever the code (a PI controller's "not referenced", "out of limits", "syntax
+      // error"): every stage stops and the latch holds until the operator resets it.
+      SafetyActions a;
+      m_supervisor.trip(TripKind::DeviceFault, s.message(), {{"stage", c.stage}}, a);
+      execute(a);
     }
   }
 }
