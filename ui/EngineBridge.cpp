@@ -61,6 +61,10 @@ void EngineBridge::setZoom(double zoom) {
   m_engine.pushCommand(SetZoomCommand{zoom});
 }
 
+void EngineBridge::tare(const QString& sensor) {
+  m_engine.pushCommand(TareCommand{sensor.toStdString()});
+}
+
 void EngineBridge::findProbeTip() {
   if (!m_find_tip) {
     emit commandRefused(tr("find tip: this workstation tracks no probe"));

@@ -64,6 +64,9 @@ class EngineBridge : public QObject {
   /// outside the drive's range. The session's calibration keeper then installs that zoom's
   /// Jacobian (or says it falls back).
   void setZoom(double zoom);
+  /// Zero the force sensor `sensor` ("probe") at its current load: the engine's TareCommand (event
+  /// "force_tared" or "tare_refused" with the reason).
+  void tare(const QString& sensor);
   /// Latched: motion stays disabled until resetEmergencyStop().
   void emergencyStop();
   void resetEmergencyStop();

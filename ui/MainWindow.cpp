@@ -253,6 +253,15 @@ void MainWindow::buildToolbar() {
     connect(folder, &QAction::triggered, this,
             [this] { QDesktopServices::openUrl(QUrl::fromLocalFile(m_recordDir)); });
   }
+  QAction* tare = tb->addAction(tr("Tare"));
+  tare->setObjectName(QStringLiteral("tare_probe_force"));
+  tare->setToolTip(
+      tr("Zero the probe's force sensor at its current load (probe clear of contact)"));
+  connect(tare, &QAction::triggered, this, [this] {
+    if (m_bridge) {
+      m_bridge->tare(QStringLiteral("probe"));
+    }
+  });
   QAction* reset = tb->addAction(tr("Reset safety"));
   reset->setToolTip(tr("Clear a latched safety trip (force stop, watchdog, device fault)"));
   connect(reset, &QAction::triggered, this, [this] {
