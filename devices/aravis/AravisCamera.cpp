@@ -1,6 +1,9 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 #include "devices/aravis/AravisCamera.h"
 
+#include <algorithm>
+#include <arpa/inet.h>
+#include <chrono>
 #include <cstring>
 
 #include <arv.h>
@@ -62,11 +65,32 @@ void AravisCamera::release() {
   }
 }
 
+const std::vector<FieldSpec>& AravisCamera::configFields() {
+  using namespace field;
+  static const std::vector<FieldSpec> fields = {
+      text("driver", {"aravis"}),
+      text("device_id", {}, true),
+      number("pixel_um", 1e-3, 1e3, true),
+      text("pixel_format", {"Mono8", "Mono16"}),
+      integer("buffers", 2, 64),
+      number("exposure_us", 0.0, 1e8, false, true),
+      number("gain", -1e6, 1e6),
+      number("frame_rate_hz", 0.0, 1e5, false, true),
+      number("frame_timeout_s", 0.1, 60),
+      flag("enable_fake_interface"),
+      textList("interfaces", {"GigEVision", "USB3Vision", "Fake"}),
+      text("packet_resend", {"auto", "always", "never"}),
+  };
+  return fields;
+}
+
 Status AravisCamera::onConfigure(const DeviceConfig& config) {
   const std::string who = describe();
-  if (!config.is_object()) {
-    return makeError(ErrorCode::InvalidArgument, who + ": config must be a JSON object");
+  if (Status s = checkFields(config, "", configFields()); !s) {
+    return s.withContext(who);
   }
+  m_frame_timeout_s = config.value("frame_timeout_s", 2.0);
+  m_packet_resend = config.value("packet_resend", std::string("auto"));
   auto id = config.find("device_id");
   if (id == config.end() || !id->is_string() || id->get<std::string>().empty()) {
     return makeError(
@@ -116,7 +140,12 @@ Status AravisCamera::onConfigure(const DeviceConfig& config) {
         }
       }
     }
-    arv_update_device_list();
+    // An address is opened by a unicast to it; a name needs the device list, which discovery
+    // (a broadcast on every interface) fills.
+    in_addr addr{};
+    if (inet_pton(AF_INET, id->get<std::string>().c_str(), &addr) != 1) {
+      arv_update_device_list();
+    }
     m_h->camera = arv_camera_new(id->get<std::string>().c_str(), &err);
   }
   if (!m_h->camera) {
@@ -253,6 +282,14 @@ Status AravisCamera::doStartStream() {
   if (!m_h->stream) {
     return fromGError(err, describe() + ": creating the stream");
   }
+  // GigE Vision: Aravis asks for lost packets again only when the camera says it can resend
+  // (its GVCP capability); "always" asks anyway, "never" never asks.
+  if (ARV_IS_GV_STREAM(m_h->stream) && m_packet_resend != "auto") {
+    g_object_set(m_h->stream, "packet-resend",
+                 m_packet_resend == "always" ? ARV_GV_STREAM_PACKET_RESEND_ALWAYS
+                                             : ARV_GV_STREAM_PACKET_RESEND_NEVER,
+                 nullptr);
+  }
   guint payload = arv_camera_get_payload(m_h->camera, &err);
   if (err) {
     g_clear_object(&m_h->stream);
@@ -306,15 +343,38 @@ Status AravisCamera::doStopStream() {
 void AravisCamera::acquisitionLoop() {
   const int cv_type = m_format == PixelFormat::Mono8 ? CV_8UC1 : CV_16UC1;
   const std::size_t bpp = m_format == PixelFormat::Mono8 ? 1 : 2;
+  const bool gige = ARV_IS_GV_STREAM(m_h->stream);
+  auto last_buffer = std::chrono::steady_clock::now();
+  const auto frame_timeout = std::chrono::duration<double>(m_frame_timeout_s);
   while (!m_stop.load()) {
     if (m_control_lost.load()) {
       (void)reportFault(makeError(ErrorCode::NotConnected, "connection to the camera was lost"));
       return;
     }
     ArvBuffer* buf = arv_stream_timeout_pop_buffer(m_h->stream, 100'000);  // 100 ms
+    if (gige) {
+      // The GVSP receiver's own counters (its thread writes them; a torn read is impossible for
+      // an aligned 64-bit counter on the platforms Aravis supports, and a stale one is harmless).
+      const guint64 requests = arv_stream_get_info_uint64_by_name(m_h->stream, "n_resend_requests");
+      const guint64 resent = arv_stream_get_info_uint64_by_name(m_h->stream, "n_resent_packets");
+      const guint64 missing = arv_stream_get_info_uint64_by_name(m_h->stream, "n_missing_packets");
+      std::lock_guard lock(m_mailbox_mutex);
+      m_stats.resend_requests = requests;
+      m_stats.resent_packets = resent;
+      m_stats.missing_packets = missing;
+    }
     if (!buf) {
+      // Nothing at all, not even an incomplete frame: the camera stopped sending (unplugged,
+      // powered off, its network gone). A fault now, not when the heartbeat gives up.
+      if (std::chrono::steady_clock::now() - last_buffer > frame_timeout) {
+        (void)reportFault(makeError(ErrorCode::Timeout,
+                                    "no frame for " + formatNumber(m_frame_timeout_s) +
+                                        " s: the camera stopped sending (cable, power, network)"));
+        return;
+      }
       continue;
     }
+    last_buffer = std::chrono::steady_clock::now();
     size_t size = 0;
     const void* data = nullptr;
     bool ok = arv_buffer_get_status(buf) == ARV_BUFFER_STATUS_SUCCESS &&
@@ -377,6 +437,30 @@ FramePtr AravisCamera::latestFrame() {
 StreamStats AravisCamera::streamStats() const {
   std::lock_guard lock(m_mailbox_mutex);
   return m_stats;
+}
+
+std::vector<CameraListing> listCameras(const std::vector<std::string>& interfaces) {
+  std::lock_guard lock(interfaceMutex());
+  if (!interfaces.empty()) {
+    for (unsigned i = 0; i < arv_get_n_interfaces(); ++i) {
+      const std::string name = arv_get_interface_id(i);
+      if (std::find(interfaces.begin(), interfaces.end(), name) != interfaces.end()) {
+        arv_enable_interface(name.c_str());
+      } else {
+        arv_disable_interface(name.c_str());
+      }
+    }
+  }
+  arv_update_device_list();
+  auto text = [](const char* s) { return std::string(s ? s : ""); };
+  std::vector<CameraListing> out;
+  for (unsigned i = 0; i < arv_get_n_devices(); ++i) {
+    out.push_back({text(arv_get_device_id(i)), text(arv_get_device_protocol(i)),
+                   text(arv_get_device_vendor(i)), text(arv_get_device_model(i)),
+                   text(arv_get_device_serial_nbr(i)), text(arv_get_device_address(i)),
+                   text(arv_get_device_physical_id(i))});
+  }
+  return out;
 }
 
 }  // namespace umanip::aravis

@@ -20,6 +20,13 @@
 //   "enable_fake_interface"  true to make "Fake_1" discoverable (tests)
 //   "interfaces"      optional list of Aravis interfaces to search ("GigEVision", "USB3Vision",
 //                     "Fake"); the others are disabled process-wide (Aravis's setting is global)
+//   "packet_resend"   GigE Vision: "auto" (default: Aravis asks for lost packets again when the
+//                     camera advertises resend), "always", "never"
+//   "frame_timeout_s" while streaming, no buffer at all (complete or not) for this long is a device
+//                     fault (default 2 s, 0.1..60): a camera that was unplugged or powered off
+//                     becomes a fault within it, long before GigE's heartbeat notices (~5 s)
+// A "device_id" that is an IPv4 address is opened directly (a unicast to that address): no
+// discovery broadcast on every network interface, which an id by name needs.
 // Gain is in the camera's own units (dB on SFNC cameras with a float Gain, raw steps on cameras
 // with only GainRaw, such as the fake camera): gainDb() says dB for the common case.
 //
@@ -32,9 +39,11 @@
 #include <mutex>
 #include <string>
 #include <thread>
+#include <vector>
 
 #include "devices/api/Camera.h"
 #include "devices/api/Clock.h"
+#include "devices/api/ConfigFields.h"
 
 namespace umanip::aravis {
 
@@ -55,6 +64,9 @@ class AravisCamera final : public Camera {
   bool isStreaming() const noexcept override { return m_streaming.load(); }
   FramePtr latestFrame() override;
   StreamStats streamStats() const override;
+
+  /// The keys of a camera's config object, their types and ranges (the whole-file check uses it).
+  static const std::vector<FieldSpec>& configFields();
 
  protected:
   Status onConfigure(const DeviceConfig& config) override;
@@ -80,6 +92,8 @@ class AravisCamera final : public Camera {
   double m_pixel_um = 0.0;
   PixelFormat m_format = PixelFormat::Mono8;
   int m_buffers = 8;
+  double m_frame_timeout_s = 2.0;
+  std::string m_packet_resend = "auto";
   double m_max_rate_hz = 0.0;
   double m_exp_min = 0, m_exp_max = 0, m_gain_min = 0, m_gain_max = 0, m_rate_min = 0;
   std::atomic<double> m_exposure_us{0.0}, m_gain{0.0}, m_rate_hz{0.0};
@@ -95,5 +109,19 @@ class AravisCamera final : public Camera {
   std::uint64_t m_sequence = 0;
   std::uint64_t m_last_frame_id = 0;
 };
+
+/// One camera Aravis can see, as discovery reports it (no connection is opened).
+struct CameraListing {
+  std::string id;        ///< what "device_id" takes: "Vendor-Serial" (or Aravis's own form)
+  std::string protocol;  ///< "GigEVision", "USB3Vision", "Fake"
+  std::string vendor, model, serial;
+  std::string address;      ///< IP address (GigE Vision), empty for USB
+  std::string physical_id;  ///< MAC address or USB bus position
+};
+/// The cameras on the given Aravis interfaces ("GigEVision", "USB3Vision", "Fake"; empty: the
+/// interfaces Aravis enables by default). GigE Vision discovery broadcasts on every network
+/// interface and waits for answers (Aravis: about one second). Enabling and disabling interfaces is
+/// process-wide in Aravis: the list given stays in effect for later camera opens.
+std::vector<CameraListing> listCameras(const std::vector<std::string>& interfaces);
 
 }  // namespace umanip::aravis
