@@ -22,14 +22,23 @@ umanip_module(umanip_session
           session/SessionTasks.cpp session/CalibrationKeeper.cpp
   LIBS umanip_core umanip_devices_api nlohmann_json::nlohmann_json)
 add_dependencies(umanip_session umanip_git_commit)
+# The system config folder the programs read without --config: <this>/micromanip, where the
+# package installs its conffiles (installer/CMakeLists.txt), whatever the build's install prefix.
+set(UMANIP_SYSCONFDIR "/etc" CACHE PATH "Folder whose micromanip/ holds the system's config")
+set_property(SOURCE session/Config.cpp APPEND PROPERTY COMPILE_DEFINITIONS
+             UMANIP_SYSCONFDIR="${UMANIP_SYSCONFDIR}")
 
 # The one device factory: "sim" or "lab" (PI stages, Aravis cameras).
 umanip_module(umanip_workstation
-  SOURCES workstation/WorkstationFactory.cpp
-  LIBS umanip_devices_api umanip_devices_sim umanip_devices_pigcs)
+  SOURCES workstation/WorkstationFactory.cpp workstation/ConfigCheck.cpp
+  LIBS umanip_devices_api umanip_devices_sim umanip_devices_pigcs umanip_session)
 if(TARGET umanip_devices_aravis)
   target_link_libraries(umanip_workstation PUBLIC umanip_devices_aravis)
-  target_compile_definitions(umanip_workstation PRIVATE UMANIP_WITH_ARAVIS)
+  target_compile_definitions(umanip_workstation PUBLIC UMANIP_WITH_ARAVIS)
+endif()
+if(TARGET umanip_devices_comedi)
+  target_link_libraries(umanip_workstation PUBLIC umanip_devices_comedi)
+  target_compile_definitions(umanip_workstation PUBLIC UMANIP_WITH_COMEDI)
 endif()
 
 # The chapter-5 experiments: each opens a Session on the simulated workstation and scores it
@@ -45,7 +54,8 @@ umanip_module(umanip_experiments
 # The headless front end: argument parsing and the sub-commands. Tests link it too.
 umanip_module(umanip_app_cli
   SOURCES cli/Cli.cpp cli/Commands.cpp cli/CheckCommand.cpp cli/SnapshotCommand.cpp
-          cli/CalibrationsCommand.cpp
+          cli/CalibrationsCommand.cpp cli/DevicesCommand.cpp cli/GrabCommand.cpp
+          cli/ConfigCommand.cpp
   LIBS umanip_experiments umanip_session umanip_workstation umanip_devices_sim opencv_imgcodecs)
 
 add_executable(micromanip-cli cli_main.cpp)

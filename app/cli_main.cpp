@@ -8,5 +8,7 @@
 
 int main(int argc, char** argv) {
   std::vector<std::string> args(argv + 1, argv + argc);
-  return umanip::runCli(args, std::cout, std::cerr);
+  // The installed programs read /etc/micromanip and ~/.config/micromanip when no --config is given.
+  return umanip::runCli(args, std::cout, std::cerr,
+                        umanip::CliEnvironment{umanip::installedConfigSearch()});
 }

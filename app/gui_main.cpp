@@ -3,6 +3,8 @@
 // devices with a lab config).
 //   micromanip [--config FILE] [--seed N] [--set key=value]... [--record DIR | --no-record]
 //              [--screenshot FILE.png] [--quit-after MS]
+// Without --config: /etc/micromanip/workstation.json, then ~/.config/micromanip/workstation.json,
+// merged over the built-in simulated workstation.
 // Composition: the one device factory builds the workstation the config names, a Session is opened
 // on it (perception, engine, task factory, calibration store, session record), its engine runs
 // its real-time thread, one EngineBridge connects it to the window. Shutdown is ordered: window,
@@ -20,6 +22,7 @@
 #include "app/session/ExitCodes.h"
 #include "app/session/Params.h"
 #include "app/session/Session.h"
+#include "app/workstation/ConfigCheck.h"
 #include "app/workstation/WorkstationFactory.h"
 #include "ui/EngineBridge.h"
 #include "ui/MainWindow.h"
@@ -140,14 +143,16 @@ int main(int argc, char** argv) {
   const bool dialog = !parser.isSet(screenshotOpt) && !parser.isSet(quitOpt) &&
                       qEnvironmentVariable("QT_QPA_PLATFORM") != QStringLiteral("offscreen");
 
-  nlohmann::json config = umanip::defaultWorkstationConfig();
+  // --config FILE, else /etc/micromanip then ~/.config/micromanip; checked as a whole on load.
+  std::optional<std::filesystem::path> config_file;
   if (parser.isSet(configOpt)) {
-    auto loaded = umanip::loadWorkstationConfig(parser.value(configOpt).toStdString());
-    if (!loaded) {
-      return fail(loaded.error().message(), umanip::kExitUsage, dialog);
-    }
-    config = *loaded;
+    config_file = parser.value(configOpt).toStdString();
   }
+  auto loaded = umanip::loadCheckedConfig(config_file, umanip::installedConfigSearch());
+  if (!loaded) {
+    return fail(loaded.error().message(), umanip::kExitUsage, dialog);
+  }
+  const nlohmann::json config = *loaded;
   auto seed = umanip::parseSeed(parser.value(seedOpt).toStdString());
   if (!seed) {
     return fail(seed.error().message(), umanip::kExitUsage, dialog);

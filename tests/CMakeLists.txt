@@ -31,6 +31,7 @@ umanip_add_gtest(test_devices_api
 
 umanip_add_gtest(test_app_cli
   SOURCES unit/app/ParamsTest.cpp unit/app/CliTest.cpp unit/engine/RunFolderTest.cpp
+          unit/app/ConfigCheckTest.cpp unit/app/HardwareCommandsTest.cpp
   LIBS umanip_app_cli LABELS unit)
 
 umanip_add_gtest(test_control
@@ -109,8 +110,20 @@ umanip_add_gtest(test_sim
   LIBS umanip_devices_sim LABELS sim)
 
 umanip_add_gtest(test_pigcs
-  SOURCES pigcs/PiStageTest.cpp pigcs/GcsTransportTest.cpp
+  SOURCES pigcs/PiStageTest.cpp pigcs/GcsTransportTest.cpp pigcs/GcsProbeTest.cpp
   LIBS umanip_devices_pigcs LABELS unit)
+
+# The PI driver under injected controller errors, silence and disconnects, alone and in the engine.
+umanip_add_gtest(test_pigcs_faults
+  SOURCES pigcs/PiStageFaultTest.cpp
+  LIBS umanip_devices_pigcs umanip_engine opencv_core LABELS unit)
+
+if(TARGET umanip_devices_comedi)
+  # The Comedi force-sensor backend through its seam (a fake board).
+  umanip_add_gtest(test_comedi
+    SOURCES unit/devices/ComediForceSensorTest.cpp
+    LIBS umanip_devices_comedi LABELS unit)
+endif()
 
 if(TARGET umanip_devices_aravis)
   umanip_add_gtest(test_aravis
@@ -119,6 +132,11 @@ if(TARGET umanip_devices_aravis)
   umanip_add_gtest(test_lab
     SOURCES aravis/LabWorkstationTest.cpp
     LIBS umanip_app_cli LABELS aravis)
+  # The GigE Vision simulator on loopback, packet loss, a stopped camera, grab and discovery; the
+  # program runs in a network namespace of its own (its main()).
+  umanip_add_gtest(test_aravis_gige OWN_MAIN
+    SOURCES aravis/netns_main.cpp aravis/GvCameraTest.cpp
+    LIBS umanip_app_cli PkgConfig::ARAVIS opencv_imgcodecs LABELS aravis)
 endif()
 
 if(UMANIP_BUILD_GUI)
@@ -141,6 +159,22 @@ if(UMANIP_BUILD_GUI)
   umanip_add_gtest(test_ui OWN_MAIN
     SOURCES ui/main.cpp ui/MainWindowTest.cpp
     LIBS umanip_ui umanip_app_cli Qt6::Test LABELS ui)
+endif()
+
+# The package's desktop entry and AppStream metainfo, validated as distributions do.
+find_program(UMANIP_DESKTOP_VALIDATE desktop-file-validate)
+if(UMANIP_DESKTOP_VALIDATE)
+  add_test(NAME installer.DesktopEntryIsValid
+           COMMAND ${UMANIP_DESKTOP_VALIDATE}
+                   ${PROJECT_SOURCE_DIR}/installer/org.micromanip.MicroManip.desktop)
+  set_tests_properties(installer.DesktopEntryIsValid PROPERTIES LABELS unit)
+endif()
+find_program(UMANIP_APPSTREAMCLI appstreamcli)
+if(UMANIP_APPSTREAMCLI)
+  add_test(NAME installer.MetainfoIsValid
+           COMMAND ${UMANIP_APPSTREAMCLI} validate --no-net
+                   ${PROJECT_SOURCE_DIR}/installer/org.micromanip.MicroManip.metainfo.xml)
+  set_tests_properties(installer.MetainfoIsValid PROPERTIES LABELS unit)
 endif()
 
 if(UMANIP_BUILD_BENCH)

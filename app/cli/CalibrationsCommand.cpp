@@ -8,13 +8,14 @@
 #include <string>
 #include <vector>
 
+#include "app/cli/Cli.h"
 #include "app/session/ExitCodes.h"
 #include "core/calibration/CalibrationStore.h"
 
 namespace umanip {
 
-int calibrationsCommand(const std::vector<std::string>& args, std::ostream& out,
-                        std::ostream& err) {
+int calibrationsCommand(const std::vector<std::string>& args, const CliEnvironment& /*env*/,
+                        std::ostream& out, std::ostream& err) {
   std::optional<std::filesystem::path> dir;
   for (std::size_t i = 0; i < args.size(); ++i) {
     if (args[i] == "--store" && i + 1 < args.size()) {

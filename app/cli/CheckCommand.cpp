@@ -7,14 +7,16 @@
 #include <string>
 #include <vector>
 
+#include "app/cli/Cli.h"
 #include "app/experiments/Experiment.h"
 #include "app/session/Config.h"
 #include "app/workstation/WorkstationFactory.h"
 
 namespace umanip {
 
-int checkCommand(const std::vector<std::string>& args, std::ostream& out, std::ostream& err) {
-  nlohmann::json config = defaultWorkstationConfig();
+int checkCommand(const std::vector<std::string>& args, const CliEnvironment& env, std::ostream& out,
+                 std::ostream& err) {
+  std::optional<std::string> config_file;
   std::uint64_t seed = 1;
   for (std::size_t i = 0; i < args.size(); ++i) {
     const std::string& a = args[i];
@@ -23,12 +25,7 @@ int checkCommand(const std::vector<std::string>& args, std::ostream& out, std::o
       return kExitUsage;
     }
     if (a == "--config") {
-      auto loaded = loadWorkstationConfig(args[++i]);
-      if (!loaded) {
-        err << "micromanip-cli check: " << loaded.error().message() << '\n';
-        return kExitUsage;
-      }
-      config = *loaded;
+      config_file = args[++i];
     } else if (a == "--seed") {
       auto s = parseSeed(args[++i]);
       if (!s) {
@@ -41,6 +38,12 @@ int checkCommand(const std::vector<std::string>& args, std::ostream& out, std::o
       return kExitUsage;
     }
   }
+  auto loaded = loadCliConfig(config_file, env);
+  if (!loaded) {
+    err << "micromanip-cli check: " << loaded.error().message() << '\n';
+    return kExitUsage;
+  }
+  const nlohmann::json& config = *loaded;
   std::string backend = config.value("/workstation/backend"_json_pointer, std::string("sim"));
   auto ws = buildWorkstation(config, seed, std::make_shared<SteadyClock>());
   if (!ws) {

@@ -10,6 +10,7 @@
 #include "app/Version.h"
 #include "app/experiments/Experiment.h"
 #include "app/session/Config.h"
+#include "app/workstation/ConfigCheck.h"
 #include "core/engine/RunFolder.h"
 
 namespace umanip {
@@ -33,7 +34,9 @@ void printHelp(std::ostream& out) {
     out << "  " << c.name << std::string(c.name.size() < 21 ? 21 - c.name.size() : 1, ' ') << c.help
         << '\n';
   }
-  out << "exit codes: 0 ran, 2 bad usage or config, 3 device fault, 4 safety stop\n";
+  out << "config: --config FILE (merged over the built-in simulated workstation), else "
+         "/etc/micromanip/workstation.json then ~/.config/micromanip/workstation.json\n"
+         "exit codes: 0 ran, 2 bad usage or config, 3 device fault, 4 safety stop\n";
 }
 
 struct RunArgs {
@@ -89,7 +92,7 @@ class ProgressPrinter {
 };
 
 int cmdRun(const ExperimentRegistry& registry, const std::vector<std::string>& args,
-           std::ostream& out, std::ostream& err) {
+           const CliEnvironment& env, std::ostream& out, std::ostream& err) {
   RunArgs ra;
   for (std::size_t i = 1; i < args.size(); ++i) {
     const std::string& a = args[i];
@@ -147,9 +150,8 @@ int cmdRun(const ExperimentRegistry& registry, const std::vector<std::string>& a
                                "' (known: " + (known.empty() ? "none" : known) + ")");
   }
 
-  Expected<nlohmann::json> config = ra.config
-                                        ? loadWorkstationConfig(*ra.config)
-                                        : Expected<nlohmann::json>(defaultWorkstationConfig());
+  // The whole config is checked before the experiment overrides anything of it.
+  Expected<nlohmann::json> config = loadCliConfig(ra.config, env);
   if (!config) {
     return usageError(err, config.error().message());
   }
@@ -219,6 +221,15 @@ int cmdRun(const ExperimentRegistry& registry, const std::vector<std::string>& a
 
 }  // namespace
 
+Expected<nlohmann::json> loadCliConfig(const std::optional<std::string>& file,
+                                       const CliEnvironment& env) {
+  std::optional<std::filesystem::path> path;
+  if (file) {
+    path = *file;
+  }
+  return loadCheckedConfig(path, env.config_search);
+}
+
 std::string defaultExperimentName(const ExperimentRegistry& registry) {
   if (registry.find(kDefaultExperiment)) {
     return kDefaultExperiment;
@@ -227,7 +238,7 @@ std::string defaultExperimentName(const ExperimentRegistry& registry) {
 }
 
 int runCli(const ExperimentRegistry& registry, const std::vector<std::string>& raw_args,
-           std::ostream& out, std::ostream& err) {
+           std::ostream& out, std::ostream& err, const CliEnvironment& env) {
   const std::vector<std::string> args = splitOptionValues(raw_args);
   if (args.empty() || args[0] == "--help" || args[0] == "-h") {
     printHelp(args.empty() ? err : out);
@@ -258,24 +269,25 @@ int runCli(const ExperimentRegistry& registry, const std::vector<std::string>& r
     return kExitRan;
   }
   if (cmd == "run") {
-    return cmdRun(registry, args, out, err);
+    return cmdRun(registry, args, env, out, err);
   }
   for (const auto& c : extraCliCommands()) {
     if (c.name == cmd) {
       std::vector<std::string> rest(args.begin() + 1, args.end());
-      return c.handler(rest, out, err);
+      return c.handler(rest, env, out, err);
     }
   }
   return usageError(err, "unknown command '" + cmd + "' (try micromanip-cli --help)");
 }
 
-int runCli(const std::vector<std::string>& args, std::ostream& out, std::ostream& err) {
+int runCli(const std::vector<std::string>& args, std::ostream& out, std::ostream& err,
+           const CliEnvironment& env) {
   static const ExperimentRegistry registry = [] {
     ExperimentRegistry r;
     registerExperiments(r);
     return r;
   }();
-  return runCli(registry, args, out, err);
+  return runCli(registry, args, out, err, env);
 }
 
 }  // namespace umanip

@@ -4,12 +4,14 @@
 
 namespace umanip {
 
-// app/cli/SnapshotCommand.cpp
-int snapshotCommand(const std::vector<std::string>& args, std::ostream& out, std::ostream& err);
-// app/cli/CheckCommand.cpp
-int checkCommand(const std::vector<std::string>& args, std::ostream& out, std::ostream& err);
-// app/cli/CalibrationsCommand.cpp
-int calibrationsCommand(const std::vector<std::string>& args, std::ostream& out, std::ostream& err);
+using Handler = int(const std::vector<std::string>&, const CliEnvironment&, std::ostream&,
+                    std::ostream&);
+Handler snapshotCommand;      // app/cli/SnapshotCommand.cpp
+Handler checkCommand;         // app/cli/CheckCommand.cpp
+Handler calibrationsCommand;  // app/cli/CalibrationsCommand.cpp
+Handler devicesCommand;       // app/cli/DevicesCommand.cpp
+Handler grabCommand;          // app/cli/GrabCommand.cpp
+Handler configCommand;        // app/cli/ConfigCommand.cpp
 
 const std::vector<CliCommand>& extraCliCommands() {
   static const std::vector<CliCommand> commands = {
@@ -19,6 +21,15 @@ const std::vector<CliCommand>& extraCliCommands() {
        &snapshotCommand},
       {"check", "[--config FILE] [--seed N]: connect to every device of the workstation and report",
        &checkCommand},
+      {"devices",
+       "[--json] [--probe-tcp HOST[:PORT]]... [--no-probe-serial] [--no-cameras]: the cameras, "
+       "serial ports and PI controllers attached (probes send *IDN? only)",
+       &devicesCommand},
+      {"grab",
+       "--camera ID --frames N --out DIR [--config FILE] [--format png|tiff] [--metadata "
+       "json|csv]: save frames of a GenICam camera with their metadata",
+       &grabCommand},
+      {"config", "show [--config FILE]: the configuration in effect, as JSON", &configCommand},
       {"calibrations",
        "[--store DIR]: the calibration store (every accepted calibration, and refused files)",
        &calibrationsCommand},

@@ -14,6 +14,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "app/cli/Cli.h"
 #include "app/experiments/Experiment.h"
 #include "app/session/Config.h"
 #include "app/session/Params.h"
@@ -58,7 +59,8 @@ int usage(std::ostream& err, const std::string& msg) {
 
 }  // namespace
 
-int snapshotCommand(const std::vector<std::string>& args, std::ostream& out, std::ostream& err) {
+int snapshotCommand(const std::vector<std::string>& args, const CliEnvironment& env,
+                    std::ostream& out, std::ostream& err) {
   std::string camera, out_png;
   std::optional<std::string> truth_file, config_file;
   std::uint64_t seed = 1;
@@ -112,9 +114,7 @@ int snapshotCommand(const std::vector<std::string>& args, std::ostream& out, std
   if (out_png.empty()) {
     return usage(err, "--out FILE.png is required");
   }
-  Expected<nlohmann::json> config = config_file
-                                        ? loadWorkstationConfig(*config_file)
-                                        : Expected<nlohmann::json>(defaultWorkstationConfig());
+  Expected<nlohmann::json> config = loadCliConfig(config_file, env);
   if (!config) {
     return usage(err, config.error().message());
   }

@@ -9,8 +9,6 @@
 // fresh frames, mean per trial), frames (frames the camera exposed, mean per trial).
 #include "app/experiments/AutofocusExperiment.h"
 
-#include "app/workstation/WorkstationFactory.h"
-
 #include <algorithm>
 #include <cmath>
 #include <random>
@@ -20,6 +18,7 @@
 #include <Eigen/Dense>
 
 #include "app/experiments/ErrorAccum.h"
+#include "app/workstation/WorkstationFactory.h"
 #include "core/engine/Engine.h"
 #include "devices/api/Checks.h"
 
@@ -156,6 +155,9 @@ Expected<std::unique_ptr<AutofocusRig>> AutofocusRig::create(const nlohmann::jso
     }
   }
   if (!rig->m_have_seq0) {
+    if (Status fault = rig->m_session->deviceFault(); !fault) {
+      return fault.withContext("autofocus rig");
+    }
     return makeError(ErrorCode::Timeout,
                      "autofocus rig: the fine camera delivered no frame in 2 s");
   }
@@ -219,10 +221,14 @@ Expected<nlohmann::json> AutofocusRig::runTask(const AutofocusConfig& config,
     m_frames = static_cast<int>(m_last_seq - m_seq0);
   }
   if (state->phase != TaskPhase::Succeeded) {
+    // A trip on a device fault is a device fault (exit 3), as safetyStatus says.
+    if (Status s = safetyStatus(*snap); !s && s.code() == ErrorCode::HardwareFault) {
+      return s.withContext("autofocus task");
+    }
     return makeError(
         snap->safety.latched ? ErrorCode::SafetyStop : ErrorCode::Internal,
-        "autofocus task: " + (state->message.empty() ? std::string(snap->safety.latch_reason)
-                                                     : state->message));
+        "autofocus task: " +
+            (state->message.empty() ? std::string(snap->safety.latch_reason) : state->message));
   }
   nlohmann::json r = task->result();
   m_measurements += r.value("evaluations", 0);

@@ -25,8 +25,6 @@
 // samples.csv holds one row per iteration.
 #include "app/experiments/OnlineCalibrationExperiment.h"
 
-#include "app/workstation/WorkstationFactory.h"
-
 #include <algorithm>
 #include <cmath>
 #include <limits>
@@ -36,6 +34,7 @@
 
 #include <Eigen/Dense>
 
+#include "app/workstation/WorkstationFactory.h"
 #include "core/engine/RunFolder.h"
 #include "core/engine/Task.h"
 #include "core/estimation/OnlineCalibration.h"
@@ -347,6 +346,14 @@ Expected<ExperimentOutcome> runOnlineCalibration(ExperimentContext& ctx) {
       std::ceil((kLeadInS + (frames + 4.0 * kMaxMissedInRow + 10.0) / fps) * 1000.0));
   for (std::int64_t ms = 0; static_cast<int>(its.size()) < frames; ++ms) {
     if (ms > max_steps) {
+      // A camera that failed is why no frame came: name it (a device fault, exit 3).
+      if (!cam->isActive()) {
+        const Status last = cam->lastError();
+        return makeError(last.ok() ? ErrorCode::NotConnected : last.code(),
+                         "online-calibration: camera '" + cam->label() + "' failed (state " +
+                             std::string(lifecycleStateName(cam->state())) + ")" +
+                             (last.ok() ? std::string() : ": " + last.message()));
+      }
       return makeError(ErrorCode::Timeout, "online-calibration: " + std::to_string(its.size()) +
                                                " of " + std::to_string(frames) +
                                                " iterations in the simulated time allowed");

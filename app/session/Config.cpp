@@ -2,6 +2,7 @@
 #include "app/session/Config.h"
 
 #include <charconv>
+#include <cstdlib>
 #include <fstream>
 #include <sstream>
 
@@ -51,7 +52,10 @@ Expected<std::uint64_t> parseSeed(const std::string& text) {
   return seed;
 }
 
-Expected<nlohmann::json> loadWorkstationConfig(const std::filesystem::path& file) {
+namespace {
+
+/// A config file's object, parsed (not merged).
+Expected<nlohmann::json> readConfigObject(const std::filesystem::path& file) {
   std::ifstream in(file);
   if (!in) {
     return makeError(ErrorCode::InvalidArgument,
@@ -67,8 +71,55 @@ Expected<nlohmann::json> loadWorkstationConfig(const std::filesystem::path& file
     return makeError(ErrorCode::InvalidArgument,
                      file.string() + ": the top level must be a JSON object");
   }
+  return parsed;
+}
+
+}  // namespace
+
+Expected<nlohmann::json> loadWorkstationConfig(const std::filesystem::path& file) {
+  auto parsed = readConfigObject(file);
+  if (!parsed) {
+    return parsed.error();
+  }
   nlohmann::json merged = defaultWorkstationConfig();
   merged.merge_patch(*parsed);
+  return merged;
+}
+
+ConfigSearch installedConfigSearch() {
+  ConfigSearch s;
+  s.system_dir = std::filesystem::path(UMANIP_SYSCONFDIR) / "micromanip";
+  if (const char* x = std::getenv("XDG_CONFIG_HOME");
+      x && *x && std::filesystem::path(x).is_absolute()) {
+    s.user_dir = std::filesystem::path(x) / "micromanip";
+  } else if (const char* h = std::getenv("HOME");
+             h && *h && std::filesystem::path(h).is_absolute()) {
+    s.user_dir = std::filesystem::path(h) / ".config" / "micromanip";
+  }
+  return s;
+}
+
+Expected<nlohmann::json> loadDefaultWorkstationConfig(const ConfigSearch& where,
+                                                      std::vector<std::filesystem::path>* sources) {
+  nlohmann::json merged = defaultWorkstationConfig();
+  for (const std::filesystem::path& dir : {where.system_dir, where.user_dir}) {
+    if (dir.empty()) {
+      continue;
+    }
+    const std::filesystem::path file = dir / kConfigFileName;
+    std::error_code ec;
+    if (!std::filesystem::exists(file, ec)) {
+      continue;
+    }
+    auto parsed = readConfigObject(file);
+    if (!parsed) {
+      return parsed.error();
+    }
+    merged.merge_patch(*parsed);
+    if (sources) {
+      sources->push_back(file);
+    }
+  }
   return merged;
 }
 

@@ -9,6 +9,7 @@
 #include "app/GitCommit.h"
 #include "app/Version.h"
 #include "app/session/CalibrationKeeper.h"
+#include "app/session/Config.h"
 #include "core/perception/ProbeTipPipeline.h"
 #include "devices/api/Checks.h"
 
@@ -104,6 +105,11 @@ std::string utcStamp(const char* format) {
 }
 
 }  // namespace
+
+Status checkSessionSection(const nlohmann::json& config) {
+  auto s = readSettings(config);
+  return s ? Status() : s.error();
+}
 
 Expected<fs::path> dataDirectory() {
   if (const char* x = std::getenv("XDG_DATA_HOME"); x && *x && fs::path(x).is_absolute()) {
@@ -333,6 +339,23 @@ void Session::findProbeTip() {
   }
 }
 
+Status Session::deviceFault() const {
+  for (const Device* d : m_devices.allDevices()) {
+    if (!d || d->isActive()) {
+      continue;
+    }
+    const Status last = d->lastError();
+    const ErrorCode code =
+        last.code() == ErrorCode::NotConnected || last.code() == ErrorCode::Timeout
+            ? last.code()
+            : ErrorCode::HardwareFault;
+    return makeError(code, d->info().kind + " '" + d->label() + "' failed (state " +
+                               std::string(lifecycleStateName(d->state())) + ")" +
+                               (last.ok() ? std::string() : ": " + last.message()));
+  }
+  return {};
+}
+
 Status Session::tick(std::size_t n) {
   return m_engine->runTicks(n);
 }
@@ -349,6 +372,10 @@ Status Session::waitForFeature(const std::string& feature, double max_s) {
     return seen.error();
   }
   if (!*seen) {
+    // A device that failed meanwhile is the reason, not the feature.
+    if (Status fault = deviceFault(); !fault) {
+      return fault.withContext("session: waiting for the " + feature);
+    }
     std::string why;
     for (const auto& e : m_engine->latestSnapshot()->recent_events) {
       if (e.type == "probe_tip_not_found") {

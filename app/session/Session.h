@@ -114,6 +114,11 @@ class Session {
   const std::string& probeStage() const noexcept { return m_probe_stage; }
   /// Ask the probe-tip pipeline to search the image again (any thread).
   void findProbeTip();
+  /// The first device of the workstation that is no longer active (a camera lost, a stage that
+  /// faulted) as a device error naming it and its last error (NotConnected, Timeout or
+  /// HardwareFault: the CLI's exit 3); Ok while every device is active. Set-up steps that wait for
+  /// something (a frame, the probe tip) report this instead of their own timeout.
+  Status deviceFault() const;
 
   // ---- lockstep (Pacing::Lockstep only) ----
   /// n engine ticks.

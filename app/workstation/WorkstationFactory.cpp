@@ -6,6 +6,9 @@
 #ifdef UMANIP_WITH_ARAVIS
 #include "devices/aravis/AravisCamera.h"
 #endif
+#ifdef UMANIP_WITH_COMEDI
+#include "devices/comedi/ComediForceSensor.h"
+#endif
 
 namespace umanip {
 
@@ -53,6 +56,23 @@ Expected<Workstation> buildLab(const nlohmann::json& lab, std::shared_ptr<Clock>
     }
     ws.stages[role] = stage;
   }
+  const nlohmann::json force = lab.value("force", nlohmann::json::object());
+  for (const auto& [role, cfg] : force.items()) {
+    std::string driver = cfg.value("driver", std::string());
+#ifdef UMANIP_WITH_COMEDI
+    if (driver == "comedi") {
+      auto sensor = std::make_shared<comedi::ComediForceSensor>(role, clock);
+      if (Status s = sensor->configure(cfg); !s) {
+        return fail(s.withContext("lab.force." + role));
+      }
+      ws.forceSensors[role] = sensor;
+      continue;
+    }
+#endif
+    return fail(makeError(ErrorCode::InvalidArgument,
+                          "lab.force." + role + ".driver=\"" + driver +
+                              "\" is not available in this build (known: comedi)"));
+  }
   if (Status s = ws.activateAll(); !s) {
     return fail(s);
   }
@@ -67,8 +87,7 @@ Expected<Workstation> buildLab(const nlohmann::json& lab, std::shared_ptr<Clock>
 }  // namespace
 
 std::shared_ptr<Clock> clockFor(const nlohmann::json& config) {
-  const std::string backend =
-      config.value("/workstation/backend"_json_pointer, std::string("sim"));
+  const std::string backend = config.value("/workstation/backend"_json_pointer, std::string("sim"));
   if (backend == "sim") {
     return std::make_shared<ManualClock>();
   }

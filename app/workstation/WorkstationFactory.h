@@ -3,12 +3,14 @@
 // simulated workstation ("sim", the default) or real devices ("lab"):
 //   "lab": {
 //     "cameras": {"fine": {"driver": "aravis", "device_id": "...", "pixel_um": 4.65}, ...},
-//     "stages":  {"probe": {"driver": "pigcs", "transport": "tcp", "host": "...", "axes": [...]}}
+//     "stages":  {"probe": {"driver": "pigcs", "transport": "tcp", "host": "...", "axes": [...]}},
+//     "force":   {"probe": {"driver": "comedi", "device": "/dev/comedi0", "channel": 0,
+//                           "uN_per_volt": 400}}
 //   }
 // Each device gets its own object as its config (devices/aravis/AravisCamera.h,
-// devices/pigcs/PiStage.h say what they take). Every device is configured and activated and the
-// cameras stream; on any failure everything built so far is shut down and the error names the
-// role.
+// devices/pigcs/PiStage.h, devices/comedi/ComediForceSensor.h say what they take). Every device is
+// configured and activated and the cameras stream; on any failure everything built so far is shut
+// down and the error names the role.
 #pragma once
 
 #include <memory>

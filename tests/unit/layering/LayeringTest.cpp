@@ -33,6 +33,7 @@ const std::vector<Rule>& rules() {
       {"devices/sim", {"devices/api/", "devices/sim/"}},
       {"devices/pigcs", {"devices/api/", "devices/pigcs/"}},
       {"devices/aravis", {"devices/api/", "devices/aravis/"}, false, true},
+      {"devices/comedi", {"devices/api/", "devices/comedi/"}},
       {"core/vision", {"devices/api/", "core/vision/"}},
       {"core/control", {"devices/api/", "core/control/"}},
       {"core/calibration", {"devices/api/", "core/calibration/"}},
@@ -48,7 +49,9 @@ const std::vector<Rule>& rules() {
       {"app/session",
        {"devices/api/", "core/", "app/session/", "app/Version.h", "app/GitCommit.h",
         "app/DefaultConfig.h"}},
-      {"app/workstation", {"devices/", "app/workstation/"}},
+      // The factory and the whole-file config check; the check reads the session's section
+      // through app/session/Config.h.
+      {"app/workstation", {"devices/", "app/workstation/", "app/session/Config.h"}},
       {"app/experiments",
        {"devices/", "core/", "app/session/", "app/workstation/", "app/experiments/",
         "app/DefaultConfig.h", "app/Version.h"}},
