@@ -364,5 +364,25 @@ TEST_F(MainWindowTest, EscapeKeyIsTheEmergencyStop) {
   EXPECT_TRUE(bridge->snapshot()->safety.emergency_stop);
 }
 
+TEST_F(MainWindowTest, TareGoesThroughTheEngineAndSaysWhatHappened) {
+  QAction* tare = window->findChild<QAction*>(QStringLiteral("tare_probe_force"));
+  ASSERT_NE(tare, nullptr);
+  auto hasEvent = [this](const std::string& type, const std::string& says) {
+    for (const auto& e : bridge->snapshot()->recent_events) {
+      if (e.type == type && e.message.find(says) != std::string::npos) {
+        return true;
+      }
+    }
+    return false;
+  };
+  tare->trigger();
+  step(2);
+  EXPECT_TRUE(hasEvent("force_tared", "probe"));
+  // A sensor the workstation does not have is refused by the engine, with the reason.
+  bridge->tare(QStringLiteral("nope"));
+  step(2);
+  EXPECT_TRUE(hasEvent("tare_refused", "no force sensor 'nope'"));
+}
+
 }  // namespace
 }  // namespace umanip
