@@ -72,6 +72,14 @@ Status PiStage::onConfigure(const DeviceConfig& config) {
   m_units_per_um = config.value("units_per_um", 0.001);
   m_lookahead_s = config.value("velocity_lookahead_s", 0.1);
   m_reference_timeout_s = config.value("reference_timeout_s", 60.0);
+  m_reference_on_activate = false;
+  if (auto r = config.find("reference_on_activate"); r != config.end()) {
+    if (!r->is_boolean()) {
+      return makeError(ErrorCode::InvalidArgument,
+                       who + ": reference_on_activate=" + r->dump() + " (expected true or false)");
+    }
+    m_reference_on_activate = r->get<bool>();
+  }
   if (Status s = checkPositive(who, "units_per_um", m_units_per_um); !s) {
     return s;
   }
@@ -181,7 +189,13 @@ Status PiStage::onActivate() {
   for (const auto& id : m_ids) {
     args += (args.empty() ? "" : " ") + id + " 1";
   }
-  return check(m_client->command("SVO " + args));
+  if (Status s = check(m_client->command("SVO " + args)); !s) {
+    return s;
+  }
+  if (m_reference_on_activate && !m_referenced) {
+    return referenceLocked().withContext("reference_on_activate");
+  }
+  return {};
 }
 
 Status PiStage::onDeactivate() {
@@ -284,6 +298,10 @@ Status PiStage::doHalt() {
 
 Status PiStage::doReference() {
   std::lock_guard lock(m_io);
+  return referenceLocked();
+}
+
+Status PiStage::referenceLocked() {
   if (Status s = check(m_client->command("FRF " + axisIds())); !s) {
     return s;
   }

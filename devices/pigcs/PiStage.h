@@ -16,6 +16,11 @@
 //   "units_per_um": 0.001            controller units per micrometre
 //   "velocity_lookahead_s": 0.1
 //   "reference_timeout_s": 60        bound on a reference move (FRF)
+//   "reference_on_activate": false   true: activation references axes the controller reports
+//                                    unreferenced (FRF: each axis drives to its reference switch,
+//                                    so the lab must know the probe is clear). A controller after
+//                                    power-up refuses every move (error 5) until referenced, and
+//                                    the window has no reference button.
 // Travel limits come from the controller (TMN?/TMX?).
 //
 // Thread safety: engine thread, except stop(), which any thread may call: every exchange with the
@@ -65,6 +70,8 @@ class PiStage final : public Stage {
   Expected<std::vector<double>> queryAxesUm(const std::string& q) const;
   /// A transport failure (not a controller answer) is a device fault: the stage leaves Active.
   Status check(const Status& s) const;
+  /// FRF and the wait for it; m_io held.
+  Status referenceLocked();
 
   mutable std::mutex m_io;  // serializes every exchange with the controller
   std::unique_ptr<GcsClient> m_client;
@@ -73,6 +80,7 @@ class PiStage final : public Stage {
   double m_units_per_um = 0.001;
   double m_lookahead_s = 0.1;
   double m_reference_timeout_s = 60.0;
+  bool m_reference_on_activate = false;
   bool m_referenced = false;
   std::string m_identity;
 };

@@ -1,9 +1,10 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // The PI GCS driver against a GCS peer on loopback (GcsPeer.h): identification and travel limits
-// from the controller, unit conversion (um <-> mm), moves and on-target, velocity mode as a
-// bounded look-ahead move, controller errors with PI's text, the emergency stop byte, and
-// timeouts/disconnects as device faults, numbers with '.' under a decimal-comma locale. Real
-// sockets: waits are bounded and assert on state.
+// from the controller, unit conversion (um <-> mm), moves and on-target, referencing on activation
+// when configured, velocity mode as a bounded look-ahead move, controller errors with PI's text,
+// the emergency stop byte, and timeouts/disconnects as device faults, numbers with '.' under a
+// decimal-comma locale. Real sockets: waits are bounded and assert on state.
+#include <algorithm>
 #include <chrono>
 #include <clocale>
 #include <cstdio>
@@ -290,6 +291,50 @@ TEST(PiStageTest, MovesInMicrometresAndReachesTarget) {
   EXPECT_EQ(stage.moveAbsoluteUm(far).code(), ErrorCode::OutOfRange);
   EXPECT_EQ(peer.log().size(), sent);
   EXPECT_TRUE(stage.shutdown().ok());
+}
+
+TEST(PiStageTest, ReferencesOnActivateOnlyWhenAskedAndNeeded) {
+  test::GcsPeer peer;  // as after power-up: not referenced
+  DeviceConfig cfg = stageConfig(peer.port());
+  cfg["reference_on_activate"] = true;
+  PiStage stage("probe");
+  ASSERT_TRUE(stage.configure(cfg).ok());
+  EXPECT_FALSE(stage.isReferenced());
+  ASSERT_TRUE(stage.activate().ok());
+  EXPECT_TRUE(stage.isReferenced());
+  EXPECT_TRUE(peer.axis("2").referenced);
+  auto log = peer.log();
+  EXPECT_NE(std::find(log.begin(), log.end(), "FRF 1 2 3"), log.end());
+  std::vector<double> t{7600.0, 7400.0, 7500.0};
+  EXPECT_TRUE(stage.moveAbsoluteUm(t).ok());  // no error 5 now
+  EXPECT_TRUE(stage.shutdown().ok());
+
+  // Already referenced: activation sends no FRF (it would drive the axes to their switches).
+  test::GcsPeer referenced;
+  referenced.setReferenced(true);
+  cfg["port"] = referenced.port();
+  PiStage again("probe");
+  ASSERT_TRUE(again.configure(cfg).ok());
+  ASSERT_TRUE(again.activate().ok());
+  log = referenced.log();
+  EXPECT_EQ(std::count_if(log.begin(), log.end(),
+                          [](const std::string& l) { return l.rfind("FRF ", 0) == 0; }),
+            0);
+  EXPECT_TRUE(again.shutdown().ok());
+
+  // Not asked (the default): activation leaves an unreferenced controller alone.
+  test::GcsPeer fresh;
+  PiStage plain("probe");
+  ASSERT_TRUE(plain.configure(stageConfig(fresh.port())).ok());
+  ASSERT_TRUE(plain.activate().ok());
+  EXPECT_FALSE(plain.isReferenced());
+  EXPECT_TRUE(plain.shutdown().ok());
+
+  cfg["reference_on_activate"] = "yes";
+  PiStage bad("probe");
+  Status s = bad.configure(cfg);
+  EXPECT_EQ(s.code(), ErrorCode::InvalidArgument);
+  EXPECT_NE(s.message().find("reference_on_activate=\"yes\""), std::string::npos) << s.message();
 }
 
 TEST(PiStageTest, VelocityModeIsABoundedLookAheadMove) {
