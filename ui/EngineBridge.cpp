@@ -57,6 +57,14 @@ void EngineBridge::pushSphere(const QString& camera, double sphere_u, double sph
                      {"target_v_px", target_v}});
 }
 
+void EngineBridge::moveStage(const QString& stage, const std::vector<double>& target_um) {
+  if (stage.isEmpty() || target_um.empty()) {
+    emit commandRefused(tr("move: needs a stage and a target"));
+    return;
+  }
+  m_engine.pushCommand(MoveStageCommand{stage.toStdString(), target_um});
+}
+
 void EngineBridge::setZoom(double zoom) {
   m_engine.pushCommand(SetZoomCommand{zoom});
 }

@@ -9,6 +9,7 @@
 
 #include <functional>
 #include <memory>
+#include <vector>
 
 #include <nlohmann/json.hpp>
 
@@ -60,6 +61,10 @@ class EngineBridge : public QObject {
   /// (thesis 3.3): the session's "push" task.
   void pushSphere(const QString& camera, double sphere_u, double sphere_v, double target_u,
                   double target_v);
+  /// Move a stage to an absolute position (um per axis, in the stage's axis order): the engine's
+  /// MoveStageCommand, checked against the soft limits there (refused with an event, never
+  /// clamped). The operator's jog; a running task that commands the same stage overrides it.
+  void moveStage(const QString& stage, const std::vector<double>& target_um);
   /// Drive the fine camera's zoom; the engine reports "zoom_refused" with the reason when it is
   /// outside the drive's range. The session's calibration keeper then installs that zoom's
   /// Jacobian (or says it falls back).

@@ -1,7 +1,8 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // The operator window against the simulated workstation, the engine driven in lockstep by the
-// test (so the test is deterministic): a click on the fine view servoes the probe tip there; the
-// emergency stop halts a move and latches until reset. Truth is the simulator's, not the tracker's.
+// test (so the test is deterministic): a click on the fine view servoes the probe tip there; a
+// jog moves the stage; the emergency stop halts a move and latches until reset. Truth is the
+// simulator's, not the tracker's.
 #include <cmath>
 #include <optional>
 
@@ -361,6 +362,26 @@ TEST_F(MainWindowTest, EmergencyStopHaltsAMoveAndLatchesUntilReset) {
   ASSERT_EQ(bridge->snapshot()->task.phase, TaskPhase::Running) << bridge->snapshot()->task.message;
   EXPECT_EQ(runNewTaskToEnd(before, 150).phase, TaskPhase::Succeeded)
       << bridge->snapshot()->task.message;
+}
+
+TEST_F(MainWindowTest, MoveStageMovesTheStageAndABadTargetIsRefused) {
+  // The operator's jog: an absolute target for the probe stage, reached by truth.
+  std::vector<double> target = rig->world->stageTruthUm("probe");
+  target[0] += 40.0;
+  target[1] -= 25.0;
+  bridge->moveStage(QStringLiteral("probe"), target);
+  for (int i = 0; i < 60 && std::abs(rig->world->stageTruthUm("probe")[0] - target[0]) > 0.2; ++i) {
+    step(2);
+  }
+  step(10);
+  const std::vector<double> at = rig->world->stageTruthUm("probe");
+  EXPECT_NEAR(at[0], target[0], 0.2);
+  EXPECT_NEAR(at[1], target[1], 0.2);
+  // No stage or no target: refused before it reaches the engine.
+  QSignalSpy refused(bridge.get(), &EngineBridge::commandRefused);
+  bridge->moveStage(QStringLiteral("probe"), {});
+  bridge->moveStage(QString(), target);
+  EXPECT_EQ(refused.size(), 2);
 }
 
 TEST_F(MainWindowTest, EscapeKeyIsTheEmergencyStop) {
