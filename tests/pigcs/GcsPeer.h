@@ -4,7 +4,9 @@
 // MOV(?), POS?, ONT?, VEL(?), HLT, STP, ERR? and the single bytes #5, #7, #24; it keeps PI's error
 // rules (ERR? resets; MOV without reference = 5, outside travel = 7, unknown command = 2, a
 // malformed number = 1; a line with an error is not executed at all) and moves each axis toward its
-// target at VEL in wall-clock time. Fault injection: silence (no answers) and disconnect.
+// target at VEL in wall-clock time. Fault injection: silence (no answers) and disconnect. Every
+// public call is thread-safe (one mutex), so a test's simulated camera may read the positions
+// while the peer serves its client.
 #pragma once
 
 #include <arpa/inet.h>
@@ -70,6 +72,17 @@ class GcsPeer {
     std::lock_guard l(m_mutex);
     advance();
     return m_axes.at(id);
+  }
+  /// Every axis's position now (mm, by id), all read at one instant under the peer's lock: any
+  /// thread. A simulated camera renders from it (the peer is the truth of where the stage is).
+  std::map<std::string, double> positionsMm() {
+    std::lock_guard l(m_mutex);
+    advance();
+    std::map<std::string, double> out;
+    for (const auto& [id, a] : m_axes) {
+      out[id] = a.pos;
+    }
+    return out;
   }
   std::vector<std::string> log() {
     std::lock_guard l(m_mutex);
