@@ -3,19 +3,25 @@
 find_package(GTest REQUIRED)
 include(GoogleTest)
 
-# umanip_add_gtest(NAME SOURCES ... LIBS ... LABELS ... [OWN_MAIN]): one test program; each TEST is
-# one ctest test carrying the labels. OWN_MAIN: the sources bring main() (widget tests need a
-# QApplication first).
+# umanip_add_gtest(NAME SOURCES ... LIBS ... LABELS ... [OWN_MAIN] [RESOURCE_LOCK name]): one test
+# program; each TEST is one ctest test carrying the labels. OWN_MAIN: the sources bring main()
+# (widget tests need a QApplication first). RESOURCE_LOCK: ctest runs no two tests holding the same
+# lock at once (a machine-wide resource such as a fixed port).
 function(umanip_add_gtest name)
-  cmake_parse_arguments(T "OWN_MAIN" "" "SOURCES;LIBS;LABELS" ${ARGN})
+  cmake_parse_arguments(T "OWN_MAIN" "RESOURCE_LOCK" "SOURCES;LIBS;LABELS" ${ARGN})
   add_executable(${name} ${T_SOURCES})
   if(NOT T_OWN_MAIN)
     target_link_libraries(${name} PRIVATE GTest::gtest_main)
   endif()
   target_link_libraries(${name} PRIVATE ${T_LIBS} GTest::gtest umanip_warnings)
   target_include_directories(${name} PRIVATE ${PROJECT_SOURCE_DIR})
+  set(extra)
+  if(T_RESOURCE_LOCK)
+    set(extra RESOURCE_LOCK "${T_RESOURCE_LOCK}")
+  endif()
   gtest_discover_tests(${name} DISCOVERY_MODE PRE_TEST
-                       PROPERTIES LABELS "${T_LABELS}" ENVIRONMENT "QT_QPA_PLATFORM=offscreen")
+                       PROPERTIES LABELS "${T_LABELS}" ENVIRONMENT "QT_QPA_PLATFORM=offscreen"
+                                  ${extra})
 endfunction()
 
 umanip_add_gtest(test_devices_api
@@ -109,6 +115,14 @@ if(TARGET umanip_devices_aravis)
   umanip_add_gtest(test_lab
     SOURCES aravis/LabWorkstationTest.cpp
     LIBS umanip_app_cli LABELS aravis)
+  if(UMANIP_BUILD_GUI)
+    # The window on a lab workstation, closed loop: a GigE Vision fake camera (one per machine: it
+    # binds UDP 3956) renders the probe where the GCS peer's stage is.
+    umanip_add_gtest(test_lab_window OWN_MAIN RESOURCE_LOCK gige_fake_camera
+      SOURCES ui/main.cpp aravis/LabWindowTest.cpp
+      LIBS umanip_ui umanip_session umanip_workstation Qt6::Test PkgConfig::ARAVIS
+      LABELS aravis)
+  endif()
 endif()
 
 if(UMANIP_BUILD_GUI)
