@@ -21,6 +21,12 @@ std::string Device::describe() const {
   return m_info.kind + " '" + m_info.label + "'";
 }
 
+void Device::setIdentity(std::string vendor, std::string model, std::string serial) {
+  m_info.vendor = std::move(vendor);
+  m_info.model = std::move(model);
+  m_info.serial = std::move(serial);
+}
+
 Status Device::requireActive(std::string_view operation) const {
   LifecycleState s = state();
   if (s == LifecycleState::Active) {

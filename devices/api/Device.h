@@ -84,6 +84,10 @@ class Device {
   Status reportFault(const Status& fault);
   /// "camera 'fine'" for messages.
   std::string describe() const;
+  /// The identity the device itself reports (a camera's vendor, model and serial), which the
+  /// constructor cannot know: onConfigure only, before anyone else reads info(). The calibration
+  /// store keys a camera's calibrations by it.
+  void setIdentity(std::string vendor, std::string model, std::string serial);
 
  private:
   Status transition(std::string_view op, LifecycleState from, LifecycleState to,

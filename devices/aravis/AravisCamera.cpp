@@ -129,6 +129,17 @@ Status AravisCamera::onConfigure(const DeviceConfig& config) {
     release();
     return fromGError(err, who + ": pixel format " + fmt);
   }
+  // The camera's own identity (GenICam DeviceVendorName, DeviceModelName, DeviceSerialNumber):
+  // calibrations are stored per physical camera, not per role. A camera without one of the nodes
+  // leaves it empty.
+  auto text = [this](const char* (*get)(ArvCamera*, GError**)) {
+    GError* e = nullptr;
+    const char* v = get(m_h->camera, &e);
+    g_clear_error(&e);
+    return std::string(v ? v : "");
+  };
+  setIdentity(text(&arv_camera_get_vendor_name), text(&arv_camera_get_model_name),
+              text(&arv_camera_get_device_serial_number));
   gint x = 0, y = 0, w = 0, h = 0;
   arv_camera_get_region(m_h->camera, &x, &y, &w, &h, &err);
   if (err) {

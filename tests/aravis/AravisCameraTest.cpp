@@ -43,6 +43,11 @@ TEST_F(AravisCameraTest, ConfiguresFromTheFakeCamera) {
   EXPECT_DOUBLE_EQ(cam.pixelSizeUm(), 4.65);
   EXPECT_EQ(cam.pixelFormat(), PixelFormat::Mono8);
   EXPECT_GT(cam.maxFrameRateHz(), 0.0);
+  // The camera's own identity (Aravis's fake camera: vendor Aravis, model Fake, serial 1): the
+  // calibration store tells physical cameras apart by it.
+  EXPECT_EQ(cam.info().vendor, "Aravis");
+  EXPECT_EQ(cam.info().model, "Fake");
+  EXPECT_EQ(cam.info().serial, "1");
   EXPECT_TRUE(cam.shutdown().ok());
 }
 

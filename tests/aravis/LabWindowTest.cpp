@@ -254,6 +254,10 @@ TEST_F(LabWindowTest, ShowsTheCameraAndFindsTheTipWhereTheStageIs) {
   EXPECT_FALSE(window->windowTitle().contains(QStringLiteral("SIMULATED")));
   EXPECT_EQ(window->findChild<QLabel*>(QStringLiteral("simulated_label")), nullptr);
   EXPECT_TRUE(peer->axis("1").referenced);  // by the stage's activation (reference_on_activate)
+  // The camera says which physical camera it is (the calibration store keys by it).
+  const DeviceInfo& info = session->devices().cameras.at("fine")->info();
+  EXPECT_EQ(info.vendor, "Aravis");
+  EXPECT_EQ("Aravis-" + info.serial, camera->deviceId());
   // Frames: rendered by this test's fake camera (not some other camera on the machine), received
   // over GigE Vision, shown in the fine view.
   ASSERT_TRUE(waitFor(
