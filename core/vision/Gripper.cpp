@@ -479,6 +479,7 @@ Expected<GripperCentre> detectGripperCentreTop(const cv::Mat& image, const Gripp
   const double tm = 0.5 * (ta + tb);
   out.opening_px = (b0 + b1 * tm) - (a0 + a1 * tm);
   out.edge_points = na + nb;
+  out.axis_angle_rad = std::remainder(params.axis_angle_rad + std::atan(0.5 * (a1 + b1)), 2 * M_PI);
   return out;
 }
 

@@ -55,6 +55,9 @@ struct GripperCentre {
   double tip2_u_px = 0.0;  ///< inner tip corner of the jaw on the +normal side
   double tip2_v_px = 0.0;
   int edge_points = 0;  ///< inner-edge points kept by the two line fits
+  /// Fitted direction of the two inner edges (their mean), towards the tips: what a search that
+  /// knows the direction only roughly refines it with (the given axis plus the edges' slope).
+  double axis_angle_rad = 0.0;
 };
 
 /// The gripper-opening centre in `roi` of a top-view image (empty ROI: the whole image). Errors:

@@ -109,6 +109,10 @@ class SphereTracker {
                                             const Eigen::Vector3d& stage_v_um_s);
 
   const std::vector<TrackedSphere>& tracks() const noexcept { return m_tracks; }
+  /// A new stage-to-image motion model (a Jacobian installed or re-calibrated); the tracks stay.
+  void setMotion(const ImageMotion& motion) { m_cfg.motion = motion; }
+  /// New detector parameters (the expected radius after a new Jacobian); the tracks stay.
+  void setDetector(const SphereDetectorParams& detector) { m_det = detector; }
   /// The track with this id, or nullptr (dropped or never existed).
   const TrackedSphere* find(int id) const noexcept;
   void reset();
@@ -165,6 +169,9 @@ class FeatureTracker {
   void reset();
   /// A new stage-to-image motion model (a Jacobian installed or re-calibrated); the track stays.
   void setMotion(const ImageMotion& motion) { m_cfg.motion = motion; }
+  /// A new search-region half size (the feature's extent changed: a zoom, a gripper opening).
+  void setRoiHalf(int roi_half_px) { m_roi_half = roi_half_px; }
+  int roiHalf() const noexcept { return m_roi_half; }
 
  private:
   FeatureDetector m_detect;
