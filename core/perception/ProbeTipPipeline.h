@@ -3,14 +3,8 @@
 // the image (vision::ProbeSearch, spread over a few ticks; nothing is known at start), then tracks
 // the tip with the top-view detector inside a Kalman ROI whose prediction uses the commanded stage
 // velocity through the image-to-stage Jacobian the engine holds, and fuses it with the stage's
-// encoders:
-//   the tip is rigid on the stage, so its image position is s = c + J p (p: the encoders at the
-//   frame's exposure, J: the Jacobian) with one unknown offset c. c is set from the first detection
-//   and then follows the detections that agree with it within gate_px through a low-pass
-//   (averaging the detector's noise and its position-dependent bias); a detection further off is
-//   an outlier (a sphere or dust under the tip corrupts the edge fit) and is not used. After
-//   max_rejected outliers in a row c is re-acquired from the detections. A new Jacobian (a
-//   bootstrap, a calibration, a zoom change) re-acquires c too.
+// encoders (EncoderFusion: s = c + J p, the offset c gated against outliers, re-acquired after
+// too many of them and after a new Jacobian).
 // Without a Jacobian (none calibrated yet) the feature is the raw detection. The feature is stamped
 // with the frame's mid-exposure time; the servo task compensates the frame's age itself.
 // Engine thread only, except requestSearch (any thread).
@@ -23,17 +17,12 @@
 
 #include <Eigen/Core>
 
+#include "core/perception/EncoderFusion.h"
 #include "core/perception/Perception.h"
 #include "core/vision/ProbeSearch.h"
 #include "core/vision/Tracking.h"
 
 namespace umanip {
-
-struct TipFusionParams {
-  double gate_px = 1.5;
-  double offset_gain = 0.1;
-  int max_rejected = 60;
-};
 
 struct ProbeTipPipelineConfig {
   std::string camera = "fine";
@@ -67,7 +56,7 @@ class ProbeTipPipeline final : public Perception {
   Expected<Eigen::Vector2d> locate(const cv::Mat& image, const cv::Rect& roi) const;
   int roiHalfPx() const noexcept { return m_roi_half; }
   /// Detections rejected as outliers so far (diagnostics).
-  int rejected() const noexcept { return m_rejected_total; }
+  int rejected() const noexcept { return m_fusion.rejectedTotal(); }
   const ProbeTipPipelineConfig& config() const noexcept { return m_config; }
 
  private:
@@ -81,10 +70,7 @@ class ProbeTipPipeline final : public Perception {
   std::optional<vision::ProbeTopParams> m_params;
   int m_roi_half = 46;
   std::unique_ptr<vision::FeatureTracker> m_tracker;
-  std::optional<ImageJacobian> m_j;  ///< the Jacobian the fusion uses (the engine's, as of now)
-  std::optional<Eigen::Vector2d> m_offset;
-  int m_rejected_in_row = 0;
-  int m_rejected_total = 0;
+  EncoderFusion m_fusion;  ///< holds the Jacobian the fusion uses (the engine's, as of now)
   std::optional<Timestamp> m_last_frame_t;
   FeatureState m_last;
   std::string m_last_search_error;
