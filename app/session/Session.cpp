@@ -9,7 +9,10 @@
 #include "app/GitCommit.h"
 #include "app/Version.h"
 #include "app/session/CalibrationKeeper.h"
+#include "core/perception/CompositePerception.h"
+#include "core/perception/GripperPipeline.h"
 #include "core/perception/ProbeTipPipeline.h"
+#include "core/perception/SideTipPipeline.h"
 #include "devices/api/Checks.h"
 
 namespace umanip {
@@ -212,18 +215,12 @@ Status Session::build(const nlohmann::json& config, SessionOptions options) {
     m_store = std::make_shared<SharedCalibrationStore>(std::move(*store));
   }
 
-  // Perception: the probe tip in its camera, when the workstation has both.
-  auto cam = m_devices.cameras.find(m_probe_camera);
-  auto stage = m_devices.stages.find(m_probe_stage);
-  std::shared_ptr<Perception> perception;
-  if (m_options.track_probe && cam != m_devices.cameras.end() && cam->second &&
-      stage != m_devices.stages.end() && stage->second) {
-    ProbeTipPipelineConfig pc;
-    pc.camera = m_probe_camera;
-    pc.stage = m_probe_stage;
-    m_probe_tip = std::make_shared<ProbeTipPipeline>(pc);
-    perception = m_probe_tip;
+  // Perception: the pipelines the workstation can feed (SessionPerception.cpp).
+  auto perception = buildPerception();
+  if (!perception) {
+    return perception.error();
   }
+  auto stage = m_devices.stages.find(m_probe_stage);
   if (stage != m_devices.stages.end() && stage->second) {
     // The predictive law plans with the stage's rated dynamics (its driver's, not a guess here).
     const auto& axes = stage->second->axes();
@@ -269,7 +266,7 @@ Status Session::build(const nlohmann::json& config, SessionOptions options) {
                                                  kVersion);
   ec.estimators.push_back(m_keeper);
   ec.extra_sample = m_options.extra_sample;
-  m_engine = std::make_unique<Engine>(m_devices, ec, perception, m_record);
+  m_engine = std::make_unique<Engine>(m_devices, ec, *perception, m_record);
   if (Status s = m_engine->initialize(); !s) {
     return s;
   }
@@ -333,6 +330,25 @@ void Session::findProbeTip() {
   }
 }
 
+void Session::findGripper() {
+  if (m_gripper) {
+    m_gripper->requestSearch();
+  }
+}
+
+Status Session::setSideTipAt(double u_px, double v_px) {
+  if (!m_side_tip) {
+    return makeError(ErrorCode::InvalidState, "session: this workstation has no side-tip pipeline");
+  }
+  if (!std::isfinite(u_px) || !std::isfinite(v_px)) {
+    return makeError(ErrorCode::InvalidArgument, "session: side tip at (" + formatNumber(u_px) +
+                                                     ", " + formatNumber(v_px) +
+                                                     ") px: not a point");
+  }
+  m_side_tip->setTemplateAt(u_px, v_px);
+  return {};
+}
+
 Status Session::tick(std::size_t n) {
   return m_engine->runTicks(n);
 }
@@ -351,7 +367,7 @@ Status Session::waitForFeature(const std::string& feature, double max_s) {
   if (!*seen) {
     std::string why;
     for (const auto& e : m_engine->latestSnapshot()->recent_events) {
-      if (e.type == "probe_tip_not_found") {
+      if (e.type == feature + "_not_found") {
         why = ": " + e.message;
       }
     }

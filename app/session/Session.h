@@ -2,8 +2,10 @@
 // The Session: the one composition root of a workstation (DESIGN.md "Layers"). The window, the
 // command line and every experiment open one. From a config and a workstation built by the one
 // factory (app/workstation: simulated or lab) it builds
-//   - the perception pipelines (the probe tip of the fine camera: found by searching the image,
-//     tracked, fused with the encoders),
+//   - the perception pipelines, composed (SessionPerception.cpp, the config's "perception"): the
+//     probe tip of the fine camera (found by searching the image, tracked, fused with the
+//     encoders), the sphere map of the fine camera, the gripper opening (with a gripper stage), the
+//     probe tip in the side camera (with a side camera),
 //   - the engine (tick camera, safety thresholds from the config and the sensors' ranges),
 //   - the task factory (servo, trajectory, autofocus, calibrate, push, compress, bootstrap),
 //   - the calibration store and its keeper (the Jacobian of every camera and stage at the zoom
@@ -40,7 +42,12 @@
 namespace umanip {
 
 class CalibrationKeeper;
+class CompositePerception;
+class GripperPipeline;
+class Perception;
 class ProbeTipPipeline;
+class SideTipPipeline;
+class SphereMap;
 class SharedCalibrationStore;
 
 struct SessionOptions {
@@ -114,6 +121,17 @@ class Session {
   const std::string& probeStage() const noexcept { return m_probe_stage; }
   /// Ask the probe-tip pipeline to search the image again (any thread).
   void findProbeTip();
+  /// Ask the gripper pipeline to search the image again (any thread; no-op without one).
+  void findGripper();
+  /// The operator marks the probe's tip in the side image: the side tip's template is cut there
+  /// from the next frame (any thread). InvalidState without a side-tip pipeline.
+  Status setSideTipAt(double u_px, double v_px);
+  /// The pipelines (null when the workstation or the config has none). Their state is the engine
+  /// thread's: read it from a task, or between lockstep ticks.
+  SphereMap* sphereMap() noexcept { return m_sphere_map.get(); }
+  GripperPipeline* gripper() noexcept { return m_gripper.get(); }
+  SideTipPipeline* sideTip() noexcept { return m_side_tip.get(); }
+  CompositePerception* perception() noexcept { return m_perception.get(); }
 
   // ---- lockstep (Pacing::Lockstep only) ----
   /// n engine ticks.
@@ -133,6 +151,7 @@ class Session {
   Session() = default;
   Status build(const nlohmann::json& config, SessionOptions options);
   Status openRecord();
+  Expected<std::shared_ptr<Perception>> buildPerception();
   void registerTasks();
 
   nlohmann::json m_config;
@@ -147,6 +166,10 @@ class Session {
   std::shared_ptr<SharedCalibrationStore> m_store;
   std::shared_ptr<CalibrationKeeper> m_keeper;
   std::shared_ptr<ProbeTipPipeline> m_probe_tip;
+  std::shared_ptr<SphereMap> m_sphere_map;
+  std::shared_ptr<GripperPipeline> m_gripper;
+  std::shared_ptr<SideTipPipeline> m_side_tip;
+  std::shared_ptr<CompositePerception> m_perception;
   TaskFactory m_tasks;
   std::unique_ptr<Engine> m_engine;
   ServoGains m_gains;
