@@ -61,6 +61,12 @@ umanip_add_gtest(test_vision
           unit/vision/TrackingTest.cpp unit/vision/BadInputTest.cpp unit/vision/GripperTest.cpp
   LIBS umanip_vision LABELS unit)
 
+umanip_add_gtest(test_perception
+  SOURCES unit/perception/ProbeSearchTest.cpp unit/perception/ProbeTipPipelineTest.cpp
+          unit/perception/SphereMapTest.cpp unit/perception/GripperPipelineTest.cpp
+          unit/perception/SideTipPipelineTest.cpp unit/perception/CompositePerceptionTest.cpp
+  LIBS umanip_perception LABELS unit)
+
 umanip_add_gtest(test_autofocus
   SOURCES unit/vision/AutofocusTest.cpp
   LIBS umanip_vision LABELS unit)
