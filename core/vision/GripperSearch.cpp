@@ -144,6 +144,13 @@ Expected<GripperSearch> GripperSearch::create(const cv::Mat& image, GripperSearc
   if (s.m_opt.scale == 0) {
     s.m_opt.scale =
         std::clamp(static_cast<int>(std::floor(d.min_jaw_width_px / kMinScanJawPx)), 1, 4);
+    // Jaws that may be too narrow for a reduced scan: first the cheap scan at half size (a quarter
+    // of the cost: it sees the jaws of twice kMinScanJawPx and more), the full size only if that
+    // finds nothing.
+    s.m_fallback_full_size = s.m_opt.scale == 1 && image.cols >= 400;
+    if (s.m_fallback_full_size) {
+      s.m_opt.scale = 2;
+    }
   }
   if (!jawsCrossBorder(image, kDarkFraction * *bg, d.min_jaw_width_px, d.min_opening_px)) {
     s.m_done = true;
@@ -151,17 +158,23 @@ Expected<GripperSearch> GripperSearch::create(const cv::Mat& image, GripperSearc
                            "gripper search: no gripper (no two jaws cross the image border)");
     return s;
   }
-  if (s.m_opt.scale > 1) {
-    cv::resize(image, s.m_small, cv::Size(), 1.0 / s.m_opt.scale, 1.0 / s.m_opt.scale,
-               cv::INTER_AREA);
-  } else {
-    s.m_small = image;
-  }
+  s.reduce();
   return s;
 }
 
+void GripperSearch::reduce() {
+  if (m_opt.scale > 1) {
+    cv::resize(m_image, m_small, cv::Size(), 1.0 / m_opt.scale, 1.0 / m_opt.scale, cv::INTER_AREA);
+  } else {
+    m_small = m_image;
+  }
+}
+
 double GripperSearch::fractionDone() const noexcept {
-  return m_done ? 1.0 : static_cast<double>(m_next) / (m_opt.directions + 1);
+  const int passes = m_fallback_full_size ? 2 : 1;
+  return m_done ? 1.0
+                : static_cast<double>(m_pass * m_opt.directions + m_next) /
+                      (passes * m_opt.directions + 1);
 }
 
 bool GripperSearch::step() {
@@ -189,6 +202,13 @@ bool GripperSearch::step() {
     }
   }
   if (m_next >= m_opt.directions) {
+    if (!m_best && m_fallback_full_size && m_pass == 0) {
+      m_pass = 1;
+      m_next = 0;
+      m_opt.scale = 1;
+      reduce();
+      return false;
+    }
     startRefinement();
   }
   return m_done;
@@ -197,6 +217,7 @@ bool GripperSearch::step() {
 void GripperSearch::startRefinement() {
   if (!m_best) {
     m_done = true;
+    m_refining = false;
     m_result = makeError(ErrorCode::NotSupported,
                          "gripper search: no gripper (no two jaws with an opening between them) in "
                          "the image");
@@ -232,35 +253,48 @@ void GripperSearch::refineStep() {
   }
 }
 
-void GripperSearch::finish() {
-  m_done = true;
-  m_refining = false;
+Expected<GripperFound> GripperSearch::verdict() const {
   const std::string near =
       " near (" + std::to_string(m_refine_roi.x + m_refine_roi.width / 2) + ", " +
       std::to_string(m_refine_roi.y + m_refine_roi.height / 2) + ") px, " +
       std::to_string(static_cast<int>(std::lround(m_best->axis_angle_rad * 180.0 / M_PI))) + " deg";
   if (!m_found) {
-    m_result = makeError(ErrorCode::NotSupported,
-                         "gripper search: an opening in the reduced image but none at full "
-                         "resolution" +
-                             near);
-    return;
+    return makeError(ErrorCode::NotSupported,
+                     "gripper search: an opening in the reduced image but none at full "
+                     "resolution" +
+                         near);
   }
   if (0.5 * m_found->centre.edge_points < kMinEdgeOpenings * m_found->centre.opening_px) {
-    m_result = makeError(ErrorCode::NotSupported,
-                         "gripper search: an opening" + near + ", but its edges are only " +
-                             std::to_string(m_found->centre.edge_points / 2) +
-                             " px long (not a pair of jaws)");
-    return;
+    return makeError(ErrorCode::NotSupported, "gripper search: an opening" + near +
+                                                  ", but its edges are only " +
+                                                  std::to_string(m_found->centre.edge_points / 2) +
+                                                  " px long (not a pair of jaws)");
   }
   const double depth = std::max(2.0, 0.5 * m_opt.detector.min_jaw_width_px);
   if (!jawsRunOut(m_image, m_found->centre, kDarkFraction * m_background, depth)) {
-    m_result = makeError(ErrorCode::NotSupported,
-                         "gripper search: an opening" + near +
-                             ", but its jaws do not run out of the image (spheres or dust)");
+    return makeError(ErrorCode::NotSupported,
+                     "gripper search: an opening" + near +
+                         ", but its jaws do not run out of the image (spheres or dust)");
+  }
+  return *m_found;
+}
+
+void GripperSearch::finish() {
+  m_refining = false;
+  Expected<GripperFound> v = verdict();
+  if (!v && m_fallback_full_size && m_pass == 0) {
+    // The half-size scan's best was something else: the full-size scan, from the start.
+    m_pass = 1;
+    m_next = 0;
+    m_best.reset();
+    m_best_points = 0;
+    m_found.reset();
+    m_opt.scale = 1;
+    reduce();
     return;
   }
-  m_result = *m_found;
+  m_done = true;
+  m_result = std::move(v);
 }
 
 }  // namespace umanip::vision

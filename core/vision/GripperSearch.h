@@ -40,7 +40,8 @@ struct GripperSearchOptions {
   /// Of the scan, per step() (each a detection on the reduced image; then one refinement per step).
   int directions_per_step = 1;
   /// Image reduction for the scan; 0: the largest (at most 4) keeping detector.min_jaw_width_px at
-  /// least kMinScanJawPx.
+  /// least kMinScanJawPx, and when that is 1, half size first and the full size only if the
+  /// half-size scan finds nothing.
   int scale = 0;
   GripperTopParams detector;  ///< axis_angle_rad is set by the search
   int refine_iterations = 4;  ///< full-image refinements of the direction, at most
@@ -70,14 +71,18 @@ class GripperSearch {
 
  private:
   GripperSearch() = default;
+  void reduce();
   void startRefinement();
   void refineStep();
+  Expected<GripperFound> verdict() const;
   void finish();
 
   cv::Mat m_image;
   cv::Mat m_small;
   GripperSearchOptions m_opt;
   int m_next = 0;
+  bool m_fallback_full_size = false;
+  int m_pass = 0;
   double m_background = 0.0;
   int m_best_points = 0;
   std::optional<GripperCentre> m_best;  ///< the scan's best, in the reduced image
