@@ -67,6 +67,14 @@ umanip_add_gtest(test_perception
           unit/perception/SideTipPipelineTest.cpp unit/perception/CompositePerceptionTest.cpp
   LIBS umanip_perception LABELS unit)
 
+umanip_add_gtest(test_perception_sim
+  SOURCES sim/perception/PerceptionSimTest.cpp
+  LIBS umanip_perception umanip_devices_sim LABELS sim)
+
+umanip_add_gtest(test_session_perception_sim
+  SOURCES sim/perception/SessionPerceptionSimTest.cpp
+  LIBS umanip_app_cli LABELS sim)
+
 umanip_add_gtest(test_autofocus
   SOURCES unit/vision/AutofocusTest.cpp
   LIBS umanip_vision LABELS unit)

@@ -21,6 +21,7 @@
 
 #include "core/vision/Probe.h"
 #include "devices/sim/SimWorld.h"
+#include "tests/sim/vision/ToolTruth.h"
 
 namespace umanip::vision {
 namespace {
@@ -71,23 +72,8 @@ cv::Rect templatePatch(double tu, double tv, double axis, const cv::Size& frame)
          cv::Rect(0, 0, frame.width, frame.height);
 }
 
-/// Noise-limited standard error (px, RMS of the 2-D position error) of matching `patch` of the
-/// noise-free frame `clean`: the Cramer-Rao bound of a 2-D shift, F = sum grad I grad I^T / var(I)
-/// with var(I) = I / e_per_dn + read^2 (shot and read noise, DN^2), error^2 = trace(F^-1); times
-/// sqrt(2) because the template is itself a noisy frame.
 double noiseLimitPx(const cv::Mat& clean, const cv::Rect& patch) {
-  Eigen::Matrix2d F = Eigen::Matrix2d::Zero();
-  for (int y = std::max(patch.y, 1); y < std::min(patch.y + patch.height, clean.rows - 1); ++y) {
-    for (int x = std::max(patch.x, 1); x < std::min(patch.x + patch.width, clean.cols - 1); ++x) {
-      const Eigen::Vector2d g(
-          0.5 * (clean.at<std::uint8_t>(y, x + 1) - clean.at<std::uint8_t>(y, x - 1)),
-          0.5 * (clean.at<std::uint8_t>(y + 1, x) - clean.at<std::uint8_t>(y - 1, x)));
-      const double var =
-          clean.at<std::uint8_t>(y, x) / kElectronsPerDn + kReadNoiseDn * kReadNoiseDn;
-      F += g * g.transpose() / var;
-    }
-  }
-  return std::sqrt(2.0 * F.inverse().trace());
+  return sim::testing::templateNoiseLimitPx(clean, patch, kElectronsPerDn, kReadNoiseDn);
 }
 
 struct Stats {

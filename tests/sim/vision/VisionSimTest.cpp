@@ -20,6 +20,7 @@
 #include "core/vision/Probe.h"
 #include "core/vision/Spheres.h"
 #include "devices/sim/SimWorld.h"
+#include "tests/sim/vision/ToolTruth.h"
 
 namespace umanip::vision {
 namespace {
@@ -336,49 +337,11 @@ INSTANTIATE_TEST_SUITE_P(ZoomAndSize, SphereTruth,
 
 // ---- gripper ------------------------------------------------------------------------------------
 
-// The simulator's jaw tip (devices/sim/SimRender.cpp, renderGripper): the outer edge of the end
-// face starts this fraction of a jaw width behind the inner corner (a slightly slanted end).
-constexpr double kJawTaper = 0.3;
+// The jaws as configured above (their silhouette's corners: ToolTruth.h).
+const sim::testing::JawGeometry kJaws{kGripperAzimuthDeg, kOpeningUm, kJawWidthUm, kJawHeightUm};
 
-/// The inner tip corner of a jaw's SILHOUETTE in the fine camera (side -1 / +1: the jaw on the
-/// -open / +open side of the gripper centre). A jaw is a prism kJawHeightUm tall; under weak
-/// perspective its silhouette is its bottom face's outline P swept by d, the image of
-/// (0, 0, kJawHeightUm): the Minkowski sum P + [0, d], whose every edge is P's edge moved out along
-/// its outward normal n by max(0, n . d). The detector intersects its line fits of the inner edge
-/// and of the end face, so the visible corner is the intersection of those two moved lines. With
-/// the slanted end that is in general neither the top nor the bottom face's corner: at 4x, where
-/// the tilted camera puts the jaws' top 1.55 px across the axis and 0.71 px along it from their
-/// bottom, the midpoint of the two corners lies 0.23 px farther along the axis than the farther of
-/// the top and bottom centres (what this test expected before, and the 0.18 px "bias" it saw).
 Eigen::Vector2d jawSilhouetteCorner(const SimWorld& w, int side) {
-  auto px = [&](const Eigen::Vector3d& p) {
-    const auto q = w.projectUnbounded("fine", p);
-    return Eigen::Vector2d(q->u_px, q->v_px);
-  };
-  const Eigen::Vector3d c = w.gripperCentreUm();
-  const Eigen::Vector3d back(std::cos(kGripperAzimuthDeg * kDeg),
-                             std::sin(kGripperAzimuthDeg * kDeg), 0.0);
-  const Eigen::Vector3d open(-back.y(), back.x(), 0.0);
-  const Eigen::Vector3d inner =
-      c + side * 0.5 * kOpeningUm * open - Eigen::Vector3d(0, 0, 0.5 * kJawHeightUm);
-  const Eigen::Vector3d outer_end =
-      inner + side * kJawWidthUm * open + kJawTaper * kJawWidthUm * back;
-  const Eigen::Vector2d p = px(inner);
-  const Eigen::Vector2d d = px(inner + Eigen::Vector3d(0, 0, kJawHeightUm)) - p;
-  const Eigen::Vector2d along = (px(inner + 1000.0 * back) - p).normalized();  // inner edge
-  const Eigen::Vector2d across = (px(outer_end) - p).normalized();             // end face
-  Eigen::Vector2d n_inner(-along.y(), along.x());
-  Eigen::Vector2d n_end(-across.y(), across.x());
-  if (n_inner.dot(px(c) - p) < 0.0) {
-    n_inner = -n_inner;  // outward: into the opening
-  }
-  if (n_end.dot(-along) < 0.0) {
-    n_end = -n_end;  // outward: towards the tips
-  }
-  Eigen::Matrix2d A;
-  A << n_inner.transpose(), n_end.transpose();
-  return A.inverse() * Eigen::Vector2d(n_inner.dot(p) + std::max(0.0, n_inner.dot(d)),
-                                       n_end.dot(p) + std::max(0.0, n_end.dot(d)));
+  return sim::testing::jawSilhouetteCorner(w, "fine", kJaws, side);
 }
 
 struct GripperRun {
