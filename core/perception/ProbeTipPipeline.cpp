@@ -120,7 +120,20 @@ void ProbeTipPipeline::perceive(const PerceptionInput& in, PerceptionOutput& out
       const Timestamp tf = frame->timestamp;
       const double dt = m_last_frame_t ? std::max(0.0, toSeconds(tf - *m_last_frame_t)) : 0.0;
       m_last_frame_t = tf;
-      auto f = m_tracker->step(frame->image, dt, v);
+      // A lost track is looked for on the whole frame (35 ms at 1024 x 768): not every frame, or
+      // the loop would overrun at 30 Hz while the probe is out of view.
+      const bool lost = m_tracker->feature().state == vision::TrackState::Lost;
+      const bool rescan =
+          !lost || !m_last_lost_scan || toSeconds(tf - *m_last_lost_scan) >= m_config.lost_rescan_s;
+      Expected<vision::TrackedFeature> f =
+          makeError(ErrorCode::NotSupported, "probe tip: lost, not searched this frame");
+      if (rescan) {
+        if (lost) {
+          m_last_lost_scan = tf;
+          ++m_lost_scans;
+        }
+        f = m_tracker->step(frame->image, dt, v);
+      }
       FeatureState st;
       st.name = m_config.feature;
       st.camera = m_config.camera;

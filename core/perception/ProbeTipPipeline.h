@@ -36,6 +36,8 @@ struct ProbeTipPipelineConfig {
   /// hold a stretch of the probe's edges, so it grows with the magnification).
   int min_roi_half_px = 46;
   double roi_widths = 2.4;
+  /// A lost track is searched for on the whole frame at most this often (s).
+  double lost_rescan_s = 0.25;
 };
 
 class ProbeTipPipeline final : public Perception {
@@ -57,6 +59,8 @@ class ProbeTipPipeline final : public Perception {
   int roiHalfPx() const noexcept { return m_roi_half; }
   /// Detections rejected as outliers so far (diagnostics).
   int rejected() const noexcept { return m_fusion.rejectedTotal(); }
+  /// Whole-frame searches made for a lost track so far (diagnostics).
+  int lostScans() const noexcept { return m_lost_scans; }
   const ProbeTipPipelineConfig& config() const noexcept { return m_config; }
 
  private:
@@ -72,6 +76,8 @@ class ProbeTipPipeline final : public Perception {
   std::unique_ptr<vision::FeatureTracker> m_tracker;
   EncoderFusion m_fusion;  ///< holds the Jacobian the fusion uses (the engine's, as of now)
   std::optional<Timestamp> m_last_frame_t;
+  std::optional<Timestamp> m_last_lost_scan;
+  int m_lost_scans = 0;
   FeatureState m_last;
   std::string m_last_search_error;
 };

@@ -217,6 +217,39 @@ TEST(ProbeTipPipeline, RejectsAnOutlierDetection) {
   EXPECT_EQ(pipe.rejected(), 1 + cfg.fusion.max_rejected);
 }
 
+TEST(ProbeTipPipeline, ALostTrackIsSearchedForAFewTimesASecondNotEveryFrame) {
+  World w;
+  PerceptionRig rig;
+  ProbeTipPipelineConfig c = config();
+  c.lost_rescan_s = 0.25;
+  ProbeTipPipeline pipe(c);
+  const std::vector<double> p = {150.0, 200.0, 30.0};
+  double t = 0.0;
+  ASSERT_GT(acquire(pipe, rig, w, p, t), 0);
+  // One second (30 frames) with the probe out of the view: lost after a few misses, then searched
+  // for on the whole frame every 0.25 s, not 30 times (35 ms each on a full frame).
+  for (int k = 0; k < 30; ++k, t += rig.frame_period_s) {
+    rig.stages.record("probe", fromSeconds(t), p);
+    SynthCanvas empty(480, 360);
+    empty.sphere(400.0, 60.0, 10.0);
+    (void)rig.tick(pipe, "fine", empty.finish(0.8, 2.0, 500 + k), t);
+  }
+  EXPECT_GE(pipe.lostScans(), 3);
+  EXPECT_LE(pipe.lostScans(), 5);
+  // Back in the view: found again within a rescan period and a frame.
+  int frames = 0;
+  for (; frames < 12; ++frames, t += rig.frame_period_s) {
+    rig.stages.record("probe", fromSeconds(t), p);
+    auto out = rig.tick(pipe, "fine", w.frame(w.tip(p), 900 + frames), t);
+    auto f = out.features.find("probe_tip");
+    if (f != out.features.end() && f->second.detected) {
+      EXPECT_LE(dist(f->second.measured, w.tip(p)), kTipTolPx);
+      break;
+    }
+  }
+  EXPECT_LE(frames, static_cast<int>(std::ceil(0.25 / rig.frame_period_s)) + 1);
+}
+
 TEST(ProbeTipPipeline, NoProbeNoFeatureButAReason) {
   PerceptionRig rig;
   ProbeTipPipeline pipe(config());
