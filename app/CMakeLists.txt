@@ -45,7 +45,7 @@ umanip_module(umanip_experiments
 # The headless front end: argument parsing and the sub-commands. Tests link it too.
 umanip_module(umanip_app_cli
   SOURCES cli/Cli.cpp cli/Commands.cpp cli/CheckCommand.cpp cli/SnapshotCommand.cpp
-          cli/CalibrationsCommand.cpp
+          cli/CalibrationsCommand.cpp cli/Sweep.cpp
   LIBS umanip_experiments umanip_session umanip_workstation umanip_devices_sim opencv_imgcodecs)
 
 add_executable(micromanip-cli cli_main.cpp)

@@ -108,6 +108,12 @@ umanip_add_gtest(test_sim_engine
           sim/calibration/CalibrateExperimentSimTest.cpp
   LIBS umanip_app_cli LABELS sim)
 
+# The sweep through the real process runner: two runs of a short experiment as child processes.
+add_test(NAME micromanip-cli.SweepRunsChildProcesses
+         COMMAND $<TARGET_FILE:micromanip-cli> sweep detect --seeds 2 --set frames=1 --json)
+set_tests_properties(micromanip-cli.SweepRunsChildProcesses PROPERTIES LABELS sim
+                     PASS_REGULAR_EXPRESSION "\"runs\": 2")
+
 umanip_add_gtest(test_session_sim
   SOURCES sim/session/SessionSimTest.cpp
   LIBS umanip_experiments LABELS sim)

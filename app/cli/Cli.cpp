@@ -8,6 +8,7 @@
 
 #include "app/GitCommit.h"
 #include "app/Version.h"
+#include "app/cli/Sweep.h"
 #include "app/experiments/Experiment.h"
 #include "app/session/Config.h"
 #include "core/engine/RunFolder.h"
@@ -28,7 +29,11 @@ void printHelp(std::ostream& out) {
          "                       default) and print one JSON object with its metrics; --out DIR\n"
          "                       records the run there (refused if DIR holds a run, unless\n"
          "                       --overwrite)\n"
-         "  help EXPERIMENT      the parameters of an experiment\n";
+         "  help EXPERIMENT      the parameters of an experiment\n"
+         "  sweep EXPERIMENT [--seeds N | --seed-list A,B] [--set key=v1,v2,...]... [--jobs J]\n"
+         "        [--config FILE] [--json] [--out DIR]\n"
+         "                       the experiment over every combination and seed, in parallel:\n"
+         "                       the min, median and max of every metric, and every failed run\n";
   for (const auto& c : extraCliCommands()) {
     out << "  " << c.name << std::string(c.name.size() < 21 ? 21 - c.name.size() : 1, ' ') << c.help
         << '\n';
@@ -259,6 +264,10 @@ int runCli(const ExperimentRegistry& registry, const std::vector<std::string>& r
   }
   if (cmd == "run") {
     return cmdRun(registry, args, out, err);
+  }
+  if (cmd == "sweep") {
+    return sweepCommand(registry, std::vector<std::string>(args.begin() + 1, args.end()), out,
+                        err, processSweepRunner());
   }
   for (const auto& c : extraCliCommands()) {
     if (c.name == cmd) {

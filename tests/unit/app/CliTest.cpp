@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // The headless contract: commands, exit codes, messages that name the problem, the run folder.
 #include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
@@ -10,6 +11,7 @@
 #include <nlohmann/json.hpp>
 
 #include "app/cli/Cli.h"
+#include "app/cli/Sweep.h"
 #include "app/experiments/Experiment.h"
 
 namespace umanip {
@@ -253,6 +255,66 @@ TEST(CliTest, CalibrationsListsTheStoreAndItsRefusedFiles) {
   std::ostringstream o2, e2;
   EXPECT_EQ(runCli({"calibrations", "--bogus"}, o2, e2), 2);
   fs::remove_all(store);
+}
+
+/// A sweep runner that runs the test registry in-process (the real one starts processes of the
+/// micromanip-cli executable).
+SweepRunner inProcess(std::atomic<int>* calls) {
+  return [calls](const std::vector<std::string>& a) {
+    ++*calls;
+    Result r = run(a);
+    return SweepRun{r.code, r.out, r.err};
+  };
+}
+
+TEST(CliTest, SweepRunsEveryCombinationAndSeedAndReportsTheSpread) {
+  static const ExperimentRegistry reg = testRegistry();
+  std::atomic<int> calls{0};
+  std::ostringstream out, err;
+  const int code = sweepCommand(reg, {"square", "--seeds", "2", "--set", "x=1,-3,2", "--json",
+                                      "--jobs", "2"},
+                                out, err, inProcess(&calls));
+  ASSERT_EQ(code, 0) << err.str();
+  EXPECT_EQ(calls.load(), 6);
+  const auto j = nlohmann::json::parse(out.str());
+  EXPECT_EQ(j["runs"], 6);
+  EXPECT_EQ(j["passed"], 6);
+  const auto& sq = j["metrics"]["square"];
+  EXPECT_EQ(sq["n"], 6);
+  EXPECT_EQ(sq["min"], 1.0);
+  EXPECT_EQ(sq["max"], 9.0);
+  EXPECT_EQ(sq["median"], 4.0);
+  EXPECT_EQ(sq["max_at"]["params"]["x"], -3.0);
+  ASSERT_EQ(j["by_params"].size(), 3u);  // one summary per combination, over its seeds
+  EXPECT_EQ(j["by_params"][1]["params"]["x"], -3.0);
+  EXPECT_EQ(j["by_params"][1]["metrics"]["square"]["max"], 9.0);
+}
+
+TEST(CliTest, SweepListsTheFailedRunsWithTheirReason) {
+  static const ExperimentRegistry reg = testRegistry();
+  std::atomic<int> calls{0};
+  std::ostringstream out, err;
+  ASSERT_EQ(sweepCommand(reg, {"square", "--set", "fail=none,device,safety", "--json"}, out, err,
+                         inProcess(&calls)),
+            0);
+  const auto j = nlohmann::json::parse(out.str());
+  ASSERT_EQ(j["failed"].size(), 2u);
+  EXPECT_EQ(j["failed"][0]["exit_code"], 3);
+  EXPECT_NE(j["failed"][0]["reason"].get<std::string>().find("stage stalled"), std::string::npos);
+  EXPECT_EQ(j["failed"][1]["exit_code"], 4);
+  EXPECT_EQ(j["passed"], 1);
+}
+
+TEST(CliTest, SweepRefusesABadValueBeforeAnyRun) {
+  static const ExperimentRegistry reg = testRegistry();
+  std::atomic<int> calls{0};
+  std::ostringstream out, err;
+  EXPECT_EQ(sweepCommand(reg, {"square", "--set", "x=1,99"}, out, err, inProcess(&calls)), 2);
+  EXPECT_EQ(calls.load(), 0);
+  EXPECT_NE(err.str().find("x"), std::string::npos) << err.str();
+  EXPECT_EQ(sweepCommand(reg, {"square", "--seeds", "0"}, out, err, inProcess(&calls)), 2);
+  EXPECT_EQ(sweepCommand(reg, {"nope"}, out, err, inProcess(&calls)), 2);
+  EXPECT_EQ(calls.load(), 0);
 }
 
 TEST(CliTest, HelpListsParameters) {
