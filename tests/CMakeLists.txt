@@ -3,19 +3,25 @@
 find_package(GTest REQUIRED)
 include(GoogleTest)
 
-# umanip_add_gtest(NAME SOURCES ... LIBS ... LABELS ... [OWN_MAIN]): one test program; each TEST is
-# one ctest test carrying the labels. OWN_MAIN: the sources bring main() (widget tests need a
-# QApplication first).
+# umanip_add_gtest(NAME SOURCES ... LIBS ... LABELS ... [OWN_MAIN] [RESOURCE_LOCK name]): one test
+# program; each TEST is one ctest test carrying the labels. OWN_MAIN: the sources bring main()
+# (widget tests need a QApplication first). RESOURCE_LOCK: ctest runs no two tests holding the same
+# lock at once (a machine-wide resource such as a fixed port).
 function(umanip_add_gtest name)
-  cmake_parse_arguments(T "OWN_MAIN" "" "SOURCES;LIBS;LABELS" ${ARGN})
+  cmake_parse_arguments(T "OWN_MAIN" "RESOURCE_LOCK" "SOURCES;LIBS;LABELS" ${ARGN})
   add_executable(${name} ${T_SOURCES})
   if(NOT T_OWN_MAIN)
     target_link_libraries(${name} PRIVATE GTest::gtest_main)
   endif()
   target_link_libraries(${name} PRIVATE ${T_LIBS} GTest::gtest umanip_warnings)
   target_include_directories(${name} PRIVATE ${PROJECT_SOURCE_DIR})
+  set(extra)
+  if(T_RESOURCE_LOCK)
+    set(extra RESOURCE_LOCK "${T_RESOURCE_LOCK}")
+  endif()
   gtest_discover_tests(${name} DISCOVERY_MODE PRE_TEST
-                       PROPERTIES LABELS "${T_LABELS}" ENVIRONMENT "QT_QPA_PLATFORM=offscreen")
+                       PROPERTIES LABELS "${T_LABELS}" ENVIRONMENT "QT_QPA_PLATFORM=offscreen"
+                                  ${extra})
 endfunction()
 
 # DESIGN.md's layers and the truth firewall, checked on the sources.
@@ -68,6 +74,20 @@ umanip_add_gtest(test_vision
           unit/vision/TrackingTest.cpp unit/vision/BadInputTest.cpp unit/vision/GripperTest.cpp
   LIBS umanip_vision LABELS unit)
 
+umanip_add_gtest(test_perception
+  SOURCES unit/perception/ProbeSearchTest.cpp unit/perception/ProbeTipPipelineTest.cpp
+          unit/perception/SphereMapTest.cpp unit/perception/GripperPipelineTest.cpp
+          unit/perception/SideTipPipelineTest.cpp unit/perception/CompositePerceptionTest.cpp
+  LIBS umanip_perception LABELS unit)
+
+umanip_add_gtest(test_perception_sim
+  SOURCES sim/perception/PerceptionSimTest.cpp
+  LIBS umanip_perception umanip_devices_sim LABELS sim)
+
+umanip_add_gtest(test_session_perception_sim
+  SOURCES sim/perception/SessionPerceptionSimTest.cpp
+  LIBS umanip_app_cli LABELS sim)
+
 umanip_add_gtest(test_autofocus
   SOURCES unit/vision/AutofocusTest.cpp
   LIBS umanip_vision LABELS unit)
@@ -88,6 +108,12 @@ umanip_add_gtest(test_sim_engine
   SOURCES sim/engine/ServoSimTest.cpp sim/engine/VirtualPatternSimTest.cpp
           sim/calibration/CalibrateExperimentSimTest.cpp
   LIBS umanip_app_cli LABELS sim)
+
+# The sweep through the real process runner: two runs of a short experiment as child processes.
+add_test(NAME micromanip-cli.SweepRunsChildProcesses
+         COMMAND $<TARGET_FILE:micromanip-cli> sweep detect --seeds 2 --set frames=1 --json)
+set_tests_properties(micromanip-cli.SweepRunsChildProcesses PROPERTIES LABELS sim
+                     PASS_REGULAR_EXPRESSION "\"runs\": 2")
 
 umanip_add_gtest(test_session_sim
   SOURCES sim/session/SessionSimTest.cpp
@@ -137,6 +163,14 @@ if(TARGET umanip_devices_aravis)
   umanip_add_gtest(test_aravis_gige OWN_MAIN
     SOURCES aravis/netns_main.cpp aravis/GvCameraTest.cpp
     LIBS umanip_app_cli PkgConfig::ARAVIS opencv_imgcodecs LABELS aravis)
+  if(UMANIP_BUILD_GUI)
+    # The window on a lab workstation, closed loop: a GigE Vision fake camera (one per machine: it
+    # binds UDP 3956) renders the probe where the GCS peer's stage is.
+    umanip_add_gtest(test_lab_window OWN_MAIN RESOURCE_LOCK gige_fake_camera
+      SOURCES ui/main.cpp aravis/LabWindowTest.cpp
+      LIBS umanip_ui umanip_session umanip_workstation Qt6::Test PkgConfig::ARAVIS
+      LABELS aravis)
+  endif()
 endif()
 
 if(UMANIP_BUILD_GUI)
