@@ -45,6 +45,9 @@ Expected<nlohmann::json> loadDefaultWorkstationConfig(
 /// The "session" section's keys, types and ranges (Session.cpp reads it so): Ok, or the error
 /// naming session.<key> and its value. Part of the whole-file check on load.
 Status checkSessionSection(const nlohmann::json& config);
+/// Ok, or InvalidArgument naming the first wrong key of the config's "perception" section (the
+/// pipelines' settings, read as the session reads them; SessionPerception.cpp).
+Status checkPerceptionSection(const nlohmann::json& config);
 
 /// The value of a --seed option: a non-negative integer. The error is "--seed <text>: expected a
 /// non-negative integer" (every sub-command reports it the same way).

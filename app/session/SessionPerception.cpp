@@ -127,12 +127,85 @@ Status unknownParts(const nlohmann::json& config) {
   return {};
 }
 
-}  // namespace
+/// The perception section as read: which pipelines are wanted and their settings (the cameras and
+/// stages are checked against the workstation when the session builds them).
+struct PerceptionSettings {
+  bool spheres_enabled = true;
+  SphereMapConfig spheres;
+  bool gripper_enabled = true;
+  GripperPipelineConfig gripper;
+  bool side_tip_enabled = true;
+  SideTipPipelineConfig side_tip;
+};
 
-Expected<std::shared_ptr<Perception>> Session::buildPerception() {
-  if (Status s = unknownParts(m_config); !s) {
+Expected<PerceptionSettings> readPerceptionSettings(const nlohmann::json& config) {
+  if (Status s = unknownParts(config); !s) {
     return s;
   }
+  PerceptionSettings ps;
+  {
+    SphereMapConfig& sc = ps.spheres;
+    if (Status s = readPart(config, "spheres",
+                            {flag("enabled", ps.spheres_enabled), text("camera", sc.camera),
+                             text("stage", sc.stage), number("diameter_um", sc.diameter_um, 0, 1e4),
+                             number("radius_px", sc.radius_px, 0, 1e3)});
+        !s) {
+      return s;
+    }
+  }
+  {
+    GripperPipelineConfig& gc = ps.gripper;
+    vision::GripperTopParams& d = gc.search.detector;
+    if (Status s = readPart(
+            config, "gripper",
+            {flag("enabled", ps.gripper_enabled), text("camera", gc.camera),
+             text("stage", gc.stage), number("min_jaw_width_px", d.min_jaw_width_px, 1, 1e3),
+             number("min_opening_px", d.min_opening_px, 1, 1e4),
+             number("max_opening_px", d.max_opening_px, 2, 1e4)});
+        !s) {
+      return s;
+    }
+  }
+  {
+    std::string border = "any";
+    SideTipPipelineConfig& tc = ps.side_tip;
+    if (Status s = readPart(config, "side_tip",
+                            {flag("enabled", ps.side_tip_enabled), text("camera", tc.camera),
+                             text("stage", tc.stage), flag("automatic", tc.search_automatically),
+                             text("border", border)});
+        !s) {
+      return s;
+    }
+    const std::map<std::string, vision::ImageBorder> borders = {
+        {"any", vision::ImageBorder::Any},
+        {"left", vision::ImageBorder::Left},
+        {"right", vision::ImageBorder::Right},
+        {"top", vision::ImageBorder::Top},
+        {"bottom", vision::ImageBorder::Bottom}};
+    auto b = borders.find(border);
+    if (b == borders.end()) {
+      return makeError(ErrorCode::InvalidArgument,
+                       "config: perception.side_tip.border=\"" + border +
+                           "\": expected any, left, right, top or bottom");
+    }
+    tc.search.border = b->second;
+  }
+  return ps;
+}
+
+}  // namespace
+
+Status checkPerceptionSection(const nlohmann::json& config) {
+  auto ps = readPerceptionSettings(config);
+  return ps ? Status{} : ps.error();
+}
+
+Expected<std::shared_ptr<Perception>> Session::buildPerception() {
+  auto settings = readPerceptionSettings(m_config);
+  if (!settings) {
+    return settings.error();
+  }
+  PerceptionSettings& ps = *settings;
   auto hasCamera = [this](const std::string& role) {
     auto c = m_devices.cameras.find(role);
     return c != m_devices.cameras.end() && c->second != nullptr;
@@ -153,83 +226,33 @@ Expected<std::shared_ptr<Perception>> Session::buildPerception() {
   }
 
   // The sphere map of a top camera.
-  {
-    bool enabled = true;
-    SphereMapConfig sc;
-    if (Status s = readPart(m_config, "spheres",
-                            {flag("enabled", enabled), text("camera", sc.camera),
-                             text("stage", sc.stage), number("diameter_um", sc.diameter_um, 0, 1e4),
-                             number("radius_px", sc.radius_px, 0, 1e3)});
-        !s) {
-      return s;
+  if (ps.spheres_enabled && hasCamera(ps.spheres.camera)) {
+    auto map = SphereMap::create(ps.spheres);
+    if (!map) {
+      return map.error();
     }
-    if (enabled && hasCamera(sc.camera)) {
-      auto map = SphereMap::create(sc);
-      if (!map) {
-        return map.error();
-      }
-      m_sphere_map = std::move(*map);
-      parts.push_back({"spheres", m_sphere_map});
-    }
+    m_sphere_map = std::move(*map);
+    parts.push_back({"spheres", m_sphere_map});
   }
 
   // The gripper opening, when the workstation has the gripper stage and its camera.
-  {
-    bool enabled = true;
-    GripperPipelineConfig gc;
-    vision::GripperTopParams& d = gc.search.detector;
-    if (Status s =
-            readPart(m_config, "gripper",
-                     {flag("enabled", enabled), text("camera", gc.camera), text("stage", gc.stage),
-                      number("min_jaw_width_px", d.min_jaw_width_px, 1, 1e3),
-                      number("min_opening_px", d.min_opening_px, 1, 1e4),
-                      number("max_opening_px", d.max_opening_px, 2, 1e4)});
-        !s) {
-      return s;
+  if (ps.gripper_enabled && hasCamera(ps.gripper.camera) && hasStage(ps.gripper.stage)) {
+    auto g = GripperPipeline::create(ps.gripper);
+    if (!g) {
+      return g.error().withContext("config: perception.gripper");
     }
-    if (enabled && hasCamera(gc.camera) && hasStage(gc.stage)) {
-      auto g = GripperPipeline::create(gc);
-      if (!g) {
-        return g.error().withContext("config: perception.gripper");
-      }
-      m_gripper = std::move(*g);
-      parts.push_back({"gripper", m_gripper});
-    }
+    m_gripper = std::move(*g);
+    parts.push_back({"gripper", m_gripper});
   }
 
   // The probe tip in the side camera.
-  {
-    bool enabled = true;
-    std::string border = "any";
-    SideTipPipelineConfig tc;
-    if (Status s =
-            readPart(m_config, "side_tip",
-                     {flag("enabled", enabled), text("camera", tc.camera), text("stage", tc.stage),
-                      flag("automatic", tc.search_automatically), text("border", border)});
-        !s) {
-      return s;
+  if (ps.side_tip_enabled && hasCamera(ps.side_tip.camera) && hasStage(ps.side_tip.stage)) {
+    auto t = SideTipPipeline::create(ps.side_tip);
+    if (!t) {
+      return t.error().withContext("config: perception.side_tip");
     }
-    const std::map<std::string, vision::ImageBorder> borders = {
-        {"any", vision::ImageBorder::Any},
-        {"left", vision::ImageBorder::Left},
-        {"right", vision::ImageBorder::Right},
-        {"top", vision::ImageBorder::Top},
-        {"bottom", vision::ImageBorder::Bottom}};
-    auto b = borders.find(border);
-    if (b == borders.end()) {
-      return makeError(ErrorCode::InvalidArgument,
-                       "config: perception.side_tip.border=\"" + border +
-                           "\": expected any, left, right, top or bottom");
-    }
-    tc.search.border = b->second;
-    if (enabled && hasCamera(tc.camera) && hasStage(tc.stage)) {
-      auto t = SideTipPipeline::create(tc);
-      if (!t) {
-        return t.error().withContext("config: perception.side_tip");
-      }
-      m_side_tip = std::move(*t);
-      parts.push_back({"side_tip", m_side_tip});
-    }
+    m_side_tip = std::move(*t);
+    parts.push_back({"side_tip", m_side_tip});
   }
 
   if (parts.empty()) {

@@ -92,9 +92,10 @@ Status checkWorkstationConfig(const nlohmann::json& config) {
     return makeError(ErrorCode::InvalidArgument, "config: the top level must be an object");
   }
   for (const auto& [k, v] : config.items()) {
-    if (k != "workstation" && k != "sim" && k != "lab" && k != "session") {
-      return makeError(ErrorCode::InvalidArgument,
-                       k + " is not a known section (known: workstation, sim, lab, session)");
+    if (k != "workstation" && k != "sim" && k != "lab" && k != "session" && k != "perception") {
+      return makeError(
+          ErrorCode::InvalidArgument,
+          k + " is not a known section (known: workstation, sim, lab, session, perception)");
     }
   }
   static const std::vector<FieldSpec> workstation = {field::text("name"),
@@ -121,7 +122,10 @@ Status checkWorkstationConfig(const nlohmann::json& config) {
     return makeError(ErrorCode::InvalidArgument,
                      "workstation.backend=lab but the config has no \"lab\" section");
   }
-  return checkSessionSection(config);
+  if (Status s = checkSessionSection(config); !s) {
+    return s;
+  }
+  return checkPerceptionSection(config);
 }
 
 Expected<nlohmann::json> loadCheckedConfig(const std::optional<std::filesystem::path>& file,

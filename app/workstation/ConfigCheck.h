@@ -3,9 +3,9 @@
 // micromanip-cli and for the window, before an experiment overrides any value or a device is
 // opened: the top-level sections, "workstation" (name, backend), "sim" (every key, type and range,
 // as the simulator reads them), "lab" (each device's driver and the types and ranges of its fields,
-// from the driver's own table) and "session". A wrong type or an out-of-range value is refused
-// naming its full key ("sim.scene.sphere_count=-1 is outside [0, 500]"); the CLI exits 2 on it.
-// It lives with the device factory because only the factory knows every backend's keys.
+// from the driver's own table), "session" and "perception". A wrong type or an out-of-range value
+// is refused naming its full key ("sim.scene.sphere_count=-1 is outside [0, 500]"); the CLI exits 2
+// on it. It lives with the device factory because only the factory knows every backend's keys.
 #pragma once
 
 #include <filesystem>

@@ -84,7 +84,7 @@ const std::vector<FieldSpec>& PiStage::configFields() {
       number("units_per_um", 0.0, 1e6, false, true),
       number("velocity_lookahead_s", 0.01, 2.0),
       number("reference_timeout_s", 0.1, 3600),
-      // Referencing on activation (helper/labwindow's driver option): a boolean.
+      // Reference the axes (FRF) when the stage is activated.
       flag("reference_on_activate"),
       objectList("axes",
                  {text("name", {}, true), text("id", {}, true),
@@ -109,14 +109,7 @@ Status PiStage::onConfigure(const DeviceConfig& config) {
   m_units_per_um = config.value("units_per_um", 0.001);
   m_lookahead_s = config.value("velocity_lookahead_s", 0.1);
   m_reference_timeout_s = config.value("reference_timeout_s", 60.0);
-  m_reference_on_activate = false;
-  if (auto r = config.find("reference_on_activate"); r != config.end()) {
-    if (!r->is_boolean()) {
-      return makeError(ErrorCode::InvalidArgument,
-                       who + ": reference_on_activate=" + r->dump() + " (expected true or false)");
-    }
-    m_reference_on_activate = r->get<bool>();
-  }
+  m_reference_on_activate = config.value("reference_on_activate", false);  // a bool: checked above
   if (Status s = checkPositive(who, "units_per_um", m_units_per_um); !s) {
     return s;
   }

@@ -266,7 +266,9 @@ TEST(PiStageTest, ReferencesOnActivateOnlyWhenAskedAndNeeded) {
   PiStage bad("probe");
   Status s = bad.configure(cfg);
   EXPECT_EQ(s.code(), ErrorCode::InvalidArgument);
-  EXPECT_NE(s.message().find("reference_on_activate=\"yes\""), std::string::npos) << s.message();
+  // The driver's field table refuses it, naming the key and what it takes.
+  EXPECT_NE(s.message().find("reference_on_activate=yes"), std::string::npos) << s.message();
+  EXPECT_NE(s.message().find("true or false"), std::string::npos) << s.message();
 }
 
 TEST(PiStageTest, VelocityModeIsABoundedLookAheadMove) {

@@ -66,6 +66,25 @@ TEST_F(ConfigCheckTest, AnExperimentIsRefusedTheConfigSnapshotRefuses) {
   }
 }
 
+TEST_F(ConfigCheckTest, ThePerceptionSectionIsCheckedOnLoadAsTheSessionReadsIt) {
+  // The default config has a perception section: it is a known section and passes.
+  Result ok = cli({"config", "show"});
+  EXPECT_EQ(ok.code, 0) << ok.err;
+  EXPECT_TRUE(nlohmann::json::parse(ok.out).contains("perception"));
+  for (const auto& [patch, key] : std::vector<std::pair<std::string, std::string>>{
+           {R"({"perception": {"gripper": {"min_opening_px": -1}}})",
+            "perception.gripper.min_opening_px=-1"},
+           {R"({"perception": {"side_tip": {"border": "middle"}}})",
+            "perception.side_tip.border=\"middle\""},
+           {R"({"perception": {"lens": {}}})", "perception.lens"}}) {
+    const std::string f = write("bad.json", nlohmann::json::parse(patch));
+    Result r = cli({"run", "detect", "--config", f});
+    EXPECT_EQ(r.code, 2) << r.err;
+    EXPECT_NE(r.err.find(key), std::string::npos) << r.err;
+    EXPECT_TRUE(r.out.empty());
+  }
+}
+
 TEST_F(ConfigCheckTest, TheLabAndSessionSectionsAreCheckedByType) {
   const nlohmann::json lab = {{"workstation", {{"backend", "lab"}}},
                               {"lab",
