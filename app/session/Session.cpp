@@ -9,6 +9,7 @@
 #include "app/GitCommit.h"
 #include "app/Version.h"
 #include "app/session/CalibrationKeeper.h"
+#include "app/session/Config.h"
 #include "core/perception/CompositePerception.h"
 #include "core/perception/GripperPipeline.h"
 #include "core/perception/ProbeTipPipeline.h"
@@ -107,6 +108,11 @@ std::string utcStamp(const char* format) {
 }
 
 }  // namespace
+
+Status checkSessionSection(const nlohmann::json& config) {
+  auto s = readSettings(config);
+  return s ? Status() : s.error();
+}
 
 Expected<fs::path> dataDirectory() {
   if (const char* x = std::getenv("XDG_DATA_HOME"); x && *x && fs::path(x).is_absolute()) {
@@ -330,6 +336,23 @@ void Session::findProbeTip() {
   }
 }
 
+Status Session::deviceFault() const {
+  for (const Device* d : m_devices.allDevices()) {
+    if (!d || d->isActive()) {
+      continue;
+    }
+    const Status last = d->lastError();
+    const ErrorCode code =
+        last.code() == ErrorCode::NotConnected || last.code() == ErrorCode::Timeout
+            ? last.code()
+            : ErrorCode::HardwareFault;
+    return makeError(code, d->info().kind + " '" + d->label() + "' failed (state " +
+                               std::string(lifecycleStateName(d->state())) + ")" +
+                               (last.ok() ? std::string() : ": " + last.message()));
+  }
+  return {};
+}
+
 void Session::findGripper() {
   if (m_gripper) {
     m_gripper->requestSearch();
@@ -365,6 +388,10 @@ Status Session::waitForFeature(const std::string& feature, double max_s) {
     return seen.error();
   }
   if (!*seen) {
+    // A device that failed meanwhile is the reason, not the feature.
+    if (Status fault = deviceFault(); !fault) {
+      return fault.withContext("session: waiting for the " + feature);
+    }
     std::string why;
     for (const auto& e : m_engine->latestSnapshot()->recent_events) {
       if (e.type == feature + "_not_found") {
