@@ -57,7 +57,7 @@ umanip_add_gtest(test_estimation
   LIBS umanip_estimation LABELS unit)
 
 umanip_add_gtest(test_membrane
-  SOURCES unit/estimation/MembraneModelTest.cpp
+  SOURCES unit/estimation/MembraneModelTest.cpp unit/estimation/MembraneVariantsTest.cpp
   LIBS umanip_estimation LABELS unit)
 
 umanip_add_gtest(test_planning

@@ -150,6 +150,13 @@ Expected<MembraneFit> fitMembrane(const std::vector<double>& force_uN,
   if (!kin) {
     return kin.error();
   }
+  if (o.raw_differences) {
+    for (std::size_t i = 0; i < x_um.size(); ++i) {
+      kin->v_um_s[i] = i > 0 ? (x_um[i] - x_um[i - 1]) * rate_hz : 0.0;
+      kin->a_um_s2[i] =
+          i > 1 ? (x_um[i] - 2.0 * x_um[i - 1] + x_um[i - 2]) * rate_hz * rate_hz : 0.0;
+    }
+  }
   std::vector<Eigen::Index> rows;
   for (std::size_t i = 0; i < x_um.size(); ++i) {
     if (use.empty() || use[i]) {
@@ -206,6 +213,12 @@ Expected<MembraneFit> fitMembrane(const std::vector<double>& force_uN,
   fit.position_noise_um = sigma_x;
   std::vector<int> kept;
   for (int j = 0; j < 4; ++j) {
+    if (o.fixed_zero[static_cast<std::size_t>(j)]) {
+      fit.observable[static_cast<std::size_t>(j)] = false;
+      fit.notes.push_back(std::string(kMembraneParamNames[static_cast<std::size_t>(j)]) +
+                          " fixed at 0 (not fitted)");
+      continue;
+    }
     if (!(scale(j) > 0.0) || !std::isfinite(scale(j))) {
       fit.independence[static_cast<std::size_t>(j)] = 0.0;
       fit.support[static_cast<std::size_t>(j)] = 0.0;
@@ -214,8 +227,9 @@ Expected<MembraneFit> fitMembrane(const std::vector<double>& force_uN,
       Eigen::MatrixXd others(n, 3);
       for (int c = 0, k = 0; c < 4; ++c) {
         if (c != j) {
-          others.col(k++) =
-              scale(c) > 0.0 ? Eigen::VectorXd(phi.col(c) / scale(c)) : Eigen::VectorXd::Zero(n);
+          others.col(k++) = scale(c) > 0.0 && !o.fixed_zero[static_cast<std::size_t>(c)]
+                                ? Eigen::VectorXd(phi.col(c) / scale(c))
+                                : Eigen::VectorXd::Zero(n);
         }
       }
       const Eigen::VectorXd coef = others.colPivHouseholderQr().solve(col);
@@ -360,7 +374,23 @@ Expected<bool> OnlineMembraneEstimator::update(double force_uN, double x_um, boo
     return u.error().withContext(kWho);
   }
   m_last_error = u->prior_error(0);
+  const double post = f - phi.dot(Eigen::Vector4d(m_rls.theta()));
+  m_sse_post += post * post;
   return true;
+}
+
+std::array<double, 4> OnlineMembraneEstimator::standardErrors() const {
+  std::array<double, 4> se;
+  se.fill(std::numeric_limits<double>::quiet_NaN());
+  if (m_rls.updates() < 5) {
+    return se;
+  }
+  const double sigma2 = m_sse_post / static_cast<double>(m_rls.updates() - 4);
+  const Eigen::MatrixXd cov = m_rls.information().ldlt().solve(Eigen::MatrixXd::Identity(4, 4));
+  for (int j = 0; j < 4; ++j) {
+    se[static_cast<std::size_t>(j)] = std::sqrt(std::max(0.0, sigma2 * cov(j, j)));
+  }
+  return se;
 }
 
 }  // namespace umanip::est

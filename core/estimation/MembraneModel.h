@@ -94,6 +94,12 @@ struct MembraneFitOptions {
   double min_independence = 1e-6;  ///< see the header
   double min_snr = 3.0;            ///< derivative columns against their noise floor
   double position_noise_um = 0.0;  ///< sigma_x; 0: estimated from the data
+  /// Parameters (theta order m, b, k1, k2) fixed at 0 by the caller, not fitted (the unloading of
+  /// 5.2.3's second variant has b = 0); reported not observable, with a note that says why.
+  std::array<bool, 4> fixed_zero{};
+  /// The thesis's derivatives instead of Savitzky-Golay: backward differences of x (x' from two
+  /// samples, x'' from three), for comparing with its method; the noise floors stay the SG ones.
+  bool raw_differences = false;
 };
 
 struct MembraneFit {
@@ -146,6 +152,10 @@ class OnlineMembraneEstimator {
   long updates() const noexcept { return m_rls.updates(); }
   /// The a-priori prediction error of the last update (uN), NaN before one.
   double lastPriorErrorUN() const noexcept { return m_last_error; }
+  /// Standard errors of (m, b, k1, k2): sigma^2 = the a-posteriori residuals' sum of squares over
+  /// (updates - 4), times the diagonal of the inverse information (the prior included, so a
+  /// direction the data do not excite has a huge one). NaN before five updates.
+  std::array<double, 4> standardErrors() const;
 
  private:
   OnlineMembraneEstimator(Rls rls, double rate, LocalPolyOptions o, double lambda);
@@ -160,6 +170,7 @@ class OnlineMembraneEstimator {
   };
   std::deque<Entry> m_window;
   double m_last_error = 0.0;
+  double m_sse_post = 0.0;
 };
 
 }  // namespace umanip::est

@@ -1,0 +1,77 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// The four ways thesis 5.2.3 fits the membrane model (4.40) to one compression cycle (loading,
+// then unloading at the same speed), each followed by the reconstruction of the whole cycle's force
+// it reports:
+//   full     (4.40) over the whole cycle (Fig. 5.15);
+//   split    the unloading fitted alone with b = 0 (a mass-spring), then b from the loading's error
+//            against x' ("relating the error with the velocity in the first part", Fig. 5.16);
+//            the reconstruction uses b on the loading and b = 0 on the unloading;
+//   loading  the loading fitted alone, the unloading reconstructed with b = 0 (Fig. 5.17);
+//   offset   (4.40) over the whole cycle on x*(t) = x(t) - A (1 - e^(-alpha t)) (5.2), t since the
+//            contact: a membrane that does not recover (the holding gripper penetrates the egg).
+//            The thesis reads A off the images (25 um) and does not say how it chose alpha; here
+//            (A, alpha) minimise the fit's residual (variable projection: the model is linear in
+//            theta for fixed (A, alpha); a log grid, then local refinement), so the variant needs
+//            no outside measurement. A = 0 is in the grid: without an offset it reduces to full.
+//
+// force_error_pct, as 5.2.3 reports it ("the error ... is 10.72 percent of the measured one"):
+// 100 rms(F - F_hat) / rms(F) over the scored samples (the cycle in contact, every variant on the
+// same samples). The model's force is 0 where its x (x or x*) is not positive.
+//
+// Derivatives are the Savitzky-Golay ones of fitMembrane (MembraneModel.h), never raw differences.
+// Thread: pure functions.
+#pragma once
+
+#include <optional>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include "core/estimation/MembraneModel.h"
+
+namespace umanip::est {
+
+enum class MembraneVariant { Full, Split, Loading, Offset };
+
+/// "full" | "split" | "loading" | "offset"; anything else is refused naming the value.
+Expected<MembraneVariant> parseMembraneVariant(std::string_view name);
+const char* membraneVariantName(MembraneVariant v);
+
+/// One compression cycle, one entry per tick at rate_hz.
+struct CycleSeries {
+  double rate_hz = 0.0;
+  std::vector<double> t_s;       ///< since the contact
+  std::vector<double> force_uN;  ///< along the push
+  std::vector<double> x_um;      ///< indentation from the encoders (0 at the contact)
+  std::vector<bool> loading;     ///< before the reversal
+  std::vector<bool> fit;         ///< may enter a fit (measured, away from the reversal, x > 0)
+  std::vector<bool> scored;      ///< enters force_error_pct (measured, in contact)
+};
+
+struct VariantFit {
+  MembraneVariant variant = MembraneVariant::Full;
+  MembraneParams params;  ///< the reported m, b, k1, k2
+  std::array<double, 4> se{};
+  std::array<bool, 4> observable{};
+  std::vector<std::string> notes;
+  /// The main least-squares fit (full, loading, offset: the fit; split: the unloading's).
+  MembraneFit fit;
+  std::vector<double> x_model_um;    ///< the x the model sees (x*, offset; x otherwise)
+  std::vector<double> predicted_uN;  ///< the variant's reconstruction, every sample
+  double force_error_pct = 0.0;
+  double residual_rms_uN = 0.0;  ///< rms(F - F_hat) over the scored samples
+  int fit_samples = 0;
+  double offset_um = 0.0;          ///< A of (5.2) (offset variant)
+  double offset_rate_per_s = 0.0;  ///< alpha of (5.2)
+};
+
+/// Refuses mismatched series, a non-positive rate, no scored sample, a split or loading cycle
+/// without the phase it fits, and the errors of fitMembrane.
+Expected<VariantFit> fitMembraneVariant(const CycleSeries& cycle, MembraneVariant variant,
+                                        const MembraneFitOptions& options = {});
+
+/// 100 rms(F - F_hat) / rms(F) over the samples with scored[i] (NaN when none or rms(F) = 0).
+double forceErrorPct(const std::vector<double>& force_uN, const std::vector<double>& predicted_uN,
+                     const std::vector<bool>& scored);
+
+}  // namespace umanip::est

@@ -1,0 +1,130 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// core/estimation/MembraneVariants: the four fits of thesis 5.2.3 recover known parameters from a
+// prescribed noise-free compression cycle with an exact answer.
+//
+// The cycle is the thesis's trapezoid: constant speed in, the same speed out, sampled at 30 Hz.
+// A piecewise-linear x is differentiated exactly by the Savitzky-Golay windows (order 2) away from
+// the reversal, which the fit leaves out, so a fit whose model holds on its samples recovers the
+// parameters to rounding: tolerances are 1e-6 relative. Where a variant's model does not hold
+// (split on a cycle whose unloading has damping), the test says what it must get wrong. The offset
+// variant searches (A, alpha) on a grid refined by halving: its answer is exact to the search's
+// resolution, which the tolerance states.
+#include <cmath>
+#include <vector>
+
+#include <gtest/gtest.h>
+
+#include "core/estimation/MembraneVariants.h"
+
+namespace umanip::est {
+namespace {
+
+constexpr double kRate = 30.0;
+constexpr double kSpeed = 5.0;   // um/s
+constexpr double kLoadS = 20.0;  // s of loading: x up to 100 um
+const MembraneParams kTruth{0.0, 1.2, 5.9, 4e-5};
+
+/// The trapezoid x*(t), its force with damping on the loading and (damped_unloading) the
+/// unloading, and x = x* + A (1 - e^(-alpha t)) as the encoders would see a drifting membrane.
+CycleSeries cycle(bool damped_unloading, double A = 0.0, double alpha = 0.0) {
+  CycleSeries c;
+  c.rate_hz = kRate;
+  const int n = static_cast<int>(2 * kLoadS * kRate);
+  const int rev = static_cast<int>(kLoadS * kRate);
+  const int guard = LocalPolyOptions{}.half_window + 1;
+  for (int i = 0; i <= n; ++i) {
+    const double t = i / kRate;
+    const bool loading = i < rev;
+    const double xs = i <= rev ? kSpeed * t : kSpeed * (2 * kLoadS - t);
+    const double v = i < rev ? kSpeed : (i == rev ? 0.0 : -kSpeed);
+    const double b = loading || damped_unloading ? kTruth.b_uN_s_per_um : 0.0;
+    const double f =
+        xs > 0.0 ? b * v + kTruth.k1_uN_per_um * xs + kTruth.k2_uN_per_um3 * xs * xs * xs : 0.0;
+    c.t_s.push_back(t);
+    c.x_um.push_back(xs + A * (1.0 - std::exp(-alpha * t)));
+    c.force_uN.push_back(f);
+    c.loading.push_back(loading);
+    const bool ok = xs > 0.5 && std::abs(i - rev) > guard;
+    c.fit.push_back(ok);
+    c.scored.push_back(ok);
+  }
+  return c;
+}
+
+void expectTruth(const VariantFit& f, double rel) {
+  EXPECT_NEAR(f.params.b_uN_s_per_um, kTruth.b_uN_s_per_um, rel * kTruth.b_uN_s_per_um);
+  EXPECT_NEAR(f.params.k1_uN_per_um, kTruth.k1_uN_per_um, rel * kTruth.k1_uN_per_um);
+  EXPECT_NEAR(f.params.k2_uN_per_um3, kTruth.k2_uN_per_um3, rel * kTruth.k2_uN_per_um3);
+  EXPECT_FALSE(f.observable[0]) << "constant speed: m unobservable";
+}
+
+TEST(MembraneVariants, FullRecoversTheParametersOfADampedCycleExactly) {
+  auto f = fitMembraneVariant(cycle(true), MembraneVariant::Full);
+  ASSERT_TRUE(f) << f.error().toString();
+  expectTruth(*f, 1e-6);
+  EXPECT_LT(f->force_error_pct, 1e-6);
+}
+
+TEST(MembraneVariants, LoadingFitsTheLoadingAndReconstructsTheUnloadingWithoutDamping) {
+  auto f = fitMembraneVariant(cycle(false), MembraneVariant::Loading);
+  ASSERT_TRUE(f) << f.error().toString();
+  expectTruth(*f, 1e-6);
+  EXPECT_LT(f->force_error_pct, 1e-6);  // the unloading truly has b = 0 here
+  // On a damped unloading the same fit misses the unloading by b v exactly.
+  const CycleSeries c = cycle(true);
+  auto g = fitMembraneVariant(c, MembraneVariant::Loading);
+  ASSERT_TRUE(g) << g.error().toString();
+  expectTruth(*g, 1e-6);
+  for (std::size_t i = 0; i < c.x_um.size(); ++i) {
+    if (c.scored[i] && !c.loading[i]) {
+      EXPECT_NEAR(c.force_uN[i] - g->predicted_uN[i], -kTruth.b_uN_s_per_um * kSpeed, 1e-6);
+    }
+  }
+}
+
+TEST(MembraneVariants, SplitRecoversStiffnessFromTheUnloadingAndDampingFromTheLoading) {
+  auto f = fitMembraneVariant(cycle(false), MembraneVariant::Split);
+  ASSERT_TRUE(f) << f.error().toString();
+  expectTruth(*f, 1e-6);
+  EXPECT_TRUE(f->observable[1]);
+  EXPECT_LT(f->force_error_pct, 1e-6);
+}
+
+TEST(MembraneVariants, OffsetRecoversTheMembranesDriftAndTheParameters) {
+  const double A = 20.0, alpha = 0.1;
+  const CycleSeries c = cycle(true, A, alpha);
+  // Without the correction the full fit is wrong by far more than the noise-free data allow.
+  auto plain = fitMembraneVariant(c, MembraneVariant::Full);
+  ASSERT_TRUE(plain) << plain.error().toString();
+  EXPECT_GT(plain->force_error_pct, 1.0);
+  auto f = fitMembraneVariant(c, MembraneVariant::Offset);
+  ASSERT_TRUE(f) << f.error().toString();
+  // Search resolution: A on a 12-step grid of [0, x_max / 2] halved 10 times (< 0.005 um), alpha
+  // on a log grid of 1000:1 in 12 steps halved 10 times (< 0.06 %); 1e-3 relative holds both.
+  EXPECT_NEAR(f->offset_um, A, 1e-3 * A);
+  EXPECT_NEAR(f->offset_rate_per_s, alpha, 1e-3 * alpha);
+  expectTruth(*f, 1e-3);
+  EXPECT_LT(f->force_error_pct, 0.05);
+}
+
+TEST(MembraneVariants, BadInputIsRefusedWithTheProblemNamed) {
+  auto v = parseMembraneVariant("both");
+  ASSERT_FALSE(v);
+  EXPECT_NE(v.error().message().find("variant='both'"), std::string::npos);
+  CycleSeries c = cycle(true);
+  c.loading.pop_back();
+  auto f = fitMembraneVariant(c, MembraneVariant::Full);
+  ASSERT_FALSE(f);
+  EXPECT_NE(f.error().message().find("differ in length"), std::string::npos);
+  CycleSeries u = cycle(true);
+  for (std::size_t i = 0; i < u.loading.size(); ++i) {
+    u.loading[i] = true;  // no unloading to fit
+  }
+  auto s = fitMembraneVariant(u, MembraneVariant::Split);
+  ASSERT_FALSE(s);
+  EXPECT_NE(s.error().message().find("split variant: the unloading"), std::string::npos)
+      << s.error().message();
+}
+
+}  // namespace
+}  // namespace umanip::est
