@@ -316,6 +316,8 @@ class SimStage final : public Stage {
   void stopLocked() {
     for (auto& a : m_s.axes) {
       a.ref_vel = 0;
+      a.ref_acc = 0;
+      a.ref_slope = 0;
       a.ref_pos = a.pos;
       a.target = a.eff_target = a.pos;
       a.v_cmd = 0;

@@ -62,7 +62,7 @@ Status readCamera(ConfigReader r, CameraState& c, std::uint64_t seed) {
 
 void initAxis(AxisState& a, double pos) {
   a.pos = a.ref_pos = a.target = a.eff_target = pos;
-  a.ref_vel = a.v_cmd = 0;
+  a.ref_vel = a.ref_acc = a.ref_slope = a.v_cmd = 0;
   a.mode = AxisMode::Idle;
 }
 
@@ -198,6 +198,25 @@ Eigen::Vector3d World::stageXyz(const std::string& stage) const {
   return {s.axes[0].pos, s.axes[1].pos, s.axes[2].pos};
 }
 
+std::pair<Eigen::Vector3d, Eigen::Vector3d> World::stageXyzRates(const std::string& stage) const {
+  const StageState& s = stages.at(stage);
+  Eigen::Vector3d v = Eigen::Vector3d::Zero(), a = Eigen::Vector3d::Zero();
+  if (s.stalled || s.faulted) {
+    return {v, a};
+  }
+  for (int i = 0; i < 3 && i < static_cast<int>(s.axes.size()); ++i) {
+    const AxisState& ax = s.axes[static_cast<std::size_t>(i)];
+    if (s.servo_lag_s > 0) {
+      v(i) = (ax.ref_pos - ax.pos) / s.servo_lag_s;
+      a(i) = (ax.ref_slope - v(i)) / s.servo_lag_s;
+    } else {
+      v(i) = ax.ref_slope;
+      a(i) = ax.ref_acc;
+    }
+  }
+  return {v, a};
+}
+
 Eigen::Vector3d World::probeTipCommanded() const {
   return stageXyz("probe") + stages.at("probe").tool_offset_um;
 }
@@ -320,11 +339,12 @@ void World::stepStage(StageState& s, double dt) {
     for (auto& a : s.axes) {
       a.mode = AxisMode::Idle;
       a.ref_vel = 0;
+      a.ref_acc = 0;
+      a.ref_slope = 0;
       a.ref_pos = a.target = a.eff_target = a.pos;
     }
     return;
   }
-  double alpha = s.servo_lag_s > 0 ? 1.0 - std::exp(-dt / s.servo_lag_s) : 1.0;
   bool moving = false;
   double worst_lag = 0;
   for (auto& a : s.axes) {
@@ -339,12 +359,17 @@ void World::stepStage(StageState& s, double dt) {
     }
     double dv = std::clamp(v_des - a.ref_vel, -amax * dt, amax * dt);
     a.ref_vel += dv;
+    a.ref_acc = dv / dt;
     double next = a.ref_pos + a.ref_vel * dt;
+    // The reference's slope over the step: ref_vel exactly, unless a snap or a limit moved next
+    // (a difference over a nanosecond step would carry the rounding of a position of ~1e4 um).
+    double slope = a.ref_vel;
     if (a.mode == AxisMode::Position) {
       double before = a.eff_target - a.ref_pos;
       double after = a.eff_target - next;
       if (before == 0 || (before > 0) != (after > 0) || std::abs(after) < 1e-9) {
         next = a.eff_target;
+        slope = (next - a.ref_pos) / dt;
         if (std::abs(a.ref_vel) <= 2 * amax * dt + 1e-9) {
           a.ref_vel = 0;
         }
@@ -353,16 +378,30 @@ void World::stepStage(StageState& s, double dt) {
     a.at_limit = false;
     if (next >= a.info.max_um) {
       next = a.info.max_um;
+      slope = (next - a.ref_pos) / dt;
       a.ref_vel = std::min(a.ref_vel, 0.0);
       a.at_limit = true;
     } else if (next <= a.info.min_um) {
       next = a.info.min_um;
+      slope = (next - a.ref_pos) / dt;
       a.ref_vel = std::max(a.ref_vel, 0.0);
       a.at_limit = true;
     }
+    const double r_prev = a.ref_pos;
     a.ref_pos = next;
+    a.ref_slope = slope;
     if (!s.stalled) {
-      a.pos += (a.ref_pos - a.pos) * alpha;
+      // The servo's first-order lag p' = (r - p) / lag, solved exactly over the step with r
+      // linear in it: e = r - p obeys e' = r' - e / lag. The result does not depend on how the
+      // step is cut (World::advance cuts steps to a nanosecond at frame and sample times), and
+      // p' = e / lag holds at every step's end (stageXyzRates).
+      if (s.servo_lag_s > 0) {
+        const double st = a.ref_slope * s.servo_lag_s;
+        const double e = st + ((r_prev - a.pos) - st) * std::exp(-dt / s.servo_lag_s);
+        a.pos = a.ref_pos - e;
+      } else {
+        a.pos = a.ref_pos;
+      }
     }
     moving = moving || std::abs(a.ref_vel) > 0 || std::abs(a.ref_pos - a.pos) > s.settle_window_um;
     worst_lag = std::max(worst_lag, std::abs(a.ref_pos - a.pos));
@@ -494,39 +533,80 @@ void World::stepContacts(double dt) {
   sliding_prev.assign(moved.begin(), moved.end());
   prev_probe_sample = pt;
 
-  // Embryo membrane (4.4): F = m x'' + b x' + k1 x + k2 x^3 along the surface normal.
+  // Embryo membrane (4.4): F = m x'' + b x' + k1 x + k2 x^3 along the surface normal. x is the
+  // geometric overlap a(z) + rc - |d| (a the chorion's radius at the tip's height, d the tip from
+  // the centre in x-y), minus the gripper's penetration when enabled; x' and x'' are its exact
+  // time derivatives from the stages' velocities and accelerations (EmbryoState).
   if (embryo) {
     auto& e = *embryo;
-    double R = 0.5 * e.spec.diameter_um;
+    const double R = 0.5 * e.spec.diameter_um;
     Eigen::Vector2d c = sampleToWorld(Eigen::Vector2d(e.spec.x_um, e.spec.y_um));
-    double x = 0;
+    auto [vt, at] = stageXyzRates("probe");
+    if (ct.probe_on_glass) {
+      vt.z() = 0;
+      at.z() = 0;
+    }
+    // The centre moves with the sample stage (x, y and the rotation about z, in degrees).
+    const auto [vs, as] = stageXyzRates("sample");
+    const Eigen::Vector2d rp =
+        Eigen::Rotation2Dd(smp.axes[2].pos * kDeg) * Eigen::Vector2d(e.spec.x_um, e.spec.y_um);
+    const Eigen::Vector2d jrp(-rp.y(), rp.x());
+    const double w = vs.z() * kDeg, wdot = as.z() * kDeg;
+    const Eigen::Vector2d vc = vs.head<2>() + w * jrp;
+    const Eigen::Vector2d ac = as.head<2>() + wdot * jrp - w * w * rp;
+    double x = 0, xd = 0, xdd = 0;
     Eigen::Vector2d n(1, 0);
     if (tip.z() < e.spec.diameter_um) {
-      double a = std::sqrt(std::max(0.0, R * R - (tip.z() - R) * (tip.z() - R)));
+      const double zr = tip.z() - R;
+      const double a = std::sqrt(std::max(0.0, R * R - zr * zr));
       Eigen::Vector2d d = tip.head<2>() - c;
-      double dist = d.norm();
+      const double dist = d.norm();
       if (dist > 1e-9) {
         n = d / dist;
       }
       x = std::max(0.0, a + rc - dist);
+      if (x > 0) {
+        const Eigen::Vector2d dd = vt.head<2>() - vc;
+        const Eigen::Vector2d ddd = at.head<2>() - ac;
+        const double dist_d = n.dot(dd);
+        const double dist_dd =
+            n.dot(ddd) + (dist > 1e-9 ? (dd.squaredNorm() - dist_d * dist_d) / dist : 0.0);
+        double a_d = 0, a_dd = 0;
+        if (a > 1e-6) {
+          a_d = -zr / a * vt.z();
+          a_dd = -zr / a * at.z() - R * R / (a * a * a) * vt.z() * vt.z();
+        }
+        xd = a_d - dist_d;
+        xdd = a_dd - dist_dd;
+      }
     }
     if (x > 0) {
       e.held_time_s += dt;
     }
     if (e.spec.gripper_penetration) {
-      e.penetration_um = e.spec.penetration_max_um *
-                         (1.0 - std::exp(-e.spec.penetration_rate_per_s * e.held_time_s));
+      const double r = e.spec.penetration_rate_per_s;
+      const double decay = std::exp(-r * e.held_time_s);
+      e.penetration_um = e.spec.penetration_max_um * (1.0 - decay);
+      if (x > 0) {  // P' and P'' while held (the penetration grows with the time in contact)
+        const double pd = r * e.spec.penetration_max_um * decay;
+        xd -= pd;
+        xdd += r * pd;
+      }
       x = std::max(0.0, x - e.penetration_um);
     }
-    double v = dt > 0 ? (x - e.x_prev) / dt : 0.0;
-    double acc = dt > 0 ? (v - e.v_prev) / dt : 0.0;
-    double F = x > 0 ? e.spec.m_uN_s2_per_um * acc + e.spec.b_uN_s_per_um * v +
-                           e.spec.k1_uN_per_um * x + e.spec.k2_uN_per_um3 * x * x * x
-                     : 0.0;
-    e.x_prev = x;
-    e.v_prev = v;
+    if (x <= 0) {
+      xd = 0;
+      xdd = 0;
+    }
+    const double F = x > 0 ? e.spec.m_uN_s2_per_um * xdd + e.spec.b_uN_s_per_um * xd +
+                                 e.spec.k1_uN_per_um * x + e.spec.k2_uN_per_um3 * x * x * x
+                           : 0.0;
     ct.embryo_indentation_um = x;
+    ct.embryo_velocity_um_s = xd;
+    ct.embryo_acceleration_um_s2 = xdd;
     ct.embryo_force_uN = F;
+    e.peak_force_uN = std::max(e.peak_force_uN, F);
+    ct.embryo_peak_force_uN = e.peak_force_uN;
     f_obj += Eigen::Vector3d(-n.x() * F, -n.y() * F, 0);  // the probe pushes the membrane inward
     ct.gripper_force_uN = F;
   }
@@ -699,6 +779,40 @@ Status World::advance(Timestamp t) {
 SimWorld::SimWorld(std::unique_ptr<World> w) : m_w(std::move(w)) {}
 SimWorld::~SimWorld() = default;
 
+namespace {
+
+SceneEmbryo readSceneEmbryo(ConfigReader er) {
+  SceneEmbryo se;
+  se.enabled = er.flag("enabled", false);
+  EmbryoSpec& e = se.spec;
+  e.x_um = er.num("x_um", 0, -1e5, 1e5);
+  e.y_um = er.num("y_um", 0, -1e5, 1e5);
+  e.diameter_um = er.num("diameter_um", 1400, 100, 5000);
+  e.m_uN_s2_per_um = er.num("m_uN_s2_per_um", 0, 0, 1e6);
+  e.b_uN_s_per_um = er.num("b_uN_s_per_um", 1.2, 0, 1e6);
+  e.k1_uN_per_um = er.num("k1_uN_per_um", 5.9, 0, 1e6);
+  e.k2_uN_per_um3 = er.num("k2_uN_per_um3", 4e-5, 0, 1e6);
+  e.gripper_penetration = er.flag("gripper_penetration", false);
+  e.penetration_max_um = er.num("penetration_max_um", 25, 0, 1e4);
+  e.penetration_rate_per_s = er.num("penetration_rate_per_s", 0.05, 0, 1e3);
+  return se;
+}
+
+}  // namespace
+
+Expected<SceneEmbryo> sceneEmbryoFromConfig(const nlohmann::json& simConfig) {
+  if (!simConfig.is_null() && !simConfig.is_object()) {
+    return makeError(ErrorCode::InvalidArgument, "sim=" + simConfig.dump() + " is not an object");
+  }
+  Status err;
+  ConfigReader root(&simConfig, "sim", &err);
+  SceneEmbryo se = readSceneEmbryo(root.child("scene").child("embryo"));
+  if (!err) {
+    return err;
+  }
+  return se;
+}
+
 Expected<std::shared_ptr<SimWorld>> SimWorld::create(const nlohmann::json& simConfig,
                                                      std::uint64_t seed) {
   if (!simConfig.is_null() && !simConfig.is_object()) {
@@ -802,22 +916,10 @@ Expected<std::shared_ptr<SimWorld>> SimWorld::create(const nlohmann::json& simCo
   w->glass_pitch_um = sc.num("glass_pitch_um", 100, 1, 1e5);
   w->glass_feature_um = sc.num("glass_feature_um", 50, 0.5, 1e5);
   w->glass_kind = glass;
-  ConfigReader er = sc.child("embryo");
   {
-    bool enabled = er.flag("enabled", false);
-    EmbryoSpec e;
-    e.x_um = er.num("x_um", 0, -1e5, 1e5);
-    e.y_um = er.num("y_um", 0, -1e5, 1e5);
-    e.diameter_um = er.num("diameter_um", 1400, 100, 5000);
-    e.m_uN_s2_per_um = er.num("m_uN_s2_per_um", 0, 0, 1e6);
-    e.b_uN_s_per_um = er.num("b_uN_s_per_um", 1.2, 0, 1e6);
-    e.k1_uN_per_um = er.num("k1_uN_per_um", 5.9, 0, 1e6);
-    e.k2_uN_per_um3 = er.num("k2_uN_per_um3", 4e-5, 0, 1e6);
-    e.gripper_penetration = er.flag("gripper_penetration", false);
-    e.penetration_max_um = er.num("penetration_max_um", 25, 0, 1e4);
-    e.penetration_rate_per_s = er.num("penetration_rate_per_s", 0.05, 0, 1e3);
-    if (enabled) {
-      w->embryo = detail::EmbryoState{e};
+    const SceneEmbryo se = readSceneEmbryo(sc.child("embryo"));
+    if (se.enabled) {
+      w->embryo = detail::EmbryoState{se.spec};
     }
   }
 

@@ -86,7 +86,10 @@ struct ContactTruth {
   double gripper_force_uN = 0;  ///< true force along the gripper sensor axis
   bool probe_on_glass = false;  ///< the tip is pressed on the glass
   double embryo_indentation_um = 0;
-  double embryo_force_uN = 0;  ///< F = m x'' + b x' + k1 x + k2 x^3 now
+  double embryo_force_uN = 0;            ///< F = m x'' + b x' + k1 x + k2 x^3 now
+  double embryo_velocity_um_s = 0;       ///< x' (from the stages' state, not differences)
+  double embryo_acceleration_um_s2 = 0;  ///< x''
+  double embryo_peak_force_uN = 0;       ///< the largest F since setEmbryo (every physics step)
 };
 
 /// Zebrafish embryo (thesis 4.4, 5.2.3): chorion sphere; membrane force model parameters.
@@ -101,6 +104,16 @@ struct EmbryoSpec {
   double penetration_max_um = 25;
   double penetration_rate_per_s = 0.05;
 };
+
+/// The embryo of a sim config (its "sim" object): scene.embryo with the defaults of
+/// resources/configs/workstation.sim.json for missing keys, and whether it is enabled. The same
+/// reader SimWorld::create uses, so an experiment that sets up its own embryo builds the one the
+/// config describes. Bad values are refused with the key and the value.
+struct SceneEmbryo {
+  EmbryoSpec spec;
+  bool enabled = false;
+};
+Expected<SceneEmbryo> sceneEmbryoFromConfig(const nlohmann::json& simConfig);
 
 namespace detail {
 struct World;

@@ -126,6 +126,8 @@ struct AxisState {
   double pos = 0;      ///< true position (servo output)
   double ref_pos = 0;  ///< trajectory generator
   double ref_vel = 0;
+  double ref_acc = 0;     ///< the trajectory generator's acceleration over the last step
+  double ref_slope = 0;   ///< dr/dt over the last step (r linear within a step)
   double target = 0;      ///< commanded target (Position) / last target
   double eff_target = 0;  ///< where the servo really settles: target + repeatability error
   double v_cmd = 0;       ///< Velocity mode command
@@ -228,11 +230,16 @@ struct ZoomFocusState {
   double focus_um = 35, focus_target_um = 35, focus_speed_um_s = 1000;
 };
 
+// The membrane's x' and x'' are the time derivatives of its indentation, computed from the state of
+// the stages (the servo's first-order lag p' = (r - p) / lag, p'' = (r' - p') / lag, r the
+// trajectory generator's position, linear within a step; the lag is integrated exactly) through the
+// contact geometry: never finite differences of x over a physics step, which World::advance cuts to
+// a nanosecond at frame and sample times.
 struct EmbryoState {
   EmbryoSpec spec;
-  double x_prev = 0, v_prev = 0;  ///< indentation history for x', x''
   double held_time_s = 0;
   double penetration_um = 0;
+  double peak_force_uN = 0;
 };
 
 struct World {
@@ -270,6 +277,9 @@ struct World {
 
   // ---- helpers (mutex held) ----
   Eigen::Vector3d stageXyz(const std::string& stage) const;
+  /// The time derivatives of stageXyz (true positions): velocity and acceleration, from the servo
+  /// lag's state (see EmbryoState).
+  std::pair<Eigen::Vector3d, Eigen::Vector3d> stageXyzRates(const std::string& stage) const;
   Eigen::Vector3d probeTipCommanded() const;
   Eigen::Vector3d gripperCentre() const;
   /// Sample frame -> world, and back (x-y; z unchanged).

@@ -224,6 +224,87 @@ TEST(SimEmbryo, MembraneForceMatchesTheModelForARampIndentation) {
   EXPECT_NEAR(last.force_uN, fs.back() * axis_x * std::cos(20 * M_PI / 180), 3.0);
 }
 
+// A true mass m != 0 must not make the force spike: World::advance cuts a physics step to a
+// nanosecond at frame and sample times, and a finite difference over such a step turned the
+// servo's ordinary jitter of x' into x'' of millions of um/s^2. At constant speed x'' = 0 and the
+// force is b v + k1 x + k2 x^3 exactly, whatever the steps.
+TEST(SimEmbryo, AMassGivesNoForceSpikeAtNanosecondSteps) {
+  auto rig = makeRig(emptyScene());
+  SimWorld& w = rig->world();
+  EmbryoSpec e;
+  e.m_uN_s2_per_um = 0.5;
+  w.setEmbryo(e);
+  ASSERT_TRUE(w.placeProbeTipUm({-700 - 3 - 10, 0, 700}).ok());
+  std::vector<double> v{20, 0, 0};
+  ASSERT_TRUE(rig->stage("probe").setVelocityUmS(v).ok());
+  int checked = 0;
+  double worst = 0;
+  for (int i = 0; i < 120; ++i) {
+    // A nanosecond step, then the rest of a 30 Hz tick (as frame and sample times cut them).
+    for (double dt : {1e-9, 1.0 / 30.0 - 1e-9}) {
+      ASSERT_TRUE(rig->clock->advanceSeconds(dt).ok());
+      ASSERT_TRUE(rig->ws.devices.advanceTo(rig->clock->now()).ok());
+      const ContactTruth ct = w.contact();
+      if (ct.embryo_indentation_um <= 1.0) {
+        continue;
+      }
+      const double x = ct.embryo_indentation_um;
+      const double model =
+          e.b_uN_s_per_um * 20.0 + e.k1_uN_per_um * x + e.k2_uN_per_um3 * x * x * x;
+      worst = std::max(worst, std::abs(ct.embryo_force_uN - model));
+      EXPECT_NEAR(ct.embryo_velocity_um_s, 20.0, 1e-6) << "tick " << i;
+      EXPECT_NEAR(ct.embryo_acceleration_um_s2, 0.0, 1e-6) << "tick " << i;
+      ++checked;
+    }
+  }
+  EXPECT_GT(checked, 100);
+  EXPECT_LT(worst, 1e-5) << "the force left the model by " << worst << " uN";
+}
+
+// While the stage accelerates (10 mm/s^2 trajectory behind a 5 ms servo lag), the x' and x'' the
+// membrane uses are the derivatives of its x: differences of the truth over 10 us steps
+// agree, and the force carries m x''.
+TEST(SimEmbryo, MembraneVelocityAndAccelerationAreTheDerivativesOfTheIndentation) {
+  auto rig = makeRig(emptyScene());
+  SimWorld& w = rig->world();
+  EmbryoSpec e;
+  e.m_uN_s2_per_um = 0.5;
+  w.setEmbryo(e);
+  ASSERT_TRUE(w.placeProbeTipUm({-700 - 3 + 5, 0, 700}).ok());  // 5 um in, at rest
+  rig->run(0.1, 0.01);
+  std::vector<double> v{50, 0, 0};
+  ASSERT_TRUE(rig->stage("probe").setVelocityUmS(v).ok());
+  const double h = 1e-5;
+  std::vector<ContactTruth> cts;
+  for (int i = 0; i < 3000; ++i) {  // 30 ms: the acceleration and most of the lag
+    ASSERT_TRUE(rig->clock->advanceSeconds(h).ok());
+    ASSERT_TRUE(rig->ws.devices.advanceTo(rig->clock->now()).ok());
+    cts.push_back(w.contact());
+  }
+  double peak_acc = 0;
+  for (std::size_t i = 1; i + 1 < cts.size(); ++i) {
+    const double xd =
+        (cts[i + 1].embryo_indentation_um - cts[i - 1].embryo_indentation_um) / (2 * h);
+    // The reference is linear within a step and its slope steps from one step to the next, so x''
+    // is compared with the backward difference (the mean of x'' over step i), which differs from
+    // x'' at the step's end by about x''' h / 2 = x'' h / (2 lag) (1e-3 x'' here).
+    const double xdd = (cts[i].embryo_velocity_um_s - cts[i - 1].embryo_velocity_um_s) / h;
+    EXPECT_NEAR(cts[i].embryo_velocity_um_s, xd, 1e-3) << "step " << i;
+    EXPECT_NEAR(cts[i].embryo_acceleration_um_s2, xdd,
+                2e-3 * std::abs(cts[i].embryo_acceleration_um_s2) + 0.5)
+        << "step " << i;
+    peak_acc = std::max(peak_acc, std::abs(cts[i].embryo_acceleration_um_s2));
+    const double x = cts[i].embryo_indentation_um;
+    const double model = e.m_uN_s2_per_um * cts[i].embryo_acceleration_um_s2 +
+                         e.b_uN_s_per_um * cts[i].embryo_velocity_um_s + e.k1_uN_per_um * x +
+                         e.k2_uN_per_um3 * x * x * x;
+    EXPECT_NEAR(cts[i].embryo_force_uN, model, 1e-6 * std::max(1.0, std::abs(model)));
+  }
+  // The servo lag bounds x'' by the trajectory's acceleration (1e4 um/s^2): no spike.
+  EXPECT_GT(peak_acc, 100.0);
+  EXPECT_LE(peak_acc, 1e4);
+}
+
 TEST(SimEmbryo, GripperPenetrationRelaxesTheIndentation) {
   auto rig = makeRig(emptyScene());
   SimWorld& w = rig->world();
