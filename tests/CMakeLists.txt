@@ -67,6 +67,7 @@ umanip_add_gtest(test_planning
 umanip_add_gtest(test_embryo_sim
   SOURCES sim/estimation/EmbryoSimTest.cpp
   LIBS umanip_app_cli LABELS sim)
+target_compile_definitions(test_embryo_sim PRIVATE UMANIP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
 umanip_add_gtest(test_vision
   SOURCES unit/vision/SpheresTest.cpp unit/vision/ProbeTest.cpp unit/vision/FocusTest.cpp

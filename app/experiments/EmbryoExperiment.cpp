@@ -4,13 +4,19 @@
 // thesis's constant-speed loading), their relative errors against the simulator's truth in percent
 // (k1_error_pct, k2_error_pct, b_error_pct, m_error_pct; null when the parameter is unobservable
 // or its truth is 0), force_rms_uN (the model's force reconstruction against the measured force,
-// over the fitted samples), max_force_uN (along the push), max_indentation_um, time_s (simulated
-// time of the task: baseline, approach, compression, return), samples (ticks recorded). With --out
-// the engine's samples.csv carries the simulator's true indentation and membrane force per tick,
-// and compression.csv the task's record (one row a tick) with the model's force. The fine camera
-// renders 160 x 120 frames in this experiment (EmbryoRigOptions): it only paces the 30 Hz tick.
+// over the fitted samples), force_error_pct (the variant's reconstruction of the whole cycle,
+// 100 rms(F - F_hat) / rms(F), as 5.2.3 reports it), thesis_force_error_pct (the thesis's method,
+// raw differences and all four parameters, on the same cycle and variant), peak_force_uN (the
+// simulator's true largest membrane force), limit_overshoot_uN (how far that went past
+// max_force_uN; 0 if not), max_force_uN (along the push, the task's tick means),
+// max_indentation_um, time_s (simulated time of the task: baseline, approach, compression, return),
+// samples (ticks recorded). With --out the engine's samples.csv carries the simulator's true
+// indentation and membrane force per tick, and compression.csv the task's record (one row a tick)
+// with the model's force. The fine camera renders 160 x 120 frames in this experiment
+// (EmbryoRigOptions): it only paces the 30 Hz tick.
 #include "app/experiments/EmbryoExperiment.h"
 
+#include <algorithm>
 #include <cmath>
 #include <fstream>
 #include <iomanip>
@@ -24,7 +30,6 @@ namespace umanip {
 
 namespace {
 
-constexpr double kDeg = M_PI / 180.0;
 /// Safety thresholds of the probe sensor as fractions of its range (as the servo rig's): the
 /// task's max force must stay below the stop.
 constexpr double kWarnFraction = 0.7;
@@ -36,24 +41,6 @@ double simNumber(const nlohmann::json& config, const std::string& ptr, double de
 }
 
 }  // namespace
-
-std::vector<double> probeSensingAxis(const nlohmann::json& config) {
-  const auto p = nlohmann::json::json_pointer("/sim/force/probe/axis");
-  if (config.contains(p) && config.at(p).is_array() && config.at(p).size() == 3) {
-    std::vector<double> a = config.at(p).get<std::vector<double>>();
-    const double n = std::sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2]);
-    if (n > 1e-9) {
-      for (double& x : a) {
-        x /= n;
-      }
-      return a;
-    }
-  }
-  // The probe's long axis, pointing from its back toward the tip.
-  const double az = simNumber(config, "/sim/probe/azimuth_deg", 200.0) * kDeg;
-  const double tl = simNumber(config, "/sim/probe/tilt_deg", 20.0) * kDeg;
-  return {-std::cos(az) * std::cos(tl), -std::sin(az) * std::cos(tl), -std::sin(tl)};
-}
 
 Expected<EmbryoRun> runEmbryoCompression(const nlohmann::json& config, std::uint64_t seed,
                                          const EmbryoRigOptions& opt) {
@@ -79,11 +66,11 @@ Expected<EmbryoRun> runEmbryoCompression(const nlohmann::json& config, std::uint
   bo.only_tick_camera = true;
   bo.find_probe_tip = false;  // the compression uses the force sensor and the encoders only
   if (opt.tick_camera_width_px > 0 && opt.tick_camera_height_px > 0) {
-    bo.config_patch = {{"sim",
-                        {{"cameras",
-                          {{"fine",
-                            {{"width", opt.tick_camera_width_px},
-                             {"height", opt.tick_camera_height_px}}}}}}}};
+    bo.config_patch = {
+        {"sim",
+         {{"cameras",
+           {{"fine",
+             {{"width", opt.tick_camera_width_px}, {"height", opt.tick_camera_height_px}}}}}}}};
   }
   bo.scene = [&](sim::SimWorld& w) -> Status {
     w.clearDust();
@@ -139,7 +126,8 @@ Expected<EmbryoRun> runEmbryoCompression(const nlohmann::json& config, std::uint
   RunToEndOptions ro;
   ro.progress = opt.progress;
   ro.on_tick = [&](const Snapshot&) -> Status {
-    if (opt.cancel_after_s > 0 && !cancel_sent && b.clock->nowSeconds() - t0 >= opt.cancel_after_s) {
+    if (opt.cancel_after_s > 0 && !cancel_sent &&
+        b.clock->nowSeconds() - t0 >= opt.cancel_after_s) {
       b.engine().pushCommand(CancelTaskCommand{});  // the task returns to its start first
       cancel_sent = true;
     }
@@ -157,7 +145,9 @@ Expected<EmbryoRun> runEmbryoCompression(const nlohmann::json& config, std::uint
   run.message = state->message;
   run.result = task->result();
   run.samples = task->samples();
+  run.cycle = task->cycle();
   run.time_s = b.clock->nowSeconds() - t0;
+  run.true_peak_force_uN = b.world->contact().embryo_peak_force_uN;
   if (auto s2 = snap->stages.find("probe"); s2 != snap->stages.end()) {
     run.end_um = s2->second.position_um;
   }
@@ -198,13 +188,23 @@ Status validateEmbryo(const Params& p, const nlohmann::json& config) {
 Expected<ExperimentOutcome> runEmbryo(ExperimentContext& ctx) {
   const auto& P = ctx.params;
   EmbryoRigOptions opt;
-  opt.embryo.x_um = 0.0;
-  opt.embryo.y_um = 0.0;
-  opt.embryo.diameter_um = P.number("diameter_um");
-  opt.embryo.k1_uN_per_um = P.number("k1");
-  opt.embryo.k2_uN_per_um3 = P.number("k2");
-  opt.embryo.b_uN_s_per_um = P.number("b");
-  opt.embryo.m_uN_s2_per_um = P.number("m");
+  // The embryo the config describes (sim.scene.embryo: its parameters, its gripper penetration),
+  // whether or not the config enables it in the scene; --set overrides a parameter.
+  auto scene = sim::sceneEmbryoFromConfig(ctx.config.value("sim", nlohmann::json()));
+  if (!scene) {
+    return scene.error().withContext("embryo-compress");
+  }
+  opt.embryo = scene->spec;
+  const std::pair<const char*, double*> overrides[] = {{"diameter_um", &opt.embryo.diameter_um},
+                                                       {"k1", &opt.embryo.k1_uN_per_um},
+                                                       {"k2", &opt.embryo.k2_uN_per_um3},
+                                                       {"b", &opt.embryo.b_uN_s_per_um},
+                                                       {"m", &opt.embryo.m_uN_s2_per_um}};
+  for (const auto& [key, field] : overrides) {
+    if (P.wasSet(key)) {
+      *field = P.number(key);
+    }
+  }
   opt.gap_um = P.number("gap_um");
   const double range = simNumber(ctx.config, "/sim/force/probe/range_uN", 2000.0);
   opt.task.speed_um_s = P.number("speed_um_s");
@@ -213,6 +213,8 @@ Expected<ExperimentOutcome> runEmbryo(ExperimentContext& ctx) {
   opt.task.max_force_uN = P.wasSet("max_force_uN") ? P.number("max_force_uN") : 0.5 * range;
   opt.task.max_indentation_um = P.number("max_indentation_um");
   opt.task.max_approach_um = opt.gap_um + 100.0;
+  opt.task.variant = P.text("variant");
+  opt.task.force_safe = P.flag("force_safe");
   opt.run = ctx.run;
   opt.progress = ctx.progress;
   auto run = runEmbryoCompression(ctx.config, ctx.seed, opt);
@@ -224,25 +226,49 @@ Expected<ExperimentOutcome> runEmbryo(ExperimentContext& ctx) {
   }
   const nlohmann::json& r = run->result;
   const nlohmann::json& p = r["params"];
+  // The thesis's method on the same cycle and variant, for comparison: backward differences for
+  // x' and x'' (its positions came from optical flow, differenced) and all four parameters fitted
+  // (no observability pruning), as (4.44) does with a small delta.
+  est::MembraneFitOptions thesis;
+  thesis.raw_differences = true;
+  thesis.min_snr = 0.0;
+  thesis.min_support = 1;
+  thesis.min_independence = 0.0;
+  auto variant = est::parseMembraneVariant(opt.task.variant);
+  nlohmann::json thesis_pct = nullptr;
+  if (variant) {
+    if (auto tf = est::fitMembraneVariant(run->cycle, *variant, thesis);
+        tf && std::isfinite(tf->force_error_pct)) {
+      thesis_pct = tf->force_error_pct;
+    }
+  }
   ExperimentOutcome out;
-  out.metrics = {{"k1_uN_per_um", p["k1_uN_per_um"]},
-                 {"k2_uN_per_um3", p["k2_uN_per_um3"]},
-                 {"b_uN_s_per_um", p["b_uN_s_per_um"]},
-                 {"m_uN_s2_per_um", p["m_uN_s2_per_um"]},
-                 {"k1_error_pct", errorPct(p["k1_uN_per_um"], opt.embryo.k1_uN_per_um)},
-                 {"k2_error_pct", errorPct(p["k2_uN_per_um3"], opt.embryo.k2_uN_per_um3)},
-                 {"b_error_pct", errorPct(p["b_uN_s_per_um"], opt.embryo.b_uN_s_per_um)},
-                 {"m_error_pct", errorPct(p["m_uN_s2_per_um"], opt.embryo.m_uN_s2_per_um)},
-                 {"force_rms_uN", r["force_rms_uN"]},
-                 {"max_force_uN", r["max_force_uN"]},
-                 {"max_indentation_um", r["max_indentation_um"]},
-                 {"time_s", r["time_s"]},
-                 {"samples", r["samples"]}};
+  out.metrics = {
+      {"k1_uN_per_um", p["k1_uN_per_um"]},
+      {"k2_uN_per_um3", p["k2_uN_per_um3"]},
+      {"b_uN_s_per_um", p["b_uN_s_per_um"]},
+      {"m_uN_s2_per_um", p["m_uN_s2_per_um"]},
+      {"k1_error_pct", errorPct(p["k1_uN_per_um"], opt.embryo.k1_uN_per_um)},
+      {"k2_error_pct", errorPct(p["k2_uN_per_um3"], opt.embryo.k2_uN_per_um3)},
+      {"b_error_pct", errorPct(p["b_uN_s_per_um"], opt.embryo.b_uN_s_per_um)},
+      {"m_error_pct", errorPct(p["m_uN_s2_per_um"], opt.embryo.m_uN_s2_per_um)},
+      {"force_rms_uN", r["force_rms_uN"]},
+      {"force_error_pct", r["force_error_pct"]},
+      {"thesis_force_error_pct", thesis_pct},
+      {"peak_force_uN", run->true_peak_force_uN},
+      {"limit_overshoot_uN", std::max(0.0, run->true_peak_force_uN - opt.task.max_force_uN)},
+      {"max_force_uN", r["max_force_uN"]},
+      {"max_indentation_um", r["max_indentation_um"]},
+      {"time_s", r["time_s"]},
+      {"samples", r["samples"]}};
   out.ground_truth = {{"k1_uN_per_um", opt.embryo.k1_uN_per_um},
                       {"k2_uN_per_um3", opt.embryo.k2_uN_per_um3},
                       {"b_uN_s_per_um", opt.embryo.b_uN_s_per_um},
                       {"m_uN_s2_per_um", opt.embryo.m_uN_s2_per_um},
                       {"diameter_um", opt.embryo.diameter_um},
+                      {"gripper_penetration", opt.embryo.gripper_penetration},
+                      {"penetration_max_um", opt.embryo.penetration_max_um},
+                      {"penetration_rate_per_s", opt.embryo.penetration_rate_per_s},
                       {"speed_um_s", opt.task.speed_um_s},
                       {"max_force_limit_uN", opt.task.max_force_uN},
                       {"force_range_uN", run->force_range_uN},
@@ -254,6 +280,13 @@ Expected<ExperimentOutcome> runEmbryo(ExperimentContext& ctx) {
                         {"fit_samples", r["fit_samples"]},
                         {"online", r.value("online", nlohmann::json())},
                         {"stopped_by", r.value("stopped_by", "")},
+                        {"variant", r["variant"]},
+                        {"force_safe", r["force_safe"]},
+                        {"offset_um", r.value("offset_um", nlohmann::json())},
+                        {"offset_rate_per_s", r.value("offset_rate_per_s", nlohmann::json())},
+                        {"peak_sample_uN", r["peak_sample_uN"]},
+                        {"limit_overshoot_measured_uN", r["limit_overshoot_measured_uN"]},
+                        {"shaped_ticks", r["shaped_ticks"]},
                         {"contact_travel_um", r["contact_travel_um"]},
                         {"force_axis_cosine", r["force_axis_cosine"]}}}};
   // Passed: k1 and k2 within 5 standard errors of the truth plus 1 % (k1) and 5 % (k2) for what
@@ -265,8 +298,10 @@ Expected<ExperimentOutcome> runEmbryo(ExperimentContext& ctx) {
     return v.is_number() && se.is_number() &&
            std::abs(v.get<double>() - truth) <= 5.0 * se.get<double>() + slack * std::abs(truth);
   };
+  // With force-safe control, the goal too: the true force at most 1 uN past the limit.
   out.passed = within("k1_uN_per_um", opt.embryo.k1_uN_per_um, 0.01) &&
-               within("k2_uN_per_um3", opt.embryo.k2_uN_per_um3, 0.05);
+               within("k2_uN_per_um3", opt.embryo.k2_uN_per_um3, 0.05) &&
+               (!opt.task.force_safe || run->true_peak_force_uN - opt.task.max_force_uN <= 1.0);
   return out;
 }
 
@@ -318,11 +353,49 @@ void registerEmbryoExperiment(ExperimentRegistry& registry) {
        3000.0,
        {},
        "um",
-       "embryo (chorion) diameter"},
-      {"k1", ParamType::Number, 5.9, 0.0, 1e4, {}, "uN/um", "true linear stiffness"},
-      {"k2", ParamType::Number, 4e-5, 0.0, 10.0, {}, "uN/um^3", "true cubic stiffness"},
-      {"b", ParamType::Number, 1.2, 0.0, 1e4, {}, "uN s/um", "true damping"},
-      {"m", ParamType::Number, 0.0, 0.0, 1e3, {}, "uN s^2/um", "true mass"},
+       "embryo (chorion) diameter (default: the config's sim.scene.embryo)"},
+      {"variant",
+       ParamType::Text,
+       "full",
+       0.0,
+       0.0,
+       {"full", "split", "loading", "offset"},
+       "",
+       "the fit of 5.2.3: whole cycle, loading/unloading apart (b = 0 unloading), loading only, "
+       "offset correction (5.2)"},
+      {"force_safe",
+       ParamType::Bool,
+       true,
+       0.0,
+       0.0,
+       {},
+       "",
+       "shape the speed with the live model so the force never passes max_force_uN"},
+      {"k1",
+       ParamType::Number,
+       5.9,
+       0.0,
+       1e4,
+       {},
+       "uN/um",
+       "true linear stiffness (default: the config's sim.scene.embryo)"},
+      {"k2",
+       ParamType::Number,
+       4e-5,
+       0.0,
+       10.0,
+       {},
+       "uN/um^3",
+       "true cubic stiffness (default: the config's)"},
+      {"b",
+       ParamType::Number,
+       1.2,
+       0.0,
+       1e4,
+       {},
+       "uN s/um",
+       "true damping (default: the config's)"},
+      {"m", ParamType::Number, 0.0, 0.0, 1e3, {}, "uN s^2/um", "true mass (default: the config's)"},
   };
   e.validate = validateEmbryo;
   e.run = runEmbryo;

@@ -20,6 +20,7 @@
 #include <nlohmann/json.hpp>
 
 #include "app/experiments/Experiment.h"
+#include "app/session/ProbeAxis.h"
 #include "core/tasks/CompressTask.h"
 #include "devices/sim/SimWorld.h"
 
@@ -52,11 +53,11 @@ struct EmbryoRun {
   double force_range_uN = 0.0;
   double force_stop_uN = 0.0;
   double time_s = 0.0;  ///< simulated time of the task
+  /// The simulator's truth (scoring only): the largest membrane force of the run (every physics
+  /// step) and the membrane's true indentation per recorded row (at the row's tick).
+  double true_peak_force_uN = 0.0;
+  est::CycleSeries cycle;  ///< what the task's end fit saw
 };
-
-/// The sensing axis of the probe's force sensor in the world (= probe stage) frame, from the
-/// workstation config (the simulator's defaults when absent).
-std::vector<double> probeSensingAxis(const nlohmann::json& config);
 
 /// Builds the simulated workstation with the embryo and the engine, runs the CompressTask to its
 /// end and returns what it did. Errors: the simulator's or the engine's (a safety trip is an

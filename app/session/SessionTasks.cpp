@@ -7,9 +7,11 @@
 #include <cmath>
 
 #include "app/session/CalibrationKeeper.h"
+#include "app/session/ProbeAxis.h"
 #include "app/session/Session.h"
 #include "core/perception/ProbeTipPipeline.h"
 #include "core/tasks/AutofocusTask.h"
+#include "core/tasks/CompressTask.h"
 #include "core/tasks/JacobianBootstrap.h"
 #include "core/tasks/PushTask.h"
 #include "core/tasks/ServoTask.h"
@@ -329,6 +331,50 @@ void Session::registerTasks() {
           return task.error();
         }
         return std::shared_ptr<Task>(*task);
+      });
+
+  // The compression presses along the probe's own horizontal direction from where the tip is (the
+  // operator aligned it with the embryo's centre, as the thesis does), the sensing axis from the
+  // config's probe geometry.
+  const std::vector<double> axis = probeSensingAxis(m_config);
+  (void)m_tasks.add(
+      "compress",
+      "compress an embryo along the probe's axis and fit the membrane model (4.40, 5.2.3), the "
+      "force kept below its limit",
+      [stage0, axis](const nlohmann::json& p) -> Expected<std::shared_ptr<Task>> {
+        const std::string t = "compress";
+        if (Status s = checkParamKeys(p, t,
+                                      {"speed_um_s", "max_force_uN", "max_indentation_um",
+                                       "max_approach_um", "variant", "force_safe"});
+            !s) {
+          return s;
+        }
+        UMANIP_PARAM(speed, numberParam(p, t, "speed_um_s", 5.0));
+        UMANIP_PARAM(force, numberParam(p, t, "max_force_uN", 1000.0));
+        UMANIP_PARAM(indent, numberParam(p, t, "max_indentation_um", 300.0));
+        UMANIP_PARAM(approach, numberParam(p, t, "max_approach_um", 200.0));
+        UMANIP_PARAM(variant, textParam(p, t, "variant", "full"));
+        UMANIP_PARAM(safe, boolParam(p, t, "force_safe", true));
+        const double h = std::hypot(axis[0], axis[1]);
+        if (h < 1e-6) {
+          return makeError(ErrorCode::InvalidArgument,
+                           "compress: the probe's axis is vertical: it cannot push sideways");
+        }
+        CompressConfig c;
+        c.stage = stage0;
+        c.sensor = "probe";
+        c.direction = {axis[0] / h, axis[1] / h, 0.0};
+        c.sensor_axis = axis;
+        c.speed_um_s = speed;
+        c.max_force_uN = force;
+        c.max_indentation_um = indent;
+        c.max_approach_um = approach;
+        c.variant = variant;
+        c.force_safe = safe;
+        if (Status s = checkCompressConfig(c); !s) {
+          return s;
+        }
+        return std::shared_ptr<Task>(std::make_shared<CompressTask>(c));
       });
 }
 

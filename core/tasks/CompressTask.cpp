@@ -74,6 +74,17 @@ Status checkCompressConfig(const CompressConfig& c) {
   if (Status s = checkInRange(kWho, "online_lambda", c.online_lambda, 1e-6, 1.0); !s) {
     return s;
   }
+  if (auto v = est::parseMembraneVariant(c.variant); !v) {
+    return makeError(ErrorCode::InvalidArgument, "compress: " + v.error().message());
+  }
+  if (Status s = checkNonNegative(kWho, "force_safe_sigma", c.force_safe_sigma); !s) {
+    return s;
+  }
+  if (Status s =
+          checkInRange(kWho, "force_safe_min_fraction", c.force_safe_min_fraction, 1e-4, 0.5);
+      !s) {
+    return s;
+  }
   if (Status s = est::checkLocalPolyOptions(c.derivative); !s) {
     return s.withContext("compress");
   }
@@ -184,6 +195,7 @@ Expected<std::vector<PlannedTarget>> CompressTask::start(const TaskContext& ctx)
     return online.error();
   }
   m_online = std::move(*online);
+  m_variant = *est::parseMembraneVariant(m_config.variant);
   m_start = ctx.now;
   m_phase = Phase::Baseline;
   m_result = nlohmann::json::object();
@@ -220,6 +232,56 @@ std::vector<double> CompressTask::velocity(double sign, const TaskContext& ctx) 
     v[i] = sign * m_config.speed_um_s * ctx.velocity_scale * m_dir[i];
   }
   return v;
+}
+
+std::vector<double> CompressTask::velocityAt(double speed_um_s) const {
+  std::vector<double> v(m_dir.size());
+  for (std::size_t i = 0; i < v.size(); ++i) {
+    v[i] = speed_um_s * m_dir[i];
+  }
+  return v;
+}
+
+double CompressTask::safeSpeed(const TaskContext& ctx, const std::vector<ForceSample>& tick,
+                               double x_um) {
+  // The force now: a line through the tick's samples (along the motion), at the tick's time.
+  const double n = static_cast<double>(tick.size());
+  double tm = 0.0, fm = 0.0;
+  for (const ForceSample& f : tick) {
+    tm += toSeconds(f.t - ctx.now) / n;
+    fm += (f.force_uN - m_baseline_uN) / m_cos / n;
+  }
+  double stt = 0.0, stf = 0.0;
+  for (const ForceSample& f : tick) {
+    const double dt = toSeconds(f.t - ctx.now) - tm;
+    stt += dt * dt;
+    stf += dt * ((f.force_uN - m_baseline_uN) / m_cos - fm);
+  }
+  const double slope = stt > 0.0 ? stf / stt : 0.0;  // uN/s
+  m_force_now_uN = fm - slope * tm;                  // at t = now (tm <= 0)
+  // Its standard deviation, from the baseline's raw spread.
+  const double sigma_raw = m_sigma_raw_uN / m_cos;
+  const double sigma_now =
+      sigma_raw * std::sqrt(1.0 / std::max(n, 1.0) + (stt > 0.0 ? tm * tm / stt : 0.0));
+  // dF/dx: the live model's, or the measured one when larger (the RLS starts at its prior).
+  double k_eff = 0.0;
+  if (m_online && m_online->updates() > 0) {
+    const auto p = m_online->params();
+    k_eff = p.k1_uN_per_um + 3.0 * p.k2_uN_per_um3 * x_um * x_um;
+  }
+  if (m_speed_now_um_s > 0.2 * m_config.speed_um_s) {
+    k_eff = std::max(k_eff, slope / m_speed_now_um_s);
+  }
+  const double horizon_s = 2.0 * ctx.period_s;
+  const double room =
+      m_config.max_force_uN - m_config.force_safe_sigma * sigma_now - m_force_now_uN;
+  if (room <= 0.0) {
+    return 0.0;
+  }
+  if (!(k_eff > 0.0)) {
+    return std::numeric_limits<double>::infinity();  // nothing predicts a rise
+  }
+  return room / (k_eff * horizon_s);
 }
 
 // The contact instant: a change point on the raw samples of the detection tick and the one before,
@@ -326,6 +388,7 @@ TaskStep CompressTask::step(const TaskContext& ctx) {
         m_online->excludeRecent(m_config.derivative.half_window + 1);
       }
     }
+    m_speed_now_um_s = -m_config.speed_um_s * ctx.velocity_scale;
     m_phase = Phase::Return;
   }
 
@@ -351,6 +414,9 @@ TaskStep CompressTask::step(const TaskContext& ctx) {
       }
     }
     r.force_uN = r.reading_uN / m_cos;
+    if (!samples.empty()) {
+      m_peak_sample_uN = std::max(m_peak_sample_uN, (peak - m_baseline_uN) / m_cos);
+    }
     r.x_um = travelAt(ctx, at).value_or(travel) - m_contact_travel_um;
     r.loading = !m_reversal_row.has_value();
     m_max_force_uN = std::max(m_max_force_uN, r.force_uN);
@@ -366,6 +432,32 @@ TaskStep CompressTask::step(const TaskContext& ctx) {
       }
     }
     m_samples.push_back(r);
+    if (m_online) {
+      const est::MembraneParams p = m_online->params();
+      const double model = r.x_um > 0.0 ? est::predictForce(p, r.x_um, m_speed_now_um_s, 0.0) : 0.0;
+      if (!r.held) {
+        m_live_sse += (r.force_uN - model) * (r.force_uN - model);
+        m_live_sff += r.force_uN * r.force_uN;
+      }
+      s.telemetry["t_s"] = r.t_s;
+      s.telemetry["force_uN"] = r.force_uN;
+      s.telemetry["x_um"] = r.x_um;
+      s.telemetry["model_uN"] = model;
+      s.telemetry["limit_uN"] = m_config.max_force_uN;
+      s.telemetry["speed_um_s"] = m_speed_now_um_s;
+      const auto th = p.vector();
+      const auto se = m_online->standardErrors();
+      for (std::size_t j = 0; j < 4; ++j) {
+        const std::string name = est::kMembraneParamNames[j];
+        s.telemetry[name] = th(static_cast<Eigen::Index>(j));
+        if (std::isfinite(se[j])) {
+          s.telemetry["se_" + name] = se[j];
+        }
+      }
+      if (m_live_sff > 0.0) {
+        s.telemetry["fit_error_pct"] = 100.0 * std::sqrt(m_live_sse / m_live_sff);
+      }
+    }
     if (m_reversal_row && r.x_um <= 0.0) {
       if (++m_out_of_contact_rows > m_config.derivative.half_window) {
         m_recording = false;  // off the membrane, a window's worth of rows past it
@@ -436,6 +528,7 @@ TaskStep CompressTask::step(const TaskContext& ctx) {
         }
         m_recording = true;
         m_phase = Phase::Compress;
+        m_speed_now_um_s = m_config.speed_um_s * ctx.velocity_scale;
         record();
         s.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, velocity(1.0, ctx)});
         s.message = "contact at " + formatNumber(std::round(m_contact_travel_um * 100) / 100) +
@@ -457,21 +550,50 @@ TaskStep CompressTask::step(const TaskContext& ctx) {
     case Phase::Compress: {
       record();
       const double x = m_samples.empty() ? 0.0 : m_samples.back().x_um;
-      const bool force_reached = !samples.empty() && peak >= m_config.max_force_uN;
-      if (force_reached || x >= m_config.max_indentation_um) {
+      // The limit is on the force along the motion (baseline subtracted), as the record's. Off
+      // force-safe control, the first sample at the limit reverses; with it, the speed shaping
+      // reverses before, and a sample is only a backstop when it stands 4 sigma of the sensor's
+      // noise past the limit (the estimate was wrong: the noise alone crosses the limit).
+      const double backstop = m_config.force_safe ? 4.0 * m_sigma_raw_uN / m_cos : 0.0;
+      const bool force_reached =
+          !samples.empty() && (peak - m_baseline_uN) / m_cos >= m_config.max_force_uN + backstop;
+      const double set_speed = m_config.speed_um_s * ctx.velocity_scale;
+      double speed = set_speed;
+      bool shaped_out = false;
+      if (m_config.force_safe && !samples.empty()) {
+        // Once shaping began the speed never rises again: a rise would add b dv at once, which
+        // the prediction leaves out (slowing down only lowers the force by b dv).
+        const double safe = m_shaped_ticks > 0
+                                ? std::min(safeSpeed(ctx, samples, x), m_speed_now_um_s)
+                                : safeSpeed(ctx, samples, x);
+        if (safe < speed) {
+          speed = safe;
+          ++m_shaped_ticks;
+          m_min_shaped_um_s = m_shaped_ticks == 1 ? speed : std::min(m_min_shaped_um_s, speed);
+        }
+        shaped_out = speed < m_config.force_safe_min_fraction * m_config.speed_um_s;
+      }
+      if (force_reached || shaped_out || x >= m_config.max_indentation_um) {
         m_reversal_row = m_samples.size() - 1;
         if (m_online) {
           m_online->excludeRecent(m_config.derivative.half_window + 1);
         }
         m_phase = Phase::Return;
         s.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, velocity(-1.0, ctx)});
-        s.message = std::string("reversing: ") +
-                    (force_reached ? "max force reached" : "max indentation reached");
+        m_speed_now_um_s = -set_speed;
+        const char* why = force_reached ? "max_force"
+                          : shaped_out  ? "force_safe"
+                                        : "max_indentation";
+        s.message = std::string("reversing: ") + (force_reached ? "max force reached"
+                                                  : shaped_out
+                                                      ? "the force limit is one control period away"
+                                                      : "max indentation reached");
         s.progress = 0.5;
-        m_result["stopped_by"] = force_reached ? "max_force" : "max_indentation";
+        m_result["stopped_by"] = why;
         break;
       }
-      s.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, velocity(1.0, ctx)});
+      m_speed_now_um_s = speed;
+      s.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, velocityAt(speed)});
       const auto p = m_online ? m_online->params() : est::MembraneParams{};
       s.message = "compressing: " + formatNumber(std::round(m_samples.back().force_uN)) +
                   " uN at " + formatNumber(std::round(x * 10) / 10) + " um (live k1 " +
@@ -592,33 +714,57 @@ TaskStep CompressTask::finish(TaskStep s, const TaskContext& ctx) {
   }
   est::MembraneFitOptions o;
   o.derivative = m_config.derivative;
-  auto fit = est::fitMembrane(f, x, 1.0 / ctx.period_s, use, o);
-  if (!fit) {
-    return fail(s, "fit: " + fit.error().message());
+  est::CycleSeries cycle;
+  cycle.rate_hz = 1.0 / ctx.period_s;
+  cycle.force_uN = f;
+  cycle.x_um = x;
+  cycle.fit = use;
+  for (std::size_t i = 0; i < n; ++i) {
+    cycle.t_s.push_back(m_samples[i].t_s - m_contact_t_s);
+    cycle.loading.push_back(m_samples[i].loading);
+    cycle.scored.push_back(!m_samples[i].held && x[i] > 0.0);
   }
+  m_cycle = cycle;
+  auto vfit = est::fitMembraneVariant(cycle, m_variant, o);
+  if (!vfit) {
+    return fail(s, "fit (" + m_config.variant + "): " + vfit.error().message());
+  }
+  const est::MembraneFit* fit = &vfit->fit;
   for (std::size_t i = 0; i < n; ++i) {
     m_samples[i].used = use[i];
-    m_samples[i].predicted_uN = fit->predicted_uN[i];
+    m_samples[i].predicted_uN = vfit->predicted_uN[i];
   }
-  const auto th = fit->params.vector();
+  const auto th = vfit->params.vector();
   const std::array<const char*, 4> keys = {"m_uN_s2_per_um", "b_uN_s_per_um", "k1_uN_per_um",
                                            "k2_uN_per_um3"};
   nlohmann::json params = nlohmann::json::object(), se = nlohmann::json::object(),
                  observable = nlohmann::json::object();
   for (std::size_t j = 0; j < 4; ++j) {
-    params[keys[j]] = orNull(th(static_cast<Eigen::Index>(j)), fit->observable[j]);
-    se[keys[j]] = orNull(fit->se[j], fit->observable[j]);
-    observable[keys[j]] = fit->observable[j];
+    params[keys[j]] = orNull(th(static_cast<Eigen::Index>(j)), vfit->observable[j]);
+    se[keys[j]] = orNull(vfit->se[j], vfit->observable[j]);
+    observable[keys[j]] = vfit->observable[j];
   }
+  m_result["variant"] = m_config.variant;
   m_result["params"] = params;
   m_result["se"] = se;
   m_result["observable"] = observable;
-  m_result["notes"] = fit->notes;
-  m_result["fit_samples"] = fit->samples;
+  m_result["notes"] = vfit->notes;
+  m_result["fit_samples"] = vfit->fit_samples;
   m_result["force_rms_uN"] = fit->residual_rms_uN;
   m_result["measured_rms_uN"] = fit->force_rms_uN;
+  m_result["reconstruction_rms_uN"] = vfit->residual_rms_uN;
+  m_result["force_error_pct"] = orNull(vfit->force_error_pct, true);
   m_result["condition"] = fit->condition;
   m_result["position_noise_um"] = fit->position_noise_um;
+  if (m_variant == est::MembraneVariant::Offset) {
+    m_result["offset_um"] = vfit->offset_um;
+    m_result["offset_rate_per_s"] = vfit->offset_rate_per_s;
+  }
+  m_result["force_safe"] = m_config.force_safe;
+  m_result["max_force_limit_uN"] = m_config.max_force_uN;
+  m_result["peak_sample_uN"] = m_peak_sample_uN;
+  m_result["limit_overshoot_measured_uN"] = std::max(0.0, m_peak_sample_uN - m_config.max_force_uN);
+  m_result["shaped_ticks"] = m_shaped_ticks;
   if (m_online) {
     const auto p = m_online->params();
     m_result["online"] = {{"m_uN_s2_per_um", p.m_uN_s2_per_um},
@@ -627,7 +773,8 @@ TaskStep CompressTask::finish(TaskStep s, const TaskContext& ctx) {
                           {"k2_uN_per_um3", p.k2_uN_per_um3},
                           {"updates", m_online->updates()}};
   }
-  m_fit = std::move(*fit);
+  m_fit = *fit;
+  m_variant_fit = std::move(*vfit);
   s.phase = TaskPhase::Succeeded;
   s.progress = 1.0;
   s.message = "compressed to " + formatNumber(std::round(m_max_force_uN)) +

@@ -27,6 +27,31 @@
 // hysteresis and biases its b by several %. Under the supervisor's force warning the speed is
 // scaled like every task's.
 //
+// Variants (thesis 5.2.3, core/estimation/MembraneVariants.h): `variant` picks the fit made at the
+// end: the whole cycle, loading and unloading apart (b = 0 on the unloading), the loading only, or
+// the offset correction (5.2) for a membrane that does not recover. The result carries the
+// variant's reconstruction of every row (predicted_uN) and its force_error_pct.
+//
+// Force-safe control (force_safe, default on): the thesis's stated goal. Each tick of the
+// compression the force now is estimated from the tick's raw samples (a line through them, at the
+// tick's time) and the live model predicts the force one control period ahead for a candidate
+// speed: F(t + H) = F(t) + k_eff v H, k_eff = dF/dx = k1 + 3 k2 x^2 from the live RLS (or the
+// measured slope dF/dt / v when larger: the RLS starts at its prior), H two control periods (the
+// command acts until the next tick, whose measurement is one period old when the next command
+// acts). The commanded speed is the largest that keeps F(t + H) at or below the limit less a
+// margin of force_safe_sigma standard deviations of the force estimate; damping is left out of
+// the prediction (slowing down only lowers b x'), and once shaping began the speed never rises
+// again (a rise would add b dv at once). The force thus approaches the limit
+// geometrically (the gap halves each tick) and the probe reverses when the shaped speed falls
+// below force_safe_min_fraction of the set speed: it never has to pass the limit to learn it is
+// there. Off: the probe reverses on the first sample at or above the limit (a stop after it was
+// passed, by up to k_eff v T plus the noise).
+//
+// Telemetry, every recorded tick (the window's compression panel plots it): t_s, force_uN, x_um,
+// model_uN (the live model's force at the row: x and the commanded speed), m, b, k1, k2 and their
+// standard errors se_m... (the RLS's; absent until it has them), fit_error_pct (the live model's
+// reconstruction error so far, as force_error_pct), limit_uN, speed_um_s.
+//
 // Cancel (Task::stop with StopReason::Cancelled, from the engine's CancelTaskCommand): the task
 // returns to its start at the same speed and ends Cancelled there, so the probe never stays in the
 // membrane; a second cancel ends it at once, stopping the stage where it is. An emergency stop or a
@@ -42,6 +67,7 @@
 
 #include "core/engine/Task.h"
 #include "core/estimation/MembraneModel.h"
+#include "core/estimation/MembraneVariants.h"
 
 namespace umanip {
 
@@ -64,8 +90,12 @@ struct CompressConfig {
   double stale_s = 0.1;  ///< no force sample for longer: fail
   double return_tolerance_um = 0.5;
   est::LocalPolyOptions derivative;
-  double online_lambda = 1.0;  ///< the live RLS's forgetting factor
-  double timeout_s = 0.0;      ///< 0: from the travel and the speed (with a 50 % margin + 10 s)
+  double online_lambda = 1.0;     ///< the live RLS's forgetting factor
+  std::string variant = "full";   ///< the end fit: full | split | loading | offset
+  bool force_safe = true;         ///< shape the speed so the force never passes max_force_uN
+  double force_safe_sigma = 3.0;  ///< margin below the limit, in sigmas of the estimate
+  double force_safe_min_fraction = 0.05;  ///< reverse when the shaped speed falls below this
+  double timeout_s = 0.0;  ///< 0: from the travel and the speed (with a 50 % margin + 10 s)
 };
 
 Status checkCompressConfig(const CompressConfig& c);
@@ -96,8 +126,17 @@ class CompressTask final : public Task {
   bool stop(const TaskContext& ctx, StopReason why) override;
   /// Every recorded row (after the task ended: with used and predicted_uN filled).
   const std::vector<CompressSample>& samples() const noexcept { return m_samples; }
-  /// The batch fit, once the task succeeded.
+  /// The batch fit, once the task succeeded (the variant's main least squares).
   const std::optional<est::MembraneFit>& fit() const noexcept { return m_fit; }
+  /// The cycle the end fit saw (drift corrected; the fit and scored masks), once it was made.
+  const est::CycleSeries& cycle() const noexcept { return m_cycle; }
+  /// The variant's fit and reconstruction, once the task succeeded.
+  const std::optional<est::VariantFit>& variantFit() const noexcept { return m_variant_fit; }
+  /// The live model's parameters now (the RLS), and how many updates it has had.
+  est::MembraneParams liveParams() const {
+    return m_online ? m_online->params() : est::MembraneParams{};
+  }
+  long liveUpdates() const { return m_online ? m_online->updates() : 0; }
 
  private:
   enum class Phase { Baseline, Approach, Compress, Return, Settle, Hold, Done };
@@ -106,6 +145,10 @@ class CompressTask final : public Task {
   std::optional<double> travelAt(const TaskContext& ctx, Timestamp t) const;
   void refineContact(const TaskContext& ctx, const std::vector<ForceSample>& window);
   std::vector<double> velocity(double sign, const TaskContext& ctx) const;
+  std::vector<double> velocityAt(double speed_um_s) const;
+  /// Force-safe control: the largest speed (>= 0) that keeps the force predicted one horizon
+  /// ahead below the limit's margin, from the tick's samples; sets m_force_now_uN.
+  double safeSpeed(const TaskContext& ctx, const std::vector<ForceSample>& tick, double x_um);
 
   CompressConfig m_config;
   Phase m_phase = Phase::Baseline;
@@ -142,6 +185,15 @@ class CompressTask final : public Task {
   std::vector<CompressSample> m_samples;
   std::optional<est::OnlineMembraneEstimator> m_online;
   std::optional<est::MembraneFit> m_fit;
+  std::optional<est::VariantFit> m_variant_fit;
+  est::CycleSeries m_cycle;
+  est::MembraneVariant m_variant = est::MembraneVariant::Full;
+  double m_speed_now_um_s = 0.0;   ///< the speed commanded at the last tick (along m_dir)
+  double m_force_now_uN = 0.0;     ///< force-safe: the estimate at the last tick
+  double m_peak_sample_uN = 0.0;   ///< the largest raw sample along the motion, recorded rows
+  double m_min_shaped_um_s = 0.0;  ///< the lowest shaped speed commanded
+  int m_shaped_ticks = 0;
+  double m_live_sse = 0.0, m_live_sff = 0.0;  ///< the live model's reconstruction error so far
   nlohmann::json m_result = nlohmann::json::object();
 };
 

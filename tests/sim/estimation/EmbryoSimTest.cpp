@@ -18,14 +18,18 @@
 // The two changes are measured by refitting the task's own rows (est::fitMembrane), perturbed.
 #include <cmath>
 #include <cstdio>
+#include <filesystem>
+#include <fstream>
 
 #include <gtest/gtest.h>
 
 #include "app/experiments/EmbryoExperiment.h"
 #include "app/experiments/Experiment.h"
+#include "app/session/Config.h"
 #include "app/session/Params.h"
 #include "core/estimation/MembraneModel.h"
 #include "devices/sim/SimWorld.h"
+#include "tests/sim/CliRun.h"
 
 namespace umanip {
 namespace {
@@ -137,6 +141,118 @@ TEST(EmbryoSim, AMaxForceAtTheSafetyStopIsRefused) {
   ASSERT_TRUE(run) << run.error().toString();
   EXPECT_EQ(run->phase, TaskPhase::Failed);
   EXPECT_NE(run->message.find("not below the safety stop"), std::string::npos) << run->message;
+}
+
+// The experiment's embryo is the config's sim.scene.embryo: its parameters are the truth it scores
+// against, and its gripper penetration changes what the encoders see (so the metrics).
+TEST(EmbryoSim, TheExperimentBuildsItsEmbryoFromTheConfig) {
+  const auto dir = std::filesystem::temp_directory_path() / "umanip-embryo-config-test";
+  std::filesystem::create_directories(dir);
+  auto runWith = [&](bool penetration) {
+    const auto file = dir / (penetration ? "pen.json" : "plain.json");
+    std::ofstream(file) << nlohmann::json{{"sim",
+                                           {{"scene",
+                                             {{"embryo",
+                                               {{"k1_uN_per_um", 8.0},
+                                                {"gripper_penetration", penetration},
+                                                {"penetration_rate_per_s", 0.5}}}}}}}}
+                               .dump();
+    return testing::runCliCapture({"run", "embryo-compress", "--config", file.string(), "--seed",
+                                   "5", "--set", "speed_um_s=20", "--set", "max_force_uN=600",
+                                   "--set", "gap_um=10"});
+  };
+  const auto plain = runWith(false);
+  ASSERT_EQ(plain.code, 0) << plain.err;
+  EXPECT_EQ(plain.json["ground_truth"]["k1_uN_per_um"].get<double>(), 8.0);
+  EXPECT_FALSE(plain.json["ground_truth"]["gripper_penetration"].get<bool>());
+  const double k1 = plain.json["metrics"]["k1_uN_per_um"].get<double>();
+  const double se = plain.json["ground_truth"]["fit"]["se"]["k1_uN_per_um"].get<double>();
+  EXPECT_NEAR(k1, 8.0, 0.01 * 8.0) << plain.out;
+  const auto pen = runWith(true);
+  ASSERT_EQ(pen.code, 0) << pen.err;
+  EXPECT_TRUE(pen.json["ground_truth"]["gripper_penetration"].get<bool>());
+  // The membrane that does not recover: the encoder's x over-states the indentation by up to
+  // 25 um, which the full fit cannot explain: its k1 moves by far more than its uncertainty.
+  const double k1p = pen.json["metrics"]["k1_uN_per_um"].get<double>();
+  EXPECT_GT(std::abs(k1p - k1), 20.0 * se) << pen.out;
+  EXPECT_GT(pen.json["metrics"]["force_error_pct"].get<double>(),
+            plain.json["metrics"]["force_error_pct"].get<double>());
+  std::filesystem::remove_all(dir);
+}
+
+// Force-safe control: the live model's one-period-ahead prediction shapes the speed, so the true
+// membrane force stays within the force noise of the limit (3 sigma of the 0.3 uN sensor noise),
+// while reaching it; without it the probe reverses only after a sample passed the limit.
+TEST(EmbryoSim, ForceSafeControlKeepsTheTrueForceWithinTheNoiseOfTheLimit) {
+  const double noise_uN = 0.3;  // sim.force.probe.noise_uN of the default config
+  EmbryoRigOptions o = fastOptions();
+  o.task.force_safe = true;
+  auto on = runEmbryoCompression(defaultConfig(), 6, o);
+  ASSERT_TRUE(on) << on.error().toString();
+  ASSERT_EQ(on->phase, TaskPhase::Succeeded) << on->message;
+  EXPECT_EQ(on->result["stopped_by"], "force_safe") << on->result.dump();
+  const double over_on = on->true_peak_force_uN - o.task.max_force_uN;
+  o.task.force_safe = false;
+  auto off = runEmbryoCompression(defaultConfig(), 6, o);
+  ASSERT_TRUE(off) << off.error().toString();
+  ASSERT_EQ(off->phase, TaskPhase::Succeeded) << off->message;
+  const double over_off = off->true_peak_force_uN - o.task.max_force_uN;
+  std::printf("true peak - limit: force-safe on %.3f uN, off %.3f uN\n", over_on, over_off);
+  EXPECT_LE(over_on, 3.0 * noise_uN);
+  EXPECT_GT(over_on, -10.0 * noise_uN) << "force-safe must still press to the limit";
+  EXPECT_GT(over_off, over_on);
+}
+
+// A true mass m != 0 (1e-4 uN s^2/um, ~70 times the 1.4 mg of water in a 1.4 mm egg): the run
+// completes without a safety trip (the simulated force no longer spikes), and the true peak stays
+// within the force-safe margin plus the largest inertial force the stage can make, m times its
+// rated acceleration (stage_defaults.acceleration_um_s2, 1e4 um/s^2: the servo lag keeps x''
+// below it).
+TEST(EmbryoSim, AMassiveMembraneCompressesWithoutASafetyTrip) {
+  EmbryoRigOptions o = fastOptions();
+  o.embryo.m_uN_s2_per_um = 1e-4;
+  auto run = runEmbryoCompression(defaultConfig(), 7, o);
+  ASSERT_TRUE(run) << run.error().toString();
+  ASSERT_EQ(run->phase, TaskPhase::Succeeded) << run->message;
+  EXPECT_LT(run->true_peak_force_uN, o.task.max_force_uN + 1.0 + o.embryo.m_uN_s2_per_um * 1e4);
+}
+
+// The shipped embryo workstation (resources/configs/embryo.sim.json): it loads, its scene has the
+// embryo in the gripper with the probe aligned on the embryo's centre at its equator, and the
+// experiment runs on it.
+TEST(EmbryoSim, TheShippedEmbryoWorkstationLoadsAndCompresses) {
+  const std::string file = std::string(UMANIP_SOURCE_DIR) + "/resources/configs/embryo.sim.json";
+  auto config = loadWorkstationConfig(file);
+  ASSERT_TRUE(config) << config.error().toString();
+  auto world = sim::SimWorld::create((*config)["sim"], 1);
+  ASSERT_TRUE(world) << world.error().toString();
+  auto embryo = sim::sceneEmbryoFromConfig((*config)["sim"]);
+  ASSERT_TRUE(embryo) << embryo.error().toString();
+  ASSERT_TRUE(embryo->enabled);
+  const sim::EmbryoSpec& e = embryo->spec;
+  const double R = 0.5 * e.diameter_um;
+  // In the gripper: the opening's centre at the embryo's centre, the jaws on the chorion.
+  const Eigen::Vector3d g = (*world)->gripperCentreUm();
+  EXPECT_NEAR(std::hypot(g.x() - e.x_um, g.y() - e.y_um), 0.0, 1.0);
+  EXPECT_NEAR(g.z(), R, 1.0);
+  EXPECT_NEAR((*world)->gripperOpeningUm(), e.diameter_um, 1.0);
+  // The probe's tip at the equator, on the line through the centre along the probe's own
+  // horizontal direction, clear of the membrane (untouched: no force).
+  const Eigen::Vector3d tip = (*world)->probeTipUm();
+  EXPECT_NEAR(tip.z(), R, 1.0);
+  const std::vector<double> axis = probeSensingAxis(*config);
+  const Eigen::Vector2d u = Eigen::Vector2d(axis[0], axis[1]).normalized();
+  const Eigen::Vector2d d = Eigen::Vector2d(e.x_um, e.y_um) - tip.head<2>();
+  EXPECT_NEAR(u.x() * d.y() - u.y() * d.x(), 0.0, 1.0) << "off the push line";
+  EXPECT_GT(d.norm(), R + 3.0);
+  EXPECT_EQ((*world)->contact().embryo_force_uN, 0.0);
+  const auto r =
+      testing::runCliCapture({"run", "embryo-compress", "--config", file, "--seed", "8", "--set",
+                              "speed_um_s=20", "--set", "max_force_uN=600", "--set", "gap_um=10"});
+  ASSERT_EQ(r.code, 0) << r.err;
+  EXPECT_NEAR(r.json["metrics"]["k1_uN_per_um"].get<double>(), e.k1_uN_per_um,
+              0.01 * e.k1_uN_per_um)
+      << r.out;
 }
 
 }  // namespace
