@@ -174,8 +174,9 @@ if(UMANIP_BUILD_GUI)
   set_tests_properties(micromanip.ScreenshotOfTheSimulatedWorkstation PROPERTIES LABELS ui)
 
   umanip_add_gtest(test_ui OWN_MAIN
-    SOURCES ui/main.cpp ui/MainWindowTest.cpp
+    SOURCES ui/main.cpp ui/MainWindowTest.cpp ui/CompressionPanelTest.cpp
     LIBS umanip_ui umanip_app_cli Qt6::Test LABELS ui)
+  target_compile_definitions(test_ui PRIVATE UMANIP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 endif()
 
 if(UMANIP_BUILD_BENCH)

@@ -22,6 +22,7 @@
 #include <qcustomplot.h>
 
 #include "ui/CameraWidget.h"
+#include "ui/CompressionPanel.h"
 #include "ui/EngineBridge.h"
 #include "ui/ImageConvert.h"
 
@@ -96,6 +97,10 @@ MainWindow::MainWindow(const SessionInfo& session, EngineBridge* bridge, QWidget
   dock->setFeatures(QDockWidget::DockWidgetMovable);
   dock->setWidget(buildStatusPanel());
   addDockWidget(Qt::RightDockWidgetArea, dock);
+  auto* compression = new CompressionPanel(m_bridge, m_recordDir, this);
+  addDockWidget(Qt::RightDockWidgetArea, compression);
+  tabifyDockWidget(dock, compression);
+  dock->raise();
 
   m_clock = new QLabel(this);
   if (session.simulated) {
