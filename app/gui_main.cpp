@@ -12,6 +12,7 @@
 
 #include <QApplication>
 #include <QCommandLineParser>
+#include <QDoubleSpinBox>
 #include <QMessageBox>
 #include <QTimer>
 
@@ -21,6 +22,7 @@
 #include "app/session/Params.h"
 #include "app/session/Session.h"
 #include "app/workstation/WorkstationFactory.h"
+#include "ui/CompressionPanel.h"
 #include "ui/EngineBridge.h"
 #include "ui/MainWindow.h"
 
@@ -61,6 +63,31 @@ std::vector<umanip::ParamSpec> guiParams() {
        {},
        "",
        "once the probe tip is found, run the virtual-pattern calibration (demonstrations)"},
+      {"compress",
+       ParamType::Bool,
+       false,
+       -INFINITY,
+       INFINITY,
+       {},
+       "",
+       "at start, run a compression from the compression panel (demonstrations: the embryo "
+       "workstation, --config resources/configs/embryo.sim.json)"},
+      {"compress_speed_um_s",
+       ParamType::Number,
+       5.0,
+       0.1,
+       100.0,
+       {},
+       "um/s",
+       "the compression panel's speed at start"},
+      {"compress_force_uN",
+       ParamType::Number,
+       1000.0,
+       1.0,
+       1e4,
+       {},
+       "uN",
+       "the compression panel's force limit at start"},
   };
 }
 
@@ -117,7 +144,8 @@ int main(int argc, char** argv) {
                              QStringLiteral("N"), QStringLiteral("1"));
   QCommandLineOption setOpt(
       QStringLiteral("set"),
-      QStringLiteral("key=value (zoom, law, trajectory, calibrate); repeatable."),
+      QStringLiteral("key=value (zoom, law, trajectory, calibrate, compress, compress_speed_um_s, "
+                     "compress_force_uN); repeatable."),
       QStringLiteral("KEY=VALUE"));
   QCommandLineOption recordOpt(
       QStringLiteral("record"),
@@ -215,6 +243,16 @@ int main(int argc, char** argv) {
                                          QString::fromStdString(session.recordDir().string())};
     umanip::MainWindow window(info, &bridge);
     window.show();
+    if (auto* panel = window.findChild<umanip::CompressionPanel*>()) {
+      panel->findChild<QDoubleSpinBox*>(QStringLiteral("compress_speed"))
+          ->setValue(params->number("compress_speed_um_s"));
+      panel->findChild<QDoubleSpinBox*>(QStringLiteral("compress_force_limit"))
+          ->setValue(params->number("compress_force_uN"));
+      if (params->flag("compress")) {
+        panel->raise();
+        QTimer::singleShot(500, panel, [panel] { panel->start(); });
+      }
+    }
     // Demonstrations start once the probe tip is found (its image search takes a few frames).
     const bool calibrate = params->flag("calibrate");
     const QString trajectory = QString::fromStdString(params->text("trajectory"));

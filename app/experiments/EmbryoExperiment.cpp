@@ -328,8 +328,8 @@ void registerEmbryoExperiment(ExperimentRegistry& registry) {
        1e6,
        {},
        "uN",
-       "press until this sensor reading (default: half the sensor range; below the 80 % safety "
-       "stop)"},
+       "press until this force along the push (default: half the sensor range; below the 80 % "
+       "safety stop)"},
       {"max_indentation_um",
        ParamType::Number,
        300.0,

@@ -432,12 +432,19 @@ TaskStep CompressTask::step(const TaskContext& ctx) {
       }
     }
     m_samples.push_back(r);
+    m_row_speed_um_s.push_back(m_speed_now_um_s);
     if (m_online) {
       const est::MembraneParams p = m_online->params();
       const double model = r.x_um > 0.0 ? est::predictForce(p, r.x_um, m_speed_now_um_s, 0.0) : 0.0;
-      if (!r.held) {
-        m_live_sse += (r.force_uN - model) * (r.force_uN - model);
-        m_live_sff += r.force_uN * r.force_uN;
+      // The live model's reconstruction of every row so far, with its parameters now.
+      double live_sse = 0.0, live_sff = 0.0;
+      for (std::size_t i = 0; i < m_samples.size(); ++i) {
+        const CompressSample& q = m_samples[i];
+        if (!q.held && q.x_um > 0.0) {
+          const double e = q.force_uN - est::predictForce(p, q.x_um, m_row_speed_um_s[i], 0.0);
+          live_sse += e * e;
+          live_sff += q.force_uN * q.force_uN;
+        }
       }
       s.telemetry["t_s"] = r.t_s;
       s.telemetry["force_uN"] = r.force_uN;
@@ -454,8 +461,8 @@ TaskStep CompressTask::step(const TaskContext& ctx) {
           s.telemetry["se_" + name] = se[j];
         }
       }
-      if (m_live_sff > 0.0) {
-        s.telemetry["fit_error_pct"] = 100.0 * std::sqrt(m_live_sse / m_live_sff);
+      if (live_sff > 0.0) {
+        s.telemetry["fit_error_pct"] = 100.0 * std::sqrt(live_sse / live_sff);
       }
     }
     if (m_reversal_row && r.x_um <= 0.0) {

@@ -50,7 +50,8 @@
 // Telemetry, every recorded tick (the window's compression panel plots it): t_s, force_uN, x_um,
 // model_uN (the live model's force at the row: x and the commanded speed), m, b, k1, k2 and their
 // standard errors se_m... (the RLS's; absent until it has them), fit_error_pct (the live model's
-// reconstruction error so far, as force_error_pct), limit_uN, speed_um_s.
+// reconstruction of every row so far with its parameters now, as force_error_pct), limit_uN,
+// speed_um_s.
 //
 // Cancel (Task::stop with StopReason::Cancelled, from the engine's CancelTaskCommand): the task
 // returns to its start at the same speed and ends Cancelled there, so the probe never stays in the
@@ -193,7 +194,7 @@ class CompressTask final : public Task {
   double m_peak_sample_uN = 0.0;   ///< the largest raw sample along the motion, recorded rows
   double m_min_shaped_um_s = 0.0;  ///< the lowest shaped speed commanded
   int m_shaped_ticks = 0;
-  double m_live_sse = 0.0, m_live_sff = 0.0;  ///< the live model's reconstruction error so far
+  std::vector<double> m_row_speed_um_s;  ///< the speed commanded during each row
   nlohmann::json m_result = nlohmann::json::object();
 };
 
