@@ -227,9 +227,14 @@ TEST(MembraneModel, OnlineEstimatorConvergesToTheTruth) {
   const Eigen::Vector4d se =
       expectedSe(s.phi_true, {}, {true, true, true, true}, kTruth, d, rate, sf, sx);
   const Eigen::Vector4d got = est->params().vector();
+  // Its own standard errors (the window's live uncertainty) agree with the expected ones within a
+  // factor 2, as the batch fit's must.
+  const std::array<double, 4> own = est->standardErrors();
   for (int j = 0; j < 4; ++j) {
     SCOPED_TRACE(kMembraneParamNames[static_cast<std::size_t>(j)]);
     EXPECT_NEAR(got(j), kTruth.vector()(j), 5.0 * se(j));
+    EXPECT_GT(own[static_cast<std::size_t>(j)], 0.5 * se(j));
+    EXPECT_LT(own[static_cast<std::size_t>(j)], 2.0 * se(j));
   }
   EXPECT_FALSE(est->update(std::nan(""), 1.0));
 
