@@ -45,15 +45,17 @@ QCustomPlot* makePlot(QWidget* parent, const char* name, const QString& x, const
   return p;
 }
 
-/// "1.234 ± 0.005": the value to the precision its error allows (3 significant digits without).
-QString withError(double v, double se) {
+/// "1.234 ± 0.005 unit" (4 significant digits without an error); "unobservable" for a parameter
+/// the fit could not see (no unit).
+QString withError(double v, double se, const char* unit) {
   if (!std::isfinite(v)) {
     return QStringLiteral("unobservable");
   }
+  const QString u = QString::fromLatin1(unit);
   if (!std::isfinite(se) || se <= 0.0) {
-    return QString::number(v, 'g', 4);
+    return QStringLiteral("%1 %2").arg(v, 0, 'g', 4).arg(u);
   }
-  return QStringLiteral("%1 ± %2").arg(v, 0, 'g', 5).arg(se, 0, 'g', 2);
+  return QStringLiteral("%1 ± %2 %3").arg(v, 0, 'g', 5).arg(se, 0, 'g', 2).arg(u);
 }
 
 }  // namespace
@@ -232,9 +234,9 @@ void CompressionPanel::showParameters(const TaskState& task) {
     for (int j = 0; j < 4; ++j) {
       const double v = p[kKeys[j]].is_number() ? p[kKeys[j]].get<double>() : std::nan("");
       const double e = se[kKeys[j]].is_number() ? se[kKeys[j]].get<double>() : std::nan("");
-      text += QStringLiteral("%1 = %2 %3\n")
+      text += QStringLiteral("%1 = %2\n")
                   .arg(QString::fromLatin1(kNames[j]), -2)
-                  .arg(withError(v, e), QString::fromLatin1(kUnits[j]));
+                  .arg(withError(v, e, kUnits[j]));
     }
     const auto& fe = task.result["force_error_pct"];
     text += tr("fit error %1 % (%2, batch)")
@@ -248,10 +250,9 @@ void CompressionPanel::showParameters(const TaskState& task) {
     for (int j = 0; j < 4; ++j) {
       auto v = tel.find(kNames[j]);
       auto e = tel.find(std::string("se_") + kNames[j]);
-      text += QStringLiteral("%1 = %2 %3\n")
+      text += QStringLiteral("%1 = %2\n")
                   .arg(QString::fromLatin1(kNames[j]), -2)
-                  .arg(withError(v->second, e == tel.end() ? std::nan("") : e->second),
-                       QString::fromLatin1(kUnits[j]));
+                  .arg(withError(v->second, e == tel.end() ? std::nan("") : e->second, kUnits[j]));
     }
     auto fe = tel.find("fit_error_pct");
     text += tr("fit error %1 % (live)").arg(fe == tel.end() ? std::nan("") : fe->second, 0, 'f', 2);
