@@ -58,7 +58,7 @@ umanip_add_gtest(test_estimation
   LIBS umanip_estimation LABELS unit)
 
 umanip_add_gtest(test_membrane
-  SOURCES unit/estimation/MembraneModelTest.cpp
+  SOURCES unit/estimation/MembraneModelTest.cpp unit/estimation/MembraneVariantsTest.cpp
   LIBS umanip_estimation LABELS unit)
 
 umanip_add_gtest(test_planning
@@ -68,6 +68,7 @@ umanip_add_gtest(test_planning
 umanip_add_gtest(test_embryo_sim
   SOURCES sim/estimation/EmbryoSimTest.cpp
   LIBS umanip_app_cli LABELS sim)
+target_compile_definitions(test_embryo_sim PRIVATE UMANIP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
 umanip_add_gtest(test_vision
   SOURCES unit/vision/SpheresTest.cpp unit/vision/ProbeTest.cpp unit/vision/FocusTest.cpp
@@ -191,8 +192,9 @@ if(UMANIP_BUILD_GUI)
   set_tests_properties(micromanip.ScreenshotOfTheSimulatedWorkstation PROPERTIES LABELS ui)
 
   umanip_add_gtest(test_ui OWN_MAIN
-    SOURCES ui/main.cpp ui/MainWindowTest.cpp
+    SOURCES ui/main.cpp ui/MainWindowTest.cpp ui/CompressionPanelTest.cpp
     LIBS umanip_ui umanip_app_cli Qt6::Test LABELS ui)
+  target_compile_definitions(test_ui PRIVATE UMANIP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 endif()
 
 # The package's desktop entry and AppStream metainfo, validated as distributions do.
