@@ -212,7 +212,8 @@ int main(int argc, char** argv) {
     bridge.setFindProbeTip([&session] { session.findProbeTip(); });
     umanip::MainWindow::SessionInfo info{QString::fromStdString(session.name()),
                                          session.simulated(),
-                                         QString::fromStdString(session.recordDir().string())};
+                                         QString::fromStdString(session.recordDir().string()),
+                                         umanip::describeStages(session.devices())};
     umanip::MainWindow window(info, &bridge);
     window.show();
     // Demonstrations start once the probe tip is found (its image search takes a few frames).

@@ -107,6 +107,7 @@ MainWindow::MainWindow(const SessionInfo& session, EngineBridge* bridge, QWidget
   }
   statusBar()->addPermanentWidget(new QLabel(session.name, this));
   statusBar()->addPermanentWidget(m_clock);
+  buildDocks(session);
   resize(1400, 820);
 
   if (!m_bridge) {
@@ -307,6 +308,22 @@ QWidget* MainWindow::buildStatusPanel() {
   lay->addWidget(m_forcePlot, 1);
   panel->setMinimumWidth(320);
   return panel;
+}
+
+void MainWindow::buildDocks(const SessionInfo& session) {
+  if (m_bridge && !session.stages.isEmpty()) {
+    const QString file = session.record_dir.isEmpty()
+                             ? QString()
+                             : session.record_dir + QStringLiteral("/positions.json");
+    m_stagePanel = new StagePanel(session.stages, m_bridge, file, this);
+    auto* dock = new QDockWidget(tr("Stages"), this);
+    dock->setObjectName(QStringLiteral("stage_dock"));
+    dock->setWidget(m_stagePanel);
+    addDockWidget(Qt::LeftDockWidgetArea, dock);
+    connect(m_bridge, &EngineBridge::snapshotUpdated, m_stagePanel, &StagePanel::showSnapshot);
+    connect(m_stagePanel, &StagePanel::message, this,
+            [this](const QString& m) { statusBar()->showMessage(m, 5000); });
+  }
 }
 
 void MainWindow::onEmergencyButton() {

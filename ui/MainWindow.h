@@ -12,6 +12,7 @@
 #include <QPointF>
 
 #include "core/engine/Snapshot.h"
+#include "ui/StagePanel.h"
 
 class QAction;
 class QComboBox;
@@ -36,6 +37,8 @@ class MainWindow : public QMainWindow {
     QString name;
     bool simulated = true;
     QString record_dir;
+    /// The workstation's stages and their axes (describeStages): the stage dock's rows.
+    QVector<StageInfo> stages = {};
   };
   /// bridge may be null (a window with no engine: views say so).
   MainWindow(const SessionInfo& session, EngineBridge* bridge, QWidget* parent = nullptr);
@@ -45,6 +48,8 @@ class MainWindow : public QMainWindow {
   QAction* servoClickAction() const { return m_servoClick; }
   QAction* pushClickAction() const { return m_pushClick; }
   QProgressBar* progressBar() const { return m_progress; }
+  /// The stage dock's panel (null without stages or without an engine).
+  StagePanel* stagePanel() const { return m_stagePanel; }
 
  public slots:
   void showSnapshot(umanip::SnapshotPtr snapshot);
@@ -52,6 +57,8 @@ class MainWindow : public QMainWindow {
  private:
   void buildToolbar();
   QWidget* buildStatusPanel();
+  /// The docks beside the status panel (stages, ...), each a class of its own in ui/.
+  void buildDocks(const SessionInfo& session);
   void onEmergencyButton();
   void onEngineEvent(const QString& type, const QString& message);
 
@@ -75,6 +82,7 @@ class MainWindow : public QMainWindow {
   QLabel* m_clock = nullptr;
   QCustomPlot* m_forcePlot = nullptr;
   bool m_estopLatched = false;
+  StagePanel* m_stagePanel = nullptr;
 };
 
 }  // namespace umanip
