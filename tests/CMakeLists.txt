@@ -173,7 +173,7 @@ if(UMANIP_BUILD_GUI)
   set_tests_properties(micromanip.ScreenshotOfTheSimulatedWorkstation PROPERTIES LABELS ui)
 
   umanip_add_gtest(test_ui OWN_MAIN
-    SOURCES ui/main.cpp ui/MainWindowTest.cpp ui/StageDockTest.cpp
+    SOURCES ui/main.cpp ui/MainWindowTest.cpp ui/StageDockTest.cpp ui/ImageConvertTest.cpp
     LIBS umanip_ui umanip_app_cli Qt6::Test LABELS ui)
 endif()
 

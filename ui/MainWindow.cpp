@@ -22,6 +22,7 @@
 #include <qcustomplot.h>
 
 #include "ui/CameraWidget.h"
+#include "ui/ContrastPanel.h"
 #include "ui/EngineBridge.h"
 #include "ui/ImageConvert.h"
 
@@ -311,6 +312,13 @@ QWidget* MainWindow::buildStatusPanel() {
 }
 
 void MainWindow::buildDocks(const SessionInfo& session) {
+  // The left column: stages and display contrast as tabs, so the views keep their width.
+  m_contrast = new ContrastPanel(
+      {QStringLiteral("fine"), QStringLiteral("coarse"), QStringLiteral("side")}, this);
+  auto* display = new QDockWidget(tr("Display"), this);
+  display->setObjectName(QStringLiteral("contrast_dock"));
+  display->setWidget(m_contrast);
+  addDockWidget(Qt::LeftDockWidgetArea, display);
   if (m_bridge && !session.stages.isEmpty()) {
     const QString file = session.record_dir.isEmpty()
                              ? QString()
@@ -320,6 +328,8 @@ void MainWindow::buildDocks(const SessionInfo& session) {
     dock->setObjectName(QStringLiteral("stage_dock"));
     dock->setWidget(m_stagePanel);
     addDockWidget(Qt::LeftDockWidgetArea, dock);
+    tabifyDockWidget(dock, display);
+    dock->raise();
     connect(m_bridge, &EngineBridge::snapshotUpdated, m_stagePanel, &StagePanel::showSnapshot);
     connect(m_stagePanel, &StagePanel::message, this,
             [this](const QString& m) { statusBar()->showMessage(m, 5000); });
@@ -361,7 +371,8 @@ void MainWindow::showSnapshot(umanip::SnapshotPtr snapshot) {
       it.value()->setMessage(tr("no frames from camera '%1'").arg(it.key()));
       continue;
     }
-    it.value()->setFrame(toQImage(cam->second.frame), overlaysFor(s, cam->first));
+    it.value()->setFrame(m_contrast->render(it.key(), cam->second.frame),
+                         overlaysFor(s, cam->first));
   }
 
   m_task->setText(phaseText(s.task) +

@@ -25,6 +25,7 @@ class QCustomPlot;
 namespace umanip {
 
 class CameraWidget;
+class ContrastPanel;
 class EngineBridge;
 
 /// GUI thread only.
@@ -50,6 +51,8 @@ class MainWindow : public QMainWindow {
   QProgressBar* progressBar() const { return m_progress; }
   /// The stage dock's panel (null without stages or without an engine).
   StagePanel* stagePanel() const { return m_stagePanel; }
+  /// The display-contrast dock's panel.
+  ContrastPanel* contrastPanel() const { return m_contrast; }
 
  public slots:
   void showSnapshot(umanip::SnapshotPtr snapshot);
@@ -83,6 +86,7 @@ class MainWindow : public QMainWindow {
   QCustomPlot* m_forcePlot = nullptr;
   bool m_estopLatched = false;
   StagePanel* m_stagePanel = nullptr;
+  ContrastPanel* m_contrast = nullptr;
 };
 
 }  // namespace umanip

@@ -71,7 +71,6 @@ StagePanel::StagePanel(QVector<StageInfo> stages, EngineBridge* bridge, QString 
       auto* l = new QLabel(QStringLiteral("%1 -").arg(st.axes[k].name), readout);
       l->setObjectName(QStringLiteral("pos_%1_%2").arg(st.name, st.axes[k].name));
       l->setFont(QFont(QStringLiteral("monospace"), 9));
-      l->setMinimumWidth(120);
       l->setToolTip(tr("%1 axis %2: encoder position (%3), travel %4 to %5")
                         .arg(st.name, st.axes[k].name, unit(st.axes[k]))
                         .arg(st.axes[k].min_um, 0, 'f', 1)
@@ -178,6 +177,7 @@ StagePanel::StagePanel(QVector<StageInfo> stages, EngineBridge* bridge, QString 
     refreshList();
   });
 
+  setCurrentStage(QStringLiteral("probe"));  // the stage moved most, when there is one
   buildShortcuts();
   if (m_bridge) {
     // A refused or dropped move leaves the stage where it is: the next jog starts from the
@@ -515,6 +515,13 @@ void StagePanel::showSnapshot(umanip::SnapshotPtr snapshot) {
       continue;
     }
     const StageView& v = it->second;
+    if (!m_gotoFilled.contains(st.name)) {  // the go-to boxes start where the stage is
+      m_gotoFilled.insert(st.name);
+      auto& boxes = m_goto[st.name];
+      for (std::size_t k = 0; k < boxes.size() && k < v.position_um.size(); ++k) {
+        boxes[k]->setValue(v.position_um[k]);
+      }
+    }
     if (std::any_of(v.command_v_um_s.begin(), v.command_v_um_s.end(),
                     [](double x) { return x != 0.0; })) {
       m_target.erase(st.name);

@@ -10,6 +10,7 @@
 #include <map>
 #include <vector>
 
+#include <QSet>
 #include <QString>
 #include <QVector>
 #include <QWidget>
@@ -113,6 +114,7 @@ class StagePanel : public QWidget {
   /// stage -> the target of the operator's last move, the base of the next jog while nothing else
   /// has moved the stage (so quick repeated jogs add up instead of starting from a moving encoder).
   std::map<QString, std::vector<double>> m_target;
+  QSet<QString> m_gotoFilled;  ///< stages whose go-to boxes were set from a first reading
   QVector<SavedPosition> m_saved;
   QListWidget* m_list = nullptr;
   QLineEdit* m_name = nullptr;
