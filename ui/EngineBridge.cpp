@@ -99,7 +99,10 @@ void EngineBridge::poll() {
   // tick's events share its time, and every poll sees whole ticks).
   for (const EngineEvent& e : s->recent_events) {
     if (e.t_s > m_last_event_t_s) {
-      emit engineEvent(QString::fromStdString(e.type), QString::fromStdString(e.message));
+      const QString type = QString::fromStdString(e.type);
+      const QString message = QString::fromStdString(e.message);
+      emit engineEvent(type, message);
+      emit engineEventAt(e.t_s, type, message);
     }
   }
   if (!s->recent_events.empty()) {

@@ -81,6 +81,8 @@ class EngineBridge : public QObject {
   void snapshotUpdated(umanip::SnapshotPtr snapshot);
   /// An engine event newer than the previous poll ("trip", "task_ended", ...).
   void engineEvent(const QString& type, const QString& message);
+  /// The same event with its time on the session's clock (the log dock).
+  void engineEventAt(double t_s, const QString& type, const QString& message);
   /// A command the bridge refused before sending (bad parameters, no frame yet, ...).
   void commandRefused(const QString& reason);
 

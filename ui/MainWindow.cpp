@@ -23,8 +23,10 @@
 
 #include "ui/CameraWidget.h"
 #include "ui/ContrastPanel.h"
+#include "ui/DevicePanel.h"
 #include "ui/EngineBridge.h"
 #include "ui/ImageConvert.h"
+#include "ui/LogPanel.h"
 
 namespace umanip {
 
@@ -333,6 +335,27 @@ void MainWindow::buildDocks(const SessionInfo& session) {
     connect(m_bridge, &EngineBridge::snapshotUpdated, m_stagePanel, &StagePanel::showSnapshot);
     connect(m_stagePanel, &StagePanel::message, this,
             [this](const QString& m) { statusBar()->showMessage(m, 5000); });
+  }
+  if (m_bridge) {
+    // The bottom: the session's log and the devices, as tabs.
+    m_log = new LogPanel(this);
+    auto* log = new QDockWidget(tr("Log"), this);
+    log->setObjectName(QStringLiteral("log_dock"));
+    log->setWidget(m_log);
+    addDockWidget(Qt::BottomDockWidgetArea, log);
+    connect(m_bridge, &EngineBridge::engineEventAt, m_log, &LogPanel::addEvent);
+    m_devices = new DevicePanel(this);
+    auto* devices = new QDockWidget(tr("Devices"), this);
+    devices->setObjectName(QStringLiteral("device_dock"));
+    devices->setWidget(m_devices);
+    addDockWidget(Qt::BottomDockWidgetArea, devices);
+    tabifyDockWidget(log, devices);
+    log->raise();
+    // The side columns reach the bottom: the log sits under the views only.
+    setCorner(Qt::BottomLeftCorner, Qt::LeftDockWidgetArea);
+    setCorner(Qt::BottomRightCorner, Qt::RightDockWidgetArea);
+    resizeDocks({log}, {150}, Qt::Vertical);
+    connect(m_bridge, &EngineBridge::snapshotUpdated, m_devices, &DevicePanel::showSnapshot);
   }
 }
 

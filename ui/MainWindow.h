@@ -26,6 +26,8 @@ namespace umanip {
 
 class CameraWidget;
 class ContrastPanel;
+class DevicePanel;
+class LogPanel;
 class EngineBridge;
 
 /// GUI thread only.
@@ -53,6 +55,9 @@ class MainWindow : public QMainWindow {
   StagePanel* stagePanel() const { return m_stagePanel; }
   /// The display-contrast dock's panel.
   ContrastPanel* contrastPanel() const { return m_contrast; }
+  /// The log dock's and the device dock's panels (null without an engine).
+  LogPanel* logPanel() const { return m_log; }
+  DevicePanel* devicePanel() const { return m_devices; }
 
  public slots:
   void showSnapshot(umanip::SnapshotPtr snapshot);
@@ -87,6 +92,8 @@ class MainWindow : public QMainWindow {
   bool m_estopLatched = false;
   StagePanel* m_stagePanel = nullptr;
   ContrastPanel* m_contrast = nullptr;
+  LogPanel* m_log = nullptr;
+  DevicePanel* m_devices = nullptr;
 };
 
 }  // namespace umanip

@@ -17,6 +17,7 @@
 
 #include "core/engine/Snapshot.h"
 #include "devices/api/Workstation.h"
+#include "ui/EngineBridge.h"  // Q_DECLARE_METATYPE(SnapshotPtr), before a slot takes one
 
 class QCheckBox;
 class QComboBox;
