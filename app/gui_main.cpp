@@ -213,8 +213,14 @@ int main(int argc, char** argv) {
     umanip::MainWindow::SessionInfo info{QString::fromStdString(session.name()),
                                          session.simulated(),
                                          QString::fromStdString(session.recordDir().string()),
-                                         umanip::describeStages(session.devices())};
+                                         umanip::describeStages(session.devices()),
+                                         QString(),
+                                         parser.value(configOpt)};
     umanip::MainWindow window(info, &bridge);
+    if (quitMs >= 0) {
+      // A timed run (--quit-after, --screenshot) ends by itself: no question about a running task.
+      window.setCloseConfirmation([](const QString&) { return true; });
+    }
     window.show();
     // Demonstrations start once the probe tip is found (its image search takes a few frames).
     const bool calibrate = params->flag("calibrate");

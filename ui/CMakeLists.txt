@@ -2,5 +2,7 @@
 set(CMAKE_AUTOMOC ON)
 umanip_module(umanip_ui
   SOURCES CameraWidget.cpp EngineBridge.cpp ImageConvert.cpp MainWindow.cpp StagePanel.cpp ContrastPanel.cpp LogPanel.cpp
-          DevicePanel.cpp
+          DevicePanel.cpp MainWindowShell.cpp WindowSettings.cpp
   LIBS Qt6::Widgets QCustomPlotQt6::QCustomPlotQt6 umanip_core)
+# Help > README of a build that is not installed.
+target_compile_definitions(umanip_ui PRIVATE UMANIP_SOURCE_README="${PROJECT_SOURCE_DIR}/README.md")

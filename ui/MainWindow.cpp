@@ -27,6 +27,7 @@
 #include "ui/EngineBridge.h"
 #include "ui/ImageConvert.h"
 #include "ui/LogPanel.h"
+#include "ui/WindowSettings.h"
 
 namespace umanip {
 
@@ -112,6 +113,7 @@ MainWindow::MainWindow(const SessionInfo& session, EngineBridge* bridge, QWidget
   statusBar()->addPermanentWidget(m_clock);
   buildDocks(session);
   resize(1400, 820);
+  buildShell(session);
 
   if (!m_bridge) {
     for (CameraWidget* v : m_views) {
@@ -151,6 +153,7 @@ void MainWindow::buildToolbar() {
   tb->setObjectName(QStringLiteral("tasks_toolbar"));
   tb->setMovable(false);
   m_servoClick = tb->addAction(tr("Servo to click"));
+  m_servoClick->setObjectName(QStringLiteral("servo_click"));
   m_servoClick->setCheckable(true);
   m_servoClick->setToolTip(tr("Click a target on the fine view: the probe tip servoes to it"));
   m_pushClick = tb->addAction(tr("Push sphere"));
@@ -190,9 +193,11 @@ void MainWindow::buildToolbar() {
   });
   tb->addSeparator();
   m_path = new QComboBox(tb);
+  m_path->setToolTip(tr("The path Run trajectory follows"));
   m_path->addItems({QStringLiteral("circle"), QStringLiteral("square"), QStringLiteral("sine")});
   tb->addWidget(m_path);
   QAction* traj = tb->addAction(tr("Run trajectory"));
+  traj->setObjectName(QStringLiteral("run_trajectory"));
   traj->setToolTip(tr("Follow the chosen path (40 px, 8 s period) from where the tip is"));
   connect(traj, &QAction::triggered, this, [this] {
     if (m_bridge) {
@@ -237,6 +242,8 @@ void MainWindow::buildToolbar() {
     }
   });
   QAction* cancel = tb->addAction(tr("Cancel"));
+  cancel->setObjectName(QStringLiteral("cancel_task"));
+  cancel->setToolTip(tr("Stop the running task (it winds down: a compression returns first)"));
   connect(cancel, &QAction::triggered, this, [this] {
     if (m_bridge) {
       m_bridge->cancelTask();
@@ -258,6 +265,7 @@ void MainWindow::buildToolbar() {
             [this] { QDesktopServices::openUrl(QUrl::fromLocalFile(m_recordDir)); });
   }
   QAction* reset = tb->addAction(tr("Reset safety"));
+  reset->setObjectName(QStringLiteral("reset_safety"));
   reset->setToolTip(tr("Clear a latched safety trip (force stop, watchdog, device fault)"));
   connect(reset, &QAction::triggered, this, [this] {
     if (m_bridge) {
@@ -271,6 +279,9 @@ void MainWindow::buildToolbar() {
   m_estop = new QPushButton(tr("EMERGENCY STOP (Esc)"), tb);
   m_estop->setObjectName(QStringLiteral("emergency_stop"));
   m_estop->setMinimumHeight(40);
+  m_estop->setToolTip(
+      tr("Stop every stage at once (also Esc); motion stays disabled until this button is pressed "
+         "again"));
   m_estop->setStyleSheet(QStringLiteral(
       "QPushButton{background:#c62828;color:white;font-weight:bold;padding:4px 16px;}"));
   tb->addWidget(m_estop);

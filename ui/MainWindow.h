@@ -5,6 +5,8 @@
 // error, loop timing, dropped frames, safety state, probe force plot).
 #pragma once
 
+#include <functional>
+#include <memory>
 #include <optional>
 
 #include <QMainWindow>
@@ -25,6 +27,7 @@ class QCustomPlot;
 namespace umanip {
 
 class CameraWidget;
+class WindowSettings;
 class ContrastPanel;
 class DevicePanel;
 class LogPanel;
@@ -42,9 +45,14 @@ class MainWindow : public QMainWindow {
     QString record_dir;
     /// The workstation's stages and their axes (describeStages): the stage dock's rows.
     QVector<StageInfo> stages = {};
+    /// The QSettings file the layout and the recent configs are kept in (empty: the user's).
+    QString settings_file = {};
+    /// The config file the session runs (empty: the built-in simulated workstation).
+    QString config_file = {};
   };
   /// bridge may be null (a window with no engine: views say so).
   MainWindow(const SessionInfo& session, EngineBridge* bridge, QWidget* parent = nullptr);
+  ~MainWindow() override;
 
   CameraWidget* view(const QString& camera) const;
   QPushButton* emergencyButton() const { return m_estop; }
@@ -58,6 +66,16 @@ class MainWindow : public QMainWindow {
   /// The log dock's and the device dock's panels (null without an engine).
   LogPanel* logPanel() const { return m_log; }
   DevicePanel* devicePanel() const { return m_devices; }
+  WindowSettings& settings() { return *m_settings; }
+  /// Asked before the window closes while a task runs (the question; true: cancel it and close).
+  /// Default: a dialog.
+  void setCloseConfirmation(std::function<bool(const QString&)> ask) {
+    m_confirmClose = std::move(ask);
+  }
+
+ protected:
+  void closeEvent(QCloseEvent* event) override;
+  void showEvent(QShowEvent* event) override;
 
  public slots:
   void showSnapshot(umanip::SnapshotPtr snapshot);
@@ -67,6 +85,10 @@ class MainWindow : public QMainWindow {
   QWidget* buildStatusPanel();
   /// The docks beside the status panel (stages, ...), each a class of its own in ui/.
   void buildDocks(const SessionInfo& session);
+  /// The menu bar (File, View, Tools, Help) and the remembered layout (MainWindowShell.cpp).
+  void buildShell(const SessionInfo& session);
+  void openConfig(const QString& path);
+  void showReadme();
   void onEmergencyButton();
   void onEngineEvent(const QString& type, const QString& message);
 
@@ -94,6 +116,9 @@ class MainWindow : public QMainWindow {
   ContrastPanel* m_contrast = nullptr;
   LogPanel* m_log = nullptr;
   DevicePanel* m_devices = nullptr;
+  std::unique_ptr<WindowSettings> m_settings;
+  std::function<bool(const QString&)> m_confirmClose;
+  bool m_layoutRestored = false;
 };
 
 }  // namespace umanip

@@ -43,7 +43,12 @@ class WindowBench : public ::testing::Test {
     step(2);
   }
   MainWindow::SessionInfo info() const {
-    return {QStringLiteral("test"), true, dir.path(), describeStages(rig->session->devices())};
+    return {QStringLiteral("test"),
+            true,
+            dir.path(),
+            describeStages(rig->session->devices()),
+            dir.filePath(QStringLiteral("settings.ini")),
+            config_file};
   }
   void TearDown() override {
     window.reset();
@@ -75,6 +80,7 @@ class WindowBench : public ::testing::Test {
   }
 
   QTemporaryDir dir;
+  QString config_file;  ///< the SessionInfo's config (none: the built-in one)
   std::unique_ptr<SimBench> rig;
   std::unique_ptr<EngineBridge> bridge;
   std::unique_ptr<MainWindow> window;
