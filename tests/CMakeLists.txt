@@ -174,7 +174,7 @@ if(UMANIP_BUILD_GUI)
 
   umanip_add_gtest(test_ui OWN_MAIN
     SOURCES ui/main.cpp ui/MainWindowTest.cpp ui/StageDockTest.cpp ui/ImageConvertTest.cpp
-            ui/LogDeviceTest.cpp ui/ShellTest.cpp
+            ui/LogDeviceTest.cpp ui/ShellTest.cpp ui/SnapTest.cpp
     LIBS umanip_ui umanip_app_cli Qt6::Test LABELS ui)
 endif()
 

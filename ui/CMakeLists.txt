@@ -1,8 +1,11 @@
 # ui/: Qt Widgets only. Talks to the engine through the bridge; no algorithm, no device call.
 set(CMAKE_AUTOMOC ON)
+# Snaps: TIFF with 16 bits and ImageJ metadata (libtiff-dev).
+find_package(TIFF REQUIRED)
 umanip_module(umanip_ui
   SOURCES CameraWidget.cpp EngineBridge.cpp ImageConvert.cpp MainWindow.cpp StagePanel.cpp ContrastPanel.cpp LogPanel.cpp
           DevicePanel.cpp MainWindowShell.cpp WindowSettings.cpp
-  LIBS Qt6::Widgets QCustomPlotQt6::QCustomPlotQt6 umanip_core)
+          Snap.cpp
+  LIBS Qt6::Widgets QCustomPlotQt6::QCustomPlotQt6 TIFF::TIFF umanip_core)
 # Help > README of a build that is not installed.
 target_compile_definitions(umanip_ui PRIVATE UMANIP_SOURCE_README="${PROJECT_SOURCE_DIR}/README.md")

@@ -1,6 +1,8 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 #include "ui/CameraWidget.h"
 
+#include <QContextMenuEvent>
+#include <QMenu>
 #include <QMouseEvent>
 #include <QPaintEvent>
 #include <QPainter>
@@ -72,6 +74,14 @@ void CameraWidget::mousePressEvent(QMouseEvent* event) {
     return;  // outside the image: not a target
   }
   emit clicked(p.x(), p.y());
+}
+
+void CameraWidget::contextMenuEvent(QContextMenuEvent* event) {
+  QMenu menu(this);
+  QAction* snap = menu.addAction(tr("Snap this view (TIFF)"));
+  snap->setEnabled(!m_image.isNull());
+  connect(snap, &QAction::triggered, this, &CameraWidget::snapRequested);
+  menu.exec(event->globalPos());
 }
 
 void CameraWidget::paintEvent(QPaintEvent* /*event*/) {

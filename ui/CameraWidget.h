@@ -48,10 +48,13 @@ class CameraWidget : public QWidget {
 
  signals:
   void clicked(double u_px, double v_px);
+  /// The view's context menu asked for a snap of this camera.
+  void snapRequested();
 
  protected:
   void paintEvent(QPaintEvent* event) override;
   void mousePressEvent(QMouseEvent* event) override;
+  void contextMenuEvent(QContextMenuEvent* event) override;
 
  private:
   QRectF imageRect() const;

@@ -14,6 +14,7 @@
 #include <QProgressBar>
 #include <QPushButton>
 #include <QShortcut>
+#include <QStandardPaths>
 #include <QStatusBar>
 #include <QToolBar>
 #include <QUrl>
@@ -27,6 +28,7 @@
 #include "ui/EngineBridge.h"
 #include "ui/ImageConvert.h"
 #include "ui/LogPanel.h"
+#include "ui/Snap.h"
 #include "ui/WindowSettings.h"
 
 namespace umanip {
@@ -125,6 +127,9 @@ MainWindow::MainWindow(const SessionInfo& session, EngineBridge* bridge, QWidget
   connect(m_bridge, &EngineBridge::engineEvent, this, &MainWindow::onEngineEvent);
   connect(m_bridge, &EngineBridge::commandRefused, this,
           [this](const QString& r) { statusBar()->showMessage(r, 5000); });
+  for (CameraWidget* v : m_views) {
+    connect(v, &CameraWidget::snapRequested, this, [this, v] { snap({v->camera()}); });
+  }
   connect(fine, &CameraWidget::clicked, this, [this](double u, double v) {
     if (m_pushClick->isChecked()) {
       if (!m_pushFrom) {
@@ -257,6 +262,14 @@ void MainWindow::buildToolbar() {
       m_bridge->findProbeTip();
     }
   });
+  QAction* snapAll = tb->addAction(tr("Snap"));
+  snapAll->setObjectName(QStringLiteral("snap"));
+  snapAll->setShortcut(QKeySequence::Save);
+  snapAll->setToolTip(
+      tr("Save every view's newest frame as a TIFF (16 bits kept, with pixel size, stage "
+         "positions, zoom, exposure and time for Fiji or napari) into the run folder's snaps/ "
+         "(Ctrl+S; right-click a view to snap it alone)"));
+  connect(snapAll, &QAction::triggered, this, [this] { snap(m_views.keys()); });
   if (!m_recordDir.isEmpty()) {
     QAction* folder = tb->addAction(tr("Run folder"));
     folder->setObjectName(QStringLiteral("open_run_folder"));
@@ -517,6 +530,29 @@ void MainWindow::showSnapshot(umanip::SnapshotPtr snapshot) {
     m_forcePlot->replot(QCustomPlot::rpQueuedReplot);
   }
   m_clock->setText(tr("t = %1 s").arg(s.t_s, 0, 'f', 2));
+}
+
+QString MainWindow::snapDir() const {
+  if (!m_recordDir.isEmpty()) {
+    return m_recordDir + QStringLiteral("/snaps");
+  }
+  return QStandardPaths::writableLocation(QStandardPaths::PicturesLocation) +
+         QStringLiteral("/micromanip");
+}
+
+QStringList MainWindow::snap(const QStringList& cameras) {
+  SnapshotPtr s = m_bridge ? m_bridge->snapshot() : nullptr;
+  if (!s) {
+    statusBar()->showMessage(tr("snap: no frame yet"), 5000);
+    return {};
+  }
+  QStringList errors;
+  const QStringList written = snapCameras(*s, cameras, snapDir(), &errors);
+  statusBar()->showMessage(errors.isEmpty()
+                               ? tr("snapped %1 view(s) to %2").arg(written.size()).arg(snapDir())
+                               : tr("snap: %1").arg(errors.join(QStringLiteral("; "))),
+                           8000);
+  return written;
 }
 
 CameraWidget* MainWindow::view(const QString& camera) const {

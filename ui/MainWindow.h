@@ -67,6 +67,12 @@ class MainWindow : public QMainWindow {
   LogPanel* logPanel() const { return m_log; }
   DevicePanel* devicePanel() const { return m_devices; }
   WindowSettings& settings() { return *m_settings; }
+  /// Snaps the cameras' frames of the newest snapshot as TIFF files (16 bits kept, with metadata:
+  /// ui/Snap.h) into snapDir(); the files written (the status bar says where, or what failed).
+  QStringList snap(const QStringList& cameras);
+  /// <run folder>/snaps, or the user's pictures folder/micromanip when the session is not
+  /// recorded.
+  QString snapDir() const;
   /// Asked before the window closes while a task runs (the question; true: cancel it and close).
   /// Default: a dialog.
   void setCloseConfirmation(std::function<bool(const QString&)> ask) {
