@@ -65,6 +65,14 @@ void EngineBridge::moveStage(const QString& stage, const std::vector<double>& ta
   m_engine.pushCommand(MoveStageCommand{stage.toStdString(), target_um});
 }
 
+void EngineBridge::referenceStage(const QString& stage) {
+  if (stage.isEmpty()) {
+    emit commandRefused(tr("reference: needs a stage"));
+    return;
+  }
+  m_engine.pushCommand(ReferenceStageCommand{stage.toStdString()});
+}
+
 void EngineBridge::setZoom(double zoom) {
   m_engine.pushCommand(SetZoomCommand{zoom});
 }

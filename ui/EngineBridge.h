@@ -65,6 +65,9 @@ class EngineBridge : public QObject {
   /// MoveStageCommand, checked against the soft limits there (refused with an event, never
   /// clamped). The operator's jog; a running task that commands the same stage overrides it.
   void moveStage(const QString& stage, const std::vector<double>& target_um);
+  /// Reference move of a stage (the engine's ReferenceStageCommand: refused while a task runs or
+  /// a trip is latched).
+  void referenceStage(const QString& stage);
   /// Drive the fine camera's zoom; the engine reports "zoom_refused" with the reason when it is
   /// outside the drive's range. The session's calibration keeper then installs that zoom's
   /// Jacobian (or says it falls back).

@@ -17,6 +17,7 @@
 #include <QLabel>
 #include <QLineEdit>
 #include <QListWidget>
+#include <QMessageBox>
 #include <QPushButton>
 #include <QSaveFile>
 #include <QShortcut>
@@ -242,9 +243,28 @@ QWidget* StagePanel::buildJogPage(const StageInfo& st, int stage_index) {
   go->setObjectName(QStringLiteral("goto_%1").arg(st.name));
   go->setToolTip(
       tr("Move %1 to the go-to boxes' target (checked against the soft limits)").arg(st.name));
+  auto* ref = new QPushButton(tr("Reference"), page);
+  ref->setObjectName(QStringLiteral("reference_%1").arg(st.name));
+  ref->setToolTip(
+      tr("Reference move of %1: every axis drives to its reference switch (GCS FRF), ignoring the "
+         "soft limits; asks first. Refused while a task runs or a trip is latched.")
+          .arg(st.name));
   const int n = static_cast<int>(st.axes.size());
   g->addWidget(here, n, 0);
-  g->addWidget(go, n, 1, 1, 2);
+  g->addWidget(go, n, 1);
+  g->addWidget(ref, n, 2);
+  connect(ref, &QPushButton::clicked, this, [this, name = st.name] {
+    const bool yes = m_confirmReference
+                         ? m_confirmReference(name)
+                         : QMessageBox::question(
+                               this, tr("Reference %1").arg(name),
+                               tr("Reference %1? Every axis drives to its reference switch, "
+                                  "ignoring the soft limits: keep the tool clear of the sample.")
+                                   .arg(name)) == QMessageBox::Yes;
+    if (yes) {
+      reference(name);
+    }
+  });
   connect(here, &QPushButton::clicked, this, [this, name = st.name] {
     if (!m_last) {
       return;
@@ -353,6 +373,16 @@ void StagePanel::jog(int axis, int sign, int steps) {
   const double step = st->axes[axis].rotary ? stepDeg() : stepUm();
   target[static_cast<std::size_t>(axis)] += sign * steps * step;
   moveTo(stage, target);
+}
+
+void StagePanel::reference(const QString& stage) {
+  if (!m_bridge) {
+    emit message(tr("no engine: cannot reference %1").arg(stage));
+    return;
+  }
+  m_target.erase(stage);
+  m_bridge->referenceStage(stage);
+  emit message(tr("referencing %1").arg(stage));
 }
 
 void StagePanel::goTo() {

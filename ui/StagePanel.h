@@ -7,6 +7,7 @@
 // the soft limits is refused there with an event, never clamped here).
 #pragma once
 
+#include <functional>
 #include <map>
 #include <vector>
 
@@ -82,6 +83,12 @@ class StagePanel : public QWidget {
   /// Move to saved position index.
   void visit(int index);
   void removePosition(int index);
+  /// Reference move of stage (no question asked).
+  void reference(const QString& stage);
+  /// Asked before a Reference button's move (the stage; true: go). Default: a dialog.
+  void setReferenceConfirmation(std::function<bool(const QString&)> ask) {
+    m_confirmReference = std::move(ask);
+  }
 
  public slots:
   void showSnapshot(umanip::SnapshotPtr snapshot);
@@ -120,6 +127,7 @@ class StagePanel : public QWidget {
   QListWidget* m_list = nullptr;
   QLineEdit* m_name = nullptr;
   bool m_listFromCode = false;
+  std::function<bool(const QString&)> m_confirmReference;
 };
 
 }  // namespace umanip

@@ -29,6 +29,13 @@ struct MoveStageCommand {
   std::string stage;
   std::vector<double> target_um;
 };
+/// Reference move of a stage (GCS FRF: each axis to its reference switch), after which absolute
+/// moves are allowed; the operator's, from the stage dock. Refused (event "reference_refused")
+/// while the emergency stop or a safety trip is latched or a task runs: the move ignores the soft
+/// limits, so nothing else may be moving. Event "stage_referencing" when it starts.
+struct ReferenceStageCommand {
+  std::string stage;
+};
 /// Calibration result: the image-to-stage Jacobian of camera and stage (px per um). `source` says
 /// where it came from in the event ("store 2.00x", "operator").
 struct SetJacobianCommand {
@@ -52,7 +59,7 @@ struct SetZoomCommand {
 
 using Command =
     std::variant<StartTaskCommand, CancelTaskCommand, ResetSafetyCommand, MoveStageCommand,
-                 SetJacobianCommand, ClearJacobianCommand, SetZoomCommand>;
+                 ReferenceStageCommand, SetJacobianCommand, ClearJacobianCommand, SetZoomCommand>;
 
 /// The id of a pushed command; for a StartTaskCommand it is the task's id (TaskState::id).
 using CommandId = TaskId;

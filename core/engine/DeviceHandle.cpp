@@ -78,6 +78,13 @@ Status StageHandle::moveAbsoluteUm(std::span<const double> target_um) {
   return track(m_stage->moveAbsoluteUm(target_um));
 }
 
+Status StageHandle::reference() {
+  if (Status s = require("reference"); !s) {
+    return s;
+  }
+  return track(m_stage->reference());
+}
+
 Status StageHandle::halt() {
   return track(m_stage->halt());
 }

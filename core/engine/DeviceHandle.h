@@ -46,6 +46,8 @@ class StageHandle : public DeviceHandle {
   Status setVelocityUmS(std::span<const double> v_um_s);
   Status moveAbsoluteUm(std::span<const double> target_um);
   Status halt();
+  /// Reference move (Stage::reference).
+  Status reference();
   /// Emergency path: any thread, any state.
   Status stop() { return m_stage->stop(); }
   Expected<std::vector<double>> positionUm();

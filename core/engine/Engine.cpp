@@ -530,6 +530,29 @@ void Engine::applyCommand(Command& command, CommandId id, SafetyActions& actions
             auto allowed = m_supervisor.filter(cmds, none, m_period_s, actions);
             actuate(allowed);
           },
+          [&](ReferenceStageCommand& c) {
+            auto it = m_stages.find(c.stage);
+            std::string why;
+            if (it == m_stages.end()) {
+              why = "no stage '" + c.stage + "' in this workstation";
+            } else if (m_estop.load()) {
+              why = "the emergency stop is engaged";
+            } else if (m_supervisor.latched()) {
+              why = "a safety trip is latched";
+            } else if (m_task) {
+              why = "a task is running";
+            }
+            if (why.empty()) {
+              Status s = it->second->reference();
+              why = s ? std::string() : s.message();
+            }
+            if (!why.empty()) {
+              event({t_s, "reference_refused", c.stage + ": " + why, {{"stage", c.stage}}});
+              return;
+            }
+            m_last_velocity_cmd.erase(c.stage);
+            event({t_s, "stage_referencing", c.stage, {{"stage", c.stage}}});
+          },
           [&](SetJacobianCommand& c) {
             installJacobian({c.camera, c.stage}, c.jacobian,
                             c.source.empty() ? "command" : c.source, t_s, nullptr);

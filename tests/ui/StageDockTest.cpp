@@ -13,6 +13,7 @@
 #include <QLineEdit>
 #include <QListWidget>
 #include <QPushButton>
+#include <QSignalSpy>
 
 #include "tests/ui/WindowBench.h"
 
@@ -168,6 +169,74 @@ TEST_F(StageDockTest, GoToReachesASavedPositionAndTheListIsStoredInTheRunFolder)
   for (std::size_t k = 0; k < a.size(); ++k) {
     EXPECT_DOUBLE_EQ(p.position_um[k], a[k]);
   }
+}
+
+}  // namespace
+}  // namespace umanip
+
+namespace umanip {
+namespace {
+
+TEST_F(StageDockTest, ReferenceDrivesTheStageToItsSwitchesAndIsRefusedDuringATask) {
+  StagePanel* panel = window->stagePanel();
+  ASSERT_NE(panel, nullptr);
+  QStringList asked;
+  bool answer = false;
+  panel->setReferenceConfirmation([&](const QString& stage) {
+    asked << stage;
+    return answer;
+  });
+  QSignalSpy events(bridge.get(), &EngineBridge::engineEvent);
+  // Away from the reference first: the sample stage 300 um along x.
+  panel->setCurrentStage(QStringLiteral("sample"));
+  auto* stepBox = window->findChild<QComboBox*>(QStringLiteral("jog_step"));
+  stepBox->setCurrentIndex(stepBox->findData(100.0));
+  panel->jog(0, +1, 3);
+  settle("sample");
+  const std::vector<double> away = encoders("sample");
+  auto* ref = window->findChild<QPushButton*>(QStringLiteral("reference_sample"));
+  ASSERT_NE(ref, nullptr);
+  QTest::mouseClick(ref, Qt::LeftButton);  // asked, and told no: nothing moves
+  ASSERT_EQ(asked, QStringList{QStringLiteral("sample")});
+  settle("sample", 30);
+  EXPECT_NEAR(encoders("sample")[0], away[0], kTolUm);
+  answer = true;
+  QTest::mouseClick(ref, Qt::LeftButton);
+  settle("sample");
+  // The simulated controller's switches are at the middle of the linear travel and theta 0.
+  const StageInfo* info = nullptr;
+  const QVector<StageInfo> stages = describeStages(rig->session->devices());
+  for (const StageInfo& s : stages) {
+    info = s.name == QStringLiteral("sample") ? &s : info;
+  }
+  ASSERT_NE(info, nullptr);
+  const std::vector<double> at = encoders("sample");
+  for (int k = 0; k < info->axes.size(); ++k) {
+    const StageAxisInfo& a = info->axes[k];
+    EXPECT_NEAR(at[static_cast<std::size_t>(k)], a.rotary ? 0.0 : 0.5 * (a.min_um + a.max_um),
+                kTolUm)
+        << a.name.toStdString();
+  }
+  EXPECT_GT(std::abs(at[0] - away[0]), 250.0);
+  EXPECT_TRUE(rig->session->devices().stages.at("sample")->isReferenced());
+  bool referencing = false;
+  for (const auto& e : events) {
+    referencing = referencing || e.at(0).toString() == QStringLiteral("stage_referencing");
+  }
+  EXPECT_TRUE(referencing);
+  // While a task runs the engine refuses it, saying why.
+  bridge->startTrajectory(QStringLiteral("circle"), 20.0, 8.0, 8.0);
+  step(2);
+  ASSERT_EQ(bridge->snapshot()->task.phase, TaskPhase::Running);
+  events.clear();
+  panel->reference(QStringLiteral("sample"));
+  step(2);
+  bool refused = false;
+  for (const auto& e : events) {
+    refused = refused || (e.at(0).toString() == QStringLiteral("reference_refused") &&
+                          e.at(1).toString().contains(QStringLiteral("task")));
+  }
+  EXPECT_TRUE(refused);
 }
 
 }  // namespace
