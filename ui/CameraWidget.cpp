@@ -1,6 +1,8 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 #include "ui/CameraWidget.h"
 
+#include <cmath>
+
 #include <QContextMenuEvent>
 #include <QMenu>
 #include <QMouseEvent>
@@ -17,6 +19,61 @@ CameraWidget::CameraWidget(QString camera, QString title, QWidget* parent)
       m_message(tr("waiting for frames")) {
   setMinimumSize(160, 120);
   setSizePolicy(QSizePolicy::Expanding, QSizePolicy::Expanding);
+  setMouseTracking(true);  // the cursor's position without a button pressed
+}
+
+void CameraWidget::setPixelSizeUm(double um_per_px) {
+  const double v = std::isfinite(um_per_px) && um_per_px > 0.0 ? um_per_px : 0.0;
+  if (v != m_umPerPx) {
+    m_umPerPx = v;
+    update();
+  }
+}
+
+QString CameraWidget::cursorText() const {
+  if (!m_cursor || m_image.isNull()) {
+    return {};
+  }
+  QString t =
+      QStringLiteral("%1, %2 px").arg(m_cursor->x(), 0, 'f', 1).arg(m_cursor->y(), 0, 'f', 1);
+  if (m_umPerPx > 0.0) {
+    t += QStringLiteral("  |  %1, %2 um")
+             .arg(m_cursor->x() * m_umPerPx, 0, 'f', 1)
+             .arg(m_cursor->y() * m_umPerPx, 0, 'f', 1);
+  }
+  return t;
+}
+
+double CameraWidget::scaleBarUm() const {
+  if (m_umPerPx <= 0.0 || m_image.isNull()) {
+    return 0.0;
+  }
+  // The longest round length that fits in a fifth of the image's width.
+  const double max_um = 0.2 * m_image.width() * m_umPerPx;
+  double best = 0.0;
+  for (double decade = 1e-3; decade <= 1e6; decade *= 10.0) {
+    for (double m : {1.0, 2.0, 5.0}) {
+      if (m * decade <= max_um) {
+        best = m * decade;
+      }
+    }
+  }
+  return best;
+}
+
+void CameraWidget::mouseMoveEvent(QMouseEvent* event) {
+  const QPointF p = imageFromWidget(event->position());
+  const bool inside = !m_image.isNull() && p.x() >= 0 && p.y() >= 0 && p.x() < m_image.width() &&
+                      p.y() < m_image.height();
+  m_cursor = inside ? std::optional<QPointF>(p) : std::nullopt;
+  update();
+  QWidget::mouseMoveEvent(event);
+}
+
+void CameraWidget::leaveEvent(QEvent* event) {
+  m_cursor.reset();
+  update();
+  QWidget::leaveEvent(event);
 }
 
 void CameraWidget::setFrame(const QImage& img, QVector<ViewOverlay> overlays) {
@@ -137,6 +194,27 @@ void CameraWidget::paintEvent(QPaintEvent* /*event*/) {
       }
     }
     p.restore();
+    QRectF r2 = imageRect();
+    if (m_cursor) {
+      const QPointF c = widgetFromImage(*m_cursor);
+      QPen cross(QColor(255, 255, 255, 110));
+      cross.setWidthF(1.0);
+      p.setPen(cross);
+      p.drawLine(QPointF(r2.left(), c.y()), QPointF(r2.right(), c.y()));
+      p.drawLine(QPointF(c.x(), r2.top()), QPointF(c.x(), r2.bottom()));
+      p.setPen(QColor(255, 220, 90));
+      p.drawText(QRectF(r2.left() + 8, r2.bottom() - 22, r2.width() - 16, 18),
+                 Qt::AlignLeft | Qt::AlignVCenter, cursorText());
+    }
+    if (const double bar_um = scaleBarUm(); bar_um > 0.0) {
+      const double len = bar_um / m_umPerPx * r2.width() / m_image.width();
+      const QPointF end(r2.right() - 12, r2.bottom() - 14);
+      p.setPen(QPen(Qt::white, 3));
+      p.drawLine(end - QPointF(len, 0), end);
+      p.setPen(Qt::white);
+      p.drawText(QRectF(end.x() - len - 20, end.y() - 22, len + 40, 18), Qt::AlignCenter,
+                 QStringLiteral("%1 um").arg(bar_um));
+    }
   } else {
     p.setPen(QColor(170, 170, 170));
     p.drawText(rect(), Qt::AlignCenter, m_message);

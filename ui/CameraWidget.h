@@ -1,7 +1,11 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // One live camera view: paints the newest frame scaled to fit (aspect kept), the engine's overlays
 // in image pixel coordinates on top, and reports clicks in image pixels (for picking targets).
+// Under the mouse: a crosshair and the cursor's position in px and, with a pixel size, in um from
+// the image's corner; with a pixel size a scale bar of a round length (1, 2 or 5 x 10^k um).
 #pragma once
+
+#include <optional>
 
 #include <QColor>
 #include <QImage>
@@ -35,6 +39,13 @@ class CameraWidget : public QWidget {
   void setMessage(const QString& message);
   /// When on, a left click emits clicked(u_px, v_px) and the cursor becomes a cross.
   void setPicking(bool on);
+  /// The pixel size at the object (um per px) for the scale bar and the cursor's um; 0: unknown.
+  void setPixelSizeUm(double um_per_px);
+  double pixelSizeUm() const { return m_umPerPx; }
+  /// The cursor's position as the view prints it (empty when the mouse is not over the image).
+  QString cursorText() const;
+  /// The scale bar's length (0 without a pixel size or an image).
+  double scaleBarUm() const;
 
   const QString& camera() const { return m_camera; }
   const QString& title() const { return m_title; }
@@ -55,6 +66,8 @@ class CameraWidget : public QWidget {
   void paintEvent(QPaintEvent* event) override;
   void mousePressEvent(QMouseEvent* event) override;
   void contextMenuEvent(QContextMenuEvent* event) override;
+  void mouseMoveEvent(QMouseEvent* event) override;
+  void leaveEvent(QEvent* event) override;
 
  private:
   QRectF imageRect() const;
@@ -65,6 +78,8 @@ class CameraWidget : public QWidget {
   QImage m_image;
   QVector<ViewOverlay> m_overlays;
   bool m_picking = false;
+  double m_umPerPx = 0.0;
+  std::optional<QPointF> m_cursor;  ///< image px under the mouse
 };
 
 }  // namespace umanip

@@ -420,6 +420,7 @@ void MainWindow::showSnapshot(umanip::SnapshotPtr snapshot) {
     }
     it.value()->setFrame(m_contrast->render(it.key(), cam->second.frame),
                          overlaysFor(s, cam->first));
+    it.value()->setPixelSizeUm(pixelSizeUm(s, cam->first).value_or(0.0));
   }
 
   m_task->setText(phaseText(s.task) +

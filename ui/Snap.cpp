@@ -11,6 +11,35 @@
 
 namespace umanip {
 
+std::optional<double> pixelSizeUm(const Snapshot& s, const std::string& camera, QString* source) {
+  const ImageJacobian* j = nullptr;
+  std::string stage;
+  if (auto it = s.jacobians.find({camera, "probe"}); it != s.jacobians.end()) {
+    j = &it->second;
+    stage = "probe";
+  } else {
+    for (const auto& [key, jac] : s.jacobians) {
+      if (key.first == camera) {
+        j = &jac;
+        stage = key.second;
+        break;
+      }
+    }
+  }
+  if (!j || j->cols() < 2) {
+    return std::nullopt;
+  }
+  const double det = (*j)(0, 0) * (*j)(1, 1) - (*j)(0, 1) * (*j)(1, 0);
+  if (!std::isfinite(det) || det == 0.0) {
+    return std::nullopt;
+  }
+  if (source) {
+    *source = QStringLiteral("image Jacobian %1/%2")
+                  .arg(QString::fromStdString(camera), QString::fromStdString(stage));
+  }
+  return 1.0 / std::sqrt(std::abs(det));
+}
+
 std::optional<SnapInfo> snapInfo(const Snapshot& s, const std::string& camera) {
   auto cam = s.cameras.find(camera);
   if (cam == s.cameras.end() || !cam->second.frame) {
@@ -26,31 +55,7 @@ std::optional<SnapInfo> snapInfo(const Snapshot& s, const std::string& camera) {
   if (s.optics) {
     info.zoom = s.optics->zoom;
   }
-  // The pixel size at the object from the camera's image Jacobian (px per um of the stage's x and
-  // y): its xy block scales areas by 1 / pixel size^2 whatever the rotation. The probe's first.
-  const JacobianKey preferred{camera, "probe"};
-  const ImageJacobian* j = nullptr;
-  std::string stage;
-  if (auto it = s.jacobians.find(preferred); it != s.jacobians.end()) {
-    j = &it->second;
-    stage = "probe";
-  } else {
-    for (const auto& [key, jac] : s.jacobians) {
-      if (key.first == camera) {
-        j = &jac;
-        stage = key.second;
-        break;
-      }
-    }
-  }
-  if (j && j->cols() >= 2) {
-    const double det = (*j)(0, 0) * (*j)(1, 1) - (*j)(0, 1) * (*j)(1, 0);
-    if (std::isfinite(det) && std::abs(det) > 0.0) {
-      info.um_per_px = 1.0 / std::sqrt(std::abs(det));
-      info.pixel_size_source =
-          QStringLiteral("image Jacobian %1/%2").arg(info.camera, QString::fromStdString(stage));
-    }
-  }
+  info.um_per_px = pixelSizeUm(s, camera, &info.pixel_size_source);
   for (const auto& [label, sv] : s.stages) {
     info.stages_um.emplace_back(label, sv.position_um);
   }

@@ -33,6 +33,11 @@ struct SnapInfo {
   QString utc;  ///< when the snap was taken, ISO 8601
 };
 
+/// The pixel size at the object of camera (um per px) from the image Jacobian the engine holds for
+/// it (the probe stage's first): its xy block scales areas by 1 / pixel size^2 whatever the
+/// rotation. nullopt without one; *source says which ("image Jacobian fine/probe").
+std::optional<double> pixelSizeUm(const Snapshot& s, const std::string& camera,
+                                  QString* source = nullptr);
 /// What a snap of camera records from snapshot s; nullopt when s has no frame of camera.
 std::optional<SnapInfo> snapInfo(const Snapshot& s, const std::string& camera);
 /// The ImageJ-style description (key=value lines).

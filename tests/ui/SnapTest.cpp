@@ -13,6 +13,7 @@
 #include <QRegularExpression>
 
 #include "tests/ui/WindowBench.h"
+#include "ui/CameraWidget.h"
 #include "ui/Snap.h"
 
 namespace umanip {
@@ -184,6 +185,49 @@ TEST_F(SnapWindowTest, TheSnapActionRecordsEveryViewIntoTheRunFolder) {
   EXPECT_TRUE(value(readTiff(snaps.filePath(coarse[0])).description,
                     QStringLiteral("micromanip.pixel_size_um"))
                   .isEmpty());
+}
+
+}  // namespace
+}  // namespace umanip
+
+namespace umanip {
+namespace {
+
+TEST_F(SnapWindowTest, TheViewsShowTheCursorInPxAndUmAndAScaleBar) {
+  auto j = rig->session->ensureJacobian("fine", "probe");
+  ASSERT_TRUE(j) << j.status().toString();
+  step(2);
+  CameraWidget* fine = window->view(QStringLiteral("fine"));
+  CameraWidget* coarse = window->view(QStringLiteral("coarse"));
+  ASSERT_TRUE(fine->hasImage() && coarse->hasImage());
+  const double s = fine->pixelSizeUm();
+  const double truth = rig->world->cameraTruth("fine").um_per_px;
+  EXPECT_NEAR(s, truth, 2e-3 * truth);
+  EXPECT_DOUBLE_EQ(coarse->pixelSizeUm(), 0.0);  // no Jacobian for the coarse camera here
+
+  const QPoint w = fine->widgetFromImage(QPointF(300.0, 200.0)).toPoint();
+  QTest::mouseMove(fine, w);
+  const QPointF px = fine->imageFromWidget(QPointF(w));
+  EXPECT_EQ(fine->cursorText(), QStringLiteral("%1, %2 px  |  %3, %4 um")
+                                    .arg(px.x(), 0, 'f', 1)
+                                    .arg(px.y(), 0, 'f', 1)
+                                    .arg(px.x() * s, 0, 'f', 1)
+                                    .arg(px.y() * s, 0, 'f', 1));
+  QTest::mouseMove(coarse, coarse->widgetFromImage(QPointF(50.0, 60.0)).toPoint());
+  EXPECT_TRUE(coarse->cursorText().endsWith(QStringLiteral(" px")))
+      << coarse->cursorText().toStdString();
+
+  // The scale bar: a round length within a fifth of the image, the next round one too long.
+  const double bar = fine->scaleBarUm();
+  const double fifth = 0.2 * fine->image().width() * s;
+  EXPECT_GT(bar, 0.0);
+  EXPECT_LE(bar, fifth);
+  EXPECT_GT(bar * 2.5, fifth);
+  const double mantissa = bar / std::pow(10.0, std::floor(std::log10(bar)));
+  EXPECT_TRUE(std::abs(mantissa - 1) < 1e-9 || std::abs(mantissa - 2) < 1e-9 ||
+              std::abs(mantissa - 5) < 1e-9)
+      << bar;
+  EXPECT_DOUBLE_EQ(coarse->scaleBarUm(), 0.0);
 }
 
 }  // namespace
