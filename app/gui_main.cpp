@@ -245,8 +245,15 @@ int main(int argc, char** argv) {
     bridge.setFindProbeTip([&session] { session.findProbeTip(); });
     umanip::MainWindow::SessionInfo info{QString::fromStdString(session.name()),
                                          session.simulated(),
-                                         QString::fromStdString(session.recordDir().string())};
+                                         QString::fromStdString(session.recordDir().string()),
+                                         umanip::describeStages(session.devices()),
+                                         QString(),
+                                         parser.value(configOpt)};
     umanip::MainWindow window(info, &bridge);
+    if (quitMs >= 0) {
+      // A timed run (--quit-after, --screenshot) ends by itself: no question about a running task.
+      window.setCloseConfirmation([](const QString&) { return true; });
+    }
     window.show();
     if (auto* panel = window.findChild<umanip::CompressionPanel*>()) {
       panel->findChild<QDoubleSpinBox*>(QStringLiteral("compress_speed"))

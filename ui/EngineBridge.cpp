@@ -65,6 +65,14 @@ void EngineBridge::moveStage(const QString& stage, const std::vector<double>& ta
   m_engine.pushCommand(MoveStageCommand{stage.toStdString(), target_um});
 }
 
+void EngineBridge::referenceStage(const QString& stage) {
+  if (stage.isEmpty()) {
+    emit commandRefused(tr("reference: needs a stage"));
+    return;
+  }
+  m_engine.pushCommand(ReferenceStageCommand{stage.toStdString()});
+}
+
 void EngineBridge::setZoom(double zoom) {
   m_engine.pushCommand(SetZoomCommand{zoom});
 }
@@ -103,7 +111,10 @@ void EngineBridge::poll() {
   // tick's events share its time, and every poll sees whole ticks).
   for (const EngineEvent& e : s->recent_events) {
     if (e.t_s > m_last_event_t_s) {
-      emit engineEvent(QString::fromStdString(e.type), QString::fromStdString(e.message));
+      const QString type = QString::fromStdString(e.type);
+      const QString message = QString::fromStdString(e.message);
+      emit engineEvent(type, message);
+      emit engineEventAt(e.t_s, type, message);
     }
   }
   if (!s->recent_events.empty()) {

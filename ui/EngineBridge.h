@@ -65,6 +65,9 @@ class EngineBridge : public QObject {
   /// MoveStageCommand, checked against the soft limits there (refused with an event, never
   /// clamped). The operator's jog; a running task that commands the same stage overrides it.
   void moveStage(const QString& stage, const std::vector<double>& target_um);
+  /// Reference move of a stage (the engine's ReferenceStageCommand: refused while a task runs or
+  /// a trip is latched).
+  void referenceStage(const QString& stage);
   /// Drive the fine camera's zoom; the engine reports "zoom_refused" with the reason when it is
   /// outside the drive's range. The session's calibration keeper then installs that zoom's
   /// Jacobian (or says it falls back).
@@ -84,6 +87,8 @@ class EngineBridge : public QObject {
   void snapshotUpdated(umanip::SnapshotPtr snapshot);
   /// An engine event newer than the previous poll ("trip", "task_ended", ...).
   void engineEvent(const QString& type, const QString& message);
+  /// The same event with its time on the session's clock (the log dock).
+  void engineEventAt(double t_s, const QString& type, const QString& message);
   /// A command the bridge refused before sending (bad parameters, no frame yet, ...).
   void commandRefused(const QString& reason);
 

@@ -14,6 +14,7 @@
 #include <QProgressBar>
 #include <QPushButton>
 #include <QShortcut>
+#include <QStandardPaths>
 #include <QStatusBar>
 #include <QToolBar>
 #include <QUrl>
@@ -23,8 +24,13 @@
 
 #include "ui/CameraWidget.h"
 #include "ui/CompressionPanel.h"
+#include "ui/ContrastPanel.h"
+#include "ui/DevicePanel.h"
 #include "ui/EngineBridge.h"
 #include "ui/ImageConvert.h"
+#include "ui/LogPanel.h"
+#include "ui/Snap.h"
+#include "ui/WindowSettings.h"
 
 namespace umanip {
 
@@ -112,7 +118,9 @@ MainWindow::MainWindow(const SessionInfo& session, EngineBridge* bridge, QWidget
   }
   statusBar()->addPermanentWidget(new QLabel(session.name, this));
   statusBar()->addPermanentWidget(m_clock);
+  buildDocks(session);
   resize(1400, 820);
+  buildShell(session);
 
   if (!m_bridge) {
     for (CameraWidget* v : m_views) {
@@ -124,6 +132,9 @@ MainWindow::MainWindow(const SessionInfo& session, EngineBridge* bridge, QWidget
   connect(m_bridge, &EngineBridge::engineEvent, this, &MainWindow::onEngineEvent);
   connect(m_bridge, &EngineBridge::commandRefused, this,
           [this](const QString& r) { statusBar()->showMessage(r, 5000); });
+  for (CameraWidget* v : m_views) {
+    connect(v, &CameraWidget::snapRequested, this, [this, v] { snap({v->camera()}); });
+  }
   connect(fine, &CameraWidget::clicked, this, [this](double u, double v) {
     if (m_pushClick->isChecked()) {
       if (!m_pushFrom) {
@@ -152,6 +163,7 @@ void MainWindow::buildToolbar() {
   tb->setObjectName(QStringLiteral("tasks_toolbar"));
   tb->setMovable(false);
   m_servoClick = tb->addAction(tr("Servo to click"));
+  m_servoClick->setObjectName(QStringLiteral("servo_click"));
   m_servoClick->setCheckable(true);
   m_servoClick->setToolTip(tr("Click a target on the fine view: the probe tip servoes to it"));
   m_pushClick = tb->addAction(tr("Push sphere"));
@@ -191,9 +203,11 @@ void MainWindow::buildToolbar() {
   });
   tb->addSeparator();
   m_path = new QComboBox(tb);
+  m_path->setToolTip(tr("The path Run trajectory follows"));
   m_path->addItems({QStringLiteral("circle"), QStringLiteral("square"), QStringLiteral("sine")});
   tb->addWidget(m_path);
   QAction* traj = tb->addAction(tr("Run trajectory"));
+  traj->setObjectName(QStringLiteral("run_trajectory"));
   traj->setToolTip(tr("Follow the chosen path (40 px, 8 s period) from where the tip is"));
   connect(traj, &QAction::triggered, this, [this] {
     if (m_bridge) {
@@ -238,6 +252,8 @@ void MainWindow::buildToolbar() {
     }
   });
   QAction* cancel = tb->addAction(tr("Cancel"));
+  cancel->setObjectName(QStringLiteral("cancel_task"));
+  cancel->setToolTip(tr("Stop the running task (it winds down: a compression returns first)"));
   connect(cancel, &QAction::triggered, this, [this] {
     if (m_bridge) {
       m_bridge->cancelTask();
@@ -251,6 +267,14 @@ void MainWindow::buildToolbar() {
       m_bridge->findProbeTip();
     }
   });
+  QAction* snapAll = tb->addAction(tr("Snap"));
+  snapAll->setObjectName(QStringLiteral("snap"));
+  snapAll->setShortcut(QKeySequence::Save);
+  snapAll->setToolTip(
+      tr("Save every view's newest frame as a TIFF (16 bits kept, with pixel size, stage "
+         "positions, zoom, exposure and time for Fiji or napari) into the run folder's snaps/ "
+         "(Ctrl+S; right-click a view to snap it alone)"));
+  connect(snapAll, &QAction::triggered, this, [this] { snap(m_views.keys()); });
   if (!m_recordDir.isEmpty()) {
     QAction* folder = tb->addAction(tr("Run folder"));
     folder->setObjectName(QStringLiteral("open_run_folder"));
@@ -268,6 +292,7 @@ void MainWindow::buildToolbar() {
     }
   });
   QAction* reset = tb->addAction(tr("Reset safety"));
+  reset->setObjectName(QStringLiteral("reset_safety"));
   reset->setToolTip(tr("Clear a latched safety trip (force stop, watchdog, device fault)"));
   connect(reset, &QAction::triggered, this, [this] {
     if (m_bridge) {
@@ -281,6 +306,9 @@ void MainWindow::buildToolbar() {
   m_estop = new QPushButton(tr("EMERGENCY STOP (Esc)"), tb);
   m_estop->setObjectName(QStringLiteral("emergency_stop"));
   m_estop->setMinimumHeight(40);
+  m_estop->setToolTip(
+      tr("Stop every stage at once (also Esc); motion stays disabled until this button is pressed "
+         "again"));
   m_estop->setStyleSheet(QStringLiteral(
       "QPushButton{background:#c62828;color:white;font-weight:bold;padding:4px 16px;}"));
   tb->addWidget(m_estop);
@@ -323,6 +351,52 @@ QWidget* MainWindow::buildStatusPanel() {
   return panel;
 }
 
+void MainWindow::buildDocks(const SessionInfo& session) {
+  // The left column: stages and display contrast as tabs, so the views keep their width.
+  m_contrast = new ContrastPanel(
+      {QStringLiteral("fine"), QStringLiteral("coarse"), QStringLiteral("side")}, this);
+  auto* display = new QDockWidget(tr("Display"), this);
+  display->setObjectName(QStringLiteral("contrast_dock"));
+  display->setWidget(m_contrast);
+  addDockWidget(Qt::LeftDockWidgetArea, display);
+  if (m_bridge && !session.stages.isEmpty()) {
+    const QString file = session.record_dir.isEmpty()
+                             ? QString()
+                             : session.record_dir + QStringLiteral("/positions.json");
+    m_stagePanel = new StagePanel(session.stages, m_bridge, file, this);
+    auto* dock = new QDockWidget(tr("Stages"), this);
+    dock->setObjectName(QStringLiteral("stage_dock"));
+    dock->setWidget(m_stagePanel);
+    addDockWidget(Qt::LeftDockWidgetArea, dock);
+    tabifyDockWidget(dock, display);
+    dock->raise();
+    connect(m_bridge, &EngineBridge::snapshotUpdated, m_stagePanel, &StagePanel::showSnapshot);
+    connect(m_stagePanel, &StagePanel::message, this,
+            [this](const QString& m) { statusBar()->showMessage(m, 5000); });
+  }
+  if (m_bridge) {
+    // The bottom: the session's log and the devices, as tabs.
+    m_log = new LogPanel(this);
+    auto* log = new QDockWidget(tr("Log"), this);
+    log->setObjectName(QStringLiteral("log_dock"));
+    log->setWidget(m_log);
+    addDockWidget(Qt::BottomDockWidgetArea, log);
+    connect(m_bridge, &EngineBridge::engineEventAt, m_log, &LogPanel::addEvent);
+    m_devices = new DevicePanel(this);
+    auto* devices = new QDockWidget(tr("Devices"), this);
+    devices->setObjectName(QStringLiteral("device_dock"));
+    devices->setWidget(m_devices);
+    addDockWidget(Qt::BottomDockWidgetArea, devices);
+    tabifyDockWidget(log, devices);
+    log->raise();
+    // The side columns reach the bottom: the log sits under the views only.
+    setCorner(Qt::BottomLeftCorner, Qt::LeftDockWidgetArea);
+    setCorner(Qt::BottomRightCorner, Qt::RightDockWidgetArea);
+    resizeDocks({log}, {150}, Qt::Vertical);
+    connect(m_bridge, &EngineBridge::snapshotUpdated, m_devices, &DevicePanel::showSnapshot);
+  }
+}
+
 void MainWindow::onEmergencyButton() {
   if (!m_bridge) {
     return;
@@ -358,7 +432,9 @@ void MainWindow::showSnapshot(umanip::SnapshotPtr snapshot) {
       it.value()->setMessage(tr("no frames from camera '%1'").arg(it.key()));
       continue;
     }
-    it.value()->setFrame(toQImage(cam->second.frame), overlaysFor(s, cam->first));
+    it.value()->setFrame(m_contrast->render(it.key(), cam->second.frame),
+                         overlaysFor(s, cam->first));
+    it.value()->setPixelSizeUm(pixelSizeUm(s, cam->first).value_or(0.0));
   }
 
   m_task->setText(phaseText(s.task) +
@@ -469,6 +545,29 @@ void MainWindow::showSnapshot(umanip::SnapshotPtr snapshot) {
     m_forcePlot->replot(QCustomPlot::rpQueuedReplot);
   }
   m_clock->setText(tr("t = %1 s").arg(s.t_s, 0, 'f', 2));
+}
+
+QString MainWindow::snapDir() const {
+  if (!m_recordDir.isEmpty()) {
+    return m_recordDir + QStringLiteral("/snaps");
+  }
+  return QStandardPaths::writableLocation(QStandardPaths::PicturesLocation) +
+         QStringLiteral("/micromanip");
+}
+
+QStringList MainWindow::snap(const QStringList& cameras) {
+  SnapshotPtr s = m_bridge ? m_bridge->snapshot() : nullptr;
+  if (!s) {
+    statusBar()->showMessage(tr("snap: no frame yet"), 5000);
+    return {};
+  }
+  QStringList errors;
+  const QStringList written = snapCameras(*s, cameras, snapDir(), &errors);
+  statusBar()->showMessage(errors.isEmpty()
+                               ? tr("snapped %1 view(s) to %2").arg(written.size()).arg(snapDir())
+                               : tr("snap: %1").arg(errors.join(QStringLiteral("; "))),
+                           8000);
+  return written;
 }
 
 CameraWidget* MainWindow::view(const QString& camera) const {

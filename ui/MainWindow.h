@@ -5,6 +5,8 @@
 // error, loop timing, dropped frames, safety state, probe force plot).
 #pragma once
 
+#include <functional>
+#include <memory>
 #include <optional>
 
 #include <QMainWindow>
@@ -12,6 +14,7 @@
 #include <QPointF>
 
 #include "core/engine/Snapshot.h"
+#include "ui/StagePanel.h"
 
 class QAction;
 class QComboBox;
@@ -24,6 +27,10 @@ class QCustomPlot;
 namespace umanip {
 
 class CameraWidget;
+class WindowSettings;
+class ContrastPanel;
+class DevicePanel;
+class LogPanel;
 class EngineBridge;
 
 /// GUI thread only.
@@ -36,15 +43,45 @@ class MainWindow : public QMainWindow {
     QString name;
     bool simulated = true;
     QString record_dir;
+    /// The workstation's stages and their axes (describeStages): the stage dock's rows.
+    QVector<StageInfo> stages = {};
+    /// The QSettings file the layout and the recent configs are kept in (empty: the user's).
+    QString settings_file = {};
+    /// The config file the session runs (empty: the built-in simulated workstation).
+    QString config_file = {};
   };
   /// bridge may be null (a window with no engine: views say so).
   MainWindow(const SessionInfo& session, EngineBridge* bridge, QWidget* parent = nullptr);
+  ~MainWindow() override;
 
   CameraWidget* view(const QString& camera) const;
   QPushButton* emergencyButton() const { return m_estop; }
   QAction* servoClickAction() const { return m_servoClick; }
   QAction* pushClickAction() const { return m_pushClick; }
   QProgressBar* progressBar() const { return m_progress; }
+  /// The stage dock's panel (null without stages or without an engine).
+  StagePanel* stagePanel() const { return m_stagePanel; }
+  /// The display-contrast dock's panel.
+  ContrastPanel* contrastPanel() const { return m_contrast; }
+  /// The log dock's and the device dock's panels (null without an engine).
+  LogPanel* logPanel() const { return m_log; }
+  DevicePanel* devicePanel() const { return m_devices; }
+  WindowSettings& settings() { return *m_settings; }
+  /// Snaps the cameras' frames of the newest snapshot as TIFF files (16 bits kept, with metadata:
+  /// ui/Snap.h) into snapDir(); the files written (the status bar says where, or what failed).
+  QStringList snap(const QStringList& cameras);
+  /// <run folder>/snaps, or the user's pictures folder/micromanip when the session is not
+  /// recorded.
+  QString snapDir() const;
+  /// Asked before the window closes while a task runs (the question; true: cancel it and close).
+  /// Default: a dialog.
+  void setCloseConfirmation(std::function<bool(const QString&)> ask) {
+    m_confirmClose = std::move(ask);
+  }
+
+ protected:
+  void closeEvent(QCloseEvent* event) override;
+  void showEvent(QShowEvent* event) override;
 
  public slots:
   void showSnapshot(umanip::SnapshotPtr snapshot);
@@ -52,6 +89,12 @@ class MainWindow : public QMainWindow {
  private:
   void buildToolbar();
   QWidget* buildStatusPanel();
+  /// The docks beside the status panel (stages, ...), each a class of its own in ui/.
+  void buildDocks(const SessionInfo& session);
+  /// The menu bar (File, View, Tools, Help) and the remembered layout (MainWindowShell.cpp).
+  void buildShell(const SessionInfo& session);
+  void openConfig(const QString& path);
+  void showReadme();
   void onEmergencyButton();
   void onEngineEvent(const QString& type, const QString& message);
 
@@ -75,6 +118,13 @@ class MainWindow : public QMainWindow {
   QLabel* m_clock = nullptr;
   QCustomPlot* m_forcePlot = nullptr;
   bool m_estopLatched = false;
+  StagePanel* m_stagePanel = nullptr;
+  ContrastPanel* m_contrast = nullptr;
+  LogPanel* m_log = nullptr;
+  DevicePanel* m_devices = nullptr;
+  std::unique_ptr<WindowSettings> m_settings;
+  std::function<bool(const QString&)> m_confirmClose;
+  bool m_layoutRestored = false;
 };
 
 }  // namespace umanip
