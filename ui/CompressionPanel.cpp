@@ -71,6 +71,11 @@ CompressionPanel::CompressionPanel(EngineBridge* bridge, QString record_dir, QWi
   m_speed = spin(body, "compress_speed", 0.1, 100.0, 5.0, 1, tr(" um/s"));
   m_force = spin(body, "compress_force_limit", 1.0, 1e4, 1000.0, 0, tr(" uN"));
   m_indent = spin(body, "compress_indentation_limit", 1.0, 700.0, 300.0, 0, tr(" um"));
+  m_speed->setToolTip(tr("The probe's speed along its axis while it loads the membrane"));
+  m_force->setToolTip(
+      tr("The force the compression must not pass: the probe turns back there "
+         "(with force-safe control it slows down before it)"));
+  m_indent->setToolTip(tr("The deepest deformation allowed: the probe turns back there"));
   m_variant = new QComboBox(body);
   m_variant->setObjectName(QStringLiteral("compress_variant"));
   m_variant->addItem(tr("whole cycle"), QStringLiteral("full"));
@@ -80,6 +85,10 @@ CompressionPanel::CompressionPanel(EngineBridge* bridge, QString record_dir, QWi
   m_safe = new QCheckBox(tr("force-safe (never past the limit)"), body);
   m_safe->setObjectName(QStringLiteral("compress_force_safe"));
   m_safe->setChecked(true);
+  m_safe->setToolTip(
+      tr("The live model predicts the force ahead and slows the probe so that the "
+         "force never passes the limit; off, the probe turns back at the limit"));
+  m_variant->setToolTip(tr("Which fit of thesis 5.2.3 the membrane model (4.40) is fitted by"));
   form->addRow(tr("speed"), m_speed);
   form->addRow(tr("force limit"), m_force);
   form->addRow(tr("indentation limit"), m_indent);
@@ -99,6 +108,8 @@ CompressionPanel::CompressionPanel(EngineBridge* bridge, QString record_dir, QWi
   m_pause = new QPushButton(tr("Pause plots"), body);
   m_pause->setObjectName(QStringLiteral("compress_pause"));
   m_pause->setCheckable(true);
+  m_pause->setToolTip(
+      tr("Freeze the plots to pan and zoom them (drag, wheel); the record goes on"));
   m_export = new QPushButton(tr("Export"), body);
   m_export->setObjectName(QStringLiteral("compress_export"));
   m_export->setToolTip(tr("CSV of the record and PNG of both plots, into the run folder"));
