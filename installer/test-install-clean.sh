@@ -18,7 +18,7 @@ mount -t proc proc "$root/proc"
 trap 'umount "$root/proc"' EXIT
 chroot "$root" env DEBIAN_FRONTEND=noninteractive bash -euc "
   apt-get update -qq
-  apt-get install -y -q --no-install-recommends /tmp/$(basename "$deb") >/dev/null
+  apt-get install -y -q --reinstall --no-install-recommends /tmp/$(basename "$deb") >/dev/null
   micromanip --version
   micromanip-cli --version
   rm -rf /tmp/servo-step
