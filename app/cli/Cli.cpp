@@ -277,8 +277,8 @@ int runCli(const ExperimentRegistry& registry, const std::vector<std::string>& r
     return cmdRun(registry, args, env, out, err);
   }
   if (cmd == "sweep") {
-    return sweepCommand(registry, std::vector<std::string>(args.begin() + 1, args.end()), out,
-                        err, processSweepRunner());
+    return sweepCommand(registry, std::vector<std::string>(args.begin() + 1, args.end()), out, err,
+                        processSweepRunner());
   }
   for (const auto& c : extraCliCommands()) {
     if (c.name == cmd) {

@@ -64,10 +64,9 @@ struct TareCommand {
   std::string sensor;
 };
 
-using Command =
-    std::variant<StartTaskCommand, CancelTaskCommand, ResetSafetyCommand, MoveStageCommand,
-                 ReferenceStageCommand, SetJacobianCommand, ClearJacobianCommand, SetZoomCommand,
-                 TareCommand>;
+using Command = std::variant<StartTaskCommand, CancelTaskCommand, ResetSafetyCommand,
+                             MoveStageCommand, ReferenceStageCommand, SetJacobianCommand,
+                             ClearJacobianCommand, SetZoomCommand, TareCommand>;
 
 /// The id of a pushed command; for a StartTaskCommand it is the task's id (TaskState::id).
 using CommandId = TaskId;
