@@ -164,6 +164,16 @@ if(TARGET umanip_devices_aravis)
   umanip_add_gtest(test_aravis_gige OWN_MAIN
     SOURCES aravis/netns_main.cpp aravis/GvCameraTest.cpp
     LIBS umanip_app_cli PkgConfig::ARAVIS opencv_imgcodecs LABELS aravis)
+  # The same with Debian's own simulator program (aravis-tools), through micromanip-cli grab.
+  find_program(UMANIP_ARV_FAKE_GV_CAMERA arv-fake-gv-camera-0.8)
+  if(UMANIP_ARV_FAKE_GV_CAMERA)
+    add_test(NAME micromanip-cli.GrabFromDebiansGigESimulatorWithPacketLoss
+             COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/aravis/fake_gv_binary_test.sh
+                     $<TARGET_FILE:micromanip-cli> ${UMANIP_ARV_FAKE_GV_CAMERA}
+                     ${CMAKE_CURRENT_BINARY_DIR}/fake-gv-grab)
+    set_tests_properties(micromanip-cli.GrabFromDebiansGigESimulatorWithPacketLoss
+                         PROPERTIES LABELS aravis SKIP_RETURN_CODE 77 TIMEOUT 120)
+  endif()
   if(UMANIP_BUILD_GUI)
     # The window on a lab workstation, closed loop: a GigE Vision fake camera (one per machine: it
     # binds UDP 3956) renders the probe where the GCS peer's stage is.
