@@ -271,9 +271,9 @@ TEST(CliTest, SweepRunsEveryCombinationAndSeedAndReportsTheSpread) {
   static const ExperimentRegistry reg = testRegistry();
   std::atomic<int> calls{0};
   std::ostringstream out, err;
-  const int code = sweepCommand(reg, {"square", "--seeds", "2", "--set", "x=1,-3,2", "--json",
-                                      "--jobs", "2"},
-                                out, err, inProcess(&calls));
+  const int code =
+      sweepCommand(reg, {"square", "--seeds", "2", "--set", "x=1,-3,2", "--json", "--jobs", "2"},
+                   out, err, inProcess(&calls));
   ASSERT_EQ(code, 0) << err.str();
   EXPECT_EQ(calls.load(), 6);
   const auto j = nlohmann::json::parse(out.str());
