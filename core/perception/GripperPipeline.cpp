@@ -9,8 +9,6 @@
 
 namespace umanip {
 
-using perception_detail::threeColumns;
-
 Status checkGripperPipelineConfig(const GripperPipelineConfig& c) {
   auto bad = [](const std::string& field, double value, const std::string& want) {
     return makeError(ErrorCode::InvalidArgument, "gripper pipeline: " + field + "=" +
@@ -74,9 +72,8 @@ void GripperPipeline::setRoiFromOpening(double opening_px) {
 void GripperPipeline::startTracking(const vision::GripperFound& found) {
   m_params = found.params;
   vision::TrackerConfig tc;
-  if (m_fusion.jacobian()) {
-    tc.motion = vision::ImageMotion::fromJacobian(threeColumns(*m_fusion.jacobian()));
-  }
+  const auto& j = m_fusion.jacobian();
+  tc.motion = perception_detail::motionFor(j ? &*j : nullptr);
   const vision::GripperTopParams params = *m_params;
   std::shared_ptr<double> opening = m_opening_px;
   m_tracker = std::make_unique<vision::FeatureTracker>(
@@ -149,8 +146,7 @@ void GripperPipeline::perceive(const PerceptionInput& in, PerceptionOutput& out)
   if (m_fusion.setJacobian(perception_detail::jacobianFor(in, m_config.camera, m_config.stage)) &&
       m_tracker) {
     const auto& j = m_fusion.jacobian();
-    m_tracker->setMotion(j ? vision::ImageMotion::fromJacobian(threeColumns(*j))
-                           : vision::ImageMotion{});
+    m_tracker->setMotion(perception_detail::motionFor(j ? &*j : nullptr));
   }
   const FramePtr frame = perception_detail::newFrame(in, m_config.camera);
   if (frame) {

@@ -49,6 +49,10 @@ Eigen::Matrix<double, 2, 3> threeColumns(const ImageJacobian& j) {
   return j3;
 }
 
+vision::ImageMotion motionFor(const ImageJacobian* j) {
+  return j ? vision::ImageMotion::fromJacobian(threeColumns(*j)) : vision::ImageMotion{};
+}
+
 Overlay roiOverlay(const std::string& camera, int x, int y, int width, int height, Rgba colour) {
   return {Overlay::Shape::Rectangle,
           camera,

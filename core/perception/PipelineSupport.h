@@ -11,6 +11,7 @@
 
 #include "core/control/InteractionMatrix.h"
 #include "core/perception/Perception.h"
+#include "core/vision/Tracking.h"
 
 namespace umanip {
 
@@ -28,6 +29,9 @@ Eigen::Vector3d commandedVelocity(const PerceptionInput& in, const std::string& 
 FramePtr newFrame(const PerceptionInput& in, const std::string& camera);
 /// The first three columns of a Jacobian (zero-padded): the stage's x, y, z for ImageMotion.
 Eigen::Matrix<double, 2, 3> threeColumns(const ImageJacobian& j);
+/// How the image moves when the stage moves, through this Jacobian (its x, y, z columns); no
+/// prediction without one.
+vision::ImageMotion motionFor(const ImageJacobian* j);
 /// The outline of a search window.
 Overlay roiOverlay(const std::string& camera, int x, int y, int width, int height, Rgba colour);
 

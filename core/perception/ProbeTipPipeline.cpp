@@ -6,8 +6,6 @@
 
 namespace umanip {
 
-using perception_detail::threeColumns;
-
 ProbeTipPipeline::ProbeTipPipeline(ProbeTipPipelineConfig config)
     : m_config(std::move(config)), m_fusion(m_config.fusion) {
   m_last.name = m_config.feature;
@@ -33,9 +31,8 @@ void ProbeTipPipeline::startTracking(const vision::ProbeFound& found) {
   m_roi_half = std::max(m_config.min_roi_half_px,
                         static_cast<int>(std::lround(m_config.roi_widths * found.tip.width_px)));
   vision::TrackerConfig tc;
-  if (m_fusion.jacobian()) {
-    tc.motion = vision::ImageMotion::fromJacobian(threeColumns(*m_fusion.jacobian()));
-  }
+  const auto& j = m_fusion.jacobian();
+  tc.motion = perception_detail::motionFor(j ? &*j : nullptr);
   const vision::ProbeTopParams params = *m_params;
   m_tracker = std::make_unique<vision::FeatureTracker>(
       m_config.feature,
@@ -107,8 +104,7 @@ void ProbeTipPipeline::perceive(const PerceptionInput& in, PerceptionOutput& out
   if (m_fusion.setJacobian(perception_detail::jacobianFor(in, m_config.camera, m_config.stage)) &&
       m_tracker) {
     const auto& j = m_fusion.jacobian();
-    m_tracker->setMotion(j ? vision::ImageMotion::fromJacobian(threeColumns(*j))
-                           : vision::ImageMotion{});
+    m_tracker->setMotion(perception_detail::motionFor(j ? &*j : nullptr));
   }
   const FramePtr frame = perception_detail::newFrame(in, m_config.camera);
   if (frame) {

@@ -9,8 +9,6 @@
 
 namespace umanip {
 
-using perception_detail::threeColumns;
-
 Status checkSideTipPipelineConfig(const SideTipPipelineConfig& c) {
   auto bad = [](const std::string& field, double value, const std::string& want) {
     return makeError(ErrorCode::InvalidArgument,
@@ -194,9 +192,8 @@ void SideTipPipeline::perceive(const PerceptionInput& in, PerceptionOutput& out)
   if (frame) {
     acquire(in, frame, out);
     if (m_tracker) {
-      const ImageJacobian* j = perception_detail::jacobianFor(in, m_config.camera, m_config.stage);
-      m_tracker->setMotion(j ? vision::ImageMotion::fromJacobian(threeColumns(*j))
-                             : vision::ImageMotion{});
+      m_tracker->setMotion(perception_detail::motionFor(
+          perception_detail::jacobianFor(in, m_config.camera, m_config.stage)));
       const Timestamp tf = frame->timestamp;
       const bool lost = m_tracker->feature().state == vision::TrackState::Lost;
       if (!(lost && m_next_reacquire && in.now < *m_next_reacquire)) {
