@@ -1,5 +1,5 @@
 # tests/: GoogleTest, one folder per layer, plus end-to-end (sim), GUI (ui) and benchmarks (bench).
-# Labels: unit, sim, aravis, ui, hw (never in CI). ./dev test runs all but hw.
+# Labels: unit, sim, aravis, ui; hw (real devices) and slow (sweeps, long runs), which ./dev test leaves out.
 find_package(GTest REQUIRED)
 include(GoogleTest)
 
