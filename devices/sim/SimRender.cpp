@@ -494,7 +494,7 @@ void renderEmbryo(const View& v) {
   }
   const auto& e = *w.embryo;
   double R = 0.5 * e.spec.diameter_um;
-  Eigen::Vector2d p = w.sampleToWorld(Eigen::Vector2d(e.spec.x_um, e.spec.y_um));
+  Eigen::Vector2d p = w.embryoCentre();  // moved by the gripper's penetration, if any
   Eigen::Vector3d c(p.x(), p.y(), R);
   ImagePoint ip = v.px(c);
   double R_px = R / v.t.um_per_px;
@@ -801,14 +801,15 @@ nlohmann::json World::truthJson(const CameraState& c) const {
                                 {"note", "features centred at sample-frame (i, j) * pitch, z = 0"}};
   }
   if (embryo) {
-    Eigen::Vector2d ep = sampleToWorld(Eigen::Vector2d(embryo->spec.x_um, embryo->spec.y_um));
+    Eigen::Vector2d ep = embryoCentre();
     auto eip = projectPx(c, Eigen::Vector3d(ep.x(), ep.y(), 0.5 * embryo->spec.diameter_um), false);
     out["embryo"] = {{"u_px", eip->u_px},
                      {"v_px", eip->v_px},
                      {"radius_px", 0.5 * embryo->spec.diameter_um / t.um_per_px},
                      {"x_um", ep.x()},
                      {"y_um", ep.y()},
-                     {"diameter_um", embryo->spec.diameter_um}};
+                     {"diameter_um", embryo->spec.diameter_um},
+                     {"penetration_um", embryo->penetration_um}};
   }
   return out;
 }

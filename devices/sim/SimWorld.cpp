@@ -232,6 +232,11 @@ Eigen::Vector2d World::sampleToWorld(const Eigen::Vector2d& p) const {
   return origin + Eigen::Rotation2Dd(th) * p;
 }
 
+Eigen::Vector2d World::embryoCentre() const {
+  const EmbryoState& e = *embryo;
+  return sampleToWorld(Eigen::Vector2d(e.spec.x_um, e.spec.y_um)) + e.penetration_um * e.give_dir;
+}
+
 Eigen::Vector2d World::worldToSample(const Eigen::Vector2d& p) const {
   const StageState& s = stages.at("sample");
   double th = s.axes[2].pos * kDeg;
@@ -566,6 +571,7 @@ void World::stepContacts(double dt) {
       }
       x = std::max(0.0, a + rc - dist);
       if (x > 0) {
+        e.give_dir = -n;
         const Eigen::Vector2d dd = vt.head<2>() - vc;
         const Eigen::Vector2d ddd = at.head<2>() - ac;
         const double dist_d = n.dot(dd);

@@ -239,6 +239,9 @@ struct EmbryoState {
   EmbryoSpec spec;
   double held_time_s = 0;
   double penetration_um = 0;
+  /// The direction (world x-y, unit) the body gave way in the gripper: from the probe toward the
+  /// centre. The body is drawn displaced by penetration_um along it, and stays there (5.2).
+  Eigen::Vector2d give_dir = Eigen::Vector2d(1, 0);
   double peak_force_uN = 0;
 };
 
@@ -285,6 +288,9 @@ struct World {
   /// Sample frame -> world, and back (x-y; z unchanged).
   Eigen::Vector2d sampleToWorld(const Eigen::Vector2d& p) const;
   Eigen::Vector2d worldToSample(const Eigen::Vector2d& p) const;
+  /// The embryo's centre in the world (x-y) now: its place on the sample, moved by the gripper's
+  /// penetration. Requires an embryo.
+  Eigen::Vector2d embryoCentre() const;
 
   CameraTruth truth(const CameraState& c) const;
   Eigen::Matrix3d rotation(const CameraState& c) const;
