@@ -73,6 +73,7 @@ target_compile_definitions(test_embryo_sim PRIVATE UMANIP_SOURCE_DIR="${PROJECT_
 umanip_add_gtest(test_vision
   SOURCES unit/vision/SpheresTest.cpp unit/vision/ProbeTest.cpp unit/vision/FocusTest.cpp
           unit/vision/TrackingTest.cpp unit/vision/BadInputTest.cpp unit/vision/GripperTest.cpp
+          unit/vision/ContactFlowTest.cpp
   LIBS umanip_vision LABELS unit)
 
 umanip_add_gtest(test_perception

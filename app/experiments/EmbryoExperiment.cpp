@@ -20,6 +20,7 @@
 #include <cmath>
 #include <fstream>
 #include <iomanip>
+#include <limits>
 
 #include "app/experiments/SimBench.h"
 #include "core/engine/Engine.h"
@@ -55,17 +56,30 @@ Expected<EmbryoRun> runEmbryoCompression(const nlohmann::json& config, std::uint
   sim::EmbryoSpec e = opt.embryo;
   const double R = 0.5 * e.diameter_um;
   const double rc = simNumber(config, "/sim/probe/contact_radius_um", 3.0);
-  const Eigen::Vector2d c(e.x_um, e.y_um);
-  const Eigen::Vector2d tip_xy = c - (R + rc + opt.gap_um) * u;
-  e.x_um += opt.embryo_offset_um * u.x();
-  e.y_um += opt.embryo_offset_um * u.y();
+  const bool vision = !opt.task.vision_camera.empty();
+  if (vision && opt.task.vision_camera != "fine") {
+    return makeError(
+        ErrorCode::InvalidArgument,
+        "embryo rig: vision tracks the fine camera only, not '" + opt.task.vision_camera + "'");
+  }
+  Eigen::Vector2d c(e.x_um, e.y_um);
+  Eigen::Vector2d tip_xy = c - (R + rc + opt.gap_um) * u;
 
   EmbryoRun run;
   SimBenchOptions bo;
   bo.run = opt.run;
   bo.only_tick_camera = true;
   bo.find_probe_tip = false;  // the compression uses the force sensor and the encoders only
-  if (opt.tick_camera_width_px > 0 && opt.tick_camera_height_px > 0) {
+  if (vision) {
+    // The frames are tracked: a real image of the contact and the yolk, in focus at the equator.
+    bo.find_probe_tip = true;
+    bo.zoom = opt.vision_zoom;
+    bo.config_patch = {
+        {"sim",
+         {{"cameras",
+           {{"fine", {{"width", opt.vision_width_px}, {"height", opt.vision_height_px}}}}},
+          {"zoom_focus", {{"focus_um", R}}}}}};
+  } else if (opt.tick_camera_width_px > 0 && opt.tick_camera_height_px > 0) {
     bo.config_patch = {
         {"sim",
          {{"cameras",
@@ -74,7 +88,26 @@ Expected<EmbryoRun> runEmbryoCompression(const nlohmann::json& config, std::uint
   }
   bo.scene = [&](sim::SimWorld& w) -> Status {
     w.clearDust();
-    w.setEmbryo(e);
+    w.setSpheres({});  // an embryo in a dish, no beads under it
+    if (vision) {
+      // Where the embryo goes: the contact point vision_contact_offset of the view's smaller
+      // half-size from the view's centre (at the equator's height), toward the probe.
+      const sim::CameraTruth cam = w.cameraTruth("fine");
+      auto centre = w.worldAtPixel("fine", 0.5 * (cam.width - 1), 0.5 * (cam.height - 1), R);
+      if (!centre) {
+        return makeError(ErrorCode::Internal, "embryo rig: the fine view's centre is not found");
+      }
+      const double half_um = 0.5 * std::min(cam.width, cam.height) * cam.um_per_px;
+      c = centre->head<2>() + (R - opt.vision_contact_offset * half_um) * u;
+      tip_xy = c - (R + rc + opt.gap_um) * u;
+      e.x_um = c.x();
+      e.y_um = c.y();
+    }
+    e.x_um += opt.embryo_offset_um * u.x();
+    e.y_um += opt.embryo_offset_um * u.y();
+    if (!vision) {
+      w.setEmbryo(e);  // with vision: after the Jacobian's bootstrap (below)
+    }
     if (Status s = w.placeProbeTipUm({tip_xy.x(), tip_xy.y(), R}); !s) {
       return s.withContext("embryo rig: placing the probe tip at the embryo's equator");
     }
@@ -110,6 +143,21 @@ Expected<EmbryoRun> runEmbryoCompression(const nlohmann::json& config, std::uint
     return makeError(ErrorCode::Internal, "embryo rig: the probe stage cannot be read");
   }
   run.start_um = st->second.position_um;
+  if (vision) {
+    // The deformation's scale in the image: the session's Jacobian (its store or its bootstrap,
+    // which steps the tip some tens of um each way). The operator measures it before the dish
+    // with the embryo goes under the probe: the bootstrap's steps would press the membrane, and
+    // the tip's search in a view it shares with the chorion's edge is not what is tested here.
+    if (auto j = b.session->ensureJacobian("fine", "probe"); !j) {
+      return j.error().withContext("embryo rig: the fine camera's Jacobian");
+    }
+    b.world->setEmbryo(e);
+    if (Status s = b.session->tick(2); !s) {
+      return s;
+    }
+    snap = b.engine().latestSnapshot();
+    run.start_um = snap->stages.at("probe").position_um;
+  }
   CompressConfig tc = opt.task;
   tc.stage = "probe";
   tc.sensor = "probe";
@@ -125,7 +173,9 @@ Expected<EmbryoRun> runEmbryoCompression(const nlohmann::json& config, std::uint
   bool cancel_sent = false;
   RunToEndOptions ro;
   ro.progress = opt.progress;
-  ro.on_tick = [&](const Snapshot&) -> Status {
+  std::vector<std::pair<double, double>> truth_x;  // (clock s, true indentation um) per tick
+  ro.on_tick = [&](const Snapshot& tick) -> Status {
+    truth_x.emplace_back(tick.t_s, b.world->contact().embryo_indentation_um);
     if (opt.cancel_after_s > 0 && !cancel_sent &&
         b.clock->nowSeconds() - t0 >= opt.cancel_after_s) {
       b.engine().pushCommand(CancelTaskCommand{});  // the task returns to its start first
@@ -148,14 +198,32 @@ Expected<EmbryoRun> runEmbryoCompression(const nlohmann::json& config, std::uint
   run.cycle = task->cycle();
   run.time_s = b.clock->nowSeconds() - t0;
   run.true_peak_force_uN = b.world->contact().embryo_peak_force_uN;
+  // The true indentation at each row's time (the rows' times are since the task's start).
+  const double task_t0 = run.result.value("start_t_s", t0);
+  for (const CompressSample& r : run.samples) {
+    const double t = task_t0 + r.t_s;
+    auto hi = std::lower_bound(truth_x.begin(), truth_x.end(), t,
+                               [](const auto& a, double v) { return a.first < v; });
+    double x = std::numeric_limits<double>::quiet_NaN();
+    if (hi != truth_x.begin() && hi != truth_x.end()) {
+      const auto lo = hi - 1;
+      const double span = hi->first - lo->first;
+      x = span > 0 ? lo->second + (hi->second - lo->second) * (t - lo->first) / span : hi->second;
+    }
+    run.true_x_um.push_back(x);
+  }
   if (auto s2 = snap->stages.find("probe"); s2 != snap->stages.end()) {
     run.end_um = s2->second.position_um;
   }
   if (opt.run) {
     std::ofstream csv(opt.run->dir() / "compression.csv");
-    csv << "t_s,force_uN,reading_uN,x_um,loading,held,used,predicted_uN\n" << std::setprecision(10);
-    for (const CompressSample& r : run.samples) {
+    csv << "t_s,force_uN,reading_uN,x_um,x_encoder_um,x_vision_um,x_true_um,loading,held,used,"
+           "predicted_uN\n"
+        << std::setprecision(10);
+    for (std::size_t i = 0; i < run.samples.size(); ++i) {
+      const CompressSample& r = run.samples[i];
       csv << r.t_s << ',' << r.force_uN << ',' << r.reading_uN << ',' << r.x_um << ','
+          << r.x_encoder_um << ',' << r.x_vision_um << ',' << run.true_x_um[i] << ','
           << int(r.loading) << ',' << int(r.held) << ',' << int(r.used) << ',' << r.predicted_uN
           << '\n';
     }
@@ -215,6 +283,10 @@ Expected<ExperimentOutcome> runEmbryo(ExperimentContext& ctx) {
   opt.task.max_approach_um = opt.gap_um + 100.0;
   opt.task.variant = P.text("variant");
   opt.task.force_safe = P.flag("force_safe");
+  opt.task.deformation = P.text("deformation");
+  if (opt.task.deformation == "vision") {
+    opt.task.vision_camera = "fine";
+  }
   opt.run = ctx.run;
   opt.progress = ctx.progress;
   auto run = runEmbryoCompression(ctx.config, ctx.seed, opt);
@@ -242,8 +314,30 @@ Expected<ExperimentOutcome> runEmbryo(ExperimentContext& ctx) {
       thesis_pct = tf->force_error_pct;
     }
   }
+  // The deformation against the simulator's true indentation, over the rows in contact: the one
+  // the fit used, and each source (NaN rows: the source has none there).
+  auto deformationRms = [&](auto pick) -> nlohmann::json {
+    double se = 0.0;
+    std::size_t n = 0;
+    for (std::size_t i = 0; i < run->samples.size(); ++i) {
+      const CompressSample& row = run->samples[i];
+      // An indentation is not negative: a source that reads a gap (the probe off the membrane)
+      // is compared as 0; rows in contact by the source or by the truth count.
+      const double v = std::max(0.0, pick(row)), t = run->true_x_um[i];
+      if (!row.held && std::isfinite(v) && std::isfinite(t) && (v > 0.0 || t > 0.0)) {
+        se += (v - t) * (v - t);
+        ++n;
+      }
+    }
+    return n > 0 ? nlohmann::json(std::sqrt(se / static_cast<double>(n))) : nlohmann::json();
+  };
   ExperimentOutcome out;
   out.metrics = {
+      {"deformation_error_um", deformationRms([](const CompressSample& q) { return q.x_um; })},
+      {"encoder_deformation_error_um",
+       deformationRms([](const CompressSample& q) { return q.x_encoder_um; })},
+      {"vision_deformation_error_um",
+       deformationRms([](const CompressSample& q) { return q.x_vision_um; })},
       {"k1_uN_per_um", p["k1_uN_per_um"]},
       {"k2_uN_per_um3", p["k2_uN_per_um3"]},
       {"b_uN_s_per_um", p["b_uN_s_per_um"]},
@@ -261,34 +355,38 @@ Expected<ExperimentOutcome> runEmbryo(ExperimentContext& ctx) {
       {"max_indentation_um", r["max_indentation_um"]},
       {"time_s", r["time_s"]},
       {"samples", r["samples"]}};
-  out.ground_truth = {{"k1_uN_per_um", opt.embryo.k1_uN_per_um},
-                      {"k2_uN_per_um3", opt.embryo.k2_uN_per_um3},
-                      {"b_uN_s_per_um", opt.embryo.b_uN_s_per_um},
-                      {"m_uN_s2_per_um", opt.embryo.m_uN_s2_per_um},
-                      {"diameter_um", opt.embryo.diameter_um},
-                      {"gripper_penetration", opt.embryo.gripper_penetration},
-                      {"penetration_max_um", opt.embryo.penetration_max_um},
-                      {"penetration_rate_per_s", opt.embryo.penetration_rate_per_s},
-                      {"speed_um_s", opt.task.speed_um_s},
-                      {"max_force_limit_uN", opt.task.max_force_uN},
-                      {"force_range_uN", run->force_range_uN},
-                      {"fit",
-                       {{"se", r["se"]},
-                        {"observable", r["observable"]},
-                        {"notes", r["notes"]},
-                        {"condition", r["condition"]},
-                        {"fit_samples", r["fit_samples"]},
-                        {"online", r.value("online", nlohmann::json())},
-                        {"stopped_by", r.value("stopped_by", "")},
-                        {"variant", r["variant"]},
-                        {"force_safe", r["force_safe"]},
-                        {"offset_um", r.value("offset_um", nlohmann::json())},
-                        {"offset_rate_per_s", r.value("offset_rate_per_s", nlohmann::json())},
-                        {"peak_sample_uN", r["peak_sample_uN"]},
-                        {"limit_overshoot_measured_uN", r["limit_overshoot_measured_uN"]},
-                        {"shaped_ticks", r["shaped_ticks"]},
-                        {"contact_travel_um", r["contact_travel_um"]},
-                        {"force_axis_cosine", r["force_axis_cosine"]}}}};
+  out.ground_truth = {
+      {"k1_uN_per_um", opt.embryo.k1_uN_per_um},
+      {"k2_uN_per_um3", opt.embryo.k2_uN_per_um3},
+      {"b_uN_s_per_um", opt.embryo.b_uN_s_per_um},
+      {"m_uN_s2_per_um", opt.embryo.m_uN_s2_per_um},
+      {"diameter_um", opt.embryo.diameter_um},
+      {"gripper_penetration", opt.embryo.gripper_penetration},
+      {"penetration_max_um", opt.embryo.penetration_max_um},
+      {"penetration_rate_per_s", opt.embryo.penetration_rate_per_s},
+      {"speed_um_s", opt.task.speed_um_s},
+      {"max_force_limit_uN", opt.task.max_force_uN},
+      {"force_range_uN", run->force_range_uN},
+      {"fit",
+       {{"se", r["se"]},
+        {"observable", r["observable"]},
+        {"notes", r["notes"]},
+        {"condition", r["condition"]},
+        {"fit_samples", r["fit_samples"]},
+        {"online", r.value("online", nlohmann::json())},
+        {"stopped_by", r.value("stopped_by", "")},
+        {"variant", r["variant"]},
+        {"force_safe", r["force_safe"]},
+        {"offset_um", r.value("offset_um", nlohmann::json())},
+        {"offset_rate_per_s", r.value("offset_rate_per_s", nlohmann::json())},
+        {"peak_sample_uN", r["peak_sample_uN"]},
+        {"limit_overshoot_measured_uN", r["limit_overshoot_measured_uN"]},
+        {"shaped_ticks", r["shaped_ticks"]},
+        {"contact_travel_um", r["contact_travel_um"]},
+        {"vision_vs_encoders_rms_um", r.value("vision_vs_encoders_rms_um", nlohmann::json())},
+        {"vision_error", r.value("vision_error", nlohmann::json())},
+        {"deformation_used", r.value("deformation_used", "encoders")},
+        {"force_axis_cosine", r["force_axis_cosine"]}}}};
   // Passed: k1 and k2 within 5 standard errors of the truth plus 1 % (k1) and 5 % (k2) for what
   // the standard errors do not hold: the contact point's uncertainty (a few sensor samples of
   // travel) and the tick averaging of a curved force.
@@ -363,6 +461,15 @@ void registerEmbryoExperiment(ExperimentRegistry& registry) {
        "",
        "the fit of 5.2.3: whole cycle, loading/unloading apart (b = 0 unloading), loading only, "
        "offset correction (5.2)"},
+      {"deformation",
+       ParamType::Text,
+       "encoders",
+       0.0,
+       0.0,
+       {"encoders", "vision"},
+       "",
+       "the indentation the fit uses: the probe stage's encoders, or the contact point less the "
+       "body tracked by Lucas-Kanade in the fine camera (5.2.3)"},
       {"force_safe",
        ParamType::Bool,
        true,

@@ -40,6 +40,13 @@ struct EmbryoRigOptions {
   /// tick, but rendering a 1024 x 768 frame with a 1.4 mm embryo in it takes ~0.1 s: a 160 x 120
   /// frame makes a run ~30 times faster with the same physics.
   int tick_camera_width_px = 160, tick_camera_height_px = 120;
+  /// Deformation from vision (task.vision_camera set): the fine camera's image size and zoom
+  /// instead (the frames are tracked), the focal plane at the equator, and the scene placed so
+  /// that the contact point lies vision_contact_offset of the view's smaller half-size from its
+  /// centre, toward the probe (the rest of the view: the yolk's texture).
+  int vision_width_px = 480, vision_height_px = 360;
+  double vision_zoom = 2.0;
+  double vision_contact_offset = 0.6;
   RunFolder* run = nullptr;
   std::function<void(double, const std::string&)> progress;
 };
@@ -56,6 +63,8 @@ struct EmbryoRun {
   /// The simulator's truth (scoring only): the largest membrane force of the run (every physics
   /// step) and the membrane's true indentation per recorded row (at the row's tick).
   double true_peak_force_uN = 0.0;
+  /// The simulator's true indentation at each recorded row's time (NaN where no tick was near).
+  std::vector<double> true_x_um;
   est::CycleSeries cycle;  ///< what the task's end fit saw
 };
 

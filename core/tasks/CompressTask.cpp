@@ -6,6 +6,7 @@
 #include <limits>
 #include <numeric>
 
+#include "core/vision/ContactFlow.h"
 #include "devices/api/Checks.h"
 
 namespace umanip {
@@ -105,6 +106,19 @@ Status checkCompressConfig(const CompressConfig& c) {
   }
   if (!c.sensor_axis.empty() && norm(c.sensor_axis) < 1e-9) {
     return makeError(ErrorCode::InvalidArgument, "compress: sensor_axis is the zero vector");
+  }
+  if (c.deformation != "encoders" && c.deformation != "vision") {
+    return makeError(ErrorCode::InvalidArgument, "compress: deformation '" + c.deformation +
+                                                     "' is not one of encoders, vision");
+  }
+  if (c.deformation == "vision" && c.vision_camera.empty()) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "compress: deformation 'vision' needs vision_camera (the camera to track "
+                     "the contact point in)");
+  }
+  if (!c.vision_camera.empty() && (!c.direction.empty() || c.toward_um.size() < 2)) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "compress: vision needs toward_um (the body's centre), not a direction");
   }
   return {};
 }
@@ -284,6 +298,113 @@ double CompressTask::safeSpeed(const TaskContext& ctx, const std::vector<ForceSa
   return room / (k_eff * horizon_s);
 }
 
+void CompressTask::trackVision(const TaskContext& ctx, TaskStep& s) {
+  const std::string& cam = m_config.vision_camera;
+  if (cam.empty() || !m_vision_error.empty()) {
+    return;
+  }
+  auto fr = ctx.frames.find(cam);
+  if (fr == ctx.frames.end() || !fr->second) {
+    return;  // no frame yet
+  }
+  const Frame& f = *fr->second;
+  if (m_flow && f.sequence <= m_flow_seq) {
+    return;  // nothing new
+  }
+  const double ft = toSeconds(f.timestamp - m_start);
+  auto lose = [&](const std::string& why) {
+    m_vision_error = why;
+    m_flow.reset();
+    s.events.push_back({"vision_lost", "compress: deformation from vision stopped: " + why, {}});
+  };
+  if (!m_flow) {
+    auto tip = ctx.perception.features.find("probe_tip");
+    if (tip == ctx.perception.features.end() || !tip->second.valid || tip->second.camera != cam) {
+      return lose("the probe tip is not found in camera '" + cam + "'");
+    }
+    auto jit = ctx.jacobians.find({cam, m_config.stage});
+    if (jit == ctx.jacobians.end()) {
+      return lose("no Jacobian for camera '" + cam + "' and stage '" + m_config.stage + "'");
+    }
+    const ImageJacobian& J = jit->second;
+    auto pos = ctx.stages.latest(m_config.stage);
+    if (!pos) {
+      return lose("stage '" + m_config.stage + "' cannot be read");
+    }
+    Eigen::VectorXd dir = Eigen::VectorXd::Zero(J.cols()), to_centre = dir;
+    for (Eigen::Index i = 0; i < J.cols() && i < static_cast<Eigen::Index>(m_dir.size()); ++i) {
+      const auto k = static_cast<std::size_t>(i);
+      dir(i) = m_dir[k];
+      if (k < m_config.toward_um.size() && k < pos->size()) {
+        to_centre(i) = m_config.toward_um[k] - (*pos)[k];
+      }
+    }
+    const Eigen::Vector2d dir_px = J * dir;
+    if (dir_px.norm() < 1e-6) {
+      return lose("the push is not seen in camera '" + cam + "'");
+    }
+    m_um_per_px = 1.0 / dir_px.norm();
+    const Eigen::Vector2d tip_px(tip->second.position.u_px, tip->second.position.v_px);
+    const Eigen::Vector2d centre_px = tip_px + J * to_centre;
+    auto flow = std::make_shared<vision::ContactFlow>();
+    if (Status st = flow->start(f.image, {tip_px.x(), tip_px.y()}, {centre_px.x(), centre_px.y()},
+                                {dir_px.x(), dir_px.y()});
+        !st) {
+      return lose(st.message());
+    }
+    m_flow = std::move(flow);
+    m_flow_seq = f.sequence;
+    m_vision.emplace_back(ft, 0.0);
+    s.events.push_back({"vision_started",
+                        "compress: tracking " + std::to_string(m_flow->contactPoints().size()) +
+                            " points on the probe and " +
+                            std::to_string(m_flow->bodyPoints().size()) +
+                            " in the body in camera '" + cam + "'",
+                        {}});
+    return;
+  }
+  auto r = m_flow->track(f.image);
+  if (!r) {
+    return lose(r.error().message());
+  }
+  m_flow_seq = f.sequence;
+  m_vision.emplace_back(ft, r->deformation_px * m_um_per_px);
+  s.telemetry["vision_points"] = r->contact_points + r->body_points;
+  for (const auto* set : {&m_flow->contactPoints(), &m_flow->bodyPoints()}) {
+    Overlay o;
+    o.shape = Overlay::Shape::Point;
+    o.camera = cam;
+    o.label = set == &m_flow->contactPoints() ? "flow_contact" : "flow_body";
+    o.colour = set == &m_flow->contactPoints() ? Rgba{255, 140, 0, 255} : Rgba{60, 200, 90, 255};
+    for (const cv::Point2f& q : *set) {
+      o.points.push_back({q.x, q.y});
+    }
+    s.overlays.push_back(std::move(o));
+  }
+}
+
+std::optional<double> CompressTask::visionAt(double t_s) const {
+  if (m_vision.empty()) {
+    return std::nullopt;
+  }
+  if (m_vision.size() == 1) {
+    return m_vision.front().second;
+  }
+  auto hi = std::lower_bound(m_vision.begin(), m_vision.end(), t_s,
+                             [](const auto& e, double t) { return e.first < t; });
+  if (hi == m_vision.begin()) {
+    ++hi;
+  } else if (hi == m_vision.end()) {
+    --hi;
+  }
+  const auto lo = hi - 1;
+  const double span = hi->first - lo->first;
+  if (!(span > 0.0)) {
+    return hi->second;
+  }
+  return lo->second + (hi->second - lo->second) * (t_s - lo->first) / span;
+}
+
 // The contact instant: a change point on the raw samples of the detection tick and the one before,
 // between "the baseline" and "a jump c plus a ramp s (t - t_k)" (least squares over k).
 void CompressTask::refineContact(const TaskContext& ctx, const std::vector<ForceSample>& w) {
@@ -397,6 +518,14 @@ TaskStep CompressTask::step(const TaskContext& ctx) {
     if (!m_recording) {
       return;
     }
+    // Vision: the tracker starts on the first frame at contact (before it, the probe's window
+    // would hold the chorion standing still while the probe comes: a changing appearance); the
+    // deformation's origin at the contact instant is taken once two frames are tracked
+    // (extrapolated back by their slope when the first came after it).
+    trackVision(ctx, s);
+    if (!m_vision_origin_um && m_vision.size() >= 2) {
+      m_vision_origin_um = visionAt(m_contact_t_s);
+    }
     CompressSample r;
     Timestamp at;
     if (samples.empty()) {
@@ -417,7 +546,14 @@ TaskStep CompressTask::step(const TaskContext& ctx) {
     if (!samples.empty()) {
       m_peak_sample_uN = std::max(m_peak_sample_uN, (peak - m_baseline_uN) / m_cos);
     }
-    r.x_um = travelAt(ctx, at).value_or(travel) - m_contact_travel_um;
+    r.x_encoder_um = travelAt(ctx, at).value_or(travel) - m_contact_travel_um;
+    r.x_um = r.x_encoder_um;
+    if (m_flow && m_vision_origin_um) {
+      if (auto xv = visionAt(r.t_s)) {
+        r.x_vision_um = *xv - *m_vision_origin_um;
+        s.telemetry["x_vision_um"] = r.x_vision_um;
+      }
+    }
     r.loading = !m_reversal_row.has_value();
     m_max_force_uN = std::max(m_max_force_uN, r.force_uN);
     m_max_indentation_um = std::max(m_max_indentation_um, r.x_um);
@@ -676,6 +812,7 @@ TaskStep CompressTask::finish(TaskStep s, const TaskContext& ctx) {
   m_result["direction"] = m_dir;
   m_result["start_um"] = m_start_um;
   m_result["speed_um_s"] = m_config.speed_um_s;
+  m_result["start_t_s"] = toSeconds(m_start);
   m_result["time_s"] = toSeconds(ctx.now - m_start);
   if (m_cancelled) {
     s.phase = TaskPhase::Cancelled;
@@ -708,6 +845,47 @@ TaskStep CompressTask::finish(TaskStep s, const TaskContext& ctx) {
     m_max_force_uN = std::max(m_max_force_uN, r.force_uN);
   }
   m_result["max_force_uN"] = m_max_force_uN;
+  // The deformation the fit uses: vision when asked for and tracked over every row.
+  std::string used = "encoders";
+  if (!m_config.vision_camera.empty()) {
+    // From the whole history now (the rows' live values lagged the newest frame).
+    const double last_t = m_vision.empty() ? -1.0 : m_vision.back().first;
+    const auto origin = m_vision.size() >= 2 ? visionAt(m_contact_t_s) : std::nullopt;
+    for (CompressSample& r : m_samples) {
+      r.x_vision_um = origin && r.t_s <= last_t + ctx.period_s
+                          ? *visionAt(r.t_s) - *origin
+                          : std::numeric_limits<double>::quiet_NaN();
+    }
+    double se = 0.0;
+    std::size_t nv = 0;
+    bool all = origin.has_value() && !m_samples.empty();
+    for (const CompressSample& r : m_samples) {
+      if (std::isfinite(r.x_vision_um)) {
+        se += (r.x_vision_um - r.x_encoder_um) * (r.x_vision_um - r.x_encoder_um);
+        ++nv;
+      } else if (r.x_encoder_um > 0.0) {
+        all = false;  // a row in contact (by the encoders) the tracker did not reach
+      }
+    }
+    m_result["vision_rows"] = nv;
+    m_result["vision_vs_encoders_rms_um"] =
+        nv > 0 ? nlohmann::json(std::sqrt(se / static_cast<double>(nv))) : nlohmann::json();
+    m_result["vision_um_per_px"] = m_um_per_px;
+    if (!m_vision_error.empty()) {
+      m_result["vision_error"] = m_vision_error;
+    }
+    if (m_config.deformation == "vision" && all) {
+      used = "vision";
+      m_max_indentation_um = 0.0;
+      for (CompressSample& r : m_samples) {
+        // Past the tracker's end (it was lost off the membrane): out of contact by the encoders.
+        r.x_um = std::isfinite(r.x_vision_um) ? r.x_vision_um : r.x_encoder_um;
+        m_max_indentation_um = std::max(m_max_indentation_um, r.x_um);
+      }
+      m_result["max_indentation_um"] = m_max_indentation_um;
+    }
+  }
+  m_result["deformation_used"] = used;
   const std::size_t n = m_samples.size();
   std::vector<double> f(n), x(n);
   std::vector<bool> use(n);

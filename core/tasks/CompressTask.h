@@ -62,6 +62,9 @@
 // Engine thread only (a Task).
 #pragma once
 
+#include <cstdint>
+#include <limits>
+#include <memory>
 #include <optional>
 #include <string>
 #include <vector>
@@ -69,6 +72,10 @@
 #include "core/engine/Task.h"
 #include "core/estimation/MembraneModel.h"
 #include "core/estimation/MembraneVariants.h"
+
+namespace umanip::vision {
+class ContactFlow;
+}
 
 namespace umanip {
 
@@ -97,19 +104,34 @@ struct CompressConfig {
   double force_safe_sigma = 3.0;  ///< margin below the limit, in sigmas of the estimate
   double force_safe_min_fraction = 0.05;  ///< reverse when the shaped speed falls below this
   double timeout_s = 0.0;  ///< 0: from the travel and the speed (with a 50 % margin + 10 s)
+  /// Deformation from the images (thesis 5.2.3): the camera whose frames the contact point and
+  /// the body are tracked in by Lucas-Kanade (core/vision/ContactFlow), from the approach on.
+  /// Empty: encoders only. Needs the probe tip found in that camera (perception's "probe_tip"),
+  /// the camera's Jacobian for the stage and toward_um (the body's centre). Tracking starts at
+  /// contact and follows the probe's end (the contact point while they touch) and the body.
+  std::string vision_camera;
+  /// What the end fit uses: "encoders" (the stage's travel since contact) or "vision" (needs
+  /// vision_camera). The live model and force-safe control use the encoders either way (they
+  /// need a value every tick). If tracking is lost while the encoders say the probe is in
+  /// contact, the fit falls back to the encoders and the result says so (deformation_used,
+  /// vision_error).
+  std::string deformation = "encoders";
 };
 
 Status checkCompressConfig(const CompressConfig& c);
 
 /// One recorded tick.
 struct CompressSample {
-  double t_s = 0.0;         ///< since the task started (mean time of the tick's samples)
-  double force_uN = 0.0;    ///< along the motion, baseline subtracted
-  double reading_uN = 0.0;  ///< the sensor's mean reading, baseline subtracted
-  double x_um = 0.0;        ///< indentation (travel since the contact point)
-  bool loading = true;      ///< before the reversal
-  bool held = false;        ///< the tick had no sample (force repeated, not fitted)
-  bool used = false;        ///< entered the fit
+  double t_s = 0.0;           ///< since the task started (mean time of the tick's samples)
+  double force_uN = 0.0;      ///< along the motion, baseline subtracted
+  double reading_uN = 0.0;    ///< the sensor's mean reading, baseline subtracted
+  double x_um = 0.0;          ///< indentation the fit uses (after the task: the chosen source)
+  double x_encoder_um = 0.0;  ///< travel since the contact point, from the encoders
+  /// From the images (contact point less body, along the push), NaN without vision.
+  double x_vision_um = std::numeric_limits<double>::quiet_NaN();
+  bool loading = true;  ///< before the reversal
+  bool held = false;    ///< the tick had no sample (force repeated, not fitted)
+  bool used = false;    ///< entered the fit
   double predicted_uN = 0.0;
 };
 
@@ -150,6 +172,12 @@ class CompressTask final : public Task {
   /// Force-safe control: the largest speed (>= 0) that keeps the force predicted one horizon
   /// ahead below the limit's margin, from the tick's samples; sets m_force_now_uN.
   double safeSpeed(const TaskContext& ctx, const std::vector<ForceSample>& tick, double x_um);
+  /// Vision: starts the tracker (first approach tick), then tracks each new frame; a failure
+  /// stops vision for the run (vision_error) without failing the task.
+  void trackVision(const TaskContext& ctx, TaskStep& s);
+  /// The vision deformation (um, from the reference frame) at t (s since the start), linear
+  /// between the tracked frames (extrapolated past the newest by its last slope).
+  std::optional<double> visionAt(double t_s) const;
 
   CompressConfig m_config;
   Phase m_phase = Phase::Baseline;
@@ -195,6 +223,13 @@ class CompressTask final : public Task {
   double m_min_shaped_um_s = 0.0;  ///< the lowest shaped speed commanded
   int m_shaped_ticks = 0;
   std::vector<double> m_row_speed_um_s;  ///< the speed commanded during each row
+  // Vision (vision_camera set).
+  std::shared_ptr<vision::ContactFlow> m_flow;
+  std::uint64_t m_flow_seq = 0;
+  double m_um_per_px = 0.0;                         ///< along the push's image direction
+  std::vector<std::pair<double, double>> m_vision;  ///< (frame t s since start, um)
+  std::optional<double> m_vision_origin_um;         ///< at the contact instant
+  std::string m_vision_error;
   nlohmann::json m_result = nlohmann::json::object();
 };
 

@@ -16,6 +16,7 @@
 //   + the change when the force moves by the baseline's uncertainty (raw noise / sqrt(samples)),
 //     times 3: the drift correction takes two baselines, a constant offset goes into k2 most.
 // The two changes are measured by refitting the task's own rows (est::fitMembrane), perturbed.
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
@@ -253,6 +254,78 @@ TEST(EmbryoSim, TheShippedEmbryoWorkstationLoadsAndCompresses) {
   EXPECT_NEAR(r.json["metrics"]["k1_uN_per_um"].get<double>(), e.k1_uN_per_um,
               0.01 * e.k1_uN_per_um)
       << r.out;
+}
+
+}  // namespace
+}  // namespace umanip
+
+namespace umanip {
+namespace {
+
+// Deformation from vision (5.2.3): the contact point and the body tracked by Lucas-Kanade in the
+// fine camera. The bound on its error against the simulator's true indentation: the Jacobian's
+// scale, measured by the session's bootstrap (about 1 % of the indentation), plus the tracker's
+// noise (0.25 px of the fine camera at the rig's zoom: the rendering's read and shot noise on a
+// 21 px window, median of the points).
+EmbryoRigOptions visionOptions() {
+  EmbryoRigOptions o = fastOptions();
+  o.task.max_force_uN = 250.0;  // ~45 um: the frames are 480 x 360 and rendered, ~10 s a run
+  o.task.vision_camera = "fine";
+  o.task.deformation = "vision";
+  return o;
+}
+
+double rmsAgainstTruth(const EmbryoRun& run, double CompressSample::*field) {
+  double se = 0.0;
+  int n = 0;
+  for (std::size_t i = 0; i < run.samples.size(); ++i) {
+    // An indentation is not negative: a gap (the probe off the membrane) counts as 0.
+    const CompressSample& r = run.samples[i];
+    const double x = std::max(0.0, r.*field), t = run.true_x_um[i];
+    if (!r.held && std::isfinite(x) && std::isfinite(t) && (x > 0.0 || t > 0.0)) {
+      se += std::pow(x - t, 2);
+      ++n;
+    }
+  }
+  return n > 0 ? std::sqrt(se / n) : NAN;
+}
+
+TEST(EmbryoSim, VisionMeasuresTheIndentationAsTheEncodersDoOnAFirmlyHeldEmbryo) {
+  const EmbryoRigOptions o = visionOptions();
+  auto run = runEmbryoCompression(defaultConfig(), 1, o);
+  ASSERT_TRUE(run) << run.error().toString();
+  ASSERT_EQ(run->phase, TaskPhase::Succeeded) << run->message << run->result.dump();
+  EXPECT_EQ(run->result["deformation_used"], "vision") << run->result.dump();
+  const double um_per_px = run->result["vision_um_per_px"].get<double>();
+  const double bound = 0.01 * run->result["max_indentation_um"].get<double>() + 0.25 * um_per_px;
+  const double ev = rmsAgainstTruth(*run, &CompressSample::x_vision_um);
+  const double ee = rmsAgainstTruth(*run, &CompressSample::x_encoder_um);
+  std::printf("vision rms %.3g um, encoders rms %.3g um, bound %.3g um (%.3g um/px)\n", ev, ee,
+              bound, um_per_px);
+  EXPECT_LT(ev, bound);
+  EXPECT_LT(run->result["vision_vs_encoders_rms_um"].get<double>(), bound + ee);
+  // The fit on the vision's indentation still finds the membrane.
+  EXPECT_NEAR(run->result["params"]["k1_uN_per_um"].get<double>(), o.embryo.k1_uN_per_um,
+              0.05 * o.embryo.k1_uN_per_um);
+}
+
+TEST(EmbryoSim, VisionSeesTheBodyGiveWayInTheGripperThatTheEncodersCannot) {
+  EmbryoRigOptions o = visionOptions();
+  o.embryo.gripper_penetration = true;
+  o.embryo.penetration_max_um = 25.0;  // thesis 5.2: a 25 um offset
+  o.embryo.penetration_rate_per_s = 0.4;
+  auto run = runEmbryoCompression(defaultConfig(), 2, o);
+  ASSERT_TRUE(run) << run.error().toString();
+  ASSERT_EQ(run->phase, TaskPhase::Succeeded) << run->message << run->result.dump();
+  EXPECT_EQ(run->result["deformation_used"], "vision");
+  const double um_per_px = run->result["vision_um_per_px"].get<double>();
+  const double bound = 0.01 * run->result["max_indentation_um"].get<double>() + 0.25 * um_per_px;
+  const double ev = rmsAgainstTruth(*run, &CompressSample::x_vision_um);
+  const double ee = rmsAgainstTruth(*run, &CompressSample::x_encoder_um);
+  std::printf("penetration: vision rms %.3g um, encoders rms %.3g um, bound %.3g um\n", ev, ee,
+              bound);
+  EXPECT_LT(ev, bound);
+  EXPECT_GT(ee, 5.0 * bound);  // the encoders count the body's motion as indentation
 }
 
 }  // namespace
