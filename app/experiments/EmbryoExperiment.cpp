@@ -323,8 +323,9 @@ Expected<ExperimentOutcome> runEmbryo(ExperimentContext& ctx) {
       const CompressSample& row = run->samples[i];
       // An indentation is not negative: a source that reads a gap (the probe off the membrane)
       // is compared as 0; rows in contact by the source or by the truth count.
-      const double v = std::max(0.0, pick(row)), t = run->true_x_um[i];
-      if (!row.held && std::isfinite(v) && std::isfinite(t) && (v > 0.0 || t > 0.0)) {
+      const double raw = pick(row), t = run->true_x_um[i];
+      const double v = std::max(0.0, raw);
+      if (!row.held && std::isfinite(raw) && std::isfinite(t) && (v > 0.0 || t > 0.0)) {
         se += (v - t) * (v - t);
         ++n;
       }

@@ -282,7 +282,7 @@ double rmsAgainstTruth(const EmbryoRun& run, double CompressSample::*field) {
     // An indentation is not negative: a gap (the probe off the membrane) counts as 0.
     const CompressSample& r = run.samples[i];
     const double x = std::max(0.0, r.*field), t = run.true_x_um[i];
-    if (!r.held && std::isfinite(x) && std::isfinite(t) && (x > 0.0 || t > 0.0)) {
+    if (!r.held && std::isfinite(r.*field) && std::isfinite(t) && (x > 0.0 || t > 0.0)) {
       se += std::pow(x - t, 2);
       ++n;
     }
