@@ -46,7 +46,7 @@ umanip_add_gtest(test_control
 
 umanip_add_gtest(test_calibration
   SOURCES unit/calibration/RotationTest.cpp unit/calibration/WeakPerspectiveTest.cpp
-          unit/calibration/CalibrationStoreTest.cpp
+          unit/calibration/CalibrationStoreTest.cpp unit/calibration/CalibrationInputTest.cpp
   LIBS umanip_calibration LABELS unit)
 
 umanip_add_gtest(test_calibration_sim
@@ -108,6 +108,11 @@ umanip_add_gtest(test_engine
 umanip_add_gtest(test_sim_engine
   SOURCES sim/engine/ServoSimTest.cpp sim/engine/VirtualPatternSimTest.cpp
           sim/calibration/CalibrateExperimentSimTest.cpp
+  LIBS umanip_app_cli LABELS sim)
+
+# Every camera and tool of the calibrate experiment (issue 14), end to end.
+umanip_add_gtest(test_calibrate_tools_sim
+  SOURCES sim/calibration/CalibrateToolsSimTest.cpp
   LIBS umanip_app_cli LABELS sim)
 
 # The sweep through the real process runner: two runs of a short experiment as child processes.
@@ -206,6 +211,10 @@ if(UMANIP_BUILD_GUI)
             ui/ImageConvertTest.cpp ui/LogDeviceTest.cpp ui/ShellTest.cpp ui/SnapTest.cpp
     LIBS umanip_ui umanip_app_cli Qt6::Test LABELS ui)
   target_compile_definitions(test_ui PRIVATE UMANIP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+
+  umanip_add_gtest(test_calibration_wizard OWN_MAIN
+    SOURCES ui/main.cpp ui/CalibrationWizardTest.cpp
+    LIBS umanip_ui umanip_app_cli Qt6::Test LABELS ui)
 endif()
 
 # The package's desktop entry and AppStream metainfo, validated as distributions do.

@@ -22,6 +22,7 @@
 #include <QWidget>
 #include <qcustomplot.h>
 
+#include "ui/CalibrationWizard.h"
 #include "ui/CameraWidget.h"
 #include "ui/CompressionPanel.h"
 #include "ui/ContrastPanel.h"
@@ -241,14 +242,17 @@ void MainWindow::buildToolbar() {
       m_bridge->setZoom(z);
     }
   });
-  QAction* calibrate = tb->addAction(tr("Calibrate"));
+  QAction* calibrate = tb->addAction(tr("Calibrate..."));
   calibrate->setObjectName(QStringLiteral("calibrate"));
   calibrate->setToolTip(
-      tr("Calibrate the fine view against the probe stage: the probe traces a 5 x 5 grid over 60 % "
-         "of the image and the weak-perspective model is solved; servoing then uses it"));
+      tr("The calibration wizard: choose a camera and a method (a virtual pattern traced by the "
+         "probe, gripper or sample stage, or a glass grid), run it, review the result and accept "
+         "it (saved to the store, used at once)"));
   connect(calibrate, &QAction::triggered, this, [this] {
     if (m_bridge) {
-      m_bridge->calibrate();
+      auto* wizard = new CalibrationWizard(m_bridge, this);
+      wizard->setAttribute(Qt::WA_DeleteOnClose);
+      wizard->open();
     }
   });
   QAction* cancel = tb->addAction(tr("Cancel"));
@@ -507,8 +511,11 @@ void MainWindow::showSnapshot(umanip::SnapshotPtr snapshot) {
     m_zoom->setValue(s.optics->target_zoom);
     m_zoomFromUser = true;
   }
-  if (s.task.name == "virtual-pattern" && s.task.phase == TaskPhase::Succeeded &&
-      s.task.result.contains("calibration")) {
+  // A calibration in use: a task that saved it (or had no store to), or the wizard's acceptance.
+  const bool decided = s.task.result.contains("saved_to") || s.task.result.contains("not_saved");
+  if ((s.task.name == "virtual-pattern" || s.task.name == "glass-pattern" ||
+       s.task.name == "accept-calibration") &&
+      s.task.phase == TaskPhase::Succeeded && s.task.result.contains("calibration") && decided) {
     const nlohmann::json& c = s.task.result["calibration"];
     m_calibrationText =
         tr("calibrated: M %1, reprojection %2 px mean (%3 points)")

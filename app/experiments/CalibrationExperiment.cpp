@@ -3,6 +3,9 @@
 
 #include <algorithm>
 #include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <functional>
 #include <memory>
 #include <string>
 #include <vector>
@@ -72,28 +75,186 @@ nlohmann::json compareWithTruth(const calib::CalibrationResult& cal, const sim::
           {"reprojection_max_um", cal.reprojection.max_px * t.um_per_px}};
 }
 
+/// The tool's feature in the world now (the simulator's truth): the probe's tip, the gripper
+/// opening's centre, or the sphere the sample-stage pattern follows (the one placed at the view's
+/// centre: id 0).
+std::optional<Eigen::Vector3d> toolWorldUm(const sim::SimWorld& w, const std::string& tool) {
+  if (tool == "probe") {
+    return w.probeTipUm();
+  }
+  if (tool == "gripper") {
+    return w.gripperCentreUm();
+  }
+  for (const sim::SphereTruth& sp : w.spheres()) {
+    if (sp.id == 0) {
+      return Eigen::Vector3d(sp.x_um, sp.y_um, sp.z_um);
+    }
+  }
+  return std::nullopt;
+}
+
+/// Where the camera sees the tool's feature (truth): the probe's visible apex, the others'
+/// projection.
+std::optional<Eigen::Vector2d> toolTruthPx(const sim::SimWorld& w, const std::string& camera,
+                                           const std::string& tool) {
+  if (tool == "probe") {
+    if (auto a = w.probeTipApex(camera)) {
+      return Eigen::Vector2d(a->u_px, a->v_px);
+    }
+    return std::nullopt;
+  }
+  auto p = toolWorldUm(w, tool);
+  if (!p) {
+    return std::nullopt;
+  }
+  if (auto q = w.projectUnbounded(camera, *p)) {
+    return Eigen::Vector2d(q->u_px, q->v_px);
+  }
+  return std::nullopt;
+}
+
+/// The true image-to-stage Jacobian of (camera, tool's stage) at the feature now: the stages move
+/// their tools rigidly (x, y, z; the sample stage's x, y), by finite differences of the projection.
+ImageJacobian trueToolJacobian(const sim::SimWorld& w, const std::string& camera,
+                               const std::string& tool) {
+  ImageJacobian j = ImageJacobian::Zero(2, 3);
+  auto p = toolWorldUm(w, tool);
+  if (!p) {
+    return j;
+  }
+  auto p0 = w.projectUnbounded(camera, *p);
+  for (int i = 0; i < (tool == "sample" ? 2 : 3) && p0; ++i) {
+    Eigen::Vector3d d = Eigen::Vector3d::Zero();
+    d(i) = 5.0;
+    if (auto p1 = w.projectUnbounded(camera, *p + d)) {
+      j.col(i) = Eigen::Vector2d(p1->u_px - p0->u_px, p1->v_px - p0->v_px) / 5.0;
+    }
+  }
+  return j;
+}
+
+/// The scene of a virtual pattern: the tool's feature at the camera's view centre, in focus, the
+/// view clear (no spheres or dust, as in the thesis) unless scene=configured; the other tools moved
+/// out of the way.
+std::function<Status(sim::SimWorld&)> virtualScene(const std::string& camera,
+                                                   const std::string& tool, double zoom,
+                                                   bool clear) {
+  return [=](sim::SimWorld& w) -> Status {
+    if (clear || tool == "sample") {
+      w.setSpheres({});
+      w.clearDust();
+    }
+    const sim::CameraTruth fine = w.cameraTruth("fine");
+    const sim::CameraTruth cam = w.cameraTruth(camera);
+    const Eigen::Vector2d centre(0.5 * (cam.width - 1), 0.5 * (cam.height - 1));
+    if (tool == "probe") {
+      if (camera == "side") {
+        // At the side view's centre: the x-z point there on the side camera's focal plane (y).
+        auto p = w.worldAtPixel("side", centre.x(), centre.y(), cam.focus_z_um);
+        if (!p) {
+          return makeError(ErrorCode::Internal,
+                           "calibrate: no world point at the side view's centre");
+        }
+        return w.placeProbeTipUm(*p);
+      }
+      return probeAtViewCentre(zoom, 0.0, clear)(w);
+    }
+    // The probe out of the top views (2 mm back along +y and up), the tool at the view's centre.
+    {
+      std::vector<double> pr = w.stageTruthUm("probe");
+      pr[1] += 2500.0;
+      pr[2] += 500.0;
+      if (Status st = w.placeStageUm("probe", pr); !st) {
+        return st.withContext("calibrate: moving the probe aside");
+      }
+    }
+    auto p = w.worldAtPixel(camera, centre.x(), centre.y(), fine.focus_z_um);
+    if (!p) {
+      return makeError(ErrorCode::Internal, "calibrate: no world point at the view's centre");
+    }
+    if (tool == "gripper") {
+      const Eigen::Vector3d move = *p - w.gripperCentreUm();
+      std::vector<double> g = w.stageTruthUm("gripper");
+      for (int i = 0; i < 3; ++i) {
+        g[static_cast<std::size_t>(i)] += move(i);
+      }
+      return w.placeStageUm("gripper", g).withContext("calibrate: placing the gripper");
+    }
+    // The sample stage at its start: the sample frame is the world's (plus its offset), so a
+    // sphere placed at the view centre's world point.
+    w.setSpheres({sim::SphereSpec{p->x(), p->y(), 70.0}});
+    return {};
+  };
+}
+
+/// correspondences.csv of the run folder: world x, y, z (um; the stage's encoders), image u, v
+/// (px), and whether the point was used in the fit, held out, or dropped as an outlier.
+Status writeCorrespondences(RunFolder* run, const nlohmann::json& corr) {
+  if (!run) {
+    return {};
+  }
+  const std::filesystem::path path = run->dir() / "correspondences.csv";
+  std::ofstream f(path);
+  if (!f) {
+    return makeError(ErrorCode::Io, "calibrate: cannot write " + path.string());
+  }
+  f << "x_um,y_um,z_um,u_px,v_px,role\n";
+  for (const auto& c : corr) {
+    f << formatNumber(c["world_um"][0].get<double>()) << ','
+      << formatNumber(c["world_um"][1].get<double>()) << ','
+      << formatNumber(c["world_um"][2].get<double>()) << ','
+      << formatNumber(c["image_px"][0].get<double>()) << ','
+      << formatNumber(c["image_px"][1].get<double>()) << ',' << c["role"].get<std::string>()
+      << '\n';
+  }
+  f.flush();
+  if (!f) {
+    return makeError(ErrorCode::Io, "calibrate: writing " + path.string() + " failed");
+  }
+  return {};
+}
+
 Expected<ExperimentOutcome> runVirtual(ExperimentContext& ctx) {
   const double zoom = ctx.params.number("zoom");
+  const std::string camera = ctx.params.text("camera");
+  const std::string tool = ctx.params.text("tool");
   // The thesis calibrates the probe in free space: no spheres or dust under the grid (scene=clear,
   // the default); scene=configured keeps the config's spheres and dust, as an operator would have.
   const bool clear = ctx.params.text("scene") == "clear";
   SimBenchOptions bo;
   bo.zoom = zoom;
   bo.run = ctx.run;
-  bo.scene = probeAtViewCentre(zoom, 0.0, clear);
+  bo.scene = virtualScene(camera, tool, zoom, clear);
+  bo.find_probe_tip = tool == "probe" && camera == "fine";
   auto bench = openSimBench(ctx.config, ctx.seed, bo);
   if (!bench) {
     return bench.error();
   }
   SimBench& b = *bench;
   sim::SimWorld& world = *b.world;
+  // The tool's pipeline finds it first (the side view's template, the gripper's opening).
+  const std::string feature = tool == "gripper"                     ? "gripper_centre"
+                              : tool == "probe" && camera == "side" ? "probe_tip_side"
+                                                                    : "";
+  if (!feature.empty()) {
+    if (Status s = b.session->waitForFeature(feature, 5.0); !s) {
+      return s.withContext("calibrate: " + tool + " in camera '" + camera + "'");
+    }
+  } else if (!bo.find_probe_tip) {
+    if (Status s = b.session->tick(3); !s) {
+      return s;
+    }
+  }
 
   const int grid_n = static_cast<int>(ctx.params.integer("grid"));
-  nlohmann::json params = {{"grid", grid_n},
+  nlohmann::json params = {{"camera", camera},
+                           {"tool", tool},
+                           {"grid", grid_n},
                            {"span_fraction", ctx.params.number("span_fraction")},
                            {"frames_per_point", ctx.params.integer("frames_per_point")},
                            {"layers", ctx.params.integer("layers")},
-                           {"layer_step_um", ctx.params.number("layer_step_um")}};
+                           {"layer_step_um", ctx.params.number("layer_step_um")},
+                           {"heldout", ctx.params.integer("heldout")}};
   auto made = b.session->tasks().make("calibrate", params);
   if (!made) {
     return made.error();
@@ -118,22 +279,35 @@ Expected<ExperimentOutcome> runVirtual(ExperimentContext& ctx) {
                      "calibrate: the virtual pattern did not succeed: " + state->message);
   }
   const calib::CalibrationResult& cal = *task->calibration();
-  ExperimentOutcome out;
-  out.metrics = compareWithTruth(cal, world.cameraTruth("fine"), out.ground_truth);
   const nlohmann::json& res = state->result;
+  if (Status s =
+          writeCorrespondences(ctx.run, res.value("correspondences", nlohmann::json::array()));
+      !s) {
+    return s;
+  }
+  ExperimentOutcome out;
+  out.metrics = compareWithTruth(cal, world.cameraTruth(camera), out.ground_truth);
   out.metrics["points"] = res.value("points", 0);
   out.metrics["dropped"] = res.value("dropped", 0);
   out.metrics["time_s"] = res.value("time_s", 0.0);
+  out.metrics["heldout_task_rms_px"] = res.value("heldout_rms_px", nlohmann::json());
+  if (cal.uncertainty) {
+    out.metrics["uncertainty"] = cal.uncertainty->toJson();
+  }
 
-  // The calibrated Jacobian against the simulator's (finite differences of the true optics).
-  const ImageJacobian j_true = trueProbeJacobian(world);
+  // The calibrated Jacobian against the simulator's (finite differences of the true optics), on
+  // the two plane axes (the normal axis of a coplanar pattern is not observed: zero).
+  const ImageJacobian j_true = trueToolJacobian(world, camera, tool);
   const ImageJacobian& j_cal = task->jacobian();
-  // The plane columns (x, y): the z column of a coplanar pattern is not observed (zero).
-  out.metrics["jacobian_error_pct"] =
-      100.0 * (j_cal.leftCols(2) - j_true.leftCols(2)).norm() / j_true.leftCols(2).norm();
+  const int a0 = 0, a1 = camera == "side" ? 2 : 1;
+  Eigen::Matrix2d jc, jt;
+  jc << j_cal.col(a0), j_cal.col(a1);
+  jt << j_true.col(a0), j_true.col(a1);
+  out.metrics["jacobian_error_pct"] = 100.0 * (jc - jt).norm() / jt.norm();
 
-  // With the calibrated Jacobian (the engine installed it): a 50 px step, accuracy vs truth.
-  {
+  // With the calibrated Jacobian (the engine installed it): a 50 px step, accuracy vs truth (the
+  // probe in the fine view: the one the servo tracks).
+  if (tool == "probe" && camera == "fine") {
     auto t0 = b.truthTipPx();
     const PointPx target{t0->u_px + 50.0, t0->v_px};
     auto sn =
@@ -147,10 +321,11 @@ Expected<ExperimentOutcome> runVirtual(ExperimentContext& ctx) {
   }
 
   // Predictions at points the model was not calibrated on: the stage placed between the grid's
-  // points (half a cell off), the true visible tip against the model's projection of the encoders.
+  // points (half a cell off), the true feature against the model's projection of the encoders.
   ErrorAccum held;
   {
-    const auto s0 = world.stageTruthUm("probe");
+    const std::string stage = tool == "probe" ? "probe" : tool;
+    const auto s0 = world.stageTruthUm(stage);
     const std::vector<calib::Correspondence>& grid = task->points();
     Eigen::Vector3d lo = grid.front().world_um, hi = lo;
     for (const auto& c : grid) {
@@ -161,18 +336,22 @@ Expected<ExperimentOutcome> runVirtual(ExperimentContext& ctx) {
     for (int i = 0; i < n; ++i) {
       for (int j = 0; j < n; ++j) {
         std::vector<double> s = s0;
-        s[0] = lo.x() + (i + 0.5) * (hi.x() - lo.x()) / n;
-        s[1] = lo.y() + (j + 0.5) * (hi.y() - lo.y()) / n;
-        s[2] = lo.z();
-        if (Status st = world.placeStageUm("probe", s); !st) {
+        s[static_cast<std::size_t>(a0)] = lo(a0) + (i + 0.5) * (hi(a0) - lo(a0)) / n;
+        s[static_cast<std::size_t>(a1)] = lo(a1) + (j + 0.5) * (hi(a1) - lo(a1)) / n;
+        const int normal = camera == "side" ? 1 : 2;
+        if (tool != "sample") {
+          s[static_cast<std::size_t>(normal)] = lo(normal);
+        }
+        if (Status st = world.placeStageUm(stage, s); !st) {
           return st.withContext("calibrate: held-out point");
         }
-        auto truth = world.probeTipApex("fine");
+        auto truth = toolTruthPx(world, camera, tool);
         if (!truth) {
           continue;
         }
-        const Eigen::Vector2d pred = cal.model.projectPx(Eigen::Vector3d(s[0], s[1], s[2]));
-        held.add(std::hypot(pred.x() - truth->u_px, pred.y() - truth->v_px));
+        const Eigen::Vector3d enc(s[0], s[1], s.size() > 2 ? s[2] : 0.0);
+        const Eigen::Vector2d pred = cal.model.projectPx(enc);
+        held.add((pred - *truth).norm());
       }
     }
   }
@@ -180,14 +359,16 @@ Expected<ExperimentOutcome> runVirtual(ExperimentContext& ctx) {
   out.metrics["heldout_max_px"] = held.max;
   out.ground_truth["heldout_points"] = held.n;
   out.ground_truth["calibration"] = cal.toJson();
-  out.ground_truth["um_per_px"] = world.cameraTruth("fine").um_per_px;
+  out.ground_truth["um_per_px"] = world.cameraTruth(camera).um_per_px;
   out.ground_truth["zoom"] = zoom;
+  out.ground_truth["camera"]["name"] = camera;
+  out.ground_truth["tool"] = tool;
   out.ground_truth["jacobian_true_px_per_um"] = {{j_true(0, 0), j_true(0, 1), j_true(0, 2)},
                                                  {j_true(1, 0), j_true(1, 1), j_true(1, 2)}};
   // Goals: the thesis's virtual-pattern reprojection at 3x was 0.67 um mean (table 5.7); ours
   // must predict unseen points to 0.2 px and the magnification to 0.5 %.
   out.passed = held.rmse() <= 0.2 && std::abs(out.metrics["M_error_pct"].get<double>()) <= 0.5 &&
-               out.metrics["servo_settled"].get<bool>();
+               out.metrics.value("servo_settled", true);
   ctx.progress(1.0, "done");
   return out;
 }
@@ -318,6 +499,18 @@ Expected<ExperimentOutcome> runGlass(ExperimentContext& ctx, const std::string& 
 
 Expected<ExperimentOutcome> runCalibrate(ExperimentContext& ctx) {
   const std::string pattern = ctx.params.text("pattern");
+  const std::string camera = ctx.params.text("camera");
+  const std::string tool = ctx.params.text("tool");
+  if (pattern != "virtual" && tool != "probe") {
+    return makeError(ErrorCode::InvalidArgument,
+                     "calibrate: tool=" + tool + " is for pattern=virtual (a glass needs no tool)");
+  }
+  if (pattern != "virtual" && camera != "fine") {
+    return makeError(ErrorCode::InvalidArgument,
+                     "calibrate: pattern=" + pattern +
+                         " is measured under the fine camera (camera=" + camera +
+                         "): the glass lies in x-y, which the side view sees edge-on");
+  }
   if (pattern == "virtual") {
     return runVirtual(ctx);
   }
@@ -356,6 +549,31 @@ void registerCalibrationExperiment(ExperimentRegistry& registry) {
        {"clear", "configured"},
        "",
        "virtual pattern: clear (no spheres or dust, as in the thesis) or the config's scene"},
+      {"camera",
+       ParamType::Text,
+       "fine",
+       0,
+       0,
+       {"fine", "coarse", "side"},
+       "",
+       "the camera calibrated (virtual pattern; side: the x-z plane, table 5.5)"},
+      {"tool",
+       ParamType::Text,
+       "probe",
+       0,
+       0,
+       {"probe", "gripper", "sample"},
+       "",
+       "virtual pattern: the tool whose stage is calibrated (probe: coarse, fine, side; gripper: "
+       "fine; sample: a sphere on the sample stage, fine or coarse)"},
+      {"heldout",
+       ParamType::Integer,
+       4,
+       0,
+       50,
+       {},
+       "",
+       "virtual pattern: points measured at cell centres and never used in the fit"},
       {"grid", ParamType::Integer, 5, 4, 15, {}, "", "virtual pattern: grid points per side"},
       {"span_fraction",
        ParamType::Number,

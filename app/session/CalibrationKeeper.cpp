@@ -177,16 +177,21 @@ Expected<std::string> CalibrationKeeper::accept(const std::string& camera, const
   r.zoom = zoomed(camera) ? zoom.value_or(1.0) : 1.0;
   r.method = method;
   r.model = result.model;
-  Eigen::Matrix<double, 2, 3> j3 = Eigen::Matrix<double, 2, 3>::Zero();
-  for (Eigen::Index c = 0; c < std::min<Eigen::Index>(3, j.cols()); ++c) {
-    j3.col(c) = j.col(c);
+  if (j.size() > 0) {  // none: the glass is no stage
+    Eigen::Matrix<double, 2, 3> j3 = Eigen::Matrix<double, 2, 3>::Zero();
+    for (Eigen::Index c = 0; c < std::min<Eigen::Index>(3, j.cols()); ++c) {
+      j3.col(c) = j.col(c);
+    }
+    r.jacobian_px_per_um = j3;
   }
-  r.jacobian_px_per_um = j3;
   r.residuals.reprojection_mean_px = result.reprojection.mean_px;
   r.residuals.reprojection_std_px = result.reprojection.std_px;
   r.residuals.reprojection_max_px = result.reprojection.max_px;
   r.residuals.points_used = static_cast<int>(result.reprojection.errors_px.size());
   r.residuals.points_dropped = notes.value("dropped", 0);
+  if (notes.contains("heldout_rms_px") && notes["heldout_rms_px"].is_number()) {
+    r.residuals.heldout_rms_px = notes["heldout_rms_px"].get<double>();
+  }
   r.notes = notes.is_object() ? notes : nlohmann::json::object();
   r.program_version = m_version;
   auto saved = m_store->save(std::move(r));

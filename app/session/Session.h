@@ -158,6 +158,9 @@ class Session {
   Status openRecord();
   Expected<std::shared_ptr<Perception>> buildPerception();
   void registerTasks();
+  /// "calibrate" (virtual pattern, every camera and tool), "calibrate-glass",
+  /// "accept-calibration" (SessionCalibration.cpp).
+  void registerCalibrationTasks();
 
   nlohmann::json m_config;
   SessionOptions m_options;

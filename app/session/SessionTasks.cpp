@@ -6,7 +6,6 @@
 #include <algorithm>
 #include <cmath>
 
-#include "app/session/CalibrationKeeper.h"
 #include "app/session/ProbeAxis.h"
 #include "app/session/Session.h"
 #include "core/perception/ProbeTipPipeline.h"
@@ -15,7 +14,6 @@
 #include "core/tasks/JacobianBootstrap.h"
 #include "core/tasks/PushTask.h"
 #include "core/tasks/ServoTask.h"
-#include "core/tasks/VirtualPatternTask.h"
 
 namespace umanip {
 
@@ -229,64 +227,7 @@ void Session::registerTasks() {
         return std::shared_ptr<Task>(std::make_shared<AutofocusTask>(c));
       });
 
-  std::shared_ptr<CalibrationKeeper> keeper = m_keeper;
-  const double pixel_um = m_devices.cameras.count(cam0) && m_devices.cameras.at(cam0)
-                              ? m_devices.cameras.at(cam0)->pixelSizeUm()
-                              : 0.0;
-  (void)m_tasks.add(
-      "calibrate",
-      "calibrate the probe's camera against the probe stage by a virtual pattern (4.2.2); the "
-      "result is used at once and saved to the calibration store",
-      [cam0, stage0, tip, locate_tip, keeper,
-       pixel_um](const nlohmann::json& p) -> Expected<std::shared_ptr<Task>> {
-        const std::string t = "calibrate";
-        if (Status s = checkParamKeys(
-                p, t, {"grid", "span_fraction", "layers", "layer_step_um", "frames_per_point"});
-            !s) {
-          return s;
-        }
-        if (!tip) {
-          return makeError(ErrorCode::InvalidState,
-                           "calibrate: this workstation has no probe camera and stage");
-        }
-        UMANIP_PARAM(grid, numberParam(p, t, "grid", 5));
-        UMANIP_PARAM(span, numberParam(p, t, "span_fraction", 0.6));
-        UMANIP_PARAM(layers, numberParam(p, t, "layers", 1));
-        UMANIP_PARAM(layer_step, numberParam(p, t, "layer_step_um", 20.0));
-        UMANIP_PARAM(frames, numberParam(p, t, "frames_per_point", 2));
-        if (grid != std::floor(grid) || layers != std::floor(layers) || layers < 1 ||
-            frames != std::floor(frames)) {
-          return makeError(ErrorCode::InvalidArgument,
-                           "calibrate: grid, layers and frames_per_point must be whole numbers");
-        }
-        VirtualPatternConfig c;
-        c.camera = cam0;
-        c.stage = stage0;
-        c.pixel_um = pixel_um;
-        c.grid_u = c.grid_v = static_cast<int>(grid);
-        c.span_fraction = span;
-        c.frames_per_point = static_cast<int>(frames);
-        c.layer_offsets_um.clear();
-        for (int i = 0; i < static_cast<int>(layers); ++i) {
-          c.layer_offsets_um.push_back(i * layer_step);
-        }
-        c.locate = locate_tip;
-        const std::string cam = cam0, stage = stage0;
-        const int n_layers = static_cast<int>(layers);
-        c.accept = [keeper, cam, stage, n_layers](
-                       const calib::CalibrationResult& r, const ImageJacobian& j,
-                       std::optional<double> zoom, const nlohmann::json& result) {
-          nlohmann::json notes = {{"pattern", "virtual, probe"},
-                                  {"layers", n_layers},
-                                  {"points", result.value("points", 0)},
-                                  {"dropped", result.value("dropped", 0)}};
-          return keeper->accept(cam, stage, "virtual-pattern", r, j, zoom, notes);
-        };
-        if (Status s = checkVirtualPatternConfig(c); !s) {
-          return s;
-        }
-        return std::shared_ptr<Task>(std::make_shared<VirtualPatternTask>(c));
-      });
+  registerCalibrationTasks();
 
   (void)m_tasks.add(
       "push",

@@ -136,36 +136,61 @@ double cost(const Params& x, const std::vector<Eigen::Vector3d>& q,
   return c;
 }
 
+/// The pixel residuals and their Jacobian at x over M, kappa1 (when estimated), a rotation
+/// increment R <- exp([w]x) R and t.
+void residualJacobian(const Params& x, const std::vector<Eigen::Vector3d>& q,
+                      const std::vector<Eigen::Vector2d>& uv_um, double pixel_um, bool estimate_k,
+                      Eigen::MatrixXd& J, Eigen::VectorXd& r) {
+  const int np = estimate_k ? 7 : 6;
+  const auto n = static_cast<Eigen::Index>(q.size());
+  J.resize(2 * n, np);
+  r.resize(2 * n);
+  for (Eigen::Index i = 0; i < n; ++i) {
+    const auto k = static_cast<std::size_t>(i);
+    const PointProjection pp = projectPoint(x.M, x.k, x.R, x.t, q[k]);
+    const Eigen::Matrix2d G = pp.Ainv / pixel_um;
+    const Eigen::Vector3d rq = x.R * q[k];
+    Eigen::Matrix<double, 2, 3> dw;  // d(R q)[0:2] / dw = -[R q]x, first two rows
+    dw << 0.0, rq(2), -rq(1), -rq(2), 0.0, rq(0);
+    Eigen::Index col = 0;
+    J.block<2, 1>(2 * i, col++) = G * pp.xo;
+    if (estimate_k) {
+      J.block<2, 1>(2 * i, col++) = -G * (pp.u.squaredNorm() * pp.u);
+    }
+    J.block<2, 3>(2 * i, col) = x.M * G * dw;
+    col += 3;
+    J.block<2, 2>(2 * i, col) = x.M * G;
+    r.segment<2>(2 * i) = (pp.u - uv_um[k]) / pixel_um;
+  }
+}
+
+/// x moved by the increment dx (the layout of residualJacobian's columns).
+Params applyStep(const Params& x, const Eigen::VectorXd& dx, bool estimate_k) {
+  Params y = x;
+  Eigen::Index col = 0;
+  y.M += dx(col++);
+  if (estimate_k) {
+    y.k += dx(col++);
+  }
+  y.R = expRotation(dx.segment<3>(col)) * x.R;
+  col += 3;
+  y.t += dx.segment<2>(col);
+  return y;
+}
+
 /// Levenberg-Marquardt (Marquardt's diagonal scaling) on the pixel residuals over M, kappa1 (when
 /// estimated), a rotation increment R <- exp([w]x) R (three parameters, the same three degrees of
 /// freedom as the angles, without gimbal lock: the side camera sits at gamma ~ -90) and t.
 /// Returns the number of accepted steps.
 int refine(Params& x, const std::vector<Eigen::Vector3d>& q,
            const std::vector<Eigen::Vector2d>& uv_um, double pixel_um, bool estimate_k) {
-  const int np = estimate_k ? 7 : 6;
-  const auto n = static_cast<Eigen::Index>(q.size());
   double c = cost(x, q, uv_um, pixel_um);
   double lambda = 1e-3;
   int iterations = 0;
-  Eigen::MatrixXd J(2 * n, np);
-  Eigen::VectorXd r(2 * n);
+  Eigen::MatrixXd J;
+  Eigen::VectorXd r;
   for (int it = 0; it < 200 && std::isfinite(c) && c > 0.0; ++it) {
-    for (Eigen::Index i = 0; i < n; ++i) {
-      const PointProjection pp = projectPoint(x.M, x.k, x.R, x.t, q[i]);
-      const Eigen::Matrix2d G = pp.Ainv / pixel_um;
-      const Eigen::Vector3d rq = x.R * q[i];
-      Eigen::Matrix<double, 2, 3> dw;  // d(R q)[0:2] / dw = -[R q]x, first two rows
-      dw << 0.0, rq(2), -rq(1), -rq(2), 0.0, rq(0);
-      Eigen::Index col = 0;
-      J.block<2, 1>(2 * i, col++) = G * pp.xo;
-      if (estimate_k) {
-        J.block<2, 1>(2 * i, col++) = -G * (pp.u.squaredNorm() * pp.u);
-      }
-      J.block<2, 3>(2 * i, col) = x.M * G * dw;
-      col += 3;
-      J.block<2, 2>(2 * i, col) = x.M * G;
-      r.segment<2>(2 * i) = (pp.u - uv_um[i]) / pixel_um;
-    }
+    residualJacobian(x, q, uv_um, pixel_um, estimate_k, J, r);
     const Eigen::MatrixXd H = J.transpose() * J;
     const Eigen::VectorXd g = J.transpose() * r;
     const Eigen::VectorXd D = H.diagonal().cwiseMax(1e-12 * H.diagonal().maxCoeff());
@@ -175,15 +200,7 @@ int refine(Params& x, const std::vector<Eigen::Vector3d>& q,
       Eigen::MatrixXd Hd = H;
       Hd.diagonal() += lambda * D;
       const Eigen::VectorXd dx = Hd.ldlt().solve(-g);
-      Params y = x;
-      Eigen::Index col = 0;
-      y.M += dx(col++);
-      if (estimate_k) {
-        y.k += dx(col++);
-      }
-      y.R = expRotation(dx.segment<3>(col)) * x.R;
-      col += 3;
-      y.t += dx.segment<2>(col);
+      const Params y = applyStep(x, dx, estimate_k);
       c_new = dx.allFinite() ? cost(y, q, uv_um, pixel_um) : c;
       if (std::isfinite(c_new) && c_new < c) {
         x = y;
@@ -204,6 +221,86 @@ int refine(Params& x, const std::vector<Eigen::Vector3d>& q,
     }
   }
   return iterations;
+}
+
+/// The reported parameters (M, kappa1, alpha, beta, gamma in degrees, t of the world origin) of
+/// working-frame parameters x (world points p = Q q + centroid).
+Eigen::Matrix<double, 7, 1> reported(const Params& x, const Eigen::Matrix3d& Q,
+                                     const Eigen::Vector3d& centroid) {
+  const Eigen::Matrix3d R = x.R * Q.transpose();
+  const Eigen::Vector3d a = anglesFromRotation(R) / kDeg;
+  const Eigen::Vector2d t = x.t - R.topRows<2>() * centroid;
+  Eigen::Matrix<double, 7, 1> out;
+  out << x.M, x.k, a(0), a(1), a(2), t(0), t(1);
+  return out;
+}
+
+/// The covariance of the refined parameters propagated to the reported ones (ParameterUncertainty).
+std::optional<ParameterUncertainty> uncertaintyOf(const Params& x,
+                                                  const std::vector<Eigen::Vector3d>& q,
+                                                  const std::vector<Eigen::Vector2d>& uv_um,
+                                                  double pixel_um, bool estimate_k,
+                                                  const Eigen::Matrix3d& Q,
+                                                  const Eigen::Vector3d& centroid) {
+  Eigen::MatrixXd J;
+  Eigen::VectorXd r;
+  residualJacobian(x, q, uv_um, pixel_um, estimate_k, J, r);
+  const auto np = J.cols();
+  const auto dof = J.rows() - np;
+  if (dof <= 0 || !J.allFinite()) {
+    return std::nullopt;
+  }
+  const double s2 = r.squaredNorm() / static_cast<double>(dof);
+  // Scaled for conditioning: H = S (S^-1 J^T J S^-1) S with S the columns' norms.
+  Eigen::VectorXd cn = J.colwise().norm().transpose();
+  Eigen::MatrixXd cov = Eigen::MatrixXd::Constant(np, np, 0.0);
+  bool observed = (cn.array() > 0.0).all();
+  if (observed) {
+    const Eigen::MatrixXd Js = J * cn.cwiseInverse().asDiagonal();
+    Eigen::JacobiSVD<Eigen::MatrixXd> svd(Js, Eigen::ComputeThinU | Eigen::ComputeThinV);
+    const Eigen::VectorXd sv = svd.singularValues();
+    observed = sv(np - 1) > 1e-10 * sv(0);
+    if (observed) {
+      const Eigen::MatrixXd Vs = svd.matrixV() * sv.cwiseInverse().asDiagonal();
+      const Eigen::VectorXd ci = cn.cwiseInverse();
+      const Eigen::MatrixXd inner = Vs * Vs.transpose();
+      cov = s2 * (ci.asDiagonal() * inner * ci.asDiagonal());
+    }
+  }
+  // d(reported) / d(increment) by central differences (steps of about 1e-6 of each parameter's
+  // scale: M, kappa1 near zero, radians, um).
+  Eigen::MatrixXd D(7, np);
+  for (Eigen::Index c = 0; c < np; ++c) {
+    Eigen::VectorXd h = Eigen::VectorXd::Zero(np);
+    const double step = cn(c) > 0.0 ? 1e-4 / cn(c) : 1e-6;  // ~1e-4 px of change
+    h(c) = step;
+    Eigen::Matrix<double, 7, 1> d = (reported(applyStep(x, h, estimate_k), Q, centroid) -
+                                     reported(applyStep(x, -h, estimate_k), Q, centroid));
+    for (int a = 2; a <= 4; ++a) {
+      d(a) = std::remainder(d(a), 360.0);
+    }
+    D.col(c) = d / (2.0 * step);
+  }
+  ParameterUncertainty u;
+  u.sigma_px = std::sqrt(s2);
+  Eigen::Matrix<double, 7, 1> sd;
+  if (observed) {
+    const Eigen::MatrixXd C = D * cov * D.transpose();
+    sd = C.diagonal().cwiseMax(0.0).cwiseSqrt();
+  } else {
+    sd.setConstant(std::numeric_limits<double>::infinity());
+  }
+  if (!estimate_k) {
+    sd(1) = 0.0;
+  }
+  u.M = sd(0);
+  u.kappa1_per_um2 = sd(1);
+  u.alpha_deg = sd(2);
+  u.beta_deg = sd(3);
+  u.gamma_deg = sd(4);
+  u.tx_um = sd(5);
+  u.ty_um = sd(6);
+  return u;
 }
 
 Expected<double> field(const nlohmann::json& j, const char* key) {
@@ -339,8 +436,21 @@ Expected<WeakPerspectiveModel> WeakPerspectiveModel::fromJson(const nlohmann::js
   return m;
 }
 
+nlohmann::json ParameterUncertainty::toJson() const {
+  auto num = [](double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(); };
+  return {{"M", num(M)},
+          {"kappa1_per_um2", num(kappa1_per_um2)},
+          {"alpha_deg", num(alpha_deg)},
+          {"beta_deg", num(beta_deg)},
+          {"gamma_deg", num(gamma_deg)},
+          {"tx_um", num(tx_um)},
+          {"ty_um", num(ty_um)},
+          {"sigma_px", num(sigma_px)}};
+}
+
 nlohmann::json CalibrationResult::toJson() const {
   return {{"model", model.toJson()},
+          {"uncertainty", uncertainty ? uncertainty->toJson() : nlohmann::json()},
           {"reprojection",
            {{"mean_px", reprojection.mean_px},
             {"std_px", reprojection.std_px},
@@ -410,6 +520,27 @@ Expected<CalibrationResult> calibrateWeakPerspective(const std::vector<Correspon
     if (!c.image_px.allFinite()) {
       return invalid("correspondence " + std::to_string(i) + ": image_px = " + vec(c.image_px) +
                      " is not finite");
+    }
+  }
+
+  // A world point given twice (a station measured again, a feature indexed twice) is refused: the
+  // two observations would weigh one point double, and a second image position of one world point
+  // is a mislocation or a mix-up.
+  {
+    double extent = 0.0;
+    for (const Correspondence& c : points) {
+      extent = std::max(extent, (c.world_um - points.front().world_um).cwiseAbs().maxCoeff());
+    }
+    const double same = std::max(1e-9, 1e-9 * extent);
+    for (Eigen::Index i = 0; i < n; ++i) {
+      for (Eigen::Index j = i + 1; j < n; ++j) {
+        const auto a = static_cast<std::size_t>(i), b = static_cast<std::size_t>(j);
+        if ((points[a].world_um - points[b].world_um).cwiseAbs().maxCoeff() <= same) {
+          return invalid("correspondences " + std::to_string(i) + " and " + std::to_string(j) +
+                         " repeat the world point " + vec(points[a].world_um) + " um (seen at " +
+                         vec(points[a].image_px) + " and " + vec(points[b].image_px) + " px)");
+        }
+      }
     }
   }
 
@@ -596,6 +727,7 @@ Expected<CalibrationResult> calibrateWeakPerspective(const std::vector<Correspon
         x.R = mirrorTilt(x.R);
       }
     }
+    result.uncertainty = uncertaintyOf(x, q, uv, pixel, options.estimate_distortion, Q, centroid);
   }
 
   // Back to the world frame: x_o = R_w Q^T (p - c) + t_w = R p + (t_w - R[0:2, :] c).
@@ -613,6 +745,69 @@ Expected<CalibrationResult> calibrateWeakPerspective(const std::vector<Correspon
   result.condition_number = rsv(0) / rsv(nu - 2);
   result.reprojection = reprojectionErrors(m, points);
   return result;
+}
+
+// ---- outliers ----------------------------------------------------------------------------------
+
+std::string OutlierRule::describe() const {
+  return "a point whose reprojection error exceeds max(" + formatNumber(min_px) + " px, " +
+         formatNumber(factor) +
+         " x the median error) is dropped, the worst first and one at a time, and the model solved "
+         "again; more than " +
+         formatNumber(std::round(max_fraction * 1000.0) / 10.0) + " % of the points dropped fails";
+}
+
+Expected<RobustCalibration> calibrateRejectingOutliers(const std::vector<Correspondence>& points,
+                                                       const CalibrationOptions& options,
+                                                       const OutlierRule& rule) {
+  if (!(rule.factor >= 1.0) || !(rule.min_px >= 0.0) || !std::isfinite(rule.min_px) ||
+      !std::isfinite(rule.factor) || !(rule.max_fraction >= 0.0 && rule.max_fraction < 1.0)) {
+    return invalid("outlier rule: factor = " + formatNumber(rule.factor) +
+                   " (>= 1), min_px = " + formatNumber(rule.min_px) +
+                   " (>= 0), max_fraction = " + formatNumber(rule.max_fraction) + " (in [0, 1))");
+  }
+  RobustCalibration out;
+  out.used.resize(points.size());
+  for (std::size_t i = 0; i < points.size(); ++i) {
+    out.used[i] = i;
+  }
+  std::vector<Correspondence> kept = points;
+  auto cal = calibrateWeakPerspective(kept, options);
+  if (!cal) {
+    return cal.error();
+  }
+  const auto max_dropped =
+      static_cast<std::size_t>(std::floor(rule.max_fraction * static_cast<double>(points.size())));
+  while (true) {
+    const std::vector<double>& err = cal->reprojection.errors_px;
+    std::vector<double> e = err;
+    std::nth_element(e.begin(), e.begin() + static_cast<long>(e.size() / 2), e.end());
+    const double limit = std::max(rule.min_px, rule.factor * e[e.size() / 2]);
+    const auto worst =
+        static_cast<std::size_t>(std::max_element(err.begin(), err.end()) - err.begin());
+    if (!(err[worst] > limit)) {
+      break;
+    }
+    out.outliers.push_back(out.used[worst]);
+    out.outlier_errors_px.push_back(err[worst]);
+    out.used.erase(out.used.begin() + static_cast<long>(worst));
+    kept.erase(kept.begin() + static_cast<long>(worst));
+    if (out.outliers.size() > max_dropped) {
+      return invalid(std::to_string(out.outliers.size()) + " of " + std::to_string(points.size()) +
+                     " points are outliers (at most " + std::to_string(max_dropped) +
+                     " may be; the last " + formatNumber(std::round(err[worst] * 1000.0) / 1000.0) +
+                     " px off, limit " + formatNumber(std::round(limit * 1000.0) / 1000.0) +
+                     " px): the feature was mislocated, not a few points disturbed (rule: " +
+                     rule.describe() + ")");
+    }
+    cal = calibrateWeakPerspective(kept, options);
+    if (!cal) {
+      return invalid("without the " + std::to_string(out.outliers.size()) +
+                     " outliers: " + cal.error().message());
+    }
+  }
+  out.result = std::move(*cal);
+  return out;
 }
 
 }  // namespace umanip::calib

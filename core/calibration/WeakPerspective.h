@@ -92,9 +92,24 @@ struct ReprojectionStats {
   std::vector<double> errors_px;  ///< per correspondence, in input order
 };
 
+/// One standard deviation of each parameter, from the refined fit's covariance
+/// sigma^2 (J^T J)^-1 (J: the pixel residuals' Jacobian at the solution, sigma^2 = the sum of
+/// squared residuals / (2n - p), p the parameters estimated), propagated to the reported parameters
+/// (angles in the world frame, t of the world origin) by their derivatives. A parameter the points
+/// do not observe (the tilt of a coplanar pattern seen face-on) gets +inf.
+struct ParameterUncertainty {
+  double M = 0, kappa1_per_um2 = 0, alpha_deg = 0, beta_deg = 0, gamma_deg = 0, tx_um = 0,
+         ty_um = 0;
+  double sigma_px = 0;  ///< the residuals' standard deviation per image coordinate
+  /// {"M": ..., ...}; +inf as null ("not observed").
+  nlohmann::json toJson() const;
+};
+
 struct CalibrationResult {
   WeakPerspectiveModel model;
   ReprojectionStats reprojection;
+  /// With refine and more equations than parameters (2n > p).
+  std::optional<ParameterUncertainty> uncertainty;
   bool coplanar = false;          ///< the points lie on one plane (tilt sign not observed)
   int iterations = 0;             ///< of the refinement
   double condition_number = 0;    ///< of the RAC system (large: a poorly spread pattern)
@@ -104,15 +119,43 @@ struct CalibrationResult {
 /// Calibrates from at least 6 correspondences (5 unknowns of (4.13) plus one, and two more for
 /// M and kappa1); points off one plane need at least 7 (the 3-D RAC has 8 unknowns up to scale).
 /// Refuses: fewer points; non-finite values; collinear points; a bad pixel size or image centre;
-/// all points on one line through the image centre (the RAC is then degenerate); a prior_R that
-/// is not a rotation. Each error names the problem and the numbers (ErrorCode::InvalidArgument).
-/// The plane's frame of coplanar points has its normal oriented so that its largest component is
-/// positive (a glass pattern in the world x-y plane: the plane's frame is the world's, and
-/// r13 >= 0 is the thesis's rule).
+/// all points on one line through the image centre (the RAC is then degenerate); two
+/// correspondences of one world point (a repeated point); a prior_R that is not a rotation. Each
+/// error names the problem and the numbers (ErrorCode::InvalidArgument). The plane's frame of
+/// coplanar points has its normal oriented so that its largest component is positive (a glass
+/// pattern in the world x-y plane: the plane's frame is the world's, and r13 >= 0 is the thesis's
+/// rule).
 Expected<CalibrationResult> calibrateWeakPerspective(const std::vector<Correspondence>& points,
                                                      const CalibrationOptions& options);
 
 ReprojectionStats reprojectionErrors(const WeakPerspectiveModel& model,
                                      const std::vector<Correspondence>& points);
+
+/// The one outlier rule of every calibration (virtual patterns and glass grids alike): after a fit,
+/// the point with the largest reprojection error is an outlier when that error exceeds
+/// max(min_px, factor x the median error); it is dropped and the model solved again, one point at a
+/// time (an outlier pulls the fit towards itself and inflates its neighbours' errors), until no
+/// point is an outlier. More than max_fraction of the points dropped is a failure: the feature was
+/// mislocated, not a few points disturbed.
+struct OutlierRule {
+  double factor = 5.0;
+  double min_px = 0.5;
+  double max_fraction = 0.2;
+  /// The rule in words, with its numbers (shown to the operator and kept in the record).
+  std::string describe() const;
+};
+
+struct RobustCalibration {
+  CalibrationResult result;               ///< the fit on `used` (its errors_px in used's order)
+  std::vector<std::size_t> used;          ///< indices into the points given, in order
+  std::vector<std::size_t> outliers;      ///< dropped by the rule, in the order dropped
+  std::vector<double> outlier_errors_px;  ///< each outlier's error when it was dropped
+};
+
+/// calibrateWeakPerspective, then the outlier rule. Errors: those of the solver (named), an invalid
+/// rule, or too many outliers (naming how many, the limit and the rule).
+Expected<RobustCalibration> calibrateRejectingOutliers(const std::vector<Correspondence>& points,
+                                                       const CalibrationOptions& options,
+                                                       const OutlierRule& rule = {});
 
 }  // namespace umanip::calib

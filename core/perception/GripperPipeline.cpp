@@ -61,6 +61,18 @@ GripperPipeline::GripperPipeline(GripperPipelineConfig config)
   m_last.camera = m_config.camera;
 }
 
+Expected<Eigen::Vector2d> GripperPipeline::locate(const cv::Mat& image, const cv::Rect& roi) const {
+  if (!m_params) {
+    return makeError(ErrorCode::InvalidState,
+                     "gripper: the gripper has not been found in camera '" + m_config.camera + "'");
+  }
+  auto c = vision::detectGripperCentreTop(image, *m_params, roi);
+  if (!c) {
+    return c.error();
+  }
+  return Eigen::Vector2d(c->u_px, c->v_px);
+}
+
 void GripperPipeline::setRoiFromOpening(double opening_px) {
   m_roi_half = std::max(m_config.min_roi_half_px,
                         static_cast<int>(std::lround(m_config.roi_openings * opening_px)));

@@ -52,6 +52,10 @@ class GripperPipeline final : public Perception {
 
   /// Forget the gripper and search the image again (it was swapped or found wrongly). Any thread.
   void requestSearch() noexcept { m_search_requested.store(true); }
+  /// Locates the opening's centre in an image (searching roi; empty: the whole image) with the
+  /// found parameters: the locator of a virtual-pattern calibration with the gripper. InvalidState
+  /// before the gripper was found. Engine thread.
+  Expected<Eigen::Vector2d> locate(const cv::Mat& image, const cv::Rect& roi) const;
   /// The detector's parameters once the gripper was found (engine thread).
   const std::optional<vision::GripperTopParams>& params() const noexcept { return m_params; }
   int roiHalfPx() const noexcept { return m_roi_half; }

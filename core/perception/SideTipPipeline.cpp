@@ -112,6 +112,28 @@ Status SideTipPipeline::cutTemplate(const cv::Mat& image, const cv::Rect& patch,
   return {};
 }
 
+Expected<Eigen::Vector2d> SideTipPipeline::locate(const cv::Mat& image, const cv::Rect& roi) const {
+  if (!m_template) {
+    return makeError(
+        ErrorCode::InvalidState,
+        "side tip: no template of the probe's tip in camera '" + m_config.camera + "' yet");
+  }
+  const vision::ProbeTemplate& tmpl = *m_template;
+  cv::Rect search;
+  if (roi.area() > 0) {
+    const int tu = static_cast<int>(std::ceil(tmpl.tip_u_px));
+    const int tv = static_cast<int>(std::ceil(tmpl.tip_v_px));
+    search = cv::Rect(roi.x - tu, roi.y - tv, roi.width + tmpl.patch.cols + 1,
+                      roi.height + tmpl.patch.rows + 1) &
+             cv::Rect(0, 0, image.cols, image.rows);
+  }
+  auto m = vision::matchProbeTemplate(image, tmpl, search, m_config.min_score);
+  if (!m) {
+    return m.error();
+  }
+  return Eigen::Vector2d(m->tip_u_px, m->tip_v_px);
+}
+
 void SideTipPipeline::acquire(const PerceptionInput& in, const FramePtr& frame,
                               PerceptionOutput& out) {
   const cv::Mat& img = frame->image;

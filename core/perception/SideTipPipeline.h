@@ -63,6 +63,10 @@ class SideTipPipeline final : public Perception {
   /// Forget the template and find the probe again (automatic search). Any thread.
   void requestSearch() noexcept { m_search_requested.store(true); }
 
+  /// Locates the tip in an image by the template (searching roi, grown by the template's patch;
+  /// empty: the whole image): the locator of a virtual-pattern calibration of the side camera.
+  /// InvalidState before a template was cut. Engine thread.
+  Expected<Eigen::Vector2d> locate(const cv::Mat& image, const cv::Rect& roi) const;
   /// The template in use (engine thread); nullopt before one was cut.
   const std::optional<vision::ProbeTemplate>& probeTemplate() const noexcept { return m_template; }
   /// Where the template was cut: the tip in that frame (engine thread).

@@ -3,6 +3,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <functional>
 
 #include <Eigen/LU>
 
@@ -73,6 +74,18 @@ Status checkVirtualPatternConfig(const VirtualPatternConfig& c) {
       return s;
     }
   }
+  if (Status s = checkInRange(kWho, "pitch_um", c.pitch_um, 0.0, 1e5); !s) {
+    return s;
+  }
+  if (c.heldout_points < 0 || c.heldout_points > (c.grid_u - 1) * (c.grid_v - 1)) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "virtual pattern: heldout_points = " + std::to_string(c.heldout_points) +
+                         " must be in [0, " + std::to_string((c.grid_u - 1) * (c.grid_v - 1)) +
+                         "] (the cells of the grid)");
+  }
+  if (c.view_margin_px < 0) {
+    return makeError(ErrorCode::InvalidArgument, "virtual pattern: view_margin_px must be >= 0");
+  }
   if (c.search_half_px < 4) {
     return makeError(ErrorCode::InvalidArgument, "virtual pattern: search_half_px must be >= 4");
   }
@@ -116,11 +129,13 @@ Expected<std::vector<PlannedTarget>> VirtualPatternTask::start(const TaskContext
     m_stations.push_back(st);
   }
   m_planned_points =
-      3 + m_config.grid_u * m_config.grid_v * static_cast<int>(m_config.layer_offsets_um.size());
+      3 + m_config.grid_u * m_config.grid_v * static_cast<int>(m_config.layer_offsets_um.size()) +
+      m_config.heldout_points;
   m_next = 0;
   m_visit.reset();
   m_start = ctx.now;
   m_points.clear();
+  m_heldout.clear();
   m_boot_points.clear();
   m_dropped = 0;
   m_calibration.reset();
@@ -175,27 +190,93 @@ Status VirtualPatternTask::planAfterBootstrap() {
   }
   const Eigen::Vector2d home_px = b[0].image_px;
   const Eigen::Matrix2d inv = rough_j.inverse();
-  const Eigen::Vector2d centre(0.5 * (m_image_size.width - 1), 0.5 * (m_image_size.height - 1));
-  const Eigen::Vector2d span =
-      m_config.span_fraction * Eigen::Vector2d(m_image_size.width - 1, m_image_size.height - 1);
-  m_stations.clear();
-  for (double layer : m_config.layer_offsets_um) {
-    for (int j = 0; j < m_config.grid_v; ++j) {
-      for (int k = 0; k < m_config.grid_u; ++k) {
-        const int i = (j % 2 == 0) ? k : m_config.grid_u - 1 - k;  // serpentine: short moves
-        const Eigen::Vector2d p =
-            centre + Eigen::Vector2d((double(i) / (m_config.grid_u - 1) - 0.5) * span.x(),
-                                     (double(j) / (m_config.grid_v - 1) - 0.5) * span.y());
-        const Eigen::Vector2d d = inv * (p - home_px);
-        Station st{m_home_um, p, true};
-        st.target_um[static_cast<std::size_t>(m_config.plane_axes[0])] += d.x();
-        st.target_um[static_cast<std::size_t>(m_config.plane_axes[1])] += d.y();
-        if (m_config.normal_axis >= 0 && layer != 0.0) {
-          st.target_um[static_cast<std::size_t>(m_config.normal_axis)] += layer;
-        }
-        m_stations.push_back(st);
+  const Eigen::Vector2d size(m_image_size.width - 1, m_image_size.height - 1);
+  const Eigen::Vector2d centre = 0.5 * size;
+  const int gu = m_config.grid_u, gv = m_config.grid_v;
+  // The grid in stage offsets (plane axes) from home, indexed (i along u, j along v); fractional
+  // indices are the held-out cell centres.
+  std::function<Eigen::Vector2d(double, double)> offset;
+  if (m_config.pitch_um > 0.0) {
+    const Eigen::Vector2d d_centre = inv * (centre - home_px);
+    const double pitch = m_config.pitch_um;
+    // Which stage axis runs along the image's u: the one whose move moves the image most along u.
+    const bool swap = std::abs(rough_j(0, 1)) > std::abs(rough_j(0, 0));
+    offset = [=](double i, double j) -> Eigen::Vector2d {
+      const Eigen::Vector2d a((i - 0.5 * (gu - 1)) * pitch, (j - 0.5 * (gv - 1)) * pitch);
+      return d_centre + (swap ? Eigen::Vector2d(a.y(), a.x()) : a);
+    };
+  } else {
+    const Eigen::Vector2d span = m_config.span_fraction * size;
+    offset = [=](double i, double j) -> Eigen::Vector2d {
+      const Eigen::Vector2d p = centre + Eigen::Vector2d((i / (gu - 1) - 0.5) * span.x(),
+                                                         (j / (gv - 1) - 0.5) * span.y());
+      return Eigen::Vector2d(inv * (p - home_px));
+    };
+  }
+  auto station = [&](double i, double j, double layer) {
+    const Eigen::Vector2d d = offset(i, j);
+    Station st{m_home_um, Eigen::Vector2d(home_px + rough_j * d), true};
+    st.target_um[static_cast<std::size_t>(m_config.plane_axes[0])] += d.x();
+    st.target_um[static_cast<std::size_t>(m_config.plane_axes[1])] += d.y();
+    if (m_config.normal_axis >= 0 && layer != 0.0) {
+      st.target_um[static_cast<std::size_t>(m_config.normal_axis)] += layer;
+    }
+    return st;
+  };
+  // Every grid point must be seen (the rough Jacobian's prediction inside the view's margin);
+  // a grid that leaves the view is refused before the first point is visited.
+  {
+    Eigen::Vector2d lo = Eigen::Vector2d::Constant(1e300), hi = -lo;
+    for (double i : {0.0, double(gu - 1)}) {
+      for (double j : {0.0, double(gv - 1)}) {
+        const Eigen::Vector2d p = *station(i, j, 0.0).predicted_px;
+        lo = lo.cwiseMin(p);
+        hi = hi.cwiseMax(p);
       }
     }
+    const double m = m_config.view_margin_px;
+    if (lo.x() < m || lo.y() < m || hi.x() > size.x() - m || hi.y() > size.y() - m) {
+      std::string fit;
+      if (m_config.pitch_um > 0.0) {
+        const Eigen::Vector2d extent = hi - lo;
+        const double scale =
+            std::min((size.x() - 2 * m) / extent.x(), (size.y() - 2 * m) / extent.y());
+        fit = "; a pitch of at most " +
+              formatNumber(std::floor(m_config.pitch_um * scale * 10.0) / 10.0) + " um fits";
+      }
+      return makeError(
+          ErrorCode::OutOfRange,
+          "the " + std::to_string(gu) + " x " + std::to_string(gv) + " grid" +
+              (m_config.pitch_um > 0.0 ? " at " + formatNumber(m_config.pitch_um) + " um pitch"
+                                       : std::string()) +
+              " spans (" + formatNumber(std::round(lo.x())) + ", " +
+              formatNumber(std::round(lo.y())) + ") to (" + formatNumber(std::round(hi.x())) +
+              ", " + formatNumber(std::round(hi.y())) +
+              ") px: it leaves the field of view of camera '" + m_config.camera + "' (" +
+              std::to_string(m_image_size.width) + " x " + std::to_string(m_image_size.height) +
+              " px, margin " + std::to_string(m_config.view_margin_px) + " px)" + fit);
+    }
+  }
+  m_stations.clear();
+  for (double layer : m_config.layer_offsets_um) {
+    for (int j = 0; j < gv; ++j) {
+      for (int k = 0; k < gu; ++k) {
+        const int i = (j % 2 == 0) ? k : gu - 1 - k;  // serpentine: short moves
+        m_stations.push_back(station(i, j, layer));
+      }
+    }
+  }
+  // Held-out points: cell centres spread over the grid (a stride through the cells, row by row),
+  // on the first layer.
+  const int cells = (gu - 1) * (gv - 1);
+  for (int h = 0; h < m_config.heldout_points; ++h) {
+    const int cell = static_cast<int>((static_cast<long>(h) * cells + cells / 2) /
+                                      std::max(1, m_config.heldout_points)) %
+                     cells;
+    Station st =
+        station(cell % (gu - 1) + 0.5, cell / (gu - 1) + 0.5, m_config.layer_offsets_um[0]);
+    st.heldout = true;
+    m_stations.push_back(st);
   }
   m_stations.push_back({m_home_um, std::nullopt, false});  // back where it started
   m_bootstrap = false;
@@ -215,7 +296,17 @@ TaskStep VirtualPatternTask::step(const TaskContext& ctx) {
                           {80, 230, 120, 255},
                           "pattern"});
   }
-  const int measured = static_cast<int>(m_points.size() + m_boot_points.size());
+  for (const auto& p : m_heldout) {
+    s.overlays.push_back({Overlay::Shape::Circle,
+                          m_config.camera,
+                          {{p.image_px.x(), p.image_px.y()}},
+                          4.0,
+                          1.0,
+                          {240, 200, 60, 255},
+                          "heldout"});
+  }
+  const int measured = static_cast<int>(m_points.size() + m_heldout.size() + m_boot_points.size());
+  s.telemetry["points_measured"] = static_cast<double>(m_points.size() + m_heldout.size());
   s.progress = std::min(0.95, 0.95 * measured / std::max(1, m_planned_points));
   if (t_s > m_config.timeout_s) {
     return fail(s, "not done after " + formatNumber(m_config.timeout_s) + " s (" +
@@ -235,9 +326,12 @@ TaskStep VirtualPatternTask::step(const TaskContext& ctx) {
     plan.frames = m_config.frames_per_point;
     plan.settle_tolerance_um = m_config.settle_tolerance_um;
     plan.search_half_px = m_config.search_half_px;
+    const auto n_heldout = static_cast<std::size_t>(m_config.heldout_points);
     plan.what = m_bootstrap  ? "bootstrap point " + std::to_string(m_next + 1)
+                : st.heldout ? "held-out point " + std::to_string(m_heldout.size() + 1) + " of " +
+                                   std::to_string(n_heldout)
                 : st.measure ? "grid point " + std::to_string(m_points.size() + 1) + " of " +
-                                   std::to_string(m_stations.size() - 1)
+                                   std::to_string(m_stations.size() - 1 - n_heldout)
                              : "the start position";
     m_visit.emplace(std::move(plan));
   }
@@ -257,7 +351,7 @@ TaskStep VirtualPatternTask::step(const TaskContext& ctx) {
   calib::Correspondence c;
   c.image_px = m_visit->imagePx();
   c.world_um = worldOf(m_visit->stageUm());
-  (m_bootstrap ? m_boot_points : m_points).push_back(c);
+  (m_bootstrap ? m_boot_points : st.heldout ? m_heldout : m_points).push_back(c);
   m_visit.reset();
   ++m_next;
   if (m_next == m_stations.size() && m_bootstrap) {
@@ -275,40 +369,16 @@ TaskStep VirtualPatternTask::finish(TaskStep s, double t_s) {
   o.cy_px = 0.5 * (m_image_size.height - 1);
   o.estimate_distortion = m_config.estimate_distortion;
   o.prior_R = m_config.prior_R;
-  auto cal = calib::calibrateWeakPerspective(m_points, o);
-  if (!cal) {
-    return fail(s, "calibration: " + cal.error().message());
+  auto robust = calib::calibrateRejectingOutliers(m_points, o, m_config.outliers);
+  if (!robust) {
+    return fail(s, "calibration: " + robust.error().message());
   }
-  // Points far off the model (a speck on the tip, a sphere in the way) are dropped, the worst
-  // first and one at a time (an outlier also pulls the fit towards itself and inflates its
-  // neighbours' errors), and the model is solved again, until none is left. "Far": five times the
-  // median error, and at least half a pixel. More than a fifth of the points off is a failure, not
-  // a calibration. This needs enough points for the median to be the good ones' (the config
-  // asks for a 4 x 4 grid at least).
-  std::vector<calib::Correspondence> kept = m_points;
-  for (int round = 0; round < static_cast<int>(m_points.size()) / 5 + 1; ++round) {
-    const std::vector<double>& err = cal->reprojection.errors_px;
-    std::vector<double> e = err;
-    std::nth_element(e.begin(), e.begin() + static_cast<long>(e.size() / 2), e.end());
-    const double limit = std::max(0.5, 5.0 * e[e.size() / 2]);
-    const auto worst =
-        static_cast<std::size_t>(std::max_element(err.begin(), err.end()) - err.begin());
-    if (err[worst] <= limit) {
-      break;
-    }
-    kept.erase(kept.begin() + static_cast<long>(worst));
-    m_dropped = static_cast<int>(m_points.size() - kept.size());
-    if (5 * m_dropped > static_cast<int>(m_points.size())) {
-      return fail(s, std::to_string(m_dropped) + " of " + std::to_string(m_points.size()) +
-                         " points are more than " + formatNumber(limit) +
-                         " px off the model: the feature was mislocated (a speck or a sphere on "
-                         "it?)");
-    }
-    cal = calib::calibrateWeakPerspective(kept, o);
-    if (!cal) {
-      return fail(s, "calibration without the outliers: " + cal.error().message());
-    }
+  const calib::CalibrationResult* cal = &robust->result;
+  std::vector<calib::Correspondence> kept;
+  for (std::size_t i : robust->used) {
+    kept.push_back(m_points[i]);
   }
+  m_dropped = static_cast<int>(robust->outliers.size());
   m_calibration = *cal;
   Eigen::Vector3d centre = Eigen::Vector3d::Zero();
   for (const auto& p : kept) {
@@ -321,12 +391,26 @@ TaskStep VirtualPatternTask::finish(TaskStep s, double t_s) {
   if (cal->coplanar && m_config.normal_axis >= 0 && m_config.normal_axis < n) {
     m_jacobian.col(m_config.normal_axis).setZero();  // not observed by one layer
   }
-  s.jacobians.push_back({{m_config.camera, m_config.stage}, m_jacobian});
-  nlohmann::json corr = nlohmann::json::array();
-  for (const auto& p : m_points) {
-    corr.push_back(
-        {p.world_um.x(), p.world_um.y(), p.world_um.z(), p.image_px.x(), p.image_px.y()});
+  if (m_config.install) {
+    s.jacobians.push_back({{m_config.camera, m_config.stage}, m_jacobian});
   }
+  nlohmann::json corr = nlohmann::json::array();
+  auto add = [&](const calib::Correspondence& p, const char* role) {
+    const Eigen::Vector2d pred = cal->model.projectPx(p.world_um);
+    corr.push_back({{"world_um", {p.world_um.x(), p.world_um.y(), p.world_um.z()}},
+                    {"image_px", {p.image_px.x(), p.image_px.y()}},
+                    {"predicted_px", {pred.x(), pred.y()}},
+                    {"role", role}});
+  };
+  for (std::size_t i = 0; i < m_points.size(); ++i) {
+    const bool out =
+        std::find(robust->outliers.begin(), robust->outliers.end(), i) != robust->outliers.end();
+    add(m_points[i], out ? "outlier" : "used");
+  }
+  for (const auto& p : m_heldout) {
+    add(p, "heldout");
+  }
+  const calib::ReprojectionStats held = calib::reprojectionErrors(cal->model, m_heldout);
   nlohmann::json jj = nlohmann::json::array();
   for (Eigen::Index r = 0; r < 2; ++r) {
     nlohmann::json row = nlohmann::json::array();
@@ -335,15 +419,22 @@ TaskStep VirtualPatternTask::finish(TaskStep s, double t_s) {
     }
     jj.push_back(row);
   }
-  m_result = {{"calibration", cal->toJson()},
-              {"jacobian_px_per_um", jj},
-              {"points", m_points.size()},
-              {"dropped", m_dropped},
-              {"bootstrap_step_um", m_bootstrap_step_um},
-              {"correspondences", corr},
-              {"camera", m_config.camera},
-              {"stage", m_config.stage},
-              {"time_s", t_s}};
+  m_result = {
+      {"calibration", cal->toJson()},
+      {"jacobian_px_per_um", jj},
+      {"points", m_points.size()},
+      {"dropped", m_dropped},
+      {"heldout_points", m_heldout.size()},
+      {"heldout_rms_px", m_heldout.empty() ? nlohmann::json() : nlohmann::json(held.rms_px)},
+      {"heldout_max_px", m_heldout.empty() ? nlohmann::json() : nlohmann::json(held.max_px)},
+      {"outlier_rule", m_config.outliers.describe()},
+      {"zoom", m_zoom ? nlohmann::json(*m_zoom) : nlohmann::json()},
+      {"bootstrap_step_um", m_bootstrap_step_um},
+      {"correspondences", corr},
+      {"camera", m_config.camera},
+      {"stage", m_config.stage},
+      {"method", "virtual-pattern"},
+      {"time_s", t_s}};
   if (m_config.accept) {
     auto saved = m_config.accept(*cal, m_jacobian, m_zoom, m_result);
     if (saved) {

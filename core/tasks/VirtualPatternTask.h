@@ -42,6 +42,16 @@ struct VirtualPatternConfig {
   double pixel_um = 0.0;       ///< the camera's sensor cell (Camera::pixelSizeUm), required
   int grid_u = 5, grid_v = 5;  ///< grid points along the image's u and v (>= 4 each)
   double span_fraction = 0.6;  ///< of the image's width and height the grid spans, (0, 0.9]
+  /// > 0: the grid's pitch along the stage's plane axes (um), centred on the image centre, in
+  /// place of span_fraction; a grid that would leave the field of view is refused (naming the
+  /// largest pitch that fits) before the first grid point is visited.
+  double pitch_um = 0.0;
+  /// Points measured between the grid's points (at cell centres, spread over the grid) and never
+  /// used in the fit: the held-out error (result "heldout_rms_px"). 0: none.
+  int heldout_points = 4;
+  /// A grid point predicted closer than this to the image border is outside the usable view (px).
+  int view_margin_px = 10;
+  calib::OutlierRule outliers;  ///< core/calibration/WeakPerspective.h
   /// Offsets of the grid's layers along stage axis `normal_axis` (um); one layer: coplanar.
   std::vector<double> layer_offsets_um = {0.0};
   int plane_axes[2] = {0, 1};  ///< the stage axes that move the feature across the image
@@ -55,6 +65,9 @@ struct VirtualPatternConfig {
   bool estimate_distortion = true;
   std::optional<Eigen::Matrix3d> prior_R;  ///< nominal mounting (coplanar tilt ambiguity)
   double timeout_s = 180.0;
+  /// Install the Jacobian in the engine on success (false: the result waits for the operator's
+  /// review; the session's "accept-calibration" task installs and saves it).
+  bool install = true;
   /// Called on the engine thread when the calibration succeeded, with the zoom it was made at
   /// (nullopt without a zoom drive): the Session saves it to the calibration store. Its answer
   /// (where it was saved, or why it could not be) becomes an event of the task.
@@ -74,8 +87,10 @@ class VirtualPatternTask final : public Task {
   TaskStep step(const TaskContext& ctx) override;
   std::vector<std::string> stages() const override { return {m_config.stage}; }
   /// {"calibration": CalibrationResult::toJson(), "jacobian_px_per_um": [[...], [...]],
-  ///  "points", "dropped", "bootstrap_step_um", "correspondences": [[x, y, z, u, v], ...],
-  ///  "camera", "stage", "time_s"}, or {"error": ...}.
+  ///  "points", "dropped", "heldout_points", "heldout_rms_px" (null without), "outlier_rule",
+  ///  "bootstrap_step_um", "zoom" (null without a drive), "camera", "stage", "time_s",
+  ///  "correspondences": [{"world_um": [x, y, z], "image_px": [u, v], "predicted_px": [u, v],
+  ///  "role": "used" | "heldout" | "outlier"}, ...]}, or {"error": ...}.
   nlohmann::json result() const override;
   /// The calibration once the task succeeded.
   const std::optional<calib::CalibrationResult>& calibration() const { return m_calibration; }
@@ -83,12 +98,15 @@ class VirtualPatternTask final : public Task {
   const ImageJacobian& jacobian() const { return m_jacobian; }
   /// The grid points measured (encoders, image), dropped outliers included.
   const std::vector<calib::Correspondence>& points() const { return m_points; }
+  /// The held-out points measured (never used in the fit).
+  const std::vector<calib::Correspondence>& heldout() const { return m_heldout; }
 
  private:
   struct Station {
     std::vector<double> target_um;
     std::optional<Eigen::Vector2d> predicted_px;  ///< where the feature should be
     bool measure = true;                          ///< false: only go there (the return home)
+    bool heldout = false;                         ///< measured, never used in the fit
   };
   TaskStep fail(TaskStep s, const std::string& why);
   /// After the bootstrap stations: the rough Jacobian, a bigger bootstrap, or the grid.
@@ -106,6 +124,7 @@ class VirtualPatternTask final : public Task {
   std::optional<StationVisit> m_visit;  ///< at m_stations[m_next]
   Timestamp m_start{0};
   std::vector<calib::Correspondence> m_points;  ///< grid points measured
+  std::vector<calib::Correspondence> m_heldout;
   std::vector<calib::Correspondence> m_boot_points;
   int m_dropped = 0;
   int m_planned_points = 0;

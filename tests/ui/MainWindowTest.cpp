@@ -16,6 +16,7 @@
 #include <QPushButton>
 #include <QSignalSpy>
 #include <QTest>
+#include <QWizard>
 
 #include "app/experiments/ServoExperiments.h"
 #include "app/experiments/SimBench.h"
@@ -167,7 +168,14 @@ TEST_F(MainWindowTest, CalibrateButtonCalibratesAndInstallsTheJacobian) {
   QSignalSpy events(bridge.get(), &EngineBridge::engineEvent);
   auto* action = window->findChild<QAction*>(QStringLiteral("calibrate"));
   ASSERT_NE(action, nullptr);
+  // The button opens the calibration wizard (tests/ui/CalibrationWizardTest.cpp runs it through);
+  // the quick calibration (the probe's 5 x 5 grid, saved at once) is the bridge's calibrate().
   action->trigger();
+  auto* wizard = window->findChild<QWizard*>(QStringLiteral("calibration_wizard"));
+  ASSERT_NE(wizard, nullptr);
+  EXPECT_TRUE(wizard->isVisible());
+  wizard->reject();
+  bridge->calibrate();
   for (int i = 0; i < 240; ++i) {
     step(10);
     if (bridge->snapshot()->task.name == "virtual-pattern" &&
