@@ -112,7 +112,7 @@ umanip_add_gtest(test_sim_engine
 
 # Every camera and tool of the calibrate experiment (issue 14), end to end.
 umanip_add_gtest(test_calibrate_tools_sim
-  SOURCES sim/calibration/CalibrateToolsSimTest.cpp
+  SOURCES sim/calibration/CalibrateToolsSimTest.cpp sim/calibration/GlassTaskSimTest.cpp
   LIBS umanip_app_cli LABELS sim)
 
 # The sweep through the real process runner: two runs of a short experiment as child processes.
