@@ -388,8 +388,14 @@ TaskStep VirtualPatternTask::finish(TaskStep s, double t_s) {
   const auto n = static_cast<Eigen::Index>(std::min<std::size_t>(3, m_home_um.size()));
   m_jacobian = ImageJacobian::Zero(2, n);
   m_jacobian.leftCols(n) = j3.leftCols(n);
-  if (cal->coplanar && m_config.normal_axis >= 0 && m_config.normal_axis < n) {
-    m_jacobian.col(m_config.normal_axis).setZero();  // not observed by one layer
+  if (cal->coplanar) {
+    // Only the plane axes are observed by one layer (the normal axis, or a sample stage's theta,
+    // moves nothing the pattern saw).
+    for (Eigen::Index c = 0; c < n; ++c) {
+      if (c != m_config.plane_axes[0] && c != m_config.plane_axes[1]) {
+        m_jacobian.col(c).setZero();
+      }
+    }
   }
   if (m_config.install) {
     s.jacobians.push_back({{m_config.camera, m_config.stage}, m_jacobian});
