@@ -523,6 +523,22 @@ Expected<CalibrationResult> calibrateWeakPerspective(const std::vector<Correspon
     }
   }
 
+  // World geometry: centroid, spread, best-fit plane.
+  Eigen::Vector3d centroid = Eigen::Vector3d::Zero();
+  for (const Correspondence& c : points) {
+    centroid += c.world_um;
+  }
+  centroid /= static_cast<double>(n);
+  Eigen::MatrixXd D(n, 3);
+  for (Eigen::Index i = 0; i < n; ++i) {
+    D.row(i) = (points[static_cast<std::size_t>(i)].world_um - centroid).transpose();
+  }
+  Eigen::JacobiSVD<Eigen::MatrixXd> wsvd(D, Eigen::ComputeThinV);
+  const Eigen::Vector3d wsv = wsvd.singularValues() / std::sqrt(static_cast<double>(n));
+  if (!(wsv(0) > 0.0)) {
+    return invalid("all " + std::to_string(n) + " world points coincide at " + vec(centroid) +
+                   " um");
+  }
   // A world point given twice (a station measured again, a feature indexed twice) is refused: the
   // two observations would weigh one point double, and a second image position of one world point
   // is a mislocation or a mix-up.
@@ -544,22 +560,6 @@ Expected<CalibrationResult> calibrateWeakPerspective(const std::vector<Correspon
     }
   }
 
-  // World geometry: centroid, spread, best-fit plane.
-  Eigen::Vector3d centroid = Eigen::Vector3d::Zero();
-  for (const Correspondence& c : points) {
-    centroid += c.world_um;
-  }
-  centroid /= static_cast<double>(n);
-  Eigen::MatrixXd D(n, 3);
-  for (Eigen::Index i = 0; i < n; ++i) {
-    D.row(i) = (points[static_cast<std::size_t>(i)].world_um - centroid).transpose();
-  }
-  Eigen::JacobiSVD<Eigen::MatrixXd> wsvd(D, Eigen::ComputeThinV);
-  const Eigen::Vector3d wsv = wsvd.singularValues() / std::sqrt(static_cast<double>(n));
-  if (!(wsv(0) > 0.0)) {
-    return invalid("all " + std::to_string(n) + " world points coincide at " + vec(centroid) +
-                   " um");
-  }
   if (wsv(1) <= 1e-9 * wsv(0)) {
     return invalid("the " + std::to_string(n) + " world points are collinear (RMS spread " +
                    formatNumber(wsv(0)) + " um along their line, " + formatNumber(wsv(1)) +
@@ -752,8 +752,9 @@ Expected<CalibrationResult> calibrateWeakPerspective(const std::vector<Correspon
 std::string OutlierRule::describe() const {
   return "a point whose reprojection error exceeds max(" + formatNumber(min_px) + " px, " +
          formatNumber(factor) +
-         " x the median error) is dropped, the worst first and one at a time, and the model solved "
-         "again; more than " +
+         " x the median error) of the model fitted to the better half of the points is set aside, "
+         "then, on the model of the rest, the worst point over that limit is dropped one at a "
+         "time and the model solved again; more than " +
          formatNumber(std::round(max_fraction * 1000.0) / 10.0) + " % of the points dropped fails";
 }
 
@@ -778,6 +779,105 @@ Expected<RobustCalibration> calibrateRejectingOutliers(const std::vector<Corresp
   }
   const auto max_dropped =
       static_cast<std::size_t>(std::floor(rule.max_fraction * static_cast<double>(points.size())));
+  auto tooMany = [&](double error_px, double limit_px) {
+    return invalid(std::to_string(out.outliers.size()) + " of " + std::to_string(points.size()) +
+                   " points are outliers (at most " + std::to_string(max_dropped) +
+                   " may be; the last " + formatNumber(std::round(error_px * 1000.0) / 1000.0) +
+                   " px off, limit " + formatNumber(std::round(limit_px * 1000.0) / 1000.0) +
+                   " px): the feature was mislocated, not a few points disturbed (rule: " +
+                   rule.describe() + ")");
+  };
+  auto finite = [](double e) {
+    return std::isnan(e) ? std::numeric_limits<double>::infinity() : e;
+  };
+  auto median = [&](const std::vector<double>& err, const std::vector<std::size_t>& of) {
+    std::vector<double> e;
+    for (std::size_t i : of) {
+      e.push_back(finite(err[i]));
+    }
+    std::nth_element(e.begin(), e.begin() + static_cast<long>(e.size() / 2), e.end());
+    return e[e.size() / 2];
+  };
+  // A robust start: the model of the half of the points it fits best (three concentration steps,
+  // as least trimmed squares does). A least-squares fit to every point is pulled by the outliers
+  // themselves (a third of the points thrown off inflates every error, and the median with them);
+  // the half-fit is not. Points off it by more than the rule's limit are set aside, the model is
+  // solved on the rest, and those of them the new model predicts within the limit come back.
+  const std::size_t h = points.size() / 2 + 1;
+  if (h >= 8) {
+    std::vector<std::size_t> all(points.size());
+    for (std::size_t i = 0; i < all.size(); ++i) {
+      all[i] = i;
+    }
+    WeakPerspectiveModel half = cal->model;
+    for (int step = 0; step < 3; ++step) {
+      const ReprojectionStats st = reprojectionErrors(half, points);
+      std::vector<std::size_t> order = all;
+      std::sort(order.begin(), order.end(), [&](std::size_t a, std::size_t b) {
+        return finite(st.errors_px[a]) < finite(st.errors_px[b]);
+      });
+      std::vector<Correspondence> best;
+      for (std::size_t k = 0; k < h; ++k) {
+        best.push_back(points[order[k]]);
+      }
+      auto c = calibrateWeakPerspective(best, options);
+      if (!c) {
+        break;  // the best half is degenerate (one row of a grid): keep the plain rule
+      }
+      half = c->model;
+    }
+    const ReprojectionStats sh = reprojectionErrors(half, points);
+    const double limit_h = std::max(rule.min_px, rule.factor * median(sh.errors_px, all));
+    std::vector<Correspondence> rest;
+    for (std::size_t i = 0; i < points.size(); ++i) {
+      if (!(finite(sh.errors_px[i]) > limit_h)) {
+        rest.push_back(points[i]);
+      }
+    }
+    if (rest.size() < points.size()) {
+      if (auto c = calibrateWeakPerspective(rest, options)) {
+        const ReprojectionStats sr = reprojectionErrors(c->model, points);
+        std::vector<std::size_t> rest_idx;
+        for (std::size_t i = 0; i < points.size(); ++i) {
+          if (!(finite(sh.errors_px[i]) > limit_h)) {
+            rest_idx.push_back(i);
+          }
+        }
+        const double limit_r = std::max(rule.min_px, rule.factor * median(sr.errors_px, rest_idx));
+        std::vector<std::size_t> off;
+        for (std::size_t i = 0; i < points.size(); ++i) {
+          if (finite(sr.errors_px[i]) > limit_r) {
+            off.push_back(i);
+          }
+        }
+        std::sort(off.begin(), off.end(), [&](std::size_t a, std::size_t b) {
+          return finite(sr.errors_px[a]) > finite(sr.errors_px[b]);
+        });
+        for (std::size_t i : off) {
+          out.outliers.push_back(i);
+          out.outlier_errors_px.push_back(sr.errors_px[i]);
+        }
+        if (out.outliers.size() > max_dropped) {
+          return tooMany(sr.errors_px[off.back()], limit_r);
+        }
+        if (!off.empty()) {
+          out.used.clear();
+          kept.clear();
+          for (std::size_t i = 0; i < points.size(); ++i) {
+            if (std::find(off.begin(), off.end(), i) == off.end()) {
+              out.used.push_back(i);
+              kept.push_back(points[i]);
+            }
+          }
+          cal = calibrateWeakPerspective(kept, options);
+          if (!cal) {
+            return invalid("without the " + std::to_string(out.outliers.size()) +
+                           " outliers: " + cal.error().message());
+          }
+        }
+      }
+    }
+  }
   while (true) {
     const std::vector<double>& err = cal->reprojection.errors_px;
     std::vector<double> e = err;
@@ -793,12 +893,7 @@ Expected<RobustCalibration> calibrateRejectingOutliers(const std::vector<Corresp
     out.used.erase(out.used.begin() + static_cast<long>(worst));
     kept.erase(kept.begin() + static_cast<long>(worst));
     if (out.outliers.size() > max_dropped) {
-      return invalid(std::to_string(out.outliers.size()) + " of " + std::to_string(points.size()) +
-                     " points are outliers (at most " + std::to_string(max_dropped) +
-                     " may be; the last " + formatNumber(std::round(err[worst] * 1000.0) / 1000.0) +
-                     " px off, limit " + formatNumber(std::round(limit * 1000.0) / 1000.0) +
-                     " px): the feature was mislocated, not a few points disturbed (rule: " +
-                     rule.describe() + ")");
+      return tooMany(err[worst], limit);
     }
     cal = calibrateWeakPerspective(kept, options);
     if (!cal) {

@@ -131,12 +131,14 @@ Expected<CalibrationResult> calibrateWeakPerspective(const std::vector<Correspon
 ReprojectionStats reprojectionErrors(const WeakPerspectiveModel& model,
                                      const std::vector<Correspondence>& points);
 
-/// The one outlier rule of every calibration (virtual patterns and glass grids alike): after a fit,
-/// the point with the largest reprojection error is an outlier when that error exceeds
-/// max(min_px, factor x the median error); it is dropped and the model solved again, one point at a
-/// time (an outlier pulls the fit towards itself and inflates its neighbours' errors), until no
-/// point is an outlier. More than max_fraction of the points dropped is a failure: the feature was
-/// mislocated, not a few points disturbed.
+/// The one outlier rule of every calibration (virtual patterns and glass grids alike). The limit is
+/// max(min_px, factor x the median reprojection error). First the model is fitted to the better
+/// half of the points (three concentration steps, as least trimmed squares does: a least-squares
+/// fit to every point is pulled by the outliers themselves), the points it misses by more than the
+/// limit are set aside, the model is solved on the rest, and those it predicts within the limit
+/// come back. Then, on that fit, the point with the largest error over the limit is dropped and the
+/// model solved again, one point at a time, until none is over. More than max_fraction of the
+/// points dropped is a failure: the feature was mislocated, not a few points disturbed.
 struct OutlierRule {
   double factor = 5.0;
   double min_px = 0.5;

@@ -126,11 +126,18 @@ TEST(CalibrationInput, TheOutlierRuleDropsExactlyTheDisturbedPoints) {
 }
 
 TEST(CalibrationInput, TooManyOutliersFailNamingTheRule) {
+  // 8 of 25 points thrown 40 px off in random directions (the feature mislocated, not a few points
+  // disturbed): more than the fifth the rule may drop. The rule is for a few disturbed points: a
+  // third or more thrown off coherently would pull the least-squares fit itself.
   std::mt19937 rng(5);
   auto pts = grid(5, 1, 0.05, rng);
-  std::uniform_real_distribution<double> big(-10.0, 10.0);
-  for (std::size_t i = 0; i < pts.size(); i += 3) {  // 9 of 25 points thrown off
-    pts[i].image_px += Eigen::Vector2d(big(rng), big(rng)) + Eigen::Vector2d(25.0, 25.0);
+  std::uniform_real_distribution<double> angle(0.0, 2.0 * M_PI);
+  for (std::size_t i = 0; i < pts.size(); i += 3) {
+    if (i == 24) {
+      break;
+    }
+    const double a = angle(rng);
+    pts[i].image_px += 40.0 * Eigen::Vector2d(std::cos(a), std::sin(a));
   }
   auto r = calibrateRejectingOutliers(pts, options(), OutlierRule{});
   ASSERT_FALSE(r);
