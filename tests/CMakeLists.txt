@@ -114,6 +114,10 @@ umanip_add_gtest(test_sim_engine
 umanip_add_gtest(test_calibrate_tools_sim
   SOURCES sim/calibration/CalibrateToolsSimTest.cpp sim/calibration/GlassTaskSimTest.cpp
   LIBS umanip_app_cli LABELS sim)
+umanip_add_gtest(test_calibrate_tools_sweep
+  SOURCES sim/calibration/CalibrateToolsSimTest.cpp
+  LIBS umanip_app_cli LABELS slow)
+target_compile_definitions(test_calibrate_tools_sweep PRIVATE UMANIP_CALIBRATE_SWEEP=1)
 
 # The sweep through the real process runner: two runs of a short experiment as child processes.
 add_test(NAME micromanip-cli.SweepRunsChildProcesses

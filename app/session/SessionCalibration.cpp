@@ -317,6 +317,9 @@ void Session::registerCalibrationTasks() {
           c.plane_axes[0] = 0;
           c.plane_axes[1] = 2;
           c.normal_axis = 1;
+          // Centred on where the operator put the tip (above the glass, which the side view sees
+          // as a horizon): a grid centred on the image would reach below it.
+          c.centre_on_start = true;
         }
         if (layers > 1 && stage_axes.at(c.stage) < 3) {
           return refuse("stage '" + c.stage + "' has " + std::to_string(stage_axes.at(c.stage)) +

@@ -44,16 +44,14 @@ Expected<std::vector<PlannedTarget>> GlassPatternTask::start(const TaskContext& 
   if (Status s = checkGlassPatternConfig(m_config); !s) {
     return s;
   }
+  // Frames exposed after the start count (the glass was in place when the operator started it);
+  // a camera that has sent none yet is waited for (timeout_s).
   auto frame = ctx.frames.find(m_config.camera);
-  if (frame == ctx.frames.end() || !frame->second) {
-    return makeError(ErrorCode::InvalidState,
-                     "glass pattern: no frame from camera '" + m_config.camera + "' yet");
-  }
+  const bool have = frame != ctx.frames.end() && frame->second;
   m_start = ctx.now;
-  m_first_sequence = frame->second->sequence;
+  m_first_sequence = have ? std::optional<std::uint64_t>(frame->second->sequence) : std::nullopt;
   m_last_sequence.reset();
   m_zoom = ctx.optics ? std::optional<double>(ctx.optics->zoom) : std::nullopt;
-  m_image_size = frame->second->image.size();
   m_acc.clear();
   m_frames_done = 0;
   m_calibration.reset();
@@ -92,9 +90,11 @@ TaskStep GlassPatternTask::step(const TaskContext& ctx) {
   }
   const Frame& f = *it->second;
   // Frames exposed after the start (the glass was in place when the operator started it).
-  if (f.sequence <= *m_first_sequence || (m_last_sequence && f.sequence <= *m_last_sequence)) {
+  if ((m_first_sequence && f.sequence <= *m_first_sequence) ||
+      (m_last_sequence && f.sequence <= *m_last_sequence)) {
     return s;
   }
+  m_image_size = f.image.size();
   m_last_sequence = f.sequence;
   cv::Mat gray = f.image;
   if (gray.type() != CV_8UC1) {

@@ -191,7 +191,8 @@ Status VirtualPatternTask::planAfterBootstrap() {
   const Eigen::Vector2d home_px = b[0].image_px;
   const Eigen::Matrix2d inv = rough_j.inverse();
   const Eigen::Vector2d size(m_image_size.width - 1, m_image_size.height - 1);
-  const Eigen::Vector2d centre = 0.5 * size;
+  const Eigen::Vector2d centre =
+      m_config.centre_on_start ? b[0].image_px : Eigen::Vector2d(0.5 * size);
   const int gu = m_config.grid_u, gv = m_config.grid_v;
   // The grid in stage offsets (plane axes) from home, indexed (i along u, j along v); fractional
   // indices are the held-out cell centres.

@@ -46,6 +46,9 @@ struct VirtualPatternConfig {
   /// place of span_fraction; a grid that would leave the field of view is refused (naming the
   /// largest pitch that fits) before the first grid point is visited.
   double pitch_um = 0.0;
+  /// Centre the grid on where the feature starts instead of the image centre (the side view: the
+  /// operator puts the tip above the glass, and the grid must stay there).
+  bool centre_on_start = false;
   /// Points measured between the grid's points (at cell centres, spread over the grid) and never
   /// used in the fit: the held-out error (result "heldout_rms_px"). 0: none.
   int heldout_points = 4;

@@ -64,7 +64,10 @@ void check(const Case& c) {
   // about 600 px: M to 1e-4 per point, 2e-3 with room for the bootstrap-laid grid and the seed.
   EXPECT_LT(std::abs(m["M_error_pct"].get<double>()), 0.2) << name(c);
   EXPECT_LT(std::abs(m["alpha_error_deg"].get<double>()), 0.2) << name(c);
-  EXPECT_LT(m["heldout_rms_px"].get<double>(), 0.25) << name(c);
+  // The probe's truth is its visible apex; the gripper's and a sphere's a point of the tool seen
+  // with a constant image offset (the experiment's heldout_centred_rms_px removes it).
+  EXPECT_LT(m[c.tool == "probe" ? "heldout_rms_px" : "heldout_centred_rms_px"].get<double>(), 0.25)
+      << name(c);
   EXPECT_LT(m["heldout_task_rms_px"].get<double>(), 0.25) << name(c);
   EXPECT_LT(m["jacobian_error_pct"].get<double>(), 0.3) << name(c);
   EXPECT_EQ(r.json["ground_truth"]["tool"], c.tool);
@@ -88,10 +91,25 @@ void check(const Case& c) {
   std::filesystem::remove(out.string() + "-config.json");
 }
 
-TEST(CalibrateTools, TheProbeCalibratesTheFineCameraAtSeveralZoomsAndPoses) {
+#ifdef UMANIP_CALIBRATE_SWEEP
+// The sweep (label slow): more zooms and camera poses.
+TEST(CalibrateToolsSweep, TheProbeCalibratesTheFineCameraAtSeveralZoomsAndPoses) {
   check({"fine", "probe", 1.0, ""});
   check({"fine", "probe", 6.0, ""});
   check({"fine", "probe", 2.0, R"({"alpha_deg": -7.5, "beta_deg": 1.8, "gamma_deg": 1.1})"});
+}
+
+TEST(CalibrateToolsSweep, TheSideCameraAtAnotherPose) {
+  check({"side", "probe", 1.0, R"({"alpha_deg": 177.0, "gamma_deg": -88.5})"});
+}
+
+TEST(CalibrateToolsSweep, TheGripperAndTheSampleStageAtAnotherZoom) {
+  check({"fine", "gripper", 4.0, ""});
+  check({"coarse", "sample", 3.0, ""});
+}
+#else
+TEST(CalibrateTools, TheProbeCalibratesTheFineCameraAtAnotherPose) {
+  check({"fine", "probe", 3.0, R"({"alpha_deg": -7.5, "beta_deg": 1.8, "gamma_deg": 1.1})"});
 }
 
 TEST(CalibrateTools, TheProbeCalibratesTheCoarseCamera) {
@@ -100,7 +118,6 @@ TEST(CalibrateTools, TheProbeCalibratesTheCoarseCamera) {
 
 TEST(CalibrateTools, TheProbeCalibratesTheSideCameraInTheXZPlane) {
   check({"side", "probe", 1.0, ""});
-  check({"side", "probe", 1.0, R"({"alpha_deg": 177.0, "gamma_deg": -88.5})"});
 }
 
 TEST(CalibrateTools, TheGripperCalibratesTheFineCamera) {
@@ -127,6 +144,8 @@ TEST(CalibrateTools, ACombinationThatCannotWorkIsRefusedWithTheReason) {
     EXPECT_NE(r.err.find(words), std::string::npos) << r.err;
   }
 }
+
+#endif
 
 }  // namespace
 }  // namespace umanip
