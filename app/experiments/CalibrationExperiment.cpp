@@ -365,8 +365,9 @@ Expected<ExperimentOutcome> runVirtual(ExperimentContext& ctx) {
   out.metrics["heldout_max_px"] = held.max;
   // The same without their mean: the gripper's and a sphere's truth (the opening's centre, the
   // sphere's centre) is a point of the tool the detector does not see exactly (the jaws' silhouette
-  // at their height, the sphere's rim), a constant offset in the image that is the tool's
-  // definition, not the calibration's error; the probe's truth is its visible apex.
+  // at their height, the sphere's rim; the side view's template point, cut where its search found
+  // the probe's end), a constant offset in the image that is the tool's definition, not the
+  // calibration's error; the top views' probe truth is its visible apex, what the detector finds.
   {
     Eigen::Vector2d mean = Eigen::Vector2d::Zero();
     for (const auto& v : held_vec) {
@@ -390,8 +391,9 @@ Expected<ExperimentOutcome> runVirtual(ExperimentContext& ctx) {
                                                  {j_true(1, 0), j_true(1, 1), j_true(1, 2)}};
   // Goals: the thesis's virtual-pattern reprojection at 3x was 0.67 um mean (table 5.7); ours
   // must predict unseen points to 0.2 px and the magnification to 0.5 %.
+  const bool apex_truth = tool == "probe" && camera != "side";
   const double held_score =
-      tool == "probe" ? held.rmse() : out.metrics["heldout_centred_rms_px"].get<double>();
+      apex_truth ? held.rmse() : out.metrics["heldout_centred_rms_px"].get<double>();
   out.passed = held_score <= 0.2 && std::abs(out.metrics["M_error_pct"].get<double>()) <= 0.5 &&
                out.metrics.value("servo_settled", true);
   ctx.progress(1.0, "done");

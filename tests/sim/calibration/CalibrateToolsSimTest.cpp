@@ -64,10 +64,11 @@ void check(const Case& c) {
   // about 600 px: M to 1e-4 per point, 2e-3 with room for the bootstrap-laid grid and the seed.
   EXPECT_LT(std::abs(m["M_error_pct"].get<double>()), 0.2) << name(c);
   EXPECT_LT(std::abs(m["alpha_error_deg"].get<double>()), 0.2) << name(c);
-  // The probe's truth is its visible apex; the gripper's and a sphere's a point of the tool seen
-  // with a constant image offset (the experiment's heldout_centred_rms_px removes it).
-  EXPECT_LT(m[c.tool == "probe" ? "heldout_rms_px" : "heldout_centred_rms_px"].get<double>(), 0.25)
-      << name(c);
+  // The top views' probe truth is its visible apex; the gripper's, a sphere's and the side
+  // template's a point of the tool seen with a constant image offset (heldout_centred_rms_px
+  // removes it).
+  const bool apex = c.tool == "probe" && c.camera != "side";
+  EXPECT_LT(m[apex ? "heldout_rms_px" : "heldout_centred_rms_px"].get<double>(), 0.25) << name(c);
   EXPECT_LT(m["heldout_task_rms_px"].get<double>(), 0.25) << name(c);
   EXPECT_LT(m["jacobian_error_pct"].get<double>(), 0.3) << name(c);
   EXPECT_EQ(r.json["ground_truth"]["tool"], c.tool);
