@@ -42,6 +42,12 @@ struct StreamStats {
   std::uint64_t missing_packets = 0;
 };
 
+/// The closed interval a setting of a device accepts now.
+struct SettingRange {
+  double min = 0.0;
+  double max = 0.0;
+};
+
 /// Thread safety: latestFrame() and streamStats() may be called from any thread; settings and
 /// stream control from the engine thread.
 class Camera : public Device {
@@ -61,6 +67,12 @@ class Camera : public Device {
   Status setFrameRateHz(double rate_hz);
   virtual double frameRateHz() const noexcept = 0;
   virtual double maxFrameRateHz() const noexcept = 0;
+  /// What setExposureUs, setGainDb and setFrameRateHz accept now (the exposure's maximum may
+  /// follow the frame period; the frame rate's maximum is maxFrameRateHz()). The operator's
+  /// controls take their bounds from these.
+  virtual SettingRange exposureRangeUs() const noexcept = 0;
+  virtual SettingRange gainRangeDb() const noexcept = 0;
+  virtual SettingRange frameRateRangeHz() const noexcept = 0;
 
   Status startStream();
   Status stopStream();
@@ -77,6 +89,8 @@ class Camera : public Device {
   virtual Status doSetFrameRateHz(double rate_hz) = 0;
   virtual Status doStartStream() = 0;
   virtual Status doStopStream() = 0;
+  /// A reopened camera streams again (the workstation's cameras always stream).
+  Status onReopened() override { return doStartStream(); }
 };
 
 }  // namespace umanip

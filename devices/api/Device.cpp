@@ -76,7 +76,42 @@ Status Device::configure(const DeviceConfig& config) {
   if (!st.ok()) {
     return st.withContext(describe() + ": configure");
   }
+  m_config = config;
+  m_configured_once = true;
   m_state.store(LifecycleState::Inactive, std::memory_order_release);
+  return {};
+}
+
+Status Device::reopen() {
+  std::lock_guard lock(m_lifecycleMutex);
+  const LifecycleState s = state();
+  if (s == LifecycleState::Active || s == LifecycleState::Finalized || !m_configured_once) {
+    return makeError(ErrorCode::InvalidState,
+                     describe() +
+                         ": reopen() needs a device that was configured and is no longer "
+                         "active, state is " +
+                         std::string(lifecycleStateName(s)) +
+                         (m_configured_once ? "" : " (never configured)"));
+  }
+  // A fault left the state Unconfigured without releasing anything: release it now, so the
+  // configure below opens a fresh connection instead of a second one.
+  if (Status st = onCleanup(); !st.ok()) {
+    return st.withContext(describe() + ": reopen: cleanup");
+  }
+  m_state.store(LifecycleState::Unconfigured, std::memory_order_release);
+  if (Status st = onConfigure(m_config); !st.ok()) {
+    return st.withContext(describe() + ": reopen: configure");
+  }
+  m_state.store(LifecycleState::Inactive, std::memory_order_release);
+  if (Status st = onActivate(); !st.ok()) {
+    return st.withContext(describe() + ": reopen: activate");
+  }
+  m_state.store(LifecycleState::Active, std::memory_order_release);
+  if (Status st = onReopened(); !st.ok()) {
+    return st.withContext(describe() + ": reopen");
+  }
+  std::lock_guard errors(m_errorMutex);
+  m_lastError = {};  // recovered: the fault stays counted (faultCount) and in the session's log
   return {};
 }
 

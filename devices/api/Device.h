@@ -10,7 +10,10 @@
 // A hook that fails leaves the state where it was, except deactivate (motion must be treated as
 // stopped: the device goes to Inactive and the error is returned) and shutdown (Finalized anyway).
 // A device that detects a fault while Active calls reportFault(): the state becomes Unconfigured
-// (re-configure to recover), the fault is counted and kept in lastError().
+// (re-configure to recover), the fault is counted and kept in lastError(). reopen() is that
+// recovery in one call: what the lost connection held is released (onCleanup), the device is
+// configured again with the config it was last configured with, and activated (then onReopened:
+// a camera streams again).
 #pragma once
 
 #include <atomic>
@@ -58,6 +61,11 @@ class Device {
   Status deactivate();
   Status cleanup();
   Status shutdown();
+  /// Reconnects a device that faulted (or was cleaned up): Unconfigured or Inactive -> onCleanup
+  /// -> configure(the last config that configured it) -> activate -> onReopened. Refused for a
+  /// device never configured, an Active one (nothing to recover) and a Finalized one. Any thread
+  /// that owns the device's calls (in practice the engine thread).
+  Status reopen();
 
   LifecycleState state() const noexcept { return m_state.load(std::memory_order_acquire); }
   bool isActive() const noexcept { return state() == LifecycleState::Active; }
@@ -74,6 +82,8 @@ class Device {
   virtual Status onDeactivate() = 0;
   virtual Status onCleanup() { return {}; }
   virtual Status onShutdown() = 0;
+  /// After reopen() activated the device again (a camera restarts its stream). Default: nothing.
+  virtual Status onReopened() { return {}; }
 
   /// Ok when Active, else InvalidState naming the device, the operation and the state.
   Status requireActive(std::string_view operation) const;
@@ -99,6 +109,8 @@ class Device {
   mutable std::mutex m_lifecycleMutex;  // serializes transitions
   mutable std::mutex m_errorMutex;      // guards m_lastError
   Status m_lastError;
+  DeviceConfig m_config;  ///< of the last successful configure (reopen's); m_lifecycleMutex
+  bool m_configured_once = false;
 };
 
 }  // namespace umanip

@@ -231,8 +231,11 @@ Status AravisCamera::onDeactivate() {
 }
 
 Status AravisCamera::onCleanup() {
+  // After a fault the stream thread and the stream may still exist (reopen cleans up from
+  // Unconfigured): stop them before the camera object goes.
+  Status s = doStopStream();
   release();
-  return {};
+  return m_control_lost.load() ? Status{} : s;
 }
 
 Status AravisCamera::onShutdown() {

@@ -61,6 +61,11 @@ class AravisCamera final : public Camera {
   double gainDb() const noexcept override { return m_gain.load(); }
   double frameRateHz() const noexcept override { return m_rate_hz.load(); }
   double maxFrameRateHz() const noexcept override { return m_max_rate_hz; }
+  /// The bounds the camera reported when it was configured (GenICam ExposureTime, Gain and
+  /// AcquisitionFrameRate min/max).
+  SettingRange exposureRangeUs() const noexcept override { return {m_exp_min, m_exp_max}; }
+  SettingRange gainRangeDb() const noexcept override { return {m_gain_min, m_gain_max}; }
+  SettingRange frameRateRangeHz() const noexcept override { return {m_rate_min, m_max_rate_hz}; }
   bool isStreaming() const noexcept override { return m_streaming.load(); }
   FramePtr latestFrame() override;
   StreamStats streamStats() const override;

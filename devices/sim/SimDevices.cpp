@@ -21,6 +21,11 @@ DeviceInfo simInfo(const std::string& label, const std::string& kind, const std:
   return {label, kind, "MicroManip simulator", model, "SIM-" + label};
 }
 
+constexpr double kMinExposureUs = 1.0;
+constexpr double kMinGainDb = 0.0;
+constexpr double kMaxGainDb = 24.0;
+constexpr double kMinFrameRateHz = 1.0;
+
 class SimCamera final : public Camera {
  public:
   SimCamera(std::shared_ptr<SimWorld> world, const std::string& name)
@@ -45,6 +50,14 @@ class SimCamera final : public Camera {
     return m_c.fps;
   }
   double maxFrameRateHz() const noexcept override { return m_c.max_fps; }
+  // The simulated sensor's limits: an exposure up to the frame period, a gain of 0 to 24 dB (as a
+  // typical CMOS machine-vision camera), a frame rate of 1 Hz up to the configured maximum.
+  SettingRange exposureRangeUs() const noexcept override {
+    std::lock_guard lock(w().mutex);
+    return {kMinExposureUs, 1e6 / m_c.fps};
+  }
+  SettingRange gainRangeDb() const noexcept override { return {kMinGainDb, kMaxGainDb}; }
+  SettingRange frameRateRangeHz() const noexcept override { return {kMinFrameRateHz, m_c.max_fps}; }
   bool isStreaming() const noexcept override {
     std::lock_guard lock(w().mutex);
     return m_c.streaming;
@@ -81,6 +94,7 @@ class SimCamera final : public Camera {
     if (m_c.disconnected_flag.load()) {
       return makeError(ErrorCode::NotConnected, "the simulated camera is disconnected");
     }
+    m_reported = false;  // a fault after this one is reported again
     return {};
   }
   Status onActivate() override { return {}; }
@@ -90,6 +104,11 @@ class SimCamera final : public Camera {
   Status doSetExposureUs(double exposure_us) override {
     std::lock_guard lock(w().mutex);
     double period_us = 1e6 / m_c.fps;
+    if (exposure_us < kMinExposureUs) {
+      return makeError(ErrorCode::OutOfRange,
+                       describe() + ": exposure_us=" + formatNumber(exposure_us) + " is below " +
+                           formatNumber(kMinExposureUs) + " us");
+    }
     if (exposure_us > period_us) {
       return makeError(ErrorCode::OutOfRange,
                        describe() + ": exposure_us=" + formatNumber(exposure_us) +
@@ -99,7 +118,7 @@ class SimCamera final : public Camera {
     return {};
   }
   Status doSetGainDb(double gain_db) override {
-    if (Status s = checkInRange(describe(), "gain_db", gain_db, 0.0, 24.0); !s) {
+    if (Status s = checkInRange(describe(), "gain_db", gain_db, kMinGainDb, kMaxGainDb); !s) {
       return s;
     }
     std::lock_guard lock(w().mutex);
@@ -107,6 +126,10 @@ class SimCamera final : public Camera {
     return {};
   }
   Status doSetFrameRateHz(double rate_hz) override {
+    if (Status s = checkInRange(describe(), "frame_rate_hz", rate_hz, kMinFrameRateHz, m_c.max_fps);
+        !s) {
+      return s;
+    }
     std::lock_guard lock(w().mutex);
     m_c.fps = rate_hz;
     m_c.exposure_us = std::min(m_c.exposure_us, 1e6 / rate_hz);

@@ -1361,6 +1361,20 @@ Status SimWorld::disconnectCameraAt(const std::string& camera, Timestamp t) {
   return {};
 }
 
+Status SimWorld::reconnectCamera(const std::string& camera) {
+  std::lock_guard lock(m_w->mutex);
+  auto it = m_w->cameras.find(camera);
+  if (it == m_w->cameras.end()) {
+    return unknownName("camera", camera);
+  }
+  detail::CameraState& c = it->second;
+  c.disconnect_at.reset();
+  c.disconnected = false;
+  c.streaming = false;
+  c.disconnected_flag.store(false);
+  return {};
+}
+
 Status SimWorld::stallStageAt(const std::string& stage, Timestamp t) {
   std::lock_guard lock(m_w->mutex);
   auto it = m_w->stages.find(stage);

@@ -202,6 +202,9 @@ class SimWorld {
   // ---- faults on demand (same meaning as the "faults" config object) ----
   Status setFrameDropRate(const std::string& camera, double rate);
   Status disconnectCameraAt(const std::string& camera, Timestamp t);
+  /// The camera's cable plugged in again: a disconnected camera can be configured again (its
+  /// device reopened); the stream stays off until the device starts it.
+  Status reconnectCamera(const std::string& camera);
   Status stallStageAt(const std::string& stage, Timestamp t);
   Status failStageAt(const std::string& stage, Timestamp t);
   Status saturateForceAt(const std::string& sensor, Timestamp t);

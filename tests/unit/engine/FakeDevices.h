@@ -126,6 +126,9 @@ class FakeCamera final : public Camera {
   double gainDb() const noexcept override { return 0; }
   double frameRateHz() const noexcept override { return 30.0; }
   double maxFrameRateHz() const noexcept override { return 60.0; }
+  SettingRange exposureRangeUs() const noexcept override { return {10.0, 1e6 / 30.0}; }
+  SettingRange gainRangeDb() const noexcept override { return {0.0, 12.0}; }
+  SettingRange frameRateRangeHz() const noexcept override { return {1.0, 60.0}; }
   bool isStreaming() const noexcept override { return true; }
   FramePtr latestFrame() override {
     std::lock_guard l(m_mutex);
