@@ -6,6 +6,7 @@
 #pragma once
 
 #include <memory>
+#include <optional>
 #include <string>
 #include <variant>
 #include <vector>
@@ -24,7 +25,9 @@ struct StartTaskCommand {
 struct CancelTaskCommand {};
 /// Clears a latched safety trip (not the emergency stop: Engine::resetEmergencyStop).
 struct ResetSafetyCommand {};
-/// Point-to-point move, checked against the soft limits (refused, never clamped).
+/// Point-to-point move (the operator's jog or go-to), checked against the soft limits (refused,
+/// never clamped). Refused (event "move_refused") while a task runs: a task commands its stages
+/// every tick, and an operator's move must not fight a servo.
 struct MoveStageCommand {
   std::string stage;
   std::vector<double> target_um;
@@ -64,9 +67,36 @@ struct TareCommand {
   std::string sensor;
 };
 
-using Command = std::variant<StartTaskCommand, CancelTaskCommand, ResetSafetyCommand,
-                             MoveStageCommand, ReferenceStageCommand, SetJacobianCommand,
-                             ClearJacobianCommand, SetZoomCommand, TareCommand>;
+/// A camera's settings, each only when given (the others are kept). The camera refuses a value
+/// outside its range (CameraView's ranges): event "camera_refused" with the reason, else
+/// "camera_set" with the settings read back. The tick camera's frame rate sets the engine's tick:
+/// changing it retimes the engine, and is refused while a task runs (its laws were stepped at the
+/// old period), when the config fixes the tick (EngineConfig::frame_period_s), and, for a camera
+/// the stale-frame watchdog watches, when the frame period would exceed its limit.
+struct SetCameraCommand {
+  std::string camera;
+  std::optional<double> exposure_us;
+  std::optional<double> gain_db;
+  std::optional<double> frame_rate_hz;
+};
+
+/// The backlight's intensity in [0, 1]: event "light_set", or "light_refused" with the reason.
+struct SetLightCommand {
+  double intensity = 0.0;
+};
+
+/// Reconnects a device that faulted (Device::reopen: released, configured again with its config,
+/// activated; a camera streams again): the operator's, from the device panel. Refused (event
+/// "reopen_refused" with the reason) while a task runs or when the device is active; event
+/// "device_reopened" when it is back. A latched trip stays latched until ResetSafetyCommand.
+struct ReopenDeviceCommand {
+  std::string device;
+};
+
+using Command =
+    std::variant<StartTaskCommand, CancelTaskCommand, ResetSafetyCommand, MoveStageCommand,
+                 ReferenceStageCommand, SetJacobianCommand, ClearJacobianCommand, SetZoomCommand,
+                 TareCommand, SetCameraCommand, SetLightCommand, ReopenDeviceCommand>;
 
 /// The id of a pushed command; for a StartTaskCommand it is the task's id (TaskState::id).
 using CommandId = TaskId;

@@ -49,6 +49,11 @@ void DeviceHandle::rearm() {
   }
 }
 
+void DeviceHandle::reopened() {
+  m_last_error.clear();
+  rearm();
+}
+
 DeviceHealth DeviceHandle::health() const {
   DeviceHealth h;
   h.label = m_device->label();

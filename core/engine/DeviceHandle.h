@@ -28,6 +28,8 @@ class DeviceHandle {
   /// names the device and its last error. Once reported, stays reported until rearm().
   std::optional<std::string> newFault();
   void rearm();
+  /// The device was reopened (Device::reopen): its old error is forgotten and its faults rearmed.
+  void reopened();
   DeviceHealth health() const;
 
  private:

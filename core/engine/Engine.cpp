@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 #include "core/engine/Engine.h"
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 
@@ -160,6 +161,7 @@ Status Engine::initialize() {
   }
   if (m_ws.light) {
     m_others.push_back(std::make_unique<DeviceHandle>(m_ws.light, "light"));
+    m_light_handle = m_others.back().get();
   }
   const Timestamp now = m_ws.clock->now();
   for (const auto& [label, cam] : m_ws.cameras) {
@@ -197,8 +199,8 @@ Status Engine::runTicks(std::size_t n) {
     return makeError(ErrorCode::InvalidState,
                      "engine: lockstep needs a ManualClock (use start() with a real clock)");
   }
-  const Duration period = fromSeconds(m_period_s);
   for (std::size_t i = 0; i < n; ++i) {
+    const Duration period = fromSeconds(m_period_s);
     // Lockstep ticks fall on a grid one period apart, from the first tick on. A caller may move
     // the clock (and the simulator) part of the way to the next tick in between, e.g. to sample
     // the simulator's ground truth finer than the frame rate, without moving the grid. A clock
@@ -215,7 +217,8 @@ Status Engine::runTicks(std::size_t n) {
       }
     }
     tick();
-    m_next_lockstep_tick = target + period;
+    // One period after this tick, in the period after it: a command may have retimed the tick.
+    m_next_lockstep_tick = target + fromSeconds(m_period_s);
   }
   return {};
 }
@@ -265,9 +268,10 @@ void Engine::stop() {
 
 void Engine::threadMain() {
   auto* manual = dynamic_cast<ManualClock*>(m_ws.clock.get());
-  const auto period = std::chrono::duration_cast<WallClock::duration>(fromSeconds(m_period_s));
   auto next = WallClock::now();
   while (!m_stop_requested.load()) {
+    // Read each tick: the tick camera's frame rate may retime the engine (SetCameraCommand).
+    const auto period = std::chrono::duration_cast<WallClock::duration>(fromSeconds(m_period_s));
     next += period;
     if (manual) {
       (void)manual->advance(fromSeconds(m_period_s));
@@ -514,6 +518,14 @@ void Engine::applyCommand(Command& command, CommandId id, SafetyActions& actions
             event({t_s, "safety_reset", "latch cleared", {}});
           },
           [&](MoveStageCommand& c) {
+            if (m_task) {
+              event({t_s,
+                     "move_refused",
+                     c.stage + ": a task is running (" + m_task_state.name +
+                         "); cancel it to move by hand",
+                     {{"stage", c.stage}}});
+              return;
+            }
             std::vector<StageCommand> cmds = {
                 {c.stage, StageCommand::Kind::MoveAbsolute, c.target_um}};
             std::map<std::string, std::vector<double>> none;
@@ -583,8 +595,118 @@ void Engine::applyCommand(Command& command, CommandId id, SafetyActions& actions
             }
             event({t_s, "zoom_set", formatNumber(c.zoom), {{"zoom", c.zoom}}});
           },
+          [&](SetCameraCommand& c) { setCamera(c, t_s); },
+          [&](ReopenDeviceCommand& c) {
+            DeviceHandle* h = nullptr;
+            if (auto st = m_stages.find(c.device); st != m_stages.end()) {
+              h = st->second.get();
+            }
+            for (auto& o : m_others) {
+              h = h ? h : (o->label() == c.device ? o.get() : nullptr);
+            }
+            std::string why;
+            if (!h) {
+              why = "no such device in this workstation";
+            } else if (m_task) {
+              why = "a task is running (" + m_task_state.name + ")";
+            } else if (Status s = h->device().reopen(); !s) {
+              why = s.message();
+            }
+            if (!why.empty()) {
+              event({t_s, "reopen_refused", c.device + ": " + why, {{"device", c.device}}});
+              return;
+            }
+            h->reopened();
+            m_last_velocity_cmd.erase(c.device);
+            event({t_s,
+                   "device_reopened",
+                   c.device + (m_supervisor.latched() ? ": back; reset safety to move again" : ""),
+                   {{"device", c.device}}});
+          },
+          [&](SetLightCommand& c) {
+            Status s = m_light_handle ? m_light_handle->require("setIntensity")
+                                      : makeError(ErrorCode::InvalidState, "no backlight");
+            if (s) {
+              s = m_light_handle->track(m_ws.light->setIntensity(c.intensity));
+            }
+            if (!s) {
+              event({t_s, "light_refused", s.message(), {{"intensity", c.intensity}}});
+              return;
+            }
+            event({t_s,
+                   "light_set",
+                   formatNumber(m_ws.light->intensity()),
+                   {{"intensity", m_ws.light->intensity()}}});
+          },
       },
       command);
+}
+
+void Engine::setCamera(const SetCameraCommand& c, double t_s) {
+  auto refuse = [&](const std::string& why) {
+    event({t_s, "camera_refused", c.camera + ": " + why, {{"camera", c.camera}}});
+  };
+  auto h = m_camera_handles.find(c.camera);
+  if (h == m_camera_handles.end()) {
+    refuse("no such camera in this workstation");
+    return;
+  }
+  Camera& cam = *m_ws.cameras.at(c.camera);
+  const bool ticks = c.camera == m_config.tick_camera;
+  if (c.frame_rate_hz) {
+    const auto& watched = m_supervisor.config().watched_cameras;
+    const bool is_watched = std::find(watched.begin(), watched.end(), c.camera) != watched.end();
+    if (ticks && m_config.frame_period_s > 0.0) {
+      refuse("the engine's tick is fixed by the config (frame_period_s " +
+             formatNumber(m_config.frame_period_s) + " s)");
+      return;
+    }
+    if (ticks && m_task) {
+      refuse("the tick camera's frame rate sets the engine's tick; not while a task runs (" +
+             m_task_state.name + ")");
+      return;
+    }
+    if (is_watched && *c.frame_rate_hz > 0.0 &&
+        1.0 / *c.frame_rate_hz > m_supervisor.config().stale_frame_s) {
+      refuse("a frame period of " + formatNumber(1.0 / *c.frame_rate_hz) +
+             " s exceeds the stale-frame watchdog's " +
+             formatNumber(m_supervisor.config().stale_frame_s) + " s");
+      return;
+    }
+  }
+  Status s = h->second->require("set camera");
+  // The frame rate first: the camera may shorten the exposure to fit its period, and an exposure
+  // given with it is then checked against the new period.
+  if (s && c.frame_rate_hz) {
+    s = h->second->track(cam.setFrameRateHz(*c.frame_rate_hz));
+    if (s && ticks) {
+      const double hz = cam.frameRateHz();
+      if (hz > 0.0 && std::isfinite(hz)) {
+        m_period_s = 1.0 / hz;
+        m_timing.nominal_period_s = m_period_s;
+        event({t_s, "tick_retimed", formatNumber(m_period_s) + " s", {{"period_s", m_period_s}}});
+      }
+    }
+  }
+  if (s && c.exposure_us) {
+    s = h->second->track(cam.setExposureUs(*c.exposure_us));
+  }
+  if (s && c.gain_db) {
+    s = h->second->track(cam.setGainDb(*c.gain_db));
+  }
+  if (!s) {
+    refuse(s.message());
+    return;
+  }
+  const double exposure = cam.exposureUs(), gain = cam.gainDb(), rate = cam.frameRateHz();
+  event({t_s,
+         "camera_set",
+         c.camera + ": exposure " + formatNumber(exposure) + " us, gain " + formatNumber(gain) +
+             " dB, " + formatNumber(rate) + " Hz",
+         {{"camera", c.camera},
+          {"exposure_us", exposure},
+          {"gain_db", gain},
+          {"frame_rate_hz", rate}}});
 }
 
 void Engine::actuate(const std::vector<StageCommand>& commands) {
@@ -967,12 +1089,23 @@ SnapshotPtr Engine::publish(const PerceptionInput& pin,
     // processed, whether it was replaced in the mailbox or lost on the way. Adding the camera's own
     // drop counter would count mailbox drops twice and frames from before the engine started.
     v.frames_dropped = m_frames_dropped[label];
+    if (cam) {
+      v.exposure_us = cam->exposureUs();
+      v.gain_db = cam->gainDb();
+      v.frame_rate_hz = cam->frameRateHz();
+      v.exposure_range_us = cam->exposureRangeUs();
+      v.gain_range_db = cam->gainRangeDb();
+      v.frame_rate_range_hz = cam->frameRateRangeHz();
+    }
     snap->cameras[label] = std::move(v);
   }
   snap->overlays = m_perceived.overlays;
   snap->overlays.insert(snap->overlays.end(), m_task_overlays.begin(), m_task_overlays.end());
   snap->features = m_perceived.features;
   snap->optics = m_optics;
+  if (m_ws.light && m_ws.light->isActive()) {
+    snap->light = LightView{m_ws.light->intensity()};
+  }
   for (const auto& [label, p] : positions) {
     StageView sv{label, p, std::vector<double>(p.size(), 0.0)};
     auto vc = m_last_velocity_cmd.find(label);
@@ -990,6 +1123,11 @@ SnapshotPtr Engine::publish(const PerceptionInput& pin,
     }
     fv.latest_uN = m_latest_force[label];
     fv.stale = sample_age.at(label) > m_config.safety.stale_sensor_s;
+    if (auto lim = m_supervisor.config().force.find(label);
+        lim != m_supervisor.config().force.end()) {
+      fv.warn_uN = lim->second.warn_uN;
+      fv.stop_uN = lim->second.stop_uN;
+    }
     snap->forces[label] = std::move(fv);
   }
   snap->task = m_task_state;

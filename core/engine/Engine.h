@@ -100,6 +100,7 @@ class Engine {
  private:
   void tick();
   void applyCommand(Command& c, CommandId id, SafetyActions& actions);
+  void setCamera(const SetCameraCommand& c, double t_s);
   void startTask(std::shared_ptr<Task> task, TaskId id, SafetyActions& actions);
   /// Asks the running task to stop (Task::stop); ends it unless it winds down by itself.
   void stopTask(StopReason why, const std::string& message);
@@ -139,8 +140,9 @@ class Engine {
   std::map<std::string, std::unique_ptr<StageHandle>> m_stages;
   std::vector<std::unique_ptr<DeviceHandle>> m_others;  ///< cameras, sensors, zoom, light
   std::map<std::string, DeviceHandle*> m_camera_handles, m_force_handles;  ///< in m_others
-  DeviceHandle* m_zoom_handle = nullptr;  ///< the zoom/focus drive's, in m_others
-  std::optional<OpticsView> m_optics;     ///< read this tick
+  DeviceHandle* m_zoom_handle = nullptr;   ///< the zoom/focus drive's, in m_others
+  DeviceHandle* m_light_handle = nullptr;  ///< the backlight's, in m_others
+  std::optional<OpticsView> m_optics;      ///< read this tick
   std::map<std::string, FramePtr> m_latest_frames;
   std::map<std::string, Timestamp> m_last_frame_time;
   std::map<std::string, std::uint64_t> m_frames_received, m_frames_dropped, m_last_sequence;

@@ -27,6 +27,13 @@ struct CameraView {
   std::uint64_t frames_received = 0;  ///< frames the engine took
   std::uint64_t frames_dropped = 0;   ///< frames exposed since the engine's first one that it
                                       ///< never processed (gaps in Frame::sequence)
+  /// The camera's settings as it reports them this tick, and what it accepts (Camera's ranges).
+  double exposure_us = 0.0;
+  double gain_db = 0.0;
+  double frame_rate_hz = 0.0;
+  SettingRange exposure_range_us;
+  SettingRange gain_range_db;
+  SettingRange frame_rate_range_hz;
 };
 
 struct StageView {
@@ -40,6 +47,9 @@ struct ForceView {
   std::vector<ForceSample> samples;  ///< samples that arrived since the previous tick
   double latest_uN = 0.0;
   bool stale = false;
+  /// The safety supervisor's configured limits for this sensor (0: none).
+  double warn_uN = 0.0;
+  double stop_uN = 0.0;
 };
 
 enum class TaskPhase : std::uint8_t { Idle, Running, Succeeded, Failed, Cancelled };
@@ -118,6 +128,11 @@ struct OpticsView {
   double focus_min_um = 0.0, focus_max_um = 0.0;
 };
 
+/// The backlight as read this tick (absent without one).
+struct LightView {
+  double intensity = 0.0;  ///< 0 (off) to 1 (full)
+};
+
 struct Snapshot {
   std::uint64_t tick = 0;
   double t_s = 0.0;
@@ -135,6 +150,7 @@ struct Snapshot {
   TickTiming timing;
   SafetyState safety;
   std::optional<OpticsView> optics;
+  std::optional<LightView> light;
   std::vector<EngineEvent> recent_events;  ///< the last few events, newest last
 };
 using SnapshotPtr = std::shared_ptr<const Snapshot>;

@@ -486,3 +486,79 @@ TEST(Engine, DroppedFramesAreSequenceGapsSinceTheEngineStarted) {
 
 }  // namespace
 }  // namespace umanip
+
+namespace umanip {
+namespace {
+
+TEST(Engine, AnOperatorMoveIsRefusedWhileATaskRunsAndAcceptedAfter) {
+  Rig r;
+  r.engine->pushCommand(StartTaskCommand{
+      std::make_shared<ConstantVelocityTask>("probe", std::vector<double>{5.0, 0.0, 0.0})});
+  ASSERT_TRUE(r.engine->runTicks(3));
+  ASSERT_EQ(r.snap()->task.phase, TaskPhase::Running);
+  const double y0 = r.world.stage->positionUm()->at(1);
+  r.engine->pushCommand(MoveStageCommand{"probe", {0.0, 40.0, 0.0}});
+  ASSERT_TRUE(r.engine->runTicks(30));
+  EXPECT_TRUE(r.hasEvent("move_refused"));
+  // The task kept the stage: y never moved towards the jog's 40 um, x went on at 5 um/s.
+  EXPECT_NEAR(r.world.stage->positionUm()->at(1), y0, 1e-9);
+  EXPECT_GT(r.snap()->stages.at("probe").command_v_um_s[0], 0.0);
+  r.engine->pushCommand(CancelTaskCommand{});
+  ASSERT_TRUE(r.engine->runTicks(2));
+  ASSERT_NE(r.snap()->task.phase, TaskPhase::Running);
+  r.engine->pushCommand(MoveStageCommand{"probe", {0.0, 40.0, 0.0}});
+  ASSERT_TRUE(r.engine->runTicks(200));
+  EXPECT_NEAR(r.world.stage->positionUm()->at(1), 40.0, 1e-6);
+}
+
+TEST(Engine, ADeviceThatFaultedIsReopenedAndTheTripThenResets) {
+  Rig r;
+  r.engine->pushCommand(servoTo(200, 120));
+  ASSERT_TRUE(r.engine->runTicks(3));
+  r.world.stage->fail_next_command = true;
+  ASSERT_TRUE(r.engine->runTicks(2));
+  ASSERT_TRUE(r.snap()->safety.latched);
+  ASSERT_EQ(r.world.stage->state(), LifecycleState::Unconfigured);
+  r.world.stage->fail_next_command = false;
+  r.engine->pushCommand(ReopenDeviceCommand{"nonesuch"});
+  r.engine->pushCommand(ReopenDeviceCommand{"probe"});
+  ASSERT_TRUE(r.engine->runTicks(1));
+  EXPECT_TRUE(r.hasEvent("reopen_refused"));
+  EXPECT_TRUE(r.hasEvent("device_reopened"));
+  EXPECT_EQ(r.world.stage->state(), LifecycleState::Active);
+  for (const auto& d : r.snap()->devices) {
+    if (d.label == "probe" && d.kind == "stage") {
+      EXPECT_TRUE(d.last_error.empty()) << d.last_error;
+    }
+  }
+  // Reopening an active device is refused by the lifecycle (nothing to recover).
+  EXPECT_FALSE(r.world.stage->reopen().ok());
+  r.engine->pushCommand(ResetSafetyCommand{});
+  ASSERT_TRUE(r.engine->runTicks(1));
+  EXPECT_FALSE(r.snap()->safety.latched);
+  r.engine->pushCommand(MoveStageCommand{"probe", {10.0, 0.0, 0.0}});
+  ASSERT_TRUE(r.engine->runTicks(100));
+  EXPECT_NEAR(r.world.stage->positionUm()->at(0), 10.0, 1e-6);
+}
+
+TEST(Engine, CameraSettingsGoThroughTheEngineAndOutOfRangeOnesAreRefused) {
+  Rig r;
+  const SnapshotPtr s0 = r.snap();
+  const CameraView& v = s0->cameras.at("fine");
+  EXPECT_DOUBLE_EQ(v.exposure_range_us.min, 10.0);
+  EXPECT_DOUBLE_EQ(v.gain_range_db.max, 12.0);
+  r.engine->pushCommand(SetCameraCommand{"fine", 2000.0, 3.0, {}});
+  r.engine->pushCommand(SetCameraCommand{"nonesuch", 1000.0, {}, {}});
+  r.engine->pushCommand(SetCameraCommand{"fine", {}, {}, 1.0});  // 1 s > the 0.2 s watchdog
+  ASSERT_TRUE(r.engine->runTicks(1));
+  EXPECT_TRUE(r.hasEvent("camera_set"));
+  int refused = 0;
+  for (const auto& e : r.snap()->recent_events) {
+    refused += e.type == "camera_refused" ? 1 : 0;
+  }
+  EXPECT_EQ(refused, 2);
+  EXPECT_NEAR(r.engine->periodS(), 1.0 / 30.0, 1e-12);
+}
+
+}  // namespace
+}  // namespace umanip
