@@ -14,6 +14,7 @@
 
 #include <QApplication>
 #include <QCommandLineParser>
+#include <QDockWidget>
 #include <QDoubleSpinBox>
 #include <QMessageBox>
 #include <QTimer>
@@ -160,11 +161,16 @@ int main(int argc, char** argv) {
   QCommandLineOption screenshotOpt(QStringLiteral("screenshot"),
                                    QStringLiteral("Save the window to FILE.png and exit."),
                                    QStringLiteral("FILE"));
+  QCommandLineOption dockOpt(
+      QStringLiteral("screenshot-dock"),
+      QStringLiteral("With --screenshot: save only the dock NAME (stage_dock, device_dock, "
+                     "camera_dock, contrast_dock, log_dock, status_dock), raised first."),
+      QStringLiteral("NAME"));
   QCommandLineOption quitOpt(QStringLiteral("quit-after"),
                              QStringLiteral("Exit after MS milliseconds (screenshot first)."),
                              QStringLiteral("MS"));
-  for (const auto* o :
-       {&configOpt, &seedOpt, &setOpt, &recordOpt, &noRecordOpt, &screenshotOpt, &quitOpt}) {
+  for (const auto* o : {&configOpt, &seedOpt, &setOpt, &recordOpt, &noRecordOpt, &screenshotOpt,
+                        &dockOpt, &quitOpt}) {
     parser.addOption(*o);
   }
   parser.process(app);
@@ -288,10 +294,21 @@ int main(int argc, char** argv) {
                      });
     if (quitMs >= 0) {
       QString shot = parser.value(screenshotOpt);
-      QTimer::singleShot(quitMs, &app, [&window, &app, &bridge, shot] {
+      const QString dockName = parser.value(dockOpt);
+      QDockWidget* dock = dockName.isEmpty() ? nullptr : window.findChild<QDockWidget*>(dockName);
+      if (dock) {
+        dock->raise();  // the tab shown when the screenshot is taken
+      }
+      QTimer::singleShot(quitMs, &app, [&window, &app, &bridge, shot, dock, dockName] {
+        if (!dockName.isEmpty() && !dock) {
+          std::cerr << "micromanip: no dock '" << dockName.toStdString() << "'\n";
+          app.exit(umanip::kExitUsage);
+          return;
+        }
         bridge.poll();  // paint the newest state, not the one of the last timer tick
         QApplication::processEvents();
-        if (!shot.isEmpty() && !window.grab().save(shot)) {
+        const QPixmap picture = dock ? dock->grab() : window.grab();
+        if (!shot.isEmpty() && !picture.save(shot)) {
           std::cerr << "micromanip: cannot write screenshot " << shot.toStdString() << '\n';
           app.exit(2);
           return;

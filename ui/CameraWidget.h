@@ -3,6 +3,10 @@
 // in image pixel coordinates on top, and reports clicks in image pixels (for picking targets).
 // Under the mouse: a crosshair and the cursor's position in px and, with a pixel size, in um from
 // the image's corner; with a pixel size a scale bar of a round length (1, 2 or 5 x 10^k um).
+// Zoom and pan: the mouse wheel zooms about the cursor (1x, the whole image fitted, to 32x), a drag
+// with the middle button (or the left one when not picking targets) pans, a double click or the
+// context menu's Reset view fits the image again. Every mapping between the widget and the image
+// (clicks, the cursor's readout, overlays, the scale bar) goes through the one view transform.
 #pragma once
 
 #include <optional>
@@ -55,12 +59,28 @@ class CameraWidget : public QWidget {
   QPointF widgetFromImage(QPointF image_px) const;
   QPointF imageFromWidget(QPointF widget_pos) const;
 
+  /// The view's zoom over the fitted image (1: the whole image fits the widget).
+  double zoom() const { return m_zoom; }
+  /// Zooms by factor about a widget position (the image point under it stays under it); the zoom
+  /// is kept in [1, kMaxZoom].
+  void zoomAt(QPointF widget_pos, double factor);
+  /// Moves the image by delta widget pixels.
+  void panBy(QPointF delta);
+  /// Back to the whole image fitted.
+  void resetView();
+  static constexpr double kMaxZoom = 32.0;
+  /// Marks the view as being recorded (REC in its title; the context menu offers to stop).
+  void setRecording(bool on);
+  bool isRecording() const { return m_recording; }
+
   QSize sizeHint() const override { return {512, 384}; }
 
  signals:
   void clicked(double u_px, double v_px);
   /// The view's context menu asked for a snap of this camera.
   void snapRequested();
+  /// The view's context menu asked to start (or stop) recording this camera.
+  void recordRequested();
 
  protected:
   void paintEvent(QPaintEvent* event) override;
@@ -68,9 +88,17 @@ class CameraWidget : public QWidget {
   void contextMenuEvent(QContextMenuEvent* event) override;
   void mouseMoveEvent(QMouseEvent* event) override;
   void leaveEvent(QEvent* event) override;
+  void wheelEvent(QWheelEvent* event) override;
+  void mouseReleaseEvent(QMouseEvent* event) override;
+  void mouseDoubleClickEvent(QMouseEvent* event) override;
 
  private:
+  /// Where the whole image lies in the widget under the view's zoom and pan.
   QRectF imageRect() const;
+  /// The image fitted to the widget (zoom 1, no pan).
+  QRectF fitRect() const;
+  /// Keeps the image covering the widget's middle: a pan never loses the image.
+  void clampPan();
 
   QString m_camera;
   QString m_title;
@@ -80,6 +108,10 @@ class CameraWidget : public QWidget {
   bool m_picking = false;
   double m_umPerPx = 0.0;
   std::optional<QPointF> m_cursor;  ///< image px under the mouse
+  double m_zoom = 1.0;
+  bool m_recording = false;
+  QPointF m_pan;                      ///< widget px the zoomed image is moved from centred
+  std::optional<QPointF> m_dragFrom;  ///< widget position of the last drag event
 };
 
 }  // namespace umanip

@@ -1,7 +1,10 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 #include "ui/DevicePanel.h"
 
+#include <QHBoxLayout>
 #include <QHeaderView>
+#include <QItemSelectionModel>
+#include <QPushButton>
 #include <QTableWidget>
 #include <QVBoxLayout>
 
@@ -26,7 +29,51 @@ DevicePanel::DevicePanel(QWidget* parent) : QWidget(parent) {
   m_table->setToolTip(
       tr("Every device as the engine sees it: lifecycle state, failed calls, faults and the last "
          "error; cameras: frames taken per second and frames dropped"));
+  m_table->setSelectionBehavior(QAbstractItemView::SelectRows);
+  m_table->setSelectionMode(QAbstractItemView::SingleSelection);
   lay->addWidget(m_table);
+  auto* buttons = new QHBoxLayout;
+  m_reconnect = new QPushButton(tr("Reconnect"), this);
+  m_reconnect->setObjectName(QStringLiteral("reconnect_device"));
+  m_reconnect->setToolTip(
+      tr("Reopen the selected device after a fault: release it, configure it again with its "
+         "config and activate it (a camera streams again). Then Reset safety to move again"));
+  m_reconnect->setEnabled(false);
+  buttons->addWidget(m_reconnect);
+  buttons->addStretch(1);
+  lay->addLayout(buttons);
+  connect(m_reconnect, &QPushButton::clicked, this, &DevicePanel::reconnectSelected);
+  connect(m_table, &QTableWidget::itemSelectionChanged, this, &DevicePanel::updateButton);
+}
+
+void DevicePanel::setBridge(EngineBridge* bridge) {
+  m_bridge = bridge;
+  updateButton();
+}
+
+void DevicePanel::select(const QString& label) {
+  for (int r = 0; r < m_table->rowCount(); ++r) {
+    if (m_table->item(r, kDevice)->text() == label) {
+      m_table->selectRow(r);
+      return;
+    }
+  }
+}
+
+void DevicePanel::updateButton() {
+  const auto rows = m_table->selectionModel()->selectedRows();
+  const QString label =
+      rows.isEmpty() ? QString() : m_table->item(rows.front().row(), kDevice)->text();
+  m_reconnect->setEnabled(m_bridge && !label.isEmpty() && isFaulty(label));
+  m_reconnect->setText(label.isEmpty() ? tr("Reconnect") : tr("Reconnect %1").arg(label));
+}
+
+void DevicePanel::reconnectSelected() {
+  const auto rows = m_table->selectionModel()->selectedRows();
+  if (!m_bridge || rows.isEmpty()) {
+    return;
+  }
+  m_bridge->reopenDevice(m_table->item(rows.front().row(), kDevice)->text());
 }
 
 int DevicePanel::rowOf(const QString& label) {
@@ -83,6 +130,7 @@ void DevicePanel::showSnapshot(umanip::SnapshotPtr snapshot) {
       for (int c = 0; c < kColumns; ++c) {
         m_table->item(r, c)->setForeground(faulty ? QColor(198, 40, 40) : QColor());
       }
+      updateButton();
     }
   }
 }

@@ -3,6 +3,9 @@
 // (DeviceHealth: lifecycle state, failed calls, faults, the last error's text) and, for a camera,
 // its frame rate (frames the engine took per second of the session's clock, over the last second
 // or more) and the frames it dropped. A device that is not active or has an error is drawn red.
+// Reconnect reopens the selected device when it faulted (the engine's ReopenDeviceCommand:
+// Device::reopen releases it, configures it again with its config and activates it; a camera
+// streams again). A latched trip then still needs Reset safety.
 #pragma once
 
 #include <map>
@@ -13,6 +16,7 @@
 #include "core/engine/Snapshot.h"
 #include "ui/EngineBridge.h"  // Q_DECLARE_METATYPE(SnapshotPtr), before a slot takes one
 
+class QPushButton;
 class QTableWidget;
 
 namespace umanip {
@@ -22,6 +26,13 @@ class DevicePanel : public QWidget {
   Q_OBJECT
  public:
   explicit DevicePanel(QWidget* parent = nullptr);
+  /// The bridge Reconnect sends through (none: the button stays disabled).
+  void setBridge(EngineBridge* bridge);
+  /// Selects a device's row (Reconnect acts on it).
+  void select(const QString& label);
+  /// Reconnects the selected device (what the button does).
+  void reconnectSelected();
+  QPushButton* reconnectButton() const { return m_reconnect; }
 
   /// The row of a device ("kind state fps dropped errors faults last-error", space separated) or
   /// an empty string when the panel has none.
@@ -41,7 +52,10 @@ class DevicePanel : public QWidget {
     std::uint64_t frames0 = 0;
     double hz = 0.0;
   };
+  void updateButton();
   QTableWidget* m_table = nullptr;
+  QPushButton* m_reconnect = nullptr;
+  EngineBridge* m_bridge = nullptr;
   std::map<QString, Rate> m_rates;
   std::map<QString, bool> m_faulty;
 };

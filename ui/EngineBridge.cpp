@@ -65,6 +65,26 @@ void EngineBridge::moveStage(const QString& stage, const std::vector<double>& ta
   m_engine.pushCommand(MoveStageCommand{stage.toStdString(), target_um});
 }
 
+void EngineBridge::setCameraExposure(const QString& camera, double exposure_us) {
+  m_engine.pushCommand(SetCameraCommand{camera.toStdString(), exposure_us, {}, {}});
+}
+
+void EngineBridge::setCameraGain(const QString& camera, double gain_db) {
+  m_engine.pushCommand(SetCameraCommand{camera.toStdString(), {}, gain_db, {}});
+}
+
+void EngineBridge::setCameraFrameRate(const QString& camera, double rate_hz) {
+  m_engine.pushCommand(SetCameraCommand{camera.toStdString(), {}, {}, rate_hz});
+}
+
+void EngineBridge::setLight(double intensity) {
+  m_engine.pushCommand(SetLightCommand{intensity});
+}
+
+void EngineBridge::reopenDevice(const QString& device) {
+  m_engine.pushCommand(ReopenDeviceCommand{device.toStdString()});
+}
+
 void EngineBridge::referenceStage(const QString& stage) {
   if (stage.isEmpty()) {
     emit commandRefused(tr("reference: needs a stage"));

@@ -63,7 +63,8 @@ class EngineBridge : public QObject {
                   double target_v);
   /// Move a stage to an absolute position (um per axis, in the stage's axis order): the engine's
   /// MoveStageCommand, checked against the soft limits there (refused with an event, never
-  /// clamped). The operator's jog; a running task that commands the same stage overrides it.
+  /// clamped). The operator's jog; refused while a task runs (event "move_refused": a jog must not
+  /// fight a servo).
   void moveStage(const QString& stage, const std::vector<double>& target_um);
   /// Reference move of a stage (the engine's ReferenceStageCommand: refused while a task runs or
   /// a trip is latched).
@@ -75,6 +76,16 @@ class EngineBridge : public QObject {
   /// Zero the force sensor `sensor` ("probe") at its current load: the engine's TareCommand (event
   /// "force_tared" or "tare_refused" with the reason).
   void tare(const QString& sensor);
+  /// A camera's exposure, gain and frame rate (the engine's SetCameraCommand: events
+  /// "camera_set" with the values read back, or "camera_refused" with the reason).
+  void setCameraExposure(const QString& camera, double exposure_us);
+  void setCameraGain(const QString& camera, double gain_db);
+  void setCameraFrameRate(const QString& camera, double rate_hz);
+  /// The backlight's intensity in [0, 1] (SetLightCommand).
+  void setLight(double intensity);
+  /// Reconnect a device that faulted (the engine's ReopenDeviceCommand: events "device_reopened"
+  /// or "reopen_refused" with the reason).
+  void reopenDevice(const QString& device);
   /// Latched: motion stays disabled until resetEmergencyStop().
   void emergencyStop();
   void resetEmergencyStop();

@@ -9,6 +9,7 @@
 #include <QDockWidget>
 #include <QDoubleSpinBox>
 #include <QGridLayout>
+#include <QIcon>
 #include <QKeySequence>
 #include <QLabel>
 #include <QProgressBar>
@@ -20,8 +21,8 @@
 #include <QUrl>
 #include <QVBoxLayout>
 #include <QWidget>
-#include <qcustomplot.h>
 
+#include "ui/CameraPanel.h"
 #include "ui/CameraWidget.h"
 #include "ui/CompressionPanel.h"
 #include "ui/ContrastPanel.h"
@@ -29,6 +30,7 @@
 #include "ui/EngineBridge.h"
 #include "ui/ImageConvert.h"
 #include "ui/LogPanel.h"
+#include "ui/PlotPanel.h"
 #include "ui/Snap.h"
 #include "ui/WindowSettings.h"
 
@@ -79,6 +81,8 @@ QString phaseText(const TaskState& t) {
 
 MainWindow::MainWindow(const SessionInfo& session, EngineBridge* bridge, QWidget* parent)
     : QMainWindow(parent), m_bridge(bridge), m_recordDir(session.record_dir) {
+  // The desktop entry's icon, from the Qt resource (ui/CMakeLists.txt; SVG: libqt6svg6).
+  setWindowIcon(QIcon(QStringLiteral(":/icons/org.micromanip.MicroManip.svg")));
   setWindowTitle(session.simulated ? tr("MicroManip - %1 - SIMULATED").arg(session.name)
                                    : tr("MicroManip - %1").arg(session.name));
   auto* central = new QWidget(this);
@@ -119,6 +123,7 @@ MainWindow::MainWindow(const SessionInfo& session, EngineBridge* bridge, QWidget
   statusBar()->addPermanentWidget(new QLabel(session.name, this));
   statusBar()->addPermanentWidget(m_clock);
   buildDocks(session);
+  buildMedia();
   resize(1400, 820);
   buildShell(session);
 
@@ -129,6 +134,7 @@ MainWindow::MainWindow(const SessionInfo& session, EngineBridge* bridge, QWidget
     return;
   }
   connect(m_bridge, &EngineBridge::snapshotUpdated, this, &MainWindow::showSnapshot);
+  connect(m_bridge, &EngineBridge::snapshotUpdated, m_plots, &PlotPanel::showSnapshot);
   connect(m_bridge, &EngineBridge::engineEvent, this, &MainWindow::onEngineEvent);
   connect(m_bridge, &EngineBridge::commandRefused, this,
           [this](const QString& r) { statusBar()->showMessage(r, 5000); });
@@ -337,16 +343,12 @@ QWidget* MainWindow::buildStatusPanel() {
   m_numbers->setTextFormat(Qt::PlainText);
   m_numbers->setWordWrap(true);
   m_numbers->setFont(QFont(QStringLiteral("monospace"), 9));
-  m_forcePlot = new QCustomPlot(panel);
-  m_forcePlot->setMinimumSize(300, 180);
-  m_forcePlot->addGraph();
-  m_forcePlot->xAxis->setLabel(tr("t (s)"));
-  m_forcePlot->yAxis->setLabel(tr("probe force (uN)"));
+  m_plots = new PlotPanel(panel);
   lay->addWidget(m_task);
   lay->addWidget(m_progress);
   lay->addWidget(m_safety);
   lay->addWidget(m_numbers);
-  lay->addWidget(m_forcePlot, 1);
+  lay->addWidget(m_plots, 1);
   panel->setMinimumWidth(320);
   return panel;
 }
@@ -359,6 +361,16 @@ void MainWindow::buildDocks(const SessionInfo& session) {
   display->setObjectName(QStringLiteral("contrast_dock"));
   display->setWidget(m_contrast);
   addDockWidget(Qt::LeftDockWidgetArea, display);
+  if (m_bridge) {
+    m_cameraPanel = new CameraPanel(
+        {QStringLiteral("fine"), QStringLiteral("coarse"), QStringLiteral("side")}, m_bridge, this);
+    auto* cameras = new QDockWidget(tr("Camera"), this);
+    cameras->setObjectName(QStringLiteral("camera_dock"));
+    cameras->setWidget(m_cameraPanel);
+    addDockWidget(Qt::LeftDockWidgetArea, cameras);
+    tabifyDockWidget(display, cameras);
+    connect(m_bridge, &EngineBridge::snapshotUpdated, m_cameraPanel, &CameraPanel::showSnapshot);
+  }
   if (m_bridge && !session.stages.isEmpty()) {
     const QString file = session.record_dir.isEmpty()
                              ? QString()
@@ -383,6 +395,7 @@ void MainWindow::buildDocks(const SessionInfo& session) {
     addDockWidget(Qt::BottomDockWidgetArea, log);
     connect(m_bridge, &EngineBridge::engineEventAt, m_log, &LogPanel::addEvent);
     m_devices = new DevicePanel(this);
+    m_devices->setBridge(m_bridge);
     auto* devices = new QDockWidget(tr("Devices"), this);
     devices->setObjectName(QStringLiteral("device_dock"));
     devices->setWidget(m_devices);
@@ -527,23 +540,6 @@ void MainWindow::showSnapshot(umanip::SnapshotPtr snapshot) {
   }
   m_numbers->setText(n);
 
-  auto probe = s.forces.find("probe");
-  if (probe != s.forces.end() && !probe->second.samples.empty()) {
-    QCPGraph* g = m_forcePlot->graph(0);
-    for (const ForceSample& fs : probe->second.samples) {
-      g->addData(toSeconds(fs.t), fs.force_uN);
-    }
-    double t1 = toSeconds(probe->second.samples.back().t);
-    g->data()->removeBefore(t1 - 10.0);
-    m_forcePlot->xAxis->setRange(t1 - 10.0, t1);
-    m_forcePlot->yAxis->rescale();
-    double lo = m_forcePlot->yAxis->range().lower;
-    double hi = m_forcePlot->yAxis->range().upper;
-    if (hi - lo < 2.0) {
-      m_forcePlot->yAxis->setRange((lo + hi) / 2.0 - 1.0, (lo + hi) / 2.0 + 1.0);
-    }
-    m_forcePlot->replot(QCustomPlot::rpQueuedReplot);
-  }
   m_clock->setText(tr("t = %1 s").arg(s.t_s, 0, 'f', 2));
 }
 

@@ -22,15 +22,17 @@ class QDoubleSpinBox;
 class QLabel;
 class QProgressBar;
 class QPushButton;
-class QCustomPlot;
 
 namespace umanip {
 
 class CameraWidget;
+class CameraPanel;
 class WindowSettings;
 class ContrastPanel;
 class DevicePanel;
 class LogPanel;
+class PlotPanel;
+class VideoRecorder;
 class EngineBridge;
 
 /// GUI thread only.
@@ -63,10 +65,26 @@ class MainWindow : public QMainWindow {
   StagePanel* stagePanel() const { return m_stagePanel; }
   /// The display-contrast dock's panel.
   ContrastPanel* contrastPanel() const { return m_contrast; }
+  /// The camera and light dock's panel (null without an engine).
+  CameraPanel* cameraPanel() const { return m_cameraPanel; }
   /// The log dock's and the device dock's panels (null without an engine).
   LogPanel* logPanel() const { return m_log; }
   DevicePanel* devicePanel() const { return m_devices; }
   WindowSettings& settings() { return *m_settings; }
+  /// The status dock's force and focus plots.
+  PlotPanel* plotPanel() const { return m_plots; }
+  /// The views' video recordings (null without an engine) and the toolbar's Record action
+  /// (checked while any view records; toggles every view with frames).
+  VideoRecorder* recorder() const { return m_recorder; }
+  QAction* recordAction() const { return m_record; }
+  /// Starts or stops recording camera's view (its context menu does this).
+  void toggleRecording(const QString& camera);
+  /// <run folder>/videos, or the user's videos folder/micromanip when not recorded.
+  QString videoDir() const;
+  /// <run folder>/plots, or the user's documents folder/micromanip when not recorded.
+  QString plotDir() const;
+  /// Exports the plots (PNG, PDF, CSV) into plotDir(); the files written.
+  QStringList exportPlots();
   /// Snaps the cameras' frames of the newest snapshot as TIFF files (16 bits kept, with metadata:
   /// ui/Snap.h) into snapDir(); the files written (the status bar says where, or what failed).
   QStringList snap(const QStringList& cameras);
@@ -93,6 +111,8 @@ class MainWindow : public QMainWindow {
   void buildDocks(const SessionInfo& session);
   /// The menu bar (File, View, Tools, Help) and the remembered layout (MainWindowShell.cpp).
   void buildShell(const SessionInfo& session);
+  /// Video recording and plot export: toolbar actions and the views' menus (MainWindowMedia.cpp).
+  void buildMedia();
   void openConfig(const QString& path);
   void showReadme();
   void onEmergencyButton();
@@ -116,10 +136,13 @@ class MainWindow : public QMainWindow {
   QString m_recordDir;
   QLabel* m_safety = nullptr;
   QLabel* m_clock = nullptr;
-  QCustomPlot* m_forcePlot = nullptr;
+  PlotPanel* m_plots = nullptr;
+  VideoRecorder* m_recorder = nullptr;
+  QAction* m_record = nullptr;
   bool m_estopLatched = false;
   StagePanel* m_stagePanel = nullptr;
   ContrastPanel* m_contrast = nullptr;
+  CameraPanel* m_cameraPanel = nullptr;
   LogPanel* m_log = nullptr;
   DevicePanel* m_devices = nullptr;
   std::unique_ptr<WindowSettings> m_settings;

@@ -89,7 +89,8 @@ void MainWindow::buildShell(const SessionInfo& session) {
   QMenu* tools = menuBar()->addMenu(tr("&Tools"));
   const std::pair<const char*, const char*> kTools[] = {
       {"autofocus", "Ctrl+F"}, {"calibrate", "Ctrl+K"},   {"find_tip", "Ctrl+T"},
-      {"run_trajectory", ""},  {"cancel_task", "Ctrl+."}, {"reset_safety", ""}};
+      {"run_trajectory", ""},  {"cancel_task", "Ctrl+."}, {"reset_safety", ""},
+      {"record", "Ctrl+R"},    {"export_plots", ""}};
   for (const auto& [name, keys] : kTools) {
     if (QAction* a = findChild<QAction*>(QLatin1String(name))) {
       if (*keys) {
