@@ -204,6 +204,7 @@ if(UMANIP_BUILD_GUI)
   umanip_add_gtest(test_ui OWN_MAIN
     SOURCES ui/main.cpp ui/MainWindowTest.cpp ui/CompressionPanelTest.cpp ui/StageDockTest.cpp
             ui/ImageConvertTest.cpp ui/LogDeviceTest.cpp ui/ShellTest.cpp ui/SnapTest.cpp
+            ui/CameraControlsTest.cpp ui/ViewZoomTest.cpp ui/MediaTest.cpp
     LIBS umanip_ui umanip_app_cli Qt6::Test LABELS ui)
   target_compile_definitions(test_ui PRIVATE UMANIP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 endif()

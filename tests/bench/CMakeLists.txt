@@ -12,3 +12,11 @@ target_include_directories(bench_render PRIVATE ${PROJECT_SOURCE_DIR})
 add_executable(bench_engine bench_engine.cpp)
 target_link_libraries(bench_engine PRIVATE umanip_app_cli benchmark::benchmark umanip_warnings)
 target_include_directories(bench_engine PRIVATE ${PROJECT_SOURCE_DIR})
+
+if(TARGET umanip_ui)
+  # The window: paint time per view, and the engine's jitter with the window open and closed.
+  add_executable(bench_window bench_window.cpp)
+  target_link_libraries(bench_window PRIVATE umanip_ui umanip_app_cli benchmark::benchmark
+                                             umanip_warnings)
+  target_include_directories(bench_window PRIVATE ${PROJECT_SOURCE_DIR})
+endif()

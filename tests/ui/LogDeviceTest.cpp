@@ -1,7 +1,9 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // The log dock holds every event of the session the bridge reported, filterable by text and
 // severity; the device panel shows each camera's frame rate and a fault injected through the
-// simulated workstation (a camera unplugged, a stage controller's error).
+// simulated workstation (a camera unplugged, a stage controller's error), and Reconnect reopens the
+// device.
+#include <QPushButton>
 #include <QSignalSpy>
 
 #include "tests/ui/WindowBench.h"
@@ -101,6 +103,65 @@ TEST_F(LogDeviceTest, ACameraUnpluggedAndAStageFaultShowInTheDevicePanel) {
   LogPanel* log = window->logPanel();
   log->setMinimumSeverity(Severity::Error);
   EXPECT_GT(log->shownCount(), 0);
+}
+
+TEST_F(LogDeviceTest, ReconnectReopensAFaultedStageAndAReconnectedCamera) {
+  DevicePanel* devices = window->devicePanel();
+  ASSERT_NE(devices, nullptr);
+  QPushButton* reconnect = devices->reconnectButton();
+  ASSERT_NE(reconnect, nullptr);
+  const Timestamp now = rig->clock->now();
+  ASSERT_TRUE(rig->world->failStageAt("sample", now + fromSeconds(0.05)).ok());
+  ASSERT_TRUE(rig->world->disconnectCameraAt("side", now + fromSeconds(0.05)).ok());
+  step(6);
+  ASSERT_TRUE(devices->isFaulty(QStringLiteral("sample")));
+  ASSERT_TRUE(devices->isFaulty(QStringLiteral("side")));
+  ASSERT_TRUE(bridge->snapshot()->safety.latched);
+
+  // A healthy device cannot be reconnected: the button says so by being disabled.
+  devices->select(QStringLiteral("fine"));
+  EXPECT_FALSE(reconnect->isEnabled());
+  devices->select(QStringLiteral("sample"));
+  ASSERT_TRUE(reconnect->isEnabled());
+  QSignalSpy events(bridge.get(), &EngineBridge::engineEvent);
+  QTest::mouseClick(reconnect, Qt::LeftButton);
+  step(2);
+  EXPECT_FALSE(devices->isFaulty(QStringLiteral("sample")))
+      << devices->rowText(QStringLiteral("sample")).toStdString();
+  EXPECT_TRUE(
+      devices->rowText(QStringLiteral("sample")).startsWith(QStringLiteral("stage active")));
+
+  // The camera is still unplugged: its reopen is refused with the device's reason.
+  devices->select(QStringLiteral("side"));
+  QTest::mouseClick(reconnect, Qt::LeftButton);
+  step(2);
+  EXPECT_TRUE(devices->isFaulty(QStringLiteral("side")));
+  bool refused = false;
+  for (const auto& e : events) {
+    refused = refused || (e.at(0).toString() == QStringLiteral("reopen_refused") &&
+                          e.at(1).toString().contains(QStringLiteral("disconnected")));
+  }
+  EXPECT_TRUE(refused);
+  // Plugged in again, it reconnects and streams: new frames arrive.
+  ASSERT_TRUE(rig->world->reconnectCamera("side").ok());
+  QTest::mouseClick(reconnect, Qt::LeftButton);
+  step(2);
+  const std::uint64_t frames0 = bridge->snapshot()->cameras.at("side").frames_received;
+  step(10);
+  EXPECT_FALSE(devices->isFaulty(QStringLiteral("side")))
+      << devices->rowText(QStringLiteral("side")).toStdString();
+  EXPECT_GE(bridge->snapshot()->cameras.at("side").frames_received, frames0 + 8);
+
+  // After Reset safety the reopened stage moves again, really (the simulator's truth).
+  bridge->resetSafety();
+  step(2);
+  ASSERT_FALSE(bridge->snapshot()->safety.latched);
+  const std::vector<double> p0 = rig->world->stageTruthUm("sample");
+  std::vector<double> target = bridge->snapshot()->stages.at("sample").position_um;
+  target[0] += 50.0;
+  bridge->moveStage(QStringLiteral("sample"), target);
+  step(90);
+  EXPECT_NEAR(rig->world->stageTruthUm("sample")[0] - p0[0], 50.0, 0.5);
 }
 
 }  // namespace

@@ -3,6 +3,7 @@
 // test (so the test is deterministic): a click on the fine view servoes the probe tip there; a
 // jog moves the stage; the emergency stop halts a move and latches until reset. Truth is the
 // simulator's, not the tracker's.
+#include <algorithm>
 #include <cmath>
 #include <optional>
 
@@ -16,6 +17,7 @@
 #include <QPushButton>
 #include <QSignalSpy>
 #include <QTest>
+#include <qcustomplot.h>
 
 #include "app/experiments/ServoExperiments.h"
 #include "app/experiments/SimBench.h"
@@ -23,6 +25,7 @@
 #include "ui/CameraWidget.h"
 #include "ui/EngineBridge.h"
 #include "ui/MainWindow.h"
+#include "ui/PlotPanel.h"
 
 namespace umanip {
 namespace {
@@ -161,6 +164,25 @@ TEST_F(MainWindowTest, AutofocusButtonRefocusesOnTheProbeTip) {
   const sim::CameraTruth ct = rig->world->cameraTruth("fine");
   EXPECT_NEAR(rig->world->focusNowUm(), rig->world->probeTipUm().z(), 0.25 * ct.dof_um);
   EXPECT_LT(std::abs(rig->world->focusNowUm() - (start + 250.0)), 250.0);
+  // The focus plot draws the task's curve: every (focus, measure) it evaluated, by focus.
+  bridge->poll();
+  QApplication::processEvents();
+  const PlotPanel* plots = window->plotPanel();
+  ASSERT_NE(plots, nullptr);
+  const auto& curve = plots->focusCurve();
+  const nlohmann::json& history = s->task.result.at("history");
+  ASSERT_EQ(curve.size(), history.size());
+  ASSERT_GE(curve.size(), 5u);
+  EXPECT_TRUE(plots->focusPlot()->isVisible());
+  EXPECT_EQ(plots->focusPlot()->graph(0)->dataCount(), static_cast<int>(curve.size()));
+  for (const auto& h : history) {
+    const std::pair<double, double> p{h[0].get<double>(), h[1].get<double>()};
+    EXPECT_TRUE(std::binary_search(curve.begin(), curve.end(), p)) << p.first;
+  }
+  // The best focus marked is one of the points drawn (the search's kept probe).
+  const std::pair<double, double> best{s->task.result.at("best_focus_um").get<double>(),
+                                       s->task.result.at("best_value").get<double>()};
+  EXPECT_TRUE(std::binary_search(curve.begin(), curve.end(), best)) << best.first;
 }
 
 TEST_F(MainWindowTest, CalibrateButtonCalibratesAndInstallsTheJacobian) {
