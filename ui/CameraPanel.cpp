@@ -118,10 +118,11 @@ void CameraPanel::show(QDoubleSpinBox* box, double value, double min, double max
   }
   m_fromCode = true;
   box->setEnabled(true);
-  if (box->minimum() != min || box->maximum() != max) {
+  const double resolution = std::pow(10.0, -box->decimals());
+  if (std::abs(box->minimum() - min) > resolution || std::abs(box->maximum() - max) > resolution) {
     box->setRange(min, max);
   }
-  if (std::abs(box->value() - value) > 0.5 * std::pow(10.0, -box->decimals())) {
+  if (std::abs(box->value() - value) > 0.5 * resolution) {
     box->setValue(value);
   }
   m_fromCode = false;

@@ -93,7 +93,7 @@ TEST_F(CameraControlsTest, ExposureAndGainChangeTheSimulatedImageAsTheSensorMode
   const CameraView v0 = bridge->snapshot()->cameras.at("fine");
   const double e0 = v0.exposure_us, g0 = v0.gain_db;
   EXPECT_DOUBLE_EQ(exposure->value(), e0);  // the box shows the device's setting
-  EXPECT_DOUBLE_EQ(exposure->maximum(), v0.exposure_range_us.max);
+  EXPECT_NEAR(exposure->maximum(), v0.exposure_range_us.max, 0.5);  // the box shows whole us
   auto tick = [this] { step(1); };
   const auto [a0, b0] = twoFrames(tick, *bridge, e0, g0);
   ASSERT_FALSE(a0.empty());

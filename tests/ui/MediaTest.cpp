@@ -18,6 +18,7 @@
 #include <qcustomplot.h>
 
 #include "tests/ui/WindowBench.h"
+#include "ui/CameraWidget.h"
 #include "ui/PlotPanel.h"
 #include "ui/VideoRecorder.h"
 
@@ -46,13 +47,15 @@ TEST_F(MediaTest, ARecordedViewHoldsEveryFrameTheCameraDeliveredWhileRecording) 
   ASSERT_TRUE(rec->isRecording(QStringLiteral("fine")));
   EXPECT_TRUE(window->view(QStringLiteral("fine"))->isRecording());
   EXPECT_TRUE(window->recordAction()->isChecked());
-  step(25);
+  for (int i = 0; i < 25; ++i) {
+    step(1);  // the window sees every tick (one poll each)
+  }
   const FramePtr last = bridge->snapshot()->cameras.at("fine").frame;
   const std::uint64_t delivered = last->sequence - seq0 + 1;  // the first one on screen, too
+  EXPECT_EQ(rec->skipped(QStringLiteral("fine")), 0u);
   window->toggleRecording(QStringLiteral("fine"));
   EXPECT_FALSE(rec->isRecording(QStringLiteral("fine")));
   EXPECT_FALSE(window->recordAction()->isChecked());
-  EXPECT_EQ(rec->skipped(QStringLiteral("fine")), 0u);
 
   const QStringList files = QDir(rec->dir()).entryList({QStringLiteral("fine-*.avi")}, QDir::Files);
   ASSERT_EQ(files.size(), 1);
@@ -78,7 +81,9 @@ TEST_F(MediaTest, TheRecordActionRecordsEveryView) {
   ASSERT_NE(record, nullptr);
   record->trigger();
   EXPECT_EQ(window->recorder()->recording().size(), 3);
-  step(10);
+  for (int i = 0; i < 10; ++i) {
+    step(1);
+  }
   record->trigger();
   EXPECT_TRUE(window->recorder()->recording().isEmpty());
   const QStringList files = QDir(window->videoDir()).entryList({QStringLiteral("*.avi")});
@@ -89,7 +94,9 @@ TEST_F(MediaTest, TheRecordActionRecordsEveryView) {
 }
 
 TEST_F(MediaTest, TheForcePlotDrawsBothSensorsSmoothedWithTheThresholdsAndExports) {
-  step(60);  // two seconds of force samples
+  for (int i = 0; i < 60; ++i) {
+    step(1);  // two seconds of force samples, every tick's seen by the window
+  }
   PlotPanel* plots = window->plotPanel();
   ASSERT_NE(plots, nullptr);
   const QStringList sensors = plots->sensors();
