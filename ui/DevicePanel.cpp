@@ -15,7 +15,8 @@ enum Column { kDevice, kKind, kState, kRate, kDropped, kErrors, kFaults, kLastEr
 }
 
 DevicePanel::DevicePanel(QWidget* parent) : QWidget(parent) {
-  auto* lay = new QVBoxLayout(this);
+  // The table and, beside it, Reconnect: the dock is short, every row counts.
+  auto* lay = new QHBoxLayout(this);
   m_table = new QTableWidget(0, kColumns, this);
   m_table->setObjectName(QStringLiteral("device_table"));
   m_table->setHorizontalHeaderLabels({tr("device"), tr("kind"), tr("state"), tr("fps"),
@@ -32,7 +33,7 @@ DevicePanel::DevicePanel(QWidget* parent) : QWidget(parent) {
   m_table->setSelectionBehavior(QAbstractItemView::SelectRows);
   m_table->setSelectionMode(QAbstractItemView::SingleSelection);
   lay->addWidget(m_table);
-  auto* buttons = new QHBoxLayout;
+  auto* buttons = new QVBoxLayout;
   m_reconnect = new QPushButton(tr("Reconnect"), this);
   m_reconnect->setObjectName(QStringLiteral("reconnect_device"));
   m_reconnect->setToolTip(
@@ -88,6 +89,7 @@ int DevicePanel::rowOf(const QString& label) {
     m_table->setItem(r, c, new QTableWidgetItem);
   }
   m_table->item(r, kDevice)->setText(label);
+  m_sortPending = true;
   return r;
 }
 
@@ -133,6 +135,17 @@ void DevicePanel::showSnapshot(umanip::SnapshotPtr snapshot) {
       updateButton();
     }
   }
+  if (m_sortPending) {
+    sortRows();
+  }
+}
+
+void DevicePanel::sortRows() {
+  // Cameras first (their frame rate and drops are what changes), then force sensors, the light,
+  // the stages and the zoom: by kind, then by name.
+  m_table->sortItems(kDevice);
+  m_table->sortItems(kKind);
+  m_sortPending = false;
 }
 
 QString DevicePanel::rowText(const QString& label) const {

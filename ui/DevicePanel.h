@@ -53,6 +53,8 @@ class DevicePanel : public QWidget {
     double hz = 0.0;
   };
   void updateButton();
+  void sortRows();
+  bool m_sortPending = false;
   QTableWidget* m_table = nullptr;
   QPushButton* m_reconnect = nullptr;
   EngineBridge* m_bridge = nullptr;

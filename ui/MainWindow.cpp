@@ -361,16 +361,6 @@ void MainWindow::buildDocks(const SessionInfo& session) {
   display->setObjectName(QStringLiteral("contrast_dock"));
   display->setWidget(m_contrast);
   addDockWidget(Qt::LeftDockWidgetArea, display);
-  if (m_bridge) {
-    m_cameraPanel = new CameraPanel(
-        {QStringLiteral("fine"), QStringLiteral("coarse"), QStringLiteral("side")}, m_bridge, this);
-    auto* cameras = new QDockWidget(tr("Camera"), this);
-    cameras->setObjectName(QStringLiteral("camera_dock"));
-    cameras->setWidget(m_cameraPanel);
-    addDockWidget(Qt::LeftDockWidgetArea, cameras);
-    tabifyDockWidget(display, cameras);
-    connect(m_bridge, &EngineBridge::snapshotUpdated, m_cameraPanel, &CameraPanel::showSnapshot);
-  }
   if (m_bridge && !session.stages.isEmpty()) {
     const QString file = session.record_dir.isEmpty()
                              ? QString()
@@ -385,6 +375,20 @@ void MainWindow::buildDocks(const SessionInfo& session) {
     connect(m_bridge, &EngineBridge::snapshotUpdated, m_stagePanel, &StagePanel::showSnapshot);
     connect(m_stagePanel, &StagePanel::message, this,
             [this](const QString& m) { statusBar()->showMessage(m, 5000); });
+  }
+  if (m_bridge) {
+    // Camera settings and the backlight: a third tab of the left column.
+    m_cameraPanel = new CameraPanel(
+        {QStringLiteral("fine"), QStringLiteral("coarse"), QStringLiteral("side")}, m_bridge, this);
+    auto* cameras = new QDockWidget(tr("Camera"), this);
+    cameras->setObjectName(QStringLiteral("camera_dock"));
+    cameras->setWidget(m_cameraPanel);
+    addDockWidget(Qt::LeftDockWidgetArea, cameras);
+    tabifyDockWidget(display, cameras);
+    if (auto* stages = findChild<QDockWidget*>(QStringLiteral("stage_dock"))) {
+      stages->raise();
+    }
+    connect(m_bridge, &EngineBridge::snapshotUpdated, m_cameraPanel, &CameraPanel::showSnapshot);
   }
   if (m_bridge) {
     // The bottom: the session's log and the devices, as tabs.

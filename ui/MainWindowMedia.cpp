@@ -1,6 +1,6 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // The window's media: video recording of the views (toolbar Record, Ctrl+R, or a view's context
-// menu) and the plots' export (toolbar Export plots), into the session's run folder. Kept apart
+// menu) and the plots' export (Tools > Export plots), into the session's run folder. Kept apart
 // from MainWindow.cpp (the views, the toolbar and the panels' wiring).
 #include <QAction>
 #include <QStandardPaths>
@@ -99,9 +99,7 @@ void MainWindow::buildMedia() {
       tr("Save the force plot (and the last autofocus curve) as PNG and PDF, with their data as "
          "CSV, into the run folder's plots/"));
   connect(exportPlot, &QAction::triggered, this, [this] { exportPlots(); });
-  if (tb) {
-    tb->insertAction(before, exportPlot);
-  }
+  addAction(exportPlot);  // Tools menu only: the toolbar keeps room for the emergency stop
 }
 
 }  // namespace umanip

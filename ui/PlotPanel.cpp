@@ -70,6 +70,12 @@ PlotPanel::PlotPanel(QWidget* parent) : QWidget(parent) {
          "supervisor's warn (dashed: velocity reduced) and stop (dotted: halt and retract) "
          "thresholds")
           .arg(kSmoothingS * 1e3));
+  m_limitsText = new QCPItemText(m_force);
+  m_limitsText->setPositionAlignment(Qt::AlignTop | Qt::AlignRight);
+  m_limitsText->position->setType(QCPItemPosition::ptAxisRectRatio);
+  m_limitsText->position->setCoords(0.98, 0.02);
+  m_limitsText->setFont(QFont(font().family(), 7));
+  m_limitsText->setVisible(false);
   lay->addWidget(m_force, 2);
   m_focus = new QCustomPlot(this);
   m_focus->setObjectName(QStringLiteral("focus_plot"));
@@ -142,6 +148,15 @@ void PlotPanel::setThresholds(Trace& t, double warn_uN, double stop_uN) {
   }
   t.warn_uN = warn_uN;
   t.stop_uN = stop_uN;
+  QStringList parts;
+  for (const QString& name : m_order) {
+    const Trace& o = m_traces.count(name) ? m_traces.at(name) : t;
+    if (o.warn_uN > 0.0 || o.stop_uN > 0.0) {
+      parts << tr("%1 %2 / %3").arg(name).arg(o.warn_uN, 0, 'f', 0).arg(o.stop_uN, 0, 'f', 0);
+    }
+  }
+  m_limitsText->setText(tr("warn / stop (uN): %1").arg(parts.join(QStringLiteral(", "))));
+  m_limitsText->setVisible(!parts.isEmpty());
   for (int k = 0; k < 2; ++k) {
     const double sign = k == 0 ? 1.0 : -1.0;  // the supervisor compares |F|
     if (warn_uN > 0.0) {
@@ -198,6 +213,9 @@ void PlotPanel::showSnapshot(umanip::SnapshotPtr snapshot) {
   if (!any) {
     return;
   }
+  // The view: the data, and a sensor's thresholds (on the side its force is on) once its force
+  // passes half its warn level, so the operator sees how near the stop is; until then they are
+  // off the scale and the text in the corner says them.
   double lo = 0.0, hi = 0.0;
   bool have = false;
   for (auto& [name, t] : m_traces) {
@@ -205,22 +223,26 @@ void PlotPanel::showSnapshot(umanip::SnapshotPtr snapshot) {
     t.smooth->data()->removeBefore(t1 - kWindowS);
     bool found = false;
     const QCPRange r = t.raw->data()->valueRange(found);
-    if (found) {
-      lo = have ? std::min(lo, r.lower) : r.lower;
-      hi = have ? std::max(hi, r.upper) : r.upper;
-      have = true;
+    if (!found) {
+      continue;
     }
-  }
-  // The data, and the thresholds on the side the forces are on (so the operator sees how near the
-  // stop is), at least 2 uN tall.
-  const bool positive = std::abs(hi) >= std::abs(lo);
-  for (const auto& [name, t] : m_traces) {
+    double tlo = r.lower, thi = r.upper;
+    const double peak = std::max(std::abs(tlo), std::abs(thi));
     const double limit = t.stop_uN > 0.0 ? 1.05 * t.stop_uN : t.warn_uN;
-    if (limit > 0.0) {
-      lo = std::min(lo, positive ? 0.0 : -limit);
-      hi = std::max(hi, positive ? limit : 0.0);
+    if (t.warn_uN > 0.0 && limit > 0.0 && peak >= 0.5 * t.warn_uN) {
+      if (std::abs(thi) >= std::abs(tlo)) {
+        thi = std::max(thi, limit);
+      } else {
+        tlo = std::min(tlo, -limit);
+      }
     }
+    lo = have ? std::min(lo, tlo) : tlo;
+    hi = have ? std::max(hi, thi) : thi;
+    have = true;
   }
+  const double margin = 0.05 * (hi - lo);
+  lo -= margin;
+  hi += margin;
   if (hi - lo < 2.0) {
     const double mid = (lo + hi) / 2.0;
     lo = mid - 1.0;

@@ -3,7 +3,8 @@
 // raw samples in a light colour and a smoothed trace over them (an exponential moving average of
 // time constant kSmoothingS, time-correct for unevenly spaced samples), over the last kWindowS
 // seconds, with the safety supervisor's configured warn and stop thresholds of each sensor drawn as
-// dashed lines (ForceView::warn_uN, stop_uN). The focus plot: after an autofocus task succeeds, its
+// dashed and dotted lines (ForceView::warn_uN, stop_uN), in view once the force passes half the
+// warn level (written in the corner always). The focus plot: after an autofocus task succeeds, its
 // focus curve (the measure at every focus it evaluated, from the task's result "history") with the
 // best focus marked. export() writes each plot as PNG and PDF (QCustomPlot) and its data as CSV
 // into a folder (the run folder's plots/ from the toolbar).
@@ -22,6 +23,7 @@
 class QCustomPlot;
 class QCPGraph;
 class QCPItemStraightLine;
+class QCPItemText;
 
 namespace umanip {
 
@@ -71,6 +73,7 @@ class PlotPanel : public QWidget {
 
   QCustomPlot* m_force = nullptr;
   QCustomPlot* m_focus = nullptr;
+  QCPItemText* m_limitsText = nullptr;  ///< the thresholds, in the force plot's corner
   std::map<QString, Trace> m_traces;
   QStringList m_order;
   std::vector<std::pair<double, double>> m_curve;
