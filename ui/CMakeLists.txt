@@ -7,7 +7,7 @@ umanip_module(umanip_ui
           StagePanel.cpp ContrastPanel.cpp LogPanel.cpp DevicePanel.cpp MainWindowShell.cpp
           WindowSettings.cpp Snap.cpp CameraPanel.cpp VideoRecorder.cpp
           PlotPanel.cpp MainWindowMedia.cpp
-  LIBS Qt6::Widgets QCustomPlotQt6::QCustomPlotQt6 TIFF::TIFF umanip_core opencv_videoio)
+  LIBS Qt6::Widgets QCustomPlotQt6::QCustomPlotQt6 TIFF::TIFF umanip_core opencv_videoio opencv_imgproc)
 # Help > README of a build that is not installed.
 target_compile_definitions(umanip_ui PRIVATE UMANIP_SOURCE_README="${PROJECT_SOURCE_DIR}/README.md")
 # The window's icon (the desktop entry's too), compiled in: setWindowIcon(":/icons/...svg").

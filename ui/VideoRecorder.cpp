@@ -4,6 +4,7 @@
 #include <cmath>
 
 #include <opencv2/core.hpp>
+#include <opencv2/imgproc.hpp>
 #include <opencv2/videoio.hpp>
 
 #include <QDateTime>
@@ -27,11 +28,12 @@ std::unique_ptr<VideoFile> VideoFile::open(const QString& path, int width, int h
   f->m_width = width;
   f->m_height = height;
   f->m_writer = std::make_unique<cv::VideoWriter>();
-  // OpenCV's own Motion-JPEG encoder: present in every OpenCV build, grey frames kept grey.
+  // OpenCV's own Motion-JPEG encoder: present in every OpenCV build. Its one-channel path writes
+  // frames its own reader misdecodes (OpenCV 4.6), so grey frames go in as three equal channels.
   const bool ok =
       f->m_writer->open(path.toStdString(), cv::CAP_OPENCV_MJPEG,
                         cv::VideoWriter::fourcc('M', 'J', 'P', 'G'), fps, cv::Size(width, height),
-                        /*isColor=*/false);
+                        /*isColor=*/true);
   if (!ok || !f->m_writer->isOpened()) {
     return fail(QObject::tr("video: OpenCV could not open %1 for writing").arg(path));
   }
@@ -72,15 +74,17 @@ void VideoFile::run() {
       m_queue.pop_front();
     }
     const cv::Mat& img = next.first->image;
+    cv::Mat grey;
     if (img.type() == CV_8UC1) {
-      m_writer->write(img);
+      grey = img;
     } else {
       // black -> 0, white -> 255, linear between, saturated outside.
       const double span = std::max(1e-9, next.second.white - next.second.black);
-      cv::Mat out;
-      img.convertTo(out, CV_8U, 255.0 / span, -next.second.black * 255.0 / span);
-      m_writer->write(out);
+      img.convertTo(grey, CV_8U, 255.0 / span, -next.second.black * 255.0 / span);
     }
+    cv::Mat bgr;
+    cv::cvtColor(grey, bgr, cv::COLOR_GRAY2BGR);
+    m_writer->write(bgr);
     std::lock_guard lock(m_mutex);
     ++m_written;
   }

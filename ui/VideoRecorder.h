@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // Video of the camera views through OpenCV's cv::VideoWriter: Motion-JPEG in an AVI container by
-// OpenCV's own encoder (no FFmpeg needed, plays in VLC, Fiji and napari), one file per camera,
+// OpenCV's own encoder (no FFmpeg needed, plays in VLC, Fiji and napari; grey as three equal
+// channels), one file per camera,
 // at the camera's frame rate. Every new frame (a new Frame::sequence) the window sees is written
 // once, by a thread of the recorder's own, so neither the engine nor the window waits on the
 // encoder. Mono8 frames are written as they are; Mono16 frames (an 8-bit video cannot hold them:
