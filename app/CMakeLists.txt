@@ -48,7 +48,7 @@ umanip_module(umanip_experiments
           experiments/DetectExperiment.cpp experiments/ServoExperiments.cpp
           experiments/AutofocusExperiment.cpp experiments/OnlineCalibrationExperiment.cpp
           experiments/EmbryoExperiment.cpp experiments/CalibrationExperiment.cpp
-          experiments/PushExperiment.cpp
+          experiments/PushExperiment.cpp experiments/PatternExperiment.cpp
   LIBS umanip_session umanip_workstation umanip_devices_sim umanip_core opencv_imgcodecs)
 
 # The headless front end: argument parsing and the sub-commands. Tests link it too.

@@ -124,6 +124,10 @@ umanip_add_gtest(test_push_sim
   SOURCES sim/engine/PushSimTest.cpp
   LIBS umanip_app_cli LABELS sim)
 
+umanip_add_gtest(test_push_pattern_sim
+  SOURCES sim/engine/PatternExperimentSimTest.cpp
+  LIBS umanip_app_cli LABELS sim)
+
 umanip_add_gtest(test_pattern_sim
   SOURCES sim/calibration/PatternSimTest.cpp
   LIBS umanip_calibration umanip_devices_sim opencv_imgproc LABELS sim)
@@ -204,6 +208,7 @@ if(UMANIP_BUILD_GUI)
   umanip_add_gtest(test_ui OWN_MAIN
     SOURCES ui/main.cpp ui/MainWindowTest.cpp ui/CompressionPanelTest.cpp ui/StageDockTest.cpp
             ui/ImageConvertTest.cpp ui/LogDeviceTest.cpp ui/ShellTest.cpp ui/SnapTest.cpp
+            ui/PatternPanelTest.cpp
     LIBS umanip_ui umanip_app_cli Qt6::Test LABELS ui)
   target_compile_definitions(test_ui PRIVATE UMANIP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 endif()

@@ -5,7 +5,7 @@ find_package(TIFF REQUIRED)
 umanip_module(umanip_ui
   SOURCES CameraWidget.cpp CompressionPanel.cpp EngineBridge.cpp ImageConvert.cpp MainWindow.cpp
           StagePanel.cpp ContrastPanel.cpp LogPanel.cpp DevicePanel.cpp MainWindowShell.cpp
-          WindowSettings.cpp Snap.cpp
+          WindowSettings.cpp Snap.cpp PatternPanel.cpp
   LIBS Qt6::Widgets QCustomPlotQt6::QCustomPlotQt6 TIFF::TIFF umanip_core)
 # Help > README of a build that is not installed.
 target_compile_definitions(umanip_ui PRIVATE UMANIP_SOURCE_README="${PROJECT_SOURCE_DIR}/README.md")

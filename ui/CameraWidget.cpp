@@ -76,6 +76,11 @@ void CameraWidget::leaveEvent(QEvent* event) {
   QWidget::leaveEvent(event);
 }
 
+void CameraWidget::setExtraOverlays(QVector<ViewOverlay> overlays) {
+  m_extraOverlays = std::move(overlays);
+  update();
+}
+
 void CameraWidget::setFrame(const QImage& img, QVector<ViewOverlay> overlays) {
   m_image = img;
   m_overlays = std::move(overlays);
@@ -153,7 +158,9 @@ void CameraWidget::paintEvent(QPaintEvent* /*event*/) {
     p.translate(r.topLeft());
     double s = r.width() / m_image.width();
     p.scale(s, s);
-    for (const ViewOverlay& o : m_overlays) {
+    QVector<ViewOverlay> all = m_overlays;
+    all += m_extraOverlays;
+    for (const ViewOverlay& o : all) {
       QPen pen(o.color);
       pen.setCosmetic(true);
       pen.setWidthF(1.5);

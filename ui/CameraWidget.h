@@ -35,6 +35,9 @@ class CameraWidget : public QWidget {
 
   /// Shows img (which must own its pixels) with the given overlays.
   void setFrame(const QImage& img, QVector<ViewOverlay> overlays = {});
+  /// Overlays of the window's own (a panel's markers, e.g. the pattern's targets), drawn over the
+  /// engine's until replaced; they stay across frames.
+  void setExtraOverlays(QVector<ViewOverlay> overlays);
   /// The text drawn while there is no image ("waiting for frames", a fault).
   void setMessage(const QString& message);
   /// When on, a left click emits clicked(u_px, v_px) and the cursor becomes a cross.
@@ -77,6 +80,7 @@ class CameraWidget : public QWidget {
   QString m_message;
   QImage m_image;
   QVector<ViewOverlay> m_overlays;
+  QVector<ViewOverlay> m_extraOverlays;
   bool m_picking = false;
   double m_umPerPx = 0.0;
   std::optional<QPointF> m_cursor;  ///< image px under the mouse

@@ -24,6 +24,7 @@
 
 #include "ui/CameraWidget.h"
 #include "ui/CompressionPanel.h"
+#include "ui/PatternPanel.h"
 #include "ui/ContrastPanel.h"
 #include "ui/DevicePanel.h"
 #include "ui/EngineBridge.h"
@@ -106,6 +107,9 @@ MainWindow::MainWindow(const SessionInfo& session, EngineBridge* bridge, QWidget
   auto* compression = new CompressionPanel(m_bridge, m_recordDir, this);
   addDockWidget(Qt::RightDockWidgetArea, compression);
   tabifyDockWidget(dock, compression);
+  auto* pattern = new PatternPanel(m_bridge, fine, {m_servoClick, m_pushClick}, this);
+  addDockWidget(Qt::RightDockWidgetArea, pattern);
+  tabifyDockWidget(dock, pattern);
   dock->raise();
 
   m_clock = new QLabel(this);

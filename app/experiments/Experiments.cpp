@@ -6,6 +6,7 @@
 #include "app/experiments/EmbryoExperiment.h"
 #include "app/experiments/Experiment.h"
 #include "app/experiments/OnlineCalibrationExperiment.h"
+#include "app/experiments/PatternExperiment.h"
 #include "app/experiments/PushExperiment.h"
 #include "app/experiments/ServoExperiments.h"
 
@@ -21,6 +22,7 @@ void registerExperiments(ExperimentRegistry& registry) {
   registerCalibrationExperiment(registry);
   registerEmbryoExperiment(registry);
   registerPushExperiment(registry);
+  registerPatternExperiment(registry);
 }
 
 }  // namespace umanip

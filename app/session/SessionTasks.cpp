@@ -13,6 +13,7 @@
 #include "core/tasks/AutofocusTask.h"
 #include "core/tasks/CompressTask.h"
 #include "core/tasks/JacobianBootstrap.h"
+#include "core/tasks/PatternTask.h"
 #include "core/tasks/PushTask.h"
 #include "core/tasks/ServoTask.h"
 #include "core/tasks/VirtualPatternTask.h"
@@ -327,6 +328,74 @@ void Session::registerTasks() {
         c.push_v_um_s = speed;
         c.planner.probe_radius_um = probe_r;
         auto task = PushTask::create(c);
+        if (!task) {
+          return task.error();
+        }
+        return std::shared_ptr<Task>(*task);
+      });
+
+  (void)m_tasks.add(
+      "pattern",
+      "push spheres into a pattern of image points (targets: [[u_px, v_px], ...]) with the probe, "
+      "assigned, ordered and planned round the other spheres, each placed sphere checked again "
+      "(3.3.1)",
+      [cam0, stage0](const nlohmann::json& p) -> Expected<std::shared_ptr<Task>> {
+        const std::string t = "pattern";
+        if (Status s = checkParamKeys(
+                p, t,
+                {"camera", "targets", "sphere_diameter_um", "tolerance_um", "hold_tolerance_um",
+                 "planner", "force_limit_uN", "push_v_um_s", "travel_v_um_s", "probe_radius_um",
+                 "max_repushes", "line_tolerance_um", "go_home", "timeout_s"});
+            !s) {
+          return s;
+        }
+        if (!p.contains("targets") || !p["targets"].is_array()) {
+          return makeError(ErrorCode::InvalidArgument,
+                           "pattern: needs targets, an array of [u_px, v_px]");
+        }
+        PatternTaskConfig c;
+        for (std::size_t i = 0; i < p["targets"].size(); ++i) {
+          const auto& q = p["targets"][i];
+          if (!q.is_array() || q.size() != 2 || !q[0].is_number() || !q[1].is_number()) {
+            return makeError(ErrorCode::InvalidArgument, "pattern.targets[" + std::to_string(i) +
+                                                             "]=" + q.dump() +
+                                                             ": expected [u_px, v_px]");
+          }
+          c.targets_px.push_back({q[0].get<double>(), q[1].get<double>()});
+        }
+        UMANIP_PARAM(camera, textParam(p, t, "camera", cam0));
+        UMANIP_PARAM(diameter, numberParam(p, t, "sphere_diameter_um", 70.0));
+        UMANIP_PARAM(tol, numberParam(p, t, "tolerance_um", 1.0));
+        UMANIP_PARAM(hold, numberParam(p, t, "hold_tolerance_um", std::max(2.0, 2.0 * tol)));
+        UMANIP_PARAM(planner, textParam(p, t, "planner", "ours"));
+        UMANIP_PARAM(force, numberParam(p, t, "force_limit_uN", 400.0));
+        UMANIP_PARAM(speed, numberParam(p, t, "push_v_um_s", 20.0));
+        UMANIP_PARAM(travel, numberParam(p, t, "travel_v_um_s", 150.0));
+        UMANIP_PARAM(probe_r, numberParam(p, t, "probe_radius_um", 3.0));
+        UMANIP_PARAM(repushes, numberParam(p, t, "max_repushes", 3.0));
+        UMANIP_PARAM(line_tol, numberParam(p, t, "line_tolerance_um", 4.0));
+        UMANIP_PARAM(home, boolParam(p, t, "go_home", true));
+        UMANIP_PARAM(timeout, numberParam(p, t, "timeout_s", 900.0));
+        auto method = parsePatternMethod(planner);
+        if (!method) {
+          return method.error();
+        }
+        c.camera = camera;
+        c.stage = stage0;
+        c.sphere_diameter_um = diameter;
+        c.tolerance_um = tol;
+        c.hold_tolerance_um = hold;
+        c.method = *method;
+        c.max_repushes = static_cast<int>(repushes);
+        c.go_home = home;
+        c.timeout_s = timeout;
+        c.travel_v_um_s = travel;
+        c.push.force_limit_uN = force;
+        c.push.push_v_um_s = speed;
+        c.push.travel_v_um_s = travel;
+        c.push.line_tolerance_um = line_tol;
+        c.push.planner.probe_radius_um = probe_r;
+        auto task = PatternTask::create(c);
         if (!task) {
           return task.error();
         }

@@ -40,6 +40,11 @@ Expected<std::shared_ptr<PushTask>> PushTask::create(PushTaskConfig config) {
       {"force_limit_uN", config.force_limit_uN},
       {"tolerance_um", config.tolerance_um},
       {"timeout_s", config.timeout_s}};
+  if (!std::isfinite(config.line_tolerance_um) || config.line_tolerance_um < 0.0) {
+    return makeError(ErrorCode::InvalidArgument, "push task: line_tolerance_um=" +
+                                                     fmt(config.line_tolerance_um) +
+                                                     " must be finite and >= 0");
+  }
   for (const auto& [name, v] : positive) {
     if (!std::isfinite(v) || v <= 0.0) {
       return makeError(ErrorCode::InvalidArgument, std::string("push task: ") + name + "=" +
@@ -99,6 +104,61 @@ std::optional<PointPx> PushTask::detectNear(const TaskContext& ctx, const PointP
   return best;
 }
 
+Eigen::Vector2d PushTask::backoffPoint(const Eigen::Vector2d& from, const Eigen::Vector2d& dir,
+                                       double free_um) const {
+  // As far as backoff_um if that is clear of the other spheres (the planner checked the push line
+  // back to the approach point only), else as far back as the probe came along the line.
+  std::vector<plan::Disk> disks;
+  for (const Eigen::Vector2d& o : m_others_um) {
+    disks.push_back({o, m_config.planner.probe_radius_um + m_config.planner.sphere_radius_um +
+                            m_config.planner.clearance_um});
+  }
+  const Eigen::Vector2d back = from - m_config.backoff_um * dir;
+  if (plan::segmentClear(from, back, disks)) {
+    return back;
+  }
+  return from - std::min(m_config.backoff_um, std::max(free_um, 0.0)) * dir;
+}
+
+bool PushTask::checkPushLine(const TaskContext& ctx, const Eigen::Vector3d& p, TaskStep& out) {
+  if (m_config.line_tolerance_um <= 0.0) {
+    return false;
+  }
+  auto it = ctx.frames.find(m_config.camera);
+  if (it == ctx.frames.end() || !it->second || it->second->sequence == m_line_frame) {
+    return false;
+  }
+  m_line_frame = it->second->sequence;
+  // Where the probe's contact puts the sphere on the line; before contact there is nothing to see.
+  const double contact = m_config.planner.probe_radius_um + m_config.planner.sphere_radius_um;
+  const double along = (p.head<2>() - m_leg_from_um).dot(m_leg_dir) + contact;
+  if (along < 0.0) {
+    return false;
+  }
+  const Eigen::Vector2d predicted = m_leg_from_um + along * m_leg_dir;
+  auto seen = detectNear(ctx, toImage(predicted));
+  if (!seen) {
+    return false;  // hidden or merged with the probe this frame: the next frame may show it
+  }
+  const Eigen::Vector2d xy = toStage(*seen);
+  const Eigen::Vector2d d = xy - m_leg_from_um;
+  const double lateral = std::abs(m_leg_dir.x() * d.y() - m_leg_dir.y() * d.x());
+  out.telemetry["line_offset_um"] = lateral;
+  if (lateral <= m_config.line_tolerance_um) {
+    return false;
+  }
+  // Off the line: back off from here and measure; the next leg is planned from where it is.
+  m_waypoints.clear();
+  const Eigen::Vector2d back = backoffPoint(p.head<2>(), m_leg_dir, along);
+  m_waypoints.push_back({{back.x(), back.y(), m_z_push_um}, m_config.travel_v_um_s, false});
+  m_expected_um = xy;
+  ++m_line_corrections;
+  out.events.push_back({"push_off_line",
+                        "the sphere left the push line by " + fmt(lateral) + " um: backing off",
+                        {{"offset_um", lateral}, {"push", m_pushes}}});
+  return true;
+}
+
 Status PushTask::queueNextLeg(const Eigen::Vector2d& probe_xy_um) {
   std::vector<Eigen::Vector2d> spheres = m_others_um;
   spheres.push_back(m_sphere_um);
@@ -120,21 +180,12 @@ Status PushTask::queueNextLeg(const Eigen::Vector2d& probe_xy_um) {
   m_waypoints.push_back(
       {{leg.probe_end_um.x(), leg.probe_end_um.y(), z}, m_config.push_v_um_s, true});
   // Back off along the push line so the sphere is seen apart from the probe.
-  // As far as backoff_um if that is clear of the other spheres (the planner checked the push line
-  // back to the approach point only).
-  std::vector<plan::Disk> disks;
-  for (const Eigen::Vector2d& o : m_others_um) {
-    disks.push_back({o, m_config.planner.probe_radius_um + m_config.planner.sphere_radius_um +
-                            m_config.planner.clearance_um});
-  }
-  Eigen::Vector2d back = leg.probe_end_um - m_config.backoff_um * leg.direction;
-  if (!plan::segmentClear(leg.probe_end_um, back, disks)) {
-    back =
-        leg.probe_end_um -
-        std::min(m_config.backoff_um, (leg.probe_end_um - leg.approach_um).norm()) * leg.direction;
-  }
+  const Eigen::Vector2d back = backoffPoint(leg.probe_end_um, leg.direction,
+                                            (leg.probe_end_um - leg.approach_um).norm());
   m_waypoints.push_back({{back.x(), back.y(), z}, m_config.travel_v_um_s, false});
   m_expected_um = leg.sphere_to_um;
+  m_leg_from_um = leg.sphere_from_um;
+  m_leg_dir = leg.direction;
   m_probe_travel_um += leg.probe_path.length_um + (leg.probe_end_um - leg.approach_um).norm();
   std::ostringstream s;
   s << "push " << m_pushes + 1 << ": leg 1 of " << p->legs.size() << ", sphere to ("
@@ -228,6 +279,14 @@ Status PushTask::anchor(const TaskContext& ctx, const FeatureState& tip) {
   m_target_um = toStage(m_config.target_px);
   m_error_um = (m_target_um - m_sphere_um).norm();
   m_initial_error_um = m_error_um;
+  if (m_error_um <= m_config.tolerance_um) {
+    // Already there (a pattern's check found it a little off, this frame finds it within
+    // tolerance): nothing to push; lift.
+    m_phase = Phase::Lift;
+    m_waypoints.push_back(
+        {{(*now)[0], (*now)[1], m_z_push_um + m_config.lift_um}, m_config.travel_v_um_s, false});
+    return {};
+  }
   // Down (or up) to the pushing height first, where the probe is.
   m_waypoints.push_back({{(*now)[0], (*now)[1], m_z_push_um}, m_config.travel_v_um_s, false});
   if (Status s = queueNextLeg({(*now)[0], (*now)[1]}); !s) {
@@ -278,6 +337,17 @@ TaskStep PushTask::step(const TaskContext& ctx) {
     return out;
   }
   const Eigen::Vector3d p((*pos)[0], (*pos)[1], (*pos)[2]);
+  // Where the time goes: this tick counts for the phase it is spent in.
+  if (m_phase == Phase::Anchor || m_phase == Phase::Measure) {
+    m_time.measure_s += ctx.period_s;
+  } else if (m_phase == Phase::Lift) {
+    m_time.lift_s += ctx.period_s;
+  } else if (m_phase == Phase::Move) {
+    if (!m_waypoints.empty() && m_waypoints.front().pushing) {
+      m_in_push = true;
+    }
+    (m_in_push ? m_time.push_s : m_time.approach_s) += ctx.period_s;
+  }
   if (m_phase == Phase::Anchor) {
     // Still: the encoders moved less than 0.05 um since the last tick; then a tip measured in a
     // frame whose exposure began after that.
@@ -306,7 +376,9 @@ TaskStep PushTask::step(const TaskContext& ctx) {
     if (Status s = anchor(ctx, fit->second); !s) {
       return stop(TaskPhase::Failed, s.message());
     }
-    m_phase = Phase::Move;
+    if (m_phase == Phase::Anchor) {
+      m_phase = Phase::Move;
+    }
     out.commands.clear();
     out.message = m_last_plan;
     return out;
@@ -332,11 +404,15 @@ TaskStep PushTask::step(const TaskContext& ctx) {
         return stop(TaskPhase::Succeeded, "sphere within " + fmt(m_error_um) + " um of the target");
       }
       m_phase = Phase::Measure;
+      m_in_push = false;
       // A frame exposed after the stage has come to rest (a few frame periods on).
       m_measure_after = ctx.now + fromSeconds(3.0 * ctx.period_s);
       out.message = "measuring the sphere";
       out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, zero});
       return out;
+    }
+    if (m_waypoints.front().pushing && checkPushLine(ctx, p, out)) {
+      out.message = "the sphere left the push line: backing off";
     }
     const Waypoint& w = m_waypoints.front();
     Eigen::Vector3d v = m_config.gain_per_s * (w.p_um - p);
@@ -344,8 +420,13 @@ TaskStep PushTask::step(const TaskContext& ctx) {
       v *= w.v_um_s / v.norm();
     }
     v *= ctx.velocity_scale;
-    out.message = w.pushing ? "pushing: " + m_last_plan
-                            : (m_phase == Phase::Lift ? "lifting the probe" : "approaching");
+    if (!out.message.empty()) {
+      // the line check's message stands
+    } else if (w.pushing) {
+      out.message = "pushing: " + m_last_plan;
+    } else {
+      out.message = m_phase == Phase::Lift ? "lifting the probe" : "approaching";
+    }
     out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, {v.x(), v.y(), v.z()}});
     return out;
   }
@@ -393,6 +474,11 @@ TaskStep PushTask::step(const TaskContext& ctx) {
 
 nlohmann::json PushTask::result() const {
   return {{"pushes", m_pushes},
+          {"line_corrections", m_line_corrections},
+          {"time_approach_s", m_time.approach_s},
+          {"time_push_s", m_time.push_s},
+          {"time_measure_s", m_time.measure_s},
+          {"time_lift_s", m_time.lift_s},
           {"error_um", m_error_um},
           {"max_force_uN", m_max_force_uN},
           {"probe_travel_um", m_probe_travel_um},

@@ -8,9 +8,14 @@
 // moves on the planned lines), pushes slowly along the push line while watching the force (above
 // force_limit_uN: stop and fail), backs off so the sphere is seen apart from the probe, detects
 // the sphere near where it should be and replans from where it really is, until its centre is
-// within tolerance_um of the target; then lifts the probe. Engine thread only.
+// within tolerance_um of the target; then lifts the probe.
+// Closed loop while pushing: every new frame the sphere is detected in a small ROI round where the
+// push line puts it; when its centre has left the line by more than line_tolerance_um (contact
+// off centre, adhesion, a rolling sphere), the push is abandoned there: the probe backs off, the
+// sphere is measured and the push replanned from where it is. Engine thread only.
 #pragma once
 
+#include <cstdint>
 #include <deque>
 #include <memory>
 #include <optional>
@@ -44,6 +49,9 @@ struct PushTaskConfig {
   double backoff_um = 40.0;       ///< after a push, so the sphere is seen apart from the probe
   double force_limit_uN = 400.0;  ///< |force| above this: stop and fail
   double tolerance_um = 1.0;      ///< done when the detected centre is this close to the target
+  /// While pushing: the sphere's centre further than this from the push line abandons the push
+  /// (back off, measure, replan). 0: no check while pushing.
+  double line_tolerance_um = 4.0;
   int max_pushes = 12;
   double timeout_s = 180.0;
   vision::SphereDetectorParams detector;  ///< expected_radius_px is set from the mapping
@@ -60,6 +68,23 @@ class PushTask final : public Task {
   std::vector<std::string> stages() const override { return {m_config.stage}; }
   nlohmann::json result() const override;
 
+  /// Where the time went (s): approaching (probe paths), pushing (in contact, and the back-off),
+  /// measuring (standing still for the mapping and the re-detections), lifting.
+  struct TimeSplit {
+    double approach_s = 0.0;
+    double push_s = 0.0;
+    double measure_s = 0.0;
+    double lift_s = 0.0;
+  };
+  const TimeSplit& timeSplit() const noexcept { return m_time; }
+  int pushes() const noexcept { return m_pushes; }
+  int lineCorrections() const noexcept { return m_line_corrections; }
+  double maxForceUN() const noexcept { return m_max_force_uN; }
+  double probeTravelUm() const noexcept { return m_probe_travel_um; }
+  double errorUm() const noexcept { return m_error_um; }
+  /// The pushed sphere where it was last measured (image point of the camera), once anchored.
+  PointPx spherePx() const { return toImage(m_sphere_um); }
+
  private:
   struct Waypoint {
     Eigen::Vector3d p_um;
@@ -73,6 +98,13 @@ class PushTask final : public Task {
   PointPx toImage(const Eigen::Vector2d& xy_um) const;
   /// The sphere nearest `near_px` in the camera's newest frame (ROI around it), if any.
   std::optional<PointPx> detectNear(const TaskContext& ctx, const PointPx& near_px) const;
+  /// The back-off point behind `from` along -dir, clear of the other spheres (free_um: how far
+  /// back the line is known free).
+  Eigen::Vector2d backoffPoint(const Eigen::Vector2d& from, const Eigen::Vector2d& dir,
+                               double free_um) const;
+  /// While pushing, with a new frame: the sphere measured near the push line; true when it has
+  /// left the line (the waypoints then back the probe off and the sphere is measured again).
+  bool checkPushLine(const TaskContext& ctx, const Eigen::Vector3d& p, TaskStep& out);
   /// Plans from the sphere's and the probe's positions now and queues the first leg.
   Status queueNextLeg(const Eigen::Vector2d& probe_xy_um);
   /// With the stage still and a frame exposed since: the mapping, the sphere map and the first
@@ -95,6 +127,12 @@ class PushTask final : public Task {
   Timestamp m_start{0};
   Timestamp m_measure_after{0};
   std::optional<Eigen::Vector2d> m_expected_um;  ///< where the sphere should be after this leg
+  Eigen::Vector2d m_leg_from_um{0.0, 0.0};       ///< the current leg's push line
+  Eigen::Vector2d m_leg_dir{1.0, 0.0};
+  std::uint64_t m_line_frame = 0;  ///< the last frame the push line was checked on
+  int m_line_corrections = 0;
+  bool m_in_push = false;  ///< since the last push began, until its measurement
+  TimeSplit m_time;
   int m_pushes = 0;
   int m_legs_planned = 0;
   double m_max_force_uN = 0.0;

@@ -1,0 +1,627 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+#include "core/tasks/PatternTask.h"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <sstream>
+
+#include <Eigen/LU>
+
+namespace umanip {
+
+namespace {
+
+std::string fmt(double v) {
+  std::ostringstream s;
+  s << v;
+  return s.str();
+}
+
+/// The thesis's rule (3.3.1 step 3): the closest sphere-target pair first, then the closest of
+/// what is left, and so on.
+plan::Assignment closestFirst(const std::vector<Eigen::Vector2d>& spheres,
+                              const std::vector<Eigen::Vector2d>& targets) {
+  plan::Assignment a;
+  a.sphere_for_target.assign(targets.size(), -1);
+  std::vector<bool> used(spheres.size(), false);
+  for (std::size_t n = 0; n < targets.size(); ++n) {
+    double best = std::numeric_limits<double>::infinity();
+    int bs = -1;
+    int bt = -1;
+    for (std::size_t t = 0; t < targets.size(); ++t) {
+      if (a.sphere_for_target[t] >= 0) {
+        continue;
+      }
+      for (std::size_t s = 0; s < spheres.size(); ++s) {
+        const double d = (spheres[s] - targets[t]).norm();
+        if (!used[s] && d < best) {
+          best = d;
+          bs = static_cast<int>(s);
+          bt = static_cast<int>(t);
+        }
+      }
+    }
+    a.sphere_for_target[static_cast<std::size_t>(bt)] = bs;
+    used[static_cast<std::size_t>(bs)] = true;
+    a.total_travel_um += best;
+  }
+  return a;
+}
+
+}  // namespace
+
+Expected<PatternMethod> parsePatternMethod(const std::string& name) {
+  if (name == "ours") {
+    return PatternMethod::Ours;
+  }
+  if (name == "thesis") {
+    return PatternMethod::Thesis;
+  }
+  return makeError(ErrorCode::InvalidArgument,
+                   "pattern: planner='" + name + "' is not one of ours, thesis");
+}
+
+Expected<std::shared_ptr<PatternTask>> PatternTask::create(PatternTaskConfig config) {
+  if (config.targets_px.empty()) {
+    return makeError(ErrorCode::InvalidArgument, "pattern task: no targets");
+  }
+  for (std::size_t i = 0; i < config.targets_px.size(); ++i) {
+    const PointPx& t = config.targets_px[i];
+    if (!std::isfinite(t.u_px) || !std::isfinite(t.v_px)) {
+      return makeError(ErrorCode::InvalidArgument,
+                       "pattern task: target " + std::to_string(i) + " is not finite");
+    }
+  }
+  const std::pair<const char*, double> positive[] = {
+      {"sphere_diameter_um", config.sphere_diameter_um},
+      {"tolerance_um", config.tolerance_um},
+      {"hold_tolerance_um", config.hold_tolerance_um},
+      {"match_radius_um", config.match_radius_um},
+      {"travel_v_um_s", config.travel_v_um_s},
+      {"timeout_s", config.timeout_s}};
+  for (const auto& [name, v] : positive) {
+    if (!std::isfinite(v) || v <= 0.0) {
+      return makeError(ErrorCode::InvalidArgument, std::string("pattern task: ") + name + "=" +
+                                                       fmt(v) + " must be finite and > 0");
+    }
+  }
+  if (config.hold_tolerance_um < config.tolerance_um) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "pattern task: hold_tolerance_um=" + fmt(config.hold_tolerance_um) +
+                         " must be >= tolerance_um=" + fmt(config.tolerance_um));
+  }
+  if (config.max_repushes < 0 || !std::isfinite(config.lift_um) || config.lift_um < 0.0) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "pattern task: max_repushes and lift_um must be >= 0");
+  }
+  // The push settings are checked now (on a dummy sphere and target), not at the first push.
+  PushTaskConfig probe = config.push;
+  probe.sphere_diameter_um = config.sphere_diameter_um;
+  probe.tolerance_um = config.tolerance_um;
+  probe.sphere_px = {0.0, 0.0};
+  probe.target_px = {1.0, 0.0};
+  if (auto p = PushTask::create(probe); !p) {
+    return p.error().withContext("pattern task");
+  }
+  config.push.planner.sphere_radius_um = config.sphere_diameter_um / 2.0;
+  return std::shared_ptr<PatternTask>(new PatternTask(std::move(config)));
+}
+
+Eigen::Vector2d PatternTask::toStage(const PointPx& p) const {
+  const Eigen::Vector2d q(p.u_px, p.v_px);
+  return m_p0_um.head<2>() + m_a.inverse() * (q - m_tip0_px - m_jz * (m_z_push_um - m_p0_um.z()));
+}
+
+PointPx PatternTask::toImage(const Eigen::Vector2d& xy_um) const {
+  const Eigen::Vector2d q =
+      m_tip0_px + m_a * (xy_um - m_p0_um.head<2>()) + m_jz * (m_z_push_um - m_p0_um.z());
+  return {q.x(), q.y()};
+}
+
+Expected<std::vector<PlannedTarget>> PatternTask::start(const TaskContext& ctx) {
+  auto jit = ctx.jacobians.find({m_config.camera, m_config.stage});
+  if (jit == ctx.jacobians.end() || jit->second.rows() != 2 || jit->second.cols() < 3) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "pattern task: no 2x3 image-to-stage jacobian for camera '" +
+                         m_config.camera + "' and stage '" + m_config.stage + "' (calibrate first)");
+  }
+  m_a = jit->second.leftCols<2>();
+  m_jz = jit->second.col(2);
+  if (!m_a.allFinite() || std::abs(m_a.determinant()) < 1e-9) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "pattern task: the jacobian's x-y block is singular");
+  }
+  auto fit = ctx.perception.features.find(m_config.feature);
+  if (fit == ctx.perception.features.end() || !fit->second.valid) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "pattern task: feature '" + m_config.feature + "' is not tracked");
+  }
+  if (!ctx.stages.latest(m_config.stage) || ctx.stages.latest(m_config.stage)->size() < 3) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "pattern task: no x-y-z position for stage '" + m_config.stage + "'");
+  }
+  if (auto st = ctx.force_stop_uN.find(m_config.force_sensor);
+      st != ctx.force_stop_uN.end() && m_config.push.force_limit_uN >= st->second) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "pattern task: force_limit_uN=" + fmt(m_config.push.force_limit_uN) +
+                         " is not below the supervisor's stop threshold (" + fmt(st->second) +
+                         " uN)");
+  }
+  m_start = ctx.now;
+  m_phase = Phase::Anchor;
+  m_pushes_per_target.assign(m_config.targets_px.size(), 0);
+  return std::vector<PlannedTarget>{};
+}
+
+Status PatternTask::measure(const TaskContext& ctx) {
+  auto it = ctx.frames.find(m_config.camera);
+  if (it == ctx.frames.end() || !it->second) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "pattern task: no frame from '" + m_config.camera + "'");
+  }
+  auto all = vision::detectSpheres(it->second->image, m_config.detector);
+  if (!all) {
+    return all.error().withContext("pattern task: detecting spheres");
+  }
+  std::vector<Eigen::Vector2d> seen;
+  for (const vision::Sphere& s : all->spheres) {
+    seen.push_back(toStage({s.u_px, s.v_px}));
+  }
+  // Each mapped sphere takes the nearest detection within match_radius_um, nearest pairs first.
+  std::vector<bool> used(seen.size(), false);
+  std::vector<bool> matched(m_map.size(), false);
+  for (;;) {
+    double best = m_config.match_radius_um;
+    int bm = -1;
+    int bd = -1;
+    for (std::size_t m = 0; m < m_map.size(); ++m) {
+      for (std::size_t d = 0; d < seen.size(); ++d) {
+        const double dist = (m_map[m].xy_um - seen[d]).norm();
+        if (!matched[m] && !used[d] && dist <= best) {
+          best = dist;
+          bm = static_cast<int>(m);
+          bd = static_cast<int>(d);
+        }
+      }
+    }
+    if (bm < 0) {
+      break;
+    }
+    matched[static_cast<std::size_t>(bm)] = used[static_cast<std::size_t>(bd)] = true;
+    m_map[static_cast<std::size_t>(bm)] = {seen[static_cast<std::size_t>(bd)], true, 0};
+  }
+  // A sphere not seen keeps its last position once (the probe may hide it); twice, it is gone
+  // (pushed away by more than match_radius_um: it comes back as a new detection).
+  std::vector<MapSphere> next;
+  for (std::size_t m = 0; m < m_map.size(); ++m) {
+    MapSphere s = m_map[m];
+    if (!matched[m]) {
+      s.seen = false;
+      ++s.unseen;
+    }
+    if (s.unseen < 2) {
+      next.push_back(s);
+    }
+  }
+  for (std::size_t d = 0; d < seen.size(); ++d) {
+    if (!used[d]) {
+      next.push_back({seen[d], true, 0});
+    }
+  }
+  m_map = std::move(next);
+  return {};
+}
+
+std::vector<int> PatternTask::holders() const {
+  std::vector<int> out(m_targets_um.size(), -1);
+  std::vector<bool> taken(m_map.size(), false);
+  for (std::size_t t = 0; t < m_targets_um.size(); ++t) {
+    double best = m_config.hold_tolerance_um;
+    for (std::size_t m = 0; m < m_map.size(); ++m) {
+      const double d = (m_map[m].xy_um - m_targets_um[t]).norm();
+      if (!taken[m] && d <= best) {
+        best = d;
+        out[t] = static_cast<int>(m);
+      }
+    }
+    if (out[t] >= 0) {
+      taken[static_cast<std::size_t>(out[t])] = true;
+    }
+  }
+  return out;
+}
+
+Status PatternTask::planNext(const TaskContext& ctx, const Eigen::Vector3d& p, TaskStep& out) {
+  const std::vector<int> held = holders();
+  std::vector<bool> holding(m_map.size(), false);
+  std::vector<std::size_t> open;
+  for (std::size_t t = 0; t < held.size(); ++t) {
+    if (held[t] >= 0) {
+      holding[static_cast<std::size_t>(held[t])] = true;
+    } else {
+      open.push_back(t);
+    }
+  }
+  if (open.empty()) {
+    // Home: round the spheres back to where the probe started, then up.
+    m_phase = Phase::Home;
+    std::vector<Eigen::Vector2d> xy;
+    for (const MapSphere& s : m_map) {
+      xy.push_back(s.xy_um);
+    }
+    if (m_config.go_home) {
+      auto path = plan::planProbePath(m_config.push.planner, xy, p.head<2>(), m_p0_um.head<2>());
+      if (path) {
+        for (std::size_t i = 1; i < path->points_um.size(); ++i) {
+          m_home.push_back({path->points_um[i].x(), path->points_um[i].y(), m_z_push_um});
+        }
+        m_probe_travel_um += path->length_um;
+      } else {
+        out.events.push_back({"pattern_home_blocked", path.error().message(), {}});
+      }
+    }
+    const Eigen::Vector2d last =
+        m_home.empty() ? Eigen::Vector2d(p.head<2>()) : Eigen::Vector2d(m_home.back().head<2>());
+    m_home.push_back({last.x(), last.y(), m_z_push_um + m_config.lift_um});
+    for (const Eigen::Vector3d& w : m_home) {
+      if (ctx.check_target) {
+        if (Status s = ctx.check_target(m_config.stage, {w.x(), w.y(), w.z()}); !s) {
+          return s.withContext("pattern task: the way home");
+        }
+      }
+    }
+    return {};
+  }
+  for (std::size_t t : open) {
+    if (m_pushes_per_target[t] > m_config.max_repushes) {
+      return makeError(ErrorCode::Internal,
+                       "target " + std::to_string(t) + " is still not held after " +
+                           std::to_string(m_pushes_per_target[t]) + " pushes (max_repushes=" +
+                           std::to_string(m_config.max_repushes) + ")");
+    }
+  }
+  std::vector<int> free_idx;
+  std::vector<Eigen::Vector2d> free_xy;
+  for (std::size_t m = 0; m < m_map.size(); ++m) {
+    if (!holding[m]) {
+      free_idx.push_back(static_cast<int>(m));
+      free_xy.push_back(m_map[m].xy_um);
+    }
+  }
+  if (free_idx.size() < open.size()) {
+    return makeError(ErrorCode::InvalidArgument,
+                     std::to_string(open.size()) + " target(s) to fill but only " +
+                         std::to_string(free_idx.size()) + " free sphere(s) in view (" +
+                         std::to_string(m_map.size()) + " spheres, " +
+                         std::to_string(m_map.size() - free_idx.size()) + " already placed)");
+  }
+  std::vector<Eigen::Vector2d> open_xy;
+  for (std::size_t t : open) {
+    open_xy.push_back(m_targets_um[t]);
+  }
+  plan::Assignment local;
+  if (m_config.method == PatternMethod::Ours) {
+    auto a = plan::assignSpheresToTargets(free_xy, open_xy, m_config.sphere_diameter_um);
+    if (!a) {
+      return a.error().withContext("assigning spheres");
+    }
+    local = *a;
+  } else {
+    local = closestFirst(free_xy, open_xy);
+  }
+  plan::Assignment global;
+  for (int s : local.sphere_for_target) {
+    global.sphere_for_target.push_back(free_idx[static_cast<std::size_t>(s)]);
+  }
+  std::vector<Eigen::Vector2d> all_xy;
+  for (const MapSphere& s : m_map) {
+    all_xy.push_back(s.xy_um);
+  }
+  auto order = plan::planPattern(m_config.push.planner, all_xy, open_xy, global, p.head<2>());
+  if (!order) {
+    return order.error().withContext("planning the pattern");
+  }
+  if (order->steps.empty()) {
+    return makeError(ErrorCode::Internal, "the pattern planner returned no push");
+  }
+  const plan::PatternStep& first = order->steps.front();
+  m_push_target = static_cast<int>(open[static_cast<std::size_t>(first.target)]);
+  m_push_sphere = first.push.sphere;
+  m_planned_path_um = first.push.sphere_path.points_um;
+
+  PushTaskConfig c = m_config.push;
+  c.camera = m_config.camera;
+  c.stage = m_config.stage;
+  c.feature = m_config.feature;
+  c.force_sensor = m_config.force_sensor;
+  c.sphere_px = toImage(m_map[static_cast<std::size_t>(m_push_sphere)].xy_um);
+  c.target_px = m_config.targets_px[static_cast<std::size_t>(m_push_target)];
+  c.sphere_diameter_um = m_config.sphere_diameter_um;
+  c.tolerance_um = m_config.tolerance_um;
+  c.push_z_um = m_z_push_um;
+  c.lift_um = 0.0;  // the next push starts from here; the probe is lifted at home
+  auto task = PushTask::create(c);
+  if (!task) {
+    return task.error();
+  }
+  m_push = *task;
+  m_push_started = false;
+  ++m_pushes_per_target[static_cast<std::size_t>(m_push_target)];
+  m_phase = Phase::Push;
+  out.events.push_back({"pattern_push",
+                        "sphere " + std::to_string(m_push_sphere) + " to target " +
+                            std::to_string(m_push_target),
+                        {{"target", m_push_target},
+                         {"attempt", m_pushes_per_target[static_cast<std::size_t>(m_push_target)]},
+                         {"legs", first.push.legs.size()},
+                         {"sphere_path_um", first.push.sphere_path.length_um}}});
+  return {};
+}
+
+void PatternTask::drawOverlays(TaskStep& out) const {
+  const double r_px = 0.5 * m_config.sphere_diameter_um * std::sqrt(std::abs(m_a.determinant()));
+  const std::vector<int> held = holders();
+  for (std::size_t t = 0; t < m_config.targets_px.size(); ++t) {
+    const bool ok = held[t] >= 0;
+    out.overlays.push_back({Overlay::Shape::Circle,
+                            m_config.camera,
+                            {m_config.targets_px[t]},
+                            r_px,
+                            1.5,
+                            ok ? Rgba{60, 220, 60, 255} : Rgba{255, 140, 0, 255},
+                            "pattern target " + std::to_string(t + 1)});
+  }
+  if (m_phase == Phase::Push && m_planned_path_um.size() >= 2) {
+    Overlay path{Overlay::Shape::Polyline, m_config.camera, {}, 0.0, 1.0, {0, 200, 255, 255},
+                 "pattern path"};
+    for (const Eigen::Vector2d& q : m_planned_path_um) {
+      path.points.push_back(toImage(q));
+    }
+    out.overlays.push_back(std::move(path));
+  }
+}
+
+void PatternTask::accumulateTime(const TaskContext& ctx) {
+  if (m_phase == Phase::Home) {
+    m_time.lift_s += ctx.period_s;
+  } else if (m_phase != Phase::Push) {
+    m_own_measure_s += ctx.period_s;
+  }
+}
+
+TaskStep PatternTask::step(const TaskContext& ctx) {
+  TaskStep out;
+  const std::vector<double> zero(3, 0.0);
+  const auto stop = [&](TaskPhase phase, std::string msg) {
+    out.phase = phase;
+    out.message = std::move(msg);
+    m_status = out.message;
+    out.commands.clear();
+    out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, zero});
+    return out;
+  };
+  const double t = toSeconds(ctx.now - m_start);
+  if (t > m_config.timeout_s) {
+    return stop(TaskPhase::Failed, "pattern not made within " + fmt(m_config.timeout_s) + " s");
+  }
+  if (auto f = ctx.forces.find(m_config.force_sensor); f != ctx.forces.end()) {
+    for (const ForceSample& s : f->second) {
+      m_max_force_uN = std::max(m_max_force_uN, std::abs(s.force_uN));
+    }
+  }
+  if (m_max_force_uN > m_config.push.force_limit_uN) {
+    return stop(TaskPhase::Failed, "force " + fmt(m_max_force_uN) + " uN above force_limit_uN=" +
+                                       fmt(m_config.push.force_limit_uN));
+  }
+  auto pos = ctx.stages.latest(m_config.stage);
+  if (!pos || pos->size() < 3) {
+    out.message = "waiting for the stage's position";
+    out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, zero});
+    return out;
+  }
+  const Eigen::Vector3d p((*pos)[0], (*pos)[1], (*pos)[2]);
+  accumulateTime(ctx);
+  const std::size_t n = m_config.targets_px.size();
+  if (m_phase == Phase::Anchor) {
+    const bool still = m_last_pos && (Eigen::Map<const Eigen::Vector3d>(m_last_pos->data()) - p)
+                                             .norm() < 0.05;
+    m_last_pos = *pos;
+    if (!still) {
+      m_still_since.reset();
+    } else if (!m_still_since) {
+      m_still_since = ctx.now;
+    }
+    auto fit = ctx.perception.features.find(m_config.feature);
+    auto frame = ctx.frames.find(m_config.camera);
+    const double exposure_s =
+        frame != ctx.frames.end() && frame->second ? 0.5e-6 * frame->second->exposure_us : 0.0;
+    out.message = "waiting for the probe to stand still";
+    out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, zero});
+    if (!m_still_since || fit == ctx.perception.features.end() || !fit->second.valid ||
+        fit->second.frame_t_s - exposure_s < toSeconds(*m_still_since)) {
+      if (t > 5.0) {
+        return stop(TaskPhase::Failed,
+                    "the probe did not stand still, or its tip was not seen, within 5 s");
+      }
+      return out;
+    }
+    auto at = ctx.stages.positionAt(m_config.stage, fromSeconds(fit->second.frame_t_s));
+    if (!at || at->size() < 3) {
+      return stop(TaskPhase::Failed, "no stage position at the tip's frame");
+    }
+    m_tip0_px = {fit->second.position.u_px, fit->second.position.v_px};
+    m_p0_um = {(*at)[0], (*at)[1], (*at)[2]};
+    m_z_push_um = p.z();
+    m_config.detector.expected_radius_px =
+        0.5 * m_config.sphere_diameter_um * std::sqrt(std::abs(m_a.determinant()));
+    for (const PointPx& q : m_config.targets_px) {
+      m_targets_um.push_back(toStage(q));
+    }
+    // Targets that two spheres cannot both fill are refused before anything moves.
+    for (std::size_t i = 0; i < n; ++i) {
+      for (std::size_t j = i + 1; j < n; ++j) {
+        const double d = (m_targets_um[i] - m_targets_um[j]).norm();
+        if (d < m_config.sphere_diameter_um) {
+          return stop(TaskPhase::Failed, "targets " + std::to_string(i + 1) + " and " +
+                                             std::to_string(j + 1) + " are " + fmt(d) +
+                                             " um apart, less than a sphere diameter (" +
+                                             fmt(m_config.sphere_diameter_um) + " um)");
+        }
+      }
+    }
+    if (Status s = measure(ctx); !s) {
+      return stop(TaskPhase::Failed, s.message());
+    }
+    if (m_map.size() < n) {
+      return stop(TaskPhase::Failed, "too few spheres: the pattern needs " + std::to_string(n) +
+                                         ", " + std::to_string(m_map.size()) +
+                                         " free sphere(s) are in view");
+    }
+    out.events.push_back({"pattern_map",
+                          std::to_string(m_map.size()) + " spheres in view for " +
+                              std::to_string(n) + " targets",
+                          {{"spheres", m_map.size()}, {"targets", n}}});
+    m_phase = Phase::Plan;
+    out.message = "mapped " + std::to_string(m_map.size()) + " spheres";
+    drawOverlays(out);
+    return out;
+  }
+  std::size_t held_n = 0;
+  for (int h : holders()) {
+    held_n += h >= 0 ? 1 : 0;
+  }
+  out.progress = static_cast<double>(held_n) / static_cast<double>(n);
+  out.telemetry["placed"] = static_cast<double>(held_n);
+  out.telemetry["target"] = m_phase == Phase::Push ? m_push_target : -1.0;
+  if (m_phase == Phase::Plan) {
+    out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, zero});
+    if (Status s = planNext(ctx, p, out); !s) {
+      return stop(TaskPhase::Failed, s.message() + " (" + std::to_string(held_n) + " of " +
+                                         std::to_string(n) + " placed, left in place)");
+    }
+    out.message = m_phase == Phase::Home ? "pattern made: going home"
+                                         : "sphere " + std::to_string(m_push_sphere) +
+                                               " to target " + std::to_string(m_push_target + 1);
+    drawOverlays(out);
+    return out;
+  }
+  if (m_phase == Phase::Push) {
+    if (!m_push_started) {
+      auto r = m_push->start(ctx);
+      if (!r) {
+        return stop(TaskPhase::Failed, "target " + std::to_string(m_push_target + 1) + ": " +
+                                           r.error().message());
+      }
+      m_push_started = true;
+      out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, zero});
+      out.message = "pushing sphere " + std::to_string(m_push_sphere) + " to target " +
+                    std::to_string(m_push_target + 1);
+      drawOverlays(out);
+      return out;
+    }
+    TaskStep s = m_push->step(ctx);
+    out.commands = std::move(s.commands);
+    out.telemetry.insert(s.telemetry.begin(), s.telemetry.end());
+    out.events = std::move(s.events);
+    for (Overlay& o : s.overlays) {
+      out.overlays.push_back(std::move(o));
+    }
+    out.message = "target " + std::to_string(m_push_target + 1) + " of " + std::to_string(n) +
+                  ": " + s.message;
+    out.progress = (static_cast<double>(held_n) + s.progress) / static_cast<double>(n);
+    if (s.phase != TaskPhase::Running) {
+      const PushTask::TimeSplit& ts = m_push->timeSplit();
+      m_time.approach_s += ts.approach_s;
+      m_time.push_s += ts.push_s;
+      m_time.measure_s += ts.measure_s;
+      m_pushes += m_push->pushes();
+      m_line_corrections += m_push->lineCorrections();
+      m_probe_travel_um += m_push->probeTravelUm();
+      m_max_force_uN = std::max(m_max_force_uN, m_push->maxForceUN());
+    }
+    if (s.phase == TaskPhase::Failed || s.phase == TaskPhase::Cancelled) {
+      return stop(TaskPhase::Failed, "target " + std::to_string(m_push_target + 1) + ": " +
+                                         s.message + " (" + std::to_string(held_n) + " of " +
+                                         std::to_string(n) + " placed, left in place)");
+    }
+    if (s.phase == TaskPhase::Succeeded) {
+      m_map[static_cast<std::size_t>(m_push_sphere)].xy_um = toStage(m_push->spherePx());
+      m_push.reset();
+      m_phase = Phase::Verify;
+      m_measure_after = ctx.now + fromSeconds(3.0 * ctx.period_s);
+      out.commands.clear();
+      out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, zero});
+    }
+    drawOverlays(out);
+    return out;
+  }
+  if (m_phase == Phase::Verify) {
+    out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, zero});
+    out.message = "measuring the pattern";
+    auto it = ctx.frames.find(m_config.camera);
+    if (it != ctx.frames.end() && it->second && it->second->timestamp >= m_measure_after) {
+      if (Status s = measure(ctx); !s) {
+        return stop(TaskPhase::Failed, s.message());
+      }
+      m_phase = Phase::Plan;
+    }
+    drawOverlays(out);
+    return out;
+  }
+  if (m_phase == Phase::Home) {
+    while (!m_home.empty() &&
+           (m_home.front() - p).norm() <= m_config.push.waypoint_tolerance_um) {
+      m_home.pop_front();
+    }
+    drawOverlays(out);
+    if (m_home.empty()) {
+      m_phase = Phase::Done;
+      out.progress = 1.0;
+      return stop(TaskPhase::Succeeded, "pattern of " + std::to_string(n) + " made with " +
+                                            std::to_string(m_pushes) + " pushes");
+    }
+    Eigen::Vector3d v = m_config.push.gain_per_s * (m_home.front() - p);
+    if (v.norm() > m_config.travel_v_um_s) {
+      v *= m_config.travel_v_um_s / v.norm();
+    }
+    v *= ctx.velocity_scale;
+    out.message = "pattern made: going home";
+    out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, {v.x(), v.y(), v.z()}});
+    return out;
+  }
+  return stop(TaskPhase::Succeeded, m_status);
+}
+
+nlohmann::json PatternTask::result() const {
+  nlohmann::json targets = nlohmann::json::array();
+  const std::vector<int> held = m_targets_um.empty() ? std::vector<int>{} : holders();
+  for (std::size_t t = 0; t < m_targets_um.size(); ++t) {
+    nlohmann::json j = {{"target_um", {m_targets_um[t].x(), m_targets_um[t].y()}},
+                        {"pushes", m_pushes_per_target.empty() ? 0 : m_pushes_per_target[t]},
+                        {"held", held[t] >= 0}};
+    if (held[t] >= 0) {
+      j["measured_error_um"] =
+          (m_map[static_cast<std::size_t>(held[t])].xy_um - m_targets_um[t]).norm();
+    }
+    targets.push_back(std::move(j));
+  }
+  int repushes = 0;
+  for (int k : m_pushes_per_target) {
+    repushes += std::max(0, k - 1);
+  }
+  return {{"targets", targets},
+          {"spheres_mapped", m_map.size()},
+          {"pushes", m_pushes},
+          {"repushes", repushes},
+          {"line_corrections", m_line_corrections},
+          {"max_force_uN", m_max_force_uN},
+          {"probe_travel_um", m_probe_travel_um},
+          {"time_approach_s", m_time.approach_s},
+          {"time_push_s", m_time.push_s},
+          {"time_measure_s", m_time.measure_s + m_own_measure_s},
+          {"time_home_s", m_time.lift_s},
+          {"status", m_status}};
+}
+
+}  // namespace umanip

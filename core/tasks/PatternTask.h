@@ -1,0 +1,132 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// Pattern formation (thesis 3.3.1, 5.1.2): the operator's targets (image points of one top camera)
+// filled with the spheres in view, one push at a time, as one engine task.
+//  1. Anchor: once the probe stands still, the image<->stage mapping (the engine's image-to-stage
+//     Jacobian anchored at the tracked tip, as PushTask does) and the pushing height (the stage's
+//     z now: the operator brought the tip to the spheres' contact height).
+//  2. Map: every sphere in the camera's frame, in stage micrometres. Fewer spheres than targets
+//     ends the task at once, saying how many there are and how many are needed.
+//  3. Plan: the targets that no sphere holds (within hold_tolerance_um) get spheres: the Hungarian
+//     assignment of minimum travel (planner "ours") or the thesis's closest sphere first
+//     ("thesis"), the spheres already holding a target left out of it, then the push order of
+//     core/planning (placed spheres are obstacles, never pushed through); the first push runs.
+//  4. Push: a PushTask (closed-loop along its line, force-watched) moves that sphere to its target.
+//  5. Verify: the whole frame is measured again once the probe is still; the map follows each
+//     sphere (a sphere hidden by the probe keeps its last position), so a placed sphere that was
+//     moved (by a neighbour's push, adhesion) loses its target and is pushed back (at most
+//     max_repushes times per target). Back to 3 until every target is held.
+//  6. Home: the probe goes back round the spheres to where it started and is lifted.
+// A failure (no sphere for a target, no feasible order, a push that failed, the force limit)
+// stops the probe where it is and leaves the placed spheres in place, with the reason. Cancel
+// stops it at once. Engine thread only.
+#pragma once
+
+#include <cstdint>
+#include <deque>
+#include <memory>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "core/engine/Task.h"
+#include "core/planning/Pattern.h"
+#include "core/planning/PushPlanner.h"
+#include "core/tasks/PushTask.h"
+#include "core/vision/Spheres.h"
+
+namespace umanip {
+
+enum class PatternMethod : std::uint8_t {
+  Ours,    ///< minimum-travel assignment (Hungarian)
+  Thesis,  ///< the thesis's closest sphere first, greedily
+};
+Expected<PatternMethod> parsePatternMethod(const std::string& name);
+
+struct PatternTaskConfig {
+  std::string camera = "fine";
+  std::string stage = "probe";
+  std::string feature = "probe_tip";
+  std::string force_sensor = "probe";
+  std::vector<PointPx> targets_px;  ///< where the spheres' centres must end up (>= 1)
+  double sphere_diameter_um = 70.0;
+  PatternMethod method = PatternMethod::Ours;
+  /// Each push (camera, stage, sphere, target, diameter, tolerance and lift are set per push).
+  PushTaskConfig push;
+  double tolerance_um = 1.0;  ///< a push ends when its sphere is this close to the target
+  /// A target counts as held while a sphere is this close; a placed sphere moved farther is
+  /// pushed back (>= tolerance_um).
+  double hold_tolerance_um = 2.0;
+  int max_repushes = 3;           ///< per target, after its first push
+  double match_radius_um = 25.0;  ///< a new detection is the mapped sphere within this
+  double lift_um = 60.0;          ///< the probe is lifted by this at home
+  double travel_v_um_s = 150.0;   ///< on the way home
+  bool go_home = true;
+  double timeout_s = 900.0;
+  vision::SphereDetectorParams detector;  ///< expected_radius_px is set from the mapping
+};
+
+class PatternTask final : public Task {
+ public:
+  /// Refuses no targets, non-finite targets, non-positive tolerances, hold below tolerance, a
+  /// bad push config.
+  static Expected<std::shared_ptr<PatternTask>> create(PatternTaskConfig config);
+
+  std::string name() const override { return "pattern"; }
+  Expected<std::vector<PlannedTarget>> start(const TaskContext& ctx) override;
+  TaskStep step(const TaskContext& ctx) override;
+  std::vector<std::string> stages() const override { return {m_config.stage}; }
+  nlohmann::json result() const override;
+
+ private:
+  enum class Phase { Anchor, Map, Plan, Push, Verify, Home, Done };
+  struct MapSphere {
+    Eigen::Vector2d xy_um;
+    bool seen = true;  ///< in the last full-frame measurement
+    int unseen = 0;    ///< full-frame measurements in a row without it
+  };
+
+  explicit PatternTask(PatternTaskConfig config) : m_config(std::move(config)) {}
+  Eigen::Vector2d toStage(const PointPx& p) const;
+  PointPx toImage(const Eigen::Vector2d& xy_um) const;
+  /// Every sphere in the newest frame, matched to the map (new ones added).
+  Status measure(const TaskContext& ctx);
+  /// The sphere holding each target (-1: none).
+  std::vector<int> holders() const;
+  /// Decides the next push (or home, or a failure message).
+  Status planNext(const TaskContext& ctx, const Eigen::Vector3d& p, TaskStep& out);
+  void drawOverlays(TaskStep& out) const;
+  void accumulateTime(const TaskContext& ctx);
+
+  PatternTaskConfig m_config;
+  Eigen::Matrix2d m_a;
+  Eigen::Vector2d m_jz;
+  Eigen::Vector2d m_tip0_px;
+  Eigen::Vector3d m_p0_um;
+  double m_z_push_um = 0.0;
+  std::vector<Eigen::Vector2d> m_targets_um;
+  std::vector<MapSphere> m_map;
+  std::vector<int> m_pushes_per_target;
+  Phase m_phase = Phase::Anchor;
+  std::optional<std::vector<double>> m_last_pos;
+  std::optional<Timestamp> m_still_since;
+  Timestamp m_start{0};
+  Timestamp m_measure_after{0};
+  std::shared_ptr<PushTask> m_push;
+  int m_push_sphere = -1;
+  int m_push_target = -1;
+  bool m_push_started = false;
+  std::vector<Eigen::Vector2d> m_planned_path_um;  ///< the current push's sphere path
+  std::deque<Eigen::Vector3d> m_home;
+  // Record.
+  int m_pushes = 0;
+  int m_line_corrections = 0;
+  double m_max_force_uN = 0.0;
+  double m_probe_travel_um = 0.0;
+  PushTask::TimeSplit m_time;  ///< lift_s: the way home
+  double m_own_measure_s = 0.0;
+  std::string m_status;
+};
+
+}  // namespace umanip

@@ -1,0 +1,54 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// `micromanip-cli run push-pattern` end to end (thesis 3.3.1, 5.1.2): the thesis's experiment of
+// three 70 um spheres on a line made from spheres scattered in the fine view, judged by the
+// simulator's truth; too few spheres end with the reason and nothing pushed; a bad pattern name
+// is exit 2.
+#include <string>
+
+#include <gtest/gtest.h>
+#include <nlohmann/json.hpp>
+
+#include "tests/sim/CliRun.h"
+
+namespace umanip {
+namespace {
+
+TEST(PatternExperiment, ThreeSpheresOnALineArePlacedWithoutCollisions) {
+  const auto r = testing::runCliCapture({"run", "push-pattern", "--seed", "1"});
+  ASSERT_EQ(r.code, 0) << r.err;
+  const auto& j = r.json;
+  const auto& m = j["metrics"];
+  EXPECT_EQ(m["placed"].get<int>(), 3) << j.dump();
+  EXPECT_EQ(m["requested"].get<int>(), 3);
+  // Each push ends when the sphere is measured within tolerance_um (1 um); the truth may differ
+  // from the measurement by the detector's centre error (<= 0.04 px, 0.08 um at 2x) and the
+  // bootstrapped Jacobian's scale error (0.1 % over a few hundred um: under 0.5 um): within the
+  // hold tolerance of 2 um, the experiment's own placed criterion.
+  EXPECT_LE(m["placement_error_max_um"].get<double>(), 2.0) << j.dump();
+  EXPECT_EQ(m["collisions"].get<int>(), 0) << j.dump();
+  EXPECT_LT(m["max_force_uN"].get<double>(), 400.0);
+  EXPECT_GT(m["spheres_per_min"].get<double>(), 0.0);
+  EXPECT_GT(m["time_push_s"].get<double>(), 0.0);
+  EXPECT_TRUE(j["passed"].get<bool>()) << j.dump();
+}
+
+TEST(PatternExperiment, TooFewSpheresEndsWithTheReasonAndMovesNothing) {
+  const auto r = testing::runCliCapture(
+      {"run", "push-pattern", "--seed", "2", "--set", "pattern=square4", "--set", "spares=-1"});
+  ASSERT_EQ(r.code, 0) << r.err;
+  const auto& j = r.json;
+  EXPECT_FALSE(j["passed"].get<bool>());
+  const std::string why = j["metrics"]["task_failure"].get<std::string>();
+  EXPECT_NE(why.find("too few spheres"), std::string::npos) << why;
+  EXPECT_EQ(j["metrics"]["pushes"].get<int>(), 0);
+  EXPECT_EQ(j["metrics"]["collisions"].get<int>(), 0);
+}
+
+TEST(PatternExperiment, UnknownPatternIsExit2) {
+  const auto r = testing::runCliCapture({"run", "push-pattern", "--set", "pattern=star5"});
+  EXPECT_EQ(r.code, 2);
+  EXPECT_NE(r.err.find("pattern"), std::string::npos) << r.err;
+}
+
+}  // namespace
+}  // namespace umanip
