@@ -36,6 +36,7 @@ Expected<std::shared_ptr<PushTask>> PushTask::create(PushTaskConfig config) {
       {"push_v_um_s", config.push_v_um_s},
       {"gain_per_s", config.gain_per_s},
       {"waypoint_tolerance_um", config.waypoint_tolerance_um},
+      {"pass_tolerance_um", config.pass_tolerance_um},
       {"backoff_um", config.backoff_um},
       {"force_limit_uN", config.force_limit_uN},
       {"tolerance_um", config.tolerance_um},
@@ -150,7 +151,7 @@ bool PushTask::checkPushLine(const TaskContext& ctx, const Eigen::Vector3d& p, T
   // Off the line: back off from here and measure; the next leg is planned from where it is.
   m_waypoints.clear();
   const Eigen::Vector2d back = backoffPoint(p.head<2>(), m_leg_dir, along);
-  m_waypoints.push_back({{back.x(), back.y(), m_z_push_um}, m_config.travel_v_um_s, false});
+  m_waypoints.push_back({{back.x(), back.y(), m_z_push_um}, m_config.travel_v_um_s, false, true});
   m_expected_um = xy;
   ++m_line_corrections;
   out.events.push_back({"push_off_line",
@@ -175,14 +176,15 @@ Status PushTask::queueNextLeg(const Eigen::Vector2d& probe_xy_um) {
   const double z = m_z_push_um;
   for (std::size_t i = 1; i < leg.probe_path.points_um.size(); ++i) {
     const Eigen::Vector2d& w = leg.probe_path.points_um[i];
-    m_waypoints.push_back({{w.x(), w.y(), z}, m_config.travel_v_um_s, false});
+    const bool corner = i + 1 < leg.probe_path.points_um.size();  // the last: the approach point
+    m_waypoints.push_back({{w.x(), w.y(), z}, m_config.travel_v_um_s, false, corner});
   }
   m_waypoints.push_back(
       {{leg.probe_end_um.x(), leg.probe_end_um.y(), z}, m_config.push_v_um_s, true});
   // Back off along the push line so the sphere is seen apart from the probe.
   const Eigen::Vector2d back = backoffPoint(leg.probe_end_um, leg.direction,
                                             (leg.probe_end_um - leg.approach_um).norm());
-  m_waypoints.push_back({{back.x(), back.y(), z}, m_config.travel_v_um_s, false});
+  m_waypoints.push_back({{back.x(), back.y(), z}, m_config.travel_v_um_s, false, true});
   m_expected_um = leg.sphere_to_um;
   m_leg_from_um = leg.sphere_from_um;
   m_leg_dir = leg.direction;
@@ -394,7 +396,9 @@ TaskStep PushTask::step(const TaskContext& ctx) {
 
   if (m_phase == Phase::Move || m_phase == Phase::Lift) {
     while (!m_waypoints.empty() &&
-           (m_waypoints.front().p_um - p).norm() <= m_config.waypoint_tolerance_um) {
+           (m_waypoints.front().p_um - p).norm() <=
+               (m_waypoints.front().pass ? m_config.pass_tolerance_um
+                                         : m_config.waypoint_tolerance_um)) {
       m_waypoints.pop_front();
     }
     if (m_waypoints.empty()) {

@@ -46,6 +46,10 @@ struct PushTaskConfig {
   double push_v_um_s = 20.0;        ///< while pushing
   double gain_per_s = 4.0;          ///< waypoint approach: v = gain * remaining, capped
   double waypoint_tolerance_um = 0.3;
+  /// Points the probe only passes (the corners of its path round the spheres, the back-off):
+  /// reached within this, so it does not brake to a stop at each (well inside the planner's
+  /// clearance).
+  double pass_tolerance_um = 2.0;
   double backoff_um = 40.0;       ///< after a push, so the sphere is seen apart from the probe
   double force_limit_uN = 400.0;  ///< |force| above this: stop and fail
   double tolerance_um = 1.0;      ///< done when the detected centre is this close to the target
@@ -90,6 +94,7 @@ class PushTask final : public Task {
     Eigen::Vector3d p_um;
     double v_um_s = 0.0;
     bool pushing = false;
+    bool pass = false;  ///< reached within pass_tolerance_um
   };
   enum class Phase { Anchor, Move, Measure, Lift, Done };
 
