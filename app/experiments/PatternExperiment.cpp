@@ -223,6 +223,7 @@ Expected<ExperimentOutcome> runPattern(ExperimentContext& ctx) {
   SimBenchOptions bo;
   bo.zoom = so.zoom;
   bo.run = ctx.run;
+  bo.only_tick_camera = true;  // the task sees the fine view only
   bo.scene = [&](sim::SimWorld& w) { return setUpPatternScene(w, so, scene); };
   auto bench = openSimBench(ctx.config, ctx.seed, bo);
   if (!bench) {
@@ -369,8 +370,8 @@ void registerPatternExperiment(ExperimentRegistry& registry) {
        "assignment: minimum travel (ours) or closest sphere first (thesis)"},
       {"tolerance_um", ParamType::Number, 1.0, 0.2, 20.0, {}, "um", "each push done within this"},
       {"force_limit_uN", ParamType::Number, 400.0, 1.0, 1500.0, {}, "uN", "stop above"},
-      {"push_v_um_s", ParamType::Number, 20.0, 1.0, 200.0, {}, "um/s", "pushing speed"},
-      {"travel_v_um_s", ParamType::Number, 150.0, 10.0, 1500.0, {}, "um/s",
+      {"push_v_um_s", ParamType::Number, 60.0, 1.0, 200.0, {}, "um/s", "pushing speed"},
+      {"travel_v_um_s", ParamType::Number, 400.0, 10.0, 1500.0, {}, "um/s",
        "probe speed off the spheres"}};
   e.run = runPattern;
   (void)registry.add(std::move(e));

@@ -369,8 +369,11 @@ void Session::registerTasks() {
         UMANIP_PARAM(hold, numberParam(p, t, "hold_tolerance_um", std::max(2.0, 2.0 * tol)));
         UMANIP_PARAM(planner, textParam(p, t, "planner", "ours"));
         UMANIP_PARAM(force, numberParam(p, t, "force_limit_uN", 400.0));
-        UMANIP_PARAM(speed, numberParam(p, t, "push_v_um_s", 20.0));
-        UMANIP_PARAM(travel, numberParam(p, t, "travel_v_um_s", 150.0));
+        // Faster than the single push's defaults: the push line is checked every frame, so a
+        // sphere that slips off at speed is caught (push-pattern: 0.9 um of lateral offset at
+        // most at 60 um/s, against the 4 um line tolerance).
+        UMANIP_PARAM(speed, numberParam(p, t, "push_v_um_s", 60.0));
+        UMANIP_PARAM(travel, numberParam(p, t, "travel_v_um_s", 400.0));
         UMANIP_PARAM(probe_r, numberParam(p, t, "probe_radius_um", 3.0));
         UMANIP_PARAM(repushes, numberParam(p, t, "max_repushes", 3.0));
         UMANIP_PARAM(line_tol, numberParam(p, t, "line_tolerance_um", 4.0));

@@ -6,6 +6,7 @@
 #include <sstream>
 
 #include <Eigen/LU>
+#include <opencv2/imgproc.hpp>
 
 #include "core/planning/Geometry.h"
 
@@ -93,8 +94,10 @@ std::optional<PointPx> PushTask::detectNear(const TaskContext& ctx, const PointP
   if (!d) {
     return std::nullopt;
   }
+  // Never farther than 3/4 of a diameter: every other sphere's centre is at least a diameter
+  // from the pushed one, so a neighbour is never taken for it (at 1x, 40 px is 155 um).
   std::optional<PointPx> best;
-  double best_d = m_config.search_radius_px;
+  double best_d = std::min(m_config.search_radius_px, 1.5 * r);
   for (const vision::Sphere& s : d->spheres) {
     const double dist = std::hypot(s.u_px - near.u_px, s.v_px - near.v_px);
     if (dist <= best_d) {
@@ -121,6 +124,63 @@ Eigen::Vector2d PushTask::backoffPoint(const Eigen::Vector2d& from, const Eigen:
   return from - std::min(m_config.backoff_um, std::max(free_um, 0.0)) * dir;
 }
 
+std::optional<PointPx> PushTask::findAlongLeg(const TaskContext& ctx,
+                                              const Eigen::Vector2d& expected_um) const {
+  auto it = ctx.frames.find(m_config.camera);
+  if (it == ctx.frames.end() || !it->second) {
+    return std::nullopt;
+  }
+  auto all = vision::detectSpheres(it->second->image, m_config.detector);
+  if (!all) {
+    return std::nullopt;
+  }
+  const double d = m_config.sphere_diameter_um;
+  std::optional<PointPx> best;
+  double best_d = 1.5 * d;
+  for (const vision::Sphere& s : all->spheres) {
+    const Eigen::Vector2d xy = toStage({s.u_px, s.v_px});
+    bool other = false;
+    for (const Eigen::Vector2d& o : m_others_um) {
+      other = other || (xy - o).norm() < 0.5 * d;
+    }
+    const double dist = plan::pointSegmentDistance(xy, m_leg_from_um, expected_um);
+    if (!other && dist < best_d) {
+      best_d = dist;
+      best = PointPx{s.u_px, s.v_px};
+    }
+  }
+  return best;
+}
+
+std::optional<PointPx> PushTask::fitNear(const TaskContext& ctx, const PointPx& near) const {
+  auto it = ctx.frames.find(m_config.camera);
+  if (it == ctx.frames.end() || !it->second || it->second->image.type() != CV_8UC1) {
+    return std::nullopt;
+  }
+  const cv::Mat& img = it->second->image;
+  const double r = m_config.detector.expected_radius_px;
+  const int half = static_cast<int>(std::ceil(2.0 * r + 4.0));
+  cv::Rect roi(static_cast<int>(std::lround(near.u_px)) - half,
+               static_cast<int>(std::lround(near.v_px)) - half, 2 * half + 1, 2 * half + 1);
+  if ((roi & cv::Rect(0, 0, img.cols, img.rows)) != roi || r < 2.0) {
+    return std::nullopt;
+  }
+  cv::Mat smoothed;
+  const double sigma = m_config.detector.smoothing_sigma_px;
+  if (sigma > 0.0) {
+    cv::GaussianBlur(img(roi), smoothed, cv::Size(5, 5), sigma);
+  } else {
+    smoothed = img(roi).clone();
+  }
+  auto c = vision::refineSphere(smoothed, near.u_px - roi.x, near.v_px - roi.y, r);
+  // A circle of the sphere's size, fitted well, near where it was looked for.
+  if (!c || std::abs(c->radius_px - r) > 0.15 * r + 0.3 || c->fit_rms_px > 0.5 ||
+      std::hypot(c->u_px + roi.x - near.u_px, c->v_px + roi.y - near.v_px) > 0.5 * r) {
+    return std::nullopt;
+  }
+  return PointPx{c->u_px + roi.x, c->v_px + roi.y};
+}
+
 bool PushTask::checkPushLine(const TaskContext& ctx, const Eigen::Vector3d& p, TaskStep& out) {
   if (m_config.line_tolerance_um <= 0.0) {
     return false;
@@ -137,9 +197,16 @@ bool PushTask::checkPushLine(const TaskContext& ctx, const Eigen::Vector3d& p, T
     return false;
   }
   const Eigen::Vector2d predicted = m_leg_from_um + along * m_leg_dir;
-  auto seen = detectNear(ctx, toImage(predicted));
+  const PointPx guess = toImage(predicted);
+  auto seen = detectNear(ctx, guess);
   if (!seen) {
-    return false;  // hidden or merged with the probe this frame: the next frame may show it
+    // In contact, the sphere's outline merges with the probe's and the detector rejects the pair
+    // as a cluster: the circle is fitted to the sphere's own edge alone, starting where the line
+    // puts it (the rays that run into the probe are the fit's outliers).
+    seen = fitNear(ctx, guess);
+  }
+  if (!seen) {
+    return false;  // hidden this frame: the next frame may show it
   }
   const Eigen::Vector2d xy = toStage(*seen);
   const Eigen::Vector2d d = xy - m_leg_from_um;
@@ -443,6 +510,14 @@ TaskStep PushTask::step(const TaskContext& ctx) {
     }
     const Eigen::Vector2d expected = m_expected_um.value_or(m_sphere_um);
     auto seen = detectNear(ctx, toImage(expected));
+    if (!seen) {
+      // Left within a few pixels of a neighbour (a leg that ends beside an obstacle, at low
+      // zoom), their outlines merge and the detector rejects the pair: fit its own edge.
+      seen = fitNear(ctx, toImage(expected));
+    }
+    if (!seen) {
+      seen = findAlongLeg(ctx, expected);  // it slipped off the probe somewhere on the way
+    }
     if (!seen) {
       return stop(TaskPhase::Failed, "the pushed sphere is not seen near where it should be");
     }

@@ -103,6 +103,12 @@ class PushTask final : public Task {
   PointPx toImage(const Eigen::Vector2d& xy_um) const;
   /// The sphere nearest `near_px` in the camera's newest frame (ROI around it), if any.
   std::optional<PointPx> detectNear(const TaskContext& ctx, const PointPx& near_px) const;
+  /// The sphere nearest the leg's push line (from its start to expected_um) in the whole frame,
+  /// not one of the others, within 1.5 diameters: where a sphere that slipped off the probe lies.
+  std::optional<PointPx> findAlongLeg(const TaskContext& ctx, const Eigen::Vector2d& expected_um) const;
+  /// The circle of the sphere's size fitted to the edges near `near` (no contour test: a sphere
+  /// touching the probe), if the fit is good.
+  std::optional<PointPx> fitNear(const TaskContext& ctx, const PointPx& near) const;
   /// The back-off point behind `from` along -dir, clear of the other spheres (free_um: how far
   /// back the line is known free).
   Eigen::Vector2d backoffPoint(const Eigen::Vector2d& from, const Eigen::Vector2d& dir,
