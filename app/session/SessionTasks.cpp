@@ -289,11 +289,20 @@ void Session::registerTasks() {
         return std::shared_ptr<Task>(std::make_shared<VirtualPatternTask>(c));
       });
 
+  // The probe's horizontal axis in the stage frame (the instrument's geometry): the planner never
+  // pushes a sphere toward the probe's body.
+  std::optional<Eigen::Vector2d> push_axis;
+  if (const std::vector<double> a3 = probeSensingAxis(m_config); a3.size() == 3) {
+    const Eigen::Vector2d h(a3[0], a3[1]);
+    if (h.norm() > 0.1) {
+      push_axis = h.normalized();
+    }
+  }
   (void)m_tasks.add(
       "push",
       "push the sphere near an image point to a target point with the probe, planned round the "
       "other spheres and watching the force (3.3)",
-      [cam0, stage0](const nlohmann::json& p) -> Expected<std::shared_ptr<Task>> {
+      [cam0, stage0, push_axis](const nlohmann::json& p) -> Expected<std::shared_ptr<Task>> {
         const std::string t = "push";
         if (Status s = checkParamKeys(p, t,
                                       {"camera", "sphere_u_px", "sphere_v_px", "target_u_px",
@@ -327,6 +336,7 @@ void Session::registerTasks() {
         c.force_limit_uN = force;
         c.push_v_um_s = speed;
         c.planner.probe_radius_um = probe_r;
+        c.planner.probe_axis = push_axis;
         auto task = PushTask::create(c);
         if (!task) {
           return task.error();
@@ -339,7 +349,7 @@ void Session::registerTasks() {
       "push spheres into a pattern of image points (targets: [[u_px, v_px], ...]) with the probe, "
       "assigned, ordered and planned round the other spheres, each placed sphere checked again "
       "(3.3.1)",
-      [cam0, stage0](const nlohmann::json& p) -> Expected<std::shared_ptr<Task>> {
+      [cam0, stage0, push_axis](const nlohmann::json& p) -> Expected<std::shared_ptr<Task>> {
         const std::string t = "pattern";
         if (Status s = checkParamKeys(
                 p, t,
@@ -398,6 +408,7 @@ void Session::registerTasks() {
         c.push.travel_v_um_s = travel;
         c.push.line_tolerance_um = line_tol;
         c.push.planner.probe_radius_um = probe_r;
+        c.push.planner.probe_axis = push_axis;
         auto task = PatternTask::create(c);
         if (!task) {
           return task.error();

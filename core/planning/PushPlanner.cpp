@@ -154,6 +154,14 @@ Status validateConfig(const PlannerConfig& cfg) {
   if (!std::isfinite(cfg.leg_penalty_um) || cfg.leg_penalty_um < 0.0) {
     return bad("leg_penalty_um", cfg.leg_penalty_um, "finite and >= 0");
   }
+  if (cfg.probe_axis &&
+      (!cfg.probe_axis->allFinite() || std::abs(cfg.probe_axis->norm() - 1.0) > 1e-6)) {
+    return invalid("planner probe_axis " + pt(*cfg.probe_axis) + " must be a unit vector");
+  }
+  if (!std::isfinite(cfg.max_push_angle_deg) || cfg.max_push_angle_deg <= 0.0 ||
+      cfg.max_push_angle_deg > 180.0) {
+    return bad("max_push_angle_deg", cfg.max_push_angle_deg, "in (0, 180]");
+  }
   if (cfg.max_plan_evaluations < 1) {
     return bad("max_plan_evaluations", cfg.max_plan_evaluations, ">= 1");
   }
@@ -228,6 +236,7 @@ Expected<PushPlan> planPush(const PlannerConfig& cfg,
   const std::vector<Disk> sweep_disks = probeDisks(cfg, spheres_um, -1, sphere);
   const double contact = contactDistance(cfg);
   const double approach = contact + cfg.approach_margin_um;
+  const double min_axis_cos = std::cos(cfg.max_push_angle_deg * M_PI / 180.0) - 1e-12;
   // A leg a -> b: the sphere's centre along it, and the probe's from the approach point to the end.
   const auto leg_ok = [&](const Eigen::Vector2d& a, const Eigen::Vector2d& b) {
     const double len = (b - a).norm();
@@ -235,6 +244,9 @@ Expected<PushPlan> planPush(const PlannerConfig& cfg,
       return false;
     }
     const Eigen::Vector2d u = (b - a) / len;
+    if (cfg.probe_axis && u.dot(*cfg.probe_axis) < min_axis_cos) {
+      return false;  // the probe's body would lie over the sphere
+    }
     const Eigen::Vector2d p0 = a - approach * u;
     const Eigen::Vector2d p1 = b - contact * u;
     return inside(cfg, p0) && inside(cfg, p1) && segmentClear(a, b, sphere_disks) &&

@@ -51,6 +51,12 @@ struct PlannerConfig {
   double leg_penalty_um = 100.0;     ///< cost of one more push leg (the probe must go round)
   std::optional<Eigen::AlignedBox2d> workspace_um;  ///< probe and sphere stay inside, if set
   int max_plan_evaluations = 2000;  ///< pattern order search budget (planPush calls)
+  /// The probe's horizontal axis (unit, from its back toward its tip), if known: the probe's body
+  /// lies behind its tip, so a push whose direction turns more than max_push_angle_deg from it
+  /// would put the body over the sphere (hidden from the top view, and touching it). Such legs
+  /// are not planned; the sphere goes round by legs the probe can push.
+  std::optional<Eigen::Vector2d> probe_axis;
+  double max_push_angle_deg = 120.0;
 };
 
 /// Names the field and value: radii, margins, clearance not finite or negative (sphere radius

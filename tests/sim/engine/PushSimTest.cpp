@@ -23,6 +23,22 @@ TEST(PushExperiment, SphereReachesTheTargetRoundAnObstacle) {
   EXPECT_TRUE(j["passed"].get<bool>()) << j.dump();
 }
 
+// Issue 12's known failures, pinned: at 1x the obstacle is 150 um (39 px) away and the first leg
+// leaves the sphere 10 um (2.6 px) from it, where the detector merges the two outlines and lost
+// the sphere; at 1.5x the same, and the search radius (40 px = 100 um) could take the obstacle for
+// it (so the second leg was planned from the wrong place). Both now pass.
+TEST(PushExperiment, SphereReachesTheTargetRoundAnObstacleAtLowZoom) {
+  for (const char* zoom : {"zoom=1", "zoom=1.5"}) {
+    const auto r = testing::runCliCapture({"run", "push", "--seed", "1", "--set", zoom});
+    ASSERT_EQ(r.code, 0) << r.err;
+    const auto& m = r.json["metrics"];
+    EXPECT_FALSE(m.contains("task_failure")) << zoom << ": " << r.json.dump();
+    EXPECT_LT(m["final_error_um"].get<double>(), 2.0) << zoom << ": " << r.json.dump();
+    EXPECT_EQ(m["collisions"].get<int>(), 0) << zoom;
+    EXPECT_TRUE(r.json["passed"].get<bool>()) << zoom;
+  }
+}
+
 TEST(PushExperiment, ForceAboveTheLimitStopsThePush) {
   // 1 uN is below the sliding friction of a 70 um sphere (and near the sensor noise): the task
   // stops, the run reports it as not passed, and nothing else in the scene moved.
