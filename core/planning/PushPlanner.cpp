@@ -6,6 +6,8 @@
 #include <sstream>
 #include <string>
 
+#include <Eigen/LU>
+
 #include "core/planning/Geometry.h"
 
 namespace umanip::plan {
@@ -274,6 +276,30 @@ Expected<PushPlan> planPush(const PlannerConfig& cfg,
            ringAround({c, diameter + cfg.clearance_um}, cfg.ring_sides)) {
         if (inside(cfg, v) && pointClear(v, sphere_disks)) {
           via.push_back(v);
+        }
+      }
+    }
+    // With a probe axis, a push toward the probe's body is split into two pushable legs: from
+    // the start along one edge of the allowed cone, then along the other to the target (both
+    // 5 deg inside it), whichever order meets.
+    if (cfg.probe_axis) {
+      const double a0 = std::atan2(cfg.probe_axis->y(), cfg.probe_axis->x());
+      const double h = (std::max(cfg.max_push_angle_deg - 5.0, 0.5 * cfg.max_push_angle_deg)) *
+                       M_PI / 180.0;
+      for (int sgn : {1, -1}) {
+        const Eigen::Vector2d e1(std::cos(a0 + sgn * h), std::sin(a0 + sgn * h));
+        const Eigen::Vector2d e2(std::cos(a0 - sgn * h), std::sin(a0 - sgn * h));
+        Eigen::Matrix2d m;
+        m << e1, e2;
+        if (std::abs(m.determinant()) < 1e-9) {
+          continue;
+        }
+        const Eigen::Vector2d st = m.inverse() * (target_um - from);
+        if (st.x() > 0.0 && st.y() > 0.0) {
+          const Eigen::Vector2d v = from + st.x() * e1;
+          if (inside(cfg, v) && pointClear(v, sphere_disks)) {
+            via.push_back(v);
+          }
         }
       }
     }

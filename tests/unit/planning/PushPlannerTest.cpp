@@ -195,6 +195,28 @@ TEST(PushPlanner, BlockedStraightPushGetsLegs) {
   expectPushClear(c, spheres, *p);
 }
 
+TEST(PushPlanner, NeverPushesTowardTheProbesBody) {
+  // The probe points along +x (its body lies behind the tip, toward -x): a push to -x would
+  // put the body over the sphere, so the sphere goes round by legs within 120 deg of +x.
+  PlannerConfig c = config();
+  c.probe_axis = V(1.0, 0.0);
+  const std::vector<V> spheres{{0, 0}, {0, 400}};
+  auto p = planPush(c, spheres, 0, {-300, 0}, {500, 100});
+  ASSERT_TRUE(p) << p.error().toString();
+  EXPECT_GE(p->legs.size(), 2u);
+  for (const PushLeg& leg : p->legs) {
+    EXPECT_GE(leg.direction.dot(*c.probe_axis), std::cos(120.0 * M_PI / 180.0) - 1e-9);
+  }
+  EXPECT_LT((p->sphere_path.points_um.back() - V(-300, 0)).norm(), 1e-9);
+  expectPushClear(c, spheres, *p);
+  // Along the axis and across it, one straight leg as before.
+  auto ahead = planPush(c, spheres, 0, {300, 0}, {-200, 100});
+  ASSERT_TRUE(ahead);
+  EXPECT_EQ(ahead->legs.size(), 1u);
+  c.probe_axis = V(2.0, 0.0);
+  EXPECT_FALSE(validateConfig(c));
+}
+
 TEST(PushPlanner, RandomPushesAreCollisionFree) {
   const PlannerConfig c = config();
   std::mt19937 rng(11);
