@@ -24,12 +24,12 @@
 
 #include "ui/CameraWidget.h"
 #include "ui/CompressionPanel.h"
-#include "ui/PatternPanel.h"
 #include "ui/ContrastPanel.h"
 #include "ui/DevicePanel.h"
 #include "ui/EngineBridge.h"
 #include "ui/ImageConvert.h"
 #include "ui/LogPanel.h"
+#include "ui/PatternPanel.h"
 #include "ui/Snap.h"
 #include "ui/WindowSettings.h"
 

@@ -52,8 +52,9 @@ PatternPanel::PatternPanel(EngineBridge* bridge, CameraWidget* view, QVector<QAc
   m_shape = new QComboBox(w);
   m_shape->setObjectName(QStringLiteral("pattern_shape"));
   m_shape->addItems({tr("line"), tr("square"), tr("circle"), tr("grid")});
-  m_shape->setToolTip(tr("A predefined pattern: line and circle of N, a square of 4, a grid of "
-                         "k x k (k the smallest with k^2 >= N)"));
+  m_shape->setToolTip(
+      tr("A predefined pattern: line and circle of N, a square of 4, a grid of "
+         "k x k (k the smallest with k^2 >= N)"));
   m_count = new QSpinBox(w);
   m_count->setObjectName(QStringLiteral("pattern_count"));
   m_count->setRange(1, 25);
@@ -64,12 +65,14 @@ PatternPanel::PatternPanel(EngineBridge* bridge, CameraWidget* view, QVector<QAc
   m_spacing->setRange(75.0, 2000.0);
   m_spacing->setValue(140.0);
   m_spacing->setSuffix(tr(" um"));
-  m_spacing->setToolTip(tr("Distance between neighbouring targets of the predefined pattern "
-                           "(at least a sphere diameter)"));
+  m_spacing->setToolTip(
+      tr("Distance between neighbouring targets of the predefined pattern "
+         "(at least a sphere diameter)"));
   m_place = new QPushButton(tr("Place at next click"), w);
   m_place->setObjectName(QStringLiteral("pattern_place"));
-  m_place->setToolTip(tr("The next click on the fine view lays the predefined pattern centred "
-                         "there (added to the targets)"));
+  m_place->setToolTip(
+      tr("The next click on the fine view lays the predefined pattern centred "
+         "there (added to the targets)"));
   form->addRow(tr("Shape"), m_shape);
   form->addRow(tr("Count"), m_count);
   form->addRow(tr("Spacing"), m_spacing);
@@ -83,8 +86,9 @@ PatternPanel::PatternPanel(EngineBridge* bridge, CameraWidget* view, QVector<QAc
 
   m_list = new QListWidget(w);
   m_list->setObjectName(QStringLiteral("pattern_targets"));
-  m_list->setToolTip(tr("The targets (fine view px, and um from the image corner); Delete "
-                        "removes the selected one"));
+  m_list->setToolTip(
+      tr("The targets (fine view px, and um from the image corner); Delete "
+         "removes the selected one"));
   lay->addWidget(m_list, 1);
   auto* del = new QShortcut(QKeySequence::Delete, m_list, nullptr, nullptr, Qt::WidgetShortcut);
   connect(del, &QShortcut::activated, this, [this] { removeTarget(m_list->currentRow()); });
@@ -311,7 +315,10 @@ void PatternPanel::refresh() {
     m_list->addItem(line);
     marks.push_back({ViewOverlay::Kind::Circle, {p}, r, QColor(255, 0, 200), {}});
     marks.push_back({ViewOverlay::Kind::Point, {p}, 0.4 * r, QColor(255, 0, 200), {}});
-    marks.push_back({ViewOverlay::Kind::Text, {p + QPointF(r, -r)}, 0.0, QColor(255, 0, 200),
+    marks.push_back({ViewOverlay::Kind::Text,
+                     {p + QPointF(r, -r)},
+                     0.0,
+                     QColor(255, 0, 200),
                      QString::number(i + 1)});
   }
   if (m_view) {
@@ -363,7 +370,8 @@ void PatternPanel::onSnapshot(umanip::SnapshotPtr snapshot) {
       m_status->setText(tr("done: %1").arg(msg));
       break;
     default:
-      m_status->setText(tr("%1: %2").arg(QString::fromStdString(std::string(taskPhaseName(t.phase))), msg));
+      m_status->setText(
+          tr("%1: %2").arg(QString::fromStdString(std::string(taskPhaseName(t.phase))), msg));
       break;
   }
 }

@@ -109,10 +109,10 @@ Status setUpPatternScene(sim::SimWorld& w, const PatternSceneOptions& o, Pattern
   for (const Eigen::Vector2d& q : *offsets) {
     const Eigen::Vector2d t = centre + q.x() * ahead_w + q.y() * across_w;
     if (!inView(t, 2.0 * d)) {
-      return makeError(ErrorCode::InvalidArgument,
-                       "push-pattern: pattern=" + o.pattern + " with spacing " +
-                           formatNumber(spacing) + " um does not fit the fine view at zoom " +
-                           formatNumber(o.zoom));
+      return makeError(ErrorCode::InvalidArgument, "push-pattern: pattern=" + o.pattern +
+                                                       " with spacing " + formatNumber(spacing) +
+                                                       " um does not fit the fine view at zoom " +
+                                                       formatNumber(o.zoom));
     }
     auto px = w.projectUnbounded("fine", {t.x(), t.y(), scene.z_c_um});
     scene.targets_w.push_back(t);
@@ -331,9 +331,8 @@ Expected<ExperimentOutcome> runPattern(ExperimentContext& ctx) {
   if (state.phase != TaskPhase::Succeeded) {
     out.metrics["task_failure"] = std::string(taskPhaseName(state.phase)) + ": " + state.message;
   }
-  out.ground_truth = {{"targets", per_target},
-                      {"um_per_px", scene.um_per_px},
-                      {"collision_log", watch.log}};
+  out.ground_truth = {
+      {"targets", per_target}, {"um_per_px", scene.um_per_px}, {"collision_log", watch.log}};
   out.passed = state.phase == TaskPhase::Succeeded && placed == static_cast<int>(n) &&
                worst <= hold_um && watch.collisions == 0;
   return out;
@@ -355,7 +354,13 @@ void registerPatternExperiment(ExperimentRegistry& registry) {
        "",
        "the targets' shape"},
       {"sphere_um", ParamType::Number, 70.0, 10.0, 200.0, {}, "um", "sphere diameter"},
-      {"spacing_um", ParamType::Number, 0.0, 0.0, 1000.0, {}, "um",
+      {"spacing_um",
+       ParamType::Number,
+       0.0,
+       0.0,
+       1000.0,
+       {},
+       "um",
        "between neighbouring targets (0: two diameters)"},
       {"spares",
        ParamType::Integer,
@@ -366,12 +371,24 @@ void registerPatternExperiment(ExperimentRegistry& registry) {
        "",
        "spheres beyond the targets' count (negative: fewer spheres than targets)"},
       {"zoom", ParamType::Number, 2.0, 0.75, 11.25, {}, "", "total zoom of the fine camera"},
-      {"planner", ParamType::Text, "ours", 0, 0, {"ours", "thesis"}, "",
+      {"planner",
+       ParamType::Text,
+       "ours",
+       0,
+       0,
+       {"ours", "thesis"},
+       "",
        "assignment: minimum travel (ours) or closest sphere first (thesis)"},
       {"tolerance_um", ParamType::Number, 1.0, 0.2, 20.0, {}, "um", "each push done within this"},
       {"force_limit_uN", ParamType::Number, 400.0, 1.0, 1500.0, {}, "uN", "stop above"},
       {"push_v_um_s", ParamType::Number, 60.0, 1.0, 200.0, {}, "um/s", "pushing speed"},
-      {"travel_v_um_s", ParamType::Number, 400.0, 10.0, 1500.0, {}, "um/s",
+      {"travel_v_um_s",
+       ParamType::Number,
+       400.0,
+       10.0,
+       1500.0,
+       {},
+       "um/s",
        "probe speed off the spheres"}};
   e.run = runPattern;
   (void)registry.add(std::move(e));

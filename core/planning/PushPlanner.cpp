@@ -284,8 +284,8 @@ Expected<PushPlan> planPush(const PlannerConfig& cfg,
     // 5 deg inside it), whichever order meets.
     if (cfg.probe_axis) {
       const double a0 = std::atan2(cfg.probe_axis->y(), cfg.probe_axis->x());
-      const double h = (std::max(cfg.max_push_angle_deg - 5.0, 0.5 * cfg.max_push_angle_deg)) *
-                       M_PI / 180.0;
+      const double h =
+          (std::max(cfg.max_push_angle_deg - 5.0, 0.5 * cfg.max_push_angle_deg)) * M_PI / 180.0;
       for (int sgn : {1, -1}) {
         const Eigen::Vector2d e1(std::cos(a0 + sgn * h), std::sin(a0 + sgn * h));
         const Eigen::Vector2d e2(std::cos(a0 - sgn * h), std::sin(a0 - sgn * h));

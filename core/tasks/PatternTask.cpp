@@ -123,8 +123,8 @@ Expected<std::vector<PlannedTarget>> PatternTask::start(const TaskContext& ctx) 
   auto jit = ctx.jacobians.find({m_config.camera, m_config.stage});
   if (jit == ctx.jacobians.end() || jit->second.rows() != 2 || jit->second.cols() < 3) {
     return makeError(ErrorCode::InvalidArgument,
-                     "pattern task: no 2x3 image-to-stage jacobian for camera '" +
-                         m_config.camera + "' and stage '" + m_config.stage + "' (calibrate first)");
+                     "pattern task: no 2x3 image-to-stage jacobian for camera '" + m_config.camera +
+                         "' and stage '" + m_config.stage + "' (calibrate first)");
   }
   m_a = jit->second.leftCols<2>();
   m_jz = jit->second.col(2);
@@ -277,8 +277,8 @@ Status PatternTask::planNext(const TaskContext& ctx, const Eigen::Vector3d& p, T
     if (m_pushes_per_target[t] > m_config.max_repushes) {
       return makeError(ErrorCode::Internal,
                        "target " + std::to_string(t) + " is still not held after " +
-                           std::to_string(m_pushes_per_target[t]) + " pushes (max_repushes=" +
-                           std::to_string(m_config.max_repushes) + ")");
+                           std::to_string(m_pushes_per_target[t]) +
+                           " pushes (max_repushes=" + std::to_string(m_config.max_repushes) + ")");
     }
   }
   std::vector<int> free_idx;
@@ -349,13 +349,13 @@ Status PatternTask::planNext(const TaskContext& ctx, const Eigen::Vector3d& p, T
   m_push_started = false;
   ++m_pushes_per_target[static_cast<std::size_t>(m_push_target)];
   m_phase = Phase::Push;
-  out.events.push_back({"pattern_push",
-                        "sphere " + std::to_string(m_push_sphere) + " to target " +
-                            std::to_string(m_push_target),
-                        {{"target", m_push_target},
-                         {"attempt", m_pushes_per_target[static_cast<std::size_t>(m_push_target)]},
-                         {"legs", first.push.legs.size()},
-                         {"sphere_path_um", first.push.sphere_path.length_um}}});
+  out.events.push_back(
+      {"pattern_push",
+       "sphere " + std::to_string(m_push_sphere) + " to target " + std::to_string(m_push_target),
+       {{"target", m_push_target},
+        {"attempt", m_pushes_per_target[static_cast<std::size_t>(m_push_target)]},
+        {"legs", first.push.legs.size()},
+        {"sphere_path_um", first.push.sphere_path.length_um}}});
   return {};
 }
 
@@ -373,8 +373,8 @@ void PatternTask::drawOverlays(TaskStep& out) const {
                             "pattern target " + std::to_string(t + 1)});
   }
   if (m_phase == Phase::Push && m_planned_path_um.size() >= 2) {
-    Overlay path{Overlay::Shape::Polyline, m_config.camera, {}, 0.0, 1.0, {0, 200, 255, 255},
-                 "pattern path"};
+    Overlay path{Overlay::Shape::Polyline, m_config.camera, {}, 0.0, 1.0,
+                 {0, 200, 255, 255},       "pattern path"};
     for (const Eigen::Vector2d& q : m_planned_path_um) {
       path.points.push_back(toImage(q));
     }
@@ -424,8 +424,8 @@ TaskStep PatternTask::step(const TaskContext& ctx) {
   accumulateTime(ctx);
   const std::size_t n = m_config.targets_px.size();
   if (m_phase == Phase::Anchor) {
-    const bool still = m_last_pos && (Eigen::Map<const Eigen::Vector3d>(m_last_pos->data()) - p)
-                                             .norm() < 0.05;
+    const bool still =
+        m_last_pos && (Eigen::Map<const Eigen::Vector3d>(m_last_pos->data()) - p).norm() < 0.05;
     m_last_pos = *pos;
     if (!still) {
       m_still_since.reset();
@@ -478,10 +478,10 @@ TaskStep PatternTask::step(const TaskContext& ctx) {
                                          ", " + std::to_string(m_map.size()) +
                                          " free sphere(s) are in view");
     }
-    out.events.push_back({"pattern_map",
-                          std::to_string(m_map.size()) + " spheres in view for " +
-                              std::to_string(n) + " targets",
-                          {{"spheres", m_map.size()}, {"targets", n}}});
+    out.events.push_back(
+        {"pattern_map",
+         std::to_string(m_map.size()) + " spheres in view for " + std::to_string(n) + " targets",
+         {{"spheres", m_map.size()}, {"targets", n}}});
     m_phase = Phase::Plan;
     out.message = "mapped " + std::to_string(m_map.size()) + " spheres";
     drawOverlays(out);
@@ -510,8 +510,8 @@ TaskStep PatternTask::step(const TaskContext& ctx) {
     if (!m_push_started) {
       auto r = m_push->start(ctx);
       if (!r) {
-        return stop(TaskPhase::Failed, "target " + std::to_string(m_push_target + 1) + ": " +
-                                           r.error().message());
+        return stop(TaskPhase::Failed,
+                    "target " + std::to_string(m_push_target + 1) + ": " + r.error().message());
       }
       m_push_started = true;
       out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, zero});
@@ -570,8 +570,7 @@ TaskStep PatternTask::step(const TaskContext& ctx) {
     return out;
   }
   if (m_phase == Phase::Home) {
-    while (!m_home.empty() &&
-           (m_home.front() - p).norm() <= m_config.push.waypoint_tolerance_um) {
+    while (!m_home.empty() && (m_home.front() - p).norm() <= m_config.push.waypoint_tolerance_um) {
       m_home.pop_front();
     }
     drawOverlays(out);

@@ -43,9 +43,9 @@ Expected<std::shared_ptr<PushTask>> PushTask::create(PushTaskConfig config) {
       {"tolerance_um", config.tolerance_um},
       {"timeout_s", config.timeout_s}};
   if (!std::isfinite(config.line_tolerance_um) || config.line_tolerance_um < 0.0) {
-    return makeError(ErrorCode::InvalidArgument, "push task: line_tolerance_um=" +
-                                                     fmt(config.line_tolerance_um) +
-                                                     " must be finite and >= 0");
+    return makeError(ErrorCode::InvalidArgument,
+                     "push task: line_tolerance_um=" + fmt(config.line_tolerance_um) +
+                         " must be finite and >= 0");
   }
   for (const auto& [name, v] : positive) {
     if (!std::isfinite(v) || v <= 0.0) {
@@ -249,8 +249,8 @@ Status PushTask::queueNextLeg(const Eigen::Vector2d& probe_xy_um) {
   m_waypoints.push_back(
       {{leg.probe_end_um.x(), leg.probe_end_um.y(), z}, m_config.push_v_um_s, true});
   // Back off along the push line so the sphere is seen apart from the probe.
-  const Eigen::Vector2d back = backoffPoint(leg.probe_end_um, leg.direction,
-                                            (leg.probe_end_um - leg.approach_um).norm());
+  const Eigen::Vector2d back =
+      backoffPoint(leg.probe_end_um, leg.direction, (leg.probe_end_um - leg.approach_um).norm());
   m_waypoints.push_back({{back.x(), back.y(), z}, m_config.travel_v_um_s, false, true});
   m_expected_um = leg.sphere_to_um;
   m_leg_from_um = leg.sphere_from_um;
@@ -420,8 +420,8 @@ TaskStep PushTask::step(const TaskContext& ctx) {
   if (m_phase == Phase::Anchor) {
     // Still: the encoders moved less than 0.05 um since the last tick; then a tip measured in a
     // frame whose exposure began after that.
-    const bool still = m_last_pos && (Eigen::Map<const Eigen::Vector3d>(m_last_pos->data()) - p)
-                                             .norm() < 0.05;
+    const bool still =
+        m_last_pos && (Eigen::Map<const Eigen::Vector3d>(m_last_pos->data()) - p).norm() < 0.05;
     m_last_pos = *pos;
     if (!still) {
       m_still_since.reset();
@@ -437,8 +437,9 @@ TaskStep PushTask::step(const TaskContext& ctx) {
     if (!m_still_since || fit == ctx.perception.features.end() || !fit->second.valid ||
         fit->second.frame_t_s - exposure_s < toSeconds(*m_still_since)) {
       if (t > 5.0) {
-        return stop(TaskPhase::Failed, "the probe did not stand still, or its tip was not seen, "
-                                       "within 5 s");
+        return stop(TaskPhase::Failed,
+                    "the probe did not stand still, or its tip was not seen, "
+                    "within 5 s");
       }
       return out;
     }
@@ -463,9 +464,9 @@ TaskStep PushTask::step(const TaskContext& ctx) {
 
   if (m_phase == Phase::Move || m_phase == Phase::Lift) {
     while (!m_waypoints.empty() &&
-           (m_waypoints.front().p_um - p).norm() <=
-               (m_waypoints.front().pass ? m_config.pass_tolerance_um
-                                         : m_config.waypoint_tolerance_um)) {
+           (m_waypoints.front().p_um - p).norm() <= (m_waypoints.front().pass
+                                                         ? m_config.pass_tolerance_um
+                                                         : m_config.waypoint_tolerance_um)) {
       m_waypoints.pop_front();
     }
     if (m_waypoints.empty()) {

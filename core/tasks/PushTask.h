@@ -2,13 +2,13 @@
 // Pushing one microsphere to an image point with the probe (thesis 3.3.1 steps 5-8, 5.1.2). The
 // stage<->image mapping is the calibrated image-to-stage Jacobian (camera, stage) anchored at the
 // tracked probe tip once the stage stands still (a frame exposed while it moved pairs the image
-// with an encoder position interpolated between ticks, off by up to a micrometre or two); spheres are detected in the camera's frames and planned
-// around in stage micrometres (core/planning). The task then pushes leg by leg: the probe follows
-// the planned collision-free path to the approach point (straight velocity segments, so the stage
-// moves on the planned lines), pushes slowly along the push line while watching the force (above
-// force_limit_uN: stop and fail), backs off so the sphere is seen apart from the probe, detects
-// the sphere near where it should be and replans from where it really is, until its centre is
-// within tolerance_um of the target; then lifts the probe.
+// with an encoder position interpolated between ticks, off by up to a micrometre or two); spheres
+// are detected in the camera's frames and planned around in stage micrometres (core/planning). The
+// task then pushes leg by leg: the probe follows the planned collision-free path to the approach
+// point (straight velocity segments, so the stage moves on the planned lines), pushes slowly along
+// the push line while watching the force (above force_limit_uN: stop and fail), backs off so the
+// sphere is seen apart from the probe, detects the sphere near where it should be and replans from
+// where it really is, until its centre is within tolerance_um of the target; then lifts the probe.
 // Closed loop while pushing: every new frame the sphere is detected in a small ROI round where the
 // push line puts it; when its centre has left the line by more than line_tolerance_um (contact
 // off centre, adhesion, a rolling sphere), the push is abandoned there: the probe backs off, the
@@ -105,7 +105,8 @@ class PushTask final : public Task {
   std::optional<PointPx> detectNear(const TaskContext& ctx, const PointPx& near_px) const;
   /// The sphere nearest the leg's push line (from its start to expected_um) in the whole frame,
   /// not one of the others, within 1.5 diameters: where a sphere that slipped off the probe lies.
-  std::optional<PointPx> findAlongLeg(const TaskContext& ctx, const Eigen::Vector2d& expected_um) const;
+  std::optional<PointPx> findAlongLeg(const TaskContext& ctx,
+                                      const Eigen::Vector2d& expected_um) const;
   /// The circle of the sphere's size fitted to the edges near `near` (no contour test: a sphere
   /// touching the probe), if the fit is good.
   std::optional<PointPx> fitNear(const TaskContext& ctx, const PointPx& near) const;
