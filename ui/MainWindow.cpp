@@ -32,6 +32,7 @@
 #include "ui/ImageConvert.h"
 #include "ui/LogPanel.h"
 #include "ui/PlotPanel.h"
+#include "ui/PatternPanel.h"
 #include "ui/Snap.h"
 #include "ui/WindowSettings.h"
 
@@ -111,6 +112,9 @@ MainWindow::MainWindow(const SessionInfo& session, EngineBridge* bridge, QWidget
   auto* compression = new CompressionPanel(m_bridge, m_recordDir, this);
   addDockWidget(Qt::RightDockWidgetArea, compression);
   tabifyDockWidget(dock, compression);
+  auto* pattern = new PatternPanel(m_bridge, fine, {m_servoClick, m_pushClick}, this);
+  addDockWidget(Qt::RightDockWidgetArea, pattern);
+  tabifyDockWidget(dock, pattern);
   dock->raise();
 
   m_clock = new QLabel(this);

@@ -6,6 +6,7 @@
 #include <sstream>
 
 #include <Eigen/LU>
+#include <opencv2/imgproc.hpp>
 
 #include "core/planning/Geometry.h"
 
@@ -36,10 +37,16 @@ Expected<std::shared_ptr<PushTask>> PushTask::create(PushTaskConfig config) {
       {"push_v_um_s", config.push_v_um_s},
       {"gain_per_s", config.gain_per_s},
       {"waypoint_tolerance_um", config.waypoint_tolerance_um},
+      {"pass_tolerance_um", config.pass_tolerance_um},
       {"backoff_um", config.backoff_um},
       {"force_limit_uN", config.force_limit_uN},
       {"tolerance_um", config.tolerance_um},
       {"timeout_s", config.timeout_s}};
+  if (!std::isfinite(config.line_tolerance_um) || config.line_tolerance_um < 0.0) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "push task: line_tolerance_um=" + fmt(config.line_tolerance_um) +
+                         " must be finite and >= 0");
+  }
   for (const auto& [name, v] : positive) {
     if (!std::isfinite(v) || v <= 0.0) {
       return makeError(ErrorCode::InvalidArgument, std::string("push task: ") + name + "=" +
@@ -87,8 +94,10 @@ std::optional<PointPx> PushTask::detectNear(const TaskContext& ctx, const PointP
   if (!d) {
     return std::nullopt;
   }
+  // Never farther than 3/4 of a diameter: every other sphere's centre is at least a diameter
+  // from the pushed one, so a neighbour is never taken for it (at 1x, 40 px is 155 um).
   std::optional<PointPx> best;
-  double best_d = m_config.search_radius_px;
+  double best_d = std::min(m_config.search_radius_px, 1.5 * r);
   for (const vision::Sphere& s : d->spheres) {
     const double dist = std::hypot(s.u_px - near.u_px, s.v_px - near.v_px);
     if (dist <= best_d) {
@@ -97,6 +106,125 @@ std::optional<PointPx> PushTask::detectNear(const TaskContext& ctx, const PointP
     }
   }
   return best;
+}
+
+Eigen::Vector2d PushTask::backoffPoint(const Eigen::Vector2d& from, const Eigen::Vector2d& dir,
+                                       double free_um) const {
+  // As far as backoff_um if that is clear of the other spheres (the planner checked the push line
+  // back to the approach point only), else as far back as the probe came along the line.
+  std::vector<plan::Disk> disks;
+  for (const Eigen::Vector2d& o : m_others_um) {
+    disks.push_back({o, m_config.planner.probe_radius_um + m_config.planner.sphere_radius_um +
+                            m_config.planner.clearance_um});
+  }
+  const Eigen::Vector2d back = from - m_config.backoff_um * dir;
+  if (plan::segmentClear(from, back, disks)) {
+    return back;
+  }
+  return from - std::min(m_config.backoff_um, std::max(free_um, 0.0)) * dir;
+}
+
+std::optional<PointPx> PushTask::findAlongLeg(const TaskContext& ctx,
+                                              const Eigen::Vector2d& expected_um) const {
+  auto it = ctx.frames.find(m_config.camera);
+  if (it == ctx.frames.end() || !it->second) {
+    return std::nullopt;
+  }
+  auto all = vision::detectSpheres(it->second->image, m_config.detector);
+  if (!all) {
+    return std::nullopt;
+  }
+  const double d = m_config.sphere_diameter_um;
+  std::optional<PointPx> best;
+  double best_d = 1.5 * d;
+  for (const vision::Sphere& s : all->spheres) {
+    const Eigen::Vector2d xy = toStage({s.u_px, s.v_px});
+    bool other = false;
+    for (const Eigen::Vector2d& o : m_others_um) {
+      other = other || (xy - o).norm() < 0.5 * d;
+    }
+    const double dist = plan::pointSegmentDistance(xy, m_leg_from_um, expected_um);
+    if (!other && dist < best_d) {
+      best_d = dist;
+      best = PointPx{s.u_px, s.v_px};
+    }
+  }
+  return best;
+}
+
+std::optional<PointPx> PushTask::fitNear(const TaskContext& ctx, const PointPx& near) const {
+  auto it = ctx.frames.find(m_config.camera);
+  if (it == ctx.frames.end() || !it->second || it->second->image.type() != CV_8UC1) {
+    return std::nullopt;
+  }
+  const cv::Mat& img = it->second->image;
+  const double r = m_config.detector.expected_radius_px;
+  const int half = static_cast<int>(std::ceil(2.0 * r + 4.0));
+  cv::Rect roi(static_cast<int>(std::lround(near.u_px)) - half,
+               static_cast<int>(std::lround(near.v_px)) - half, 2 * half + 1, 2 * half + 1);
+  if ((roi & cv::Rect(0, 0, img.cols, img.rows)) != roi || r < 2.0) {
+    return std::nullopt;
+  }
+  cv::Mat smoothed;
+  const double sigma = m_config.detector.smoothing_sigma_px;
+  if (sigma > 0.0) {
+    cv::GaussianBlur(img(roi), smoothed, cv::Size(5, 5), sigma);
+  } else {
+    smoothed = img(roi).clone();
+  }
+  auto c = vision::refineSphere(smoothed, near.u_px - roi.x, near.v_px - roi.y, r);
+  // A circle of the sphere's size, fitted well, near where it was looked for.
+  if (!c || std::abs(c->radius_px - r) > 0.15 * r + 0.3 || c->fit_rms_px > 0.5 ||
+      std::hypot(c->u_px + roi.x - near.u_px, c->v_px + roi.y - near.v_px) > 0.5 * r) {
+    return std::nullopt;
+  }
+  return PointPx{c->u_px + roi.x, c->v_px + roi.y};
+}
+
+bool PushTask::checkPushLine(const TaskContext& ctx, const Eigen::Vector3d& p, TaskStep& out) {
+  if (m_config.line_tolerance_um <= 0.0) {
+    return false;
+  }
+  auto it = ctx.frames.find(m_config.camera);
+  if (it == ctx.frames.end() || !it->second || it->second->sequence == m_line_frame) {
+    return false;
+  }
+  m_line_frame = it->second->sequence;
+  // Where the probe's contact puts the sphere on the line; before contact there is nothing to see.
+  const double contact = m_config.planner.probe_radius_um + m_config.planner.sphere_radius_um;
+  const double along = (p.head<2>() - m_leg_from_um).dot(m_leg_dir) + contact;
+  if (along < 0.0) {
+    return false;
+  }
+  const Eigen::Vector2d predicted = m_leg_from_um + along * m_leg_dir;
+  const PointPx guess = toImage(predicted);
+  auto seen = detectNear(ctx, guess);
+  if (!seen) {
+    // In contact, the sphere's outline merges with the probe's and the detector rejects the pair
+    // as a cluster: the circle is fitted to the sphere's own edge alone, starting where the line
+    // puts it (the rays that run into the probe are the fit's outliers).
+    seen = fitNear(ctx, guess);
+  }
+  if (!seen) {
+    return false;  // hidden this frame: the next frame may show it
+  }
+  const Eigen::Vector2d xy = toStage(*seen);
+  const Eigen::Vector2d d = xy - m_leg_from_um;
+  const double lateral = std::abs(m_leg_dir.x() * d.y() - m_leg_dir.y() * d.x());
+  out.telemetry["line_offset_um"] = lateral;
+  if (lateral <= m_config.line_tolerance_um) {
+    return false;
+  }
+  // Off the line: back off from here and measure; the next leg is planned from where it is.
+  m_waypoints.clear();
+  const Eigen::Vector2d back = backoffPoint(p.head<2>(), m_leg_dir, along);
+  m_waypoints.push_back({{back.x(), back.y(), m_z_push_um}, m_config.travel_v_um_s, false, true});
+  m_expected_um = xy;
+  ++m_line_corrections;
+  out.events.push_back({"push_off_line",
+                        "the sphere left the push line by " + fmt(lateral) + " um: backing off",
+                        {{"offset_um", lateral}, {"push", m_pushes}}});
+  return true;
 }
 
 Status PushTask::queueNextLeg(const Eigen::Vector2d& probe_xy_um) {
@@ -115,26 +243,18 @@ Status PushTask::queueNextLeg(const Eigen::Vector2d& probe_xy_um) {
   const double z = m_z_push_um;
   for (std::size_t i = 1; i < leg.probe_path.points_um.size(); ++i) {
     const Eigen::Vector2d& w = leg.probe_path.points_um[i];
-    m_waypoints.push_back({{w.x(), w.y(), z}, m_config.travel_v_um_s, false});
+    const bool corner = i + 1 < leg.probe_path.points_um.size();  // the last: the approach point
+    m_waypoints.push_back({{w.x(), w.y(), z}, m_config.travel_v_um_s, false, corner});
   }
   m_waypoints.push_back(
       {{leg.probe_end_um.x(), leg.probe_end_um.y(), z}, m_config.push_v_um_s, true});
   // Back off along the push line so the sphere is seen apart from the probe.
-  // As far as backoff_um if that is clear of the other spheres (the planner checked the push line
-  // back to the approach point only).
-  std::vector<plan::Disk> disks;
-  for (const Eigen::Vector2d& o : m_others_um) {
-    disks.push_back({o, m_config.planner.probe_radius_um + m_config.planner.sphere_radius_um +
-                            m_config.planner.clearance_um});
-  }
-  Eigen::Vector2d back = leg.probe_end_um - m_config.backoff_um * leg.direction;
-  if (!plan::segmentClear(leg.probe_end_um, back, disks)) {
-    back =
-        leg.probe_end_um -
-        std::min(m_config.backoff_um, (leg.probe_end_um - leg.approach_um).norm()) * leg.direction;
-  }
-  m_waypoints.push_back({{back.x(), back.y(), z}, m_config.travel_v_um_s, false});
+  const Eigen::Vector2d back =
+      backoffPoint(leg.probe_end_um, leg.direction, (leg.probe_end_um - leg.approach_um).norm());
+  m_waypoints.push_back({{back.x(), back.y(), z}, m_config.travel_v_um_s, false, true});
   m_expected_um = leg.sphere_to_um;
+  m_leg_from_um = leg.sphere_from_um;
+  m_leg_dir = leg.direction;
   m_probe_travel_um += leg.probe_path.length_um + (leg.probe_end_um - leg.approach_um).norm();
   std::ostringstream s;
   s << "push " << m_pushes + 1 << ": leg 1 of " << p->legs.size() << ", sphere to ("
@@ -228,6 +348,14 @@ Status PushTask::anchor(const TaskContext& ctx, const FeatureState& tip) {
   m_target_um = toStage(m_config.target_px);
   m_error_um = (m_target_um - m_sphere_um).norm();
   m_initial_error_um = m_error_um;
+  if (m_error_um <= m_config.tolerance_um) {
+    // Already there (a pattern's check found it a little off, this frame finds it within
+    // tolerance): nothing to push; lift.
+    m_phase = Phase::Lift;
+    m_waypoints.push_back(
+        {{(*now)[0], (*now)[1], m_z_push_um + m_config.lift_um}, m_config.travel_v_um_s, false});
+    return {};
+  }
   // Down (or up) to the pushing height first, where the probe is.
   m_waypoints.push_back({{(*now)[0], (*now)[1], m_z_push_um}, m_config.travel_v_um_s, false});
   if (Status s = queueNextLeg({(*now)[0], (*now)[1]}); !s) {
@@ -278,11 +406,22 @@ TaskStep PushTask::step(const TaskContext& ctx) {
     return out;
   }
   const Eigen::Vector3d p((*pos)[0], (*pos)[1], (*pos)[2]);
+  // Where the time goes: this tick counts for the phase it is spent in.
+  if (m_phase == Phase::Anchor || m_phase == Phase::Measure) {
+    m_time.measure_s += ctx.period_s;
+  } else if (m_phase == Phase::Lift) {
+    m_time.lift_s += ctx.period_s;
+  } else if (m_phase == Phase::Move) {
+    if (!m_waypoints.empty() && m_waypoints.front().pushing) {
+      m_in_push = true;
+    }
+    (m_in_push ? m_time.push_s : m_time.approach_s) += ctx.period_s;
+  }
   if (m_phase == Phase::Anchor) {
     // Still: the encoders moved less than 0.05 um since the last tick; then a tip measured in a
     // frame whose exposure began after that.
-    const bool still = m_last_pos && (Eigen::Map<const Eigen::Vector3d>(m_last_pos->data()) - p)
-                                             .norm() < 0.05;
+    const bool still =
+        m_last_pos && (Eigen::Map<const Eigen::Vector3d>(m_last_pos->data()) - p).norm() < 0.05;
     m_last_pos = *pos;
     if (!still) {
       m_still_since.reset();
@@ -298,15 +437,18 @@ TaskStep PushTask::step(const TaskContext& ctx) {
     if (!m_still_since || fit == ctx.perception.features.end() || !fit->second.valid ||
         fit->second.frame_t_s - exposure_s < toSeconds(*m_still_since)) {
       if (t > 5.0) {
-        return stop(TaskPhase::Failed, "the probe did not stand still, or its tip was not seen, "
-                                       "within 5 s");
+        return stop(TaskPhase::Failed,
+                    "the probe did not stand still, or its tip was not seen, "
+                    "within 5 s");
       }
       return out;
     }
     if (Status s = anchor(ctx, fit->second); !s) {
       return stop(TaskPhase::Failed, s.message());
     }
-    m_phase = Phase::Move;
+    if (m_phase == Phase::Anchor) {
+      m_phase = Phase::Move;
+    }
     out.commands.clear();
     out.message = m_last_plan;
     return out;
@@ -322,7 +464,9 @@ TaskStep PushTask::step(const TaskContext& ctx) {
 
   if (m_phase == Phase::Move || m_phase == Phase::Lift) {
     while (!m_waypoints.empty() &&
-           (m_waypoints.front().p_um - p).norm() <= m_config.waypoint_tolerance_um) {
+           (m_waypoints.front().p_um - p).norm() <= (m_waypoints.front().pass
+                                                         ? m_config.pass_tolerance_um
+                                                         : m_config.waypoint_tolerance_um)) {
       m_waypoints.pop_front();
     }
     if (m_waypoints.empty()) {
@@ -332,11 +476,15 @@ TaskStep PushTask::step(const TaskContext& ctx) {
         return stop(TaskPhase::Succeeded, "sphere within " + fmt(m_error_um) + " um of the target");
       }
       m_phase = Phase::Measure;
+      m_in_push = false;
       // A frame exposed after the stage has come to rest (a few frame periods on).
       m_measure_after = ctx.now + fromSeconds(3.0 * ctx.period_s);
       out.message = "measuring the sphere";
       out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, zero});
       return out;
+    }
+    if (m_waypoints.front().pushing && checkPushLine(ctx, p, out)) {
+      out.message = "the sphere left the push line: backing off";
     }
     const Waypoint& w = m_waypoints.front();
     Eigen::Vector3d v = m_config.gain_per_s * (w.p_um - p);
@@ -344,8 +492,13 @@ TaskStep PushTask::step(const TaskContext& ctx) {
       v *= w.v_um_s / v.norm();
     }
     v *= ctx.velocity_scale;
-    out.message = w.pushing ? "pushing: " + m_last_plan
-                            : (m_phase == Phase::Lift ? "lifting the probe" : "approaching");
+    if (!out.message.empty()) {
+      // the line check's message stands
+    } else if (w.pushing) {
+      out.message = "pushing: " + m_last_plan;
+    } else {
+      out.message = m_phase == Phase::Lift ? "lifting the probe" : "approaching";
+    }
     out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, {v.x(), v.y(), v.z()}});
     return out;
   }
@@ -358,6 +511,14 @@ TaskStep PushTask::step(const TaskContext& ctx) {
     }
     const Eigen::Vector2d expected = m_expected_um.value_or(m_sphere_um);
     auto seen = detectNear(ctx, toImage(expected));
+    if (!seen) {
+      // Left within a few pixels of a neighbour (a leg that ends beside an obstacle, at low
+      // zoom), their outlines merge and the detector rejects the pair: fit its own edge.
+      seen = fitNear(ctx, toImage(expected));
+    }
+    if (!seen) {
+      seen = findAlongLeg(ctx, expected);  // it slipped off the probe somewhere on the way
+    }
     if (!seen) {
       return stop(TaskPhase::Failed, "the pushed sphere is not seen near where it should be");
     }
@@ -393,6 +554,11 @@ TaskStep PushTask::step(const TaskContext& ctx) {
 
 nlohmann::json PushTask::result() const {
   return {{"pushes", m_pushes},
+          {"line_corrections", m_line_corrections},
+          {"time_approach_s", m_time.approach_s},
+          {"time_push_s", m_time.push_s},
+          {"time_measure_s", m_time.measure_s},
+          {"time_lift_s", m_time.lift_s},
           {"error_um", m_error_um},
           {"max_force_uN", m_max_force_uN},
           {"probe_travel_um", m_probe_travel_um},
