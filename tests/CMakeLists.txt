@@ -106,7 +106,7 @@ umanip_add_gtest(test_engine
   LIBS umanip_engine umanip_tasks opencv_core LABELS unit)
 
 umanip_add_gtest(test_sim_engine
-  SOURCES sim/engine/ServoSimTest.cpp sim/engine/VirtualPatternSimTest.cpp
+  SOURCES sim/engine/ServoSimTest.cpp sim/engine/VirtualPatternSimTest.cpp sim/engine/LatencySimTest.cpp
           sim/calibration/CalibrateExperimentSimTest.cpp
   LIBS umanip_app_cli LABELS sim)
 
@@ -134,6 +134,7 @@ umanip_add_gtest(test_online_calibration_sim
 
 umanip_add_gtest(test_sim
   SOURCES unit/sim/SimOpticsTest.cpp unit/sim/SimPhysicsTest.cpp unit/sim/SimDevicesTest.cpp
+          unit/sim/SimMechanicsTest.cpp unit/sim/SimBenchOpticsTest.cpp
   LIBS umanip_devices_sim LABELS sim)
 
 umanip_add_gtest(test_pigcs

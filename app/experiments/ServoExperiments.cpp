@@ -215,7 +215,48 @@ std::vector<ParamSpec> controllerParam() {
            {"predictive", "optimal", "proportional"},
            "",
            "servo law: predictive (ours: latency compensation + feed-forward), optimal (3.7, "
-           "thesis Q/L), proportional (3.4)"}};
+           "thesis Q/L), proportional (3.4)"},
+          {"q1",
+           ParamType::Number,
+           0.9,
+           1e-6,
+           1e6,
+           {},
+           "",
+           "optimal law: Q's first diagonal entry (thesis 0.9)"},
+          {"q2",
+           ParamType::Number,
+           0.9,
+           1e-6,
+           1e6,
+           {},
+           "",
+           "optimal law: Q's second diagonal entry (thesis 0.9)"},
+          {"l1",
+           ParamType::Number,
+           0.025,
+           1e-9,
+           1e6,
+           {},
+           "px^2/um^2",
+           "optimal law: L's entry for the stage's x axis (thesis 0.025)"},
+          {"l2",
+           ParamType::Number,
+           0.05,
+           1e-9,
+           1e6,
+           {},
+           "px^2/um^2",
+           "optimal law: L's entry for the y axis and beyond (thesis 0.05)"}};
+}
+
+/// The law's parameters for the session's servo and trajectory tasks.
+nlohmann::json lawParams(ExperimentContext& ctx, ServoLawKind law) {
+  return {{"law", std::string(servoLawName(law))},
+          {"q1", ctx.params.number("q1")},
+          {"q2", ctx.params.number("q2")},
+          {"l1", ctx.params.number("l1")},
+          {"l2", ctx.params.number("l2")}};
 }
 
 ParamSpec zoomParam() {
@@ -333,11 +374,14 @@ Expected<ExperimentOutcome> runServoStep(ExperimentContext& ctx) {
   constexpr double kTruthDtS = 0.001;
   auto samples = runRecorded(
       b, "servo",
-      {{"u_px", target.x()},
-       {"v_px", target.y()},
-       {"law", std::string(servoLawName(*law))},
-       {"finish_when_settled", false},
-       {"timeout_s", 3.0}},
+      [&] {
+        nlohmann::json p = lawParams(ctx, *law);
+        p.update({{"u_px", target.x()},
+                  {"v_px", target.y()},
+                  {"finish_when_settled", false},
+                  {"timeout_s", 3.0}});
+        return p;
+      }(),
       [&](double f) { ctx.progress(f, "servoing"); }, true, kTruthDtS);
   if (!samples) {
     return samples.error();
@@ -461,12 +505,15 @@ Expected<ExperimentOutcome> runServoTrack(ExperimentContext& ctx) {
   SimBench& b = *bench;
   auto samples = runRecorded(
       b, "trajectory",
-      {{"path", std::string(pathKindName(*kind))},
-       {"size_px", spec.size_px},
-       {"period_s", spec.period_s},
-       {"length_px", spec.length_px},
-       {"duration_s", duration_s},
-       {"law", std::string(servoLawName(*law))}},
+      [&] {
+        nlohmann::json p = lawParams(ctx, *law);
+        p.update({{"path", std::string(pathKindName(*kind))},
+                  {"size_px", spec.size_px},
+                  {"period_s", spec.period_s},
+                  {"length_px", spec.length_px},
+                  {"duration_s", duration_s}});
+        return p;
+      }(),
       [&](double f) { ctx.progress(f, "tracking"); }, false);
   if (!samples) {
     return samples.error();

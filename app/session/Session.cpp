@@ -32,6 +32,8 @@ struct SessionSettings {
   double force_stop_fraction = 0.8;
   double retract_um = 20.0;
   double braking_margin = 0.95;  ///< the predictive law plans its braking at this of the rated
+  bool tick_on_frame = true;     ///< lockstep: tick on the tick camera's frame arrival
+  double tick_phase_s = 0.0;     ///< lockstep: after the arrival (the bench's transfer delay)
 };
 
 Status badSetting(const std::string& key, const nlohmann::json& v, const std::string& want) {
@@ -67,6 +69,17 @@ Expected<SessionSettings> readSettings(const nlohmann::json& config) {
         }
         s.zoomed_cameras.push_back(c.get<std::string>());
       }
+    } else if (k == "tick_on_frame") {
+      if (!v.is_boolean()) {
+        return badSetting(k, v, "true or false");
+      }
+      s.tick_on_frame = v.get<bool>();
+    } else if (k == "tick_phase_s") {
+      if (!v.is_number() || !std::isfinite(v.get<double>()) || v.get<double>() < 0.0 ||
+          v.get<double>() >= 1.0) {
+        return badSetting(k, v, "a number in [0, 1) s, below the tick camera's frame period");
+      }
+      s.tick_phase_s = v.get<double>();
     } else if (k == "force_warn_fraction" || k == "force_stop_fraction" || k == "retract_um" ||
                k == "braking_margin") {
       if (!v.is_number() || !std::isfinite(v.get<double>())) {
@@ -86,7 +99,7 @@ Expected<SessionSettings> readSettings(const nlohmann::json& config) {
                        "config: session." + k +
                            " is not a setting (known: tick_camera, probe_camera, probe_stage, "
                            "zoomed_cameras, force_warn_fraction, force_stop_fraction, retract_um, "
-                           "braking_margin)");
+                           "braking_margin, tick_on_frame, tick_phase_s)");
     }
   }
   if (s.force_warn_fraction > s.force_stop_fraction) {
@@ -245,6 +258,8 @@ Status Session::build(const nlohmann::json& config, SessionOptions options) {
   // The engine.
   EngineConfig ec;
   ec.tick_camera = settings->tick_camera;
+  ec.tick_on_frame = settings->tick_on_frame;
+  ec.tick_phase_s = settings->tick_phase_s;
   if (m_options.safety) {
     ec.safety = *m_options.safety;
   } else {

@@ -47,6 +47,29 @@ Expected<ServoTaskConfig> servoBase(const std::string& camera, const std::string
   return c;
 }
 
+/// The optimal law's Q and L of (3.6) from a task's parameters (q1, q2: Q's diagonal; l1, l2: L's,
+/// the last repeating for further axes), the thesis's (5.1.1) when absent; refused when not
+/// positive.
+Status optimalGains(const nlohmann::json& p, const std::string& t, ServoGains& g) {
+  const char* keys[] = {"q1", "q2", "l1", "l2"};
+  double* slots[] = {&g.q_diag(0), &g.q_diag(1), nullptr, nullptr};
+  g.l_diag.resize(2, g.l_diag.empty() ? 0.05 : g.l_diag.back());
+  slots[2] = &g.l_diag[0];
+  slots[3] = &g.l_diag[1];
+  for (int i = 0; i < 4; ++i) {
+    auto v = numberParam(p, t, keys[i], *slots[i]);
+    if (!v) {
+      return v.error();
+    }
+    if (!(*v > 0.0)) {
+      return makeError(ErrorCode::InvalidArgument,
+                       t + ": " + keys[i] + "=" + formatNumber(*v) + " must be positive");
+    }
+    *slots[i] = *v;
+  }
+  return checkGains(g);
+}
+
 Expected<std::shared_ptr<Task>> asTask(Expected<std::shared_ptr<ServoTask>> t) {
   if (!t) {
     return t.error();
@@ -75,7 +98,7 @@ void Session::registerTasks() {
         const std::string t = "servo";
         if (Status s = checkParamKeys(p, t,
                                       {"camera", "u_px", "v_px", "law", "tolerance_px", "hold_s",
-                                       "timeout_s", "finish_when_settled"});
+                                       "timeout_s", "finish_when_settled", "q1", "q2", "l1", "l2"});
             !s) {
           return s;
         }
@@ -95,6 +118,9 @@ void Session::registerTasks() {
           return base.error();
         }
         ServoTaskConfig c = *base;
+        if (Status s = optimalGains(p, t, c.gains); !s) {
+          return s;
+        }
         c.target = PointPx{u, v};
         c.tolerance_px = tol;
         c.hold_s = hold;
@@ -109,8 +135,9 @@ void Session::registerTasks() {
       [cam0, stage0, gains,
        locate_tip](const nlohmann::json& p) -> Expected<std::shared_ptr<Task>> {
         const std::string t = "trajectory";
-        if (Status s = checkParamKeys(
-                p, t, {"camera", "path", "size_px", "period_s", "duration_s", "length_px", "law"});
+        if (Status s = checkParamKeys(p, t,
+                                      {"camera", "path", "size_px", "period_s", "duration_s",
+                                       "length_px", "law", "q1", "q2", "l1", "l2"});
             !s) {
           return s;
         }
@@ -131,6 +158,9 @@ void Session::registerTasks() {
           return base.error();
         }
         ServoTaskConfig c = *base;
+        if (Status s = optimalGains(p, t, c.gains); !s) {
+          return s;
+        }
         TrajectorySpec spec;
         spec.kind = *kind;
         spec.size_px = size;

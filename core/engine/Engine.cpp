@@ -129,6 +129,11 @@ Status Engine::initialize() {
       return makeError(ErrorCode::InvalidArgument, "engine: a null estimator");
     }
   }
+  if (!(m_config.tick_phase_s >= 0.0 && m_config.tick_phase_s < period)) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "engine: tick_phase_s=" + formatNumber(m_config.tick_phase_s) +
+                         " is outside [0, frame period " + formatNumber(period) + " s)");
+  }
   m_period_s = period;
   m_timing.nominal_period_s = period;
   if (m_config.safety.watched_cameras.empty()) {
@@ -197,15 +202,16 @@ Status Engine::runTicks(std::size_t n) {
     return makeError(ErrorCode::InvalidState,
                      "engine: lockstep needs a ManualClock (use start() with a real clock)");
   }
-  const Duration period = fromSeconds(m_period_s);
   for (std::size_t i = 0; i < n; ++i) {
-    // Lockstep ticks fall on a grid one period apart, from the first tick on. A caller may move
-    // the clock (and the simulator) part of the way to the next tick in between, e.g. to sample
-    // the simulator's ground truth finer than the frame rate, without moving the grid. A clock
-    // already past the next tick (the caller skipped time) ticks one period after now.
+    // Lockstep ticks fall on the tick camera's frame arrivals (plus the phase), or on a grid one
+    // period apart from the first tick on (nextLockstepTick). A caller may move the clock (and the
+    // simulator) part of the way to the next tick in between, e.g. to sample the simulator's
+    // ground truth finer than the frame rate, without moving the ticks. A clock already past the
+    // next tick (the caller skipped time) ticks at the next one after now.
     const Timestamp now = clock->now();
-    const Timestamp target =
-        m_next_lockstep_tick && *m_next_lockstep_tick >= now ? *m_next_lockstep_tick : now + period;
+    const Timestamp target = m_next_lockstep_tick && *m_next_lockstep_tick >= now
+                                 ? *m_next_lockstep_tick
+                                 : nextLockstepTick(now);
     if (Status s = clock->set(target); !s) {
       return s;
     }
@@ -215,9 +221,29 @@ Status Engine::runTicks(std::size_t n) {
       }
     }
     tick();
-    m_next_lockstep_tick = target + period;
+    m_next_lockstep_tick = nextLockstepTick(target);
   }
   return {};
+}
+
+Timestamp Engine::nextLockstepTick(Timestamp t) const {
+  const Duration period = fromSeconds(m_period_s);
+  if (m_config.tick_on_frame && m_ws.nextFrameArrival) {
+    if (auto arrival = m_ws.nextFrameArrival(m_config.tick_camera)) {
+      Timestamp next = *arrival + fromSeconds(m_config.tick_phase_s);
+      // The workstation may lag the clock (a caller set the clock alone): the first arrival
+      // after t, one camera period at a time.
+      while (next <= t) {
+        next += period;
+      }
+      // With a phase, the frame that arrived last (one period earlier) may still tick after t.
+      if (next - period > t) {
+        next -= period;
+      }
+      return next;
+    }
+  }
+  return t + period;
 }
 
 Expected<bool> Engine::runUntil(const std::function<bool(const Snapshot&)>& pred,
@@ -962,6 +988,7 @@ SnapshotPtr Engine::publish(const PerceptionInput& pin,
     auto nf = pin.new_frames.find(label);
     v.new_this_tick = nf != pin.new_frames.end() && nf->second != nullptr;
     v.last_frame_age_s = frame_age.at(label);
+    v.frame_age_s = v.frame ? t_s - toSeconds(v.frame->timestamp) : 0.0;
     v.frames_received = m_frames_received[label];
     // Sequence gaps alone: every exposed frame has a number, so a gap is a frame the engine never
     // processed, whether it was replaced in the mailbox or lost on the way. Adding the camera's own

@@ -8,9 +8,11 @@
 //   immutable Snapshot.
 // Two ways to run it:
 //   lockstep (ManualClock; tests, the headless runner): runTicks(n) on the calling thread advances
-//     the clock to the next tick (one period after the last), calls workstation.advanceTo(t), and
-//     ticks, as fast as possible. Between calls the caller may advance the clock and the
-//     workstation by less than a period (finer ground-truth sampling); the tick grid stays.
+//     the clock to the next tick, calls workstation.advanceTo(t), and ticks, as fast as possible.
+//     The next tick is the tick camera's next frame arrival plus EngineConfig::tick_phase_s when
+//     the workstation can tell it (the simulator), else one period after the last. Between calls
+//     the caller may advance the clock and the workstation by less than a period (finer
+//     ground-truth sampling); the ticks stay where they were.
 //   real time (start()/stop(); the GUI): its own std::thread sleeps to each frame time; with a
 //     ManualClock it advances it by one period per tick (a simulator paced at wall-clock speed),
 //     with a real clock it reads it; it calls advanceTo when the workstation has one.
@@ -52,6 +54,13 @@ class RunFolder;
 struct EngineConfig {
   std::string tick_camera = "fine";  ///< the top camera whose frame rate sets the tick
   double frame_period_s = 0.0;       ///< 0: 1 / tick camera's frameRateHz()
+  /// Lockstep: each tick falls when the tick camera's next frame arrives in its mailbox
+  /// (Workstation::nextFrameArrival) plus tick_phase_s, as on a bench, whose loop waits on its
+  /// camera: the newest frame is then one frame period old (from mid-exposure) plus the phase.
+  /// false, or a workstation that cannot tell: a grid one period apart from the first tick, whose
+  /// phase against the frames depends on when the run started (up to one more period of age).
+  bool tick_on_frame = true;
+  double tick_phase_s = 0.0;  ///< [0, frame period): the bench's transfer and wake-up delay
   SafetyConfig safety;
   JacobianStore jacobians;  ///< (camera, stage) -> px per um, known at start
   /// Background jobs, stepped every tick in this order.
@@ -133,7 +142,10 @@ class Engine {
   std::map<std::string, double> m_force_stops;  ///< the supervisor's stop per sensor (config)
   bool m_initialized = false;
   double m_period_s = 1.0 / 30.0;
-  std::optional<Timestamp> m_next_lockstep_tick;  ///< runTicks's grid (see runTicks)
+  std::optional<Timestamp> m_next_lockstep_tick;  ///< runTicks's next tick (see runTicks)
+  /// The lockstep tick after t (the workstation is at t): the tick camera's next frame arrival
+  /// plus the phase, or t + period.
+  Timestamp nextLockstepTick(Timestamp t) const;
 
   // Engine-thread state.
   std::map<std::string, std::unique_ptr<StageHandle>> m_stages;

@@ -21,9 +21,12 @@ namespace umanip {
 
 struct CameraView {
   std::string camera;
-  FramePtr frame;                     ///< newest frame received (may be from an earlier tick)
-  bool new_this_tick = false;         ///< a fresh frame arrived at this tick
-  double last_frame_age_s = 0.0;      ///< now minus the time the newest frame was received
+  FramePtr frame;                 ///< newest frame received (may be from an earlier tick)
+  bool new_this_tick = false;     ///< a fresh frame arrived at this tick
+  double last_frame_age_s = 0.0;  ///< now minus the time the newest frame was received
+  /// now minus the newest frame's timestamp (its mid-exposure): how old the picture is that the
+  /// tick acted on (lockstep on frame arrival: one frame period plus the tick phase). 0: no frame.
+  double frame_age_s = 0.0;
   std::uint64_t frames_received = 0;  ///< frames the engine took
   std::uint64_t frames_dropped = 0;   ///< frames exposed since the engine's first one that it
                                       ///< never processed (gaps in Frame::sequence)

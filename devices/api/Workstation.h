@@ -6,6 +6,7 @@
 #include <functional>
 #include <map>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -30,6 +31,11 @@ struct Workstation {
   /// Lockstep simulation: run the physics up to time t (the driver advances the manual clock,
   /// then calls this). Empty for real hardware, whose devices run on their own.
   std::function<Status(Timestamp)> advanceTo;
+  /// Lockstep simulation: when the camera's next frame will be in its mailbox (after now), so a
+  /// lockstep loop can tick on the frame's arrival as a bench's loop that waits on its camera does.
+  /// nullopt when the camera is unknown or does not stream. Empty for real hardware and for a
+  /// workstation that cannot tell (the engine then ticks on a grid).
+  std::function<std::optional<Timestamp>(const std::string& camera)> nextFrameArrival;
 
   /// Every device, in a stable order (cameras, stages, force sensors, zoom/focus, light).
   std::vector<Device*> allDevices() const;

@@ -482,6 +482,7 @@ Expected<SimWorkstation> makeSimWorkstation(const nlohmann::json& workstationCon
     World& w = wp->impl();
     std::lock_guard lock(w.mutex);
     w.now = clock->now();  // the world starts at the clock's present, without replaying the past
+    w.start_time = w.now;
     for (auto& [_, f] : w.forces) {
       f.sample_index = static_cast<std::int64_t>(std::ceil(toSeconds(w.now) * f.rate_hz));
     }
@@ -528,6 +529,9 @@ Expected<SimWorkstation> makeSimWorkstation(const nlohmann::json& workstationCon
       st->pollFault();
     }
     return s;
+  };
+  ws.devices.nextFrameArrival = [wp](const std::string& camera) {
+    return wp->nextFrameArrival(camera);
   };
   return ws;
 }

@@ -631,8 +631,11 @@ cv::Mat World::render(CameraState& c, bool with_noise, std::uint64_t noise_seed)
   v.sigma_diff_um = 0.21 * optics.wavelength_um / v.t.na;
 
   const double gain = std::pow(10.0, c.gain_db / 20.0);
+  // The backlight's slow flicker scales the whole frame (objects are transmissions of it); the
+  // cached background holds the steady level.
   const double level = optics.background_gray * (light / optics.light_nominal) *
                        (c.exposure_us / c.exposure_nominal_us) * gain;
+  const double flicker = lightNow() / std::max(1e-12, light);
   if (c.background.empty() || c.background_level != level || c.background.cols != c.width) {
     c.background.create(c.height, c.width, CV_32F);
     const double cx = 0.5 * (c.width - 1), cy = 0.5 * (c.height - 1);
@@ -641,10 +644,28 @@ cv::Mat World::render(CameraState& c, bool with_noise, std::uint64_t noise_seed)
       float* row = c.background.ptr<float>(y);
       for (int x = 0; x < c.width; ++x) {
         double r2 = ((x - cx) * (x - cx) + (y - cy) * (y - cy)) / r2max;
-        row[x] = static_cast<float>(level * (1.0 - c.vignetting * r2));
+        // Uneven illumination: vignetting and the backlight's linear fall-off across the field.
+        double tilt =
+            1.0 + c.illumination_tilt.x() * (x - cx) / cx + c.illumination_tilt.y() * (y - cy) / cy;
+        row[x] = static_cast<float>(level * (1.0 - c.vignetting * r2) * tilt);
       }
     }
     c.background_level = level;
+  }
+  if (c.fixed_gain.size() != cv::Size(c.width, c.height)) {
+    // Fixed-pattern noise: each pixel's own gain and offset, the same in every frame (seeded by
+    // the world's seed and the camera).
+    c.fixed_gain.create(c.height, c.width, CV_32F);
+    c.fixed_offset.create(c.height, c.width, CV_32F);
+    Rng fp(mixSeed(seed, hashName("fixed-pattern:" + c.name)));
+    for (int y = 0; y < c.height; ++y) {
+      float* g = c.fixed_gain.ptr<float>(y);
+      float* o = c.fixed_offset.ptr<float>(y);
+      for (int x = 0; x < c.width; ++x) {
+        g[x] = static_cast<float>(1.0 + c.prnu * fp.normal());
+        o[x] = static_cast<float>(c.dsnu_dn * fp.normal());
+      }
+    }
   }
   cv::Mat S = c.background.clone();
   v.S = &S;
@@ -663,6 +684,11 @@ cv::Mat World::render(CameraState& c, bool with_noise, std::uint64_t noise_seed)
     renderProbe(v);
   }
 
+  // The sensor: the light's flicker, then each pixel's fixed gain and offset (fixed-pattern noise
+  // is part of the camera, with or without the temporal noise below).
+  S *= flicker;
+  cv::multiply(S, c.fixed_gain, S);
+  S += c.fixed_offset;
   cv::Mat out(c.height, c.width, CV_8UC1);
   if (!with_noise) {
     S.convertTo(out, CV_8U);  // rounds and saturates
@@ -791,9 +817,10 @@ nlohmann::json World::truthJson(const CameraState& c) const {
                    {"probe_on_glass", contact_now.probe_on_glass},
                    {"embryo_indentation_um", contact_now.embryo_indentation_um},
                    {"embryo_force_uN", contact_now.embryo_force_uN}};
-  json out = {{"camera", cam},   {"spheres", sph},          {"probe_tip", probeJ},
-              {"gripper", grip}, {"contact", contactJ},     {"t_s", toSeconds(now)},
-              {"zoom", zf.zoom}, {"focus_um", zf.focus_um}, {"light", light}};
+  json out = {{"camera", cam},          {"spheres", sph},          {"probe_tip", probeJ},
+              {"gripper", grip},        {"contact", contactJ},     {"t_s", toSeconds(now)},
+              {"zoom", zf.zoom},        {"focus_um", zf.focus_um}, {"light", light},
+              {"light_now", lightNow()}};
   if (glass_kind != "none") {
     out["calibration_glass"] = {{"kind", glass_kind},
                                 {"pitch_um", glass_pitch_um},

@@ -56,12 +56,23 @@ Status readCamera(ConfigReader r, CameraState& c, std::uint64_t seed) {
   c.read_noise_dn = r.num("read_noise_dn", 1.0, 0, 50);
   c.e_per_dn = r.num("e_per_dn", 40, 0, 1e6, true);
   c.vignetting = r.num("vignetting", 0.04, 0, 0.9);
+  {
+    const auto tilt =
+        r.vec("illumination_tilt",
+              side ? std::vector<double>{0.03, 0.02} : std::vector<double>{0.05, -0.03}, 2);
+    c.illumination_tilt = Eigen::Vector2d(tilt[0], tilt[1]);
+    if (c.illumination_tilt.cwiseAbs().sum() + c.vignetting >= 0.9) {
+      r.fail("illumination_tilt", " with the vignetting darkens a corner to nothing");
+    }
+  }
+  c.prnu = r.num("prnu_fraction", 0.005, 0, 0.2);
+  c.dsnu_dn = r.num("dsnu_dn", 0.5, 0, 20);
   c.rng.reseed(detail::mixSeed(seed, detail::hashName("camera:" + c.name)));
   return {};
 }
 
 void initAxis(AxisState& a, double pos) {
-  a.pos = a.ref_pos = a.target = a.eff_target = pos;
+  a.pos = a.ref_pos = a.target = a.eff_target = a.slide = pos;
   a.ref_vel = a.ref_acc = a.ref_slope = a.v_cmd = 0;
   a.mode = AxisMode::Idle;
 }
@@ -138,7 +149,35 @@ Status readStage(ConfigReader defaults, ConfigReader r, StageState& s, bool samp
   }
   auto off = r.vec("tool_offset_um", def_off, 3);
   s.tool_offset_um = Eigen::Vector3d(off[0], off[1], off[2]);
+  // The mechanics behind the encoders (SOURCES.md gives each default's source).
+  s.backlash_um = num("backlash_um", 2.0, 0, 100);
+  s.leadscrew_error_um = num("leadscrew_error_um", 0.15, 0, 100);
+  s.leadscrew_pitch_um = num("leadscrew_pitch_um", 400, 0, 1e5, true);
+  s.vibration_um = num("vibration_um", 0.02, 0, 100);
+  s.vibration_hz = num("vibration_hz", 23, 0, 1e4, true);
+  {
+    auto vec3 = [&](const char* key, const std::vector<double>& def) {
+      auto d = defaults.vec(key, def, 3);
+      return r.vec(key, d, 3);
+    };
+    const auto skew = vec3("axis_skew_urad", {300, -200, 250});
+    s.axis_skew_rad = 1e-6 * Eigen::Vector3d(skew[0], skew[1], skew[2]);
+    // Only the tool holders drift by default: the sample stage's drift would move the glass.
+    const std::vector<double> def_drift = s.name == "probe" ? std::vector<double>{0.4, -0.25, 0.15}
+                                          : s.name == "gripper"
+                                              ? std::vector<double>{-0.3, 0.2, 0.1}
+                                              : std::vector<double>{0, 0, 0};
+    const auto drift = r.vec("tool_drift_um_per_min", def_drift, 3);
+    s.tool_drift_um_s = Eigen::Vector3d(drift[0], drift[1], drift[2]) / 60.0;
+  }
   s.rng.reseed(detail::mixSeed(seed, detail::hashName("stage:" + s.name)));
+  {
+    detail::Rng phases(detail::mixSeed(seed, detail::hashName("stage-mechanics:" + s.name)));
+    for (auto& a : s.axes) {
+      a.leadscrew_phase_rad = phases.uniform(0, 2 * std::numbers::pi);
+      a.vibration_phase_rad = phases.uniform(0, 2 * std::numbers::pi);
+    }
+  }
   return {};
 }
 
@@ -194,8 +233,65 @@ Eigen::Vector3d probeBackDir(const detail::ProbeGeom& g) {
 namespace detail {
 
 Eigen::Vector3d World::stageXyz(const std::string& stage) const {
-  const StageState& s = stages.at(stage);
-  return {s.axes[0].pos, s.axes[1].pos, s.axes[2].pos};
+  return stageXyz(stages.at(stage));
+}
+
+namespace {
+
+/// Whether the slide moves with the motor now: no play, or the motor pushes against one end of it
+/// in the direction it moves.
+bool slideEngaged(const StageState& s, const AxisState& a, double v_motor) {
+  if (s.backlash_um <= 0) {
+    return true;
+  }
+  const double h = 0.5 * s.backlash_um;
+  return (v_motor > 0 && std::abs(a.slide - (a.pos - h)) < 1e-9) ||
+         (v_motor < 0 && std::abs(a.slide - (a.pos + h)) < 1e-9);
+}
+
+/// The linear axes' mechanics after the slides: the skew of the axes about the reference
+/// position (x gains y and z motion, y gains z motion), then drift and vibration.
+Eigen::Vector3d skewed(const StageState& s, const Eigen::Vector3d& m, bool rotary_z) {
+  Eigen::Vector3d q = m;
+  const Eigen::Vector3d ref(s.reference_pos.size() > 0 ? s.reference_pos[0] : 0.0,
+                            s.reference_pos.size() > 1 ? s.reference_pos[1] : 0.0,
+                            s.reference_pos.size() > 2 ? s.reference_pos[2] : 0.0);
+  q.x() += s.axis_skew_rad(0) * (m.y() - ref.y());
+  if (!rotary_z) {
+    q.x() += s.axis_skew_rad(1) * (m.z() - ref.z());
+    q.y() += s.axis_skew_rad(2) * (m.z() - ref.z());
+  }
+  return q;
+}
+
+}  // namespace
+
+Eigen::Vector3d World::stageXyz(const StageState& s) const {
+  Eigen::Vector3d m;
+  const double t = toSeconds(now);
+  const double te = toSeconds(now - start_time);
+  const double kls = 2.0 * std::numbers::pi / s.leadscrew_pitch_um;
+  const double w = 2.0 * std::numbers::pi * s.vibration_hz;
+  bool rotary_z = false;
+  for (int i = 0; i < 3; ++i) {
+    const AxisState& a = s.axes[static_cast<std::size_t>(i)];
+    if (a.info.rotary) {
+      m(i) = a.pos;  // theta: no linear mechanics
+      rotary_z = true;
+      continue;
+    }
+    m(i) = a.slide + s.leadscrew_error_um * std::sin(kls * a.pos + a.leadscrew_phase_rad);
+  }
+  Eigen::Vector3d q = skewed(s, m, rotary_z);
+  for (int i = 0; i < 3; ++i) {
+    if (s.axes[static_cast<std::size_t>(i)].info.rotary) {
+      continue;
+    }
+    q(i) += s.tool_drift_um_s(i) * te +
+            std::numbers::sqrt2 * s.vibration_um *
+                std::sin(w * t + s.axes[static_cast<std::size_t>(i)].vibration_phase_rad);
+  }
+  return q;
 }
 
 std::pair<Eigen::Vector3d, Eigen::Vector3d> World::stageXyzRates(const std::string& stage) const {
@@ -214,7 +310,46 @@ std::pair<Eigen::Vector3d, Eigen::Vector3d> World::stageXyzRates(const std::stri
       a(i) = ax.ref_acc;
     }
   }
-  return {v, a};
+  // Through the mechanics of stageXyz: the slide moves only while engaged; the lead screw's error
+  // is a function of the motor's position; the skew is linear; drift and vibration are of time.
+  const double kls = 2.0 * std::numbers::pi / s.leadscrew_pitch_um;
+  const double w = 2.0 * std::numbers::pi * s.vibration_hz;
+  const double t = toSeconds(now);
+  bool rotary_z = false;
+  Eigen::Vector3d vm = v, am = a;
+  for (int i = 0; i < 3; ++i) {
+    const AxisState& ax = s.axes[static_cast<std::size_t>(i)];
+    if (ax.info.rotary) {
+      rotary_z = true;
+      continue;
+    }
+    const bool engaged = slideEngaged(s, ax, v(i));
+    const double th = kls * ax.pos + ax.leadscrew_phase_rad;
+    const double A = s.leadscrew_error_um;
+    vm(i) = (engaged ? v(i) : 0.0) + A * kls * std::cos(th) * v(i);
+    am(i) =
+        (engaged ? a(i) : 0.0) + A * kls * (std::cos(th) * a(i) - kls * std::sin(th) * v(i) * v(i));
+  }
+  // The skew is linear about a constant point: the rates go through it without the point.
+  Eigen::Vector3d vq = vm, aq = am;
+  vq.x() += s.axis_skew_rad(0) * vm.y();
+  aq.x() += s.axis_skew_rad(0) * am.y();
+  if (!rotary_z) {
+    vq.x() += s.axis_skew_rad(1) * vm.z();
+    vq.y() += s.axis_skew_rad(2) * vm.z();
+    aq.x() += s.axis_skew_rad(1) * am.z();
+    aq.y() += s.axis_skew_rad(2) * am.z();
+  }
+  for (int i = 0; i < 3; ++i) {
+    const AxisState& ax = s.axes[static_cast<std::size_t>(i)];
+    if (ax.info.rotary) {
+      continue;
+    }
+    const double amp = std::numbers::sqrt2 * s.vibration_um;
+    vq(i) += s.tool_drift_um_s(i) + amp * w * std::cos(w * t + ax.vibration_phase_rad);
+    aq(i) += -amp * w * w * std::sin(w * t + ax.vibration_phase_rad);
+  }
+  return {vq, aq};
 }
 
 Eigen::Vector3d World::probeTipCommanded() const {
@@ -226,16 +361,16 @@ Eigen::Vector3d World::gripperCentre() const {
 }
 
 Eigen::Vector2d World::sampleToWorld(const Eigen::Vector2d& p) const {
-  const StageState& s = stages.at("sample");
-  double th = s.axes[2].pos * kDeg;
-  Eigen::Vector2d origin = Eigen::Vector2d(s.axes[0].pos, s.axes[1].pos) + sample_offset_um;
+  const Eigen::Vector3d s = stageXyz("sample");
+  double th = s.z() * kDeg;
+  Eigen::Vector2d origin = s.head<2>() + sample_offset_um;
   return origin + Eigen::Rotation2Dd(th) * p;
 }
 
 Eigen::Vector2d World::worldToSample(const Eigen::Vector2d& p) const {
-  const StageState& s = stages.at("sample");
-  double th = s.axes[2].pos * kDeg;
-  Eigen::Vector2d origin = Eigen::Vector2d(s.axes[0].pos, s.axes[1].pos) + sample_offset_um;
+  const Eigen::Vector3d s = stageXyz("sample");
+  double th = s.z() * kDeg;
+  Eigen::Vector2d origin = s.head<2>() + sample_offset_um;
   return Eigen::Rotation2Dd(-th) * (p - origin);
 }
 
@@ -307,7 +442,17 @@ double World::depthUm(const CameraState& c, const Eigen::Vector3d& w) const {
   Eigen::Matrix3d R = rotation(c);
   Eigen::Vector3d f =
       c.top ? Eigen::Vector3d(0, 0, zf.focus_um) : Eigen::Vector3d(0, c.focus_fixed_um, 0);
-  return R.row(2).dot(w - f);
+  // Field curvature: the surface in focus sags towards the objective off the optical axis (the
+  // objective frame's origin), so a point there is that much less deep than on the axis.
+  const double xo = R.row(0).dot(w) + c.tx_um, yo = R.row(1).dot(w) + c.ty_um;
+  const double r2_mm2 = 1e-6 * (xo * xo + yo * yo);
+  return R.row(2).dot(w - f) - optics.field_curvature_um_per_mm2 * r2_mm2;
+}
+
+double World::lightNow() const {
+  return light * (1.0 + optics.flicker_fraction * std::sin(2.0 * std::numbers::pi * toSeconds(now) /
+                                                               optics.flicker_period_s +
+                                                           optics.flicker_phase_rad));
 }
 
 double World::blurPx(const CameraState& c, double depth_um) const {
@@ -403,6 +548,9 @@ void World::stepStage(StageState& s, double dt) {
         a.pos = a.ref_pos;
       }
     }
+    // The slide behind the play: pushed along once the motor has taken it up.
+    const double h = 0.5 * s.backlash_um;
+    a.slide = std::clamp(a.slide, a.pos - h, a.pos + h);
     moving = moving || std::abs(a.ref_vel) > 0 || std::abs(a.ref_pos - a.pos) > s.settle_window_um;
     worst_lag = std::max(worst_lag, std::abs(a.ref_pos - a.pos));
   }
@@ -630,6 +778,9 @@ void World::step(double dt) {
   for (auto& [_, s] : stages) {
     stepStage(s, dt);
   }
+  for (auto& d : dust) {  // specks in the medium drift slowly over the glass
+    d.p += d.v_um_s * dt;
+  }
   stepContacts(dt);
 }
 
@@ -839,6 +990,11 @@ Expected<std::shared_ptr<SimWorld>> SimWorld::create(const nlohmann::json& simCo
   w->optics.background_gray = opt.num("background_gray", 235, 1, 255);
   w->optics.light_nominal = opt.num("light_nominal", 0.8, 0, 1, true);
   w->optics.max_blur_px = opt.num("max_blur_px", 60, 1, 500);
+  w->optics.flicker_fraction = opt.num("flicker_fraction", 0.01, 0, 0.5);
+  w->optics.flicker_period_s = opt.num("flicker_period_s", 7, 0, 1e6, true);
+  w->optics.flicker_phase_rad = detail::Rng(detail::mixSeed(seed, detail::hashName("flicker")))
+                                    .uniform(0, 2 * std::numbers::pi);
+  w->optics.field_curvature_um_per_mm2 = opt.num("field_curvature_um_per_mm2", 20, -1e4, 1e4);
 
   ConfigReader zr = root.child("zoom_focus");
   auto& zf = w->zf;
@@ -907,10 +1063,11 @@ Expected<std::shared_ptr<SimWorld>> SimWorld::create(const nlohmann::json& simCo
   // Scene (seeded): spheres, touching clusters, dust; optional embryo and calibration glass.
   ConfigReader sc = root.child("scene");
   double dia = sc.num("sphere_diameter_um", 70, 8, 70);
-  double dia_sd = sc.num("sphere_diameter_sd_um", 0.01 * dia, 0, 10);
+  double dia_sd = sc.num("sphere_diameter_sd_um", 0.03 * dia, 0, 10);
   int nsph = sc.integer("sphere_count", 12, 0, 500);
   int nclu = sc.integer("cluster_count", 2, 0, 50);
   int ndust = sc.integer("dust_count", 14, 0, 2000);
+  const double dust_drift = sc.num("dust_drift_um_s", 0.3, 0, 1e3);
   auto area = sc.vec("area_um", {1100, 800}, 2);
   std::string glass = sc.text("calibration_glass", "none", {"none", "squares", "circles"});
   w->glass_pitch_um = sc.num("glass_pitch_um", 100, 1, 1e5);
@@ -1008,6 +1165,11 @@ Expected<std::shared_ptr<SimWorld>> SimWorld::create(const nlohmann::json& simCo
     ds.b_um = size * rng.uniform(0.3, 1.0);
     ds.angle_rad = rng.uniform(0, std::numbers::pi);
     ds.transmission = rng.uniform(0.25, 0.8);
+    {
+      const double ang = rng.uniform(0, 2 * std::numbers::pi);
+      const double speed = dust_drift * rng.uniform(0.5, 1.5);
+      ds.v_um_s = speed * Eigen::Vector2d(std::cos(ang), std::sin(ang));
+    }
     if (rng.uniform() < 0.4) {  // an irregular speck: a second, overlapping lobe
       double ang = rng.uniform(0, 2 * std::numbers::pi);
       ds.lobe_offset = 0.8 * size * Eigen::Vector2d(std::cos(ang), std::sin(ang));
@@ -1035,6 +1197,27 @@ Status SimWorld::advanceTo(Timestamp t) {
 Timestamp SimWorld::now() const {
   std::lock_guard lock(m_w->mutex);
   return m_w->now;
+}
+
+std::optional<Timestamp> SimWorld::nextFrameArrival(const std::string& camera) const {
+  std::lock_guard lock(m_w->mutex);
+  auto it = m_w->cameras.find(camera);
+  if (it == m_w->cameras.end() || !it->second.streaming) {
+    return std::nullopt;
+  }
+  const CameraState& c = it->second;
+  for (const auto& p : c.pending) {
+    if (p.available > m_w->now) {
+      return p.available;
+    }
+  }
+  const Duration period{static_cast<std::int64_t>(std::llround(1e9 / c.fps))};
+  for (std::int64_t k = c.frame_index;; ++k) {
+    const Timestamp t = m_w->frameTime(c, k) + period;
+    if (t > m_w->now) {
+      return t;
+    }
+  }
 }
 
 CameraTruth SimWorld::cameraTruth(const std::string& camera) const {
@@ -1091,8 +1274,10 @@ std::optional<double> SimWorld::focusForUm(const std::string& camera,
   if (it == m_w->cameras.end() || !it->second.top) {
     return std::nullopt;
   }
+  // depthUm(p) = r3 . (p - (0, 0, f)) - curvature(p) = 0, the curvature independent of f.
   const Eigen::Vector3d r3 = m_w->rotation(it->second).row(2).transpose();
-  return r3.dot(world_um) / r3.z();
+  const double at_zero = m_w->depthUm(it->second, world_um) + r3.z() * m_w->zf.focus_um;
+  return at_zero / r3.z();
 }
 
 std::optional<Eigen::Vector3d> SimWorld::worldAtPixel(const std::string& camera, double u_px,
@@ -1315,7 +1500,20 @@ Status SimWorld::placeProbeTipUm(const Eigen::Vector3d& world_um) {
     std::lock_guard lock(m_w->mutex);
     off = m_w->stages.at("probe").tool_offset_um;
   }
+  // The mechanics (lead-screw error, skew, drift, vibration) put the tip a little off the motor
+  // positions: correct for them, a few fixed-point steps (each a fraction of a micrometre).
   Eigen::Vector3d p = world_um - off;
+  for (int i = 0; i < 4; ++i) {
+    if (Status s = placeStageUm("probe", {p.x(), p.y(), p.z()}); !s) {
+      return s;
+    }
+    Eigen::Vector3d tip;
+    {
+      std::lock_guard lock(m_w->mutex);
+      tip = m_w->probeTipCommanded();
+    }
+    p += world_um - tip;
+  }
   return placeStageUm("probe", {p.x(), p.y(), p.z()});
 }
 

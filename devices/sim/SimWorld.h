@@ -134,6 +134,10 @@ class SimWorld {
   /// times fall in (now, t]. A t before now() is refused (InvalidArgument).
   Status advanceTo(Timestamp t);
   Timestamp now() const;
+  /// When the camera's next frame is published to its mailbox (strictly after now): the frame in
+  /// flight, else the next one to expose (mid-exposure plus one period). nullopt for an unknown
+  /// camera or one that does not stream. A frame lost on the wire (drop_rate) is not foreseen.
+  std::optional<Timestamp> nextFrameArrival(const std::string& camera) const;
 
   // ---- ground truth ----
   CameraTruth cameraTruth(const std::string& camera) const;  ///< "coarse" | "fine" | "side"

@@ -86,6 +86,13 @@ struct CameraState {
   double read_noise_dn = 1.0;
   double e_per_dn = 40.0;  ///< conversion gain: electrons per grey level at 0 dB
   double vignetting = 0.04;
+  /// Uneven illumination: the backlight's linear fall-off across the field, as a fraction of the
+  /// level from the centre to the right (u) and bottom (v) edge.
+  Eigen::Vector2d illumination_tilt = Eigen::Vector2d::Zero();
+  double prnu = 0;       ///< fixed-pattern noise: per-pixel gain, relative sd
+  double dsnu_dn = 0;    ///< fixed-pattern noise: per-pixel offset, sd in grey levels
+  cv::Mat fixed_gain;    ///< per pixel, CV_32F (1 + prnu N(0,1)); made with the background
+  cv::Mat fixed_offset;  ///< per pixel, CV_32F (dsnu N(0,1))
 
   // settings and stream
   double fps = 30;
@@ -134,6 +141,11 @@ struct AxisState {
   double move_v = 0;      ///< Position mode cruise speed
   AxisMode mode = AxisMode::Idle;
   bool at_limit = false;
+  /// The slide (what carries the tool) behind the motor's play: it follows pos only once pos has
+  /// taken up the backlash, so slide stays within pos -+ backlash / 2 (StageState::backlash_um).
+  double slide = 0;
+  double leadscrew_phase_rad = 0;  ///< of the lead screw's periodic error (seeded per axis)
+  double vibration_phase_rad = 0;  ///< of the vibration (seeded per axis)
 };
 
 struct StageState {
@@ -147,6 +159,15 @@ struct StageState {
   double settle_window_um = 0.05;
   double following_error_limit_um = 20;
   Eigen::Vector3d tool_offset_um = Eigen::Vector3d::Zero();  ///< tool = stage xyz + offset
+  // The mechanics between the motor's encoder and the tool (SOURCES.md): the encoders read the
+  // motor side (AxisState::pos); the tool sits on the slides, seen through these errors.
+  double backlash_um = 0;           ///< play between motor and slide (reversal error)
+  double leadscrew_error_um = 0;    ///< amplitude of the slide's periodic error
+  double leadscrew_pitch_um = 400;  ///< its period: one turn of the lead screw
+  Eigen::Vector3d axis_skew_rad = Eigen::Vector3d::Zero();    ///< (y to x, z to x, z to y) angles
+  Eigen::Vector3d tool_drift_um_s = Eigen::Vector3d::Zero();  ///< thermal drift of the tool
+  double vibration_um = 0;  ///< rms of the tool's vibration per linear axis
+  double vibration_hz = 23;
   bool referenced = true;
   bool referencing = false;
   std::vector<double> reference_pos;
@@ -185,7 +206,8 @@ struct SphereState {
 };
 
 struct DustState {
-  Eigen::Vector2d p = Eigen::Vector2d::Zero();  ///< sample frame
+  Eigen::Vector2d p = Eigen::Vector2d::Zero();       ///< sample frame
+  Eigen::Vector2d v_um_s = Eigen::Vector2d::Zero();  ///< its slow drift on the glass
   double a_um = 5, b_um = 3, angle_rad = 0, transmission = 0.5;
   /// Optional second lobe (irregular specks): offset from p, semi-axes; a2_um = 0 for none.
   Eigen::Vector2d lobe_offset = Eigen::Vector2d::Zero();
@@ -221,6 +243,13 @@ struct OpticsParams {
   double background_gray = 235;
   double light_nominal = 0.8;
   double max_blur_px = 60;
+  /// Slow flicker of the backlight: light x (1 + flicker sin(2 pi t / period + phase)).
+  double flicker_fraction = 0;
+  double flicker_period_s = 7;
+  double flicker_phase_rad = 0;
+  /// Field curvature: the surface in focus sags by this much (um, towards the objective) per mm^2
+  /// of object-side distance from the optical axis squared, so focus varies over the field.
+  double field_curvature_um_per_mm2 = 0;
 };
 
 struct ZoomFocusState {
@@ -266,6 +295,8 @@ struct World {
   std::optional<EmbryoState> embryo;
   std::string glass_kind = "none";
   double glass_pitch_um = 100, glass_feature_um = 50;
+  /// The backlight's level now, with the flicker (light x (1 + flicker(t))).
+  double lightNow() const;
   Eigen::Vector2d sample_offset_um = Eigen::Vector2d::Zero();  ///< sample origin = stage + this
   ContactTruth contact_now;
   Eigen::Vector2d prev_probe_sample = Eigen::Vector2d::Zero();  ///< tip in the sample frame
@@ -276,7 +307,12 @@ struct World {
   mutable std::map<std::tuple<int, double, double>, std::vector<float>> profile_cache;
 
   // ---- helpers (mutex held) ----
+  /// Where the stage carries its tool (xyz; the sample stage's x, y and theta): the motor
+  /// positions through the mechanics (backlash, lead-screw error, axis skew, thermal drift,
+  /// vibration; StageState), which the encoders do not see.
   Eigen::Vector3d stageXyz(const std::string& stage) const;
+  Eigen::Vector3d stageXyz(const StageState& s) const;
+  Timestamp start_time{0};  ///< when the world was created (the thermal drift starts there)
   /// The time derivatives of stageXyz (true positions): velocity and acceleration, from the servo
   /// lag's state (see EmbryoState).
   std::pair<Eigen::Vector3d, Eigen::Vector3d> stageXyzRates(const std::string& stage) const;

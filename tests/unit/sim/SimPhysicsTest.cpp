@@ -15,6 +15,20 @@ nlohmann::json emptyScene() {
   return {{"scene", {{"sphere_count", 0}, {"cluster_count", 0}, {"dust_count", 0}}}};
 }
 
+/// An empty scene on ideal stage mechanics (no backlash, lead-screw error, skew, drift or
+/// vibration): the membrane tests check the model's own derivatives against a motion they know
+/// exactly; the mechanics are SimMechanicsTest's.
+nlohmann::json emptySceneIdealStages() {
+  nlohmann::json j = emptyScene();
+  j["stage_defaults"] = {{"backlash_um", 0},
+                         {"leadscrew_error_um", 0},
+                         {"axis_skew_urad", {0, 0, 0}},
+                         {"vibration_um", 0}};
+  j["stages"] = {{"probe", {{"tool_drift_um_per_min", {0, 0, 0}}}},
+                 {"gripper", {{"tool_drift_um_per_min", {0, 0, 0}}}}};
+  return j;
+}
+
 TEST(SimStage, OutOfRangeTargetsAreRefusedNotClamped) {
   auto rig = makeRig();
   Stage& s = rig->stage("probe");
@@ -185,7 +199,7 @@ TEST_F(Pushing, ProbeOnTheGlassDeflectsAndLoadsTheSensor) {
 }
 
 TEST(SimEmbryo, MembraneForceMatchesTheModelForARampIndentation) {
-  auto rig = makeRig(emptyScene());
+  auto rig = makeRig(emptySceneIdealStages());
   SimWorld& w = rig->world();
   EmbryoSpec e;
   e.x_um = 0;
@@ -229,7 +243,7 @@ TEST(SimEmbryo, MembraneForceMatchesTheModelForARampIndentation) {
 // servo's ordinary jitter of x' into x'' of millions of um/s^2. At constant speed x'' = 0 and the
 // force is b v + k1 x + k2 x^3 exactly, whatever the steps.
 TEST(SimEmbryo, AMassGivesNoForceSpikeAtNanosecondSteps) {
-  auto rig = makeRig(emptyScene());
+  auto rig = makeRig(emptySceneIdealStages());
   SimWorld& w = rig->world();
   EmbryoSpec e;
   e.m_uN_s2_per_um = 0.5;
@@ -265,7 +279,7 @@ TEST(SimEmbryo, AMassGivesNoForceSpikeAtNanosecondSteps) {
 // membrane uses are the derivatives of its x: differences of the truth over 10 us steps
 // agree, and the force carries m x''.
 TEST(SimEmbryo, MembraneVelocityAndAccelerationAreTheDerivativesOfTheIndentation) {
-  auto rig = makeRig(emptyScene());
+  auto rig = makeRig(emptySceneIdealStages());
   SimWorld& w = rig->world();
   EmbryoSpec e;
   e.m_uN_s2_per_um = 0.5;
@@ -306,7 +320,7 @@ TEST(SimEmbryo, MembraneVelocityAndAccelerationAreTheDerivativesOfTheIndentation
 }
 
 TEST(SimEmbryo, GripperPenetrationRelaxesTheIndentation) {
-  auto rig = makeRig(emptyScene());
+  auto rig = makeRig(emptySceneIdealStages());
   SimWorld& w = rig->world();
   EmbryoSpec e;
   e.gripper_penetration = true;

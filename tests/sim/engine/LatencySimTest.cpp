@@ -1,0 +1,115 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// Loop latency as on a bench (issue 11): the lockstep engine ticks when the tick camera's frame
+// arrives (plus a configured phase), so the newest frame a tick acts on is one frame period old
+// from its mid-exposure, whatever the run did before (bootstrap moves, a caller's finer truth
+// sampling, skipped time). On the old grid the age was anywhere in [1, 2) periods, set by when the
+// run started.
+#include <cmath>
+#include <vector>
+
+#include <gtest/gtest.h>
+
+#include "app/DefaultConfig.h"
+#include "app/experiments/ServoExperiments.h"
+#include "app/experiments/SimBench.h"
+
+namespace umanip {
+namespace {
+
+std::unique_ptr<SimBench> bench(const nlohmann::json& session_patch, double zoom = 1.0) {
+  SimBenchOptions o;
+  o.zoom = zoom;
+  o.config_patch = {{"session", session_patch}};
+  o.scene = probeAtViewCentre(zoom, 30.0, false);
+  auto b = openSimBench(nlohmann::json::parse(kDefaultWorkstationConfigJson), 3, o);
+  EXPECT_TRUE(b) << b.status().toString();
+  return b ? std::make_unique<SimBench>(std::move(*b)) : nullptr;
+}
+
+/// The fine frame's age at every tick that took a new fine frame, in frame periods.
+std::vector<double> agesOverTicks(SimBench& b, int ticks, double truth_dt_s = 0.0) {
+  std::vector<double> ages;
+  const double period = b.engine().periodS();
+  for (int i = 0; i < ticks; ++i) {
+    EXPECT_TRUE(b.engine().runTicks(1));
+    auto s = b.engine().latestSnapshot();
+    const CameraView& v = s->cameras.at("fine");
+    if (v.new_this_tick) {
+      ages.push_back(v.frame_age_s / period);
+    }
+    // A caller sampling the truth between ticks (as the servo experiments do) moves no tick.
+    for (double t = s->t_s + truth_dt_s; truth_dt_s > 0.0 && t < s->t_s + 0.9 * period;
+         t += truth_dt_s) {
+      EXPECT_TRUE(b.advanceTo(fromSeconds(t)));
+    }
+  }
+  return ages;
+}
+
+TEST(LatencySim, TheServoActsOnFramesOneFramePeriodOld) {
+  for (double zoom : {1.0, 4.0}) {
+    auto b = bench(nlohmann::json::object(), zoom);
+    ASSERT_TRUE(b);
+    // The bootstrap of the Jacobian takes its own number of ticks and waits for the stage.
+    ASSERT_TRUE(b->session->ensureJacobian("fine", "probe"));
+    const PointPx t0 = *b->truthTipPx();
+    auto task = b->session->tasks().make("servo", {{"u_px", t0.u_px + 50}, {"v_px", t0.v_px}});
+    ASSERT_TRUE(task) << task.status().toString();
+    b->engine().pushCommand(StartTaskCommand{*task});
+    const std::vector<double> ages = agesOverTicks(*b, 40, 0.001);
+    ASSERT_GE(ages.size(), 38u);
+    for (double a : ages) {
+      EXPECT_GE(a, 1.0 - 1e-6) << "zoom " << zoom;
+      EXPECT_LE(a, 1.15) << "zoom " << zoom;
+    }
+  }
+}
+
+TEST(LatencySim, AConfiguredPhaseAddsToTheAgeAndSkippedTimeDoesNot) {
+  auto b = bench({{"tick_phase_s", 0.004}});
+  ASSERT_TRUE(b);
+  const double period = b->engine().periodS();
+  auto expectAges = [&](const std::vector<double>& ages) {
+    ASSERT_FALSE(ages.empty());
+    for (double a : ages) {
+      EXPECT_NEAR(a * period, period + 0.004, 1e-6);
+    }
+  };
+  expectAges(agesOverTicks(*b, 10));
+  // The caller skips 45 ms (more than a period, not a multiple): the next tick is still on the
+  // next frame's arrival plus the phase.
+  ASSERT_TRUE(b->advanceTo(b->clock->now() + fromSeconds(0.045)));
+  expectAges(agesOverTicks(*b, 10));
+}
+
+TEST(LatencySim, OnTheGridTheAgeDependsOnWhenTheRunStarted) {
+  auto b = bench({{"tick_on_frame", false}});
+  ASSERT_TRUE(b);
+  const std::vector<double> before = agesOverTicks(*b, 5);
+  ASSERT_TRUE(b->advanceTo(b->clock->now() + fromSeconds(0.045)));
+  const std::vector<double> after = agesOverTicks(*b, 5);
+  ASSERT_FALSE(before.empty());
+  ASSERT_FALSE(after.empty());
+  for (double a : before) {
+    EXPECT_GE(a, 1.0 - 1e-6);
+    EXPECT_LT(a, 2.0);
+    EXPECT_NEAR(a, before.front(), 1e-6);  // a grid: the same phase at every tick
+  }
+  // Skipping 45 ms moved the grid by 45 ms modulo the 33.3 ms period: 11.7 ms more or less age.
+  EXPECT_NEAR(std::abs(after.back() - before.back()) * b->engine().periodS(),
+              after.back() > before.back() ? 0.045 - b->engine().periodS()
+                                           : 2 * b->engine().periodS() - 0.045,
+              1e-6);
+}
+
+TEST(LatencySim, APhaseOfAFramePeriodOrMoreIsRefused) {
+  SimBenchOptions o;
+  o.config_patch = {{"session", {{"tick_phase_s", 0.05}}}};
+  auto b = openSimBench(nlohmann::json::parse(kDefaultWorkstationConfigJson), 3, o);
+  ASSERT_FALSE(b);
+  EXPECT_NE(b.error().message().find("tick_phase_s=0.05"), std::string::npos)
+      << b.error().message();
+}
+
+}  // namespace
+}  // namespace umanip
