@@ -18,6 +18,15 @@ Status checkFusionParams(const TipFusionParams& p, const std::string& who) {
         ErrorCode::InvalidArgument,
         who + ": fusion.offset_gain=" + formatNumber(p.offset_gain) + ": expected in (0, 1]");
   }
+  if (!(p.backlash_max_um >= 0.0) || !std::isfinite(p.backlash_max_um)) {
+    return makeError(ErrorCode::InvalidArgument, who + ": fusion.backlash_max_um=" +
+                                                     formatNumber(p.backlash_max_um) +
+                                                     ": expected >= 0 um");
+  }
+  if (!(p.reversal_um > 0.0) || !(p.detector_sd_px > 0.0)) {
+    return makeError(ErrorCode::InvalidArgument,
+                     who + ": fusion.reversal_um and fusion.detector_sd_px must be positive");
+  }
   if (p.max_rejected < 1) {
     return makeError(
         ErrorCode::InvalidArgument,
@@ -31,7 +40,7 @@ bool EncoderFusion::setJacobian(const ImageJacobian* j) {
     return false;
   }
   m_j = j ? std::optional<ImageJacobian>(*j) : std::nullopt;
-  m_offset.reset();
+  m_offset.reset();  // the play b is the stage's: it is kept
   m_rejected_in_row = 0;
   return true;
 }
@@ -41,14 +50,86 @@ void EncoderFusion::reset() {
   m_rejected_in_row = 0;
 }
 
+Eigen::VectorXd EncoderFusion::trackPlay(const std::vector<double>& stage_um) {
+  const auto n = static_cast<Eigen::Index>(stage_um.size());
+  const Eigen::Map<const Eigen::VectorXd> p(stage_um.data(), n);
+  if (m_slide.size() != n) {
+    m_slide = p;
+    m_extreme = p;
+    m_dir = Eigen::VectorXi::Zero(n);
+    m_b = Eigen::VectorXd::Zero(n);
+    const double sd = 0.5 * m_params.backlash_max_um;
+    m_P = Eigen::MatrixXd::Zero(2 + n, 2 + n);
+    m_P.bottomRightCorner(n, n) = sd * sd * Eigen::MatrixXd::Identity(n, n);
+  }
+  Eigen::VectorXd g = Eigen::VectorXd::Zero(n);
+  for (Eigen::Index i = 0; i < n; ++i) {
+    const double tau = m_params.reversal_um;
+    if (m_dir(i) == 0) {
+      if (std::abs(p(i) - m_extreme(i)) > tau) {
+        m_dir(i) = p(i) > m_extreme(i) ? 1 : -1;
+        m_extreme(i) = p(i);
+      }
+    } else if (m_dir(i) > 0) {
+      if (p(i) > m_extreme(i)) {
+        m_extreme(i) = p(i);
+      } else if (p(i) < m_extreme(i) - tau) {
+        m_dir(i) = -1;
+        m_extreme(i) = p(i);
+      }
+    } else {
+      if (p(i) < m_extreme(i)) {
+        m_extreme(i) = p(i);
+      } else if (p(i) > m_extreme(i) + tau) {
+        m_dir(i) = 1;
+        m_extreme(i) = p(i);
+      }
+    }
+    const double h = 0.5 * m_b(i);
+    m_slide(i) = std::clamp(m_slide(i), p(i) - h, p(i) + h);
+    // Pressed against the end of the play it moves towards: the slide is p -+ b/2.
+    if (m_dir(i) > 0 && m_slide(i) <= p(i) - h + 1e-9) {
+      g(i) = -0.5;
+    } else if (m_dir(i) < 0 && m_slide(i) >= p(i) + h - 1e-9) {
+      g(i) = 0.5;
+    }
+  }
+  return g;
+}
+
+void EncoderFusion::anchor(const Eigen::Vector2d& det, const Eigen::VectorXd& slide,
+                           const Eigen::VectorXd& g) {
+  // c from this detection with the play as estimated: its error is -J G (b - b_hat)'s share.
+  const auto n = m_b.size();
+  const auto k = std::min<Eigen::Index>(n, m_j->cols());
+  m_offset = det - m_j->leftCols(k) * slide.head(k);
+  Eigen::MatrixXd JG = Eigen::MatrixXd::Zero(2, n);
+  for (Eigen::Index i = 0; i < k; ++i) {
+    JG.col(i) = m_j->col(i) * g(i);
+  }
+  const Eigen::MatrixXd Pbb = m_P.bottomRightCorner(n, n);
+  const double r = m_params.detector_sd_px * m_params.detector_sd_px;
+  m_P.topLeftCorner(2, 2) = JG * Pbb * JG.transpose() + r * Eigen::Matrix2d::Identity();
+  m_P.topRightCorner(2, n) = -JG * Pbb;
+  m_P.bottomLeftCorner(n, 2) = m_P.topRightCorner(2, n).transpose();
+}
+
 EncoderFusion::Estimate EncoderFusion::update(const std::optional<std::vector<double>>& stage_um,
                                               const std::optional<Eigen::Vector2d>& detection_px) {
   Estimate e;
   std::optional<Eigen::Vector2d> jp;
-  if (m_j && stage_um && static_cast<Eigen::Index>(stage_um->size()) >= m_j->cols()) {
-    jp = *m_j * Eigen::Map<const Eigen::VectorXd>(stage_um->data(), m_j->cols());
+  Eigen::VectorXd g;
+  if (stage_um && m_params.learn_backlash) {
+    g = trackPlay(*stage_um);
   }
-  if (detection_px && jp) {
+  if (m_j && stage_um && static_cast<Eigen::Index>(stage_um->size()) >= m_j->cols()) {
+    if (m_params.learn_backlash) {
+      jp = *m_j * m_slide.head(m_j->cols());
+    } else {
+      jp = *m_j * Eigen::Map<const Eigen::VectorXd>(stage_um->data(), m_j->cols());
+    }
+  }
+  if (detection_px && jp && !m_params.learn_backlash) {
     const Eigen::Vector2d& det = *detection_px;
     if (!m_offset) {
       m_offset = det - *jp;
@@ -62,6 +143,56 @@ EncoderFusion::Estimate EncoderFusion::update(const std::optional<std::vector<do
         ++m_rejected_total;
         if (++m_rejected_in_row >= m_params.max_rejected) {
           m_offset = det - *jp;  // re-acquire: the tool moved on its stage, or c was wrong
+          m_rejected_in_row = 0;
+        }
+      }
+    }
+  } else if (detection_px && jp) {
+    const Eigen::Vector2d& det = *detection_px;
+    const auto n = m_b.size();
+    const auto k = m_j->cols();
+    const double r = m_params.detector_sd_px * m_params.detector_sd_px;
+    if (!m_offset) {
+      anchor(det, m_slide, g);
+    } else {
+      // Predict: c walks (its steady Kalman gain is offset_gain), b stays.
+      const double gain = m_params.offset_gain;
+      m_P.topLeftCorner(2, 2) += (r * gain * gain / std::max(1e-9, 1.0 - gain)) *
+                                 Eigen::Matrix2d::Identity();
+      Eigen::MatrixXd H = Eigen::MatrixXd::Zero(2, 2 + n);
+      H.leftCols(2) = Eigen::Matrix2d::Identity();
+      for (Eigen::Index i = 0; i < k; ++i) {
+        H.col(2 + i) = m_j->col(i) * g(i);
+      }
+      const Eigen::Vector2d res = det - (*m_offset + *jp);
+      const Eigen::Matrix2d HPH = H * m_P * H.transpose();
+      const Eigen::Matrix2d gate =
+          HPH + m_params.gate_px * m_params.gate_px * Eigen::Matrix2d::Identity();
+      if (res.dot(gate.ldlt().solve(res)) <= 1.0) {
+        const Eigen::Matrix2d S = HPH + r * Eigen::Matrix2d::Identity();
+        const Eigen::MatrixXd K = m_P * H.transpose() * S.inverse();
+        Eigen::VectorXd x(2 + n);
+        x << *m_offset, m_b;
+        x += K * res;
+        m_P = (Eigen::MatrixXd::Identity(2 + n, 2 + n) - K * H) * m_P;
+        m_P = 0.5 * (m_P + m_P.transpose());
+        *m_offset = x.head(2);
+        m_b = x.tail(n).cwiseMax(0.0).cwiseMin(m_params.backlash_max_um);
+        // The slides pressed against their play move with the new b.
+        if (stage_um) {
+          for (Eigen::Index i = 0; i < n; ++i) {
+            if (g(i) != 0.0) {
+              m_slide(i) = (*stage_um)[static_cast<std::size_t>(i)] + 2.0 * g(i) * 0.5 * m_b(i);
+            }
+          }
+          jp = *m_j * m_slide.head(k);
+        }
+        m_rejected_in_row = 0;
+      } else {
+        e.rejected = true;
+        ++m_rejected_total;
+        if (++m_rejected_in_row >= m_params.max_rejected) {
+          anchor(det, m_slide, g);  // re-acquire: the tool moved on its stage, or c was wrong
           m_rejected_in_row = 0;
         }
       }

@@ -8,6 +8,15 @@
 //   outlier (a sphere or dust against the tool corrupts the edge fit) and is not used. After
 //   max_rejected outliers in a row c is re-acquired from the detections. A new Jacobian (a
 //   bootstrap, a calibration, a zoom change) re-acquires c too.
+// Backlash (issue 11): an M-111's encoder sits on the motor, so after an axis reverses the tool
+//   lags the encoder by the play b of that axis (2 um on the datasheet: 2 px at 4x, beyond the
+//   gate). So p is taken through a play model, slide = clamp(slide, p - b/2, p + b/2) per axis (an
+//   axis reverses when its encoder goes back by more than reversal_um), s = c + J slide, and c and
+//   b are one Kalman state: c a random walk (its steady gain is offset_gain, as the low-pass was),
+//   b constant with a prior of [0, backlash_max_um]. While an axis keeps its direction the image
+//   cannot tell c from b; at a reversal the prediction's uncertainty along that axis's image
+//   direction grows by J b, so the gate (Mahalanobis, gate_px plus the state's uncertainty) lets
+//   the lost motion in and the update puts it into b, which the next reversals then predict.
 // Without a Jacobian or encoders there is no fusion: the estimate is the raw detection.
 // A value type; one thread (the engine thread).
 #pragma once
@@ -28,6 +37,10 @@ struct TipFusionParams {
   double gate_px = 1.5;
   double offset_gain = 0.1;
   int max_rejected = 60;
+  bool learn_backlash = true;    ///< the play model above; false: s = c + J p
+  double backlash_max_um = 10.0; ///< the prior's range of b (estimates are kept in [0, max])
+  double reversal_um = 0.05;     ///< an encoder this far back from its extreme has reversed
+  double detector_sd_px = 0.1;   ///< the detections' noise (sets how the gate widens)
 };
 
 /// Checks the fusion parameters: InvalidArgument naming the field and value.
@@ -56,15 +69,27 @@ class EncoderFusion {
   /// Forget the offset (the tool was found again); the Jacobian stays.
   void reset();
   const std::optional<Eigen::Vector2d>& offsetPx() const noexcept { return m_offset; }
+  /// The play learnt per stage axis (um; 0 until an axis has reversed in view).
+  const Eigen::VectorXd& backlashUm() const noexcept { return m_b; }
   /// Detections rejected as outliers so far (diagnostics).
   int rejectedTotal() const noexcept { return m_rejected_total; }
 
  private:
   TipFusionParams m_params;
   std::optional<ImageJacobian> m_j;
+  /// The play model's step for one encoder reading: directions, extremes, slides; returns the
+  /// sensitivities g (d slide / d b per axis: -1/2 pressed while moving up, +1/2 moving down, 0
+  /// inside the play or before the first move).
+  Eigen::VectorXd trackPlay(const std::vector<double>& stage_um);
+  void anchor(const Eigen::Vector2d& det, const Eigen::VectorXd& slide, const Eigen::VectorXd& g);
+
   std::optional<Eigen::Vector2d> m_offset;
   int m_rejected_in_row = 0;
   int m_rejected_total = 0;
+  // The play model and the Kalman state [c, b] (c: 2, b: one per stage axis).
+  Eigen::VectorXd m_slide, m_extreme, m_b;
+  Eigen::VectorXi m_dir;
+  Eigen::MatrixXd m_P;  ///< covariance of [c, b]
 };
 
 }  // namespace umanip

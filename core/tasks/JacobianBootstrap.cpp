@@ -177,6 +177,11 @@ std::vector<StageCommand> JacobianBootstrap::step(const TaskContext& ctx) {
     plan.frames = m_config.frames_per_point;
     plan.settle_tolerance_um = m_config.settle_tolerance_um;
     plan.settle_timeout_s = 10.0;
+    if (m_config.approach_um > 0.0) {
+      plan.approach_um.assign(st.target_um.size(), 0.0);
+      plan.approach_um[static_cast<std::size_t>(m_config.plane_axes[0])] = m_config.approach_um;
+      plan.approach_um[static_cast<std::size_t>(m_config.plane_axes[1])] = m_config.approach_um;
+    }
     plan.what =
         st.measure ? "station " + std::to_string(m_next + 1) + " of 9" : "the start position";
     // Where the feature should be: home's position plus the move through the rough Jacobian of

@@ -35,6 +35,10 @@ struct JacobianBootstrapConfig {
   double max_step_um = 2000.0;
   int frames_per_point = 2;
   double settle_tolerance_um = 0.3;  ///< encoders within this of the target, and still
+  /// Every station approached from the same side, this far short of it on each plane axis (beyond
+  /// the stage's backlash, 2 um on an M-111), so the play is the same at every station and does
+  /// not bias J (it would by play / step: 7 % with 2 um of play and a 15 um step). 0: straight.
+  double approach_um = 8.0;
   double timeout_s = 30.0;
 };
 Status checkJacobianBootstrapConfig(const JacobianBootstrapConfig& c);

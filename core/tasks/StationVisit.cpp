@@ -20,6 +20,55 @@ cv::Rect windowAround(const Eigen::Vector2d& c, int half, const cv::Size& size) 
 StationVisit::Step StationVisit::step(const TaskContext& ctx, const FeatureLocator& locate) {
   Step s;
   switch (m_phase) {
+    case Phase::Approach: {
+      if (m_plan.approach_um.empty()) {
+        m_phase = Phase::Move;
+        return step(ctx, locate);
+      }
+      if (m_plan.approach_um.size() != m_plan.target_um.size()) {
+        s.state = State::Failed;
+        s.message = m_plan.what + ": approach_um has " +
+                    std::to_string(m_plan.approach_um.size()) + " entries for " +
+                    std::to_string(m_plan.target_um.size()) + " axes";
+        return s;
+      }
+      std::vector<double> from = m_plan.target_um;
+      for (std::size_t i = 0; i < from.size(); ++i) {
+        from[i] -= m_plan.approach_um[i];
+      }
+      if (!m_approach_sent) {
+        if (ctx.check_target) {
+          if (Status r = ctx.check_target(m_plan.stage, from); !r) {
+            s.state = State::Failed;
+            s.message = m_plan.what + " (its approach): " + r.message();
+            return s;
+          }
+        }
+        s.commands.push_back({m_plan.stage, StageCommand::Kind::MoveAbsolute, from});
+        m_move_started = ctx.now;
+        m_approach_sent = true;
+        s.message = "approaching " + m_plan.what;
+        return s;
+      }
+      // Once there (the slides pressed towards -approach), on to the target.
+      auto pos = ctx.stages.latest(m_plan.stage);
+      bool there = pos && pos->size() == from.size();
+      for (std::size_t i = 0; there && i < from.size(); ++i) {
+        there = std::abs((*pos)[i] - from[i]) <= m_plan.settle_tolerance_um;
+      }
+      if (!there) {
+        if (toSeconds(ctx.now - m_move_started) > m_plan.settle_timeout_s) {
+          s.state = State::Failed;
+          s.message = "stage '" + m_plan.stage + "' did not reach the approach of " +
+                      m_plan.what + " within " + formatNumber(m_plan.settle_timeout_s) + " s";
+          return s;
+        }
+        s.message = "approaching " + m_plan.what;
+        return s;
+      }
+      m_phase = Phase::Move;
+      [[fallthrough]];
+    }
     case Phase::Move:
       if (ctx.check_target) {
         if (Status r = ctx.check_target(m_plan.stage, m_plan.target_um); !r) {

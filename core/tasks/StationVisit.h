@@ -5,7 +5,9 @@
 // the feature in `frames` frames whose exposure began after that (a frame exposed while the stage
 // moved shows it elsewhere), searching a window around the predicted position first and the whole
 // frame if it is not there, and average the image positions and the encoders at each frame's
-// exposure. A value type stepped once per tick by its task; engine thread.
+// exposure. With approach_um, every station is reached from the same side (a move to a point
+// short of it first), so the stage's backlash is the same at every measurement. A value type
+// stepped once per tick by its task; engine thread.
 #pragma once
 
 #include <functional>
@@ -35,6 +37,10 @@ struct StationPlan {
   int search_half_px = 60;                      ///< the window around predicted_px
   double settle_timeout_s = 20.0;               ///< the stage must arrive within this
   std::string what = "the station";             ///< for messages ("grid point 3 of 25")
+  /// Backlash: arrive from the same side at every station, from target - approach_um (one entry
+  /// per axis, each beyond the stage's play), so each slide is pressed the same way when it is
+  /// measured. Empty: straight there.
+  std::vector<double> approach_um;
 };
 
 class StationVisit {
@@ -56,10 +62,11 @@ class StationVisit {
   const StationPlan& plan() const noexcept { return m_plan; }
 
  private:
-  enum class Phase : std::uint8_t { Move, Settle, Measure };
+  enum class Phase : std::uint8_t { Approach, Move, Settle, Measure };
   StationPlan m_plan;
-  Phase m_phase = Phase::Move;
+  Phase m_phase = Phase::Approach;
   Timestamp m_move_started{0};
+  bool m_approach_sent = false;
   std::optional<Timestamp> m_arrived;
   std::optional<std::vector<double>> m_last_pos;
   std::optional<std::uint64_t> m_last_sequence;
