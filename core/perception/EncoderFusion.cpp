@@ -1,6 +1,8 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 #include "core/perception/EncoderFusion.h"
 
+#include <Eigen/Dense>
+
 #include <algorithm>
 #include <cmath>
 
@@ -110,6 +112,14 @@ void EncoderFusion::anchor(const Eigen::Vector2d& det, const Eigen::VectorXd& sl
   const Eigen::MatrixXd Pbb = m_P.bottomRightCorner(n, n);
   const double r = m_params.detector_sd_px * m_params.detector_sd_px;
   m_P.topLeftCorner(2, 2) = JG * Pbb * JG.transpose() + r * Eigen::Matrix2d::Identity();
+  // An axis that has not moved yet (g = 0): its slide is anywhere in the play, uniform over
+  // +-b/2 (variance E[b^2] / 12), whichever way it then turns out to be pressed.
+  for (Eigen::Index i = 0; i < k; ++i) {
+    if (g(i) == 0.0) {
+      const double var = (m_b(i) * m_b(i) + Pbb(i, i)) / 12.0;
+      m_P.topLeftCorner(2, 2) += var * m_j->col(i) * m_j->col(i).transpose();
+    }
+  }
   m_P.topRightCorner(2, n) = -JG * Pbb;
   m_P.bottomLeftCorner(n, 2) = m_P.topRightCorner(2, n).transpose();
 }

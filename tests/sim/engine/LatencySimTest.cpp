@@ -111,5 +111,45 @@ TEST(LatencySim, APhaseOfAFramePeriodOrMoreIsRefused) {
       << b.error().message();
 }
 
+// The embedded default config (what micromanip-cli and the window run with) has every error source
+// of the bench on (issue 11): each one's key is there and not zero.
+TEST(DefaultPlant, TheEmbeddedDefaultHasEverySourceOfTheBenchOn) {
+  const nlohmann::json sim = nlohmann::json::parse(kDefaultWorkstationConfigJson)["sim"];
+  auto positive = [&](const nlohmann::json::json_pointer& at) {
+    ASSERT_TRUE(sim.contains(at)) << at.to_string();
+    const nlohmann::json& v = sim.at(at);
+    double mag = 0;
+    if (v.is_array()) {
+      for (const auto& x : v) {
+        mag += std::abs(x.get<double>());
+      }
+    } else {
+      mag = std::abs(v.get<double>());
+    }
+    EXPECT_GT(mag, 0.0) << at.to_string() << " is off";
+  };
+  for (const char* key : {"backlash_um", "leadscrew_error_um", "axis_skew_urad", "vibration_um"}) {
+    positive(nlohmann::json::json_pointer(std::string("/stage_defaults/") + key));
+  }
+  for (const char* st : {"probe", "gripper"}) {
+    positive(nlohmann::json::json_pointer(std::string("/stages/") + st + "/tool_drift_um_per_min"));
+  }
+  for (const char* cam : {"fine", "coarse", "side"}) {
+    for (const char* key : {"illumination_tilt", "prnu_fraction", "dsnu_dn"}) {
+      positive(nlohmann::json::json_pointer(std::string("/cameras/") + cam + "/" + key));
+    }
+  }
+  for (const char* key : {"flicker_fraction", "field_curvature_um_per_mm2"}) {
+    positive(nlohmann::json::json_pointer(std::string("/optics/") + key));
+  }
+  positive("/scene/dust_drift_um_s"_json_pointer);
+  // The bead spread follows the diameter (3 %, the code's default): not pinned in the file to 0.
+  EXPECT_FALSE(sim.contains("/scene/sphere_diameter_sd_um"_json_pointer));
+  // And the session ticks on the frame's arrival (the key's default).
+  const nlohmann::json cfg = nlohmann::json::parse(kDefaultWorkstationConfigJson);
+  EXPECT_FALSE(cfg.contains("/session/tick_on_frame"_json_pointer) &&
+               !cfg["session"]["tick_on_frame"].get<bool>());
+}
+
 }  // namespace
 }  // namespace umanip

@@ -246,13 +246,13 @@ TEST(SimBenchOptics, DustDriftsOverTheGlassInTruthAndImage) {
                                 Eigen::Vector2d(7500, 7500);  // the sample stage at its start
     auto p0 = w.project("fine", {wp0.x(), wp0.y(), 0});
     const double reach = dust0[i].a_um / w.cameraTruth("fine").um_per_px + 40;
-    if (!p0 || p0->u_px < 100 + reach || p0->v_px < 100 + reach || p0->u_px > 924 - reach ||
-        p0->v_px > 668 - reach || dust0[i].a_um < 6) {
+    if (!p0 || p0->u_px < 60 + reach || p0->v_px < 60 + reach || p0->u_px > 964 - reach ||
+        p0->v_px > 708 - reach || dust0[i].a_um < 6) {
       continue;
     }
     bool alone = true;
     for (std::size_t j = 0; j < dust0.size(); ++j) {
-      alone = alone && (j == i || (dust0[j].p - dust0[i].p).norm() > 150);
+      alone = alone && (j == i || (dust0[j].p - dust0[i].p).norm() > 100);
     }
     if (!alone) {
       continue;

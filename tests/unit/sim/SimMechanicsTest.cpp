@@ -20,7 +20,8 @@ namespace {
 
 /// Every mechanical error off, then `one` merged over stage_defaults (and `stages` over the
 /// stages); an empty scene at zoom 4.
-nlohmann::json mechanics(const nlohmann::json& one, const nlohmann::json& stages = {}) {
+nlohmann::json mechanics(const nlohmann::json& one,
+                         const nlohmann::json& stages = nlohmann::json::object()) {
   nlohmann::json sim = {{"scene", {{"sphere_count", 0}, {"cluster_count", 0}, {"dust_count", 0}}},
                         {"zoom_focus", {{"zoom", 4.0}}},
                         {"stage_defaults",
@@ -31,8 +32,12 @@ nlohmann::json mechanics(const nlohmann::json& one, const nlohmann::json& stages
                         {"stages",
                          {{"probe", {{"tool_drift_um_per_min", {0, 0, 0}}}},
                           {"gripper", {{"tool_drift_um_per_min", {0, 0, 0}}}}}}};
-  sim["stage_defaults"].merge_patch(one);
-  sim["stages"].merge_patch(stages);
+  if (one.is_object()) {
+    sim["stage_defaults"].merge_patch(one);
+  }
+  if (stages.is_object()) {
+    sim["stages"].merge_patch(stages);
+  }
   return sim;
 }
 
@@ -195,7 +200,7 @@ TEST(SimMechanics, SkewedAxesMoveTheToolAcrossInTruthAndImage) {
 TEST(SimMechanics, TheToolDriftsThermallyAtTheConfiguredRate) {
   // The shipped drift of the probe (0.4, -0.25, 0.15 um/min), the rest off; a minute at rest at
   // 11.25x, where 0.4 um is more than a pixel.
-  auto rig = makeRig(mechanics({}, {{"probe", {{"tool_drift_um_per_min", {0.4, -0.25, 0.15}}}}}));
+  auto rig = makeRig(mechanics(nlohmann::json::object(), {{"probe", {{"tool_drift_um_per_min", {0.4, -0.25, 0.15}}}}}));
   ASSERT_TRUE(rig);
   SimWorld& w = rig->world();
   ASSERT_TRUE(rig->ws.devices.zoomFocus->setZoom(11.25));

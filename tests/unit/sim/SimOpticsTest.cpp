@@ -32,7 +32,9 @@ ImagePoint momentCentre(const cv::Mat& with, const cv::Mat& without, cv::Rect ro
 class IsolatedSphere : public ::testing::Test {
  protected:
   void SetUp() override {
-    rig = makeRig({{"scene", {{"dust_count", 0}}}});
+    // The lamp held steady: these tests compare renders seconds apart, and the backlight's slow
+    // flicker (1 %, SimBenchOpticsTest) would move their energies by 2 %.
+    rig = makeRig({{"scene", {{"dust_count", 0}}}, {"optics", {{"flicker_fraction", 0.0}}}});
     ASSERT_TRUE(rig);
     rig->world().setToolsVisible(false);
   }

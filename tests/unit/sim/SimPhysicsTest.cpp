@@ -113,7 +113,9 @@ TEST(SimStage, NotReferencedRefusesAbsoluteMovesUntilReferenced) {
 class Pushing : public ::testing::Test {
  protected:
   void SetUp() override {
-    rig = makeRig(emptyScene());
+    // Ideal mechanics: the sample stage's lead-screw error and vibration would move the spheres'
+    // world positions by tenths of a micrometre, which these contact tests compare exactly.
+    rig = makeRig(emptySceneIdealStages());
     ASSERT_TRUE(rig);
   }
   /// Pushes along +x at 50 um/s for dt_s from a tip start point.
