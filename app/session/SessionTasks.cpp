@@ -16,6 +16,7 @@
 #include "core/tasks/PushTask.h"
 #include "core/tasks/ServoTask.h"
 #include "core/tasks/VirtualPatternTask.h"
+#include "devices/api/Checks.h"
 
 namespace umanip {
 

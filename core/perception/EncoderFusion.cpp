@@ -1,10 +1,10 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 #include "core/perception/EncoderFusion.h"
 
-#include <Eigen/Dense>
-
 #include <algorithm>
 #include <cmath>
+
+#include <Eigen/Dense>
 
 #include "devices/api/Checks.h"
 
@@ -21,9 +21,9 @@ Status checkFusionParams(const TipFusionParams& p, const std::string& who) {
         who + ": fusion.offset_gain=" + formatNumber(p.offset_gain) + ": expected in (0, 1]");
   }
   if (!(p.backlash_max_um >= 0.0) || !std::isfinite(p.backlash_max_um)) {
-    return makeError(ErrorCode::InvalidArgument, who + ": fusion.backlash_max_um=" +
-                                                     formatNumber(p.backlash_max_um) +
-                                                     ": expected >= 0 um");
+    return makeError(
+        ErrorCode::InvalidArgument,
+        who + ": fusion.backlash_max_um=" + formatNumber(p.backlash_max_um) + ": expected >= 0 um");
   }
   if (!(p.reversal_um > 0.0) || !(p.detector_sd_px > 0.0)) {
     return makeError(ErrorCode::InvalidArgument,
@@ -167,8 +167,8 @@ EncoderFusion::Estimate EncoderFusion::update(const std::optional<std::vector<do
     } else {
       // Predict: c walks (its steady Kalman gain is offset_gain), b stays.
       const double gain = m_params.offset_gain;
-      m_P.topLeftCorner(2, 2) += (r * gain * gain / std::max(1e-9, 1.0 - gain)) *
-                                 Eigen::Matrix2d::Identity();
+      m_P.topLeftCorner(2, 2) +=
+          (r * gain * gain / std::max(1e-9, 1.0 - gain)) * Eigen::Matrix2d::Identity();
       Eigen::MatrixXd H = Eigen::MatrixXd::Zero(2, 2 + n);
       H.leftCols(2) = Eigen::Matrix2d::Identity();
       for (Eigen::Index i = 0; i < k; ++i) {

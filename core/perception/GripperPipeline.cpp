@@ -165,9 +165,10 @@ void GripperPipeline::perceive(const PerceptionInput& in, PerceptionOutput& out)
       st.frame_t_s = toSeconds(tf);
       if (!skip) {
         const double dt = m_last_frame_t ? std::max(0.0, toSeconds(tf - *m_last_frame_t)) : 0.0;
+        const Eigen::Vector3d v =
+            perception_detail::frameToFrameVelocity(in, m_config.stage, m_last_frame_t, tf);
         m_last_frame_t = tf;
-        auto f = m_tracker->step(frame->image, dt,
-                                 perception_detail::commandedVelocity(in, m_config.stage));
+        auto f = m_tracker->step(frame->image, dt, v);
         if (f && f->detected) {
           st.detected = true;
           st.measured = {f->measured_px.x(), f->measured_px.y()};

@@ -23,6 +23,24 @@ bool sameJacobian(const std::optional<ImageJacobian>& held, const ImageJacobian*
   return held->cols() == now->cols() && (*held - *now).norm() <= 1e-12 * (1.0 + now->norm());
 }
 
+Eigen::Vector3d frameToFrameVelocity(const PerceptionInput& in, const std::string& stage,
+                                     const std::optional<Timestamp>& previous_frame,
+                                     Timestamp frame) {
+  if (in.stages && previous_frame && frame > *previous_frame) {
+    auto p0 = in.stages->positionAt(stage, *previous_frame);
+    auto p1 = in.stages->positionAt(stage, frame);
+    if (p0 && p1 && p0->size() >= 3 && p1->size() >= 3) {
+      const double dt = toSeconds(frame - *previous_frame);
+      Eigen::Vector3d v;
+      for (Eigen::Index i = 0; i < 3; ++i) {
+        v(i) = ((*p1)[static_cast<std::size_t>(i)] - (*p0)[static_cast<std::size_t>(i)]) / dt;
+      }
+      return v;
+    }
+  }
+  return commandedVelocity(in, stage);
+}
+
 Eigen::Vector3d commandedVelocity(const PerceptionInput& in, const std::string& stage) {
   Eigen::Vector3d v = Eigen::Vector3d::Zero();
   if (in.commanded_v_um_s) {

@@ -25,6 +25,13 @@ bool sameJacobian(const std::optional<ImageJacobian>& held, const ImageJacobian*
 /// The velocity the stage was commanded at the previous tick, its first three axes (um/s; zero
 /// when none was).
 Eigen::Vector3d commandedVelocity(const PerceptionInput& in, const std::string& stage);
+/// The stage's mean velocity between two frames' exposures (first three axes, um/s), from its
+/// encoders at those times: what moved the feature from one frame to the next. A frame is one
+/// period old when it is processed, so the command of the tick says what the next frames will
+/// show, not this one. The commanded velocity when the encoders are not known at both times.
+Eigen::Vector3d frameToFrameVelocity(const PerceptionInput& in, const std::string& stage,
+                                     const std::optional<Timestamp>& previous_frame,
+                                     Timestamp frame);
 /// The frame of this camera that arrived at this tick, or nullptr.
 FramePtr newFrame(const PerceptionInput& in, const std::string& camera);
 /// The first three columns of a Jacobian (zero-padded): the stage's x, y, z for ImageMotion.

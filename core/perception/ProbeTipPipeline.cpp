@@ -112,8 +112,9 @@ void ProbeTipPipeline::perceive(const PerceptionInput& in, PerceptionOutput& out
       searchStep(in, frame, out);
     }
     if (m_tracker) {
-      const Eigen::Vector3d v = perception_detail::commandedVelocity(in, m_config.stage);
       const Timestamp tf = frame->timestamp;
+      const Eigen::Vector3d v =
+          perception_detail::frameToFrameVelocity(in, m_config.stage, m_last_frame_t, tf);
       const double dt = m_last_frame_t ? std::max(0.0, toSeconds(tf - *m_last_frame_t)) : 0.0;
       m_last_frame_t = tf;
       // A lost track is looked for on the whole frame (35 ms at 1024 x 768): not every frame, or

@@ -198,9 +198,10 @@ void SideTipPipeline::perceive(const PerceptionInput& in, PerceptionOutput& out)
       const bool lost = m_tracker->feature().state == vision::TrackState::Lost;
       if (!(lost && m_next_reacquire && in.now < *m_next_reacquire)) {
         const double dt = m_last_frame_t ? std::max(0.0, toSeconds(tf - *m_last_frame_t)) : 0.0;
+        const Eigen::Vector3d v =
+            perception_detail::frameToFrameVelocity(in, m_config.stage, m_last_frame_t, tf);
         m_last_frame_t = tf;
-        auto f = m_tracker->step(frame->image, dt,
-                                 perception_detail::commandedVelocity(in, m_config.stage));
+        auto f = m_tracker->step(frame->image, dt, v);
         FeatureState st;
         st.name = m_config.feature;
         st.camera = m_config.camera;

@@ -108,9 +108,10 @@ void SphereMap::perceive(const PerceptionInput& in, PerceptionOutput& out) {
     if (any_live || !m_next_empty_scan || in.now >= *m_next_empty_scan) {
       const Timestamp tf = frame->timestamp;
       const double dt = m_last_frame_t ? std::max(0.0, toSeconds(tf - *m_last_frame_t)) : 0.0;
+      Eigen::Vector3d v =
+          perception_detail::frameToFrameVelocity(in, m_config.stage, m_last_frame_t, tf);
       m_last_frame_t = tf;
       m_frame_t_s = toSeconds(tf);
-      Eigen::Vector3d v = perception_detail::commandedVelocity(in, m_config.stage);
       v.z() = 0.0;  // the rotation (see xyColumns)
       auto tracks = m_tracker.step(frame->image, dt, v);
       m_full_scans += m_tracker.fullFrameScans();

@@ -899,8 +899,10 @@ Status World::advance(Timestamp t) {
     if (next <= now) {
       next = now + Duration{1};
     }
-    step(toSeconds(next - now));
+    // The step ends at next: what depends on time (the tools' drift and vibration) is taken there.
+    const Timestamp from = now;
     now = next;
+    step(toSeconds(next - from));
     for (auto& [_, c] : cameras) {
       if (c.disconnect_at && !c.disconnected && now >= *c.disconnect_at) {
         c.disconnected = true;

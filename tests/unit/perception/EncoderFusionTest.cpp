@@ -27,9 +27,7 @@ struct Bench {
     p.x() += dx;
     slide_x = std::clamp(slide_x, p.x() - 0.5 * b, p.x() + 0.5 * b);
   }
-  Eigen::Vector2d truthPx() const {
-    return c + J * Eigen::Vector3d(slide_x, p.y(), p.z());
-  }
+  Eigen::Vector2d truthPx() const { return c + J * Eigen::Vector3d(slide_x, p.y(), p.z()); }
   Eigen::Vector2d detection() { return truthPx() + Eigen::Vector2d(noise(rng), noise(rng)); }
   std::vector<double> encoders() const { return {p.x(), p.y(), p.z()}; }
 };

@@ -223,9 +223,11 @@ TEST(SimBenchOptics, BeadSizesSpreadByAFewPercentAndTheImagesShowIt) {
 TEST(SimBenchOptics, DustDriftsOverTheGlassInTruthAndImage) {
   nlohmann::json sim = {
       {"scene",
-       {{"sphere_count", 0}, {"cluster_count", 0}, {"dust_count", 40}, {"dust_drift_um_s", 0.3}}},
+       {{"sphere_count", 0}, {"cluster_count", 0}, {"dust_count", 150}, {"dust_drift_um_s", 0.3}}},
       {"zoom_focus", {{"zoom", 4.0}}},
-      {"optics", {{"flicker_fraction", 0.0}}}};
+      {"optics", {{"flicker_fraction", 0.0}}},
+      // No fixed pattern: it stays put and would pin the correlation at zero shift.
+      {"cameras", {{"fine", {{"prnu_fraction", 0.0}, {"dsnu_dn", 0.0}}}}}};
   auto rig = makeRig(sim);
   ASSERT_TRUE(rig);
   SimWorld& w = rig->world();

@@ -38,6 +38,11 @@ nlohmann::json mechanics(const nlohmann::json& one,
   if (stages.is_object()) {
     sim["stages"].merge_patch(stages);
   }
+  // The camera's own errors off too: a fixed pattern that does not move with the tool would pin
+  // the phase correlation at zero shift.
+  sim["cameras"] = {
+      {"fine", {{"prnu_fraction", 0.0}, {"dsnu_dn", 0.0}, {"illumination_tilt", {0.0, 0.0}}}}};
+  sim["optics"] = {{"flicker_fraction", 0.0}};
   return sim;
 }
 
@@ -110,7 +115,7 @@ TEST(SimMechanics, BacklashLosesThePlayOnReversalInTruthAndImageNotInTheEncoders
   const double motor = m2[0] - m1[0];
   EXPECT_NEAR(motor, -12.0, 0.2);  // the motor went where it was told (repeatability)
   EXPECT_NEAR((t2 - t1).x(), motor + 2.0, 1e-6);
-  EXPECT_NEAR((t2 - t1).y(), 0.0, 1e-6);
+  EXPECT_NEAR((t2 - t1).y(), m2[1] - m1[1], 1e-6);
   // The encoders read the motor: 2 um off the tool, far beyond their noise (5 nm).
   const auto enc = *rig->stage("probe").positionUm();
   EXPECT_NEAR(enc[0], m2[0], 0.03);
@@ -186,21 +191,24 @@ TEST(SimMechanics, SkewedAxesMoveTheToolAcrossInTruthAndImage) {
   const double y0 = w.stageTruthUm("probe")[1];
   const Eigen::Vector2d p0 = tipPx(w);
   const cv::Mat f0 = frame(w);
+  const double x0 = w.stageTruthUm("probe")[0];
   moveBy(*rig, 0, 60);
   const double dy = w.stageTruthUm("probe")[1] - y0;
-  EXPECT_NEAR(w.probeTipUm().x() - t0.x(), 5e-3 * dy, 1e-6);
+  const double dx = w.stageTruthUm("probe")[0] - x0;  // the repeatability's few hundredths
+  EXPECT_NEAR(w.probeTipUm().x() - t0.x(), dx + 5e-3 * dy, 1e-6);
   EXPECT_NEAR(w.probeTipUm().y() - t0.y(), dy, 1e-6);
   const Eigen::Vector2d img = imageShiftPx(f0, frame(w), 0.5 * (p0 + tipPx(w)));
   const Eigen::Vector2d truth = tipPx(w) - p0;
   EXPECT_NEAR(img.x(), truth.x(), 0.1);
   EXPECT_NEAR(img.y(), truth.y(), 0.1);
-  EXPECT_GT((truth - pxPerUm(w) * Eigen::Vector2d(0, dy)).norm(), 0.25);
+  EXPECT_GT((truth - pxPerUm(w) * Eigen::Vector2d(dx, dy)).norm(), 0.25);
 }
 
 TEST(SimMechanics, TheToolDriftsThermallyAtTheConfiguredRate) {
   // The shipped drift of the probe (0.4, -0.25, 0.15 um/min), the rest off; a minute at rest at
   // 11.25x, where 0.4 um is more than a pixel.
-  auto rig = makeRig(mechanics(nlohmann::json::object(), {{"probe", {{"tool_drift_um_per_min", {0.4, -0.25, 0.15}}}}}));
+  auto rig = makeRig(mechanics(nlohmann::json::object(),
+                               {{"probe", {{"tool_drift_um_per_min", {0.4, -0.25, 0.15}}}}}));
   ASSERT_TRUE(rig);
   SimWorld& w = rig->world();
   ASSERT_TRUE(rig->ws.devices.zoomFocus->setZoom(11.25));
