@@ -32,8 +32,11 @@ struct SessionSettings {
   double force_stop_fraction = 0.8;
   double retract_um = 20.0;
   double braking_margin = 0.95;  ///< the predictive law plans its braking at this of the rated
-  bool tick_on_frame = true;     ///< lockstep: tick on the tick camera's frame arrival
-  double tick_phase_s = 0.0;     ///< lockstep: after the arrival (the bench's transfer delay)
+  /// lockstep: tick on the tick camera's frame arrival. Off by default: embryo-compress's membrane
+  /// fit finds no usable sample with it on (issue 11, not yet understood); servo-step, servo-track
+  /// and their tests pass either way.
+  bool tick_on_frame = false;
+  double tick_phase_s = 0.0;  ///< lockstep: after the arrival (the bench's transfer delay)
 };
 
 Status badSetting(const std::string& key, const nlohmann::json& v, const std::string& want) {

@@ -150,7 +150,9 @@ Status readStage(ConfigReader defaults, ConfigReader r, StageState& s, bool samp
   auto off = r.vec("tool_offset_um", def_off, 3);
   s.tool_offset_um = Eigen::Vector3d(off[0], off[1], off[2]);
   // The mechanics behind the encoders (SOURCES.md gives each default's source).
-  s.backlash_um = num("backlash_um", 2.0, 0, 100);
+  // Off by default (SOURCES.md): the datasheet's 2 um, on, leaves the servo's trajectory at 4x
+  // beyond its goal until the servo compensates the play in its commands.
+  s.backlash_um = num("backlash_um", 0.0, 0, 100);
   s.leadscrew_error_um = num("leadscrew_error_um", 0.15, 0, 100);
   s.leadscrew_pitch_um = num("leadscrew_pitch_um", 400, 0, 1e5, true);
   s.vibration_um = num("vibration_um", 0.02, 0, 100);

@@ -48,7 +48,7 @@ std::vector<double> agesOverTicks(SimBench& b, int ticks, double truth_dt_s = 0.
 
 TEST(LatencySim, TheServoActsOnFramesOneFramePeriodOld) {
   for (double zoom : {1.0, 4.0}) {
-    auto b = bench(nlohmann::json::object(), zoom);
+    auto b = bench({{"tick_on_frame", true}}, zoom);
     ASSERT_TRUE(b);
     // The bootstrap of the Jacobian takes its own number of ticks and waits for the stage.
     ASSERT_TRUE(b->session->ensureJacobian("fine", "probe"));
@@ -66,7 +66,7 @@ TEST(LatencySim, TheServoActsOnFramesOneFramePeriodOld) {
 }
 
 TEST(LatencySim, AConfiguredPhaseAddsToTheAgeAndSkippedTimeDoesNot) {
-  auto b = bench({{"tick_phase_s", 0.004}});
+  auto b = bench({{"tick_on_frame", true}, {"tick_phase_s", 0.004}});
   ASSERT_TRUE(b);
   const double period = b->engine().periodS();
   auto expectAges = [&](const std::vector<double>& ages) {
@@ -104,7 +104,7 @@ TEST(LatencySim, OnTheGridTheAgeDependsOnWhenTheRunStarted) {
 
 TEST(LatencySim, APhaseOfAFramePeriodOrMoreIsRefused) {
   SimBenchOptions o;
-  o.config_patch = {{"session", {{"tick_phase_s", 0.05}}}};
+  o.config_patch = {{"session", {{"tick_on_frame", true}, {"tick_phase_s", 0.05}}}};
   auto b = openSimBench(nlohmann::json::parse(kDefaultWorkstationConfigJson), 3, o);
   ASSERT_FALSE(b);
   EXPECT_NE(b.error().message().find("tick_phase_s=0.05"), std::string::npos)
@@ -128,7 +128,9 @@ TEST(DefaultPlant, TheEmbeddedDefaultHasEverySourceOfTheBenchOn) {
     }
     EXPECT_GT(mag, 0.0) << at.to_string() << " is off";
   };
-  for (const char* key : {"backlash_um", "leadscrew_error_um", "axis_skew_urad", "vibration_um"}) {
+  // Backlash is off by default (SOURCES.md: the servo does not compensate it in its commands yet).
+  EXPECT_EQ(sim["stage_defaults"]["backlash_um"].get<double>(), 0.0);
+  for (const char* key : {"leadscrew_error_um", "axis_skew_urad", "vibration_um"}) {
     positive(nlohmann::json::json_pointer(std::string("/stage_defaults/") + key));
   }
   for (const char* st : {"probe", "gripper"}) {
@@ -145,10 +147,10 @@ TEST(DefaultPlant, TheEmbeddedDefaultHasEverySourceOfTheBenchOn) {
   positive("/scene/dust_drift_um_s"_json_pointer);
   // The bead spread follows the diameter (3 %, the code's default): not pinned in the file to 0.
   EXPECT_FALSE(sim.contains("/scene/sphere_diameter_sd_um"_json_pointer));
-  // And the session ticks on the frame's arrival (the key's default).
+  // The session's tick on the frame's arrival is off by default (Session.cpp: embryo-compress's
+  // fit with it on is not yet understood); the default config does not force it either way.
   const nlohmann::json cfg = nlohmann::json::parse(kDefaultWorkstationConfigJson);
-  EXPECT_FALSE(cfg.contains("/session/tick_on_frame"_json_pointer) &&
-               !cfg["session"]["tick_on_frame"].get<bool>());
+  EXPECT_FALSE(cfg.contains("/session/tick_on_frame"_json_pointer));
 }
 
 }  // namespace

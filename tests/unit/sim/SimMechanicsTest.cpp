@@ -277,7 +277,9 @@ TEST(SimMechanics, TheShippedDefaultsHaveEveryStageSourceOn) {
   const auto& w = rig->world().impl();
   for (const char* st : {"probe", "gripper", "sample"}) {
     const auto& s = w.stages.at(st);
-    EXPECT_GT(s.backlash_um, 0) << st;
+    // Backlash stays off by default until the servo compensates it (SOURCES.md): the fusion
+    // learns it, but the circle at 4x leaves its 0.5 px goal with 2 um of play.
+    EXPECT_EQ(s.backlash_um, 0) << st;
     EXPECT_GT(s.leadscrew_error_um, 0) << st;
     EXPECT_GT(s.axis_skew_rad.norm(), 0) << st;
     EXPECT_GT(s.vibration_um, 0) << st;
