@@ -128,14 +128,8 @@ TEST(DefaultPlant, TheEmbeddedDefaultHasEverySourceOfTheBenchOn) {
     }
     EXPECT_GT(mag, 0.0) << at.to_string() << " is off";
   };
-  // Backlash is off by default (SOURCES.md: the servo does not compensate it in its commands yet).
-  EXPECT_EQ(sim["stage_defaults"]["backlash_um"].get<double>(), 0.0);
-  for (const char* key : {"leadscrew_error_um", "axis_skew_urad", "vibration_um"}) {
-    positive(nlohmann::json::json_pointer(std::string("/stage_defaults/") + key));
-  }
-  for (const char* st : {"probe", "gripper"}) {
-    positive(nlohmann::json::json_pointer(std::string("/stages/") + st + "/tool_drift_um_per_min"));
-  }
+  // The stages' mechanics are off by default (SOURCES.md: push fails with them on, the 4x circle
+  // with the backlash); SimMechanics.TheShippedDefaultsHaveTheStageMechanicsOffForNow pins it.
   for (const char* cam : {"fine", "coarse", "side"}) {
     for (const char* key : {"illumination_tilt", "prnu_fraction", "dsnu_dn"}) {
       positive(nlohmann::json::json_pointer(std::string("/cameras/") + cam + "/" + key));

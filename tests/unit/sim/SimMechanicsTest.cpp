@@ -205,7 +205,7 @@ TEST(SimMechanics, SkewedAxesMoveTheToolAcrossInTruthAndImage) {
 }
 
 TEST(SimMechanics, TheToolDriftsThermallyAtTheConfiguredRate) {
-  // The shipped drift of the probe (0.4, -0.25, 0.15 um/min), the rest off; a minute at rest at
+  // The realistic drift of the probe (0.4, -0.25, 0.15 um/min, SOURCES.md; off by default), the rest off; a minute at rest at
   // 11.25x, where 0.4 um is more than a pixel.
   auto rig = makeRig(mechanics(nlohmann::json::object(),
                                {{"probe", {{"tool_drift_um_per_min", {0.4, -0.25, 0.15}}}}}));
@@ -271,21 +271,20 @@ TEST(SimMechanics, VibrationHasTheConfiguredRmsAndShowsFrameToFrame) {
   EXPECT_GT(spread, 0.3);
 }
 
-TEST(SimMechanics, TheShippedDefaultsHaveEveryStageSourceOn) {
+TEST(SimMechanics, TheShippedDefaultsHaveTheStageMechanicsOffForNow) {
+  // Built and tested above, but off by default (SOURCES.md): with them on, push loses its sphere
+  // and the 4x circle leaves its goal with the backlash. A test, so that turning one on is a
+  // decision that shows here.
   auto rig = makeRig();
   ASSERT_TRUE(rig);
   const auto& w = rig->world().impl();
   for (const char* st : {"probe", "gripper", "sample"}) {
     const auto& s = w.stages.at(st);
-    // Backlash stays off by default until the servo compensates it (SOURCES.md): the fusion
-    // learns it, but the circle at 4x leaves its 0.5 px goal with 2 um of play.
     EXPECT_EQ(s.backlash_um, 0) << st;
-    EXPECT_GT(s.leadscrew_error_um, 0) << st;
-    EXPECT_GT(s.axis_skew_rad.norm(), 0) << st;
-    EXPECT_GT(s.vibration_um, 0) << st;
-  }
-  for (const char* st : {"probe", "gripper"}) {
-    EXPECT_GT(w.stages.at(st).tool_drift_um_s.norm(), 0) << st;
+    EXPECT_EQ(s.leadscrew_error_um, 0) << st;
+    EXPECT_EQ(s.axis_skew_rad.norm(), 0) << st;
+    EXPECT_EQ(s.vibration_um, 0) << st;
+    EXPECT_EQ(s.tool_drift_um_s.norm(), 0) << st;
   }
 }
 
