@@ -37,10 +37,10 @@ struct TipFusionParams {
   double gate_px = 1.5;
   double offset_gain = 0.1;
   int max_rejected = 60;
-  bool learn_backlash = true;    ///< the play model above; false: s = c + J p
-  double backlash_max_um = 10.0; ///< the prior's range of b (estimates are kept in [0, max])
-  double reversal_um = 0.05;     ///< an encoder this far back from its extreme has reversed
-  double detector_sd_px = 0.1;   ///< the detections' noise (sets how the gate widens)
+  bool learn_backlash = true;     ///< the play model above; false: s = c + J p
+  double backlash_max_um = 10.0;  ///< the prior's range of b (estimates are kept in [0, max])
+  double reversal_um = 0.05;      ///< an encoder this far back from its extreme has reversed
+  double detector_sd_px = 0.1;    ///< the detections' noise (sets how the gate widens)
 };
 
 /// Checks the fusion parameters: InvalidArgument naming the field and value.

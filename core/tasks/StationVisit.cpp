@@ -27,9 +27,8 @@ StationVisit::Step StationVisit::step(const TaskContext& ctx, const FeatureLocat
       }
       if (m_plan.approach_um.size() != m_plan.target_um.size()) {
         s.state = State::Failed;
-        s.message = m_plan.what + ": approach_um has " +
-                    std::to_string(m_plan.approach_um.size()) + " entries for " +
-                    std::to_string(m_plan.target_um.size()) + " axes";
+        s.message = m_plan.what + ": approach_um has " + std::to_string(m_plan.approach_um.size()) +
+                    " entries for " + std::to_string(m_plan.target_um.size()) + " axes";
         return s;
       }
       std::vector<double> from = m_plan.target_um;
@@ -59,8 +58,8 @@ StationVisit::Step StationVisit::step(const TaskContext& ctx, const FeatureLocat
       if (!there) {
         if (toSeconds(ctx.now - m_move_started) > m_plan.settle_timeout_s) {
           s.state = State::Failed;
-          s.message = "stage '" + m_plan.stage + "' did not reach the approach of " +
-                      m_plan.what + " within " + formatNumber(m_plan.settle_timeout_s) + " s";
+          s.message = "stage '" + m_plan.stage + "' did not reach the approach of " + m_plan.what +
+                      " within " + formatNumber(m_plan.settle_timeout_s) + " s";
           return s;
         }
         s.message = "approaching " + m_plan.what;

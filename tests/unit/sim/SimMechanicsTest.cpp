@@ -205,8 +205,8 @@ TEST(SimMechanics, SkewedAxesMoveTheToolAcrossInTruthAndImage) {
 }
 
 TEST(SimMechanics, TheToolDriftsThermallyAtTheConfiguredRate) {
-  // The realistic drift of the probe (0.4, -0.25, 0.15 um/min, SOURCES.md; off by default), the rest off; a minute at rest at
-  // 11.25x, where 0.4 um is more than a pixel.
+  // The realistic drift of the probe (0.4, -0.25, 0.15 um/min, SOURCES.md; off by default), the
+  // rest off; a minute at rest at 11.25x, where 0.4 um is more than a pixel.
   auto rig = makeRig(mechanics(nlohmann::json::object(),
                                {{"probe", {{"tool_drift_um_per_min", {0.4, -0.25, 0.15}}}}}));
   ASSERT_TRUE(rig);
