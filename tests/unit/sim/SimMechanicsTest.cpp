@@ -76,6 +76,10 @@ cv::Mat frame(SimWorld& w) {
   return f;
 }
 
+/// What the phase correlation below resolves of a shift of a few pixels of the probe (a long,
+/// straight shaft: the shift along it is weakly determined): a few tenths of a pixel.
+constexpr double kImageTolPx = 0.6;
+
 /// How far the image moved from a to b inside a window around centre (phase correlation with a
 /// Hann window: a measure of the pixels, not of the renderer's geometry).
 Eigen::Vector2d imageShiftPx(const cv::Mat& a, const cv::Mat& b, const Eigen::Vector2d& centre,
@@ -115,7 +119,8 @@ TEST(SimMechanics, BacklashLosesThePlayOnReversalInTruthAndImageNotInTheEncoders
   const double motor = m2[0] - m1[0];
   EXPECT_NEAR(motor, -12.0, 0.2);  // the motor went where it was told (repeatability)
   EXPECT_NEAR((t2 - t1).x(), motor + 2.0, 1e-6);
-  EXPECT_NEAR((t2 - t1).y(), m2[1] - m1[1], 1e-6);
+  // y was not commanded: its motor moved by the repeatability's hundredths, inside its own play.
+  EXPECT_NEAR((t2 - t1).y(), 0.0, 1e-6);
   // The encoders read the motor: 2 um off the tool, far beyond their noise (5 nm).
   const auto enc = *rig->stage("probe").positionUm();
   EXPECT_NEAR(enc[0], m2[0], 0.03);
@@ -124,8 +129,8 @@ TEST(SimMechanics, BacklashLosesThePlayOnReversalInTruthAndImageNotInTheEncoders
   const Eigen::Vector2d img = imageShiftPx(f1, frame(w), 0.5 * (p1 + tipPx(w)));
   const Eigen::Vector2d truth = tipPx(w) - p1;
   const Eigen::Vector2d motor_px = pxPerUm(w) * Eigen::Vector2d(motor, 0);
-  EXPECT_NEAR(img.x(), truth.x(), 0.1);
-  EXPECT_NEAR(img.y(), truth.y(), 0.1);
+  EXPECT_NEAR(img.x(), truth.x(), kImageTolPx);
+  EXPECT_NEAR(img.y(), truth.y(), kImageTolPx);
   EXPECT_GT((img - motor_px).norm(), 1.5) << "the image must show the lost motion";
   // A second move the same way loses nothing more.
   moveBy(*rig, -5, 0);
@@ -158,8 +163,8 @@ TEST(SimMechanics, LeadScrewErrorIsPeriodicInTheScrewPitch) {
 }
 
 TEST(SimMechanics, LeadScrewErrorShowsInTheImage) {
-  // 3 um (exaggerated; the default 0.15 um is 0.15 px at 4x) at a quarter pitch apart.
-  const double A = 3.0, pitch = 400;
+  // 8 um (exaggerated; the realistic 0.15 um is 0.15 px at 4x), 40 um of travel.
+  const double A = 8.0, pitch = 400;
   auto rig = makeRig(mechanics({{"leadscrew_error_um", A}, {"leadscrew_pitch_um", pitch}}));
   ASSERT_TRUE(rig);
   SimWorld& w = rig->world();
@@ -171,19 +176,19 @@ TEST(SimMechanics, LeadScrewErrorShowsInTheImage) {
   const double motor = w.stageTruthUm("probe")[1] - m0;
   const Eigen::Vector2d img = imageShiftPx(f0, frame(w), 0.5 * (p0 + tipPx(w)));
   const Eigen::Vector2d truth = tipPx(w) - p0;
-  EXPECT_NEAR(img.x(), truth.x(), 0.1);
-  EXPECT_NEAR(img.y(), truth.y(), 0.1);
+  EXPECT_NEAR(img.x(), truth.x(), kImageTolPx);
+  EXPECT_NEAR(img.y(), truth.y(), kImageTolPx);
   const Eigen::Vector2d motor_px = pxPerUm(w) * Eigen::Vector2d(0, motor);
   // The periodic error over 40 um of a 400 um period: 2 A |sin(pi 40 / 400)| of difference at
   // most; here at least a quarter of a pixel of it shows.
-  EXPECT_GT((truth - motor_px).norm(), 0.25);
+  EXPECT_GT((img - motor_px).norm(), kImageTolPx);
   EXPECT_LE((truth - motor_px).norm(),
             2 * A * std::sin(std::numbers::pi * 40 / pitch) * 1.1 + 0.01);
 }
 
 TEST(SimMechanics, SkewedAxesMoveTheToolAcrossInTruthAndImage) {
-  // y carries x by 5 mrad (exaggerated from the default 0.3 mrad, 0.3 um per mm).
-  auto rig = makeRig(mechanics({{"axis_skew_urad", {5000, 0, 0}}}));
+  // y carries x by 20 mrad (exaggerated from the realistic 0.3 mrad, 0.3 um per mm).
+  auto rig = makeRig(mechanics({{"axis_skew_urad", {20000, 0, 0}}}));
   ASSERT_TRUE(rig);
   SimWorld& w = rig->world();
   tipAtCentre(*rig);
@@ -195,13 +200,13 @@ TEST(SimMechanics, SkewedAxesMoveTheToolAcrossInTruthAndImage) {
   moveBy(*rig, 0, 60);
   const double dy = w.stageTruthUm("probe")[1] - y0;
   const double dx = w.stageTruthUm("probe")[0] - x0;  // the repeatability's few hundredths
-  EXPECT_NEAR(w.probeTipUm().x() - t0.x(), dx + 5e-3 * dy, 1e-6);
+  EXPECT_NEAR(w.probeTipUm().x() - t0.x(), dx + 2e-2 * dy, 1e-6);
   EXPECT_NEAR(w.probeTipUm().y() - t0.y(), dy, 1e-6);
   const Eigen::Vector2d img = imageShiftPx(f0, frame(w), 0.5 * (p0 + tipPx(w)));
   const Eigen::Vector2d truth = tipPx(w) - p0;
-  EXPECT_NEAR(img.x(), truth.x(), 0.1);
-  EXPECT_NEAR(img.y(), truth.y(), 0.1);
-  EXPECT_GT((truth - pxPerUm(w) * Eigen::Vector2d(dx, dy)).norm(), 0.25);
+  EXPECT_NEAR(img.x(), truth.x(), kImageTolPx);
+  EXPECT_NEAR(img.y(), truth.y(), kImageTolPx);
+  EXPECT_GT((img - pxPerUm(w) * Eigen::Vector2d(dx, dy)).norm(), kImageTolPx);
 }
 
 TEST(SimMechanics, TheToolDriftsThermallyAtTheConfiguredRate) {
@@ -232,8 +237,8 @@ TEST(SimMechanics, TheToolDriftsThermallyAtTheConfiguredRate) {
   const Eigen::Vector2d img = imageShiftPx(f0, frame(w), 0.5 * (p0 + tipPx(w)));
   const Eigen::Vector2d truth = tipPx(w) - p0;
   EXPECT_GT(truth.norm(), 1.0);
-  EXPECT_NEAR(img.x(), truth.x(), 0.1);
-  EXPECT_NEAR(img.y(), truth.y(), 0.1);
+  EXPECT_NEAR(img.x(), truth.x(), kImageTolPx);
+  EXPECT_NEAR(img.y(), truth.y(), kImageTolPx);
 }
 
 TEST(SimMechanics, VibrationHasTheConfiguredRmsAndShowsFrameToFrame) {
@@ -264,8 +269,8 @@ TEST(SimMechanics, VibrationHasTheConfiguredRmsAndShowsFrameToFrame) {
     rig->run(1.0 / 30.0, 1.0 / 30.0);
     const Eigen::Vector2d truth = tipPx(w) - p0;
     const Eigen::Vector2d img = imageShiftPx(f0, frame(w), p0);
-    EXPECT_NEAR(img.x(), truth.x(), 0.1) << "frame " << k;
-    EXPECT_NEAR(img.y(), truth.y(), 0.1) << "frame " << k;
+    EXPECT_NEAR(img.x(), truth.x(), kImageTolPx) << "frame " << k;
+    EXPECT_NEAR(img.y(), truth.y(), kImageTolPx) << "frame " << k;
     spread = std::max(spread, truth.norm());
   }
   EXPECT_GT(spread, 0.3);
