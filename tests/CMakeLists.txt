@@ -151,6 +151,7 @@ umanip_add_gtest(test_sim
   SOURCES unit/sim/SimOpticsTest.cpp unit/sim/SimPhysicsTest.cpp unit/sim/SimDevicesTest.cpp
           unit/sim/SimMechanicsTest.cpp unit/sim/SimBenchOpticsTest.cpp
   LIBS umanip_devices_sim LABELS sim)
+target_compile_definitions(test_sim PRIVATE UMANIP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
 umanip_add_gtest(test_pigcs
   SOURCES pigcs/PiStageTest.cpp pigcs/GcsTransportTest.cpp pigcs/GcsProbeTest.cpp

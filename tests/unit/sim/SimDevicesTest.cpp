@@ -94,8 +94,9 @@ TEST(SimConfig, UnknownKeysAreRefused) {
 }
 
 TEST(SimConfig, TheShippedConfigHoldsTheCodeDefaults) {
-  std::string here = __FILE__;
-  std::string root = here.substr(0, here.rfind("/tests/unit/sim/"));
+  // The source tree from the build's definition (not __FILE__: a compiler cache with base_dir
+  // makes that relative to the build directory, which ctest does not run in).
+  const std::string root = UMANIP_SOURCE_DIR;
   std::ifstream f(root + "/resources/configs/workstation.sim.json");
   ASSERT_TRUE(f) << root;
   nlohmann::json cfg = nlohmann::json::parse(f);
