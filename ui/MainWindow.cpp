@@ -31,8 +31,8 @@
 #include "ui/EngineBridge.h"
 #include "ui/ImageConvert.h"
 #include "ui/LogPanel.h"
-#include "ui/PlotPanel.h"
 #include "ui/PatternPanel.h"
+#include "ui/PlotPanel.h"
 #include "ui/Snap.h"
 #include "ui/WindowSettings.h"
 
