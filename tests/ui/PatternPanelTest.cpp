@@ -119,7 +119,11 @@ TEST_F(PatternPanelTest, RightClickRemovesATargetAndPickingStartsNoServo) {
   QContextMenuEvent e(QContextMenuEvent::Mouse, at, fine->mapToGlobal(at), Qt::NoModifier);
   QApplication::sendEvent(fine, &e);
   ASSERT_EQ(panel->targets().size(), 1);
-  EXPECT_NEAR(panel->targets()[0].x(), scene.targets_px[1].u_px, 1.0);
+  // The one left is the second click's point (where that widget pixel maps in the image: the
+  // click lands on a whole widget pixel, one of which spans more than an image pixel).
+  const QPointF second = fine->imageFromWidget(QPointF(widgetAt(scene.targets_px[1])));
+  EXPECT_NEAR(panel->targets()[0].x(), second.x(), 0.01);
+  EXPECT_NEAR(panel->targets()[0].y(), second.y(), 0.01);
 }
 
 }  // namespace

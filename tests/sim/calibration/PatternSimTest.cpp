@@ -42,6 +42,7 @@
 #include "core/calibration/Rotation.h"
 #include "core/calibration/WeakPerspective.h"
 #include "devices/sim/SimWorld.h"
+#include "tests/sim/IdealOptics.h"
 
 namespace umanip::calib {
 namespace {
@@ -69,7 +70,8 @@ struct Scene {
 /// A world at the scene's zoom, focused on the glass (z = 0): the focus drive position comes from
 /// SimWorld::focusForUm at the image centre's glass point, so the world is built twice.
 std::shared_ptr<SimWorld> makeWorld(const Scene& s, std::uint64_t seed) {
-  nlohmann::json sim = shippedConfig()["sim"];
+  // Ideal optics: the bias bounds are noise-free ones (tests/sim/IdealOptics.h).
+  nlohmann::json sim = umanip::testing::withIdealOptics(shippedConfig()["sim"]);
   sim["zoom_focus"]["zoom"] = s.zoom;
   auto w = SimWorld::create(sim, seed);
   EXPECT_TRUE(w) << (w ? "" : w.error().toString());

@@ -22,6 +22,7 @@
 #include "core/perception/SideTipPipeline.h"
 #include "core/vision/Spheres.h"
 #include "devices/sim/SimWorld.h"
+#include "tests/sim/IdealOptics.h"
 #include "tests/sim/vision/ToolTruth.h"
 #include "tests/unit/perception/PerceptionRig.h"
 
@@ -37,23 +38,24 @@ constexpr double kProbeThicknessUm = 6.0;
 const sim::testing::JawGeometry kJaws{-10.0, 200.0, 60.0, 60.0};
 
 nlohmann::json simConfig(double zoom) {
-  return {{"zoom_focus", {{"zoom", zoom}, {"focus_um", 20.0}}},
-          {"scene", {{"sphere_diameter_um", 40.0}, {"sphere_count", 20}}},
-          {"probe",
-           {{"azimuth_deg", 200.0},
-            {"tilt_deg", 20.0},
-            {"width_um", 40.0},
-            {"taper_um", 60.0},
-            {"thickness_um", kProbeThicknessUm}}},
-          {"gripper",
-           {{"azimuth_deg", kJaws.azimuth_deg},
-            {"jaw_width_um", kJaws.jaw_width_um},
-            {"jaw_height_um", kJaws.jaw_height_um},
-            {"opening_um", kJaws.opening_um}}},
-          {"cameras",
-           {{"fine", {{"read_noise_dn", kReadNoiseDn}, {"e_per_dn", kElectronsPerDn}}},
-            {"side", {{"read_noise_dn", kReadNoiseDn}, {"e_per_dn", kElectronsPerDn}}}}},
-          {"noise", true}};
+  return umanip::testing::withIdealOptics(
+      {{"zoom_focus", {{"zoom", zoom}, {"focus_um", 20.0}}},
+       {"scene", {{"sphere_diameter_um", 40.0}, {"sphere_count", 20}}},
+       {"probe",
+        {{"azimuth_deg", 200.0},
+         {"tilt_deg", 20.0},
+         {"width_um", 40.0},
+         {"taper_um", 60.0},
+         {"thickness_um", kProbeThicknessUm}}},
+       {"gripper",
+        {{"azimuth_deg", kJaws.azimuth_deg},
+         {"jaw_width_um", kJaws.jaw_width_um},
+         {"jaw_height_um", kJaws.jaw_height_um},
+         {"opening_um", kJaws.opening_um}}},
+       {"cameras",
+        {{"fine", {{"read_noise_dn", kReadNoiseDn}, {"e_per_dn", kElectronsPerDn}}},
+         {"side", {{"read_noise_dn", kReadNoiseDn}, {"e_per_dn", kElectronsPerDn}}}}},
+       {"noise", true}});
 }
 
 /// Gray-level noise (1 sigma) at a level: shot noise through the conversion gain plus read noise.

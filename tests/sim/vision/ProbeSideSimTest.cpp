@@ -21,6 +21,7 @@
 
 #include "core/vision/Probe.h"
 #include "devices/sim/SimWorld.h"
+#include "tests/sim/IdealOptics.h"
 #include "tests/sim/vision/ToolTruth.h"
 
 namespace umanip::vision {
@@ -36,16 +37,17 @@ constexpr double kReadNoiseDn = 1.0;
 constexpr double kElectronsPerDn = 40.0;
 
 nlohmann::json simConfig(bool noise) {
-  return {{"zoom_focus", {{"zoom", 2.0}, {"focus_um", 20.0}}},
-          {"scene", {{"sphere_diameter_um", 40.0}, {"sphere_count", 20}}},
-          {"probe",
-           {{"azimuth_deg", kProbeAzimuthDeg},
-            {"tilt_deg", kProbeTiltDeg},
-            {"width_um", 40.0},
-            {"taper_um", 60.0},
-            {"thickness_um", 6.0}}},
-          {"cameras", {{"side", {{"read_noise_dn", kReadNoiseDn}, {"e_per_dn", kElectronsPerDn}}}}},
-          {"noise", noise}};
+  return umanip::testing::withIdealOptics(
+      {{"zoom_focus", {{"zoom", 2.0}, {"focus_um", 20.0}}},
+       {"scene", {{"sphere_diameter_um", 40.0}, {"sphere_count", 20}}},
+       {"probe",
+        {{"azimuth_deg", kProbeAzimuthDeg},
+         {"tilt_deg", kProbeTiltDeg},
+         {"width_um", 40.0},
+         {"taper_um", 60.0},
+         {"thickness_um", 6.0}}},
+       {"cameras", {{"side", {{"read_noise_dn", kReadNoiseDn}, {"e_per_dn", kElectronsPerDn}}}}},
+       {"noise", noise}});
 }
 
 /// Image direction (holder -> tip) of the probe in the side view.

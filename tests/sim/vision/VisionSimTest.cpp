@@ -20,6 +20,7 @@
 #include "core/vision/Probe.h"
 #include "core/vision/Spheres.h"
 #include "devices/sim/SimWorld.h"
+#include "tests/sim/IdealOptics.h"
 #include "tests/sim/vision/ToolTruth.h"
 
 namespace umanip::vision {
@@ -42,23 +43,24 @@ constexpr double kReadNoiseDn = 1.0;
 constexpr double kElectronsPerDn = 40.0;
 
 nlohmann::json simConfig(double zoom, double sphere_um) {
-  return {{"zoom_focus", {{"zoom", zoom}, {"focus_um", 0.5 * sphere_um}}},
-          {"scene", {{"sphere_diameter_um", sphere_um}, {"sphere_count", 20}}},
-          {"probe",
-           {{"azimuth_deg", kProbeAzimuthDeg},
-            {"tilt_deg", kProbeTiltDeg},
-            {"width_um", kProbeWidthUm},
-            {"taper_um", kProbeTaperUm},
-            {"thickness_um", kProbeThicknessUm}}},
-          {"gripper",
-           {{"azimuth_deg", kGripperAzimuthDeg},
-            {"jaw_width_um", kJawWidthUm},
-            {"jaw_height_um", kJawHeightUm},
-            {"opening_um", kOpeningUm}}},
-          {"cameras",
-           {{"fine", {{"read_noise_dn", kReadNoiseDn}, {"e_per_dn", kElectronsPerDn}}},
-            {"side", {{"read_noise_dn", kReadNoiseDn}, {"e_per_dn", kElectronsPerDn}}}}},
-          {"noise", true}};
+  return umanip::testing::withIdealOptics(
+      {{"zoom_focus", {{"zoom", zoom}, {"focus_um", 0.5 * sphere_um}}},
+       {"scene", {{"sphere_diameter_um", sphere_um}, {"sphere_count", 20}}},
+       {"probe",
+        {{"azimuth_deg", kProbeAzimuthDeg},
+         {"tilt_deg", kProbeTiltDeg},
+         {"width_um", kProbeWidthUm},
+         {"taper_um", kProbeTaperUm},
+         {"thickness_um", kProbeThicknessUm}}},
+       {"gripper",
+        {{"azimuth_deg", kGripperAzimuthDeg},
+         {"jaw_width_um", kJawWidthUm},
+         {"jaw_height_um", kJawHeightUm},
+         {"opening_um", kOpeningUm}}},
+       {"cameras",
+        {{"fine", {{"read_noise_dn", kReadNoiseDn}, {"e_per_dn", kElectronsPerDn}}},
+         {"side", {{"read_noise_dn", kReadNoiseDn}, {"e_per_dn", kElectronsPerDn}}}}},
+       {"noise", true}});
 }
 
 /// Gray-level noise (1 sigma) of the background of a frame: shot noise through the conversion

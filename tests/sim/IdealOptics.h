@@ -1,0 +1,27 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// The bench's optical error sources of issue 11 (uneven light, flicker, field curvature,
+// fixed-pattern noise, bead spread, drifting dust) switched off in a sim config, for tests whose
+// tolerances are derived from shot and read noise alone (a detector's accuracy against the truth).
+// With them on (the shipped default) those detectors lose accuracy: sphere recall falls to 0.91
+// at some zooms, the side tip's noise-free error doubles, a glass grid's bias passes 0.05 px
+// (resources/configs/SOURCES.md).
+#pragma once
+
+#include <nlohmann/json.hpp>
+
+namespace umanip::testing {
+
+inline nlohmann::json withIdealOptics(nlohmann::json sim) {
+  for (const char* cam : {"fine", "coarse", "side"}) {
+    sim["cameras"][cam]["illumination_tilt"] = {0.0, 0.0};
+    sim["cameras"][cam]["prnu_fraction"] = 0.0;
+    sim["cameras"][cam]["dsnu_dn"] = 0.0;
+  }
+  sim["optics"]["flicker_fraction"] = 0.0;
+  sim["optics"]["field_curvature_um_per_mm2"] = 0.0;
+  sim["scene"]["dust_drift_um_s"] = 0.0;
+  sim["scene"]["sphere_diameter_sd_um"] = 0.0;
+  return sim;
+}
+
+}  // namespace umanip::testing
