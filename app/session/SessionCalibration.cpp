@@ -27,13 +27,6 @@ namespace umanip {
 
 namespace {
 
-#define UMANIP_PARAM(out, expr) \
-  auto out##_or = (expr);       \
-  if (!out##_or) {              \
-    return out##_or.error();    \
-  }                             \
-  const auto out = *out##_or
-
 Status refuse(const std::string& why) {
   return makeError(ErrorCode::InvalidArgument, "calibrate: " + why);
 }

@@ -22,14 +22,6 @@ namespace umanip {
 
 namespace {
 
-/// Unwraps an Expected parameter into `out`, or returns its error from the maker.
-#define UMANIP_PARAM(out, expr) \
-  auto out##_or = (expr);       \
-  if (!out##_or) {              \
-    return out##_or.error();    \
-  }                             \
-  const auto out = *out##_or
-
 /// The part of a servo or trajectory task every maker sets alike: the camera, the probe's stage,
 /// the law by name, the gains, and the locator its Jacobian bootstrap measures with.
 Expected<ServoTaskConfig> servoBase(const std::string& camera, const std::string& stage,

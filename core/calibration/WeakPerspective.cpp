@@ -905,4 +905,27 @@ Expected<RobustCalibration> calibrateRejectingOutliers(const std::vector<Corresp
   return out;
 }
 
+nlohmann::json correspondencesJson(const RobustCalibration& robust,
+                                   const std::vector<Correspondence>& fitted,
+                                   const std::vector<Correspondence>& heldout) {
+  const WeakPerspectiveModel& model = robust.result.model;
+  nlohmann::json corr = nlohmann::json::array();
+  auto add = [&](const Correspondence& p, const char* role) {
+    const Eigen::Vector2d pred = model.projectPx(p.world_um);
+    corr.push_back({{"world_um", {p.world_um.x(), p.world_um.y(), p.world_um.z()}},
+                    {"image_px", {p.image_px.x(), p.image_px.y()}},
+                    {"predicted_px", {pred.x(), pred.y()}},
+                    {"role", role}});
+  };
+  for (std::size_t i = 0; i < fitted.size(); ++i) {
+    const bool out =
+        std::find(robust.outliers.begin(), robust.outliers.end(), i) != robust.outliers.end();
+    add(fitted[i], out ? "outlier" : "used");
+  }
+  for (const Correspondence& p : heldout) {
+    add(p, "heldout");
+  }
+  return corr;
+}
+
 }  // namespace umanip::calib

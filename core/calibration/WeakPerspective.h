@@ -160,4 +160,11 @@ Expected<RobustCalibration> calibrateRejectingOutliers(const std::vector<Corresp
                                                        const CalibrationOptions& options,
                                                        const OutlierRule& rule = {});
 
+/// Every point of a robust calibration for the record: world_um, image_px, the model's
+/// predicted_px and its role, "used" or "outlier" for the points given to the fit (in their order)
+/// and "heldout" for the points kept out of it.
+nlohmann::json correspondencesJson(const RobustCalibration& robust,
+                                   const std::vector<Correspondence>& fitted,
+                                   const std::vector<Correspondence>& heldout);
+
 }  // namespace umanip::calib

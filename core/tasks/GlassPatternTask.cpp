@@ -160,22 +160,7 @@ TaskStep GlassPatternTask::finish(TaskStep s, double t_s) {
   }
   const calib::CalibrationResult& cal = robust->result;
   m_calibration = cal;
-  nlohmann::json corr = nlohmann::json::array();
-  auto add = [&](const calib::Correspondence& p, const char* role) {
-    const Eigen::Vector2d pred = cal.model.projectPx(p.world_um);
-    corr.push_back({{"world_um", {p.world_um.x(), p.world_um.y(), p.world_um.z()}},
-                    {"image_px", {p.image_px.x(), p.image_px.y()}},
-                    {"predicted_px", {pred.x(), pred.y()}},
-                    {"role", role}});
-  };
-  for (std::size_t i = 0; i < fit.size(); ++i) {
-    const bool out =
-        std::find(robust->outliers.begin(), robust->outliers.end(), i) != robust->outliers.end();
-    add(fit[i], out ? "outlier" : "used");
-  }
-  for (const auto& p : held) {
-    add(p, "heldout");
-  }
+  const nlohmann::json corr = calib::correspondencesJson(*robust, fit, held);
   const calib::ReprojectionStats h = calib::reprojectionErrors(cal.model, held);
   m_result = {{"calibration", cal.toJson()},
               {"jacobian_px_per_um", nullptr},

@@ -53,4 +53,13 @@ Expected<bool> boolParam(const nlohmann::json& params, const std::string& task,
 Status checkParamKeys(const nlohmann::json& params, const std::string& task,
                       const std::vector<std::string>& known);
 
+/// In a maker (a function returning Expected or Status): reads a parameter with one of the readers
+/// above into the constant `out`, or returns the reader's refusal.
+#define UMANIP_PARAM(out, expr) \
+  auto out##_or = (expr);       \
+  if (!out##_or) {              \
+    return out##_or.error();    \
+  }                             \
+  const auto out = *out##_or
+
 }  // namespace umanip

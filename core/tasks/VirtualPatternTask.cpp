@@ -401,22 +401,7 @@ TaskStep VirtualPatternTask::finish(TaskStep s, double t_s) {
   if (m_config.install) {
     s.jacobians.push_back({{m_config.camera, m_config.stage}, m_jacobian});
   }
-  nlohmann::json corr = nlohmann::json::array();
-  auto add = [&](const calib::Correspondence& p, const char* role) {
-    const Eigen::Vector2d pred = cal->model.projectPx(p.world_um);
-    corr.push_back({{"world_um", {p.world_um.x(), p.world_um.y(), p.world_um.z()}},
-                    {"image_px", {p.image_px.x(), p.image_px.y()}},
-                    {"predicted_px", {pred.x(), pred.y()}},
-                    {"role", role}});
-  };
-  for (std::size_t i = 0; i < m_points.size(); ++i) {
-    const bool out =
-        std::find(robust->outliers.begin(), robust->outliers.end(), i) != robust->outliers.end();
-    add(m_points[i], out ? "outlier" : "used");
-  }
-  for (const auto& p : m_heldout) {
-    add(p, "heldout");
-  }
+  const nlohmann::json corr = calib::correspondencesJson(*robust, m_points, m_heldout);
   const calib::ReprojectionStats held = calib::reprojectionErrors(cal->model, m_heldout);
   nlohmann::json jj = nlohmann::json::array();
   for (Eigen::Index r = 0; r < 2; ++r) {
