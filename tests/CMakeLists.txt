@@ -104,7 +104,7 @@ umanip_add_gtest(test_sim_vision
   LIBS umanip_vision umanip_devices_sim LABELS sim)
 
 umanip_add_gtest(test_engine
-  SOURCES unit/engine/EngineTest.cpp unit/engine/TaskApiTest.cpp
+  SOURCES unit/engine/EngineTest.cpp unit/engine/TaskApiTest.cpp unit/engine/StillFeatureWaitTest.cpp
   LIBS umanip_engine umanip_tasks opencv_core LABELS unit)
 
 umanip_add_gtest(test_sim_engine

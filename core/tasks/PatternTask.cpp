@@ -424,34 +424,17 @@ TaskStep PatternTask::step(const TaskContext& ctx) {
   accumulateTime(ctx);
   const std::size_t n = m_config.targets_px.size();
   if (m_phase == Phase::Anchor) {
-    const bool still =
-        m_last_pos && (Eigen::Map<const Eigen::Vector3d>(m_last_pos->data()) - p).norm() < 0.05;
-    m_last_pos = *pos;
-    if (!still) {
-      m_still_since.reset();
-    } else if (!m_still_since) {
-      m_still_since = ctx.now;
-    }
-    auto fit = ctx.perception.features.find(m_config.feature);
-    auto frame = ctx.frames.find(m_config.camera);
-    const double exposure_s =
-        frame != ctx.frames.end() && frame->second ? 0.5e-6 * frame->second->exposure_us : 0.0;
-    out.message = "waiting for the probe to stand still";
+    const StillFeatureWait::Step w = m_still.step(ctx, t);
+    out.message = w.message;
     out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, zero});
-    if (!m_still_since || fit == ctx.perception.features.end() || !fit->second.valid ||
-        fit->second.frame_t_s - exposure_s < toSeconds(*m_still_since)) {
-      if (t > 5.0) {
-        return stop(TaskPhase::Failed,
-                    "the probe did not stand still, or its tip was not seen, within 5 s");
-      }
+    if (w.state == StillFeatureWait::State::Failed) {
+      return stop(TaskPhase::Failed, w.message);
+    }
+    if (w.state != StillFeatureWait::State::Ready) {
       return out;
     }
-    auto at = ctx.stages.positionAt(m_config.stage, fromSeconds(fit->second.frame_t_s));
-    if (!at || at->size() < 3) {
-      return stop(TaskPhase::Failed, "no stage position at the tip's frame");
-    }
-    m_tip0_px = {fit->second.position.u_px, fit->second.position.v_px};
-    m_p0_um = {(*at)[0], (*at)[1], (*at)[2]};
+    m_tip0_px = {w.feature.position.u_px, w.feature.position.v_px};
+    m_p0_um = {w.stage_um[0], w.stage_um[1], w.stage_um[2]};
     m_z_push_um = p.z();
     m_config.detector.expected_radius_px =
         0.5 * m_config.sphere_diameter_um * std::sqrt(std::abs(m_a.determinant()));

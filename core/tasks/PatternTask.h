@@ -34,6 +34,7 @@
 #include "core/planning/Pattern.h"
 #include "core/planning/PushPlanner.h"
 #include "core/tasks/PushTask.h"
+#include "core/tasks/StationVisit.h"
 #include "core/vision/Spheres.h"
 
 namespace umanip {
@@ -87,7 +88,8 @@ class PatternTask final : public Task {
     int unseen = 0;    ///< full-frame measurements in a row without it
   };
 
-  explicit PatternTask(PatternTaskConfig config) : m_config(std::move(config)) {}
+  explicit PatternTask(PatternTaskConfig config)
+      : m_config(std::move(config)), m_still(m_config.stage, m_config.camera, m_config.feature) {}
   Eigen::Vector2d toStage(const PointPx& p) const;
   PointPx toImage(const Eigen::Vector2d& xy_um) const;
   /// Every sphere in the newest frame, matched to the map (new ones added).
@@ -109,8 +111,7 @@ class PatternTask final : public Task {
   std::vector<MapSphere> m_map;
   std::vector<int> m_pushes_per_target;
   Phase m_phase = Phase::Anchor;
-  std::optional<std::vector<double>> m_last_pos;
-  std::optional<Timestamp> m_still_since;
+  StillFeatureWait m_still;  ///< Anchor: the stage still, then the tip measured after that
   Timestamp m_start{0};
   Timestamp m_measure_after{0};
   std::shared_ptr<PushTask> m_push;

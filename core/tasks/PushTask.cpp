@@ -298,14 +298,10 @@ Expected<std::vector<PlannedTarget>> PushTask::start(const TaskContext& ctx) {
   return std::vector<PlannedTarget>{};
 }
 
-Status PushTask::anchor(const TaskContext& ctx, const FeatureState& tip) {
-  auto pos = ctx.stages.positionAt(m_config.stage, fromSeconds(tip.frame_t_s));
-  if (!pos || pos->size() < 3) {
-    return makeError(ErrorCode::InvalidArgument,
-                     "push task: no x-y-z position for stage '" + m_config.stage + "'");
-  }
+Status PushTask::anchor(const TaskContext& ctx, const FeatureState& tip,
+                        const std::vector<double>& at_um) {
   m_tip0_px = {tip.position.u_px, tip.position.v_px};
-  m_p0_um = {(*pos)[0], (*pos)[1], (*pos)[2]};
+  m_p0_um = {at_um[0], at_um[1], at_um[2]};
   auto now = ctx.stages.latest(m_config.stage);
   m_z_push_um = m_config.push_z_um.value_or((*now)[2]);
   const double px_per_um = std::sqrt(std::abs(m_a.determinant()));
@@ -418,32 +414,16 @@ TaskStep PushTask::step(const TaskContext& ctx) {
     (m_in_push ? m_time.push_s : m_time.approach_s) += ctx.period_s;
   }
   if (m_phase == Phase::Anchor) {
-    // Still: the encoders moved less than 0.05 um since the last tick; then a tip measured in a
-    // frame whose exposure began after that.
-    const bool still =
-        m_last_pos && (Eigen::Map<const Eigen::Vector3d>(m_last_pos->data()) - p).norm() < 0.05;
-    m_last_pos = *pos;
-    if (!still) {
-      m_still_since.reset();
-    } else if (!m_still_since) {
-      m_still_since = ctx.now;
-    }
-    auto fit = ctx.perception.features.find(m_config.feature);
-    auto frame = ctx.frames.find(m_config.camera);
-    const double exposure_s =
-        frame != ctx.frames.end() && frame->second ? 0.5e-6 * frame->second->exposure_us : 0.0;
-    out.message = "waiting for the probe to stand still";
+    const StillFeatureWait::Step w = m_still.step(ctx, t);
+    out.message = w.message;
     out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, zero});
-    if (!m_still_since || fit == ctx.perception.features.end() || !fit->second.valid ||
-        fit->second.frame_t_s - exposure_s < toSeconds(*m_still_since)) {
-      if (t > 5.0) {
-        return stop(TaskPhase::Failed,
-                    "the probe did not stand still, or its tip was not seen, "
-                    "within 5 s");
-      }
+    if (w.state == StillFeatureWait::State::Failed) {
+      return stop(TaskPhase::Failed, w.message);
+    }
+    if (w.state != StillFeatureWait::State::Ready) {
       return out;
     }
-    if (Status s = anchor(ctx, fit->second); !s) {
+    if (Status s = anchor(ctx, w.feature, w.stage_um); !s) {
       return stop(TaskPhase::Failed, s.message());
     }
     if (m_phase == Phase::Anchor) {

@@ -26,6 +26,7 @@
 
 #include "core/engine/Task.h"
 #include "core/planning/PushPlanner.h"
+#include "core/tasks/StationVisit.h"
 #include "core/vision/Spheres.h"
 
 namespace umanip {
@@ -98,7 +99,8 @@ class PushTask final : public Task {
   };
   enum class Phase { Anchor, Move, Measure, Lift, Done };
 
-  explicit PushTask(PushTaskConfig config) : m_config(std::move(config)) {}
+  explicit PushTask(PushTaskConfig config)
+      : m_config(std::move(config)), m_still(m_config.stage, m_config.camera, m_config.feature) {}
   Eigen::Vector2d toStage(const PointPx& p) const;
   PointPx toImage(const Eigen::Vector2d& xy_um) const;
   /// The sphere nearest `near_px` in the camera's newest frame (ROI around it), if any.
@@ -121,7 +123,7 @@ class PushTask final : public Task {
   Status queueNextLeg(const Eigen::Vector2d& probe_xy_um);
   /// With the stage still and a frame exposed since: the mapping, the sphere map and the first
   /// leg (each waypoint checked against the soft limits).
-  Status anchor(const TaskContext& ctx, const FeatureState& tip);
+  Status anchor(const TaskContext& ctx, const FeatureState& tip, const std::vector<double>& at_um);
 
   PushTaskConfig m_config;
   Eigen::Matrix2d m_a;        ///< px per um, stage x-y
@@ -134,8 +136,7 @@ class PushTask final : public Task {
   std::vector<Eigen::Vector2d> m_others_um;
   std::deque<Waypoint> m_waypoints;
   Phase m_phase = Phase::Anchor;
-  std::optional<std::vector<double>> m_last_pos;  ///< Anchor: the encoders at the last tick
-  std::optional<Timestamp> m_still_since;         ///< Anchor: the stage has not moved since
+  StillFeatureWait m_still;  ///< Anchor: the stage still, then the tip measured after that
   Timestamp m_start{0};
   Timestamp m_measure_after{0};
   std::optional<Eigen::Vector2d> m_expected_um;  ///< where the sphere should be after this leg

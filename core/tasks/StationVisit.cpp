@@ -164,4 +164,53 @@ StationVisit::Step StationVisit::step(const TaskContext& ctx, const FeatureLocat
   return s;
 }
 
+StillFeatureWait::Step StillFeatureWait::step(const TaskContext& ctx, double elapsed_s) {
+  Step s;
+  auto pos = ctx.stages.latest(m_stage);
+  if (!pos || pos->size() < 3) {
+    s.message = "waiting for the position of stage '" + m_stage + "'";
+  } else {
+    bool still = m_last_pos && m_last_pos->size() == pos->size();
+    double moved2 = 0.0;
+    for (std::size_t i = 0; still && i < pos->size(); ++i) {
+      moved2 += ((*pos)[i] - (*m_last_pos)[i]) * ((*pos)[i] - (*m_last_pos)[i]);
+    }
+    still = still && std::sqrt(moved2) < m_still_um;
+    m_last_pos = *pos;
+    if (!still) {
+      m_still_since.reset();
+    } else if (!m_still_since) {
+      m_still_since = ctx.now;
+    }
+    s.message = "waiting for the probe to stand still";
+    auto fit = ctx.perception.features.find(m_feature);
+    auto frame = ctx.frames.find(m_camera);
+    const double exposure_s =
+        frame != ctx.frames.end() && frame->second ? 0.5e-6 * frame->second->exposure_us : 0.0;
+    // The raw detection, not the tracked estimate: after the tip was hidden (in contact with a
+    // sphere) the track can lag behind and stay there while the probe stands still.
+    if (m_still_since && fit != ctx.perception.features.end() && fit->second.detected &&
+        fit->second.frame_t_s - exposure_s >= toSeconds(*m_still_since)) {
+      auto at = ctx.stages.positionAt(m_stage, fromSeconds(fit->second.frame_t_s));
+      if (!at || at->size() < 3) {
+        s.state = State::Failed;
+        s.message = "no position of stage '" + m_stage + "' at the frame of '" + m_feature + "'";
+        return s;
+      }
+      s.state = State::Ready;
+      s.feature = fit->second;
+      s.feature.position = fit->second.measured;
+      s.stage_um = *at;
+      s.message.clear();
+      return s;
+    }
+  }
+  if (elapsed_s > m_timeout_s) {
+    s.state = State::Failed;
+    s.message = "the probe did not stand still, or '" + m_feature + "' was not seen, within " +
+                std::to_string(static_cast<int>(std::lround(m_timeout_s))) + " s";
+  }
+  return s;
+}
+
 }  // namespace umanip

@@ -10,6 +10,7 @@
 // stepped once per tick by its task; engine thread.
 #pragma once
 
+#include <cstdint>
 #include <functional>
 #include <optional>
 #include <string>
@@ -74,6 +75,44 @@ class StationVisit {
   std::vector<std::vector<double>> m_um;
   Eigen::Vector2d m_image_px = Eigen::Vector2d::Zero();
   std::vector<double> m_stage_um;
+};
+
+/// A task's anchor (PushTask, PatternTask): wait until the stage stands still (its encoders moved
+/// less than still_um since the last tick, in norm), then until the feature was measured in a frame
+/// of its camera whose exposure began after that (a frame exposed while the stage braked pairs the
+/// image with an encoder position off by a micrometre or two). Ready hands out the feature, its
+/// position the raw detection in that frame (not the tracked estimate, which after the tip was
+/// hidden in contact with a sphere was seen to lag 26 px behind and stay there while the probe
+/// stood still: a 9-sphere grid's seventh push then missed its sphere by 50 um), and the encoders
+/// at that frame's mid-exposure. A value type stepped once per tick; engine thread.
+class StillFeatureWait {
+ public:
+  StillFeatureWait(std::string stage, std::string camera, std::string feature,
+                   double timeout_s = 5.0, double still_um = 0.05)
+      : m_stage(std::move(stage)),
+        m_camera(std::move(camera)),
+        m_feature(std::move(feature)),
+        m_timeout_s(timeout_s),
+        m_still_um(still_um) {}
+
+  enum class State : std::uint8_t { Waiting, Ready, Failed };
+  struct Step {
+    State state = State::Waiting;
+    FeatureState feature;  ///< Ready: position = the raw detection after the stage stood still
+    std::vector<double> stage_um;  ///< Ready: the encoders at that frame's time
+    std::string message;           ///< what it waits for, or why it failed
+  };
+  /// One tick; elapsed_s: since the wait began (Failed after timeout_s).
+  Step step(const TaskContext& ctx, double elapsed_s);
+
+ private:
+  std::string m_stage;
+  std::string m_camera;
+  std::string m_feature;
+  double m_timeout_s;
+  double m_still_um;
+  std::optional<std::vector<double>> m_last_pos;
+  std::optional<Timestamp> m_still_since;
 };
 
 }  // namespace umanip
