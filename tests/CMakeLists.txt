@@ -138,6 +138,10 @@ umanip_add_gtest(test_push_sim
 umanip_add_gtest(test_push_pattern_sim
   SOURCES sim/engine/PatternExperimentSimTest.cpp
   LIBS umanip_app_cli LABELS sim)
+umanip_add_gtest(test_push_pattern_slow
+  SOURCES sim/engine/PatternExperimentSimTest.cpp
+  LIBS umanip_app_cli LABELS slow)
+target_compile_definitions(test_push_pattern_slow PRIVATE UMANIP_PATTERN_SLOW=1)
 
 umanip_add_gtest(test_pattern_sim
   SOURCES sim/calibration/PatternSimTest.cpp

@@ -2,7 +2,9 @@
 // `micromanip-cli run push-pattern` end to end (thesis 3.3.1, 5.1.2): the thesis's experiment of
 // three 70 um spheres on a line made from spheres scattered in the fine view, judged by the
 // simulator's truth; too few spheres end with the reason and nothing pushed; a bad pattern name
-// is exit 2.
+// is exit 2. Built with UMANIP_PATTERN_SLOW (test_push_pattern_slow, label slow): the larger
+// patterns, the 9-sphere grid of seed 1 among them (it placed 6 of 9 while the pushes anchored on
+// the tracked tip, which had stayed 26 px off after a contact).
 #include <string>
 
 #include <gtest/gtest.h>
@@ -13,6 +15,34 @@
 namespace umanip {
 namespace {
 
+/// Every target held by a true sphere within the hold tolerance (2 um: the push's 1 um tolerance
+/// plus the detector's centre error and the Jacobian's scale error, see below), no collision.
+void expectPatternMade(const nlohmann::json& j, int n) {
+  const auto& m = j["metrics"];
+  EXPECT_EQ(m["placed"].get<int>(), n) << j.dump();
+  EXPECT_EQ(m["requested"].get<int>(), n);
+  EXPECT_LE(m["placement_error_max_um"].get<double>(), 2.0) << j.dump();
+  EXPECT_EQ(m["collisions"].get<int>(), 0) << j.dump();
+  EXPECT_LT(m["max_force_uN"].get<double>(), 400.0);
+  EXPECT_TRUE(j["passed"].get<bool>()) << j.dump();
+}
+
+#ifdef UMANIP_PATTERN_SLOW
+TEST(PatternExperimentSlow, NineSphereGridIsMade) {
+  const auto r =
+      testing::runCliCapture({"run", "push-pattern", "--seed", "1", "--set", "pattern=grid9"});
+  ASSERT_EQ(r.code, 0) << r.err;
+  expectPatternMade(r.json, 9);
+}
+
+TEST(PatternExperimentSlow, SquareAndCircleAreMade) {
+  for (const char* p : {"pattern=square4", "pattern=circle8"}) {
+    const auto r = testing::runCliCapture({"run", "push-pattern", "--seed", "2", "--set", p});
+    ASSERT_EQ(r.code, 0) << r.err;
+    expectPatternMade(r.json, std::string(p) == "pattern=square4" ? 4 : 8);
+  }
+}
+#else
 TEST(PatternExperiment, ThreeSpheresOnALineArePlacedWithoutCollisions) {
   const auto r = testing::runCliCapture({"run", "push-pattern", "--seed", "1"});
   ASSERT_EQ(r.code, 0) << r.err;
@@ -30,6 +60,7 @@ TEST(PatternExperiment, ThreeSpheresOnALineArePlacedWithoutCollisions) {
   EXPECT_GT(m["spheres_per_min"].get<double>(), 0.0);
   EXPECT_GT(m["time_push_s"].get<double>(), 0.0);
   EXPECT_TRUE(j["passed"].get<bool>()) << j.dump();
+  expectPatternMade(j, 3);
 }
 
 TEST(PatternExperiment, TooFewSpheresEndsWithTheReasonAndMovesNothing) {
@@ -49,6 +80,7 @@ TEST(PatternExperiment, UnknownPatternIsExit2) {
   EXPECT_EQ(r.code, 2);
   EXPECT_NE(r.err.find("pattern"), std::string::npos) << r.err;
 }
+#endif
 
 }  // namespace
 }  // namespace umanip
