@@ -104,7 +104,7 @@ umanip_add_gtest(test_sim_vision
   LIBS umanip_vision umanip_devices_sim LABELS sim)
 
 umanip_add_gtest(test_engine
-  SOURCES unit/engine/EngineTest.cpp unit/engine/TaskApiTest.cpp
+  SOURCES unit/engine/EngineTest.cpp unit/engine/TaskApiTest.cpp unit/engine/StillFeatureWaitTest.cpp
   LIBS umanip_engine umanip_tasks opencv_core LABELS unit)
 
 umanip_add_gtest(test_sim_engine
@@ -138,6 +138,10 @@ umanip_add_gtest(test_push_sim
 umanip_add_gtest(test_push_pattern_sim
   SOURCES sim/engine/PatternExperimentSimTest.cpp
   LIBS umanip_app_cli LABELS sim)
+umanip_add_gtest(test_push_pattern_slow
+  SOURCES sim/engine/PatternExperimentSimTest.cpp
+  LIBS umanip_app_cli LABELS slow)
+target_compile_definitions(test_push_pattern_slow PRIVATE UMANIP_PATTERN_SLOW=1)
 
 umanip_add_gtest(test_pattern_sim
   SOURCES sim/calibration/PatternSimTest.cpp
