@@ -20,6 +20,7 @@ add_custom_target(umanip_git_commit ALL
 umanip_module(umanip_session
   SOURCES session/Config.cpp session/Params.cpp session/ExitCodes.cpp session/Session.cpp
           session/SessionTasks.cpp session/SessionCalibration.cpp session/SessionPerception.cpp session/CalibrationKeeper.cpp
+          session/OnlineRecalibration.cpp
   LIBS umanip_core umanip_devices_api nlohmann_json::nlohmann_json)
 add_dependencies(umanip_session umanip_git_commit)
 # The system config folder the programs read without --config: <this>/micromanip, where the

@@ -55,6 +55,7 @@ umanip_add_gtest(test_calibration_sim
 
 umanip_add_gtest(test_estimation
   SOURCES unit/estimation/RlsTest.cpp unit/estimation/OnlineCalibrationTest.cpp
+          unit/estimation/ZoomScaleTest.cpp
   LIBS umanip_estimation LABELS unit)
 
 umanip_add_gtest(test_membrane
@@ -144,7 +145,7 @@ umanip_add_gtest(test_pattern_sim
   LIBS umanip_calibration umanip_devices_sim opencv_imgproc LABELS sim)
 
 umanip_add_gtest(test_online_calibration_sim
-  SOURCES sim/calibration/OnlineCalibrationSimTest.cpp
+  SOURCES sim/calibration/OnlineCalibrationSimTest.cpp sim/calibration/OnlineRecalibrationSimTest.cpp
   LIBS umanip_app_cli LABELS sim)
 
 umanip_add_gtest(test_sim

@@ -2,6 +2,7 @@
 #include "ui/MainWindow.h"
 
 #include <cmath>
+#include <optional>
 
 #include <QAction>
 #include <QComboBox>
@@ -77,6 +78,32 @@ QString phaseText(const TaskState& t) {
   }
   return QStringLiteral("%1: %2").arg(QString::fromStdString(t.name),
                                       QString::fromLatin1(taskPhaseName(t.phase).data()));
+}
+
+/// The online recalibration's live magnification (app/session/OnlineRecalibration.h, "online.*" in
+/// the snapshot's estimator telemetry) and its state: converging while the zoom turns and until its
+/// rule holds, converged once its Jacobian is installed. Empty without the estimator.
+QString onlineCalibrationText(const Snapshot& s) {
+  auto get = [&s](const char* k) -> std::optional<double> {
+    auto it = s.estimators.find(std::string("online.") + k);
+    return it == s.estimators.end() ? std::nullopt : std::optional<double>(it->second);
+  };
+  const auto state = get("state");
+  if (!state || *state < 0.0) {
+    return {};
+  }
+  if (*state < 0.5) {
+    return QObject::tr("M online: anchoring on the probe tip\n");
+  }
+  const auto M = get("M");
+  const auto sd = get("M_sd");
+  if (!M) {
+    return {};
+  }
+  return QObject::tr("M %1 +- %2 (online: %3)\n")
+      .arg(*M, 0, 'f', 4)
+      .arg(sd ? QString::number(*sd, 'f', 4) : QObject::tr("?"))
+      .arg(*state > 1.5 ? QObject::tr("converged") : QObject::tr("converging"));
 }
 
 }  // namespace
@@ -245,7 +272,8 @@ void MainWindow::buildToolbar() {
   m_zoom->setKeyboardTracking(false);  // one command when the value is entered, not per digit
   m_zoom->setToolTip(
       tr("Total zoom of the fine camera; the calibration of the new zoom is loaded from the store "
-         "(or the nearest zoom's, scaled, until you calibrate)"));
+         "(or the nearest zoom's, scaled), and the online estimate measures M from the probe tip "
+         "and installs it a few frames after the zoom stops"));
   tb->addWidget(m_zoom);
   connect(m_zoom, &QDoubleSpinBox::valueChanged, this, [this](double z) {
     if (m_bridge && m_zoomFromUser) {
@@ -436,11 +464,15 @@ void MainWindow::onEmergencyButton() {
 void MainWindow::onEngineEvent(const QString& type, const QString& message) {
   statusBar()->showMessage(message.isEmpty() ? type : type + QStringLiteral(": ") + message, 8000);
   // Where the servo's Jacobian came from: the store, a fallback, a bootstrap, a calibration.
-  static const QStringList kJacobianEvents = {
-      QStringLiteral("calibration_loaded"), QStringLiteral("calibration_fallback"),
-      QStringLiteral("jacobian_scaled"),    QStringLiteral("jacobian_bootstrapped"),
-      QStringLiteral("calibration_saved"),  QStringLiteral("calibration_not_saved"),
-      QStringLiteral("jacobian_cleared")};
+  static const QStringList kJacobianEvents = {QStringLiteral("calibration_loaded"),
+                                              QStringLiteral("calibration_fallback"),
+                                              QStringLiteral("jacobian_scaled"),
+                                              QStringLiteral("jacobian_bootstrapped"),
+                                              QStringLiteral("calibration_saved"),
+                                              QStringLiteral("calibration_not_saved"),
+                                              QStringLiteral("jacobian_cleared"),
+                                              QStringLiteral("online_calibration_converging"),
+                                              QStringLiteral("online_calibration_converged")};
   if (kJacobianEvents.contains(type)) {
     m_jacobianText = type + QStringLiteral(": ") + message;
   }
@@ -553,6 +585,7 @@ void MainWindow::showSnapshot(umanip::SnapshotPtr snapshot) {
   if (!m_jacobianText.isEmpty()) {
     n += m_jacobianText + QStringLiteral("\n");
   }
+  n += onlineCalibrationText(s);
   m_numbers->setText(n);
 
   m_clock->setText(tr("t = %1 s").arg(s.t_s, 0, 'f', 2));

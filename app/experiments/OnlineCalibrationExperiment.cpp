@@ -34,10 +34,14 @@
 
 #include <Eigen/Dense>
 
+#include "app/experiments/ServoExperiments.h"
+#include "app/experiments/SimBench.h"
 #include "app/workstation/WorkstationFactory.h"
+#include "core/engine/Commands.h"
 #include "core/engine/RunFolder.h"
 #include "core/engine/Task.h"
 #include "core/estimation/OnlineCalibration.h"
+#include "core/tasks/JacobianBootstrap.h"
 #include "core/vision/Spheres.h"
 #include "devices/api/Checks.h"
 #include "devices/sim/SimWorld.h"
@@ -96,6 +100,22 @@ Status validateOnlineCalibration(const Params& p, const nlohmann::json& config) 
                                                   "] (sim.zoom_focus.zoom_min/zoom_max)");
     }
   }
+  if (p.text("mode") == "servo-during-zoom") {
+    if (p.number("zoom_from") == p.number("zoom_to")) {
+      return makeError(ErrorCode::InvalidArgument,
+                       "zoom_to=" + formatNumber(p.number("zoom_to")) +
+                           " equals zoom_from: there is no zoom change to servo through");
+    }
+    const FineNominal n = fineNominal(config);
+    const double margin =
+        4.0 * probeRoiHalfPx(std::max(p.number("zoom_from"), p.number("zoom_to")));
+    if (p.number("step_px") > n.width - margin) {
+      return makeError(ErrorCode::OutOfRange, "step_px=" + formatNumber(p.number("step_px")) +
+                                                  " is larger than the fine view allows (" +
+                                                  formatNumber(n.width - margin) + " px)");
+    }
+    return {};
+  }
   if (p.number("zoom_from") == p.number("zoom_to")) {
     return makeError(ErrorCode::InvalidArgument,
                      "zoom_to=" + formatNumber(p.number("zoom_to")) +
@@ -144,6 +164,7 @@ Status validateOnlineCalibration(const Params& p, const nlohmann::json& config) 
 
 struct Iteration {
   double t_s = 0;
+  bool after_stop = false;  ///< the frame was exposed after the zoom motor stopped
   Eigen::Vector2d stage_um = Eigen::Vector2d::Zero();
   Eigen::Vector2d detected_px = Eigen::Vector2d::Zero();
   Eigen::Vector2d predicted_px = Eigen::Vector2d::Zero();
@@ -159,6 +180,37 @@ struct Iteration {
 
 nlohmann::json numberOrNull(double v) {
   return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(nullptr);
+}
+
+constexpr double kStopBand = 0.005;  // converge_frames_after_stop: within 0.5 % of the true M
+
+/// Frames exposed after the zoom motor stopped, up to and including the one from which the
+/// estimated M stays within kStopBand of the true M to the end (0: it already was at the stop);
+/// nullopt when it never settles there or the zoom never stopped.
+template <class Rows>
+std::optional<int> convergeFramesAfterStop(const Rows& rows) {
+  const int n = static_cast<int>(rows.size());
+  int first_after = n;
+  for (int k = 0; k < n; ++k) {
+    if (rows[static_cast<std::size_t>(k)].after_stop) {
+      first_after = k;
+      break;
+    }
+  }
+  if (first_after == n) {
+    return std::nullopt;
+  }
+  auto within = [](const auto& r) {
+    return std::isfinite(r.M_est) && std::abs(r.M_est - r.M_true) <= kStopBand * r.M_true;
+  };
+  int first_ok = n;
+  for (int k = n - 1; k >= 0 && within(rows[static_cast<std::size_t>(k)]); --k) {
+    first_ok = k;
+  }
+  if (first_ok == n) {
+    return std::nullopt;
+  }
+  return std::max(0, first_ok - first_after + 1);
 }
 
 Expected<ExperimentOutcome> runOnlineCalibration(ExperimentContext& ctx) {
@@ -431,6 +483,7 @@ Expected<ExperimentOutcome> runOnlineCalibration(ExperimentContext& ctx) {
     }
     Iteration it;
     it.t_s = toSeconds(frame->timestamp - t_circle) - kLeadInS;
+    it.after_stop = t_zoom_done && frame->timestamp >= *t_zoom_done;
     it.stage_um = {(*at)[0], (*at)[1]};
     it.detected_px = *found;
     it.predicted_px = st->predicted_px;
@@ -509,6 +562,7 @@ Expected<ExperimentOutcome> runOnlineCalibration(ExperimentContext& ctx) {
   const bool converged = first_ok < n;
   const double converge_steps =
       converged ? double(first_ok - change_at) : std::numeric_limits<double>::quiet_NaN();
+  const std::optional<int> after_stop = convergeFramesAfterStop(its);
   double final_err = 0.0;
   double final_max = 0.0;
   for (int k = n - kFinalWindow; k < n; ++k) {
@@ -530,6 +584,7 @@ Expected<ExperimentOutcome> runOnlineCalibration(ExperimentContext& ctx) {
   out.metrics = {
       {"converge_steps", numberOrNull(converge_steps)},
       {"converge_time_s", numberOrNull(converge_steps / fps)},
+      {"converge_frames_after_stop", after_stop ? nlohmann::json(*after_stop) : nullptr},
       {"final_prediction_error_px", final_err},
       {"final_prediction_error_max_px", final_max},
       {"magnification_error_pct", numberOrNull(mag_err_pct)},
@@ -560,6 +615,269 @@ Expected<ExperimentOutcome> runOnlineCalibration(ExperimentContext& ctx) {
   return out;
 }
 
+// ---- mode servo-during-zoom ---------------------------------------------------------------------
+// The engine's online recalibration (app/session/OnlineRecalibration.h) on the session's own
+// data: the probe tip (found by its image search) and the probe stage's encoders. The session's
+// Jacobian is measured by its bootstrap at zoom_from; a servo step of step_px along x (centred in
+// the view) starts, and zoom_at_s after its start the zoom is commanded to zoom_to. The calibration
+// keeper's zoom-ratio scaling is off (session.zoomed_cameras = []) so that only the online
+// estimate adapts the Jacobian; the same run with session.online_calibration = false is the fixed
+// calibration it is compared with (same seed, same bootstrap).
+
+struct ZoomServoRow {
+  double t_s = 0;
+  double error_px = 0;      ///< the TRUE tip's distance to the target
+  bool after_stop = false;  ///< a new frame exposed after the zoom drive reported it stopped
+  bool new_frame = false;
+  bool zoom_moving = false;
+  double M_est = std::numeric_limits<double>::quiet_NaN();  ///< online.M
+  double M_sd = std::numeric_limits<double>::quiet_NaN();
+  double M_true = 0;
+  double prediction_error_px = std::numeric_limits<double>::quiet_NaN();
+};
+
+struct ZoomServoRun {
+  std::vector<ZoomServoRow> rows;
+  std::optional<double> t_zoom_cmd_s, t_stop_s;
+  ImageJacobian j_before, j_before_true, j_after, j_after_true;
+  int converged_events = 0;
+  std::optional<int> converged_frames_event;
+  std::string task_message;
+};
+
+double jacobianErrorPct(const ImageJacobian& j, const ImageJacobian& truth) {
+  return 100.0 * (j.leftCols(2) - truth.leftCols(2)).norm() / truth.leftCols(2).norm();
+}
+
+Expected<ZoomServoRun> runZoomServo(ExperimentContext& ctx, bool online) {
+  const double zoom_from = ctx.params.number("zoom_from");
+  const double zoom_to = ctx.params.number("zoom_to");
+  const double step = ctx.params.number("step_px");
+  const double zoom_at = ctx.params.number("zoom_at_s");
+  const double timeout = ctx.params.number("timeout_s");
+  const FineNominal nominal = fineNominal(ctx.config);
+  const Eigen::Vector2d centre(0.5 * (nominal.width - 1), 0.5 * (nominal.height - 1));
+  const Eigen::Vector2d start = centre - Eigen::Vector2d(0.5 * step, 0.0);
+  std::vector<PointPx> path;
+  for (double d = 0.0; d <= step; d += 5.0) {
+    path.push_back({d, 0.0});
+  }
+  for (double du : {-25.0, 0.0, 25.0}) {  // the bootstrap's small moves
+    for (double dv : {-25.0, 0.0, 25.0}) {
+      path.push_back({du, dv});
+    }
+  }
+  SimBenchOptions bo;
+  bo.zoom = zoom_from;
+  bo.only_tick_camera = true;
+  bo.run = online ? ctx.run : nullptr;
+  bo.config_patch = {
+      {"session", {{"zoomed_cameras", nlohmann::json::array()}, {"online_calibration", online}}}};
+  bo.scene = [&](sim::SimWorld& w) -> Status {
+    auto placed =
+        placeProbeTipClear(w, {start.x(), start.y()}, 30.0, path, std::max(zoom_from, zoom_to));
+    return placed ? Status() : placed.error();
+  };
+  auto bench = openSimBench(ctx.config, ctx.seed, bo);
+  if (!bench) {
+    return bench.error();
+  }
+  SimBench& b = *bench;
+  auto j = b.session->ensureJacobian("fine", "probe");
+  if (!j) {
+    return j.error().withContext("online-calibration: the session's Jacobian");
+  }
+  ZoomServoRun r;
+  r.j_before = *j;
+  r.j_before_true = trueProbeJacobian(*b.world);
+  auto t0 = b.truthTipPx();
+  if (!t0) {
+    return makeError(ErrorCode::Internal, "online-calibration: the tip is not in the fine view");
+  }
+  const Eigen::Vector2d target = Eigen::Vector2d(t0->u_px, t0->v_px) + Eigen::Vector2d(step, 0.0);
+  std::optional<double> t_servo0;
+  bool zoom_sent = false;
+  RunToEndOptions ro;
+  ro.progress = [&](double f, const std::string&) {
+    if (ctx.progress) {
+      ctx.progress(0.5 * f + (online ? 0.0 : 0.5), online ? "servo, online" : "servo, fixed");
+    }
+  };
+  ro.on_tick = [&](const Snapshot& snap) -> Status {
+    if (snap.task.phase != TaskPhase::Running || !snap.task.telemetry.count("target_u_px")) {
+      return {};
+    }
+    if (!t_servo0) {
+      t_servo0 = snap.t_s;
+    }
+    if (!zoom_sent && snap.t_s - *t_servo0 >= zoom_at - 1e-9) {
+      b.engine().pushCommand(SetZoomCommand{zoom_to});
+      zoom_sent = true;
+      r.t_zoom_cmd_s = snap.t_s;
+    }
+    ZoomServoRow row;
+    row.t_s = snap.t_s;
+    auto tip = b.truthTipPx();
+    row.error_px = tip ? (Eigen::Vector2d(tip->u_px, tip->v_px) - target).norm() : 1e9;
+    row.zoom_moving = snap.optics && snap.optics->zoom_moving;
+    if (r.t_zoom_cmd_s && snap.t_s > *r.t_zoom_cmd_s && !row.zoom_moving && !r.t_stop_s) {
+      r.t_stop_s = snap.t_s;
+    }
+    auto cam = snap.cameras.find("fine");
+    row.new_frame = cam != snap.cameras.end() && cam->second.new_this_tick && cam->second.frame;
+    row.after_stop =
+        row.new_frame && r.t_stop_s && toSeconds(cam->second.frame->timestamp) >= *r.t_stop_s;
+    auto est = [&](const char* k) {
+      auto it = snap.estimators.find(std::string("online.") + k);
+      return it == snap.estimators.end() ? std::numeric_limits<double>::quiet_NaN() : it->second;
+    };
+    row.M_est = est("M");
+    row.M_sd = est("M_sd");
+    row.prediction_error_px = est("prediction_error_px");
+    row.M_true = b.world->cameraTruth("fine").M;
+    r.rows.push_back(row);
+    return {};
+  };
+  auto st = b.session->run("servo",
+                           {{"u_px", target.x()},
+                            {"v_px", target.y()},
+                            {"finish_when_settled", false},
+                            {"timeout_s", timeout}},
+                           ro);
+  if (!st) {
+    return st.error();
+  }
+  if (Status s = safetyStatus(*b.engine().latestSnapshot()); !s) {
+    return s;
+  }
+  r.task_message = st->message;
+  auto snap = b.engine().latestSnapshot();
+  for (const auto& e : snap->recent_events) {
+    if (e.type == "online_calibration_converged") {
+      ++r.converged_events;
+      r.converged_frames_event = e.details.value("frames_after_stop", -1);
+    }
+  }
+  auto ja = snap->jacobians.find({"fine", "probe"});
+  r.j_after = ja != snap->jacobians.end() ? ja->second : r.j_before;
+  r.j_after_true = trueProbeJacobian(*b.world);
+  return r;
+}
+
+/// Seconds after the zoom stopped until the true error stays within tol_px to the end (0: it held
+/// all along); nullopt when it never does or the zoom never stopped.
+std::optional<double> settleAfterStop(const ZoomServoRun& r, double tol_px) {
+  if (!r.t_stop_s || r.rows.empty()) {
+    return std::nullopt;
+  }
+  std::optional<double> t_in;
+  for (auto it = r.rows.rbegin(); it != r.rows.rend() && it->error_px <= tol_px; ++it) {
+    t_in = it->t_s;
+  }
+  if (!t_in) {
+    return std::nullopt;
+  }
+  return std::max(0.0, *t_in - *r.t_stop_s);
+}
+
+double maxErrorAfterStop(const ZoomServoRun& r) {
+  double m = 0.0;
+  for (const auto& row : r.rows) {
+    if (r.t_stop_s && row.t_s >= *r.t_stop_s) {
+      m = std::max(m, row.error_px);
+    }
+  }
+  return m;
+}
+
+Expected<ExperimentOutcome> runServoDuringZoom(ExperimentContext& ctx) {
+  auto on = runZoomServo(ctx, true);
+  if (!on) {
+    return on.error().withContext("online-calibration (online)");
+  }
+  auto fixed = runZoomServo(ctx, false);
+  if (!fixed) {
+    return fixed.error().withContext("online-calibration (fixed calibration)");
+  }
+  constexpr double kTolPx = 1.0;
+  const auto settle_on = settleAfterStop(*on, kTolPx);
+  const auto settle_fixed = settleAfterStop(*fixed, kTolPx);
+  // The online estimate of M, frame by frame after the stop (converge_frames_after_stop).
+  std::vector<Iteration> m_rows;
+  double pred_sum = 0.0;
+  int pred_n = 0;
+  for (const auto& row : on->rows) {
+    if (!row.new_frame) {
+      continue;
+    }
+    Iteration it;
+    it.t_s = row.t_s;
+    it.after_stop = row.after_stop;
+    it.M_est = row.M_est;
+    it.M_true = row.M_true;
+    m_rows.push_back(it);
+  }
+  const std::size_t tail = std::min<std::size_t>(kFinalWindow, on->rows.size());
+  for (std::size_t i = on->rows.size() - tail; i < on->rows.size(); ++i) {
+    if (on->rows[i].new_frame && std::isfinite(on->rows[i].prediction_error_px)) {
+      pred_sum += on->rows[i].prediction_error_px;
+      ++pred_n;
+    }
+  }
+  const auto conv = convergeFramesAfterStop(m_rows);
+  const ZoomServoRow& last = on->rows.back();
+  auto json = [](const std::optional<double>& v) {
+    return v ? nlohmann::json(*v) : nlohmann::json(nullptr);
+  };
+  ExperimentOutcome out;
+  out.metrics = {
+      {"settle_after_stop_s", json(settle_on)},
+      {"max_error_after_stop_px", maxErrorAfterStop(*on)},
+      {"final_error_px", on->rows.back().error_px},
+      {"fixed_settle_after_stop_s", json(settle_fixed)},
+      {"fixed_max_error_after_stop_px", maxErrorAfterStop(*fixed)},
+      {"fixed_final_error_px", fixed->rows.back().error_px},
+      {"converge_frames_after_stop", conv ? nlohmann::json(*conv) : nullptr},
+      {"online_installs", on->converged_events},
+      {"M_final", numberOrNull(last.M_est)},
+      {"M_sd_final", numberOrNull(last.M_sd)},
+      {"magnification_error_pct",
+       numberOrNull(100.0 * std::abs(last.M_est - last.M_true) / last.M_true)},
+      {"final_prediction_error_px",
+       pred_n > 0 ? nlohmann::json(pred_sum / pred_n) : nlohmann::json(nullptr)},
+      {"jacobian_error_pct", jacobianErrorPct(on->j_after, on->j_after_true)},
+      {"jacobian_error_before_pct", jacobianErrorPct(on->j_before, on->j_before_true)},
+      {"fixed_jacobian_error_pct", jacobianErrorPct(fixed->j_after, fixed->j_after_true)},
+      {"zoom_move_s", on->t_stop_s && on->t_zoom_cmd_s
+                          ? nlohmann::json(*on->t_stop_s - *on->t_zoom_cmd_s)
+                          : nlohmann::json(nullptr)}};
+  out.ground_truth = {{"M_before", on->rows.front().M_true},
+                      {"M_after", last.M_true},
+                      {"jacobian_true_before_px_per_um", jacobianToJson(on->j_before_true)},
+                      {"jacobian_true_after_px_per_um", jacobianToJson(on->j_after_true)},
+                      {"jacobian_online_px_per_um", jacobianToJson(on->j_after)},
+                      {"jacobian_fixed_px_per_um", jacobianToJson(fixed->j_after)},
+                      {"tolerance_px", kTolPx},
+                      {"zoom_from", ctx.params.number("zoom_from")},
+                      {"zoom_to", ctx.params.number("zoom_to")}};
+  if (ctx.run) {
+    if (Status s =
+            ctx.run->writeJson("servo-during-zoom.json",
+                               {{"metrics", out.metrics}, {"ground_truth", out.ground_truth}});
+        !s) {
+      return s;
+    }
+  }
+  out.passed = settle_on.has_value() && on->converged_events > 0;
+  return out;
+}
+
+Expected<ExperimentOutcome> runOnlineCalibrationMode(ExperimentContext& ctx) {
+  if (ctx.params.text("mode") == "servo-during-zoom") {
+    return runServoDuringZoom(ctx);
+  }
+  return runOnlineCalibration(ctx);
+}
 }  // namespace
 
 void registerOnlineCalibrationExperiment(ExperimentRegistry& registry) {
@@ -567,6 +885,33 @@ void registerOnlineCalibrationExperiment(ExperimentRegistry& registry) {
   e.name = "online-calibration";
   e.summary = "online RLS projection estimate on a circling sphere through a zoom step (5.2.2)";
   e.params = {
+      {"mode",
+       ParamType::Text,
+       "circle",
+       0,
+       0,
+       {"circle", "servo-during-zoom"},
+       "",
+       "circle: the thesis's 5.2.2 (a sphere circling on the sample stage, the full projection "
+       "RLS); servo-during-zoom: a servo step of the probe while the zoom turns, the engine's "
+       "online recalibration against a fixed calibration"},
+      {"step_px", ParamType::Number, 100.0, 5.0, 600.0, {}, "px", "servo-during-zoom: the step"},
+      {"zoom_at_s",
+       ParamType::Number,
+       0.1,
+       0.0,
+       10.0,
+       {},
+       "s",
+       "servo-during-zoom: the zoom command after the servo's start"},
+      {"timeout_s",
+       ParamType::Number,
+       3.0,
+       0.5,
+       60.0,
+       {},
+       "s",
+       "servo-during-zoom: how long the servo runs (it holds the target to the end)"},
       {"zoom_from",
        ParamType::Number,
        0.9,
@@ -608,7 +953,7 @@ void registerOnlineCalibrationExperiment(ExperimentRegistry& registry) {
        "arriving, and the short memory then forgets what the estimate lagged behind"},
   };
   e.validate = validateOnlineCalibration;
-  e.run = runOnlineCalibration;
+  e.run = runOnlineCalibrationMode;
   (void)registry.add(std::move(e));
 }
 

@@ -10,6 +10,7 @@
 #include "app/Version.h"
 #include "app/session/CalibrationKeeper.h"
 #include "app/session/Config.h"
+#include "app/session/OnlineRecalibration.h"
 #include "core/perception/CompositePerception.h"
 #include "core/perception/GripperPipeline.h"
 #include "core/perception/ProbeTipPipeline.h"
@@ -37,6 +38,9 @@ struct SessionSettings {
   /// and their tests pass either way.
   bool tick_on_frame = false;
   double tick_phase_s = 0.0;  ///< lockstep: after the arrival (the bench's transfer delay)
+  /// Online recalibration of the probe camera's Jacobian through a zoom change
+  /// (OnlineRecalibration.h), when that camera follows the zoom.
+  bool online_calibration = true;
 };
 
 Status badSetting(const std::string& key, const nlohmann::json& v, const std::string& want) {
@@ -72,11 +76,11 @@ Expected<SessionSettings> readSettings(const nlohmann::json& config) {
         }
         s.zoomed_cameras.push_back(c.get<std::string>());
       }
-    } else if (k == "tick_on_frame") {
+    } else if (k == "tick_on_frame" || k == "online_calibration") {
       if (!v.is_boolean()) {
         return badSetting(k, v, "true or false");
       }
-      s.tick_on_frame = v.get<bool>();
+      (k == "tick_on_frame" ? s.tick_on_frame : s.online_calibration) = v.get<bool>();
     } else if (k == "tick_phase_s") {
       if (!v.is_number() || !std::isfinite(v.get<double>()) || v.get<double>() < 0.0 ||
           v.get<double>() >= 1.0) {
@@ -102,7 +106,7 @@ Expected<SessionSettings> readSettings(const nlohmann::json& config) {
                        "config: session." + k +
                            " is not a setting (known: tick_camera, probe_camera, probe_stage, "
                            "zoomed_cameras, force_warn_fraction, force_stop_fraction, retract_um, "
-                           "braking_margin, tick_on_frame, tick_phase_s)");
+                           "braking_margin, tick_on_frame, tick_phase_s, online_calibration)");
     }
   }
   if (s.force_warn_fraction > s.force_stop_fraction) {
@@ -289,6 +293,23 @@ Status Session::build(const nlohmann::json& config, SessionOptions options) {
   m_keeper = std::make_shared<CalibrationKeeper>(m_store, std::move(keys), settings->zoomed_cameras,
                                                  kVersion);
   ec.estimators.push_back(m_keeper);
+  // Online recalibration of the probe camera through a zoom change (after the keeper: its
+  // zoom-ratio scaling is an approximation the online estimate replaces).
+  auto cam = m_devices.cameras.find(m_probe_camera);
+  if (settings->online_calibration && m_options.track_probe && cam != m_devices.cameras.end() &&
+      cam->second && m_devices.zoomFocus) {
+    OnlineRecalibrationConfig oc;
+    oc.camera = m_probe_camera;
+    oc.stage = m_probe_stage;
+    oc.pixel_um = cam->second->pixelSizeUm();
+    oc.width_px = cam->second->widthPx();
+    oc.height_px = cam->second->heightPx();
+    auto online = OnlineRecalibration::create(oc);
+    if (!online) {
+      return online.error().withContext("online recalibration");
+    }
+    ec.estimators.push_back(*online);
+  }
   ec.extra_sample = m_options.extra_sample;
   m_engine = std::make_unique<Engine>(m_devices, ec, *perception, m_record);
   if (Status s = m_engine->initialize(); !s) {

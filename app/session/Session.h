@@ -11,6 +11,9 @@
 //   - the calibration store and its keeper (the Jacobian of every camera and stage at the zoom
 //     now, loaded at start and after every zoom change, with a fallback to the nearest zoom that
 //     says so; every accepted calibration saved),
+//   - the online recalibration of the probe camera (OnlineRecalibration.h; config
+//     session.online_calibration, default true): the magnification re-estimated from the probe tip
+//     and the encoders while and after the zoom turns, its Jacobian installed once converged,
 //   - the session record (a run folder: config.json with the program's version and commit,
 //     events.jsonl, samples.csv).
 //

@@ -199,6 +199,13 @@ TaskStep ServoTask::servo(const TaskContext& ctx) {
   const std::size_t n_axes =
       ctx.stages.latest(m_config.stage).value_or(std::vector<double>{}).size();
   std::vector<double> zero(n_axes, 0.0);
+  // The engine's Jacobian now: one installed while the task runs (the online recalibration after a
+  // zoom change, the calibration keeper) replaces the one the task started with.
+  if (auto jit = ctx.jacobians.find({m_config.camera, m_config.stage});
+      jit != ctx.jacobians.end() && jit->second.cols() == m_jacobian.cols() &&
+      jit->second.allFinite() && !jit->second.isApprox(m_jacobian, 1e-12)) {
+    m_jacobian = jit->second;
+  }
   auto fit = ctx.perception.features.find(m_config.feature);
   std::optional<Eigen::Vector2d> s;
   if (fit != ctx.perception.features.end()) {

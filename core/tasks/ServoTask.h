@@ -5,8 +5,10 @@
 // adding the stage's encoder motion since the frame's exposure, mapped through the Jacobian.
 // The Jacobian is the engine's (calibration store, calibration task); when the engine has none for
 // this camera and stage, the task first measures one by a bootstrap of small moves
-// (JacobianBootstrap), installs it, and then servoes. Telemetry: target_u_px/v_px, measured_*,
-// predicted_*, error_px, settled (0/1), v<i>_um_s, v_max_um_s. Engine thread only.
+// (JacobianBootstrap), installs it, and then servoes. A Jacobian the engine installs while the task
+// runs (the online recalibration through a zoom change) is used from the next step. Telemetry:
+// target_u_px/v_px, measured_*, predicted_*, error_px, settled (0/1), v<i>_um_s, v_max_um_s. Engine
+// thread only.
 #pragma once
 
 #include <deque>

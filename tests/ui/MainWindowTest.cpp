@@ -7,6 +7,7 @@
 #include <cmath>
 #include <optional>
 
+#include <Eigen/SVD>
 #include <gtest/gtest.h>
 
 #include <QAction>
@@ -244,6 +245,60 @@ TEST_F(MainWindowTest, ZoomBoxDrivesTheZoomAndABadZoomIsRefused) {
   EXPECT_TRUE(refused);
   EXPECT_NEAR(rig->world->zoomNow(), 2.0, 1e-9);
   EXPECT_DOUBLE_EQ(zoom->value(), 2.0);
+}
+
+// The status panel shows the engine's online estimate of M (app/session/OnlineRecalibration.h)
+// and its state through a zoom change: converging while the zoom turns, converged (its Jacobian
+// installed) a few frames after it stopped, with no recalibration. The estimate is the ratio of the
+// magnifications times the bootstrap's M: the ratio is checked against the simulator's within
+// three of the standard deviations the panel shows.
+TEST_F(MainWindowTest, StatusShowsTheOnlineMagnificationThroughAZoomChange) {
+  auto* numbers = window->findChild<QLabel*>(QStringLiteral("status_numbers"));
+  ASSERT_NE(numbers, nullptr);
+  // The tip 300 um (77 px) right of the image centre: the zoom moves its image by (k - 1) times
+  // that lever, which is what tells k while nothing moves.
+  std::vector<double> target = rig->world->stageTruthUm("probe");
+  target[0] += 300.0;
+  bridge->moveStage(QStringLiteral("probe"), target);
+  for (int i = 0; i < 60 && std::abs(rig->world->stageTruthUm("probe")[0] - target[0]) > 0.2; ++i) {
+    step(2);
+  }
+  step(15);
+  auto online = [this](const char* k) {
+    auto it = bridge->snapshot()->estimators.find(std::string("online.") + k);
+    return it == bridge->snapshot()->estimators.end() ? std::nan("") : it->second;
+  };
+  EXPECT_EQ(online("state"), 2.0);
+  EXPECT_TRUE(numbers->text().contains(QStringLiteral("(online: converged)")))
+      << numbers->text().toStdString();
+  const double m0 = online("M");
+  const double m0_true = rig->world->cameraTruth("fine").M;
+  bridge->setZoom(1.5);
+  step(3);
+  EXPECT_EQ(online("state"), 1.0);
+  EXPECT_TRUE(numbers->text().contains(QStringLiteral("(online: converging)")))
+      << numbers->text().toStdString();
+  for (int i = 0; i < 90 && online("state") != 2.0; ++i) {
+    step(1);
+  }
+  ASSERT_EQ(online("state"), 2.0) << numbers->text().toStdString();
+  ASSERT_TRUE(bridge->snapshot()->optics);
+  EXPECT_FALSE(bridge->snapshot()->optics->zoom_moving);
+  const double m = online("M");
+  const double sd = online("M_sd");
+  const double m_true = rig->world->cameraTruth("fine").M;
+  EXPECT_NEAR(m_true, 1.8, 1e-9);
+  EXPECT_NEAR(m / m0, m_true / m0_true, 3.0 * sd / m + 1e-4);
+  EXPECT_TRUE(numbers->text().contains(
+      QStringLiteral("M %1 +- %2 (online: converged)").arg(m, 0, 'f', 4).arg(sd, 0, 'f', 4)))
+      << numbers->text().toStdString();
+  // Installed: the engine's Jacobian is the online estimate's.
+  auto j = bridge->snapshot()->jacobians.find({"fine", "probe"});
+  ASSERT_NE(j, bridge->snapshot()->jacobians.end());
+  const double m_j = Eigen::JacobiSVD<Eigen::Matrix2d>(Eigen::Matrix2d(j->second.leftCols<2>()))
+                         .singularValues()(0) *
+                     rig->world->cameraTruth("fine").pixel_um;
+  EXPECT_NEAR(m_j, m, 1e-9 * m);
 }
 
 TEST_F(MainWindowTest, PushModeTakesASphereThenItsTargetAndStartsThePush) {

@@ -1,0 +1,219 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+#include "core/estimation/ZoomScale.h"
+
+#include <cmath>
+#include <limits>
+#include <string>
+
+#include "devices/api/Checks.h"
+
+namespace umanip::est {
+
+namespace {
+
+constexpr const char* kWho = "zoom scale";
+
+Status checkUnitInterval(const char* field, double v) {
+  if (std::isfinite(v) && v > 0.0 && v <= 1.0) {
+    return {};
+  }
+  return makeError(ErrorCode::InvalidArgument,
+                   std::string(kWho) + ": " + field + "=" + formatNumber(v) + " is outside (0, 1]");
+}
+
+Status checkAtLeast(const char* field, int v, int lo) {
+  if (v >= lo) {
+    return {};
+  }
+  return makeError(ErrorCode::InvalidArgument, std::string(kWho) + ": " + field + "=" +
+                                                   std::to_string(v) +
+                                                   " must be >= " + std::to_string(lo));
+}
+
+}  // namespace
+
+Expected<ZoomScaleEstimator> ZoomScaleEstimator::create(const ZoomScaleOptions& o) {
+  for (auto [name, v] :
+       {std::pair{"detector_sd_px", o.detector_sd_px}, std::pair{"error_max_px", o.error_max_px},
+        std::pair{"rel_sd_max", o.rel_sd_max}}) {
+    if (Status s = checkPositive(kWho, name, v); !s) {
+      return s;
+    }
+  }
+  if (Status s = checkNonNegative(kWho, "delta", o.delta); !s) {
+    return s;
+  }
+  if (Status s = checkUnitInterval("lambda", o.lambda); !s) {
+    return s;
+  }
+  if (Status s = checkUnitInterval("lambda_moving", o.lambda_moving); !s) {
+    return s;
+  }
+  if (Status s = checkAtLeast("hold_updates", o.hold_updates, 0); !s) {
+    return s;
+  }
+  if (Status s = checkAtLeast("anchor_frames", o.anchor_frames, 1); !s) {
+    return s;
+  }
+  if (Status s = checkAtLeast("min_frames", o.min_frames, 1); !s) {
+    return s;
+  }
+  return ZoomScaleEstimator(o);
+}
+
+void ZoomScaleEstimator::restartRls(double k0) {
+  // delta > 0 keeps R + D invertible before the first frame; a zero delta is allowed (the first
+  // update then needs a lever, or it is refused and the state stays).
+  auto r = Rls::create(1, 2, Eigen::VectorXd::Constant(1, k0), m_opt.delta);
+  m_rls = std::move(*r);  // sizes and values were checked by create()
+}
+
+Status ZoomScaleEstimator::setReference(const Eigen::MatrixXd& j0, const Eigen::Vector2d& o) {
+  if (j0.rows() != 2 || j0.cols() < 1 || !j0.allFinite() || !o.allFinite()) {
+    return makeError(ErrorCode::InvalidArgument,
+                     std::string(kWho) +
+                         ": the reference Jacobian must be a finite 2 x n matrix "
+                         "and the image centre finite");
+  }
+  m_j0 = j0;
+  m_o = o;
+  m_b0.reset();
+  m_b0_sum.setZero();
+  m_b0_n = 0;
+  m_b0_var = 0.0;
+  m_lever2 = 0.0;
+  m_rls.reset();
+  m_state = ZoomScaleState::Anchoring;
+  m_episode = false;
+  m_hold_left = 0;
+  m_after_stop = 0;
+  m_recent_errors.clear();
+  return {};
+}
+
+void ZoomScaleEstimator::setZoomMoving(bool moving) {
+  if (moving) {
+    m_hold_left = 0;
+    m_after_stop = 0;
+    m_recent_errors.clear();
+    if (m_state != ZoomScaleState::Anchoring) {
+      m_state = ZoomScaleState::Converging;
+    }
+    m_episode = true;
+  } else if (m_moving) {
+    m_hold_left = m_opt.hold_updates;
+  }
+  m_moving = moving;
+}
+
+double ZoomScaleEstimator::k() const noexcept {
+  return m_rls ? m_rls->theta()(0) : 1.0;
+}
+
+double ZoomScaleEstimator::kSd() const noexcept {
+  if (!m_rls || m_rls->updates() == 0) {
+    return std::numeric_limits<double>::infinity();
+  }
+  const double info = m_rls->information()(0, 0) + m_rls->delta()(0);
+  if (!(info > 0.0) || !(m_lever2 > 0.0)) {
+    return std::numeric_limits<double>::infinity();
+  }
+  const double kk = k();
+  return std::sqrt(m_opt.detector_sd_px * m_opt.detector_sd_px / info +
+                   kk * kk * m_b0_var / m_lever2);
+}
+
+std::optional<Eigen::Vector2d> ZoomScaleEstimator::predictPx(const Eigen::VectorXd& p) const {
+  if (!m_b0 || p.size() != m_j0.cols()) {
+    return std::nullopt;
+  }
+  return m_o + k() * (m_j0 * p + *m_b0 - m_o);
+}
+
+Expected<ZoomScaleStep> ZoomScaleEstimator::update(const Eigen::VectorXd& p,
+                                                   const Eigen::Vector2d& u, bool after_stop) {
+  if (m_j0.size() == 0) {
+    return makeError(ErrorCode::InvalidState, std::string(kWho) + ": no reference Jacobian yet");
+  }
+  if (p.size() != m_j0.cols() || !p.allFinite() || !u.allFinite()) {
+    return makeError(ErrorCode::InvalidArgument, std::string(kWho) + ": the encoders must have " +
+                                                     std::to_string(m_j0.cols()) +
+                                                     " finite entries and the image point be "
+                                                     "finite");
+  }
+  ZoomScaleStep st;
+  if (m_state == ZoomScaleState::Anchoring) {
+    // The offset is measured with the optics still at the reference magnification only.
+    if (m_moving || m_episode) {
+      m_b0_sum.setZero();
+      m_b0_n = 0;
+      m_episode = m_moving;
+      return st;
+    }
+    m_b0_sum += u - m_j0 * p;
+    if (++m_b0_n >= m_opt.anchor_frames) {
+      m_b0 = m_b0_sum / m_b0_n;
+      m_b0_var = m_opt.detector_sd_px * m_opt.detector_sd_px / m_b0_n;
+      restartRls(1.0);
+      m_state = ZoomScaleState::Converged;  // the reference holds until the zoom moves
+    }
+    return st;
+  }
+  const Eigen::Vector2d phi_v = m_j0 * p + *m_b0 - m_o;
+  const Eigen::MatrixXd phi = phi_v.transpose();  // 1 x 2: n = 1 parameter, m = 2 outputs
+  const double lambda = m_moving || m_hold_left > 0 ? m_opt.lambda_moving : m_opt.lambda;
+  auto r = m_rls->update(phi, u - m_o, lambda);
+  if (!r) {
+    return r.error().withContext(kWho);
+  }
+  if (!m_moving && m_hold_left > 0) {
+    --m_hold_left;
+  }
+  m_lever2 = phi_v.squaredNorm();
+  st.used = true;
+  st.lambda = lambda;
+  st.prediction_error_px = r->prior_error.norm();
+  if (m_state == ZoomScaleState::Converging && !m_moving && after_stop) {
+    ++m_after_stop;
+    m_recent_errors.push_back(st.prediction_error_px);
+    while (static_cast<int>(m_recent_errors.size()) > m_opt.min_frames) {
+      m_recent_errors.pop_front();
+    }
+    bool small = static_cast<int>(m_recent_errors.size()) == m_opt.min_frames;
+    for (double e : m_recent_errors) {
+      small = small && e <= m_opt.error_max_px;
+    }
+    if (small && kSd() <= m_opt.rel_sd_max * std::abs(k())) {
+      m_state = ZoomScaleState::Converged;
+      m_episode = false;
+      st.converged_now = true;
+    }
+  }
+  return st;
+}
+
+Eigen::MatrixXd ZoomScaleEstimator::rebase() {
+  const double kk = k();
+  m_j0 = kk * m_j0;
+  if (m_b0) {
+    m_b0 = m_o + kk * (*m_b0 - m_o);
+    m_b0_var *= kk * kk;
+    m_lever2 *= kk * kk;
+  }
+  // The information about k carries over, rescaled: k' = k / kk and the lever grew by kk, so
+  // R(k') = kk^2 R(k) (sd(k) / k is unchanged).
+  const double info = m_rls ? m_rls->information()(0, 0) : 0.0;
+  restartRls(1.0);
+  if (info > 0.0) {
+    // Seed the fresh estimator with the equivalent of that information at k = 1 (one synthetic
+    // sample whose lever carries it), so sd(k) stays what it was rather than jumping to the prior.
+    const double lever = std::sqrt(info) * std::abs(kk);
+    Eigen::MatrixXd phi(1, 2);
+    phi << lever, 0.0;
+    (void)m_rls->update(phi, Eigen::Vector2d(lever, 0.0), 1.0);
+  }
+  m_recent_errors.clear();
+  return m_j0;
+}
+
+}  // namespace umanip::est
