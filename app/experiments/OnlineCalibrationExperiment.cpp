@@ -695,8 +695,14 @@ Expected<ZoomServoRun> runZoomServo(ExperimentContext& ctx, bool online) {
     return makeError(ErrorCode::Internal, "online-calibration: the tip is not in the fine view");
   }
   const Eigen::Vector2d target = Eigen::Vector2d(t0->u_px, t0->v_px) + Eigen::Vector2d(step, 0.0);
+  // Half a second with the tip still after the bootstrap (the online estimate anchors on it), in
+  // both variants alike.
+  if (Status s = b.session->tick(15); !s) {
+    return s;
+  }
   std::optional<double> t_servo0;
   bool zoom_sent = false;
+  bool seen_moving = false;
   RunToEndOptions ro;
   ro.progress = [&](double f, const std::string&) {
     if (ctx.progress) {
@@ -720,7 +726,8 @@ Expected<ZoomServoRun> runZoomServo(ExperimentContext& ctx, bool online) {
     auto tip = b.truthTipPx();
     row.error_px = tip ? (Eigen::Vector2d(tip->u_px, tip->v_px) - target).norm() : 1e9;
     row.zoom_moving = snap.optics && snap.optics->zoom_moving;
-    if (r.t_zoom_cmd_s && snap.t_s > *r.t_zoom_cmd_s && !row.zoom_moving && !r.t_stop_s) {
+    seen_moving = seen_moving || (r.t_zoom_cmd_s && row.zoom_moving);
+    if (seen_moving && !row.zoom_moving && !r.t_stop_s) {
       r.t_stop_s = snap.t_s;
     }
     auto cam = snap.cameras.find("fine");

@@ -91,7 +91,17 @@ Status ZoomScaleEstimator::setReference(const Eigen::MatrixXd& j0, const Eigen::
   return {};
 }
 
+void ZoomScaleEstimator::finishAnchor() {
+  m_b0 = m_b0_sum / m_b0_n;
+  m_b0_var = m_opt.detector_sd_px * m_opt.detector_sd_px / m_b0_n;
+  restartRls(1.0);
+  m_state = ZoomScaleState::Converged;  // the reference holds until the zoom moves
+}
+
 void ZoomScaleEstimator::setZoomMoving(bool moving) {
+  if (moving && m_state == ZoomScaleState::Anchoring && m_b0_n > 0 && !m_episode) {
+    finishAnchor();  // the zoom starts before anchor_frames: anchor on what was seen (sd counts)
+  }
   if (moving) {
     m_hold_left = 0;
     m_after_stop = 0;
@@ -152,10 +162,7 @@ Expected<ZoomScaleStep> ZoomScaleEstimator::update(const Eigen::VectorXd& p,
     }
     m_b0_sum += u - m_j0 * p;
     if (++m_b0_n >= m_opt.anchor_frames) {
-      m_b0 = m_b0_sum / m_b0_n;
-      m_b0_var = m_opt.detector_sd_px * m_opt.detector_sd_px / m_b0_n;
-      restartRls(1.0);
-      m_state = ZoomScaleState::Converged;  // the reference holds until the zoom moves
+      finishAnchor();
     }
     return st;
   }

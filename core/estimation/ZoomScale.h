@@ -17,7 +17,10 @@
 //
 // Life cycle:
 //   Anchoring  a new reference Jacobian J0 (a calibration, a bootstrap): b0 is the mean of
-//              u - J0 p over anchor_frames frames with the optics still; k = 1.
+//              u - J0 p over anchor_frames frames with the optics still; k = 1. A zoom motion
+//              that starts earlier ends it on the frames seen so far (their fewer frames count in
+//              sd(k)); one that starts before any frame leaves it anchoring after the stop, on a
+//              reference that no longer holds (not detected: the next Jacobian installed fixes it).
 //   Tracking   k by the RLS: lambda while the optics are still, lambda_moving while the zoom turns
 //              and for hold_updates updates after it stopped (frames exposed while it turned are
 //              still arriving); the state is Converging from the first zoom motion until the
@@ -105,6 +108,7 @@ class ZoomScaleEstimator {
  private:
   explicit ZoomScaleEstimator(ZoomScaleOptions o) : m_opt(o) {}
   void restartRls(double k0);
+  void finishAnchor();
 
   ZoomScaleOptions m_opt;
   Eigen::MatrixXd m_j0;
