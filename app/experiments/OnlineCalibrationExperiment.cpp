@@ -673,9 +673,19 @@ Expected<ZoomServoRun> runZoomServo(ExperimentContext& ctx, bool online) {
   bo.run = online ? ctx.run : nullptr;
   bo.config_patch = {
       {"session", {{"zoomed_cameras", nlohmann::json::array()}, {"online_calibration", online}}}};
+  // The path clear of spheres at zoom_to too: there its image points are start + d, which at
+  // zoom_from lie 1 / ratio as far from the centre (the clearance scaled the same way).
+  const double ratio = zoom_to / zoom_from;
+  const std::size_t n_path = path.size();
+  for (std::size_t i = 0; i < n_path; ++i) {
+    const Eigen::Vector2d at_to = start + Eigen::Vector2d(path[i].u_px, path[i].v_px);
+    const Eigen::Vector2d at_from = centre + (at_to - centre) / ratio - start;
+    path.push_back({at_from.x(), at_from.y()});
+  }
+  const double clear_px = 30.0 * std::max(1.0, 1.0 / ratio);
   bo.scene = [&](sim::SimWorld& w) -> Status {
     auto placed =
-        placeProbeTipClear(w, {start.x(), start.y()}, 30.0, path, std::max(zoom_from, zoom_to));
+        placeProbeTipClear(w, {start.x(), start.y()}, clear_px, path, std::max(zoom_from, zoom_to));
     return placed ? Status() : placed.error();
   };
   auto bench = openSimBench(ctx.config, ctx.seed, bo);

@@ -35,7 +35,7 @@ Status checkAtLeast(const char* field, int v, int lo) {
 Expected<ZoomScaleEstimator> ZoomScaleEstimator::create(const ZoomScaleOptions& o) {
   for (auto [name, v] :
        {std::pair{"detector_sd_px", o.detector_sd_px}, std::pair{"error_max_px", o.error_max_px},
-        std::pair{"rel_sd_max", o.rel_sd_max}}) {
+        std::pair{"rel_sd_max", o.rel_sd_max}, std::pair{"outlier_px", o.outlier_px}}) {
     if (Status s = checkPositive(kWho, name, v); !s) {
       return s;
     }
@@ -53,6 +53,9 @@ Expected<ZoomScaleEstimator> ZoomScaleEstimator::create(const ZoomScaleOptions& 
     return s;
   }
   if (Status s = checkAtLeast("anchor_frames", o.anchor_frames, 1); !s) {
+    return s;
+  }
+  if (Status s = checkAtLeast("max_rejected", o.max_rejected, 1); !s) {
     return s;
   }
   if (Status s = checkAtLeast("min_frames", o.min_frames, 1); !s) {
@@ -87,6 +90,7 @@ Status ZoomScaleEstimator::setReference(const Eigen::MatrixXd& j0, const Eigen::
   m_episode = false;
   m_hold_left = 0;
   m_after_stop = 0;
+  m_rejected_in_row = 0;
   m_recent_errors.clear();
   return {};
 }
@@ -169,6 +173,18 @@ Expected<ZoomScaleStep> ZoomScaleEstimator::update(const Eigen::VectorXd& p,
   const Eigen::Vector2d phi_v = m_j0 * p + *m_b0 - m_o;
   const Eigen::MatrixXd phi = phi_v.transpose();  // 1 x 2: n = 1 parameter, m = 2 outputs
   const double lambda = m_moving || m_hold_left > 0 ? m_opt.lambda_moving : m_opt.lambda;
+  if (m_state == ZoomScaleState::Converged && !m_moving && m_hold_left == 0) {
+    const double e = (u - m_o - k() * phi_v).norm();
+    if (e > m_opt.outlier_px) {
+      st.rejected = true;
+      st.prediction_error_px = e;
+      if (++m_rejected_in_row >= m_opt.max_rejected) {
+        (void)setReference(jacobian(), m_o);  // anchor again on what the image says now
+      }
+      return st;
+    }
+  }
+  m_rejected_in_row = 0;
   auto r = m_rls->update(phi, u - m_o, lambda);
   if (!r) {
     return r.error().withContext(kWho);

@@ -32,6 +32,8 @@
 // rebase() makes k J0 and o + k (b0 - o) the new reference (k = 1): the caller installs k J0 as the
 // Jacobian.
 //
+// Outliers: with the optics still and the estimate converged, a frame whose a-priori error is
+// above outlier_px is not used (after max_rejected in a row the offset is anchored again).
 // Assumptions (stated, not checked): the zoom is paracentric (it scales about the image centre o)
 // and changes neither the rotation nor the tool's place; lens distortion is neglected. A zoom
 // whose centre is off by d px biases k by about (k - 1) d / lever.
@@ -54,10 +56,15 @@ struct ZoomScaleOptions {
   double lambda_moving = 0.1;   ///< while the zoom turns, (0, 1]
   int hold_updates = 2;         ///< updates at lambda_moving after the zoom stopped, >= 0
   double delta = 1e-3;          ///< prior weight on k (px^2 of lever), >= 0
-  int anchor_frames = 10;       ///< frames averaged for b0, >= 1
+  int anchor_frames = 20;       ///< frames averaged for b0, >= 1
   int min_frames = 2;           ///< frames after the stop in the convergence rule, >= 1
   double error_max_px = 0.4;    ///< a-priori prediction error bound of the rule, > 0
-  double rel_sd_max = 1e-3;     ///< sd(k) / k bound of the rule, > 0
+  double rel_sd_max = 2e-3;     ///< sd(k) / k bound of the rule, > 0
+  /// With the optics still and the estimate converged, a frame predicted worse than this (px) is
+  /// an outlier (a sphere against the tool corrupts its detection) and not used; after
+  /// max_rejected of them in a row the offset is anchored again (the tool moved on its own).
+  double outlier_px = 1.5;
+  int max_rejected = 30;
 };
 
 enum class ZoomScaleState : int { Anchoring = 0, Converging = 1, Converged = 2 };
@@ -67,6 +74,7 @@ struct ZoomScaleStep {
   double prediction_error_px = 0.0;  ///< a priori |u - u_hat| (4.26); 0 when not used
   double lambda = 1.0;               ///< the forgetting factor this update used
   bool converged_now = false;        ///< the convergence rule became true at this frame
+  bool rejected = false;             ///< an outlier (outlier_px), not used
 };
 
 class ZoomScaleEstimator {
@@ -124,6 +132,7 @@ class ZoomScaleEstimator {
   bool m_episode = false;  ///< a zoom motion happened since the last convergence
   int m_hold_left = 0;
   int m_after_stop = 0;
+  int m_rejected_in_row = 0;
   std::deque<double> m_recent_errors;  ///< a-priori errors of the frames after the stop
 };
 

@@ -222,6 +222,34 @@ TEST(ZoomScale, ATipAtTheImageCentreHasNoLeverUntilItMoves) {
   EXPECT_NEAR(e.k(), 1.2, 1e-3);
 }
 
+// With the optics still, a detection far off the model (a sphere against the tool) is not used;
+// max_rejected of them in a row anchor the offset again.
+TEST(ZoomScale, RejectsOutliersAndAnchorsAgainAfterTooMany) {
+  Synthetic sy;
+  ZoomScaleOptions o;
+  ZoomScaleEstimator e = make(o);
+  ASSERT_TRUE(e.setReference(sy.j0, sy.o).ok());
+  const Eigen::Vector3d p = parked(sy, {120.0, 40.0});
+  for (int i = 0; i < o.anchor_frames + 5; ++i) {
+    ASSERT_TRUE(e.update(p, sy.image(p, 1.0)).hasValue());
+  }
+  const double k0 = e.k();
+  auto st = e.update(p, sy.image(p, 1.0) + Eigen::Vector2d(3.0, 0.0));
+  ASSERT_TRUE(st);
+  EXPECT_TRUE(st->rejected);
+  EXPECT_FALSE(st->used);
+  EXPECT_DOUBLE_EQ(e.k(), k0);
+  for (int i = 1; i < o.max_rejected; ++i) {
+    ASSERT_TRUE(e.update(p, sy.image(p, 1.0) + Eigen::Vector2d(3.0, 0.0)).hasValue());
+  }
+  EXPECT_EQ(e.state(), ZoomScaleState::Anchoring);
+  for (int i = 0; i < o.anchor_frames; ++i) {
+    ASSERT_TRUE(e.update(p, sy.image(p, 1.0) + Eigen::Vector2d(3.0, 0.0)).hasValue());
+  }
+  EXPECT_EQ(e.state(), ZoomScaleState::Converged);
+  EXPECT_LT((*e.predictPx(p) - (sy.image(p, 1.0) + Eigen::Vector2d(3.0, 0.0))).norm(), 1e-9);
+}
+
 TEST(ZoomScale, RefusesBadOptionsAndInput) {
   ZoomScaleOptions o;
   o.lambda_moving = 0.0;
