@@ -21,8 +21,20 @@
 // the TRUE M of each frame to the end), converge_time_s (that many frame periods),
 // final_prediction_error_px (mean a-priori prediction error (4.26) over the last 30 iterations),
 // magnification_error_pct and alpha_error_deg (final estimate vs the last frame's truth), plus
-// missed_frames, zoom_move_s. Angles in core/calibration/Rotation.h's convention. With --out,
-// samples.csv holds one row per iteration.
+// missed_frames, zoom_move_s, converge_frames_after_stop (frames exposed after the zoom motor
+// stopped until the estimated M is within 0.5 % of the truth and stays there; 0: it already was).
+// Angles in core/calibration/Rotation.h's convention. With --out, samples.csv holds one row per
+// iteration.
+//
+// --set mode=servo-during-zoom: the engine's own online recalibration instead (see below): a servo
+// step of the probe while the zoom turns, against the same step with a fixed calibration.
+// Metrics: settle_after_stop_s (after the zoom stopped, until the TRUE tip stays within 1 px of
+// the target), max_error_after_stop_px, final_error_px and their fixed_* twins,
+// converge_frames_after_stop (of the online M), install_frames_after_stop and online_installs,
+// M_final, M_sd_final, magnification_error_pct, jacobian_error_pct (the installed Jacobian's x-y
+// block against the simulator's), jacobian_error_before_pct (the bootstrap's, at zoom_from),
+// fixed_jacobian_error_pct, final_prediction_error_px (the estimator's a-priori error (4.26), mean
+// over the last 30 ticks), zoom_move_s.
 #include "app/experiments/OnlineCalibrationExperiment.h"
 
 #include <algorithm>
@@ -713,6 +725,7 @@ Expected<ZoomServoRun> runZoomServo(ExperimentContext& ctx, bool online) {
   std::optional<double> t_servo0;
   bool zoom_sent = false;
   bool seen_moving = false;
+  double prev_state = -1.0;
   RunToEndOptions ro;
   ro.progress = [&](double f, const std::string&) {
     if (ctx.progress) {
@@ -748,6 +761,13 @@ Expected<ZoomServoRun> runZoomServo(ExperimentContext& ctx, bool online) {
       auto it = snap.estimators.find(std::string("online.") + k);
       return it == snap.estimators.end() ? std::numeric_limits<double>::quiet_NaN() : it->second;
     };
+    // An install: the state turns converged (1 -> 2); the frames it took after the stop.
+    const double state = est("state");
+    if (prev_state == 1.0 && state == 2.0) {
+      ++r.converged_events;
+      r.converged_frames_event = static_cast<int>(est("frames_after_stop"));
+    }
+    prev_state = state;
     row.M_est = est("M");
     row.M_sd = est("M_sd");
     row.prediction_error_px = est("prediction_error_px");
@@ -769,12 +789,6 @@ Expected<ZoomServoRun> runZoomServo(ExperimentContext& ctx, bool online) {
   }
   r.task_message = st->message;
   auto snap = b.engine().latestSnapshot();
-  for (const auto& e : snap->recent_events) {
-    if (e.type == "online_calibration_converged") {
-      ++r.converged_events;
-      r.converged_frames_event = e.details.value("frames_after_stop", -1);
-    }
-  }
   auto ja = snap->jacobians.find({"fine", "probe"});
   r.j_after = ja != snap->jacobians.end() ? ja->second : r.j_before;
   r.j_after_true = trueProbeJacobian(*b.world);
@@ -856,6 +870,9 @@ Expected<ExperimentOutcome> runServoDuringZoom(ExperimentContext& ctx) {
       {"fixed_final_error_px", fixed->rows.back().error_px},
       {"converge_frames_after_stop", conv ? nlohmann::json(*conv) : nullptr},
       {"online_installs", on->converged_events},
+      {"install_frames_after_stop", on->converged_frames_event
+                                        ? nlohmann::json(*on->converged_frames_event)
+                                        : nlohmann::json(nullptr)},
       {"M_final", numberOrNull(last.M_est)},
       {"M_sd_final", numberOrNull(last.M_sd)},
       {"magnification_error_pct",

@@ -4,7 +4,9 @@
 // (sample-stage encoders at the frame's exposure, detected centre) feed the online RLS projection
 // estimator (core/estimation/OnlineCalibration.h) while the zoom is stepped from zoom_from to
 // zoom_to at iteration change_at, forgetting faster while the zoom motor turns. Measured against
-// the simulator's true magnification and rotation of each frame.
+// the simulator's true magnification and rotation of each frame. --set mode=servo-during-zoom: a
+// servo step of the probe while the zoom turns, the engine's online recalibration
+// (app/session/OnlineRecalibration.h) against a fixed calibration.
 #pragma once
 
 #include "app/experiments/Experiment.h"
