@@ -103,6 +103,11 @@ umanip_add_gtest(test_sim_vision
   SOURCES sim/vision/VisionSimTest.cpp sim/vision/ProbeSideSimTest.cpp
   LIBS umanip_vision umanip_devices_sim LABELS sim)
 
+# Small spheres on the default plant: found above the detector's floor, refused below it.
+umanip_add_gtest(test_sim_sphere_floor
+  SOURCES sim/vision/SphereFloorSimTest.cpp
+  LIBS umanip_app_cli LABELS sim)
+
 umanip_add_gtest(test_engine
   SOURCES unit/engine/EngineTest.cpp unit/engine/TaskApiTest.cpp
   LIBS umanip_engine umanip_tasks opencv_core LABELS unit)

@@ -52,9 +52,9 @@ std::pair<double, double> focusLimits(const nlohmann::json& config) {
 Expected<std::unique_ptr<AutofocusRig>> AutofocusRig::create(const nlohmann::json& config,
                                                              std::uint64_t seed,
                                                              const AutofocusRigOptions& opt) {
-  if (opt.target != "glass" && opt.target != "sphere") {
+  if (opt.target != "glass" && opt.target != "sphere" && opt.target != "empty") {
     return makeError(ErrorCode::InvalidArgument,
-                     "target=\"" + opt.target + "\" is not one of glass, sphere");
+                     "target=\"" + opt.target + "\" is not one of glass, sphere, empty");
   }
   std::unique_ptr<AutofocusRig> rig(new AutofocusRig());
   rig->m_opt = opt;
@@ -100,6 +100,8 @@ Expected<std::unique_ptr<AutofocusRig>> AutofocusRig::create(const nlohmann::jso
     w.setSpheres({sim::SphereSpec{xy.x(), xy.y(), opt.sphere_um}});
     // The sphere's image (rim halo 1.15 r) with a margin.
     half_px = std::max(half_px, 1.3 * 0.5 * opt.sphere_um / ct.um_per_px);
+  } else if (opt.target == "empty") {
+    w.setSpheres({});  // nothing to focus on: the glass surface, bare
   } else {
     w.setSpheres({});
     if (Status s = w.setCalibrationGlass("squares", opt.glass_pitch_um, 0.5 * opt.glass_pitch_um);
@@ -314,12 +316,14 @@ Expected<ExperimentOutcome> runAutofocus(ExperimentContext& ctx) {
   }
   opt.measure = *measure;
   const bool auto_resolution = !ctx.params.wasSet("resolution_um");
+  const bool ac_sweep = ctx.params.text("method") == "sweep";
 
   std::mt19937_64 rng(ctx.seed);
   std::uniform_real_distribution<double> offset(-0.4 * range_um, 0.4 * range_um);
   Accum err_um;
   Accum err_dof;
   double time_s = 0.0;
+  double time_max_s = 0.0;
   double frames = 0.0;
   int evaluations = 0;
   int planned = 0;
@@ -340,8 +344,9 @@ Expected<ExperimentOutcome> runAutofocus(ExperimentContext& ctx) {
     // then leaves three quarters of the tolerance below for the measure's noise).
     resolution_um = auto_resolution ? 0.25 * dof_um : ctx.params.number("resolution_um");
     // The engine's autofocus task, as the GUI runs it: it ends with the drive at the result.
-    const AutofocusConfig ac =
+    AutofocusConfig ac =
         rig.taskConfig(range_um, resolution_um, ctx.params.number("coarse_step_dof") * dof_um);
+    ac.sweep = ctx.params.text("method") == "sweep";
     if (ac.min_um < rig.minFocusUm() || ac.max_um > rig.maxFocusUm()) {
       return makeError(
           ErrorCode::OutOfRange,
@@ -359,12 +364,13 @@ Expected<ExperimentOutcome> runAutofocus(ExperimentContext& ctx) {
     }
     const double found = (*result)["best_focus_um"].get<double>();
     planned = (*result)["planned_evaluations"].get<int>();
-    step_um = (*result)["error_bound_um"].get<double>();
+    step_um = result->value("error_bound_um", 0.0);
     const double e = std::abs(found - rig.trueFocusUm());
     err_um.add(e);
     err_dof.add(e / dof_um);
     const double task_s = (*result)["time_s"].get<double>();
     time_s += task_s;
+    time_max_s = std::max(time_max_s, task_s);
     frames += rig.framesExposed();
     evaluations += (*result)["evaluations"].get<int>();
     nlohmann::json probes = nlohmann::json::array();
@@ -384,6 +390,9 @@ Expected<ExperimentOutcome> runAutofocus(ExperimentContext& ctx) {
                          {"probes", probes}});
   }
 
+  // The goal of issue 17: one traverse of the range at the drive's speed, plus 0.5 s.
+  const double speed = ctx.config.value("/sim/zoom_focus/focus_speed_um_s"_json_pointer, 1000.0);
+  const double traverse_s = range_um / speed;
   ExperimentOutcome out;
   out.metrics = {{"focus_error_um", err_um.rmse()},
                  {"focus_error_max_um", err_um.max},
@@ -391,6 +400,8 @@ Expected<ExperimentOutcome> runAutofocus(ExperimentContext& ctx) {
                  {"focus_error_max_dof", err_dof.max},
                  {"evaluations", double(evaluations) / trials},
                  {"time_s", time_s / trials},
+                 {"time_max_s", time_max_s},
+                 {"traverse_s", traverse_s},
                  {"frames", frames / trials},
                  {"trials", trials}};
   out.ground_truth = {{"zoom", opt.zoom},
@@ -407,7 +418,8 @@ Expected<ExperimentOutcome> runAutofocus(ExperimentContext& ctx) {
   // the diffraction spot), so the image is as sharp as the optics give; the search's own bound
   // (step <= resolution, DOF/4 by default) takes half of that, the rest is for the noise of the
   // measure near its flat top.
-  out.passed = err_dof.n == trials && err_dof.max <= 0.5;
+  // The sweep is held to issue 17's goal: a tenth of the depth of field on the worst start.
+  out.passed = err_dof.n == trials && err_dof.max <= (ac_sweep ? 0.1 : 0.5);
   return out;
 }
 
@@ -461,6 +473,15 @@ void registerAutofocusExperiment(ExperimentRegistry& registry) {
        "um",
        "sphere diameter (target=sphere)"},
       {"trials", ParamType::Integer, 5, 1, 200, {}, "", "random starts (and scenes)"},
+      {"method",
+       ParamType::Text,
+       "sweep",
+       0,
+       0,
+       {"sweep", "fibonacci"},
+       "",
+       "sweep: measure every frame while the drive sweeps, then refine on the peak's flanks; "
+       "fibonacci: the thesis's search (with the coarse scan)"},
       {"coarse_step_dof",
        ParamType::Number,
        20.0,

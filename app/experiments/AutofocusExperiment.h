@@ -32,7 +32,8 @@ struct AutofocusRigOptions {
   double zoom = 4.0;
   /// "sphere": one microsphere of sphere_um at the image centre, focused at its equator;
   /// "glass": squares of calibration glass (feature half the pitch) on the glass surface z = 0
-  /// (the simulator renders every square of the view with its blur: ~0.2 s a defocused frame).
+  /// (the simulator renders every square of the view with its blur: ~0.2 s a defocused frame);
+  /// "empty": nothing in the view (the bare glass surface), for the task's refusal.
   std::string target = "sphere";
   double glass_pitch_um = 40.0;
   double sphere_um = 40.0;
@@ -96,8 +97,6 @@ class AutofocusRig {
   int m_measurements = 0;
   FramePtr m_last_frame;
 };
-
-
 
 void registerAutofocusExperiment(ExperimentRegistry& registry);
 

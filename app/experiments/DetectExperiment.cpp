@@ -27,6 +27,7 @@
 #include "core/vision/Probe.h"
 #include "core/vision/Spheres.h"
 #include "core/vision/Tracking.h"
+#include "devices/api/Checks.h"
 #include "devices/sim/SimWorld.h"
 
 namespace umanip {
@@ -449,6 +450,21 @@ Expected<ExperimentOutcome> runDetect(ExperimentContext& ctx) {
   return out;
 }
 
+/// Refuses up front a sphere the detector cannot see at the zoom: its image radius (from the fine
+/// camera's configured pixel and magnification per zoom) below the detector's floor.
+Status validateDetect(const Params& p, const nlohmann::json& config) {
+  const nlohmann::json fine =
+      config.value("/sim/cameras/fine"_json_pointer, nlohmann::json::object());
+  const double pixel_um = fine.value("pixel_um", 4.65);
+  const double m = fine.value("magnification_per_zoom", 1.2) * p.number("zoom");
+  const double r_px = 0.5 * p.number("sphere_um") * m / pixel_um;
+  if (Status s = vision::checkSphereRadiusFloor(r_px); !s) {
+    return makeError(s.code(), "sphere_um=" + formatNumber(p.number("sphere_um")) + " at zoom=" +
+                                   formatNumber(p.number("zoom")) + ": " + s.message());
+  }
+  return {};
+}
+
 }  // namespace
 
 void registerDetectExperiment(ExperimentRegistry& registry) {
@@ -468,6 +484,7 @@ void registerDetectExperiment(ExperimentRegistry& registry) {
        "DN",
        "camera read noise (shot noise on too); 0 turns all noise off"},
   };
+  e.validate = validateDetect;
   e.run = runDetect;
   (void)registry.add(std::move(e));
 }

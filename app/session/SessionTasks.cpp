@@ -205,13 +205,14 @@ void Session::registerTasks() {
   Engine* engine = m_engine.get();
   (void)m_tasks.add(
       "autofocus",
-      "focus a camera by a Fibonacci search of the focus drive around its position now (3.1.4), "
-      "on a window around the probe tip when it is tracked there, else at the image centre",
+      "focus a camera by sweeping the focus drive around its position now and refining on the "
+      "peak (method sweep), or by the Fibonacci search of 3.1.4 (method fibonacci), on a window "
+      "around the probe tip when it is tracked there, else at the image centre",
       [cam0, engine](const nlohmann::json& p) -> Expected<std::shared_ptr<Task>> {
         const std::string t = "autofocus";
         if (Status s = checkParamKeys(p, t,
                                       {"camera", "half_range_um", "resolution_um", "measure",
-                                       "coarse_step_um", "window_px"});
+                                       "coarse_step_um", "window_px", "method"});
             !s) {
           return s;
         }
@@ -221,6 +222,11 @@ void Session::registerTasks() {
         UMANIP_PARAM(measure_name, textParam(p, t, "measure", "normalized_variance"));
         UMANIP_PARAM(coarse, numberParam(p, t, "coarse_step_um", 0.0));
         UMANIP_PARAM(window, numberParam(p, t, "window_px", 100.0));
+        UMANIP_PARAM(method, textParam(p, t, "method", "sweep"));
+        if (method != "sweep" && method != "fibonacci") {
+          return makeError(ErrorCode::InvalidArgument,
+                           "autofocus: method=\"" + method + "\" is not one of sweep, fibonacci");
+        }
         auto measure = vision::parseFocusMeasure(measure_name);
         if (!measure) {
           return measure.error();
@@ -254,6 +260,7 @@ void Session::registerTasks() {
         c.max_um = std::min(o.focus_max_um, o.focus_um + half);
         c.resolution_um = res;
         c.coarse_step_um = coarse;
+        c.sweep = method == "sweep";
         if (Status s = checkAutofocusConfig(c); !s) {
           return s;
         }

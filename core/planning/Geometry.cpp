@@ -31,6 +31,95 @@ bool pointClear(const Eigen::Vector2d& p, const std::vector<Disk>& disks) {
                      [&](const Disk& d) { return (p - d.centre_um).norm() >= d.radius_um; });
 }
 
+DiskIndex::DiskIndex(std::vector<Disk> disks) : m_disks(std::move(disks)) {
+  const std::size_t n = m_disks.size();
+  m_seen.assign(n, -1);
+  if (n == 0) {
+    return;
+  }
+  double rmax = 0.0;
+  Eigen::Vector2d lo = m_disks.front().centre_um;
+  Eigen::Vector2d hi = lo;
+  for (const Disk& d : m_disks) {
+    rmax = std::max(rmax, d.radius_um);
+    lo = lo.cwiseMin(d.centre_um);
+    hi = hi.cwiseMax(d.centre_um);
+  }
+  // Cells at least a disk's diameter wide (a query's 3 x 3 block then holds every disk that can
+  // touch a point of the segment), and no more cells than a few per disk.
+  m_cell = std::max(2.0 * rmax, 1e-3);
+  const Eigen::Vector2d span = hi - lo;
+  while ((span.x() / m_cell + 1.0) * (span.y() / m_cell + 1.0) >
+         4.0 * static_cast<double>(n) + 64.0) {
+    m_cell *= 2.0;
+  }
+  m_origin = lo;
+  m_nx = static_cast<int>(std::floor(span.x() / m_cell)) + 1;
+  m_ny = static_cast<int>(std::floor(span.y() / m_cell)) + 1;
+  const auto cellOf = [&](const Eigen::Vector2d& c) {
+    const int ix = std::clamp(static_cast<int>(std::floor((c.x() - lo.x()) / m_cell)), 0, m_nx - 1);
+    const int iy = std::clamp(static_cast<int>(std::floor((c.y() - lo.y()) / m_cell)), 0, m_ny - 1);
+    return iy * m_nx + ix;
+  };
+  m_start.assign(static_cast<std::size_t>(m_nx) * static_cast<std::size_t>(m_ny) + 1, 0);
+  for (const Disk& d : m_disks) {
+    ++m_start[static_cast<std::size_t>(cellOf(d.centre_um)) + 1];
+  }
+  for (std::size_t k = 1; k < m_start.size(); ++k) {
+    m_start[k] += m_start[k - 1];
+  }
+  m_items.assign(n, 0);
+  std::vector<int> fill(m_start.begin(), m_start.end() - 1);
+  for (std::size_t j = 0; j < n; ++j) {
+    m_items[static_cast<std::size_t>(
+        fill[static_cast<std::size_t>(cellOf(m_disks[j].centre_um))]++)] = static_cast<int>(j);
+  }
+}
+
+template <typename Test>
+bool DiskIndex::allNear(const Eigen::Vector2d& a, const Eigen::Vector2d& b,
+                        const Test& test) const {
+  if (m_disks.empty()) {
+    return true;
+  }
+  ++m_query;
+  // Points along the segment every half cell: a disk that reaches the segment lies within 3/4 of
+  // a cell of one of them, inside the 3 x 3 block of cells round it.
+  const double len = (b - a).norm();
+  const int steps = static_cast<int>(std::ceil(len / (0.5 * m_cell)));
+  for (int k = 0; k <= steps; ++k) {
+    const Eigen::Vector2d p = steps == 0 ? a : Eigen::Vector2d(a + (b - a) * (double(k) / steps));
+    const int ix = static_cast<int>(std::floor((p.x() - m_origin.x()) / m_cell));
+    const int iy = static_cast<int>(std::floor((p.y() - m_origin.y()) / m_cell));
+    for (int y = std::max(0, iy - 1); y <= std::min(m_ny - 1, iy + 1); ++y) {
+      for (int x = std::max(0, ix - 1); x <= std::min(m_nx - 1, ix + 1); ++x) {
+        const std::size_t cell = static_cast<std::size_t>(y) * static_cast<std::size_t>(m_nx) +
+                                 static_cast<std::size_t>(x);
+        for (int i = m_start[cell]; i < m_start[cell + 1]; ++i) {
+          const auto j = static_cast<std::size_t>(m_items[static_cast<std::size_t>(i)]);
+          if (m_seen[j] == m_query) {
+            continue;
+          }
+          m_seen[j] = m_query;
+          if (!test(m_disks[j])) {
+            return false;
+          }
+        }
+      }
+    }
+  }
+  return true;
+}
+
+bool DiskIndex::segmentClear(const Eigen::Vector2d& a, const Eigen::Vector2d& b) const {
+  return allNear(
+      a, b, [&](const Disk& d) { return pointSegmentDistance(d.centre_um, a, b) >= d.radius_um; });
+}
+
+bool DiskIndex::pointClear(const Eigen::Vector2d& p) const {
+  return allNear(p, p, [&](const Disk& d) { return (p - d.centre_um).norm() >= d.radius_um; });
+}
+
 std::vector<Eigen::Vector2d> ringAround(const Disk& disk, int sides) {
   std::vector<Eigen::Vector2d> out;
   if (sides < 3 || disk.radius_um <= 0.0) {

@@ -29,6 +29,31 @@ bool segmentClear(const Eigen::Vector2d& a, const Eigen::Vector2d& b,
 /// True when p is at distance >= radius from every disk's centre.
 bool pointClear(const Eigen::Vector2d& p, const std::vector<Disk>& disks);
 
+/// A uniform grid over a set of disks, for the clearance tests of many segments against many
+/// disks (a pattern of hundreds of spheres): a query visits only the cells along the segment, so
+/// it costs the disks near it, not all of them. Same answers as segmentClear / pointClear on the
+/// disks it was built from (which it keeps by value).
+class DiskIndex {
+ public:
+  explicit DiskIndex(std::vector<Disk> disks);
+  bool segmentClear(const Eigen::Vector2d& a, const Eigen::Vector2d& b) const;
+  bool pointClear(const Eigen::Vector2d& p) const;
+  const std::vector<Disk>& disks() const noexcept { return m_disks; }
+
+ private:
+  template <typename Test>
+  bool allNear(const Eigen::Vector2d& a, const Eigen::Vector2d& b, const Test& test) const;
+
+  std::vector<Disk> m_disks;
+  double m_cell = 1.0;
+  Eigen::Vector2d m_origin{0.0, 0.0};
+  int m_nx = 0, m_ny = 0;
+  std::vector<int> m_start;         ///< m_nx * m_ny + 1 offsets into m_items (CSR)
+  std::vector<int> m_items;         ///< disk indices per cell
+  mutable std::vector<int> m_seen;  ///< per disk: the query that last tested it (one thread)
+  mutable int m_query = 0;
+};
+
 /// Vertices of a regular polygon of `sides` around the disk whose edges lie strictly outside it
 /// (circumscribed, pushed out by 1e-6 um): a path around the polygon clears the disk.
 std::vector<Eigen::Vector2d> ringAround(const Disk& disk, int sides);

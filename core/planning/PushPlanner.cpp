@@ -3,6 +3,8 @@
 
 #include <algorithm>
 #include <cmath>
+#include <functional>
+#include <optional>
 #include <sstream>
 #include <string>
 
@@ -60,27 +62,64 @@ void shrinkAround(std::vector<Disk>& disks, const Eigen::Vector2d& p) {
   }
 }
 
-/// Polygon vertices round every disk that are outside all of them. coarse: also the vertices of
-/// polygons with half and a quarter of the sides (farther out): fewer, longer legs round an
-/// obstacle, which matters for pushes (each leg costs a trip of the probe round the sphere).
-std::vector<Eigen::Vector2d> vias(const PlannerConfig& cfg, const std::vector<Disk>& disks,
-                                  bool coarse = false) {
+/// Polygon vertices round the disks `around` (indices into index.disks()) that are outside every
+/// disk. coarse: also the vertices of polygons with half and a quarter of the sides (farther
+/// out): fewer, longer legs round an obstacle, which matters for pushes (each leg costs a trip of
+/// the probe round the sphere).
+std::vector<Eigen::Vector2d> vias(const PlannerConfig& cfg, const DiskIndex& index,
+                                  const std::vector<int>& around, bool coarse) {
   std::vector<int> sides{cfg.ring_sides};
   if (coarse) {
     sides.push_back(std::max(4, cfg.ring_sides / 2));
     sides.push_back(std::max(4, cfg.ring_sides / 4));
   }
   std::vector<Eigen::Vector2d> out;
-  for (const Disk& d : disks) {
+  for (int k : around) {
+    const Disk& d = index.disks()[static_cast<std::size_t>(k)];
     for (int n : sides) {
       for (const Eigen::Vector2d& v : ringAround(d, n)) {
-        if (inside(cfg, v) && pointClear(v, disks)) {
+        if (inside(cfg, v) && index.pointClear(v)) {
           out.push_back(v);
         }
       }
     }
   }
   return out;
+}
+
+/// The shortest route from start to goal through vias round the obstacles, searched in widening
+/// corridors: first the vias of the disks within a few disk sizes of the straight line, then
+/// three times wider, until every disk is in (so a route is found whenever the full graph has
+/// one). A pattern of hundreds of spheres has a handful near each push; the full graph (16 to 28
+/// vias a disk, A* quadratic in the vias) would cost seconds per path. Every edge is checked
+/// against every disk by edge_ok, so a route is collision-free whichever vias it uses; it is the
+/// shortest through the vias of the corridor it was found in.
+std::optional<std::vector<Eigen::Vector2d>> corridorRoute(
+    const PlannerConfig& cfg, const DiskIndex& index, const Eigen::Vector2d& start,
+    const Eigen::Vector2d& goal, const std::vector<Eigen::Vector2d>& extra, bool coarse,
+    const std::function<bool(const Eigen::Vector2d&, const Eigen::Vector2d&)>& edge_ok,
+    double penalty) {
+  const std::vector<Disk>& disks = index.disks();
+  double rmax = 0.0;
+  for (const Disk& d : disks) {
+    rmax = std::max(rmax, d.radius_um);
+  }
+  double corridor = 4.0 * std::max(rmax, 1e-3);
+  for (;;) {
+    std::vector<int> around;
+    for (std::size_t k = 0; k < disks.size(); ++k) {
+      if (pointSegmentDistance(disks[k].centre_um, start, goal) <= corridor + disks[k].radius_um) {
+        around.push_back(static_cast<int>(k));
+      }
+    }
+    std::vector<Eigen::Vector2d> via = vias(cfg, index, around, coarse);
+    via.insert(via.end(), extra.begin(), extra.end());
+    auto route = shortestPolyline(start, goal, via, edge_ok, penalty);
+    if (route || around.size() == disks.size()) {
+      return route;
+    }
+    corridor *= 3.0;
+  }
 }
 
 Path makePath(std::vector<Eigen::Vector2d> pts) {
@@ -117,13 +156,14 @@ Expected<Path> probePathAmong(const PlannerConfig& cfg, std::vector<Disk> disks,
     }
   }
   shrinkAround(disks, start);
+  const DiskIndex index(std::move(disks));
   const auto clear = [&](const Eigen::Vector2d& a, const Eigen::Vector2d& b) {
-    return segmentClear(a, b, disks);
+    return index.segmentClear(a, b);
   };
   if (clear(start, goal)) {
     return makePath({start, goal});
   }
-  auto route = shortestPolyline(start, goal, vias(cfg, disks), clear, 0.0);
+  auto route = corridorRoute(cfg, index, start, goal, {}, false, clear, 0.0);
   if (!route) {
     return invalid("no collision-free probe path from " + pt(start) + " to " + pt(goal));
   }
@@ -235,7 +275,8 @@ Expected<PushPlan> planPush(const PlannerConfig& cfg,
     sphere_disks.push_back(d);
   }
   shrinkAround(sphere_disks, from);
-  const std::vector<Disk> sweep_disks = probeDisks(cfg, spheres_um, -1, sphere);
+  const DiskIndex sphere_index(std::move(sphere_disks));
+  const DiskIndex sweep_index(probeDisks(cfg, spheres_um, -1, sphere));
   const double contact = contactDistance(cfg);
   const double approach = contact + cfg.approach_margin_um;
   const double min_axis_cos = std::cos(cfg.max_push_angle_deg * M_PI / 180.0) - 1e-12;
@@ -251,8 +292,8 @@ Expected<PushPlan> planPush(const PlannerConfig& cfg,
     }
     const Eigen::Vector2d p0 = a - approach * u;
     const Eigen::Vector2d p1 = b - contact * u;
-    return inside(cfg, p0) && inside(cfg, p1) && segmentClear(a, b, sphere_disks) &&
-           segmentClear(p0, p1, sweep_disks);
+    return inside(cfg, p0) && inside(cfg, p1) && sphere_index.segmentClear(a, b) &&
+           sweep_index.segmentClear(p0, p1);
   };
 
   PushPlan plan;
@@ -270,11 +311,11 @@ Expected<PushPlan> planPush(const PlannerConfig& cfg,
     // Vias round the obstacles, plus a fan round the start and the target: a sphere touching a
     // neighbour can only leave sideways (the probe cannot get between them), and a close-packed
     // target can only be entered from its free side.
-    std::vector<Eigen::Vector2d> via = vias(cfg, sphere_disks, true);
+    std::vector<Eigen::Vector2d> via;
     for (const Eigen::Vector2d& c : {from, target_um}) {
       for (const Eigen::Vector2d& v :
            ringAround({c, diameter + cfg.clearance_um}, cfg.ring_sides)) {
-        if (inside(cfg, v) && pointClear(v, sphere_disks)) {
+        if (inside(cfg, v) && sphere_index.pointClear(v)) {
           via.push_back(v);
         }
       }
@@ -297,13 +338,14 @@ Expected<PushPlan> planPush(const PlannerConfig& cfg,
         const Eigen::Vector2d st = m.inverse() * (target_um - from);
         if (st.x() > 0.0 && st.y() > 0.0) {
           const Eigen::Vector2d v = from + st.x() * e1;
-          if (inside(cfg, v) && pointClear(v, sphere_disks)) {
+          if (inside(cfg, v) && sphere_index.pointClear(v)) {
             via.push_back(v);
           }
         }
       }
     }
-    auto found = shortestPolyline(from, target_um, via, leg_ok, cfg.leg_penalty_um);
+    auto found =
+        corridorRoute(cfg, sphere_index, from, target_um, via, true, leg_ok, cfg.leg_penalty_um);
     if (!found) {
       return invalid("no collision-free push of sphere " + std::to_string(sphere) + " from " +
                      pt(from) + " to " + pt(target_um));
@@ -352,40 +394,79 @@ struct OrderSearch {
   std::string last_refusal;
   std::vector<PatternStep> best;
 
+  /// A lower bound on a push's cost (probe travel + sphere path) from straight lines: the probe
+  /// goes at least to within the approach distance of the sphere, then pushes it at least the
+  /// straight distance plus the approach margin, and the sphere travels at least that distance.
+  double lowerBound(const Eigen::Vector2d& sphere, const Eigen::Vector2d& target,
+                    const Eigen::Vector2d& probe) const {
+    const double d = (target - sphere).norm();
+    if (d <= kShrinkUm) {
+      return 0.0;
+    }
+    const double approach = contactDistance(cfg) + cfg.approach_margin_um;
+    return std::max(0.0, (sphere - probe).norm() - approach) + 2.0 * d + cfg.approach_margin_um;
+  }
+
+  /// Depth first, the cheapest feasible push first. The pushes are planned lazily, in the order
+  /// of their lower bounds: the cheapest planned one is taken once no unplanned one can beat it
+  /// (its bound is not below). This picks the same push as planning all of them and sorting (ties
+  /// aside) at a few plans a step instead of one per target left: a pattern of n targets costs
+  /// O(n) plans, not O(n^2).
   bool dfs(std::vector<Eigen::Vector2d>& spheres, std::vector<bool>& done,
            const Eigen::Vector2d& probe, std::vector<PatternStep>& steps) {
     if (steps.size() == targets.size()) {
       best = steps;
       return true;
     }
-    std::vector<std::pair<double, PatternStep>> feasible;
+    std::vector<std::pair<double, std::size_t>> bounds;  // (bound, target), unplanned
     for (std::size_t t = 0; t < targets.size(); ++t) {
-      if (done[t]) {
-        continue;
+      if (!done[t]) {
+        const auto s = static_cast<std::size_t>(assignment.sphere_for_target[t]);
+        bounds.push_back({lowerBound(spheres[s], targets[t], probe), t});
       }
-      if (evaluations >= cfg.max_plan_evaluations) {
-        out_of_budget = true;
+    }
+    std::stable_sort(bounds.begin(), bounds.end(),
+                     [](const auto& x, const auto& y) { return x.first < y.first; });
+    std::size_t next = 0;                                 // the next unplanned, by bound
+    std::vector<std::pair<double, PatternStep>> planned;  // feasible, not yet tried
+    for (;;) {
+      // Plan until the cheapest planned push is no dearer than every unplanned bound.
+      while (next < bounds.size()) {
+        const auto cheapest =
+            std::min_element(planned.begin(), planned.end(),
+                             [](const auto& x, const auto& y) { return x.first < y.first; });
+        if (cheapest != planned.end() && cheapest->first <= bounds[next].first) {
+          break;
+        }
+        if (evaluations >= cfg.max_plan_evaluations) {
+          out_of_budget = true;
+          return false;
+        }
+        ++evaluations;
+        const std::size_t t = bounds[next++].second;
+        auto plan = planPush(cfg, spheres, assignment.sphere_for_target[t], targets[t], probe);
+        if (!plan) {
+          last_refusal = "target " + std::to_string(t) + ": " + plan.error().message();
+          continue;
+        }
+        const double cost = plan->probe_travel_um + plan->sphere_path.length_um;
+        planned.push_back({cost, PatternStep{static_cast<int>(t), std::move(*plan)}});
+      }
+      if (planned.empty()) {
         return false;
       }
-      ++evaluations;
-      auto plan = planPush(cfg, spheres, assignment.sphere_for_target[t], targets[t], probe);
-      if (!plan) {
-        last_refusal = "target " + std::to_string(t) + ": " + plan.error().message();
-        continue;
-      }
-      const double cost = plan->probe_travel_um + plan->sphere_path.length_um;
-      feasible.push_back({cost, PatternStep{static_cast<int>(t), std::move(*plan)}});
-    }
-    std::stable_sort(feasible.begin(), feasible.end(),
-                     [](const auto& a, const auto& b) { return a.first < b.first; });
-    for (auto& [cost, step] : feasible) {
+      const auto pick =
+          std::min_element(planned.begin(), planned.end(),
+                           [](const auto& x, const auto& y) { return x.first < y.first; });
+      PatternStep step = std::move(pick->second);
+      planned.erase(pick);
       const auto t = static_cast<std::size_t>(step.target);
       const auto s = static_cast<std::size_t>(step.push.sphere);
       const Eigen::Vector2d before = spheres[s];
       spheres[s] = targets[t];
       done[t] = true;
       const Eigen::Vector2d probe_after = step.push.probe_end_um;
-      steps.push_back(step);
+      steps.push_back(std::move(step));
       if (dfs(spheres, done, probe_after, steps)) {
         return true;
       }
@@ -396,7 +477,6 @@ struct OrderSearch {
         return false;
       }
     }
-    return false;
   }
 };
 

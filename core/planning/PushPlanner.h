@@ -14,7 +14,11 @@
 // edges 1e-6 um outside the disk), searched by A* for the shortest route; every edge taken is
 // checked exactly against every disk (segment-to-centre distance >= radius), so a returned path
 // is collision-free on this geometry by construction, whatever the polygon. The detour is within
-// 1/cos(pi/ring_sides) of the shortest one (16 sides: 2 %). The sphere's graph also has the
+// 1/cos(pi/ring_sides) of the shortest one (16 sides: 2 %) through the vias searched. The vias
+// searched are those of the disks near the straight line first (a corridor of four disk radii),
+// widened threefold while no route is found until every disk is in; the clearance tests go
+// through a grid of the disks (DiskIndex), so a push among hundreds of spheres costs the
+// spheres near it. The sphere's graph also has the
 // vertices of coarser polygons (half, a quarter of the sides) and a fan round its start and target,
 // and each leg costs leg_penalty_um more: fewer legs, since the probe has to go round for each.
 // Starting inside a disk (the probe in contact after a push, spheres that touch): that disk is
@@ -27,6 +31,8 @@
 // where it is now (placed ones at their targets), so placed spheres are never touched and an
 // occupied target waits until its occupant has been moved. Depth-first over the orders, the
 // cheapest feasible push first (the thesis's "closest sphere first", generalised), with a budget.
+// The pushes of a step are planned lazily in the order of a straight-line lower bound on their
+// cost, until the cheapest planned one beats every bound left: a few plans a step.
 //
 // Free functions, value types; any thread.
 #pragma once

@@ -3,6 +3,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <optional>
 
 #include "devices/api/Checks.h"
 
@@ -38,6 +39,14 @@ Status checkAutofocusConfig(const AutofocusConfig& c) {
     return s;
   }
   if (Status s = checkNonNegative(who, "coarse_step_um", c.coarse_step_um); !s) {
+    return s;
+  }
+  if (c.refine_pairs < 0 || c.refine_pairs > 10) {
+    return makeError(
+        ErrorCode::InvalidArgument,
+        "autofocus: refine_pairs=" + std::to_string(c.refine_pairs) + " is outside [0, 10]");
+  }
+  if (Status s = checkPositive(who, "min_prominence", c.min_prominence); !s) {
     return s;
   }
   if (c.roi.width < 0 || c.roi.height < 0) {
@@ -83,6 +92,26 @@ Expected<std::vector<PlannedTarget>> AutofocusTask::start(const TaskContext& ctx
   m_scan_points.clear();
   m_scan.clear();
   m_search.reset();
+  m_start = ctx.now;
+  m_commanded = false;
+  if (m_config.sweep) {
+    // The nearer end first: the way there and one traverse cover the range.
+    const double f = ctx.optics->focus_um;
+    m_legs = f - m_config.min_um <= m_config.max_um - f
+                 ? std::vector<double>{m_config.min_um, m_config.max_um}
+                 : std::vector<double>{m_config.max_um, m_config.min_um};
+    m_leg = 0;
+    m_samples.clear();
+    m_focus_log = {{ctx.now, f}};
+    m_last_frame = frame->second->timestamp;
+    m_pairs_done = 0;
+    m_pair_side = 0;
+    m_peak = {};
+    m_arrived.reset();
+    m_planned = 1;
+    m_phase = Phase::Sweep;
+    return std::vector<PlannedTarget>{};
+  }
   const double span = m_config.max_um - m_config.min_um;
   if (m_config.coarse_step_um > 0.0 && span > 2.0 * m_config.coarse_step_um) {
     const int n = static_cast<int>(std::ceil(span / m_config.coarse_step_um)) + 1;
@@ -131,7 +160,8 @@ TaskStep AutofocusTask::step(const TaskContext& ctx) {
                         {120, 220, 255, 255},
                         "autofocus"});
   const int planned = std::max(1, m_planned);
-  const int done = static_cast<int>(m_scan.size()) + (m_search ? m_search->evaluations() : 0);
+  const int done = static_cast<int>(m_scan.size()) + (m_search ? m_search->evaluations() : 0) +
+                   static_cast<int>(m_samples.size());
   s.progress = std::min(1.0, 0.95 * done / planned);
   if (t_s > m_config.timeout_s) {
     return fail(s, "not done after " + formatNumber(m_config.timeout_s) + " s (" +
@@ -139,6 +169,10 @@ TaskStep AutofocusTask::step(const TaskContext& ctx) {
   }
   if (!ctx.optics) {
     return fail(s, "the focus drive cannot be read");
+  }
+  if (m_phase == Phase::Sweep || m_phase == Phase::Refine ||
+      (m_config.sweep && m_phase == Phase::Final)) {
+    return sweepStep(ctx, s, t_s);
   }
   // The drive has arrived when it is still and within a quarter of the resolution.
   const double tolerance = 0.25 * m_config.resolution_um;
@@ -159,28 +193,7 @@ TaskStep AutofocusTask::step(const TaskContext& ctx) {
         return s;
       }
       if (m_phase == Phase::Final) {
-        m_phase = Phase::Done;
-        s.phase = TaskPhase::Succeeded;
-        s.progress = 1.0;
-        m_result = {{"best_focus_um", m_search->best()},
-                    {"best_value", m_search->bestValue()},
-                    {"evaluations", done},
-                    {"planned_evaluations", m_planned},
-                    {"coarse_scan_points", m_scan.size()},
-                    {"error_bound_um", m_search->stepSize()},
-                    {"measure", measureName(m_config.measure)},
-                    {"camera", m_config.camera},
-                    {"time_s", t_s}};
-        nlohmann::json h = nlohmann::json::array();
-        for (const auto& [x, v] : m_scan) {
-          h.push_back({x, v});
-        }
-        for (const auto& [x, v] : m_search->history()) {
-          h.push_back({x, v});
-        }
-        m_result["history"] = std::move(h);
-        s.message = "in focus at " + formatNumber(std::round(m_search->best() * 10) / 10) + " um";
-        return s;
+        return succeed(s, t_s, m_search->best(), m_search->bestValue(), done);
       }
       m_arrived = ctx.now;
       m_phase = Phase::Measure;
@@ -235,11 +248,277 @@ TaskStep AutofocusTask::step(const TaskContext& ctx) {
                   " of " + std::to_string(planned) + " measurements";
       return s;
     }
+    case Phase::Sweep:
+    case Phase::Refine:
+      return sweepStep(ctx, s, t_s);
     case Phase::Done:
       s.phase = TaskPhase::Succeeded;
       s.progress = 1.0;
       return s;
   }
+  return s;
+}
+
+std::optional<double> AutofocusTask::focusAt(Timestamp t) const {
+  if (m_focus_log.empty() || t < m_focus_log.front().first) {
+    return std::nullopt;
+  }
+  for (std::size_t i = 1; i < m_focus_log.size(); ++i) {
+    const auto& [t1, f1] = m_focus_log[i];
+    if (t <= t1) {
+      const auto& [t0, f0] = m_focus_log[i - 1];
+      const double span = toSeconds(t1 - t0);
+      return span > 0.0 ? f0 + (f1 - f0) * toSeconds(t - t0) / span : f1;
+    }
+  }
+  return std::nullopt;  // after the last reading: wait for the next tick
+}
+
+AutofocusTask::Peak AutofocusTask::analyse() const {
+  Peak p;
+  if (m_samples.size() < 5) {
+    return p;
+  }
+  std::vector<std::pair<double, double>> v = m_samples;
+  std::sort(v.begin(), v.end());
+  const std::size_t n = v.size();
+  std::size_t m = 0;
+  double lo = v[0].second;
+  for (std::size_t i = 0; i < n; ++i) {
+    if (v[i].second > v[m].second) {
+      m = i;
+    }
+    lo = std::min(lo, v[i].second);
+  }
+  const double top = v[m].second;
+  p.top = top;
+  // The noise of a sample: the robust spread of the second differences along the focus (a smooth
+  // curve has almost none; samples of the two legs at nearly the same focus differ by noise).
+  std::vector<double> d2;
+  for (std::size_t i = 1; i + 1 < n; ++i) {
+    d2.push_back(std::abs(v[i + 1].second - 2.0 * v[i].second + v[i - 1].second));
+  }
+  std::nth_element(d2.begin(), d2.begin() + static_cast<long>(d2.size() / 2), d2.end());
+  const double sigma = std::max(1.4826 * d2[d2.size() / 2] / std::sqrt(6.0), 1e-12 * std::abs(top));
+  p.prominence = (top - lo) / sigma;
+  p.prominent = p.prominence >= m_config.min_prominence;
+  double low_l = top;
+  double low_r = top;
+  for (std::size_t i = 0; i < n; ++i) {
+    (i < m ? low_l : low_r) = std::min(i < m ? low_l : low_r, v[i].second);
+  }
+  const double half = lo + 0.5 * (top - lo);
+  p.bracketed = m > 0 && m + 1 < n && low_l <= half && low_r <= half;
+  // Level crossings on the two flanks, from the peak outward, between the higher flank's foot and
+  // the top.
+  const double base = std::max(low_l, low_r);
+  const auto crossing = [&](double level, int dir) -> std::optional<double> {
+    for (long i = static_cast<long>(m) + dir; i >= 0 && i < static_cast<long>(n); i += dir) {
+      const auto& a = v[static_cast<std::size_t>(i)];
+      if (a.second < level) {
+        const auto& b = v[static_cast<std::size_t>(i - dir)];
+        const double dv = b.second - a.second;
+        return dv > 0.0 ? a.first + (level - a.second) / dv * (b.first - a.first) : a.first;
+      }
+    }
+    return std::nullopt;
+  };
+  double sum = 0.0;
+  int levels = 0;
+  for (double f : {0.5, 0.6, 0.7, 0.8}) {
+    const double level = base + f * (top - base);
+    auto l = crossing(level, -1);
+    auto r = crossing(level, 1);
+    if (l && r) {
+      sum += 0.5 * (*l + *r);
+      ++levels;
+    }
+  }
+  p.centre = levels > 0 ? sum / levels : v[m].first;
+  const auto l4 = crossing(base + 0.4 * (top - base), -1);
+  const auto r4 = crossing(base + 0.4 * (top - base), 1);
+  const auto l6 = crossing(base + 0.6 * (top - base), -1);
+  const auto r6 = crossing(base + 0.6 * (top - base), 1);
+  const auto l8 = crossing(base + 0.8 * (top - base), -1);
+  const auto r8 = crossing(base + 0.8 * (top - base), 1);
+  if (l6 && r6) {
+    p.half_width = 0.5 * (*r6 - *l6);
+  }
+  if (l4 && r4 && l8 && r8 && *l8 > *l4 && *r4 > *r8) {
+    // The flanks' mean slope between 40 and 80 % of the rise.
+    p.slope = 0.5 * (0.4 * (top - base) / (*l8 - *l4) + 0.4 * (top - base) / (*r4 - *r8));
+  }
+  return p;
+}
+
+TaskStep AutofocusTask::succeed(TaskStep s, double t_s, double best, double value,
+                                int evaluations) {
+  m_phase = Phase::Done;
+  s.phase = TaskPhase::Succeeded;
+  s.progress = 1.0;
+  m_result = {{"best_focus_um", best},
+              {"best_value", value},
+              {"evaluations", evaluations},
+              {"planned_evaluations", m_planned},
+              {"coarse_scan_points", m_scan.size()},
+              {"measure", measureName(m_config.measure)},
+              {"method", m_config.sweep ? "sweep" : "fibonacci"},
+              {"camera", m_config.camera},
+              {"time_s", t_s}};
+  if (m_search) {
+    m_result["error_bound_um"] = m_search->stepSize();
+  }
+  nlohmann::json h = nlohmann::json::array();
+  for (const auto& [x, v] : m_scan) {
+    h.push_back({x, v});
+  }
+  if (m_search) {
+    for (const auto& [x, v] : m_search->history()) {
+      h.push_back({x, v});
+    }
+  }
+  for (const auto& [x, v] : m_samples) {
+    h.push_back({x, v});
+  }
+  m_result["history"] = std::move(h);
+  if (m_config.sweep) {
+    m_result["sweep"] = {{"legs_done", m_leg},
+                         {"peak_prominence", m_peak.prominence},
+                         {"peak_half_width_um", m_peak.half_width},
+                         {"refine_pairs", m_pairs_done}};
+  }
+  s.message = "in focus at " + formatNumber(std::round(best * 10) / 10) + " um";
+  return s;
+}
+
+TaskStep AutofocusTask::sweepStep(const TaskContext& ctx, TaskStep s, double t_s) {
+  const double f_now = ctx.optics->focus_um;
+  m_focus_log.emplace_back(ctx.now, f_now);
+  // Two seconds of readings: more than a frame's latency.
+  while (m_focus_log.size() > 2 && ctx.now - m_focus_log[1].first > fromSeconds(2.0)) {
+    m_focus_log.erase(m_focus_log.begin());
+  }
+  const double tolerance = 0.25 * m_config.resolution_um;
+  auto it = ctx.frames.find(m_config.camera);
+  const FramePtr frame = it == ctx.frames.end() ? nullptr : it->second;
+  const auto measure = [&](const Frame& f) {
+    return vision::focusMeasure(f.image, m_config.measure, m_roi);
+  };
+
+  if (m_phase == Phase::Sweep) {
+    if (!m_commanded) {
+      s.focus_um = m_legs[m_leg];
+      m_commanded = true;
+      m_arrived.reset();
+      s.message = "sweeping the focus to " + formatNumber(std::round(m_legs[m_leg])) + " um";
+      return s;
+    }
+    if (frame && frame->timestamp > m_last_frame) {
+      if (auto z = focusAt(frame->timestamp)) {
+        m_last_frame = frame->timestamp;
+        auto v = measure(*frame);
+        if (!v) {
+          return fail(s, "measure at " + formatNumber(*z) + " um: " + v.error().message());
+        }
+        m_samples.emplace_back(*z, *v);
+        m_peak = analyse();
+      }
+    }
+    const bool at_end = !ctx.optics->focus_moving && std::abs(f_now - m_legs[m_leg]) <= tolerance;
+    if (at_end && !m_arrived) {
+      m_arrived = ctx.now;
+    }
+    // The leg is done once a frame exposed after the arrival has been measured.
+    const bool leg_done =
+        m_arrived && frame &&
+        frame->timestamp - fromSeconds(0.5e-6 * frame->exposure_us) >= *m_arrived &&
+        m_last_frame == frame->timestamp;
+    const bool found = m_peak.bracketed && m_peak.prominent;
+    s.progress = std::min(0.9, 0.9 * (static_cast<double>(m_leg) + (leg_done ? 1.0 : 0.5)) /
+                                   static_cast<double>(m_legs.size()));
+    if (!found && !leg_done) {
+      s.message = "sweeping: " + std::to_string(m_samples.size()) + " frames measured";
+      return s;
+    }
+    if (!found) {
+      ++m_leg;
+      if (m_leg < m_legs.size()) {
+        m_commanded = false;
+        s.message = "sweep leg " + std::to_string(m_leg) + " done, no peak yet";
+        return s;
+      }
+      if (!m_peak.prominent) {
+        return fail(s, "no focus peak in [" + formatNumber(m_config.min_um) + ", " +
+                           formatNumber(m_config.max_um) + "] um: the measure rose by only " +
+                           formatNumber(std::round(m_peak.prominence * 10) / 10) +
+                           " times its noise over the sweep (at least " +
+                           formatNumber(m_config.min_prominence) +
+                           " needed); is there anything in the window to focus on?");
+      }
+      // A peak that does not fall to half on both sides within the range (low zoom: the range is
+      // under a few depths of field): its flanks' crossings as far as they go.
+    }
+    // The peak: refine it on its flanks, or go there.
+    m_target_um = std::clamp(m_peak.centre, m_config.min_um, m_config.max_um);
+    m_commanded = false;
+    m_arrived.reset();
+    m_phase = (m_config.refine_pairs > 0 && m_peak.half_width > 0.0 && m_peak.slope > 0.0)
+                  ? Phase::Refine
+                  : Phase::Final;
+    m_pair_side = 0;
+    s.message = "peak near " + formatNumber(std::round(m_target_um * 10) / 10) + " um";
+    return s;
+  }
+
+  // Refine (still measurements on the flanks) or Final (the move to the result).
+  const double w = m_peak.half_width;
+  const double goal =
+      m_phase == Phase::Final
+          ? m_target_um
+          : std::clamp(m_target_um + (m_pair_side == 0 ? -w : w), m_config.min_um, m_config.max_um);
+  if (!m_commanded) {
+    s.focus_um = goal;
+    m_commanded = true;
+    m_arrived.reset();
+    s.message = m_phase == Phase::Final
+                    ? "focus to " + formatNumber(std::round(goal * 10) / 10) + " um"
+                    : "refining on the flanks";
+    return s;
+  }
+  const bool there = !ctx.optics->focus_moving && std::abs(f_now - goal) <= tolerance;
+  if (!there) {
+    return s;
+  }
+  if (!m_arrived) {
+    m_arrived = ctx.now;
+  }
+  if (m_phase == Phase::Final) {
+    return succeed(s, t_s, m_target_um, m_peak.top, static_cast<int>(m_samples.size()));
+  }
+  if (!frame || frame->timestamp - fromSeconds(0.5e-6 * frame->exposure_us) < *m_arrived) {
+    return s;  // a frame exposed here
+  }
+  auto v = measure(*frame);
+  if (!v) {
+    return fail(s, "measure at " + formatNumber(goal) + " um: " + v.error().message());
+  }
+  m_commanded = false;
+  m_samples.emplace_back(goal, *v);  // in the history (the peak's analysis is done)
+  if (m_pair_side == 0) {
+    m_pair_low = *v;
+    m_pair_side = 1;
+    return s;
+  }
+  // f(c + w) - f(c - w) = -2 slope (c - c*) near the focus c*: one secant step, at most w / 2.
+  const double e = (*v - m_pair_low) / (2.0 * m_peak.slope);
+  m_target_um =
+      std::clamp(m_target_um + std::clamp(e, -0.5 * w, 0.5 * w), m_config.min_um, m_config.max_um);
+  m_pair_side = 0;
+  ++m_pairs_done;
+  if (m_pairs_done >= m_config.refine_pairs) {
+    m_phase = Phase::Final;
+  }
+  s.message = "refined to " + formatNumber(std::round(m_target_um * 10) / 10) + " um";
   return s;
 }
 

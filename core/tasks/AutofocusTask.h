@@ -1,13 +1,26 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
-// The autofocus task (thesis 3.1.4): a Fibonacci search over the focus drive for the maximum of a
-// focus measure (normalized variance by default, the thesis's choice) on a region of one camera.
-// Per probe: command the drive, wait until it has arrived, wait for a frame whose exposure began
-// after the arrival, measure. Optionally a coarse scan first (coarse_step_um). When the search is
-// done the drive goes to the best position and the task succeeds once it is there. The result holds
-// the best focus, the measure there, the number of evaluations, the search's error bound and every
-// (focus, measure) pair. Fails (with the reason) on a bad config, a drive that refuses a target, no
-// frames, a measure that cannot be taken (a black or saturated region), or a timeout. Engine thread
-// only (a Task).
+// The autofocus task (thesis 3.1.4): the focus drive position where a focus measure (normalized
+// variance by default, the thesis's choice) on a region of one camera peaks. Two methods:
+//  - SWEEP (default): the drive runs at its own speed to the nearer end of the range and then to
+//    the other, and every frame is measured on the way, at the drive's position at the frame's
+//    mid-exposure (interpolated between the engine's readings of the drive). The sweep stops as
+//    soon as the measure has risen out of its tail to a peak and fallen back below half of it on
+//    both sides. The peak's centre is the mean of the midpoints of the level crossings on its two
+//    flanks (levels at 50-80 % of the rise: the flanks are steep where the top is flat), then
+//    refined by pairs of still measurements on the two flanks (c - w, c + w, w the half width at
+//    60 %): the measure is symmetric about the focus, so the difference of the pair, over the
+//    flanks' slope, is the centre's error (one secant step a pair). Time: at most the way to the
+//    nearer end and one traverse (the peak may lie behind the start) plus the pairs; less when the
+//    peak comes first. A sweep with no peak standing out of the noise (the measure's rise under
+//    min_prominence times the noise of its samples: an empty field) fails with that reason.
+//  - FIBONACCI: the thesis's search. Per probe: command the drive, wait until it has arrived, wait
+//    for a frame whose exposure began after the arrival, measure. Optionally a coarse scan first
+//    (coarse_step_um).
+// When done the drive goes to the best position and the task succeeds once it is there. The
+// result holds the best focus, the measure there, the number of evaluations (frames measured), the
+// method and every (focus, measure) pair. Fails (with the reason) on a bad config, a drive that
+// refuses a target, no frames, a measure that cannot be taken (a black or saturated region), no
+// peak, or a timeout. Engine thread only (a Task).
 #pragma once
 
 #include <optional>
@@ -36,6 +49,13 @@ struct AutofocusConfig {
   /// plain search over the whole range.
   double coarse_step_um = 0.0;
   double timeout_s = 60.0;
+  /// The sweep (true) or the Fibonacci search (false); see the header.
+  bool sweep = true;
+  /// Sweep: the still measurement pairs that refine the peak's centre (0: the sweep's estimate).
+  int refine_pairs = 2;
+  /// Sweep: the peak's rise above the measure's tail, in units of the noise of the samples, below
+  /// which the field is taken as empty (nothing to focus on).
+  double min_prominence = 12.0;
 };
 
 /// Checks the config on its own (range order, resolution, timeout); the drive's range is checked
@@ -52,8 +72,19 @@ class AutofocusTask final : public Task {
   nlohmann::json result() const override;
 
  private:
-  enum class Phase { Move, Measure, Final, Done };
+  enum class Phase { Move, Measure, Final, Done, Sweep, Refine };
   TaskStep fail(TaskStep s, const std::string& why);
+  TaskStep sweepStep(const TaskContext& ctx, TaskStep s, double t_s);
+  TaskStep succeed(TaskStep s, double t_s, double best, double value, int evaluations);
+  /// The drive's position at time t from the readings of the last ticks (nullopt before them).
+  std::optional<double> focusAt(Timestamp t) const;
+  /// The sweep's analysis of the samples: whether the peak is bracketed, its centre, half width.
+  struct Peak {
+    bool bracketed = false;
+    bool prominent = false;
+    double centre = 0.0, half_width = 0.0, slope = 0.0, top = 0.0, prominence = 0.0;
+  };
+  Peak analyse() const;
 
   AutofocusConfig m_config;
   std::optional<vision::FibonacciSearch> m_search;  ///< after the scan, if any
@@ -67,6 +98,16 @@ class AutofocusTask final : public Task {
   std::optional<Timestamp> m_arrived;
   cv::Rect m_roi;
   nlohmann::json m_result = nlohmann::json::object();
+  // The sweep.
+  std::vector<std::pair<Timestamp, double>> m_focus_log;  ///< (tick time, drive position)
+  std::vector<std::pair<double, double>> m_samples;       ///< (focus at mid-exposure, measure)
+  std::vector<double> m_legs;                             ///< sweep ends, in order
+  std::size_t m_leg = 0;
+  Timestamp m_last_frame{0};
+  Peak m_peak;
+  int m_pairs_done = 0;
+  int m_pair_side = 0;  ///< 0: the low flank next, 1: the high one
+  double m_pair_low = 0.0;
 };
 
 }  // namespace umanip

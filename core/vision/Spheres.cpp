@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <cstdio>
 #include <numbers>
 #include <string>
 
@@ -436,6 +437,19 @@ bool radialProfile(const cv::Mat& img, double bg, double u, double v, double r, 
 
 }  // namespace
 
+Status checkSphereRadiusFloor(double expected_radius_px) {
+  if (expected_radius_px > 0.0 && expected_radius_px < kSphereRadiusFloorPx) {
+    char text[160];
+    std::snprintf(
+        text, sizeof text,
+        "spheres of %.2f px radius are below the detector's floor of %.1f px at this zoom "
+        "(zoom in, or use larger spheres)",
+        expected_radius_px, kSphereRadiusFloorPx);
+    return makeError(ErrorCode::OutOfRange, text);
+  }
+  return {};
+}
+
 Expected<double> backgroundLevel(const cv::Mat& region) {
   if (Status s = checkMono8(region, "backgroundLevel"); !s) {
     return s;
@@ -496,6 +510,9 @@ Expected<SphereDetections> detectSpheres(const cv::Mat& image, const SphereDetec
   }
   if (Status s = checkParams(params); !s) {
     return s;
+  }
+  if (Status s = checkSphereRadiusFloor(params.expected_radius_px); !s) {
+    return s.withContext("detectSpheres");
   }
   auto roi_or = resolveRoi(image, roi_in, "detectSpheres");
   if (!roi_or) {

@@ -72,12 +72,16 @@ struct SphereDetectorParams {
   double max_fit_rms_px = 0.9;
   /// With an expected radius: accepted |radius - expected| / expected (plus 0.15 px).
   double radius_tolerance = 0.1;
-  /// Lens-effect test for spheres at least this large (0: never; see the header).
-  double min_lens_radius_px = 4.0;
+  /// Lens-effect test for spheres at least this large (0: never; see the header). On the default
+  /// simulated plant (optics on) the lens spot of spheres of 4-5 px radius is blurred into the rim
+  /// and 4.0 rejected most of them as dust (recall 0.01-0.4); from 6 px it stands out.
+  double min_lens_radius_px = 6.0;
   double min_lens_contrast = 0.25;
   /// Depth-consensus test of unresolved spheres: minimum number of candidates, relative tolerance.
   int min_consensus = 5;
-  double depth_tolerance = 0.05;
+  /// (0.05 rejected a third of the spheres under 3 px on the default plant, whose uneven backlight
+  /// and field curvature spread their depths; 0.1 keeps them, dust still apart.)
+  double depth_tolerance = 0.1;
 };
 
 /// One single sphere. Image coordinates: u right, v down, pixel centres at integers.
@@ -102,14 +106,27 @@ struct SphereDetections {
   int rejected_dust = 0;  ///< round and of sphere size, but no lens effect / wrong radius or depth
 };
 
+/// The smallest expected radius (px) the detector is good for, on the default simulated plant (its
+/// optics on: field curvature, uneven backlight, flicker, vignetting). Measured over 6 scenes of
+/// 20 spheres a size at zooms 0.75-3: recall 1.0 at 2.4-2.6 px, 0.96-0.98 at 1.9-2.1 px, 0.65-0.73
+/// at 1.55 px and none at 1.2 px, where the ray fit no longer finds the sphere's edge.
+/// With an expected radius below it, detectSpheres refuses (checkSphereRadiusFloor) instead of
+/// returning a fraction of the spheres.
+inline constexpr double kSphereRadiusFloorPx = 2.4;
+
+/// OutOfRange, "spheres of R px radius are below the detector's floor of N px at this zoom", for
+/// 0 < expected_radius_px < kSphereRadiusFloorPx; OK otherwise (0: the radius range is used).
+Status checkSphereRadiusFloor(double expected_radius_px);
+
 /// Background gray level of a CV_8UC1 region from its histogram: the mode of the (5-bin
 /// smoothed) histogram, refined by the mean of the bins within +-6 levels of it. The region must
 /// pass checkExposure (all-black / saturated / flat is an error).
 Expected<double> backgroundLevel(const cv::Mat& region);
 
 /// Detects single spheres in `roi` of `image` (an empty ROI = the whole frame). Errors: empty or
-/// non-CV_8UC1 image, ROI not inside the frame, an all-black, saturated or flat image, or
-/// inconsistent parameters. No sphere found is not an error (an empty list).
+/// non-CV_8UC1 image, ROI not inside the frame, an all-black, saturated or flat image,
+/// inconsistent parameters, or an expected radius below the floor (checkSphereRadiusFloor). No
+/// sphere found is not an error (an empty list).
 Expected<SphereDetections> detectSpheres(const cv::Mat& image, const SphereDetectorParams& params,
                                          const cv::Rect& roi = {});
 

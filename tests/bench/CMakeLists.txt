@@ -2,7 +2,8 @@
 find_package(benchmark REQUIRED)
 
 add_executable(bench_vision bench_vision.cpp)
-target_link_libraries(bench_vision PRIVATE umanip_vision benchmark::benchmark umanip_warnings)
+target_link_libraries(bench_vision PRIVATE umanip_vision umanip_devices_sim benchmark::benchmark
+                                           umanip_warnings)
 target_include_directories(bench_vision PRIVATE ${PROJECT_SOURCE_DIR})
 
 add_executable(bench_render bench_render.cpp)
@@ -20,3 +21,8 @@ if(TARGET umanip_ui)
                                              umanip_warnings)
   target_include_directories(bench_window PRIVATE ${PROJECT_SOURCE_DIR})
 endif()
+
+# Planning a pattern of 10, 100 and 500 targets: assignment, push order and paths.
+add_executable(bench_planning bench_planning.cpp)
+target_link_libraries(bench_planning PRIVATE umanip_planning benchmark::benchmark umanip_warnings)
+target_include_directories(bench_planning PRIVATE ${PROJECT_SOURCE_DIR})

@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <string>
 #include <vector>
 
 #include <gtest/gtest.h>
@@ -68,7 +69,8 @@ TEST(AutofocusSim, TheEnginesTaskFindsTheTrueFocusAndParksTheDriveThere) {
   ASSERT_TRUE(rig) << rig.error().toString();
   AutofocusRig& r = **rig;
   const double dof = r.dofUm();
-  const AutofocusConfig ac = r.taskConfig(1750.0, 0.25 * dof);
+  AutofocusConfig ac = r.taskConfig(1750.0, 0.25 * dof);
+  ac.sweep = false;  // the thesis's search
   auto res = r.runTask(ac);
   ASSERT_TRUE(res) << res.error().toString();
   const double found = (*res)["best_focus_um"].get<double>();
@@ -93,7 +95,8 @@ TEST(AutofocusSim, ACoarseScanFirstFindsFocusAtFullZoomOverTheThesissRange) {
     ASSERT_TRUE(rig) << rig.error().toString();
     AutofocusRig& r = **rig;
     const double dof = r.dofUm();
-    const AutofocusConfig ac = r.taskConfig(1750.0, 0.25 * dof, 20.0 * dof);
+    AutofocusConfig ac = r.taskConfig(1750.0, 0.25 * dof, 20.0 * dof);
+    ac.sweep = false;  // the thesis's search, with the scan
     auto res = r.runTask(ac);
     ASSERT_TRUE(res) << res.error().toString();
     const double found = (*res)["best_focus_um"].get<double>();
@@ -102,6 +105,51 @@ TEST(AutofocusSim, ACoarseScanFirstFindsFocusAtFullZoomOverTheThesissRange) {
     const int scan = static_cast<int>(std::ceil(1750.0 / ac.coarse_step_um)) + 1;
     EXPECT_EQ((*res)["coarse_scan_points"].get<int>(), scan);
     EXPECT_EQ((*res)["evaluations"].get<int>(), static_cast<int>((*res)["history"].size()));
+  }
+}
+
+TEST(AutofocusSim, TheSweepFindsFocusWithinATenthOfTheDepthOfFieldAtEveryZoom) {
+  // Issue 17: measure while the drive sweeps, then refine on the peak's flanks. The worst starts:
+  // 0.4 of the thesis's 1750 um range from the focus on either side (the experiment's limit), so
+  // the peak lies behind the first leg's way or at the far end of the second.
+  for (double zoom : {0.75, 2.0, 4.0, 8.0, 11.25}) {
+    for (double offset : {-700.0, 700.0}) {
+      AutofocusRigOptions opt;
+      opt.zoom = zoom;
+      opt.start_offset_um = offset;
+      auto rig = AutofocusRig::create(defaultWorkstationConfig(), 29, opt);
+      ASSERT_TRUE(rig) << rig.error().toString();
+      AutofocusRig& r = **rig;
+      const double dof = r.dofUm();
+      const AutofocusConfig ac = r.taskConfig(1750.0, 0.25 * dof);
+      ASSERT_TRUE(ac.sweep);
+      auto res = r.runTask(ac);
+      ASSERT_TRUE(res) << "zoom " << zoom << " offset " << offset << ": " << res.error().toString();
+      const double found = (*res)["best_focus_um"].get<double>();
+      EXPECT_LE(std::abs(found - r.trueFocusUm()), 0.1 * dof)
+          << "zoom " << zoom << " offset " << offset << " found " << found << " truth "
+          << r.trueFocusUm() << " dof " << dof;
+      EXPECT_NEAR(r.world().focusNowUm(), found, 0.25 * ac.resolution_um);  // parked there
+      EXPECT_EQ((*res)["method"], "sweep");
+      EXPECT_EQ((*res)["evaluations"].get<int>(), static_cast<int>((*res)["history"].size()));
+    }
+  }
+}
+
+TEST(AutofocusSim, TheSweepRefusesAnEmptyFieldWithTheReason) {
+  // Nothing in the window (the bare glass surface): no peak stands out of the measure's noise,
+  // and the task says so instead of parking the drive on a noise maximum.
+  for (double zoom : {1.0, 11.25}) {
+    AutofocusRigOptions opt;
+    opt.zoom = zoom;
+    opt.target = "empty";
+    opt.start_offset_um = 120.0;
+    auto rig = AutofocusRig::create(defaultWorkstationConfig(), 31, opt);
+    ASSERT_TRUE(rig) << rig.error().toString();
+    auto res = (*rig)->runTask((*rig)->taskConfig(1750.0, 0.25 * (*rig)->dofUm()));
+    ASSERT_FALSE(res) << "zoom " << zoom << ": focused on " << (*res)["best_focus_um"];
+    EXPECT_NE(res.error().message().find("no focus peak"), std::string::npos)
+        << res.error().message();
   }
 }
 
