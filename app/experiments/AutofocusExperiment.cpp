@@ -347,6 +347,7 @@ Expected<ExperimentOutcome> runAutofocus(ExperimentContext& ctx) {
     AutofocusConfig ac =
         rig.taskConfig(range_um, resolution_um, ctx.params.number("coarse_step_dof") * dof_um);
     ac.sweep = ctx.params.text("method") == "sweep";
+    ac.refine_pairs = static_cast<int>(ctx.params.integer("refine_pairs"));
     if (ac.min_um < rig.minFocusUm() || ac.max_um > rig.maxFocusUm()) {
       return makeError(
           ErrorCode::OutOfRange,
@@ -482,6 +483,14 @@ void registerAutofocusExperiment(ExperimentRegistry& registry) {
        "",
        "sweep: measure every frame while the drive sweeps, then refine on the peak's flanks; "
        "fibonacci: the thesis's search (with the coarse scan)"},
+      {"refine_pairs",
+       ParamType::Integer,
+       static_cast<std::int64_t>(AutofocusConfig{}.refine_pairs),
+       0,
+       10,
+       {},
+       "",
+       "sweep: still measurement pairs on the peak's flanks after the sweep"},
       {"coarse_step_dof",
        ParamType::Number,
        20.0,

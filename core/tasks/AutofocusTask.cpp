@@ -3,8 +3,12 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <optional>
 
+#include <Eigen/Dense>
+
+#include "core/vision/Sampling.h"
 #include "devices/api/Checks.h"
 
 namespace umanip {
@@ -101,6 +105,7 @@ Expected<std::vector<PlannedTarget>> AutofocusTask::start(const TaskContext& ctx
                  ? std::vector<double>{m_config.min_um, m_config.max_um}
                  : std::vector<double>{m_config.max_um, m_config.min_um};
     m_leg = 0;
+    m_reversed = false;
     m_samples.clear();
     m_focus_log = {{ctx.now, f}};
     m_last_frame = frame->second->timestamp;
@@ -335,6 +340,60 @@ AutofocusTask::Peak AutofocusTask::analyse() const {
     }
   }
   p.centre = levels > 0 ? sum / levels : v[m].first;
+  if (!p.bracketed) {
+    // A peak broader than the range (low zoom): its flanks are not both covered, and the crossings
+    // of the covered ones are biased. The centre of symmetry instead: an even quartic in (z - c)
+    // fitted to the samples of the widest window symmetric about c that the sweep covers, the c
+    // with the smallest mean squared residual (a grid, then a parabola through its minimum).
+    const double zmin = v.front().first;
+    const double zmax = v.back().first;
+    const double w = std::min(v[m].first - zmin, zmax - v[m].first);
+    if (w > 0.0) {
+      const auto msr = [&](double c) {
+        Eigen::Matrix3d a = Eigen::Matrix3d::Zero();
+        Eigen::Vector3d b = Eigen::Vector3d::Zero();
+        double yy = 0.0;
+        int k = 0;
+        for (const auto& [z, y] : v) {
+          const double d2 = (z - c) * (z - c) / (w * w);
+          if (d2 <= 1.0) {
+            const Eigen::Vector3d row(1.0, d2, d2 * d2);
+            a += row * row.transpose();
+            b += row * y;
+            yy += y * y;
+            ++k;
+          }
+        }
+        if (k < 6) {
+          return std::numeric_limits<double>::infinity();
+        }
+        const Eigen::Vector3d x = a.ldlt().solve(b);
+        return (yy - 2.0 * x.dot(b) + x.dot(a * x)) / k;
+      };
+      constexpr int kGrid = 100;
+      double best_c = v[m].first;
+      double best_r = std::numeric_limits<double>::infinity();
+      int best_i = -1;
+      std::vector<double> r(kGrid + 1);
+      for (int i = 0; i <= kGrid; ++i) {
+        const double c = v[m].first - 0.5 * w + w * i / kGrid;
+        r[static_cast<std::size_t>(i)] = msr(c);
+        if (r[static_cast<std::size_t>(i)] < best_r) {
+          best_r = r[static_cast<std::size_t>(i)];
+          best_c = c;
+          best_i = i;
+        }
+      }
+      if (best_i > 0 && best_i < kGrid) {
+        const auto bi = static_cast<std::size_t>(best_i);
+        const double off = vision::detail::parabolaPeak(-r[bi - 1], -r[bi], -r[bi + 1]);
+        best_c += std::clamp(off, -0.5, 0.5) * w / kGrid;
+      }
+      if (std::isfinite(best_r)) {
+        p.centre = best_c;
+      }
+    }
+  }
   const auto l4 = crossing(base + 0.4 * (top - base), -1);
   const auto r4 = crossing(base + 0.4 * (top - base), 1);
   const auto l6 = crossing(base + 0.6 * (top - base), -1);
@@ -349,6 +408,24 @@ AutofocusTask::Peak AutofocusTask::analyse() const {
     p.slope = 0.5 * (0.4 * (top - base) / (*l8 - *l4) + 0.4 * (top - base) / (*r4 - *r8));
   }
   return p;
+}
+
+bool AutofocusTask::fallingFromStart() const {
+  // The last four samples each below the one before, the last under 80 % of the first sample
+  // (the one nearest the start): a fall far beyond the measure's noise.
+  const std::size_t n = m_samples.size();
+  if (n < 4) {
+    return false;
+  }
+  for (std::size_t i = n - 3; i < n; ++i) {
+    if (!(m_samples[i].second < m_samples[i - 1].second)) {
+      return false;
+    }
+  }
+  const double first = m_samples.front().second;
+  return first > 0.0 && m_samples.back().second < 0.8 * first &&
+         std::all_of(m_samples.begin(), m_samples.end(),
+                     [&](const auto& x) { return x.second <= first; });
 }
 
 TaskStep AutofocusTask::succeed(TaskStep s, double t_s, double best, double value,
@@ -434,6 +511,16 @@ TaskStep AutofocusTask::sweepStep(const TaskContext& ctx, TaskStep s, double t_s
         frame->timestamp - fromSeconds(0.5e-6 * frame->exposure_us) >= *m_arrived &&
         m_last_frame == frame->timestamp;
     const bool found = m_peak.bracketed && m_peak.prominent;
+    if (!found && m_leg == 0 && !m_reversed && fallingFromStart()) {
+      // The measure falls steadily from the start: the peak lies behind. Turn now (and come back
+      // to this end last, should that be wrong).
+      m_legs.push_back(m_legs[0]);
+      m_leg = 1;
+      m_reversed = true;
+      m_commanded = false;
+      s.message = "the measure falls this way: turning";
+      return s;
+    }
     s.progress = std::min(0.9, 0.9 * (static_cast<double>(m_leg) + (leg_done ? 1.0 : 0.5)) /
                                    static_cast<double>(m_legs.size()));
     if (!found && !leg_done) {
@@ -462,7 +549,8 @@ TaskStep AutofocusTask::sweepStep(const TaskContext& ctx, TaskStep s, double t_s
     m_target_um = std::clamp(m_peak.centre, m_config.min_um, m_config.max_um);
     m_commanded = false;
     m_arrived.reset();
-    m_phase = (m_config.refine_pairs > 0 && m_peak.half_width > 0.0 && m_peak.slope > 0.0)
+    m_phase = (m_config.refine_pairs > 0 && m_peak.bracketed && m_peak.half_width > 0.0 &&
+               m_peak.slope > 0.0)
                   ? Phase::Refine
                   : Phase::Final;
     m_pair_side = 0;

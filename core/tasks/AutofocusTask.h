@@ -9,10 +9,14 @@
 //    flanks (levels at 50-80 % of the rise: the flanks are steep where the top is flat), then
 //    refined by pairs of still measurements on the two flanks (c - w, c + w, w the half width at
 //    60 %): the measure is symmetric about the focus, so the difference of the pair, over the
-//    flanks' slope, is the centre's error (one secant step a pair). Time: at most the way to the
-//    nearer end and one traverse (the peak may lie behind the start) plus the pairs; less when the
-//    peak comes first. A sweep with no peak standing out of the noise (the measure's rise under
-//    min_prominence times the noise of its samples: an empty field) fails with that reason.
+//    flanks' slope, is the centre's error (one secant step a pair). A peak broader than the range
+//    (not both flanks swept: low zoom) is centred by a symmetric fit instead (an even quartic).
+//    When the measure falls steadily from the start on the first leg, the peak lies behind and the
+//    drive turns at once. Time: at most the way to the nearer end and one traverse (the peak may
+//    lie behind the start, where the measure is flat: high zoom) plus the pairs; less when the
+//    peak comes first or the measure shows the way. A sweep with no peak standing out of the noise
+//    (the measure's rise under min_prominence times the noise of its samples: an empty field) fails
+//    with that reason.
 //  - FIBONACCI: the thesis's search. Per probe: command the drive, wait until it has arrived, wait
 //    for a frame whose exposure began after the arrival, measure. Optionally a coarse scan first
 //    (coarse_step_um).
@@ -85,6 +89,8 @@ class AutofocusTask final : public Task {
     double centre = 0.0, half_width = 0.0, slope = 0.0, top = 0.0, prominence = 0.0;
   };
   Peak analyse() const;
+  /// Sweep, first leg: the measure falls steadily away from the start (the peak is behind).
+  bool fallingFromStart() const;
 
   AutofocusConfig m_config;
   std::optional<vision::FibonacciSearch> m_search;  ///< after the scan, if any
@@ -103,6 +109,7 @@ class AutofocusTask final : public Task {
   std::vector<std::pair<double, double>> m_samples;       ///< (focus at mid-exposure, measure)
   std::vector<double> m_legs;                             ///< sweep ends, in order
   std::size_t m_leg = 0;
+  bool m_reversed = false;  ///< turned back on the first leg
   Timestamp m_last_frame{0};
   Peak m_peak;
   int m_pairs_done = 0;

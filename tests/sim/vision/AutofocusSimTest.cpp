@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <cstdio>
 #include <string>
 #include <vector>
 
@@ -131,6 +132,10 @@ TEST(AutofocusSim, TheSweepFindsFocusWithinATenthOfTheDepthOfFieldAtEveryZoom) {
           << r.trueFocusUm() << " dof " << dof;
       EXPECT_NEAR(r.world().focusNowUm(), found, 0.25 * ac.resolution_um);  // parked there
       EXPECT_EQ((*res)["method"], "sweep");
+      std::printf("sweep zoom %.2f start %+.0f um: error %.3f dof (%.2f um), %.2f s, %d frames\n",
+                  zoom, offset, std::abs(found - r.trueFocusUm()) / dof,
+                  std::abs(found - r.trueFocusUm()), (*res)["time_s"].get<double>(),
+                  (*res)["evaluations"].get<int>());
       EXPECT_EQ((*res)["evaluations"].get<int>(), static_cast<int>((*res)["history"].size()));
     }
   }
