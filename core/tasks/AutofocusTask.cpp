@@ -355,9 +355,9 @@ AutofocusTask::Peak AutofocusTask::analyse() const {
         double yy = 0.0;
         int k = 0;
         for (const auto& [z, y] : v) {
-          const double d2 = (z - c) * (z - c) / (w * w);
-          if (d2 <= 1.0) {
-            const Eigen::Vector3d row(1.0, d2, d2 * d2);
+          const double q = (z - c) * (z - c) / (w * w);
+          if (q <= 1.0) {
+            const Eigen::Vector3d row(1.0, q, q * q);
             a += row * row.transpose();
             b += row * y;
             yy += y * y;
