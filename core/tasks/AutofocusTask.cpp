@@ -529,7 +529,10 @@ TaskStep AutofocusTask::sweepStep(const TaskContext& ctx, TaskStep s, double t_s
     }
     if (!found) {
       ++m_leg;
-      if (m_leg < m_legs.size()) {
+      // After a turn the way not taken is where the measure fell: it is swept last only when the
+      // rest of the range held no peak (the turn was wrong).
+      const bool turned_and_found = m_reversed && m_leg == 2 && m_peak.prominent;
+      if (m_leg < m_legs.size() && !turned_and_found) {
         m_commanded = false;
         s.message = "sweep leg " + std::to_string(m_leg) + " done, no peak yet";
         return s;
