@@ -343,11 +343,15 @@ AutofocusTask::Peak AutofocusTask::analyse() const {
   if (!p.bracketed) {
     // A peak broader than the range (low zoom): its flanks are not both covered, and the crossings
     // of the covered ones are biased. The centre of symmetry instead: an even quartic in (z - c)
-    // fitted to the samples of the widest window symmetric about c that the sweep covers, the c
-    // with the smallest mean squared residual (a grid, then a parabola through its minimum).
+    // fitted to the samples within a window about c, the c with the smallest mean squared
+    // residual (a grid, then a parabola through its minimum).
     const double zmin = v.front().first;
     const double zmax = v.back().first;
-    const double w = std::min(v[m].first - zmin, zmax - v[m].first);
+    // The widest symmetric window the sweep covers, but at least a quarter of the range: a peak
+    // near an end of the range leaves a narrow window on a flat top, where noise decides; near
+    // its top an even quartic holds, and the longer flank pins its curvature.
+    const double w = std::max(std::min(v[m].first - zmin, zmax - v[m].first),
+                              0.25 * (m_config.max_um - m_config.min_um));
     if (w > 0.0) {
       const auto msr = [&](double c) {
         Eigen::Matrix3d a = Eigen::Matrix3d::Zero();
@@ -552,7 +556,10 @@ TaskStep AutofocusTask::sweepStep(const TaskContext& ctx, TaskStep s, double t_s
     m_target_um = std::clamp(m_peak.centre, m_config.min_um, m_config.max_um);
     m_commanded = false;
     m_arrived.reset();
-    m_phase = (m_config.refine_pairs > 0 && m_peak.bracketed && m_peak.half_width > 0.0 &&
+    // The pairs travel about four half widths each: worth it for a narrow peak (high zoom, where
+    // the sweep's frames are few on its flanks), not for one a good part of the range wide.
+    const bool narrow = m_peak.half_width <= (m_config.max_um - m_config.min_um) / 20.0;
+    m_phase = (m_config.refine_pairs > 0 && m_peak.bracketed && narrow && m_peak.half_width > 0.0 &&
                m_peak.slope > 0.0)
                   ? Phase::Refine
                   : Phase::Final;

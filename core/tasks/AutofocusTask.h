@@ -55,7 +55,8 @@ struct AutofocusConfig {
   double timeout_s = 60.0;
   /// The sweep (true) or the Fibonacci search (false); see the header.
   bool sweep = true;
-  /// Sweep: the still measurement pairs that refine the peak's centre (0: the sweep's estimate).
+  /// Sweep: the still measurement pairs that refine the peak's centre (0: the sweep's estimate);
+  /// made only for a peak whose half width is under a twentieth of the range (their travel).
   int refine_pairs = 2;
   /// Sweep: the peak's rise above the measure's tail, in units of the noise of the samples, below
   /// which the field is taken as empty (nothing to focus on).
