@@ -180,10 +180,11 @@ TEST_F(MainWindowTest, AutofocusButtonRefocusesOnTheProbeTip) {
     const std::pair<double, double> p{h[0].get<double>(), h[1].get<double>()};
     EXPECT_TRUE(std::binary_search(curve.begin(), curve.end(), p)) << p.first;
   }
-  // The best focus marked is one of the points drawn (the search's kept probe).
-  const std::pair<double, double> best{s->task.result.at("best_focus_um").get<double>(),
-                                       s->task.result.at("best_value").get<double>()};
-  EXPECT_TRUE(std::binary_search(curve.begin(), curve.end(), best)) << best.first;
+  // The best focus marked lies among the points drawn: the sweep's centre falls between frames
+  // (the Fibonacci search's would be one of its probes).
+  const double best = s->task.result.at("best_focus_um").get<double>();
+  EXPECT_GE(best, curve.front().first);
+  EXPECT_LE(best, curve.back().first);
 }
 
 TEST_F(MainWindowTest, CalibrateButtonCalibratesAndInstallsTheJacobian) {
