@@ -13,6 +13,7 @@
 #include <Eigen/Dense>
 #include <opencv2/imgproc.hpp>
 
+#include "core/common/Statistics.h"
 #include "devices/api/Checks.h"
 
 namespace umanip::calib {
@@ -75,15 +76,6 @@ bool sampleAt(const cv::Mat& img, double x, double y, double& out) {
   const double bottom = r1[0] + ax * (double(r1[1]) - double(r1[0]));
   out = top + ay * (bottom - top);
   return true;
-}
-
-double median(std::vector<double> v) {
-  if (v.empty()) {
-    return 0.0;
-  }
-  auto mid = v.begin() + static_cast<std::ptrdiff_t>(v.size() / 2);
-  std::nth_element(v.begin(), mid, v.end());
-  return *mid;
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -8,22 +8,12 @@
 #include <opencv2/imgproc.hpp>
 #include <opencv2/video/tracking.hpp>
 
+#include "core/common/Statistics.h"
 #include "core/vision/ImageChecks.h"
 
 namespace umanip::vision {
 
 namespace {
-
-double median(std::vector<double> v) {
-  const auto mid = v.begin() + static_cast<std::ptrdiff_t>(v.size() / 2);
-  std::nth_element(v.begin(), mid, v.end());
-  if (v.size() % 2 == 1) {
-    return *mid;
-  }
-  const double hi = *mid;
-  const double lo = *std::max_element(v.begin(), mid);
-  return 0.5 * (lo + hi);
-}
 
 bool inside(const cv::Mat& img, cv::Point2d p) {
   return std::isfinite(p.x) && std::isfinite(p.y) && p.x >= 0 && p.y >= 0 && p.x < img.cols &&

@@ -9,6 +9,7 @@
 
 #include <opencv2/imgproc.hpp>
 
+#include "core/common/Statistics.h"
 #include "core/vision/ImageChecks.h"
 #include "core/vision/Sampling.h"
 #include "core/vision/Spheres.h"
@@ -50,14 +51,6 @@ constexpr double kFarPx = 12.0;
 constexpr int kFarSamples = static_cast<int>(kFarPx / kStepPx);
 constexpr double kLocalTolerance = 0.06;
 constexpr int kWindowSamples = 8;
-
-double median(std::vector<double> v) {
-  if (v.empty()) {
-    return 0.0;
-  }
-  std::nth_element(v.begin(), v.begin() + static_cast<long>(v.size() / 2), v.end());
-  return v[v.size() / 2];
-}
 
 /// s = c0 + c1 t by least squares with two passes of 3-sigma rejection; false if degenerate.
 bool fitEdge(std::vector<std::pair<double, double>> pts, double& c0, double& c1, int& kept) {
