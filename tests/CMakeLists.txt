@@ -70,6 +70,10 @@ umanip_add_gtest(test_embryo_sim
   LIBS umanip_app_cli LABELS sim)
 target_compile_definitions(test_embryo_sim PRIVATE UMANIP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
+umanip_add_gtest(test_embryo_align_sim
+  SOURCES sim/estimation/EmbryoAlignSimTest.cpp
+  LIBS umanip_app_cli LABELS sim)
+
 umanip_add_gtest(test_vision
   SOURCES unit/vision/SpheresTest.cpp unit/vision/ProbeTest.cpp unit/vision/FocusTest.cpp
           unit/vision/TrackingTest.cpp unit/vision/BadInputTest.cpp unit/vision/GripperTest.cpp
@@ -102,6 +106,11 @@ umanip_add_gtest(test_sim_autofocus
 umanip_add_gtest(test_sim_vision
   SOURCES sim/vision/VisionSimTest.cpp sim/vision/ProbeSideSimTest.cpp
   LIBS umanip_vision umanip_devices_sim LABELS sim)
+
+umanip_add_gtest(test_sim_disc
+  SOURCES sim/vision/DiscSimTest.cpp
+  LIBS umanip_vision umanip_devices_sim LABELS sim)
+target_compile_definitions(test_sim_disc PRIVATE UMANIP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
 umanip_add_gtest(test_engine
   SOURCES unit/engine/EngineTest.cpp unit/engine/TaskApiTest.cpp

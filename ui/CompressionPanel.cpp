@@ -89,19 +89,41 @@ CompressionPanel::CompressionPanel(EngineBridge* bridge, QString record_dir, QWi
       tr("The live model predicts the force ahead and slows the probe so that the "
          "force never passes the limit; off, the probe turns back at the limit"));
   m_variant->setToolTip(tr("Which fit of thesis 5.2.3 the membrane model (4.40) is fitted by"));
+  m_align = new QCheckBox(tr("align with the embryo's centre first"), body);
+  m_align->setObjectName(QStringLiteral("compress_align"));
+  m_align->setChecked(true);
+  m_align->setToolTip(
+      tr("Find the chorion in the top and side views and move the probe onto the line "
+         "through the embryo's centre along its axis before pressing"));
+  m_deformation = new QComboBox(body);
+  m_deformation->setObjectName(QStringLiteral("compress_deformation"));
+  m_deformation->addItem(tr("encoders"), QStringLiteral("encoders"));
+  m_deformation->addItem(tr("vision (Lucas-Kanade)"), QStringLiteral("vision"));
+  m_deformation->setToolTip(
+      tr("What the fit takes as the deformation: the probe stage's travel since contact, or the "
+         "contact point less the body tracked in the top view (needs the alignment)"));
+  connect(m_deformation, &QComboBox::currentIndexChanged, this, [this](int) {
+    const bool vision = m_deformation->currentData().toString() == QStringLiteral("vision");
+    if (vision) {
+      m_align->setChecked(true);
+    }
+    m_align->setEnabled(!vision);
+  });
   form->addRow(tr("speed"), m_speed);
   form->addRow(tr("force limit"), m_force);
   form->addRow(tr("indentation limit"), m_indent);
   form->addRow(tr("fit"), m_variant);
   form->addRow(QString(), m_safe);
+  form->addRow(tr("deformation"), m_deformation);
+  form->addRow(QString(), m_align);
   lay->addLayout(form);
 
   auto* buttons = new QHBoxLayout;
   m_start = new QPushButton(tr("Start"), body);
   m_start->setObjectName(QStringLiteral("compress_start"));
   m_start->setToolTip(
-      tr("Compress along the probe's axis from where its tip is (aligned with the "
-         "embryo's centre), then return and fit the membrane model"));
+      tr("Align the probe with the embryo's centre (unless turned off), compress along the "
+         "probe's axis, then return and fit the membrane model"));
   m_stop = new QPushButton(tr("Stop"), body);
   m_stop->setObjectName(QStringLiteral("compress_stop"));
   m_stop->setToolTip(tr("Cancel: the probe returns to its start (a second Stop halts it)"));
@@ -143,6 +165,10 @@ CompressionPanel::CompressionPanel(EngineBridge* bridge, QString record_dir, QWi
   model->setPen(QPen(QColor(0xd3, 0x2f, 0x2f), 1.5));
   m_def_plot->addGraph()->setName(tr("force limit"));
   m_def_plot->graph(0)->setPen(QPen(Qt::darkGray, 1, Qt::DashLine));
+  // The measured force against the deformation from vision (plottable 3; empty with encoders).
+  auto* vision = new QCPCurve(m_def_plot->xAxis, m_def_plot->yAxis);
+  vision->setName(tr("measured, vision deformation"));
+  vision->setPen(QPen(QColor(0x38, 0x8e, 0x3c), 1.0));
   lay->addWidget(m_time_plot, 1);
   lay->addWidget(m_def_plot, 1);
   setWidget(body);
@@ -165,11 +191,14 @@ void CompressionPanel::start() {
   if (!m_bridge) {
     return;
   }
-  const nlohmann::json params = {{"speed_um_s", m_speed->value()},
-                                 {"max_force_uN", m_force->value()},
-                                 {"max_indentation_um", m_indent->value()},
-                                 {"variant", m_variant->currentData().toString().toStdString()},
-                                 {"force_safe", m_safe->isChecked()}};
+  const nlohmann::json params = {
+      {"speed_um_s", m_speed->value()},
+      {"max_force_uN", m_force->value()},
+      {"max_indentation_um", m_indent->value()},
+      {"variant", m_variant->currentData().toString().toStdString()},
+      {"force_safe", m_safe->isChecked()},
+      {"align", m_align->isChecked()},
+      {"deformation", m_deformation->currentData().toString().toStdString()}};
   const TaskId id = m_bridge->startTask("compress", params);
   if (id == 0) {
     m_status->setText(tr("refused (see the status bar)"));
@@ -214,7 +243,7 @@ void CompressionPanel::onSnapshot(SnapshotPtr snapshot) {
   };
   const double t = get("t_s");
   if (std::isfinite(t) && (m_rows.isEmpty() || t > m_rows.back().t_s)) {
-    m_rows.push_back({t, get("force_uN"), get("x_um"), get("model_uN")});
+    m_rows.push_back({t, get("force_uN"), get("x_um"), get("model_uN"), get("x_vision_um")});
     const Row& r = m_rows.back();
     m_time_plot->graph(0)->addData(r.t_s, r.force_uN);
     m_time_plot->graph(1)->addData(r.t_s, r.model_uN);
@@ -223,6 +252,10 @@ void CompressionPanel::onSnapshot(SnapshotPtr snapshot) {
     if (measured && model) {
       measured->addData(static_cast<double>(m_rows.size()), r.x_um, r.force_uN);
       model->addData(static_cast<double>(m_rows.size()), r.x_um, r.model_uN);
+    }
+    auto* vision = qobject_cast<QCPCurve*>(m_def_plot->plottable(3));
+    if (vision && std::isfinite(r.x_vision_um)) {
+      vision->addData(static_cast<double>(m_rows.size()), r.x_vision_um, r.force_uN);
     }
   }
   showParameters(task);
@@ -309,11 +342,13 @@ QString CompressionPanel::exportRecord() {
     return {};
   }
   QTextStream out(&f);
-  out << "t_s,force_uN,x_um,model_uN\n";
+  out << "t_s,force_uN,x_um,model_uN,x_vision_um\n";
   for (const Row& r : m_rows) {
     // QString::number is locale-free (C locale), as DESIGN.md asks of files.
     out << QString::number(r.t_s, 'g', 10) << ',' << QString::number(r.force_uN, 'g', 10) << ','
-        << QString::number(r.x_um, 'g', 10) << ',' << QString::number(r.model_uN, 'g', 10) << '\n';
+        << QString::number(r.x_um, 'g', 10) << ',' << QString::number(r.model_uN, 'g', 10) << ','
+        << (std::isfinite(r.x_vision_um) ? QString::number(r.x_vision_um, 'g', 10) : QString())
+        << '\n';
   }
   f.close();
   const bool ok =

@@ -1,12 +1,14 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // The embryo compression panel (thesis 5.2.3 in the operator's hands): the settings of the
-// "compress" task (speed, force limit, indentation limit, the fit's variant, force-safe control),
-// Start and Stop, and two live plots fed by the task's telemetry (core/tasks/CompressTask.h):
-// force against time and force against deformation, each measured and as the live model
-// reconstructs it, with the force limit drawn; m, b, k1, k2 with their standard errors and the fit
-// error, updated every snapshot (the final batch fit's when the task ends). Pause freezes the
-// plots (the samples still arrive and are kept); the plots pan and zoom with the mouse. Export
-// writes the record (CSV) and both plots (PNG) into the session's run folder.
+// "compress" task (speed, force limit, indentation limit, the fit's variant, force-safe control,
+// the alignment with the embryo's centre from the top and side views before it, the deformation
+// from the encoders or from vision, which needs the alignment), Start and Stop, and two live plots
+// fed by the task's telemetry (core/tasks/CompressTask.h): force against time and force against
+// deformation, each measured and as the live model reconstructs it, with the force limit drawn; m,
+// b, k1, k2 with their standard errors and the fit error, updated every snapshot (the final batch
+// fit's when the task ends). Pause freezes the plots (the samples still arrive and are kept); the
+// plots pan and zoom with the mouse. Export writes the record (CSV) and both plots (PNG) into the
+// session's run folder.
 //
 // Talks to the engine only through the EngineBridge (startTask, cancelTask, snapshots). GUI thread
 // only.
@@ -37,6 +39,7 @@ class CompressionPanel : public QDockWidget {
   /// One recorded tick of the running compression, as the panel received it.
   struct Row {
     double t_s, force_uN, x_um, model_uN;
+    double x_vision_um;  ///< the deformation from vision (NaN: none this tick)
   };
   const QVector<Row>& rows() const noexcept { return m_rows; }
   TaskId taskId() const noexcept { return m_task; }
@@ -63,6 +66,8 @@ class CompressionPanel : public QDockWidget {
   QDoubleSpinBox* m_indent = nullptr;
   QComboBox* m_variant = nullptr;
   QCheckBox* m_safe = nullptr;
+  QCheckBox* m_align = nullptr;
+  QComboBox* m_deformation = nullptr;
   QPushButton* m_start = nullptr;
   QPushButton* m_stop = nullptr;
   QPushButton* m_pause = nullptr;

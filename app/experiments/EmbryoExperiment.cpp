@@ -70,7 +70,17 @@ Expected<EmbryoRun> runEmbryoCompression(const nlohmann::json& config, std::uint
   bo.run = opt.run;
   bo.only_tick_camera = true;
   bo.find_probe_tip = false;  // the compression uses the force sensor and the encoders only
-  if (vision) {
+  const bool align = opt.align;
+  // The horizontal normal to the push (the alignment's sideways direction).
+  const Eigen::Vector2d nrm(-u.y(), u.x());
+  if (align) {
+    // The alignment sees the whole chorion in the fine view and the side view: every camera
+    // renders, the fine one at its full size.
+    bo.only_tick_camera = false;
+    bo.find_probe_tip = true;
+    bo.zoom = opt.vision_zoom;
+    bo.config_patch = {{"sim", {{"zoom_focus", {{"focus_um", R}}}}}};
+  } else if (vision) {
     // The frames are tracked: a real image of the contact and the yolk, in focus at the equator.
     bo.find_probe_tip = true;
     bo.zoom = opt.vision_zoom;
@@ -89,7 +99,18 @@ Expected<EmbryoRun> runEmbryoCompression(const nlohmann::json& config, std::uint
   bo.scene = [&](sim::SimWorld& w) -> Status {
     w.clearDust();
     w.setSpheres({});  // an embryo in a dish, no beads under it
-    if (vision) {
+    if (align) {
+      // The embryo at the fine view's centre (at the equator's height).
+      const sim::CameraTruth cam = w.cameraTruth("fine");
+      auto centre = w.worldAtPixel("fine", 0.5 * (cam.width - 1), 0.5 * (cam.height - 1), R);
+      if (!centre) {
+        return makeError(ErrorCode::Internal, "embryo rig: the fine view's centre is not found");
+      }
+      c = centre->head<2>();
+      tip_xy = c - (R + rc + opt.gap_um) * u + opt.misalign_side_um * nrm;
+      e.x_um = c.x();
+      e.y_um = c.y();
+    } else if (vision) {
       // Where the embryo goes: the contact point vision_contact_offset of the view's smaller
       // half-size from the view's centre (at the equator's height), toward the probe.
       const sim::CameraTruth cam = w.cameraTruth("fine");
@@ -105,10 +126,12 @@ Expected<EmbryoRun> runEmbryoCompression(const nlohmann::json& config, std::uint
     }
     e.x_um += opt.embryo_offset_um * u.x();
     e.y_um += opt.embryo_offset_um * u.y();
-    if (!vision) {
-      w.setEmbryo(e);  // with vision: after the Jacobian's bootstrap (below)
+    if (!vision && !align) {
+      w.setEmbryo(e);  // with vision or the alignment: after the tips were found (below)
     }
-    if (Status s = w.placeProbeTipUm({tip_xy.x(), tip_xy.y(), R}); !s) {
+    if (Status s =
+            w.placeProbeTipUm({tip_xy.x(), tip_xy.y(), R + (align ? opt.misalign_z_um : 0.0)});
+        !s) {
       return s.withContext("embryo rig: placing the probe tip at the embryo's equator");
     }
     return {};
@@ -143,7 +166,20 @@ Expected<EmbryoRun> runEmbryoCompression(const nlohmann::json& config, std::uint
     return makeError(ErrorCode::Internal, "embryo rig: the probe stage cannot be read");
   }
   run.start_um = st->second.position_um;
-  if (vision) {
+  if (align) {
+    // The tips are found in both views before the dish with the embryo goes under the probe (as
+    // with vision: the searches in a view shared with the chorion are not what is tested here);
+    // the trackers keep them.
+    if (Status s = b.session->waitForFeature("probe_tip_side", 5.0); !s) {
+      return s.withContext("embryo rig: the side view's probe tip");
+    }
+    b.world->setEmbryo(e);
+    if (Status s = b.session->tick(2); !s) {
+      return s;
+    }
+    snap = b.engine().latestSnapshot();
+    run.start_um = snap->stages.at("probe").position_um;
+  } else if (vision) {
     // The deformation's scale in the image: the session's Jacobian (its store or its bootstrap,
     // which steps the tip some tens of um each way). The operator measures it before the dish
     // with the embryo goes under the probe: the bootstrap's steps would press the membrane, and
@@ -168,14 +204,34 @@ Expected<EmbryoRun> runEmbryoCompression(const nlohmann::json& config, std::uint
     tc.toward_um.push_back(run.start_um[2]);
   }
   tc.sensor_axis = axis;
+  if (align) {
+    tc.align = true;
+    tc.direction = {u.x(), u.y(), 0.0};
+    tc.toward_um.clear();
+    tc.alignment.top_camera = "fine";
+    tc.alignment.side_camera = "side";
+  }
   auto task = std::make_shared<CompressTask>(tc);
   const double t0 = b.clock->nowSeconds();
   bool cancel_sent = false;
   RunToEndOptions ro;
   ro.progress = opt.progress;
   std::vector<std::pair<double, double>> truth_x;  // (clock s, true indentation um) per tick
+  bool aligned_seen = false;
   ro.on_tick = [&](const Snapshot& tick) -> Status {
     truth_x.emplace_back(tick.t_s, b.world->contact().embryo_indentation_um);
+    if (align && !aligned_seen && tick.task.message.rfind("aligned", 0) == 0) {
+      // Scoring: the true centre against the true tip's line along the push, as it stands.
+      aligned_seen = true;
+      const Eigen::Vector3d tip = b.world->probeTipUm();
+      // The embryo's centre: where it was placed (nothing has pressed it yet, so a penetrating
+      // gripper has not moved it; the sample stage is at its origin).
+      const Eigen::Vector2d ec(e.x_um, e.y_um);
+      const Eigen::Vector3d off = Eigen::Vector3d(ec.x(), ec.y(), R) - tip;
+      run.alignment_side_um = off.head<2>().dot(nrm);
+      run.alignment_z_um = off.z();
+      run.alignment_error_um = std::hypot(run.alignment_side_um, run.alignment_z_um);
+    }
     if (opt.cancel_after_s > 0 && !cancel_sent &&
         b.clock->nowSeconds() - t0 >= opt.cancel_after_s) {
       b.engine().pushCommand(CancelTaskCommand{});  // the task returns to its start first
@@ -287,6 +343,9 @@ Expected<ExperimentOutcome> runEmbryo(ExperimentContext& ctx) {
   if (opt.task.deformation == "vision") {
     opt.task.vision_camera = "fine";
   }
+  opt.align = P.flag("align");
+  opt.misalign_side_um = P.number("misalign_side_um");
+  opt.misalign_z_um = P.number("misalign_z_um");
   opt.run = ctx.run;
   opt.progress = ctx.progress;
   auto run = runEmbryoCompression(ctx.config, ctx.seed, opt);
@@ -356,6 +415,15 @@ Expected<ExperimentOutcome> runEmbryo(ExperimentContext& ctx) {
       {"max_indentation_um", r["max_indentation_um"]},
       {"time_s", r["time_s"]},
       {"samples", r["samples"]}};
+  if (opt.align) {
+    auto num = [](double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(); };
+    const nlohmann::json& al = r.value("alignment", nlohmann::json::object());
+    out.metrics["alignment_error_um"] = num(run->alignment_error_um);
+    out.metrics["alignment_side_um"] = num(run->alignment_side_um);
+    out.metrics["alignment_z_um"] = num(run->alignment_z_um);
+    out.metrics["alignment_sigma_um"] = al.value("sigma_um", nlohmann::json());
+    out.metrics["alignment_moves"] = al.value("moves", nlohmann::json());
+  }
   out.ground_truth = {
       {"k1_uN_per_um", opt.embryo.k1_uN_per_um},
       {"k2_uN_per_um3", opt.embryo.k2_uN_per_um3},
@@ -471,6 +539,31 @@ void registerEmbryoExperiment(ExperimentRegistry& registry) {
        "",
        "the indentation the fit uses: the probe stage's encoders, or the contact point less the "
        "body tracked by Lucas-Kanade in the fine camera (5.2.3)"},
+      {"align",
+       ParamType::Bool,
+       false,
+       0.0,
+       0.0,
+       {},
+       "",
+       "align the probe with the embryo's centre from the top and side views first (the fine "
+       "view at zoom 2, every camera rendered)"},
+      {"misalign_side_um",
+       ParamType::Number,
+       0.0,
+       -200.0,
+       200.0,
+       {},
+       "um",
+       "with align: the tip starts this far sideways of the line through the centre"},
+      {"misalign_z_um",
+       ParamType::Number,
+       0.0,
+       -200.0,
+       200.0,
+       {},
+       "um",
+       "with align: the tip starts this far above the equator"},
       {"force_safe",
        ParamType::Bool,
        true,

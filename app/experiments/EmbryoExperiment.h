@@ -13,6 +13,7 @@
 
 #include <cstdint>
 #include <functional>
+#include <limits>
 #include <optional>
 #include <string>
 #include <vector>
@@ -47,6 +48,13 @@ struct EmbryoRigOptions {
   int vision_width_px = 480, vision_height_px = 360;
   double vision_zoom = 2.0;
   double vision_contact_offset = 0.6;
+  /// Align from the views first (CompressConfig::align): the embryo at the fine view's centre,
+  /// the whole fine view at vision_zoom (the ring must be seen), every camera rendered, and the
+  /// tip started misalign_side_um sideways (the horizontal normal to the push) and misalign_z_um
+  /// up from the line through the centre.
+  bool align = false;
+  double misalign_side_um = 0.0;
+  double misalign_z_um = 0.0;
   RunFolder* run = nullptr;
   std::function<void(double, const std::string&)> progress;
 };
@@ -66,6 +74,11 @@ struct EmbryoRun {
   /// The simulator's true indentation at each recorded row's time (NaN where no tick was near).
   std::vector<double> true_x_um;
   est::CycleSeries cycle;  ///< what the task's end fit saw
+  /// With align: the true distance of the embryo's centre from the probe's line (through the true
+  /// tip along the push) when the alignment ended, its horizontal and vertical parts (NaN: none).
+  double alignment_error_um = std::numeric_limits<double>::quiet_NaN();
+  double alignment_side_um = std::numeric_limits<double>::quiet_NaN();
+  double alignment_z_um = std::numeric_limits<double>::quiet_NaN();
 };
 
 /// Builds the simulated workstation with the embryo and the engine, runs the CompressTask to its

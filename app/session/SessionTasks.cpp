@@ -389,22 +389,29 @@ void Session::registerTasks() {
         return std::shared_ptr<Task>(*task);
       });
 
-  // The compression presses along the probe's own horizontal direction from where the tip is (the
-  // operator aligned it with the embryo's centre, as the thesis does), the sensing axis from the
-  // config's probe geometry.
+  // The compression presses along the probe's own horizontal direction, the sensing axis from the
+  // config's probe geometry. With align (the default) it first puts the probe on the line through
+  // the embryo's centre from the top (the probe's camera) and the side view; without, from where
+  // the tip is (the operator aligned it, as the thesis does). Deformation from vision tracks the
+  // contact in the probe's camera and needs the alignment (the centre).
   const std::vector<double> axis = probeSensingAxis(m_config);
+  const bool has_side = m_devices.cameras.count("side") && m_devices.cameras.at("side");
   (void)m_tasks.add(
       "compress",
       "compress an embryo along the probe's axis and fit the membrane model (4.40, 5.2.3), the "
-      "force kept below its limit",
-      [stage0, axis](const nlohmann::json& p) -> Expected<std::shared_ptr<Task>> {
+      "force kept below its limit; align: first onto the line through the embryo's centre (top "
+      "and side views); deformation: encoders or vision",
+      [stage0, cam0, axis, has_side](const nlohmann::json& p) -> Expected<std::shared_ptr<Task>> {
         const std::string t = "compress";
-        if (Status s = checkParamKeys(p, t,
-                                      {"speed_um_s", "max_force_uN", "max_indentation_um",
-                                       "max_approach_um", "variant", "force_safe"});
+        if (Status s = checkParamKeys(
+                p, t,
+                {"speed_um_s", "max_force_uN", "max_indentation_um", "max_approach_um", "variant",
+                 "force_safe", "align", "deformation"});
             !s) {
           return s;
         }
+        UMANIP_PARAM(align, boolParam(p, t, "align", has_side));
+        UMANIP_PARAM(deformation, textParam(p, t, "deformation", "encoders"));
         UMANIP_PARAM(speed, numberParam(p, t, "speed_um_s", 5.0));
         UMANIP_PARAM(force, numberParam(p, t, "max_force_uN", 1000.0));
         UMANIP_PARAM(indent, numberParam(p, t, "max_indentation_um", 300.0));
@@ -427,6 +434,22 @@ void Session::registerTasks() {
         c.max_approach_um = approach;
         c.variant = variant;
         c.force_safe = safe;
+        if (align && !has_side) {
+          return makeError(ErrorCode::InvalidArgument,
+                           "compress: align needs a side camera (this workstation has none)");
+        }
+        c.align = align;
+        c.alignment.top_camera = cam0;
+        c.alignment.side_camera = "side";
+        c.deformation = deformation;
+        if (deformation == "vision") {
+          if (!align) {
+            return makeError(ErrorCode::InvalidArgument,
+                             "compress: deformation=vision needs align=true (the tracker needs "
+                             "the embryo's centre)");
+          }
+          c.vision_camera = cam0;
+        }
         if (Status s = checkCompressConfig(c); !s) {
           return s;
         }

@@ -116,9 +116,21 @@ Status checkCompressConfig(const CompressConfig& c) {
                      "compress: deformation 'vision' needs vision_camera (the camera to track "
                      "the contact point in)");
   }
-  if (!c.vision_camera.empty() && (!c.direction.empty() || c.toward_um.size() < 2)) {
+  if (!c.vision_camera.empty() && !c.align && (!c.direction.empty() || c.toward_um.size() < 2)) {
     return makeError(ErrorCode::InvalidArgument,
-                     "compress: vision needs toward_um (the body's centre), not a direction");
+                     "compress: vision needs toward_um (the body's centre), not a direction, or "
+                     "the alignment (align)");
+  }
+  if (c.align) {
+    if (c.direction.empty()) {
+      return makeError(ErrorCode::InvalidArgument,
+                       "compress: align needs direction (the probe's axis, along which it pushes)");
+    }
+    EmbryoAlignConfig a = c.alignment;
+    a.direction = c.direction;
+    if (Status s = checkEmbryoAlignConfig(a); !s) {
+      return s.withContext("compress");
+    }
   }
   return {};
 }
@@ -134,6 +146,27 @@ Expected<std::vector<PlannedTarget>> CompressTask::start(const TaskContext& ctx)
     return makeError(ErrorCode::InvalidState,
                      "compress: stage '" + m_config.stage + "' has no position yet");
   }
+  m_result = nlohmann::json::object();
+  if (m_config.align) {
+    EmbryoAlignConfig a = m_config.alignment;
+    a.stage = m_config.stage;
+    a.direction = m_config.direction;
+    m_align.emplace(a);
+    m_phase = Phase::Align;
+    m_start = ctx.now;
+    // Where it goes is found as it goes: each move is checked against the soft limits then.
+    return std::vector<PlannedTarget>{};
+  }
+  auto far = prepare(ctx, *pos);
+  if (!far) {
+    return far.error();
+  }
+  return std::vector<PlannedTarget>{{m_config.stage, *far}};
+}
+
+Expected<std::vector<double>> CompressTask::prepare(const TaskContext& ctx,
+                                                    const std::vector<double>& position) {
+  const std::vector<double>* pos = &position;
   m_start_um = *pos;
   const std::size_t axes = pos->size();
   m_dir.assign(axes, 0.0);
@@ -212,8 +245,7 @@ Expected<std::vector<PlannedTarget>> CompressTask::start(const TaskContext& ctx)
   m_variant = *est::parseMembraneVariant(m_config.variant);
   m_start = ctx.now;
   m_phase = Phase::Baseline;
-  m_result = nlohmann::json::object();
-  return std::vector<PlannedTarget>{{m_config.stage, far}};
+  return far;
 }
 
 TaskStep CompressTask::fail(TaskStep s, const std::string& why) {
@@ -323,10 +355,11 @@ void CompressTask::trackVision(const TaskContext& ctx, TaskStep& s) {
       return lose("the probe tip is not found in camera '" + cam + "'");
     }
     auto jit = ctx.jacobians.find({cam, m_config.stage});
-    if (jit == ctx.jacobians.end()) {
+    const bool aligned_here = m_align_jacobian && cam == m_config.alignment.top_camera;
+    if (!aligned_here && jit == ctx.jacobians.end()) {
       return lose("no Jacobian for camera '" + cam + "' and stage '" + m_config.stage + "'");
     }
-    const ImageJacobian& J = jit->second;
+    const Eigen::MatrixXd J = aligned_here ? *m_align_jacobian : Eigen::MatrixXd(jit->second);
     auto pos = ctx.stages.latest(m_config.stage);
     if (!pos) {
       return lose("stage '" + m_config.stage + "' cannot be read");
@@ -458,6 +491,42 @@ TaskStep CompressTask::step(const TaskContext& ctx) {
     s.phase = m_cancelled ? TaskPhase::Cancelled : TaskPhase::Succeeded;
     s.progress = 1.0;
     return s;
+  }
+  if (m_phase == Phase::Align) {
+    if (m_cancel) {
+      m_cancelled = true;  // nothing pressed yet: end where it is
+      m_phase = Phase::Done;
+      s.phase = TaskPhase::Cancelled;
+      s.message = "compress: cancelled while aligning";
+      s.commands.push_back({m_config.stage, StageCommand::Kind::Halt, {}});
+      return s;
+    }
+    AlignStep a = m_align->step(ctx);
+    s.commands = std::move(a.commands);
+    s.overlays = std::move(a.overlays);
+    s.message = a.message;
+    s.progress = 0.0;
+    if (a.state == AlignStep::State::Failed) {
+      return fail(s, a.message);
+    }
+    if (a.state == AlignStep::State::Running) {
+      return s;
+    }
+    const EmbryoAlignResult& r = *m_align->result();
+    m_result["alignment"] = r.json();
+    m_config.toward_um = r.centre_um;
+    m_align_jacobian = r.top_jacobian;
+    s.events.push_back({"aligned", a.message, r.json()});
+    auto far = prepare(ctx, r.position_um);
+    if (!far) {
+      return fail(s, far.error().message());
+    }
+    if (ctx.check_target) {
+      if (Status st = ctx.check_target(m_config.stage, *far); !st) {
+        return fail(s, "the compression's farthest point: " + st.message());
+      }
+    }
+    return s;  // the baseline begins at the next tick
   }
   const double t_s = toSeconds(ctx.now - m_start);
   if (t_s > m_timeout_s) {
@@ -790,6 +859,7 @@ TaskStep CompressTask::step(const TaskContext& ctx) {
       }
       return finish(s, ctx);
     }
+    case Phase::Align:  // handled above
     case Phase::Done:
       break;
   }

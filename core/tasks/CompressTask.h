@@ -72,6 +72,7 @@
 #include "core/engine/Task.h"
 #include "core/estimation/MembraneModel.h"
 #include "core/estimation/MembraneVariants.h"
+#include "core/tasks/EmbryoAlign.h"
 
 namespace umanip::vision {
 class ContactFlow;
@@ -116,6 +117,12 @@ struct CompressConfig {
   /// contact, the fit falls back to the encoders and the result says so (deformation_used,
   /// vision_error).
   std::string deformation = "encoders";
+  /// Align the probe with the embryo's centre first (core/tasks/EmbryoAlign.h: the top and side
+  /// views), then compress along `direction` from there toward the centre found (toward_um is
+  /// then computed, and vision takes the alignment's top-view Jacobian for its scale). Needs
+  /// direction (the probe's axis); alignment.direction is taken from it.
+  bool align = false;
+  EmbryoAlignConfig alignment;
 };
 
 Status checkCompressConfig(const CompressConfig& c);
@@ -162,7 +169,10 @@ class CompressTask final : public Task {
   long liveUpdates() const { return m_online ? m_online->updates() : 0; }
 
  private:
-  enum class Phase { Baseline, Approach, Compress, Return, Settle, Hold, Done };
+  enum class Phase { Align, Baseline, Approach, Compress, Return, Settle, Hold, Done };
+  /// The compression's geometry from where the stage is (direction, sensing axis, limits, the
+  /// live model); the far point along the push it may reach.
+  Expected<std::vector<double>> prepare(const TaskContext& ctx, const std::vector<double>& pos);
   TaskStep fail(TaskStep s, const std::string& why);
   TaskStep finish(TaskStep s, const TaskContext& ctx);
   std::optional<double> travelAt(const TaskContext& ctx, Timestamp t) const;
@@ -223,6 +233,8 @@ class CompressTask final : public Task {
   double m_min_shaped_um_s = 0.0;  ///< the lowest shaped speed commanded
   int m_shaped_ticks = 0;
   std::vector<double> m_row_speed_um_s;  ///< the speed commanded during each row
+  std::optional<EmbryoAlignment> m_align;
+  std::optional<Eigen::MatrixXd> m_align_jacobian;  ///< the top view's, from the alignment
   // Vision (vision_camera set).
   std::shared_ptr<vision::ContactFlow> m_flow;
   std::uint64_t m_flow_seq = 0;

@@ -107,30 +107,37 @@ Expected<DiscDetection> detectDisc(const cv::Mat& image, const DiscOptions& o) {
     return s;
   }
   if (image.empty() || (image.type() != CV_8UC1 && image.type() != CV_16UC1)) {
-    return makeError(ErrorCode::InvalidArgument,
-                     "disc: the image is empty or not Mono8/Mono16 (type " +
-                         std::to_string(image.type()) + ")");
+    return makeError(
+        ErrorCode::InvalidArgument,
+        "disc: the image is empty or not Mono8/Mono16 (type " + std::to_string(image.type()) + ")");
   }
   cv::Mat f;
   image.convertTo(f, CV_32F, image.type() == CV_16UC1 ? 1.0 / 257.0 : 1.0);
 
-  // Coarse: Hough circles on the reduced, smoothed image.
+  // Coarse: Hough circles on the reduced image of the thin dark lines (a black top-hat: the
+  // closing less the image, which keeps what is darker than its surround over less than the
+  // kernel). The ring stands out there; the yolk's edge, a step, and its broad mottling do not,
+  // so a faint, defocused ring is not outvoted by the yolk.
   const double scale =
       std::min(1.0, static_cast<double>(o.coarse_size_px) / std::max(f.cols, f.rows));
+  const int kernel = 2 * static_cast<int>(std::ceil(1.5 / scale)) + 1;
+  cv::Mat lines;
+  cv::morphologyEx(f, lines, cv::MORPH_BLACKHAT,
+                   cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(kernel, kernel)));
   cv::Mat small;
-  cv::resize(f, small, cv::Size(), scale, scale, cv::INTER_AREA);
-  cv::GaussianBlur(small, small, cv::Size(0, 0), 1.5);
+  cv::resize(lines, small, cv::Size(), scale, scale, cv::INTER_AREA);
+  cv::GaussianBlur(small, small, cv::Size(0, 0), 1.0);
   cv::Mat small8;
-  small.convertTo(small8, CV_8U);
+  cv::normalize(small, small8, 0, 255, cv::NORM_MINMAX, CV_8U);
   const int rmin = std::max(2, static_cast<int>(std::floor(o.min_radius_px * scale)));
   const int rmax = std::max(rmin + 1, static_cast<int>(std::ceil(o.max_radius_px * scale)));
   std::vector<cv::Vec3f> found;
-  cv::HoughCircles(small8, found, cv::HOUGH_GRADIENT, 1.0, std::max(small8.cols, small8.rows),
-                   60.0, 12.0, rmin, rmax);
+  cv::HoughCircles(small8, found, cv::HOUGH_GRADIENT, 1.0, std::max(small8.cols, small8.rows), 60.0,
+                   12.0, rmin, rmax);
   if (found.empty()) {
-    return makeError(ErrorCode::NotSupported,
-                     "disc: no circle of radius " + formatNumber(o.min_radius_px) + " to " +
-                         formatNumber(o.max_radius_px) + " px is seen");
+    return makeError(ErrorCode::NotSupported, "disc: no circle of radius " +
+                                                  formatNumber(o.min_radius_px) + " to " +
+                                                  formatNumber(o.max_radius_px) + " px is seen");
   }
   Circle c{found[0][0] / scale, found[0][1] / scale, found[0][2] / scale};
 
@@ -174,9 +181,9 @@ Expected<DiscDetection> detectDisc(const cv::Mat& image, const DiscOptions& o) {
     for (int round = 0; round < 3; ++round) {
       Circle fc;
       if (!fitCircle(pts, fc)) {
-        return makeError(ErrorCode::NotSupported,
-                         "disc: the ring's points (" + std::to_string(pts.size()) +
-                             ") do not make a circle");
+        return makeError(
+            ErrorCode::NotSupported,
+            "disc: the ring's points (" + std::to_string(pts.size()) + ") do not make a circle");
       }
       std::vector<double> res;
       for (const auto& q : pts) {
@@ -198,10 +205,10 @@ Expected<DiscDetection> detectDisc(const cv::Mat& image, const DiscOptions& o) {
   }
   const double coverage = static_cast<double>(pts.size()) / o.rays;
   if (coverage < o.min_coverage) {
-    return makeError(ErrorCode::NotSupported,
-                     "disc: the ring is seen on " + std::to_string(pts.size()) + " of " +
-                         std::to_string(o.rays) + " rays (fewer than " +
-                         formatNumber(100.0 * o.min_coverage) + " %)");
+    return makeError(ErrorCode::NotSupported, "disc: the ring is seen on " +
+                                                  std::to_string(pts.size()) + " of " +
+                                                  std::to_string(o.rays) + " rays (fewer than " +
+                                                  formatNumber(100.0 * o.min_coverage) + " %)");
   }
   if (c.r < o.min_radius_px || c.r > o.max_radius_px) {
     return makeError(ErrorCode::NotSupported, "disc: the ring's radius " + formatNumber(c.r) +

@@ -20,7 +20,7 @@ namespace umanip::vision {
 struct DiscOptions {
   double min_radius_px = 0.0;  ///< required: the expected radius range (> 0)
   double max_radius_px = 0.0;
-  int rays = 360;               ///< rays of the refinement
+  int rays = 360;                ///< rays of the refinement
   double search_fraction = 0.1;  ///< each ray searched within +- this fraction of the coarse radius
   double min_dip = 0.04;         ///< the ring's minimum below the ray's median, as a fraction
   double min_coverage = 0.35;    ///< fraction of the rays that must keep a ring point
