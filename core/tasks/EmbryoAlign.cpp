@@ -54,6 +54,9 @@ Status checkEmbryoAlignConfig(const EmbryoAlignConfig& c) {
                          " must exceed min_diameter_um=" + formatNumber(c.min_diameter_um));
   }
   for (auto [name, v] : {std::pair{"step_um", c.step_um},
+                         {"back_um", c.back_um},
+                         {"baseline_um", c.baseline_um},
+                         {"tip_accuracy_px", c.tip_accuracy_px},
                          {"tolerance_um", c.tolerance_um},
                          {"clearance_um", c.clearance_um},
                          {"settle_um", c.settle_um},
@@ -126,7 +129,7 @@ Status EmbryoAlignment::accumulate(const TaskContext& ctx, const std::string& ca
   const Eigen::Vector2d tip(fs.measured.u_px, fs.measured.v_px);
   Eigen::Vector2d centre = Eigen::Vector2d::Zero();
   double radius = 0.0;
-  if (m_station >= 3) {
+  if (m_station >= 5) {
     // The disc's size in px from the Jacobian measured at the first three stations.
     const Eigen::MatrixXd& J = camera == m_config.top_camera ? m_Jt : m_Js;
     const Eigen::Vector3d other = camera == m_config.top_camera ? m_n : m_z;
@@ -254,38 +257,45 @@ AlignStep EmbryoAlignment::measured(const TaskContext& ctx, AlignStep s) {
     return ctx.check_target ? ctx.check_target(m_config.stage, t) : Status{};
   };
   const double step = m_config.step_um;
-  if (m_station < 3) {
+  const double back = m_config.back_um, baseline = m_config.baseline_um;
+  if (m_station < 4) {
+    // The stations of the Jacobian: back along the push (away from the membrane, and far enough
+    // that the chorion's ring no longer runs through the tip's template), further back by the
+    // baseline (the push's image direction is extrapolated over the whole tip-to-centre distance:
+    // it needs the long baseline), then sideways and up from the first.
     if (m_station == 0) {
-      m_base = offset(pos, -step * m_d);  // back along the push: away from the membrane
+      m_base = offset(pos, -back * m_d);
+      m_far = offset(pos, -(back + baseline) * m_d);
     }
     const std::vector<double> next = m_station == 0   ? m_base
-                                     : m_station == 1 ? offset(m_base, step * m_n)
+                                     : m_station == 1 ? m_far
+                                     : m_station == 2 ? offset(m_base, step * m_n)
                                                       : offset(m_base, step * m_z);
     if (Status st = checked(next); !st) {
       return fail(s, "a Jacobian step: " + st.message());
     }
     ++m_station;
     moveTo(next, s, ctx);
-    s.message = "aligning: measuring the views (step " + std::to_string(m_station) + " of 3)";
+    s.message = "aligning: measuring the views (step " + std::to_string(m_station) + " of 4)";
     return s;
   }
-  if (m_station == 3) {
+  if (m_station == 4) {
     // Each view's Jacobian from the tip's moves: J [d n z] = [dt/dd dt/dn dt/dz].
     Eigen::Matrix3d B;
     B << m_d, m_n, m_z;
     auto jac = [&](const std::vector<View>& v) {
       Eigen::MatrixXd cols(2, 3);
-      cols.col(0) = (v[0].tip - v[1].tip) / step;
-      cols.col(1) = (v[2].tip - v[1].tip) / step;
-      cols.col(2) = (v[3].tip - v[1].tip) / step;
+      cols.col(0) = (v[1].tip - v[2].tip) / baseline;
+      cols.col(1) = (v[3].tip - v[1].tip) / step;
+      cols.col(2) = (v[4].tip - v[1].tip) / step;
       return Eigen::MatrixXd(cols * B.transpose());
     };
     m_Jt = jac(m_top_views);
     m_Js = jac(m_side_views);
-    // Station 3's disc was not yet detected (its size needed the Jacobian): measure again here.
+    // Station 4's disc was not yet detected (its size needed the Jacobian): measure again here.
     m_top_views.pop_back();
     m_side_views.pop_back();
-    m_station = 4;
+    m_station = 5;
     m_settled_t_s = toSeconds(ctx.now) - 1e-9;
     m_top = {};
     m_side = {};
@@ -312,17 +322,27 @@ AlignStep EmbryoAlignment::measured(const TaskContext& ctx, AlignStep s) {
                 "(their Jacobians are degenerate)");
   }
   const Eigen::Vector2d ab = A.inverse() * rhs;
-  // Its standard error, from the frames' scatter of tip - centre across the line in each view.
+  // Its standard error: the frames' scatter of tip - centre across the line in each view, and the
+  // tip detector's accuracy (tip_accuracy_px, which the scatter does not show: a bias that moves
+  // with the background) twice: in the tip now, and in the push's image direction, measured over
+  // the baseline and extrapolated over the tip-to-centre distance.
   const Eigen::Matrix2d Ai = A.inverse();
-  const Eigen::Vector2d var(vt.var_px2 / vt.n, vs.var_px2 / vs.n);
+  const double acc2 = m_config.tip_accuracy_px * m_config.tip_accuracy_px;
+  auto viewVar = [&](const View& v, const Eigen::Vector2d& jd) {
+    const double reach = (v.tip - v.centre).norm() / (jd.norm() * m_config.baseline_um);
+    return v.var_px2 / v.n + acc2 * (1.0 + 2.0 * reach * reach);
+  };
+  const Eigen::Vector2d var(viewVar(vt, jd_t), viewVar(vs, jd_s));
   const double sigma = std::sqrt((Ai.cwiseAbs2() * var).sum());
   // Along the push: the centre is L um ahead of the tip; keep the tip clear of the chorion.
   const double L = jd_t.dot(-et) / jd_t.squaredNorm();
   const double R = vt.radius_px / jd_t.norm();
   const double gap = L - R;
-  const double back = std::min(0.0, gap - m_config.clearance_um);
+  // Along the push: to clearance_um from the chorion (forward from the stations' retreat).
+  const double along = gap - m_config.clearance_um;
   const double residual = ab.norm();
-  if (residual <= m_config.tolerance_um && back == 0.0) {
+  if (residual <= m_config.tolerance_um &&
+      std::abs(along) <= std::max(1.0, 0.1 * m_config.clearance_um)) {
     EmbryoAlignResult r;
     r.position_um = pos;
     r.centre_um = offset(pos, L * m_d + Eigen::Vector3d(0, 0, 0));
@@ -345,7 +365,7 @@ AlignStep EmbryoAlignment::measured(const TaskContext& ctx, AlignStep s) {
     return fail(s, "still " + formatNumber(std::round(residual * 100) / 100) +
                        " um from the line after " + std::to_string(m_moves) + " moves");
   }
-  const std::vector<double> next = offset(pos, ab(0) * m_n + ab(1) * m_z + back * m_d);
+  const std::vector<double> next = offset(pos, ab(0) * m_n + ab(1) * m_z + along * m_d);
   if (Status st = checked(next); !st) {
     return fail(s, "the aligned position: " + st.message());
   }

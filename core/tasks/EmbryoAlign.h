@@ -3,16 +3,17 @@
 // probe with the embryo's centre (side and top views)"; thesis 5.2.3 presses along the line
 // through the centre). From the images only (the truth firewall): the chorion's ring in the top
 // and the side view (vision::detectDisc), the probe tip in each (the perception's features: their
-// raw detections), and each view's image Jacobian of the probe stage measured here by three small
-// steps (back along the push, sideways, up: away from the membrane), so no stored calibration of
-// the side camera is needed and the numbers are those of the zoom in use.
+// raw detections), and each view's image Jacobian of the probe stage measured here by small steps
+// (back along the push over a long baseline, sideways, up: away from the membrane), so no stored
+// calibration of the side camera is needed and the numbers are those of the zoom in use.
 //
 // The tip is on the line through the centre along the push d when, in both views, the tip's image
 // lies on the image of that line: q . (tip + J (a n + b z) - centre) = 0 with q normal to J d in
 // the image, n the horizontal normal to d and z up. The top view fixes mostly a, the side view b:
 // two equations, two unknowns. Each move is followed by a new measurement and a new solve until
-// the correction is below tolerance_um (the Jacobians' errors then only slow it). Along d the tip
-// stays where it is, unless it is closer than clearance_um to the chorion (it is moved back).
+// the correction is below tolerance_um (the Jacobians' errors then only slow it), except for the
+// push's image direction, which is extrapolated from the tip to the centre (hence its long
+// baseline). Along d the tip ends clearance_um from the chorion (the top view's gap).
 // The result: where the probe is, the embryo's centre in the stage frame (toward_um of the
 // compression), the top view's Jacobian (the vision deformation's scale) and the estimate's
 // standard error in um, from the scatter of the frames' detections.
@@ -39,10 +40,16 @@ struct EmbryoAlignConfig {
   std::vector<double> direction;    ///< the push, horizontal (the probe's axis), stage frame
   double min_diameter_um = 1000.0;  ///< the chorion's expected size (zebrafish: about 1.2-1.6 mm)
   double max_diameter_um = 2000.0;
-  double step_um = 20.0;       ///< the Jacobian's steps
+  double step_um = 20.0;       ///< the Jacobian's steps sideways and up
+  double back_um = 40.0;       ///< its first station: this far back along the push
+  double baseline_um = 140.0;  ///< and the next this much further back
+  /// The tip detectors' accuracy beside the chorion (px), for the stated uncertainty: the side
+  /// view's template match was measured 1 px off where the ring runs near the tip (sim, shipped
+  /// embryo workstation); the frames' scatter does not show it.
+  double tip_accuracy_px = 0.5;
   double tolerance_um = 0.5;   ///< done when the correction is below this
   int max_moves = 5;           ///< corrections before giving up
-  double clearance_um = 25.0;  ///< the tip kept this far from the chorion while aligning
+  double clearance_um = 25.0;  ///< the tip left this far from the chorion, aligned
   int frames = 4;              ///< fresh frames of each camera averaged per measurement
   double settle_um = 0.2;      ///< a move is done when the stage is this close to its target
   double timeout_s = 60.0;
@@ -110,8 +117,11 @@ class EmbryoAlignment {
   std::vector<double> m_target;
   double m_settled_t_s = 0.0;
   Acc m_top, m_side;
-  int m_station = 0;           ///< 0 start, 1 back, 2 sideways, 3 up, then 4 + the corrections
+  /// 0 the start, 1 back along d, 2 further back, 3 sideways, 4 up (the Jacobian), 5 on: the
+  /// disc too.
+  int m_station = 0;
   std::vector<double> m_base;  ///< station 1 (back along d)
+  std::vector<double> m_far;   ///< station 2 (further back)
   std::vector<View> m_top_views, m_side_views;
   Eigen::Vector3d m_d, m_n, m_z;
   Eigen::MatrixXd m_Jt, m_Js;

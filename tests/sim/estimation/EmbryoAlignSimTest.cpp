@@ -5,11 +5,11 @@
 // along the push, when the alignment ended, from a start tens of um off that line sideways and in
 // height. Then the compression runs from there.
 //
-// Tolerance, from what the images and the stage can resolve: 4 of the alignment's own standard
-// errors (the frames' scatter of tip - centre, through the measured Jacobians), plus a quarter of
-// a pixel of each view (what that scatter does not hold: a detector's bias where the ring's blur is
-// not symmetric, the tip's sub-pixel template match), plus the stage's settle window
-// (EmbryoAlignConfig::settle_um) and the configured repeatability (0.1 um).
+// Tolerance, from what the images and the stage can resolve: 3 of the alignment's own standard
+// errors (the frames' scatter of tip - centre, and the tip detectors' accuracy of 0.5 px in the tip
+// and in the push's image direction, extrapolated from its 140 um baseline to the centre, through
+// the measured Jacobians), plus the stage's settle window (EmbryoAlignConfig::settle_um) and the
+// configured repeatability (0.1 um).
 #include <cmath>
 #include <cstdio>
 
@@ -40,17 +40,7 @@ void expectAligned(double side_um, double z_um, std::uint64_t seed) {
   ASSERT_EQ(run->phase, TaskPhase::Succeeded) << run->message << "\n" << run->result.dump();
   const nlohmann::json& al = run->result.at("alignment");
   const double sigma = al.at("sigma_um").get<double>();
-  // A quarter pixel of each view, in um: the inverse of the measured Jacobians' scale.
-  auto umPerPx = [&](const char* key) {
-    const nlohmann::json& J = al.at(key);
-    const double a = std::hypot(J[0][0].get<double>(), J[1][0].get<double>());
-    const double b = std::hypot(J[0][1].get<double>(), J[1][1].get<double>());
-    return 2.0 / (a + b);
-  };
-  const double tol =
-      4.0 * sigma +
-      0.25 * std::hypot(umPerPx("top_jacobian_px_per_um"), umPerPx("side_jacobian_px_per_um")) +
-      0.2 + 0.1;
+  const double tol = 3.0 * sigma + 0.2 + 0.1;
   std::printf(
       "start (%+.0f, %+.0f) um off: aligned %.3f um off the line (side %+.3f, up %+.3f), "
       "claimed sigma %.3f um, tolerance %.3f um, %d moves\n",
