@@ -341,8 +341,11 @@ AlignStep EmbryoAlignment::measured(const TaskContext& ctx, AlignStep s) {
   // Along the push: to clearance_um from the chorion (forward from the stations' retreat).
   const double along = gap - m_config.clearance_um;
   const double residual = ab.norm();
-  if (residual <= m_config.tolerance_um &&
-      std::abs(along) <= std::max(1.0, 0.1 * m_config.clearance_um)) {
+  // Done below tolerance; or, after max_moves, when what is left is within the stated
+  // uncertainty (the detectors' bias moves with the tip: the corrections chase it, not noise).
+  const bool along_ok = std::abs(along) <= std::max(1.0, 0.1 * m_config.clearance_um);
+  if (along_ok &&
+      (residual <= m_config.tolerance_um || (m_moves >= m_config.max_moves && residual <= sigma))) {
     EmbryoAlignResult r;
     r.position_um = pos;
     r.centre_um = offset(pos, L * m_d + Eigen::Vector3d(0, 0, 0));

@@ -47,7 +47,8 @@ struct EmbryoAlignConfig {
   /// view's template match was measured 1 px off where the ring runs near the tip (sim, shipped
   /// embryo workstation); the frames' scatter does not show it.
   double tip_accuracy_px = 0.5;
-  double tolerance_um = 0.5;   ///< done when the correction is below this
+  double tolerance_um = 1.0;   ///< done when the correction is below this (or, after max_moves,
+                               ///< below the stated uncertainty)
   int max_moves = 5;           ///< corrections before giving up
   double clearance_um = 25.0;  ///< the tip left this far from the chorion, aligned
   int frames = 4;              ///< fresh frames of each camera averaged per measurement
