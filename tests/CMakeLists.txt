@@ -70,9 +70,10 @@ umanip_add_gtest(test_embryo_sim
   LIBS umanip_app_cli LABELS sim)
 target_compile_definitions(test_embryo_sim PRIVATE UMANIP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
+# Every camera renders at full size with a 1.4 mm embryo in view: ~2 min a case on 2 cores.
 umanip_add_gtest(test_embryo_align_sim
   SOURCES sim/estimation/EmbryoAlignSimTest.cpp
-  LIBS umanip_app_cli LABELS sim)
+  LIBS umanip_app_cli LABELS slow)
 
 umanip_add_gtest(test_vision
   SOURCES unit/vision/SpheresTest.cpp unit/vision/ProbeTest.cpp unit/vision/FocusTest.cpp
@@ -234,6 +235,10 @@ if(UMANIP_BUILD_GUI)
             ui/PatternPanelTest.cpp
     LIBS umanip_ui umanip_app_cli Qt6::Test LABELS ui)
   target_compile_definitions(test_ui PRIVATE UMANIP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+  umanip_add_gtest(test_ui_compress_vision OWN_MAIN
+    SOURCES ui/main.cpp ui/CompressionVisionTest.cpp
+    LIBS umanip_ui umanip_app_cli Qt6::Test LABELS "ui;slow")
+  target_compile_definitions(test_ui_compress_vision PRIVATE UMANIP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
   umanip_add_gtest(test_calibration_wizard OWN_MAIN
     SOURCES ui/main.cpp ui/CalibrationWizardTest.cpp
