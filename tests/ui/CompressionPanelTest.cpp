@@ -12,6 +12,7 @@
 #include <gtest/gtest.h>
 
 #include <QApplication>
+#include <QCheckBox>
 #include <QComboBox>
 #include <QDoubleSpinBox>
 #include <QLabel>
@@ -48,6 +49,8 @@ TEST(CompressionPanel, ACompressionFromThePanelPlotsItsSamplesAndShowsTheParamet
   bridge.poll();
 
   const double limit_uN = 300.0;
+  // The probe starts aligned in this config, and this rig renders no side view: no alignment.
+  panel.findChild<QCheckBox*>(QStringLiteral("compress_align"))->setChecked(false);
   panel.findChild<QDoubleSpinBox*>(QStringLiteral("compress_speed"))->setValue(20.0);
   panel.findChild<QDoubleSpinBox*>(QStringLiteral("compress_force_limit"))->setValue(limit_uN);
   panel.findChild<QPushButton*>(QStringLiteral("compress_start"))->click();
