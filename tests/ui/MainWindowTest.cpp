@@ -165,7 +165,10 @@ TEST_F(MainWindowTest, AutofocusButtonRefocusesOnTheProbeTip) {
   // camera's small tilt; the window also holds the probe rising behind the tip at 20 degrees.
   const sim::CameraTruth ct = rig->world->cameraTruth("fine");
   EXPECT_NEAR(rig->world->focusNowUm(), rig->world->probeTipUm().z(), 0.25 * ct.dof_um);
-  EXPECT_LT(std::abs(rig->world->focusNowUm() - (start + 250.0)), 250.0);
+  // Found inside the button's search range (300 um either side of where the drive stood): the
+  // tip's focus, near `start`, lies 250 um below that, so a bound of 250 failed on a search that
+  // lands a few um below `start`.
+  EXPECT_LE(std::abs(rig->world->focusNowUm() - (start + 250.0)), 300.0);
   // The focus plot draws the task's curve: every (focus, measure) it evaluated, by focus.
   bridge->poll();
   QApplication::processEvents();
