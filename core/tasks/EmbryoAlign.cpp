@@ -348,7 +348,7 @@ AlignStep EmbryoAlignment::measured(const TaskContext& ctx, AlignStep s) {
       (residual <= m_config.tolerance_um || (m_moves >= m_config.max_moves && residual <= sigma))) {
     EmbryoAlignResult r;
     r.position_um = pos;
-    r.centre_um = offset(pos, L * m_d + Eigen::Vector3d(0, 0, 0));
+    r.centre_um = offset(pos, L * m_d);
     r.radius_um = R;
     r.gap_um = gap;
     r.residual_um = residual;
