@@ -10,6 +10,7 @@
 // its real-time thread, one EngineBridge connects it to the window. Shutdown is ordered: window,
 // bridge, session (the engine thread joined, every stage stopped, the devices shut down).
 #include <iostream>
+#include <memory>
 #include <string_view>
 
 #include <QApplication>
@@ -267,8 +268,23 @@ int main(int argc, char** argv) {
       panel->findChild<QDoubleSpinBox*>(QStringLiteral("compress_force_limit"))
           ->setValue(params->number("compress_force_uN"));
       if (params->flag("compress")) {
+        // Started once the engine has read every stage (a fixed delay lost that race on a loaded
+        // machine: "stage 'probe' has no position yet").
         panel->raise();
-        QTimer::singleShot(500, panel, [panel] { panel->start(); });
+        auto pending = std::make_shared<QMetaObject::Connection>();
+        *pending = QObject::connect(&bridge, &umanip::EngineBridge::snapshotUpdated, panel,
+                                    [panel, pending](umanip::SnapshotPtr s) {
+                                      if (!s || s->stages.empty()) {
+                                        return;
+                                      }
+                                      for (const auto& [name, stage] : s->stages) {
+                                        if (stage.position_um.empty()) {
+                                          return;
+                                        }
+                                      }
+                                      QObject::disconnect(*pending);
+                                      panel->start();
+                                    });
       }
     }
     // Demonstrations start once the probe tip is found (its image search takes a few frames).
