@@ -246,7 +246,7 @@ if(UMANIP_BUILD_GUI)
   target_compile_definitions(test_ui PRIVATE UMANIP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
   umanip_add_gtest(test_ui_compress_vision OWN_MAIN
     SOURCES ui/main.cpp ui/CompressionVisionTest.cpp
-    LIBS umanip_ui umanip_app_cli Qt6::Test LABELS "ui;slow")
+    LIBS umanip_ui umanip_app_cli Qt6::Test LABELS slow)
   target_compile_definitions(test_ui_compress_vision PRIVATE UMANIP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
   umanip_add_gtest(test_calibration_wizard OWN_MAIN
