@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <cmath>
 
+#include "core/tasks/JacobianBootstrap.h"
 #include "devices/api/Checks.h"
 
 namespace umanip {
@@ -14,18 +15,6 @@ constexpr std::string_view kWho = "align";
 
 Eigen::Vector2d perp(const Eigen::Vector2d& v) {
   return Eigen::Vector2d(-v.y(), v.x());
-}
-
-nlohmann::json matrixJson(const Eigen::MatrixXd& m) {
-  nlohmann::json rows = nlohmann::json::array();
-  for (Eigen::Index r = 0; r < m.rows(); ++r) {
-    nlohmann::json row = nlohmann::json::array();
-    for (Eigen::Index c = 0; c < m.cols(); ++c) {
-      row.push_back(m(r, c));
-    }
-    rows.push_back(row);
-  }
-  return rows;
 }
 
 }  // namespace
@@ -81,8 +70,8 @@ nlohmann::json EmbryoAlignResult::json() const {
           {"residual_um", residual_um},
           {"sigma_um", sigma_um},
           {"moves", moves},
-          {"top_jacobian_px_per_um", matrixJson(top_jacobian)},
-          {"side_jacobian_px_per_um", matrixJson(side_jacobian)}};
+          {"top_jacobian_px_per_um", jacobianToJson(top_jacobian)},
+          {"side_jacobian_px_per_um", jacobianToJson(side_jacobian)}};
 }
 
 AlignStep EmbryoAlignment::fail(AlignStep s, const std::string& why) {

@@ -237,7 +237,7 @@ std::vector<StageCommand> JacobianBootstrap::step(const TaskContext& ctx) {
   return std::move(v.commands);
 }
 
-nlohmann::json jacobianToJson(const ImageJacobian& j) {
+nlohmann::json jacobianToJson(const Eigen::Ref<const Eigen::MatrixXd>& j) {
   nlohmann::json rows = nlohmann::json::array();
   for (Eigen::Index r = 0; r < j.rows(); ++r) {
     nlohmann::json row = nlohmann::json::array();

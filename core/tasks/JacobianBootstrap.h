@@ -101,7 +101,7 @@ class JacobianBootstrapTask final : public Task {
   JacobianBootstrap m_boot;
 };
 
-/// A Jacobian as JSON rows ([[...], [...]], px per um).
-nlohmann::json jacobianToJson(const ImageJacobian& j);
+/// A Jacobian (or any matrix, e.g. a side view's 2x3) as JSON rows ([[...], [...]], px per um).
+nlohmann::json jacobianToJson(const Eigen::Ref<const Eigen::MatrixXd>& j);
 
 }  // namespace umanip

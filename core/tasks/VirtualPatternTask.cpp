@@ -7,6 +7,7 @@
 
 #include <Eigen/LU>
 
+#include "core/tasks/JacobianBootstrap.h"
 #include "devices/api/Checks.h"
 
 namespace umanip {
@@ -403,17 +404,9 @@ TaskStep VirtualPatternTask::finish(TaskStep s, double t_s) {
   }
   const nlohmann::json corr = calib::correspondencesJson(*robust, m_points, m_heldout);
   const calib::ReprojectionStats held = calib::reprojectionErrors(cal->model, m_heldout);
-  nlohmann::json jj = nlohmann::json::array();
-  for (Eigen::Index r = 0; r < 2; ++r) {
-    nlohmann::json row = nlohmann::json::array();
-    for (Eigen::Index c = 0; c < m_jacobian.cols(); ++c) {
-      row.push_back(m_jacobian(r, c));
-    }
-    jj.push_back(row);
-  }
   m_result = {
       {"calibration", cal->toJson()},
-      {"jacobian_px_per_um", jj},
+      {"jacobian_px_per_um", jacobianToJson(m_jacobian)},
       {"points", m_points.size()},
       {"dropped", m_dropped},
       {"heldout_points", m_heldout.size()},
