@@ -221,6 +221,18 @@ Expected<std::shared_ptr<Perception>> Session::buildPerception() {
     ProbeTipPipelineConfig pc;
     pc.camera = m_probe_camera;
     pc.stage = m_probe_stage;
+    // The top cameras look through the zoom microscope (the side camera has its own optics): the
+    // tracker follows the image through a zoom change. Read on the engine thread, as the engine
+    // reads it for the snapshot's optics.
+    if (std::shared_ptr<ZoomFocus> zf = m_devices.zoomFocus; zf && m_probe_camera != "side") {
+      pc.zoom = [zf]() -> std::optional<double> {
+        if (!zf->isActive()) {
+          return std::nullopt;
+        }
+        auto z = zf->zoom();
+        return z ? std::optional<double>(*z) : std::nullopt;
+      };
+    }
     m_probe_tip = std::make_shared<ProbeTipPipeline>(pc);
     parts.push_back({"probe_tip", m_probe_tip});
   }

@@ -26,13 +26,67 @@ Expected<Eigen::Vector2d> ProbeTipPipeline::locate(const cv::Mat& image,
   return Eigen::Vector2d(tip->u_px, tip->v_px);
 }
 
+std::optional<double> ProbeTipPipeline::zoomAt(Timestamp t) const {
+  if (m_zoom_log.empty()) {
+    return std::nullopt;
+  }
+  if (t <= m_zoom_log.front().first) {
+    return m_zoom_log.front().second;
+  }
+  for (std::size_t i = 1; i < m_zoom_log.size(); ++i) {
+    const auto& [t1, z1] = m_zoom_log[i];
+    if (t <= t1) {
+      const auto& [t0, z0] = m_zoom_log[i - 1];
+      const double span = toSeconds(t1 - t0);
+      const double a = span > 0.0 ? toSeconds(t - t0) / span : 1.0;
+      return z0 + a * (z1 - z0);
+    }
+  }
+  return m_zoom_log.back().second;
+}
+
+void ProbeTipPipeline::followZoom(const cv::Mat& image, std::optional<double> frame_zoom) {
+  if (!frame_zoom || !(*frame_zoom > 0.0) || !m_tracker) {
+    return;
+  }
+  if (!m_track_zoom) {
+    m_track_zoom = frame_zoom;
+  }
+  const double ratio = *frame_zoom / *m_track_zoom;
+  if (ratio != 1.0) {
+    const Eigen::Vector2d centre(0.5 * (image.cols - 1), 0.5 * (image.rows - 1));
+    m_tracker->rescale(centre, ratio, m_config.zoom_ratio_rel_sd * std::abs(ratio - 1.0));
+    m_track_zoom = frame_zoom;
+  }
+  if (m_found_zoom) {
+    const int half = std::max(m_config.min_roi_half_px,
+                              static_cast<int>(std::lround(m_config.roi_widths * m_found_width_px *
+                                                           *frame_zoom / *m_found_zoom)));
+    if (half != m_roi_half) {
+      m_roi_half = half;
+      m_tracker->setRoiHalf(half);
+    }
+  }
+  const auto& j = m_fusion.jacobian();
+  const double scale = j && m_jacobian_zoom ? *frame_zoom / *m_jacobian_zoom : 1.0;
+  if (j && scale != m_motion_scale) {
+    m_motion_scale = scale;
+    const ImageJacobian js = scale * *j;
+    m_tracker->setMotion(perception_detail::motionFor(&js));
+  }
+}
+
 void ProbeTipPipeline::startTracking(const vision::ProbeFound& found) {
   m_params = found.params;
+  m_found_zoom = m_search_zoom;
+  m_track_zoom = m_search_zoom;
+  m_found_width_px = found.tip.width_px;
   m_roi_half = std::max(m_config.min_roi_half_px,
                         static_cast<int>(std::lround(m_config.roi_widths * found.tip.width_px)));
   vision::TrackerConfig tc;
   const auto& j = m_fusion.jacobian();
   tc.motion = perception_detail::motionFor(j ? &*j : nullptr);
+  m_motion_scale = 1.0;
   const vision::ProbeTopParams params = *m_params;
   m_tracker = std::make_unique<vision::FeatureTracker>(
       m_config.feature,
@@ -64,6 +118,7 @@ void ProbeTipPipeline::searchStep(const PerceptionInput& in, const FramePtr& fra
       return;
     }
     m_search = std::move(*s);
+    m_search_zoom = zoomAt(frame->timestamp);
   }
   if (!m_search->step()) {
     return;
@@ -90,6 +145,16 @@ void ProbeTipPipeline::searchStep(const PerceptionInput& in, const FramePtr& fra
 }
 
 void ProbeTipPipeline::perceive(const PerceptionInput& in, PerceptionOutput& out) {
+  const std::optional<double> zoom_now = m_config.zoom ? m_config.zoom() : std::nullopt;
+  if (zoom_now && std::isfinite(*zoom_now) && *zoom_now > 0.0) {
+    if (!m_zoom_log.empty() && m_zoom_log.back().second != *zoom_now) {
+      m_zoom_changed_t = in.now;
+    }
+    m_zoom_log.emplace_back(in.now, *zoom_now);
+    while (m_zoom_log.size() > 64) {
+      m_zoom_log.pop_front();
+    }
+  }
   if (m_search_requested.exchange(false)) {
     m_params.reset();
     m_tracker.reset();
@@ -101,10 +166,14 @@ void ProbeTipPipeline::perceive(const PerceptionInput& in, PerceptionOutput& out
     m_last.camera = m_config.camera;
   }
   // The Jacobian the engine holds now; a new one re-anchors the fusion.
-  if (m_fusion.setJacobian(perception_detail::jacobianFor(in, m_config.camera, m_config.stage)) &&
-      m_tracker) {
-    const auto& j = m_fusion.jacobian();
-    m_tracker->setMotion(perception_detail::motionFor(j ? &*j : nullptr));
+  if (m_fusion.setJacobian(perception_detail::jacobianFor(in, m_config.camera, m_config.stage))) {
+    m_jacobian_zoom =
+        m_zoom_log.empty() ? std::nullopt : std::optional<double>(m_zoom_log.back().second);
+    m_motion_scale = 1.0;
+    if (m_tracker) {
+      const auto& j = m_fusion.jacobian();
+      m_tracker->setMotion(perception_detail::motionFor(j ? &*j : nullptr));
+    }
   }
   const FramePtr frame = perception_detail::newFrame(in, m_config.camera);
   if (frame) {
@@ -113,6 +182,7 @@ void ProbeTipPipeline::perceive(const PerceptionInput& in, PerceptionOutput& out
     }
     if (m_tracker) {
       const Timestamp tf = frame->timestamp;
+      followZoom(frame->image, zoomAt(tf));  // (zoomAt: the frame's exposure)
       const Eigen::Vector3d v =
           perception_detail::frameToFrameVelocity(in, m_config.stage, m_last_frame_t, tf);
       const double dt = m_last_frame_t ? std::max(0.0, toSeconds(tf - *m_last_frame_t)) : 0.0;
@@ -145,7 +215,13 @@ void ProbeTipPipeline::perceive(const PerceptionInput& in, PerceptionOutput& out
       if (in.stages) {
         p = in.stages->positionAt(m_config.stage, tf);
       }
-      const EncoderFusion::Estimate e = m_fusion.update(p, det);
+      // A zoom change the held Jacobian does not know of yet: the detections wait (see the header).
+      const std::optional<double> zf = zoomAt(tf);
+      const bool zoom_hold = det && zf && m_jacobian_zoom &&
+                             std::abs(*zf / *m_jacobian_zoom - 1.0) > 1e-3 && m_zoom_changed_t &&
+                             toSeconds(in.now - *m_zoom_changed_t) < m_config.zoom_hold_s;
+      const EncoderFusion::Estimate e =
+          m_fusion.update(p, zoom_hold ? std::optional<Eigen::Vector2d>() : det);
       st.valid = e.valid;
       if (e.valid) {
         st.position = {e.position_px.x(), e.position_px.y()};

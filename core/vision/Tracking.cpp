@@ -81,6 +81,19 @@ void PointKalman::update(const Eigen::Vector2d& z_px) {
   m_P = IKH * m_P * IKH.transpose() + K * (r2 * Eigen::Matrix2d::Identity()) * K.transpose();
 }
 
+void PointKalman::rescale(const Eigen::Vector2d& centre_px, double ratio, double ratio_sigma) {
+  if (!(ratio > 0.0) || !std::isfinite(ratio) || !std::isfinite(ratio_sigma)) {
+    return;
+  }
+  const Eigen::Vector2d rel = m_x.head<2>() - centre_px;
+  m_x.head<2>() = centre_px + ratio * rel;
+  m_x.tail<2>() *= ratio;
+  m_P *= ratio * ratio;
+  const double s2 = ratio_sigma * ratio_sigma * rel.squaredNorm();
+  m_P(0, 0) += s2;
+  m_P(1, 1) += s2;
+}
+
 double PointKalman::positionSigmaPx() const {
   Eigen::SelfAdjointEigenSolver<Eigen::Matrix2d> es(m_P.topLeftCorner<2, 2>());
   return std::sqrt(std::max(0.0, es.eigenvalues()(1)));
@@ -339,6 +352,16 @@ void FeatureTracker::reset() {
   std::string name = std::move(m_pub.name);
   m_pub = TrackedFeature();
   m_pub.name = std::move(name);
+}
+
+void FeatureTracker::rescale(const Eigen::Vector2d& centre_px, double ratio, double ratio_sigma) {
+  if (!m_initialised || m_pub.state == TrackState::Lost || !(ratio > 0.0) ||
+      !std::isfinite(ratio)) {
+    return;
+  }
+  m_kf.rescale(centre_px, ratio, ratio_sigma);
+  m_pub.u_px = m_kf.positionPx().x();
+  m_pub.v_px = m_kf.positionPx().y();
 }
 
 Expected<TrackedFeature> FeatureTracker::step(const cv::Mat& image, double dt_s,

@@ -55,6 +55,10 @@ class PointKalman {
   void predict(double dt_s, const Eigen::Vector2d& control_px_s);
   /// Measurement update with a detected position.
   void update(const Eigen::Vector2d& z_px);
+  /// The image magnified by ratio about centre_px (a zoom): position, velocity and their
+  /// uncertainty scale with it; ratio_sigma (the ratio's own uncertainty) adds its effect on the
+  /// position, ratio_sigma |x - centre|, to the position's variance.
+  void rescale(const Eigen::Vector2d& centre_px, double ratio, double ratio_sigma = 0.0);
 
   Eigen::Vector2d positionPx() const { return m_x.head<2>(); }
   /// Residual velocity (px/s), on top of the commanded one.
@@ -172,6 +176,10 @@ class FeatureTracker {
   /// A new search-region half size (the feature's extent changed: a zoom, a gripper opening).
   void setRoiHalf(int roi_half_px) { m_roi_half = roi_half_px; }
   int roiHalf() const noexcept { return m_roi_half; }
+  /// The image was magnified by ratio about centre_px since the last step (the zoom turned): the
+  /// prediction follows (PointKalman::rescale); a lost track is not touched (it is searched on the
+  /// full frame anyway). Ignores a ratio that is not finite and > 0.
+  void rescale(const Eigen::Vector2d& centre_px, double ratio, double ratio_sigma = 0.0);
 
  private:
   FeatureDetector m_detect;

@@ -5,7 +5,9 @@
 // "engine" holds. It must acquire the probe by itself, track it under commanded motion, re-anchor
 // its encoder fusion when the Jacobian changes and reject a detection that disagrees with the
 // encoders.
+#include <algorithm>
 #include <cmath>
+#include <utility>
 #include <vector>
 
 #include <Eigen/Core>
@@ -215,6 +217,74 @@ TEST(ProbeTipPipeline, RejectsAnOutlierDetection) {
   f = frameAt(w.tip(p) + slip, 521);
   EXPECT_LE(dist(f.position, w.tip(p) + slip), kTipTolPx);
   EXPECT_EQ(pipe.rejected(), 1 + cfg.fusion.max_rejected);
+}
+
+// The zoom turns while the probe stands still: the image is magnified about its centre o by the
+// ratio of the zooms, so the tip moves radially (u = o + k (c0 + J p - o)) and the probe widens by
+// k. The zoom drive turns at 1.5 per second (the simulator's), and the pipeline reads it at each
+// tick, one frame after the exposure (ProbeTipPipelineConfig::zoom). 1x -> 3x in one go (the tip 60
+// px from the centre ends 180 px from it, the probe 16 -> 48 px wide) and back: the tip is detected
+// in every frame, within the detector's accuracy, and the search window grows and shrinks with the
+// probe.
+TEST(ProbeTipPipeline, FollowsTheImageThroughALargeZoomChange) {
+  const Eigen::Vector2d o(0.5 * (480 - 1), 0.5 * (360 - 1));
+  const double rate = 1.5;
+  for (const auto& [z0, z1] : {std::pair{1.0, 3.0}, std::pair{3.0, 1.0}}) {
+    SCOPED_TRACE("zoom " + std::to_string(z0) + " -> " + std::to_string(z1));
+    const double t_start = 0.5;
+    auto zoomAt = [&](double t) {
+      const double dz = std::clamp(rate * (t - t_start), 0.0, std::abs(z1 - z0));
+      return z1 > z0 ? z0 + dz : z0 - dz;
+    };
+    // The tip's image at zoom 1 sits 60 px left of and 20 px above the centre at p.
+    World w;
+    const std::vector<double> p = {150.0, 200.0, 30.0};
+    w.c0 = o + Eigen::Vector2d(-60.0, -20.0) / z0 - w.J * Eigen::Vector3d(p[0], p[1], p[2]);
+    auto shown = [&](double z) -> Eigen::Vector2d { return o + z * (w.tip(p) - o); };
+    auto frame = [&](double z, std::uint64_t seed) {
+      SynthCanvas c(480, 360);
+      c.probe(shown(z).x(), shown(z).y(), kAngleRad, kWidthPx * z, 700.0, 0.0);
+      return c.finish(0.8, 2.0, seed);
+    };
+    PerceptionRig rig;
+    rig.jacobians[{"fine", "probe"}] = z0 * w.J;
+    double now_s = 0.0;  // the rig's tick: one frame period after the exposure
+    ProbeTipPipelineConfig cfg = config();
+    cfg.zoom = [&]() -> std::optional<double> { return zoomAt(now_s); };
+    cfg.search.detector.max_width_px = 80;
+    ProbeTipPipeline pipe(cfg);
+    double t = 0.0;
+    int k = 0;
+    bool tracked = false;
+    int roi_largest = 0;
+    int roi_smallest = 1 << 20;
+    double worst = 0.0;
+    for (; t < t_start + std::abs(z1 - z0) / rate + 0.3; t += rig.frame_period_s, ++k) {
+      rig.stages.record("probe", fromSeconds(t), p);
+      const double z = zoomAt(t);
+      now_s = t + rig.frame_period_s;
+      auto out = rig.tick(pipe, "fine", frame(z, 40 + static_cast<std::uint64_t>(k)), t);
+      auto f = out.features.find("probe_tip");
+      if (!tracked) {
+        tracked = f != out.features.end() && f->second.detected;
+        ASSERT_TRUE(tracked || t < t_start) << "not found before the zoom turned";
+        continue;
+      }
+      ASSERT_TRUE(f != out.features.end() && f->second.detected)
+          << "lost at t = " << t << " s, zoom " << z;
+      worst = std::max(worst, dist(f->second.measured, shown(z)));
+      roi_largest = std::max(roi_largest, pipe.roiHalfPx());
+      roi_smallest = std::min(roi_smallest, pipe.roiHalfPx());
+    }
+    ASSERT_TRUE(tracked);
+    // The detector's bound scales with the probe's width (its edges' noise over a wider strip).
+    EXPECT_LE(worst, kTipTolPx * std::max(z0, z1)) << "worst detection error";
+    EXPECT_EQ(pipe.lostScans(), 0);
+    // The window: 2.4 probe widths at the largest zoom, the configured floor at the smallest.
+    const int at_large = static_cast<int>(std::lround(cfg.roi_widths * kWidthPx * 3.0));
+    EXPECT_NEAR(roi_largest, at_large, 0.1 * at_large);
+    EXPECT_EQ(roi_smallest, cfg.min_roi_half_px);
+  }
 }
 
 TEST(ProbeTipPipeline, ALostTrackIsSearchedForAFewTimesASecondNotEveryFrame) {
