@@ -1,6 +1,8 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 #include "core/estimation/ZoomScale.h"
 
+#include <algorithm>
+
 #include <cmath>
 #include <limits>
 #include <string>
@@ -203,8 +205,11 @@ Expected<ZoomScaleStep> ZoomScaleEstimator::update(const Eigen::VectorXd& p,
       m_recent_errors.pop_front();
     }
     bool small = static_cast<int>(m_recent_errors.size()) == m_opt.min_frames;
+    // The reference model's own error (J0's and b0's, measured at M0) is magnified by k with the
+    // image: a 4x zoom shows a 0.12 px error of the reference as 0.5 px.
+    const double bound = m_opt.error_max_px * std::max(1.0, std::abs(k()));
     for (double e : m_recent_errors) {
-      small = small && e <= m_opt.error_max_px;
+      small = small && e <= bound;
     }
     if (small && kSd() <= m_opt.rel_sd_max * std::abs(k())) {
       m_state = ZoomScaleState::Converged;

@@ -27,7 +27,8 @@
 //              convergence rule holds, then Converged.
 // Convergence rule (after a zoom motion): the zoom is still; at least min_frames updates were made
 // on frames exposed after it stopped; the a-priori prediction error |u - u_hat| (4.26) of each of
-// the last min_frames of them is at most error_max_px; and the standard deviation of k (kSd(): the
+// the last min_frames of them is at most error_max_px times max(1, k) (the reference model's own
+// error, that of J0 and b0 measured at M0, is magnified by k with the image); and the standard deviation of k (kSd(): the
 // RLS's detector_sd_px / sqrt(R + delta) and the anchored offset's) is at most rel_sd_max * k. Then
 // rebase() makes k J0 and o + k (b0 - o) the new reference (k = 1): the caller installs k J0 as the
 // Jacobian.
@@ -58,7 +59,7 @@ struct ZoomScaleOptions {
   double delta = 1e-3;          ///< prior weight on k (px^2 of lever), >= 0
   int anchor_frames = 20;       ///< frames averaged for b0, >= 1
   int min_frames = 2;           ///< frames after the stop in the convergence rule, >= 1
-  double error_max_px = 0.4;    ///< a-priori prediction error bound of the rule, > 0
+  double error_max_px = 0.4;    ///< a-priori prediction error bound of the rule (x max(1, k)), > 0
   double rel_sd_max = 2e-3;     ///< sd(k) / k bound of the rule, > 0
   /// With the optics still and the estimate converged, a frame predicted worse than this (px) is
   /// an outlier (a sphere against the tool corrupts its detection) and not used; after

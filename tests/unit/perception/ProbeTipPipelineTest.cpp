@@ -259,6 +259,7 @@ TEST(ProbeTipPipeline, FollowsTheImageThroughALargeZoomChange) {
     int roi_largest = 0;
     int roi_smallest = 1 << 20;
     double worst = 0.0;
+    int lost_scans_at_start = 0;
     for (; t < t_start + std::abs(z1 - z0) / rate + 0.3; t += rig.frame_period_s, ++k) {
       rig.stages.record("probe", fromSeconds(t), p);
       const double z = zoomAt(t);
@@ -268,6 +269,7 @@ TEST(ProbeTipPipeline, FollowsTheImageThroughALargeZoomChange) {
       if (!tracked) {
         tracked = f != out.features.end() && f->second.detected;
         ASSERT_TRUE(tracked || t < t_start) << "not found before the zoom turned";
+        lost_scans_at_start = pipe.lostScans();  // the first tracking frame counts as one
         continue;
       }
       ASSERT_TRUE(f != out.features.end() && f->second.detected)
@@ -279,7 +281,7 @@ TEST(ProbeTipPipeline, FollowsTheImageThroughALargeZoomChange) {
     ASSERT_TRUE(tracked);
     // The detector's bound scales with the probe's width (its edges' noise over a wider strip).
     EXPECT_LE(worst, kTipTolPx * std::max(z0, z1)) << "worst detection error";
-    EXPECT_EQ(pipe.lostScans(), 0);
+    EXPECT_EQ(pipe.lostScans(), lost_scans_at_start) << "the track was lost";
     // The window: 2.4 probe widths at the largest zoom, the configured floor at the smallest.
     const int at_large = static_cast<int>(std::lround(cfg.roi_widths * kWidthPx * 3.0));
     EXPECT_NEAR(roi_largest, at_large, 0.1 * at_large);
