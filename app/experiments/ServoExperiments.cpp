@@ -286,8 +286,16 @@ double leastSettlingS(double distance_um, double band_um, double accel, double v
 
 /// The bench of a servo experiment: the tip placed clear of spheres at start_px (with the path's
 /// offsets clear too), the session's Jacobian measured by its bootstrap (reported).
-Expected<SimBench> servoBench(ExperimentContext& ctx, double zoom, PointPx start_px,
-                              std::vector<PointPx> path_px, nlohmann::json& ground_truth) {
+/// Candidates are tried in order (a step and its mirror image): the first whose start and path are
+/// clear is used, its index in *chosen.
+struct StartCandidate {
+  PointPx start_px;
+  std::vector<PointPx> path_px;
+};
+
+Expected<SimBench> servoBench(ExperimentContext& ctx, double zoom,
+                              std::vector<StartCandidate> candidates, nlohmann::json& ground_truth,
+                              std::size_t* chosen = nullptr) {
   SimBenchOptions bo;
   bo.zoom = zoom;
   bo.run = ctx.run;
@@ -299,14 +307,29 @@ Expected<SimBench> servoBench(ExperimentContext& ctx, double zoom, PointPx start
     return {{"truth.tip_u_px", t->u_px}, {"truth.tip_v_px", t->v_px}};
   };
   // The session's bootstrap moves the tip about 20 px each way around the start: clear too.
-  for (double du : {-25.0, 0.0, 25.0}) {
-    for (double dv : {-25.0, 0.0, 25.0}) {
-      path_px.push_back({du, dv});
+  for (auto& c : candidates) {
+    for (double du : {-25.0, 0.0, 25.0}) {
+      for (double dv : {-25.0, 0.0, 25.0}) {
+        c.path_px.push_back({du, dv});
+      }
     }
   }
   bo.scene = [&](sim::SimWorld& w) -> Status {
-    auto placed = placeProbeTipClear(w, start_px, 30.0, path_px, zoom);
-    return placed ? Status() : placed.error();
+    Status first;
+    for (std::size_t i = 0; i < candidates.size(); ++i) {
+      auto placed =
+          placeProbeTipClear(w, candidates[i].start_px, 30.0, candidates[i].path_px, zoom);
+      if (placed) {
+        if (chosen) {
+          *chosen = i;
+        }
+        return {};
+      }
+      if (i == 0) {
+        first = placed.error();
+      }
+    }
+    return candidates.empty() ? makeError(ErrorCode::InvalidArgument, "no start to try") : first;
   };
   auto b = openSimBench(ctx.config, ctx.seed, bo);
   if (!b) {
@@ -353,17 +376,29 @@ Expected<ExperimentOutcome> runServoStep(ExperimentContext& ctx) {
   }
   // Start half a step before the centre, so the step is centred in the view; the step's path
   // must be clear of spheres too.
+  // must be clear of spheres too. In a crowded view the same step the other way (its mirror image,
+  // the same response) may find room where this one does not: it is tried second.
   const Eigen::Vector2d centre((w - 1) / 2.0, (h - 1) / 2.0);
-  const Eigen::Vector2d start = centre - 0.5 * step * dir;
-  std::vector<PointPx> path;
-  for (double d = 0.0; d <= step; d += 5.0) {
-    path.push_back({d * dir.x(), d * dir.y()});
+  std::vector<StartCandidate> candidates;
+  for (double sign : {1.0, -1.0}) {
+    StartCandidate c;
+    const Eigen::Vector2d start = centre - 0.5 * step * sign * dir;
+    c.start_px = {start.x(), start.y()};
+    for (double d = 0.0; d <= step; d += 5.0) {
+      c.path_px.push_back({d * sign * dir.x(), d * sign * dir.y()});
+    }
+    candidates.push_back(std::move(c));
   }
   nlohmann::json gt;
-  auto bench = servoBench(ctx, zoom, {start.x(), start.y()}, path, gt);
+  std::size_t chosen = 0;
+  auto bench = servoBench(ctx, zoom, candidates, gt, &chosen);
   if (!bench) {
     return bench.error();
   }
+  if (chosen == 1) {
+    dir = -dir;
+  }
+  gt["step_direction"] = chosen == 0 ? "as given" : "reversed (no room for it as given)";
   SimBench& b = *bench;
   auto t0 = b.truthTipPx();
   if (!t0) {
@@ -498,7 +533,7 @@ Expected<ExperimentOutcome> runServoTrack(ExperimentContext& ctx) {
     }
   }
   nlohmann::json gt;
-  auto bench = servoBench(ctx, zoom, {start.x(), start.y()}, path, gt);
+  auto bench = servoBench(ctx, zoom, {StartCandidate{{start.x(), start.y()}, path}}, gt);
   if (!bench) {
     return bench.error();
   }
