@@ -685,19 +685,72 @@ Expected<ZoomServoRun> runZoomServo(ExperimentContext& ctx, bool online) {
   bo.run = online ? ctx.run : nullptr;
   bo.config_patch = {
       {"session", {{"zoomed_cameras", nlohmann::json::array()}, {"online_calibration", online}}}};
-  // The path clear of spheres at zoom_to too: there its image points are start + d, which at
-  // zoom_from lie 1 / ratio as far from the centre (the clearance scaled the same way).
+  // The start: the nearest to the wanted one from which the path is clear of spheres by 30 px and
+  // the tracking window stays in the view, at both zooms. The zoom scales the image about its
+  // centre by ratio, so a start shifted by D at zoom_from is shifted by ratio D at zoom_to: each
+  // candidate is checked at both zooms as it is (the tip where the zoom takes it, at every point
+  // of the path, and the same px path that the servo then drives it along), not the wanted start's
+  // path translated.
   const double ratio = zoom_to / zoom_from;
   const std::size_t n_path = path.size();
-  for (std::size_t i = 0; i < n_path; ++i) {
-    const Eigen::Vector2d at_to = start + Eigen::Vector2d(path[i].u_px, path[i].v_px);
-    const Eigen::Vector2d at_from = centre + (at_to - centre) / ratio - start;
-    path.push_back({at_from.x(), at_from.y()});
-  }
-  const double clear_px = 30.0 * std::max(1.0, 1.0 / ratio);
+  Eigen::Vector2d placed_start = start;
   bo.scene = [&](sim::SimWorld& w) -> Status {
-    auto placed =
-        placeProbeTipClear(w, {start.x(), start.y()}, clear_px, path, std::max(zoom_from, zoom_to));
+    const sim::CameraTruth cam = w.cameraTruth("fine");
+    std::vector<std::pair<Eigen::Vector2d, double>> discs;  // at zoom_from: centre, radius (px)
+    for (const sim::SphereTruth& sp : w.spheres()) {
+      if (auto c = w.projectUnbounded("fine", {sp.x_um, sp.y_um, sp.z_um})) {
+        discs.push_back({Eigen::Vector2d(c->u_px, c->v_px), 0.5 * sp.diameter_um / cam.um_per_px});
+      }
+    }
+    const double edge_from = 2.0 * probeRoiHalfPx(zoom_from);
+    const double edge_to = 2.0 * probeRoiHalfPx(zoom_to);
+    constexpr double kClearPx = 30.0;
+    // q: an image point at the zoom whose scale against zoom_from is r.
+    auto clearAt = [&](const Eigen::Vector2d& q, double r, double edge) {
+      if (q.x() <= edge || q.y() <= edge || q.x() >= cam.width - edge ||
+          q.y() >= cam.height - edge) {
+        return false;
+      }
+      return std::all_of(discs.begin(), discs.end(), [&](const auto& d) {
+        return (q - (centre + r * (d.first - centre))).norm() > r * d.second + kClearPx;
+      });
+    };
+    auto fits = [&](const Eigen::Vector2d& c) {
+      for (std::size_t i = 0; i < n_path; ++i) {
+        const Eigen::Vector2d q = c + Eigen::Vector2d(path[i].u_px, path[i].v_px);
+        const Eigen::Vector2d scaled = centre + ratio * (q - centre);
+        if (!clearAt(q, 1.0, edge_from) || !clearAt(scaled, ratio, edge_to) ||
+            !clearAt(q, ratio, edge_to)) {
+          return false;
+        }
+        for (double f : {0.25, 0.5, 0.75}) {  // from where the zoom put it back to the px path
+          if (!clearAt(scaled + f * (q - scaled), ratio, edge_to)) {
+            return false;
+          }
+        }
+      }
+      return true;
+    };
+    bool found = fits(start);
+    for (double r = 5.0; !found && r < 0.5 * cam.height; r += 5.0) {
+      const int n = std::max(8, static_cast<int>(2.0 * kPi * r / 5.0));
+      for (int k = 0; k < n && !found; ++k) {
+        const Eigen::Vector2d c =
+            start + r * Eigen::Vector2d(std::cos(2 * kPi * k / n), std::sin(2 * kPi * k / n));
+        if (fits(c)) {
+          placed_start = c;
+          found = true;
+        }
+      }
+    }
+    if (!found) {
+      return makeError(ErrorCode::InvalidArgument,
+                       "online-calibration: no start in the fine view from which the step's path "
+                       "is clear of spheres by 30 px and stays in the view at both zoom " +
+                           formatNumber(zoom_from) + " and " + formatNumber(zoom_to) + " (" +
+                           std::to_string(discs.size()) + " spheres on the slide)");
+    }
+    auto placed = placeProbeTipClear(w, {placed_start.x(), placed_start.y()}, 0.0, {}, zoom_from);
     return placed ? Status() : placed.error();
   };
   auto bench = openSimBench(ctx.config, ctx.seed, bo);

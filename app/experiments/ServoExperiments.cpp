@@ -46,8 +46,29 @@ std::pair<double, double> fineViewPx(const nlohmann::json& config) {
 
 }  // namespace
 
+namespace {
+
+/// How far the servo experiments keep the probe tip from the fine view's border: the tracking
+/// window's half size and 10 px (the window, which holds the tip and the stretch of the probe
+/// behind it that the detector fits, stays in the view). The other experiments keep two windows.
+double probeEdgeMarginPx(double zoom) {
+  return probeRoiHalfPx(zoom) + 10.0;
+}
+
+Expected<PointPx> placeProbeTipClearWithin(sim::SimWorld& world, PointPx want_px, double clear_px,
+                                           const std::vector<PointPx>& path_px, double edge);
+
+}  // namespace
+
 Expected<PointPx> placeProbeTipClear(sim::SimWorld& world, PointPx want_px, double clear_px,
                                      const std::vector<PointPx>& path_px, double zoom) {
+  return placeProbeTipClearWithin(world, want_px, clear_px, path_px, 2.0 * probeRoiHalfPx(zoom));
+}
+
+namespace {
+
+Expected<PointPx> placeProbeTipClearWithin(sim::SimWorld& world, PointPx want_px, double clear_px,
+                                           const std::vector<PointPx>& path_px, double edge) {
   const sim::CameraTruth cam = world.cameraTruth("fine");
   Eigen::Vector2d want(want_px.u_px, want_px.v_px);
   if (clear_px > 0.0) {
@@ -57,7 +78,6 @@ Expected<PointPx> placeProbeTipClear(sim::SimWorld& world, PointPx want_px, doub
         discs.push_back({toVec(*c), 0.5 * sp.diameter_um / cam.um_per_px + clear_px});
       }
     }
-    const double edge = 2.0 * probeRoiHalfPx(zoom);
     auto pointClear = [&](const Eigen::Vector2d& p) {
       return p.x() > edge && p.y() > edge && p.x() < cam.width - edge &&
              p.y() < cam.height - edge &&
@@ -82,9 +102,18 @@ Expected<PointPx> placeProbeTipClear(sim::SimWorld& world, PointPx want_px, doub
       }
     }
     if (!found) {
+      int in_view = 0;
+      for (const auto& d : discs) {
+        in_view += d.first.x() > -d.second && d.first.y() > -d.second &&
+                   d.first.x() < cam.width + d.second && d.first.y() < cam.height + d.second;
+      }
       return makeError(ErrorCode::InvalidArgument,
                        "no start point in the fine view is clear of spheres by " +
-                           formatNumber(clear_px) + " px (set fewer spheres)");
+                           formatNumber(clear_px) + " px along the whole path (" +
+                           std::to_string(in_view) + " spheres in the view, the tip kept " +
+                           formatNumber(std::round(edge)) +
+                           " px from its border): a shorter path or a lower zoom would fit, or "
+                           "the sample moved to a freer part of the slide");
     }
   }
   auto p = world.worldAtPixel("fine", want.x(), want.y(), cam.focus_z_um);
@@ -96,6 +125,8 @@ Expected<PointPx> placeProbeTipClear(sim::SimWorld& world, PointPx want_px, doub
   }
   return PointPx{want.x(), want.y()};
 }
+
+}  // namespace
 
 ImageJacobian trueProbeJacobian(const sim::SimWorld& world, const std::string& camera) {
   const Eigen::Vector3d tip = world.probeTipUm();
@@ -317,8 +348,8 @@ Expected<SimBench> servoBench(ExperimentContext& ctx, double zoom,
   bo.scene = [&](sim::SimWorld& w) -> Status {
     Status first;
     for (std::size_t i = 0; i < candidates.size(); ++i) {
-      auto placed =
-          placeProbeTipClear(w, candidates[i].start_px, 30.0, candidates[i].path_px, zoom);
+      auto placed = placeProbeTipClearWithin(w, candidates[i].start_px, 30.0, candidates[i].path_px,
+                                             probeEdgeMarginPx(zoom));
       if (placed) {
         if (chosen) {
           *chosen = i;
@@ -359,10 +390,10 @@ Expected<ExperimentOutcome> runServoStep(ExperimentContext& ctx) {
                         : axis == "y" ? Eigen::Vector2d(0, 1)
                                       : Eigen::Vector2d(1, 1).normalized();
   const auto [w, h] = fineViewPx(ctx.config);
-  // Both ends of the step must lie in the view with the tracking window around the tip and a
-  // window's worth of the probe behind it (the detector fits the probe's edges): a margin of two
-  // window half-sizes on each side.
-  const double margin = 4.0 * probeRoiHalfPx(zoom);
+  // Both ends of the step must lie in the view with the tracking window around the tip (it holds
+  // the stretch of the probe behind the tip that the detector fits): a margin of a window's half
+  // size and a little on each side (placeProbeTipClear).
+  const double margin = 2.0 * probeEdgeMarginPx(zoom);
   if (std::abs(step * dir.x()) > w - margin || std::abs(step * dir.y()) > h - margin) {
     return makeError(
         ErrorCode::InvalidArgument,
