@@ -124,7 +124,7 @@ umanip_add_gtest(test_engine
 
 umanip_add_gtest(test_sim_engine
   SOURCES sim/engine/ServoSimTest.cpp sim/engine/VirtualPatternSimTest.cpp sim/engine/LatencySimTest.cpp
-          sim/calibration/CalibrateExperimentSimTest.cpp
+          sim/calibration/CalibrateExperimentSimTest.cpp sim/engine/CrowdedServoSimTest.cpp
   LIBS umanip_app_cli LABELS sim)
 
 # Every camera and tool of the calibrate experiment (issue 14), end to end.

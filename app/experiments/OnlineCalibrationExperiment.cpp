@@ -674,7 +674,8 @@ Expected<ZoomServoRun> runZoomServo(ExperimentContext& ctx, bool online) {
   for (double d = 0.0; d <= step; d += 5.0) {
     path.push_back({d, 0.0});
   }
-  for (double du : {-25.0, 0.0, 25.0}) {  // the bootstrap's small moves
+  const std::size_t n_step = path.size();  // then the bootstrap's, at zoom_from only
+  for (double du : {-25.0, 0.0, 25.0}) {   // the bootstrap's small moves
     for (double dv : {-25.0, 0.0, 25.0}) {
       path.push_back({du, dv});
     }
@@ -718,9 +719,14 @@ Expected<ZoomServoRun> runZoomServo(ExperimentContext& ctx, bool online) {
     auto fits = [&](const Eigen::Vector2d& c) {
       for (std::size_t i = 0; i < n_path; ++i) {
         const Eigen::Vector2d q = c + Eigen::Vector2d(path[i].u_px, path[i].v_px);
+        if (!clearAt(q, 1.0, edge_from)) {
+          return false;
+        }
+        if (i >= n_step) {
+          continue;
+        }
         const Eigen::Vector2d scaled = centre + ratio * (q - centre);
-        if (!clearAt(q, 1.0, edge_from) || !clearAt(scaled, ratio, edge_to) ||
-            !clearAt(q, ratio, edge_to)) {
+        if (!clearAt(scaled, ratio, edge_to) || !clearAt(q, ratio, edge_to)) {
           return false;
         }
         for (double f : {0.25, 0.5, 0.75}) {  // from where the zoom put it back to the px path
