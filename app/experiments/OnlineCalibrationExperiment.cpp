@@ -707,9 +707,11 @@ Expected<ZoomServoRun> runZoomServo(ExperimentContext& ctx, bool online) {
     const double edge_to = 2.0 * probeRoiHalfPx(zoom_to);
     constexpr double kClearPx = 30.0;
     // q: an image point at the zoom whose scale against zoom_from is r.
+    auto inView = [&](const Eigen::Vector2d& q, double edge) {
+      return q.x() > edge && q.y() > edge && q.x() < cam.width - edge && q.y() < cam.height - edge;
+    };
     auto clearAt = [&](const Eigen::Vector2d& q, double r, double edge) {
-      if (q.x() <= edge || q.y() <= edge || q.x() >= cam.width - edge ||
-          q.y() >= cam.height - edge) {
+      if (!inView(q, edge)) {
         return false;
       }
       return std::all_of(discs.begin(), discs.end(), [&](const auto& d) {
@@ -726,7 +728,9 @@ Expected<ZoomServoRun> runZoomServo(ExperimentContext& ctx, bool online) {
           continue;
         }
         const Eigen::Vector2d scaled = centre + ratio * (q - centre);
-        if (!clearAt(scaled, ratio, edge_to) || !clearAt(q, ratio, edge_to)) {
+        // Where the zoom takes the tip: the spheres scale with it (a point clear of them at
+        // zoom_from is ratio times as clear there), but the view does not.
+        if (!inView(scaled, edge_to) || !clearAt(q, ratio, edge_to)) {
           return false;
         }
         for (double f : {0.25, 0.5, 0.75}) {  // from where the zoom put it back to the px path
