@@ -703,8 +703,9 @@ Expected<ZoomServoRun> runZoomServo(ExperimentContext& ctx, bool online) {
         discs.push_back({Eigen::Vector2d(c->u_px, c->v_px), 0.5 * sp.diameter_um / cam.um_per_px});
       }
     }
-    const double edge_from = 2.0 * probeRoiHalfPx(zoom_from);
-    const double edge_to = 2.0 * probeRoiHalfPx(zoom_to);
+    // The tracking window inside the view, as servo-step keeps it.
+    const double edge_from = probeRoiHalfPx(zoom_from) + 10.0;
+    const double edge_to = probeRoiHalfPx(zoom_to) + 10.0;
     constexpr double kClearPx = 30.0;
     // q: an image point at the zoom whose scale against zoom_from is r.
     auto inView = [&](const Eigen::Vector2d& q, double edge) {
