@@ -46,8 +46,29 @@ std::pair<double, double> fineViewPx(const nlohmann::json& config) {
 
 }  // namespace
 
+namespace {
+
+/// How far the servo experiments keep the probe tip from the fine view's border: the tracking
+/// window's half size and 10 px (the window, which holds the tip and the stretch of the probe
+/// behind it that the detector fits, stays in the view). The other experiments keep two windows.
+double probeEdgeMarginPx(double zoom) {
+  return probeRoiHalfPx(zoom) + 10.0;
+}
+
+Expected<PointPx> placeProbeTipClearWithin(sim::SimWorld& world, PointPx want_px, double clear_px,
+                                           const std::vector<PointPx>& path_px, double edge);
+
+}  // namespace
+
 Expected<PointPx> placeProbeTipClear(sim::SimWorld& world, PointPx want_px, double clear_px,
                                      const std::vector<PointPx>& path_px, double zoom) {
+  return placeProbeTipClearWithin(world, want_px, clear_px, path_px, 2.0 * probeRoiHalfPx(zoom));
+}
+
+namespace {
+
+Expected<PointPx> placeProbeTipClearWithin(sim::SimWorld& world, PointPx want_px, double clear_px,
+                                           const std::vector<PointPx>& path_px, double edge) {
   const sim::CameraTruth cam = world.cameraTruth("fine");
   Eigen::Vector2d want(want_px.u_px, want_px.v_px);
   if (clear_px > 0.0) {
@@ -57,7 +78,6 @@ Expected<PointPx> placeProbeTipClear(sim::SimWorld& world, PointPx want_px, doub
         discs.push_back({toVec(*c), 0.5 * sp.diameter_um / cam.um_per_px + clear_px});
       }
     }
-    const double edge = 2.0 * probeRoiHalfPx(zoom);
     auto pointClear = [&](const Eigen::Vector2d& p) {
       return p.x() > edge && p.y() > edge && p.x() < cam.width - edge &&
              p.y() < cam.height - edge &&
@@ -82,9 +102,18 @@ Expected<PointPx> placeProbeTipClear(sim::SimWorld& world, PointPx want_px, doub
       }
     }
     if (!found) {
+      int in_view = 0;
+      for (const auto& d : discs) {
+        in_view += d.first.x() > -d.second && d.first.y() > -d.second &&
+                   d.first.x() < cam.width + d.second && d.first.y() < cam.height + d.second;
+      }
       return makeError(ErrorCode::InvalidArgument,
                        "no start point in the fine view is clear of spheres by " +
-                           formatNumber(clear_px) + " px (set fewer spheres)");
+                           formatNumber(clear_px) + " px along the whole path (" +
+                           std::to_string(in_view) + " spheres in the view, the tip kept " +
+                           formatNumber(std::round(edge)) +
+                           " px from its border): a shorter path or a lower zoom would fit, or "
+                           "the sample moved to a freer part of the slide");
     }
   }
   auto p = world.worldAtPixel("fine", want.x(), want.y(), cam.focus_z_um);
@@ -96,6 +125,8 @@ Expected<PointPx> placeProbeTipClear(sim::SimWorld& world, PointPx want_px, doub
   }
   return PointPx{want.x(), want.y()};
 }
+
+}  // namespace
 
 ImageJacobian trueProbeJacobian(const sim::SimWorld& world, const std::string& camera) {
   const Eigen::Vector3d tip = world.probeTipUm();
@@ -286,8 +317,16 @@ double leastSettlingS(double distance_um, double band_um, double accel, double v
 
 /// The bench of a servo experiment: the tip placed clear of spheres at start_px (with the path's
 /// offsets clear too), the session's Jacobian measured by its bootstrap (reported).
-Expected<SimBench> servoBench(ExperimentContext& ctx, double zoom, PointPx start_px,
-                              std::vector<PointPx> path_px, nlohmann::json& ground_truth) {
+/// Candidates are tried in order (a step and its mirror image): the first whose start and path are
+/// clear is used, its index in *chosen.
+struct StartCandidate {
+  PointPx start_px;
+  std::vector<PointPx> path_px;
+};
+
+Expected<SimBench> servoBench(ExperimentContext& ctx, double zoom,
+                              std::vector<StartCandidate> candidates, nlohmann::json& ground_truth,
+                              std::size_t* chosen = nullptr) {
   SimBenchOptions bo;
   bo.zoom = zoom;
   bo.run = ctx.run;
@@ -299,14 +338,29 @@ Expected<SimBench> servoBench(ExperimentContext& ctx, double zoom, PointPx start
     return {{"truth.tip_u_px", t->u_px}, {"truth.tip_v_px", t->v_px}};
   };
   // The session's bootstrap moves the tip about 20 px each way around the start: clear too.
-  for (double du : {-25.0, 0.0, 25.0}) {
-    for (double dv : {-25.0, 0.0, 25.0}) {
-      path_px.push_back({du, dv});
+  for (auto& c : candidates) {
+    for (double du : {-25.0, 0.0, 25.0}) {
+      for (double dv : {-25.0, 0.0, 25.0}) {
+        c.path_px.push_back({du, dv});
+      }
     }
   }
   bo.scene = [&](sim::SimWorld& w) -> Status {
-    auto placed = placeProbeTipClear(w, start_px, 30.0, path_px, zoom);
-    return placed ? Status() : placed.error();
+    Status first;
+    for (std::size_t i = 0; i < candidates.size(); ++i) {
+      auto placed = placeProbeTipClearWithin(w, candidates[i].start_px, 30.0, candidates[i].path_px,
+                                             probeEdgeMarginPx(zoom));
+      if (placed) {
+        if (chosen) {
+          *chosen = i;
+        }
+        return {};
+      }
+      if (i == 0) {
+        first = placed.error();
+      }
+    }
+    return candidates.empty() ? makeError(ErrorCode::InvalidArgument, "no start to try") : first;
   };
   auto b = openSimBench(ctx.config, ctx.seed, bo);
   if (!b) {
@@ -336,10 +390,10 @@ Expected<ExperimentOutcome> runServoStep(ExperimentContext& ctx) {
                         : axis == "y" ? Eigen::Vector2d(0, 1)
                                       : Eigen::Vector2d(1, 1).normalized();
   const auto [w, h] = fineViewPx(ctx.config);
-  // Both ends of the step must lie in the view with the tracking window around the tip and a
-  // window's worth of the probe behind it (the detector fits the probe's edges): a margin of two
-  // window half-sizes on each side.
-  const double margin = 4.0 * probeRoiHalfPx(zoom);
+  // Both ends of the step must lie in the view with the tracking window around the tip (it holds
+  // the stretch of the probe behind the tip that the detector fits): a margin of a window's half
+  // size and a little on each side (placeProbeTipClear).
+  const double margin = 2.0 * probeEdgeMarginPx(zoom);
   if (std::abs(step * dir.x()) > w - margin || std::abs(step * dir.y()) > h - margin) {
     return makeError(
         ErrorCode::InvalidArgument,
@@ -353,17 +407,29 @@ Expected<ExperimentOutcome> runServoStep(ExperimentContext& ctx) {
   }
   // Start half a step before the centre, so the step is centred in the view; the step's path
   // must be clear of spheres too.
+  // must be clear of spheres too. In a crowded view the same step the other way (its mirror image,
+  // the same response) may find room where this one does not: it is tried second.
   const Eigen::Vector2d centre((w - 1) / 2.0, (h - 1) / 2.0);
-  const Eigen::Vector2d start = centre - 0.5 * step * dir;
-  std::vector<PointPx> path;
-  for (double d = 0.0; d <= step; d += 5.0) {
-    path.push_back({d * dir.x(), d * dir.y()});
+  std::vector<StartCandidate> candidates;
+  for (double sign : {1.0, -1.0}) {
+    StartCandidate c;
+    const Eigen::Vector2d start = centre - 0.5 * step * sign * dir;
+    c.start_px = {start.x(), start.y()};
+    for (double d = 0.0; d <= step; d += 5.0) {
+      c.path_px.push_back({d * sign * dir.x(), d * sign * dir.y()});
+    }
+    candidates.push_back(std::move(c));
   }
   nlohmann::json gt;
-  auto bench = servoBench(ctx, zoom, {start.x(), start.y()}, path, gt);
+  std::size_t chosen = 0;
+  auto bench = servoBench(ctx, zoom, candidates, gt, &chosen);
   if (!bench) {
     return bench.error();
   }
+  if (chosen == 1) {
+    dir = -dir;
+  }
+  gt["step_direction"] = chosen == 0 ? "as given" : "reversed (no room for it as given)";
   SimBench& b = *bench;
   auto t0 = b.truthTipPx();
   if (!t0) {
@@ -498,7 +564,7 @@ Expected<ExperimentOutcome> runServoTrack(ExperimentContext& ctx) {
     }
   }
   nlohmann::json gt;
-  auto bench = servoBench(ctx, zoom, {start.x(), start.y()}, path, gt);
+  auto bench = servoBench(ctx, zoom, {StartCandidate{{start.x(), start.y()}, path}}, gt);
   if (!bench) {
     return bench.error();
   }
