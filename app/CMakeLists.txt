@@ -47,6 +47,7 @@ endif()
 umanip_module(umanip_experiments
   SOURCES experiments/Experiment.cpp experiments/Experiments.cpp experiments/SimBench.cpp
           experiments/DetectExperiment.cpp experiments/ServoExperiments.cpp
+          experiments/IdentifyExperiment.cpp
           experiments/AutofocusExperiment.cpp experiments/OnlineCalibrationExperiment.cpp
           experiments/EmbryoExperiment.cpp experiments/CalibrationExperiment.cpp
           experiments/PushExperiment.cpp experiments/PatternExperiment.cpp

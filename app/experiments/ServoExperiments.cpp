@@ -38,22 +38,28 @@ double simStageNumber(const nlohmann::json& config, const std::string& stage,
   return 0.0;
 }
 
-/// The fine camera's image size from the config (the view the experiment plans in).
-std::pair<double, double> fineViewPx(const nlohmann::json& config) {
-  return {config.value("/sim/cameras/fine/width"_json_pointer, 1024.0),
-          config.value("/sim/cameras/fine/height"_json_pointer, 768.0)};
+/// A camera's image size from the config (the view the experiment plans in).
+std::pair<double, double> viewPx(const nlohmann::json& config, const std::string& camera) {
+  const nlohmann::json::json_pointer base("/sim/cameras/" + camera);
+  const bool fine = camera == "fine";
+  return {config.value(base / "width", fine ? 1024.0 : 656.0),
+          config.value(base / "height", fine ? 768.0 : 491.0)};
 }
 
 }  // namespace
 
-Expected<PointPx> placeProbeTipClear(sim::SimWorld& world, PointPx want_px, double clear_px,
+namespace {
+
+/// The pixel of a camera nearest want_px whose surroundings are clear (see placeProbeTipClear).
+Expected<Eigen::Vector2d> clearPixel(const sim::SimWorld& world, const std::string& camera,
+                                     PointPx want_px, double clear_px,
                                      const std::vector<PointPx>& path_px, double zoom) {
-  const sim::CameraTruth cam = world.cameraTruth("fine");
+  const sim::CameraTruth cam = world.cameraTruth(camera);
   Eigen::Vector2d want(want_px.u_px, want_px.v_px);
   if (clear_px > 0.0) {
     std::vector<std::pair<Eigen::Vector2d, double>> discs;  // sphere centre (px), keep-out (px)
     for (const sim::SphereTruth& sp : world.spheres()) {
-      if (auto c = world.projectUnbounded("fine", {sp.x_um, sp.y_um, sp.z_um})) {
+      if (auto c = world.projectUnbounded(camera, {sp.x_um, sp.y_um, sp.z_um})) {
         discs.push_back({toVec(*c), 0.5 * sp.diameter_um / cam.um_per_px + clear_px});
       }
     }
@@ -83,10 +89,57 @@ Expected<PointPx> placeProbeTipClear(sim::SimWorld& world, PointPx want_px, doub
     }
     if (!found) {
       return makeError(ErrorCode::InvalidArgument,
-                       "no start point in the fine view is clear of spheres by " +
+                       "no start point in the " + camera + " view is clear of spheres by " +
                            formatNumber(clear_px) + " px (set fewer spheres)");
     }
   }
+  return want;
+}
+
+/// Moves the gripper so that its opening's centre is in focus at the camera's pixel nearest
+/// want_px that is clear (as placeProbeTipClear), and the probe out of the top views (2.5 mm back
+/// along +y and 0.5 mm up), as in 5.1.1 where the gripper servoes alone.
+Expected<PointPx> placeGripperClear(sim::SimWorld& world, const std::string& camera,
+                                    PointPx want_px, double clear_px,
+                                    const std::vector<PointPx>& path_px, double zoom) {
+  {
+    std::vector<double> pr = world.stageTruthUm("probe");
+    pr[1] += 2500.0;
+    pr[2] += 500.0;
+    if (Status st = world.placeStageUm("probe", pr); !st) {
+      return st.withContext("moving the probe aside");
+    }
+  }
+  auto want = clearPixel(world, camera, want_px, clear_px, path_px, zoom);
+  if (!want) {
+    return want.error();
+  }
+  const sim::CameraTruth cam = world.cameraTruth(camera);
+  auto p = world.worldAtPixel(camera, want->x(), want->y(), cam.focus_z_um);
+  if (!p) {
+    return makeError(ErrorCode::Internal, "no world point under the " + camera + " pixel");
+  }
+  const Eigen::Vector3d move = *p - world.gripperCentreUm();
+  std::vector<double> g = world.stageTruthUm("gripper");
+  for (std::size_t i = 0; i < 3 && i < g.size(); ++i) {
+    g[i] += move(static_cast<Eigen::Index>(i));
+  }
+  if (Status st = world.placeStageUm("gripper", g); !st) {
+    return st.withContext("placing the gripper");
+  }
+  return PointPx{want->x(), want->y()};
+}
+
+}  // namespace
+
+Expected<PointPx> placeProbeTipClear(sim::SimWorld& world, PointPx want_px, double clear_px,
+                                     const std::vector<PointPx>& path_px, double zoom) {
+  auto w = clearPixel(world, "fine", want_px, clear_px, path_px, zoom);
+  if (!w) {
+    return w.error();
+  }
+  const Eigen::Vector2d want = *w;
+  const sim::CameraTruth cam = world.cameraTruth("fine");
   auto p = world.worldAtPixel("fine", want.x(), want.y(), cam.focus_z_um);
   if (!p) {
     return makeError(ErrorCode::Internal, "no world point under the fine camera's pixel");
@@ -112,6 +165,48 @@ ImageJacobian trueProbeJacobian(const sim::SimWorld& world, const std::string& c
 }
 
 namespace {
+
+/// What a servo experiment moves and where it looks: the probe's tip or the gripper opening's
+/// centre (5.1.1), in a camera.
+struct ServoView {
+  std::string camera = "fine";
+  std::string tool = "probe";
+  std::string stage() const { return tool == "gripper" ? "gripper" : "probe"; }
+};
+
+ServoView servoView(ExperimentContext& ctx) {
+  return {ctx.params.text("camera"), ctx.params.text("tool")};
+}
+
+/// The truth of the servoed feature in the view's camera: the probe's visible apex, or the
+/// projection of the gripper opening's centre; unbounded by the image.
+std::optional<Eigen::Vector2d> toolTruthPx(const sim::SimWorld& w, const ServoView& view) {
+  std::optional<sim::ImagePoint> p = view.tool == "gripper"
+                                         ? w.projectUnbounded(view.camera, w.gripperCentreUm())
+                                         : w.probeTipApex(view.camera);
+  if (!p) {
+    return std::nullopt;
+  }
+  return toVec(*p);
+}
+
+/// The true Jacobian of the view's camera and tool's stage at the feature now (score only).
+ImageJacobian trueToolJacobian(const sim::SimWorld& w, const ServoView& view) {
+  if (view.tool != "gripper") {
+    return trueProbeJacobian(w, view.camera);
+  }
+  ImageJacobian j = ImageJacobian::Zero(2, 3);
+  const Eigen::Vector3d c = w.gripperCentreUm();
+  auto p0 = w.projectUnbounded(view.camera, c);
+  for (int i = 0; i < 3 && p0; ++i) {
+    Eigen::Vector3d d = Eigen::Vector3d::Zero();
+    d(i) = 5.0;
+    if (auto p1 = w.projectUnbounded(view.camera, c + d)) {
+      j.col(i) = (toVec(*p1) - toVec(*p0)) / 5.0;
+    }
+  }
+  return j;
+}
 
 struct Stats {
   double mean = 0, stddev = 0, rms = 0, max = 0;
@@ -153,7 +248,8 @@ double telemetry(const Snapshot& s, const std::string& key, double fallback = 0.
 /// grid) with the tick's target: a settling time measured at frame times only would be quantised
 /// to a frame period (33 ms at 30 Hz). not_settled_is_result: a point task that times out
 /// unsettled is a measured result (servo-step reports it), not an error.
-Expected<std::vector<TruthSample>> runRecorded(SimBench& b, const std::string& task,
+Expected<std::vector<TruthSample>> runRecorded(SimBench& b, const ServoView& view,
+                                               const std::string& task,
                                                const nlohmann::json& params,
                                                const std::function<void(double)>& progress,
                                                bool not_settled_is_result,
@@ -175,8 +271,8 @@ Expected<std::vector<TruthSample>> runRecorded(SimBench& b, const std::string& t
     }
     const Eigen::Vector2d target(telemetry(snap, "target_u_px"), telemetry(snap, "target_v_px"));
     const double vmax = telemetry(snap, "v_max_um_s");
-    if (auto t = b.truthTipPx()) {
-      out.push_back({snap.t_s, {t->u_px, t->v_px}, target, vmax});
+    if (auto t = toolTruthPx(*b.world, view)) {
+      out.push_back({snap.t_s, *t, target, vmax});
     }
     if (truth_dt_s > 0.0) {
       const double next_tick = snap.t_s + b.engine().periodS();
@@ -185,8 +281,8 @@ Expected<std::vector<TruthSample>> runRecorded(SimBench& b, const std::string& t
         if (Status s = b.advanceTo(fromSeconds(ts)); !s) {
           return s.withContext("servo experiment: simulator");
         }
-        if (auto tt = b.truthTipPx()) {
-          out.push_back({ts, {tt->u_px, tt->v_px}, target, vmax});
+        if (auto tt = toolTruthPx(*b.world, view)) {
+          out.push_back({ts, *tt, target, vmax});
         }
       }
     }
@@ -207,56 +303,93 @@ Expected<std::vector<TruthSample>> runRecorded(SimBench& b, const std::string& t
 }
 
 std::vector<ParamSpec> controllerParam() {
-  return {{"controller",
-           ParamType::Text,
-           "predictive",
-           0,
-           0,
-           {"predictive", "optimal", "proportional"},
-           "",
-           "servo law: predictive (ours: latency compensation + feed-forward), optimal (3.7, "
-           "thesis Q/L), proportional (3.4)"},
-          {"q1",
-           ParamType::Number,
-           0.9,
-           1e-6,
-           1e6,
-           {},
-           "",
-           "optimal law: Q's first diagonal entry (thesis 0.9)"},
-          {"q2",
-           ParamType::Number,
-           0.9,
-           1e-6,
-           1e6,
-           {},
-           "",
-           "optimal law: Q's second diagonal entry (thesis 0.9)"},
-          {"l1",
-           ParamType::Number,
-           0.025,
-           1e-9,
-           1e6,
-           {},
-           "px^2/um^2",
-           "optimal law: L's entry for the stage's x axis (thesis 0.025)"},
-          {"l2",
-           ParamType::Number,
-           0.05,
-           1e-9,
-           1e6,
-           {},
-           "px^2/um^2",
-           "optimal law: L's entry for the y axis and beyond (thesis 0.05)"}};
+  return {
+      {"tool",
+       ParamType::Text,
+       "probe",
+       0,
+       0,
+       {"probe", "gripper"},
+       "",
+       "what is servoed: the probe's tip, or the centre of the gripper's opening (thesis 5.1.1)"},
+      {"camera",
+       ParamType::Text,
+       "fine",
+       0,
+       0,
+       {"fine", "coarse"},
+       "",
+       "the servo camera (the probe tip is tracked in the fine view only; the gripper in its "
+       "pipeline's camera, perception.gripper.camera)"},
+      {"controller",
+       ParamType::Text,
+       "predictive",
+       0,
+       0,
+       {"predictive", "optimal", "proportional"},
+       "",
+       "servo law: predictive (ours: latency compensation + feed-forward), optimal (3.7, "
+       "thesis Q/L), proportional (3.4)"},
+      {"q1",
+       ParamType::Number,
+       0.9,
+       1e-6,
+       1e6,
+       {},
+       "",
+       "optimal law: Q's first diagonal entry (thesis 0.9)"},
+      {"q2",
+       ParamType::Number,
+       0.9,
+       1e-6,
+       1e6,
+       {},
+       "",
+       "optimal law: Q's second diagonal entry (thesis 0.9)"},
+      {"l1",
+       ParamType::Number,
+       0.025,
+       1e-9,
+       1e6,
+       {},
+       "px^2/um^2",
+       "optimal law: L's entry for the stage's x axis (thesis 0.025)"},
+      {"l2",
+       ParamType::Number,
+       0.05,
+       1e-9,
+       1e6,
+       {},
+       "px^2/um^2",
+       "optimal law: L's entry for the y axis and beyond (thesis 0.05)"}};
 }
 
-/// The law's parameters for the session's servo and trajectory tasks.
+/// The law's parameters for the session's servo and trajectory tasks. servo_px (k) is the size of
+/// one pixel of the image the law was designed in, in fine-camera pixels: (3.7) in that image's
+/// pixels (s' = s / k, J' = J / k) is (3.7) in ours with Q / k^2, the same command for the same
+/// error. The other laws work in our pixels.
 nlohmann::json lawParams(ExperimentContext& ctx, ServoLawKind law) {
+  const double k = ctx.params.number("servo_px");
   return {{"law", std::string(servoLawName(law))},
-          {"q1", ctx.params.number("q1")},
-          {"q2", ctx.params.number("q2")},
+          {"camera", ctx.params.text("camera")},
+          {"tool", ctx.params.text("tool")},
+          {"q1", ctx.params.number("q1") / (k * k)},
+          {"q2", ctx.params.number("q2") / (k * k)},
           {"l1", ctx.params.number("l1")},
           {"l2", ctx.params.number("l2")}};
+}
+
+ParamSpec servoPxParam() {
+  return {"servo_px",
+          ParamType::Number,
+          1.0,
+          0.1,
+          20.0,
+          {},
+          "px",
+          "one pixel of the servo image in fine-camera pixels: the step, the path, the 1 px "
+          "settling band and (3.7)'s Q are in those pixels (the thesis's image scale, identified "
+          "by identify-plant; 1 = ours)"};
 }
 
 ParamSpec zoomParam() {
@@ -286,17 +419,20 @@ double leastSettlingS(double distance_um, double band_um, double accel, double v
 
 /// The bench of a servo experiment: the tip placed clear of spheres at start_px (with the path's
 /// offsets clear too), the session's Jacobian measured by its bootstrap (reported).
-Expected<SimBench> servoBench(ExperimentContext& ctx, double zoom, PointPx start_px,
-                              std::vector<PointPx> path_px, nlohmann::json& ground_truth) {
+Expected<SimBench> servoBench(ExperimentContext& ctx, double zoom, const ServoView& view,
+                              PointPx start_px, std::vector<PointPx> path_px,
+                              nlohmann::json& ground_truth) {
   SimBenchOptions bo;
   bo.zoom = zoom;
   bo.run = ctx.run;
-  bo.extra_truth = [](const Snapshot&, const sim::SimWorld& w) -> std::map<std::string, double> {
-    auto t = w.probeTipApex("fine");
+  bo.find_probe_tip = view.tool == "probe";
+  bo.extra_truth = [view](const Snapshot&,
+                          const sim::SimWorld& w) -> std::map<std::string, double> {
+    auto t = toolTruthPx(w, view);
     if (!t) {
       return {};
     }
-    return {{"truth.tip_u_px", t->u_px}, {"truth.tip_v_px", t->v_px}};
+    return {{"truth.tip_u_px", t->x()}, {"truth.tip_v_px", t->y()}};
   };
   // The session's bootstrap moves the tip about 20 px each way around the start: clear too.
   for (double du : {-25.0, 0.0, 25.0}) {
@@ -305,6 +441,20 @@ Expected<SimBench> servoBench(ExperimentContext& ctx, double zoom, PointPx start
     }
   }
   bo.scene = [&](sim::SimWorld& w) -> Status {
+    if (view.tool == "gripper") {
+      // Clear of spheres by the gripper's half width (the jaws around the opening) as well.
+      const sim::CameraTruth cam = w.cameraTruth(view.camera);
+      const double half_um = 0.5 * w.gripperOpeningUm() + 60.0;
+      auto placed = placeGripperClear(w, view.camera, start_px, 30.0 + half_um / cam.um_per_px,
+                                      path_px, zoom);
+      return placed ? Status() : placed.error();
+    }
+    if (view.camera != "fine") {
+      return makeError(ErrorCode::InvalidArgument,
+                       "servo experiment: the probe tip is tracked in "
+                       "the fine view only (camera=" +
+                           view.camera + ")");
+    }
     auto placed = placeProbeTipClear(w, start_px, 30.0, path_px, zoom);
     return placed ? Status() : placed.error();
   };
@@ -312,11 +462,16 @@ Expected<SimBench> servoBench(ExperimentContext& ctx, double zoom, PointPx start
   if (!b) {
     return b.error();
   }
-  auto j = b->session->ensureJacobian("fine", "probe");
+  if (view.tool == "gripper") {
+    if (Status s = b->session->waitForFeature("gripper_centre", 5.0); !s) {
+      return s.withContext("servo experiment: the gripper in camera '" + view.camera + "'");
+    }
+  }
+  auto j = b->session->ensureJacobian(view.camera, view.stage());
   if (!j) {
     return j.error().withContext("servo experiment: the session's Jacobian");
   }
-  const ImageJacobian jt = trueProbeJacobian(*b->world);
+  const ImageJacobian jt = trueToolJacobian(*b->world, view);
   ground_truth["jacobian_session_px_per_um"] = jacobianToJson(*j);
   ground_truth["jacobian_true_px_per_um"] = jacobianToJson(jt);
   ground_truth["jacobian_error_pct"] =
@@ -326,8 +481,12 @@ Expected<SimBench> servoBench(ExperimentContext& ctx, double zoom, PointPx start
 
 Expected<ExperimentOutcome> runServoStep(ExperimentContext& ctx) {
   const double zoom = ctx.params.number("zoom");
-  const double step = ctx.params.number("step_px");
+  // Step and settling band in the servo image's pixels, converted to ours.
+  const double servo_px = ctx.params.number("servo_px");
+  const double step = ctx.params.number("step_px") * servo_px;
+  const double band_px = ctx.params.number("band_px") * servo_px;
   const std::string axis = ctx.params.text("axis");
+  const ServoView view = servoView(ctx);
   auto law = parseServoLaw(ctx.params.text("controller"));
   if (!law) {
     return law.error();
@@ -335,7 +494,7 @@ Expected<ExperimentOutcome> runServoStep(ExperimentContext& ctx) {
   Eigen::Vector2d dir = axis == "x"   ? Eigen::Vector2d(1, 0)
                         : axis == "y" ? Eigen::Vector2d(0, 1)
                                       : Eigen::Vector2d(1, 1).normalized();
-  const auto [w, h] = fineViewPx(ctx.config);
+  const auto [w, h] = viewPx(ctx.config, view.camera);
   // Both ends of the step must lie in the view with the tracking window around the tip and a
   // window's worth of the probe behind it (the detector fits the probe's edges): a margin of two
   // window half-sizes on each side.
@@ -360,20 +519,21 @@ Expected<ExperimentOutcome> runServoStep(ExperimentContext& ctx) {
     path.push_back({d * dir.x(), d * dir.y()});
   }
   nlohmann::json gt;
-  auto bench = servoBench(ctx, zoom, {start.x(), start.y()}, path, gt);
+  auto bench = servoBench(ctx, zoom, view, {start.x(), start.y()}, path, gt);
   if (!bench) {
     return bench.error();
   }
   SimBench& b = *bench;
-  auto t0 = b.truthTipPx();
+  auto t0 = toolTruthPx(*b.world, view);
   if (!t0) {
-    return makeError(ErrorCode::Internal, "servo-step: the tip is not in the fine view");
+    return makeError(ErrorCode::Internal,
+                     "servo-step: the " + view.tool + " is not in the " + view.camera + " view");
   }
-  const Eigen::Vector2d target = Eigen::Vector2d(t0->u_px, t0->v_px) + step * dir;
+  const Eigen::Vector2d target = *t0 + step * dir;
   // The truth between frames, on the simulator's 1 ms physics grid.
   constexpr double kTruthDtS = 0.001;
   auto samples = runRecorded(
-      b, "servo",
+      b, view, "servo",
       [&] {
         nlohmann::json p = lawParams(ctx, *law);
         p.update({{"u_px", target.x()},
@@ -391,10 +551,10 @@ Expected<ExperimentOutcome> runServoStep(ExperimentContext& ctx) {
   }
   // The reference steps at the first tick of the servo (the first sample): time zero.
   const double ts0 = samples->front().t_s;
-  // Settling: the first time after which the true error stays within 1 px.
+  // Settling: the first time after which the true error stays within 1 px (of the servo image).
   std::size_t settled_at = samples->size();
   for (std::size_t i = samples->size(); i-- > 0;) {
-    if (((*samples)[i].truth_px - target).norm() > 1.0) {
+    if (((*samples)[i].truth_px - target).norm() > band_px) {
       break;
     }
     settled_at = i;
@@ -424,17 +584,17 @@ Expected<ExperimentOutcome> runServoStep(ExperimentContext& ctx) {
     prec_px = std::sqrt(prec_px / double(evec.size()));
   }
   const Stats es = stats(errs);
-  const double upx = b.world->cameraTruth("fine").um_per_px;
+  const double upx = b.world->cameraTruth(view.camera).um_per_px;
   // The physical bound: each probe axis moves its share of the step (J^+, as the servo does) and
   // its share of the 1 px band, at the stage's rated acceleration and velocity.
   double least_s = 0.0;
   {
-    const double accel = simStageNumber(ctx.config, "probe", "acceleration_um_s2");
-    const double v_max = simStageNumber(ctx.config, "probe", "max_velocity_um_s");
-    const Eigen::VectorXd d_um = pseudoInverse(trueProbeJacobian(*b.world)) * (step * dir);
+    const double accel = simStageNumber(ctx.config, view.stage(), "acceleration_um_s2");
+    const double v_max = simStageNumber(ctx.config, view.stage(), "max_velocity_um_s");
+    const Eigen::VectorXd d_um = pseudoInverse(trueToolJacobian(*b.world, view)) * (step * dir);
     for (Eigen::Index i = 0; accel > 0.0 && v_max > 0.0 && i < d_um.size(); ++i) {
       const double d = std::abs(d_um(i));
-      least_s = std::max(least_s, leastSettlingS(d, d / step, accel, v_max));
+      least_s = std::max(least_s, leastSettlingS(d, d * band_px / step, accel, v_max));
     }
   }
   ExperimentOutcome out;
@@ -444,6 +604,8 @@ Expected<ExperimentOutcome> runServoStep(ExperimentContext& ctx) {
                  {"accuracy_um", ifSettled(es.mean * upx)},
                  {"precision_um", ifSettled(prec_px * upx)},
                  {"accuracy_px", ifSettled(es.mean)},
+                 {"accuracy_servo_px", ifSettled(es.mean / servo_px)},
+                 {"precision_servo_px", ifSettled(prec_px / servo_px)},
                  {"overshoot_px", overshoot},
                  {"max_velocity_um_s", vmax},
                  {"least_settling_time_s", least_s > 0.0 ? nlohmann::json(least_s) : nullptr}};
@@ -451,10 +613,15 @@ Expected<ExperimentOutcome> runServoStep(ExperimentContext& ctx) {
   out.ground_truth.update(
       {{"um_per_px", upx},
        {"zoom", zoom},
-       {"start_px", {t0->u_px, t0->v_px}},
+       {"start_px", {t0->x(), t0->y()}},
+       {"tool", view.tool},
+       {"camera", view.camera},
        {"target_px", {target.x(), target.y()}},
        {"final_truth_px", {samples->back().truth_px.x(), samples->back().truth_px.y()}},
        {"precision_px", prec_px},
+       {"step_fine_px", step},
+       {"settle_band_fine_px", band_px},
+       {"servo_px", servo_px},
        {"frame_period_s", b.engine().periodS()}});
   const double goal = zoom >= 4.0 ? 0.12 : 0.25;
   out.passed = settled && settling <= goal && es.mean <= 0.5 && prec_px <= 0.1;
@@ -472,15 +639,17 @@ Expected<ExperimentOutcome> runServoTrack(ExperimentContext& ctx) {
   if (!law) {
     return law.error();
   }
+  const ServoView view = servoView(ctx);
   // Paths of 5.1.1 (figs 5.4-5.6), sized to the view: circle radius / square side / sine amplitude.
   TrajectorySpec spec;
   spec.kind = *kind;
-  spec.size_px = *kind == PathKind::Square ? 80.0 : 40.0;
+  const double servo_px = ctx.params.number("servo_px");
+  spec.size_px = (*kind == PathKind::Square ? 80.0 : 40.0) * servo_px;
   spec.period_s = 8.0;
-  spec.length_px = 120.0;
+  spec.length_px = 120.0 * servo_px;
   spec.direction_px = {1, 0};
   const double duration_s = 8.0;
-  const auto [w, h] = fineViewPx(ctx.config);
+  const auto [w, h] = viewPx(ctx.config, view.camera);
   // Start so that the path stays centred: circle centre one radius to the left of the start.
   Eigen::Vector2d start((w - 1) / 2.0, (h - 1) / 2.0);
   if (*kind == PathKind::Circle) {
@@ -498,13 +667,13 @@ Expected<ExperimentOutcome> runServoTrack(ExperimentContext& ctx) {
     }
   }
   nlohmann::json gt;
-  auto bench = servoBench(ctx, zoom, {start.x(), start.y()}, path, gt);
+  auto bench = servoBench(ctx, zoom, view, {start.x(), start.y()}, path, gt);
   if (!bench) {
     return bench.error();
   }
   SimBench& b = *bench;
   auto samples = runRecorded(
-      b, "trajectory",
+      b, view, "trajectory",
       [&] {
         nlohmann::json p = lawParams(ctx, *law);
         p.update({{"path", std::string(pathKindName(*kind))},
@@ -523,16 +692,19 @@ Expected<ExperimentOutcome> runServoTrack(ExperimentContext& ctx) {
     errs.push_back((s.truth_px - s.target_px).norm());
   }
   const Stats es = stats(errs);
-  const double upx = b.world->cameraTruth("fine").um_per_px;
+  const double upx = b.world->cameraTruth(view.camera).um_per_px;
   ExperimentOutcome out;
   out.metrics = {{"accuracy_um", es.mean * upx},
                  {"precision_um", es.stddev * upx},
                  {"rms_error_px", es.rms},
+                 {"rms_error_servo_px", es.rms / servo_px},
                  {"max_error_px", es.max}};
   out.ground_truth = gt;
   out.ground_truth.update({{"um_per_px", upx},
                            {"zoom", zoom},
                            {"path", std::string(pathKindName(*kind))},
+                           {"tool", view.tool},
+                           {"camera", view.camera},
                            {"size_px", spec.size_px},
                            {"period_s", spec.period_s},
                            {"samples", samples->size()}});
@@ -543,31 +715,54 @@ Expected<ExperimentOutcome> runServoTrack(ExperimentContext& ctx) {
 
 }  // namespace
 
+std::vector<ParamSpec> servoStepParams() {
+  std::vector<ParamSpec> params = {
+      zoomParam(),
+      {"step_px", ParamType::Number, 50.0, 1.0, 2000.0, {}, "px", "step size in the servo image"},
+      {"axis", ParamType::Text, "x", 0, 0, {"x", "y", "xy"}, "", "step direction (xy: diagonal)"}};
+  for (auto& p : controllerParam()) {
+    params.push_back(p);
+  }
+  params.push_back(servoPxParam());
+  params.push_back({"band_px",
+                    ParamType::Number,
+                    1.0,
+                    0.01,
+                    100.0,
+                    {},
+                    "px",
+                    "settling band in servo-image pixels: settled once the true error stays "
+                    "within it (1 = 2 % of a 50 px step; 2.5 = 5 %)"});
+  return params;
+}
+
+Expected<ExperimentOutcome> runServoStepExperiment(ExperimentContext& ctx) {
+  return runServoStep(ctx);
+}
+
 void registerServoExperiments(ExperimentRegistry& registry) {
   Experiment step;
   step.name = "servo-step";
-  step.summary = "visual servoing step response of the probe tip in the fine view (table 5.1)";
-  step.params = {
-      zoomParam(),
-      {"step_px", ParamType::Number, 50.0, 1.0, 2000.0, {}, "px", "step size in the fine image"},
-      {"axis", ParamType::Text, "x", 0, 0, {"x", "y", "xy"}, "", "step direction (xy: diagonal)"}};
-  for (auto& p : controllerParam()) {
-    step.params.push_back(p);
-  }
+  step.summary =
+      "visual servoing step response of the probe tip or the gripper opening (table 5.1)";
+  step.params = servoStepParams();
   step.run = runServoStep;
   (void)registry.add(std::move(step));
 
   Experiment track;
   track.name = "servo-track";
-  track.summary = "visual servoing trajectory following in the fine view (table 5.2)";
+  track.summary =
+      "visual servoing trajectory following of the probe tip or the gripper opening (table 5.2)";
   track.params = {
       {"path", ParamType::Text, "circle", 0, 0, {"circle", "square", "sine"}, "", "trajectory"},
       zoomParam()};
   for (auto& p : controllerParam()) {
     track.params.push_back(p);
   }
+  track.params.push_back(servoPxParam());
   track.run = runServoTrack;
   (void)registry.add(std::move(track));
+  registerIdentifyExperiment(registry);
 }
 
 }  // namespace umanip

@@ -30,6 +30,12 @@ Expected<PointPx> placeProbeTipClear(sim::SimWorld& world, PointPx want_px, doub
 /// experiments' bounds and scores, never for the loop.
 ImageJacobian trueProbeJacobian(const sim::SimWorld& world, const std::string& camera = "fine");
 
+/// servo-step's parameters and run (identify-plant runs it on candidate plants).
+std::vector<ParamSpec> servoStepParams();
+Expected<ExperimentOutcome> runServoStepExperiment(ExperimentContext& ctx);
+
 void registerServoExperiments(ExperimentRegistry& registry);
+/// identify-plant (IdentifyExperiment.cpp); registered with the servo experiments.
+void registerIdentifyExperiment(ExperimentRegistry& registry);
 
 }  // namespace umanip

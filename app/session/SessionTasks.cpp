@@ -8,6 +8,7 @@
 
 #include "app/session/ProbeAxis.h"
 #include "app/session/Session.h"
+#include "core/perception/GripperPipeline.h"
 #include "core/perception/ProbeTipPipeline.h"
 #include "core/tasks/AutofocusTask.h"
 #include "core/tasks/CompressTask.h"
@@ -63,6 +64,44 @@ Status optimalGains(const nlohmann::json& p, const std::string& t, ServoGains& g
   return checkGains(g);
 }
 
+/// The tool a servo or trajectory task moves: the probe's tip (its stage, the tip pipeline's
+/// locator) or the centre of the gripper's opening (thesis 5.1.1: the gripper stage, the gripper
+/// pipeline's feature and locator, in the pipeline's camera only).
+struct ServoTool {
+  std::string stage, feature;
+  FeatureLocator locate;
+};
+Expected<ServoTool> servoTool(const std::string& t, const std::string& tool,
+                              const std::string& camera, const std::string& probe_camera,
+                              const std::string& probe_stage, const FeatureLocator& locate_tip,
+                              const std::shared_ptr<GripperPipeline>& gripper) {
+  if (tool == "probe") {
+    if (camera != probe_camera) {
+      return makeError(ErrorCode::InvalidArgument, t + ": the probe tip is tracked in camera '" +
+                                                       probe_camera + "' only, not '" + camera +
+                                                       "'");
+    }
+    return ServoTool{probe_stage, "probe_tip", locate_tip};
+  }
+  if (tool == "gripper") {
+    if (!gripper) {
+      return makeError(ErrorCode::InvalidArgument,
+                       t + ": this workstation has no gripper pipeline (no gripper stage, or "
+                           "perception.gripper is off)");
+    }
+    if (camera != gripper->config().camera) {
+      return makeError(ErrorCode::InvalidArgument,
+                       t + ": the gripper opening is tracked in camera '" +
+                           gripper->config().camera + "' only, not '" + camera + "'");
+    }
+    return ServoTool{
+        gripper->config().stage, gripper->config().feature,
+        [gripper](const cv::Mat& img, const cv::Rect& roi) { return gripper->locate(img, roi); }};
+  }
+  return makeError(ErrorCode::InvalidArgument,
+                   t + ": tool=" + tool + " is not one of probe, gripper");
+}
+
 Expected<std::shared_ptr<Task>> asTask(Expected<std::shared_ptr<ServoTask>> t) {
   if (!t) {
     return t.error();
@@ -79,19 +118,23 @@ void Session::registerTasks() {
   // The probe tip's locator (the pipeline's detector with the parameters its search found): what
   // the Jacobian bootstrap and the virtual pattern measure with. Runs on the engine thread.
   std::shared_ptr<ProbeTipPipeline> tip = m_probe_tip;
+  std::shared_ptr<GripperPipeline> gripper = m_gripper;
   FeatureLocator locate_tip;
   if (tip) {
     locate_tip = [tip](const cv::Mat& img, const cv::Rect& roi) { return tip->locate(img, roi); };
   }
 
   (void)m_tasks.add(
-      "servo", "servo the probe tip to an image point (u_px, v_px) of a camera (thesis 5.1.1)",
-      [cam0, stage0, gains,
-       locate_tip](const nlohmann::json& p) -> Expected<std::shared_ptr<Task>> {
+      "servo",
+      "servo the probe tip (tool=probe) or the gripper opening's centre (tool=gripper) to an "
+      "image point (u_px, v_px) of a camera (thesis 5.1.1)",
+      [cam0, stage0, gains, locate_tip,
+       gripper](const nlohmann::json& p) -> Expected<std::shared_ptr<Task>> {
         const std::string t = "servo";
-        if (Status s = checkParamKeys(p, t,
-                                      {"camera", "u_px", "v_px", "law", "tolerance_px", "hold_s",
-                                       "timeout_s", "finish_when_settled", "q1", "q2", "l1", "l2"});
+        if (Status s =
+                checkParamKeys(p, t,
+                               {"camera", "tool", "u_px", "v_px", "law", "tolerance_px", "hold_s",
+                                "timeout_s", "finish_when_settled", "q1", "q2", "l1", "l2"});
             !s) {
           return s;
         }
@@ -106,11 +149,17 @@ void Session::registerTasks() {
         UMANIP_PARAM(hold, numberParam(p, t, "hold_s", 0.1));
         UMANIP_PARAM(timeout, numberParam(p, t, "timeout_s", 10.0));
         UMANIP_PARAM(finish, boolParam(p, t, "finish_when_settled", true));
-        auto base = servoBase(camera, stage0, law_name, gains, locate_tip);
+        UMANIP_PARAM(tool_name, textParam(p, t, "tool", "probe"));
+        auto tool = servoTool(t, tool_name, camera, cam0, stage0, locate_tip, gripper);
+        if (!tool) {
+          return tool.error();
+        }
+        auto base = servoBase(camera, tool->stage, law_name, gains, tool->locate);
         if (!base) {
           return base.error();
         }
         ServoTaskConfig c = *base;
+        c.feature = tool->feature;
         if (Status s = optimalGains(p, t, c.gains); !s) {
           return s;
         }
@@ -124,13 +173,14 @@ void Session::registerTasks() {
 
   (void)m_tasks.add(
       "trajectory",
-      "follow a circle, square or sine with the probe tip from where it is (thesis 5.1.1)",
-      [cam0, stage0, gains,
-       locate_tip](const nlohmann::json& p) -> Expected<std::shared_ptr<Task>> {
+      "follow a circle, square or sine with the probe tip or the gripper opening (tool) from where "
+      "it is (thesis 5.1.1)",
+      [cam0, stage0, gains, locate_tip,
+       gripper](const nlohmann::json& p) -> Expected<std::shared_ptr<Task>> {
         const std::string t = "trajectory";
         if (Status s = checkParamKeys(p, t,
-                                      {"camera", "path", "size_px", "period_s", "duration_s",
-                                       "length_px", "law", "q1", "q2", "l1", "l2"});
+                                      {"camera", "tool", "path", "size_px", "period_s",
+                                       "duration_s", "length_px", "law", "q1", "q2", "l1", "l2"});
             !s) {
           return s;
         }
@@ -146,11 +196,17 @@ void Session::registerTasks() {
         }
         UMANIP_PARAM(length,
                      numberParam(p, t, "length_px", *kind == PathKind::Sine ? 2.0 * size : 0.0));
-        auto base = servoBase(camera, stage0, law_name, gains, locate_tip);
+        UMANIP_PARAM(tool_name, textParam(p, t, "tool", "probe"));
+        auto tool = servoTool(t, tool_name, camera, cam0, stage0, locate_tip, gripper);
+        if (!tool) {
+          return tool.error();
+        }
+        auto base = servoBase(camera, tool->stage, law_name, gains, tool->locate);
         if (!base) {
           return base.error();
         }
         ServoTaskConfig c = *base;
+        c.feature = tool->feature;
         if (Status s = optimalGains(p, t, c.gains); !s) {
           return s;
         }
