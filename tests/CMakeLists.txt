@@ -273,3 +273,9 @@ endif()
 if(UMANIP_BUILD_BENCH)
   add_subdirectory(bench)
 endif()
+
+# The thesis's law on the identified plant settles as table 5.1 (issue 11, identify-plant).
+umanip_add_gtest(test_thesis_law_sim
+  SOURCES sim/engine/ThesisLawSimTest.cpp
+  LIBS umanip_experiments LABELS sim)
+target_compile_definitions(test_thesis_law_sim PRIVATE UMANIP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")

@@ -139,7 +139,7 @@ void registerIdentifyExperiment(ExperimentRegistry& registry) {
   e.params = {
       {"accel_um_s2",
        ParamType::Text,
-       "50000,100000,200000",
+       "10000,50000,100000,200000",
        0,
        0,
        {},
@@ -163,7 +163,7 @@ void registerIdentifyExperiment(ExperimentRegistry& registry) {
        "candidate sizes of the thesis's servo-image pixel in fine pixels (comma separated)"},
       {"tool",
        ParamType::Text,
-       "probe",
+       "gripper",
        0,
        0,
        {"probe", "gripper"},

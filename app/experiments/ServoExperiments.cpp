@@ -442,11 +442,11 @@ Expected<SimBench> servoBench(ExperimentContext& ctx, double zoom, const ServoVi
   }
   bo.scene = [&](sim::SimWorld& w) -> Status {
     if (view.tool == "gripper") {
-      // Clear of spheres by the gripper's half width (the jaws around the opening) as well.
-      const sim::CameraTruth cam = w.cameraTruth(view.camera);
-      const double half_um = 0.5 * w.gripperOpeningUm() + 60.0;
-      auto placed = placeGripperClear(w, view.camera, start_px, 30.0 + half_um / cam.um_per_px,
-                                      path_px, zoom);
+      // The gripper and its jaws span several hundred um: at 4x no start leaves them clear of
+      // every sphere, so the glass is cleared (5.1.1 servoes before any object is touched); the
+      // dust stays.
+      w.setSpheres({});
+      auto placed = placeGripperClear(w, view.camera, start_px, 30.0, path_px, zoom);
       return placed ? Status() : placed.error();
     }
     if (view.camera != "fine") {
@@ -470,6 +470,12 @@ Expected<SimBench> servoBench(ExperimentContext& ctx, double zoom, const ServoVi
   auto j = b->session->ensureJacobian(view.camera, view.stage());
   if (!j) {
     return j.error().withContext("servo experiment: the session's Jacobian");
+  }
+  if (view.tool == "gripper") {
+    // The pipeline re-acquires its offset after a new Jacobian (EncoderFusion): wait for it.
+    if (Status s = b->session->waitForFeature("gripper_centre", 5.0); !s) {
+      return s.withContext("servo experiment: the gripper after its Jacobian");
+    }
   }
   const ImageJacobian jt = trueToolJacobian(*b->world, view);
   ground_truth["jacobian_session_px_per_um"] = jacobianToJson(*j);

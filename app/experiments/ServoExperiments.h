@@ -30,6 +30,17 @@ Expected<PointPx> placeProbeTipClear(sim::SimWorld& world, PointPx want_px, doub
 /// experiments' bounds and scores, never for the loop.
 ImageJacobian trueProbeJacobian(const sim::SimWorld& world, const std::string& camera = "fine");
 
+/// The reading of thesis 5.1.1 kept by identify-plant (resources/configs/SOURCES.md): the thesis's
+/// servo image had pixels of 4.26 of our fine pixels (16.5 um at 1x, 4.1 um at 4x: the 1x settling
+/// time of table 5.1 sets it, and it makes the thesis's "subpixel" accuracy 0.6 px at 1x and 0.3 px
+/// at 4x), and its settling time is to 5 % of the 50 px step (2.5 of its pixels). servo-step takes
+/// them as --set servo_px=4.26 --set band_px=2.5.
+struct ThesisServoReading {
+  static constexpr double servo_px = 4.26;
+  static constexpr double band_px = 2.5;
+  static constexpr double step_px = 50.0;  ///< table 5.1
+};
+
 /// servo-step's parameters and run (identify-plant runs it on candidate plants).
 std::vector<ParamSpec> servoStepParams();
 Expected<ExperimentOutcome> runServoStepExperiment(ExperimentContext& ctx);

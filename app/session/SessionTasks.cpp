@@ -222,28 +222,40 @@ void Session::registerTasks() {
       });
 
   (void)m_tasks.add(
-      "bootstrap", "measure the image Jacobian of the probe's camera and stage by small moves",
-      [cam0, stage0, locate_tip](const nlohmann::json& p) -> Expected<std::shared_ptr<Task>> {
+      "bootstrap",
+      "measure the image Jacobian of a camera and the probe's (or the gripper's) stage by small "
+      "moves",
+      [cam0, stage0, locate_tip,
+       gripper](const nlohmann::json& p) -> Expected<std::shared_ptr<Task>> {
         const std::string t = "bootstrap";
         if (Status s = checkParamKeys(p, t, {"camera", "stage"}); !s) {
           return s;
         }
         UMANIP_PARAM(camera, textParam(p, t, "camera", cam0));
         UMANIP_PARAM(stage, textParam(p, t, "stage", stage0));
-        if (camera != cam0 || stage != stage0) {
+        const bool grip = gripper && stage == gripper->config().stage && stage != stage0;
+        if (!grip && (camera != cam0 || stage != stage0)) {
           return makeError(ErrorCode::InvalidArgument,
                            "bootstrap: it measures the probe tip, in camera '" + cam0 +
-                               "' moved by stage '" + stage0 + "' (not " + camera + "/" + stage +
-                               ")");
+                               "' moved by stage '" + stage0 + "', or the gripper opening (not " +
+                               camera + "/" + stage + ")");
         }
-        if (!locate_tip) {
+        FeatureLocator locate = locate_tip;
+        if (grip) {
+          auto tool = servoTool(t, "gripper", camera, cam0, stage0, locate_tip, gripper);
+          if (!tool) {
+            return tool.error();
+          }
+          locate = tool->locate;
+        }
+        if (!locate) {
           return makeError(ErrorCode::InvalidState,
                            "bootstrap: this workstation tracks no probe tip");
         }
         JacobianBootstrapConfig c;
         c.camera = camera;
         c.stage = stage;
-        c.locate = locate_tip;
+        c.locate = locate;
         if (Status s = checkJacobianBootstrapConfig(c); !s) {
           return s;
         }
