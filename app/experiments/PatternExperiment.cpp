@@ -331,8 +331,24 @@ Expected<ExperimentOutcome> runPattern(ExperimentContext& ctx) {
   if (state.phase != TaskPhase::Succeeded) {
     out.metrics["task_failure"] = std::string(taskPhaseName(state.phase)) + ": " + state.message;
   }
-  out.ground_truth = {
-      {"targets", per_target}, {"um_per_px", scene.um_per_px}, {"collision_log", watch.log}};
+  // Where everything ended (fine-camera pixels too), to read a failure against the task's map.
+  nlohmann::json spheres_end = nlohmann::json::array();
+  for (const auto& s : after) {
+    nlohmann::json j = {{"id", s.id}, {"um", {s.x_um, s.y_um}}};
+    if (auto q = world.projectUnbounded("fine", {s.x_um, s.y_um, scene.z_c_um})) {
+      j["px"] = {q->u_px, q->v_px};
+    }
+    spheres_end.push_back(std::move(j));
+  }
+  nlohmann::json tip_end = nullptr;
+  if (auto q = world.probeTipApex("fine")) {
+    tip_end = {q->u_px, q->v_px};
+  }
+  out.ground_truth = {{"targets", per_target},
+                      {"um_per_px", scene.um_per_px},
+                      {"collision_log", watch.log},
+                      {"spheres_end", spheres_end},
+                      {"probe_tip_end_px", tip_end}};
   out.passed = state.phase == TaskPhase::Succeeded && placed == static_cast<int>(n) &&
                worst <= hold_um && watch.collisions == 0;
   return out;

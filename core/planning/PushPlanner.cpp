@@ -4,6 +4,8 @@
 #include <algorithm>
 #include <cmath>
 #include <functional>
+#include <limits>
+#include <map>
 #include <optional>
 #include <sstream>
 #include <string>
@@ -122,6 +124,71 @@ std::optional<std::vector<Eigen::Vector2d>> corridorRoute(
   }
 }
 
+/// The thesis's rectangular detour (3.3.1) from start to goal round the disks, each piece checked
+/// by edge_ok; nullopt when it finds none within a few nested detours.
+std::optional<std::vector<Eigen::Vector2d>> rectangleRoute(
+    const PlannerConfig& cfg, const DiskIndex& index, const Eigen::Vector2d& start,
+    const Eigen::Vector2d& goal,
+    const std::function<bool(const Eigen::Vector2d&, const Eigen::Vector2d&)>& edge_ok, int depth) {
+  if (edge_ok(start, goal)) {
+    return std::vector<Eigen::Vector2d>{start, goal};
+  }
+  const double len = (goal - start).norm();
+  if (depth >= 6 || len <= 1e-9) {
+    return std::nullopt;
+  }
+  const Eigen::Vector2d u = (goal - start) / len;
+  const Eigen::Vector2d n(-u.y(), u.x());
+  // The first obstacle on the way: the disk nearest the start that the segment comes into.
+  int first = -1;
+  double first_t = std::numeric_limits<double>::infinity();
+  const std::vector<Disk>& disks = index.disks();
+  for (std::size_t k = 0; k < disks.size(); ++k) {
+    const Disk& d = disks[k];
+    if (pointSegmentDistance(d.centre_um, start, goal) < d.radius_um) {
+      const double t = (d.centre_um - start).dot(u);
+      if (t < first_t) {
+        first_t = t;
+        first = static_cast<int>(k);
+      }
+    }
+  }
+  if (first < 0) {
+    return std::nullopt;  // blocked by something else than a disk (the workspace, the push angle)
+  }
+  const Disk& d = disks[static_cast<std::size_t>(first)];
+  // Twice the obstacle's size: the sphere's diameter doubled, and never inside the disk.
+  const double h = std::max(2.0 * cfg.sphere_radius_um, d.radius_um + 1e-3);
+  const double side0 = (d.centre_um - start).dot(n) > 0.0 ? -1.0 : 1.0;
+  for (double s : {side0, -side0}) {
+    const Eigen::Vector2d near = d.centre_um - h * u + s * h * n;
+    const Eigen::Vector2d far = d.centre_um + h * u + s * h * n;
+    if (!inside(cfg, near) || !inside(cfg, far) || !index.pointClear(near) ||
+        !index.pointClear(far)) {
+      continue;
+    }
+    auto a = rectangleRoute(cfg, index, start, near, edge_ok, depth + 1);
+    if (!a) {
+      continue;
+    }
+    std::optional<std::vector<Eigen::Vector2d>> rest;
+    if (edge_ok(near, goal)) {
+      rest = std::vector<Eigen::Vector2d>{near, goal};
+    } else if (edge_ok(near, far)) {
+      auto b = rectangleRoute(cfg, index, far, goal, edge_ok, depth + 1);
+      if (b) {
+        rest = std::vector<Eigen::Vector2d>{near};
+        rest->insert(rest->end(), b->begin(), b->end());
+      }
+    }
+    if (rest) {
+      a->insert(a->end(), rest->begin() + 1, rest->end());
+      return a;
+    }
+  }
+  return std::nullopt;
+}
+
 Path makePath(std::vector<Eigen::Vector2d> pts) {
   Path p;
   p.length_um = polylineLength(pts);
@@ -163,7 +230,9 @@ Expected<Path> probePathAmong(const PlannerConfig& cfg, std::vector<Disk> disks,
   if (clear(start, goal)) {
     return makePath({start, goal});
   }
-  auto route = corridorRoute(cfg, index, start, goal, {}, false, clear, 0.0);
+  auto route = cfg.detour == Detour::ThesisRectangle
+                   ? rectangleRoute(cfg, index, start, goal, clear, 0)
+                   : corridorRoute(cfg, index, start, goal, {}, false, clear, 0.0);
   if (!route) {
     return invalid("no collision-free probe path from " + pt(start) + " to " + pt(goal));
   }
@@ -344,8 +413,10 @@ Expected<PushPlan> planPush(const PlannerConfig& cfg,
         }
       }
     }
-    auto found =
-        corridorRoute(cfg, sphere_index, from, target_um, via, true, leg_ok, cfg.leg_penalty_um);
+    auto found = cfg.detour == Detour::ThesisRectangle
+                     ? rectangleRoute(cfg, sphere_index, from, target_um, leg_ok, 0)
+                     : corridorRoute(cfg, sphere_index, from, target_um, via, true, leg_ok,
+                                     cfg.leg_penalty_um);
     if (!found) {
       return invalid("no collision-free push of sphere " + std::to_string(sphere) + " from " +
                      pt(from) + " to " + pt(target_um));
@@ -389,6 +460,7 @@ struct OrderSearch {
   const PlannerConfig& cfg;
   const std::vector<Eigen::Vector2d>& targets;
   const Assignment& assignment;
+  bool enclose_first = true;
   int evaluations = 0;
   bool out_of_budget = false;
   std::string last_refusal;
@@ -412,18 +484,69 @@ struct OrderSearch {
   /// (its bound is not below). This picks the same push as planning all of them and sorting (ties
   /// aside) at a few plans a step instead of one per target left: a pattern of n targets costs
   /// O(n) plans, not O(n^2).
+  /// How enclosed target t is by the targets still to fill (their spheres will be obstacles
+  /// round it): the widest angle (deg) free of them as seen from t, counting those within
+  /// enclosure_radius (two blocking disks' width: farther ones leave room to pass between), in
+  /// classes of 30 deg. 360: none near.
+  int enclosureClass(std::size_t t, const std::vector<bool>& done) const {
+    const double radius =
+        2.0 * (2.0 * cfg.sphere_radius_um + cfg.clearance_um + cfg.probe_radius_um);
+    std::vector<double> angles;
+    for (std::size_t o = 0; o < targets.size(); ++o) {
+      const Eigen::Vector2d d = targets[o] - targets[t];
+      if (o != t && !done[o] && d.norm() <= radius) {
+        angles.push_back(std::atan2(d.y(), d.x()));
+      }
+    }
+    if (angles.empty()) {
+      return 12;
+    }
+    std::sort(angles.begin(), angles.end());
+    double gap = angles.front() + 2.0 * M_PI - angles.back();
+    for (std::size_t k = 1; k < angles.size(); ++k) {
+      gap = std::max(gap, angles[k] - angles[k - 1]);
+    }
+    return static_cast<int>(std::floor(gap * 180.0 / M_PI / 30.0 + 1e-9));
+  }
+
   bool dfs(std::vector<Eigen::Vector2d>& spheres, std::vector<bool>& done,
            const Eigen::Vector2d& probe, std::vector<PatternStep>& steps) {
     if (steps.size() == targets.size()) {
       best = steps;
       return true;
     }
-    std::vector<std::pair<double, std::size_t>> bounds;  // (bound, target), unplanned
+    // The most enclosed targets first (a grid's centre before its edges, its edges before its
+    // corners): filled late, a target surrounded by placed spheres is reached only by a long
+    // detour of many legs, if at all. Within a class, the cheapest push first; a class with no
+    // feasible push gives way to the next.
+    std::map<int, std::vector<std::size_t>> classes;
     for (std::size_t t = 0; t < targets.size(); ++t) {
       if (!done[t]) {
-        const auto s = static_cast<std::size_t>(assignment.sphere_for_target[t]);
-        bounds.push_back({lowerBound(spheres[s], targets[t], probe), t});
+        classes[enclose_first ? enclosureClass(t, done) : 0].push_back(t);
       }
+    }
+    for (const auto& [cls, members] : classes) {
+      (void)cls;
+      if (dfsAmong(members, spheres, done, probe, steps)) {
+        return true;
+      }
+      if (out_of_budget) {
+        return false;
+      }
+    }
+    return false;
+  }
+
+  bool dfsAmong(const std::vector<std::size_t>& members, std::vector<Eigen::Vector2d>& spheres,
+                std::vector<bool>& done, const Eigen::Vector2d& probe,
+                std::vector<PatternStep>& steps) {
+    std::vector<std::pair<double, std::size_t>> bounds;  // (bound, target), unplanned
+    const bool closest = cfg.order == PushOrder::ClosestFirst;
+    for (std::size_t t : members) {
+      const auto s = static_cast<std::size_t>(assignment.sphere_for_target[t]);
+      bounds.push_back(
+          {closest ? (spheres[s] - targets[t]).norm() : lowerBound(spheres[s], targets[t], probe),
+           t});
     }
     std::stable_sort(bounds.begin(), bounds.end(),
                      [](const auto& x, const auto& y) { return x.first < y.first; });
@@ -449,7 +572,9 @@ struct OrderSearch {
           last_refusal = "target " + std::to_string(t) + ": " + plan.error().message();
           continue;
         }
-        const double cost = plan->probe_travel_um + plan->sphere_path.length_um;
+        // Closest first: the sphere's straight distance decides (the bound itself), not the plan.
+        const double cost =
+            closest ? bounds[next - 1].first : plan->probe_travel_um + plan->sphere_path.length_um;
         planned.push_back({cost, PatternStep{static_cast<int>(t), std::move(*plan)}});
       }
       if (planned.empty()) {
@@ -523,7 +648,8 @@ Expected<PatternPlan> planPattern(const PlannerConfig& cfg,
       }
     }
   }
-  OrderSearch search{cfg, targets_um, assignment, 0, false, {}, {}};
+  OrderSearch search{cfg, targets_um, assignment, cfg.order == PushOrder::EnclosedFirst,
+                     0,   false,      {},         {}};
   std::vector<Eigen::Vector2d> spheres = spheres_um;
   std::vector<bool> done(targets_um.size(), false);
   std::vector<PatternStep> steps;

@@ -29,14 +29,19 @@
 //
 // Pattern order: a sphere is pushed only when its whole plan is feasible with every other sphere
 // where it is now (placed ones at their targets), so placed spheres are never touched and an
-// occupied target waits until its occupant has been moved. Depth-first over the orders, the
-// cheapest feasible push first (the thesis's "closest sphere first", generalised), with a budget.
+// occupied target waits until its occupant has been moved. Depth-first over the orders, with a
+// budget: by default (PushOrder::EnclosedFirst) the targets most enclosed by the targets still to
+// fill first (the widest free angle round a target, in 30 deg classes: a 3x3 grid's centre, then
+// its edges, then its corners; filled last, the centre was reached only by detours of 7-8 legs
+// that grazed the placed spheres), within a class the cheapest feasible push first (the thesis's
+// "closest sphere first", generalised; PushOrder::CheapestFirst: that alone).
 // The pushes of a step are planned lazily in the order of a straight-line lower bound on their
 // cost, until the cheapest planned one beats every bound left: a few plans a step.
 //
 // Free functions, value types; any thread.
 #pragma once
 
+#include <cstdint>
 #include <optional>
 #include <vector>
 
@@ -47,6 +52,23 @@
 #include "devices/api/Status.h"
 
 namespace umanip::plan {
+
+/// How a path goes round the obstacles.
+enum class Detour : std::uint8_t {
+  Visibility,  ///< the shortest route through the polygon vias (A*)
+  /// The thesis's (3.3.1): round the first obstacle on the way by a square twice its size, aligned
+  /// with the way, to its near corner, then its far corner, until the rest of the way is clear
+  /// (each piece again so); the side away from the obstacle's centre first.
+  ThesisRectangle,
+};
+
+/// The order of a pattern's pushes.
+enum class PushOrder : std::uint8_t {
+  /// The most enclosed target first (by the targets still to fill), the cheapest push within.
+  EnclosedFirst,
+  CheapestFirst,  ///< the cheapest feasible push first
+  ClosestFirst,   ///< the thesis's (3.3.1 step 4): the sphere closest to its target first
+};
 
 struct PlannerConfig {
   double sphere_radius_um = 35.0;    ///< thesis 5.1.2: 70 um polystyrene spheres
@@ -63,6 +85,8 @@ struct PlannerConfig {
   /// are not planned; the sphere goes round by legs the probe can push.
   std::optional<Eigen::Vector2d> probe_axis;
   double max_push_angle_deg = 120.0;
+  PushOrder order = PushOrder::EnclosedFirst;
+  Detour detour = Detour::Visibility;
 };
 
 /// Names the field and value: radii, margins, clearance not finite or negative (sphere radius

@@ -8,6 +8,8 @@
 
 #include <Eigen/LU>
 
+#include "core/planning/Geometry.h"
+
 namespace umanip {
 
 namespace {
@@ -105,33 +107,43 @@ Expected<std::shared_ptr<PatternTask>> PatternTask::create(PatternTaskConfig con
     return p.error().withContext("pattern task");
   }
   config.push.planner.sphere_radius_um = config.sphere_diameter_um / 2.0;
+  if (config.method == PatternMethod::Thesis) {
+    // The thesis's method whole: closest sphere first, round obstacles by its rectangle.
+    config.push.planner.order = plan::PushOrder::ClosestFirst;
+    config.push.planner.detour = plan::Detour::ThesisRectangle;
+  }
   return std::shared_ptr<PatternTask>(new PatternTask(std::move(config)));
 }
 
 Eigen::Vector2d PatternTask::toStage(const PointPx& p) const {
-  const Eigen::Vector2d q(p.u_px, p.v_px);
-  return m_p0_um.head<2>() + m_a.inverse() * (q - m_tip0_px - m_jz * (m_z_push_um - m_p0_um.z()));
+  return m_view->toStage(p);
 }
 
 PointPx PatternTask::toImage(const Eigen::Vector2d& xy_um) const {
-  const Eigen::Vector2d q =
-      m_tip0_px + m_a * (xy_um - m_p0_um.head<2>()) + m_jz * (m_z_push_um - m_p0_um.z());
-  return {q.x(), q.y()};
+  return m_view->toImage(xy_um);
+}
+
+bool PatternTask::underProbe(const Eigen::Vector2d& xy_um,
+                             const Eigen::Vector2d& probe_xy_um) const {
+  // The tip and the body behind it along the probe's axis (its whole length in view): within a
+  // diameter and a half of that line the sphere may be under it.
+  const double near = 1.5 * m_config.sphere_diameter_um;
+  if ((xy_um - probe_xy_um).norm() <= near) {
+    return true;
+  }
+  if (!m_config.push.planner.probe_axis) {
+    return false;
+  }
+  const Eigen::Vector2d back = probe_xy_um - 1e5 * *m_config.push.planner.probe_axis;
+  return plan::pointSegmentDistance(xy_um, probe_xy_um, back) <= near;
 }
 
 Expected<std::vector<PlannedTarget>> PatternTask::start(const TaskContext& ctx) {
-  auto jit = ctx.jacobians.find({m_config.camera, m_config.stage});
-  if (jit == ctx.jacobians.end() || jit->second.rows() != 2 || jit->second.cols() < 3) {
-    return makeError(ErrorCode::InvalidArgument,
-                     "pattern task: no 2x3 image-to-stage jacobian for camera '" + m_config.camera +
-                         "' and stage '" + m_config.stage + "' (calibrate first)");
+  auto view = ImageStageMap::fromContext(ctx, m_config.camera, m_config.stage, "pattern task");
+  if (!view) {
+    return view.error();
   }
-  m_a = jit->second.leftCols<2>();
-  m_jz = jit->second.col(2);
-  if (!m_a.allFinite() || std::abs(m_a.determinant()) < 1e-9) {
-    return makeError(ErrorCode::InvalidArgument,
-                     "pattern task: the jacobian's x-y block is singular");
-  }
+  m_view = *view;
   auto fit = ctx.perception.features.find(m_config.feature);
   if (fit == ctx.perception.features.end() || !fit->second.valid) {
     return makeError(ErrorCode::InvalidArgument,
@@ -154,7 +166,7 @@ Expected<std::vector<PlannedTarget>> PatternTask::start(const TaskContext& ctx) 
   return std::vector<PlannedTarget>{};
 }
 
-Status PatternTask::measure(const TaskContext& ctx) {
+Status PatternTask::measure(const TaskContext& ctx, const Eigen::Vector2d& probe_xy_um) {
   auto it = ctx.frames.find(m_config.camera);
   if (it == ctx.frames.end() || !it->second) {
     return makeError(ErrorCode::InvalidArgument,
@@ -198,7 +210,9 @@ Status PatternTask::measure(const TaskContext& ctx) {
     MapSphere s = m_map[m];
     if (!matched[m]) {
       s.seen = false;
-      ++s.unseen;
+      if (!underProbe(s.xy_um, probe_xy_um)) {
+        ++s.unseen;
+      }
     }
     if (s.unseen < 2) {
       next.push_back(s);
@@ -251,7 +265,7 @@ Status PatternTask::planNext(const TaskContext& ctx, const Eigen::Vector3d& p, T
       xy.push_back(s.xy_um);
     }
     if (m_config.go_home) {
-      auto path = plan::planProbePath(m_config.push.planner, xy, p.head<2>(), m_p0_um.head<2>());
+      auto path = plan::planProbePath(m_config.push.planner, xy, p.head<2>(), m_home_xy_um);
       if (path) {
         for (std::size_t i = 1; i < path->points_um.size(); ++i) {
           m_home.push_back({path->points_um[i].x(), path->points_um[i].y(), m_z_push_um});
@@ -336,7 +350,12 @@ Status PatternTask::planNext(const TaskContext& ctx, const Eigen::Vector3d& p, T
   c.feature = m_config.feature;
   c.force_sensor = m_config.force_sensor;
   c.sphere_px = toImage(m_map[static_cast<std::size_t>(m_push_sphere)].xy_um);
-  c.target_px = m_config.targets_px[static_cast<std::size_t>(m_push_target)];
+  c.sphere_known = true;  // hidden by the probe at the push's start: where the map has it
+  for (const MapSphere& ms : m_map) {
+    c.known_spheres_px.push_back(toImage(ms.xy_um));
+  }
+  // The target's image point now (the zoom may have changed since the operator clicked it).
+  c.target_px = toImage(m_targets_um[static_cast<std::size_t>(m_push_target)]);
   c.sphere_diameter_um = m_config.sphere_diameter_um;
   c.tolerance_um = m_config.tolerance_um;
   c.push_z_um = m_z_push_um;
@@ -360,17 +379,19 @@ Status PatternTask::planNext(const TaskContext& ctx, const Eigen::Vector3d& p, T
 }
 
 void PatternTask::drawOverlays(TaskStep& out) const {
-  const double r_px = 0.5 * m_config.sphere_diameter_um * std::sqrt(std::abs(m_a.determinant()));
+  const double r_px = 0.5 * m_config.sphere_diameter_um * m_view->pxPerUm();
   const std::vector<int> held = holders();
   for (std::size_t t = 0; t < m_config.targets_px.size(); ++t) {
     const bool ok = held[t] >= 0;
-    out.overlays.push_back({Overlay::Shape::Circle,
-                            m_config.camera,
-                            {m_config.targets_px[t]},
-                            r_px,
-                            1.5,
-                            ok ? Rgba{60, 220, 60, 255} : Rgba{255, 140, 0, 255},
-                            "pattern target " + std::to_string(t + 1)});
+    out.overlays.push_back(
+        {Overlay::Shape::Circle,
+         m_config.camera,
+         {m_targets_um.size() == m_config.targets_px.size() ? toImage(m_targets_um[t])
+                                                            : m_config.targets_px[t]},
+         r_px,
+         1.5,
+         ok ? Rgba{60, 220, 60, 255} : Rgba{255, 140, 0, 255},
+         "pattern target " + std::to_string(t + 1)});
   }
   if (m_phase == Phase::Push && m_planned_path_um.size() >= 2) {
     Overlay path{Overlay::Shape::Polyline, m_config.camera, {}, 0.0, 1.0,
@@ -423,6 +444,27 @@ TaskStep PatternTask::step(const TaskContext& ctx) {
   const Eigen::Vector3d p((*pos)[0], (*pos)[1], (*pos)[2]);
   accumulateTime(ctx);
   const std::size_t n = m_config.targets_px.size();
+  // The engine's Jacobian now (a zoom change): the map, the targets and the plan stay in stage um;
+  // the image is read again through the new mapping once the zoom is still and it is in.
+  if (m_phase != Phase::Anchor && m_view->follow(ctx)) {
+    m_config.detector.expected_radius_px = 0.5 * m_config.sphere_diameter_um * m_view->pxPerUm();
+    if (m_workspace_from_view) {
+      m_config.push.planner.workspace_um =
+          m_view->viewBox(m_config.detector.expected_radius_px + 2.0);
+    }
+    m_measure_after = std::max(m_measure_after, ctx.now);
+  }
+  if (m_phase != Phase::Anchor && m_phase != Phase::Push && m_phase != Phase::Home &&
+      !m_view->current(ctx)) {
+    out.message = "pattern: " + m_view->staleReason(ctx);
+    out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, zero});
+    return out;
+  }
+  if (m_phase == Phase::Anchor && ctx.optics && ctx.optics->zoom_moving) {
+    out.message = "waiting for the zoom to stop";
+    out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, zero});
+    return out;
+  }
   if (m_phase == Phase::Anchor) {
     const StillFeatureWait::Step w = m_still.step(ctx, t);
     out.message = w.message;
@@ -433,11 +475,17 @@ TaskStep PatternTask::step(const TaskContext& ctx) {
     if (w.state != StillFeatureWait::State::Ready) {
       return out;
     }
-    m_tip0_px = {w.feature.position.u_px, w.feature.position.v_px};
-    m_p0_um = {w.stage_um[0], w.stage_um[1], w.stage_um[2]};
     m_z_push_um = p.z();
-    m_config.detector.expected_radius_px =
-        0.5 * m_config.sphere_diameter_um * std::sqrt(std::abs(m_a.determinant()));
+    m_view->anchor(ctx, {w.feature.position.u_px, w.feature.position.v_px},
+                   {w.stage_um[0], w.stage_um[1], w.stage_um[2]}, m_z_push_um);
+    m_home_xy_um = {w.stage_um[0], w.stage_um[1]};
+    m_config.detector.expected_radius_px = 0.5 * m_config.sphere_diameter_um * m_view->pxPerUm();
+    m_workspace_from_view = !m_config.push.planner.workspace_um;
+    if (m_workspace_from_view) {
+      // The spheres' centres and the probe's points stay in view, each sphere whole.
+      m_config.push.planner.workspace_um =
+          m_view->viewBox(m_config.detector.expected_radius_px + 2.0);
+    }
     for (const PointPx& q : m_config.targets_px) {
       m_targets_um.push_back(toStage(q));
     }
@@ -453,7 +501,7 @@ TaskStep PatternTask::step(const TaskContext& ctx) {
         }
       }
     }
-    if (Status s = measure(ctx); !s) {
+    if (Status s = measure(ctx, p.head<2>()); !s) {
       return stop(TaskPhase::Failed, s.message());
     }
     if (m_map.size() < n) {
@@ -544,7 +592,7 @@ TaskStep PatternTask::step(const TaskContext& ctx) {
     out.message = "measuring the pattern";
     auto it = ctx.frames.find(m_config.camera);
     if (it != ctx.frames.end() && it->second && it->second->timestamp >= m_measure_after) {
-      if (Status s = measure(ctx); !s) {
+      if (Status s = measure(ctx, p.head<2>()); !s) {
         return stop(TaskPhase::Failed, s.message());
       }
       m_phase = Phase::Plan;

@@ -33,6 +33,7 @@
 #include "core/engine/Task.h"
 #include "core/planning/Pattern.h"
 #include "core/planning/PushPlanner.h"
+#include "core/tasks/ImageStageMap.h"
 #include "core/tasks/PushTask.h"
 #include "core/tasks/StationVisit.h"
 #include "core/vision/Spheres.h"
@@ -92,8 +93,12 @@ class PatternTask final : public Task {
       : m_config(std::move(config)), m_still(m_config.stage, m_config.camera, m_config.feature) {}
   Eigen::Vector2d toStage(const PointPx& p) const;
   PointPx toImage(const Eigen::Vector2d& xy_um) const;
-  /// Every sphere in the newest frame, matched to the map (new ones added).
-  Status measure(const TaskContext& ctx);
+  /// Every sphere in the newest frame, matched to the map (new ones added). A mapped sphere not
+  /// seen is kept while it lies where the probe (its tip at probe_xy_um, its body behind) may
+  /// hide it; elsewhere, twice unseen, it is gone.
+  Status measure(const TaskContext& ctx, const Eigen::Vector2d& probe_xy_um);
+  /// Whether the probe at probe_xy_um may hide a sphere centred at xy_um from the top view.
+  bool underProbe(const Eigen::Vector2d& xy_um, const Eigen::Vector2d& probe_xy_um) const;
   /// The sphere holding each target (-1: none).
   std::vector<int> holders() const;
   /// Decides the next push (or home, or a failure message).
@@ -102,10 +107,9 @@ class PatternTask final : public Task {
   void accumulateTime(const TaskContext& ctx);
 
   PatternTaskConfig m_config;
-  Eigen::Matrix2d m_a;
-  Eigen::Vector2d m_jz;
-  Eigen::Vector2d m_tip0_px;
-  Eigen::Vector3d m_p0_um;
+  std::optional<ImageStageMap> m_view;  ///< image <-> stage, following the engine's Jacobian
+  Eigen::Vector2d m_home_xy_um{0.0, 0.0};
+  bool m_workspace_from_view = false;  ///< the planner's workspace is the view's box
   double m_z_push_um = 0.0;
   std::vector<Eigen::Vector2d> m_targets_um;
   std::vector<MapSphere> m_map;

@@ -9,6 +9,7 @@
 #include <opencv2/imgproc.hpp>
 
 #include "core/planning/Geometry.h"
+#include "core/tasks/ImageStageMap.h"
 
 namespace umanip {
 
@@ -66,14 +67,11 @@ Expected<std::shared_ptr<PushTask>> PushTask::create(PushTaskConfig config) {
 }
 
 Eigen::Vector2d PushTask::toStage(const PointPx& p) const {
-  const Eigen::Vector2d q(p.u_px, p.v_px);
-  return m_p0_um.head<2>() + m_a.inverse() * (q - m_tip0_px - m_jz * (m_z_push_um - m_p0_um.z()));
+  return m_map->toStage(p);
 }
 
 PointPx PushTask::toImage(const Eigen::Vector2d& xy_um) const {
-  const Eigen::Vector2d q =
-      m_tip0_px + m_a * (xy_um - m_p0_um.head<2>()) + m_jz * (m_z_push_um - m_p0_um.z());
-  return {q.x(), q.y()};
+  return m_map ? m_map->toImage(xy_um) : m_config.sphere_px;
 }
 
 std::optional<PointPx> PushTask::detectNear(const TaskContext& ctx, const PointPx& near) const {
@@ -265,11 +263,9 @@ Status PushTask::queueNextLeg(const Eigen::Vector2d& probe_xy_um) {
 }
 
 Expected<std::vector<PlannedTarget>> PushTask::start(const TaskContext& ctx) {
-  auto jit = ctx.jacobians.find({m_config.camera, m_config.stage});
-  if (jit == ctx.jacobians.end() || jit->second.rows() != 2 || jit->second.cols() < 3) {
-    return makeError(ErrorCode::InvalidArgument,
-                     "push task: no 2x3 image-to-stage jacobian for camera '" + m_config.camera +
-                         "' and stage '" + m_config.stage + "' (calibrate first)");
+  auto map = ImageStageMap::fromContext(ctx, m_config.camera, m_config.stage, "push task");
+  if (!map) {
+    return map.error();
   }
   if (auto st = ctx.force_stop_uN.find(m_config.force_sensor);
       st != ctx.force_stop_uN.end() && m_config.force_limit_uN >= st->second) {
@@ -278,11 +274,7 @@ Expected<std::vector<PlannedTarget>> PushTask::start(const TaskContext& ctx) {
                          " is not below the supervisor's stop threshold for '" +
                          m_config.force_sensor + "' (" + fmt(st->second) + " uN)");
   }
-  m_a = jit->second.leftCols<2>();
-  m_jz = jit->second.col(2);
-  if (!m_a.allFinite() || std::abs(m_a.determinant()) < 1e-9) {
-    return makeError(ErrorCode::InvalidArgument, "push task: the jacobian's x-y block is singular");
-  }
+  m_map = *map;
   auto fit = ctx.perception.features.find(m_config.feature);
   if (fit == ctx.perception.features.end() || !fit->second.valid) {
     return makeError(ErrorCode::InvalidArgument,
@@ -300,12 +292,17 @@ Expected<std::vector<PlannedTarget>> PushTask::start(const TaskContext& ctx) {
 
 Status PushTask::anchor(const TaskContext& ctx, const FeatureState& tip,
                         const std::vector<double>& at_um) {
-  m_tip0_px = {tip.position.u_px, tip.position.v_px};
-  m_p0_um = {at_um[0], at_um[1], at_um[2]};
   auto now = ctx.stages.latest(m_config.stage);
   m_z_push_um = m_config.push_z_um.value_or((*now)[2]);
-  const double px_per_um = std::sqrt(std::abs(m_a.determinant()));
+  m_map->anchor(ctx, {tip.position.u_px, tip.position.v_px}, {at_um[0], at_um[1], at_um[2]},
+                m_z_push_um);
+  const double px_per_um = m_map->pxPerUm();
   m_config.detector.expected_radius_px = 0.5 * m_config.sphere_diameter_um * px_per_um;
+  m_workspace_from_view = !m_config.planner.workspace_um;
+  if (m_workspace_from_view) {
+    // Every sphere centre and probe point the plan visits stays in view, the sphere whole.
+    m_config.planner.workspace_um = m_map->viewBox(m_config.detector.expected_radius_px + 2.0);
+  }
 
   // The sphere map, from the whole frame (thesis step 2).
   auto it = ctx.frames.find(m_config.camera);
@@ -327,17 +324,34 @@ Status PushTask::anchor(const TaskContext& ctx, const FeatureState& tip,
       pushed = i;
     }
   }
-  if (!pushed) {
+  if (!pushed && !m_config.sphere_known) {
     return makeError(ErrorCode::InvalidArgument, "push task: no sphere detected within " +
                                                      fmt(m_config.search_radius_px) + " px of (" +
                                                      fmt(m_config.sphere_px.u_px) + ", " +
                                                      fmt(m_config.sphere_px.v_px) + ")");
   }
+  std::vector<Eigen::Vector2d> seen;
   for (std::size_t i = 0; i < all->spheres.size(); ++i) {
     const Eigen::Vector2d xy = toStage({all->spheres[i].u_px, all->spheres[i].v_px});
-    if (i == *pushed) {
+    seen.push_back(xy);
+    if (pushed && i == *pushed) {
       m_sphere_um = xy;
     } else {
+      m_others_um.push_back(xy);
+    }
+  }
+  if (!pushed) {
+    m_sphere_um = toStage(m_config.sphere_px);  // hidden (under the probe): where it was mapped
+    seen.push_back(m_sphere_um);
+  }
+  // The caller's spheres this frame does not show (under the probe's body) are obstacles too.
+  for (const PointPx& k : m_config.known_spheres_px) {
+    const Eigen::Vector2d xy = toStage(k);
+    bool shown = false;
+    for (const Eigen::Vector2d& q : seen) {
+      shown = shown || (q - xy).norm() < 0.5 * m_config.sphere_diameter_um;
+    }
+    if (!shown) {
       m_others_um.push_back(xy);
     }
   }
@@ -402,6 +416,19 @@ TaskStep PushTask::step(const TaskContext& ctx) {
     return out;
   }
   const Eigen::Vector3d p((*pos)[0], (*pos)[1], (*pos)[2]);
+  // The engine's Jacobian now (the online recalibration's after a zoom change): the stage plan
+  // stands, the image is read through the new mapping once the zoom is still and it is in.
+  if (m_phase != Phase::Anchor && m_map->follow(ctx)) {
+    m_config.detector.expected_radius_px = 0.5 * m_config.sphere_diameter_um * m_map->pxPerUm();
+    if (m_workspace_from_view) {
+      m_config.planner.workspace_um = m_map->viewBox(m_config.detector.expected_radius_px + 2.0);
+    }
+    m_measure_after = std::max(m_measure_after, ctx.now);
+    out.events.push_back({"push_jacobian_followed",
+                          "the image-to-stage mapping follows the engine's new jacobian",
+                          {{"px_per_um", m_map->pxPerUm()}, {"push", m_pushes}}});
+  }
+  const bool seeing = m_phase == Phase::Anchor || m_map->current(ctx);
   // Where the time goes: this tick counts for the phase it is spent in.
   if (m_phase == Phase::Anchor || m_phase == Phase::Measure) {
     m_time.measure_s += ctx.period_s;
@@ -414,6 +441,11 @@ TaskStep PushTask::step(const TaskContext& ctx) {
     (m_in_push ? m_time.push_s : m_time.approach_s) += ctx.period_s;
   }
   if (m_phase == Phase::Anchor) {
+    if (ctx.optics && ctx.optics->zoom_moving) {
+      out.message = "waiting for the zoom to stop";
+      out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, zero});
+      return out;
+    }
     const StillFeatureWait::Step w = m_still.step(ctx, t);
     out.message = w.message;
     out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, zero});
@@ -463,7 +495,7 @@ TaskStep PushTask::step(const TaskContext& ctx) {
       out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, zero});
       return out;
     }
-    if (m_waypoints.front().pushing && checkPushLine(ctx, p, out)) {
+    if (m_waypoints.front().pushing && seeing && checkPushLine(ctx, p, out)) {
       out.message = "the sphere left the push line: backing off";
     }
     const Waypoint& w = m_waypoints.front();
@@ -485,6 +517,10 @@ TaskStep PushTask::step(const TaskContext& ctx) {
   if (m_phase == Phase::Measure) {
     out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, zero});
     auto it = ctx.frames.find(m_config.camera);
+    if (!seeing) {
+      out.message = "measuring the sphere: " + m_map->staleReason(ctx);
+      return out;
+    }
     if (it == ctx.frames.end() || !it->second || it->second->timestamp < m_measure_after) {
       out.message = "measuring the sphere";
       return out;

@@ -9,6 +9,9 @@
 // the push line while watching the force (above force_limit_uN: stop and fail), backs off so the
 // sphere is seen apart from the probe, detects the sphere near where it should be and replans from
 // where it really is, until its centre is within tolerance_um of the target; then lifts the probe.
+// The mapping follows the engine's Jacobian every step (ImageStageMap): through a zoom change the
+// probe keeps to its planned stage lines, and the image is read again once the new Jacobian is in.
+// Sphere centres and the probe's points stay in the camera's view (the planner's workspace).
 // Closed loop while pushing: every new frame the sphere is detected in a small ROI round where the
 // push line puts it; when its centre has left the line by more than line_tolerance_um (contact
 // off centre, adhesion, a rolling sphere), the push is abandoned there: the probe backs off, the
@@ -26,6 +29,7 @@
 
 #include "core/engine/Task.h"
 #include "core/planning/PushPlanner.h"
+#include "core/tasks/ImageStageMap.h"
 #include "core/tasks/StationVisit.h"
 #include "core/vision/Spheres.h"
 
@@ -36,7 +40,12 @@ struct PushTaskConfig {
   std::string stage = "probe";
   std::string feature = "probe_tip";  ///< the tracked tip that anchors the mapping at start
   std::string force_sensor = "probe";
-  PointPx sphere_px;                ///< roughly where the sphere to push is
+  PointPx sphere_px;  ///< roughly where the sphere to push is
+  /// Spheres the caller knows of (image points, e.g. a pattern's map): one the push does not see
+  /// at its start (under the probe's body) is an obstacle all the same, and so is the pushed one
+  /// (taken at sphere_px when it is not seen and sphere_known).
+  std::vector<PointPx> known_spheres_px;
+  bool sphere_known = false;
   PointPx target_px;                ///< where its centre must end up
   double search_radius_px = 40;     ///< the sphere is the nearest detection within this
   double sphere_diameter_um = 70;   ///< thesis 5.1.2
@@ -89,6 +98,8 @@ class PushTask final : public Task {
   double errorUm() const noexcept { return m_error_um; }
   /// The pushed sphere where it was last measured (image point of the camera), once anchored.
   PointPx spherePx() const { return toImage(m_sphere_um); }
+  /// The pushed sphere where it was last measured, in stage um (at the pushing height).
+  const Eigen::Vector2d& sphereUm() const noexcept { return m_sphere_um; }
 
  private:
   struct Waypoint {
@@ -126,11 +137,9 @@ class PushTask final : public Task {
   Status anchor(const TaskContext& ctx, const FeatureState& tip, const std::vector<double>& at_um);
 
   PushTaskConfig m_config;
-  Eigen::Matrix2d m_a;        ///< px per um, stage x-y
-  Eigen::Vector2d m_jz;       ///< px per um of stage z
-  Eigen::Vector2d m_tip0_px;  ///< the tip at start ...
-  Eigen::Vector3d m_p0_um;    ///< ... and the stage there
+  std::optional<ImageStageMap> m_map;  ///< set at start, anchored once the stage stands still
   double m_z_push_um = 0.0;
+  bool m_workspace_from_view = false;  ///< the planner's workspace is the view's box
   Eigen::Vector2d m_target_um;
   Eigen::Vector2d m_sphere_um;  ///< the pushed sphere (last measured)
   std::vector<Eigen::Vector2d> m_others_um;
