@@ -8,6 +8,8 @@
 #include "app/experiments/PushExperiment.h"
 
 #include <cmath>
+#include <optional>
+#include <string>
 
 #include "app/experiments/ServoExperiments.h"
 #include "app/experiments/SimBench.h"
@@ -118,9 +120,26 @@ Expected<ExperimentOutcome> runPush(ExperimentContext& ctx) {
       {"push_v_um_s", ctx.params.number("push_v_um_s")}};
   const double t0 = bn.engine().latestSnapshot()->t_s;
   double max_force = 0.0;
+  // zoom_to > 0: the zoom is commanded zoom_at_s into the first push (the sphere in contact), and
+  // the push must carry on through it (issue 14: the task follows the engine's Jacobian).
+  const double zoom_to = ctx.params.number("zoom_to");
+  const double zoom_at_s = ctx.params.number("zoom_at_s");
+  std::optional<double> t_push0;
+  std::optional<double> t_zoom;
+  std::string zoom_during;
   RunToEndOptions ro;
-  ro.on_tick = [&](const Snapshot&) -> Status {
+  ro.on_tick = [&](const Snapshot& snap) -> Status {
     max_force = std::max(max_force, std::abs(world.contact().probe_force_uN));
+    if (zoom_to > 0.0 && !t_zoom && snap.task.phase == TaskPhase::Running) {
+      if (!t_push0 && snap.task.message.rfind("pushing", 0) == 0) {
+        t_push0 = snap.t_s;
+      }
+      if (t_push0 && snap.t_s - *t_push0 >= zoom_at_s - 1e-9) {
+        bn.engine().pushCommand(SetZoomCommand{zoom_to});
+        t_zoom = snap.t_s;
+        zoom_during = snap.task.message;
+      }
+    }
     return {};
   };
   ro.progress = [&ctx](double f, const std::string& m) { ctx.progress(f, m); };
@@ -158,6 +177,11 @@ Expected<ExperimentOutcome> runPush(ExperimentContext& ctx) {
                  {"collisions", collisions},
                  {"time_s", t_end - t0}};
   out.metrics["task"] = state.result;
+  if (zoom_to > 0.0) {
+    out.metrics["zoom_commanded_at_s"] = t_zoom ? *t_zoom - t0 : -1.0;
+    out.metrics["zoom_commanded_during"] = zoom_during;
+    out.metrics["zoom_end"] = world.zoomNow();
+  }
   // A push that failed (sphere lost, force limit, no path) is a result, not a crash: reported
   // with the task's reason, and not passed.
   if (state.phase != TaskPhase::Succeeded) {
@@ -190,7 +214,16 @@ void registerPushExperiment(ExperimentRegistry& registry) {
        {},
        "uN",
        "stop above (below the supervisor's stop threshold)"},
-      {"push_v_um_s", ParamType::Number, 20.0, 1.0, 200.0, {}, "um/s", "pushing speed"}};
+      {"push_v_um_s", ParamType::Number, 20.0, 1.0, 200.0, {}, "um/s", "pushing speed"},
+      {"zoom_to",
+       ParamType::Number,
+       0.0,
+       0.0,
+       11.25,
+       {},
+       "",
+       "0: none; else the zoom commanded during the first push"},
+      {"zoom_at_s", ParamType::Number, 1.0, 0.0, 60.0, {}, "s", "into the first push"}};
   e.run = runPush;
   (void)registry.add(std::move(e));
 }

@@ -424,6 +424,7 @@ TaskStep PushTask::step(const TaskContext& ctx) {
       m_config.planner.workspace_um = m_map->viewBox(m_config.detector.expected_radius_px + 2.0);
     }
     m_measure_after = std::max(m_measure_after, ctx.now);
+    ++m_jacobian_follows;
     out.events.push_back({"push_jacobian_followed",
                           "the image-to-stage mapping follows the engine's new jacobian",
                           {{"px_per_um", m_map->pxPerUm()}, {"push", m_pushes}}});
@@ -570,6 +571,7 @@ TaskStep PushTask::step(const TaskContext& ctx) {
 
 nlohmann::json PushTask::result() const {
   return {{"pushes", m_pushes},
+          {"jacobian_follows", m_jacobian_follows},
           {"line_corrections", m_line_corrections},
           {"time_approach_s", m_time.approach_s},
           {"time_push_s", m_time.push_s},

@@ -153,7 +153,8 @@ class PushTask final : public Task {
   Eigen::Vector2d m_leg_dir{1.0, 0.0};
   std::uint64_t m_line_frame = 0;  ///< the last frame the push line was checked on
   int m_line_corrections = 0;
-  bool m_in_push = false;  ///< since the last push began, until its measurement
+  int m_jacobian_follows = 0;  ///< engine Jacobians taken while running
+  bool m_in_push = false;      ///< since the last push began, until its measurement
   TimeSplit m_time;
   int m_pushes = 0;
   int m_legs_planned = 0;

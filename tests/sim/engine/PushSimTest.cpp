@@ -2,6 +2,7 @@
 // `micromanip-cli run push` end to end (thesis 5.1.2): a sphere pushed round an obstacle to its
 // target, judged by the simulator's truth; a bad parameter ends the run with exit 2.
 #include <sstream>
+#include <string>
 
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
@@ -37,6 +38,26 @@ TEST(PushExperiment, SphereReachesTheTargetRoundAnObstacleAtLowZoom) {
     EXPECT_EQ(m["collisions"].get<int>(), 0) << zoom;
     EXPECT_TRUE(r.json["passed"].get<bool>()) << zoom;
   }
+}
+
+// Issue 14: a push in progress keeps working through a zoom change. The zoom goes 2x -> 2.5x a
+// second into the push (the sphere in contact); the task takes the engine's new Jacobian (the
+// calibration keeper's or the online recalibration's) without re-anchoring, keeps to its stage
+// line while the image is stale, and measures the sphere through the new mapping: it reaches the
+// target within the experiment's pass bound (2 tolerances, against the simulator's truth).
+TEST(PushExperiment, PushSurvivesAZoomChangeMidPush) {
+  const auto r = testing::runCliCapture({"run", "push", "--seed", "3", "--set", "obstacle=false",
+                                         "--set", "zoom_to=2.5", "--set", "zoom_at_s=1"});
+  ASSERT_EQ(r.code, 0) << r.err;
+  const auto& m = r.json["metrics"];
+  ASSERT_TRUE(m.contains("zoom_commanded_during")) << r.json.dump();
+  EXPECT_EQ(m["zoom_commanded_during"].get<std::string>().rfind("pushing", 0), 0u) << r.json.dump();
+  EXPECT_NEAR(m["zoom_end"].get<double>(), 2.5, 1e-6);
+  EXPECT_GE(m["task"]["jacobian_follows"].get<int>(), 1) << r.json.dump();
+  EXPECT_FALSE(m.contains("task_failure")) << r.json.dump();
+  EXPECT_LE(m["final_error_um"].get<double>(), 2.0) << r.json.dump();
+  EXPECT_EQ(m["collisions"].get<int>(), 0);
+  EXPECT_TRUE(r.json["passed"].get<bool>()) << r.json.dump();
 }
 
 TEST(PushExperiment, ForceAboveTheLimitStopsThePush) {
