@@ -35,6 +35,21 @@ TEST(PatternExperimentSlow, NineSphereGridIsMade) {
   expectPatternMade(r.json, 9);
 }
 
+// Issue 12's grid9 failures, pinned: seed 2 lost its fifth sphere under the probe's body at the
+// push's start ("no sphere detected within 40 px"), seed 3 pushed its last sphere along a detour
+// out of the view ("not seen near where it should be"), seed 4 filled the centre last by an
+// 8-leg detour that hit 7 spheres. Now: hidden spheres stay mapped, the view is the planner's
+// workspace, the most enclosed target goes first.
+TEST(PatternExperimentSlow, NineSphereGridIsMadeOnTheSeedsThatFailed) {
+  for (const char* seed : {"2", "3", "4"}) {
+    const auto r =
+        testing::runCliCapture({"run", "push-pattern", "--seed", seed, "--set", "pattern=grid9"});
+    ASSERT_EQ(r.code, 0) << r.err;
+    SCOPED_TRACE(seed);
+    expectPatternMade(r.json, 9);
+  }
+}
+
 TEST(PatternExperimentSlow, SquareAndCircleAreMade) {
   for (const char* p : {"pattern=square4", "pattern=circle8"}) {
     const auto r = testing::runCliCapture({"run", "push-pattern", "--seed", "2", "--set", p});

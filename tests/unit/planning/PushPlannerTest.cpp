@@ -123,6 +123,51 @@ TEST(PushPlanner, ProbeDetourBeatsTheThesisRectangle) {
   EXPECT_LT(p->length_um, 600.0 * 1.05);  // a few % over straight for a 50 um disk at 300 um
 }
 
+TEST(PushPlanner, ThesisRectangleDetourIsCollisionFreeAndNoShorter) {
+  PlannerConfig c = config();
+  const double R = c.probe_radius_um + c.sphere_radius_um + c.clearance_um;
+  const std::vector<V> obstacles{{0, 0}, {160, 30}};
+  auto ours = planProbePath(c, obstacles, {-300, 0}, {400, 0});
+  c.detour = Detour::ThesisRectangle;
+  auto thesis = planProbePath(c, obstacles, {-300, 0}, {400, 0});
+  ASSERT_TRUE(ours) << ours.error().toString();
+  ASSERT_TRUE(thesis) << thesis.error().toString();
+  EXPECT_GT(thesis->points_um.size(), 2u);
+  for (std::size_t j = 0; j < obstacles.size(); ++j) {
+    expectClear(thesis->points_um, obstacles[j], R, "thesis", static_cast<int>(j));
+  }
+  // The corners of a square of half-side 2 sphere radii: never shorter than the shortest route.
+  EXPECT_GE(thesis->length_um, ours->length_um - 1e-9);
+}
+
+TEST(PushPlanner, GridCentreIsFilledFirst) {
+  // A 3x3 grid at two diameters, the spheres on a circle round it: the centre, enclosed by the
+  // eight others, is pushed first; every push clear of the spheres as they are then.
+  PlannerConfig c = config();
+  std::vector<V> targets;
+  for (int i = -1; i <= 1; ++i) {
+    for (int j = -1; j <= 1; ++j) {
+      targets.emplace_back(140.0 * i, 140.0 * j);
+    }
+  }
+  std::vector<V> spheres;
+  for (int k = 0; k < 9; ++k) {
+    const double a = 2.0 * M_PI * k / 9.0;
+    spheres.emplace_back(600.0 * std::cos(a), 600.0 * std::sin(a));
+  }
+  auto a = assignSpheresToTargets(spheres, targets, 2 * c.sphere_radius_um);
+  ASSERT_TRUE(a);
+  auto plan = planPattern(c, spheres, targets, *a, {0, -800});
+  ASSERT_TRUE(plan) << plan.error().toString();
+  ASSERT_EQ(plan->steps.size(), 9u);
+  EXPECT_EQ(plan->steps.front().target, 4);
+  std::vector<V> now = spheres;
+  for (const PatternStep& st : plan->steps) {
+    expectPushClear(c, now, st.push);
+    now[static_cast<std::size_t>(st.push.sphere)] = targets[static_cast<std::size_t>(st.target)];
+  }
+}
+
 TEST(PushPlanner, RandomProbePathsNeverEnterInflatedObstacles) {
   const PlannerConfig c = config();
   const double R = c.probe_radius_um + c.sphere_radius_um + c.clearance_um;
