@@ -262,7 +262,20 @@ void CompressionPanel::onSnapshot(SnapshotPtr snapshot) {
     }
   }
   showParameters(task);
-  m_status->setText(QString::fromStdString(task.message));
+  const QString message = QString::fromStdString(task.message);
+  if (task.phase == TaskPhase::Failed) {
+    // The parameters' line said "waiting for contact" until now: a failure before contact (the
+    // alignment's, say) must not leave it there.
+    m_status->setText(tr("failed: %1").arg(message));
+    if (!task.result.contains("params")) {
+      m_params->setText(tr("no fit: %1").arg(message));
+    }
+  } else if (task.phase == TaskPhase::Cancelled && !task.result.contains("params")) {
+    m_status->setText(message.isEmpty() ? tr("cancelled") : message);
+    m_params->setText(tr("no fit: cancelled"));
+  } else {
+    m_status->setText(message);
+  }
   if (!m_paused) {
     replot();
   }

@@ -365,6 +365,7 @@ Expected<ExperimentOutcome> runEmbryo(ExperimentContext& ctx) {
   thesis.min_snr = 0.0;
   thesis.min_support = 1;
   thesis.min_independence = 0.0;
+  thesis.relaxation_aware = false;  // (4.40) alone, as the thesis fits it
   auto variant = est::parseMembraneVariant(opt.task.variant);
   nlohmann::json thesis_pct = nullptr;
   if (variant) {
@@ -433,6 +434,10 @@ Expected<ExperimentOutcome> runEmbryo(ExperimentContext& ctx) {
       {"gripper_penetration", opt.embryo.gripper_penetration},
       {"penetration_max_um", opt.embryo.penetration_max_um},
       {"penetration_rate_per_s", opt.embryo.penetration_rate_per_s},
+      {"relax_k_uN_per_um", opt.embryo.relax_k_uN_per_um},
+      {"relax_tau_s", opt.embryo.relax_tau_s},
+      {"set_fraction", opt.embryo.set_fraction},
+      {"chorion_modulus_MPa", opt.embryo.chorion_modulus_MPa},
       {"speed_um_s", opt.task.speed_um_s},
       {"max_force_limit_uN", opt.task.max_force_uN},
       {"force_range_uN", run->force_range_uN},
@@ -448,6 +453,9 @@ Expected<ExperimentOutcome> runEmbryo(ExperimentContext& ctx) {
         {"force_safe", r["force_safe"]},
         {"offset_um", r.value("offset_um", nlohmann::json())},
         {"offset_rate_per_s", r.value("offset_rate_per_s", nlohmann::json())},
+        {"relax_k_uN_per_um", r.value("relax_k_uN_per_um", nlohmann::json())},
+        {"relax_tau_s", r.value("relax_tau_s", nlohmann::json())},
+        {"direction_uN", r.value("direction_uN", nlohmann::json())},
         {"peak_sample_uN", r["peak_sample_uN"]},
         {"limit_overshoot_measured_uN", r["limit_overshoot_measured_uN"]},
         {"shaped_ticks", r["shaped_ticks"]},

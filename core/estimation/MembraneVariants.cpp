@@ -4,6 +4,9 @@
 #include <algorithm>
 #include <cmath>
 #include <limits>
+#include <optional>
+
+#include <Eigen/Dense>
 
 #include "devices/api/Checks.h"
 
@@ -50,32 +53,271 @@ std::vector<double> offsetX(const CycleSeries& c, double A, double alpha) {
   return xs;
 }
 
+// ---- ours: the terms beside (4.40) ------------------------------------------------------------
+
+/// The relaxing branch's column, dR/dt = x+' - R / tau (x+ = max(0, x)) integrated exactly for x
+/// linear between samples: R_i = R_(i-1) d + (x+_i - x+_(i-1)) (1 - d) / u, u = dt / tau, d = e^-u.
+std::vector<double> relaxColumn(const std::vector<double>& x, double rate_hz, double tau_s) {
+  std::vector<double> r(x.size(), 0.0);
+  const double u = 1.0 / (rate_hz * tau_s);
+  const double d = std::exp(-u);
+  const double phi = u > 1e-12 ? (1.0 - d) / u : 1.0;
+  for (std::size_t i = 1; i < x.size(); ++i) {
+    r[i] = r[i - 1] * d + (std::max(0.0, x[i]) - std::max(0.0, x[i - 1])) * phi;
+  }
+  return r;
+}
+
+/// tanh(x' / v0), v0 a tenth of the largest |x'| over the used samples (0 when nothing moves).
+std::vector<double> directionColumn(const Kinematics& k, const std::vector<bool>& use) {
+  double vmax = 0.0;
+  for (std::size_t i = 0; i < k.v_um_s.size(); ++i) {
+    if (use[i]) {
+      vmax = std::max(vmax, std::abs(k.v_um_s[i]));
+    }
+  }
+  std::vector<double> d(k.v_um_s.size(), 0.0);
+  if (vmax > 0.0) {
+    for (std::size_t i = 0; i < d.size(); ++i) {
+      d[i] = std::tanh(k.v_um_s[i] / (0.1 * vmax));
+    }
+  }
+  return d;
+}
+
+struct Augmented {
+  MembraneFit fit;  ///< params, se, predicted_uN (all samples, the extra terms included)
+  double kr = 0.0, tau = 0.0, dir = 0.0;
+  double sse = std::numeric_limits<double>::infinity();  ///< over the used samples
+};
+
+/// Least squares of the force on base's observable (4.40) columns and the extra columns (relax,
+/// direction; null: not fitted), over `use`. base is fitMembrane's fit on the same x.
+std::optional<Augmented> solveAugmented(const MembraneFit& base, const std::vector<double>& F,
+                                        const std::vector<double>& x, const std::vector<bool>& use,
+                                        const std::vector<double>* relax,
+                                        const std::vector<double>* direction) {
+  const std::size_t n = x.size();
+  const Kinematics& k = base.kinematics;
+  std::vector<std::size_t> rows;
+  for (std::size_t i = 0; i < n; ++i) {
+    if (use[i]) {
+      rows.push_back(i);
+    }
+  }
+  std::vector<int> cols;  // 0..3 the (4.40) terms, 4 relax, 5 direction
+  for (int j = 0; j < 4; ++j) {
+    if (base.observable[static_cast<std::size_t>(j)]) {
+      cols.push_back(j);
+    }
+  }
+  const auto value = [&](int j, std::size_t i) {
+    if (j < 4) {
+      return membraneRegressor(x[i], k.v_um_s[i], k.a_um_s2[i])(j);
+    }
+    return j == 4 ? (*relax)[i] : (*direction)[i];
+  };
+  const auto m = static_cast<Eigen::Index>(rows.size());
+  const auto build = [&](const std::vector<int>& cs, Eigen::MatrixXd& A, Eigen::VectorXd& sc) {
+    A.resize(m, static_cast<Eigen::Index>(cs.size()));
+    sc.resize(static_cast<Eigen::Index>(cs.size()));
+    for (std::size_t c = 0; c < cs.size(); ++c) {
+      for (Eigen::Index r = 0; r < m; ++r) {
+        A(r, static_cast<Eigen::Index>(c)) = value(cs[c], rows[static_cast<std::size_t>(r)]);
+      }
+      const double nc = A.col(static_cast<Eigen::Index>(c)).norm();
+      sc(static_cast<Eigen::Index>(c)) = nc > 0.0 ? nc : 1.0;
+      A.col(static_cast<Eigen::Index>(c)) /= sc(static_cast<Eigen::Index>(c));
+    }
+  };
+  // An extra term enters only when its column is not (nearly) a combination of the others.
+  for (int j : {4, 5}) {
+    if ((j == 4 && !relax) || (j == 5 && !direction)) {
+      continue;
+    }
+    Eigen::MatrixXd A;
+    Eigen::VectorXd sc;
+    build(cols, A, sc);
+    Eigen::VectorXd col(m);
+    for (Eigen::Index r = 0; r < m; ++r) {
+      col(r) = value(j, rows[static_cast<std::size_t>(r)]);
+    }
+    const double e = col.squaredNorm();
+    if (!(e > 0.0)) {
+      continue;
+    }
+    const Eigen::VectorXd res =
+        cols.empty() ? col : Eigen::VectorXd(col - A * A.colPivHouseholderQr().solve(col));
+    if (res.squaredNorm() / e >= 1e-6) {
+      cols.push_back(j);
+    }
+  }
+  const auto p = static_cast<Eigen::Index>(cols.size());
+  if (p == 0 || m <= p) {
+    return std::nullopt;
+  }
+  Eigen::MatrixXd A;
+  Eigen::VectorXd sc;
+  build(cols, A, sc);
+  Eigen::VectorXd y(m);
+  for (Eigen::Index r = 0; r < m; ++r) {
+    y(r) = F[rows[static_cast<std::size_t>(r)]];
+  }
+  Eigen::JacobiSVD<Eigen::MatrixXd> svd(A, Eigen::ComputeThinU | Eigen::ComputeThinV);
+  const Eigen::VectorXd sv = svd.singularValues();
+  if (!(sv(p - 1) > 0.0)) {
+    return std::nullopt;
+  }
+  const Eigen::VectorXd ts = svd.solve(y);
+  const Eigen::VectorXd res = y - A * ts;
+  const double sigma2 = res.squaredNorm() / static_cast<double>(m - p);
+  const Eigen::MatrixXd V = svd.matrixV();
+  Augmented out;
+  out.fit = base;
+  Eigen::Vector4d theta = Eigen::Vector4d::Zero();
+  for (Eigen::Index c = 0; c < p; ++c) {
+    const int j = cols[static_cast<std::size_t>(c)];
+    const double t = ts(c) / sc(c);
+    double v = 0.0;
+    for (Eigen::Index q = 0; q < p; ++q) {
+      v += V(c, q) * V(c, q) / (sv(q) * sv(q));
+    }
+    if (j < 4) {
+      theta(j) = t;
+      out.fit.se[static_cast<std::size_t>(j)] = std::sqrt(sigma2 * v) / sc(c);
+    } else if (j == 4) {
+      out.kr = t;
+    } else {
+      out.dir = t;
+    }
+  }
+  out.fit.params = MembraneParams::fromVector(theta);
+  out.fit.condition = sv(0) / sv(p - 1);
+  out.fit.residual_rms_uN = std::sqrt(res.squaredNorm() / static_cast<double>(m));
+  out.sse = res.squaredNorm();
+  for (std::size_t i = 0; i < n; ++i) {
+    out.fit.predicted_uN[i] = predictForce(out.fit.params, x[i], k.v_um_s[i], k.a_um_s2[i]) +
+                              (relax ? out.kr * (*relax)[i] : 0.0) +
+                              (direction ? out.dir * (*direction)[i] : 0.0);
+  }
+  return out;
+}
+
+/// The relaxation's tau by the residual: a log grid from 5 samples to half the cycle (grid
+/// points), then (refine) golden-section search between the best point's neighbours.
+std::optional<Augmented> fitRelaxation(const MembraneFit& base, const std::vector<double>& F,
+                                       const std::vector<double>& x, const std::vector<bool>& use,
+                                       double rate_hz, double duration_s, bool with_direction,
+                                       int grid, bool refine) {
+  const std::vector<double> dir = directionColumn(base.kinematics, use);
+  const std::vector<double>* dp = with_direction ? &dir : nullptr;
+  const double lo = std::log(5.0 / rate_hz);
+  const double hi = std::max(lo + 1.0, std::log(0.5 * duration_s));
+  std::optional<Augmented> best;
+  double best_l = lo;
+  const auto trial = [&](double l) -> std::optional<Augmented> {
+    const std::vector<double> r = relaxColumn(x, rate_hz, std::exp(l));
+    auto a = solveAugmented(base, F, x, use, &r, dp);
+    if (a) {
+      a->tau = a->kr != 0.0 ? std::exp(l) : 0.0;
+    }
+    return a;
+  };
+  for (int g = 0; g < grid; ++g) {
+    const double l = lo + (hi - lo) * g / std::max(1, grid - 1);
+    auto a = trial(l);
+    if (a && (!best || a->sse < best->sse)) {
+      best = std::move(a);
+      best_l = l;
+    }
+  }
+  if (!best) {
+    return solveAugmented(base, F, x, use, nullptr, dp);
+  }
+  if (refine && grid > 1) {
+    const double step = (hi - lo) / (grid - 1);
+    double a = std::max(lo, best_l - step), b = std::min(hi, best_l + step);
+    const double gr = 0.5 * (std::sqrt(5.0) - 1.0);
+    double c1 = b - gr * (b - a), c2 = a + gr * (b - a);
+    auto f1 = trial(c1), f2 = trial(c2);
+    for (int it = 0; it < 14 && f1 && f2; ++it) {
+      if (f1->sse < f2->sse) {
+        b = c2;
+        c2 = c1;
+        f2 = std::move(f1);
+        c1 = b - gr * (b - a);
+        f1 = trial(c1);
+      } else {
+        a = c1;
+        c1 = c2;
+        f1 = std::move(f2);
+        c2 = a + gr * (b - a);
+        f2 = trial(c2);
+      }
+    }
+    for (auto* f : {&f1, &f2}) {
+      if (*f && (*f)->sse < best->sse) {
+        best = std::move(**f);
+      }
+    }
+  }
+  return best;
+}
+
+void takeExtras(VariantFit& out, const Augmented& a) {
+  out.relax_k_uN_per_um = a.kr;
+  out.relax_tau_s = a.tau;
+  out.direction_uN = a.dir;
+}
+
+double cycleDuration(const CycleSeries& c) {
+  double t = 0.0;
+  for (double v : c.t_s) {
+    t = std::max(t, v);
+  }
+  return t;
+}
+
 struct OffsetTrial {
   double sse = std::numeric_limits<double>::infinity();
   std::optional<MembraneFit> fit;
   std::vector<double> xs;
+  double kr = 0.0, tau = 0.0, dir = 0.0;
 };
 
-OffsetTrial tryOffset(const CycleSeries& c, double A, double alpha, const MembraneFitOptions& o) {
+OffsetTrial tryOffset(const CycleSeries& c, double A, double alpha, const MembraneFitOptions& o,
+                      bool refine_tau = false) {
   OffsetTrial t;
   t.xs = offsetX(c, A, alpha);
   std::vector<bool> use(c.fit.size());
   for (std::size_t i = 0; i < use.size(); ++i) {
     use[i] = c.fit[i] && t.xs[i] > 0.0;
   }
-  auto f = fitMembrane(c.force_uN, t.xs, c.rate_hz, use, o);
-  if (!f) {
+  auto base = fitMembrane(c.force_uN, t.xs, c.rate_hz, use, o);
+  if (!base) {
     return t;
+  }
+  MembraneFit f = std::move(*base);
+  if (o.relaxation_aware) {
+    // A coarse tau grid per (A, alpha); the best point is refined after the search.
+    auto a = fitRelaxation(f, c.force_uN, t.xs, use, c.rate_hz, cycleDuration(c), true,
+                           refine_tau ? 10 : 6, refine_tau);
+    if (a) {
+      f = std::move(a->fit);
+      t.kr = a->kr;
+      t.tau = a->tau;
+      t.dir = a->dir;
+    }
   }
   double sse = 0.0;
   for (std::size_t i = 0; i < use.size(); ++i) {
     if (c.scored[i]) {
-      const double e = c.force_uN[i] - (t.xs[i] > 0.0 ? f->predicted_uN[i] : 0.0);
+      const double e = c.force_uN[i] - (t.xs[i] > 0.0 ? f.predicted_uN[i] : 0.0);
       sse += e * e;
     }
   }
   t.sse = sse;
-  t.fit = std::move(*f);
+  t.fit = std::move(f);
   return t;
 }
 
@@ -153,6 +395,13 @@ Expected<VariantFit> fitMembraneVariant(const CycleSeries& c, MembraneVariant va
       if (!f) {
         return f.error();
       }
+      if (o.relaxation_aware) {
+        if (auto a = fitRelaxation(*f, c.force_uN, c.x_um, c.fit, c.rate_hz, cycleDuration(c), true,
+                                   10, true)) {
+          takeExtras(out, *a);
+          *f = std::move(a->fit);
+        }
+      }
       takeFit(out, *f);
       for (std::size_t i = 0; i < n; ++i) {
         out.predicted_uN[i] = c.x_um[i] > 0.0 ? f->predicted_uN[i] : 0.0;
@@ -161,16 +410,30 @@ Expected<VariantFit> fitMembraneVariant(const CycleSeries& c, MembraneVariant va
       break;
     }
     case MembraneVariant::Loading: {
-      auto f = fitMembrane(c.force_uN, c.x_um, c.rate_hz, both(c.fit, c.loading, true), o);
+      const std::vector<bool> use = both(c.fit, c.loading, true);
+      auto f = fitMembrane(c.force_uN, c.x_um, c.rate_hz, use, o);
       if (!f) {
         return f.error().withContext("loading variant: the loading");
+      }
+      std::vector<double> relax(n, 0.0);
+      if (o.relaxation_aware) {
+        if (auto a = fitRelaxation(*f, c.force_uN, c.x_um, use, c.rate_hz, cycleDuration(c), false,
+                                   10, true)) {
+          takeExtras(out, *a);
+          *f = std::move(a->fit);
+          if (out.relax_tau_s > 0.0) {
+            relax = relaxColumn(c.x_um, c.rate_hz, out.relax_tau_s);
+          }
+        }
       }
       takeFit(out, *f);
       const MembraneParams pu = withoutDamping(f->params);
       for (std::size_t i = 0; i < n; ++i) {
         const auto& k = f->kinematics;
-        out.predicted_uN[i] =
-            predictIn(c.loading[i] ? f->params : pu, c.x_um[i], k.v_um_s[i], k.a_um_s2[i]);
+        out.predicted_uN[i] = c.x_um[i] > 0.0 ? predictIn(c.loading[i] ? f->params : pu, c.x_um[i],
+                                                          k.v_um_s[i], k.a_um_s2[i]) +
+                                                    out.relax_k_uN_per_um * relax[i]
+                                              : 0.0;
       }
       out.notes.push_back("b = 0 on the unloading (reconstruction)");
       out.fit = std::move(*f);
@@ -179,9 +442,21 @@ Expected<VariantFit> fitMembraneVariant(const CycleSeries& c, MembraneVariant va
     case MembraneVariant::Split: {
       MembraneFitOptions ou = o;
       ou.fixed_zero[1] = true;
-      auto f = fitMembrane(c.force_uN, c.x_um, c.rate_hz, both(c.fit, c.loading, false), ou);
+      const std::vector<bool> use = both(c.fit, c.loading, false);
+      auto f = fitMembrane(c.force_uN, c.x_um, c.rate_hz, use, ou);
       if (!f) {
         return f.error().withContext("split variant: the unloading");
+      }
+      std::vector<double> relax(n, 0.0);
+      if (o.relaxation_aware) {
+        if (auto a = fitRelaxation(*f, c.force_uN, c.x_um, use, c.rate_hz, cycleDuration(c), false,
+                                   10, true)) {
+          takeExtras(out, *a);
+          *f = std::move(a->fit);
+          if (out.relax_tau_s > 0.0) {
+            relax = relaxColumn(c.x_um, c.rate_hz, out.relax_tau_s);
+          }
+        }
       }
       takeFit(out, *f);
       // b: the loading's error of the mass-spring, regressed on x' (through the origin).
@@ -190,8 +465,9 @@ Expected<VariantFit> fitMembraneVariant(const CycleSeries& c, MembraneVariant va
       std::vector<std::pair<double, double>> rv;
       for (std::size_t i = 0; i < n; ++i) {
         if (c.fit[i] && c.loading[i]) {
-          const double r =
-              c.force_uN[i] - predictForce(f->params, c.x_um[i], k.v_um_s[i], k.a_um_s2[i]);
+          const double r = c.force_uN[i] -
+                           predictForce(f->params, c.x_um[i], k.v_um_s[i], k.a_um_s2[i]) -
+                           out.relax_k_uN_per_um * relax[i];
           rv.emplace_back(r, k.v_um_s[i]);
           svv += k.v_um_s[i] * k.v_um_s[i];
           srv += r * k.v_um_s[i];
@@ -213,8 +489,10 @@ Expected<VariantFit> fitMembraneVariant(const CycleSeries& c, MembraneVariant va
       out.fit_samples += static_cast<int>(rv.size());
       const MembraneParams pu = withoutDamping(out.params);
       for (std::size_t i = 0; i < n; ++i) {
-        out.predicted_uN[i] =
-            predictIn(c.loading[i] ? out.params : pu, c.x_um[i], k.v_um_s[i], k.a_um_s2[i]);
+        out.predicted_uN[i] = c.x_um[i] > 0.0 ? predictIn(c.loading[i] ? out.params : pu, c.x_um[i],
+                                                          k.v_um_s[i], k.a_um_s2[i]) +
+                                                    out.relax_k_uN_per_um * relax[i]
+                                              : 0.0;
       }
       out.fit = std::move(*f);
       break;
@@ -272,6 +550,16 @@ Expected<VariantFit> fitMembraneVariant(const CycleSeries& c, MembraneVariant va
         auto f = fitMembrane(c.force_uN, c.x_um, c.rate_hz, c.fit, o);
         return f ? bad("offset variant: no (A, alpha) gives a fit") : f.error();
       }
+      if (o.relaxation_aware) {
+        // The relaxation's tau refined at the best (A, alpha).
+        OffsetTrial t = tryOffset(c, best_a, std::exp(best_lr), o, true);
+        if (t.fit && t.sse <= best.sse) {
+          best = std::move(t);
+        }
+        out.relax_k_uN_per_um = best.kr;
+        out.relax_tau_s = best.tau;
+        out.direction_uN = best.dir;
+      }
       takeFit(out, *best.fit);
       out.offset_um = best_a;
       out.offset_rate_per_s = best_a > 0.0 ? std::exp(best_lr) : 0.0;
@@ -284,6 +572,11 @@ Expected<VariantFit> fitMembraneVariant(const CycleSeries& c, MembraneVariant va
       out.fit = std::move(*best.fit);
       break;
     }
+  }
+  if (o.relaxation_aware) {
+    out.notes.push_back("relaxation kr = " + formatNumber(out.relax_k_uN_per_um) +
+                        " uN/um, tau = " + formatNumber(out.relax_tau_s) + " s; direction term " +
+                        formatNumber(out.direction_uN) + " uN");
   }
   out.force_error_pct = forceErrorPct(c.force_uN, out.predicted_uN, c.scored);
   double se = 0.0;

@@ -18,6 +18,15 @@
 // 100 rms(F - F_hat) / rms(F) over the scored samples (the cycle in contact, every variant on the
 // same samples). The model's force is 0 where its x (x or x*) is not positive.
 //
+// Ours, relaxation-aware (MembraneFitOptions::relaxation_aware, on by default): a real membrane
+// is not (4.40). Beside m, b, k1, k2 the least squares fit a relaxing (Maxwell) branch kr R_tau,
+// linear in kr for a given tau, tau chosen by the residual (a log grid over 5 samples to half the
+// cycle, then golden-section refinement), and, where the fit spans both directions (full, offset),
+// a force that changes sign with the motion, c tanh(x' / v0) (a force sensor's hysteresis, or
+// friction). The reconstruction keeps both terms on either phase (b = 0 on the unloading of split
+// and loading is about b only). A term whose column is (nearly) a combination of the others is
+// dropped. The reported m, b, k1, k2 are then the membrane's own, not soaked with relaxation.
+//
 // Derivatives are the Savitzky-Golay ones of fitMembrane (MembraneModel.h), never raw differences.
 // Thread: pure functions.
 #pragma once
@@ -63,6 +72,12 @@ struct VariantFit {
   int fit_samples = 0;
   double offset_um = 0.0;          ///< A of (5.2) (offset variant)
   double offset_rate_per_s = 0.0;  ///< alpha of (5.2)
+  /// The terms beside (4.40) (MembraneFitOptions::relaxation_aware): F_hat adds kr R_tau(t) +
+  /// c tanh(x' / v0), R_tau(t) = sum over past samples of e^(-(t - s) / tau) dx(s) (a Maxwell
+  /// branch: spring kr, time constant tau), v0 a tenth of the largest |x'|. 0 when not fitted.
+  double relax_k_uN_per_um = 0.0;
+  double relax_tau_s = 0.0;
+  double direction_uN = 0.0;
 };
 
 /// Refuses mismatched series, a non-positive rate, no scored sample, a split or loading cycle

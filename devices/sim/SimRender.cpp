@@ -499,8 +499,10 @@ void renderEmbryo(const View& v) {
   ImagePoint ip = v.px(c);
   double R_px = R / v.t.um_per_px;
   double sig = v.sigmaPx(v.depth(c));
-  // Dent: where the probe presses, the chorion follows the indentation (Gaussian in arc length).
-  double dent_px = w.contact_now.embryo_indentation_um / v.t.um_per_px;
+  // Dent: where the probe presses, the chorion follows the indentation (Gaussian in arc length);
+  // the permanent set stays when the probe leaves.
+  double dent_px =
+      std::max(w.contact_now.embryo_indentation_um, w.contact_now.embryo_set_um) / v.t.um_per_px;
   ImagePoint tp = v.px(w.probe_tip_true);
   double nx = tp.u_px - ip.u_px, ny = tp.v_px - ip.v_px;
   double nn = std::hypot(nx, ny);

@@ -189,6 +189,8 @@ Status readForce(ConfigReader r, ForceState& f, const Eigen::Vector3d& def_axis,
   f.noise_uN = r.num("noise_uN", probe ? 0.3 : 0.01, 0, 1e6);
   f.drift_uN_per_s = r.num("drift_uN_per_s", probe ? 0.02 : 0.002, -1e6, 1e6);
   f.rate_hz = r.num("rate_hz", 1000, 1, 1e6);
+  f.nonlinearity_fs = r.num("nonlinearity_fs", 0.003, -0.5, 0.5);
+  f.hysteresis_fs = r.num("hysteresis_fs", 0.002, 0, 0.5);
   auto ax = r.vec("axis", {def_axis.x(), def_axis.y(), def_axis.z()}, 3);
   Eigen::Vector3d a(ax[0], ax[1], ax[2]);
   if (a.norm() < 1e-9) {
@@ -748,13 +750,45 @@ void World::stepContacts(double dt) {
       }
       x = std::max(0.0, x - e.penetration_um);
     }
-    if (x <= 0) {
+    // Where the membrane is not (4.40) (EmbryoSpec): the permanent set moves the rest surface
+    // inward with the largest indentation; the elastic indentation xe is measured from it.
+    e.peak_x_um = std::max(e.peak_x_um, x);
+    const double set_um = e.spec.set_fraction * e.peak_x_um;
+    const double xe = std::max(0.0, x - set_um);
+    if (xe <= 0) {
       xd = 0;
       xdd = 0;
     }
-    const double F = x > 0 ? e.spec.m_uN_s2_per_um * xdd + e.spec.b_uN_s_per_um * xd +
-                                 e.spec.k1_uN_per_um * x + e.spec.k2_uN_per_um3 * x * x * x
-                           : 0.0;
+    // The Maxwell branch dq/dt = kr x_e' - q / tau, integrated exactly for x_e linear in the step.
+    if (e.spec.relax_k_uN_per_um > 0 && e.spec.relax_tau_s > 0) {
+      const double u = dt / e.spec.relax_tau_s;
+      const double decay = std::exp(-u);
+      const double phi = u > 1e-12 ? (1.0 - decay) / u : 1.0 - 0.5 * u;
+      e.relax_force_uN =
+          e.relax_force_uN * decay + e.spec.relax_k_uN_per_um * (xe - e.prev_elastic_um) * phi;
+    } else {
+      e.relax_force_uN = 0;
+    }
+    e.prev_elastic_um = xe;
+    // The Hertz-like onset of the rounded tip (radius rc) on the shell (radius R): Hertz's
+    // (4/3) E* sqrt(R_eff) x^1.5 (E* = E / (1 - nu^2), nu = 0.5) meets k1 x at x0.
+    double x0 = 0;
+    if (e.spec.chorion_modulus_MPa > 0 && rc > 0) {
+      const double estar = e.spec.chorion_modulus_MPa / 0.75;  // 1 MPa = 1 uN/um^2
+      const double reff = rc * R / (rc + R);
+      const double h = 3.0 * e.spec.k1_uN_per_um / (4.0 * estar * std::sqrt(reff));
+      x0 = h * h;
+    }
+    const double lin = x0 > 0 ? xe * std::sqrt(xe / (xe + x0)) : xe;
+    // The membrane pushes, never pulls: a branch that relaxed below zero leaves the probe.
+    const double F = xe > 0
+                         ? std::max(0.0, e.spec.m_uN_s2_per_um * xdd + e.spec.b_uN_s_per_um * xd +
+                                             e.spec.k1_uN_per_um * lin +
+                                             e.spec.k2_uN_per_um3 * xe * xe * xe + e.relax_force_uN)
+                         : 0.0;
+    ct.embryo_set_um = set_um;
+    ct.embryo_relaxation_force_uN = e.relax_force_uN;
+    ct.embryo_onset_um = x0;
     ct.embryo_indentation_um = x;
     ct.embryo_velocity_um_s = xd;
     ct.embryo_acceleration_um_s2 = xdd;
@@ -797,7 +831,21 @@ void World::sampleForce(ForceState& f, Timestamp t) {
   if (f.freeze_at && t >= *f.freeze_at) {
     return;  // the sensor stopped updating: no new samples
   }
-  double raw = f.true_force_uN + f.drift_uN + (noise ? f.noise_uN * f.rng.normal() : 0.0);
+  // The sensor's own error: a quadratic nonlinearity (nonlinearity_fs of the range at full
+  // range) and a hysteresis loop hysteresis_fs of the range wide that the reading lags around.
+  const double ft = f.true_force_uN;
+  double sensed = ft + f.nonlinearity_fs * ft * std::abs(ft) / f.range_uN;
+  const double hw = 0.5 * f.hysteresis_fs * f.range_uN;
+  if (hw > 0) {
+    const double dF = ft - f.hysteresis_last_uN;
+    if (dF != 0) {
+      const double target = std::copysign(hw, dF);
+      f.hysteresis_uN = target + (f.hysteresis_uN - target) * std::exp(-std::abs(dF) / hw);
+    }
+    sensed -= f.hysteresis_uN;
+  }
+  f.hysteresis_last_uN = ft;
+  double raw = sensed + f.drift_uN + (noise ? f.noise_uN * f.rng.normal() : 0.0);
   if (f.resolution_uN > 0) {
     raw = std::round(raw / f.resolution_uN) * f.resolution_uN;
   }
@@ -954,6 +1002,10 @@ SceneEmbryo readSceneEmbryo(ConfigReader er) {
   e.gripper_penetration = er.flag("gripper_penetration", false);
   e.penetration_max_um = er.num("penetration_max_um", 25, 0, 1e4);
   e.penetration_rate_per_s = er.num("penetration_rate_per_s", 0.05, 0, 1e3);
+  e.relax_k_uN_per_um = er.num("relax_k_uN_per_um", 0.3, 0, 1e6);
+  e.relax_tau_s = er.num("relax_tau_s", 4.0, 1e-3, 1e6);
+  e.set_fraction = er.num("set_fraction", 0.1, 0, 0.9);
+  e.chorion_modulus_MPa = er.num("chorion_modulus_MPa", 1.5, 0, 1e5);
   return se;
 }
 

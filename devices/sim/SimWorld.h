@@ -90,6 +90,12 @@ struct ContactTruth {
   double embryo_velocity_um_s = 0;       ///< x' (from the stages' state, not differences)
   double embryo_acceleration_um_s2 = 0;  ///< x''
   double embryo_peak_force_uN = 0;       ///< the largest F since setEmbryo (every physics step)
+  /// The membrane's permanent set: the rest surface has moved this far inward (5.2's offset).
+  double embryo_set_um = 0;
+  /// The relaxing (Maxwell) branch's force now (part of embryo_force_uN).
+  double embryo_relaxation_force_uN = 0;
+  /// The Hertz onset length of the indenter on the chorion (0: the ideal linear onset).
+  double embryo_onset_um = 0;
 };
 
 /// Zebrafish embryo (thesis 4.4, 5.2.3): chorion sphere; membrane force model parameters.
@@ -103,6 +109,28 @@ struct EmbryoSpec {
   bool gripper_penetration = false;  ///< held-embryo drift x*(t) = x(t) - max (1 - e^-rate t)
   double penetration_max_um = 25;
   double penetration_rate_per_s = 0.05;
+  // Where the membrane is not model (4.40) (issue 11 item 4; resources/configs/SOURCES.md). On by
+  // default: modelOnly() is the pure (4.40) embryo, for tests that recover known parameters.
+  /// A relaxing branch in parallel (standard linear solid): a spring of this stiffness in series
+  /// with a dashpot of time constant relax_tau_s. 0: none.
+  double relax_k_uN_per_um = 0.3;
+  double relax_tau_s = 4.0;
+  /// Permanent set: the rest surface moves inward by this fraction of the largest indentation
+  /// so far, so the unloading reaches zero force before the probe is back at contact. 0: none.
+  double set_fraction = 0.1;
+  /// Chorion's Young's modulus for the Hertz-like contact onset of the probe's rounded tip
+  /// (probe.contact_radius_um) on the shell: F = k1 x sqrt(x / (x + x0)), x0 from Hertz's
+  /// (4/3) E* sqrt(R_eff) x^1.5 meeting k1 x. 0: the ideal onset (k1 x from the first um).
+  double chorion_modulus_MPa = 1.5;
+
+  /// The embryo that is model (4.40) exactly: no relaxation, set or geometric onset.
+  static EmbryoSpec modelOnly() {
+    EmbryoSpec e;
+    e.relax_k_uN_per_um = 0;
+    e.set_fraction = 0;
+    e.chorion_modulus_MPa = 0;
+    return e;
+  }
 };
 
 /// The embryo of a sim config (its "sim" object): scene.embryo with the defaults of

@@ -184,6 +184,13 @@ struct ForceState {
   std::string name;
   double range_uN = 2000, resolution_uN = 0.4, noise_uN = 0.3, drift_uN_per_s = 0.02;
   double rate_hz = 1000;
+  /// The sensor's own error (resources/configs/SOURCES.md): a quadratic nonlinearity, its
+  /// deviation at full range as a fraction of the range; and hysteresis, the loop's full width
+  /// as a fraction of the range (the reading lags the force, saturating over about the width).
+  double nonlinearity_fs = 0.003;
+  double hysteresis_fs = 0.002;
+  double hysteresis_uN = 0;       ///< the hysteresis state (reading = linear part - state)
+  double hysteresis_last_uN = 0;  ///< the true force at the last sample
   Eigen::Vector3d axis = Eigen::Vector3d::UnitX();
   double drift_uN = 0;
   double tare_uN = 0;
@@ -272,6 +279,9 @@ struct EmbryoState {
   /// centre. The body is drawn displaced by penetration_um along it, and stays there (5.2).
   Eigen::Vector2d give_dir = Eigen::Vector2d(1, 0);
   double peak_force_uN = 0;
+  double relax_force_uN = 0;   ///< the Maxwell branch's force
+  double prev_elastic_um = 0;  ///< its indentation at the last step (the branch integrates dx)
+  double peak_x_um = 0;        ///< the largest indentation (the permanent set follows it)
 };
 
 struct World {

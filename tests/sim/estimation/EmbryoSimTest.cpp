@@ -42,7 +42,9 @@ nlohmann::json defaultConfig() {
 
 EmbryoRigOptions fastOptions() {
   EmbryoRigOptions o;
-  o.embryo = sim::EmbryoSpec{};  // the simulator's default truth: k1 5.9, k2 4e-5, b 1.2, m 0
+  // (4.40) itself (k1 5.9, k2 4e-5, b 1.2, m 0; no relaxation, set or Hertz onset): these tests
+  // recover known parameters; the default embryo, which is not (4.40), has its own test.
+  o.embryo = sim::EmbryoSpec::modelOnly();
   o.gap_um = 10.0;
   o.task.speed_um_s = 20.0;
   o.task.max_force_uN = 600.0;
@@ -155,6 +157,9 @@ TEST(EmbryoSim, TheExperimentBuildsItsEmbryoFromTheConfig) {
                                            {{"scene",
                                              {{"embryo",
                                                {{"k1_uN_per_um", 8.0},
+                                                {"relax_k_uN_per_um", 0.0},
+                                                {"set_fraction", 0.0},
+                                                {"chorion_modulus_MPa", 0.0},
                                                 {"gripper_penetration", penetration},
                                                 {"penetration_rate_per_s", 0.5}}}}}}}}
                                .dump();

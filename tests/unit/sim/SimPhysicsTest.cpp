@@ -203,7 +203,7 @@ TEST_F(Pushing, ProbeOnTheGlassDeflectsAndLoadsTheSensor) {
 TEST(SimEmbryo, MembraneForceMatchesTheModelForARampIndentation) {
   auto rig = makeRig(emptySceneIdealStages());
   SimWorld& w = rig->world();
-  EmbryoSpec e;
+  EmbryoSpec e = EmbryoSpec::modelOnly();  // (4.40) exactly: its own terms are checked
   e.x_um = 0;
   e.y_um = 0;
   e.diameter_um = 1400;
@@ -247,7 +247,7 @@ TEST(SimEmbryo, MembraneForceMatchesTheModelForARampIndentation) {
 TEST(SimEmbryo, AMassGivesNoForceSpikeAtNanosecondSteps) {
   auto rig = makeRig(emptySceneIdealStages());
   SimWorld& w = rig->world();
-  EmbryoSpec e;
+  EmbryoSpec e = EmbryoSpec::modelOnly();  // (4.40) exactly: its own terms are checked
   e.m_uN_s2_per_um = 0.5;
   w.setEmbryo(e);
   ASSERT_TRUE(w.placeProbeTipUm({-700 - 3 - 10, 0, 700}).ok());
@@ -283,7 +283,7 @@ TEST(SimEmbryo, AMassGivesNoForceSpikeAtNanosecondSteps) {
 TEST(SimEmbryo, MembraneVelocityAndAccelerationAreTheDerivativesOfTheIndentation) {
   auto rig = makeRig(emptySceneIdealStages());
   SimWorld& w = rig->world();
-  EmbryoSpec e;
+  EmbryoSpec e = EmbryoSpec::modelOnly();  // (4.40) exactly: its own terms are checked
   e.m_uN_s2_per_um = 0.5;
   w.setEmbryo(e);
   ASSERT_TRUE(w.placeProbeTipUm({-700 - 3 + 5, 0, 700}).ok());  // 5 um in, at rest
@@ -324,7 +324,7 @@ TEST(SimEmbryo, MembraneVelocityAndAccelerationAreTheDerivativesOfTheIndentation
 TEST(SimEmbryo, GripperPenetrationRelaxesTheIndentation) {
   auto rig = makeRig(emptySceneIdealStages());
   SimWorld& w = rig->world();
-  EmbryoSpec e;
+  EmbryoSpec e = EmbryoSpec::modelOnly();  // (4.40) exactly: its own terms are checked
   e.gripper_penetration = true;
   e.penetration_max_um = 25;
   e.penetration_rate_per_s = 0.5;
@@ -332,6 +332,147 @@ TEST(SimEmbryo, GripperPenetrationRelaxesTheIndentation) {
   ASSERT_TRUE(w.placeProbeTipUm({-700 - 3 + 60, 0, 700}).ok());  // 60 um geometric indentation
   rig->run(10.0, 0.01);
   EXPECT_NEAR(w.contact().embryo_indentation_um, 60 - 25 * (1 - std::exp(-0.5 * 10.0)), 0.05);
+}
+
+// Where the embryo is not (4.40) (issue 11 item 4). Each term on its own, against the truth.
+
+// Relaxation (a standard linear solid's Maxwell branch): pressed and held, the force decays by
+// e^(-t/tau) toward k1 x + k2 x^3, the branch's part of it exactly so.
+TEST(SimEmbryo, RelaxationDecaysTheForceAtAHeldIndentation) {
+  auto rig = makeRig(emptySceneIdealStages());
+  SimWorld& w = rig->world();
+  EmbryoSpec e = EmbryoSpec::modelOnly();
+  e.relax_k_uN_per_um = 0.3;
+  e.relax_tau_s = 4.0;
+  w.setEmbryo(e);
+  ASSERT_TRUE(w.placeProbeTipUm({-700 - 3 - 5, 0, 700}).ok());
+  std::vector<double> v{20, 0, 0};
+  ASSERT_TRUE(rig->stage("probe").setVelocityUmS(v).ok());
+  rig->run(3.0, 0.01);  // 55 um in at 20 um/s
+  std::vector<double> stop{0, 0, 0};
+  ASSERT_TRUE(rig->stage("probe").setVelocityUmS(stop).ok());
+  rig->run(0.2, 0.01);  // stopped and settled
+  const ContactTruth a = w.contact();
+  const double x = a.embryo_indentation_um;
+  ASSERT_GT(x, 40.0);
+  // At 20 um/s for 2.75 s the branch reached kr tau v (1 - e^(-t/tau)) = 12 uN or so.
+  EXPECT_GT(a.embryo_relaxation_force_uN, 5.0);
+  const double elastic = e.k1_uN_per_um * x + e.k2_uN_per_um3 * x * x * x;
+  EXPECT_NEAR(a.embryo_force_uN, elastic + a.embryo_relaxation_force_uN, 1e-6 * elastic);
+  rig->run(4.0, 0.01);  // one time constant
+  const ContactTruth b = w.contact();
+  EXPECT_NEAR(b.embryo_indentation_um, x, 1e-6);
+  EXPECT_NEAR(b.embryo_relaxation_force_uN, a.embryo_relaxation_force_uN * std::exp(-1.0),
+              1e-6 * a.embryo_relaxation_force_uN);
+  EXPECT_NEAR(b.embryo_force_uN, elastic + b.embryo_relaxation_force_uN, 1e-6 * elastic);
+  EXPECT_LT(b.embryo_force_uN, a.embryo_force_uN - 0.5 * a.embryo_relaxation_force_uN);
+}
+
+// The permanent set (5.2's offset): after a press to 60 um the rest surface stays set_fraction of
+// it inward, so the force is zero before the probe is back where contact began, and the force
+// beyond the set is the model's of the indentation measured from it.
+TEST(SimEmbryo, APermanentSetLeavesTheMembraneShortOfItsStart) {
+  auto rig = makeRig(emptySceneIdealStages());
+  SimWorld& w = rig->world();
+  EmbryoSpec e = EmbryoSpec::modelOnly();
+  e.set_fraction = 0.1;
+  w.setEmbryo(e);
+  ASSERT_TRUE(w.placeProbeTipUm({-700 - 3 + 60, 0, 700}).ok());
+  rig->run(0.1, 0.01);
+  const double peak = w.contact().embryo_indentation_um;
+  EXPECT_NEAR(peak, 60.0, 0.01);
+  EXPECT_NEAR(w.contact().embryo_set_um, 0.1 * peak, 1e-9);
+  ASSERT_TRUE(w.placeProbeTipUm({-700 - 3 + 20, 0, 700}).ok());
+  rig->run(0.1, 0.01);
+  ContactTruth ct = w.contact();
+  const double xe = ct.embryo_indentation_um - 0.1 * peak;
+  EXPECT_NEAR(ct.embryo_set_um, 0.1 * peak, 1e-9);  // it does not recover
+  EXPECT_NEAR(ct.embryo_force_uN, e.k1_uN_per_um * xe + e.k2_uN_per_um3 * xe * xe * xe, 1e-6);
+  ASSERT_TRUE(w.placeProbeTipUm({-700 - 3 + 4, 0, 700}).ok());  // 4 um in: inside the set
+  rig->run(0.1, 0.01);
+  ct = w.contact();
+  EXPECT_NEAR(ct.embryo_indentation_um, 4.0, 0.01);
+  EXPECT_EQ(ct.embryo_force_uN, 0.0);
+}
+
+// The Hertz-like onset: a few tenths of a um in, the rounded tip's force is Hertz's
+// (4/3) E* sqrt(R_eff) x^1.5, well below k1 x; a blunter tip has a shorter onset; far in, the
+// force is k1 x less the onset's half length.
+TEST(SimEmbryo, ContactOnsetIsHertzianAndDependsOnTheTipRadius) {
+  EmbryoSpec e = EmbryoSpec::modelOnly();
+  e.chorion_modulus_MPa = 1.5;
+  const double estar = 1.5 / 0.75, R = 700;
+  double onset[2] = {0, 0};
+  const double radii[2] = {3.0, 12.0};
+  for (int k = 0; k < 2; ++k) {
+    nlohmann::json cfg = emptySceneIdealStages();
+    cfg["probe"] = {{"contact_radius_um", radii[k]}};
+    auto rig = makeRig(cfg);
+    SimWorld& w = rig->world();
+    w.setEmbryo(e);
+    const double rc = radii[k];
+    const double reff = rc * R / (rc + R);
+    const double x0 = std::pow(3 * e.k1_uN_per_um / (4 * estar * std::sqrt(reff)), 2);
+    ASSERT_TRUE(w.placeProbeTipUm({-700 - rc + 0.1 * x0, 0, 700}).ok());
+    rig->run(0.1, 0.01);
+    ContactTruth ct = w.contact();
+    onset[k] = ct.embryo_onset_um;
+    EXPECT_NEAR(ct.embryo_onset_um, x0, 1e-9 * x0);
+    const double x = ct.embryo_indentation_um;
+    ASSERT_GT(x, 0.05 * x0);
+    const double hertz = 4.0 / 3.0 * estar * std::sqrt(reff) * std::pow(x, 1.5);
+    // x^1.5 / sqrt(x + x0) against x^1.5 / sqrt(x0): within 5 % at x = x0 / 10.
+    EXPECT_NEAR(ct.embryo_force_uN, hertz, 0.05 * hertz) << "tip " << rc;
+    EXPECT_LT(ct.embryo_force_uN, 0.4 * e.k1_uN_per_um * x);
+    ASSERT_TRUE(w.placeProbeTipUm({-700 - rc + 80, 0, 700}).ok());
+    rig->run(0.1, 0.01);
+    ct = w.contact();
+    const double xf = ct.embryo_indentation_um;
+    EXPECT_NEAR(ct.embryo_force_uN,
+                e.k1_uN_per_um * (xf - 0.5 * x0) + e.k2_uN_per_um3 * xf * xf * xf,
+                0.03 * e.k1_uN_per_um * x0);
+  }
+  EXPECT_LT(onset[1], 0.5 * onset[0]);  // the blunter tip
+}
+
+// The force sensor's own error: noise, drift and resolution off, a membrane pressed in and out;
+// the reading is the true force plus the quadratic nonlinearity, lagging by half the hysteresis
+// loop's width once the force has moved a few widths, below on loading and above on unloading.
+TEST(SimForce, NonlinearityAndHysteresisShowInTheReading) {
+  nlohmann::json cfg = emptySceneIdealStages();
+  cfg["force"] = {{"probe",
+                   {{"drift_uN_per_s", 0},
+                    {"resolution_uN", 0},
+                    {"nonlinearity_fs", 0.003},
+                    {"hysteresis_fs", 0.002}}}};
+  auto rig = makeRig(cfg);
+  SimWorld& w = rig->world();
+  w.setNoise(false);
+  EmbryoSpec e = EmbryoSpec::modelOnly();
+  w.setEmbryo(e);
+  ASSERT_TRUE(w.placeProbeTipUm({-700 - 3 - 5, 0, 700}).ok());
+  rig->run(0.1, 0.001);
+  ASSERT_TRUE(rig->force("probe").tare().ok());
+  const double range = 2000, hw = 0.5 * 0.002 * range;
+  auto expectLag = [&](double sign, const char* phase) {
+    rig->run(0.001, 0.001);
+    const double ft = w.contact().probe_force_uN;
+    const double reading = rig->force("probe").latestSample()->force_uN;
+    const double lin = ft + 0.003 * ft * std::abs(ft) / range;
+    EXPECT_NEAR(reading - lin, -sign * hw, 0.05 * hw) << phase << " at " << ft << " uN";
+    return ft;
+  };
+  std::vector<double> in{40, 0, 0}, out{-40, 0, 0};
+  ASSERT_TRUE(rig->stage("probe").setVelocityUmS(in).ok());
+  rig->run(3.0, 0.001);
+  const double f_in = expectLag(+1.0, "loading");
+  ASSERT_GT(f_in, 500.0);
+  ASSERT_TRUE(rig->stage("probe").setVelocityUmS(out).ok());
+  rig->run(1.0, 0.001);
+  const double f_out = expectLag(-1.0, "unloading");
+  ASSERT_GT(f_out, 100.0);
+  // The nonlinearity at the largest force: its share of the reading against the truth.
+  EXPECT_GT(0.003 * f_in * f_in / range, 0.5);
 }
 
 TEST(SimForce, SamplesAt1kHzWithResolutionNoiseAndTare) {
