@@ -100,10 +100,9 @@ struct MembraneFitOptions {
   /// The thesis's derivatives instead of Savitzky-Golay: backward differences of x (x' from two
   /// samples, x'' from three), for comparing with its method; the noise floors stay the SG ones.
   bool raw_differences = false;
-  /// fitMembraneVariant only (MembraneVariants.h; fitMembrane ignores it): fit beside (4.40) the
-  /// terms of a membrane that is not (4.40), a relaxing branch kr R_tau (tau searched) and a
-  /// direction-dependent force c tanh(x' / v0) (sensor hysteresis, friction). The thesis's method
-  /// does not (false).
+  /// fitMembraneVariant only (MembraneVariants.h; fitMembrane ignores it): fit beside (4.40) a
+  /// relaxing branch kr R_tau of a membrane that is not (4.40) (tau searched). The thesis's
+  /// method does not (false).
   bool relaxation_aware = true;
 };
 

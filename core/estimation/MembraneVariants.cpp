@@ -68,35 +68,17 @@ std::vector<double> relaxColumn(const std::vector<double>& x, double rate_hz, do
   return r;
 }
 
-/// tanh(x' / v0), v0 a tenth of the largest |x'| over the used samples (0 when nothing moves).
-std::vector<double> directionColumn(const Kinematics& k, const std::vector<bool>& use) {
-  double vmax = 0.0;
-  for (std::size_t i = 0; i < k.v_um_s.size(); ++i) {
-    if (use[i]) {
-      vmax = std::max(vmax, std::abs(k.v_um_s[i]));
-    }
-  }
-  std::vector<double> d(k.v_um_s.size(), 0.0);
-  if (vmax > 0.0) {
-    for (std::size_t i = 0; i < d.size(); ++i) {
-      d[i] = std::tanh(k.v_um_s[i] / (0.1 * vmax));
-    }
-  }
-  return d;
-}
-
 struct Augmented {
   MembraneFit fit;  ///< params, se, predicted_uN (all samples, the extra terms included)
-  double kr = 0.0, tau = 0.0, dir = 0.0;
+  double kr = 0.0, tau = 0.0;
   double sse = std::numeric_limits<double>::infinity();  ///< over the used samples
 };
 
-/// Least squares of the force on base's observable (4.40) columns and the extra columns (relax,
-/// direction; null: not fitted), over `use`. base is fitMembrane's fit on the same x.
+/// Least squares of the force on base's observable (4.40) columns and the relaxation's column
+/// (null: not fitted), over `use`. base is fitMembrane's fit on the same x.
 std::optional<Augmented> solveAugmented(const MembraneFit& base, const std::vector<double>& F,
                                         const std::vector<double>& x, const std::vector<bool>& use,
-                                        const std::vector<double>* relax,
-                                        const std::vector<double>* direction) {
+                                        const std::vector<double>* relax) {
   const std::size_t n = x.size();
   const Kinematics& k = base.kinematics;
   std::vector<std::size_t> rows;
@@ -105,7 +87,7 @@ std::optional<Augmented> solveAugmented(const MembraneFit& base, const std::vect
       rows.push_back(i);
     }
   }
-  std::vector<int> cols;  // 0..3 the (4.40) terms, 4 relax, 5 direction
+  std::vector<int> cols;  // 0..3 the (4.40) terms, 4 the relaxation
   for (int j = 0; j < 4; ++j) {
     if (base.observable[static_cast<std::size_t>(j)]) {
       cols.push_back(j);
@@ -115,7 +97,7 @@ std::optional<Augmented> solveAugmented(const MembraneFit& base, const std::vect
     if (j < 4) {
       return membraneRegressor(x[i], k.v_um_s[i], k.a_um_s2[i])(j);
     }
-    return j == 4 ? (*relax)[i] : (*direction)[i];
+    return (*relax)[i];
   };
   const auto m = static_cast<Eigen::Index>(rows.size());
   const auto build = [&](const std::vector<int>& cs, Eigen::MatrixXd& A, Eigen::VectorXd& sc) {
@@ -130,26 +112,23 @@ std::optional<Augmented> solveAugmented(const MembraneFit& base, const std::vect
       A.col(static_cast<Eigen::Index>(c)) /= sc(static_cast<Eigen::Index>(c));
     }
   };
-  // An extra term enters only when its column is not (nearly) a combination of the others.
-  for (int j : {4, 5}) {
-    if ((j == 4 && !relax) || (j == 5 && !direction)) {
-      continue;
-    }
+  // The relaxation enters only when its column holds at least 1 % of its energy apart from the
+  // others (a short tau makes it a damping, a long one a stiffness: then it is not separable).
+  if (relax) {
     Eigen::MatrixXd A;
     Eigen::VectorXd sc;
     build(cols, A, sc);
     Eigen::VectorXd col(m);
     for (Eigen::Index r = 0; r < m; ++r) {
-      col(r) = value(j, rows[static_cast<std::size_t>(r)]);
+      col(r) = value(4, rows[static_cast<std::size_t>(r)]);
     }
     const double e = col.squaredNorm();
-    if (!(e > 0.0)) {
-      continue;
-    }
-    const Eigen::VectorXd res =
-        cols.empty() ? col : Eigen::VectorXd(col - A * A.colPivHouseholderQr().solve(col));
-    if (res.squaredNorm() / e >= 1e-6) {
-      cols.push_back(j);
+    if (e > 0.0) {
+      const Eigen::VectorXd res =
+          cols.empty() ? col : Eigen::VectorXd(col - A * A.colPivHouseholderQr().solve(col));
+      if (res.squaredNorm() / e >= 0.01) {
+        cols.push_back(4);
+      }
     }
   }
   const auto p = static_cast<Eigen::Index>(cols.size());
@@ -185,10 +164,8 @@ std::optional<Augmented> solveAugmented(const MembraneFit& base, const std::vect
     if (j < 4) {
       theta(j) = t;
       out.fit.se[static_cast<std::size_t>(j)] = std::sqrt(sigma2 * v) / sc(c);
-    } else if (j == 4) {
-      out.kr = t;
     } else {
-      out.dir = t;
+      out.kr = t;
     }
   }
   out.fit.params = MembraneParams::fromVector(theta);
@@ -197,27 +174,23 @@ std::optional<Augmented> solveAugmented(const MembraneFit& base, const std::vect
   out.sse = res.squaredNorm();
   for (std::size_t i = 0; i < n; ++i) {
     out.fit.predicted_uN[i] = predictForce(out.fit.params, x[i], k.v_um_s[i], k.a_um_s2[i]) +
-                              (relax ? out.kr * (*relax)[i] : 0.0) +
-                              (direction ? out.dir * (*direction)[i] : 0.0);
+                              (relax ? out.kr * (*relax)[i] : 0.0);
   }
   return out;
 }
 
-/// The relaxation's tau by the residual: a log grid from 5 samples to half the cycle (grid
+/// The relaxation's tau by the residual: a log grid from 10 samples to half the cycle (grid
 /// points), then (refine) golden-section search between the best point's neighbours.
 std::optional<Augmented> fitRelaxation(const MembraneFit& base, const std::vector<double>& F,
                                        const std::vector<double>& x, const std::vector<bool>& use,
-                                       double rate_hz, double duration_s, bool with_direction,
-                                       int grid, bool refine) {
-  const std::vector<double> dir = directionColumn(base.kinematics, use);
-  const std::vector<double>* dp = with_direction ? &dir : nullptr;
-  const double lo = std::log(5.0 / rate_hz);
+                                       double rate_hz, double duration_s, int grid, bool refine) {
+  const double lo = std::log(10.0 / rate_hz);
   const double hi = std::max(lo + 1.0, std::log(0.5 * duration_s));
   std::optional<Augmented> best;
   double best_l = lo;
   const auto trial = [&](double l) -> std::optional<Augmented> {
     const std::vector<double> r = relaxColumn(x, rate_hz, std::exp(l));
-    auto a = solveAugmented(base, F, x, use, &r, dp);
+    auto a = solveAugmented(base, F, x, use, &r);
     if (a) {
       a->tau = a->kr != 0.0 ? std::exp(l) : 0.0;
     }
@@ -232,7 +205,7 @@ std::optional<Augmented> fitRelaxation(const MembraneFit& base, const std::vecto
     }
   }
   if (!best) {
-    return solveAugmented(base, F, x, use, nullptr, dp);
+    return solveAugmented(base, F, x, use, nullptr);
   }
   if (refine && grid > 1) {
     const double step = (hi - lo) / (grid - 1);
@@ -267,7 +240,6 @@ std::optional<Augmented> fitRelaxation(const MembraneFit& base, const std::vecto
 void takeExtras(VariantFit& out, const Augmented& a) {
   out.relax_k_uN_per_um = a.kr;
   out.relax_tau_s = a.tau;
-  out.direction_uN = a.dir;
 }
 
 double cycleDuration(const CycleSeries& c) {
@@ -282,13 +254,25 @@ struct OffsetTrial {
   double sse = std::numeric_limits<double>::infinity();
   std::optional<MembraneFit> fit;
   std::vector<double> xs;
-  double kr = 0.0, tau = 0.0, dir = 0.0;
+  double kr = 0.0, tau = 0.0;
 };
 
-OffsetTrial tryOffset(const CycleSeries& c, double A, double alpha, const MembraneFitOptions& o,
-                      bool refine_tau = false) {
+/// x* = x - s max_(t' <= t) x(t'): a membrane whose rest surface sets by s of its largest
+/// indentation (ours, beside (5.2)'s form).
+std::vector<double> setX(const CycleSeries& c, double s) {
+  std::vector<double> xs(c.x_um.size());
+  double peak = 0.0;
+  for (std::size_t i = 0; i < xs.size(); ++i) {
+    peak = std::max(peak, c.x_um[i]);
+    xs[i] = c.x_um[i] - s * peak;
+  }
+  return xs;
+}
+
+OffsetTrial tryX(const CycleSeries& c, std::vector<double> xs, const MembraneFitOptions& o,
+                 bool refine_tau) {
   OffsetTrial t;
-  t.xs = offsetX(c, A, alpha);
+  t.xs = std::move(xs);
   std::vector<bool> use(c.fit.size());
   for (std::size_t i = 0; i < use.size(); ++i) {
     use[i] = c.fit[i] && t.xs[i] > 0.0;
@@ -300,13 +284,12 @@ OffsetTrial tryOffset(const CycleSeries& c, double A, double alpha, const Membra
   MembraneFit f = std::move(*base);
   if (o.relaxation_aware) {
     // A coarse tau grid per (A, alpha); the best point is refined after the search.
-    auto a = fitRelaxation(f, c.force_uN, t.xs, use, c.rate_hz, cycleDuration(c), true,
+    auto a = fitRelaxation(f, c.force_uN, t.xs, use, c.rate_hz, cycleDuration(c),
                            refine_tau ? 10 : 6, refine_tau);
     if (a) {
       f = std::move(a->fit);
       t.kr = a->kr;
       t.tau = a->tau;
-      t.dir = a->dir;
     }
   }
   double sse = 0.0;
@@ -319,6 +302,11 @@ OffsetTrial tryOffset(const CycleSeries& c, double A, double alpha, const Membra
   t.sse = sse;
   t.fit = std::move(f);
   return t;
+}
+
+OffsetTrial tryOffset(const CycleSeries& c, double A, double alpha, const MembraneFitOptions& o,
+                      bool refine_tau = false) {
+  return tryX(c, offsetX(c, A, alpha), o, refine_tau);
 }
 
 }  // namespace
@@ -396,8 +384,8 @@ Expected<VariantFit> fitMembraneVariant(const CycleSeries& c, MembraneVariant va
         return f.error();
       }
       if (o.relaxation_aware) {
-        if (auto a = fitRelaxation(*f, c.force_uN, c.x_um, c.fit, c.rate_hz, cycleDuration(c), true,
-                                   10, true)) {
+        if (auto a = fitRelaxation(*f, c.force_uN, c.x_um, c.fit, c.rate_hz, cycleDuration(c), 10,
+                                   true)) {
           takeExtras(out, *a);
           *f = std::move(a->fit);
         }
@@ -417,8 +405,8 @@ Expected<VariantFit> fitMembraneVariant(const CycleSeries& c, MembraneVariant va
       }
       std::vector<double> relax(n, 0.0);
       if (o.relaxation_aware) {
-        if (auto a = fitRelaxation(*f, c.force_uN, c.x_um, use, c.rate_hz, cycleDuration(c), false,
-                                   10, true)) {
+        if (auto a =
+                fitRelaxation(*f, c.force_uN, c.x_um, use, c.rate_hz, cycleDuration(c), 10, true)) {
           takeExtras(out, *a);
           *f = std::move(a->fit);
           if (out.relax_tau_s > 0.0) {
@@ -449,8 +437,8 @@ Expected<VariantFit> fitMembraneVariant(const CycleSeries& c, MembraneVariant va
       }
       std::vector<double> relax(n, 0.0);
       if (o.relaxation_aware) {
-        if (auto a = fitRelaxation(*f, c.force_uN, c.x_um, use, c.rate_hz, cycleDuration(c), false,
-                                   10, true)) {
+        if (auto a =
+                fitRelaxation(*f, c.force_uN, c.x_um, use, c.rate_hz, cycleDuration(c), 10, true)) {
           takeExtras(out, *a);
           *f = std::move(a->fit);
           if (out.relax_tau_s > 0.0) {
@@ -506,17 +494,21 @@ Expected<VariantFit> fitMembraneVariant(const CycleSeries& c, MembraneVariant va
       if (!(xmax > 0.0) || !(tmax > 0.0)) {
         return bad("offset variant: the cycle has no indentation or no duration");
       }
+      // (A, alpha) searched on (4.40) alone: the relaxation, an exponential in time too, would
+      // trade with them; ours adds it at the best point.
+      MembraneFitOptions plain = o;
+      plain.relaxation_aware = false;
       // A in [0, xmax / 2], alpha from a tenth of the cycle's rate to 100 per cycle (log grid).
       const double a_hi = 0.5 * xmax;
       const double lr_lo = std::log(0.1 / tmax), lr_hi = std::log(100.0 / tmax);
       constexpr int kGrid = 12;
       double best_a = 0.0, best_lr = lr_lo;
-      OffsetTrial best = tryOffset(c, 0.0, std::exp(lr_lo), o);
+      OffsetTrial best = tryOffset(c, 0.0, std::exp(lr_lo), plain);
       for (int i = 1; i <= kGrid; ++i) {
         for (int j = 0; j <= kGrid; ++j) {
           const double A = a_hi * i / kGrid;
           const double lr = lr_lo + (lr_hi - lr_lo) * j / kGrid;
-          OffsetTrial t = tryOffset(c, A, std::exp(lr), o);
+          OffsetTrial t = tryOffset(c, A, std::exp(lr), plain);
           if (t.sse < best.sse) {
             best = std::move(t);
             best_a = A;
@@ -536,7 +528,7 @@ Expected<VariantFit> fitMembraneVariant(const CycleSeries& c, MembraneVariant va
             if ((i == 0 && j == 0) || A < 0.0) {
               continue;
             }
-            OffsetTrial t = tryOffset(c, A, std::exp(cl + j * dl), o);
+            OffsetTrial t = tryOffset(c, A, std::exp(cl + j * dl), plain);
             if (t.sse < best.sse) {
               best = std::move(t);
               best_a = A;
@@ -556,27 +548,65 @@ Expected<VariantFit> fitMembraneVariant(const CycleSeries& c, MembraneVariant va
         if (t.fit && t.sse <= best.sse) {
           best = std::move(t);
         }
+        // A set that follows the largest indentation, x* = x - s max x (a membrane that does not
+        // recover by itself), against (5.2)'s growth in time: s on a grid of 0.025 to 0.5, then
+        // golden-section refinement; the form with the smaller residual is kept.
+        double best_s = 0.0;
+        OffsetTrial sbest;
+        for (int i = 1; i <= 20; ++i) {
+          OffsetTrial ts = tryX(c, setX(c, 0.025 * i), o, false);
+          if (ts.sse < sbest.sse) {
+            sbest = std::move(ts);
+            best_s = 0.025 * i;
+          }
+        }
+        if (sbest.fit) {
+          double a = std::max(0.0, best_s - 0.025), b = best_s + 0.025;
+          const double gr = 0.5 * (std::sqrt(5.0) - 1.0);
+          for (int it = 0; it < 12; ++it) {
+            const double c1 = b - gr * (b - a), c2 = a + gr * (b - a);
+            const OffsetTrial t1 = tryX(c, setX(c, c1), o, false);
+            const OffsetTrial t2 = tryX(c, setX(c, c2), o, false);
+            if (t1.sse < t2.sse) {
+              b = c2;
+            } else {
+              a = c1;
+            }
+          }
+          OffsetTrial tr = tryX(c, setX(c, 0.5 * (a + b)), o, true);
+          if (tr.fit && tr.sse < sbest.sse) {
+            sbest = std::move(tr);
+            best_s = 0.5 * (a + b);
+          }
+        }
+        if (sbest.fit && sbest.sse < best.sse) {
+          best = std::move(sbest);
+          out.set_fraction = best_s;
+          best_a = 0.0;
+          out.notes.push_back("x* = x - s max x with s = " + formatNumber(best_s) +
+                              " (a set that follows the largest indentation)");
+        }
         out.relax_k_uN_per_um = best.kr;
         out.relax_tau_s = best.tau;
-        out.direction_uN = best.dir;
       }
       takeFit(out, *best.fit);
-      out.offset_um = best_a;
+      out.offset_um = out.set_fraction > 0.0 ? out.set_fraction * xmax : best_a;
       out.offset_rate_per_s = best_a > 0.0 ? std::exp(best_lr) : 0.0;
       out.x_model_um = best.xs;
       for (std::size_t i = 0; i < n; ++i) {
         out.predicted_uN[i] = best.xs[i] > 0.0 ? best.fit->predicted_uN[i] : 0.0;
       }
-      out.notes.push_back("x* = x - A (1 - exp(-alpha t)) with A = " + formatNumber(best_a) +
-                          " um, alpha = " + formatNumber(out.offset_rate_per_s) + " 1/s (5.2)");
+      if (out.set_fraction == 0.0) {
+        out.notes.push_back("x* = x - A (1 - exp(-alpha t)) with A = " + formatNumber(best_a) +
+                            " um, alpha = " + formatNumber(out.offset_rate_per_s) + " 1/s (5.2)");
+      }
       out.fit = std::move(*best.fit);
       break;
     }
   }
   if (o.relaxation_aware) {
     out.notes.push_back("relaxation kr = " + formatNumber(out.relax_k_uN_per_um) +
-                        " uN/um, tau = " + formatNumber(out.relax_tau_s) + " s; direction term " +
-                        formatNumber(out.direction_uN) + " uN");
+                        " uN/um, tau = " + formatNumber(out.relax_tau_s) + " s");
   }
   out.force_error_pct = forceErrorPct(c.force_uN, out.predicted_uN, c.scored);
   double se = 0.0;

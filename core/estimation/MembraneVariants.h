@@ -13,6 +13,8 @@
 //            (A, alpha) minimise the fit's residual (variable projection: the model is linear in
 //            theta for fixed (A, alpha); a log grid, then local refinement), so the variant needs
 //            no outside measurement. A = 0 is in the grid: without an offset it reduces to full.
+//            Ours (relaxation_aware) also tries a set that follows the largest indentation,
+//            x* = x - s max x, and keeps the form with the smaller residual.
 //
 // force_error_pct, as 5.2.3 reports it ("the error ... is 10.72 percent of the measured one"):
 // 100 rms(F - F_hat) / rms(F) over the scored samples (the cycle in contact, every variant on the
@@ -20,12 +22,13 @@
 //
 // Ours, relaxation-aware (MembraneFitOptions::relaxation_aware, on by default): a real membrane
 // is not (4.40). Beside m, b, k1, k2 the least squares fit a relaxing (Maxwell) branch kr R_tau,
-// linear in kr for a given tau, tau chosen by the residual (a log grid over 5 samples to half the
-// cycle, then golden-section refinement), and, where the fit spans both directions (full, offset),
-// a force that changes sign with the motion, c tanh(x' / v0) (a force sensor's hysteresis, or
-// friction). The reconstruction keeps both terms on either phase (b = 0 on the unloading of split
-// and loading is about b only). A term whose column is (nearly) a combination of the others is
-// dropped. The reported m, b, k1, k2 are then the membrane's own, not soaked with relaxation.
+// linear in kr for a given tau, tau chosen by the residual (a log grid over 10 samples to half the
+// cycle, then golden-section refinement); the branch enters only when its column keeps 1 % of its
+// energy apart from the (4.40) columns (a short tau is a damping, a long one a stiffness). The
+// reconstruction keeps it on either phase (b = 0 on the unloading of split and loading is about b
+// only). The reported m, b, k1, k2 are then the membrane's own, not soaked with relaxation. A
+// force sensor's hysteresis that flips with the direction is, at the thesis's constant speed in
+// and out, exactly a damping (w sign(x') = (w / v) x'): it goes into b, for every method.
 //
 // Derivatives are the Savitzky-Golay ones of fitMembrane (MembraneModel.h), never raw differences.
 // Thread: pure functions.
@@ -72,12 +75,14 @@ struct VariantFit {
   int fit_samples = 0;
   double offset_um = 0.0;          ///< A of (5.2) (offset variant)
   double offset_rate_per_s = 0.0;  ///< alpha of (5.2)
-  /// The terms beside (4.40) (MembraneFitOptions::relaxation_aware): F_hat adds kr R_tau(t) +
-  /// c tanh(x' / v0), R_tau(t) = sum over past samples of e^(-(t - s) / tau) dx(s) (a Maxwell
-  /// branch: spring kr, time constant tau), v0 a tenth of the largest |x'|. 0 when not fitted.
+  /// Ours' offset variant also tries x* = x - s max x (a set following the largest indentation)
+  /// and keeps it when its residual is smaller: s here (offset_um is then s max x), 0 otherwise.
+  double set_fraction = 0.0;
+  /// The relaxing branch beside (4.40) (MembraneFitOptions::relaxation_aware): F_hat adds
+  /// kr R_tau(t), dR/dt = x' - R / tau (a Maxwell branch: spring kr, time constant tau). 0 when not
+  /// fitted or not separable.
   double relax_k_uN_per_um = 0.0;
   double relax_tau_s = 0.0;
-  double direction_uN = 0.0;
 };
 
 /// Refuses mismatched series, a non-positive rate, no scored sample, a split or loading cycle

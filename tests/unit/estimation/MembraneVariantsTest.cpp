@@ -107,14 +107,14 @@ TEST(MembraneVariants, OffsetRecoversTheMembranesDriftAndTheParameters) {
   EXPECT_LT(f->force_error_pct, 0.05);
 }
 
-// Ours on a membrane that is not (4.40): a standard linear solid's relaxing branch (kr, tau) and a
-// sensor whose reading lags by w against the direction of motion. The branch's force for the
+// Ours on a membrane that is not (4.40): a standard linear solid's relaxing branch (kr, tau). The
+// branch's force for the
 // trapezoid is exact (q' = kr x' - q / tau, x piecewise linear); the fit finds tau by search, so
 // tau, kr and the parameters are exact to the search's resolution (a golden section to 0.2 % in
 // tau). The thesis's (4.40) alone cannot fit it.
-TEST(MembraneVariants, OursFitsARelaxingMembraneAndADirectionalSensorError) {
+TEST(MembraneVariants, OursFitsARelaxingMembrane) {
   CycleSeries c = cycle(true);
-  const double kr = 0.3, tau = 4.0, w = 2.0;
+  const double kr = 0.3, tau = 4.0;
   const double tr = kLoadS;
   const double q_rev = kr * tau * kSpeed * (1.0 - std::exp(-tr / tau));
   for (std::size_t i = 0; i < c.t_s.size(); ++i) {
@@ -122,16 +122,14 @@ TEST(MembraneVariants, OursFitsARelaxingMembraneAndADirectionalSensorError) {
     const double q = t <= tr ? kr * tau * kSpeed * (1.0 - std::exp(-t / tau))
                              : q_rev * std::exp(-(t - tr) / tau) -
                                    kr * tau * kSpeed * (1.0 - std::exp(-(t - tr) / tau));
-    const double dir = t < tr ? 1.0 : (t > tr ? -1.0 : 0.0);
     if (c.x_um[i] > 0.0) {
-      c.force_uN[i] += q - w * dir;
+      c.force_uN[i] += q;
     }
   }
   auto f = fitMembraneVariant(c, MembraneVariant::Full);
   ASSERT_TRUE(f) << f.error().toString();
   EXPECT_NEAR(f->relax_tau_s, tau, 0.01 * tau);
   EXPECT_NEAR(f->relax_k_uN_per_um, kr, 0.01 * kr);
-  EXPECT_NEAR(f->direction_uN, -w, 0.01 * w);
   expectTruth(*f, 0.01);
   EXPECT_LT(f->force_error_pct, 0.01);
   MembraneFitOptions thesis;
@@ -140,8 +138,8 @@ TEST(MembraneVariants, OursFitsARelaxingMembraneAndADirectionalSensorError) {
   ASSERT_TRUE(g) << g.error().toString();
   EXPECT_EQ(g->relax_k_uN_per_um, 0.0);
   EXPECT_GT(g->force_error_pct, 10.0 * f->force_error_pct);
-  // The relaxation soaks into b when it is not fitted (b + about kr tau, less w / v).
-  EXPECT_GT(g->params.b_uN_s_per_um, kTruth.b_uN_s_per_um + 0.2 * kr * tau);
+  // The relaxation soaks into b when it is not fitted: b + about kr tau.
+  EXPECT_GT(g->params.b_uN_s_per_um, kTruth.b_uN_s_per_um + 0.3 * kr * tau);
 }
 
 // On (4.40) itself the extra terms are fitted as zero.
@@ -149,7 +147,6 @@ TEST(MembraneVariants, OursFindsNoRelaxationWhereThereIsNone) {
   auto f = fitMembraneVariant(cycle(true), MembraneVariant::Full);
   ASSERT_TRUE(f) << f.error().toString();
   EXPECT_NEAR(f->relax_k_uN_per_um, 0.0, 1e-6);
-  EXPECT_NEAR(f->direction_uN, 0.0, 1e-6);
 }
 
 TEST(MembraneVariants, BadInputIsRefusedWithTheProblemNamed) {
