@@ -91,10 +91,11 @@ CompressionPanel::CompressionPanel(EngineBridge* bridge, QString record_dir, QWi
   m_variant->setToolTip(tr("Which fit of thesis 5.2.3 the membrane model (4.40) is fitted by"));
   m_align = new QCheckBox(tr("align with the embryo's centre first"), body);
   m_align->setObjectName(QStringLiteral("compress_align"));
-  // Off by default: on the shipped embryo workstation the window's alignment does not yet find
-  // the chorion's ring in the fine view (issue 13), and pressing from where the operator put the
-  // probe is what the panel did before.
-  m_align->setChecked(false);
+  // On by default (issue 13: Start aligns, then compresses). It failed in the window on the shipped
+  // embryo workstation ("the ring's points (0) do not make a circle") because that workstation was
+  // focused on the glass, 665 um below the chorion's equator, where the 2 um ring is blurred away;
+  // embryo.sim.json now focuses at the equator, as the panel's vision test always did.
+  m_align->setChecked(true);
   m_align->setToolTip(
       tr("Find the chorion in the top and side views and move the probe onto the line "
          "through the embryo's centre along its axis before pressing"));

@@ -36,8 +36,12 @@ namespace umanip {
 namespace {
 
 nlohmann::json defaultConfig() {
-  // The default workstation config, through the CLI's loader (the simulated one).
-  return nlohmann::json::object();
+  // The default workstation config (the simulated one), with a probe force sensor free of its own
+  // nonlinearity and hysteresis: with fastOptions' (4.40) embryo, these tests recover known
+  // parameters within the sensor's noise. The default sensor and embryo: the shipped
+  // workstation's test below.
+  return {{"sim",
+           {{"force", {{"probe", {{"nonlinearity_fs", 0.0}, {"hysteresis_fs", 0.0}}}}}}}};
 }
 
 EmbryoRigOptions fastOptions() {
@@ -256,9 +260,22 @@ TEST(EmbryoSim, TheShippedEmbryoWorkstationLoadsAndCompresses) {
       testing::runCliCapture({"run", "embryo-compress", "--config", file, "--seed", "8", "--set",
                               "speed_um_s=20", "--set", "max_force_uN=600", "--set", "gap_um=10"});
   ASSERT_EQ(r.code, 0) << r.err;
-  EXPECT_NEAR(r.json["metrics"]["k1_uN_per_um"].get<double>(), e.k1_uN_per_um,
-              0.01 * e.k1_uN_per_um)
-      << r.out;
+  // Its embryo is not (4.40) (issue 11 item 4): relaxation, a permanent set and a Hertz onset, all
+  // on, and the sensor's own error. So the full fit's k1 is not the spec's: the set lowers the
+  // loading's stiffness by set_fraction and shifts the unloading by set_fraction of the peak,
+  // which pulls k1 down by about twice set_fraction (-23 % measured at 5 um/s; bound 3 times).
+  // The (4.40) reconstruction carries a model error: ours, relaxation-aware, below the thesis's
+  // method on the same cycle.
+  const auto& gt = r.json["ground_truth"];
+  EXPECT_GT(gt["relax_k_uN_per_um"].get<double>(), 0.0);
+  EXPECT_GT(gt["set_fraction"].get<double>(), 0.0);
+  EXPECT_GT(gt["chorion_modulus_MPa"].get<double>(), 0.0);
+  const auto& m = r.json["metrics"];
+  EXPECT_LT(m["force_error_pct"].get<double>(), m["thesis_force_error_pct"].get<double>()) << r.out;
+  EXPECT_GT(m["thesis_force_error_pct"].get<double>(), 0.5) << "the plant is not (4.40)";
+  const double k1 = m["k1_uN_per_um"].get<double>();
+  EXPECT_LT(k1, e.k1_uN_per_um) << r.out;
+  EXPECT_GT(k1, (1.0 - 3.0 * e.set_fraction) * e.k1_uN_per_um) << r.out;
 }
 
 }  // namespace
