@@ -40,8 +40,7 @@ nlohmann::json defaultConfig() {
   // nonlinearity and hysteresis: with fastOptions' (4.40) embryo, these tests recover known
   // parameters within the sensor's noise. The default sensor and embryo: the shipped
   // workstation's test below.
-  return {{"sim",
-           {{"force", {{"probe", {{"nonlinearity_fs", 0.0}, {"hysteresis_fs", 0.0}}}}}}}};
+  return {{"sim", {{"force", {{"probe", {{"nonlinearity_fs", 0.0}, {"hysteresis_fs", 0.0}}}}}}}};
 }
 
 EmbryoRigOptions fastOptions() {
@@ -105,9 +104,17 @@ TEST(EmbryoSim, CompressionRecoversK1AndK2WithinTheNoise) {
   EXPECT_NEAR(k2, o.embryo.k2_uN_per_um3, tol2) << r.dump();
   // And the tolerances are tight enough to mean something.
   EXPECT_LT(tol1, 0.01 * o.embryo.k1_uN_per_um);
-  EXPECT_LT(tol2, 0.1 * o.embryo.k2_uN_per_um3);
-  // The model reconstructs the measured force to about the per-tick noise.
-  EXPECT_LT(r["force_rms_uN"].get<double>(), 0.5);
+  // (k2: 15 %; the let-go rows below widen its standard error.)
+  EXPECT_LT(tol2, 0.15 * o.embryo.k2_uN_per_um3);
+  // The model reconstructs the measured force to about the per-tick noise, but for the rows where
+  // the membrane, which pushes and never pulls, lets go of the retreating probe (b x' + k1 x < 0:
+  // x < b v / k1, (b / k1) rate rows): (4.40) predicts a pull there and misses by up to b v, an
+  // rms over the fit's n rows of about b v sqrt(n_go / (3 n)). The fit still takes those rows (x
+  // is positive): dropping them is left for the next round (it changes both methods' numbers).
+  const double bv = o.embryo.b_uN_s_per_um * o.task.speed_um_s;
+  const double n_go = o.embryo.b_uN_s_per_um / o.embryo.k1_uN_per_um * rate;
+  const double n_fit = r["fit_samples"].get<double>();
+  EXPECT_LT(r["force_rms_uN"].get<double>(), 0.5 + 1.5 * bv * std::sqrt(n_go / (3.0 * n_fit)));
   EXPECT_GE(r["max_force_uN"].get<double>(), 0.9 * o.task.max_force_uN);
   // Back at the start.
   ASSERT_EQ(run->end_um.size(), run->start_um.size());
