@@ -35,7 +35,15 @@ TEST(CompressionPanel, ACompressionFromThePanelPlotsItsSamplesAndShowsTheParamet
   o.only_tick_camera = true;
   o.find_probe_tip = false;  // the compression uses the force sensor and the encoders
   // The tick camera only paces the engine here: a small frame keeps the test fast.
-  o.config_patch = {{"sim", {{"cameras", {{"fine", {{"width", 160}, {"height", 120}}}}}}}};
+  // The embryo is (4.40) itself and the sensor ideal here (the shipped embryo is not: issue 11
+  // item 4), so the fit the panel shows has a known k1.
+  o.config_patch = {
+      {"sim",
+       {{"cameras", {{"fine", {{"width", 160}, {"height", 120}}}}},
+        {"scene",
+         {{"embryo",
+           {{"relax_k_uN_per_um", 0.0}, {"set_fraction", 0.0}, {"chorion_modulus_MPa", 0.0}}}}},
+        {"force", {{"probe", {{"nonlinearity_fs", 0.0}, {"hysteresis_fs", 0.0}}}}}}}};
   auto b = openSimBench(*config, 11, o);
   ASSERT_TRUE(b) << b.status().toString();
   SimBench rig = std::move(*b);
