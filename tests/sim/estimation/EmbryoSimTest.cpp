@@ -36,13 +36,18 @@ namespace umanip {
 namespace {
 
 nlohmann::json defaultConfig() {
-  // The default workstation config, through the CLI's loader (the simulated one).
-  return nlohmann::json::object();
+  // The default workstation config (the simulated one), with a probe force sensor free of its own
+  // nonlinearity and hysteresis: with fastOptions' (4.40) embryo, these tests recover known
+  // parameters within the sensor's noise. The default sensor and embryo: the shipped
+  // workstation's test below.
+  return {{"sim", {{"force", {{"probe", {{"nonlinearity_fs", 0.0}, {"hysteresis_fs", 0.0}}}}}}}};
 }
 
 EmbryoRigOptions fastOptions() {
   EmbryoRigOptions o;
-  o.embryo = sim::EmbryoSpec{};  // the simulator's default truth: k1 5.9, k2 4e-5, b 1.2, m 0
+  // (4.40) itself (k1 5.9, k2 4e-5, b 1.2, m 0; no relaxation, set or Hertz onset): these tests
+  // recover known parameters; the default embryo, which is not (4.40), has its own test.
+  o.embryo = sim::EmbryoSpec::modelOnly();
   o.gap_um = 10.0;
   o.task.speed_um_s = 20.0;
   o.task.max_force_uN = 600.0;
@@ -99,9 +104,17 @@ TEST(EmbryoSim, CompressionRecoversK1AndK2WithinTheNoise) {
   EXPECT_NEAR(k2, o.embryo.k2_uN_per_um3, tol2) << r.dump();
   // And the tolerances are tight enough to mean something.
   EXPECT_LT(tol1, 0.01 * o.embryo.k1_uN_per_um);
-  EXPECT_LT(tol2, 0.1 * o.embryo.k2_uN_per_um3);
-  // The model reconstructs the measured force to about the per-tick noise.
-  EXPECT_LT(r["force_rms_uN"].get<double>(), 0.5);
+  // (k2: 15 %; the let-go rows below widen its standard error.)
+  EXPECT_LT(tol2, 0.15 * o.embryo.k2_uN_per_um3);
+  // The model reconstructs the measured force to about the per-tick noise, but for the rows where
+  // the membrane, which pushes and never pulls, lets go of the retreating probe (b x' + k1 x < 0:
+  // x < b v / k1, (b / k1) rate rows): (4.40) predicts a pull there and misses by up to b v, an
+  // rms over the fit's n rows of about b v sqrt(n_go / (3 n)). The fit still takes those rows (x
+  // is positive): dropping them is left for the next round (it changes both methods' numbers).
+  const double bv = o.embryo.b_uN_s_per_um * o.task.speed_um_s;
+  const double n_go = o.embryo.b_uN_s_per_um / o.embryo.k1_uN_per_um * rate;
+  const double n_fit = r["fit_samples"].get<double>();
+  EXPECT_LT(r["force_rms_uN"].get<double>(), 0.5 + 1.5 * bv * std::sqrt(n_go / (3.0 * n_fit)));
   EXPECT_GE(r["max_force_uN"].get<double>(), 0.9 * o.task.max_force_uN);
   // Back at the start.
   ASSERT_EQ(run->end_um.size(), run->start_um.size());
@@ -155,6 +168,9 @@ TEST(EmbryoSim, TheExperimentBuildsItsEmbryoFromTheConfig) {
                                            {{"scene",
                                              {{"embryo",
                                                {{"k1_uN_per_um", 8.0},
+                                                {"relax_k_uN_per_um", 0.0},
+                                                {"set_fraction", 0.0},
+                                                {"chorion_modulus_MPa", 0.0},
                                                 {"gripper_penetration", penetration},
                                                 {"penetration_rate_per_s", 0.5}}}}}}}}
                                .dump();
@@ -251,9 +267,22 @@ TEST(EmbryoSim, TheShippedEmbryoWorkstationLoadsAndCompresses) {
       testing::runCliCapture({"run", "embryo-compress", "--config", file, "--seed", "8", "--set",
                               "speed_um_s=20", "--set", "max_force_uN=600", "--set", "gap_um=10"});
   ASSERT_EQ(r.code, 0) << r.err;
-  EXPECT_NEAR(r.json["metrics"]["k1_uN_per_um"].get<double>(), e.k1_uN_per_um,
-              0.01 * e.k1_uN_per_um)
-      << r.out;
+  // Its embryo is not (4.40) (issue 11 item 4): relaxation, a permanent set and a Hertz onset, all
+  // on, and the sensor's own error. So the full fit's k1 is not the spec's: the set lowers the
+  // loading's stiffness by set_fraction and shifts the unloading by set_fraction of the peak,
+  // which pulls k1 down by about twice set_fraction (-23 % measured at 5 um/s; bound 3 times).
+  // The (4.40) reconstruction carries a model error: ours, relaxation-aware, below the thesis's
+  // method on the same cycle.
+  const auto& gt = r.json["ground_truth"];
+  EXPECT_GT(gt["relax_k_uN_per_um"].get<double>(), 0.0);
+  EXPECT_GT(gt["set_fraction"].get<double>(), 0.0);
+  EXPECT_GT(gt["chorion_modulus_MPa"].get<double>(), 0.0);
+  const auto& m = r.json["metrics"];
+  EXPECT_LT(m["force_error_pct"].get<double>(), m["thesis_force_error_pct"].get<double>()) << r.out;
+  EXPECT_GT(m["thesis_force_error_pct"].get<double>(), 0.5) << "the plant is not (4.40)";
+  const double k1 = m["k1_uN_per_um"].get<double>();
+  EXPECT_LT(k1, e.k1_uN_per_um) << r.out;
+  EXPECT_GT(k1, (1.0 - 3.0 * e.set_fraction) * e.k1_uN_per_um) << r.out;
 }
 
 }  // namespace
