@@ -86,7 +86,7 @@ umanip_add_gtest(test_perception
   SOURCES unit/perception/ProbeSearchTest.cpp unit/perception/ProbeTipPipelineTest.cpp
           unit/perception/SphereMapTest.cpp unit/perception/GripperPipelineTest.cpp
           unit/perception/SideTipPipelineTest.cpp unit/perception/CompositePerceptionTest.cpp
-          unit/perception/EncoderFusionTest.cpp
+          unit/perception/EncoderFusionTest.cpp unit/perception/StageHistoryTest.cpp
   LIBS umanip_perception LABELS unit)
 
 umanip_add_gtest(test_perception_sim

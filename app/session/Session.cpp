@@ -33,10 +33,9 @@ struct SessionSettings {
   double force_stop_fraction = 0.8;
   double retract_um = 20.0;
   double braking_margin = 0.95;  ///< the predictive law plans its braking at this of the rated
-  /// lockstep: tick on the tick camera's frame arrival. Off by default: embryo-compress's membrane
-  /// fit finds no usable sample with it on (issue 11, not yet understood); servo-step, servo-track
-  /// and their tests pass either way.
-  bool tick_on_frame = false;
+  /// lockstep: tick on the tick camera's frame arrival, as on a bench whose loop waits on its
+  /// camera (issue 11); false: a grid one period apart from the first tick.
+  bool tick_on_frame = true;
   double tick_phase_s = 0.0;  ///< lockstep: after the arrival (the bench's transfer delay)
   /// Online recalibration of the probe camera's Jacobian through a zoom change
   /// (OnlineRecalibration.h), when that camera follows the zoom.

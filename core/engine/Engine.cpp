@@ -240,7 +240,13 @@ Timestamp Engine::nextLockstepTick(Timestamp t) const {
         next += period;
       }
       // With a phase, the frame that arrived last (one period earlier) may still tick after t.
-      if (next - period > t) {
+      // Not within a microsecond of t: the arrivals are whole nanoseconds of a 33 333 333.3 ns
+      // period, so every third one is 1 ns off the period's grid, and that frame (already ticked
+      // on at t) ticked again 1 ns later; the duplicate tick saw no new force sample and its
+      // encoder record, 1 ns from the last, blew up the history's quadratic interpolation
+      // (embryo-compress's indentation of 54 mm).
+      constexpr Duration kRounding = std::chrono::microseconds(1);
+      if (next - period > t + kRounding) {
         next -= period;
       }
       return next;

@@ -208,6 +208,13 @@ EncoderFusion::Estimate EncoderFusion::update(const std::optional<std::vector<do
       }
     }
   }
+  if (stage_um && m_params.learn_backlash &&
+      m_slide.size() == static_cast<Eigen::Index>(stage_um->size())) {
+    for (Eigen::Index i = 0; i < m_slide.size(); ++i) {
+      e.play_um.push_back(m_b(i));
+      e.slide_offset_um.push_back(m_slide(i) - (*stage_um)[static_cast<std::size_t>(i)]);
+    }
+  }
   if (m_offset && jp) {
     e.valid = true;
     e.fused = true;

@@ -60,6 +60,12 @@ class EncoderFusion {
     Eigen::Vector2d position_px = Eigen::Vector2d::Zero();
     bool fused = false;     ///< c + J p (else: the raw detection)
     bool rejected = false;  ///< this frame's detection was an outlier
+    /// The play model at this frame, per stage axis (empty without encoders or learn_backlash):
+    /// the play learnt (um) and where the slide sits in it, slide - encoder (um, in
+    /// [-play/2, +play/2]: -play/2 pressed while moving up). A task that commands the stage uses
+    /// them to take the play up at a reversal (ServoTask) and to predict the tool.
+    std::vector<double> play_um;
+    std::vector<double> slide_offset_um;
   };
   /// One frame: the encoders at its exposure (nullopt: unknown) and the raw detection in it
   /// (nullopt: none).

@@ -205,6 +205,8 @@ void GripperPipeline::perceive(const PerceptionInput& in, PerceptionOutput& out)
       if (e.valid) {
         st.position = {e.position_px.x(), e.position_px.y()};
       }
+      st.play_um = e.play_um;
+      st.slide_offset_um = e.slide_offset_um;
       m_last = st;
     }
   }

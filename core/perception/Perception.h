@@ -60,6 +60,11 @@ struct FeatureState {
   /// depends on a Jacobian.
   bool detected = false;
   PointPx measured;
+  /// The encoder fusion's play model of the stage the feature rides on (EncoderFusion::Estimate),
+  /// per axis at the frame's exposure: the play learnt (um) and slide - encoder (um). Empty when
+  /// the pipeline has none.
+  std::vector<double> play_um;
+  std::vector<double> slide_offset_um;
 };
 
 /// Encoder positions of every stage over the last ticks, to look up where a stage was when a
@@ -80,6 +85,12 @@ class StageHistory {
   std::size_t m_capacity;
   std::map<std::string, std::deque<Entry>> m_entries;
 };
+
+/// The feature's slide - encoder (um per axis; FeatureState::slide_offset_um, at its frame)
+/// carried to the stage's newest encoders through the play (FeatureState::play_um): a slide stays
+/// where it is while its encoder moves inside the play. nullopt without a play model or encoders.
+std::optional<std::vector<double>> slideOffsetNow(const FeatureState& f, const StageHistory& h,
+                                                  const std::string& stage);
 
 /// Image-to-stage Jacobians (px per um) by (camera, stage), from calibration.
 using JacobianKey = std::pair<std::string, std::string>;

@@ -150,6 +150,8 @@ void ProbeTipPipeline::perceive(const PerceptionInput& in, PerceptionOutput& out
       if (e.valid) {
         st.position = {e.position_px.x(), e.position_px.y()};
       }
+      st.play_um = e.play_um;
+      st.slide_offset_um = e.slide_offset_um;
       m_last = st;
       if (f) {
         const cv::Rect& r = f->roi;

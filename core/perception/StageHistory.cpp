@@ -1,4 +1,6 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
+#include <algorithm>
+
 #include "core/perception/Perception.h"
 
 namespace umanip {
@@ -48,6 +50,14 @@ std::optional<std::vector<double>> StageHistory::positionAt(const std::string& s
   } else if (after) {
     a = i - 1, b = i, c = i + 1;
   }
+  // Records much closer together than their span (two ticks a few ns apart) make the parabola's
+  // weights huge and turn the encoders' noise into millimetres: linear between the two around t.
+  if (a != b) {
+    const double gap = std::min(toSeconds(q[b].t - q[a].t), toSeconds(q[c].t - q[b].t));
+    if (gap < 1e-3 * toSeconds(q[c].t - q[a].t)) {
+      a = b = c = i;
+    }
+  }
   std::vector<double> p = q[i - 1].p;
   if (a == b) {  // two records
     const double f = toSeconds(t - q[i - 1].t) / toSeconds(q[i].t - q[i - 1].t);
@@ -67,6 +77,24 @@ std::optional<std::vector<double>> StageHistory::positionAt(const std::string& s
     }
   }
   return p;
+}
+
+std::optional<std::vector<double>> slideOffsetNow(const FeatureState& f, const StageHistory& h,
+                                                  const std::string& stage) {
+  if (f.play_um.empty() || f.play_um.size() != f.slide_offset_um.size()) {
+    return std::nullopt;
+  }
+  auto now = h.latest(stage);
+  auto then = h.positionAt(stage, fromSeconds(f.frame_t_s));
+  if (!now || !then || now->size() < f.play_um.size() || then->size() < f.play_um.size()) {
+    return std::nullopt;
+  }
+  std::vector<double> off(f.play_um.size());
+  for (std::size_t i = 0; i < off.size(); ++i) {
+    const double h2 = 0.5 * f.play_um[i];
+    off[i] = std::clamp((*then)[i] + f.slide_offset_um[i] - (*now)[i], -h2, h2);
+  }
+  return off;
 }
 
 }  // namespace umanip

@@ -302,6 +302,9 @@ Status PushTask::anchor(const TaskContext& ctx, const FeatureState& tip,
                         const std::vector<double>& at_um) {
   m_tip0_px = {tip.position.u_px, tip.position.v_px};
   m_p0_um = {at_um[0], at_um[1], at_um[2]};
+  if (tip.slide_offset_um.size() >= 2 && tip.play_um.size() == tip.slide_offset_um.size()) {
+    m_slide_offset0_um = Eigen::Vector2d(tip.slide_offset_um[0], tip.slide_offset_um[1]);
+  }
   auto now = ctx.stages.latest(m_config.stage);
   m_z_push_um = m_config.push_z_um.value_or((*now)[2]);
   const double px_per_um = std::sqrt(std::abs(m_a.determinant()));
@@ -372,6 +375,18 @@ Status PushTask::anchor(const TaskContext& ctx, const FeatureState& tip,
   return {};
 }
 
+Eigen::Vector2d PushTask::playShift(const TaskContext& ctx) const {
+  auto fit = ctx.perception.features.find(m_config.feature);
+  if (!m_slide_offset0_um || fit == ctx.perception.features.end()) {
+    return Eigen::Vector2d::Zero();
+  }
+  const auto off = slideOffsetNow(fit->second, ctx.stages, m_config.stage);
+  if (!off || off->size() < 2) {
+    return Eigen::Vector2d::Zero();
+  }
+  return Eigen::Vector2d((*off)[0], (*off)[1]) - *m_slide_offset0_um;
+}
+
 TaskStep PushTask::step(const TaskContext& ctx) {
   TaskStep out;
   const std::vector<double> zero(3, 0.0);
@@ -401,7 +416,10 @@ TaskStep PushTask::step(const TaskContext& ctx) {
     out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, zero});
     return out;
   }
-  const Eigen::Vector3d p((*pos)[0], (*pos)[1], (*pos)[2]);
+  // The probe in the anchor's mapping: the encoders, and the slides' play since the anchor (the
+  // push ends, its line and the back-off are where the probe is, not its motors).
+  Eigen::Vector3d p((*pos)[0], (*pos)[1], (*pos)[2]);
+  p.head<2>() += playShift(ctx);
   // Where the time goes: this tick counts for the phase it is spent in.
   if (m_phase == Phase::Anchor || m_phase == Phase::Measure) {
     m_time.measure_s += ctx.period_s;

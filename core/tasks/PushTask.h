@@ -124,12 +124,18 @@ class PushTask final : public Task {
   /// With the stage still and a frame exposed since: the mapping, the sphere map and the first
   /// leg (each waypoint checked against the soft limits).
   Status anchor(const TaskContext& ctx, const FeatureState& tip, const std::vector<double>& at_um);
+  /// Backlash (issue 11): the encoders sit on the motors, the probe on the slides. The tip's play
+  /// model (FeatureState::slide_offset_um, learnt by the encoder fusion) says how far each slide
+  /// now sits from where it sat in its play at the anchor: the probe's x-y in the anchor's mapping
+  /// is the encoders plus this. Zero without a play model.
+  Eigen::Vector2d playShift(const TaskContext& ctx) const;
 
   PushTaskConfig m_config;
-  Eigen::Matrix2d m_a;        ///< px per um, stage x-y
-  Eigen::Vector2d m_jz;       ///< px per um of stage z
-  Eigen::Vector2d m_tip0_px;  ///< the tip at start ...
-  Eigen::Vector3d m_p0_um;    ///< ... and the stage there
+  Eigen::Matrix2d m_a;                                ///< px per um, stage x-y
+  Eigen::Vector2d m_jz;                               ///< px per um of stage z
+  Eigen::Vector2d m_tip0_px;                          ///< the tip at start ...
+  Eigen::Vector3d m_p0_um;                            ///< ... and the stage there
+  std::optional<Eigen::Vector2d> m_slide_offset0_um;  ///< ... and its slides in their play (x-y)
   double m_z_push_um = 0.0;
   Eigen::Vector2d m_target_um;
   Eigen::Vector2d m_sphere_um;  ///< the pushed sphere (last measured)

@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 #include "core/tasks/ServoTask.h"
 
+#include <algorithm>
 #include <cmath>
 
 namespace umanip {
@@ -50,12 +51,68 @@ std::optional<Eigen::Vector2d> ServoTask::estimate(const TaskContext& ctx, const
   if (!now || !then) {
     return s;
   }
+  // The tool moves with the slide, not the encoder: through the feature's play model (the slide
+  // at the frame carried to the encoder now; without one the slide follows the encoder).
+  const auto off_now = slideOffsetNow(f, ctx.stages, m_config.stage);
   Eigen::VectorXd dp(j.cols());
   for (Eigen::Index i = 0; i < j.cols(); ++i) {
     const auto k = static_cast<std::size_t>(i);
-    dp(i) = (k < now->size() && k < then->size()) ? (*now)[k] - (*then)[k] : 0.0;
+    if (k >= now->size() || k >= then->size()) {
+      dp(i) = 0.0;
+      continue;
+    }
+    dp(i) = (*now)[k] - (*then)[k];
+    if (off_now && k < off_now->size()) {
+      dp(i) += (*off_now)[k] - f.slide_offset_um[k];
+    }
   }
   return s + j * dp;
+}
+
+Eigen::VectorXd ServoTask::playToTakeUp(const TaskContext& ctx, const FeatureState& f,
+                                        const Eigen::Vector2d& s, const Eigen::Vector2d& target,
+                                        const Eigen::Vector2d& target_next) {
+  const Eigen::Index n = m_jacobian.cols();
+  Eigen::VectorXd take = Eigen::VectorXd::Zero(n);
+  if (m_press.size() != n) {
+    m_press = Eigen::VectorXi::Zero(n);
+  }
+  const auto un = static_cast<std::size_t>(n);
+  if (!m_config.compensate_backlash || !m_law->wantsPrediction() || f.play_um.size() < un ||
+      f.slide_offset_um.size() < un) {
+    return take;
+  }
+  const auto off_now = slideOffsetNow(f, ctx.stages, m_config.stage);
+  if (!off_now || off_now->size() < un) {
+    return take;
+  }
+  const Eigen::MatrixXd jp = pseudoInverse(m_jacobian);
+  const Eigen::VectorXd path = jp * (target_next - target);  // the path's own motion (no noise)
+  const Eigen::VectorXd need = jp * (target_next - s);       // what the tool must move
+  for (Eigen::Index i = 0; i < n; ++i) {
+    const auto k = static_cast<std::size_t>(i);
+    const double b = f.play_um[k];
+    const double px_per_um = m_jacobian.col(i).norm();
+    if (!(b > 0.0) || !(px_per_um > 0.0)) {
+      continue;
+    }
+    const double reverse_um = m_config.backlash_reverse_px / px_per_um;
+    int& side = m_press(i);
+    if (need(i) > reverse_um) {
+      side = 1;
+    } else if (need(i) < -reverse_um) {
+      side = -1;
+    } else if (path(i) != 0.0) {
+      side = path(i) > 0.0 ? 1 : -1;  // the path turns back: take the play up as it does
+    }
+    if (side == 0) {
+      continue;  // not moved yet: the side pressed is not known
+    }
+    // From where the slide sits in the play now to pressed on the side the tool moves, where the
+    // encoder leads it by b/2.
+    take(i) = (*off_now)[k] + side * 0.5 * b;
+  }
+  return take;
 }
 
 Expected<std::vector<PlannedTarget>> ServoTask::start(const TaskContext& ctx) {
@@ -245,6 +302,10 @@ TaskStep ServoTask::servo(const TaskContext& ctx) {
   in.s_px = *s;
   in.s_star_px = target;
   in.s_star_next_px = m_trajectory->positionPx(t + ctx.period_s);
+  // A reversing axis: the encoder must first cross the play before the tool moves; that crossing is
+  // added to the next period's motion (the law's feedforward), so the tool turns with the path.
+  const Eigen::VectorXd take = playToTakeUp(ctx, fit->second, *s, in.s_star_px, in.s_star_next_px);
+  in.s_star_next_px += m_jacobian * take;
   in.jacobian = m_jacobian;
   in.period_s = ctx.period_s;
   // The stage's velocity now: the last command, reached at the stage's rated acceleration when
@@ -301,6 +362,9 @@ TaskStep ServoTask::servo(const TaskContext& ctx) {
     v_abs_max = std::max(v_abs_max, std::abs(cmd[i]));
   }
   out.telemetry["v_max_um_s"] = v_abs_max;
+  for (Eigen::Index i = 0; i < take.size(); ++i) {
+    out.telemetry["play_take_up" + std::to_string(i) + "_um"] = take(i);
+  }
 
   m_travelled.push_back(toPoint(*s));
   if (m_travelled.size() > kTravelledPoints) {

@@ -41,6 +41,13 @@ struct ServoTaskConfig {
   /// locator finds the feature); false, or no locator: refuse the task instead.
   bool bootstrap_if_missing = true;
   JacobianBootstrapConfig bootstrap;
+  /// Backlash (issue 11): the feature's play model (FeatureState::play_um, learnt by the encoder
+  /// fusion) takes the play up at once when an axis reverses, instead of leaving the tool standing
+  /// while the motor crosses it. An axis reverses when the path's own motion along it changes
+  /// sign, or when the motion the tool needs over the next period opposes the side pressed by more
+  /// than reverse_px (so the noise at a fixed target does not make it rock across the play).
+  bool compensate_backlash = true;
+  double backlash_reverse_px = 0.25;
 };
 
 class ServoTask final : public Task {
@@ -60,6 +67,11 @@ class ServoTask final : public Task {
   /// The feature predicted to ctx.now (or as measured, for laws that do not want prediction).
   std::optional<Eigen::Vector2d> estimate(const TaskContext& ctx, const FeatureState& f,
                                           const ImageJacobian& j) const;
+  /// The encoder motion (um per axis) that takes up the play of the axes that reverse now (0 for
+  /// the others): the law adds it to the next period's motion. s: the tool predicted to now.
+  Eigen::VectorXd playToTakeUp(const TaskContext& ctx, const FeatureState& f,
+                               const Eigen::Vector2d& s, const Eigen::Vector2d& target,
+                               const Eigen::Vector2d& target_next);
   /// With the Jacobian known: the law's limits, the trajectory from the feature, the targets the
   /// path will reach.
   Expected<std::vector<PlannedTarget>> begin(const TaskContext& ctx, const ImageJacobian& j);
@@ -80,6 +92,7 @@ class ServoTask final : public Task {
   double m_max_v_um_s = 0.0;
   Eigen::VectorXd m_last_v_um_s;   ///< the last velocity commanded
   Eigen::VectorXd m_model_v_um_s;  ///< the stage's modelled velocity now (the law's v_now)
+  Eigen::VectorXi m_press;         ///< per axis: the side the motor presses the play to (+1, -1, 0)
   std::deque<PointPx> m_travelled;
 };
 

@@ -5,6 +5,7 @@
 // sampling, skipped time). On the old grid the age was anywhere in [1, 2) periods, set by when the
 // run started.
 #include <cmath>
+#include <optional>
 #include <vector>
 
 #include <gtest/gtest.h>
@@ -61,6 +62,27 @@ TEST(LatencySim, TheServoActsOnFramesOneFramePeriodOld) {
     for (double a : ages) {
       EXPECT_GE(a, 1.0 - 1e-6) << "zoom " << zoom;
       EXPECT_LE(a, 1.15) << "zoom " << zoom;
+    }
+  }
+}
+
+TEST(LatencySim, OnTheFramesArrivalEveryTickTakesANewFrame) {
+  // The arrivals are whole nanoseconds of a 33 333 333.3 ns period: every third frame is 1 ns off
+  // the period's grid, which once ticked the same frame twice, 1 ns apart (with no new force
+  // sample and an encoder record 1 ns from the last: embryo-compress's fit failed).
+  for (double phase : {0.0, 0.004}) {
+    auto b = bench({{"tick_on_frame", true}, {"tick_phase_s", phase}});
+    ASSERT_TRUE(b);
+    const double period = b->engine().periodS();
+    std::optional<double> last;
+    for (int i = 0; i < 60; ++i) {
+      ASSERT_TRUE(b->engine().runTicks(1));
+      auto s = b->engine().latestSnapshot();
+      if (last) {
+        EXPECT_NEAR(s->t_s - *last, period, 1e-6) << "tick " << i << ", phase " << phase;
+        EXPECT_TRUE(s->cameras.at("fine").new_this_tick) << "tick " << i << ", phase " << phase;
+      }
+      last = s->t_s;
     }
   }
 }
@@ -128,8 +150,12 @@ TEST(DefaultPlant, TheEmbeddedDefaultHasEverySourceOfTheBenchOn) {
     }
     EXPECT_GT(mag, 0.0) << at.to_string() << " is off";
   };
-  // The stages' mechanics are off by default (SOURCES.md: push fails with them on, the 4x circle
-  // with the backlash); SimMechanics.TheShippedDefaultsHaveTheStageMechanicsOffForNow pins it.
+  for (const char* key : {"backlash_um", "leadscrew_error_um", "axis_skew_urad", "vibration_um"}) {
+    positive(nlohmann::json::json_pointer(std::string("/stage_defaults/") + key));
+  }
+  for (const char* st : {"probe", "gripper"}) {
+    positive(nlohmann::json::json_pointer(std::string("/stages/") + st + "/tool_drift_um_per_min"));
+  }
   for (const char* cam : {"fine", "coarse", "side"}) {
     for (const char* key : {"illumination_tilt", "prnu_fraction", "dsnu_dn"}) {
       positive(nlohmann::json::json_pointer(std::string("/cameras/") + cam + "/" + key));
@@ -141,10 +167,10 @@ TEST(DefaultPlant, TheEmbeddedDefaultHasEverySourceOfTheBenchOn) {
   positive("/scene/dust_drift_um_s"_json_pointer);
   // The bead spread follows the diameter (3 %, the code's default): not pinned in the file to 0.
   EXPECT_FALSE(sim.contains("/scene/sphere_diameter_sd_um"_json_pointer));
-  // The session's tick on the frame's arrival is off by default (Session.cpp: embryo-compress's
-  // fit with it on is not yet understood); the default config does not force it either way.
+  // The loop ticks on the frame's arrival, as on a bench.
   const nlohmann::json cfg = nlohmann::json::parse(kDefaultWorkstationConfigJson);
-  EXPECT_FALSE(cfg.contains("/session/tick_on_frame"_json_pointer));
+  ASSERT_TRUE(cfg.contains("/session/tick_on_frame"_json_pointer));
+  EXPECT_TRUE(cfg.at("/session/tick_on_frame"_json_pointer).get<bool>());
 }
 
 }  // namespace

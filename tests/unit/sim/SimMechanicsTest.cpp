@@ -276,20 +276,23 @@ TEST(SimMechanics, VibrationHasTheConfiguredRmsAndShowsFrameToFrame) {
   EXPECT_GT(spread, 0.3);
 }
 
-TEST(SimMechanics, TheShippedDefaultsHaveTheStageMechanicsOffForNow) {
-  // Built and tested above, but off by default (SOURCES.md): with them on, push loses its sphere
-  // and the 4x circle leaves its goal with the backlash. A test, so that turning one on is a
-  // decision that shows here.
+TEST(SimMechanics, TheShippedDefaultsHaveEveryStageSourceOn) {
+  // Issue 11: no error source can be switched off by accident. The code's defaults (the shipped
+  // config holds the same, SimConfig.TheShippedConfigHoldsTheCodeDefaults) have each on at its
+  // SOURCES.md value; a test that needs ideal mechanics turns them off itself, saying why.
   auto rig = makeRig();
   ASSERT_TRUE(rig);
   const auto& w = rig->world().impl();
   for (const char* st : {"probe", "gripper", "sample"}) {
     const auto& s = w.stages.at(st);
-    EXPECT_EQ(s.backlash_um, 0) << st;
-    EXPECT_EQ(s.leadscrew_error_um, 0) << st;
-    EXPECT_EQ(s.axis_skew_rad.norm(), 0) << st;
-    EXPECT_EQ(s.vibration_um, 0) << st;
-    EXPECT_EQ(s.tool_drift_um_s.norm(), 0) << st;
+    EXPECT_GT(s.backlash_um, 0) << st;
+    EXPECT_GT(s.leadscrew_error_um, 0) << st;
+    EXPECT_GT(s.axis_skew_rad.norm(), 0) << st;
+    EXPECT_GT(s.vibration_um, 0) << st;
+  }
+  // Only the tool holders drift: the sample stage's drift would move the glass.
+  for (const char* st : {"probe", "gripper"}) {
+    EXPECT_GT(w.stages.at(st).tool_drift_um_s.norm(), 0) << st;
   }
 }
 
