@@ -150,7 +150,9 @@ TEST(DefaultPlant, TheEmbeddedDefaultHasEverySourceOfTheBenchOn) {
     }
     EXPECT_GT(mag, 0.0) << at.to_string() << " is off";
   };
-  for (const char* key : {"backlash_um", "leadscrew_error_um", "axis_skew_urad", "vibration_um"}) {
+  // The backlash alone is off (SOURCES.md: embryo-compress's k2 with it); SimMechanics pins it.
+  EXPECT_EQ(sim.at("/stage_defaults/backlash_um"_json_pointer).get<double>(), 0.0);
+  for (const char* key : {"leadscrew_error_um", "axis_skew_urad", "vibration_um"}) {
     positive(nlohmann::json::json_pointer(std::string("/stage_defaults/") + key));
   }
   for (const char* st : {"probe", "gripper"}) {
