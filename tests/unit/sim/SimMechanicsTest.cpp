@@ -281,8 +281,8 @@ TEST(SimMechanics, TheShippedDefaultsHaveTheStageSourcesOnButTheBacklash) {
   // config holds the same, SimConfig.TheShippedConfigHoldsTheCodeDefaults) have each on at its
   // SOURCES.md value; a test that needs ideal mechanics turns them off itself, saying why. The
   // backlash alone is still off (SOURCES.md): with 2 um, embryo-compress's encoder deformation
-  // carries the play at the reversal (k2 19 % off against its 5 % goal). Turning it on is a
-  // decision that shows here.
+  // carries the play at the reversal (k2 19 % off against its 5 % goal) and push ends 1.7 um off
+  // its target after 12 pushes. Turning it on is a decision that shows here.
   auto rig = makeRig();
   ASSERT_TRUE(rig);
   const auto& w = rig->world().impl();
