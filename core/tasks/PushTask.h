@@ -135,9 +135,15 @@ class PushTask final : public Task {
   /// With the stage still and a frame exposed since: the mapping, the sphere map and the first
   /// leg (each waypoint checked against the soft limits).
   Status anchor(const TaskContext& ctx, const FeatureState& tip, const std::vector<double>& at_um);
+  /// Backlash (issue 11): the encoders sit on the motors, the probe on the slides. The tip's play
+  /// model (FeatureState::slide_offset_um, learnt by the encoder fusion) says how far each slide
+  /// now sits from where it sat in its play at the anchor: the probe's x-y in the anchor's mapping
+  /// is the encoders plus this. Zero without a play model.
+  Eigen::Vector2d playShift(const TaskContext& ctx) const;
 
   PushTaskConfig m_config;
   std::optional<ImageStageMap> m_map;  ///< set at start, anchored once the stage stands still
+  std::optional<Eigen::Vector2d> m_slide_offset0_um;  ///< the slides in their play at the anchor
   double m_z_push_um = 0.0;
   bool m_workspace_from_view = false;  ///< the planner's workspace is the view's box
   Eigen::Vector2d m_target_um;
