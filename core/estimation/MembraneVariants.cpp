@@ -250,6 +250,24 @@ double cycleDuration(const CycleSeries& c) {
   return t;
 }
 
+/// The relaxing branch fitted beside f on the rows of use (when the options ask for it and it can
+/// be told apart): f and out take it, and its column over the cycle is returned (zeros without).
+std::vector<double> withRelaxation(MembraneFit& f, VariantFit& out, const CycleSeries& c,
+                                   const std::vector<bool>& use, const MembraneFitOptions& o) {
+  std::vector<double> relax(c.x_um.size(), 0.0);
+  if (!o.relaxation_aware) {
+    return relax;
+  }
+  if (auto a = fitRelaxation(f, c.force_uN, c.x_um, use, c.rate_hz, cycleDuration(c), 10, true)) {
+    takeExtras(out, *a);
+    f = std::move(a->fit);
+    if (out.relax_tau_s > 0.0) {
+      relax = relaxColumn(c.x_um, c.rate_hz, out.relax_tau_s);
+    }
+  }
+  return relax;
+}
+
 struct OffsetTrial {
   double sse = std::numeric_limits<double>::infinity();
   std::optional<MembraneFit> fit;
@@ -403,17 +421,7 @@ Expected<VariantFit> fitMembraneVariant(const CycleSeries& c, MembraneVariant va
       if (!f) {
         return f.error().withContext("loading variant: the loading");
       }
-      std::vector<double> relax(n, 0.0);
-      if (o.relaxation_aware) {
-        if (auto a =
-                fitRelaxation(*f, c.force_uN, c.x_um, use, c.rate_hz, cycleDuration(c), 10, true)) {
-          takeExtras(out, *a);
-          *f = std::move(a->fit);
-          if (out.relax_tau_s > 0.0) {
-            relax = relaxColumn(c.x_um, c.rate_hz, out.relax_tau_s);
-          }
-        }
-      }
+      const std::vector<double> relax = withRelaxation(*f, out, c, use, o);
       takeFit(out, *f);
       const MembraneParams pu = withoutDamping(f->params);
       for (std::size_t i = 0; i < n; ++i) {
@@ -435,17 +443,7 @@ Expected<VariantFit> fitMembraneVariant(const CycleSeries& c, MembraneVariant va
       if (!f) {
         return f.error().withContext("split variant: the unloading");
       }
-      std::vector<double> relax(n, 0.0);
-      if (o.relaxation_aware) {
-        if (auto a =
-                fitRelaxation(*f, c.force_uN, c.x_um, use, c.rate_hz, cycleDuration(c), 10, true)) {
-          takeExtras(out, *a);
-          *f = std::move(a->fit);
-          if (out.relax_tau_s > 0.0) {
-            relax = relaxColumn(c.x_um, c.rate_hz, out.relax_tau_s);
-          }
-        }
-      }
+      const std::vector<double> relax = withRelaxation(*f, out, c, use, o);
       takeFit(out, *f);
       // b: the loading's error of the mass-spring, regressed on x' (through the origin).
       const auto& k = f->kinematics;

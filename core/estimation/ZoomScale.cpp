@@ -2,7 +2,6 @@
 #include "core/estimation/ZoomScale.h"
 
 #include <algorithm>
-
 #include <cmath>
 #include <limits>
 #include <string>

@@ -28,10 +28,10 @@
 // Convergence rule (after a zoom motion): the zoom is still; at least min_frames updates were made
 // on frames exposed after it stopped; the a-priori prediction error |u - u_hat| (4.26) of each of
 // the last min_frames of them is at most error_max_px times max(1, k) (the reference model's own
-// error, that of J0 and b0 measured at M0, is magnified by k with the image); and the standard deviation of k (kSd(): the
-// RLS's detector_sd_px / sqrt(R + delta) and the anchored offset's) is at most rel_sd_max * k. Then
-// rebase() makes k J0 and o + k (b0 - o) the new reference (k = 1): the caller installs k J0 as the
-// Jacobian.
+// error, that of J0 and b0 measured at M0, is magnified by k with the image); and the standard
+// deviation of k (kSd(): the RLS's detector_sd_px / sqrt(R + delta) and the anchored offset's) is
+// at most rel_sd_max * k. Then rebase() makes k J0 and o + k (b0 - o) the new reference (k = 1):
+// the caller installs k J0 as the Jacobian.
 //
 // Outliers: with the optics still and the estimate converged, a frame whose a-priori error is
 // above outlier_px is not used (after max_rejected in a row the offset is anchored again).
