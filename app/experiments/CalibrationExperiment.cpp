@@ -347,7 +347,13 @@ Expected<ExperimentOutcome> runVirtual(ExperimentContext& ctx) {
         if (tool != "sample") {
           s[static_cast<std::size_t>(normal)] = lo(normal);
         }
-        if (Status st = world.placeStageUm(stage, s); !st) {
+        // Each slide pressed as the task left it at its points (VirtualPatternConfig::approach_um:
+        // x and y reached from below, z from above), so the stage's play is the same offset the
+        // calibration absorbed; a slide centred in its play would put the tool 1 um off.
+        std::vector<int> pressed(s.size(), 0);
+        pressed[static_cast<std::size_t>(a0)] = a0 == 2 ? -1 : 1;
+        pressed[static_cast<std::size_t>(a1)] = a1 == 2 ? -1 : 1;
+        if (Status st = world.placeStageUm(stage, s, pressed); !st) {
           return st.withContext("calibrate: held-out point");
         }
         auto truth = toolTruthPx(world, camera, tool);
@@ -483,7 +489,9 @@ Expected<ExperimentOutcome> runGlass(ExperimentContext& ctx, const std::string& 
   const long n_sites = static_cast<long>(std::ceil(0.6 * truth.width * truth.um_per_px / pitch));
   for (long i = -n_sites; i <= n_sites; ++i) {
     for (long j = -n_sites; j <= n_sites; ++j) {
-      const Eigen::Vector3d c(double(i) * pitch, double(j) * pitch, 0.0);
+      // The glass's feature (i, j) where the sample stage's slide truly carries it.
+      const Eigen::Vector2d g = world.sampleToWorldUm({double(i) * pitch, double(j) * pitch});
+      const Eigen::Vector3d c(g.x(), g.y(), 0.0);
       if (auto p = world.projectUnbounded("fine", c)) {
         const double d = std::hypot(p->u_px - origin_px.x(), p->v_px - origin_px.y());
         if (d < best) {

@@ -354,6 +354,10 @@ Expected<ExperimentOutcome> runOnlineCalibration(ExperimentContext& ctx) {
   oo.lambda = ctx.params.number("lambda");
   oo.lambda_moving = ctx.params.number("lambda_moving");
   oo.hold_updates = static_cast<int>(ctx.params.integer("hold_frames"));
+  // The sample stage's play (issue 11) estimated with P from the directions its axes last moved.
+  const bool estimate_play = ctx.params.flag("estimate_play");
+  oo.play_axes = estimate_play ? 2 : 0;
+  est::AxisDirections directions;
   auto oc_or = est::OnlineCalibration::create(oo);
   if (!oc_or) {
     return oc_or.error();
@@ -489,7 +493,8 @@ Expected<ExperimentOutcome> runOnlineCalibration(ExperimentContext& ctx) {
     prev_px = last_px;
     last_px = found;
     oc.setZoomMoving(ws.zoomFocus->zoomMoving());
-    auto st = oc.update({(*at)[0], (*at)[1], 0.0}, *found);
+    const Eigen::Vector3d enc((*at)[0], (*at)[1], 0.0);
+    auto st = oc.update(enc, *found, directions.update(enc, oo.play_axes));
     if (!st) {
       return st.error().withContext("online-calibration: iteration " + std::to_string(k));
     }
@@ -606,6 +611,10 @@ Expected<ExperimentOutcome> runOnlineCalibration(ExperimentContext& ctx) {
       {"zoom_move_s", t_zoom_done ? numberOrNull(toSeconds(*t_zoom_done - t_zoom_cmd)) : nullptr},
       {"missed_frames", missed},
       {"iterations", n}};
+  if (estimate_play) {
+    const Eigen::VectorXd b = oc.playUm();
+    out.metrics["play_um"] = {b(0), b(1)};
+  }
   const sim::CameraTruth ct = w.cameraTruth(kCam);
   out.ground_truth = {
       {"M_before", its[static_cast<std::size_t>(change_at)].M_true},
@@ -1049,6 +1058,15 @@ void registerOnlineCalibrationExperiment(ExperimentRegistry& registry) {
        "",
        "updates at lambda_moving after the zoom stopped: frames exposed while it turned are still "
        "arriving, and the short memory then forgets what the estimate lagged behind"},
+      {"estimate_play",
+       ParamType::Bool,
+       true,
+       0.0,
+       0.0,
+       {},
+       "",
+       "estimate the sample stage's play (backlash) per axis with P from the direction each axis "
+       "last moved (false: the thesis's P alone, which the play on a circle tilts by ~b / 2r)"},
   };
   e.validate = validateOnlineCalibration;
   e.run = runOnlineCalibrationMode;

@@ -34,10 +34,9 @@ struct SessionSettings {
   double retract_um = 20.0;
   double braking_margin = 0.95;  ///< the predictive law plans its braking at this of the rated
   /// lockstep: tick on the tick camera's frame arrival, as on a bench whose loop waits on its
-  /// camera (issue 11); false: a grid one period apart from the first tick. Off by default for
-  /// now: with it on, EmbryoSim's vision deformation on a firmly held embryo reads 1.15 um rms
-  /// from the truth (bound 0.87 um) and the window's autofocus button fails (not yet diagnosed).
-  bool tick_on_frame = false;
+  /// camera (issue 11; the default, as the shipped config says); false: a grid one period apart
+  /// from the first tick (1-2 periods of frame age, phased by how long the rig waited).
+  bool tick_on_frame = true;
   double tick_phase_s = 0.0;  ///< lockstep: after the arrival (the bench's transfer delay)
   /// Online recalibration of the probe camera's Jacobian through a zoom change
   /// (OnlineRecalibration.h), when that camera follows the zoom.

@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 #include "core/estimation/OnlineCalibration.h"
 
+#include <algorithm>
 #include <cmath>
 #include <string>
 
@@ -49,6 +50,11 @@ Expected<OnlineCalibration> OnlineCalibration::create(const OnlineCalibrationOpt
   if (Status s = checkLambda("lambda_moving", o.lambda_moving); !s) {
     return s;
   }
+  if (o.play_axes < 0 || o.play_axes > 3) {
+    return makeError(
+        ErrorCode::InvalidArgument,
+        std::string(kWho) + ": play_axes=" + std::to_string(o.play_axes) + " must be in [0, 3]");
+  }
   if (o.hold_updates < 0) {
     return makeError(
         ErrorCode::InvalidArgument,
@@ -86,14 +92,15 @@ Status OnlineCalibration::start(const Eigen::Vector3d& first_world_um,
   // the offset (hundreds of px) does not pull the estimate toward the image centre.
   const Eigen::Matrix<double, 2, 4>& P0 = m_opt.prior_P;
   const Eigen::Vector3d x0 = first_world_um - m_origin;
-  Eigen::VectorXd theta0(8);
-  Eigen::VectorXd delta(8);
+  const int na = m_opt.play_axes;
+  Eigen::VectorXd theta0 = Eigen::VectorXd::Zero(8 + 2 * na);
+  Eigen::VectorXd delta = Eigen::VectorXd::Constant(8 + 2 * na, m_opt.delta);  // play: prior 0
   for (int r = 0; r < 2; ++r) {
     theta0.segment<3>(4 * r) = P0.row(r).head<3>().transpose();
     theta0(4 * r + 3) = first_centred_px(r) - P0.row(r).head<3>().dot(x0);
     delta.segment<4>(4 * r) << m_opt.delta, m_opt.delta, m_opt.delta_z, m_opt.delta;
   }
-  auto rls = Rls::create(8, 2, theta0, delta);
+  auto rls = Rls::create(8 + 2 * na, 2, theta0, delta);
   if (!rls) {
     return rls.error().withContext(kWho);
   }
@@ -116,7 +123,8 @@ double OnlineCalibration::currentLambda() const noexcept {
 }
 
 Expected<OnlineCalibrationStep> OnlineCalibration::update(const Eigen::Vector3d& world_um,
-                                                          const Eigen::Vector2d& image_px) {
+                                                          const Eigen::Vector2d& image_px,
+                                                          const Eigen::Vector3d& direction) {
   static constexpr const char* kWorld[] = {"world_x_um", "world_y_um", "world_z_um"};
   for (int i = 0; i < 3; ++i) {
     if (Status s = checkFinite(kWho, kWorld[i], world_um(i)); !s) {
@@ -136,10 +144,13 @@ Expected<OnlineCalibrationStep> OnlineCalibration::update(const Eigen::Vector3d&
     }
   }
   const Eigen::Vector3d xc = world_um - m_origin;
-  Eigen::Matrix<double, 8, 2> phi = Eigen::Matrix<double, 8, 2>::Zero();
+  const int na = m_opt.play_axes;
+  Eigen::MatrixXd phi = Eigen::MatrixXd::Zero(8 + 2 * na, 2);
   const Eigen::Vector4d h(xc.x(), xc.y(), xc.z(), 1.0);
   phi.block<4, 1>(0, 0) = h;
   phi.block<4, 1>(4, 1) = h;
+  phi.block(8, 0, na, 1) = direction.head(na);
+  phi.block(8 + na, 1, na, 1) = direction.head(na);
   const double lambda = currentLambda();
   auto u = m_rls->update(phi, y, lambda);
   if (!u) {
@@ -167,9 +178,56 @@ Eigen::Matrix<double, 2, 4> OnlineCalibration::projection() const {
   return P;
 }
 
-Eigen::Vector2d OnlineCalibration::predictPx(const Eigen::Vector3d& world_um) const {
+Eigen::Vector2d OnlineCalibration::predictPx(const Eigen::Vector3d& world_um,
+                                             const Eigen::Vector3d& direction) const {
   const Eigen::Matrix<double, 2, 4> P = projection();
-  return P.leftCols<3>() * world_um + P.col(3) + Eigen::Vector2d(m_opt.cx_px, m_opt.cy_px);
+  Eigen::Vector2d px =
+      P.leftCols<3>() * world_um + P.col(3) + Eigen::Vector2d(m_opt.cx_px, m_opt.cy_px);
+  const int na = m_opt.play_axes;
+  if (m_rls && na > 0) {
+    const Eigen::VectorXd& th = m_rls->theta();
+    px.x() += th.segment(8, na).dot(direction.head(na));
+    px.y() += th.segment(8 + na, na).dot(direction.head(na));
+  }
+  return px;
+}
+
+Eigen::VectorXd OnlineCalibration::playUm() const {
+  const int na = m_opt.play_axes;
+  Eigen::VectorXd b = Eigen::VectorXd::Zero(na);
+  if (!m_rls) {
+    return b;
+  }
+  const Eigen::VectorXd& th = m_rls->theta();
+  const Eigen::Matrix<double, 2, 4> P = toP(th);
+  for (int i = 0; i < na; ++i) {
+    const Eigen::Vector2d q(th(8 + i), th(8 + na + i));
+    const double n2 = P.col(i).squaredNorm();
+    b(i) = n2 > 0.0 ? -2.0 * q.dot(P.col(i)) / n2 : 0.0;
+  }
+  return b;
+}
+
+Eigen::Vector3d AxisDirections::update(const Eigen::Vector3d& p, int axes) {
+  if (!m_extreme) {
+    m_extreme = p;
+  }
+  for (int i = 0; i < std::clamp(axes, 0, 3); ++i) {
+    double& e = (*m_extreme)(i);
+    double& d = m_dir(i);
+    if (d == 0.0) {
+      if (std::abs(p(i) - e) > m_reversal_um) {
+        d = p(i) > e ? 1.0 : -1.0;
+        e = p(i);
+      }
+    } else if (d > 0.0 ? p(i) > e : p(i) < e) {
+      e = p(i);  // further along
+    } else if (std::abs(p(i) - e) > m_reversal_um) {
+      d = -d;  // back by more than the threshold: reversed
+      e = p(i);
+    }
+  }
+  return m_dir;
 }
 
 Expected<ProjectionDecomposition> OnlineCalibration::decompose() const {

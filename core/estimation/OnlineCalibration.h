@@ -20,6 +20,14 @@
 // (calib::scaledRotationFromBlock) when the weighted spread of Z in memory is below
 // min_z_spread_um, else the full 2x3 (calib::scaledRotationFromRows), and reports which.
 //
+// Backlash (issue 11): a stage's encoders sit on its motors, so after an axis reverses the slide
+// that carries the feature lags them by half the axis's play b: slide = encoder - (b / 2) d, with d
+// the direction the axis last moved (+1, -1; 0 before it moved). With play_axes > 0 the model has
+// one more column per axis for d, u - cx = p1 . (X, Y, Z, 1) + q1 . d (and v), estimated with P:
+// q = -(1/2) P[:, axis] b, so P is the slide's projection, not one tilted by the play (on a circle
+// the play is a lag of b / 2 along the path, a rotation of about b / (2 r) if it is not modelled),
+// and playUm() recovers b. The caller tracks d (AxisDirections).
+//
 // Forgetting: lambda while the optics are still, lambda_moving while setZoomMoving(true) and for
 // hold_updates updates after it turns false (frames exposed while the motor turned are still being
 // delivered), the thesis's faster forgetting while the zoom motor turns.
@@ -56,8 +64,25 @@ struct OnlineCalibrationOptions {
   std::optional<Eigen::Vector3d> world_origin_um;
   /// Weighted standard deviation of Z in memory above which the Z column is decomposed too.
   double min_z_spread_um = 1.0;
+  /// Stage axes (X, Y, Z in order, 0..3) whose play is estimated with P (above); 0: none.
+  int play_axes = 0;
   /// Picks between the two tilt solutions of a planar fit (weak perspective cannot tell them).
   Eigen::Matrix3d prior_R = Eigen::Matrix3d::Identity();
+};
+
+/// The direction each stage axis last moved (+1, -1; 0 before it has moved by more than
+/// reversal_um), from its encoders: an axis reverses once it has gone back by more than
+/// reversal_um from the extreme it reached.
+class AxisDirections {
+ public:
+  explicit AxisDirections(double reversal_um = 0.05) : m_reversal_um(reversal_um) {}
+  /// One encoder reading (um per axis, up to 3); returns the directions (zeros beyond its size).
+  Eigen::Vector3d update(const Eigen::Vector3d& encoders_um, int axes);
+
+ private:
+  double m_reversal_um;
+  std::optional<Eigen::Vector3d> m_extreme;
+  Eigen::Vector3d m_dir = Eigen::Vector3d::Zero();
 };
 
 /// (4.39): P = (M / pixel_um) [R[0:2, :] | (tx, ty)].
@@ -85,10 +110,12 @@ class OnlineCalibration {
   /// hold_updates, delta or delta_z, or a non-finite prior, naming the option.
   static Expected<OnlineCalibration> create(const OnlineCalibrationOptions& options);
 
-  /// One correspondence: the world point (um) and its observed image point (absolute px).
-  /// Refuses a non-finite coordinate, naming it; the estimator is then unchanged.
-  Expected<OnlineCalibrationStep> update(const Eigen::Vector3d& world_um,
-                                         const Eigen::Vector2d& image_px);
+  /// One correspondence: the world point (um, the encoders) and its observed image point (absolute
+  /// px), with the direction each axis last moved (used with play_axes > 0). Refuses a non-finite
+  /// coordinate, naming it; the estimator is then unchanged.
+  Expected<OnlineCalibrationStep> update(
+      const Eigen::Vector3d& world_um, const Eigen::Vector2d& image_px,
+      const Eigen::Vector3d& direction = Eigen::Vector3d::Zero());
 
   /// Signals the zoom motor turning (true) or stopped (false).
   void setZoomMoving(bool moving);
@@ -98,16 +125,20 @@ class OnlineCalibration {
 
   /// The estimate: world um (the caller's frame) -> px relative to the image centre.
   Eigen::Matrix<double, 2, 4> projection() const;
-  /// Where the estimate puts a world point, absolute px.
-  Eigen::Vector2d predictPx(const Eigen::Vector3d& world_um) const;
+  /// Where the estimate puts a world point reached moving along direction, absolute px.
+  Eigen::Vector2d predictPx(const Eigen::Vector3d& world_um,
+                            const Eigen::Vector3d& direction = Eigen::Vector3d::Zero()) const;
+  /// The play estimated per axis (um, play_axes entries; empty without): b = -2 q . P[:, axis] /
+  /// |P[:, axis]|^2.
+  Eigen::VectorXd playUm() const;
   /// (4.39) of the current estimate. Errors before the first update, or when the block is
   /// rank-deficient (the data do not determine it yet).
   Expected<ProjectionDecomposition> decompose() const;
 
   long updates() const noexcept { return m_updates; }
   const OnlineCalibrationOptions& options() const noexcept { return m_opt; }
-  /// The underlying estimator (theta = (p11 p12 p13 p14 p21 p22 p23 p24) in the internal
-  /// world frame), or nullptr before the first update.
+  /// The underlying estimator (theta = (p11 p12 p13 p14 p21 p22 p23 p24, then q1 and q2 of
+  /// play_axes entries each) in the internal world frame), or nullptr before the first update.
   const Rls* rls() const noexcept { return m_rls ? &*m_rls : nullptr; }
 
  private:

@@ -78,6 +78,9 @@ Status checkVirtualPatternConfig(const VirtualPatternConfig& c) {
   if (Status s = checkInRange(kWho, "pitch_um", c.pitch_um, 0.0, 1e5); !s) {
     return s;
   }
+  if (Status s = checkInRange(kWho, "approach_um", c.approach_um, 0.0, 1000.0); !s) {
+    return s;
+  }
   if (c.heldout_points < 0 || c.heldout_points > (c.grid_u - 1) * (c.grid_v - 1)) {
     return makeError(ErrorCode::InvalidArgument,
                      "virtual pattern: heldout_points = " + std::to_string(c.heldout_points) +
@@ -328,6 +331,21 @@ TaskStep VirtualPatternTask::step(const TaskContext& ctx) {
     plan.frames = m_config.frames_per_point;
     plan.settle_tolerance_um = m_config.settle_tolerance_um;
     plan.search_half_px = m_config.search_half_px;
+    if (m_config.approach_um > 0.0 && st.measure) {
+      // Along x and y from below; along z (axis 2) from above, away from the glass.
+      plan.approach_um.assign(st.target_um.size(), 0.0);
+      auto from_one_side = [&](int a) {
+        if (a >= 0 && static_cast<std::size_t>(a) < plan.approach_um.size()) {
+          plan.approach_um[static_cast<std::size_t>(a)] =
+              a == 2 ? -m_config.approach_um : m_config.approach_um;
+        }
+      };
+      from_one_side(m_config.plane_axes[0]);
+      from_one_side(m_config.plane_axes[1]);
+      if (m_config.layer_offsets_um.size() > 1) {
+        from_one_side(m_config.normal_axis);
+      }
+    }
     const auto n_heldout = static_cast<std::size_t>(m_config.heldout_points);
     plan.what = m_bootstrap  ? "bootstrap point " + std::to_string(m_next + 1)
                 : st.heldout ? "held-out point " + std::to_string(m_heldout.size() + 1) + " of " +

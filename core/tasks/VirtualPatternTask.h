@@ -65,6 +65,13 @@ struct VirtualPatternConfig {
   double max_bootstrap_step_um = 2000.0;
   int search_half_px = 60;           ///< search window half size around the predicted position
   double settle_tolerance_um = 0.3;  ///< encoders within this of the target and still
+  /// Backlash (issue 11): every grid and held-out point is reached from the same side, from
+  /// approach_um short of it along each plane axis and the normal axis when the grid has layers
+  /// (along x and y from below, along z from above, away from the glass), so each slide is pressed
+  /// the same way at every measurement and the play becomes a constant offset the fit absorbs.
+  /// Beyond the stage's play (M-111.1DG: 2 um). 0: straight there (the play then splits the points
+  /// by the direction they were reached from).
+  double approach_um = 8.0;
   bool estimate_distortion = true;
   std::optional<Eigen::Matrix3d> prior_R;  ///< nominal mounting (coplanar tilt ambiguity)
   double timeout_s = 180.0;

@@ -91,7 +91,7 @@ Status readStage(ConfigReader defaults, ConfigReader r, StageState& s, bool samp
   }
   double vmax = num("max_velocity_um_s", 1500, 0, 1e6, true);
   double inc = num("min_increment_um", 0.05, 0, 100);
-  s.accel_um_s2 = num("acceleration_um_s2", 10000, 0, 1e9, true);
+  s.accel_um_s2 = num("acceleration_um_s2", 100000, 0, 1e9, true);  // identified (SOURCES.md)
   s.servo_lag_s = num("servo_lag_s", 0.005, 0, 10);
   s.repeatability_um = num("repeatability_um", 0.1, 0, 100);
   s.encoder_noise_um = num("encoder_noise_um", 0.005, 0, 100);
@@ -149,25 +149,25 @@ Status readStage(ConfigReader defaults, ConfigReader r, StageState& s, bool samp
   }
   auto off = r.vec("tool_offset_um", def_off, 3);
   s.tool_offset_um = Eigen::Vector3d(off[0], off[1], off[2]);
-  // The mechanics behind the encoders (SOURCES.md gives each source's value). Off by default
-  // (SimMechanics.TheShippedDefaultsHaveTheStageMechanicsOffForNow): with the datasheet's 2 um
-  // backlash embryo-compress's encoder deformation carries the play (k2 19 % off, goal 5 %), and
-  // with the lead-screw error, vibration and the tools' drift on, push-pattern's line3 on seed 1
-  // places 2 of 3 (either the drift or the lead-screw error and vibration alone leave it 3 of 3).
-  s.backlash_um = num("backlash_um", 0.0, 0, 100);
-  s.leadscrew_error_um = num("leadscrew_error_um", 0.0, 0, 100);
+  // The mechanics behind the encoders, on by default at the values of SOURCES.md (issue 11: no
+  // error source off by accident; SimMechanics.TheShippedDefaultsHaveEveryStageSourceOn).
+  s.backlash_um = num("backlash_um", 2.0, 0, 100);
+  s.leadscrew_error_um = num("leadscrew_error_um", 0.15, 0, 100);
   s.leadscrew_pitch_um = num("leadscrew_pitch_um", 400, 0, 1e5, true);
-  s.vibration_um = num("vibration_um", 0.0, 0, 100);
+  s.vibration_um = num("vibration_um", 0.02, 0, 100);
   s.vibration_hz = num("vibration_hz", 23, 0, 1e4, true);
   {
     auto vec3 = [&](const char* key, const std::vector<double>& def) {
       auto d = defaults.vec(key, def, 3);
       return r.vec(key, d, 3);
     };
-    const auto skew = vec3("axis_skew_urad", {0, 0, 0});
+    const auto skew = vec3("axis_skew_urad", {300, -200, 250});
     s.axis_skew_rad = 1e-6 * Eigen::Vector3d(skew[0], skew[1], skew[2]);
     // Only the tool holders drift by default: the sample stage's drift would move the glass.
-    const std::vector<double> def_drift = {0, 0, 0};
+    const std::vector<double> def_drift = s.name == "probe" ? std::vector<double>{0.4, -0.25, 0.15}
+                                          : s.name == "gripper"
+                                              ? std::vector<double>{-0.3, 0.2, 0.1}
+                                              : std::vector<double>{0, 0, 0};
     const auto drift = r.vec("tool_drift_um_per_min", def_drift, 3);
     s.tool_drift_um_s = Eigen::Vector3d(drift[0], drift[1], drift[2]) / 60.0;
   }
@@ -1528,6 +1528,16 @@ Status SimWorld::setCalibrationGlass(const std::string& kind, double pitch_um, d
 }
 
 Status SimWorld::placeStageUm(const std::string& stage, const std::vector<double>& position_um) {
+  return placeStageUm(stage, position_um, {});
+}
+
+Eigen::Vector2d SimWorld::sampleToWorldUm(const Eigen::Vector2d& sample_um) const {
+  std::lock_guard lock(m_w->mutex);
+  return m_w->sampleToWorld(sample_um);
+}
+
+Status SimWorld::placeStageUm(const std::string& stage, const std::vector<double>& position_um,
+                              const std::vector<int>& pressed) {
   std::lock_guard lock(m_w->mutex);
   auto it = m_w->stages.find(stage);
   if (it == m_w->stages.end()) {
@@ -1547,8 +1557,16 @@ Status SimWorld::placeStageUm(const std::string& stage, const std::vector<double
       return st;
     }
   }
+  if (!pressed.empty() && pressed.size() != s.axes.size()) {
+    return makeError(ErrorCode::InvalidArgument, "placeStageUm: " + std::to_string(pressed.size()) +
+                                                     " pressed sides for " +
+                                                     std::to_string(s.axes.size()) + " axes");
+  }
   for (std::size_t i = 0; i < s.axes.size(); ++i) {
     initAxis(s.axes[i], position_um[i]);
+    if (!pressed.empty() && !s.axes[i].info.rotary) {
+      s.axes[i].slide -= 0.5 * s.backlash_um * std::clamp(pressed[i], -1, 1);
+    }
   }
   m_w->prev_probe_sample = m_w->worldToSample(m_w->probeTipCommanded().head<2>());
   m_w->stepContacts(0.0);

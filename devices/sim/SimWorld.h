@@ -223,6 +223,14 @@ class SimWorld {
   Status setCalibrationGlass(const std::string& kind, double pitch_um, double feature_um);
   /// Teleports a stage (no dynamics; the stage is at rest on that target). Limits are checked.
   Status placeStageUm(const std::string& stage, const std::vector<double>& position_um);
+  /// The same with each axis's slide pressed as after a move (issue 11's backlash): pressed[i] +1
+  /// as after a move up (the slide half the play below the motor), -1 after a move down, 0 centred
+  /// in the play (what the plain overload does). Empty: all 0.
+  Status placeStageUm(const std::string& stage, const std::vector<double>& position_um,
+                      const std::vector<int>& pressed);
+  /// Where a point of the sample (the glass, um in the sample frame) is in the world now, through
+  /// the sample stage's true slide (its mechanics included): the truth a glass grid is scored on.
+  Eigen::Vector2d sampleToWorldUm(const Eigen::Vector2d& sample_um) const;
   /// Teleports the probe so that its tip is at world_um (placeStageUm on "probe").
   Status placeProbeTipUm(const Eigen::Vector3d& world_um);
   Status setGripperOpeningUm(double opening_um);

@@ -24,4 +24,21 @@ inline nlohmann::json withIdealOptics(nlohmann::json sim) {
   return sim;
 }
 
+// The stages' mechanics of issue 11 (backlash, lead-screw error, axis skew, vibration, the tools'
+// thermal drift) switched off, for tests that score a detector or a solver against the truth with
+// a tolerance derived from pixel noise alone: with them on, the tool is not where its encoders say
+// by up to a micrometre, which is the product's problem to correct (the servo, push and fusion do),
+// not the detector's. Each source is tested on its own in tests/unit/sim/SimMechanicsTest.cpp.
+inline nlohmann::json withIdealMechanics(nlohmann::json sim) {
+  auto& d = sim["stage_defaults"];
+  d["backlash_um"] = 0.0;
+  d["leadscrew_error_um"] = 0.0;
+  d["axis_skew_urad"] = {0.0, 0.0, 0.0};
+  d["vibration_um"] = 0.0;
+  for (const char* st : {"probe", "gripper", "sample"}) {
+    sim["stages"][st]["tool_drift_um_per_min"] = {0.0, 0.0, 0.0};
+  }
+  return sim;
+}
+
 }  // namespace umanip::testing

@@ -135,7 +135,7 @@ TEST(LatencySim, APhaseOfAFramePeriodOrMoreIsRefused) {
 
 // The embedded default config (what micromanip-cli and the window run with) has every error source
 // of the bench on (issue 11): each one's key is there and not zero.
-TEST(DefaultPlant, TheEmbeddedDefaultHasTheOpticsSourcesOn) {
+TEST(DefaultPlant, TheEmbeddedDefaultHasEveryErrorSourceOn) {
   const nlohmann::json sim = nlohmann::json::parse(kDefaultWorkstationConfigJson)["sim"];
   auto positive = [&](const nlohmann::json::json_pointer& at) {
     ASSERT_TRUE(sim.contains(at)) << at.to_string();
@@ -150,13 +150,13 @@ TEST(DefaultPlant, TheEmbeddedDefaultHasTheOpticsSourcesOn) {
     }
     EXPECT_GT(mag, 0.0) << at.to_string() << " is off";
   };
-  // The stages' mechanics are off for now (SimMechanics.TheShippedDefaultsHaveTheStageMechanicsOff
-  // ForNow says why); the optics' sources are on.
-  for (const char* key : {"backlash_um", "leadscrew_error_um", "vibration_um"}) {
-    EXPECT_EQ(
-        sim.at(nlohmann::json::json_pointer(std::string("/stage_defaults/") + key)).get<double>(),
-        0.0)
-        << key;
+  // The stages' mechanics (SimMechanics.TheShippedDefaultsHaveEveryStageSourceOn tests them in the
+  // world) and the optics' sources.
+  for (const char* key : {"backlash_um", "leadscrew_error_um", "vibration_um", "axis_skew_urad"}) {
+    positive(nlohmann::json::json_pointer(std::string("/stage_defaults/") + key));
+  }
+  for (const char* st : {"probe", "gripper"}) {
+    positive(nlohmann::json::json_pointer(std::string("/stages/") + st + "/tool_drift_um_per_min"));
   }
   for (const char* cam : {"fine", "coarse", "side"}) {
     for (const char* key : {"illumination_tilt", "prnu_fraction", "dsnu_dn"}) {
@@ -169,10 +169,12 @@ TEST(DefaultPlant, TheEmbeddedDefaultHasTheOpticsSourcesOn) {
   positive("/scene/dust_drift_um_s"_json_pointer);
   // The bead spread follows the diameter (3 %, the code's default): not pinned in the file to 0.
   EXPECT_FALSE(sim.contains("/scene/sphere_diameter_sd_um"_json_pointer));
-  // The tick on the frame's arrival is off for now (Session.cpp says why): stated in the file.
+  // The loop ticks on the servo camera's frame arrival, as on a bench (item 2), and the stages have
+  // the acceleration identified from table 5.1 (thesis-bench.sim.json; IdentifyExperiment).
   const nlohmann::json cfg = nlohmann::json::parse(kDefaultWorkstationConfigJson);
   ASSERT_TRUE(cfg.contains("/session/tick_on_frame"_json_pointer));
-  EXPECT_FALSE(cfg.at("/session/tick_on_frame"_json_pointer).get<bool>());
+  EXPECT_TRUE(cfg.at("/session/tick_on_frame"_json_pointer).get<bool>());
+  EXPECT_EQ(sim.at("/stage_defaults/acceleration_um_s2"_json_pointer).get<double>(), 100000.0);
 }
 
 }  // namespace

@@ -14,6 +14,7 @@
 #include "app/experiments/AutofocusExperiment.h"
 #include "app/session/Config.h"
 #include "core/vision/Autofocus.h"
+#include "tests/sim/IdealOptics.h"
 
 namespace umanip {
 namespace {
@@ -169,7 +170,11 @@ TEST(AutofocusSim, TruthMatchesTheSimulatorsDepth) {
   opt.zoom = 4.0;
   opt.target = "sphere";
   opt.start_offset_um = 200.0;
-  auto rig = AutofocusRig::create(defaultWorkstationConfig(), 3, opt);
+  // The identity holds for a slide where its encoders put it: the sample stage's vibration and
+  // lead-screw error move the sphere by tens of pm off the pose the rig's truth starts from.
+  nlohmann::json cfg = defaultWorkstationConfig();
+  cfg["sim"] = umanip::testing::withIdealMechanics(cfg["sim"]);
+  auto rig = AutofocusRig::create(cfg, 3, opt);
   ASSERT_TRUE(rig) << rig.error().toString();
   sim::SimWorld& w = (*rig)->world();
   const nlohmann::json truth = w.truthJson("fine");

@@ -96,6 +96,54 @@ TEST(OnlineCalibration, RecoversThePlanarProjectionAndItsDecomposition) {
   expectCamera(*d, cam);
 }
 
+// A stage with play (issue 11): the slide that carries the sphere lags the encoders by b / 2 along
+// the direction each axis last moved. On a circle of radius r the thesis's P then turns by about
+// b / 2r; with the play's columns P is the slide's and the play itself is recovered, exactly.
+TEST(OnlineCalibration, TheStagesPlayIsEstimatedWithTheProjection) {
+  const Camera cam;
+  const Eigen::Vector3d play(2.0, 1.2, 0.0);
+  const double radius = 100.0;
+  auto run = [&](int play_axes) {
+    OnlineCalibrationOptions o = options(cam);
+    o.play_axes = play_axes;
+    auto oc = OnlineCalibration::create(o);
+    EXPECT_TRUE(oc) << oc.error().toString();
+    AxisDirections dirs;
+    for (int k = 0; k < 180; ++k) {
+      const Eigen::Vector3d enc = circle(k, 35.0, radius);
+      const Eigen::Vector3d d = dirs.update(enc, 2);
+      const Eigen::Vector3d slide = enc - 0.5 * play.cwiseProduct(d);
+      EXPECT_TRUE(oc->update(enc, cam.project(slide), d));
+      if (k >= 90 && play_axes > 0) {  // from the second turn on, every step is predicted
+        EXPECT_LT((oc->predictPx(enc, d) - cam.project(slide)).norm(), 1e-6) << k;
+      }
+    }
+    return std::move(*oc);
+  };
+  const OnlineCalibration with = run(2);
+  auto d = with.decompose();
+  ASSERT_TRUE(d) << d.error().toString();
+  expectCamera(*d, cam);
+  ASSERT_EQ(with.playUm().size(), 2);
+  EXPECT_NEAR(with.playUm()(0), play.x(), 1e-6);
+  EXPECT_NEAR(with.playUm()(1), play.y(), 1e-6);
+  // Without them, the play shows as a rotation of the order of b / 2r.
+  const OnlineCalibration without = run(0);
+  auto d0 = without.decompose();
+  ASSERT_TRUE(d0);
+  EXPECT_GT(std::abs(d0->alpha_deg - cam.alpha_deg), 0.1 * 0.5 * 1.2 / radius * 180.0 / kPi);
+  EXPECT_EQ(without.playUm().size(), 0);
+}
+
+TEST(OnlineCalibration, AxisDirectionsFollowReversalsBeyondTheThreshold) {
+  AxisDirections dirs(0.05);
+  EXPECT_EQ(dirs.update({0, 0, 0}, 2), Eigen::Vector3d::Zero());
+  EXPECT_EQ(dirs.update({0.03, -0.2, 5}, 2), Eigen::Vector3d(0, -1, 0));  // z is not tracked
+  EXPECT_EQ(dirs.update({0.1, -0.3, 5}, 2), Eigen::Vector3d(1, -1, 0));
+  EXPECT_EQ(dirs.update({0.07, -0.27, 5}, 2), Eigen::Vector3d(1, -1, 0));  // back 0.03: no
+  EXPECT_EQ(dirs.update({0.04, -0.2, 5}, 2), Eigen::Vector3d(-1, 1, 0));   // back 0.06, 0.1
+}
+
 TEST(OnlineCalibration, WithMotionInZTheFullRowsAreUsedAndTheTiltSignIsObserved) {
   Camera cam;
   cam.beta_deg = -3.0;
@@ -214,6 +262,13 @@ TEST(OnlineCalibration, NoisyDetectionsGiveAPredictionErrorAtTheNoiseLevel) {
 }
 
 TEST(OnlineCalibration, RefusesBadInput) {
+  {
+    OnlineCalibrationOptions o = options(Camera{});
+    o.play_axes = 4;
+    auto oc = OnlineCalibration::create(o);
+    ASSERT_FALSE(oc);
+    EXPECT_NE(oc.error().message().find("play_axes=4"), std::string::npos);
+  }
   const Camera cam;
   OnlineCalibrationOptions o = options(cam);
   o.pixel_um = 0.0;

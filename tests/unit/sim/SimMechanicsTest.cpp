@@ -276,22 +276,22 @@ TEST(SimMechanics, VibrationHasTheConfiguredRmsAndShowsFrameToFrame) {
   EXPECT_GT(spread, 0.3);
 }
 
-TEST(SimMechanics, TheShippedDefaultsHaveTheStageMechanicsOffForNow) {
-  // Built and tested above, but off by default (SOURCES.md): with the 2 um backlash
-  // embryo-compress's encoder deformation carries the play (k2 19 % off against its 5 % goal) and
-  // push ends 1.7 um off its target; with the lead-screw error, vibration and the tools' drift on,
-  // push-pattern's line3 on seed 1 places 2 of 3. A test, so that turning one on is a decision
-  // that shows here.
+TEST(SimMechanics, TheShippedDefaultsHaveEveryStageSourceOn) {
+  // Issue 11: no error source can be switched off by accident. Every stage carries the backlash,
+  // the lead-screw error, the axis skew and the vibration of SOURCES.md, and the probe and the
+  // gripper drift on their stages (the sample stage carries no tool that warms).
   auto rig = makeRig();
   ASSERT_TRUE(rig);
   const auto& w = rig->world().impl();
   for (const char* st : {"probe", "gripper", "sample"}) {
     const auto& s = w.stages.at(st);
-    EXPECT_EQ(s.backlash_um, 0) << st;
-    EXPECT_EQ(s.leadscrew_error_um, 0) << st;
-    EXPECT_EQ(s.axis_skew_rad.norm(), 0) << st;
-    EXPECT_EQ(s.vibration_um, 0) << st;
-    EXPECT_EQ(s.tool_drift_um_s.norm(), 0) << st;
+    EXPECT_GT(s.backlash_um, 0) << st;
+    EXPECT_GT(s.leadscrew_error_um, 0) << st;
+    EXPECT_GT(s.axis_skew_rad.norm(), 0) << st;
+    EXPECT_GT(s.vibration_um, 0) << st;
+  }
+  for (const char* st : {"probe", "gripper"}) {
+    EXPECT_GT(w.stages.at(st).tool_drift_um_s.norm(), 0) << st;
   }
 }
 
