@@ -202,11 +202,12 @@ ServoView servoView(ExperimentContext& ctx) {
 }
 
 /// The truth of the servoed feature in the view's camera: the probe's visible apex, or the
-/// projection of the gripper opening's centre; unbounded by the image.
+/// visible centre of the gripper's opening (the midpoint of the jaws' silhouette corners, which
+/// the opening detector measures; the projection of the opening's centre at mid-height lies about
+/// 0.6 um from it under the tilted camera); unbounded by the image.
 std::optional<Eigen::Vector2d> toolTruthPx(const sim::SimWorld& w, const ServoView& view) {
-  std::optional<sim::ImagePoint> p = view.tool == "gripper"
-                                         ? w.projectUnbounded(view.camera, w.gripperCentreUm())
-                                         : w.probeTipApex(view.camera);
+  std::optional<sim::ImagePoint> p =
+      view.tool == "gripper" ? w.gripperVisibleCentre(view.camera) : w.probeTipApex(view.camera);
   if (!p) {
     return std::nullopt;
   }
@@ -649,6 +650,33 @@ Expected<ExperimentOutcome> runServoStep(ExperimentContext& ctx) {
     prec_px = std::sqrt(prec_px / double(evec.size()));
   }
   const Stats es = stats(errs);
+  // The steady state: the last steady_s of the run, when the run settled before it began. The
+  // settled part above starts at the band's edge, so with a 5 % band its spread is mostly the
+  // approach inside the band (about band / 2 over the time it takes), not the positioning's
+  // repeatability; the steady window measures what stays once the approach has ended.
+  const double steady_s = ctx.params.number("steady_s");
+  const double t_end = samples->back().t_s;
+  const bool steady_ok = settled && (*samples)[settled_at].t_s <= t_end - steady_s;
+  std::vector<double> steady_errs;
+  std::vector<Eigen::Vector2d> steady_vec;
+  Eigen::Vector2d steady_mean = Eigen::Vector2d::Zero();
+  for (std::size_t i = 0; steady_ok && i < samples->size(); ++i) {
+    if ((*samples)[i].t_s >= t_end - steady_s) {
+      const Eigen::Vector2d e = (*samples)[i].truth_px - target;
+      steady_errs.push_back(e.norm());
+      steady_vec.push_back(e);
+      steady_mean += e;
+    }
+  }
+  double steady_prec_px = 0.0;
+  if (!steady_vec.empty()) {
+    steady_mean /= double(steady_vec.size());
+    for (const auto& e : steady_vec) {
+      steady_prec_px += (e - steady_mean).squaredNorm();
+    }
+    steady_prec_px = std::sqrt(steady_prec_px / double(steady_vec.size()));
+  }
+  const Stats ss = stats(steady_errs);
   const double upx = b.world->cameraTruth(view.camera).um_per_px;
   // The physical bound: each probe axis moves its share of the step (J^+, as the servo does) and
   // its share of the 1 px band, at the stage's rated acceleration and velocity.
@@ -665,12 +693,19 @@ Expected<ExperimentOutcome> runServoStep(ExperimentContext& ctx) {
   ExperimentOutcome out;
   // Not settled: there is no settled part to measure accuracy and precision over (null).
   auto ifSettled = [settled](double x) { return settled ? nlohmann::json(x) : nlohmann::json(); };
+  auto ifSteady = [&steady_vec](double x) {
+    return steady_vec.empty() ? nlohmann::json() : nlohmann::json(x);
+  };
   out.metrics = {{"settling_time_s", ifSettled(settling)},
                  {"accuracy_um", ifSettled(es.mean * upx)},
                  {"precision_um", ifSettled(prec_px * upx)},
                  {"accuracy_px", ifSettled(es.mean)},
                  {"accuracy_servo_px", ifSettled(es.mean / servo_px)},
                  {"precision_servo_px", ifSettled(prec_px / servo_px)},
+                 {"steady_accuracy_px", ifSteady(ss.mean)},
+                 {"steady_precision_px", ifSteady(steady_prec_px)},
+                 {"steady_accuracy_um", ifSteady(ss.mean * upx)},
+                 {"steady_precision_um", ifSteady(steady_prec_px * upx)},
                  {"overshoot_px", overshoot},
                  {"max_velocity_um_s", vmax},
                  {"least_settling_time_s", least_s > 0.0 ? nlohmann::json(least_s) : nullptr}};
@@ -798,6 +833,15 @@ std::vector<ParamSpec> servoStepParams() {
                     "px",
                     "settling band in servo-image pixels: settled once the true error stays "
                     "within it (1 = 2 % of a 50 px step; 2.5 = 5 %)"});
+  params.push_back({"steady_s",
+                    ParamType::Number,
+                    1.0,
+                    0.05,
+                    10.0,
+                    {},
+                    "s",
+                    "the steady_* accuracy and precision are measured over the run's last "
+                    "steady_s (null when the run settled later than that window's start)"});
   return params;
 }
 

@@ -199,6 +199,13 @@ class SimWorld {
   /// probe_tip.apex_u_px / apex_v_px. nullopt for an unknown camera.
   std::optional<ImagePoint> probeTipApex(const std::string& camera) const;
   Eigen::Vector3d gripperCentreUm() const;  ///< centre of the gripper opening
+  /// Where a camera sees the centre of the gripper's opening: the midpoint of the jaws' inner tip
+  /// corners on their SILHOUETTES (the rendered jaws are prisms jaw_height_um tall with a slanted
+  /// end face; under the tilted camera each outline edge moves out by the image of the height
+  /// where it faces that way), as probeTipApex is for the probe. gripperCentreUm() is the opening's
+  /// centre at mid-height; at 4x the two are about 0.6 px apart. The truth for image-based
+  /// servoing of the gripper. nullopt for an unknown camera.
+  std::optional<ImagePoint> gripperVisibleCentre(const std::string& camera) const;
   double gripperOpeningUm() const;
   ContactTruth contact() const;
   /// The true (noise-free) stage position per axis, in the stage's own coordinates.
