@@ -29,6 +29,11 @@ Status checkFusionParams(const TipFusionParams& p, const std::string& who) {
     return makeError(ErrorCode::InvalidArgument,
                      who + ": fusion.reversal_um and fusion.detector_sd_px must be positive");
   }
+  if (p.replay_frames < 0) {
+    return makeError(
+        ErrorCode::InvalidArgument,
+        who + ": fusion.replay_frames=" + std::to_string(p.replay_frames) + ": expected >= 0");
+  }
   if (p.max_rejected < 1) {
     return makeError(
         ErrorCode::InvalidArgument,
@@ -41,15 +46,41 @@ bool EncoderFusion::setJacobian(const ImageJacobian* j) {
   if (perception_detail::sameJacobian(m_j, j)) {
     return false;
   }
+  const bool first = !m_j && j;
   m_j = j ? std::optional<ImageJacobian>(*j) : std::nullopt;
   m_offset.reset();  // the play b is the stage's: it is kept
   m_rejected_in_row = 0;
+  if (first) {
+    replay();
+  } else {
+    m_history.clear();  // frames of another Jacobian (another zoom): not comparable
+  }
   return true;
+}
+
+void EncoderFusion::replay() {
+  if (!m_params.learn_backlash || m_history.empty()) {
+    m_history.clear();
+    return;
+  }
+  auto frames = std::move(m_history);
+  m_history.clear();
+  // The play model starts again at the first frame kept (where the slide sat in the play then is
+  // not known: inside it, as at the start); b and its uncertainty, the stage's, carry on.
+  if (m_slide.size() == static_cast<Eigen::Index>(frames.front().first.size())) {
+    m_slide = Eigen::Map<const Eigen::VectorXd>(frames.front().first.data(), m_slide.size());
+    m_extreme = m_slide;
+    m_dir.setZero();
+  }
+  for (const auto& [stage_um, det] : frames) {
+    (void)update(stage_um, det);
+  }
 }
 
 void EncoderFusion::reset() {
   m_offset.reset();
   m_rejected_in_row = 0;
+  m_history.clear();  // the tool was found again: what was detected before may not be it
 }
 
 Eigen::VectorXd EncoderFusion::trackPlay(const std::vector<double>& stage_um) {
@@ -127,6 +158,12 @@ void EncoderFusion::anchor(const Eigen::Vector2d& det, const Eigen::VectorXd& sl
 EncoderFusion::Estimate EncoderFusion::update(const std::optional<std::vector<double>>& stage_um,
                                               const std::optional<Eigen::Vector2d>& detection_px) {
   Estimate e;
+  if (!m_j && stage_um && detection_px && m_params.learn_backlash && m_params.replay_frames > 0) {
+    m_history.emplace_back(*stage_um, *detection_px);
+    while (m_history.size() > static_cast<std::size_t>(m_params.replay_frames)) {
+      m_history.pop_front();
+    }
+  }
   std::optional<Eigen::Vector2d> jp;
   Eigen::VectorXd g;
   if (stage_um && m_params.learn_backlash) {

@@ -17,12 +17,18 @@
 //   cannot tell c from b; at a reversal the prediction's uncertainty along that axis's image
 //   direction grows by J b, so the gate (Mahalanobis, gate_px plus the state's uncertainty) lets
 //   the lost motion in and the update puts it into b, which the next reversals then predict.
+//   Before the first Jacobian (a servo's bootstrap moves each axis back and forth then) the play
+//   cannot be learnt, so the frames seen without one (encoders and detection, the last
+//   replay_frames) are kept, and replayed through the fusion when the first Jacobian arrives: the
+//   bootstrap's own reversals teach b before any task commands the stage with it.
 // Without a Jacobian or encoders there is no fusion: the estimate is the raw detection.
 // A value type; one thread (the engine thread).
 #pragma once
 
+#include <deque>
 #include <optional>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include <Eigen/Core>
@@ -41,6 +47,8 @@ struct TipFusionParams {
   double backlash_max_um = 10.0;  ///< the prior's range of b (estimates are kept in [0, max])
   double reversal_um = 0.05;      ///< an encoder this far back from its extreme has reversed
   double detector_sd_px = 0.1;    ///< the detections' noise (sets how the gate widens)
+  /// Frames kept while there is no Jacobian, replayed when the first one arrives (0: none).
+  int replay_frames = 300;
 };
 
 /// Checks the fusion parameters: InvalidArgument naming the field and value.
@@ -89,6 +97,11 @@ class EncoderFusion {
   Eigen::VectorXd trackPlay(const std::vector<double>& stage_um);
   void anchor(const Eigen::Vector2d& det, const Eigen::VectorXd& slide, const Eigen::VectorXd& g);
 
+  /// Replays the frames kept without a Jacobian through the fusion with the one just set.
+  void replay();
+
+  /// The frames seen without a Jacobian (encoders at exposure, detection), oldest first.
+  std::deque<std::pair<std::vector<double>, Eigen::Vector2d>> m_history;
   std::optional<Eigen::Vector2d> m_offset;
   int m_rejected_in_row = 0;
   int m_rejected_total = 0;

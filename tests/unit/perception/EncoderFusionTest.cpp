@@ -83,6 +83,43 @@ TEST(EncoderFusion, WithoutThePlayModelAReversalLeavesTheLostMotionInTheEstimate
   EXPECT_GT(*std::max_element(worst.begin() + 1, worst.end()), 1.8);
 }
 
+TEST(EncoderFusion, FramesSeenBeforeTheFirstJacobianTeachThePlayWhenItArrives) {
+  // A bootstrap's back-and-forth moves happen before there is a Jacobian: kept, they are replayed
+  // when it arrives, so the first reversal a task makes is already predicted.
+  Bench b;
+  EncoderFusion f;
+  for (int leg = 0; leg < 3; ++leg) {
+    for (int k = 0; k < 10; ++k) {
+      b.moveX(leg % 2 == 0 ? 1.5 : -1.5);
+      auto e = f.update(b.encoders(), b.detection());
+      EXPECT_FALSE(e.fused);  // no Jacobian yet: the raw detection
+    }
+  }
+  ASSERT_TRUE(f.setJacobian(&b.J));
+  ASSERT_EQ(f.backlashUm().size(), 3);
+  EXPECT_NEAR(f.backlashUm()(0), b.b, 0.15);
+  // The last leg went up: the next (down) is predicted from its first frame.
+  const auto worst = legs(f, b, 0);
+  for (double w : worst) {
+    EXPECT_LT(w, 0.25);
+  }
+}
+
+TEST(EncoderFusion, WithoutTheReplayThePlayIsOnlyLearntAtTheFirstReversalAfterTheJacobian) {
+  Bench b;
+  TipFusionParams p;
+  p.replay_frames = 0;
+  EncoderFusion f(p);
+  for (int leg = 0; leg < 3; ++leg) {
+    for (int k = 0; k < 10; ++k) {
+      b.moveX(leg % 2 == 0 ? 1.5 : -1.5);
+      (void)f.update(b.encoders(), b.detection());
+    }
+  }
+  ASSERT_TRUE(f.setJacobian(&b.J));
+  EXPECT_NEAR(f.backlashUm()(0), 0.0, 1e-9);
+}
+
 TEST(EncoderFusion, ADetectionFarOffWhileNoAxisReversesIsStillAnOutlier) {
   Bench b;
   EncoderFusion f;
