@@ -15,6 +15,13 @@ namespace umanip {
 
 namespace {
 
+/// A push's end is reached this close along its line.
+constexpr double kPushEndUm = 0.05;
+/// A push's sphere counts as in contact when seen this far along (at most half the push), the
+/// probe's encoders no more than kContactSlackUm behind the contact point.
+constexpr double kContactProgressUm = 0.6;
+constexpr double kContactSlackUm = 2.5;
+
 bool finite(const PointPx& p) {
   return std::isfinite(p.u_px) && std::isfinite(p.v_px);
 }
@@ -42,7 +49,17 @@ Expected<std::shared_ptr<PushTask>> PushTask::create(PushTaskConfig config) {
       {"backoff_um", config.backoff_um},
       {"force_limit_uN", config.force_limit_uN},
       {"tolerance_um", config.tolerance_um},
-      {"timeout_s", config.timeout_s}};
+      {"timeout_s", config.timeout_s},
+      {"brake_um_s2", config.brake_um_s2}};
+  for (const auto& [name, v] :
+       {std::pair<const char*, double>{"push_overrun_um", config.push_overrun_um},
+        {"steer_gain", config.steer_gain},
+        {"final_leg_um", config.final_leg_um}}) {
+    if (!std::isfinite(v) || v < 0.0) {
+      return makeError(ErrorCode::InvalidArgument, std::string("push task: ") + name + "=" +
+                                                       fmt(v) + " must be finite and >= 0");
+    }
+  }
   if (!std::isfinite(config.line_tolerance_um) || config.line_tolerance_um < 0.0) {
     return makeError(ErrorCode::InvalidArgument,
                      "push task: line_tolerance_um=" + fmt(config.line_tolerance_um) +
@@ -179,10 +196,12 @@ std::optional<PointPx> PushTask::fitNear(const TaskContext& ctx, const PointPx& 
   return PointPx{c->u_px + roi.x, c->v_px + roi.y};
 }
 
+double PushTask::approachSpeed(double d_um, double cap_um_s) const {
+  const double d = std::max(d_um, 0.0);
+  return std::min({cap_um_s, std::sqrt(2.0 * m_config.brake_um_s2 * d), m_config.gain_per_s * d});
+}
+
 bool PushTask::checkPushLine(const TaskContext& ctx, const Eigen::Vector3d& p, TaskStep& out) {
-  if (m_config.line_tolerance_um <= 0.0) {
-    return false;
-  }
   auto it = ctx.frames.find(m_config.camera);
   if (it == ctx.frames.end() || !it->second || it->second->sequence == m_line_frame) {
     return false;
@@ -208,21 +227,61 @@ bool PushTask::checkPushLine(const TaskContext& ctx, const Eigen::Vector3d& p, T
   }
   const Eigen::Vector2d xy = toStage(*seen);
   const Eigen::Vector2d d = xy - m_leg_from_um;
-  const double lateral = std::abs(m_leg_dir.x() * d.y() - m_leg_dir.y() * d.x());
+  const Eigen::Vector2d normal(-m_leg_dir.y(), m_leg_dir.x());
+  const double signed_lateral = d.dot(normal);
+  const double lateral = std::abs(signed_lateral);
   out.telemetry["line_offset_um"] = lateral;
-  if (lateral <= m_config.line_tolerance_um) {
+  if (m_config.line_tolerance_um > 0.0 && lateral > m_config.line_tolerance_um) {
+    // Off the line: back off from here and measure; the next leg is planned from where it is.
+    m_waypoints.clear();
+    const Eigen::Vector2d back = backoffPoint(p.head<2>(), m_leg_dir, along);
+    m_waypoints.push_back({{back.x(), back.y(), m_z_push_um}, m_config.travel_v_um_s, false, true});
+    m_expected_um = xy;
+    ++m_line_corrections;
+    out.events.push_back({"push_off_line",
+                          "the sphere left the push line by " + fmt(lateral) + " um: backing off",
+                          {{"offset_um", lateral}, {"push", m_pushes}}});
+    return true;
+  }
+  if (m_waypoints.empty() || !m_waypoints.front().pushing) {
     return false;
   }
-  // Off the line: back off from here and measure; the next leg is planned from where it is.
-  m_waypoints.clear();
-  const Eigen::Vector2d back = backoffPoint(p.head<2>(), m_leg_dir, along);
-  m_waypoints.push_back({{back.x(), back.y(), m_z_push_um}, m_config.travel_v_um_s, false, true});
-  m_expected_um = xy;
-  ++m_line_corrections;
-  out.events.push_back({"push_off_line",
-                        "the sphere left the push line by " + fmt(lateral) + " um: backing off",
-                        {{"offset_um", lateral}, {"push", m_pushes}}});
-  return true;
+  // The sphere's progress along the line: once it has moved (well past the detector's and the
+  // edge fit's error), it moves with the probe and the image says where to stop.
+  const double progress = d.dot(m_leg_dir);
+  // Contact: the sphere seen to have moved, with the probe (its encoders) no farther behind the
+  // contact point than their error (backlash, drift). The image alone is not enough: the edge fit
+  // of a sphere a few um ahead of the probe blends their outlines (it read the sphere 0.6 um ahead
+  // of where it lay, 8 um before contact). The force sensor is no help: it senses along the probe's
+  // axis, and a push across that axis presses it with nothing.
+  const double goal = (m_leg_to_um - m_leg_from_um).dot(m_leg_dir);
+  const double probe_ahead = (p.head<2>() - m_leg_from_um).dot(m_leg_dir) + contact;
+  m_leg_contact = m_leg_contact || (probe_ahead > -kContactSlackUm &&
+                                    progress > std::min(kContactProgressUm, 0.5 * goal));
+  if (!m_leg_contact) {
+    return false;
+  }
+  // The probe's advance since the frame's exposure, from its encoders (one direction of travel:
+  // the play and the drift stand still over that time), carries the sphere's progress to now.
+  double advanced = 0.0;
+  if (auto pe = ctx.stages.positionAt(m_config.stage, it->second->timestamp);
+      pe && pe->size() >= 2) {
+    advanced = (p.head<2>() - (Eigen::Vector2d((*pe)[0], (*pe)[1]) + m_play_now)).dot(m_leg_dir);
+  }
+  const double remaining = goal - (progress + advanced);
+  const Eigen::Vector2d origin = m_leg_from_um - contact * m_leg_dir;
+  const double a_now = (p.head<2>() - origin).dot(m_leg_dir);
+  const double a_end = std::clamp(a_now + remaining, a_now, m_leg_end_max);
+  // The lateral aim turns the sphere back onto the line (see steer_gain).
+  const double aim = m_config.steer_gain > 0.0 ? (1.0 + m_config.steer_gain) * signed_lateral : 0.0;
+  Waypoint& w = m_waypoints.front();
+  const Eigen::Vector2d end = origin + a_end * m_leg_dir + aim * normal;
+  w.p_um.x() = end.x();
+  w.p_um.y() = end.y();
+  m_image_stops += w.image_set ? 0 : 1;
+  w.image_set = true;
+  out.telemetry["push_remaining_um"] = remaining;
+  return false;
 }
 
 Status PushTask::queueNextLeg(const Eigen::Vector2d& probe_xy_um) {
@@ -236,23 +295,45 @@ Status PushTask::queueNextLeg(const Eigen::Vector2d& probe_xy_um) {
   if (p->legs.empty()) {
     return makeError(ErrorCode::Internal, "push task: the planner returned no leg");
   }
-  const plan::PushLeg& leg = p->legs.front();
+  plan::PushLeg leg = p->legs.front();
   m_legs_planned = static_cast<int>(p->legs.size());
+  // A long last leg stops final_leg_um short of the target: the sphere drifts across a long push
+  // (0.5 % of it, from the probe's lateral error), and the last few um are then pushed along a
+  // line from where the sphere is seen free, not corrected sideways afterwards.
+  const double leg_um = (leg.sphere_to_um - leg.sphere_from_um).norm();
+  if (p->legs.size() == 1 && m_config.final_leg_um > 0.0 && leg_um > 2.0 * m_config.final_leg_um) {
+    leg.sphere_to_um -= m_config.final_leg_um * leg.direction;
+    leg.probe_end_um -= m_config.final_leg_um * leg.direction;
+  }
   const double z = m_z_push_um;
   for (std::size_t i = 1; i < leg.probe_path.points_um.size(); ++i) {
     const Eigen::Vector2d& w = leg.probe_path.points_um[i];
     const bool corner = i + 1 < leg.probe_path.points_um.size();  // the last: the approach point
     m_waypoints.push_back({{w.x(), w.y(), z}, m_config.travel_v_um_s, false, corner});
   }
-  m_waypoints.push_back(
-      {{leg.probe_end_um.x(), leg.probe_end_um.y(), z}, m_config.push_v_um_s, true});
+  // The probe may go past the planned end while the image says the sphere is short (see
+  // push_overrun_um); once it sees the sphere move the image sets the end.
+  // A push that did not move the sphere at all went that much short (the probe's error against
+  // its encoders): the next one may go on by as much more.
+  const double overrun =
+      std::min(m_config.push_overrun_um, (leg.sphere_to_um - leg.sphere_from_um).norm()) +
+      m_extra_overrun_um;
+  const Eigen::Vector2d far_end = leg.probe_end_um + overrun * leg.direction;
+  m_waypoints.push_back({{far_end.x(), far_end.y(), z}, m_config.push_v_um_s, true});
   // Back off along the push line so the sphere is seen apart from the probe.
   const Eigen::Vector2d back =
       backoffPoint(leg.probe_end_um, leg.direction, (leg.probe_end_um - leg.approach_um).norm());
   m_waypoints.push_back({{back.x(), back.y(), z}, m_config.travel_v_um_s, false, true});
   m_expected_um = leg.sphere_to_um;
   m_leg_from_um = leg.sphere_from_um;
+  m_leg_to_um = leg.sphere_to_um;
   m_leg_dir = leg.direction;
+  m_leg_contact = false;
+  m_leg_end_max =
+      (far_end -
+       (leg.sphere_from_um -
+        (m_config.planner.probe_radius_um + m_config.planner.sphere_radius_um) * leg.direction))
+          .dot(leg.direction);
   m_probe_travel_um += leg.probe_path.length_um + (leg.probe_end_um - leg.approach_um).norm();
   std::ostringstream s;
   s << "push " << m_pushes + 1 << ": leg 1 of " << p->legs.size() << ", sphere to ("
@@ -433,7 +514,17 @@ TaskStep PushTask::step(const TaskContext& ctx) {
   // The probe in the anchor's mapping: the encoders, and the slides' play since the anchor (the
   // push ends, its line and the back-off are where the probe is, not its motors).
   Eigen::Vector3d p((*pos)[0], (*pos)[1], (*pos)[2]);
-  p.head<2>() += playShift(ctx);
+  // While pushing the play stands still (one direction of travel), and the tip the fusion learns
+  // it from is in contact with the sphere (its detection off by pixels): the play is held from the
+  // push's start. Learnt on through a push, it walked the probe 2 um off its line in a 40 um push
+  // and the sphere left the line.
+  const bool pushing =
+      m_phase == Phase::Move && !m_waypoints.empty() && m_waypoints.front().pushing;
+  if (!pushing || !m_play_held) {
+    m_play_now = playShift(ctx);
+  }
+  m_play_held = pushing;
+  p.head<2>() += m_play_now;
   // The engine's Jacobian now (the online recalibration's after a zoom change): the stage plan
   // stands, the image is read through the new mapping once the zoom is still and it is in.
   if (m_phase != Phase::Anchor && m_map->follow(ctx)) {
@@ -494,10 +585,17 @@ TaskStep PushTask::step(const TaskContext& ctx) {
   out.progress = std::clamp(1.0 - m_error_um / std::max(m_initial_error_um, 1e-9), 0.0, 1.0);
 
   if (m_phase == Phase::Move || m_phase == Phase::Lift) {
-    while (!m_waypoints.empty() &&
-           (m_waypoints.front().p_um - p).norm() <= (m_waypoints.front().pass
-                                                         ? m_config.pass_tolerance_um
-                                                         : m_config.waypoint_tolerance_um)) {
+    const Eigen::Vector3d dir3(m_leg_dir.x(), m_leg_dir.y(), 0.0);
+    const auto reached = [&](const Waypoint& w) {
+      if (w.pushing) {
+        // A push ends when the probe has come as far along its line as its end (the lateral
+        // aim is the steering's, not a place to reach).
+        return (w.p_um - p).dot(dir3) <= kPushEndUm;
+      }
+      return (w.p_um - p).norm() <=
+             (w.pass ? m_config.pass_tolerance_um : m_config.waypoint_tolerance_um);
+    };
+    while (!m_waypoints.empty() && reached(m_waypoints.front())) {
       m_waypoints.pop_front();
     }
     if (m_waypoints.empty()) {
@@ -518,9 +616,15 @@ TaskStep PushTask::step(const TaskContext& ctx) {
       out.message = "the sphere left the push line: backing off";
     }
     const Waypoint& w = m_waypoints.front();
-    Eigen::Vector3d v = m_config.gain_per_s * (w.p_um - p);
-    if (v.norm() > w.v_um_s) {
-      v *= w.v_um_s / v.norm();
+    const Eigen::Vector3d e = w.p_um - p;
+    Eigen::Vector3d v = Eigen::Vector3d::Zero();
+    if (w.pushing) {
+      // Along the push line at the push speed, braking to its end; across it (and in z) the
+      // probe is held on its aim.
+      const double a = e.dot(dir3);
+      v = approachSpeed(a, w.v_um_s) * dir3 + m_config.gain_per_s * (e - a * dir3);
+    } else if (e.norm() > 0.0) {
+      v = approachSpeed(e.norm(), w.v_um_s) * e.normalized();
     }
     v *= ctx.velocity_scale;
     if (!out.message.empty()) {
@@ -557,8 +661,22 @@ TaskStep PushTask::step(const TaskContext& ctx) {
     if (!seen) {
       return stop(TaskPhase::Failed, "the pushed sphere is not seen near where it should be");
     }
+    const double moved = (toStage(*seen) - m_leg_from_um).dot(m_leg_dir);
+    if (m_expected_um && moved < 0.3) {
+      // Not touched: the probe fell short by more than the leg and its overrun.
+      m_extra_overrun_um =
+          std::min(m_extra_overrun_um + (m_leg_to_um - m_leg_from_um).norm() + 1.0, 10.0);
+    } else {
+      m_extra_overrun_um = 0.0;
+    }
     m_sphere_um = toStage(*seen);
     m_error_um = (m_target_um - m_sphere_um).norm();
+    out.events.push_back({"push_measured",
+                          "the sphere " + fmt(m_error_um) + " um from the target",
+                          {{"push", m_pushes},
+                           {"error_um", m_error_um},
+                           {"short_of_leg_um", (m_leg_to_um - m_sphere_um).dot(m_leg_dir)},
+                           {"image_stop", m_leg_contact}}});
     out.overlays.push_back({Overlay::Shape::Point,
                             m_config.camera,
                             {*seen},
@@ -591,6 +709,7 @@ nlohmann::json PushTask::result() const {
   return {{"pushes", m_pushes},
           {"jacobian_follows", m_jacobian_follows},
           {"line_corrections", m_line_corrections},
+          {"image_stops", m_image_stops},
           {"time_approach_s", m_time.approach_s},
           {"time_push_s", m_time.push_s},
           {"time_measure_s", m_time.measure_s},

@@ -54,13 +54,32 @@ struct PushTaskConfig {
   double lift_um = 60.0;            ///< the probe is lifted by this at the end
   double travel_v_um_s = 150.0;     ///< along the probe paths
   double push_v_um_s = 20.0;        ///< while pushing
-  double gain_per_s = 4.0;          ///< waypoint approach: v = gain * remaining, capped
+  /// Waypoint approach: v = min(cap, sqrt(2 brake d), gain d) at d from the waypoint. The gain's
+  /// part, kept under half a tick's period inverse, takes each tick a fraction of what is left; the
+  /// braking part keeps the cruise speed until the stage can still stop (the old gain of 4/s
+  /// braked from 100 um out at 400 um/s: a second at every corner).
+  double gain_per_s = 12.0;
+  double brake_um_s2 = 4000.0;
   double waypoint_tolerance_um = 0.3;
   /// Points the probe only passes (the corners of its path round the spheres, the back-off):
   /// reached within this, so it does not brake to a stop at each (well inside the planner's
   /// clearance).
   double pass_tolerance_um = 2.0;
-  double backoff_um = 40.0;       ///< after a push, so the sphere is seen apart from the probe
+  double backoff_um = 40.0;  ///< after a push, so the sphere is seen apart from the probe
+  /// The push ends on the image: once the sphere is seen to move with the probe, the probe's end
+  /// point is where the sphere's measured progress (carried to now by the encoders' advance since
+  /// the frame's exposure) puts it at its target. Backlash, lead-screw error and tool drift move
+  /// the probe against its encoders by a micrometre or two, so the planned end point left the
+  /// sphere short of its target (or never touched it on a small corrective push); the probe may
+  /// go this far past the planned end while the image says the sphere has not arrived.
+  double push_overrun_um = 4.0;
+  /// In contact, the probe's lateral aim is the sphere's measured offset from the push line times
+  /// (1 + steer_gain): a probe off centre (its encoders' lateral error) turns the sphere back to
+  /// the line instead of off it. 0: the probe keeps to the planned line.
+  double steer_gain = 0.0;
+  /// A single straight push longer than twice this stops this far short of the target; the last
+  /// part is pushed from where the sphere is then seen. 0: none.
+  double final_leg_um = 30.0;
   double force_limit_uN = 400.0;  ///< |force| above this: stop and fail
   double tolerance_um = 1.0;      ///< done when the detected centre is this close to the target
   /// While pushing: the sphere's centre further than this from the push line abandons the push
@@ -106,7 +125,8 @@ class PushTask final : public Task {
     Eigen::Vector3d p_um;
     double v_um_s = 0.0;
     bool pushing = false;
-    bool pass = false;  ///< reached within pass_tolerance_um
+    bool pass = false;       ///< reached within pass_tolerance_um
+    bool image_set = false;  ///< a push whose end the image has set
   };
   enum class Phase { Anchor, Move, Measure, Lift, Done };
 
@@ -129,7 +149,11 @@ class PushTask final : public Task {
                                double free_um) const;
   /// While pushing, with a new frame: the sphere measured near the push line; true when it has
   /// left the line (the waypoints then back the probe off and the sphere is measured again).
+  /// In contact, it also moves the push's end point and lateral aim to where the image says the
+  /// sphere needs them (push_overrun_um, steer_gain).
   bool checkPushLine(const TaskContext& ctx, const Eigen::Vector3d& p, TaskStep& out);
+  /// The speed toward a point d um away, capped (gain_per_s, brake_um_s2).
+  double approachSpeed(double d_um, double cap_um_s) const;
   /// Plans from the sphere's and the probe's positions now and queues the first leg.
   Status queueNextLeg(const Eigen::Vector2d& probe_xy_um);
   /// With the stage still and a frame exposed since: the mapping, the sphere map and the first
@@ -157,6 +181,13 @@ class PushTask final : public Task {
   std::optional<Eigen::Vector2d> m_expected_um;  ///< where the sphere should be after this leg
   Eigen::Vector2d m_leg_from_um{0.0, 0.0};       ///< the current leg's push line
   Eigen::Vector2d m_leg_dir{1.0, 0.0};
+  Eigen::Vector2d m_leg_to_um{0.0, 0.0};  ///< where the leg takes the sphere
+  double m_leg_end_max = 0.0;       ///< the farthest probe end along the line (planned + overrun)
+  bool m_leg_contact = false;       ///< the sphere was seen moving with the probe on this leg
+  double m_extra_overrun_um = 0.0;  ///< after a push that did not touch the sphere
+  Eigen::Vector2d m_play_now{0.0, 0.0};  ///< playShift this tick (held while pushing)
+  bool m_play_held = false;
+  int m_image_stops = 0;           ///< legs whose end the image set
   std::uint64_t m_line_frame = 0;  ///< the last frame the push line was checked on
   int m_line_corrections = 0;
   int m_jacobian_follows = 0;  ///< engine Jacobians taken while running
