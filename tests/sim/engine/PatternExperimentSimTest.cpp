@@ -5,6 +5,8 @@
 // is exit 2. Built with UMANIP_PATTERN_SLOW (test_push_pattern_slow, label slow): the larger
 // patterns, the 9-sphere grid of seed 1 among them (it placed 6 of 9 while the pushes anchored on
 // the tracked tip, which had stayed 26 px off after a contact).
+#include <filesystem>
+#include <fstream>
 #include <string>
 
 #include <gtest/gtest.h>
@@ -76,6 +78,44 @@ TEST(PatternExperiment, ThreeSpheresOnALineArePlacedWithoutCollisions) {
   EXPECT_GT(m["time_push_s"].get<double>(), 0.0);
   EXPECT_TRUE(j["passed"].get<bool>()) << j.dump();
   expectPatternMade(j, 3);
+}
+
+// The next default plant (issue 11's harder stages: a 2 um backlash, lead-screw error, axis skew,
+// vibration, the tool's thermal drift; the identified 100 mm/s^2 plant; the tick on the frame's
+// arrival). With its lead-screw error, vibration and drift on, line3 seed 1 placed 2 of 3 (the
+// corrective pushes fell short of a sphere 1.1 um from its target, the probe a micrometre off its
+// encoders), and with the backlash `push` ended 1.7 um off. Each push now ends on the image (the
+// sphere's measured progress), a long one stops short and finishes along a fresh line.
+TEST(PatternExperiment, ThreeSpheresOnALineArePlacedOnTheNextPlant) {
+  const nlohmann::json plant = {{"sim",
+                                 {{"stage_defaults",
+                                   {{"acceleration_um_s2", 100000},
+                                    {"servo_lag_s", 0.005},
+                                    {"backlash_um", 2},
+                                    {"leadscrew_error_um", 0.15},
+                                    {"axis_skew_urad", {300, -200, 250}},
+                                    {"vibration_um", 0.02}}},
+                                  {"stages",
+                                   {{"probe", {{"tool_drift_um_per_min", {0.4, -0.25, 0.15}}}},
+                                    {"gripper", {{"tool_drift_um_per_min", {-0.3, 0.2, 0.1}}}}}}}},
+                                {"session", {{"tick_on_frame", true}}}};
+  const std::filesystem::path file =
+      std::filesystem::temp_directory_path() / "umanip_pattern_next_plant.json";
+  std::ofstream(file) << plant.dump();
+  const auto r =
+      testing::runCliCapture({"run", "push-pattern", "--seed", "1", "--config", file.string()});
+  std::filesystem::remove(file);
+  ASSERT_EQ(r.code, 0) << r.err;
+  const auto& m = r.json["metrics"];
+  // Against the simulator's true centres: each push ends within tolerance_um (1 um) of the
+  // target as measured; the truth differs by the detector's centre error and the Jacobian's
+  // scale error (under 0.5 um, as above), and the backlash and drift do not enter (the sphere is
+  // measured in the image, not placed through the encoders).
+  expectPatternMade(r.json, 3);
+  EXPECT_LE(m["placement_error_max_um"].get<double>(), 1.5) << r.json.dump();
+  for (const auto& t : r.json["ground_truth"]["targets"]) {
+    EXPECT_LE(t["error_um"].get<double>(), 1.5) << t.dump();
+  }
 }
 
 TEST(PatternExperiment, TooFewSpheresEndsWithTheReasonAndMovesNothing) {
