@@ -43,6 +43,7 @@ Expected<std::shared_ptr<PushTask>> PushTask::create(PushTaskConfig config) {
       {"sphere_diameter_um", config.sphere_diameter_um},
       {"travel_v_um_s", config.travel_v_um_s},
       {"push_v_um_s", config.push_v_um_s},
+      {"long_push_v_um_s", config.long_push_v_um_s},
       {"gain_per_s", config.gain_per_s},
       {"waypoint_tolerance_um", config.waypoint_tolerance_um},
       {"pass_tolerance_um", config.pass_tolerance_um},
@@ -301,10 +302,15 @@ Status PushTask::queueNextLeg(const Eigen::Vector2d& probe_xy_um) {
   // (0.5 % of it, from the probe's lateral error), and the last few um are then pushed along a
   // line from where the sphere is seen free, not corrected sideways afterwards.
   const double leg_um = (leg.sphere_to_um - leg.sphere_from_um).norm();
-  if (p->legs.size() == 1 && m_config.final_leg_um > 0.0 && leg_um > 2.0 * m_config.final_leg_um) {
+  bool last = p->legs.size() == 1;
+  if (last && m_config.final_leg_um > 0.0 && leg_um > 2.0 * m_config.final_leg_um) {
     leg.sphere_to_um -= m_config.final_leg_um * leg.direction;
     leg.probe_end_um -= m_config.final_leg_um * leg.direction;
+    last = false;
   }
+  // Only the push that ends at the target needs the careful speed: the others are measured again.
+  const double push_v =
+      last ? m_config.push_v_um_s : std::max(m_config.push_v_um_s, m_config.long_push_v_um_s);
   const double z = m_z_push_um;
   for (std::size_t i = 1; i < leg.probe_path.points_um.size(); ++i) {
     const Eigen::Vector2d& w = leg.probe_path.points_um[i];
@@ -319,7 +325,7 @@ Status PushTask::queueNextLeg(const Eigen::Vector2d& probe_xy_um) {
       std::min(m_config.push_overrun_um, (leg.sphere_to_um - leg.sphere_from_um).norm()) +
       m_extra_overrun_um;
   const Eigen::Vector2d far_end = leg.probe_end_um + overrun * leg.direction;
-  m_waypoints.push_back({{far_end.x(), far_end.y(), z}, m_config.push_v_um_s, true});
+  m_waypoints.push_back({{far_end.x(), far_end.y(), z}, push_v, true});
   // Back off along the push line so the sphere is seen apart from the probe.
   const Eigen::Vector2d back =
       backoffPoint(leg.probe_end_um, leg.direction, (leg.probe_end_um - leg.approach_um).norm());

@@ -53,7 +53,11 @@ struct PushTaskConfig {
   std::optional<double> push_z_um;  ///< stage z while pushing; unset: where the stage is at start
   double lift_um = 60.0;            ///< the probe is lifted by this at the end
   double travel_v_um_s = 150.0;     ///< along the probe paths
-  double push_v_um_s = 20.0;        ///< while pushing
+  double push_v_um_s = 20.0;        ///< while pushing, on the push that ends at the target
+  /// On a push that does not end at the target (a leg round an obstacle, or a long one stopping
+  /// final_leg_um short): its end is measured again, so it may go faster (never slower than
+  /// push_v_um_s).
+  double long_push_v_um_s = 150.0;
   /// Waypoint approach: v = min(cap, sqrt(2 brake d), gain d) at d from the waypoint. The gain's
   /// part, kept under half a tick's period inverse, takes each tick a fraction of what is left; the
   /// braking part keeps the cruise speed until the stage can still stop (the old gain of 4/s
