@@ -394,8 +394,8 @@ void Session::registerTasks() {
         if (Status s = checkParamKeys(
                 p, t,
                 {"camera", "targets", "sphere_diameter_um", "tolerance_um", "hold_tolerance_um",
-                 "planner", "force_limit_uN", "push_v_um_s", "travel_v_um_s", "probe_radius_um",
-                 "max_repushes", "line_tolerance_um", "go_home", "timeout_s"});
+                 "planner", "force_limit_uN", "push_v_um_s", "long_push_v_um_s", "travel_v_um_s",
+                 "probe_radius_um", "max_repushes", "line_tolerance_um", "go_home", "timeout_s"});
             !s) {
           return s;
         }
@@ -423,6 +423,8 @@ void Session::registerTasks() {
         // sphere that slips off at speed is caught (push-pattern: 0.9 um of lateral offset at
         // most at 60 um/s, against the 4 um line tolerance).
         UMANIP_PARAM(speed, numberParam(p, t, "push_v_um_s", 60.0));
+        // A push that does not end at the target is measured again: faster.
+        UMANIP_PARAM(long_speed, numberParam(p, t, "long_push_v_um_s", 150.0));
         UMANIP_PARAM(travel, numberParam(p, t, "travel_v_um_s", 400.0));
         UMANIP_PARAM(probe_r, numberParam(p, t, "probe_radius_um", 3.0));
         UMANIP_PARAM(repushes, numberParam(p, t, "max_repushes", 3.0));
@@ -445,6 +447,7 @@ void Session::registerTasks() {
         c.travel_v_um_s = travel;
         c.push.force_limit_uN = force;
         c.push.push_v_um_s = speed;
+        c.push.long_push_v_um_s = long_speed;
         c.push.travel_v_um_s = travel;
         c.push.line_tolerance_um = line_tol;
         c.push.planner.probe_radius_um = probe_r;
