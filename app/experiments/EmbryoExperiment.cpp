@@ -96,6 +96,13 @@ Expected<EmbryoRun> runEmbryoCompression(const nlohmann::json& config, std::uint
            {{"fine",
              {{"width", opt.tick_camera_width_px}, {"height", opt.tick_camera_height_px}}}}}}}};
   }
+  // Encoders only, learning the play: the tip is found (at the view's centre, in focus at the
+  // equator) and tracked; the small frames still do.
+  const bool play_rig = opt.learn_play && !vision && !align;
+  if (play_rig) {
+    bo.find_probe_tip = true;
+    bo.config_patch["sim"]["zoom_focus"]["focus_um"] = R;
+  }
   bo.scene = [&](sim::SimWorld& w) -> Status {
     w.clearDust();
     w.setSpheres({});  // an embryo in a dish, no beads under it
@@ -123,11 +130,22 @@ Expected<EmbryoRun> runEmbryoCompression(const nlohmann::json& config, std::uint
       tip_xy = c - (R + rc + opt.gap_um) * u;
       e.x_um = c.x();
       e.y_um = c.y();
+    } else if (play_rig) {
+      // The tip at the view's centre (at the equator's height), the embryo beyond it.
+      const sim::CameraTruth cam = w.cameraTruth("fine");
+      auto centre = w.worldAtPixel("fine", 0.5 * (cam.width - 1), 0.5 * (cam.height - 1), R);
+      if (!centre) {
+        return makeError(ErrorCode::Internal, "embryo rig: the fine view's centre is not found");
+      }
+      tip_xy = centre->head<2>();
+      c = tip_xy + (R + rc + opt.gap_um) * u;
+      e.x_um = c.x();
+      e.y_um = c.y();
     }
     e.x_um += opt.embryo_offset_um * u.x();
     e.y_um += opt.embryo_offset_um * u.y();
-    if (!vision && !align) {
-      w.setEmbryo(e);  // with vision or the alignment: after the tips were found (below)
+    if (!vision && !align && !play_rig) {
+      w.setEmbryo(e);  // with vision, the alignment or the play: after the tips were found (below)
     }
     if (Status s =
             w.placeProbeTipUm({tip_xy.x(), tip_xy.y(), R + (align ? opt.misalign_z_um : 0.0)});
@@ -166,6 +184,60 @@ Expected<EmbryoRun> runEmbryoCompression(const nlohmann::json& config, std::uint
     return makeError(ErrorCode::Internal, "embryo rig: the probe stage cannot be read");
   }
   run.start_um = st->second.position_um;
+  // The play: the probe back and forth along the push in view, with the Jacobian held (the
+  // encoder fusion learns the play at the reversals), and back where it was.
+  auto learnPlay = [&]() -> Status {
+    if (auto j = b.session->ensureJacobian("fine", "probe"); !j) {
+      return j.error().withContext("embryo rig: the fine camera's Jacobian");
+    }
+    Stage& stage = *ws.stages.at("probe");
+    auto p0 = stage.positionUm();
+    if (!p0 || p0->size() < 2) {
+      return makeError(ErrorCode::Internal, "embryo rig: the probe stage cannot be read");
+    }
+    auto moveTo = [&](double along_um) -> Status {
+      std::vector<double> target = *p0;
+      target[0] += along_um * u.x();
+      target[1] += along_um * u.y();
+      if (Status s = stage.moveAbsoluteUm(target); !s) {
+        return s.withContext("embryo rig: the play's moves");
+      }
+      for (int i = 0;; ++i) {
+        if (i > 300) {
+          return makeError(ErrorCode::Timeout, "embryo rig: the probe did not reach its target");
+        }
+        if (Status s = b.session->tick(1); !s) {
+          return s;
+        }
+        auto on = stage.onTarget();
+        if (on && *on) {
+          return b.session->tick(3);  // frames of the tip standing there
+        }
+      }
+    };
+    for (int k = 0; k < opt.play_cycles; ++k) {
+      for (double along : {-opt.play_stroke_um, opt.play_stroke_um}) {
+        if (Status s = moveTo(along); !s) {
+          return s;
+        }
+      }
+    }
+    return moveTo(0.0);
+  };
+  if (play_rig) {
+    if (Status s = learnPlay(); !s) {
+      return s;
+    }
+    b.world->setEmbryo(e);
+    if (Status s = b.session->tick(2); !s) {
+      return s;
+    }
+    snap = b.engine().latestSnapshot();
+    run.start_um = snap->stages.at("probe").position_um;
+    if (auto f = snap->features.find("probe_tip"); f != snap->features.end()) {
+      run.play_um = f->second.play_um;
+    }
+  }
   if (align) {
     // The tips are found in both views before the dish with the embryo goes under the probe (as
     // with vision: the searches in a view shared with the chorion are not what is tested here);
@@ -184,7 +256,11 @@ Expected<EmbryoRun> runEmbryoCompression(const nlohmann::json& config, std::uint
     // which steps the tip some tens of um each way). The operator measures it before the dish
     // with the embryo goes under the probe: the bootstrap's steps would press the membrane, and
     // the tip's search in a view it shares with the chorion's edge is not what is tested here.
-    if (auto j = b.session->ensureJacobian("fine", "probe"); !j) {
+    if (opt.learn_play) {
+      if (Status s = learnPlay(); !s) {
+        return s;
+      }
+    } else if (auto j = b.session->ensureJacobian("fine", "probe"); !j) {
       return j.error().withContext("embryo rig: the fine camera's Jacobian");
     }
     b.world->setEmbryo(e);
@@ -397,6 +473,8 @@ Expected<ExperimentOutcome> runEmbryo(ExperimentContext& ctx) {
       {"deformation_error_um", deformationRms([](const CompressSample& q) { return q.x_um; })},
       {"encoder_deformation_error_um",
        deformationRms([](const CompressSample& q) { return q.x_encoder_um; })},
+      {"motor_deformation_error_um",
+       deformationRms([](const CompressSample& q) { return q.x_motor_um; })},
       {"vision_deformation_error_um",
        deformationRms([](const CompressSample& q) { return q.x_vision_um; })},
       {"k1_uN_per_um", p["k1_uN_per_um"]},
@@ -463,6 +541,9 @@ Expected<ExperimentOutcome> runEmbryo(ExperimentContext& ctx) {
         {"vision_vs_encoders_rms_um", r.value("vision_vs_encoders_rms_um", nlohmann::json())},
         {"vision_error", r.value("vision_error", nlohmann::json())},
         {"deformation_used", r.value("deformation_used", "encoders")},
+        {"play_source", r.value("play_source", "none")},
+        {"play_um", r.value("play_um", nlohmann::json())},
+        {"play_shift_um", r.value("play_shift_um", nlohmann::json())},
         {"force_axis_cosine", r["force_axis_cosine"]}}}};
   // Passed: k1 and k2 within 5 standard errors of the truth plus 1 % (k1) and 5 % (k2) for what
   // the standard errors do not hold: the contact point's uncertainty (a few sensor samples of

@@ -53,6 +53,15 @@ struct EmbryoRigOptions {
   /// tip started misalign_side_um sideways (the horizontal normal to the push) and misalign_z_um
   /// up from the line through the centre.
   bool align = false;
+  /// The stage's play for the task (CompressConfig::play_feature, issue 11's backlash), as an
+  /// operator's session has it: before the dish with the embryo goes under the probe, the tip is
+  /// found in the fine view (the encoders-only rig places it at the view's centre, the embryo
+  /// beyond it), the session's Jacobian is measured, and the probe moves play_stroke_um back and
+  /// forth along the push play_cycles times in view, so the encoder fusion learns the play at the
+  /// reversals (core/perception/EncoderFusion.h). With align the alignment's own moves do.
+  bool learn_play = true;
+  double play_stroke_um = 10.0;
+  int play_cycles = 2;
   double misalign_side_um = 0.0;
   double misalign_z_um = 0.0;
   RunFolder* run = nullptr;
@@ -73,7 +82,8 @@ struct EmbryoRun {
   double true_peak_force_uN = 0.0;
   /// The simulator's true indentation at each recorded row's time (NaN where no tick was near).
   std::vector<double> true_x_um;
-  est::CycleSeries cycle;  ///< what the task's end fit saw
+  est::CycleSeries cycle;       ///< what the task's end fit saw
+  std::vector<double> play_um;  ///< the probe tip's play model when the compression began (um)
   /// With align: the true distance of the embryo's centre from the probe's line (through the true
   /// tip along the push) when the alignment ended, its horizontal and vertical parts (NaN: none).
   double alignment_error_um = std::numeric_limits<double>::quiet_NaN();

@@ -243,6 +243,28 @@ Expected<std::vector<double>> CompressTask::prepare(const TaskContext& ctx,
   }
   m_online = std::move(*online);
   m_variant = *est::parseMembraneVariant(m_config.variant);
+  // The play model, where the encoder fusion has put the slide now.
+  m_play_um.clear();
+  m_slide_off_um.clear();
+  m_play_source = "none";
+  if (!m_config.play_feature.empty()) {
+    auto f = ctx.perception.features.find(m_config.play_feature);
+    if (f != ctx.perception.features.end() && !f->second.play_um.empty()) {
+      if (auto off = slideOffsetNow(f->second, ctx.stages, m_config.stage)) {
+        m_play_um.assign(axes, 0.0);
+        m_slide_off_um.assign(axes, 0.0);
+        for (std::size_t i = 0; i < axes && i < off->size(); ++i) {
+          m_play_um[i] = std::max(0.0, f->second.play_um[i]);
+          m_slide_off_um[i] = (*off)[i];
+        }
+        m_play_source = m_config.play_feature;
+      }
+    }
+  }
+  m_play_pos_um = m_start_um;
+  m_play_prev_off_um = m_slide_off_um;
+  m_play_prev_pos_um = m_play_pos_um;
+  m_contact_play_um = 0.0;
   m_start = ctx.now;
   m_phase = Phase::Baseline;
   return far;
@@ -270,6 +292,40 @@ std::optional<double> CompressTask::travelAt(const TaskContext& ctx, Timestamp t
     d[i] = (*p)[i] - m_start_um[i];
   }
   return dot(d, m_dir);
+}
+
+double CompressTask::playOffsetAt(const TaskContext& ctx, Timestamp t) const {
+  if (m_play_um.empty()) {
+    return 0.0;
+  }
+  auto p = ctx.stages.positionAt(m_config.stage, t);
+  if (!p) {
+    return 0.0;
+  }
+  double along = 0.0;
+  for (std::size_t i = 0; i < m_play_um.size() && i < p->size() && i < m_dir.size(); ++i) {
+    const double h = 0.5 * m_play_um[i];
+    along +=
+        m_dir[i] * std::clamp(m_play_prev_off_um[i] - ((*p)[i] - m_play_prev_pos_um[i]), -h, h);
+  }
+  return along;
+}
+
+void CompressTask::updatePlay(const TaskContext& ctx) {
+  if (m_play_um.empty()) {
+    return;
+  }
+  auto p = ctx.stages.latest(m_config.stage);
+  if (!p) {
+    return;
+  }
+  m_play_prev_off_um = m_slide_off_um;
+  m_play_prev_pos_um = m_play_pos_um;
+  for (std::size_t i = 0; i < m_play_um.size() && i < p->size(); ++i) {
+    const double h = 0.5 * m_play_um[i];
+    m_slide_off_um[i] = std::clamp(m_slide_off_um[i] - ((*p)[i] - m_play_pos_um[i]), -h, h);
+    m_play_pos_um[i] = (*p)[i];
+  }
 }
 
 std::vector<double> CompressTask::velocity(double sign, const TaskContext& ctx) const {
@@ -483,6 +539,7 @@ void CompressTask::refineContact(const TaskContext& ctx, const std::vector<Force
       best_k > 0 ? w[best_k - 1].t + (w[best_k].t - w[best_k - 1].t) / 2 : w[best_k].t;
   m_contact_t_s = toSeconds(tc - m_start);
   m_contact_travel_um = travelAt(ctx, tc).value_or(m_contact_travel_um);
+  m_contact_play_um = playOffsetAt(ctx, tc);
 }
 
 TaskStep CompressTask::step(const TaskContext& ctx) {
@@ -541,6 +598,7 @@ TaskStep CompressTask::step(const TaskContext& ctx) {
     d[i] = (*pos)[i] - m_start_um[i];
   }
   const double travel = dot(d, m_dir);
+  updatePlay(ctx);
 
   static const std::vector<ForceSample> kNone;
   auto fit = ctx.forces.find(m_config.sensor);
@@ -615,7 +673,9 @@ TaskStep CompressTask::step(const TaskContext& ctx) {
     if (!samples.empty()) {
       m_peak_sample_uN = std::max(m_peak_sample_uN, (peak - m_baseline_uN) / m_cos);
     }
-    r.x_encoder_um = travelAt(ctx, at).value_or(travel) - m_contact_travel_um;
+    r.x_motor_um = travelAt(ctx, at).value_or(travel) - m_contact_travel_um;
+    r.x_encoder_um = r.x_motor_um + playOffsetAt(ctx, at) - m_contact_play_um;
+    m_max_play_shift_um = std::max(m_max_play_shift_um, std::abs(r.x_encoder_um - r.x_motor_um));
     r.x_um = r.x_encoder_um;
     if (m_flow && m_vision_origin_um) {
       if (auto xv = visionAt(r.t_s)) {
@@ -682,7 +742,8 @@ TaskStep CompressTask::step(const TaskContext& ctx) {
   // The free return (off the membrane by a margin) and the hold at the start: the end baseline.
   if ((m_phase == Phase::Return || m_phase == Phase::Settle || m_phase == Phase::Hold) &&
       m_reversal_row &&
-      travel < m_contact_travel_um - std::max(1.0, 2.0 * m_config.speed_um_s * ctx.period_s)) {
+      travel + playOffsetAt(ctx, ctx.now) - m_contact_play_um <
+          m_contact_travel_um - std::max(1.0, 2.0 * m_config.speed_um_s * ctx.period_s)) {
     for (const ForceSample& f : samples) {
       m_post_sum += f.force_uN;
       m_post_t_sum += toSeconds(f.t - m_start);
@@ -735,6 +796,7 @@ TaskStep CompressTask::step(const TaskContext& ctx) {
         w.insert(w.end(), samples.begin(), samples.end());
         m_contact_travel_um = travel;
         m_contact_t_s = t_mean;
+        m_contact_play_um = playOffsetAt(ctx, ctx.now);
         if (w.size() >= 3) {
           refineContact(ctx, w);
         }
@@ -956,6 +1018,9 @@ TaskStep CompressTask::finish(TaskStep s, const TaskContext& ctx) {
     }
   }
   m_result["deformation_used"] = used;
+  m_result["play_source"] = m_play_source;
+  m_result["play_um"] = m_play_um;
+  m_result["play_shift_um"] = m_max_play_shift_um;
   const std::size_t n = m_samples.size();
   std::vector<double> f(n), x(n);
   std::vector<bool> use(n);

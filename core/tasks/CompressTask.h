@@ -123,17 +123,30 @@ struct CompressConfig {
   /// direction (the probe's axis); alignment.direction is taken from it.
   bool align = false;
   EmbryoAlignConfig alignment;
+  /// Backlash (issue 11): the image feature whose encoder fusion holds the stage's play model
+  /// (FeatureState::play_um and slide_offset_um, learnt from the images at the stage's reversals,
+  /// core/perception/EncoderFusion.h). The encoders sit on the motors: at the reversal from loading
+  /// to unloading they run back through the play before the tool does, so their travel under-
+  /// states the unloading's indentation by the play along the push. With a model, the task carries
+  /// the slide through the play (slide = clamp(slide, p - b/2, p + b/2) per axis, from where the
+  /// model put it when the task began) and the indentation is the slide's travel. Empty, or no
+  /// model on that feature when the compression starts: the encoders' travel (result
+  /// play_source says which).
+  std::string play_feature = "probe_tip";
 };
 
 Status checkCompressConfig(const CompressConfig& c);
 
 /// One recorded tick.
 struct CompressSample {
-  double t_s = 0.0;           ///< since the task started (mean time of the tick's samples)
-  double force_uN = 0.0;      ///< along the motion, baseline subtracted
-  double reading_uN = 0.0;    ///< the sensor's mean reading, baseline subtracted
-  double x_um = 0.0;          ///< indentation the fit uses (after the task: the chosen source)
-  double x_encoder_um = 0.0;  ///< travel since the contact point, from the encoders
+  double t_s = 0.0;         ///< since the task started (mean time of the tick's samples)
+  double force_uN = 0.0;    ///< along the motion, baseline subtracted
+  double reading_uN = 0.0;  ///< the sensor's mean reading, baseline subtracted
+  double x_um = 0.0;        ///< indentation the fit uses (after the task: the chosen source)
+  /// Travel since the contact point, from the encoders through the play model (play_feature);
+  /// the encoders' own travel without one.
+  double x_encoder_um = 0.0;
+  double x_motor_um = 0.0;  ///< the encoders' own travel since the contact point
   /// From the images (contact point less body, along the push), NaN without vision.
   double x_vision_um = std::numeric_limits<double>::quiet_NaN();
   bool loading = true;  ///< before the reversal
@@ -176,6 +189,11 @@ class CompressTask final : public Task {
   TaskStep fail(TaskStep s, const std::string& why);
   TaskStep finish(TaskStep s, const TaskContext& ctx);
   std::optional<double> travelAt(const TaskContext& ctx, Timestamp t) const;
+  /// The play model's slide - encoder along the push at t (between the last tick and this one: the
+  /// slide carried from the last tick through the encoders' path); 0 without a model.
+  double playOffsetAt(const TaskContext& ctx, Timestamp t) const;
+  /// Carries the slide to the newest encoders (once a tick, before anything reads it).
+  void updatePlay(const TaskContext& ctx);
   void refineContact(const TaskContext& ctx, const std::vector<ForceSample>& window);
   std::vector<double> velocity(double sign, const TaskContext& ctx) const;
   std::vector<double> velocityAt(double speed_um_s) const;
@@ -233,6 +251,15 @@ class CompressTask final : public Task {
   double m_min_shaped_um_s = 0.0;  ///< the lowest shaped speed commanded
   int m_shaped_ticks = 0;
   std::vector<double> m_row_speed_um_s;  ///< the speed commanded during each row
+  // The play model (play_feature): per axis the play (um), slide - encoder at the last update, and
+  // the encoders then.
+  std::vector<double> m_play_um;
+  std::vector<double> m_slide_off_um;
+  std::vector<double> m_play_pos_um;
+  std::vector<double> m_play_prev_off_um, m_play_prev_pos_um;  ///< the same, a tick before
+  double m_contact_play_um = 0.0;                              ///< playOffsetAt the contact instant
+  double m_max_play_shift_um = 0.0;  ///< the largest play correction of a row
+  std::string m_play_source = "none";
   std::optional<EmbryoAlignment> m_align;
   std::optional<Eigen::MatrixXd> m_align_jacobian;  ///< the top view's, from the alignment
   // Vision (vision_camera set).

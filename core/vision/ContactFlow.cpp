@@ -128,6 +128,8 @@ Status ContactFlow::start(const cv::Mat& reference, cv::Point2d contact_px, cv::
                          std::to_string(m_opt.min_body_points) + ")");
   }
   m_ref = *img;
+  m_body_mask = bmask;
+  m_ref_body_mean = cv::mean(m_ref, m_body_mask)[0];
   m_ref_pyr.clear();
   const int w = std::max(m_opt.window_px, m_opt.body_window_px);
   cv::buildOpticalFlowPyramid(m_ref, m_ref_pyr, cv::Size(w, w), m_opt.pyramid_levels);
@@ -146,6 +148,15 @@ Expected<ContactFlowStep> ContactFlow::track(const cv::Mat& frame) {
   }
   if (img->size() != m_ref.size()) {
     return makeError(ErrorCode::InvalidArgument, "contact flow: the frame's size changed");
+  }
+  // The light's change since the reference (see the header), from the body's disc.
+  if (const double now_mean = cv::mean(*img, m_body_mask)[0]; now_mean > 0.0) {
+    const double gain = m_ref_body_mean / now_mean;
+    if (std::isfinite(gain) && gain > 0.5 && gain < 2.0) {
+      cv::Mat scaled;  // not in place: the frame's pixels may be the caller's
+      img->convertTo(scaled, CV_8U, gain);
+      *img = scaled;
+    }
   }
   const int wmax = std::max(m_opt.window_px, m_opt.body_window_px);
   std::vector<cv::Mat> pyr;

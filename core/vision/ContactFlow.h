@@ -16,7 +16,12 @@
 // estimate as the starting flow, so errors do not accumulate over a run of thousands of frames.
 // A point is kept while its forward-backward error (tracked back to the reference) stays below
 // fb_max_px; each set's displacement is the median of its points (robust to a point that slips
-// onto the dent's moving edge). Free functions and a small value class; any thread.
+// onto the dent's moving edge). The lamp's light varies (flicker: 1 % on the simulated bench over
+// 7 s): each frame is scaled by the ratio of the reference's mean grey to its own over the body's
+// disc (static but for the light) before it is tracked, since a gain change of 1 % on the yolk's
+// faint texture and the illumination's slope moves its Lucas-Kanade points by up to a pixel (the
+// deformation read 2 um short at 40 um on the bench without this). Free functions and a small
+// value class; any thread.
 #pragma once
 
 #include <vector>
@@ -78,6 +83,8 @@ class ContactFlow {
   ContactFlowOptions m_opt;
   double m_scale = 1.0;  ///< Mono16 to Mono8, fixed at the reference frame
   cv::Mat m_ref;
+  cv::Mat m_body_mask;           ///< the body set's disc (no contact): the light's reference
+  double m_ref_body_mean = 0.0;  ///< the reference frame's mean grey there
   std::vector<cv::Mat> m_ref_pyr;
   cv::Point2d m_dir;
   std::vector<cv::Point2f> m_contact_ref, m_contact_now;

@@ -37,14 +37,17 @@ class MainWindowTest : public ::testing::Test {
   void SetUp() override { open(true); }
   /// The bench (zoom 1, the tip at the view's centre clear of spheres), its session's Jacobian
   /// measured first unless measure_jacobian is false, and the window on its session.
-  void open(bool measure_jacobian) {
+  /// patch: merged over the default workstation config (nextPlantPatch: the next default plant).
+  void open(bool measure_jacobian, const nlohmann::json& patch = nlohmann::json::object()) {
     window.reset();
     bridge.reset();
     rig.reset();
     SimBenchOptions o;
     o.zoom = 1.0;
     o.scene = probeAtViewCentre(1.0, 30.0, false);
-    auto b = openSimBench(defaultWorkstationConfig(), 7, o);
+    nlohmann::json config = defaultWorkstationConfig();
+    config.merge_patch(patch);
+    auto b = openSimBench(config, 7, o);
     ASSERT_TRUE(b) << b.status().toString();
     rig = std::make_unique<SimBench>(std::move(*b));
     if (measure_jacobian) {
@@ -111,6 +114,8 @@ class MainWindowTest : public ::testing::Test {
     return bridge->snapshot()->task;
   }
   TaskId lastTaskId() const { return bridge->snapshot()->task.id; }
+  /// The autofocus button on the bench as opened (its test body, on either plant).
+  void autofocusRefocusesOnTheProbeTip();
   double truthErrorPx(double u, double v) const {
     auto tip = rig->truthTipPx();
     return tip ? std::hypot(tip->u_px - u, tip->v_px - v) : 1e9;
@@ -142,7 +147,32 @@ TEST_F(MainWindowTest, StatusShowsTheZoomAndFocusDrives) {
   EXPECT_TRUE(numbers->text().contains(want)) << numbers->text().toStdString();
 }
 
+/// The keys of the plant that becomes the shipped default (issue 11): the identified 100 mm/s^2
+/// stage, every stage error source on with the datasheet's 2 um backlash, and the tick on the fine
+/// camera's frame arrival.
+nlohmann::json nextPlantPatch() {
+  return nlohmann::json::parse(R"({
+    "sim": {
+      "stage_defaults": {"acceleration_um_s2": 100000, "servo_lag_s": 0.005, "backlash_um": 2,
+                         "leadscrew_error_um": 0.15, "axis_skew_urad": [300, -200, 250],
+                         "vibration_um": 0.02},
+      "stages": {"probe": {"tool_drift_um_per_min": [0.4, -0.25, 0.15]},
+                 "gripper": {"tool_drift_um_per_min": [-0.3, 0.2, 0.1]}}
+    },
+    "session": {"tick_on_frame": true}
+  })");
+}
+
 TEST_F(MainWindowTest, AutofocusButtonRefocusesOnTheProbeTip) {
+  autofocusRefocusesOnTheProbeTip();
+}
+
+TEST_F(MainWindowTest, AutofocusButtonRefocusesOnTheProbeTipOnTheNextPlant) {
+  open(true, nextPlantPatch());
+  autofocusRefocusesOnTheProbeTip();
+}
+
+void MainWindowTest::autofocusRefocusesOnTheProbeTip() {
   const double start = rig->world->focusNowUm();
   ASSERT_TRUE(rig->session->devices().zoomFocus->setFocusUm(start + 250.0));
   for (int i = 0; i < 40 && rig->world->focusNowUm() != start + 250.0; ++i) {

@@ -43,6 +43,24 @@ nlohmann::json defaultConfig() {
   return {{"sim", {{"force", {{"probe", {{"nonlinearity_fs", 0.0}, {"hysteresis_fs", 0.0}}}}}}}};
 }
 
+/// defaultConfig() with the keys of the plant that becomes the shipped default (issue 11: the
+/// identified 100 mm/s^2 stage, every stage error source on with the datasheet's 2 um backlash,
+/// and the tick on the fine camera's frame arrival): what the tests below must hold on too.
+nlohmann::json nextPlantConfig() {
+  nlohmann::json c = defaultConfig();
+  c.merge_patch(nlohmann::json::parse(R"({
+    "sim": {
+      "stage_defaults": {"acceleration_um_s2": 100000, "servo_lag_s": 0.005, "backlash_um": 2,
+                         "leadscrew_error_um": 0.15, "axis_skew_urad": [300, -200, 250],
+                         "vibration_um": 0.02},
+      "stages": {"probe": {"tool_drift_um_per_min": [0.4, -0.25, 0.15]},
+                 "gripper": {"tool_drift_um_per_min": [-0.3, 0.2, 0.1]}}
+    },
+    "session": {"tick_on_frame": true}
+  })"));
+  return c;
+}
+
 EmbryoRigOptions fastOptions() {
   EmbryoRigOptions o;
   // (4.40) itself (k1 5.9, k2 4e-5, b 1.2, m 0; no relaxation, set or Hertz onset): these tests
@@ -319,9 +337,9 @@ double rmsAgainstTruth(const EmbryoRun& run, double CompressSample::*field) {
   return n > 0 ? std::sqrt(se / n) : NAN;
 }
 
-TEST(EmbryoSim, VisionMeasuresTheIndentationAsTheEncodersDoOnAFirmlyHeldEmbryo) {
+void visionMeasuresTheIndentation(const nlohmann::json& config) {
   const EmbryoRigOptions o = visionOptions();
-  auto run = runEmbryoCompression(defaultConfig(), 1, o);
+  auto run = runEmbryoCompression(config, 1, o);
   ASSERT_TRUE(run) << run.error().toString();
   ASSERT_EQ(run->phase, TaskPhase::Succeeded) << run->message << run->result.dump();
   EXPECT_EQ(run->result["deformation_used"], "vision") << run->result.dump();
@@ -336,6 +354,14 @@ TEST(EmbryoSim, VisionMeasuresTheIndentationAsTheEncodersDoOnAFirmlyHeldEmbryo) 
   // The fit on the vision's indentation still finds the membrane.
   EXPECT_NEAR(run->result["params"]["k1_uN_per_um"].get<double>(), o.embryo.k1_uN_per_um,
               0.05 * o.embryo.k1_uN_per_um);
+}
+
+TEST(EmbryoSim, VisionMeasuresTheIndentationAsTheEncodersDoOnAFirmlyHeldEmbryo) {
+  visionMeasuresTheIndentation(defaultConfig());
+}
+
+TEST(EmbryoSim, VisionMeasuresTheIndentationOnTheNextPlant) {
+  visionMeasuresTheIndentation(nextPlantConfig());
 }
 
 TEST(EmbryoSim, VisionSeesTheBodyGiveWayInTheGripperThatTheEncodersCannot) {
