@@ -131,7 +131,9 @@ Expected<EmbryoRun> runEmbryoCompression(const nlohmann::json& config, std::uint
       e.x_um = c.x();
       e.y_um = c.y();
     } else if (play_rig) {
-      // The tip at the view's centre (at the equator's height), the embryo beyond it.
+      // The tip at the view's centre (at the equator's height), the embryo beyond it (a config's
+      // own embryo goes until then: the dish comes under the probe after the play was learnt).
+      w.setEmbryo(std::nullopt);
       const sim::CameraTruth cam = w.cameraTruth("fine");
       auto centre = w.worldAtPixel("fine", 0.5 * (cam.width - 1), 0.5 * (cam.height - 1), R);
       if (!centre) {
@@ -215,14 +217,15 @@ Expected<EmbryoRun> runEmbryoCompression(const nlohmann::json& config, std::uint
         }
       }
     };
+    // Away from the membrane and back: a reversal at each end.
     for (int k = 0; k < opt.play_cycles; ++k) {
-      for (double along : {-opt.play_stroke_um, opt.play_stroke_um}) {
+      for (double along : {-opt.play_stroke_um, 0.0}) {
         if (Status s = moveTo(along); !s) {
           return s;
         }
       }
     }
-    return moveTo(0.0);
+    return {};
   };
   if (play_rig) {
     if (Status s = learnPlay(); !s) {
@@ -420,6 +423,7 @@ Expected<ExperimentOutcome> runEmbryo(ExperimentContext& ctx) {
     opt.task.vision_camera = "fine";
   }
   opt.align = P.flag("align");
+  opt.learn_play = P.flag("learn_play");
   opt.misalign_side_um = P.number("misalign_side_um");
   opt.misalign_z_um = P.number("misalign_z_um");
   opt.run = ctx.run;
@@ -661,6 +665,16 @@ void registerEmbryoExperiment(ExperimentRegistry& registry) {
        {},
        "",
        "shape the speed with the live model so the force never passes max_force_uN"},
+      {"learn_play",
+       ParamType::Bool,
+       true,
+       0.0,
+       0.0,
+       {},
+       "",
+       "the probe stage's play learnt from the fine view before the compression (the tip found, "
+       "the Jacobian measured, the probe moved back and forth), which the task's indentation "
+       "takes through; false: the encoders' travel as it is"},
       {"k1",
        ParamType::Number,
        5.9,

@@ -3,6 +3,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <numeric>
 #include <string>
 
 #include <opencv2/imgproc.hpp>
@@ -129,7 +130,6 @@ Status ContactFlow::start(const cv::Mat& reference, cv::Point2d contact_px, cv::
   }
   m_ref = *img;
   m_body_mask = bmask;
-  m_ref_body_mean = cv::mean(m_ref, m_body_mask)[0];
   m_ref_pyr.clear();
   const int w = std::max(m_opt.window_px, m_opt.body_window_px);
   cv::buildOpticalFlowPyramid(m_ref, m_ref_pyr, cv::Size(w, w), m_opt.pyramid_levels);
@@ -149,10 +149,28 @@ Expected<ContactFlowStep> ContactFlow::track(const cv::Mat& frame) {
   if (img->size() != m_ref.size()) {
     return makeError(ErrorCode::InvalidArgument, "contact flow: the frame's size changed");
   }
-  // The light's change since the reference (see the header), from the body's disc.
-  if (const double now_mean = cv::mean(*img, m_body_mask)[0]; now_mean > 0.0) {
-    const double gain = m_ref_body_mean / now_mean;
-    if (std::isfinite(gain) && gain > 0.5 && gain < 2.0) {
+  // The light's change since the reference (see the header): the pixels' ratios
+  // over the body's disc (every third row and column), which a body that moves (a gripper that
+  // gives way) changes only where its faint texture's edges pass.
+  std::vector<double> ratios;
+  for (int y = 0; y < m_ref.rows; y += 3) {
+    const auto* mk = m_body_mask.ptr<unsigned char>(y);
+    const auto* r0 = m_ref.ptr<unsigned char>(y);
+    const auto* r1 = img->ptr<unsigned char>(y);
+    for (int x = 0; x < m_ref.cols; x += 3) {
+      if (mk[x] && r1[x] > 8 && r0[x] > 8) {
+        ratios.push_back(static_cast<double>(r0[x]) / r1[x]);
+      }
+    }
+  }
+  if (ratios.size() >= 100) {
+    // The mean of the middle half (the 8-bit ratios are coarse: a median would snap to them).
+    std::sort(ratios.begin(), ratios.end());
+    const std::size_t q = ratios.size() / 4;
+    const double gain = std::accumulate(ratios.begin() + static_cast<std::ptrdiff_t>(q),
+                                        ratios.end() - static_cast<std::ptrdiff_t>(q), 0.0) /
+                        static_cast<double>(ratios.size() - 2 * q);
+    if (std::isfinite(gain) && gain > 0.5 && gain < 2.0 && std::abs(gain - 1.0) > 1e-4) {
       cv::Mat scaled;  // not in place: the frame's pixels may be the caller's
       img->convertTo(scaled, CV_8U, gain);
       *img = scaled;

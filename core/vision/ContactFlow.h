@@ -17,11 +17,11 @@
 // A point is kept while its forward-backward error (tracked back to the reference) stays below
 // fb_max_px; each set's displacement is the median of its points (robust to a point that slips
 // onto the dent's moving edge). The lamp's light varies (flicker: 1 % on the simulated bench over
-// 7 s): each frame is scaled by the ratio of the reference's mean grey to its own over the body's
-// disc (static but for the light) before it is tracked, since a gain change of 1 % on the yolk's
-// faint texture and the illumination's slope moves its Lucas-Kanade points by up to a pixel (the
-// deformation read 2 um short at 40 um on the bench without this). Free functions and a small
-// value class; any thread.
+// 7 s): each frame is scaled by the ratio of the reference's grey to its own over the body's
+// disc (the mean of the middle half of the pixels' ratios) before it is tracked, since a gain
+// change of 1 % on the yolk's faint texture and the illumination's slope moves its Lucas-Kanade
+// points by up to a pixel (the deformation read 2 um short at 40 um on the bench without this).
+// Free functions and a small value class; any thread.
 #pragma once
 
 #include <vector>

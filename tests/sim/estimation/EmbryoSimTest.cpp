@@ -70,6 +70,10 @@ EmbryoRigOptions fastOptions() {
   o.task.speed_um_s = 20.0;
   o.task.max_force_uN = 600.0;
   o.task.max_approach_um = 60.0;
+  // The encoders' travel as it is: these tests recover known parameters against the sensor's
+  // noise on a stage without play; the play model's own error (0.4 um learnt where there is no
+  // play, on the grid tick) is not what they test.
+  o.learn_play = false;
   return o;
 }
 
@@ -194,7 +198,7 @@ TEST(EmbryoSim, TheExperimentBuildsItsEmbryoFromTheConfig) {
                                .dump();
     return testing::runCliCapture({"run", "embryo-compress", "--config", file.string(), "--seed",
                                    "5", "--set", "speed_um_s=20", "--set", "max_force_uN=600",
-                                   "--set", "gap_um=10"});
+                                   "--set", "gap_um=10", "--set", "learn_play=false"});
   };
   const auto plain = runWith(false);
   ASSERT_EQ(plain.code, 0) << plain.err;
@@ -319,6 +323,7 @@ EmbryoRigOptions visionOptions() {
   o.task.max_force_uN = 250.0;  // ~45 um: the frames are 480 x 360 and rendered, ~10 s a run
   o.task.vision_camera = "fine";
   o.task.deformation = "vision";
+  o.learn_play = true;  // and the encoders through the play model, for comparison
   return o;
 }
 
@@ -372,7 +377,9 @@ TEST(EmbryoSim, VisionSeesTheBodyGiveWayInTheGripperThatTheEncodersCannot) {
   auto run = runEmbryoCompression(defaultConfig(), 2, o);
   ASSERT_TRUE(run) << run.error().toString();
   ASSERT_EQ(run->phase, TaskPhase::Succeeded) << run->message << run->result.dump();
-  EXPECT_EQ(run->result["deformation_used"], "vision");
+  EXPECT_EQ(run->result["deformation_used"], "vision")
+      << run->result.value("vision_error", "") << " " << run->result["vision_rows"] << " of "
+      << run->samples.size();
   const double um_per_px = run->result["vision_um_per_px"].get<double>();
   const double bound = 0.01 * run->result["max_indentation_um"].get<double>() + 0.25 * um_per_px;
   const double ev = rmsAgainstTruth(*run, &CompressSample::x_vision_um);
