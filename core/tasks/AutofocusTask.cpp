@@ -150,6 +150,17 @@ TaskStep AutofocusTask::fail(TaskStep s, const std::string& why) {
   s.phase = TaskPhase::Failed;
   s.message = "autofocus: " + why;
   m_result["error"] = s.message;
+  // What it measured, for the reason to be checked (the sweep's frames).
+  nlohmann::json h = nlohmann::json::array();
+  for (const auto& [x, v] : m_samples) {
+    h.push_back({x, v});
+  }
+  m_result["history"] = std::move(h);
+  if (m_config.sweep) {
+    m_result["sweep"] = {{"legs_done", m_leg},
+                         {"peak_prominence", m_peak.prominence},
+                         {"peak_half_width_um", m_peak.half_width}};
+  }
   return s;
 }
 
