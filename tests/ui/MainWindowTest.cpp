@@ -168,6 +168,8 @@ TEST_F(MainWindowTest, AutofocusButtonRefocusesOnTheProbeTip) {
 }
 
 TEST_F(MainWindowTest, AutofocusButtonRefocusesOnTheProbeTipOnTheNextPlant) {
+  // The arrival tick alone (the default acceleration) failed here before the sweep's noise was
+  // taken along each leg (the peak 10.8 times the legs' offset, 12 needed; AutofocusTask.cpp).
   open(true, nextPlantPatch());
   autofocusRefocusesOnTheProbeTip();
 }
