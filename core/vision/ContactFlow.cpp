@@ -129,7 +129,15 @@ Status ContactFlow::start(const cv::Mat& reference, cv::Point2d contact_px, cv::
                          std::to_string(m_opt.min_body_points) + ")");
   }
   m_ref = *img;
-  m_body_mask = bmask;
+  // The light's reference: the body's disc where the reference is nearly flat (under 1.5 grey
+  // levels a pixel), where a texture that moves (a body giving way) leaves the ratio alone.
+  {
+    cv::Mat gx, gy, mag;
+    cv::Sobel(*img, gx, CV_32F, 1, 0, 3, 1.0 / 8.0);
+    cv::Sobel(*img, gy, CV_32F, 0, 1, 3, 1.0 / 8.0);
+    cv::magnitude(gx, gy, mag);
+    m_body_mask = bmask & (mag < 1.5);
+  }
   m_ref_pyr.clear();
   const int w = std::max(m_opt.window_px, m_opt.body_window_px);
   cv::buildOpticalFlowPyramid(m_ref, m_ref_pyr, cv::Size(w, w), m_opt.pyramid_levels);

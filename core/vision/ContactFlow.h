@@ -18,10 +18,10 @@
 // fb_max_px; each set's displacement is the median of its points (robust to a point that slips
 // onto the dent's moving edge). The lamp's light varies (flicker: 1 % on the simulated bench over
 // 7 s): each frame is scaled by the ratio of the reference's grey to its own over the body's
-// disc (the mean of the middle half of the pixels' ratios) before it is tracked, since a gain
-// change of 1 % on the yolk's faint texture and the illumination's slope moves its Lucas-Kanade
-// points by up to a pixel (the deformation read 2 um short at 40 um on the bench without this).
-// Free functions and a small value class; any thread.
+// disc where the reference is flat (the mean of the middle half of the pixels' ratios) before it is
+// tracked, since a gain change of 1 % on the yolk's faint texture and the illumination's slope
+// moves its Lucas-Kanade points by up to a pixel (the deformation read 2 um short at 40 um on the
+// bench without this). Free functions and a small value class; any thread.
 #pragma once
 
 #include <vector>
@@ -83,7 +83,7 @@ class ContactFlow {
   ContactFlowOptions m_opt;
   double m_scale = 1.0;  ///< Mono16 to Mono8, fixed at the reference frame
   cv::Mat m_ref;
-  cv::Mat m_body_mask;           ///< the body set's disc (no contact): the light's reference
+  cv::Mat m_body_mask;           ///< the body set's disc, where flat: the light's reference
   double m_ref_body_mean = 0.0;  ///< the reference frame's mean grey there
   std::vector<cv::Mat> m_ref_pyr;
   cv::Point2d m_dir;

@@ -95,9 +95,12 @@ std::pair<double, double> refit(const std::vector<CompressSample>& rows, double 
   return {fit->params.k1_uN_per_um, fit->params.k2_uN_per_um3};
 }
 
-TEST(EmbryoSim, CompressionRecoversK1AndK2WithinTheNoise) {
-  const EmbryoRigOptions o = fastOptions();
-  auto run = runEmbryoCompression(defaultConfig(), 1, o);
+/// k2_meaning: the largest tolerance on k2, as a fraction of it, that still means something.
+void compressionRecoversK1AndK2(const nlohmann::json& config, bool learn_play,
+                                double k2_meaning = 0.15) {
+  EmbryoRigOptions o = fastOptions();
+  o.learn_play = learn_play;
+  auto run = runEmbryoCompression(config, 1, o);
   ASSERT_TRUE(run) << run.error().toString();
   ASSERT_EQ(run->phase, TaskPhase::Succeeded) << run->message;
   const nlohmann::json& r = run->result;
@@ -127,7 +130,7 @@ TEST(EmbryoSim, CompressionRecoversK1AndK2WithinTheNoise) {
   // And the tolerances are tight enough to mean something.
   EXPECT_LT(tol1, 0.01 * o.embryo.k1_uN_per_um);
   // (k2: 15 %; the let-go rows below widen its standard error.)
-  EXPECT_LT(tol2, 0.15 * o.embryo.k2_uN_per_um3);
+  EXPECT_LT(tol2, k2_meaning * o.embryo.k2_uN_per_um3);
   // The model reconstructs the measured force to about the per-tick noise, but for the rows where
   // the membrane, which pushes and never pulls, lets go of the retreating probe (b x' + k1 x < 0:
   // x < b v / k1, (b / k1) rate rows): (4.40) predicts a pull there and misses by up to b v, an
@@ -143,6 +146,18 @@ TEST(EmbryoSim, CompressionRecoversK1AndK2WithinTheNoise) {
   for (std::size_t i = 0; i < run->start_um.size(); ++i) {
     EXPECT_NEAR(run->end_um[i], run->start_um[i], o.task.return_tolerance_um);
   }
+}
+
+TEST(EmbryoSim, CompressionRecoversK1AndK2WithinTheNoise) {
+  compressionRecoversK1AndK2(defaultConfig(), false);
+}
+
+// With the 2 um backlash the encoders run back through the play at the reversal: the indentation
+// is taken through the play the probe tip's fusion learnt in the fine view (learn_play).
+// The k2 tolerance's own bound is wider there: the lead-screw error and the vibration, which (4.40)
+// does not hold, widen k2's standard error by ~40 % (1.35e-6 against 0.98e-6 on seed 1).
+TEST(EmbryoSim, CompressionRecoversK1AndK2WithinTheNoiseOnTheNextPlant) {
+  compressionRecoversK1AndK2(nextPlantConfig(), true, 0.2);
 }
 
 TEST(EmbryoSim, CancelMidRunReturnsTheStageToItsStart) {
