@@ -308,26 +308,11 @@ AutofocusTask::Peak AutofocusTask::analyse() const {
   }
   const double top = v[m].second;
   p.top = top;
-  // The noise of a sample: the robust spread of the second differences along each leg, three
-  // frames in a row of one direction (a smooth curve has almost none). Not along the focus over
-  // both legs: the two legs' samples at nearly the same focus differ by more than noise (the
-  // frame's motion blur and timing while the drive moves have the leg's sign: 0.05 of a 0.7 rise on
-  // the window's tip at 1x, which left the peak 10.8 times that "noise", under min_prominence, when
-  // the tick moved to the frame's arrival). Too few such triples: along the focus, as before.
+  // The noise of a sample: the robust spread of the second differences along the focus (a smooth
+  // curve has almost none; samples of the two legs at nearly the same focus differ by noise).
   std::vector<double> d2;
-  for (std::size_t i = 1; i + 1 < m_samples.size(); ++i) {
-    const auto& [z0, y0] = m_samples[i - 1];
-    const auto& [z1, y1] = m_samples[i];
-    const auto& [z2, y2] = m_samples[i + 1];
-    if ((z1 - z0) * (z2 - z1) > 0.0) {
-      d2.push_back(std::abs(y2 - 2.0 * y1 + y0));
-    }
-  }
-  if (d2.size() < 3) {
-    d2.clear();
-    for (std::size_t i = 1; i + 1 < n; ++i) {
-      d2.push_back(std::abs(v[i + 1].second - 2.0 * v[i].second + v[i - 1].second));
-    }
+  for (std::size_t i = 1; i + 1 < n; ++i) {
+    d2.push_back(std::abs(v[i + 1].second - 2.0 * v[i].second + v[i - 1].second));
   }
   std::nth_element(d2.begin(), d2.begin() + static_cast<long>(d2.size() / 2), d2.end());
   const double sigma = std::max(1.4826 * d2[d2.size() / 2] / std::sqrt(6.0), 1e-12 * std::abs(top));

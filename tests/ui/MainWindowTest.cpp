@@ -168,8 +168,8 @@ TEST_F(MainWindowTest, AutofocusButtonRefocusesOnTheProbeTip) {
 }
 
 TEST_F(MainWindowTest, AutofocusButtonRefocusesOnTheProbeTipOnTheNextPlant) {
-  // The arrival tick alone (the default acceleration) failed here before the sweep's noise was
-  // taken along each leg (the peak 10.8 times the legs' offset, 12 needed; AutofocusTask.cpp).
+  // With the arrival tick alone (the default acceleration) this fails: the sweep's peak stands
+  // 10.8 times its noise, 12 needed (README's "not yet").
   open(true, nextPlantPatch());
   autofocusRefocusesOnTheProbeTip();
 }
