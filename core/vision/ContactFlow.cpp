@@ -3,6 +3,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <numeric>
 #include <string>
 
 #include <opencv2/imgproc.hpp>
@@ -128,6 +129,15 @@ Status ContactFlow::start(const cv::Mat& reference, cv::Point2d contact_px, cv::
                          std::to_string(m_opt.min_body_points) + ")");
   }
   m_ref = *img;
+  // The light's reference: the body's disc where the reference is nearly flat (under 1.5 grey
+  // levels a pixel), where a texture that moves (a body giving way) leaves the ratio alone.
+  {
+    cv::Mat gx, gy, mag;
+    cv::Sobel(*img, gx, CV_32F, 1, 0, 3, 1.0 / 8.0);
+    cv::Sobel(*img, gy, CV_32F, 0, 1, 3, 1.0 / 8.0);
+    cv::magnitude(gx, gy, mag);
+    m_body_mask = bmask & (mag < 1.5);
+  }
   m_ref_pyr.clear();
   const int w = std::max(m_opt.window_px, m_opt.body_window_px);
   cv::buildOpticalFlowPyramid(m_ref, m_ref_pyr, cv::Size(w, w), m_opt.pyramid_levels);
@@ -146,6 +156,33 @@ Expected<ContactFlowStep> ContactFlow::track(const cv::Mat& frame) {
   }
   if (img->size() != m_ref.size()) {
     return makeError(ErrorCode::InvalidArgument, "contact flow: the frame's size changed");
+  }
+  // The light's change since the reference (see the header): the pixels' ratios
+  // over the body's disc (every third row and column), which a body that moves (a gripper that
+  // gives way) changes only where its faint texture's edges pass.
+  std::vector<double> ratios;
+  for (int y = 0; y < m_ref.rows; y += 3) {
+    const auto* mk = m_body_mask.ptr<unsigned char>(y);
+    const auto* r0 = m_ref.ptr<unsigned char>(y);
+    const auto* r1 = img->ptr<unsigned char>(y);
+    for (int x = 0; x < m_ref.cols; x += 3) {
+      if (mk[x] && r1[x] > 8 && r0[x] > 8) {
+        ratios.push_back(static_cast<double>(r0[x]) / r1[x]);
+      }
+    }
+  }
+  if (ratios.size() >= 100) {
+    // The mean of the middle half (the 8-bit ratios are coarse: a median would snap to them).
+    std::sort(ratios.begin(), ratios.end());
+    const std::size_t q = ratios.size() / 4;
+    const double gain = std::accumulate(ratios.begin() + static_cast<std::ptrdiff_t>(q),
+                                        ratios.end() - static_cast<std::ptrdiff_t>(q), 0.0) /
+                        static_cast<double>(ratios.size() - 2 * q);
+    if (std::isfinite(gain) && gain > 0.5 && gain < 2.0 && std::abs(gain - 1.0) > 1e-4) {
+      cv::Mat scaled;  // not in place: the frame's pixels may be the caller's
+      img->convertTo(scaled, CV_8U, gain);
+      *img = scaled;
+    }
   }
   const int wmax = std::max(m_opt.window_px, m_opt.body_window_px);
   std::vector<cv::Mat> pyr;

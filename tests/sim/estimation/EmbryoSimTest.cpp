@@ -43,6 +43,24 @@ nlohmann::json defaultConfig() {
   return {{"sim", {{"force", {{"probe", {{"nonlinearity_fs", 0.0}, {"hysteresis_fs", 0.0}}}}}}}};
 }
 
+/// defaultConfig() with the keys of the plant that becomes the shipped default (issue 11: the
+/// identified 100 mm/s^2 stage, every stage error source on with the datasheet's 2 um backlash,
+/// and the tick on the fine camera's frame arrival): what the tests below must hold on too.
+nlohmann::json nextPlantConfig() {
+  nlohmann::json c = defaultConfig();
+  c.merge_patch(nlohmann::json::parse(R"({
+    "sim": {
+      "stage_defaults": {"acceleration_um_s2": 100000, "servo_lag_s": 0.005, "backlash_um": 2,
+                         "leadscrew_error_um": 0.15, "axis_skew_urad": [300, -200, 250],
+                         "vibration_um": 0.02},
+      "stages": {"probe": {"tool_drift_um_per_min": [0.4, -0.25, 0.15]},
+                 "gripper": {"tool_drift_um_per_min": [-0.3, 0.2, 0.1]}}
+    },
+    "session": {"tick_on_frame": true}
+  })"));
+  return c;
+}
+
 EmbryoRigOptions fastOptions() {
   EmbryoRigOptions o;
   // (4.40) itself (k1 5.9, k2 4e-5, b 1.2, m 0; no relaxation, set or Hertz onset): these tests
@@ -52,6 +70,10 @@ EmbryoRigOptions fastOptions() {
   o.task.speed_um_s = 20.0;
   o.task.max_force_uN = 600.0;
   o.task.max_approach_um = 60.0;
+  // The encoders' travel as it is: these tests recover known parameters against the sensor's
+  // noise on a stage without play; the play model's own error (0.4 um learnt where there is no
+  // play, on the grid tick) is not what they test.
+  o.learn_play = false;
   return o;
 }
 
@@ -73,9 +95,12 @@ std::pair<double, double> refit(const std::vector<CompressSample>& rows, double 
   return {fit->params.k1_uN_per_um, fit->params.k2_uN_per_um3};
 }
 
-TEST(EmbryoSim, CompressionRecoversK1AndK2WithinTheNoise) {
-  const EmbryoRigOptions o = fastOptions();
-  auto run = runEmbryoCompression(defaultConfig(), 1, o);
+/// k2_meaning: the largest tolerance on k2, as a fraction of it, that still means something.
+void compressionRecoversK1AndK2(const nlohmann::json& config, bool learn_play,
+                                double k2_meaning = 0.15) {
+  EmbryoRigOptions o = fastOptions();
+  o.learn_play = learn_play;
+  auto run = runEmbryoCompression(config, 1, o);
   ASSERT_TRUE(run) << run.error().toString();
   ASSERT_EQ(run->phase, TaskPhase::Succeeded) << run->message;
   const nlohmann::json& r = run->result;
@@ -105,7 +130,7 @@ TEST(EmbryoSim, CompressionRecoversK1AndK2WithinTheNoise) {
   // And the tolerances are tight enough to mean something.
   EXPECT_LT(tol1, 0.01 * o.embryo.k1_uN_per_um);
   // (k2: 15 %; the let-go rows below widen its standard error.)
-  EXPECT_LT(tol2, 0.15 * o.embryo.k2_uN_per_um3);
+  EXPECT_LT(tol2, k2_meaning * o.embryo.k2_uN_per_um3);
   // The model reconstructs the measured force to about the per-tick noise, but for the rows where
   // the membrane, which pushes and never pulls, lets go of the retreating probe (b x' + k1 x < 0:
   // x < b v / k1, (b / k1) rate rows): (4.40) predicts a pull there and misses by up to b v, an
@@ -121,6 +146,18 @@ TEST(EmbryoSim, CompressionRecoversK1AndK2WithinTheNoise) {
   for (std::size_t i = 0; i < run->start_um.size(); ++i) {
     EXPECT_NEAR(run->end_um[i], run->start_um[i], o.task.return_tolerance_um);
   }
+}
+
+TEST(EmbryoSim, CompressionRecoversK1AndK2WithinTheNoise) {
+  compressionRecoversK1AndK2(defaultConfig(), false);
+}
+
+// With the 2 um backlash the encoders run back through the play at the reversal: the indentation
+// is taken through the play the probe tip's fusion learnt in the fine view (learn_play).
+// The k2 tolerance's own bound is wider there: the lead-screw error and the vibration, which (4.40)
+// does not hold, widen k2's standard error by ~40 % (1.35e-6 against 0.98e-6 on seed 1).
+TEST(EmbryoSim, CompressionRecoversK1AndK2WithinTheNoiseOnTheNextPlant) {
+  compressionRecoversK1AndK2(nextPlantConfig(), true, 0.2);
 }
 
 TEST(EmbryoSim, CancelMidRunReturnsTheStageToItsStart) {
@@ -176,7 +213,7 @@ TEST(EmbryoSim, TheExperimentBuildsItsEmbryoFromTheConfig) {
                                .dump();
     return testing::runCliCapture({"run", "embryo-compress", "--config", file.string(), "--seed",
                                    "5", "--set", "speed_um_s=20", "--set", "max_force_uN=600",
-                                   "--set", "gap_um=10"});
+                                   "--set", "gap_um=10", "--set", "learn_play=false"});
   };
   const auto plain = runWith(false);
   ASSERT_EQ(plain.code, 0) << plain.err;
@@ -301,6 +338,7 @@ EmbryoRigOptions visionOptions() {
   o.task.max_force_uN = 250.0;  // ~45 um: the frames are 480 x 360 and rendered, ~10 s a run
   o.task.vision_camera = "fine";
   o.task.deformation = "vision";
+  o.learn_play = true;  // and the encoders through the play model, for comparison
   return o;
 }
 
@@ -319,9 +357,9 @@ double rmsAgainstTruth(const EmbryoRun& run, double CompressSample::*field) {
   return n > 0 ? std::sqrt(se / n) : NAN;
 }
 
-TEST(EmbryoSim, VisionMeasuresTheIndentationAsTheEncodersDoOnAFirmlyHeldEmbryo) {
+void visionMeasuresTheIndentation(const nlohmann::json& config) {
   const EmbryoRigOptions o = visionOptions();
-  auto run = runEmbryoCompression(defaultConfig(), 1, o);
+  auto run = runEmbryoCompression(config, 1, o);
   ASSERT_TRUE(run) << run.error().toString();
   ASSERT_EQ(run->phase, TaskPhase::Succeeded) << run->message << run->result.dump();
   EXPECT_EQ(run->result["deformation_used"], "vision") << run->result.dump();
@@ -338,6 +376,14 @@ TEST(EmbryoSim, VisionMeasuresTheIndentationAsTheEncodersDoOnAFirmlyHeldEmbryo) 
               0.05 * o.embryo.k1_uN_per_um);
 }
 
+TEST(EmbryoSim, VisionMeasuresTheIndentationAsTheEncodersDoOnAFirmlyHeldEmbryo) {
+  visionMeasuresTheIndentation(defaultConfig());
+}
+
+TEST(EmbryoSim, VisionMeasuresTheIndentationOnTheNextPlant) {
+  visionMeasuresTheIndentation(nextPlantConfig());
+}
+
 TEST(EmbryoSim, VisionSeesTheBodyGiveWayInTheGripperThatTheEncodersCannot) {
   EmbryoRigOptions o = visionOptions();
   o.embryo.gripper_penetration = true;
@@ -346,7 +392,9 @@ TEST(EmbryoSim, VisionSeesTheBodyGiveWayInTheGripperThatTheEncodersCannot) {
   auto run = runEmbryoCompression(defaultConfig(), 2, o);
   ASSERT_TRUE(run) << run.error().toString();
   ASSERT_EQ(run->phase, TaskPhase::Succeeded) << run->message << run->result.dump();
-  EXPECT_EQ(run->result["deformation_used"], "vision");
+  EXPECT_EQ(run->result["deformation_used"], "vision")
+      << run->result.value("vision_error", "") << " " << run->result["vision_rows"] << " of "
+      << run->samples.size();
   const double um_per_px = run->result["vision_um_per_px"].get<double>();
   const double bound = 0.01 * run->result["max_indentation_um"].get<double>() + 0.25 * um_per_px;
   const double ev = rmsAgainstTruth(*run, &CompressSample::x_vision_um);
