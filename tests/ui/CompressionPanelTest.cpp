@@ -21,6 +21,7 @@
 
 #include "app/experiments/SimBench.h"
 #include "app/session/Config.h"
+#include "tests/sim/IdealOptics.h"
 #include "ui/CompressionPanel.h"
 #include "ui/EngineBridge.h"
 
@@ -44,6 +45,9 @@ TEST(CompressionPanel, ACompressionFromThePanelPlotsItsSamplesAndShowsTheParamet
          {{"embryo",
            {{"relax_k_uN_per_um", 0.0}, {"set_fraction", 0.0}, {"chorion_modulus_MPa", 0.0}}}}},
         {"force", {{"probe", {{"nonlinearity_fs", 0.0}, {"hysteresis_fs", 0.0}}}}}}}};
+  // No probe tip is tracked in this rig, so no play model: the stages without their mechanics (the
+  // window's compression through the learnt play is EmbryoSim's ...OnTheNextPlant).
+  o.config_patch["sim"] = umanip::testing::withIdealMechanics(o.config_patch["sim"]);
   auto b = openSimBench(*config, 11, o);
   ASSERT_TRUE(b) << b.status().toString();
   SimBench rig = std::move(*b);

@@ -170,7 +170,7 @@ TEST(DefaultPlant, TheEmbeddedDefaultHasEveryErrorSourceOn) {
   // The bead spread follows the diameter (3 %, the code's default): not pinned in the file to 0.
   EXPECT_FALSE(sim.contains("/scene/sphere_diameter_sd_um"_json_pointer));
   // The loop ticks on the servo camera's frame arrival, as on a bench (item 2), and the stages have
-  // the acceleration identified from table 5.1 (thesis-bench.sim.json; IdentifyExperiment).
+  // the acceleration identified from table 5.1 (IdentifyExperiment; SOURCES.md).
   const nlohmann::json cfg = nlohmann::json::parse(kDefaultWorkstationConfigJson);
   ASSERT_TRUE(cfg.contains("/session/tick_on_frame"_json_pointer));
   EXPECT_TRUE(cfg.at("/session/tick_on_frame"_json_pointer).get<bool>());

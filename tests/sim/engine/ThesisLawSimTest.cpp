@@ -30,7 +30,7 @@ constexpr double kThesis4xS = 0.45;
 constexpr double kRelTolerance = 0.30;
 
 /// The next default plant (issue 11; the lead's plant-next overlay): the plant identified from
-/// table 5.1 (resources/configs/thesis-bench.sim.json) with the stage mechanics on at their
+/// table 5.1 (now the shipped default, SOURCES.md) with the stage mechanics on at their
 /// SOURCES.md values.
 constexpr const char* kNextPlant = R"({
   "sim": {

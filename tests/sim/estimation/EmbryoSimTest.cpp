@@ -31,6 +31,7 @@
 #include "core/estimation/MembraneModel.h"
 #include "devices/sim/SimWorld.h"
 #include "tests/sim/CliRun.h"
+#include "tests/sim/IdealOptics.h"
 
 namespace umanip {
 namespace {
@@ -148,8 +149,12 @@ void compressionRecoversK1AndK2(const nlohmann::json& config, bool learn_play,
   }
 }
 
+// On a stage without its mechanics (no play to learn): the recovery against the sensor's noise
+// alone. The shipped plant, with the 2 um backlash, is the next test.
 TEST(EmbryoSim, CompressionRecoversK1AndK2WithinTheNoise) {
-  compressionRecoversK1AndK2(defaultConfig(), false);
+  nlohmann::json c = defaultConfig();
+  c["sim"] = umanip::testing::withIdealMechanics(c["sim"]);
+  compressionRecoversK1AndK2(c, false);
 }
 
 // With the 2 um backlash the encoders run back through the play at the reversal: the indentation
@@ -213,7 +218,7 @@ TEST(EmbryoSim, TheExperimentBuildsItsEmbryoFromTheConfig) {
                                .dump();
     return testing::runCliCapture({"run", "embryo-compress", "--config", file.string(), "--seed",
                                    "5", "--set", "speed_um_s=20", "--set", "max_force_uN=600",
-                                   "--set", "gap_um=10", "--set", "learn_play=false"});
+                                   "--set", "gap_um=10"});
   };
   const auto plain = runWith(false);
   ASSERT_EQ(plain.code, 0) << plain.err;

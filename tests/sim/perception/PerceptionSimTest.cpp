@@ -37,8 +37,9 @@ constexpr double kElectronsPerDn = 40.0;
 constexpr double kProbeThicknessUm = 6.0;
 const sim::testing::JawGeometry kJaws{-10.0, 200.0, 60.0, 60.0};
 
+// Ideal optics and mechanics: the fused estimates are scored within bounds from the pixel noise.
 nlohmann::json simConfig(double zoom) {
-  return umanip::testing::withIdealOptics(
+  return umanip::testing::withIdealMechanics(umanip::testing::withIdealOptics(
       {{"zoom_focus", {{"zoom", zoom}, {"focus_um", 20.0}}},
        {"scene", {{"sphere_diameter_um", 40.0}, {"sphere_count", 20}}},
        {"probe",
@@ -55,7 +56,7 @@ nlohmann::json simConfig(double zoom) {
        {"cameras",
         {{"fine", {{"read_noise_dn", kReadNoiseDn}, {"e_per_dn", kElectronsPerDn}}},
          {"side", {{"read_noise_dn", kReadNoiseDn}, {"e_per_dn", kElectronsPerDn}}}}},
-       {"noise", true}});
+       {"noise", true}}));
 }
 
 /// Gray-level noise (1 sigma) at a level: shot noise through the conversion gain plus read noise.

@@ -42,8 +42,10 @@ constexpr double kOpeningUm = 200.0;
 constexpr double kReadNoiseDn = 1.0;
 constexpr double kElectronsPerDn = 40.0;
 
+// Ideal optics and mechanics: the detectors are scored against the truth with bounds from the
+// pixel noise (the tools' drift and vibration would move them off the poses the truth is taken at).
 nlohmann::json simConfig(double zoom, double sphere_um) {
-  return umanip::testing::withIdealOptics(
+  return umanip::testing::withIdealMechanics(umanip::testing::withIdealOptics(
       {{"zoom_focus", {{"zoom", zoom}, {"focus_um", 0.5 * sphere_um}}},
        {"scene", {{"sphere_diameter_um", sphere_um}, {"sphere_count", 20}}},
        {"probe",
@@ -60,7 +62,7 @@ nlohmann::json simConfig(double zoom, double sphere_um) {
        {"cameras",
         {{"fine", {{"read_noise_dn", kReadNoiseDn}, {"e_per_dn", kElectronsPerDn}}},
          {"side", {{"read_noise_dn", kReadNoiseDn}, {"e_per_dn", kElectronsPerDn}}}}},
-       {"noise", true}});
+       {"noise", true}}));
 }
 
 /// Gray-level noise (1 sigma) of the background of a frame: shot noise through the conversion

@@ -123,10 +123,16 @@ TEST(OnlineCalibration, TheStagesPlayIsEstimatedWithTheProjection) {
   const OnlineCalibration with = run(2);
   auto d = with.decompose();
   ASSERT_TRUE(d) << d.error().toString();
-  expectCamera(*d, cam);
+  // The play's columns start at a zero prior of weight delta: a bias of that order remains.
+  EXPECT_NEAR(d->M, cam.M, 1e-7);
+  EXPECT_NEAR(d->alpha_deg, cam.alpha_deg, 1e-4);
+  EXPECT_NEAR(d->beta_deg, cam.beta_deg, 1e-4);
+  EXPECT_NEAR(d->gamma_deg, cam.gamma_deg, 1e-4);
+  EXPECT_NEAR(d->tx_um, cam.stageT().x(), 1e-3);
+  EXPECT_NEAR(d->ty_um, cam.stageT().y(), 1e-3);
   ASSERT_EQ(with.playUm().size(), 2);
-  EXPECT_NEAR(with.playUm()(0), play.x(), 1e-6);
-  EXPECT_NEAR(with.playUm()(1), play.y(), 1e-6);
+  EXPECT_NEAR(with.playUm()(0), play.x(), 1e-4);
+  EXPECT_NEAR(with.playUm()(1), play.y(), 1e-4);
   // Without them, the play shows as a rotation of the order of b / 2r.
   const OnlineCalibration without = run(0);
   auto d0 = without.decompose();

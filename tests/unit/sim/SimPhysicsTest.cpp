@@ -43,7 +43,8 @@ TEST(SimStage, OutOfRangeTargetsAreRefusedNotClamped) {
 }
 
 TEST(SimStage, PositionMoveAccelCruiseSettleWithinRepeatability) {
-  auto rig = makeRig();
+  // The 10 mm/s^2 ramp of the figures below (the identified default is 100 mm/s^2).
+  auto rig = makeRig({{"stage_defaults", {{"acceleration_um_s2", 10000}}}});
   Stage& s = rig->stage("probe");
   auto p0 = rig->world().stageTruthUm("probe");
   std::vector<double> target{p0[0] + 3000, p0[1], p0[2]};
@@ -71,7 +72,7 @@ TEST(SimStage, PositionMoveAccelCruiseSettleWithinRepeatability) {
 }
 
 TEST(SimStage, VelocityModeFollowsWithFiniteAccelerationAndStopsAtTheLimit) {
-  auto rig = makeRig();
+  auto rig = makeRig({{"stage_defaults", {{"acceleration_um_s2", 10000}}}});  // a slow ramp
   Stage& s = rig->stage("probe");
   std::vector<double> v{0, 0, 1500};
   ASSERT_TRUE(s.setVelocityUmS(v).ok());
@@ -88,7 +89,8 @@ TEST(SimStage, VelocityModeFollowsWithFiniteAccelerationAndStopsAtTheLimit) {
 }
 
 TEST(SimStage, ServoLagMakesTheVisualLoopRealistic) {
-  auto rig = makeRig();
+  // A 10 mm/s^2 ramp (slower than the identified default's 100) so that both terms show.
+  auto rig = makeRig({{"stage_defaults", {{"acceleration_um_s2", 10000}}}});
   Stage& s = rig->stage("probe");
   std::vector<double> v{200, 0, 0};
   ASSERT_TRUE(s.setVelocityUmS(v).ok());
