@@ -37,7 +37,7 @@ class MainWindowTest : public ::testing::Test {
   void SetUp() override { open(true); }
   /// The bench (zoom 1, the tip at the view's centre clear of spheres), its session's Jacobian
   /// measured first unless measure_jacobian is false, and the window on its session.
-  /// patch: merged over the default workstation config (nextPlantPatch: the next default plant).
+  /// patch: merged over the default workstation config.
   void open(bool measure_jacobian, const nlohmann::json& patch = nlohmann::json::object()) {
     window.reset();
     bridge.reset();
@@ -147,30 +147,7 @@ TEST_F(MainWindowTest, StatusShowsTheZoomAndFocusDrives) {
   EXPECT_TRUE(numbers->text().contains(want)) << numbers->text().toStdString();
 }
 
-/// The keys of the plant that becomes the shipped default (issue 11): the identified 100 mm/s^2
-/// stage, every stage error source on with the datasheet's 2 um backlash, and the tick on the fine
-/// camera's frame arrival.
-nlohmann::json nextPlantPatch() {
-  return nlohmann::json::parse(R"({
-    "sim": {
-      "stage_defaults": {"acceleration_um_s2": 100000, "servo_lag_s": 0.005, "backlash_um": 2,
-                         "leadscrew_error_um": 0.15, "axis_skew_urad": [300, -200, 250],
-                         "vibration_um": 0.02},
-      "stages": {"probe": {"tool_drift_um_per_min": [0.4, -0.25, 0.15]},
-                 "gripper": {"tool_drift_um_per_min": [-0.3, 0.2, 0.1]}}
-    },
-    "session": {"tick_on_frame": true}
-  })");
-}
-
 TEST_F(MainWindowTest, AutofocusButtonRefocusesOnTheProbeTip) {
-  autofocusRefocusesOnTheProbeTip();
-}
-
-TEST_F(MainWindowTest, AutofocusButtonRefocusesOnTheProbeTipOnTheNextPlant) {
-  // With the arrival tick alone (the default acceleration) this fails: the sweep's peak stands
-  // 10.8 times its noise, 12 needed (README's "not yet").
-  open(true, nextPlantPatch());
   autofocusRefocusesOnTheProbeTip();
 }
 

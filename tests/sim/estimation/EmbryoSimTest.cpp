@@ -44,24 +44,6 @@ nlohmann::json defaultConfig() {
   return {{"sim", {{"force", {{"probe", {{"nonlinearity_fs", 0.0}, {"hysteresis_fs", 0.0}}}}}}}};
 }
 
-/// defaultConfig() with the keys of the plant that becomes the shipped default (issue 11: the
-/// identified 100 mm/s^2 stage, every stage error source on with the datasheet's 2 um backlash,
-/// and the tick on the fine camera's frame arrival): what the tests below must hold on too.
-nlohmann::json nextPlantConfig() {
-  nlohmann::json c = defaultConfig();
-  c.merge_patch(nlohmann::json::parse(R"({
-    "sim": {
-      "stage_defaults": {"acceleration_um_s2": 100000, "servo_lag_s": 0.005, "backlash_um": 2,
-                         "leadscrew_error_um": 0.15, "axis_skew_urad": [300, -200, 250],
-                         "vibration_um": 0.02},
-      "stages": {"probe": {"tool_drift_um_per_min": [0.4, -0.25, 0.15]},
-                 "gripper": {"tool_drift_um_per_min": [-0.3, 0.2, 0.1]}}
-    },
-    "session": {"tick_on_frame": true}
-  })"));
-  return c;
-}
-
 EmbryoRigOptions fastOptions() {
   EmbryoRigOptions o;
   // (4.40) itself (k1 5.9, k2 4e-5, b 1.2, m 0; no relaxation, set or Hertz onset): these tests
@@ -161,8 +143,8 @@ TEST(EmbryoSim, CompressionRecoversK1AndK2WithinTheNoise) {
 // is taken through the play the probe tip's fusion learnt in the fine view (learn_play).
 // The k2 tolerance's own bound is wider there: the lead-screw error and the vibration, which (4.40)
 // does not hold, widen k2's standard error by ~40 % (1.35e-6 against 0.98e-6 on seed 1).
-TEST(EmbryoSim, CompressionRecoversK1AndK2WithinTheNoiseOnTheNextPlant) {
-  compressionRecoversK1AndK2(nextPlantConfig(), true, 0.2);
+TEST(EmbryoSim, CompressionRecoversK1AndK2WithinTheNoiseOnTheShippedPlant) {
+  compressionRecoversK1AndK2(defaultConfig(), true, 0.2);
 }
 
 TEST(EmbryoSim, CancelMidRunReturnsTheStageToItsStart) {
@@ -383,10 +365,6 @@ void visionMeasuresTheIndentation(const nlohmann::json& config) {
 
 TEST(EmbryoSim, VisionMeasuresTheIndentationAsTheEncodersDoOnAFirmlyHeldEmbryo) {
   visionMeasuresTheIndentation(defaultConfig());
-}
-
-TEST(EmbryoSim, VisionMeasuresTheIndentationOnTheNextPlant) {
-  visionMeasuresTheIndentation(nextPlantConfig());
 }
 
 TEST(EmbryoSim, VisionSeesTheBodyGiveWayInTheGripperThatTheEncodersCannot) {
