@@ -73,8 +73,8 @@ std::shared_ptr<SimWorld> makeWorld(const Scene& s, std::uint64_t seed) {
   // Ideal optics and mechanics: the bias bounds are noise-free ones (tests/sim/IdealOptics.h); the
   // sample stage's skew and lead-screw error would move the glass off the pose the truth is
   // projected from by up to ~0.2 um (0.23 px at 6x).
-  nlohmann::json sim = umanip::testing::withIdealMechanics(
-      umanip::testing::withIdealOptics(shippedConfig()["sim"]));
+  nlohmann::json sim =
+      umanip::testing::withIdealMechanics(umanip::testing::withIdealOptics(shippedConfig()["sim"]));
   sim["zoom_focus"]["zoom"] = s.zoom;
   auto w = SimWorld::create(sim, seed);
   EXPECT_TRUE(w) << (w ? "" : w.error().toString());
