@@ -351,8 +351,8 @@ Expected<ExperimentOutcome> runVirtual(ExperimentContext& ctx) {
         // x and y reached from below, z from above), so the stage's play is the same offset the
         // calibration absorbed; a slide centred in its play would put the tool 1 um off.
         std::vector<int> pressed(s.size(), 0);
-        pressed[static_cast<std::size_t>(a0)] = a0 == 2 ? -1 : 1;
-        pressed[static_cast<std::size_t>(a1)] = a1 == 2 ? -1 : 1;
+        pressed[static_cast<std::size_t>(a0)] = approachSide(a0);
+        pressed[static_cast<std::size_t>(a1)] = approachSide(a1);
         if (Status st = world.placeStageUm(stage, s, pressed); !st) {
           return st.withContext("calibrate: held-out point");
         }

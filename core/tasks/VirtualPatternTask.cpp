@@ -336,8 +336,7 @@ TaskStep VirtualPatternTask::step(const TaskContext& ctx) {
       plan.approach_um.assign(st.target_um.size(), 0.0);
       auto from_one_side = [&](int a) {
         if (a >= 0 && static_cast<std::size_t>(a) < plan.approach_um.size()) {
-          plan.approach_um[static_cast<std::size_t>(a)] =
-              a == 2 ? -m_config.approach_um : m_config.approach_um;
+          plan.approach_um[static_cast<std::size_t>(a)] = approachSide(a) * m_config.approach_um;
         }
       };
       from_one_side(m_config.plane_axes[0]);

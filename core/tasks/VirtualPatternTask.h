@@ -86,6 +86,13 @@ struct VirtualPatternConfig {
       accept;
 };
 
+/// The side a virtual pattern reaches its points from along a stage axis (approach_um): +1 from
+/// below (x, y), -1 from above (z, away from the glass). Its scoring presses the slides the same
+/// way.
+constexpr int approachSide(int axis) noexcept {
+  return axis == 2 ? -1 : 1;
+}
+
 /// Checks the config on its own (grid size, fractions, axes, pixel size, locator present).
 Status checkVirtualPatternConfig(const VirtualPatternConfig& c);
 
