@@ -303,6 +303,10 @@ void CompressionPanel::showParameters(const TaskState& task) {
     text += tr("fit error %1 % (%2, batch)")
                 .arg(fe.is_number() ? fe.get<double>() : std::nan(""), 0, 'f', 2)
                 .arg(QString::fromStdString(task.result.value("variant", std::string())));
+    // Why the deformation carries no play model, when it does not (the operator calibrates).
+    if (task.result.contains("play_note") && task.result["play_note"].is_string()) {
+      text += QStringLiteral("\n") + QString::fromStdString(task.result["play_note"]);
+    }
   } else {
     const auto& tel = task.telemetry;
     if (tel.find("k1") == tel.end()) {

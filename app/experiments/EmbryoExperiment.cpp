@@ -186,50 +186,13 @@ Expected<EmbryoRun> runEmbryoCompression(const nlohmann::json& config, std::uint
     return makeError(ErrorCode::Internal, "embryo rig: the probe stage cannot be read");
   }
   run.start_um = st->second.position_um;
-  // The play: the probe back and forth along the push in view, with the Jacobian held (the
-  // encoder fusion learns the play at the reversals), and back where it was.
-  auto learnPlay = [&]() -> Status {
+  // The play (learn_play): the compression's own strokes (CompressConfig::learn_play) away from
+  // the membrane and back, in view, before its baseline; they need the session's Jacobian of the
+  // fine view, measured here before the dish with the embryo goes under the probe (its bootstrap
+  // steps the tip some tens of um each way, which would press the membrane).
+  if (play_rig) {
     if (auto j = b.session->ensureJacobian("fine", "probe"); !j) {
       return j.error().withContext("embryo rig: the fine camera's Jacobian");
-    }
-    Stage& stage = *ws.stages.at("probe");
-    auto p0 = stage.positionUm();
-    if (!p0 || p0->size() < 2) {
-      return makeError(ErrorCode::Internal, "embryo rig: the probe stage cannot be read");
-    }
-    auto moveTo = [&](double along_um) -> Status {
-      std::vector<double> target = *p0;
-      target[0] += along_um * u.x();
-      target[1] += along_um * u.y();
-      if (Status s = stage.moveAbsoluteUm(target); !s) {
-        return s.withContext("embryo rig: the play's moves");
-      }
-      for (int i = 0;; ++i) {
-        if (i > 300) {
-          return makeError(ErrorCode::Timeout, "embryo rig: the probe did not reach its target");
-        }
-        if (Status s = b.session->tick(1); !s) {
-          return s;
-        }
-        auto on = stage.onTarget();
-        if (on && *on) {
-          return b.session->tick(3);  // frames of the tip standing there
-        }
-      }
-    };
-    // Away from the membrane and back: a reversal at each end.
-    for (int k = 0; k < opt.play_cycles; ++k) {
-      for (double along : {-opt.play_stroke_um, 0.0}) {
-        if (Status s = moveTo(along); !s) {
-          return s;
-        }
-      }
-    }
-    return {};
-  };
-  if (play_rig) {
-    if (Status s = learnPlay(); !s) {
-      return s;
     }
     b.world->setEmbryo(e);
     if (Status s = b.session->tick(2); !s) {
@@ -237,9 +200,6 @@ Expected<EmbryoRun> runEmbryoCompression(const nlohmann::json& config, std::uint
     }
     snap = b.engine().latestSnapshot();
     run.start_um = snap->stages.at("probe").position_um;
-    if (auto f = snap->features.find("probe_tip"); f != snap->features.end()) {
-      run.play_um = f->second.play_um;
-    }
   }
   if (align) {
     // The tips are found in both views before the dish with the embryo goes under the probe (as
@@ -259,11 +219,7 @@ Expected<EmbryoRun> runEmbryoCompression(const nlohmann::json& config, std::uint
     // which steps the tip some tens of um each way). The operator measures it before the dish
     // with the embryo goes under the probe: the bootstrap's steps would press the membrane, and
     // the tip's search in a view it shares with the chorion's edge is not what is tested here.
-    if (opt.learn_play) {
-      if (Status s = learnPlay(); !s) {
-        return s;
-      }
-    } else if (auto j = b.session->ensureJacobian("fine", "probe"); !j) {
+    if (auto j = b.session->ensureJacobian("fine", "probe"); !j) {
       return j.error().withContext("embryo rig: the fine camera's Jacobian");
     }
     b.world->setEmbryo(e);
@@ -283,6 +239,11 @@ Expected<EmbryoRun> runEmbryoCompression(const nlohmann::json& config, std::uint
     tc.toward_um.push_back(run.start_um[2]);
   }
   tc.sensor_axis = axis;
+  // The task learns the play where the rig measured the Jacobian for it (not with align: that
+  // rig has none, and its alignment's own moves are what it tests).
+  tc.learn_play = opt.learn_play && (play_rig || vision);
+  tc.play_stroke_um = opt.play_stroke_um;
+  tc.play_cycles = opt.play_cycles;
   if (align) {
     tc.align = true;
     tc.direction = {u.x(), u.y(), 0.0};
@@ -329,6 +290,9 @@ Expected<EmbryoRun> runEmbryoCompression(const nlohmann::json& config, std::uint
   run.phase = state->phase;
   run.message = state->message;
   run.result = task->result();
+  if (run.result.contains("play_um") && run.result["play_um"].is_array()) {
+    run.play_um = run.result["play_um"].get<std::vector<double>>();
+  }
   run.samples = task->samples();
   run.cycle = task->cycle();
   run.time_s = b.clock->nowSeconds() - t0;
@@ -672,9 +636,9 @@ void registerEmbryoExperiment(ExperimentRegistry& registry) {
        0.0,
        {},
        "",
-       "the probe stage's play learnt from the fine view before the compression (the tip found, "
-       "the Jacobian measured, the probe moved back and forth), which the task's indentation "
-       "takes through; false: the encoders' travel as it is"},
+       "the probe stage's play learnt from the fine view before the compression (the tip found "
+       "and the Jacobian measured by the rig, then the task's strokes back from the membrane and "
+       "forth), which the task's indentation takes through; false: the encoders' travel as it is"},
       {"k1",
        ParamType::Number,
        5.9,

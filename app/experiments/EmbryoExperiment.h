@@ -56,9 +56,10 @@ struct EmbryoRigOptions {
   /// The stage's play for the task (CompressConfig::play_feature, issue 11's backlash), as an
   /// operator's session has it: before the dish with the embryo goes under the probe, the tip is
   /// found in the fine view (the encoders-only rig places it at the view's centre, the embryo
-  /// beyond it), the session's Jacobian is measured, and the probe moves play_stroke_um back from
-  /// the membrane and forth again play_cycles times in view, so the encoder fusion learns the play
-  /// at the reversals (core/perception/EncoderFusion.h). Not with align.
+  /// beyond it) and the session's Jacobian is measured; then the compression itself moves the
+  /// probe play_stroke_um back from the membrane and forth again play_cycles times in view before
+  /// its baseline (CompressConfig::learn_play, as in the window), so the encoder fusion learns the
+  /// play at the reversals (core/perception/EncoderFusion.h). Not with align.
   bool learn_play = true;
   double play_stroke_um = 10.0;
   int play_cycles = 2;

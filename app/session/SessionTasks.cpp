@@ -470,13 +470,14 @@ void Session::registerTasks() {
       "compress",
       "compress an embryo along the probe's axis and fit the membrane model (4.40, 5.2.3), the "
       "force kept below its limit; align: first onto the line through the embryo's centre (top "
-      "and side views); deformation: encoders or vision",
+      "and side views); learn_play: the stage's play first, by strokes away from the embryo; "
+      "deformation: encoders or vision",
       [stage0, cam0, axis, has_side](const nlohmann::json& p) -> Expected<std::shared_ptr<Task>> {
         const std::string t = "compress";
         if (Status s = checkParamKeys(
                 p, t,
                 {"speed_um_s", "max_force_uN", "max_indentation_um", "max_approach_um", "variant",
-                 "force_safe", "align", "deformation"});
+                 "force_safe", "align", "deformation", "learn_play"});
             !s) {
           return s;
         }
@@ -488,6 +489,7 @@ void Session::registerTasks() {
         UMANIP_PARAM(approach, numberParam(p, t, "max_approach_um", 200.0));
         UMANIP_PARAM(variant, textParam(p, t, "variant", "full"));
         UMANIP_PARAM(safe, boolParam(p, t, "force_safe", true));
+        UMANIP_PARAM(learn_play, boolParam(p, t, "learn_play", true));
         const double h = std::hypot(axis[0], axis[1]);
         if (h < 1e-6) {
           return makeError(ErrorCode::InvalidArgument,
@@ -504,6 +506,7 @@ void Session::registerTasks() {
         c.max_approach_um = approach;
         c.variant = variant;
         c.force_safe = safe;
+        c.learn_play = learn_play;
         if (align && !has_side) {
           return makeError(ErrorCode::InvalidArgument,
                            "compress: align needs a side camera (this workstation has none)");

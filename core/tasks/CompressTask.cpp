@@ -121,6 +121,16 @@ Status checkCompressConfig(const CompressConfig& c) {
                      "compress: vision needs toward_um (the body's centre), not a direction, or "
                      "the alignment (align)");
   }
+  if (c.learn_play &&
+      (!std::isfinite(c.play_stroke_um) || c.play_stroke_um <= 0.0 || c.play_cycles < 1 ||
+       c.play_frames < 1 || !std::isfinite(c.play_timeout_s) || c.play_timeout_s <= 0.0)) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "compress: learn_play needs play_stroke_um > 0 (" +
+                         formatNumber(c.play_stroke_um) + "), play_cycles >= 1 (" +
+                         std::to_string(c.play_cycles) + "), play_frames >= 1 (" +
+                         std::to_string(c.play_frames) + ") and play_timeout_s > 0 (" +
+                         formatNumber(c.play_timeout_s) + ")");
+  }
   if (c.align) {
     if (c.direction.empty()) {
       return makeError(ErrorCode::InvalidArgument,
@@ -161,6 +171,7 @@ Expected<std::vector<PlannedTarget>> CompressTask::start(const TaskContext& ctx)
   if (!far) {
     return far.error();
   }
+  beginPlay(ctx);
   return std::vector<PlannedTarget>{{m_config.stage, *far}};
 }
 
@@ -243,7 +254,14 @@ Expected<std::vector<double>> CompressTask::prepare(const TaskContext& ctx,
   }
   m_online = std::move(*online);
   m_variant = *est::parseMembraneVariant(m_config.variant);
-  // The play model, where the encoder fusion has put the slide now.
+  readPlay(ctx);
+  m_start = ctx.now;
+  m_phase = Phase::Baseline;
+  return far;
+}
+
+void CompressTask::readPlay(const TaskContext& ctx) {
+  const std::size_t axes = m_start_um.size();
   m_play_um.clear();
   m_slide_off_um.clear();
   m_play_source = "none";
@@ -261,13 +279,115 @@ Expected<std::vector<double>> CompressTask::prepare(const TaskContext& ctx,
       }
     }
   }
-  m_play_pos_um = m_start_um;
+  const auto now_um = ctx.stages.latest(m_config.stage);
+  m_play_pos_um = now_um && now_um->size() == axes ? *now_um : m_start_um;
   m_play_prev_off_um = m_slide_off_um;
   m_play_prev_pos_um = m_play_pos_um;
   m_contact_play_um = 0.0;
+}
+
+void CompressTask::beginPlay(const TaskContext& ctx) {
+  m_play_note.clear();
+  if (!m_config.learn_play) {
+    return;
+  }
+  if (m_config.play_feature.empty()) {
+    m_play_note = "the play is not learnt: no play feature";
+    return;
+  }
+  auto f = ctx.perception.features.find(m_config.play_feature);
+  if (f == ctx.perception.features.end() || !f->second.valid || f->second.camera.empty()) {
+    m_play_note = "the play is not learnt: '" + m_config.play_feature + "' is not tracked";
+    return;
+  }
+  const std::string& camera = f->second.camera;
+  if (ctx.jacobians.find({camera, m_config.stage}) == ctx.jacobians.end()) {
+    m_play_note = "the play is not learnt: no Jacobian of camera '" + camera + "' for stage '" +
+                  m_config.stage + "' (calibrate or bootstrap it first)";
+    return;
+  }
+  m_play_targets.clear();
+  std::vector<double> back = m_start_um;
+  for (std::size_t i = 0; i < back.size() && i < m_dir.size(); ++i) {
+    back[i] -= m_config.play_stroke_um * m_dir[i];
+  }
+  for (int k = 0; k < m_config.play_cycles; ++k) {
+    m_play_targets.push_back(back);
+    m_play_targets.push_back(m_start_um);
+  }
+  m_play_index = 0;
+  m_play_commanded = false;
+  m_play_reached_t_s.reset();
+  m_play_seen = 0;
+  m_play_t0 = ctx.now;
+  m_phase = Phase::Play;
+}
+
+TaskStep CompressTask::stepPlay(const TaskContext& ctx) {
+  TaskStep s;
+  s.progress = 0.0;
+  if (m_cancel) {
+    m_cancelled = true;  // nothing pressed: end where it is (at most a stroke back)
+    m_phase = Phase::Done;
+    s.phase = TaskPhase::Cancelled;
+    s.message = "compress: cancelled while learning the play";
+    s.commands.push_back({m_config.stage, StageCommand::Kind::Halt, {}});
+    return s;
+  }
+  s.message = "learning the play: stroke " + std::to_string(m_play_index + 1) + " of " +
+              std::to_string(m_play_targets.size());
+  if (toSeconds(ctx.now - m_play_t0) > m_config.play_timeout_s) {
+    return fail(s, "the play's strokes were not done after " +
+                       formatNumber(m_config.play_timeout_s) + " s");
+  }
+  auto pos = ctx.stages.latest(m_config.stage);
+  if (!pos) {
+    return fail(s, "stage '" + m_config.stage + "' cannot be read");
+  }
+  const std::vector<double>& target = m_play_targets[m_play_index];
+  if (!m_play_commanded) {
+    if (ctx.check_target) {
+      if (Status st = ctx.check_target(m_config.stage, target); !st) {
+        return fail(s, "the play's stroke: " + st.message());
+      }
+    }
+    s.commands.push_back({m_config.stage, StageCommand::Kind::MoveAbsolute, target});
+    m_play_commanded = true;
+    return s;
+  }
+  double err = 0.0;
+  for (std::size_t i = 0; i < target.size() && i < pos->size(); ++i) {
+    err = std::max(err, std::abs((*pos)[i] - target[i]));
+  }
+  if (err > m_config.return_tolerance_um) {
+    return s;
+  }
+  if (!m_play_reached_t_s) {
+    m_play_reached_t_s = toSeconds(ctx.now);
+    m_play_last_frame_t_s = *m_play_reached_t_s;
+    m_play_seen = 0;
+  }
+  // Fresh detections of the tool standing there: the fusion sees the lost motion in them.
+  auto f = ctx.perception.features.find(m_config.play_feature);
+  if (f != ctx.perception.features.end() && f->second.valid && f->second.detected &&
+      f->second.frame_t_s > m_play_last_frame_t_s) {
+    m_play_last_frame_t_s = f->second.frame_t_s;
+    ++m_play_seen;
+  }
+  if (m_play_seen < m_config.play_frames) {
+    return s;
+  }
+  m_play_commanded = false;
+  m_play_reached_t_s.reset();
+  if (++m_play_index < m_play_targets.size()) {
+    return s;
+  }
+  // Back at the start: the compression's geometry is unchanged, its play model the fusion's now.
+  m_play_learnt = true;
+  readPlay(ctx);
   m_start = ctx.now;
   m_phase = Phase::Baseline;
-  return far;
+  return s;
 }
 
 TaskStep CompressTask::fail(TaskStep s, const std::string& why) {
@@ -583,7 +703,21 @@ TaskStep CompressTask::step(const TaskContext& ctx) {
         return fail(s, "the compression's farthest point: " + st.message());
       }
     }
-    return s;  // the baseline begins at the next tick
+    beginPlay(ctx);
+    return s;  // the play's strokes or the baseline begin at the next tick
+  }
+  if (m_phase == Phase::Play) {
+    return stepPlay(ctx);
+  }
+  if (!m_play_reported) {
+    // How the compression takes the play, once, as it begins.
+    m_play_reported = true;
+    nlohmann::json d = {{"source", m_play_source}, {"play_um", m_play_um}};
+    if (!m_play_note.empty()) {
+      d["note"] = m_play_note;
+    }
+    s.events.push_back(
+        {"play", m_play_note.empty() ? "play model: " + m_play_source : m_play_note, d});
   }
   const double t_s = toSeconds(ctx.now - m_start);
   if (t_s > m_timeout_s) {
@@ -922,6 +1056,7 @@ TaskStep CompressTask::step(const TaskContext& ctx) {
       return finish(s, ctx);
     }
     case Phase::Align:  // handled above
+    case Phase::Play:
     case Phase::Done:
       break;
   }
@@ -1019,6 +1154,10 @@ TaskStep CompressTask::finish(TaskStep s, const TaskContext& ctx) {
   }
   m_result["deformation_used"] = used;
   m_result["play_source"] = m_play_source;
+  m_result["play_learnt"] = m_play_learnt;
+  if (!m_play_note.empty()) {
+    m_result["play_note"] = m_play_note;
+  }
   m_result["play_um"] = m_play_um;
   m_result["play_shift_um"] = m_max_play_shift_um;
   const std::size_t n = m_samples.size();

@@ -133,6 +133,18 @@ struct CompressConfig {
   /// model on that feature when the compression starts: the encoders' travel (result
   /// play_source says which).
   std::string play_feature = "probe_tip";
+  /// Learn the play first (as an operator would before a measurement): after the alignment (or
+  /// from the start without one) the probe moves play_stroke_um back from the embryo along the
+  /// push and forth again play_cycles times, waiting play_frames fresh detections of play_feature
+  /// at each end, so its encoder fusion learns the play at the reversals in view. Away from the
+  /// membrane: nothing is pressed. It needs the feature tracked and the engine's Jacobian of its
+  /// camera for the stage (a calibration or a bootstrap); without them the compression runs on
+  /// the model the fusion has (or the encoders), and the result's play_note says why.
+  bool learn_play = true;
+  double play_stroke_um = 10.0;
+  int play_cycles = 2;
+  int play_frames = 3;
+  double play_timeout_s = 30.0;
 };
 
 Status checkCompressConfig(const CompressConfig& c);
@@ -182,7 +194,7 @@ class CompressTask final : public Task {
   long liveUpdates() const { return m_online ? m_online->updates() : 0; }
 
  private:
-  enum class Phase { Align, Baseline, Approach, Compress, Return, Settle, Hold, Done };
+  enum class Phase { Align, Play, Baseline, Approach, Compress, Return, Settle, Hold, Done };
   /// The compression's geometry from where the stage is (direction, sensing axis, limits, the
   /// live model); the far point along the push it may reach.
   Expected<std::vector<double>> prepare(const TaskContext& ctx, const std::vector<double>& pos);
@@ -194,6 +206,12 @@ class CompressTask final : public Task {
   double playOffsetAt(const TaskContext& ctx, Timestamp t) const;
   /// Carries the slide to the newest encoders (once a tick, before anything reads it).
   void updatePlay(const TaskContext& ctx);
+  /// The play model from play_feature's encoder fusion, where it has put the slide now.
+  void readPlay(const TaskContext& ctx);
+  /// After prepare(): the play's strokes (Phase::Play) when learn_play and they can be made, else
+  /// the reason in m_play_note (the baseline then begins).
+  void beginPlay(const TaskContext& ctx);
+  TaskStep stepPlay(const TaskContext& ctx);
   void refineContact(const TaskContext& ctx, const std::vector<ForceSample>& window);
   std::vector<double> velocity(double sign, const TaskContext& ctx) const;
   std::vector<double> velocityAt(double speed_um_s) const;
@@ -260,6 +278,18 @@ class CompressTask final : public Task {
   double m_contact_play_um = 0.0;                              ///< playOffsetAt the contact instant
   double m_max_play_shift_um = 0.0;  ///< the largest play correction of a row
   std::string m_play_source = "none";
+  // Learning the play (learn_play): the strokes' targets, the one moved to, whether it was
+  // commanded and reached (when), the fresh detections seen there, and why it was not learnt.
+  std::vector<std::vector<double>> m_play_targets;
+  std::size_t m_play_index = 0;
+  bool m_play_commanded = false;
+  std::optional<double> m_play_reached_t_s;
+  double m_play_last_frame_t_s = 0.0;
+  int m_play_seen = 0;
+  Timestamp m_play_t0{0};
+  bool m_play_learnt = false;
+  bool m_play_reported = false;  ///< the event saying how the play was taken has been sent
+  std::string m_play_note;
   std::optional<EmbryoAlignment> m_align;
   std::optional<Eigen::MatrixXd> m_align_jacobian;  ///< the top view's, from the alignment
   // Vision (vision_camera set).

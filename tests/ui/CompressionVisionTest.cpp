@@ -55,6 +55,10 @@ TEST(CompressionPanel, DeformationFromVisionAlignsFirstAndPlotsTheVisionSamples)
   ASSERT_TRUE(b) << b.status().toString();
   SimBench rig = std::move(*b);
   ASSERT_TRUE(rig.session->waitForFeature("probe_tip_side", 5.0).ok());
+  // The operator calibrates the fine view before (here its bootstrap): the compression's play
+  // strokes need the Jacobian its encoder fusion learns the play with.
+  auto j = rig.session->ensureJacobian("fine", "probe");
+  ASSERT_TRUE(j) << j.status().toString();
   rig.world->setEmbryo(spec);
   EngineBridge bridge(rig.engine(), rig.session->tasks());
   CompressionPanel panel(&bridge, QString());
@@ -87,6 +91,9 @@ TEST(CompressionPanel, DeformationFromVisionAlignsFirstAndPlotsTheVisionSamples)
   ASSERT_EQ(phase, TaskPhase::Succeeded) << last->task.message << "\n" << last->task.result.dump();
   EXPECT_EQ(last->task.result.value("deformation_used", ""), "vision") << last->task.result.dump();
   EXPECT_TRUE(last->task.result.contains("alignment"));
+  // The play was learnt by the task's strokes, and the encoders' deformation taken through it.
+  EXPECT_TRUE(last->task.result.value("play_learnt", false)) << last->task.result.dump();
+  EXPECT_EQ(last->task.result.value("play_source", ""), "probe_tip");
   // Rows with the vision's deformation reached the panel and its vision curve.
   int with_vision = 0;
   for (const auto& r : panel.rows()) {

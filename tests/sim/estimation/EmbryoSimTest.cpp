@@ -124,6 +124,20 @@ void compressionRecoversK1AndK2(const nlohmann::json& config, bool learn_play,
   const double n_fit = r["fit_samples"].get<double>();
   EXPECT_LT(r["force_rms_uN"].get<double>(), 0.5 + 1.5 * bv * std::sqrt(n_go / (3.0 * n_fit)));
   EXPECT_GE(r["max_force_uN"].get<double>(), 0.9 * o.task.max_force_uN);
+  if (learn_play) {
+    // The task's own strokes taught the fusion the play (the configured backlash of each axis the
+    // push moves, within the fusion's 0.5 um: its error where there is no play at all), and the
+    // indentation was taken through it.
+    EXPECT_TRUE(r.value("play_learnt", false)) << r.dump();
+    EXPECT_EQ(r.value("play_source", ""), "probe_tip") << r.dump();
+    // (The config here patches the default, whose 2 um SimMechanics pins.)
+    const double play =
+        config["sim"].value("stage_defaults", nlohmann::json::object()).value("backlash_um", 2.0);
+    ASSERT_GE(run->play_um.size(), 2u) << r.dump();
+    for (int i = 0; i < 2; ++i) {
+      EXPECT_NEAR(run->play_um[i], play, 0.5) << "axis " << i;
+    }
+  }
   // Back at the start.
   ASSERT_EQ(run->end_um.size(), run->start_um.size());
   for (std::size_t i = 0; i < run->start_um.size(); ++i) {
