@@ -150,8 +150,20 @@ TaskStep AutofocusTask::fail(TaskStep s, const std::string& why) {
   s.phase = TaskPhase::Failed;
   s.message = "autofocus: " + why;
   m_result["error"] = s.message;
-  // What it measured, for the reason to be checked (the sweep's frames).
+  recordMeasurements();  // what it measured, for the reason to be checked
+  return s;
+}
+
+void AutofocusTask::recordMeasurements() {
   nlohmann::json h = nlohmann::json::array();
+  for (const auto& [x, v] : m_scan) {
+    h.push_back({x, v});
+  }
+  if (m_search) {
+    for (const auto& [x, v] : m_search->history()) {
+      h.push_back({x, v});
+    }
+  }
   for (const auto& [x, v] : m_samples) {
     h.push_back({x, v});
   }
@@ -159,9 +171,9 @@ TaskStep AutofocusTask::fail(TaskStep s, const std::string& why) {
   if (m_config.sweep) {
     m_result["sweep"] = {{"legs_done", m_leg},
                          {"peak_prominence", m_peak.prominence},
-                         {"peak_half_width_um", m_peak.half_width}};
+                         {"peak_half_width_um", m_peak.half_width},
+                         {"refine_pairs", m_pairs_done}};
   }
-  return s;
 }
 
 TaskStep AutofocusTask::step(const TaskContext& ctx) {
@@ -460,25 +472,7 @@ TaskStep AutofocusTask::succeed(TaskStep s, double t_s, double best, double valu
   if (m_search) {
     m_result["error_bound_um"] = m_search->stepSize();
   }
-  nlohmann::json h = nlohmann::json::array();
-  for (const auto& [x, v] : m_scan) {
-    h.push_back({x, v});
-  }
-  if (m_search) {
-    for (const auto& [x, v] : m_search->history()) {
-      h.push_back({x, v});
-    }
-  }
-  for (const auto& [x, v] : m_samples) {
-    h.push_back({x, v});
-  }
-  m_result["history"] = std::move(h);
-  if (m_config.sweep) {
-    m_result["sweep"] = {{"legs_done", m_leg},
-                         {"peak_prominence", m_peak.prominence},
-                         {"peak_half_width_um", m_peak.half_width},
-                         {"refine_pairs", m_pairs_done}};
-  }
+  recordMeasurements();
   s.message = "in focus at " + formatNumber(std::round(best * 10) / 10) + " um";
   return s;
 }

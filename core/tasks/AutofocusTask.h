@@ -79,6 +79,9 @@ class AutofocusTask final : public Task {
  private:
   enum class Phase { Move, Measure, Final, Done, Sweep, Refine };
   TaskStep fail(TaskStep s, const std::string& why);
+  /// The result's record of what was measured: every evaluation (the coarse scan, the search, the
+  /// sweep's frames) in order, and the sweep's figures; on success and on failure alike.
+  void recordMeasurements();
   TaskStep sweepStep(const TaskContext& ctx, TaskStep s, double t_s);
   TaskStep succeed(TaskStep s, double t_s, double best, double value, int evaluations);
   /// The drive's position at time t from the readings of the last ticks (nullopt before them).

@@ -1418,7 +1418,8 @@ Eigen::Vector3d SimWorld::gripperCentreUm() const {
   return m_w->gripperCentre();
 }
 
-std::optional<ImagePoint> SimWorld::gripperVisibleCentre(const std::string& camera) const {
+std::optional<ImagePoint> SimWorld::gripperSilhouetteCorner(const std::string& camera,
+                                                            int side) const {
   Eigen::Vector3d c;
   detail::GripperGeom g;
   {
@@ -1429,11 +1430,11 @@ std::optional<ImagePoint> SimWorld::gripperVisibleCentre(const std::string& came
     c = m_w->gripperCentre();
     g = m_w->gripper;
   }
-  std::optional<ImagePoint> bad;
+  bool bad = false;
   auto px = [&](const Eigen::Vector3d& p) {
     const auto q = projectUnbounded(camera, p);
     if (!q) {
-      bad = ImagePoint{};
+      bad = true;
       return Eigen::Vector2d(0.0, 0.0);
     }
     return Eigen::Vector2d(q->u_px, q->v_px);
@@ -1442,36 +1443,46 @@ std::optional<ImagePoint> SimWorld::gripperVisibleCentre(const std::string& came
   const Eigen::Vector3d back(std::cos(az), std::sin(az), 0.0);
   const Eigen::Vector3d open(-back.y(), back.x(), 0.0);
   const Eigen::Vector2d centre_px = px(c);
-  Eigen::Vector2d sum = Eigen::Vector2d::Zero();
-  for (int side : {-1, 1}) {
-    // The jaw's bottom face (as renderGripper draws it: the outer edge of the end face starts 30 %
-    // of a jaw width behind the inner corner); its silhouette is that outline swept by d, the image
-    // of the jaw's height, so each edge moves out along its outward normal n by max(0, n . d).
-    const Eigen::Vector3d inner =
-        c + side * 0.5 * g.opening_um * open - Eigen::Vector3d(0, 0, 0.5 * g.jaw_height_um);
-    const Eigen::Vector3d outer_end =
-        inner + side * g.jaw_width_um * open + 0.3 * g.jaw_width_um * back;
-    const Eigen::Vector2d p = px(inner);
-    const Eigen::Vector2d d = px(inner + Eigen::Vector3d(0, 0, g.jaw_height_um)) - p;
-    const Eigen::Vector2d along = (px(inner + 1000.0 * back) - p).normalized();
-    const Eigen::Vector2d across = (px(outer_end) - p).normalized();
-    Eigen::Vector2d n_inner(-along.y(), along.x());
-    Eigen::Vector2d n_end(-across.y(), across.x());
-    if (n_inner.dot(centre_px - p) < 0.0) {
-      n_inner = -n_inner;  // outward: into the opening
-    }
-    if (n_end.dot(-along) < 0.0) {
-      n_end = -n_end;  // outward: towards the tips
-    }
-    Eigen::Matrix2d a;
-    a << n_inner.transpose(), n_end.transpose();
-    sum += a.inverse() * Eigen::Vector2d(n_inner.dot(p) + std::max(0.0, n_inner.dot(d)),
-                                         n_end.dot(p) + std::max(0.0, n_end.dot(d)));
+  const double sgn = side < 0 ? -1.0 : 1.0;
+  // The jaw's bottom face (as renderGripper draws it: the outer edge of the end face starts 30 %
+  // of a jaw width behind the inner corner); its silhouette is that outline swept by d, the image
+  // of the jaw's height, so each edge moves out along its outward normal n by max(0, n . d). The
+  // detector intersects its line fits of the inner edge and of the end face: the visible corner is
+  // the intersection of those two moved lines.
+  const Eigen::Vector3d inner =
+      c + sgn * 0.5 * g.opening_um * open - Eigen::Vector3d(0, 0, 0.5 * g.jaw_height_um);
+  const Eigen::Vector3d outer_end =
+      inner + sgn * g.jaw_width_um * open + 0.3 * g.jaw_width_um * back;
+  const Eigen::Vector2d p = px(inner);
+  const Eigen::Vector2d d = px(inner + Eigen::Vector3d(0, 0, g.jaw_height_um)) - p;
+  const Eigen::Vector2d along = (px(inner + 1000.0 * back) - p).normalized();
+  const Eigen::Vector2d across = (px(outer_end) - p).normalized();
+  Eigen::Vector2d n_inner(-along.y(), along.x());
+  Eigen::Vector2d n_end(-across.y(), across.x());
+  if (n_inner.dot(centre_px - p) < 0.0) {
+    n_inner = -n_inner;  // outward: into the opening
   }
+  if (n_end.dot(-along) < 0.0) {
+    n_end = -n_end;  // outward: towards the tips
+  }
+  Eigen::Matrix2d a;
+  a << n_inner.transpose(), n_end.transpose();
+  const Eigen::Vector2d corner =
+      a.inverse() * Eigen::Vector2d(n_inner.dot(p) + std::max(0.0, n_inner.dot(d)),
+                                    n_end.dot(p) + std::max(0.0, n_end.dot(d)));
   if (bad) {
     return std::nullopt;
   }
-  return ImagePoint{0.5 * sum.x(), 0.5 * sum.y()};
+  return ImagePoint{corner.x(), corner.y()};
+}
+
+std::optional<ImagePoint> SimWorld::gripperVisibleCentre(const std::string& camera) const {
+  const auto a = gripperSilhouetteCorner(camera, -1);
+  const auto b = gripperSilhouetteCorner(camera, 1);
+  if (!a || !b) {
+    return std::nullopt;
+  }
+  return ImagePoint{0.5 * (a->u_px + b->u_px), 0.5 * (a->v_px + b->v_px)};
 }
 
 double SimWorld::gripperOpeningUm() const {

@@ -206,6 +206,9 @@ class SimWorld {
   /// centre at mid-height; at 4x the two are about 0.6 px apart. The truth for image-based
   /// servoing of the gripper. nullopt for an unknown camera.
   std::optional<ImagePoint> gripperVisibleCentre(const std::string& camera) const;
+  /// The inner tip corner of one jaw's silhouette (side -1 / +1: the jaw on the -open / +open side
+  /// of the centre) in a camera, of which gripperVisibleCentre is the midpoint.
+  std::optional<ImagePoint> gripperSilhouetteCorner(const std::string& camera, int side) const;
   double gripperOpeningUm() const;
   ContactTruth contact() const;
   /// The true (noise-free) stage position per axis, in the stage's own coordinates.

@@ -196,7 +196,7 @@ GripperRun runGripper(double zoom, bool clear) {
     w.setSpheres(keep);
     w.clearDust();
   }
-  auto centre = [&]() { return sim::testing::gripperSilhouetteCentre(w, "fine", kJaws); };
+  auto centre = [&]() { return sim::testing::gripperSilhouetteCentre(w, "fine"); };
   const ImageJacobian J = stageJacobian(w, "gripper", centre);
 
   testing::PerceptionRig rig;
@@ -269,7 +269,7 @@ GripperRun runGripper(double zoom, bool clear) {
     }
     const cv::Mat clean = w.renderNow("fine", false);
     const double sigma =
-        gripperCentreSigmaPx(clean, ct, sim::testing::jawSilhouetteCorner(w, "fine", kJaws, -1),
+        gripperCentreSigmaPx(clean, ct, sim::testing::jawSilhouetteCorner(w, "fine", -1),
                              pipe.params()->axis_angle_rad, *bg);
     sigma_se += sigma * sigma;
     bound_max = std::max(bound_max, 3.0 * sigma + 0.03);

@@ -60,11 +60,7 @@ TEST(SessionPerception, ThePipelinesAreComposedAndTheirFeaturesMatchTheTruth) {
   // The gripper: at the silhouette's centre (ToolTruth.h), the configured jaws. Without a
   // Jacobian of the gripper stage the feature is the raw detection: the detector's accuracy
   // (VisionSimTest: 0.2 px max with spheres about).
-  const nlohmann::json& sim = s.config()["sim"];
-  const sim::testing::JawGeometry jaws{
-      sim["gripper"]["azimuth_deg"].get<double>(), sim["gripper"]["opening_um"].get<double>(),
-      sim["gripper"]["jaw_width_um"].get<double>(), sim["gripper"]["jaw_height_um"].get<double>()};
-  const Eigen::Vector2d gc = sim::testing::gripperSilhouetteCentre(*b->world, "fine", jaws);
+  const Eigen::Vector2d gc = sim::testing::gripperSilhouetteCentre(*b->world, "fine");
   const FeatureState& gf = snap->features.at("gripper_centre");
   ASSERT_TRUE(gf.valid);
   EXPECT_LE(std::hypot(gf.position.u_px - gc.x(), gf.position.v_px - gc.y()), 0.35);

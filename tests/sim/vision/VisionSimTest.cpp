@@ -342,10 +342,9 @@ INSTANTIATE_TEST_SUITE_P(ZoomAndSize, SphereTruth,
 // ---- gripper ------------------------------------------------------------------------------------
 
 // The jaws as configured above (their silhouette's corners: ToolTruth.h).
-const sim::testing::JawGeometry kJaws{kGripperAzimuthDeg, kOpeningUm, kJawWidthUm, kJawHeightUm};
 
 Eigen::Vector2d jawSilhouetteCorner(const SimWorld& w, int side) {
-  return sim::testing::jawSilhouetteCorner(w, "fine", kJaws, side);
+  return sim::testing::jawSilhouetteCorner(w, "fine", side);
 }
 
 struct GripperRun {
