@@ -106,8 +106,14 @@ EstimatorStep OnlineRecalibration::update(const TaskContext& ctx) {
     const Eigen::Index n = m_est.referenceJacobian().cols();
     if (p && static_cast<Eigen::Index>(p->size()) >= n) {
       Eigen::VectorXd pv(n);
+      // The tool rides on the slide, not on the encoder: after an axis reverses the slide lags it
+      // by the play (2 um on an M-111: 0.5 px at 1x, 2 px at 4x, a bias k cannot absorb off the
+      // lever). The perception's play model says where the slide sat at this frame.
+      const std::vector<double>& slide = f->second.slide_offset_um;
+      const bool on_slide = static_cast<Eigen::Index>(slide.size()) >= n;
       for (Eigen::Index i = 0; i < n; ++i) {
-        pv(i) = (*p)[static_cast<std::size_t>(i)];
+        const auto ui = static_cast<std::size_t>(i);
+        pv(i) = (*p)[ui] + (on_slide ? slide[ui] : 0.0);
       }
       const Eigen::Vector2d u(f->second.measured.u_px, f->second.measured.v_px);
       auto st = m_est.update(pv, u, after_stop);

@@ -5,7 +5,9 @@
 //
 // Every tick with a new frame it takes the tool feature's raw detection (FeatureState::measured,
 // what the image alone says) and the stage's encoders at that frame's exposure (the engine's
-// stage history), and feeds them to core/estimation/ZoomScale.h's RLS of the magnification ratio k
+// stage history) carried to the slide through the perception's play model (FeatureState::
+// slide_offset_um: after an axis reverses, the tool lags its encoder by the play, 2 um on an
+// M-111, a bias k cannot absorb off the lever), and feeds them to core/estimation/ZoomScale.h's RLS of the magnification ratio k
 // against the reference Jacobian J0 (the one the engine held when the zoom started to turn). It
 // reads the zoom drive's motion from the optics (devices/api ZoomFocus through the engine): while
 // the motor turns it forgets fast; a frame counts toward convergence only when it was exposed after
