@@ -695,27 +695,44 @@ Expected<ZoomServoRun> runZoomServo(ExperimentContext& ctx, bool online) {
   bo.run = online ? ctx.run : nullptr;
   bo.config_patch = {
       {"session", {{"zoomed_cameras", nlohmann::json::array()}, {"online_calibration", online}}}};
-  // The start: the nearest to the wanted one from which the path is clear of spheres by 30 px and
-  // the tracking window stays in the view, at both zooms. The zoom scales the image about its
-  // centre by ratio, so a start shifted by D at zoom_from is shifted by ratio D at zoom_to: each
-  // candidate is checked at both zooms as it is (the tip where the zoom takes it, at every point
-  // of the path, and the same px path that the servo then drives it along), not the wanted start's
-  // path translated.
+  // The start: the nearest to the wanted one from which the tracking window (and 10 px) stays in
+  // the view and clear of spheres along the path, at both zooms (a sphere in the window can
+  // corrupt the tip's edge fit; 30 px of clearance let the 4x window hold one). The zoom scales
+  // the image about its centre by ratio, so a start shifted by D at zoom_from is shifted by ratio D
+  // at zoom_to: each candidate is checked at both zooms as it is (the tip where the zoom takes it,
+  // at every point of the path, and the same px path that the servo then drives it along), not the
+  // wanted start's path translated.
   const double ratio = zoom_to / zoom_from;
   const std::size_t n_path = path.size();
   Eigen::Vector2d placed_start = start;
+  const double clear_um = ctx.params.number("clear_um");
   bo.scene = [&](sim::SimWorld& w) -> Status {
     const sim::CameraTruth cam = w.cameraTruth("fine");
+    // clear_um: the spheres whose edge lies within clear_um of the point the view's centre sees
+    // on the slide are taken off it first (an operator clearing room round the tool; 0: the
+    // slide as configured).
+    if (clear_um > 0.0) {
+      auto c = w.worldAtPixel("fine", centre.x(), centre.y(), cam.focus_z_um);
+      if (!c) {
+        return makeError(ErrorCode::Internal, "online-calibration: no slide point at the centre");
+      }
+      std::vector<sim::SphereSpec> keep;
+      for (const sim::SphereTruth& sp : w.spheres()) {
+        if (std::hypot(sp.x_um - c->x(), sp.y_um - c->y()) - 0.5 * sp.diameter_um > clear_um) {
+          keep.push_back({sp.x_um, sp.y_um, sp.diameter_um});
+        }
+      }
+      w.setSpheres(keep);
+    }
     std::vector<std::pair<Eigen::Vector2d, double>> discs;  // at zoom_from: centre, radius (px)
     for (const sim::SphereTruth& sp : w.spheres()) {
       if (auto c = w.projectUnbounded("fine", {sp.x_um, sp.y_um, sp.z_um})) {
         discs.push_back({Eigen::Vector2d(c->u_px, c->v_px), 0.5 * sp.diameter_um / cam.um_per_px});
       }
     }
-    // The tracking window inside the view, as servo-step keeps it.
+    // The tracking window inside the view, as servo-step keeps it, and clear of the spheres.
     const double edge_from = probeRoiHalfPx(zoom_from) + 10.0;
     const double edge_to = probeRoiHalfPx(zoom_to) + 10.0;
-    constexpr double kClearPx = 30.0;
     // q: an image point at the zoom whose scale against zoom_from is r.
     auto inView = [&](const Eigen::Vector2d& q, double edge) {
       return q.x() > edge && q.y() > edge && q.x() < cam.width - edge && q.y() < cam.height - edge;
@@ -725,7 +742,7 @@ Expected<ZoomServoRun> runZoomServo(ExperimentContext& ctx, bool online) {
         return false;
       }
       return std::all_of(discs.begin(), discs.end(), [&](const auto& d) {
-        return (q - (centre + r * (d.first - centre))).norm() > r * d.second + kClearPx;
+        return (q - (centre + r * (d.first - centre))).norm() > r * d.second + edge;
       });
     };
     auto fits = [&](const Eigen::Vector2d& c) {
@@ -765,10 +782,13 @@ Expected<ZoomServoRun> runZoomServo(ExperimentContext& ctx, bool online) {
     }
     if (!found) {
       return makeError(ErrorCode::InvalidArgument,
-                       "online-calibration: no start in the fine view from which the step's path "
-                       "is clear of spheres by 30 px and stays in the view at both zoom " +
-                           formatNumber(zoom_from) + " and " + formatNumber(zoom_to) + " (" +
-                           std::to_string(discs.size()) + " spheres on the slide)");
+                       "online-calibration: no start in the fine view from which the tracking "
+                       "window (and 10 px: " +
+                           formatNumber(edge_from) + " px at zoom " + formatNumber(zoom_from) +
+                           ", " + formatNumber(edge_to) + " px at zoom " + formatNumber(zoom_to) +
+                           ") stays in the view and clear of spheres along the step's path (" +
+                           std::to_string(discs.size()) +
+                           " spheres on the slide; --set clear_um clears room round the centre)");
     }
     auto placed = placeProbeTipClear(w, {placed_start.x(), placed_start.y()}, 0.0, {}, zoom_from);
     return placed ? Status() : placed.error();
@@ -1003,6 +1023,16 @@ void registerOnlineCalibrationExperiment(ExperimentRegistry& registry) {
        "RLS); servo-during-zoom: a servo step of the probe while the zoom turns, the engine's "
        "online recalibration against a fixed calibration"},
       {"step_px", ParamType::Number, 100.0, 5.0, 600.0, {}, "px", "servo-during-zoom: the step"},
+      {"clear_um",
+       ParamType::Number,
+       0.0,
+       0.0,
+       5000.0,
+       {},
+       "um",
+       "servo-during-zoom: the spheres within this of the view's centre on the slide are taken "
+       "off first, room for a step that must stay clear of them at a high zoom (0: the slide as "
+       "configured)"},
       {"zoom_at_s",
        ParamType::Number,
        0.1,
