@@ -6,7 +6,8 @@
 // settles to the target within 1 px after the zoom stops; the Jacobian the online estimate
 // installed is the simulator's true one within the bootstrap's own error plus three of the
 // standard deviations the estimate reports (the detector's noise through the RLS); the same run
-// with the calibration kept fixed ends with the Jacobian off by the zoom ratio.
+// with the calibration kept fixed ends with the Jacobian off by the zoom ratio. The same through
+// 4x -> 1x (zooming out), and 1x -> 4x on a slide with no room refused up front.
 #include <cmath>
 #include <string>
 
@@ -52,6 +53,57 @@ TEST(OnlineRecalibrationSim, AServoStepSettlesThroughAZoomChangeWithTheOnlineJac
   // Fixed: the Jacobian of 1x at 1.5x is off by a third of the true one.
   EXPECT_NEAR(m["fixed_jacobian_error_pct"].get<double>(), 100.0 / 3.0, 2.0) << m.dump();
   EXPECT_TRUE(r.json["passed"].get<bool>()) << m.dump();
+}
+
+// Zooming out, 4x -> 1x: the tip moves toward the image centre and shrinks; the tracker follows
+// it, the estimate installs k J0 after the stop and the servo drives the tip back to the target
+// pixel with it. Scored as above against the simulator's truth.
+TEST(OnlineRecalibrationSim, AServoStepSettlesThroughAZoomOutWithTheOnlineJacobian) {
+  const testing::CliRun r =
+      run({"run", "online-calibration", "--seed", "4", "--set", "mode=servo-during-zoom", "--set",
+           "zoom_from=4", "--set", "zoom_to=1", "--set", "timeout_s=4", "--json"});
+  ASSERT_EQ(r.code, 0) << r.err;
+  const nlohmann::json& m = r.json["metrics"];
+  const nlohmann::json& gt = r.json["ground_truth"];
+  EXPECT_NEAR(gt["M_before"].get<double>(), 4.8, 1e-9);
+  EXPECT_NEAR(gt["M_after"].get<double>(), 1.2, 1e-9);
+  // The zoom drive turns 3 at 1.5 per second (and the tick that sees it stopped).
+  ASSERT_TRUE(m["zoom_move_s"].is_number()) << m.dump();
+  EXPECT_NEAR(m["zoom_move_s"].get<double>(), 2.0, 0.07);
+  // Installed after the stop within a few frames of the convergence rule's two.
+  EXPECT_GE(m["online_installs"].get<int>(), 1) << m.dump();
+  ASSERT_TRUE(m["install_frames_after_stop"].is_number()) << m.dump();
+  EXPECT_LE(m["install_frames_after_stop"].get<int>(), 5) << m.dump();
+  // Settles within 1 px of the target (truth) and stays: the install, then the way back from
+  // where the zoom took the tip (the largest error after the stop, px at 1x) at the servo's speed
+  // limit (1.5 mm/s), with half a second for the install and the approach.
+  ASSERT_TRUE(m["settle_after_stop_s"].is_number()) << m.dump();
+  const double um_per_px = 4.65 / gt["M_after"].get<double>();
+  const double travel_s = m["max_error_after_stop_px"].get<double>() * um_per_px / 1500.0;
+  EXPECT_LE(m["settle_after_stop_s"].get<double>(), travel_s + 0.5) << m.dump();
+  EXPECT_LE(m["final_error_px"].get<double>(), 1.0) << m.dump();
+  // The installed Jacobian and M against the simulator's: the bootstrap's error at 4x (k J0
+  // carries it) plus three standard deviations of k, in percent.
+  const double rel_sd_pct = 100.0 * m["M_sd_final"].get<double>() / m["M_final"].get<double>();
+  const double bound = m["jacobian_error_before_pct"].get<double>() + 3.0 * rel_sd_pct + 0.05;
+  EXPECT_LE(m["jacobian_error_pct"].get<double>(), bound) << m.dump();
+  EXPECT_LE(m["magnification_error_pct"].get<double>(), bound) << m.dump();
+  // Fixed: the Jacobian of 4x at 1x is four times the true one (300 % off), and the servo
+  // never settles with it.
+  EXPECT_NEAR(m["fixed_jacobian_error_pct"].get<double>(), 300.0, 4.0 * bound) << m.dump();
+  EXPECT_TRUE(m["fixed_settle_after_stop_s"].is_null()) << m.dump();
+  EXPECT_TRUE(r.json["passed"].get<bool>()) << m.dump();
+}
+
+// 1x -> 4x on the default slide is refused up front with the reason (its spheres leave no start
+// whose tracking window stays clear of them at 4x); clear_um takes them off round the centre.
+TEST(OnlineRecalibrationSim, AZoomInWithNoRoomOnTheSlideIsRefusedWithTheReason) {
+  const testing::CliRun r =
+      run({"run", "online-calibration", "--seed", "1", "--set", "mode=servo-during-zoom", "--set",
+           "zoom_from=1", "--set", "zoom_to=4", "--json"});
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.err.find("clear of spheres"), std::string::npos) << r.err;
+  EXPECT_NE(r.err.find("clear_um"), std::string::npos) << r.err;
 }
 
 TEST(OnlineRecalibrationSim, TheCircleModeReportsFramesAfterTheStop) {
