@@ -7,15 +7,15 @@
 // what the image alone says) and the stage's encoders at that frame's exposure (the engine's
 // stage history) carried to the slide through the perception's play model (FeatureState::
 // slide_offset_um: after an axis reverses, the tool lags its encoder by the play, 2 um on an
-// M-111, a bias k cannot absorb off the lever), and feeds them to core/estimation/ZoomScale.h's RLS of the magnification ratio k
-// against the reference Jacobian J0 (the one the engine held when the zoom started to turn). It
-// reads the zoom drive's motion from the optics (devices/api ZoomFocus through the engine): while
-// the motor turns it forgets fast; a frame counts toward convergence only when it was exposed after
-// the tick that saw the motor stopped. As soon as the convergence rule holds (ZoomScale.h) it
-// installs k J0 for (camera, stage), through the same path as TaskStep::jacobians (the engine
-// checks it; the perception's encoder fusion re-anchors, a running servo picks it up at its next
-// step), with an event "online_calibration_converged" naming M, its standard deviation and the
-// frames it took.
+// M-111, a bias k cannot absorb off the lever), and feeds them to core/estimation/ZoomScale.h's RLS
+// of the magnification ratio k against the reference Jacobian J0 (the one the engine held when the
+// zoom started to turn). It reads the zoom drive's motion from the optics (devices/api ZoomFocus
+// through the engine): while the motor turns it forgets fast; a frame counts toward convergence
+// only when it was exposed after the tick that saw the motor stopped. As soon as the convergence
+// rule holds (ZoomScale.h) it installs k J0 for (camera, stage), through the same path as
+// TaskStep::jacobians (the engine checks it; the perception's encoder fusion re-anchors, a running
+// servo picks it up at its next step), with an event "online_calibration_converged" naming M, its
+// standard deviation and the frames it took.
 //
 // A Jacobian installed by someone else becomes the new reference (anchored over a few still
 // frames), except one that is a scalar multiple of the reference: that is the calibration keeper's
