@@ -11,8 +11,9 @@
 // ground_truth.tip_vs_lower_edge_rmse_px gives the same detections against the lower face's tip
 // (probe_tip.u_px/v_px), which is up to 0.17 px away at 4x. The tip is placed at random, so its
 // end sometimes lies on a jaw of the gripper (about 1 frame in 100 at 1x): the end is hidden
-// then, and the detector must refuse it (ground_truth.tip_hidden_refused) or find it within the
-// goal; a tip reported elsewhere counts in tip_max_px as any other.
+// then (the apex on the gripper's image), and the detector must refuse it
+// (ground_truth.tip_hidden_refused) or find it within the goal; a tip reported elsewhere counts in
+// tip_max_px as any other.
 #include <algorithm>
 #include <cmath>
 #include <numbers>
@@ -83,7 +84,7 @@ Expected<ExperimentOutcome> runDetect(ExperimentContext& ctx) {
   } excluded;
   nlohmann::json missed = nlohmann::json::array();
   int tip_failures = 0;
-  int tip_hidden = 0;          // frames whose probe end touches the gripper's image
+  int tip_hidden = 0;          // frames whose visible apex lies on the gripper's image
   int tip_hidden_refused = 0;  // of those, refused by the detector (not a failure)
   int side_failures = 0;
   int frames_done = 0;
@@ -299,7 +300,8 @@ Expected<ExperimentOutcome> runDetect(ExperimentContext& ctx) {
                                   static_cast<int>(tv + jitter(rng)) - half, 2 * half, 2 * half) &
                          cv::Rect(0, 0, img.cols, img.rows);
     auto t_top = vision::detectProbeTipTop(img, pp, roi);
-    // The end touches the gripper when the gripper's image comes within the taper of the apex.
+    // The end is hidden when the visible apex lies on the gripper's image (its 2-DN outline
+    // reaches a few blur sigmas beyond the half level, where two outlines merge).
     double gripper_px = 1e9;
     if (!gripper_img.empty()) {
       for (int y = roi.y; y < roi.y + roi.height; ++y) {
@@ -310,8 +312,7 @@ Expected<ExperimentOutcome> runDetect(ExperimentContext& ctx) {
         }
       }
     }
-    const bool hidden =
-        gripper_px <= simcfg.value("/probe/taper_um"_json_pointer, 60.0) / ct.um_per_px;
+    const bool hidden = gripper_px <= 1.0;
     tip_hidden += hidden ? 1 : 0;
     nlohmann::json tip_found = nullptr;
     nlohmann::json side_found = nullptr;

@@ -817,7 +817,8 @@ Expected<ProbeTip> detectProbeTipTop(const cv::Mat& image, const ProbeTopParams&
   // simulator at 1x-4x). A probe whose end lies on something dark and larger than itself (a jaw of
   // the gripper) merges with it: the mid-line runs on through it, and the outline fitted there is
   // the other object's, which meets the side edges tens of pixels beyond where they stop (14-44 px
-  // for the gripper at 1x). The tip is hidden then: refused, not reported on the other object.
+  // for the gripper at 1x, on both sides). The tip is hidden then: refused, not reported on the
+  // other object.
   {
     // Where each side's straight edge stops: its farthest edge point on the fitted line (within
     // 1 px; the fit's own inliers can miss a stretch that an early, tilted iteration rejected).
@@ -832,16 +833,26 @@ Expected<ProbeTip> detectProbeTipTop(const cv::Mat& image, const ProbeTopParams&
     // curvature widen it), 3 sigmas of the detector's own smoothing, and a fifth of the width
     // for a probe whose corners are rounded (9.1 px for the simulator's probe at 1x).
     const double tol = 4.0 + 3.0 * params.smoothing_sigma_px + 0.2 * width;
+    // Both sides: a jaw (or sphere) against one side edge near the end hides that side's corner
+    // while the end itself is in view (the other side's corner joins); the end is the other
+    // object's only when neither side's edge reaches it.
+    std::array<double, 2> gap{};
+    int joined = 0;
+    int defined = 0;
     for (std::size_t k = 0; k < 2; ++k) {
-      const double gap = end.corner_t[k] - t_edge_end[k];
-      if (std::isfinite(gap) && gap > tol) {
-        return makeError(ErrorCode::NotSupported,
-                         std::string(who) + ": the end's outline meets the probe's " +
-                             (k == 0 ? "-n" : "+n") + " side edge " + std::to_string(gap) +
-                             " px from where that edge stops (at most " + std::to_string(tol) +
-                             "): the end merges with something dark (a gripper jaw, a sphere), "
-                             "the tip is hidden");
+      gap[k] = end.corner_t[k] - t_edge_end[k];
+      if (std::isfinite(gap[k])) {
+        ++defined;
+        joined += gap[k] <= tol ? 1 : 0;
       }
+    }
+    if (defined > 0 && joined == 0) {
+      return makeError(ErrorCode::NotSupported,
+                       std::string(who) + ": the end's outline meets the probe's side edges " +
+                           std::to_string(gap[0]) + " and " + std::to_string(gap[1]) +
+                           " px beyond where they stop (at most " + std::to_string(tol) +
+                           "): the end merges with something dark (a gripper jaw, a sphere), the "
+                           "tip is hidden");
     }
   }
   const double s_tip = end.s;

@@ -65,6 +65,16 @@ Eigen::Vector3d probeBackXy() {
   return {std::cos(kAz), std::sin(kAz), 0.0};
 }
 
+/// Frames of the same sweep whose end is in view but close to a jaw, with the jaw against one of
+/// the probe's side edges near the end (a first version of the check refused them): found before
+/// and after.
+constexpr Scene kNearTheJaw[] = {
+    {"seed 1 frame 9", 71272, 997.8769553921902, 88.63506625248374},
+    {"seed 1 frame 10", 79191, 1177.0003269274494, 59.90837827885207},
+    {"seed 18 frame 15", 118803, 1047.7816884427666, 346.8078544290065},
+    {"seed 5 frame 8", 63357, 890.3303481102866, 289.55849055943145},
+};
+
 struct Outcome {
   bool found = false;
   double error_px = 0.0;  ///< from the visible apex (SimWorld::probeTipApex)
@@ -180,6 +190,17 @@ TEST(ProbeOnTheGripper, AnEndClearOfTheJawIsStillFound) {
                 s.what, back_um, o.gripper_px, o.found ? "found" : "refused", o.error_px,
                 o.bound_px, o.why.c_str());
     ASSERT_GT(o.gripper_px, o.clear_px) << s.what;
+    ASSERT_TRUE(o.found) << s.what << ": " << o.why;
+    EXPECT_LE(o.error_px, o.bound_px) << s.what;
+  }
+}
+
+TEST(ProbeOnTheGripper, AnEndInViewBesideTheJawIsFound) {
+  for (const Scene& s : kNearTheJaw) {
+    const Outcome o = detectAt(s);
+    std::printf("%s: %.1f px from the gripper; %s %.3f px (bound %.3f) %s\n", s.what, o.gripper_px,
+                o.found ? "found" : "refused", o.error_px, o.bound_px, o.why.c_str());
+    EXPECT_FALSE(o.apex_on_gripper) << s.what;
     ASSERT_TRUE(o.found) << s.what << ": " << o.why;
     EXPECT_LE(o.error_px, o.bound_px) << s.what;
   }
