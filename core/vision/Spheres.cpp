@@ -20,6 +20,12 @@ namespace {
 
 constexpr double kPi = std::numbers::pi;
 constexpr double kMomentAgreementPx = 0.35;
+/// The candidate search runs at half resolution for radii from this (5 search px and more: the
+/// area and shape tests still hold) on regions from kHalfResMinAreaPx.
+constexpr double kHalfResMinRadiusPx = 6.0;
+constexpr int kHalfResMinAreaPx = 256 * 256;
+/// The least size of a background cell (image px).
+constexpr double kBackgroundCellPx = 128.0;
 
 Status checkParams(const SphereDetectorParams& p) {
   auto bad = [](const std::string& what) {
@@ -77,31 +83,6 @@ double modeLevel(const Histogram256& h) {
     n += static_cast<double>(h[g]);
   }
   return n > 0.0 ? sum / n : static_cast<double>(best);
-}
-
-/// Gray-level histogram of a CV_8UC1 region on every `step`-th row and column, counted into four
-/// interleaved partial histograms (a run of equal background pixels would otherwise serialise on
-/// one counter).
-Histogram256 sampledHistogram(const cv::Mat& region, int step) {
-  std::array<std::array<std::uint32_t, 256>, 4> part{};
-  for (int y = 0; y < region.rows; y += step) {
-    const std::uint8_t* row = region.ptr<std::uint8_t>(y);
-    int x = 0;
-    for (; x + 3 * step < region.cols; x += 4 * step) {
-      ++part[0][row[x]];
-      ++part[1][row[x + step]];
-      ++part[2][row[x + 2 * step]];
-      ++part[3][row[x + 3 * step]];
-    }
-    for (; x < region.cols; x += step) {
-      ++part[0][row[x]];
-    }
-  }
-  Histogram256 h{};
-  for (std::size_t g = 0; g < 256; ++g) {
-    h[g] = static_cast<long long>(part[0][g]) + part[1][g] + part[2][g] + part[3][g];
-  }
-  return h;
 }
 
 /// Sampling step for the background histogram: about 40000 samples or more (every pixel of a
@@ -209,26 +190,27 @@ const std::vector<cv::Point2d>& rayDirections(int n_rays) {
   return dirs;
 }
 
-/// True when bilinear sampling at (x, y) needs no bounds check (with a margin for the rounding of
-/// the points between two such ends of a ray segment; the inside is convex).
+/// True when bilinear sampling at (x, y) needs no bounds check, with a margin for the rounding of
+/// the fixed-point steps between two such ends of a ray segment (the inside is convex).
 inline bool safeToSample(const cv::Mat& img, double x, double y) {
-  constexpr double kEps = 1e-6;
+  constexpr double kEps = 1e-3;
   return x >= kEps && y >= kEps && x < img.cols - 1 - kEps && y < img.rows - 1 - kEps;
 }
 
-/// Bilinear sample without the bounds check (x, y >= 0 and inside), in fixed point: the position
-/// to 1/2048 px, the result in units of 2^-22 gray levels (exact for those positions).
+/// Ray positions in fixed point, 1/65536 px (a ray is walked by adding a constant step, no
+/// conversion per sample; the rounding drift over a ray's few dozen steps is under 1e-3 px).
+constexpr int kPosBits = 16;
+constexpr double kPosScale = 1 << kPosBits;
+/// Bilinear sample without the bounds check at a fixed-point position (x, y >= 0 and inside):
+/// the fraction taken to 1/2048 px, the result in units of 2^-22 gray levels.
 constexpr int kFracBits = 11;
-constexpr double kFracScale = 1 << kFracBits;
 constexpr double kSampleUnit = 1.0 / (1 << (2 * kFracBits));
-inline int sampleInsideFixed(const std::uint8_t* data, std::size_t step, double x, double y) {
+inline int sampleInsideFixed(const std::uint8_t* data, std::size_t step, int x, int y) {
   constexpr int kMask = (1 << kFracBits) - 1;
-  const int ix = static_cast<int>(x * kFracScale + 0.5);
-  const int iy = static_cast<int>(y * kFracScale + 0.5);
-  const int fx = ix & kMask;
-  const int fy = iy & kMask;
-  const std::uint8_t* r0 =
-      data + static_cast<std::size_t>(iy >> kFracBits) * step + (ix >> kFracBits);
+  constexpr int kDrop = kPosBits - kFracBits;
+  const int fx = (x >> kDrop) & kMask;
+  const int fy = (y >> kDrop) & kMask;
+  const std::uint8_t* r0 = data + static_cast<std::size_t>(y >> kPosBits) * step + (x >> kPosBits);
   const std::uint8_t* r1 = r0 + step;
   const int top = (r0[0] << kFracBits) + fx * (r0[1] - r0[0]);
   const int bottom = (r1[0] << kFracBits) + fx * (r1[1] - r1[0]);
@@ -256,10 +238,12 @@ void castRays(const cv::Mat& img, double cx, double cy, double r_lo, double r_hi
     bool ok = true;
     if (safeToSample(img, cx + r_lo * ca, cy + r_lo * sa) &&
         safeToSample(img, cx + r_end * ca, cy + r_end * sa)) {
-      for (int i = 0; i < n; ++i) {
-        const double r = r_lo + i * h;
-        prof[static_cast<std::size_t>(i)] =
-            kSampleUnit * sampleInsideFixed(data, step, cx + r * ca, cy + r * sa);
+      int x = static_cast<int>(std::lround((cx + r_lo * ca) * kPosScale));
+      int y = static_cast<int>(std::lround((cy + r_lo * sa) * kPosScale));
+      const int dx = static_cast<int>(std::lround(h * ca * kPosScale));
+      const int dy = static_cast<int>(std::lround(h * sa * kPosScale));
+      for (int i = 0; i < n; ++i, x += dx, y += dy) {
+        prof[static_cast<std::size_t>(i)] = kSampleUnit * sampleInsideFixed(data, step, x, y);
       }
     } else {
       for (int i = 0; i < n && ok; ++i) {
@@ -435,6 +419,132 @@ bool radialProfile(const cv::Mat& img, double bg, double u, double v, double r, 
   return true;
 }
 
+/// The background level across the search image, for the threshold under uneven backlight and
+/// vignetting (the frame's corners are ~10 % darker than its centre on the simulated plant, and a
+/// threshold at 90 % of the frame's one level joined spheres near the left edge to the border).
+/// The image is cut into cells of about `cell` px; each cell's level is its histogram's mode (as
+/// the frame's, robust to the spheres covering part of it); a cell that departs by more than
+/// kCellOutlier of the frame's level from the median of its neighbours (a cluster or the tool
+/// over most of it) takes that median. Between cell centres the level is bilinear (cv::resize's
+/// INTER_LINEAR grid: pixel x of the image is at (x + 0.5) / cell_width - 0.5 cells).
+class BackgroundMap {
+ public:
+  /// Cells of about `cell` px (one when flat). The histograms are sampled on every `step`-th row
+  /// and column, in one pass for all cells; their sum is the region's histogram (whole()).
+  BackgroundMap(const cv::Mat& img, int cell, int step, bool flat) {
+    const int gx = flat ? 1 : std::max(1, static_cast<int>(std::lround(img.cols / double(cell))));
+    const int gy = flat ? 1 : std::max(1, static_cast<int>(std::lround(img.rows / double(cell))));
+    m_cw = img.cols / double(gx);
+    m_ch = img.rows / double(gy);
+    m_level.create(gy, gx, CV_64F);
+    thread_local std::vector<std::array<std::uint32_t, 256>> hist;
+    thread_local std::vector<int> col_cell;
+    hist.assign(static_cast<std::size_t>(gx) * gy, {});
+    col_cell.resize(static_cast<std::size_t>(img.cols));
+    for (int x = 0; x < img.cols; ++x) {
+      col_cell[static_cast<std::size_t>(x)] = std::min(gx - 1, static_cast<int>(x / m_cw));
+    }
+    for (int y = 0; y < img.rows; y += step) {
+      const std::uint8_t* row = img.ptr<std::uint8_t>(y);
+      auto* hrow = &hist[static_cast<std::size_t>(std::min(gy - 1, static_cast<int>(y / m_ch))) *
+                         static_cast<std::size_t>(gx)];
+      for (int x = 0; x < img.cols; x += step) {
+        ++hrow[col_cell[static_cast<std::size_t>(x)]][row[x]];
+      }
+    }
+    m_whole.fill(0);
+    Histogram256 hc{};
+    for (int j = 0; j < gy; ++j) {
+      for (int i = 0; i < gx; ++i) {
+        const auto& hh = hist[static_cast<std::size_t>(j) * gx + i];
+        for (std::size_t g = 0; g < 256; ++g) {
+          hc[g] = hh[g];
+          m_whole[g] += hh[g];
+        }
+        m_level.at<double>(j, i) = modeLevel(hc);
+      }
+    }
+  }
+
+  /// The region's histogram (every cell's).
+  const Histogram256& whole() const { return m_whole; }
+
+  /// Sets one level (the frame's mode, or the given background) everywhere, or replaces each
+  /// cell that departs from the median of its neighbours by more than kCellOutlier of `global`.
+  void finish(double global, bool flat) {
+    if (flat) {
+      m_level.setTo(global);
+      return;
+    }
+    const int gx = m_level.cols;
+    const int gy = m_level.rows;
+    const cv::Mat raw = m_level.clone();
+    std::vector<double> nb;
+    for (int j = 0; j < gy; ++j) {
+      for (int i = 0; i < gx; ++i) {
+        nb.clear();
+        for (int b = std::max(0, j - 1); b <= std::min(gy - 1, j + 1); ++b) {
+          for (int a = std::max(0, i - 1); a <= std::min(gx - 1, i + 1); ++a) {
+            if (a != i || b != j) {
+              nb.push_back(raw.at<double>(b, a));
+            }
+          }
+        }
+        if (nb.size() < 3) {
+          continue;
+        }
+        std::sort(nb.begin(), nb.end());
+        const std::size_t k = nb.size() / 2;
+        const double med = nb.size() % 2 == 1 ? nb[k] : 0.5 * (nb[k - 1] + nb[k]);
+        if (std::abs(raw.at<double>(j, i) - med) > kCellOutlier * global) {
+          m_level.at<double>(j, i) = med;
+        }
+      }
+    }
+  }
+
+  /// The level at (x, y) of the image the map was made on.
+  double at(double x, double y) const {
+    const double gx = std::clamp((x + 0.5) / m_cw - 0.5, 0.0, m_level.cols - 1.0);
+    const double gy = std::clamp((y + 0.5) / m_ch - 0.5, 0.0, m_level.rows - 1.0);
+    const int i = std::min(static_cast<int>(gx), m_level.cols - 2 < 0 ? 0 : m_level.cols - 2);
+    const int j = std::min(static_cast<int>(gy), m_level.rows - 2 < 0 ? 0 : m_level.rows - 2);
+    const int i1 = std::min(i + 1, m_level.cols - 1);
+    const int j1 = std::min(j + 1, m_level.rows - 1);
+    const double ax = gx - i;
+    const double ay = gy - j;
+    const double top = (1 - ax) * m_level.at<double>(j, i) + ax * m_level.at<double>(j, i1);
+    const double bot = (1 - ax) * m_level.at<double>(j1, i) + ax * m_level.at<double>(j1, i1);
+    return (1 - ay) * top + ay * bot;
+  }
+
+  /// Foreground (255) where img <= fraction * level, the level bilinear between cell centres.
+  void threshold(const cv::Mat& img, double fraction, cv::Mat& thr_buf, cv::Mat& bin) const {
+    if (m_level.total() == 1) {
+      cv::threshold(img, bin, fraction * m_level.at<double>(0, 0), 255, cv::THRESH_BINARY_INV);
+      return;
+    }
+    // Thresholds in gray levels, 0.5 below so that rounding in the resize gives their floor.
+    cv::Mat t(m_level.size(), CV_8UC1);
+    for (int j = 0; j < m_level.rows; ++j) {
+      for (int i = 0; i < m_level.cols; ++i) {
+        t.at<std::uint8_t>(j, i) =
+            cv::saturate_cast<std::uint8_t>(fraction * m_level.at<double>(j, i) - 0.5);
+      }
+    }
+    cv::Mat thr = scratch(thr_buf, img.size());
+    cv::resize(t, thr, img.size(), 0, 0, cv::INTER_LINEAR);
+    cv::compare(img, thr, bin, cv::CMP_LE);
+  }
+
+ private:
+  static constexpr double kCellOutlier = 0.05;
+  cv::Mat m_level;
+  Histogram256 m_whole{};
+  double m_cw = 1.0;
+  double m_ch = 1.0;
+};
+
 }  // namespace
 
 Status checkSphereRadiusFloor(double expected_radius_px) {
@@ -519,47 +629,80 @@ Expected<SphereDetections> detectSpheres(const cv::Mat& image, const SphereDetec
     return roi_or.error();
   }
   const cv::Rect roi = *roi_or;
+  const double r_exp = params.expected_radius_px;
   if (roi.width < 5 || roi.height < 5) {
     return makeError(ErrorCode::OutOfRange, "detectSpheres: ROI of " + std::to_string(roi.width) +
                                                 "x" + std::to_string(roi.height) +
                                                 " px is too small");
   }
 
-  // Smooth a slightly padded region so the ROI's own border is not distorted.
+  // The search image: where the spheres are large enough (kHalfResMinRadiusPx) on a large region,
+  // the region at half resolution (2x2 means, then a 3x3 Gaussian), otherwise the region smoothed
+  // at full resolution. Thresholds, contours and the shape tests work on it; the sub-pixel fits
+  // work on the full-resolution image smoothed with the configured Gaussian, on the whole padded
+  // region (full resolution) or on a patch around each candidate (half resolution: the frame-wide
+  // Gaussian was the largest cost, and the patches cover a tenth of a frame of spheres).
+  const double r_small = r_exp > 0.0 ? r_exp * (1.0 - params.radius_tolerance) : params.min_radius_px;
+  const double r_large = r_exp > 0.0 ? r_exp * (1.0 + params.radius_tolerance) : params.max_radius_px;
+  const int f = r_small >= kHalfResMinRadiusPx && roi.area() >= kHalfResMinAreaPx ? 2 : 1;
   const int pad =
       params.smoothing_sigma_px > 0.0 ? smoothingKernelSize(params.smoothing_sigma_px) / 2 + 1 : 1;
+  // Smooth a slightly padded region so the ROI's own border is not distorted.
   const cv::Rect padded = clipRoi(
       image.size(), cv::Rect(roi.x - pad, roi.y - pad, roi.width + 2 * pad, roi.height + 2 * pad));
+  const int k = smoothingKernelSize(params.smoothing_sigma_px);
   // Per-thread buffers: a full frame is not reallocated on every call.
   thread_local cv::Mat smoothed_buf;
+  thread_local cv::Mat half_buf;
   thread_local cv::Mat bin_buf;
-  cv::Mat smoothed;
-  if (params.smoothing_sigma_px > 0.0) {
-    smoothed = scratch(smoothed_buf, padded.size());
-    const int k = smoothingKernelSize(params.smoothing_sigma_px);
-    cv::GaussianBlur(image(padded), smoothed, cv::Size(k, k), params.smoothing_sigma_px,
-                     params.smoothing_sigma_px, cv::BORDER_REPLICATE);
+  thread_local cv::Mat thr_buf;
+  thread_local cv::Mat patch_buf;
+  cv::Mat smoothed;  // f == 1: the padded region smoothed
+  cv::Mat search;    // the search image: the ROI at 1 / f resolution
+  if (f == 1) {
+    if (params.smoothing_sigma_px > 0.0) {
+      smoothed = scratch(smoothed_buf, padded.size());
+      cv::GaussianBlur(image(padded), smoothed, cv::Size(k, k), params.smoothing_sigma_px,
+                       params.smoothing_sigma_px, cv::BORDER_REPLICATE);
+    } else {
+      smoothed = image(padded);
+    }
+    const cv::Point off = roi.tl() - padded.tl();
+    search = smoothed(cv::Rect(off.x, off.y, roi.width, roi.height));
   } else {
-    smoothed = image(padded);
+    const cv::Rect even(roi.x, roi.y, roi.width & ~1, roi.height & ~1);
+    cv::Mat half = scratch(half_buf, even.size() / 2);
+    cv::resize(image(even), half, half.size(), 0, 0, cv::INTER_AREA);
+    if (params.smoothing_sigma_px > 0.0) {
+      search = scratch(smoothed_buf, half.size());
+      cv::GaussianBlur(half, search, cv::Size(3, 3), 0.8, 0.8, cv::BORDER_REPLICATE);
+    } else {
+      search = half;
+    }
   }
-  const cv::Point off = roi.tl() - padded.tl();
-  const cv::Mat sm_roi = smoothed(cv::Rect(off.x, off.y, roi.width, roi.height));
 
   SphereDetections out;
-  const Histogram256 h = sampledHistogram(sm_roi, histogramStep(sm_roi));
-  if (Status s = checkExposure(h, "detectSpheres"); !s) {
+  // Cells of at least kBackgroundCellPx and six of the largest radius (a sphere never covers most
+  // of one); one level for the region when the background is given.
+  const bool flat = params.background_level > 0.0;
+  const int cell = static_cast<int>(std::ceil(std::max(kBackgroundCellPx, 6.0 * r_large) / f));
+  BackgroundMap bg(search, cell, histogramStep(search), flat);
+  if (Status s = checkExposure(bg.whole(), "detectSpheres"); !s) {
     return s;
   }
-  out.background_level = params.background_level > 0.0 ? params.background_level : modeLevel(h);
+  out.background_level = flat ? params.background_level : modeLevel(bg.whole());
   out.threshold = params.threshold_fraction * out.background_level;
+  bg.finish(out.background_level, flat);
 
-  cv::Mat bin = scratch(bin_buf, sm_roi.size());
-  cv::threshold(sm_roi, bin, out.threshold, 255, cv::THRESH_BINARY_INV);
+  cv::Mat bin = scratch(bin_buf, search.size());
+  bg.threshold(search, params.threshold_fraction, thr_buf, bin);
   std::vector<std::vector<cv::Point>> contours;
   std::vector<cv::Vec4i> hierarchy;
   cv::findContours(bin, contours, hierarchy, cv::RETR_CCOMP, cv::CHAIN_APPROX_SIMPLE);
 
-  const double r_exp = params.expected_radius_px;
+  const double f2 = static_cast<double>(f) * f;
+  // Search pixel (x, y) is centred on image pixel roi.tl + f (x, y) + (f - 1) / 2.
+  const double centre_off = 0.5 * (f - 1);
   std::vector<bool> unresolved;  // parallel to out.spheres
   for (std::size_t i = 0; i < contours.size(); ++i) {
     if (hierarchy[i][3] >= 0) {
@@ -567,8 +710,9 @@ Expected<SphereDetections> detectSpheres(const cv::Mat& image, const SphereDetec
     }
     const auto& c = contours[i];
     const cv::Rect br = cv::boundingRect(c);
-    // Pixel-centre polygon area + half the perimeter ~ the pixel count of the blob.
-    const double area = cv::contourArea(c) + 0.5 * cv::arcLength(c, true) + 1.0;
+    // Pixel-centre polygon area + half the perimeter ~ the pixel count of the blob (in image px).
+    const double area_s = cv::contourArea(c) + 0.5 * cv::arcLength(c, true) + 1.0;
+    const double area = f2 * area_s;
     const double r_eq = std::sqrt(area / kPi);
     bool too_small = false;
     bool too_large = false;
@@ -586,7 +730,8 @@ Expected<SphereDetections> detectSpheres(const cv::Mat& image, const SphereDetec
       ++out.rejected_small;
       continue;
     }
-    if (br.x <= 0 || br.y <= 0 || br.x + br.width >= roi.width || br.y + br.height >= roi.height) {
+    if (br.x <= 0 || br.y <= 0 || br.x + br.width >= search.cols ||
+        br.y + br.height >= search.rows) {
       ++out.rejected_border;
       continue;
     }
@@ -598,7 +743,7 @@ Expected<SphereDetections> detectSpheres(const cv::Mat& image, const SphereDetec
     float enc_r = 0.0F;
     cv::minEnclosingCircle(c, enc_c, enc_r);
     const double enc = static_cast<double>(enc_r) + 0.5;
-    const double fill = area / (kPi * enc * enc);
+    const double fill = area_s / (kPi * enc * enc);
     if (fill < params.min_fill_ratio) {
       ++out.rejected_shape;
       continue;
@@ -608,10 +753,37 @@ Expected<SphereDetections> detectSpheres(const cv::Mat& image, const SphereDetec
       ++out.rejected_shape;
       continue;
     }
-    const double u0 = m.m10 / m.m00 + off.x;
-    const double v0 = m.m01 / m.m00 + off.y;
+    // The candidate in image coordinates, and the smoothed image its fits work on (origin org).
+    const double u_img = roi.x + f * (m.m10 / m.m00) + centre_off;
+    const double v_img = roi.y + f * (m.m01 / m.m00) + centre_off;
     const double r0 = std::max(1.0, r_eq - 0.5);
-    auto sph = refineSphere(smoothed, u0, v0, r0);
+    cv::Mat sm;
+    cv::Point org;
+    if (f == 1) {
+      sm = smoothed;
+      org = padded.tl();
+    } else {
+      // Reach of the rays: the first cast to r0 + 0.45 r0, the second from a centre up to
+      // 0.5 r0 + 1 away to 1.25 r (r at most 1.4 r0 + 1), plus the bilinear neighbour.
+      const int reach = static_cast<int>(std::ceil(1.6 * r0 + 6.0));
+      const cv::Rect patch = clipRoi(
+          image.size(), cv::Rect(static_cast<int>(u_img) - reach, static_cast<int>(v_img) - reach,
+                                 2 * reach + 1, 2 * reach + 1)) &
+                             padded;
+      sm = scratch(patch_buf, patch.size());
+      if (params.smoothing_sigma_px > 0.0) {
+        // Inside the image the blur takes its border from the neighbouring pixels: the patch
+        // holds the same values as the whole smoothed frame.
+        cv::GaussianBlur(image(patch), sm, cv::Size(k, k), params.smoothing_sigma_px,
+                         params.smoothing_sigma_px, cv::BORDER_REPLICATE);
+      } else {
+        image(patch).copyTo(sm);
+      }
+      org = patch.tl();
+    }
+    const double u0 = u_img - org.x;
+    const double v0 = v_img - org.y;
+    auto sph = refineSphere(sm, u0, v0, r0);
     if (!sph || sph->fit_rms_px > params.max_fit_rms_px ||
         std::hypot(sph->u_px - u0, sph->v_px - v0) > 0.5 * r0 + 1.0 || sph->radius_px < 0.6 * r0 ||
         sph->radius_px > 1.4 * r0 + 1.0) {
@@ -627,8 +799,11 @@ Expected<SphereDetections> detectSpheres(const cv::Mat& image, const SphereDetec
       ++out.rejected_dust;
       continue;
     }
-    if (!radialProfile(smoothed, out.background_level, sph->u_px, sph->v_px, sph->radius_px,
-                       sph->lens_contrast, sph->depth)) {
+    // The background level under this sphere.
+    const double level = bg.at((sph->u_px + org.x - roi.x - centre_off) / f,
+                               (sph->v_px + org.y - roi.y - centre_off) / f);
+    if (!radialProfile(sm, level, sph->u_px, sph->v_px, sph->radius_px, sph->lens_contrast,
+                       sph->depth)) {
       ++out.rejected_shape;
       continue;
     }
@@ -639,15 +814,15 @@ Expected<SphereDetections> detectSpheres(const cv::Mat& image, const SphereDetec
       continue;
     }
     Sphere s = *sph;
-    s.u_px += padded.x;
-    s.v_px += padded.y;
+    s.u_px += org.x;
+    s.v_px += org.y;
     {
       // The intensity centroid of the raw image uses every pixel of the disc, not only the edge:
       // several times less noisy. A neighbour or speck inside its window pulls it away from the
       // edge fit, which then stays.
       double u = s.u_px;
       double v = s.v_px;
-      if (momentCentre(image, out.background_level, s.radius_px + 3.0, u, v) &&
+      if (momentCentre(image, level, s.radius_px + 3.0, u, v) &&
           std::hypot(u - s.u_px, v - s.v_px) < kMomentAgreementPx) {
         s.u_px = u;
         s.v_px = v;
