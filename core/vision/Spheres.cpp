@@ -5,6 +5,7 @@
 #include <array>
 #include <cmath>
 #include <cstdio>
+#include <cstring>
 #include <numbers>
 #include <string>
 
@@ -99,6 +100,120 @@ cv::Mat scratch(cv::Mat& buf, const cv::Size& size) {
   }
   return buf(cv::Rect(0, 0, size.width, size.height));
 }
+
+/// [1 2 1] / 4 in both directions (a 3x3 Gaussian of sigma 0.7), borders replicated; src and dst
+/// of the same size, not shared.
+void binomial3(const cv::Mat& src, cv::Mat& dst) {
+  thread_local std::vector<std::uint16_t> col;  // a row's vertical sums, one replicated each side
+  const int w = src.cols;
+  col.resize(static_cast<std::size_t>(w) + 2);
+  std::uint16_t* v = col.data() + 1;
+  for (int y = 0; y < src.rows; ++y) {
+    const std::uint8_t* a = src.ptr<std::uint8_t>(std::max(0, y - 1));
+    const std::uint8_t* b = src.ptr<std::uint8_t>(y);
+    const std::uint8_t* c = src.ptr<std::uint8_t>(std::min(src.rows - 1, y + 1));
+    for (int x = 0; x < w; ++x) {
+      v[x] = static_cast<std::uint16_t>(a[x] + 2 * b[x] + c[x]);
+    }
+    v[-1] = v[0];
+    v[w] = v[w - 1];
+    std::uint8_t* o = dst.ptr<std::uint8_t>(y);
+    for (int x = 0; x < w; ++x) {
+      o[x] = static_cast<std::uint8_t>((v[x - 1] + 2 * v[x] + v[x + 1] + 8) >> 4);
+    }
+  }
+}
+
+/// The configured Gaussian on a patch of an image: dst = the patch `r` of GaussianBlur(img) with
+/// replicated borders (the patch's own border from the neighbouring pixels), k taps in 8-bit
+/// fixed point as OpenCV's bit-exact 8-bit blur (within a gray level of it). cv::GaussianBlur
+/// costs several microseconds of set-up per call, more than a patch of a sphere's size.
+class PatchBlur {
+ public:
+  PatchBlur(int k, double sigma) : m_half(k / 2) {
+    const cv::Mat g = cv::getGaussianKernel(k, sigma, CV_64F);
+    int sum = 0;
+    for (int i = 0; i < k; ++i) {
+      m_c[static_cast<std::size_t>(i)] = static_cast<int>(std::lround(g.at<double>(i) * 256.0));
+      sum += m_c[static_cast<std::size_t>(i)];
+    }
+    m_c[static_cast<std::size_t>(m_half)] += 256 - sum;
+  }
+
+  static constexpr int kMaxTaps = 41;  // smoothing_sigma_px <= 10
+
+  void operator()(const cv::Mat& img, const cv::Rect& r, cv::Mat& dst) const {
+    if (m_half == 2) {
+      run<2>(img, r, dst);
+    } else {
+      run<0>(img, r, dst);
+    }
+  }
+
+ private:
+  /// H > 0: the kernel's half-width known at compile time (the loops unrolled and vectorized).
+  template <int H>
+  void run(const cv::Mat& img, const cv::Rect& r, cv::Mat& dst) const {
+    const int half = H > 0 ? H : m_half;
+    const int k = 2 * half + 1;
+    const int w = r.width;
+    const int lw = w + k - 1;
+    thread_local std::vector<std::uint8_t> line;
+    thread_local std::vector<std::uint16_t> rows;
+    line.resize(static_cast<std::size_t>(lw));
+    rows.resize(static_cast<std::size_t>(w) * (r.height + k - 1));
+    std::uint8_t* ln = line.data();
+    const int x0 = r.x - half;
+    const bool inside = x0 >= 0 && x0 + lw <= img.cols;
+    // Horizontal pass on the rows r.y - half .. r.y + height - 1 + half (clamped: replicated).
+    for (int j = 0; j < r.height + k - 1; ++j) {
+      const std::uint8_t* src = img.ptr<std::uint8_t>(std::clamp(r.y - half + j, 0, img.rows - 1));
+      if (inside) {
+        std::memcpy(ln, src + x0, static_cast<std::size_t>(lw));
+      } else {
+        for (int i = 0; i < lw; ++i) {
+          ln[i] = src[std::clamp(x0 + i, 0, img.cols - 1)];
+        }
+      }
+      std::uint16_t* out = &rows[static_cast<std::size_t>(j) * w];
+      if constexpr (H > 0) {
+        for (int x = 0; x < w; ++x) {
+          unsigned acc = static_cast<unsigned>(m_c[H]) * ln[x + H];
+          for (int t = 0; t < H; ++t) {
+            acc += static_cast<unsigned>(m_c[static_cast<std::size_t>(t)]) *
+                   (static_cast<unsigned>(ln[x + t]) + ln[x + k - 1 - t]);
+          }
+          out[x] = static_cast<std::uint16_t>(acc);
+        }
+      } else {
+        std::fill(out, out + w, std::uint16_t{0});
+        for (int t = 0; t < k; ++t) {
+          const auto c = static_cast<std::uint16_t>(m_c[static_cast<std::size_t>(t)]);
+          const std::uint8_t* in = ln + t;
+          for (int x = 0; x < w; ++x) {
+            out[x] = static_cast<std::uint16_t>(out[x] + c * in[x]);
+          }
+        }
+      }
+    }
+    // Vertical pass, rounded.
+    for (int y = 0; y < r.height; ++y) {
+      std::uint8_t* o = dst.ptr<std::uint8_t>(y);
+      const std::uint16_t* base = &rows[static_cast<std::size_t>(y) * w];
+      for (int x = 0; x < w; ++x) {
+        std::uint32_t acc = 1U << 15;
+        for (int t = 0; t < k; ++t) {
+          acc += static_cast<std::uint32_t>(m_c[static_cast<std::size_t>(t)]) *
+                 base[static_cast<std::size_t>(t) * w + x];
+        }
+        o[x] = static_cast<std::uint8_t>(acc >> 16);
+      }
+    }
+  }
+
+  int m_half;
+  std::array<int, kMaxTaps> m_c{};
+};
 
 /// Smoothing kernel size: the Gaussian truncated at 2 sigma (odd, >= 3). The taps beyond carry
 /// under 1 % of the weight for sigma = 1 px, and the blur is the largest full-frame cost.
@@ -227,8 +342,10 @@ void castRays(const cv::Mat& img, double cx, double cy, double r_lo, double r_hi
   }
   thread_local std::vector<double> prof;
   thread_local std::vector<double> der;
+  thread_local std::vector<int> iprof;
   prof.resize(static_cast<std::size_t>(n));
   der.resize(static_cast<std::size_t>(n));
+  iprof.resize(static_cast<std::size_t>(n));
   const std::uint8_t* data = img.ptr<std::uint8_t>(0);
   const std::size_t step = img.step[0];
   const double r_end = r_lo + (n - 1) * h;
@@ -238,12 +355,17 @@ void castRays(const cv::Mat& img, double cx, double cy, double r_lo, double r_hi
     bool ok = true;
     if (safeToSample(img, cx + r_lo * ca, cy + r_lo * sa) &&
         safeToSample(img, cx + r_end * ca, cy + r_end * sa)) {
-      int x = static_cast<int>(std::lround((cx + r_lo * ca) * kPosScale));
-      int y = static_cast<int>(std::lround((cy + r_lo * sa) * kPosScale));
+      // (Positions > 0: rounding by + 0.5; the steps of either sign by std::lround.)
+      int x = static_cast<int>((cx + r_lo * ca) * kPosScale + 0.5);
+      int y = static_cast<int>((cy + r_lo * sa) * kPosScale + 0.5);
       const int dx = static_cast<int>(std::lround(h * ca * kPosScale));
       const int dy = static_cast<int>(std::lround(h * sa * kPosScale));
+      int* ip = iprof.data();
       for (int i = 0; i < n; ++i, x += dx, y += dy) {
-        prof[static_cast<std::size_t>(i)] = kSampleUnit * sampleInsideFixed(data, step, x, y);
+        ip[i] = sampleInsideFixed(data, step, x, y);
+      }
+      for (int i = 0; i < n; ++i) {
+        prof[static_cast<std::size_t>(i)] = kSampleUnit * ip[i];
       }
     } else {
       for (int i = 0; i < n && ok; ++i) {
@@ -399,14 +521,26 @@ bool radialProfile(const cv::Mat& img, double bg, double u, double v, double r, 
     return d;
   }();
   double i_min = centre;
+  const std::uint8_t* data = img.ptr<std::uint8_t>(0);
+  const std::size_t step = img.step[0];
+  const bool inside = safeToSample(img, u - r, v - r) && safeToSample(img, u + r, v + r);
   for (double rr = 0.5; rr <= r; rr += 0.5) {
     double sum = 0.0;
-    for (const cv::Point2d& dir : dirs) {
-      double s = 0.0;
-      if (!detail::sampleBilinear(img, u + rr * dir.x, v + rr * dir.y, s)) {
-        return false;
+    if (inside) {
+      long long isum = 0;
+      for (const cv::Point2d& dir : dirs) {
+        isum += sampleInsideFixed(data, step, static_cast<int>((u + rr * dir.x) * kPosScale + 0.5),
+                                  static_cast<int>((v + rr * dir.y) * kPosScale + 0.5));
       }
-      sum += s;
+      sum = kSampleUnit * static_cast<double>(isum);
+    } else {
+      for (const cv::Point2d& dir : dirs) {
+        double s = 0.0;
+        if (!detail::sampleBilinear(img, u + rr * dir.x, v + rr * dir.y, s)) {
+          return false;
+        }
+        sum += s;
+      }
     }
     i_min = std::min(i_min, sum / kRays);
   }
@@ -437,29 +571,38 @@ class BackgroundMap {
     m_cw = img.cols / double(gx);
     m_ch = img.rows / double(gy);
     m_level.create(gy, gx, CV_64F);
-    thread_local std::vector<std::array<std::uint32_t, 256>> hist;
-    thread_local std::vector<int> col_cell;
-    hist.assign(static_cast<std::size_t>(gx) * gy, {});
-    col_cell.resize(static_cast<std::size_t>(img.cols));
-    for (int x = 0; x < img.cols; ++x) {
-      col_cell[static_cast<std::size_t>(x)] = std::min(gx - 1, static_cast<int>(x / m_cw));
-    }
-    for (int y = 0; y < img.rows; y += step) {
-      const std::uint8_t* row = img.ptr<std::uint8_t>(y);
-      auto* hrow = &hist[static_cast<std::size_t>(std::min(gy - 1, static_cast<int>(y / m_ch))) *
-                         static_cast<std::size_t>(gx)];
-      for (int x = 0; x < img.cols; x += step) {
-        ++hrow[col_cell[static_cast<std::size_t>(x)]][row[x]];
-      }
-    }
+    // Cell by cell on the global sampling grid (every step-th row and column from 0), counted
+    // into four interleaved partial histograms (a run of equal background pixels would otherwise
+    // serialise on one counter).
+    auto first = [step](int a) { return (a + step - 1) / step * step; };
     m_whole.fill(0);
     Histogram256 hc{};
+    std::array<std::array<std::uint32_t, 256>, 4> part{};
     for (int j = 0; j < gy; ++j) {
+      const int y0 = first(static_cast<int>(std::lround(j * m_ch)));
+      const int y1 = static_cast<int>(std::lround((j + 1) * m_ch));
       for (int i = 0; i < gx; ++i) {
-        const auto& hh = hist[static_cast<std::size_t>(j) * gx + i];
+        const int x0 = first(static_cast<int>(std::lround(i * m_cw)));
+        const int x1 = static_cast<int>(std::lround((i + 1) * m_cw));
+        for (auto& p : part) {
+          p.fill(0);
+        }
+        for (int y = y0; y < y1; y += step) {
+          const std::uint8_t* row = img.ptr<std::uint8_t>(y);
+          int x = x0;
+          for (; x + 3 * step < x1; x += 4 * step) {
+            ++part[0][row[x]];
+            ++part[1][row[x + step]];
+            ++part[2][row[x + 2 * step]];
+            ++part[3][row[x + 3 * step]];
+          }
+          for (; x < x1; x += step) {
+            ++part[0][row[x]];
+          }
+        }
         for (std::size_t g = 0; g < 256; ++g) {
-          hc[g] = hh[g];
-          m_whole[g] += hh[g];
+          hc[g] = static_cast<long long>(part[0][g]) + part[1][g] + part[2][g] + part[3][g];
+          m_whole[g] += hc[g];
         }
         m_level.at<double>(j, i) = modeLevel(hc);
       }
@@ -590,7 +733,7 @@ Expected<Sphere> refineSphere(const cv::Mat& smoothed, double u0_px, double v0_p
     // steps unless the sphere is small.
     const int full_rays = std::clamp(static_cast<int>(2.0 * kPi * c.r), 24, 128);
     const int n_rays = pass == 0 ? std::max(24, full_rays / 2) : full_rays;
-    const double h = r_hi - r_lo > (pass == 0 ? 6.5 : 12.0) ? 0.5 : 0.25;
+    const double h = r_hi - r_lo > (pass == 0 ? 6.5 : 12.0) || (pass == 1 && c.r >= 8.0) ? 0.5 : 0.25;
     castRays(smoothed, c.cx, c.cy, r_lo, r_hi, h, n_rays, pts);
     if (pts.size() < 8 || static_cast<int>(pts.size()) * 2 < n_rays) {
       return makeError(ErrorCode::NotSupported,
@@ -651,6 +794,7 @@ Expected<SphereDetections> detectSpheres(const cv::Mat& image, const SphereDetec
   const cv::Rect padded = clipRoi(
       image.size(), cv::Rect(roi.x - pad, roi.y - pad, roi.width + 2 * pad, roi.height + 2 * pad));
   const int k = smoothingKernelSize(params.smoothing_sigma_px);
+  const PatchBlur blur(k, params.smoothing_sigma_px > 0.0 ? params.smoothing_sigma_px : 1.0);
   // Per-thread buffers: a full frame is not reallocated on every call.
   thread_local cv::Mat smoothed_buf;
   thread_local cv::Mat half_buf;
@@ -675,7 +819,7 @@ Expected<SphereDetections> detectSpheres(const cv::Mat& image, const SphereDetec
     cv::resize(image(even), half, half.size(), 0, 0, cv::INTER_AREA);
     if (params.smoothing_sigma_px > 0.0) {
       search = scratch(smoothed_buf, half.size());
-      cv::GaussianBlur(half, search, cv::Size(3, 3), 0.8, 0.8, cv::BORDER_REPLICATE);
+      binomial3(half, search);
     } else {
       search = half;
     }
@@ -763,19 +907,17 @@ Expected<SphereDetections> detectSpheres(const cv::Mat& image, const SphereDetec
       sm = smoothed;
       org = padded.tl();
     } else {
-      // Reach of the rays: the first cast to r0 + 0.45 r0, the second from a centre up to
-      // 0.5 r0 + 1 away to 1.25 r (r at most 1.4 r0 + 1), plus the bilinear neighbour.
-      const int reach = static_cast<int>(std::ceil(1.6 * r0 + 6.0));
+      // Reach of the rays: the first cast to r0 + 0.45 r0, the second to 1.25 r from the fitted
+      // centre (a pixel or two from the contour's), plus the bilinear neighbour. A ray that
+      // leaves the patch is dropped, as at the image border.
+      const int reach = static_cast<int>(std::ceil(1.5 * r0 + 4.0));
       const cv::Rect patch = clipRoi(
           image.size(), cv::Rect(static_cast<int>(u_img) - reach, static_cast<int>(v_img) - reach,
                                  2 * reach + 1, 2 * reach + 1)) &
                              padded;
       sm = scratch(patch_buf, patch.size());
       if (params.smoothing_sigma_px > 0.0) {
-        // Inside the image the blur takes its border from the neighbouring pixels: the patch
-        // holds the same values as the whole smoothed frame.
-        cv::GaussianBlur(image(patch), sm, cv::Size(k, k), params.smoothing_sigma_px,
-                         params.smoothing_sigma_px, cv::BORDER_REPLICATE);
+        blur(image, patch, sm);
       } else {
         image(patch).copyTo(sm);
       }
