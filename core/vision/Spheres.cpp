@@ -449,13 +449,23 @@ bool robustCircle(std::vector<Eigen::Vector2d>& pts, Circle& c, double& rms) {
 /// Centroid of (background - I) over a disc window around (u, v), re-centred and repeated. Signed
 /// weights: the noise of the background pixels averages out instead of pulling the centroid to
 /// the window centre, and a symmetric profile (dark rim, bright centre) keeps its centre.
+/// floor and ceil of a >= 0 (std::floor and std::ceil are calls without SSE4.1).
+inline int floorNonNeg(double a) { return static_cast<int>(a); }
+inline int ceilNonNeg(double a) {
+  const int t = static_cast<int>(a);
+  return t < a ? t + 1 : t;
+}
+
 bool momentCentre(const cv::Mat& img, double bg, double win_r, double& u, double& v) {
   for (int it = 0; it < 3; ++it) {
-    const int x0 = static_cast<int>(std::floor(u - win_r));
-    const int x1 = static_cast<int>(std::ceil(u + win_r));
-    const int y0 = static_cast<int>(std::floor(v - win_r));
-    const int y1 = static_cast<int>(std::ceil(v + win_r));
-    if (x0 < 0 || y0 < 0 || x1 >= img.cols || y1 >= img.rows) {
+    if (!(u - win_r >= 0.0) || !(v - win_r >= 0.0)) {
+      return false;
+    }
+    const int x0 = floorNonNeg(u - win_r);
+    const int x1 = ceilNonNeg(u + win_r);
+    const int y0 = floorNonNeg(v - win_r);
+    const int y1 = ceilNonNeg(v + win_r);
+    if (x1 >= img.cols || y1 >= img.rows) {
       return false;
     }
     // Row by row over the disc's span: integer sums of I and x * I, then the signed weights.
@@ -470,8 +480,8 @@ bool momentCentre(const cv::Mat& img, double bg, double win_r, double& u, double
         continue;
       }
       const double half = std::sqrt(rest);
-      const int xa = std::max(x0, static_cast<int>(std::ceil(u - half)));
-      const int xb = std::min(x1, static_cast<int>(std::floor(u + half)));
+      const int xa = std::max(x0, ceilNonNeg(u - half));
+      const int xb = std::min(x1, floorNonNeg(u + half));
       if (xb < xa) {
         continue;
       }
