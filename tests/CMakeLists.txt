@@ -107,6 +107,7 @@ umanip_add_gtest(test_sim_autofocus
 
 umanip_add_gtest(test_sim_vision
   SOURCES sim/vision/VisionSimTest.cpp sim/vision/ProbeSideSimTest.cpp
+          sim/vision/SphereShippedPlantSimTest.cpp
   LIBS umanip_vision umanip_devices_sim LABELS sim)
 
 # Small spheres on the default plant: found above the detector's floor, refused below it.

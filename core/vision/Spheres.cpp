@@ -450,7 +450,9 @@ bool robustCircle(std::vector<Eigen::Vector2d>& pts, Circle& c, double& rms) {
 /// weights: the noise of the background pixels averages out instead of pulling the centroid to
 /// the window centre, and a symmetric profile (dark rim, bright centre) keeps its centre.
 /// floor and ceil of a >= 0 (std::floor and std::ceil are calls without SSE4.1).
-inline int floorNonNeg(double a) { return static_cast<int>(a); }
+inline int floorNonNeg(double a) {
+  return static_cast<int>(a);
+}
 inline int ceilNonNeg(double a) {
   const int t = static_cast<int>(a);
   return t < a ? t + 1 : t;
@@ -743,7 +745,8 @@ Expected<Sphere> refineSphere(const cv::Mat& smoothed, double u0_px, double v0_p
     // steps unless the sphere is small.
     const int full_rays = std::clamp(static_cast<int>(2.0 * kPi * c.r), 24, 128);
     const int n_rays = pass == 0 ? std::max(24, full_rays / 2) : full_rays;
-    const double h = r_hi - r_lo > (pass == 0 ? 6.5 : 12.0) || (pass == 1 && c.r >= 8.0) ? 0.5 : 0.25;
+    const double h =
+        r_hi - r_lo > (pass == 0 ? 6.5 : 12.0) || (pass == 1 && c.r >= 8.0) ? 0.5 : 0.25;
     castRays(smoothed, c.cx, c.cy, r_lo, r_hi, h, n_rays, pts);
     if (pts.size() < 8 || static_cast<int>(pts.size()) * 2 < n_rays) {
       return makeError(ErrorCode::NotSupported,
@@ -795,8 +798,10 @@ Expected<SphereDetections> detectSpheres(const cv::Mat& image, const SphereDetec
   // work on the full-resolution image smoothed with the configured Gaussian, on the whole padded
   // region (full resolution) or on a patch around each candidate (half resolution: the frame-wide
   // Gaussian was the largest cost, and the patches cover a tenth of a frame of spheres).
-  const double r_small = r_exp > 0.0 ? r_exp * (1.0 - params.radius_tolerance) : params.min_radius_px;
-  const double r_large = r_exp > 0.0 ? r_exp * (1.0 + params.radius_tolerance) : params.max_radius_px;
+  const double r_small =
+      r_exp > 0.0 ? r_exp * (1.0 - params.radius_tolerance) : params.min_radius_px;
+  const double r_large =
+      r_exp > 0.0 ? r_exp * (1.0 + params.radius_tolerance) : params.max_radius_px;
   const int f = r_small >= kHalfResMinRadiusPx && roi.area() >= kHalfResMinAreaPx ? 2 : 1;
   const int pad =
       params.smoothing_sigma_px > 0.0 ? smoothingKernelSize(params.smoothing_sigma_px) / 2 + 1 : 1;
@@ -921,9 +926,9 @@ Expected<SphereDetections> detectSpheres(const cv::Mat& image, const SphereDetec
       // centre (a pixel or two from the contour's), plus the bilinear neighbour. A ray that
       // leaves the patch is dropped, as at the image border.
       const int reach = static_cast<int>(std::ceil(1.5 * r0 + 4.0));
-      const cv::Rect patch = clipRoi(
-          image.size(), cv::Rect(static_cast<int>(u_img) - reach, static_cast<int>(v_img) - reach,
-                                 2 * reach + 1, 2 * reach + 1)) &
+      const cv::Rect patch = clipRoi(image.size(), cv::Rect(static_cast<int>(u_img) - reach,
+                                                            static_cast<int>(v_img) - reach,
+                                                            2 * reach + 1, 2 * reach + 1)) &
                              padded;
       sm = scratch(patch_buf, patch.size());
       if (params.smoothing_sigma_px > 0.0) {
