@@ -922,10 +922,11 @@ Expected<SphereDetections> detectSpheres(const cv::Mat& image, const SphereDetec
       sm = smoothed;
       org = padded.tl();
     } else {
-      // Reach of the rays: the first cast to r0 + 0.45 r0, the second to 1.25 r from the fitted
-      // centre (a pixel or two from the contour's), plus the bilinear neighbour. A ray that
-      // leaves the patch is dropped, as at the image border.
-      const int reach = static_cast<int>(std::ceil(1.5 * r0 + 4.0));
+      // Reach of the rays: the first cast to r0 + 0.45 r0 from the contour's centre (the patch
+      // is centred on its pixel: up to 1 px off), the second to 1.25 r from the fitted centre
+      // (r < r0 for a sphere), plus the bilinear neighbour. A ray that leaves the patch is
+      // dropped, as at the image border.
+      const int reach = static_cast<int>(std::ceil(1.45 * r0 + 3.0));
       const cv::Rect patch = clipRoi(image.size(), cv::Rect(static_cast<int>(u_img) - reach,
                                                             static_cast<int>(v_img) - reach,
                                                             2 * reach + 1, 2 * reach + 1)) &
