@@ -340,12 +340,11 @@ void castRays(const cv::Mat& img, double cx, double cy, double r_lo, double r_hi
   if (n < 5) {
     return;
   }
-  thread_local std::vector<double> prof;
-  thread_local std::vector<double> der;
-  thread_local std::vector<int> iprof;
+  // The profile in units of kSampleUnit gray levels (the fixed-point sampler's), its derivative
+  // as the difference of the two neighbours.
+  thread_local std::vector<int> prof;
   prof.resize(static_cast<std::size_t>(n));
-  der.resize(static_cast<std::size_t>(n));
-  iprof.resize(static_cast<std::size_t>(n));
+  int* ip = prof.data();
   const std::uint8_t* data = img.ptr<std::uint8_t>(0);
   const std::size_t step = img.step[0];
   const double r_end = r_lo + (n - 1) * h;
@@ -360,40 +359,36 @@ void castRays(const cv::Mat& img, double cx, double cy, double r_lo, double r_hi
       int y = static_cast<int>((cy + r_lo * sa) * kPosScale + 0.5);
       const int dx = static_cast<int>(std::lround(h * ca * kPosScale));
       const int dy = static_cast<int>(std::lround(h * sa * kPosScale));
-      int* ip = iprof.data();
       for (int i = 0; i < n; ++i, x += dx, y += dy) {
         ip[i] = sampleInsideFixed(data, step, x, y);
-      }
-      for (int i = 0; i < n; ++i) {
-        prof[static_cast<std::size_t>(i)] = kSampleUnit * ip[i];
       }
     } else {
       for (int i = 0; i < n && ok; ++i) {
         const double r = r_lo + i * h;
-        ok = detail::sampleBilinear(img, cx + r * ca, cy + r * sa,
-                                    prof[static_cast<std::size_t>(i)]);
+        double g = 0.0;
+        ok = detail::sampleBilinear(img, cx + r * ca, cy + r * sa, g);
+        ip[i] = static_cast<int>(g / kSampleUnit + 0.5);
       }
     }
     if (!ok) {
       continue;
     }
     int best = -1;
-    double best_d = 0.0;
+    int best_d = 0;
     for (int i = 1; i + 1 < n; ++i) {
-      const double d =
-          prof[static_cast<std::size_t>(i + 1)] - prof[static_cast<std::size_t>(i - 1)];
-      der[static_cast<std::size_t>(i)] = d;
+      const int d = ip[i + 1] - ip[i - 1];
       if (d > best_d) {
         best_d = d;
         best = i;
       }
     }
     // A real edge rises by several gray levels per pixel; interior peaks need both neighbours.
-    if (best < 2 || best > n - 3 || best_d / (2.0 * h) < 2.0) {
+    if (best < 2 || best > n - 3 || kSampleUnit * best_d / (2.0 * h) < 2.0) {
       continue;
     }
-    const double off = detail::parabolaPeak(der[static_cast<std::size_t>(best - 1)], best_d,
-                                            der[static_cast<std::size_t>(best + 1)]);
+    const double off = detail::parabolaPeak(static_cast<double>(ip[best] - ip[best - 2]),
+                                            static_cast<double>(best_d),
+                                            static_cast<double>(ip[best + 2] - ip[best]));
     const double r_edge = r_lo + (best + off) * h;
     out.emplace_back(cx + r_edge * ca, cy + r_edge * sa);
   }
