@@ -2,9 +2,24 @@
 // Backlit microsphere detection (thesis 3.1.1): smoothing, background level from the histogram,
 // threshold at 90 % of it, contours in a two-level hierarchy (outline + bright lens-effect hole),
 // single spheres kept by area and shape (clusters and dust rejected), then a sub-pixel circle.
-// Cost on a 1024x768 frame (tests/bench): the Gaussian (truncated at 2 sigma) and the contours
-// are the full-frame work; the histogram is sampled on a grid (every 4th row and column of a full
-// frame); everything after the contours works near each candidate only.
+//
+// The background is a map, not one level: the region is cut into cells of at least 128 px and six
+// of the largest radius, each cell's level is its histogram's mode (a cell whose level departs by
+// more than 5 % from its neighbours' median takes that median), and the threshold is 90 % of the
+// level interpolated between cell centres. On the simulated plant the vignetting darkens the
+// frame's corners and edges by about 10 %, to the frame-wide threshold: it joined spheres there to
+// the border (the benchmark's one missed isolated sphere). The reported background_level and
+// threshold are the region's; each sphere's lens, depth and moment tests use the map's level.
+//
+// Cost on a 1024x768 frame (tests/bench): with an expected radius of 6 px or more (or a minimum
+// radius of 6 px) on a region of at least 256x256 px, the candidates are searched at HALF
+// RESOLUTION: 2x2 means, a [1 2 1] smoothing, the map, threshold and contours on a quarter of the
+// pixels (the contour's area and centre scaled back); each candidate that passes the area and shape
+// tests is then smoothed with the configured Gaussian on a patch around it (1.45 r + 3 px; the same
+// values as the whole smoothed frame, within a gray level) where the sub-pixel fits below work.
+// Smaller spheres, and small regions (tracking ROIs), are searched at full resolution on the
+// smoothed region (the Gaussian truncated at 2 sigma). The histograms are sampled on a grid (every
+// 2nd-4th row and column); everything after the contours works near each candidate only.
 //
 // Sub-pixel method (instead of the thesis's Hough transform, whose centre is good to ~0.4 px), two
 // estimates cross-checked:
@@ -15,8 +30,9 @@
 //     Gauss-Newton on the geometric distance with 3-sigma outlier rejection). This first cast
 //     only has to find the edge from the rough start: half the rays, 0.5 px steps (0.25 px for
 //     radii under ~7 px). The rays are recast once from the refined centre, all of them, in a
-//     narrower band at 0.25 px steps (0.5 px for radii over ~24 px); that fit gives the RADIUS,
-//     and a centre robust to clutter.
+//     narrower band at 0.25 px steps (0.5 px from 8 px radius: on the benchmark's 10.3 px spheres
+//     the radius error against the truth is 0.08 px rms at 0.5 px, 0.12 px at 0.25 px); that fit
+//     gives the RADIUS, and a centre robust to clutter.
 //  2. INTENSITY MOMENTS. The centroid of (background - I) over a disc window of radius r + 3 on
 //     the raw image, re-centred three times (signed weights, so background noise does not pull it
 //     to the window centre). It uses every pixel of the disc and is several times less noisy than
@@ -38,7 +54,8 @@
 //    candidates (a tracking ROI) this test is skipped: small dust can then pass.
 //
 // Free functions, reentrant; any thread. detectSpheres keeps per-thread scratch buffers (about
-// two bytes per pixel of the largest region seen by that thread) instead of allocating per call.
+// two bytes per pixel of the largest region seen by that thread, less at half resolution) instead
+// of allocating per call.
 #pragma once
 
 #include <vector>
