@@ -969,6 +969,7 @@ Expected<SphereDetections> detectSpheres(const cv::Mat& image, const SphereDetec
     Sphere s = *sph;
     s.u_px += org.x;
     s.v_px += org.y;
+    s.background_level = level;
     {
       // The intensity centroid of the raw image uses every pixel of the disc, not only the edge:
       // several times less noisy. A neighbour or speck inside its window pulls it away from the

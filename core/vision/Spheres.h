@@ -110,6 +110,10 @@ struct Sphere {
   int edge_points = 0;         ///< edge points kept by the fit
   double lens_contrast = 0.0;  ///< (I(0) - I_min) / (background - I_min) of the radial profile
   double depth = 0.0;          ///< (background - I_min) / background
+  /// The background level under the sphere (the map's, or the given one) that its tests used; a
+  /// tracker gives it back as background_level to the sphere's ROI (the vignetted edges are
+  /// darker than the frame's level).
+  double background_level = 0.0;
 };
 
 struct SphereDetections {

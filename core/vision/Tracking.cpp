@@ -277,6 +277,10 @@ Expected<std::vector<TrackedSphere>> SphereTracker::step(const cv::Mat& image, d
         any_lost = true;
         continue;
       }
+      // The background under this sphere where it was last measured (the frame's level is too
+      // bright for the vignetted edges: the ROI's threshold would join the sphere to its border).
+      p.background_level =
+          t.pub.measured.background_level > 0.0 ? t.pub.measured.background_level : m_background;
       const Eigen::Vector2d pred = t.kf.positionPx();
       const double sigma = t.kf.positionSigmaPx();
       const double half = 1.2 * t.pub.radius_px + m_cfg.roi_margin_px + 3.0 * sigma;
