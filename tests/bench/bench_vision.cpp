@@ -8,8 +8,8 @@
 //  - BM_HoughCirclesTuned: its peer, OpenCV's HoughCircles, given the same radius range our
 //    detector accepts (expected radius +- radius_tolerance), its other parameters (method, dp,
 //    param1, param2, minDist, a smoothing pass) chosen by a grid search over the benchmark's own
-//    frames that maximises recall, then precision, then speed (tunedHough below; the winner is the
-//    benchmark's label).
+//    frames that maximises recall, then precision, then speed (the least of five timed passes;
+//    tunedHough below; the winner is the benchmark's label).
 //  - both report recall (isolated spheres found), precision (detections on a sphere) and the
 //    centre rmse against the truth, over the same frames.
 //  - BM_DetectSpheresCrowd/N, BM_TrackSpheresCrowd/N: cost as the work grows, 10, 100 and 500
@@ -243,7 +243,7 @@ struct Tuned {
 };
 
 /// The grid search: every combination on every frame, the best by recall, then precision, then
-/// time (the frames' total).
+/// time (the frames' total, the least of five passes).
 const Tuned& tunedHough() {
   static const Tuned t = [] {
     const auto& fs = frames();
@@ -283,27 +283,46 @@ const Tuned& tunedHough() {
         }
       }
     }
-    Tuned best;
-    double best_time = 1e18;
+    // Recall and precision of every combination (they do not depend on the machine's load),
+    // then the time of those tied best: the least of five timed passes over the frames each (one
+    // pass, on a loaded machine, could crown a slower combination).
+    std::vector<Score> scores(grid.size());
     cv::Mat scratch;
-    for (const HoughParams& h : grid) {
-      Score s;
-      const auto t0 = cv::getTickCount();
+    for (std::size_t g = 0; g < grid.size(); ++g) {
       for (const SimFrame& f : fs) {
-        s.add(f, hough(f.image, h, scratch));
+        scores[g].add(f, hough(f.image, grid[g], scratch));
       }
-      const double time = static_cast<double>(cv::getTickCount() - t0);
-      const double dr = s.recall() - best.score.recall();
-      const double dpr = s.precision() - best.score.precision();
-      const bool better = best.candidates == 0 || dr > 1e-9 ||
-                          (std::abs(dr) <= 1e-9 && dpr > 1e-9) ||
-                          (std::abs(dr) <= 1e-9 && std::abs(dpr) <= 1e-9 && time < best_time);
-      if (better) {
-        best.params = h;
-        best.score = s;
+    }
+    Tuned best;
+    best.candidates = static_cast<int>(grid.size());
+    double best_r = -1.0;
+    double best_p = -1.0;
+    for (const Score& s : scores) {
+      if (s.recall() > best_r + 1e-9 ||
+          (std::abs(s.recall() - best_r) <= 1e-9 && s.precision() > best_p + 1e-9)) {
+        best_r = s.recall();
+        best_p = s.precision();
+      }
+    }
+    double best_time = 1e18;
+    for (std::size_t g = 0; g < grid.size(); ++g) {
+      if (std::abs(scores[g].recall() - best_r) > 1e-9 ||
+          std::abs(scores[g].precision() - best_p) > 1e-9) {
+        continue;
+      }
+      double time = 1e18;
+      for (int rep = 0; rep < 5; ++rep) {
+        const auto t0 = cv::getTickCount();
+        for (const SimFrame& f : fs) {
+          benchmark::DoNotOptimize(hough(f.image, grid[g], scratch));
+        }
+        time = std::min(time, static_cast<double>(cv::getTickCount() - t0));
+      }
+      if (time < best_time) {
         best_time = time;
+        best.params = grid[g];
+        best.score = scores[g];
       }
-      ++best.candidates;
     }
     return best;
   }();
