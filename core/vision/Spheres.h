@@ -11,8 +11,9 @@
 // the border (the benchmark's one missed isolated sphere). The reported background_level and
 // threshold are the region's; each sphere's lens, depth and moment tests use the map's level.
 //
-// Cost on a 1024x768 frame (tests/bench): with an expected radius of 6 px or more (or a minimum
-// radius of 6 px) on a region of at least 256x256 px, the candidates are searched at HALF
+// Cost on a 1024x768 frame (tests/bench): when the smallest accepted radius (expected radius
+// times 1 - radius_tolerance, or min_radius_px) is 6 px or more and the region at least 256x256
+// px, the candidates are searched at HALF
 // RESOLUTION: 2x2 means, a [1 2 1] smoothing, the map, threshold and contours on a quarter of the
 // pixels (the contour's area and centre scaled back); each candidate that passes the area and shape
 // tests is then smoothed with the configured Gaussian on a patch around it (1.45 r + 3 px; the same
