@@ -627,8 +627,23 @@ Expected<ExperimentOutcome> runServoStep(ExperimentContext& ctx) {
   }
   const bool settled = settled_at < samples->size();
   const double settling = settled ? (*samples)[settled_at].t_s - ts0 : std::nan("");
+  // The rms distance of the errors from their mean (a precision); 0 without any.
+  auto spreadPx = [](const std::vector<Eigen::Vector2d>& v) {
+    if (v.empty()) {
+      return 0.0;
+    }
+    Eigen::Vector2d mean = Eigen::Vector2d::Zero();
+    for (const auto& e : v) {
+      mean += e;
+    }
+    mean /= double(v.size());
+    double ss = 0.0;
+    for (const auto& e : v) {
+      ss += (e - mean).squaredNorm();
+    }
+    return std::sqrt(ss / double(v.size()));
+  };
   std::vector<double> errs;
-  Eigen::Vector2d mean_e = Eigen::Vector2d::Zero();
   std::vector<Eigen::Vector2d> evec;
   double overshoot = 0, vmax = 0;
   for (std::size_t i = 0; i < samples->size(); ++i) {
@@ -638,17 +653,9 @@ Expected<ExperimentOutcome> runServoStep(ExperimentContext& ctx) {
     if (settled && i >= settled_at) {
       errs.push_back(e.norm());
       evec.push_back(e);
-      mean_e += e;
     }
   }
-  double prec_px = 0;
-  if (!evec.empty()) {
-    mean_e /= double(evec.size());
-    for (const auto& e : evec) {
-      prec_px += (e - mean_e).squaredNorm();
-    }
-    prec_px = std::sqrt(prec_px / double(evec.size()));
-  }
+  const double prec_px = spreadPx(evec);
   const Stats es = stats(errs);
   // The steady state: the last steady_s of the run, when the run settled before it began. The
   // settled part above starts at the band's edge, so with a 5 % band its spread is mostly the
@@ -659,23 +666,14 @@ Expected<ExperimentOutcome> runServoStep(ExperimentContext& ctx) {
   const bool steady_ok = settled && (*samples)[settled_at].t_s <= t_end - steady_s;
   std::vector<double> steady_errs;
   std::vector<Eigen::Vector2d> steady_vec;
-  Eigen::Vector2d steady_mean = Eigen::Vector2d::Zero();
   for (std::size_t i = 0; steady_ok && i < samples->size(); ++i) {
     if ((*samples)[i].t_s >= t_end - steady_s) {
       const Eigen::Vector2d e = (*samples)[i].truth_px - target;
       steady_errs.push_back(e.norm());
       steady_vec.push_back(e);
-      steady_mean += e;
     }
   }
-  double steady_prec_px = 0.0;
-  if (!steady_vec.empty()) {
-    steady_mean /= double(steady_vec.size());
-    for (const auto& e : steady_vec) {
-      steady_prec_px += (e - steady_mean).squaredNorm();
-    }
-    steady_prec_px = std::sqrt(steady_prec_px / double(steady_vec.size()));
-  }
+  const double steady_prec_px = spreadPx(steady_vec);
   const Stats ss = stats(steady_errs);
   const double upx = b.world->cameraTruth(view.camera).um_per_px;
   // The physical bound: each probe axis moves its share of the step (J^+, as the servo does) and
