@@ -12,6 +12,7 @@
 
 #include <cmath>
 #include <map>
+#include <optional>
 #include <random>
 #include <set>
 
@@ -156,6 +157,12 @@ Status setUpPatternScene(sim::SimWorld& w, const PatternSceneOptions& o, Pattern
     specs.push_back({s.x(), s.y(), d});
   }
   w.setSpheres(specs);
+  if (o.start_lift_um > 0.0) {
+    if (Status s = w.placeProbeTipUm(w.probeTipUm() + Eigen::Vector3d(0.0, 0.0, o.start_lift_um));
+        !s) {
+      return s.withContext("push-pattern: lifting the probe");
+    }
+  }
   return {};
 }
 
@@ -219,11 +226,21 @@ Expected<ExperimentOutcome> runPattern(ExperimentContext& ctx) {
   so.zoom = ctx.params.number("zoom");
   so.seed = ctx.seed;
   const double tolerance_um = ctx.params.number("tolerance_um");
+  const bool z_from_side = ctx.params.text("height") == "side";
+  if (z_from_side) {
+    // Where an operator leaves the probe: above the spheres, by 20 to 80 um (seeded).
+    std::mt19937_64 rng(ctx.seed * 0xD1B54A32D192ED03ULL + 5);
+    so.start_lift_um =
+        0.5 * so.sphere_um + 20.0 + 60.0 * std::uniform_real_distribution<double>(0.0, 1.0)(rng);
+  }
   PatternScene scene;
   SimBenchOptions bo;
   bo.zoom = so.zoom;
   bo.run = ctx.run;
-  bo.only_tick_camera = true;  // the task sees the fine view only
+  bo.only_tick_camera = true;  // the task sees the fine view (and the side view for the height)
+  if (z_from_side) {
+    bo.also_streaming = {"side"};
+  }
   bo.scene = [&](sim::SimWorld& w) { return setUpPatternScene(w, so, scene); };
   auto bench = openSimBench(ctx.config, ctx.seed, bo);
   if (!bench) {
@@ -246,15 +263,22 @@ Expected<ExperimentOutcome> runPattern(ExperimentContext& ctx) {
                            {"push_v_um_s", ctx.params.number("push_v_um_s")},
                            {"long_push_v_um_s", ctx.params.number("long_push_v_um_s")},
                            {"travel_v_um_s", ctx.params.number("travel_v_um_s")},
-                           {"force_limit_uN", ctx.params.number("force_limit_uN")}};
+                           {"force_limit_uN", ctx.params.number("force_limit_uN")},
+                           {"z_from_side", z_from_side},
+                           {"explore", ctx.params.flag("explore")}};
   CollisionWatch watch;
   watch.diameter_um = so.sphere_um;
   watch.start(world.spheres());
   const double t0 = bn.engine().latestSnapshot()->t_s;
   double max_force = 0.0;
+  // The tip's true height above the glass when it first touches a sphere (the z movement's work).
+  std::optional<double> contact_z_um;
   RunToEndOptions ro;
   ro.on_tick = [&](const Snapshot& s) -> Status {
     const sim::ContactTruth c = world.contact();
+    if (c.sphere_id >= 0 && !contact_z_um) {
+      contact_z_um = world.probeTipUm().z();
+    }
     max_force = std::max(max_force, std::abs(c.probe_force_uN));
     int target = -1;
     if (auto it = s.task.telemetry.find("target"); it != s.task.telemetry.end()) {
@@ -327,7 +351,16 @@ Expected<ExperimentOutcome> runPattern(ExperimentContext& ctx) {
                  {"time_approach_s", r.value("time_approach_s", 0.0)},
                  {"time_push_s", r.value("time_push_s", 0.0)},
                  {"time_measure_s", r.value("time_measure_s", 0.0)},
-                 {"time_home_s", r.value("time_home_s", 0.0)}};
+                 {"time_home_s", r.value("time_home_s", 0.0)},
+                 {"time_height_s", r.value("time_height_s", 0.0)},
+                 {"time_explore_s", r.value("time_explore_s", 0.0)}};
+  if (contact_z_um) {
+    // Against the task's target (the equator by default): what the side view got wrong.
+    const double want = r.contains("height") ? r["height"].value("target_um", 0.5 * so.sphere_um)
+                                             : 0.5 * so.sphere_um;
+    out.metrics["contact_height_um"] = *contact_z_um;
+    out.metrics["contact_height_error_um"] = *contact_z_um - want;
+  }
   out.metrics["task"] = r;
   if (state.phase != TaskPhase::Succeeded) {
     out.metrics["task_failure"] = std::string(taskPhaseName(state.phase)) + ": " + state.message;
@@ -388,6 +421,23 @@ void registerPatternExperiment(ExperimentRegistry& registry) {
        "",
        "spheres beyond the targets' count (negative: fewer spheres than targets)"},
       {"zoom", ParamType::Number, 2.0, 0.75, 11.25, {}, "", "total zoom of the fine camera"},
+      {"height",
+       ParamType::Text,
+       "side",
+       0,
+       0,
+       {"side", "rig"},
+       "",
+       "side: the probe starts 20-80 um above the spheres and the side view brings it to their "
+       "equator (3.3.1's z movement); rig: placed at the equator"},
+      {"explore",
+       ParamType::Bool,
+       true,
+       0.0,
+       0.0,
+       {},
+       "",
+       "before mapping, the probe leaves the view so nothing hides a sphere (3.3.1's explore)"},
       {"planner",
        ParamType::Text,
        "ours",

@@ -23,6 +23,9 @@ struct PatternSceneOptions {
   int spares = 2;           ///< spheres beyond the targets' count
   double zoom = 2.0;
   std::uint64_t seed = 1;
+  /// The probe tip starts this far above the spheres' equator (the z movement brings it down);
+  /// 0: at the equator (in the fine camera's focus).
+  double start_lift_um = 0.0;
 };
 
 /// The targets in the sample plane (world um) and their fine-camera image points.

@@ -65,7 +65,10 @@ Expected<SimBench> openSimBench(const nlohmann::json& config, std::uint64_t seed
   Workstation& ws = built->devices;
   if (opt.only_tick_camera) {
     for (auto& [role, cam] : ws.cameras) {
-      if (role != "fine" && cam->isStreaming()) {
+      const bool keep =
+          role == "fine" || std::find(opt.also_streaming.begin(), opt.also_streaming.end(), role) !=
+                                opt.also_streaming.end();
+      if (!keep && cam->isStreaming()) {
         (void)cam->stopStream();
       }
     }

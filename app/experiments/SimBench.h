@@ -28,8 +28,9 @@ struct SimBenchOptions {
   std::optional<PointPx> probe_tip_px;
   /// Scene set-up on the world before the session opens (spheres, glass, the embryo).
   std::function<Status(sim::SimWorld&)> scene;
-  /// Only the tick camera streams (the others only cost rendering).
+  /// Only the tick camera streams (the others only cost rendering), and those named here.
   bool only_tick_camera = false;
+  std::vector<std::string> also_streaming;
   /// Wait for the probe-tip pipeline to find the tip (its image search) before returning.
   bool find_probe_tip = true;
   RunFolder* run = nullptr;  ///< the experiment's run folder (the session records into it)

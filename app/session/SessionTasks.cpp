@@ -384,18 +384,23 @@ void Session::registerTasks() {
         return std::shared_ptr<Task>(*task);
       });
 
+  // The z movement needs the side view (and its tip pipeline); without a side camera the pattern
+  // pushes at the probe's height, as the operator left it.
+  const bool has_side = m_devices.cameras.count("side") && m_devices.cameras.at("side");
   (void)m_tasks.add(
       "pattern",
       "push spheres into a pattern of image points (targets: [[u_px, v_px], ...]) with the probe, "
       "assigned, ordered and planned round the other spheres, each placed sphere checked again "
       "(3.3.1)",
-      [cam0, stage0, push_axis](const nlohmann::json& p) -> Expected<std::shared_ptr<Task>> {
+      [cam0, stage0, push_axis,
+       has_side](const nlohmann::json& p) -> Expected<std::shared_ptr<Task>> {
         const std::string t = "pattern";
         if (Status s = checkParamKeys(
                 p, t,
                 {"camera", "targets", "sphere_diameter_um", "tolerance_um", "hold_tolerance_um",
                  "planner", "force_limit_uN", "push_v_um_s", "long_push_v_um_s", "travel_v_um_s",
-                 "probe_radius_um", "max_repushes", "line_tolerance_um", "go_home", "timeout_s"});
+                 "probe_radius_um", "max_repushes", "line_tolerance_um", "go_home", "timeout_s",
+                 "z_from_side", "contact_height_um", "explore"});
             !s) {
           return s;
         }
@@ -431,6 +436,9 @@ void Session::registerTasks() {
         UMANIP_PARAM(line_tol, numberParam(p, t, "line_tolerance_um", 4.0));
         UMANIP_PARAM(home, boolParam(p, t, "go_home", true));
         UMANIP_PARAM(timeout, numberParam(p, t, "timeout_s", 900.0));
+        UMANIP_PARAM(z_side, boolParam(p, t, "z_from_side", has_side));
+        UMANIP_PARAM(contact_h, numberParam(p, t, "contact_height_um", 0.0));
+        UMANIP_PARAM(explore, boolParam(p, t, "explore", true));
         auto method = parsePatternMethod(planner);
         if (!method) {
           return method.error();
@@ -452,6 +460,9 @@ void Session::registerTasks() {
         c.push.line_tolerance_um = line_tol;
         c.push.planner.probe_radius_um = probe_r;
         c.push.planner.probe_axis = push_axis;
+        c.height_from_side = z_side;
+        c.height.height_um = contact_h;
+        c.explore = explore;
         auto task = PatternTask::create(c);
         if (!task) {
           return task.error();
@@ -465,7 +476,6 @@ void Session::registerTasks() {
   // the tip is (the operator aligned it, as the thesis does). Deformation from vision tracks the
   // contact in the probe's camera and needs the alignment (the centre).
   const std::vector<double> axis = probeSensingAxis(m_config);
-  const bool has_side = m_devices.cameras.count("side") && m_devices.cameras.at("side");
   (void)m_tasks.add(
       "compress",
       "compress an embryo along the probe's axis and fit the membrane model (4.40, 5.2.3), the "

@@ -163,6 +163,37 @@ Expected<std::vector<PlannedTarget>> PatternTask::start(const TaskContext& ctx) 
   m_start = ctx.now;
   m_phase = Phase::Anchor;
   m_pushes_per_target.assign(m_config.targets_px.size(), 0);
+  if (m_config.height_from_side) {
+    ContactHeightConfig hc = m_config.height;
+    hc.stage = m_config.stage;
+    hc.sphere_diameter_um = m_config.sphere_diameter_um;
+    if (Status s = checkContactHeightConfig(hc); !s) {
+      return makeError(ErrorCode::InvalidArgument, "pattern task: " + s.message());
+    }
+    // The tip comes straight down: no sphere the top view sees may lie under it.
+    auto fr = ctx.frames.find(m_config.camera);
+    if (fr != ctx.frames.end() && fr->second) {
+      vision::SphereDetectorParams dp = m_config.detector;
+      dp.expected_radius_px = 0.5 * m_config.sphere_diameter_um * m_view->pxPerUm();
+      if (auto found = vision::detectSpheres(fr->second->image, dp)) {
+        const Eigen::Vector2d tip(fit->second.position.u_px, fit->second.position.v_px);
+        for (const vision::Sphere& sp : found->spheres) {
+          const double d_um = (Eigen::Vector2d(sp.u_px, sp.v_px) - tip).norm() / m_view->pxPerUm();
+          if (d_um < 0.5 * m_config.sphere_diameter_um + m_config.push.planner.probe_radius_um) {
+            return makeError(ErrorCode::InvalidArgument,
+                             "pattern task: a sphere lies under the probe tip (" +
+                                 fmt(std::round(d_um)) +
+                                 " um from it in the top view): move the probe clear of the "
+                                 "spheres before the z movement brings it down");
+          }
+        }
+      }
+    }
+    m_height.emplace(hc);
+    m_phase = Phase::Height;
+  } else if (m_config.explore) {
+    m_phase = Phase::Explore;
+  }
   return std::vector<PlannedTarget>{};
 }
 
@@ -268,7 +299,7 @@ Status PatternTask::planNext(const TaskContext& ctx, const Eigen::Vector3d& p, T
       auto path = plan::planProbePath(m_config.push.planner, xy, p.head<2>(), m_home_xy_um);
       if (path) {
         for (std::size_t i = 1; i < path->points_um.size(); ++i) {
-          m_home.push_back({path->points_um[i].x(), path->points_um[i].y(), m_z_push_um});
+          m_way.push_back({path->points_um[i].x(), path->points_um[i].y(), m_z_push_um});
         }
         m_probe_travel_um += path->length_um;
       } else {
@@ -276,9 +307,9 @@ Status PatternTask::planNext(const TaskContext& ctx, const Eigen::Vector3d& p, T
       }
     }
     const Eigen::Vector2d last =
-        m_home.empty() ? Eigen::Vector2d(p.head<2>()) : Eigen::Vector2d(m_home.back().head<2>());
-    m_home.push_back({last.x(), last.y(), m_z_push_um + m_config.lift_um});
-    for (const Eigen::Vector3d& w : m_home) {
+        m_way.empty() ? Eigen::Vector2d(p.head<2>()) : Eigen::Vector2d(m_way.back().head<2>());
+    m_way.push_back({last.x(), last.y(), m_z_push_um + m_config.lift_um});
+    for (const Eigen::Vector3d& w : m_way) {
       if (ctx.check_target) {
         if (Status s = ctx.check_target(m_config.stage, {w.x(), w.y(), w.z()}); !s) {
           return s.withContext("pattern task: the way home");
@@ -403,8 +434,92 @@ void PatternTask::drawOverlays(TaskStep& out) const {
   }
 }
 
+void PatternTask::beginExplore(const TaskContext& ctx, const Eigen::Vector3d& p, TaskStep& out) {
+  m_explored = true;
+  m_phase = Phase::Anchor;
+  const auto skip = [&](const std::string& why) {
+    out.events.push_back({"pattern_explore_skipped", "explore skipped: " + why, {}});
+  };
+  if (!m_config.push.planner.probe_axis || m_config.push.planner.probe_axis->norm() < 1e-9) {
+    skip("the probe's axis is not known, so neither is its way out of the view");
+    return;
+  }
+  auto f = ctx.perception.features.find(m_config.feature);
+  auto fr = ctx.frames.find(m_config.camera);
+  if (f == ctx.perception.features.end() || !f->second.valid || fr == ctx.frames.end() ||
+      !fr->second) {
+    skip("the tip is not tracked in camera '" + m_config.camera + "'");
+    return;
+  }
+  // Back along the axis (holder <- tip) until the tip is a sphere's diameter and 10 px out.
+  const Eigen::Vector2d a = m_config.push.planner.probe_axis->normalized();
+  const Eigen::Vector2d back_px = -(m_view->xyBlock() * a);  // image px per um drawn back
+  const Eigen::Vector2d tip(f->second.position.u_px, f->second.position.v_px);
+  const Eigen::Vector2d size(fr->second->image.cols, fr->second->image.rows);
+  const double margin = m_config.sphere_diameter_um * m_view->pxPerUm() + 10.0;
+  double t_exit = std::numeric_limits<double>::infinity();
+  for (int k = 0; k < 2; ++k) {
+    if (back_px(k) > 1e-9) {
+      t_exit = std::min(t_exit, (size(k) - 1.0 + margin - tip(k)) / back_px(k));
+    } else if (back_px(k) < -1e-9) {
+      t_exit = std::min(t_exit, (tip(k) + margin) / -back_px(k));
+    }
+  }
+  if (!std::isfinite(t_exit) || t_exit <= 0.0) {
+    skip("the probe's axis does not lead out of the view");
+    return;
+  }
+  // Over the spheres' tops: from the z movement's height, else from a tip as low as the glass.
+  const double lift = m_config.sphere_diameter_um -
+                      (m_height_result ? m_height_result->height_um : 0.0) +
+                      m_config.explore_clear_um;
+  const Eigen::Vector3d up = p + Eigen::Vector3d(0.0, 0.0, lift);
+  const Eigen::Vector3d away = up - t_exit * Eigen::Vector3d(a.x(), a.y(), 0.0);
+  for (const Eigen::Vector3d& w : {up, away}) {
+    if (ctx.check_target) {
+      if (Status st = ctx.check_target(m_config.stage, {w.x(), w.y(), w.z()}); !st) {
+        skip("the way out of the view leaves the soft limits: " + st.message());
+        return;
+      }
+    }
+  }
+  m_way = {up, away};
+  m_way_back = {up, p};
+  m_explore_step = ExploreStep::Out;
+  m_phase = Phase::Explore;
+  out.events.push_back({"pattern_explore",
+                        "the probe out of the view: " + fmt(std::round(t_exit)) +
+                            " um back along its axis, " + fmt(std::round(lift)) + " um up",
+                        {{"back_um", t_exit}, {"lift_um", lift}}});
+}
+
+bool PatternTask::followWay(const TaskContext& ctx, const Eigen::Vector3d& p, double v_max,
+                            TaskStep& out) {
+  while (!m_way.empty() && (m_way.front() - p).norm() <= m_config.push.waypoint_tolerance_um) {
+    m_way.pop_front();
+  }
+  if (m_way.empty()) {
+    out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, {0.0, 0.0, 0.0}});
+    return true;
+  }
+  const Eigen::Vector3d d = m_way.front() - p;
+  // As a push's waypoints: the cruise speed until the stage can still brake, then the gain.
+  const double dist = d.norm();
+  const double v = std::min({v_max, std::sqrt(2.0 * m_config.push.brake_um_s2 * dist),
+                             m_config.push.gain_per_s * dist}) *
+                   ctx.velocity_scale;
+  const Eigen::Vector3d vel = d / dist * v;
+  out.commands.push_back(
+      {m_config.stage, StageCommand::Kind::Velocity, {vel.x(), vel.y(), vel.z()}});
+  return false;
+}
+
 void PatternTask::accumulateTime(const TaskContext& ctx) {
-  if (m_phase == Phase::Home) {
+  if (m_phase == Phase::Height) {
+    m_height_s += ctx.period_s;
+  } else if (m_phase == Phase::Explore) {
+    m_explore_s += ctx.period_s;
+  } else if (m_phase == Phase::Home) {
     m_time.lift_s += ctx.period_s;
   } else if (m_phase != Phase::Push) {
     m_own_measure_s += ctx.period_s;
@@ -446,6 +561,76 @@ TaskStep PatternTask::step(const TaskContext& ctx) {
   const std::size_t n = m_config.targets_px.size();
   // The engine's Jacobian now (a zoom change): the map, the targets and the plan stay in stage um;
   // the image is read again through the new mapping once the zoom is still and it is in.
+  if (m_phase == Phase::Height) {
+    ContactHeightSeek::Step h = m_height->step(ctx);
+    out.commands = std::move(h.commands);
+    out.overlays = std::move(h.overlays);
+    out.telemetry = std::move(h.telemetry);
+    out.message = h.message;
+    if (h.state == ContactHeightSeek::State::Failed) {
+      out.phase = TaskPhase::Failed;
+      m_status = out.message;
+      return out;
+    }
+    if (h.state == ContactHeightSeek::State::Done) {
+      m_height_result = m_height->result();
+      out.events.push_back({"pattern_height", h.message, m_height_result->json()});
+      m_phase = m_config.explore ? Phase::Explore : Phase::Anchor;
+    }
+    return out;
+  }
+  if (m_phase == Phase::Explore) {
+    if (!m_explored) {
+      beginExplore(ctx, p, out);
+      if (m_phase != Phase::Explore) {
+        out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, zero});
+        return out;
+      }
+    }
+    double v_max = m_config.explore_v_um_s;
+    if (auto lim = ctx.velocity_limits_um_s.find(m_config.stage);
+        lim != ctx.velocity_limits_um_s.end()) {
+      for (std::size_t k = 0; k < std::min<std::size_t>(3, lim->second.size()); ++k) {
+        v_max = std::min(v_max, lim->second[k]);
+      }
+    }
+    if (m_explore_step == ExploreStep::Out) {
+      out.message = "exploring: the probe out of the view";
+      if (followWay(ctx, p, v_max, out)) {
+        m_explore_step = ExploreStep::Measure;
+        m_measure_after = ctx.now + fromSeconds(3.0 * ctx.period_s);
+      }
+      return out;
+    }
+    if (m_explore_step == ExploreStep::Measure) {
+      out.message = "exploring: measuring the whole view";
+      out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, zero});
+      auto it = ctx.frames.find(m_config.camera);
+      if (it != ctx.frames.end() && it->second && it->second->timestamp >= m_measure_after) {
+        vision::SphereDetectorParams dp = m_config.detector;
+        dp.expected_radius_px = 0.5 * m_config.sphere_diameter_um * m_view->pxPerUm();
+        auto all = vision::detectSpheres(it->second->image, dp);
+        if (!all) {
+          return stop(TaskPhase::Failed, "exploring: detecting spheres: " + all.error().message());
+        }
+        for (const vision::Sphere& sp : all->spheres) {
+          m_explored_px.push_back({sp.u_px, sp.v_px});
+        }
+        out.events.push_back(
+            {"pattern_explored",
+             std::to_string(m_explored_px.size()) + " spheres in the view with the probe out of it",
+             {{"spheres", m_explored_px.size()}}});
+        m_way.assign(m_way_back.begin(), m_way_back.end());
+        m_explore_step = ExploreStep::Back;
+      }
+      return out;
+    }
+    out.message = "exploring: the probe back";
+    if (followWay(ctx, p, v_max, out)) {
+      m_phase = Phase::Anchor;
+    }
+    return out;
+  }
   if (m_phase != Phase::Anchor && m_view->follow(ctx)) {
     m_config.detector.expected_radius_px = 0.5 * m_config.sphere_diameter_um * m_view->pxPerUm();
     if (m_workspace_from_view) {
@@ -500,6 +685,10 @@ TaskStep PatternTask::step(const TaskContext& ctx) {
                                              fmt(m_config.sphere_diameter_um) + " um)");
         }
       }
+    }
+    // The exploration's spheres first: those the probe hides now keep their place.
+    for (const PointPx& q : m_explored_px) {
+      m_map.push_back({toStage(q), false, 0});
     }
     if (Status s = measure(ctx, p.head<2>()); !s) {
       return stop(TaskPhase::Failed, s.message());
@@ -601,23 +790,14 @@ TaskStep PatternTask::step(const TaskContext& ctx) {
     return out;
   }
   if (m_phase == Phase::Home) {
-    while (!m_home.empty() && (m_home.front() - p).norm() <= m_config.push.waypoint_tolerance_um) {
-      m_home.pop_front();
-    }
     drawOverlays(out);
-    if (m_home.empty()) {
+    out.message = "pattern made: going home";
+    if (followWay(ctx, p, m_config.travel_v_um_s, out)) {
       m_phase = Phase::Done;
       out.progress = 1.0;
       return stop(TaskPhase::Succeeded, "pattern of " + std::to_string(n) + " made with " +
                                             std::to_string(m_pushes) + " pushes");
     }
-    Eigen::Vector3d v = m_config.push.gain_per_s * (m_home.front() - p);
-    if (v.norm() > m_config.travel_v_um_s) {
-      v *= m_config.travel_v_um_s / v.norm();
-    }
-    v *= ctx.velocity_scale;
-    out.message = "pattern made: going home";
-    out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, {v.x(), v.y(), v.z()}});
     return out;
   }
   return stop(TaskPhase::Succeeded, m_status);
@@ -640,18 +820,24 @@ nlohmann::json PatternTask::result() const {
   for (int k : m_pushes_per_target) {
     repushes += std::max(0, k - 1);
   }
-  return {{"targets", targets},
-          {"spheres_mapped", m_map.size()},
-          {"pushes", m_pushes},
-          {"repushes", repushes},
-          {"line_corrections", m_line_corrections},
-          {"max_force_uN", m_max_force_uN},
-          {"probe_travel_um", m_probe_travel_um},
-          {"time_approach_s", m_time.approach_s},
-          {"time_push_s", m_time.push_s},
-          {"time_measure_s", m_time.measure_s + m_own_measure_s},
-          {"time_home_s", m_time.lift_s},
-          {"status", m_status}};
+  nlohmann::json r = {{"targets", targets},
+                      {"spheres_mapped", m_map.size()},
+                      {"pushes", m_pushes},
+                      {"repushes", repushes},
+                      {"line_corrections", m_line_corrections},
+                      {"max_force_uN", m_max_force_uN},
+                      {"probe_travel_um", m_probe_travel_um},
+                      {"time_approach_s", m_time.approach_s},
+                      {"time_push_s", m_time.push_s},
+                      {"time_measure_s", m_time.measure_s + m_own_measure_s},
+                      {"time_home_s", m_time.lift_s},
+                      {"time_height_s", m_height_s},
+                      {"time_explore_s", m_explore_s},
+                      {"status", m_status}};
+  if (m_height_result) {
+    r["height"] = m_height_result->json();
+  }
+  return r;
 }
 
 }  // namespace umanip

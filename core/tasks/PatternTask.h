@@ -1,6 +1,14 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // Pattern formation (thesis 3.3.1, 5.1.2): the operator's targets (image points of one top camera)
 // filled with the spheres in view, one push at a time, as one engine task.
+//  0. Height (the thesis's z movement): the side view brings the probe tip to the spheres' contact
+//     height, their equator (ContactHeight.h), unless height_from_side is off. Refused at the
+//     start when a sphere the top view sees lies under the tip (it would come down on it).
+//  0b. Explore (3.3.1): the probe is lifted over the spheres' tops and drawn back along its axis
+//     until its tip is out of the camera's view, the whole view is measured with nothing hiding
+//     it (the spheres under the probe's body included), and the probe comes back the same way.
+//     Skipped, with an event saying why, without the probe's axis or when the soft limits refuse
+//     the way.
 //  1. Anchor: once the probe stands still, the image<->stage mapping (the engine's image-to-stage
 //     Jacobian anchored at the tracked tip, as PushTask does) and the pushing height (the stage's
 //     z now: the operator brought the tip to the spheres' contact height).
@@ -33,6 +41,7 @@
 #include "core/engine/Task.h"
 #include "core/planning/Pattern.h"
 #include "core/planning/PushPlanner.h"
+#include "core/tasks/ContactHeight.h"
 #include "core/tasks/ImageStageMap.h"
 #include "core/tasks/PushTask.h"
 #include "core/tasks/StationVisit.h"
@@ -67,6 +76,13 @@ struct PatternTaskConfig {
   bool go_home = true;
   double timeout_s = 900.0;
   vision::SphereDetectorParams detector;  ///< expected_radius_px is set from the mapping
+  /// The z movement from the side view first (off: the pushing height is the stage's z at the
+  /// start). Its stage and sphere diameter are this task's.
+  bool height_from_side = true;
+  ContactHeightConfig height;
+  bool explore = true;
+  double explore_v_um_s = 1000.0;  ///< lifted, off the spheres
+  double explore_clear_um = 20.0;  ///< the tip lifted this far above the spheres' tops
 };
 
 class PatternTask final : public Task {
@@ -82,7 +98,7 @@ class PatternTask final : public Task {
   nlohmann::json result() const override;
 
  private:
-  enum class Phase { Anchor, Map, Plan, Push, Verify, Home, Done };
+  enum class Phase { Height, Explore, Anchor, Map, Plan, Push, Verify, Home, Done };
   struct MapSphere {
     Eigen::Vector2d xy_um;
     bool seen = true;  ///< in the last full-frame measurement
@@ -107,6 +123,22 @@ class PatternTask final : public Task {
   void accumulateTime(const TaskContext& ctx);
 
   PatternTaskConfig m_config;
+  std::optional<ContactHeightSeek> m_height;
+  std::optional<ContactHeightResult> m_height_result;
+  double m_height_s = 0.0;
+  /// Explore: the way out (lifted, back along the axis), the measurement there, the way back.
+  enum class ExploreStep { Out, Measure, Back };
+  /// Begins the exploration from where the probe is (or skips it, with an event).
+  void beginExplore(const TaskContext& ctx, const Eigen::Vector3d& p, TaskStep& out);
+  /// Velocity toward the next waypoint of m_way (the exploration's, the way home; popped when
+  /// reached); true when none is left.
+  bool followWay(const TaskContext& ctx, const Eigen::Vector3d& p, double v_max, TaskStep& out);
+  ExploreStep m_explore_step = ExploreStep::Out;
+  std::deque<Eigen::Vector3d> m_way;
+  std::vector<Eigen::Vector3d> m_way_back;
+  std::vector<PointPx> m_explored_px;  ///< the spheres seen with the probe out of the view
+  bool m_explored = false;
+  double m_explore_s = 0.0;
   std::optional<ImageStageMap> m_view;  ///< image <-> stage, following the engine's Jacobian
   Eigen::Vector2d m_home_xy_um{0.0, 0.0};
   bool m_workspace_from_view = false;  ///< the planner's workspace is the view's box
@@ -123,7 +155,6 @@ class PatternTask final : public Task {
   int m_push_target = -1;
   bool m_push_started = false;
   std::vector<Eigen::Vector2d> m_planned_path_um;  ///< the current push's sphere path
-  std::deque<Eigen::Vector3d> m_home;
   // Record.
   int m_pushes = 0;
   int m_line_corrections = 0;

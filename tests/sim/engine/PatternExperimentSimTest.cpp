@@ -5,6 +5,7 @@
 // is exit 2. Built with UMANIP_PATTERN_SLOW (test_push_pattern_slow, label slow): the larger
 // patterns, the 9-sphere grid of seed 1 among them (it placed 6 of 9 while the pushes anchored on
 // the tracked tip, which had stayed 26 px off after a contact).
+#include <cmath>
 #include <filesystem>
 #include <fstream>
 #include <string>
@@ -78,6 +79,18 @@ TEST(PatternExperiment, ThreeSpheresOnALineArePlacedWithoutCollisions) {
   EXPECT_GT(m["time_push_s"].get<double>(), 0.0);
   EXPECT_TRUE(j["passed"].get<bool>()) << j.dump();
   expectPatternMade(j, 3);
+  // The z movement (the probe starts 20-80 um above the spheres): the side view put the tip at
+  // the spheres' equator within the task's tolerance, a tenth of the diameter (7 um). Its error
+  // budget: the scale from a 40 um step (the tip's detection, 0.3 px in 16 px: 2 % of a ~100 um
+  // descent), the z axis's 2 um play on the way down, the equator's image height (0.5 px, 1.2 um)
+  // and the side camera's roll across the tip's and the spheres' depths (0.6 deg over 300 um:
+  // 3 um). Seeds 1-6 measured -3.3 to +5.0 um.
+  ASSERT_TRUE(m.contains("contact_height_error_um")) << j.dump();
+  EXPECT_LE(std::abs(m["contact_height_error_um"].get<double>()), 7.0) << j.dump();
+  EXPECT_GT(m["time_height_s"].get<double>(), 0.0);
+  // The exploration: with the probe out of the view every sphere was mapped (3 and 2 spares).
+  EXPECT_GT(m["time_explore_s"].get<double>(), 0.0);
+  EXPECT_GE(m["task"]["spheres_mapped"].get<int>(), 5) << j.dump();
 }
 
 // The next default plant (issue 11's harder stages: a 2 um backlash, lead-screw error, axis skew,

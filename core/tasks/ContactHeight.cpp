@@ -1,0 +1,339 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+#include "core/tasks/ContactHeight.h"
+
+#include <algorithm>
+#include <cmath>
+
+#include "devices/api/Checks.h"
+
+namespace umanip {
+
+namespace {
+
+constexpr std::string_view kWho = "contact height";
+
+}  // namespace
+
+Status checkContactHeightConfig(const ContactHeightConfig& c) {
+  if (c.stage.empty() || c.camera.empty() || c.feature.empty()) {
+    return makeError(
+        ErrorCode::InvalidArgument,
+        "contact height: the stage, the side camera and its tip feature must be named");
+  }
+  for (auto [name, v] : {std::pair{"sphere_diameter_um", c.sphere_diameter_um},
+                         {"step_um", c.step_um},
+                         {"take_up_um", c.take_up_um},
+                         {"settle_um", c.settle_um},
+                         {"find_timeout_s", c.find_timeout_s},
+                         {"timeout_s", c.timeout_s}}) {
+    if (Status s = checkPositive(kWho, name, v); !s) {
+      return s;
+    }
+  }
+  if (!std::isfinite(c.height_um) || !std::isfinite(c.tolerance_um)) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "contact height: height_um and tolerance_um must be finite");
+  }
+  if (c.height_um >= c.sphere_diameter_um) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "contact height: height_um=" + formatNumber(c.height_um) +
+                         " is not below the sphere's top (diameter " +
+                         formatNumber(c.sphere_diameter_um) + " um): the probe would pass over it");
+  }
+  if (c.frames < 1) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "contact height: frames=" + std::to_string(c.frames) + " must be at least 1");
+  }
+  if (!std::isfinite(c.clear_um) || c.clear_um < 0.0) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "contact height: clear_um=" + formatNumber(c.clear_um) + " must be >= 0");
+  }
+  return {};
+}
+
+nlohmann::json ContactHeightResult::json() const {
+  return {{"target_um", target_um}, {"height_um", height_um},       {"z_um", z_um},
+          {"px_per_um", px_per_um}, {"equator_v_px", equator_v_px}, {"spheres", spheres},
+          {"moves", moves},         {"verified", verified},         {"note", note}};
+}
+
+ContactHeightSeek::Step ContactHeightSeek::fail(Step s, const std::string& why) {
+  s.state = State::Failed;
+  s.message = "z movement: " + why;
+  s.commands.clear();
+  m_phase = Phase::Done;
+  return s;
+}
+
+void ContactHeightSeek::moveZ(double z_um, Step& s, const TaskContext& ctx) {
+  auto pos = ctx.stages.latest(m_config.stage);
+  m_target = *pos;
+  m_target[2] = z_um;
+  m_phase = Phase::Moving;
+  m_last_pos.reset();
+  s.commands.push_back({m_config.stage, StageCommand::Kind::MoveAbsolute, m_target});
+}
+
+double ContactHeightSeek::heightOf(const Eigen::Vector2d& tip) const {
+  // The tip moved down along m_dir by h um meets the equator v = a + b u.
+  const double den = m_dir.y() - m_eq_b * m_dir.x();
+  const double h_above_equator = (tip.y() - m_eq_a - m_eq_b * tip.x()) / den;
+  return 0.5 * m_config.sphere_diameter_um + h_above_equator;
+}
+
+Status ContactHeightSeek::findEquator(const TaskContext& ctx, Step& s) {
+  auto fr = ctx.frames.find(m_config.camera);
+  if (fr == ctx.frames.end() || !fr->second) {
+    return makeError(ErrorCode::InvalidArgument, "no frame from camera '" + m_config.camera + "'");
+  }
+  vision::SphereDetectorParams p = m_config.detector;
+  p.expected_radius_px = 0.5 * m_config.sphere_diameter_um * m_scale;
+  auto found = vision::detectSpheres(fr->second->image, p);
+  if (!found) {
+    return found.error().withContext("the spheres in the side view");
+  }
+  std::vector<Eigen::Vector2d> c;
+  for (const vision::Sphere& sp : found->spheres) {
+    if (std::abs(sp.radius_px - p.expected_radius_px) <= 0.15 * p.expected_radius_px) {
+      c.push_back({sp.u_px, sp.v_px});
+      s.overlays.push_back({Overlay::Shape::Circle,
+                            m_config.camera,
+                            {{sp.u_px, sp.v_px}},
+                            sp.radius_px,
+                            1.0,
+                            Rgba{0, 200, 255, 255},
+                            "equator sphere"});
+    }
+  }
+  if (c.empty()) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "no sphere of " + formatNumber(m_config.sphere_diameter_um) + " um (" +
+                         formatNumber(p.expected_radius_px) +
+                         " px radius) stands alone in the side view, so the glass's height is not "
+                         "known (" +
+                         std::to_string(found->spheres.size()) +
+                         " found of other sizes or none; the side view must see the spheres)");
+  }
+  // The median height; with spheres spread over more than four diameters, the line through them
+  // (the camera's roll), fitted after dropping those farther than a tenth of a radius from the
+  // median line.
+  std::vector<double> vs;
+  for (const auto& q : c) {
+    vs.push_back(q.y());
+  }
+  std::nth_element(vs.begin(), vs.begin() + static_cast<long>(vs.size() / 2), vs.end());
+  const double med = vs[vs.size() / 2];
+  m_eq_a = med;
+  m_eq_b = 0.0;
+  double umin = 1e300, umax = -1e300;
+  std::vector<Eigen::Vector2d> kept;
+  for (const auto& q : c) {
+    if (std::abs(q.y() - med) <= 0.1 * p.expected_radius_px + 1.0) {
+      kept.push_back(q);
+      umin = std::min(umin, q.x());
+      umax = std::max(umax, q.x());
+    }
+  }
+  if (kept.size() >= 2 && umax - umin > 8.0 * p.expected_radius_px) {
+    double su = 0, sv = 0, suu = 0, suv = 0;
+    for (const auto& q : kept) {
+      su += q.x();
+      sv += q.y();
+      suu += q.x() * q.x();
+      suv += q.x() * q.y();
+    }
+    const double n = static_cast<double>(kept.size());
+    const double den = n * suu - su * su;
+    m_eq_b = (n * suv - su * sv) / den;
+    m_eq_a = (sv - m_eq_b * su) / n;
+  }
+  m_spheres = static_cast<int>(c.size());
+  return {};
+}
+
+ContactHeightResult ContactHeightSeek::resultAt(double z_um, double u_px) const {
+  ContactHeightResult r;
+  r.target_um = targetUm();
+  r.height_um = m_predicted_um;
+  r.z_um = z_um;
+  r.px_per_um = m_scale;
+  r.equator_v_px = m_eq_a + m_eq_b * u_px;
+  r.spheres = m_spheres;
+  r.moves = m_moves;
+  return r;
+}
+
+double ContactHeightSeek::targetUm() const {
+  return m_config.height_um > 0.0 ? m_config.height_um : 0.5 * m_config.sphere_diameter_um;
+}
+
+double ContactHeightSeek::toleranceUm() const {
+  return m_config.tolerance_um > 0.0 ? m_config.tolerance_um : 0.1 * m_config.sphere_diameter_um;
+}
+
+ContactHeightSeek::Step ContactHeightSeek::measured(const TaskContext& ctx, Step s) {
+  const Eigen::Vector2d tip = m_acc.tip_sum / m_acc.n;
+  const double z = m_acc.z_sum / m_acc.n;
+  const double target = targetUm();
+  const double tol = toleranceUm();
+  const double d = m_config.sphere_diameter_um;
+  if (m_station == 0) {
+    m_tip0 = tip;
+    m_z0 = z;
+    m_station = 1;
+    moveZ(m_z0 + m_config.step_um, s, ctx);
+    s.message = "z movement: the side view's scale (a step up)";
+    return s;
+  }
+  if (m_station == 1) {
+    const double dz = z - m_z0;
+    m_dir = (tip - m_tip0) / dz;
+    m_scale = m_dir.norm();
+    if (!(dz > 0.5 * m_config.step_um) || m_scale * m_config.step_um < 2.0) {
+      return fail(s, "the side view did not see the tip move with stage z (" +
+                         formatNumber((tip - m_tip0).norm()) + " px for " + formatNumber(dz) +
+                         " um): is the probe tip in the side view?");
+    }
+    if (!(m_dir.y() < -0.7 * m_scale)) {
+      return fail(s, "stage z up does not move the tip up in the side view (image direction " +
+                         formatNumber(m_dir.x() / m_scale) + ", " +
+                         formatNumber(m_dir.y() / m_scale) + ")");
+    }
+    if (Status st = findEquator(ctx, s); !st) {
+      return fail(s, st.message());
+    }
+    const double h = heightOf(tip);
+    s.telemetry["height_um"] = h;
+    s.telemetry["side_px_per_um"] = m_scale;
+    if (h < d + m_config.clear_um) {
+      // Among or below the spheres' tops the side view's tip may lock onto a ring, so the scale
+      // is measured again higher up (the move continues upward: no play).
+      if (m_relifted) {
+        return fail(s, "the tip does not come clear of the spheres in the side view (" +
+                           formatNumber(h) + " um above the glass after a lift)");
+      }
+      m_relifted = true;
+      m_station = 0;
+      moveZ(z + (d + m_config.clear_um - h) + m_config.step_um, s, ctx);
+      s.message = "z movement: lifting the tip clear of the spheres";
+      return s;
+    }
+    // One move down, from this clear measurement and the measured scale.
+    const double z_next = z - (h - target);
+    if (ctx.check_target) {
+      std::vector<double> t = *ctx.stages.latest(m_config.stage);
+      t[2] = z_next;
+      if (Status st = ctx.check_target(m_config.stage, t); !st) {
+        return fail(s, st.message());
+      }
+    }
+    m_tip_u = tip.x();
+    m_predicted_um = target;
+    ++m_moves;
+    m_station = 2;
+    moveZ(z_next, s, ctx);
+    s.message = "z movement: to " + formatNumber(target) + " um above the glass";
+    return s;
+  }
+  // The check at the contact height. Among the spheres' rings the side view's tip can lock onto
+  // a ring (once 70 um off): a reading that disagrees with the encoders' prediction by more than
+  // the tolerance is not believed, and nothing ever moves on it (a correction from one such
+  // reading was seen to send the probe into the glass).
+  const double h = heightOf(tip);
+  s.telemetry["height_um"] = h;
+  ContactHeightResult r = resultAt(z, tip.x());
+  r.verified = std::abs(h - m_predicted_um) <= tol;
+  if (r.verified) {
+    r.height_um = h;
+  } else {
+    r.note = "the side view's tip at the contact height (" + formatNumber(h) +
+             " um) disagrees with the encoders' " + formatNumber(m_predicted_um) +
+             " um: the height rests on the encoders and the measured scale";
+  }
+  m_result = r;
+  m_phase = Phase::Done;
+  s.state = State::Done;
+  s.message = "z movement: the tip " + formatNumber(r.height_um) + " um above the glass" +
+              (r.verified ? "" : " (" + r.note + ")");
+  return s;
+}
+
+ContactHeightSeek::Step ContactHeightSeek::step(const TaskContext& ctx) {
+  Step s;
+  if (m_phase == Phase::Done) {
+    s.state = m_result ? State::Done : State::Failed;
+    return s;
+  }
+  auto pos = ctx.stages.latest(m_config.stage);
+  if (!pos) {
+    return fail(s, "stage '" + m_config.stage + "' cannot be read");
+  }
+  if (m_phase == Phase::Start) {
+    if (Status st = checkContactHeightConfig(m_config); !st) {
+      return fail(s, st.message());
+    }
+    if (pos->size() < 3) {
+      return fail(s, "stage '" + m_config.stage + "' has no z axis");
+    }
+    m_t0 = ctx.now;
+    moveZ((*pos)[2] + m_config.take_up_um, s, ctx);
+    s.message = "z movement: taking up the play";
+    return s;
+  }
+  if (toSeconds(ctx.now - m_t0) > m_config.timeout_s) {
+    return fail(s, "not done within " + formatNumber(m_config.timeout_s) + " s");
+  }
+  if (m_phase == Phase::Moving) {
+    s.message = "z movement: moving";
+    const bool at = std::abs((*pos)[2] - m_target[2]) <= m_config.settle_um;
+    const bool still = m_last_pos && std::abs((*pos)[2] - (*m_last_pos)[2]) < 0.05;
+    m_last_pos = *pos;
+    if (at && still) {
+      m_phase = Phase::Measuring;
+      m_settled_t_s = toSeconds(ctx.now);
+      m_still_since = ctx.now;
+      m_acc = {};
+    }
+    return s;
+  }
+  // Measuring: fresh raw detections of the tip in frames exposed after the stage stood still.
+  s.message = "z movement: measuring the tip in the side view";
+  auto f = ctx.perception.features.find(m_config.feature);
+  if (f != ctx.perception.features.end() && f->second.valid &&
+      f->second.camera == m_config.camera && f->second.detected &&
+      f->second.frame_t_s > m_settled_t_s && f->second.frame_t_s > m_acc.last_frame_t) {
+    if (auto at = ctx.stages.positionAt(m_config.stage, fromSeconds(f->second.frame_t_s))) {
+      m_acc.tip_sum += Eigen::Vector2d(f->second.measured.u_px, f->second.measured.v_px);
+      m_acc.z_sum += (*at)[2];
+      m_acc.last_frame_t = f->second.frame_t_s;
+      ++m_acc.n;
+    }
+  }
+  if (m_acc.n >= m_config.frames) {
+    return measured(ctx, std::move(s));
+  }
+  // The first measurement also waits for the side view's pipeline to find the tip at all.
+  const double wait_s = m_station == 0 && !m_relifted ? std::max(5.0, m_config.find_timeout_s)
+                                                      : m_config.find_timeout_s;
+  if (toSeconds(ctx.now - m_still_since) > wait_s) {
+    if (m_station < 2) {
+      return fail(s, "the tip ('" + m_config.feature + "') is not found in camera '" +
+                         m_config.camera + "' (" + std::to_string(m_acc.n) + " of " +
+                         std::to_string(m_config.frames) + " frames): is it in the side view?");
+    }
+    // Among the spheres' rings the side view lost the tip: the move was computed from the clear
+    // measurement and the measured scale, so the encoders place it.
+    ContactHeightResult r = resultAt((*pos)[2], m_tip_u);
+    r.verified = false;
+    r.note =
+        "the side view lost the tip near the spheres: the height rests on the encoders and "
+        "the measured scale";
+    m_result = r;
+    m_phase = Phase::Done;
+    s.state = State::Done;
+    s.message = "z movement: " + r.note;
+  }
+  return s;
+}
+
+}  // namespace umanip
