@@ -10,10 +10,13 @@
 //  - the task's own record: pushes, repushes, path length, the time split.
 #include "app/experiments/PatternExperiment.h"
 
+#include <algorithm>
 #include <cmath>
 #include <map>
 #include <random>
 #include <set>
+
+#include <Eigen/LU>
 
 #include "app/experiments/ServoExperiments.h"
 #include "app/experiments/SimBench.h"
@@ -231,16 +234,24 @@ Expected<ExperimentOutcome> runPattern(ExperimentContext& ctx) {
   }
   SimBench& bn = *bench;
   sim::SimWorld& world = *bn.world;
-  if (auto j = bn.session->ensureJacobian("fine", "probe"); !j) {
-    return j.error().withContext("push-pattern: the session's Jacobian");
+  auto jac = bn.session->ensureJacobian("fine", "probe");
+  if (!jac) {
+    return jac.error().withContext("push-pattern: the session's Jacobian");
   }
+  // tolerance_px in um through the session's calibrated Jacobian (what the operator's window
+  // has), the tighter of the two.
+  const double px_per_um = std::sqrt(std::abs(jac->leftCols(2).determinant()));
+  const double tolerance_px = ctx.params.number("tolerance_px");
+  const double push_tolerance_um = tolerance_px > 0.0 && px_per_um > 0.0
+                                       ? std::min(tolerance_um, tolerance_px / px_per_um)
+                                       : tolerance_um;
   nlohmann::json targets = nlohmann::json::array();
   for (const PointPx& q : scene.targets_px) {
     targets.push_back({q.u_px, q.v_px});
   }
   nlohmann::json params = {{"targets", targets},
                            {"sphere_diameter_um", so.sphere_um},
-                           {"tolerance_um", tolerance_um},
+                           {"tolerance_um", push_tolerance_um},
                            {"planner", ctx.params.text("planner")},
                            {"probe_radius_um", simProbeRadius(ctx.config)},
                            {"push_v_um_s", ctx.params.number("push_v_um_s")},
@@ -397,10 +408,18 @@ void registerPatternExperiment(ExperimentRegistry& registry) {
        "",
        "assignment: minimum travel (ours) or closest sphere first (thesis)"},
       {"tolerance_um", ParamType::Number, 1.0, 0.2, 20.0, {}, "um", "each push done within this"},
+      {"tolerance_px",
+       ParamType::Number,
+       0.2,
+       0.0,
+       5.0,
+       {},
+       "px",
+       "and within this in the fine view (the session's Jacobian; 0: tolerance_um alone)"},
       {"force_limit_uN", ParamType::Number, 400.0, 1.0, 1500.0, {}, "uN", "stop above"},
       {"push_v_um_s",
        ParamType::Number,
-       60.0,
+       100.0,
        1.0,
        200.0,
        {},
@@ -408,7 +427,7 @@ void registerPatternExperiment(ExperimentRegistry& registry) {
        "pushing speed of the push that ends at a target"},
       {"long_push_v_um_s",
        ParamType::Number,
-       150.0,
+       400.0,
        1.0,
        600.0,
        {},
@@ -416,7 +435,7 @@ void registerPatternExperiment(ExperimentRegistry& registry) {
        "pushing speed of the others (round an obstacle, or stopping short of the target)"},
       {"travel_v_um_s",
        ParamType::Number,
-       400.0,
+       1000.0,
        10.0,
        1500.0,
        {},

@@ -580,7 +580,8 @@ TaskStep PatternTask::step(const TaskContext& ctx) {
       m_map[static_cast<std::size_t>(m_push_sphere)].xy_um = toStage(m_push->spherePx());
       m_push.reset();
       m_phase = Phase::Verify;
-      m_measure_after = ctx.now + fromSeconds(3.0 * ctx.period_s);
+      // The probe has stood still since the push's own measurement: the next frame will do.
+      m_measure_after = ctx.now;
       out.commands.clear();
       out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, zero});
     }

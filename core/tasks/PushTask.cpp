@@ -45,6 +45,7 @@ Expected<std::shared_ptr<PushTask>> PushTask::create(PushTaskConfig config) {
       {"push_v_um_s", config.push_v_um_s},
       {"long_push_v_um_s", config.long_push_v_um_s},
       {"gain_per_s", config.gain_per_s},
+      {"push_gain_per_s", config.push_gain_per_s},
       {"waypoint_tolerance_um", config.waypoint_tolerance_um},
       {"pass_tolerance_um", config.pass_tolerance_um},
       {"backoff_um", config.backoff_um},
@@ -55,7 +56,8 @@ Expected<std::shared_ptr<PushTask>> PushTask::create(PushTaskConfig config) {
   for (const auto& [name, v] :
        {std::pair<const char*, double>{"push_overrun_um", config.push_overrun_um},
         {"steer_gain", config.steer_gain},
-        {"final_leg_um", config.final_leg_um}}) {
+        {"final_leg_um", config.final_leg_um},
+        {"settle_s", config.settle_s}}) {
     if (!std::isfinite(v) || v < 0.0) {
       return makeError(ErrorCode::InvalidArgument, std::string("push task: ") + name + "=" +
                                                        fmt(v) + " must be finite and >= 0");
@@ -197,9 +199,9 @@ std::optional<PointPx> PushTask::fitNear(const TaskContext& ctx, const PointPx& 
   return PointPx{c->u_px + roi.x, c->v_px + roi.y};
 }
 
-double PushTask::approachSpeed(double d_um, double cap_um_s) const {
+double PushTask::approachSpeed(double d_um, double cap_um_s, double gain_per_s) const {
   const double d = std::max(d_um, 0.0);
-  return std::min({cap_um_s, std::sqrt(2.0 * m_config.brake_um_s2 * d), m_config.gain_per_s * d});
+  return std::min({cap_um_s, std::sqrt(2.0 * m_config.brake_um_s2 * d), gain_per_s * d});
 }
 
 bool PushTask::checkPushLine(const TaskContext& ctx, const Eigen::Vector3d& p, TaskStep& out) {
@@ -488,6 +490,27 @@ Eigen::Vector2d PushTask::playShift(const TaskContext& ctx) const {
   return Eigen::Vector2d((*off)[0], (*off)[1]) - *m_slide_offset0_um;
 }
 
+Eigen::Vector2d PushTask::playTakeUp(const TaskContext& ctx, const Eigen::Vector2d& e) const {
+  Eigen::Vector2d lead = Eigen::Vector2d::Zero();
+  auto fit = ctx.perception.features.find(m_config.feature);
+  if (!m_slide_offset0_um || fit == ctx.perception.features.end() ||
+      fit->second.play_um.size() < 2) {
+    return lead;
+  }
+  const auto off = slideOffsetNow(fit->second, ctx.stages, m_config.stage);
+  if (!off || off->size() < 2) {
+    return lead;
+  }
+  for (int i = 0; i < 2; ++i) {
+    // Moving along +e_i, the slide rides at -h of its motor once the play is taken up.
+    if (std::abs(e[i]) > m_config.waypoint_tolerance_um) {
+      const double h = 0.5 * fit->second.play_um[static_cast<std::size_t>(i)];
+      lead[i] = (*off)[static_cast<std::size_t>(i)] + std::copysign(h, e[i]);
+    }
+  }
+  return lead;
+}
+
 TaskStep PushTask::step(const TaskContext& ctx) {
   TaskStep out;
   const std::vector<double> zero(3, 0.0);
@@ -590,59 +613,6 @@ TaskStep PushTask::step(const TaskContext& ctx) {
                           "push target"});
   out.progress = std::clamp(1.0 - m_error_um / std::max(m_initial_error_um, 1e-9), 0.0, 1.0);
 
-  if (m_phase == Phase::Move || m_phase == Phase::Lift) {
-    const Eigen::Vector3d dir3(m_leg_dir.x(), m_leg_dir.y(), 0.0);
-    const auto reached = [&](const Waypoint& w) {
-      if (w.pushing) {
-        // A push ends when the probe has come as far along its line as its end (the lateral
-        // aim is the steering's, not a place to reach).
-        return (w.p_um - p).dot(dir3) <= kPushEndUm;
-      }
-      return (w.p_um - p).norm() <=
-             (w.pass ? m_config.pass_tolerance_um : m_config.waypoint_tolerance_um);
-    };
-    while (!m_waypoints.empty() && reached(m_waypoints.front())) {
-      m_waypoints.pop_front();
-    }
-    if (m_waypoints.empty()) {
-      if (m_phase == Phase::Lift) {
-        m_phase = Phase::Done;
-        out.progress = 1.0;
-        return stop(TaskPhase::Succeeded, "sphere within " + fmt(m_error_um) + " um of the target");
-      }
-      m_phase = Phase::Measure;
-      m_in_push = false;
-      // A frame exposed after the stage has come to rest (a few frame periods on).
-      m_measure_after = ctx.now + fromSeconds(3.0 * ctx.period_s);
-      out.message = "measuring the sphere";
-      out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, zero});
-      return out;
-    }
-    if (m_waypoints.front().pushing && seeing && checkPushLine(ctx, p, out)) {
-      out.message = "the sphere left the push line: backing off";
-    }
-    const Waypoint& w = m_waypoints.front();
-    const Eigen::Vector3d e = w.p_um - p;
-    Eigen::Vector3d v = Eigen::Vector3d::Zero();
-    if (w.pushing) {
-      // Along the push line at the push speed, braking to its end; across it (and in z) the
-      // probe is held on its aim.
-      const double a = e.dot(dir3);
-      v = approachSpeed(a, w.v_um_s) * dir3 + m_config.gain_per_s * (e - a * dir3);
-    } else if (e.norm() > 0.0) {
-      v = approachSpeed(e.norm(), w.v_um_s) * e.normalized();
-    }
-    v *= ctx.velocity_scale;
-    if (!out.message.empty()) {
-      // the line check's message stands
-    } else if (w.pushing) {
-      out.message = "pushing: " + m_last_plan;
-    } else {
-      out.message = m_phase == Phase::Lift ? "lifting the probe" : "approaching";
-    }
-    out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, {v.x(), v.y(), v.z()}});
-    return out;
-  }
   if (m_phase == Phase::Measure) {
     out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, zero});
     auto it = ctx.frames.find(m_config.camera);
@@ -650,7 +620,8 @@ TaskStep PushTask::step(const TaskContext& ctx) {
       out.message = "measuring the sphere: " + m_map->staleReason(ctx);
       return out;
     }
-    if (it == ctx.frames.end() || !it->second || it->second->timestamp < m_measure_after) {
+    if (it == ctx.frames.end() || !it->second ||
+        it->second->timestamp - fromSeconds(0.5e-6 * it->second->exposure_us) < m_measure_after) {
       out.message = "measuring the sphere";
       return out;
     }
@@ -694,18 +665,77 @@ TaskStep PushTask::step(const TaskContext& ctx) {
       m_phase = Phase::Lift;
       m_waypoints.push_back(
           {{p.x(), p.y(), m_z_push_um + m_config.lift_um}, m_config.travel_v_um_s, false});
-      out.message = "lifting the probe";
-      return out;
-    }
-    if (m_pushes >= m_config.max_pushes) {
+      out.commands.clear();  // on at once (with no lift, done this tick)
+    } else if (m_pushes >= m_config.max_pushes) {
       return stop(TaskPhase::Failed, "still " + fmt(m_error_um) + " um from the target after " +
                                          std::to_string(m_pushes) + " pushes");
+    } else {
+      if (Status s = queueNextLeg(p.head<2>()); !s) {
+        return stop(TaskPhase::Failed, s.message());
+      }
+      // On at once: this tick's command is the next leg's first.
+      m_phase = Phase::Move;
+      out.commands.clear();
     }
-    if (Status s = queueNextLeg(p.head<2>()); !s) {
-      return stop(TaskPhase::Failed, s.message());
+  }
+  if (m_phase == Phase::Move || m_phase == Phase::Lift) {
+    const Eigen::Vector3d dir3(m_leg_dir.x(), m_leg_dir.y(), 0.0);
+    const auto reached = [&](const Waypoint& w) {
+      if (w.pushing) {
+        // A push ends when the probe has come as far along its line as its end (the lateral
+        // aim is the steering's, not a place to reach).
+        return (w.p_um - p).dot(dir3) <= kPushEndUm;
+      }
+      return (w.p_um - p).norm() <=
+             (w.pass ? m_config.pass_tolerance_um : m_config.waypoint_tolerance_um);
+    };
+    while (!m_waypoints.empty() && reached(m_waypoints.front())) {
+      m_waypoints.pop_front();
     }
-    m_phase = Phase::Move;
-    out.message = m_last_plan;
+    if (m_waypoints.empty()) {
+      if (m_phase == Phase::Lift) {
+        m_phase = Phase::Done;
+        out.progress = 1.0;
+        return stop(TaskPhase::Succeeded, "sphere within " + fmt(m_error_um) + " um of the target");
+      }
+      m_phase = Phase::Measure;
+      m_in_push = false;
+      // A frame exposed after the stage has come to rest (a few frame periods on).
+      // A frame whose exposure began once the stage has settled (its servo lag).
+      m_measure_after = ctx.now + fromSeconds(m_config.settle_s);
+      out.message = "measuring the sphere";
+      out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, zero});
+      return out;
+    }
+    if (m_waypoints.front().pushing && seeing && checkPushLine(ctx, p, out)) {
+      out.message = "the sphere left the push line: backing off";
+    }
+    const Waypoint& w = m_waypoints.front();
+    const Eigen::Vector3d e = w.p_um - p;
+    Eigen::Vector3d v = Eigen::Vector3d::Zero();
+    if (w.pushing) {
+      // Along the push line at the push speed, braking to its end; across it (and in z) the
+      // probe is held on its aim.
+      const double a = e.dot(dir3);
+      v = approachSpeed(a, w.v_um_s, m_config.push_gain_per_s) * dir3 +
+          m_config.push_gain_per_s * (e - a * dir3);
+    } else if (e.norm() > 0.0) {
+      // The motors' way: the probe's, and the play still to take up along it (the probe stands
+      // while its motor crosses the play; on the probe's distance alone the law crept across it
+      // at the gain's speed, a few ticks at every reversal).
+      Eigen::Vector3d m = e;
+      m.head<2>() += playTakeUp(ctx, e.head<2>());
+      v = approachSpeed(m.norm(), w.v_um_s, m_config.gain_per_s) * m.normalized();
+    }
+    v *= ctx.velocity_scale;
+    if (!out.message.empty()) {
+      // the line check's message stands
+    } else if (w.pushing) {
+      out.message = "pushing: " + m_last_plan;
+    } else {
+      out.message = m_phase == Phase::Lift ? "lifting the probe" : "approaching";
+    }
+    out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, {v.x(), v.y(), v.z()}});
     return out;
   }
   return stop(TaskPhase::Succeeded, "");

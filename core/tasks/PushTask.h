@@ -58,13 +58,20 @@ struct PushTaskConfig {
   /// final_leg_um short): its end is measured again, so it may go faster (never slower than
   /// push_v_um_s).
   double long_push_v_um_s = 150.0;
-  /// Waypoint approach: v = min(cap, sqrt(2 brake d), gain d) at d from the waypoint. The gain's
-  /// part, kept under half a tick's period inverse, takes each tick a fraction of what is left; the
-  /// braking part keeps the cruise speed until the stage can still stop (the old gain of 4/s
-  /// braked from 100 um out at 400 um/s: a second at every corner).
-  double gain_per_s = 12.0;
-  double brake_um_s2 = 4000.0;
+  /// Waypoint approach: v = min(cap, sqrt(2 brake d), gain d) at d from the waypoint. The braking
+  /// part keeps the cruise speed until the stage can still stop (the stage brakes at 100 mm/s^2;
+  /// the 30 Hz tick is what limits); the gain's part takes each tick a fraction of what is left.
+  /// With the 5 ms servo lag and a 33 ms tick, d shrinks by 0.35 a tick at 25/s (it overshoots
+  /// by about 4 %, harmless off the spheres) and by 0.3 at 18/s without a noticeable overshoot:
+  /// a push uses push_gain_per_s (what it overshoots it pushes too far). The old gain of 12/s
+  /// took 0.55 a tick, about 0.4 s to every stop; 4/s braked from 100 um out at 400 um/s.
+  double gain_per_s = 25.0;
+  double push_gain_per_s = 18.0;  ///< the same law's gain along and across a push
+  double brake_um_s2 = 20000.0;
   double waypoint_tolerance_um = 0.3;
+  /// After the probe stops, the sphere is measured on a frame exposed from this much later (the
+  /// stage's servo lag, 5 ms, settled).
+  double settle_s = 0.015;
   /// Points the probe only passes (the corners of its path round the spheres, the back-off):
   /// reached within this, so it does not brake to a stop at each (well inside the planner's
   /// clearance).
@@ -82,8 +89,10 @@ struct PushTaskConfig {
   /// the line instead of off it. 0: the probe keeps to the planned line.
   double steer_gain = 0.0;
   /// A single straight push longer than twice this stops this far short of the target; the last
-  /// part is pushed from where the sphere is then seen. 0: none.
-  double final_leg_um = 30.0;
+  /// part is pushed from where the sphere is then seen. 0: none. The last push drifts sideways
+  /// with its length (an off-centre contact grows): 30 um left grid9's spheres 0.2-0.95 um off
+  /// at 2x (1 of 9 within 0.25 px), 15 um about half as far.
+  double final_leg_um = 15.0;
   double force_limit_uN = 400.0;  ///< |force| above this: stop and fail
   double tolerance_um = 1.0;      ///< done when the detected centre is this close to the target
   /// While pushing: the sphere's centre further than this from the push line abandons the push
@@ -157,7 +166,7 @@ class PushTask final : public Task {
   /// sphere needs them (push_overrun_um, steer_gain).
   bool checkPushLine(const TaskContext& ctx, const Eigen::Vector3d& p, TaskStep& out);
   /// The speed toward a point d um away, capped (gain_per_s, brake_um_s2).
-  double approachSpeed(double d_um, double cap_um_s) const;
+  double approachSpeed(double d_um, double cap_um_s, double gain_per_s) const;
   /// Plans from the sphere's and the probe's positions now and queues the first leg.
   Status queueNextLeg(const Eigen::Vector2d& probe_xy_um);
   /// With the stage still and a frame exposed since: the mapping, the sphere map and the first
@@ -168,6 +177,9 @@ class PushTask final : public Task {
   /// now sits from where it sat in its play at the anchor: the probe's x-y in the anchor's mapping
   /// is the encoders plus this. Zero without a play model.
   Eigen::Vector2d playShift(const TaskContext& ctx) const;
+  /// With a play model: what each motor must travel beyond the probe's error e (x-y) to take up
+  /// the play toward it (0 on an axis within the waypoint tolerance, or without a model).
+  Eigen::Vector2d playTakeUp(const TaskContext& ctx, const Eigen::Vector2d& e) const;
 
   PushTaskConfig m_config;
   std::optional<ImageStageMap> m_map;  ///< set at start, anchored once the stage stands still
