@@ -43,6 +43,7 @@ Expected<std::shared_ptr<PushTask>> PushTask::create(PushTaskConfig config) {
       {"sphere_diameter_um", config.sphere_diameter_um},
       {"travel_v_um_s", config.travel_v_um_s},
       {"push_v_um_s", config.push_v_um_s},
+      {"overrun_v_um_s", config.overrun_v_um_s},
       {"long_push_v_um_s", config.long_push_v_um_s},
       {"gain_per_s", config.gain_per_s},
       {"push_gain_per_s", config.push_gain_per_s},
@@ -237,6 +238,7 @@ bool PushTask::checkPushLine(const TaskContext& ctx, const Eigen::Vector3d& p, T
   if (m_config.line_tolerance_um > 0.0 && lateral > m_config.line_tolerance_um) {
     // Off the line: back off from here and measure; the next leg is planned from where it is.
     m_waypoints.clear();
+    m_push_beyond_um.reset();
     const Eigen::Vector2d back = backoffPoint(p.head<2>(), m_leg_dir, along);
     m_waypoints.push_back({{back.x(), back.y(), m_z_push_um}, m_config.travel_v_um_s, false, true});
     m_expected_um = xy;
@@ -327,7 +329,11 @@ Status PushTask::queueNextLeg(const Eigen::Vector2d& probe_xy_um) {
       std::min(m_config.push_overrun_um, (leg.sphere_to_um - leg.sphere_from_um).norm()) +
       m_extra_overrun_um;
   const Eigen::Vector2d far_end = leg.probe_end_um + overrun * leg.direction;
-  m_waypoints.push_back({{far_end.x(), far_end.y(), z}, push_v, true});
+  m_waypoints.push_back({{leg.probe_end_um.x(), leg.probe_end_um.y(), z}, push_v, true});
+  m_push_beyond_um.reset();
+  if (overrun > 0.0) {
+    m_push_beyond_um = Eigen::Vector3d(far_end.x(), far_end.y(), z);
+  }
   // Back off along the push line so the sphere is seen apart from the probe.
   const Eigen::Vector2d back =
       backoffPoint(leg.probe_end_um, leg.direction, (leg.probe_end_um - leg.approach_um).norm());
@@ -690,6 +696,14 @@ TaskStep PushTask::step(const TaskContext& ctx) {
              (w.pass ? m_config.pass_tolerance_um : m_config.waypoint_tolerance_um);
     };
     while (!m_waypoints.empty() && reached(m_waypoints.front())) {
+      Waypoint& w = m_waypoints.front();
+      if (w.pushing && !w.image_set && m_push_beyond_um) {
+        // At the planned end and the image has not set it: on into the overrun, slowly.
+        w.p_um = *m_push_beyond_um;
+        m_push_beyond_um.reset();
+        w.v_um_s = std::min(w.v_um_s, m_config.overrun_v_um_s);
+        continue;
+      }
       m_waypoints.pop_front();
     }
     if (m_waypoints.empty()) {

@@ -84,6 +84,12 @@ struct PushTaskConfig {
   /// sphere short of its target (or never touched it on a small corrective push); the probe may
   /// go this far past the planned end while the image says the sphere has not arrived.
   double push_overrun_um = 4.0;
+  /// Past the planned end (the overrun), slowly: the image has a few frames to see the sphere
+  /// move and set the end. Aimed at the far end from the start, a corrective push of 1-2 um (at
+  /// 100 um/s, a tick or two) ran past its end by the overrun before the image could stop it,
+  /// and the next one from the other side did the same (grid9 at 2x, 0.39 um tolerance: 12
+  /// pushes, never within it).
+  double overrun_v_um_s = 10.0;
   /// In contact, the probe's lateral aim is the sphere's measured offset from the push line times
   /// (1 + steer_gain): a probe off centre (its encoders' lateral error) turns the sphere back to
   /// the line instead of off it. 0: the probe keeps to the planned line.
@@ -198,6 +204,9 @@ class PushTask final : public Task {
   Eigen::Vector2d m_leg_from_um{0.0, 0.0};       ///< the current leg's push line
   Eigen::Vector2d m_leg_dir{1.0, 0.0};
   Eigen::Vector2d m_leg_to_um{0.0, 0.0};  ///< where the leg takes the sphere
+  /// The push's overrun (push_overrun_um): reached at its planned end with the image not yet
+  /// having set it, the push goes on toward this at overrun_v_um_s.
+  std::optional<Eigen::Vector3d> m_push_beyond_um;
   double m_leg_end_max = 0.0;       ///< the farthest probe end along the line (planned + overrun)
   bool m_leg_contact = false;       ///< the sphere was seen moving with the probe on this leg
   double m_extra_overrun_um = 0.0;  ///< after a push that did not touch the sphere
