@@ -8,6 +8,7 @@
 #include <filesystem>
 #include <fstream>
 #include <string>
+#include <utility>
 
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
@@ -49,6 +50,24 @@ TEST(PatternExperimentSlow, NineSphereGridIsMadeOnTheSeedsThatFailed) {
     ASSERT_EQ(r.code, 0) << r.err;
     SCOPED_TRACE(seed);
     expectPatternMade(r.json, 9);
+  }
+}
+
+// Issue 12's placement goal, 0.25 px of the fine camera: each push is done within tolerance_px
+// (0.2 px) as measured, and the truth differs from the measurement by the detector's centre error
+// (<= 0.04 px) and the Jacobian's scale error over a few um (negligible). At 2x, seed 8 pushed
+// its first sphere 12 times without getting within 0.39 um: each 1-2 um corrective push ran past
+// its end by its overrun before the image could stop it (now the overrun is taken only past the
+// planned end, slowly). Seed 10 at 1x was the slowest of the sweep.
+TEST(PatternExperimentSlow, NineSphereGridIsPlacedWithinAQuarterPixelAtBothZooms) {
+  for (const auto& [seed, zoom] : {std::pair<const char*, const char*>{"8", "zoom=2"},
+                                   std::pair<const char*, const char*>{"10", "zoom=1"}}) {
+    const auto r = testing::runCliCapture(
+        {"run", "push-pattern", "--seed", seed, "--set", "pattern=grid9", "--set", zoom});
+    ASSERT_EQ(r.code, 0) << r.err;
+    SCOPED_TRACE(std::string(seed) + " " + zoom);
+    expectPatternMade(r.json, 9);
+    EXPECT_LE(r.json["metrics"]["placement_error_max_px"].get<double>(), 0.25) << r.json.dump();
   }
 }
 
