@@ -107,6 +107,7 @@ umanip_add_gtest(test_sim_autofocus
 
 umanip_add_gtest(test_sim_vision
   SOURCES sim/vision/VisionSimTest.cpp sim/vision/ProbeSideSimTest.cpp
+          sim/vision/ProbeGripperSimTest.cpp
           sim/vision/SphereShippedPlantSimTest.cpp
   LIBS umanip_vision umanip_devices_sim LABELS sim)
 

@@ -9,7 +9,11 @@
 // rule (what counts as an isolated sphere) is spelled out at the matching code below. The top-view
 // tip is scored against the tip the camera sees (the silhouette's end, SimWorld::probeTipApex);
 // ground_truth.tip_vs_lower_edge_rmse_px gives the same detections against the lower face's tip
-// (probe_tip.u_px/v_px), which is up to 0.17 px away at 4x.
+// (probe_tip.u_px/v_px), which is up to 0.17 px away at 4x. The tip is placed at random, so its
+// end sometimes lies on a jaw of the gripper (about 1 frame in 100 at 1x): the end is hidden
+// then (the apex on the gripper's image), and the detector must refuse it
+// (ground_truth.tip_hidden_refused) or find it within the goal; a tip reported elsewhere counts in
+// tip_max_px as any other.
 #include <algorithm>
 #include <cmath>
 #include <numbers>
@@ -80,6 +84,8 @@ Expected<ExperimentOutcome> runDetect(ExperimentContext& ctx) {
   } excluded;
   nlohmann::json missed = nlohmann::json::array();
   int tip_failures = 0;
+  int tip_hidden = 0;          // frames whose visible apex lies on the gripper's image
+  int tip_hidden_refused = 0;  // of those, refused by the detector (not a failure)
   int side_failures = 0;
   int frames_done = 0;
   nlohmann::json truth_frames = nlohmann::json::array();
@@ -104,14 +110,26 @@ Expected<ExperimentOutcome> runDetect(ExperimentContext& ctx) {
     // a twin world of the same seed (clearDust cannot be undone). A speck against the tip's end
     // extends the probe's silhouette, and the detector then reports the speck's far end (once in
     // 100 frames at 2x: 28 px): contact is another case, as for the spheres.
+    // The gripper's image likewise: the twin's tools drawn with its probe out of the view (far
+    // back along the probe's azimuth), against no tools.
     cv::Mat dust_img;
+    cv::Mat gripper_img;
     {
       auto twin = SimWorld::create(simcfg, ctx.seed + static_cast<std::uint64_t>(f) * 7919U);
       if (!twin) {
         return twin.error().withContext("detect: sim config");
       }
+      const double az =
+          simcfg.value("/probe/azimuth_deg"_json_pointer, 200.0) * std::numbers::pi / 180.0;
+      const double out_um = std::hypot(ct.width, ct.height) * ct.um_per_px;
+      const bool probe_out = static_cast<bool>(
+          (*twin)->placeProbeTipUm({out_um * std::cos(az), out_um * std::sin(az), 5.0}));
+      const cv::Mat gripper_only = (*twin)->renderNow(cam, false);
       (*twin)->setToolsVisible(false);
       const cv::Mat with_dust = (*twin)->renderNow(cam, false);
+      if (probe_out) {
+        cv::absdiff(gripper_only, with_dust, gripper_img);
+      }
       (*twin)->clearDust();
       cv::absdiff(with_dust, (*twin)->renderNow(cam, false), dust_img);
     }
@@ -282,6 +300,20 @@ Expected<ExperimentOutcome> runDetect(ExperimentContext& ctx) {
                                   static_cast<int>(tv + jitter(rng)) - half, 2 * half, 2 * half) &
                          cv::Rect(0, 0, img.cols, img.rows);
     auto t_top = vision::detectProbeTipTop(img, pp, roi);
+    // The end is hidden when the visible apex lies on the gripper's image (its 2-DN outline
+    // reaches a few blur sigmas beyond the half level, where two outlines merge).
+    double gripper_px = 1e9;
+    if (!gripper_img.empty()) {
+      for (int y = roi.y; y < roi.y + roi.height; ++y) {
+        for (int x = roi.x; x < roi.x + roi.width; ++x) {
+          if (gripper_img.at<std::uint8_t>(y, x) > 2) {
+            gripper_px = std::min(gripper_px, std::hypot(x - tu, y - tv));
+          }
+        }
+      }
+    }
+    const bool hidden = gripper_px <= 1.0;
+    tip_hidden += hidden ? 1 : 0;
     nlohmann::json tip_found = nullptr;
     nlohmann::json side_found = nullptr;
     if (t_top) {
@@ -291,6 +323,8 @@ Expected<ExperimentOutcome> runDetect(ExperimentContext& ctx) {
       tip.add(std::hypot(t_top->u_px - tu, t_top->v_px - tv));
       tip_vs_edge.add(std::hypot(t_top->u_px - truth["probe_tip"]["u_px"].get<double>(),
                                  t_top->v_px - truth["probe_tip"]["v_px"].get<double>()));
+    } else if (hidden) {
+      ++tip_hidden_refused;
     } else {
       ++tip_failures;
     }
@@ -360,6 +394,9 @@ Expected<ExperimentOutcome> runDetect(ExperimentContext& ctx) {
                             {"spheres", ts.size()},
                             {"probe_tip", truth["probe_tip"]},
                             {"tip_detected", tip_found},
+                            {"tip_gripper_px", gripper_px < 1e9 ? nlohmann::json(gripper_px)
+                                                                : nlohmann::json(nullptr)},
+                            {"tip_hidden", hidden},
                             {"side_tip_detected", side_found},
                             {"M", ct.M}});
     ++frames_done;
@@ -438,6 +475,8 @@ Expected<ExperimentOutcome> runDetect(ExperimentContext& ctx) {
                       {"unscored_touching_dust", excluded.dust},
                       {"missed", missed},
                       {"tip_failures", tip_failures},
+                      {"tip_hidden", tip_hidden},
+                      {"tip_hidden_refused", tip_hidden_refused},
                       {"tip_vs_lower_edge_rmse_px", tip_vs_edge.rmse()},
                       {"side_tip_failures", side_failures},
                       {"track_samples", track.n},

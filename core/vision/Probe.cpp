@@ -117,11 +117,19 @@ bool fitLineRobust(std::vector<Eigen::Vector2d> q, Line2& line) {
   return line.n.allFinite() && std::isfinite(line.c);
 }
 
-/// The tip in (s, t) coordinates (s across the mid-line, t along the axis towards the tip).
+/// The tip in (s, t) coordinates (s across the mid-line, t along the axis towards the tip), and
+/// where the fitted end outline meets the body's two side edges (s = -hw and s = +hw; NaN where the
+/// fit does not say: the mid-line fallback, or a side closed by the side edge itself).
 struct EndFit {
   double s = 0.0;
   double t = 0.0;
+  std::array<double, 2> corner_t{std::nan(""), std::nan("")};
 };
+
+/// Where the line n . (s, t) = c meets s = s_side (NaN when the line runs along the axis).
+double tAtSide(const Line2& line, double s_side) {
+  return std::abs(line.n.y()) > 0.05 ? (line.c - line.n.x() * s_side) / line.n.y() : std::nan("");
+}
 
 /// Fits the end of the probe. `img` is the smoothed float image; `box` the ROI inside it; af/nf
 /// the axis and the normal; the mid-line is nf . p = c_mid; hw the half-width; t_mid the mid-line
@@ -132,7 +140,8 @@ struct EndFit {
 /// chisel end). Two lines meeting at a clear angle: their intersection (a pointed or chisel end);
 /// nearly parallel lines (a flat end): the crossing of their common line with the mid-line (the
 /// thesis's "first edge along the mid-line"). Falls back to the mid-line crossing when the fit is
-/// inconsistent.
+/// inconsistent. The corners (where the end's lines meet s = -hw and +hw) go to the caller, which
+/// checks that the end joins the body's side edges where they stop.
 EndFit fitEnd(const cv::Mat& img, const cv::Rect& box, const Eigen::Vector2d& af,
               const Eigen::Vector2d& nf, double c_mid, double hw, double t_mid, double dark,
               double bright, double smooth_sigma) {
@@ -283,6 +292,7 @@ EndFit fitEnd(const cv::Mat& img, const cv::Rect& box, const Eigen::Vector2d& af
         const double s_side = one.n.x() < 0.0 ? hw : -hw;
         out = {s_side, (one.c - one.n.x() * s_side) / one.n.y()};
       }
+      out.corner_t = {tAtSide(one, -hw), tAtSide(one, hw)};
       if (std::isfinite(out.t) && std::abs(out.t - t_mid) < 4.0 * hw + 2.0) {
         return out;
       }
@@ -330,11 +340,13 @@ EndFit fitEnd(const cv::Mat& img, const cv::Rect& box, const Eigen::Vector2d& af
       return fallback;
     }
     out = {0.0, all.c / all.n.y()};
+    out.corner_t = {tAtSide(all, -hw), tAtSide(all, hw)};
   } else {
     Eigen::Matrix2d A;
     A << ll.n.transpose(), lr.n.transpose();
     const Eigen::Vector2d x = A.partialPivLu().solve(Eigen::Vector2d(ll.c, lr.c));
     out = {x.x(), x.y()};
+    out.corner_t = {tAtSide(ll, -hw), tAtSide(lr, hw)};  // NaN for a side closed by its edge
   }
   if (!std::isfinite(out.s) || !std::isfinite(out.t) || std::abs(out.s) > hw + 1.0 ||
       std::hypot(out.s - apex0.x(), out.t - apex0.y()) > 2.0 * excl + 2.0) {
@@ -800,6 +812,49 @@ Expected<ProbeTip> detectProbeTipTop(const cv::Mat& image, const ProbeTopParams&
   const cv::Rect inner_box(off.x, off.y, roi.width, roi.height);
   const EndFit end = fitEnd(smf, inner_box, af, nf, c_mid, 0.5 * width, t_mid, probe_level, bg,
                             params.smoothing_sigma_px);
+  // The end must join the body: where its outline meets each side edge (the taper's corner) is
+  // where that side's straight edge stops, up to the blur that rounds the corner (1.2-2.4 px in the
+  // simulator at 1x-4x). A probe whose end lies on something dark and larger than itself (a jaw of
+  // the gripper) merges with it: the mid-line runs on through it, and the outline fitted there is
+  // the other object's, which meets the side edges tens of pixels beyond where they stop (14-44 px
+  // for the gripper at 1x, on both sides). The tip is hidden then: refused, not reported on the
+  // other object.
+  {
+    // Where each side's straight edge stops: its farthest edge point on the fitted line (within
+    // 1 px; the fit's own inliers can miss a stretch that an early, tilted iteration rejected).
+    std::array<double, 2> t_edge_end{-1e300, -1e300};
+    for (const auto& ep : pts) {
+      const auto k = static_cast<std::size_t>(ep.side);
+      if (std::abs(nf.dot(ep.p) - cf[k]) <= 1.0) {
+        t_edge_end[k] = std::max(t_edge_end[k], ep.p.dot(af));
+      }
+    }
+    // Twice the largest measured gap and more: 4 px for the optics' blur (defocus and field
+    // curvature widen it), 3 sigmas of the detector's own smoothing, and a fifth of the width
+    // for a probe whose corners are rounded (9.1 px for the simulator's probe at 1x).
+    const double tol = 4.0 + 3.0 * params.smoothing_sigma_px + 0.2 * width;
+    // Both sides: a jaw (or sphere) against one side edge near the end hides that side's corner
+    // while the end itself is in view (the other side's corner joins); the end is the other
+    // object's only when neither side's edge reaches it.
+    std::array<double, 2> gap{};
+    int joined = 0;
+    int defined = 0;
+    for (std::size_t k = 0; k < 2; ++k) {
+      gap[k] = end.corner_t[k] - t_edge_end[k];
+      if (std::isfinite(gap[k])) {
+        ++defined;
+        joined += gap[k] <= tol ? 1 : 0;
+      }
+    }
+    if (defined > 0 && joined == 0) {
+      return makeError(ErrorCode::NotSupported,
+                       std::string(who) + ": the end's outline meets the probe's side edges " +
+                           std::to_string(gap[0]) + " and " + std::to_string(gap[1]) +
+                           " px beyond where they stop (at most " + std::to_string(tol) +
+                           "): the end merges with something dark (a gripper jaw, a sphere), the "
+                           "tip is hidden");
+    }
+  }
   const double s_tip = end.s;
   const double t_tip = end.t;
   const Eigen::Vector2d tip = at(t_tip) + s_tip * nf;

@@ -12,7 +12,11 @@
 //    one line across the axis = a flat end (tip = its crossing with the mid-line, the thesis's
 //    rule), one slanted line = a chisel (tip = where it meets the side edge), two lines = a point
 //    (tip = their intersection; the simulator's end: a symmetric point whose one side is nearly
-//    horizontal in the image). The tip is the apex of the SILHOUETTE: for a probe of some
+//    horizontal in the image). The end must join the body: where its fitted outline meets each
+//    side edge is where that straight edge stops (up to the blur at the corner); an end that lies
+//    on something dark and larger (a gripper jaw) merges with it, the outline found is the other
+//    object's, and the tip is refused as hidden rather than put on the jaw's far edge (issue 17:
+//    8.8-30.5 px at 1x). The tip is the apex of the SILHOUETTE: for a probe of some
 //    thickness in a slightly tilted camera that is the tip of the face nearer the camera
 //    (simulator, zoom 4: 0.17 px from the lower face's tip).
 //  - Side view: template matching with the zero-mean normalized cross-correlation
@@ -54,7 +58,8 @@ struct ProbeTip {
 
 /// The probe tip in a top-view image, searched in `roi` (empty: the whole image). Errors: bad
 /// image or ROI, all-black/saturated, no pair of parallel edges of the known slope and an
-/// accepted width, or no tip (the edges run out of the ROI).
+/// accepted width, no tip (the edges run out of the ROI), or a hidden tip (NotSupported: the end
+/// merges with something dark, such as a gripper jaw).
 Expected<ProbeTip> detectProbeTipTop(const cv::Mat& image, const ProbeTopParams& params,
                                      const cv::Rect& roi = {});
 
