@@ -192,8 +192,10 @@ std::function<Status(sim::SimWorld&)> virtualScene(const std::string& camera,
 }
 
 /// correspondences.csv of the run folder: world x, y, z (um; the stage's encoders), image u, v
-/// (px), and whether the point was used in the fit, held out, or dropped as an outlier.
-Status writeCorrespondences(RunFolder* run, const nlohmann::json& corr) {
+/// (px), and whether the point was used in the fit, held out, or dropped as an outlier; a grid
+/// point whose feature was not found (`missed`: the tip hidden) has no image position (empty u, v).
+Status writeCorrespondences(RunFolder* run, const nlohmann::json& corr,
+                            const nlohmann::json& missed = nlohmann::json::array()) {
   if (!run) {
     return {};
   }
@@ -210,6 +212,11 @@ Status writeCorrespondences(RunFolder* run, const nlohmann::json& corr) {
       << formatNumber(c["image_px"][0].get<double>()) << ','
       << formatNumber(c["image_px"][1].get<double>()) << ',' << c["role"].get<std::string>()
       << '\n';
+  }
+  for (const auto& m : missed) {
+    f << formatNumber(m["world_um"][0].get<double>()) << ','
+      << formatNumber(m["world_um"][1].get<double>()) << ','
+      << formatNumber(m["world_um"][2].get<double>()) << ",,,missed\n";
   }
   f.flush();
   if (!f) {
@@ -285,7 +292,8 @@ Expected<ExperimentOutcome> runVirtual(ExperimentContext& ctx) {
   const calib::CalibrationResult& cal = *task->calibration();
   const nlohmann::json& res = state->result;
   if (Status s =
-          writeCorrespondences(ctx.run, res.value("correspondences", nlohmann::json::array()));
+          writeCorrespondences(ctx.run, res.value("correspondences", nlohmann::json::array()),
+                               res.value("missed", nlohmann::json::array()));
       !s) {
     return s;
   }
@@ -293,6 +301,7 @@ Expected<ExperimentOutcome> runVirtual(ExperimentContext& ctx) {
   out.metrics = compareWithTruth(cal, world.cameraTruth(camera), out.ground_truth);
   out.metrics["points"] = res.value("points", 0);
   out.metrics["dropped"] = res.value("dropped", 0);
+  out.metrics["missed"] = res.value("missed", nlohmann::json::array()).size();
   out.metrics["time_s"] = res.value("time_s", 0.0);
   out.metrics["heldout_task_rms_px"] = res.value("heldout_rms_px", nlohmann::json());
   if (cal.uncertainty) {

@@ -139,6 +139,7 @@ StationVisit::Step StationVisit::step(const TaskContext& ctx, const FeatureLocat
       if (!found) {
         s.state = State::Failed;
         s.message = m_plan.what + ": the feature was not found (" + found.error().message() + ")";
+        s.not_found = found.error().code() == ErrorCode::NotSupported;
         return s;
       }
       auto at = ctx.stages.positionAt(m_plan.stage, frame->timestamp);

@@ -53,6 +53,10 @@ class StationVisit {
     State state = State::Busy;
     std::vector<StageCommand> commands;
     std::string message;  ///< what it is doing, or why it failed
+    /// Failed because the feature was not found at the station (the locator's NotSupported: not
+    /// in the image, or hidden, e.g. the probe's end on a gripper jaw), the stage standing at the
+    /// target: the caller may go on to its next station.
+    bool not_found = false;
   };
   /// One tick. Done: measured() holds the mean (when the plan measures).
   Step step(const TaskContext& ctx, const FeatureLocator& locate);

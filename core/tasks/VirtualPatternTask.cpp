@@ -141,6 +141,7 @@ Expected<std::vector<PlannedTarget>> VirtualPatternTask::start(const TaskContext
   m_points.clear();
   m_heldout.clear();
   m_boot_points.clear();
+  m_missed.clear();
   m_dropped = 0;
   m_calibration.reset();
   m_result = nlohmann::json::object();
@@ -349,16 +350,35 @@ TaskStep VirtualPatternTask::step(const TaskContext& ctx) {
     plan.what = m_bootstrap  ? "bootstrap point " + std::to_string(m_next + 1)
                 : st.heldout ? "held-out point " + std::to_string(m_heldout.size() + 1) + " of " +
                                    std::to_string(n_heldout)
-                : st.measure ? "grid point " + std::to_string(m_points.size() + 1) + " of " +
-                                   std::to_string(m_stations.size() - 1 - n_heldout)
-                             : "the start position";
+                : st.measure
+                    ? "grid point " + std::to_string(m_points.size() + m_missed.size() + 1) +
+                          " of " + std::to_string(m_stations.size() - 1 - n_heldout)
+                    : "the start position";
     m_visit.emplace(std::move(plan));
   }
   StationVisit::Step v = m_visit->step(ctx, m_config.locate);
   s.commands = std::move(v.commands);
   s.message = v.message;
   if (v.state == StationVisit::State::Failed) {
-    return fail(s, v.message);
+    if (!(v.not_found && !m_bootstrap && st.measure && !st.heldout)) {
+      return fail(s, v.message);
+    }
+    // A grid point whose feature is not found (hidden): skipped, counted with the outliers.
+    const auto at = ctx.stages.latest(m_config.stage);
+    m_missed.emplace_back(worldOf(at ? *at : st.target_um), v.message);
+    if (m_missed.size() > maxLost()) {
+      std::string why = std::to_string(m_missed.size()) + " grid points not found (at most " +
+                        std::to_string(maxLost()) +
+                        " may be lost: " + m_config.outliers.describe() + ")";
+      for (const auto& [w, m] : m_missed) {
+        why += "; " + m;
+      }
+      return fail(s, why);
+    }
+    s.events.push_back({"grid_point_missed", v.message, {}});
+    m_visit.reset();
+    ++m_next;
+    return s;
   }
   if (v.state == StationVisit::State::Busy) {
     return s;
@@ -398,6 +418,12 @@ TaskStep VirtualPatternTask::finish(TaskStep s, double t_s) {
     kept.push_back(m_points[i]);
   }
   m_dropped = static_cast<int>(robust->outliers.size());
+  if (m_missed.size() + robust->outliers.size() > maxLost()) {
+    return fail(s, "calibration: " + std::to_string(m_missed.size() + robust->outliers.size()) +
+                       " grid points lost (" + std::to_string(m_missed.size()) + " not found, " +
+                       std::to_string(robust->outliers.size()) + " outliers; at most " +
+                       std::to_string(maxLost()) + ": " + m_config.outliers.describe() + ")");
+  }
   m_calibration = *cal;
   Eigen::Vector3d centre = Eigen::Vector3d::Zero();
   for (const auto& p : kept) {
@@ -426,6 +452,7 @@ TaskStep VirtualPatternTask::finish(TaskStep s, double t_s) {
       {"jacobian_px_per_um", jacobianToJson(m_jacobian)},
       {"points", m_points.size()},
       {"dropped", m_dropped},
+      {"missed", missedJson()},
       {"heldout_points", m_heldout.size()},
       {"heldout_rms_px", m_heldout.empty() ? nlohmann::json() : nlohmann::json(held.rms_px)},
       {"heldout_max_px", m_heldout.empty() ? nlohmann::json() : nlohmann::json(held.max_px)},
@@ -453,6 +480,20 @@ TaskStep VirtualPatternTask::finish(TaskStep s, double t_s) {
               ", reprojection " + formatNumber(std::round(cal->reprojection.mean_px * 1e3) / 1e3) +
               " px mean";
   return s;
+}
+
+std::size_t VirtualPatternTask::maxLost() const {
+  const auto n_grid = static_cast<double>(m_config.grid_u * m_config.grid_v) *
+                      static_cast<double>(m_config.layer_offsets_um.size());
+  return static_cast<std::size_t>(std::floor(m_config.outliers.max_fraction * n_grid));
+}
+
+nlohmann::json VirtualPatternTask::missedJson() const {
+  nlohmann::json out = nlohmann::json::array();
+  for (const auto& [w, why] : m_missed) {
+    out.push_back({{"world_um", {w.x(), w.y(), w.z()}}, {"why", why}});
+  }
+  return out;
 }
 
 nlohmann::json VirtualPatternTask::result() const {

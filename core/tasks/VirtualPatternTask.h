@@ -14,7 +14,11 @@
 // the rough Jacobian predicts it (the whole frame if it is not there), and average
 // frames_per_point measurements. Then calibrateWeakPerspective; points whose reprojection error
 // is far above the rest (a speck on the tip, a sphere in the way) are dropped and the model is
-// solved again until none is left (more than a fifth of them off fails the task). Layers (offsets
+// solved again until none is left (more than a fifth of them off fails the task). A grid point
+// whose feature the locator does not find (NotSupported: hidden, e.g. the probe's end on a gripper
+// jaw, issue 17) is skipped and counted with the outliers: the points lost, missed and dropped
+// together, may be at most the outlier rule's fraction of the grid (a fifth), or the task fails
+// naming each. A bootstrap or held-out point that is not found still fails it. Layers (offsets
 // along the stage's third axis) make the pattern non-coplanar, which observes the tilt's sign and
 // the Jacobian's column of that axis; with one layer that column is not observed and is set to zero
 // (the servo then leaves that axis alone). Engine thread only (a Task).
@@ -107,7 +111,8 @@ class VirtualPatternTask final : public Task {
   ///  "points", "dropped", "heldout_points", "heldout_rms_px" (null without), "outlier_rule",
   ///  "bootstrap_step_um", "zoom" (null without a drive), "camera", "stage", "time_s",
   ///  "correspondences": [{"world_um": [x, y, z], "image_px": [u, v], "predicted_px": [u, v],
-  ///  "role": "used" | "heldout" | "outlier"}, ...]}, or {"error": ...}.
+  ///  "role": "used" | "heldout" | "outlier"}, ...], "missed": [{"world_um": [x, y, z],
+  ///  "why": ...}, ...] (grid points not found, left out of the fit)}, or {"error": ...}.
   nlohmann::json result() const override;
   /// The calibration once the task succeeded.
   const std::optional<calib::CalibrationResult>& calibration() const { return m_calibration; }
@@ -143,6 +148,11 @@ class VirtualPatternTask final : public Task {
   std::vector<calib::Correspondence> m_points;  ///< grid points measured
   std::vector<calib::Correspondence> m_heldout;
   std::vector<calib::Correspondence> m_boot_points;
+  /// Grid points where the feature was not found: the encoders there and the locator's reason.
+  std::vector<std::pair<Eigen::Vector3d, std::string>> m_missed;
+  /// The grid points lost (missed + dropped) the outlier rule allows.
+  std::size_t maxLost() const;
+  nlohmann::json missedJson() const;
   int m_dropped = 0;
   int m_planned_points = 0;
   std::optional<calib::CalibrationResult> m_calibration;

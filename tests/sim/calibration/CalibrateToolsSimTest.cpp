@@ -78,14 +78,18 @@ void check(const Case& c) {
   std::string line;
   std::getline(csv, line);
   EXPECT_EQ(line, "x_um,y_um,z_um,u_px,v_px,role");
-  int used = 0, held = 0, outlier = 0;
+  int used = 0, held = 0, outlier = 0, missed = 0;
   while (std::getline(csv, line)) {
     const std::string role = line.substr(line.rfind(',') + 1);
     used += role == "used";
     held += role == "heldout";
     outlier += role == "outlier";
+    missed += role == "missed";
   }
-  EXPECT_EQ(used + outlier, 25) << name(c);
+  // A grid point whose tip is hidden (on a gripper jaw in the coarse view) is missed, not fitted.
+  EXPECT_EQ(used + outlier + missed, 25) << name(c);
+  EXPECT_EQ(missed, m["missed"].get<int>()) << name(c);
+  EXPECT_LE(outlier + missed, 5) << name(c);  // the outlier rule's fifth of the grid
   EXPECT_EQ(held, 4) << name(c);
   EXPECT_EQ(outlier, m["dropped"].get<int>()) << name(c);
   std::filesystem::remove_all(out);

@@ -14,6 +14,7 @@
 #include <cstdio>
 #include <numbers>
 #include <string>
+#include <vector>
 
 #include <Eigen/Dense>
 #include <gtest/gtest.h>
@@ -92,6 +93,25 @@ cv::Mat differs(const cv::Mat& a, const cv::Mat& b) {
   return d > 2;
 }
 
+/// 1 sigma of one edge point's position (px): the frame's noise (noisy minus clean, over the ROI's
+/// background) over the steepest gradient of the probe's edge in the clean frame.
+double edgeSigmaPx(const cv::Mat& img, const cv::Mat& clean, const cv::Rect& roi) {
+  cv::Mat diff;
+  cv::subtract(img(roi), clean(roi), diff, cv::noArray(), CV_32F);
+  cv::Mat bg_mask = clean(roi) > 0.9 * cv::mean(clean(roi))[0];
+  cv::Scalar mean_n, sd_n;
+  cv::meanStdDev(diff, mean_n, sd_n, bg_mask);
+  cv::Mat gx, gy, mag;
+  cv::Mat cf;
+  clean(roi).convertTo(cf, CV_32F);
+  cv::Sobel(cf, gx, CV_32F, 1, 0, 3, 0.125);
+  cv::Sobel(cf, gy, CV_32F, 0, 1, 3, 0.125);
+  cv::magnitude(gx, gy, mag);
+  double g_max = 0.0;
+  cv::minMaxLoc(mag, nullptr, &g_max);
+  return sd_n[0] / g_max;
+}
+
 Outcome detectAt(const Scene& s, double back_um = 0.0) {
   Outcome o;
   auto w_or = SimWorld::create(detectConfig(), s.world_seed);
@@ -133,22 +153,9 @@ Outcome detectAt(const Scene& s, double back_um = 0.0) {
   // The bound: the detector's error on the noise-free frame (its model's bias) plus 6 sigma of one
   // edge point's position, the frame's noise (noisy minus clean, over the ROI's background) over
   // the steepest gradient of the probe's edge in the clean frame.
-  cv::Mat diff;
-  cv::subtract(img(roi), clean(roi), diff, cv::noArray(), CV_32F);
-  cv::Mat bg_mask = clean(roi) > 0.9 * cv::mean(clean(roi))[0];
-  cv::Scalar mean_n, sd_n;
-  cv::meanStdDev(diff, mean_n, sd_n, bg_mask);
-  cv::Mat gx, gy, mag;
-  cv::Mat cf;
-  clean(roi).convertTo(cf, CV_32F);
-  cv::Sobel(cf, gx, CV_32F, 1, 0, 3, 0.125);
-  cv::Sobel(cf, gy, CV_32F, 0, 1, 3, 0.125);
-  cv::magnitude(gx, gy, mag);
-  double g_max = 0.0;
-  cv::minMaxLoc(mag, nullptr, &g_max);
   auto d0 = detectProbeTipTop(clean, p, roi);
   const double bias = d0 ? std::hypot(d0->u_px - apex->u_px, d0->v_px - apex->v_px) : 0.0;
-  o.bound_px = bias + 6.0 * sd_n[0] / g_max;
+  o.bound_px = bias + 6.0 * edgeSigmaPx(img, clean, roi);
   auto d = detectProbeTipTop(img, p, roi);
   if (d) {
     o.found = true;
@@ -204,6 +211,97 @@ TEST(ProbeOnTheGripper, AnEndInViewBesideTheJawIsFound) {
     ASSERT_TRUE(o.found) << s.what << ": " << o.why;
     EXPECT_LE(o.error_px, o.bound_px) << s.what;
   }
+}
+
+// A sphere beside or ahead of the probe's end is not a jaw: the end stays in view and must be found
+// (the virtual pattern's grid meets spheres; the refusal of ends that merge with something dark
+// must not catch them). The gripper is moved out of the view, one 40 um sphere is put at a gap of
+// 2 um (half a pixel at 1x: under the blur the two silhouettes touch) or 10 um from the tip, ahead
+// of it, diagonally ahead on either side and beside either side edge near the end.
+TEST(ProbeOnTheGripper, AnEndBesideASphereIsFound) {
+  auto w_or = SimWorld::create(detectConfig(), 71272);
+  ASSERT_TRUE(w_or) << w_or.error().toString();
+  SimWorld& w = **w_or;
+  std::vector<double> g = w.stageTruthUm("gripper");
+  ASSERT_GE(g.size(), 2U);
+  g[1] += 4000.0;
+  ASSERT_TRUE(w.placeStageUm("gripper", g));
+  const auto ct = w.cameraTruth("fine");
+  const auto centre = w.worldAtPixel("fine", 0.5 * ct.width, 0.5 * ct.height, 5.0);
+  ASSERT_TRUE(centre);
+  const Eigen::Vector3d tip(centre->x(), centre->y(), 5.0);
+  ASSERT_TRUE(w.placeProbeTipUm(tip));
+  const Eigen::Vector3d ahead = -probeBackXy();
+  const double r_um = 0.5 * kSphereUm;
+  int n = 0;
+  for (double gap_um : {2.0, 10.0}) {
+    for (double deg : {0.0, 45.0, -45.0, 100.0, -100.0}) {
+      const double a = deg * std::numbers::pi / 180.0;
+      const Eigen::Vector3d dir(std::cos(a) * ahead.x() - std::sin(a) * ahead.y(),
+                                std::sin(a) * ahead.x() + std::cos(a) * ahead.y(), 0.0);
+      // Beside a side edge (100 deg): the sphere's rim that far from the edge, its centre level
+      // with a point a radius back from the tip (not against the taper).
+      const Eigen::Vector3d c =
+          std::abs(deg) > 90.0
+              ? Eigen::Vector3d(tip - r_um * ahead + (20.0 + r_um + gap_um) * dir.normalized())
+              : Eigen::Vector3d(tip + (r_um + gap_um) * dir);
+      w.setSpheres({});
+      const cv::Mat no_sphere = w.renderNow("fine", false);
+      // Spheres are placed on the sample (its frame): the sample point the world's c lies on.
+      Eigen::Vector2d on_sample = c.head<2>();
+      for (int it = 0; it < 5; ++it) {
+        on_sample += c.head<2>() - w.sampleToWorldUm(on_sample);
+      }
+      w.setSpheres({{on_sample.x(), on_sample.y(), kSphereUm}});
+      // The detection as detectAt does it, on this world (the gripper's image is empty here).
+      const cv::Mat img = w.renderNow("fine", true);
+      const cv::Mat clean = w.renderNow("fine", false);
+      const auto apex = w.probeTipApex("fine");
+      ASSERT_TRUE(apex);
+      ProbeTopParams p;
+      p.axis_angle_rad = w.probeAxisImageAngle("fine").value_or(0.0);
+      const double width_px = 40.0 / ct.um_per_px;
+      p.min_width_px = 0.7 * width_px;
+      p.max_width_px = 1.3 * width_px;
+      const int half = static_cast<int>(std::max(60.0, 2.5 * width_px));
+      const cv::Rect roi = cv::Rect(static_cast<int>(apex->u_px) - half,
+                                    static_cast<int>(apex->v_px) - half, 2 * half, 2 * half) &
+                           cv::Rect(0, 0, img.cols, img.rows);
+      // The scene is what it should be: the sphere's image (where it changes the noise-free frame
+      // by more than 2 DN) comes within the gap and the blur of the visible apex.
+      const cv::Mat sphere_mask = differs(clean, no_sphere);
+      double sphere_px = 1e9;
+      for (int y = roi.y; y < roi.y + roi.height; ++y) {
+        for (int x = roi.x; x < roi.x + roi.width; ++x) {
+          if (sphere_mask.at<std::uint8_t>(y, x) != 0) {
+            sphere_px = std::min(sphere_px, std::hypot(x - apex->u_px, y - apex->v_px));
+          }
+        }
+      }
+      ASSERT_LT(sphere_px, 20.0 + gap_um / ct.um_per_px) << deg << " deg, " << gap_um << " um";
+      auto d = detectProbeTipTop(img, p, roi);
+      auto d0 = detectProbeTipTop(clean, p, roi);
+      std::printf(
+          "sphere at %.0f deg, gap %.0f um (%.1f px from the apex): noisy %s %.3f px, clean %s "
+          "%.3f px %s\n",
+          deg, gap_um, sphere_px, d ? "found" : "refused",
+          d ? std::hypot(d->u_px - apex->u_px, d->v_px - apex->v_px) : 0.0,
+          d0 ? "found" : "refused",
+          d0 ? std::hypot(d0->u_px - apex->u_px, d0->v_px - apex->v_px) : 0.0,
+          d ? "" : d.error().toString().c_str());
+      ASSERT_TRUE(d) << deg << " deg, " << gap_um << " um: " << d.error().toString();
+      // As accurate as without the sphere: the noise-free frame's error with no sphere (the
+      // model's bias at this tip) + 6 sigma of one edge point.
+      auto d_free = detectProbeTipTop(no_sphere, p, roi);
+      ASSERT_TRUE(d_free) << d_free.error().toString();
+      const double bound = std::hypot(d_free->u_px - apex->u_px, d_free->v_px - apex->v_px) +
+                           6.0 * edgeSigmaPx(img, clean, roi);
+      EXPECT_LE(std::hypot(d->u_px - apex->u_px, d->v_px - apex->v_px), bound)
+          << deg << " deg, " << gap_um << " um";
+      ++n;
+    }
+  }
+  EXPECT_EQ(n, 10);
 }
 
 }  // namespace
