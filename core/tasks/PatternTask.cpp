@@ -651,7 +651,11 @@ TaskStep PatternTask::step(const TaskContext& ctx) {
     return out;
   }
   if (m_phase == Phase::Anchor) {
-    const StillFeatureWait::Step w = m_still.step(ctx, t);
+    // Its timeout counts from when the anchor began (after the z movement and the exploration).
+    if (!m_anchor_t0_s) {
+      m_anchor_t0_s = t;
+    }
+    const StillFeatureWait::Step w = m_still.step(ctx, t - *m_anchor_t0_s);
     out.message = w.message;
     out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, zero});
     if (w.state == StillFeatureWait::State::Failed) {

@@ -138,6 +138,7 @@ class PatternTask final : public Task {
   std::vector<Eigen::Vector3d> m_way_back;
   std::vector<PointPx> m_explored_px;  ///< the spheres seen with the probe out of the view
   bool m_explored = false;
+  std::optional<double> m_anchor_t0_s;  ///< task time when the anchor began
   double m_explore_s = 0.0;
   std::optional<ImageStageMap> m_view;  ///< image <-> stage, following the engine's Jacobian
   Eigen::Vector2d m_home_xy_um{0.0, 0.0};

@@ -30,9 +30,13 @@ class PatternPanelTest : public ::testing::Test {
     so.spares = 0;
     so.zoom = 2.0;
     so.seed = 5;
+    so.start_lift_um = 60.0;  // where an operator leaves it: the z movement brings it down
     SimBenchOptions o;
     o.zoom = so.zoom;
-    o.only_tick_camera = true;  // the fine view is the one clicked; the others only cost time
+    // The fine view is the one clicked, the side view brings the tip to the spheres' height; the
+    // coarse one only costs time.
+    o.only_tick_camera = true;
+    o.also_streaming = {"side"};
     o.scene = [this, so](sim::SimWorld& w) { return setUpPatternScene(w, so, scene); };
     auto b = openSimBench(defaultWorkstationConfig(), 5, o);
     ASSERT_TRUE(b) << b.status().toString();
