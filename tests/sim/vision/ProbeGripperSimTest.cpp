@@ -14,6 +14,7 @@
 #include <cstdio>
 #include <numbers>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include <Eigen/Dense>
@@ -112,6 +113,23 @@ double edgeSigmaPx(const cv::Mat& img, const cv::Mat& clean, const cv::Rect& roi
   return sd_n[0] / g_max;
 }
 
+/// The detector's parameters for the default probe (40 um wide) in the fine view, and the search
+/// window round the true apex (2.5 probe widths, at least 60 px, either side).
+std::pair<ProbeTopParams, cv::Rect> tipSearch(const sim::SimWorld& w, const sim::ImagePoint& apex,
+                                              const cv::Mat& img) {
+  const auto ct = w.cameraTruth("fine");
+  ProbeTopParams p;
+  p.axis_angle_rad = w.probeAxisImageAngle("fine").value_or(0.0);
+  const double width_px = 40.0 / ct.um_per_px;  // the probe's default width
+  p.min_width_px = 0.7 * width_px;
+  p.max_width_px = 1.3 * width_px;
+  const int half = static_cast<int>(std::max(60.0, 2.5 * width_px));
+  const cv::Rect roi = cv::Rect(static_cast<int>(apex.u_px) - half,
+                                static_cast<int>(apex.v_px) - half, 2 * half, 2 * half) &
+                       cv::Rect(0, 0, img.cols, img.rows);
+  return {p, roi};
+}
+
 Outcome detectAt(const Scene& s, double back_um = 0.0) {
   Outcome o;
   auto w_or = SimWorld::create(detectConfig(), s.world_seed);
@@ -141,15 +159,7 @@ Outcome detectAt(const Scene& s, double back_um = 0.0) {
       }
     }
   }
-  ProbeTopParams p;
-  p.axis_angle_rad = w.probeAxisImageAngle("fine").value_or(0.0);
-  const double width_px = 40.0 / ct.um_per_px;  // the probe's default width
-  p.min_width_px = 0.7 * width_px;
-  p.max_width_px = 1.3 * width_px;
-  const int half = static_cast<int>(std::max(60.0, 2.5 * width_px));
-  const cv::Rect roi = cv::Rect(static_cast<int>(apex->u_px) - half,
-                                static_cast<int>(apex->v_px) - half, 2 * half, 2 * half) &
-                       cv::Rect(0, 0, img.cols, img.rows);
+  const auto [p, roi] = tipSearch(w, *apex, img);
   // The bound: the detector's error on the noise-free frame (its model's bias) plus 6 sigma of one
   // edge point's position, the frame's noise (noisy minus clean, over the ROI's background) over
   // the steepest gradient of the probe's edge in the clean frame.
@@ -258,15 +268,7 @@ TEST(ProbeOnTheGripper, AnEndBesideASphereIsFound) {
       const cv::Mat clean = w.renderNow("fine", false);
       const auto apex = w.probeTipApex("fine");
       ASSERT_TRUE(apex);
-      ProbeTopParams p;
-      p.axis_angle_rad = w.probeAxisImageAngle("fine").value_or(0.0);
-      const double width_px = 40.0 / ct.um_per_px;
-      p.min_width_px = 0.7 * width_px;
-      p.max_width_px = 1.3 * width_px;
-      const int half = static_cast<int>(std::max(60.0, 2.5 * width_px));
-      const cv::Rect roi = cv::Rect(static_cast<int>(apex->u_px) - half,
-                                    static_cast<int>(apex->v_px) - half, 2 * half, 2 * half) &
-                           cv::Rect(0, 0, img.cols, img.rows);
+      const auto [p, roi] = tipSearch(w, *apex, img);
       // The scene is what it should be: the sphere's image (where it changes the noise-free frame
       // by more than 2 DN) comes within the gap and the blur of the visible apex.
       const cv::Mat sphere_mask = differs(clean, no_sphere);
