@@ -103,7 +103,7 @@ TEST(PatternExperiment, ThreeSpheresOnALineArePlacedWithoutCollisions) {
   // budget: the scale from a 40 um step (the tip's detection, 0.3 px in 16 px: 2 % of a ~100 um
   // descent), the z axis's 2 um play on the way down, the equator's image height (0.5 px, 1.2 um)
   // and the side camera's roll across the tip's and the spheres' depths (0.6 deg over 300 um:
-  // 3 um). Seeds 1-6 measured -3.3 to +5.0 um.
+  // 3 um). This seed measured +2.9 um; line3 seeds 1-6 at 1x and 2x -7.7 to +3.3 um (README).
   ASSERT_TRUE(m.contains("contact_height_error_um")) << j.dump();
   EXPECT_LE(std::abs(m["contact_height_error_um"].get<double>()), 7.0) << j.dump();
   EXPECT_GT(m["time_height_s"].get<double>(), 0.0);
