@@ -251,24 +251,19 @@ Expected<ExperimentOutcome> runPattern(ExperimentContext& ctx) {
   }
   SimBench& bn = *bench;
   sim::SimWorld& world = *bn.world;
-  auto jac = bn.session->ensureJacobian("fine", "probe");
-  if (!jac) {
+  // The task anchors its mapping on the session's calibrated Jacobian (what the operator's window
+  // has); tolerance_px goes through it there.
+  if (auto jac = bn.session->ensureJacobian("fine", "probe"); !jac) {
     return jac.error().withContext("push-pattern: the session's Jacobian");
   }
-  // tolerance_px in um through the session's calibrated Jacobian (what the operator's window
-  // has), the tighter of the two.
-  const double px_per_um = std::sqrt(std::abs(jac->leftCols(2).determinant()));
-  const double tolerance_px = ctx.params.number("tolerance_px");
-  const double push_tolerance_um = tolerance_px > 0.0 && px_per_um > 0.0
-                                       ? std::min(tolerance_um, tolerance_px / px_per_um)
-                                       : tolerance_um;
   nlohmann::json targets = nlohmann::json::array();
   for (const PointPx& q : scene.targets_px) {
     targets.push_back({q.u_px, q.v_px});
   }
   nlohmann::json params = {{"targets", targets},
                            {"sphere_diameter_um", so.sphere_um},
-                           {"tolerance_um", push_tolerance_um},
+                           {"tolerance_um", tolerance_um},
+                           {"tolerance_px", ctx.params.number("tolerance_px")},
                            {"planner", ctx.params.text("planner")},
                            {"probe_radius_um", simProbeRadius(ctx.config)},
                            {"push_v_um_s", ctx.params.number("push_v_um_s")},

@@ -395,12 +395,13 @@ void Session::registerTasks() {
       [cam0, stage0, push_axis,
        has_side](const nlohmann::json& p) -> Expected<std::shared_ptr<Task>> {
         const std::string t = "pattern";
-        if (Status s = checkParamKeys(
-                p, t,
-                {"camera", "targets", "sphere_diameter_um", "tolerance_um", "hold_tolerance_um",
-                 "planner", "force_limit_uN", "push_v_um_s", "long_push_v_um_s", "travel_v_um_s",
-                 "probe_radius_um", "max_repushes", "line_tolerance_um", "go_home", "timeout_s",
-                 "z_from_side", "contact_height_um", "explore"});
+        if (Status s =
+                checkParamKeys(p, t,
+                               {"camera", "targets", "sphere_diameter_um", "tolerance_um",
+                                "tolerance_px", "hold_tolerance_um", "planner", "force_limit_uN",
+                                "push_v_um_s", "long_push_v_um_s", "travel_v_um_s",
+                                "probe_radius_um", "max_repushes", "line_tolerance_um", "go_home",
+                                "timeout_s", "z_from_side", "contact_height_um", "explore"});
             !s) {
           return s;
         }
@@ -425,12 +426,14 @@ void Session::registerTasks() {
         UMANIP_PARAM(planner, textParam(p, t, "planner", "ours"));
         UMANIP_PARAM(force, numberParam(p, t, "force_limit_uN", 400.0));
         // Faster than the single push's defaults: the push line is checked every frame, so a
-        // sphere that slips off at speed is caught (push-pattern: 0.9 um of lateral offset at
-        // most at 60 um/s, against the 4 um line tolerance).
-        UMANIP_PARAM(speed, numberParam(p, t, "push_v_um_s", 60.0));
+        // sphere that slips off at speed is caught. These are push-pattern's defaults, with which
+        // grid9 is placed within 0.23 px at 10.6-15.6 spheres a minute (README, Pushing).
+        UMANIP_PARAM(speed, numberParam(p, t, "push_v_um_s", 100.0));
         // A push that does not end at the target is measured again: faster.
-        UMANIP_PARAM(long_speed, numberParam(p, t, "long_push_v_um_s", 150.0));
-        UMANIP_PARAM(travel, numberParam(p, t, "travel_v_um_s", 400.0));
+        UMANIP_PARAM(long_speed, numberParam(p, t, "long_push_v_um_s", 400.0));
+        UMANIP_PARAM(travel, numberParam(p, t, "travel_v_um_s", 1000.0));
+        // The tighter of tolerance_um and this in the camera's image, as tight at every zoom.
+        UMANIP_PARAM(tol_px, numberParam(p, t, "tolerance_px", 0.2));
         UMANIP_PARAM(probe_r, numberParam(p, t, "probe_radius_um", 3.0));
         UMANIP_PARAM(repushes, numberParam(p, t, "max_repushes", 3.0));
         UMANIP_PARAM(line_tol, numberParam(p, t, "line_tolerance_um", 4.0));
@@ -447,6 +450,7 @@ void Session::registerTasks() {
         c.stage = stage0;
         c.sphere_diameter_um = diameter;
         c.tolerance_um = tol;
+        c.tolerance_px = tol_px;
         c.hold_tolerance_um = hold;
         c.method = *method;
         c.max_repushes = static_cast<int>(repushes);

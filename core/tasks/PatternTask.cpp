@@ -93,6 +93,11 @@ Expected<std::shared_ptr<PatternTask>> PatternTask::create(PatternTaskConfig con
                      "pattern task: hold_tolerance_um=" + fmt(config.hold_tolerance_um) +
                          " must be >= tolerance_um=" + fmt(config.tolerance_um));
   }
+  if (!std::isfinite(config.tolerance_px) || config.tolerance_px < 0.0) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "pattern task: tolerance_px=" + fmt(config.tolerance_px) +
+                         " must be finite and >= 0 (0: off)");
+  }
   if (config.max_repushes < 0 || !std::isfinite(config.lift_um) || config.lift_um < 0.0) {
     return makeError(ErrorCode::InvalidArgument,
                      "pattern task: max_repushes and lift_um must be >= 0");
@@ -173,9 +178,7 @@ Expected<std::vector<PlannedTarget>> PatternTask::start(const TaskContext& ctx) 
     // The tip comes straight down: no sphere the top view sees may lie under it.
     auto fr = ctx.frames.find(m_config.camera);
     if (fr != ctx.frames.end() && fr->second) {
-      vision::SphereDetectorParams dp = m_config.detector;
-      dp.expected_radius_px = 0.5 * m_config.sphere_diameter_um * m_view->pxPerUm();
-      if (auto found = vision::detectSpheres(fr->second->image, dp)) {
+      if (auto found = detectSpheresIn(fr->second->image)) {
         const Eigen::Vector2d tip(fit->second.position.u_px, fit->second.position.v_px);
         for (const vision::Sphere& sp : found->spheres) {
           const double d_um = (Eigen::Vector2d(sp.u_px, sp.v_px) - tip).norm() / m_view->pxPerUm();
@@ -197,13 +200,23 @@ Expected<std::vector<PlannedTarget>> PatternTask::start(const TaskContext& ctx) 
   return std::vector<PlannedTarget>{};
 }
 
+double PatternTask::radiusPx() const {
+  return 0.5 * m_config.sphere_diameter_um * m_view->pxPerUm();
+}
+
+Expected<vision::SphereDetections> PatternTask::detectSpheresIn(const cv::Mat& image) const {
+  vision::SphereDetectorParams dp = m_config.detector;
+  dp.expected_radius_px = radiusPx();
+  return vision::detectSpheres(image, dp);
+}
+
 Status PatternTask::measure(const TaskContext& ctx, const Eigen::Vector2d& probe_xy_um) {
   auto it = ctx.frames.find(m_config.camera);
   if (it == ctx.frames.end() || !it->second) {
     return makeError(ErrorCode::InvalidArgument,
                      "pattern task: no frame from '" + m_config.camera + "'");
   }
-  auto all = vision::detectSpheres(it->second->image, m_config.detector);
+  auto all = detectSpheresIn(it->second->image);
   if (!all) {
     return all.error().withContext("pattern task: detecting spheres");
   }
@@ -410,7 +423,7 @@ Status PatternTask::planNext(const TaskContext& ctx, const Eigen::Vector3d& p, T
 }
 
 void PatternTask::drawOverlays(TaskStep& out) const {
-  const double r_px = 0.5 * m_config.sphere_diameter_um * m_view->pxPerUm();
+  const double r_px = radiusPx();
   const std::vector<int> held = holders();
   for (std::size_t t = 0; t < m_config.targets_px.size(); ++t) {
     const bool ok = held[t] >= 0;
@@ -607,9 +620,7 @@ TaskStep PatternTask::step(const TaskContext& ctx) {
       out.commands.push_back({m_config.stage, StageCommand::Kind::Velocity, zero});
       auto it = ctx.frames.find(m_config.camera);
       if (it != ctx.frames.end() && it->second && it->second->timestamp >= m_measure_after) {
-        vision::SphereDetectorParams dp = m_config.detector;
-        dp.expected_radius_px = 0.5 * m_config.sphere_diameter_um * m_view->pxPerUm();
-        auto all = vision::detectSpheres(it->second->image, dp);
+        auto all = detectSpheresIn(it->second->image);
         if (!all) {
           return stop(TaskPhase::Failed, "exploring: detecting spheres: " + all.error().message());
         }
@@ -632,10 +643,8 @@ TaskStep PatternTask::step(const TaskContext& ctx) {
     return out;
   }
   if (m_phase != Phase::Anchor && m_view->follow(ctx)) {
-    m_config.detector.expected_radius_px = 0.5 * m_config.sphere_diameter_um * m_view->pxPerUm();
     if (m_workspace_from_view) {
-      m_config.push.planner.workspace_um =
-          m_view->viewBox(m_config.detector.expected_radius_px + 2.0);
+      m_config.push.planner.workspace_um = m_view->viewBox(radiusPx() + 2.0);
     }
     m_measure_after = std::max(m_measure_after, ctx.now);
   }
@@ -668,12 +677,14 @@ TaskStep PatternTask::step(const TaskContext& ctx) {
     m_view->anchor(ctx, {w.feature.position.u_px, w.feature.position.v_px},
                    {w.stage_um[0], w.stage_um[1], w.stage_um[2]}, m_z_push_um);
     m_home_xy_um = {w.stage_um[0], w.stage_um[1]};
-    m_config.detector.expected_radius_px = 0.5 * m_config.sphere_diameter_um * m_view->pxPerUm();
     m_workspace_from_view = !m_config.push.planner.workspace_um;
     if (m_workspace_from_view) {
       // The spheres' centres and the probe's points stay in view, each sphere whole.
-      m_config.push.planner.workspace_um =
-          m_view->viewBox(m_config.detector.expected_radius_px + 2.0);
+      m_config.push.planner.workspace_um = m_view->viewBox(radiusPx() + 2.0);
+    }
+    if (m_config.tolerance_px > 0.0) {
+      m_config.tolerance_um =
+          std::min(m_config.tolerance_um, m_config.tolerance_px / m_view->pxPerUm());
     }
     for (const PointPx& q : m_config.targets_px) {
       m_targets_um.push_back(toStage(q));
@@ -838,6 +849,7 @@ nlohmann::json PatternTask::result() const {
                       {"time_home_s", m_time.lift_s},
                       {"time_height_s", m_height_s},
                       {"time_explore_s", m_explore_s},
+                      {"tolerance_um", m_config.tolerance_um},
                       {"status", m_status}};
   if (m_height_result) {
     r["height"] = m_height_result->json();

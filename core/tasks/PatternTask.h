@@ -66,6 +66,9 @@ struct PatternTaskConfig {
   /// Each push (camera, stage, sphere, target, diameter, tolerance and lift are set per push).
   PushTaskConfig push;
   double tolerance_um = 1.0;  ///< a push ends when its sphere is this close to the target
+  /// And within this in the camera's image (through the anchored mapping; 0: tolerance_um
+  /// alone): the tighter of the two, so the same setting is as tight at every zoom.
+  double tolerance_px = 0.0;
   /// A target counts as held while a sphere is this close; a placed sphere moved farther is
   /// pushed back (>= tolerance_um).
   double hold_tolerance_um = 2.0;
@@ -109,6 +112,10 @@ class PatternTask final : public Task {
       : m_config(std::move(config)), m_still(m_config.stage, m_config.camera, m_config.feature) {}
   Eigen::Vector2d toStage(const PointPx& p) const;
   PointPx toImage(const Eigen::Vector2d& xy_um) const;
+  /// A sphere's radius in the image through the mapping now.
+  double radiusPx() const;
+  /// The spheres in image, the detector told the radius the mapping gives them now.
+  Expected<vision::SphereDetections> detectSpheresIn(const cv::Mat& image) const;
   /// Every sphere in the newest frame, matched to the map (new ones added). A mapped sphere not
   /// seen is kept while it lies where the probe (its tip at probe_xy_um, its body behind) may
   /// hide it; elsewhere, twice unseen, it is gone.

@@ -110,6 +110,12 @@ TEST(PatternExperiment, ThreeSpheresOnALineArePlacedWithoutCollisions) {
   // The exploration: with the probe out of the view every sphere was mapped (3 and 2 spares).
   EXPECT_GT(m["time_explore_s"].get<double>(), 0.0);
   EXPECT_GE(m["task"]["spheres_mapped"].get<int>(), 5) << j.dump();
+  // tolerance_px (0.2 px, the default) went through the task's own mapping: the push tolerance
+  // is 0.2 px in um, the tighter of the two at 2x, within the bootstrapped Jacobian's scale
+  // error (0.1 %) of the true scale.
+  const double um_per_px = j["ground_truth"]["um_per_px"].get<double>();
+  EXPECT_NEAR(m["task"]["tolerance_um"].get<double>(), 0.2 * um_per_px, 0.002 * um_per_px)
+      << j.dump();
 }
 
 // The next default plant (issue 11's harder stages: a 2 um backlash, lead-screw error, axis skew,
