@@ -384,11 +384,26 @@ Expected<ExperimentOutcome> runPattern(ExperimentContext& ctx) {
   if (auto q = world.probeTipApex("fine")) {
     tip_end = {q->u_px, q->v_px};
   }
-  out.ground_truth = {{"targets", per_target},
-                      {"um_per_px", scene.um_per_px},
-                      {"collision_log", watch.log},
-                      {"spheres_end", spheres_end},
-                      {"probe_tip_end_px", tip_end}};
+  // The side view's image px per um of world x, y and z at the tip (the camera's tilt and roll
+  // that the z movement measures by its steps).
+  nlohmann::json side_px_per_um = nullptr;
+  if (z_from_side) {
+    const Eigen::Vector3d tip = world.probeTipUm();
+    if (auto q0 = world.projectUnbounded("side", tip)) {
+      side_px_per_um = nlohmann::json::object();
+      const std::pair<const char*, Eigen::Vector3d> axes[] = {{"x", Eigen::Vector3d::UnitX()},
+                                                              {"y", Eigen::Vector3d::UnitY()},
+                                                              {"z", Eigen::Vector3d::UnitZ()}};
+      for (const auto& [name, e] : axes) {
+        if (auto q = world.projectUnbounded("side", tip + 100.0 * e)) {
+          side_px_per_um[name] = {(q->u_px - q0->u_px) / 100.0, (q->v_px - q0->v_px) / 100.0};
+        }
+      }
+    }
+  }
+  out.ground_truth = {{"targets", per_target},        {"side_px_per_um", side_px_per_um},
+                      {"um_per_px", scene.um_per_px}, {"collision_log", watch.log},
+                      {"spheres_end", spheres_end},   {"probe_tip_end_px", tip_end}};
   out.passed = state.phase == TaskPhase::Succeeded && placed == static_cast<int>(n) &&
                worst <= hold_um && watch.collisions == 0;
   return out;

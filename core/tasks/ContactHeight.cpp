@@ -52,9 +52,18 @@ Status checkContactHeightConfig(const ContactHeightConfig& c) {
 }
 
 nlohmann::json ContactHeightResult::json() const {
-  return {{"target_um", target_um}, {"height_um", height_um},       {"z_um", z_um},
-          {"px_per_um", px_per_um}, {"equator_v_px", equator_v_px}, {"spheres", spheres},
-          {"moves", moves},         {"verified", verified},         {"note", note}};
+  return {{"target_um", target_um},
+          {"height_um", height_um},
+          {"z_um", z_um},
+          {"px_per_um", px_per_um},
+          {"equator_v_px", equator_v_px},
+          {"spheres", spheres},
+          {"matched", matched},
+          {"side_px_per_um_x", {side_px_per_um_x.x(), side_px_per_um_x.y()}},
+          {"side_px_per_um_y", {side_px_per_um_y.x(), side_px_per_um_y.y()}},
+          {"moves", moves},
+          {"verified", verified},
+          {"note", note}};
 }
 
 ContactHeightSeek::Step ContactHeightSeek::fail(Step s, const std::string& why) {
@@ -148,6 +157,7 @@ Status ContactHeightSeek::findEquator(const TaskContext& ctx, Step& s) {
     m_eq_a = (sv - m_eq_b * su) / n;
   }
   m_spheres = static_cast<int>(c.size());
+  m_side_spheres = c;
   return {};
 }
 
@@ -159,6 +169,9 @@ ContactHeightResult ContactHeightSeek::resultAt(double z_um, double u_px) const 
   r.px_per_um = m_scale;
   r.equator_v_px = m_eq_a + m_eq_b * u_px;
   r.spheres = m_spheres;
+  r.matched = m_matched;
+  r.side_px_per_um_x = m_dir_x;
+  r.side_px_per_um_y = m_dir_y;
   r.moves = m_moves;
   return r;
 }
@@ -171,12 +184,105 @@ double ContactHeightSeek::toleranceUm() const {
   return m_config.tolerance_um > 0.0 ? m_config.tolerance_um : 0.1 * m_config.sphere_diameter_um;
 }
 
+double ContactHeightSeek::heightFromRef(const Eigen::Vector2d& tip) const {
+  return m_h_ref + (tip - m_tip_ref).dot(m_dir) / (m_scale * m_scale);
+}
+
+bool ContactHeightSeek::allowed(const Eigen::Vector3d& xyz, const TaskContext& ctx) const {
+  if (!ctx.check_target) {
+    return true;
+  }
+  std::vector<double> t = *ctx.stages.latest(m_config.stage);
+  for (int k = 0; k < 3; ++k) {
+    t[static_cast<std::size_t>(k)] = xyz(k);
+  }
+  return static_cast<bool>(ctx.check_target(m_config.stage, t));
+}
+
+void ContactHeightSeek::moveTo(const Eigen::Vector3d& xyz, Step& s, const TaskContext& ctx) {
+  m_target = *ctx.stages.latest(m_config.stage);
+  for (int k = 0; k < 3; ++k) {
+    m_target[static_cast<std::size_t>(k)] = xyz(k);
+  }
+  m_phase = Phase::Moving;
+  m_last_pos.reset();
+  s.commands.push_back({m_config.stage, StageCommand::Kind::MoveAbsolute, m_target});
+}
+
+std::optional<double> ContactHeightSeek::heightFromDepths(Step& s) {
+  const double r_px = 0.5 * m_config.sphere_diameter_um * m_scale;
+  const double r_um = 0.5 * m_config.sphere_diameter_um;
+  // The equator below the tip at station 1, as a first guess of each sphere's z offset (its
+  // column moves little with it).
+  const double dz_guess = r_um - m_h1;
+  std::vector<double> heights;
+  for (const Eigen::Vector2d& q : m_side_spheres) {
+    // The top view's spheres by their predicted column; unambiguous only (two at one column
+    // and different depths overlap in the side view).
+    double best = 1e300, second = 1e300;
+    std::size_t bk = 0;
+    for (std::size_t k = 0; k < m_config.spheres_xy_um.size(); ++k) {
+      const Eigen::Vector2d& o = m_config.spheres_xy_um[k];
+      const double u =
+          m_tip1.x() + m_dir_x.x() * o.x() + m_dir_y.x() * o.y() + m_dir.x() * dz_guess;
+      const double du = std::abs(u - q.x());
+      if (du < best) {
+        second = best;
+        best = du;
+        bk = k;
+      } else if (du < second) {
+        second = du;
+      }
+    }
+    if (!(best <= 0.5 * r_px) || second <= r_px) {
+      continue;
+    }
+    const Eigen::Vector2d& o = m_config.spheres_xy_um[bk];
+    const double dz = (q.y() - m_tip1.y() - m_dir_x.y() * o.x() - m_dir_y.y() * o.y()) / m_dir.y();
+    heights.push_back(r_um - dz);
+    s.overlays.push_back({Overlay::Shape::Circle,
+                          m_config.camera,
+                          {{q.x(), q.y()}},
+                          r_px + 2.0,
+                          1.0,
+                          Rgba{60, 220, 60, 255},
+                          "equator sphere, depth from the top view"});
+  }
+  m_matched = static_cast<int>(heights.size());
+  if (heights.empty()) {
+    return std::nullopt;
+  }
+  std::nth_element(heights.begin(), heights.begin() + static_cast<long>(heights.size() / 2),
+                   heights.end());
+  return heights[heights.size() / 2];
+}
+
+ContactHeightSeek::Step ContactHeightSeek::descend(const TaskContext& ctx, Step s, double z_ref) {
+  const double target = targetUm();
+  const double z_next = z_ref - (m_h_ref - target);
+  if (ctx.check_target) {
+    std::vector<double> t = *ctx.stages.latest(m_config.stage);
+    t[2] = z_next;
+    if (Status st = ctx.check_target(m_config.stage, t); !st) {
+      return fail(s, st.message());
+    }
+  }
+  m_tip_u = m_tip_ref.x();
+  m_predicted_um = target;
+  ++m_moves;
+  m_station = 2;
+  moveZ(z_next, s, ctx);
+  s.message = "z movement: to " + formatNumber(target) + " um above the glass";
+  return s;
+}
+
 ContactHeightSeek::Step ContactHeightSeek::measured(const TaskContext& ctx, Step s) {
   const Eigen::Vector2d tip = m_acc.tip_sum / m_acc.n;
-  const double z = m_acc.z_sum / m_acc.n;
-  const double target = targetUm();
+  const Eigen::Vector3d xyz = m_acc.xyz_sum / m_acc.n;
+  const double z = xyz.z();
   const double tol = toleranceUm();
   const double d = m_config.sphere_diameter_um;
+  const bool lateral = !m_config.spheres_xy_um.empty() && m_config.lateral_step_um > 0.0;
   if (m_station == 0) {
     m_tip0 = tip;
     m_z0 = z;
@@ -205,7 +311,9 @@ ContactHeightSeek::Step ContactHeightSeek::measured(const TaskContext& ctx, Step
     const double h = heightOf(tip);
     s.telemetry["height_um"] = h;
     s.telemetry["side_px_per_um"] = m_scale;
-    if (h < d + m_config.clear_um) {
+    // The lateral steps pass over the spheres: higher above their tops.
+    const double clear = m_config.clear_um + (lateral ? m_config.lateral_clear_um : 0.0);
+    if (h < d + clear) {
       // Among or below the spheres' tops the side view's tip may lock onto a ring, so the scale
       // is measured again higher up (the move continues upward: no play).
       if (m_relifted) {
@@ -214,32 +322,66 @@ ContactHeightSeek::Step ContactHeightSeek::measured(const TaskContext& ctx, Step
       }
       m_relifted = true;
       m_station = 0;
-      moveZ(z + (d + m_config.clear_um - h) + m_config.step_um, s, ctx);
+      moveZ(z + (d + clear - h) + m_config.step_um, s, ctx);
       s.message = "z movement: lifting the tip clear of the spheres";
       return s;
     }
-    // One move down, from this clear measurement and the measured scale.
-    const double z_next = z - (h - target);
-    if (ctx.check_target) {
-      std::vector<double> t = *ctx.stages.latest(m_config.stage);
-      t[2] = z_next;
-      if (Status st = ctx.check_target(m_config.stage, t); !st) {
-        return fail(s, st.message());
+    m_tip_ref = tip;
+    m_h_ref = h;
+    if (lateral) {
+      m_xyz1 = xyz;
+      m_tip1 = tip;
+      m_h1 = h;
+      const double l = m_config.lateral_step_um;
+      m_step_x = allowed(xyz + Eigen::Vector3d(l, 0.0, 0.0), ctx)    ? l
+                 : allowed(xyz + Eigen::Vector3d(-l, 0.0, 0.0), ctx) ? -l
+                                                                     : 0.0;
+      if (m_step_x != 0.0) {
+        m_station = 3;
+        moveTo(xyz + Eigen::Vector3d(m_step_x, 0.0, 0.0), s, ctx);
+        s.message = "z movement: the side view's response to x (a step along x)";
+        return s;
       }
+      s.message = "z movement: no room for the lateral steps; the equator line alone";
     }
-    m_tip_u = tip.x();
-    m_predicted_um = target;
-    ++m_moves;
-    m_station = 2;
-    moveZ(z_next, s, ctx);
-    s.message = "z movement: to " + formatNumber(target) + " um above the glass";
+    return descend(ctx, std::move(s), z);
+  }
+  if (m_station == 3) {
+    m_dir_x = (tip - m_tip1) / (xyz.x() - m_xyz1.x());
+    m_xyz3 = xyz;
+    m_tip3 = tip;
+    const double l = m_config.lateral_step_um;
+    m_step_y = allowed(xyz + Eigen::Vector3d(0.0, l, 0.0), ctx)    ? l
+               : allowed(xyz + Eigen::Vector3d(0.0, -l, 0.0), ctx) ? -l
+                                                                   : 0.0;
+    if (m_step_y == 0.0) {
+      m_station = 5;
+      moveTo(m_xyz1, s, ctx);
+      s.message = "z movement: no room for the step along y; back";
+      return s;
+    }
+    m_station = 4;
+    moveTo(xyz + Eigen::Vector3d(0.0, m_step_y, 0.0), s, ctx);
+    s.message = "z movement: the side view's response to y (a step along y)";
+    return s;
+  }
+  if (m_station == 4) {
+    m_dir_y = (tip - m_tip3) / (xyz.y() - m_xyz3.y());
+    s.telemetry["side_v_px_per_um_x"] = m_dir_x.y();
+    s.telemetry["side_v_px_per_um_y"] = m_dir_y.y();
+    if (auto h = heightFromDepths(s)) {
+      m_h_ref = *h;
+    }
+    m_station = 5;
+    moveTo(m_xyz1, s, ctx);
+    s.message = "z movement: back over the start";
     return s;
   }
   // The check at the contact height. Among the spheres' rings the side view's tip can lock onto
   // a ring (once 70 um off): a reading that disagrees with the encoders' prediction by more than
   // the tolerance is not believed, and nothing ever moves on it (a correction from one such
   // reading was seen to send the probe into the glass).
-  const double h = heightOf(tip);
+  const double h = heightFromRef(tip);
   s.telemetry["height_um"] = h;
   ContactHeightResult r = resultAt(z, tip.x());
   r.verified = std::abs(h - m_predicted_um) <= tol;
@@ -285,9 +427,17 @@ ContactHeightSeek::Step ContactHeightSeek::step(const TaskContext& ctx) {
   }
   if (m_phase == Phase::Moving) {
     s.message = "z movement: moving";
-    const bool at = std::abs((*pos)[2] - m_target[2]) <= m_config.settle_um;
-    const bool still = m_last_pos && std::abs((*pos)[2] - (*m_last_pos)[2]) < 0.05;
+    bool at = true;
+    bool still = m_last_pos.has_value();
+    for (std::size_t k = 0; k < 3; ++k) {
+      at = at && std::abs((*pos)[k] - m_target[k]) <= m_config.settle_um;
+      still = still && std::abs((*pos)[k] - (*m_last_pos)[k]) < 0.05;
+    }
     m_last_pos = *pos;
+    if (at && still && m_station == 5) {
+      // Back over the start: the reference is station 1's, at the same x-y and z.
+      return descend(ctx, std::move(s), m_xyz1.z());
+    }
     if (at && still) {
       m_phase = Phase::Measuring;
       m_settled_t_s = toSeconds(ctx.now);
@@ -304,7 +454,7 @@ ContactHeightSeek::Step ContactHeightSeek::step(const TaskContext& ctx) {
       f->second.frame_t_s > m_settled_t_s && f->second.frame_t_s > m_acc.last_frame_t) {
     if (auto at = ctx.stages.positionAt(m_config.stage, fromSeconds(f->second.frame_t_s))) {
       m_acc.tip_sum += Eigen::Vector2d(f->second.measured.u_px, f->second.measured.v_px);
-      m_acc.z_sum += (*at)[2];
+      m_acc.xyz_sum += Eigen::Vector3d((*at)[0], (*at)[1], (*at)[2]);
       m_acc.last_frame_t = f->second.frame_t_s;
       ++m_acc.n;
     }
@@ -316,6 +466,16 @@ ContactHeightSeek::Step ContactHeightSeek::step(const TaskContext& ctx) {
   const double wait_s = m_station == 0 && !m_relifted ? std::max(5.0, m_config.find_timeout_s)
                                                       : m_config.find_timeout_s;
   if (toSeconds(ctx.now - m_still_since) > wait_s) {
+    if (m_station == 3 || m_station == 4) {
+      // Lost on a lateral step: back, and the equator line of step 2 alone.
+      m_h_ref = m_h1;
+      m_tip_ref = m_tip1;
+      m_matched = 0;
+      m_station = 5;
+      moveTo(m_xyz1, s, ctx);
+      s.message = "z movement: the tip lost on a lateral step; the equator line alone";
+      return s;
+    }
     if (m_station < 2) {
       return fail(s, "the tip ('" + m_config.feature + "') is not found in camera '" +
                          m_config.camera + "' (" + std::to_string(m_acc.n) + " of " +

@@ -180,7 +180,10 @@ Expected<std::vector<PlannedTarget>> PatternTask::start(const TaskContext& ctx) 
     if (fr != ctx.frames.end() && fr->second) {
       if (auto found = detectSpheresIn(fr->second->image)) {
         const Eigen::Vector2d tip(fit->second.position.u_px, fit->second.position.v_px);
+        const Eigen::Matrix2d um_per_px = m_view->xyBlock().inverse();
         for (const vision::Sphere& sp : found->spheres) {
+          // Where the side view must look for each sphere, and at what depth (its tilt).
+          hc.spheres_xy_um.push_back(um_per_px * (Eigen::Vector2d(sp.u_px, sp.v_px) - tip));
           const double d_um = (Eigen::Vector2d(sp.u_px, sp.v_px) - tip).norm() / m_view->pxPerUm();
           if (d_um < 0.5 * m_config.sphere_diameter_um + m_config.push.planner.probe_radius_um) {
             return makeError(ErrorCode::InvalidArgument,

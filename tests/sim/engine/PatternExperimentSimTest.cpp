@@ -99,13 +99,22 @@ TEST(PatternExperiment, ThreeSpheresOnALineArePlacedWithoutCollisions) {
   EXPECT_TRUE(j["passed"].get<bool>()) << j.dump();
   expectPatternMade(j, 3);
   // The z movement (the probe starts 20-80 um above the spheres): the side view put the tip at
-  // the spheres' equator within the task's tolerance, a tenth of the diameter (7 um). Its error
-  // budget: the scale from a 40 um step (the tip's detection, 0.3 px in 16 px: 2 % of a ~100 um
-  // descent), the z axis's 2 um play on the way down, the equator's image height (0.5 px, 1.2 um)
-  // and the side camera's roll across the tip's and the spheres' depths (0.6 deg over 300 um:
-  // 3 um). This seed measured +2.9 um; line3 seeds 1-6 at 1x and 2x -7.7 to +3.3 um (README).
+  // the spheres' equator. Its error budget: the scale from a 40 um step (the tip's detection,
+  // 0.3 px in 16 px: 2 % of a 65-125 um descent, 2.5 um), the equator's image height (0.5 px,
+  // 1.2 um), and what is left of each sphere's depth once the steps along x and y have measured
+  // the side camera's tilt (below). Before those steps the tilt alone put a sphere 700 um deeper
+  // than the tip 7 um off, and line3 at 1x and 2x erred by -7.7 to +3.3 um; with them -3.3 to
+  // +1.0 um (README).
   ASSERT_TRUE(m.contains("contact_height_error_um")) << j.dump();
-  EXPECT_LE(std::abs(m["contact_height_error_um"].get<double>()), 7.0) << j.dump();
+  EXPECT_LE(std::abs(m["contact_height_error_um"].get<double>()), 4.5) << j.dump();
+  // The side view's response to y (the depth): the camera's tilt, against the simulator's
+  // projection. The tip's detection (0.15 px over 3 frames, twice over a 200 um step) bounds the
+  // error to about 0.0015 px/um; the response itself is 0.004 px/um on the shipped plant.
+  const auto& height = m["task"]["height"];
+  EXPECT_GE(height["matched"].get<int>(), 1) << height.dump();
+  const auto& truth_y = j["ground_truth"]["side_px_per_um"]["y"];
+  EXPECT_NEAR(height["side_px_per_um_y"][1].get<double>(), truth_y[1].get<double>(), 0.0015)
+      << height.dump() << " truth " << truth_y.dump();
   EXPECT_GT(m["time_height_s"].get<double>(), 0.0);
   // The exploration: with the probe out of the view every sphere was mapped (3 and 2 spares).
   EXPECT_GT(m["time_explore_s"].get<double>(), 0.0);
