@@ -155,6 +155,39 @@ Status setUpPatternScene(sim::SimWorld& w, const PatternSceneOptions& o, Pattern
                          std::to_string(want) + " spheres round the pattern at zoom " +
                          formatNumber(o.zoom));
   }
+  if (o.outside > 0) {
+    const sim::CameraTruth coarse = w.cameraTruth("coarse");
+    const auto inCoarse = [&](const Eigen::Vector2d& p) {
+      auto q = w.projectUnbounded("coarse", {p.x(), p.y(), scene.z_c_um});
+      const double m = 2.0 * d / coarse.um_per_px;
+      return q && q->u_px >= m && q->v_px >= m && q->u_px <= coarse.width - 1 - m &&
+             q->v_px <= coarse.height - 1 - m;
+    };
+    // The coarse view's spheres seen from the fine view's centre: uniform in the coarse view's
+    // extent, then kept when outside the fine view (and its edge) and clear of the probe's body.
+    const double span = std::max(coarse.width, coarse.height) * coarse.um_per_px;
+    const std::size_t all = want + static_cast<std::size_t>(o.outside);
+    for (int attempt = 0; attempt < 20000 && spheres.size() < all; ++attempt) {
+      const Eigen::Vector2d p = tip_w + 0.5 * span * Eigen::Vector2d(uni(rng), uni(rng));
+      if (!inCoarse(p) || inView(p, -d)) {
+        continue;
+      }
+      const Eigen::Vector2d r = p - tip_w;
+      bool ok = !(r.dot(ahead_w) < 2.0 * d && std::abs(r.dot(across_w)) < 3.0 * d);
+      for (const Eigen::Vector2d& s : spheres) {
+        ok = ok && (p - s).norm() >= 2.5 * d;
+      }
+      if (ok) {
+        spheres.push_back(p);
+      }
+    }
+    if (spheres.size() < all) {
+      return makeError(ErrorCode::InvalidArgument,
+                       "push-pattern: room for only " + std::to_string(spheres.size() - want) +
+                           " of " + std::to_string(o.outside) +
+                           " spheres outside the fine view in the coarse view");
+    }
+  }
   std::vector<sim::SphereSpec> specs;
   for (const Eigen::Vector2d& s : spheres) {
     specs.push_back({s.x(), s.y(), d});
@@ -228,6 +261,8 @@ Expected<ExperimentOutcome> runPattern(ExperimentContext& ctx) {
   so.spares = static_cast<int>(ctx.params.integer("spares"));
   so.zoom = ctx.params.number("zoom");
   so.seed = ctx.seed;
+  so.outside = static_cast<int>(ctx.params.integer("outside"));
+  const bool coarse = ctx.params.flag("coarse") && ctx.params.flag("explore");
   const double tolerance_um = ctx.params.number("tolerance_um");
   const bool z_from_side = ctx.params.text("height") == "side";
   if (z_from_side) {
@@ -242,7 +277,10 @@ Expected<ExperimentOutcome> runPattern(ExperimentContext& ctx) {
   bo.run = ctx.run;
   bo.only_tick_camera = true;  // the task sees the fine view (and the side view for the height)
   if (z_from_side) {
-    bo.also_streaming = {"side"};
+    bo.also_streaming.push_back("side");
+  }
+  if (coarse) {
+    bo.also_streaming.push_back("coarse");
   }
   bo.scene = [&](sim::SimWorld& w) { return setUpPatternScene(w, so, scene); };
   auto bench = openSimBench(ctx.config, ctx.seed, bo);
@@ -255,6 +293,19 @@ Expected<ExperimentOutcome> runPattern(ExperimentContext& ctx) {
   // has); tolerance_px goes through it there.
   if (auto jac = bn.session->ensureJacobian("fine", "probe"); !jac) {
     return jac.error().withContext("push-pattern: the session's Jacobian");
+  }
+  // The coarse view's, for its part of the exploration's map: calibrated as an operator does it,
+  // by the probe's virtual pattern (4 x 4, one layer, over the spheres' tops), before the clock
+  // starts.
+  if (coarse) {
+    auto cal = bn.session->run("calibrate", {{"camera", "coarse"}, {"grid", 4}, {"heldout", 2}});
+    if (!cal) {
+      return cal.error().withContext("push-pattern: calibrating the coarse view");
+    }
+    if (cal->phase != TaskPhase::Succeeded) {
+      return makeError(ErrorCode::Internal,
+                       "push-pattern: calibrating the coarse view: " + cal->message);
+    }
   }
   nlohmann::json targets = nlohmann::json::array();
   for (const PointPx& q : scene.targets_px) {
@@ -271,7 +322,8 @@ Expected<ExperimentOutcome> runPattern(ExperimentContext& ctx) {
                            {"travel_v_um_s", ctx.params.number("travel_v_um_s")},
                            {"force_limit_uN", ctx.params.number("force_limit_uN")},
                            {"z_from_side", z_from_side},
-                           {"explore", ctx.params.flag("explore")}};
+                           {"explore", ctx.params.flag("explore")},
+                           {"coarse_camera", coarse ? "coarse" : ""}};
   CollisionWatch watch;
   watch.diameter_um = so.sphere_um;
   watch.start(world.spheres());
@@ -359,7 +411,8 @@ Expected<ExperimentOutcome> runPattern(ExperimentContext& ctx) {
                  {"time_measure_s", r.value("time_measure_s", 0.0)},
                  {"time_home_s", r.value("time_home_s", 0.0)},
                  {"time_height_s", r.value("time_height_s", 0.0)},
-                 {"time_explore_s", r.value("time_explore_s", 0.0)}};
+                 {"time_explore_s", r.value("time_explore_s", 0.0)},
+                 {"spheres_outside_view", r.value("spheres_outside_view", 0)}};
   if (contact_z_um) {
     // Against the task's target (the equator by default): what the side view got wrong.
     const double want = r.contains("height") ? r["height"].value("target_um", 0.5 * so.sphere_um)
@@ -401,9 +454,13 @@ Expected<ExperimentOutcome> runPattern(ExperimentContext& ctx) {
       }
     }
   }
-  out.ground_truth = {{"targets", per_target},        {"side_px_per_um", side_px_per_um},
-                      {"um_per_px", scene.um_per_px}, {"collision_log", watch.log},
-                      {"spheres_end", spheres_end},   {"probe_tip_end_px", tip_end}};
+  out.ground_truth = {{"targets", per_target},
+                      {"side_px_per_um", side_px_per_um},
+                      {"spheres_outside_view", so.outside},
+                      {"um_per_px", scene.um_per_px},
+                      {"collision_log", watch.log},
+                      {"spheres_end", spheres_end},
+                      {"probe_tip_end_px", tip_end}};
   out.passed = state.phase == TaskPhase::Succeeded && placed == static_cast<int>(n) &&
                worst <= hold_um && watch.collisions == 0;
   return out;
@@ -459,6 +516,23 @@ void registerPatternExperiment(ExperimentRegistry& registry) {
        {},
        "",
        "before mapping, the probe leaves the view so nothing hides a sphere (3.3.1's explore)"},
+      {"coarse",
+       ParamType::Bool,
+       false,
+       0.0,
+       0.0,
+       {},
+       "",
+       "the coarse view joins the exploration's map (calibrated first by the probe's virtual "
+       "pattern)"},
+      {"outside",
+       ParamType::Integer,
+       0,
+       0,
+       20,
+       {},
+       "",
+       "spheres beyond the fine view in the coarse view (only the coarse view maps them)"},
       {"planner",
        ParamType::Text,
        "ours",

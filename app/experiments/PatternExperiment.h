@@ -26,6 +26,9 @@ struct PatternSceneOptions {
   /// The probe tip starts this far above the spheres' equator (the z movement brings it down);
   /// 0: at the equator (in the fine camera's focus).
   double start_lift_um = 0.0;
+  /// Spheres beyond the fine view (a diameter clear of its edge) but in the coarse view: only the
+  /// coarse view can map them.
+  int outside = 0;
 };
 
 /// The targets in the sample plane (world um) and their fine-camera image points.

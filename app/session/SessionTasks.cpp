@@ -387,21 +387,23 @@ void Session::registerTasks() {
   // The z movement needs the side view (and its tip pipeline); without a side camera the pattern
   // pushes at the probe's height, as the operator left it.
   const bool has_side = m_devices.cameras.count("side") && m_devices.cameras.at("side");
+  const bool has_coarse = m_devices.cameras.count("coarse") && m_devices.cameras.at("coarse");
   (void)m_tasks.add(
       "pattern",
       "push spheres into a pattern of image points (targets: [[u_px, v_px], ...]) with the probe, "
       "assigned, ordered and planned round the other spheres, each placed sphere checked again "
       "(3.3.1)",
-      [cam0, stage0, push_axis,
-       has_side](const nlohmann::json& p) -> Expected<std::shared_ptr<Task>> {
+      [cam0, stage0, push_axis, has_side,
+       has_coarse](const nlohmann::json& p) -> Expected<std::shared_ptr<Task>> {
         const std::string t = "pattern";
         if (Status s =
-                checkParamKeys(p, t,
-                               {"camera", "targets", "sphere_diameter_um", "tolerance_um",
-                                "tolerance_px", "hold_tolerance_um", "planner", "force_limit_uN",
-                                "push_v_um_s", "long_push_v_um_s", "travel_v_um_s",
-                                "probe_radius_um", "max_repushes", "line_tolerance_um", "go_home",
-                                "timeout_s", "z_from_side", "contact_height_um", "explore"});
+                checkParamKeys(p, t, {"camera",           "targets",           "sphere_diameter_um",
+                                      "tolerance_um",     "tolerance_px",      "hold_tolerance_um",
+                                      "planner",          "force_limit_uN",    "push_v_um_s",
+                                      "long_push_v_um_s", "travel_v_um_s",     "probe_radius_um",
+                                      "max_repushes",     "line_tolerance_um", "go_home",
+                                      "timeout_s",        "z_from_side",       "contact_height_um",
+                                      "explore",          "coarse_camera"});
             !s) {
           return s;
         }
@@ -442,6 +444,8 @@ void Session::registerTasks() {
         UMANIP_PARAM(z_side, boolParam(p, t, "z_from_side", has_side));
         UMANIP_PARAM(contact_h, numberParam(p, t, "contact_height_um", 0.0));
         UMANIP_PARAM(explore, boolParam(p, t, "explore", true));
+        // The wide view joins the exploration's map when there is one ("": none).
+        UMANIP_PARAM(coarse, textParam(p, t, "coarse_camera", has_coarse ? "coarse" : ""));
         auto method = parsePatternMethod(planner);
         if (!method) {
           return method.error();
@@ -467,6 +471,7 @@ void Session::registerTasks() {
         c.height_from_side = z_side;
         c.height.height_um = contact_h;
         c.explore = explore;
+        c.coarse_camera = coarse;
         auto task = PatternTask::create(c);
         if (!task) {
           return task.error();

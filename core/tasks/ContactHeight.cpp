@@ -59,6 +59,7 @@ nlohmann::json ContactHeightResult::json() const {
           {"equator_v_px", equator_v_px},
           {"spheres", spheres},
           {"matched", matched},
+          {"matched_shared", matched_shared},
           {"side_px_per_um_x", {side_px_per_um_x.x(), side_px_per_um_x.y()}},
           {"side_px_per_um_y", {side_px_per_um_y.x(), side_px_per_um_y.y()}},
           {"moves", moves},
@@ -170,6 +171,7 @@ ContactHeightResult ContactHeightSeek::resultAt(double z_um, double u_px) const 
   r.equator_v_px = m_eq_a + m_eq_b * u_px;
   r.spheres = m_spheres;
   r.matched = m_matched;
+  r.matched_shared = m_matched_shared;
   r.side_px_per_um_x = m_dir_x;
   r.side_px_per_um_y = m_dir_y;
   r.moves = m_moves;
@@ -215,46 +217,58 @@ std::optional<double> ContactHeightSeek::heightFromDepths(Step& s) {
   // The equator below the tip at station 1, as a first guess of each sphere's z offset (its
   // column moves little with it).
   const double dz_guess = r_um - m_h1;
-  std::vector<double> heights;
+  // The tip's height that a side-view sphere at q gives, read as the top view's sphere at o.
+  const auto heightFor = [&](const Eigen::Vector2d& q, const Eigen::Vector2d& o) {
+    const double dz = (q.y() - m_tip1.y() - m_dir_x.y() * o.x() - m_dir_y.y() * o.y()) / m_dir.y();
+    return r_um - dz;
+  };
+  std::vector<double> sure, shared;
   for (const Eigen::Vector2d& q : m_side_spheres) {
-    // The top view's spheres by their predicted column; unambiguous only (two at one column
-    // and different depths overlap in the side view).
-    double best = 1e300, second = 1e300;
-    std::size_t bk = 0;
+    // The top view's spheres whose predicted column lies within a radius of it. One, within
+    // half a radius: that sphere. Several: spheres at one column and different depths, which
+    // overlap in the side view (the nearer hides the farther, and which is nearer is not known
+    // without the side camera's pose): the mean of their readings, used only when no side-view
+    // sphere is sure (still better than none: the tip's own depth is taken out either way).
+    std::vector<std::size_t> near;
+    double best = 1e300;
     for (std::size_t k = 0; k < m_config.spheres_xy_um.size(); ++k) {
       const Eigen::Vector2d& o = m_config.spheres_xy_um[k];
       const double u =
           m_tip1.x() + m_dir_x.x() * o.x() + m_dir_y.x() * o.y() + m_dir.x() * dz_guess;
       const double du = std::abs(u - q.x());
-      if (du < best) {
-        second = best;
-        best = du;
-        bk = k;
-      } else if (du < second) {
-        second = du;
+      best = std::min(best, du);
+      if (du <= r_px) {
+        near.push_back(k);
       }
     }
-    if (!(best <= 0.5 * r_px) || second <= r_px) {
+    if (near.size() == 1 && best <= 0.5 * r_px) {
+      sure.push_back(heightFor(q, m_config.spheres_xy_um[near.front()]));
+    } else if (near.size() >= 2) {
+      double sum = 0.0;
+      for (std::size_t k : near) {
+        sum += heightFor(q, m_config.spheres_xy_um[k]);
+      }
+      shared.push_back(sum / static_cast<double>(near.size()));
+    } else {
       continue;
     }
-    const Eigen::Vector2d& o = m_config.spheres_xy_um[bk];
-    const double dz = (q.y() - m_tip1.y() - m_dir_x.y() * o.x() - m_dir_y.y() * o.y()) / m_dir.y();
-    heights.push_back(r_um - dz);
     s.overlays.push_back({Overlay::Shape::Circle,
                           m_config.camera,
                           {{q.x(), q.y()}},
                           r_px + 2.0,
                           1.0,
-                          Rgba{60, 220, 60, 255},
-                          "equator sphere, depth from the top view"});
+                          near.size() == 1 ? Rgba{60, 220, 60, 255} : Rgba{255, 200, 0, 255},
+                          near.size() == 1 ? "equator sphere, depth from the top view"
+                                           : "equator sphere, one of several at its column"});
   }
-  m_matched = static_cast<int>(heights.size());
-  if (heights.empty()) {
+  m_matched = static_cast<int>(sure.size());
+  m_matched_shared = static_cast<int>(shared.size());
+  std::vector<double>& h = sure.empty() ? shared : sure;
+  if (h.empty()) {
     return std::nullopt;
   }
-  std::nth_element(heights.begin(), heights.begin() + static_cast<long>(heights.size() / 2),
-                   heights.end());
-  return heights[heights.size() / 2];
+  std::nth_element(h.begin(), h.begin() + static_cast<long>(h.size() / 2), h.end());
+  return h[h.size() / 2];
 }
 
 ContactHeightSeek::Step ContactHeightSeek::descend(const TaskContext& ctx, Step s, double z_ref) {

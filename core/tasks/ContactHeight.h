@@ -21,8 +21,10 @@
 //     or farther from the side camera than the tip shows its equator higher or lower by the
 //     camera's tilt (on the shipped plant about 0.01 um per um of depth: 7 um for a sphere 700 um
 //     deeper at 1x); each side-view sphere matched to a top-view one (by its predicted column) is
-//     read with its own offset taken out, and the height is the median over them. Without a
-//     match, or without the top view's spheres, the equator line of 2 (the roll alone).
+//     read with its own offset taken out, and the height is the median over them (a side-view
+//     sphere at a column several top-view spheres share is read with their mean offset, only
+//     when no other matches). Without a match, or without the top view's spheres, the equator
+//     line of 2 (the roll alone).
 //  3. One move to height_um above the glass along z, then the tip measured again, for the record:
 //     within tolerance_um of the prediction it is the height found (verified), else (the tip lost
 //     or locked onto a ring) the height rests on the measured scale and the encoders, and the
@@ -83,6 +85,8 @@ struct ContactHeightResult {
   double equator_v_px = 0.0;  ///< the spheres' equator in the side view at the tip's column
   int spheres = 0;            ///< spheres that stood alone in the side view
   int matched = 0;  ///< of those, matched to the top view's and read with their depth (2b)
+  /// Of those, at a column shared by several top-view spheres (read with their mean depth).
+  int matched_shared = 0;
   /// The side view's image px per um of stage x and y (2b; zero when not measured).
   Eigen::Vector2d side_px_per_um_x = Eigen::Vector2d::Zero();
   Eigen::Vector2d side_px_per_um_y = Eigen::Vector2d::Zero();
@@ -171,6 +175,7 @@ class ContactHeightSeek {
   Eigen::Vector2d m_dir_x = Eigen::Vector2d::Zero(), m_dir_y = Eigen::Vector2d::Zero();
   double m_step_x = 0.0, m_step_y = 0.0;  ///< the signed lateral steps taken
   int m_matched = 0;
+  int m_matched_shared = 0;
   double m_predicted_um = 0.0;
   std::optional<ContactHeightResult> m_result;
 };

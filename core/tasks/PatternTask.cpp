@@ -440,6 +440,19 @@ void PatternTask::drawOverlays(TaskStep& out) const {
          ok ? Rgba{60, 220, 60, 255} : Rgba{255, 140, 0, 255},
          "pattern target " + std::to_string(t + 1)});
   }
+  if (!m_outside_coarse_px.empty()) {
+    const double r =
+        0.5 * m_config.sphere_diameter_um / std::sqrt(std::abs(m_coarse_um_per_px.determinant()));
+    for (const PointPx& q : m_outside_coarse_px) {
+      out.overlays.push_back({Overlay::Shape::Circle,
+                              m_config.coarse_camera,
+                              {q},
+                              r + 2.0,
+                              1.0,
+                              Rgba{200, 80, 255, 255},
+                              "sphere outside the fine view"});
+    }
+  }
   if (m_phase == Phase::Push && m_planned_path_um.size() >= 2) {
     Overlay path{Overlay::Shape::Polyline, m_config.camera, {}, 0.0, 1.0,
                  {0, 200, 255, 255},       "pattern path"};
@@ -507,6 +520,123 @@ void PatternTask::beginExplore(const TaskContext& ctx, const Eigen::Vector3d& p,
                         "the probe out of the view: " + fmt(std::round(t_exit)) +
                             " um back along its axis, " + fmt(std::round(lift)) + " um up",
                         {{"back_um", t_exit}, {"lift_um", lift}}});
+}
+
+void PatternTask::measureCoarse(const TaskContext& ctx, TaskStep& out) {
+  if (m_config.coarse_camera.empty()) {
+    return;
+  }
+  const auto skip = [&](const std::string& why) {
+    out.events.push_back(
+        {"pattern_coarse_skipped", "the coarse view is not in the map: " + why, {}});
+  };
+  auto fr = ctx.frames.find(m_config.coarse_camera);
+  if (fr == ctx.frames.end() || !fr->second) {
+    skip("no frame from camera '" + m_config.coarse_camera + "'");
+    return;
+  }
+  auto view = ImageStageMap::fromContext(ctx, m_config.coarse_camera, m_config.stage, "pattern");
+  if (!view) {
+    skip(view.error().message());
+    return;
+  }
+  vision::SphereDetectorParams dp = m_config.detector;
+  dp.expected_radius_px = 0.5 * m_config.sphere_diameter_um * view->pxPerUm();
+  auto found = vision::detectSpheres(fr->second->image, dp);
+  if (!found) {
+    skip(found.error().message());
+    return;
+  }
+  m_coarse_um_per_px = view->xyBlock().inverse();
+  for (const vision::Sphere& sp : found->spheres) {
+    m_coarse_px.push_back({sp.u_px, sp.v_px});
+  }
+  out.events.push_back({"pattern_coarse",
+                        std::to_string(m_coarse_px.size()) + " spheres in the coarse view",
+                        {{"spheres", m_coarse_px.size()}}});
+}
+
+void PatternTask::registerCoarse(const TaskContext& ctx, TaskStep& out) {
+  if (m_coarse_px.empty() || m_map.empty()) {
+    return;
+  }
+  // The coarse spheres in stage um up to a translation t, found by votes: every pair (mapped,
+  // coarse) proposes one; the one that most pairs agree with, refined by their mean. Agreement
+  // within two coarse pixels (the coarse view's centres are good to a fraction of one).
+  std::vector<Eigen::Vector2d> c;
+  for (const PointPx& q : m_coarse_px) {
+    c.push_back(m_coarse_um_per_px * Eigen::Vector2d(q.u_px, q.v_px));
+  }
+  const double tol = std::max(5.0, 2.0 * std::sqrt(std::abs(m_coarse_um_per_px.determinant())));
+  const auto matchesOf = [&](const Eigen::Vector2d& t, std::vector<int>* pair_of) {
+    int n = 0;
+    for (std::size_t j = 0; j < c.size(); ++j) {
+      int best = -1;
+      double bd = tol;
+      for (std::size_t i = 0; i < m_map.size(); ++i) {
+        const double d = (m_map[i].xy_um - c[j] - t).norm();
+        if (d <= bd) {
+          bd = d;
+          best = static_cast<int>(i);
+        }
+      }
+      if (pair_of) {
+        (*pair_of)[j] = best;
+      }
+      n += best >= 0 ? 1 : 0;
+    }
+    return n;
+  };
+  int best_n = 0;
+  Eigen::Vector2d best_t = Eigen::Vector2d::Zero();
+  for (const MapSphere& m : m_map) {
+    for (const Eigen::Vector2d& cj : c) {
+      const Eigen::Vector2d t = m.xy_um - cj;
+      if (const int k = matchesOf(t, nullptr); k > best_n) {
+        best_n = k;
+        best_t = t;
+      }
+    }
+  }
+  // Two pairs fix a translation only by chance among scattered spheres: three, or all of a
+  // smaller map.
+  if (best_n < std::min<int>(3, static_cast<int>(m_map.size()))) {
+    out.events.push_back({"pattern_coarse_skipped",
+                          "the coarse view's spheres do not register on the map (" +
+                              std::to_string(best_n) + " agree)",
+                          {}});
+    return;
+  }
+  std::vector<int> pair_of(c.size(), -1);
+  matchesOf(best_t, &pair_of);
+  Eigen::Vector2d sum = Eigen::Vector2d::Zero();
+  for (std::size_t j = 0; j < c.size(); ++j) {
+    if (pair_of[j] >= 0) {
+      sum += m_map[static_cast<std::size_t>(pair_of[j])].xy_um - c[j];
+    }
+  }
+  const Eigen::Vector2d t = sum / best_n;
+  m_coarse_matched = best_n;
+  // Outside: not on the map and its centre outside the camera's image.
+  auto fr = ctx.frames.find(m_config.camera);
+  if (fr == ctx.frames.end() || !fr->second) {
+    return;
+  }
+  const double w = fr->second->image.cols, h = fr->second->image.rows;
+  for (std::size_t j = 0; j < c.size(); ++j) {
+    const Eigen::Vector2d xy = c[j] + t;
+    const PointPx q = toImage(xy);
+    const bool in_view = q.u_px >= 0.0 && q.v_px >= 0.0 && q.u_px <= w - 1 && q.v_px <= h - 1;
+    if (pair_of[j] < 0 && !in_view) {
+      m_outside_um.push_back(xy);
+      m_outside_coarse_px.push_back(m_coarse_px[j]);
+    }
+  }
+  out.events.push_back({"pattern_global_map",
+                        std::to_string(m_outside_um.size()) +
+                            " spheres outside the view (the coarse view, registered on " +
+                            std::to_string(best_n) + " of the map's)",
+                        {{"outside", m_outside_um.size()}, {"matched", best_n}}});
 }
 
 bool PatternTask::followWay(const TaskContext& ctx, const Eigen::Vector3d& p, double v_max,
@@ -630,6 +760,7 @@ TaskStep PatternTask::step(const TaskContext& ctx) {
         for (const vision::Sphere& sp : all->spheres) {
           m_explored_px.push_back({sp.u_px, sp.v_px});
         }
+        measureCoarse(ctx, out);
         out.events.push_back(
             {"pattern_explored",
              std::to_string(m_explored_px.size()) + " spheres in the view with the probe out of it",
@@ -711,10 +842,16 @@ TaskStep PatternTask::step(const TaskContext& ctx) {
     if (Status s = measure(ctx, p.head<2>()); !s) {
       return stop(TaskPhase::Failed, s.message());
     }
+    registerCoarse(ctx, out);
     if (m_map.size() < n) {
+      std::string more;
+      if (!m_outside_um.empty()) {
+        more = "; the coarse view sees " + std::to_string(m_outside_um.size()) +
+               " more outside it: bring them into the view with the sample stage";
+      }
       return stop(TaskPhase::Failed, "too few spheres: the pattern needs " + std::to_string(n) +
                                          ", " + std::to_string(m_map.size()) +
-                                         " free sphere(s) are in view");
+                                         " free sphere(s) are in view" + more);
     }
     out.events.push_back(
         {"pattern_map",
@@ -853,6 +990,8 @@ nlohmann::json PatternTask::result() const {
                       {"time_height_s", m_height_s},
                       {"time_explore_s", m_explore_s},
                       {"tolerance_um", m_config.tolerance_um},
+                      {"spheres_outside_view", m_outside_um.size()},
+                      {"coarse_matched", m_coarse_matched},
                       {"status", m_status}};
   if (m_height_result) {
     r["height"] = m_height_result->json();

@@ -84,6 +84,11 @@ struct PatternTaskConfig {
   bool height_from_side = true;
   ContactHeightConfig height;
   bool explore = true;
+  /// The wide view measured too while exploring (empty: none): its spheres, registered on the
+  /// camera's, make the map global; those outside the camera's view are reported (they cannot
+  /// be pushed under its feedback) and the too-few failure counts them. Needs the engine's
+  /// Jacobian for (coarse_camera, stage); without it the exploration says so and goes on.
+  std::string coarse_camera;
   double explore_v_um_s = 1000.0;  ///< lifted, off the spheres
   double explore_clear_um = 20.0;  ///< the tip lifted this far above the spheres' tops
 };
@@ -144,6 +149,17 @@ class PatternTask final : public Task {
   std::deque<Eigen::Vector3d> m_way;
   std::vector<Eigen::Vector3d> m_way_back;
   std::vector<PointPx> m_explored_px;  ///< the spheres seen with the probe out of the view
+  /// The coarse view while exploring: its spheres (px), and its stage um per px (x-y block).
+  std::vector<PointPx> m_coarse_px;
+  Eigen::Matrix2d m_coarse_um_per_px = Eigen::Matrix2d::Zero();
+  /// Measures the coarse view (events say why not); at the Explore's Measure step.
+  void measureCoarse(const TaskContext& ctx, TaskStep& out);
+  /// Registers the coarse spheres on the map (a translation, by votes of sphere pairs) and keeps
+  /// those outside the camera's view in m_outside_um; at the anchor, after the first measure.
+  void registerCoarse(const TaskContext& ctx, TaskStep& out);
+  std::vector<Eigen::Vector2d> m_outside_um;  ///< spheres the coarse view sees outside the view
+  std::vector<PointPx> m_outside_coarse_px;   ///< the same in the coarse view
+  int m_coarse_matched = -1;                  ///< map spheres the registration matched (-1: none)
   bool m_explored = false;
   std::optional<double> m_anchor_t0_s;  ///< task time when the anchor began
   double m_explore_s = 0.0;

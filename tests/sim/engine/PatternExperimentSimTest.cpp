@@ -165,14 +165,25 @@ TEST(PatternExperiment, ThreeSpheresOnALineArePlacedOnTheNextPlant) {
   }
 }
 
+// With the coarse view in the exploration (issue 12: the coarse and fine views make a global
+// map): three more spheres lie beyond the fine view, where only the coarse view sees them. The
+// coarse view's spheres are registered on the fine view's map (a translation voted by sphere
+// pairs, through the coarse view's own calibration), every one of the three is found outside,
+// and the failure says where the missing spheres are.
 TEST(PatternExperiment, TooFewSpheresEndsWithTheReasonAndMovesNothing) {
-  const auto r = testing::runCliCapture(
-      {"run", "push-pattern", "--seed", "2", "--set", "pattern=square4", "--set", "spares=-1"});
+  const auto r =
+      testing::runCliCapture({"run", "push-pattern", "--seed", "2", "--set", "pattern=square4",
+                              "--set", "spares=-1", "--set", "outside=3", "--set", "coarse=true"});
   ASSERT_EQ(r.code, 0) << r.err;
   const auto& j = r.json;
   EXPECT_FALSE(j["passed"].get<bool>());
   const std::string why = j["metrics"]["task_failure"].get<std::string>();
   EXPECT_NE(why.find("too few spheres"), std::string::npos) << why;
+  EXPECT_NE(why.find("the coarse view sees 3 more outside it"), std::string::npos) << why;
+  EXPECT_EQ(j["metrics"]["spheres_outside_view"].get<int>(),
+            j["ground_truth"]["spheres_outside_view"].get<int>());
+  // All three spheres in the fine view were matched by the registration.
+  EXPECT_EQ(j["metrics"]["task"]["coarse_matched"].get<int>(), 3) << j["metrics"]["task"].dump();
   EXPECT_EQ(j["metrics"]["pushes"].get<int>(), 0);
   EXPECT_EQ(j["metrics"]["collisions"].get<int>(), 0);
 }
