@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <cmath>
 #include <limits>
+#include <map>
 #include <sstream>
 
 #include <Eigen/LU>
@@ -568,16 +569,35 @@ void PatternTask::registerCoarse(const TaskContext& ctx, TaskStep& out) {
     c.push_back(m_coarse_um_per_px * Eigen::Vector2d(q.u_px, q.v_px));
   }
   const double tol = std::max(5.0, 2.0 * std::sqrt(std::abs(m_coarse_um_per_px.determinant())));
+  // The map's spheres in cells of tol: a match is looked up in the 3 x 3 cells round a point.
+  const auto cellOf = [tol](const Eigen::Vector2d& p) {
+    return std::pair<long, long>{static_cast<long>(std::floor(p.x() / tol)),
+                                 static_cast<long>(std::floor(p.y() / tol))};
+  };
+  std::map<std::pair<long, long>, std::vector<int>> cells;
+  for (std::size_t i = 0; i < m_map.size(); ++i) {
+    cells[cellOf(m_map[i].xy_um)].push_back(static_cast<int>(i));
+  }
   const auto matchesOf = [&](const Eigen::Vector2d& t, std::vector<int>* pair_of) {
     int n = 0;
     for (std::size_t j = 0; j < c.size(); ++j) {
+      const Eigen::Vector2d p = c[j] + t;
+      const auto [cx, cy] = cellOf(p);
       int best = -1;
       double bd = tol;
-      for (std::size_t i = 0; i < m_map.size(); ++i) {
-        const double d = (m_map[i].xy_um - c[j] - t).norm();
-        if (d <= bd) {
-          bd = d;
-          best = static_cast<int>(i);
+      for (long dx = -1; dx <= 1; ++dx) {
+        for (long dy = -1; dy <= 1; ++dy) {
+          auto it = cells.find({cx + dx, cy + dy});
+          if (it == cells.end()) {
+            continue;
+          }
+          for (int i : it->second) {
+            const double d = (m_map[static_cast<std::size_t>(i)].xy_um - p).norm();
+            if (d <= bd) {
+              bd = d;
+              best = i;
+            }
+          }
         }
       }
       if (pair_of) {
@@ -587,11 +607,14 @@ void PatternTask::registerCoarse(const TaskContext& ctx, TaskStep& out) {
     }
     return n;
   };
+  // Proposals from at most 20 of the map's spheres (spread over it) against every coarse one:
+  // 20 n^2 cell lookups for n coarse spheres, a few milliseconds at 500.
   int best_n = 0;
   Eigen::Vector2d best_t = Eigen::Vector2d::Zero();
-  for (const MapSphere& m : m_map) {
+  const std::size_t stride = std::max<std::size_t>(1, (m_map.size() + 19) / 20);
+  for (std::size_t i = 0; i < m_map.size(); i += stride) {
     for (const Eigen::Vector2d& cj : c) {
-      const Eigen::Vector2d t = m.xy_um - cj;
+      const Eigen::Vector2d t = m_map[i].xy_um - cj;
       if (const int k = matchesOf(t, nullptr); k > best_n) {
         best_n = k;
         best_t = t;
