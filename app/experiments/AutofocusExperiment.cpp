@@ -388,7 +388,8 @@ Expected<ExperimentOutcome> runAutofocus(ExperimentContext& ctx) {
                          {"time_s", task_s},
                          {"frames", rig.framesExposed()},
                          {"best_value", (*result)["best_value"]},
-                         {"probes", probes}});
+                         {"probes", probes},
+                         {"sweep", result->value("sweep", nlohmann::json::object())}});
   }
 
   // The goal of issue 17: one traverse of the range at the drive's speed, plus 0.5 s.

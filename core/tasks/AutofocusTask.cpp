@@ -15,6 +15,9 @@ namespace umanip {
 
 namespace {
 
+/// The sweep's samples before its noise, and so a peak, is judged.
+constexpr std::size_t kMinSamples = 12;
+
 std::string measureName(vision::FocusMeasure m) {
   switch (m) {
     case vision::FocusMeasure::Tenengrad:
@@ -107,10 +110,12 @@ Expected<std::vector<PlannedTarget>> AutofocusTask::start(const TaskContext& ctx
     m_leg = 0;
     m_reversed = false;
     m_samples.clear();
+    m_events.clear();
     m_focus_log = {{ctx.now, f}};
     m_last_frame = frame->second->timestamp;
     m_pairs_done = 0;
-    m_pair_side = 0;
+    m_pair_side = 1;
+    m_pair_measured = 0;
     m_peak = {};
     m_arrived.reset();
     m_planned = 1;
@@ -173,6 +178,11 @@ void AutofocusTask::recordMeasurements() {
                          {"peak_prominence", m_peak.prominence},
                          {"peak_half_width_um", m_peak.half_width},
                          {"refine_pairs", m_pairs_done}};
+    nlohmann::json ev = nlohmann::json::array();
+    for (const auto& [what, t, f] : m_events) {
+      ev.push_back({{"event", what}, {"t_s", t}, {"focus_um", f}});
+    }
+    m_result["sweep"]["events"] = std::move(ev);
   }
 }
 
@@ -287,6 +297,11 @@ TaskStep AutofocusTask::step(const TaskContext& ctx) {
   return s;
 }
 
+void AutofocusTask::event(const TaskContext& ctx, std::string what) {
+  m_events.emplace_back(std::move(what), toSeconds(ctx.now - m_start),
+                        ctx.optics ? ctx.optics->focus_um : 0.0);
+}
+
 std::optional<double> AutofocusTask::focusAt(Timestamp t) const {
   if (m_focus_log.empty() || t < m_focus_log.front().first) {
     return std::nullopt;
@@ -329,7 +344,9 @@ AutofocusTask::Peak AutofocusTask::analyse() const {
   std::nth_element(d2.begin(), d2.begin() + static_cast<long>(d2.size() / 2), d2.end());
   const double sigma = std::max(1.4826 * d2[d2.size() / 2] / std::sqrt(6.0), 1e-12 * std::abs(top));
   p.prominence = (top - lo) / sigma;
-  p.prominent = p.prominence >= m_config.min_prominence;
+  // The noise from at least ten second differences: from fewer, one lucky median makes a flat top
+  // look like a peak (0.75x: seven samples on a top flat to the noise passed as bracketed).
+  p.prominent = n >= kMinSamples && p.prominence >= m_config.min_prominence;
   double low_l = top;
   double low_r = top;
   for (std::size_t i = 0; i < n; ++i) {
@@ -337,6 +354,14 @@ AutofocusTask::Peak AutofocusTask::analyse() const {
   }
   const double half = lo + 0.5 * (top - lo);
   p.bracketed = m > 0 && m + 1 < n && low_l <= half && low_r <= half;
+  // A flank that does not fall to half is complete when the samples reach the range's end on that
+  // side: nothing more of it is to be had (a peak broad against the range, or near an end of it).
+  // (The leg ends there and a frame exposed after the arrival is measured.)
+  const double tol =
+      std::min(0.25 * m_config.resolution_um, 0.01 * (m_config.max_um - m_config.min_um));
+  const bool left = low_l <= half || (m > 0 && v.front().first <= m_config.min_um + tol);
+  const bool right = low_r <= half || (m + 1 < n && v.back().first >= m_config.max_um - tol);
+  p.complete = p.bracketed || ((low_l <= half || low_r <= half) && left && right);
   // Level crossings on the two flanks, from the peak outward, between the higher flank's foot and
   // the top.
   const double base = std::max(low_l, low_r);
@@ -364,60 +389,57 @@ AutofocusTask::Peak AutofocusTask::analyse() const {
   }
   p.centre = levels > 0 ? sum / levels : v[m].first;
   if (!p.bracketed) {
-    // A peak broader than the range (low zoom): its flanks are not both covered, and the crossings
-    // of the covered ones are biased. The centre of symmetry instead: an even quartic in (z - c)
-    // fitted to the samples within a window about c, the c with the smallest mean squared
-    // residual (a grid, then a parabola through its minimum).
-    const double zmin = v.front().first;
-    const double zmax = v.back().first;
-    // The widest symmetric window the sweep covers, but at least a quarter of the range: a peak
-    // near an end of the range leaves a narrow window on a flat top, where noise decides; near
-    // its top an even quartic holds, and the longer flank pins its curvature.
-    const double w = std::max(std::min(v[m].first - zmin, zmax - v[m].first),
-                              0.25 * (m_config.max_um - m_config.min_um));
-    if (w > 0.0) {
-      const auto msr = [&](double c) {
-        Eigen::Matrix3d a = Eigen::Matrix3d::Zero();
-        Eigen::Vector3d b = Eigen::Vector3d::Zero();
-        double yy = 0.0;
-        int k = 0;
-        for (const auto& [z, y] : v) {
-          const double q = (z - c) * (z - c) / (w * w);
-          if (q <= 1.0) {
-            const Eigen::Vector3d row(1.0, q, q * q);
-            a += row * row.transpose();
-            b += row * y;
-            yy += y * y;
-            ++k;
-          }
-        }
-        if (k < 6) {
-          return std::numeric_limits<double>::infinity();
-        }
-        const Eigen::Vector3d x = a.ldlt().solve(b);
-        return (yy - 2.0 * x.dot(b) + x.dot(a * x)) / k;
-      };
-      constexpr int kGrid = 100;
-      double best_c = v[m].first;
-      double best_r = std::numeric_limits<double>::infinity();
-      int best_i = -1;
+    // A peak broad against the range (low zoom): its flanks are not both swept to half, and the
+    // crossings of the covered ones are biased. The centre of symmetry instead: an even quartic in
+    // (z - c) fitted to every sample above 30 % of the rise (the top and both flanks as far as
+    // they were swept, the same samples for every c), the c with the smallest squared residual
+    // and a top there (a grid over the swept span, then a parabola through its minimum). The long
+    // flank pins the curvature where the top is flat to the noise.
+    std::vector<std::pair<double, double>> sel;
+    for (const auto& x : v) {
+      if (x.second >= lo + 0.3 * (top - lo)) {
+        sel.push_back(x);
+      }
+    }
+    const double zmin = std::max(v.front().first, m_config.min_um);
+    const double zmax = std::min(v.back().first, m_config.max_um);
+    const double scale = std::max(sel.back().first - sel.front().first, 1e-9);
+    const auto ssr = [&](double c) {
+      Eigen::Matrix3d a = Eigen::Matrix3d::Zero();
+      Eigen::Vector3d b = Eigen::Vector3d::Zero();
+      double yy = 0.0;
+      for (const auto& [z, y] : sel) {
+        const double q = (z - c) * (z - c) / (scale * scale);
+        const Eigen::Vector3d row(1.0, q, q * q);
+        a += row * row.transpose();
+        b += row * y;
+        yy += y * y;
+      }
+      const Eigen::Vector3d x = a.ldlt().solve(b);
+      if (!(x[1] < 0.0)) {
+        return std::numeric_limits<double>::infinity();  // no top at c
+      }
+      return yy - 2.0 * x.dot(b) + x.dot(a * x);
+    };
+    if (sel.size() >= 6 && zmax > zmin) {
+      constexpr int kGrid = 200;
       std::vector<double> r(kGrid + 1);
+      int best_i = -1;
       for (int i = 0; i <= kGrid; ++i) {
-        const double c = v[m].first - 0.5 * w + w * i / kGrid;
-        r[static_cast<std::size_t>(i)] = msr(c);
-        if (r[static_cast<std::size_t>(i)] < best_r) {
-          best_r = r[static_cast<std::size_t>(i)];
-          best_c = c;
+        r[static_cast<std::size_t>(i)] = ssr(zmin + (zmax - zmin) * i / kGrid);
+        if (std::isfinite(r[static_cast<std::size_t>(i)]) &&
+            (best_i < 0 || r[static_cast<std::size_t>(i)] < r[static_cast<std::size_t>(best_i)])) {
           best_i = i;
         }
       }
-      if (best_i > 0 && best_i < kGrid) {
+      if (best_i >= 0) {
+        double c = zmin + (zmax - zmin) * best_i / kGrid;
         const auto bi = static_cast<std::size_t>(best_i);
-        const double off = vision::detail::parabolaPeak(-r[bi - 1], -r[bi], -r[bi + 1]);
-        best_c += std::clamp(off, -0.5, 0.5) * w / kGrid;
-      }
-      if (std::isfinite(best_r)) {
-        p.centre = best_c;
+        if (best_i > 0 && best_i < kGrid && std::isfinite(r[bi - 1]) && std::isfinite(r[bi + 1])) {
+          const double off = vision::detail::parabolaPeak(-r[bi - 1], -r[bi], -r[bi + 1]);
+          c += std::clamp(off, -0.5, 0.5) * (zmax - zmin) / kGrid;
+        }
+        p.centre = c;
       }
     }
   }
@@ -495,6 +517,7 @@ TaskStep AutofocusTask::sweepStep(const TaskContext& ctx, TaskStep s, double t_s
     if (!m_commanded) {
       s.focus_um = m_legs[m_leg];
       m_commanded = true;
+      event(ctx, "leg " + std::to_string(m_leg) + " to " + formatNumber(std::round(m_legs[m_leg])));
       m_arrived.reset();
       s.message = "sweeping the focus to " + formatNumber(std::round(m_legs[m_leg])) + " um";
       return s;
@@ -519,7 +542,7 @@ TaskStep AutofocusTask::sweepStep(const TaskContext& ctx, TaskStep s, double t_s
         m_arrived && frame &&
         frame->timestamp - fromSeconds(0.5e-6 * frame->exposure_us) >= *m_arrived &&
         m_last_frame == frame->timestamp;
-    const bool found = m_peak.bracketed && m_peak.prominent;
+    const bool found = m_peak.complete && m_peak.prominent;
     if (!found && m_leg == 0 && !m_reversed && fallingFromStart()) {
       // The measure falls steadily from the start: the peak lies behind. Turn now (and come back
       // to this end last, should that be wrong).
@@ -527,6 +550,7 @@ TaskStep AutofocusTask::sweepStep(const TaskContext& ctx, TaskStep s, double t_s
       m_leg = 1;
       m_reversed = true;
       m_commanded = false;
+      event(ctx, "turn: the measure falls");
       s.message = "the measure falls this way: turning";
       return s;
     }
@@ -537,6 +561,7 @@ TaskStep AutofocusTask::sweepStep(const TaskContext& ctx, TaskStep s, double t_s
       return s;
     }
     if (!found) {
+      event(ctx, "leg " + std::to_string(m_leg) + " done");
       ++m_leg;
       // After a turn the way not taken is where the measure fell: it is swept last only when the
       // rest of the range held no peak (the turn was wrong).
@@ -558,6 +583,9 @@ TaskStep AutofocusTask::sweepStep(const TaskContext& ctx, TaskStep s, double t_s
       // under a few depths of field): its flanks' crossings as far as they go.
     }
     // The peak: refine it on its flanks, or go there.
+    event(ctx, std::string(m_peak.bracketed ? "peak bracketed" : "peak not bracketed") + " at " +
+                   formatNumber(std::round(m_peak.centre * 10) / 10) + ", half width " +
+                   formatNumber(std::round(m_peak.half_width * 10) / 10));
     m_target_um = std::clamp(m_peak.centre, m_config.min_um, m_config.max_um);
     m_commanded = false;
     m_arrived.reset();
@@ -568,21 +596,24 @@ TaskStep AutofocusTask::sweepStep(const TaskContext& ctx, TaskStep s, double t_s
                m_peak.slope > 0.0)
                   ? Phase::Refine
                   : Phase::Final;
-    m_pair_side = 0;
+    // The first pair begins on the flank the drive is nearer (it has just swept past the peak), and
+    // each later one on the flank where the one before ended: the least travel.
+    m_pair_side = f_now >= m_target_um ? 1 : -1;
+    m_pair_measured = 0;
     s.message = "peak near " + formatNumber(std::round(m_target_um * 10) / 10) + " um";
     return s;
   }
 
   // Refine (still measurements on the flanks) or Final (the move to the result).
   const double w = m_peak.half_width;
-  const double goal =
-      m_phase == Phase::Final
-          ? m_target_um
-          : std::clamp(m_target_um + (m_pair_side == 0 ? -w : w), m_config.min_um, m_config.max_um);
+  const double goal = m_phase == Phase::Final ? m_target_um
+                                              : std::clamp(m_target_um + m_pair_side * w,
+                                                           m_config.min_um, m_config.max_um);
   if (!m_commanded) {
     s.focus_um = goal;
     m_commanded = true;
     m_arrived.reset();
+    event(ctx, m_phase == Phase::Final ? "final move" : "pair move");
     s.message = m_phase == Phase::Final
                     ? "focus to " + formatNumber(std::round(goal * 10) / 10) + " um"
                     : "refining on the flanks";
@@ -596,6 +627,7 @@ TaskStep AutofocusTask::sweepStep(const TaskContext& ctx, TaskStep s, double t_s
     m_arrived = ctx.now;
   }
   if (m_phase == Phase::Final) {
+    event(ctx, "done");
     return succeed(s, t_s, m_target_um, m_peak.top, static_cast<int>(m_samples.size()));
   }
   if (!frame || frame->timestamp - fromSeconds(0.5e-6 * frame->exposure_us) < *m_arrived) {
@@ -606,17 +638,18 @@ TaskStep AutofocusTask::sweepStep(const TaskContext& ctx, TaskStep s, double t_s
     return fail(s, "measure at " + formatNumber(goal) + " um: " + v.error().message());
   }
   m_commanded = false;
+  event(ctx, "pair measured");
   m_samples.emplace_back(goal, *v);  // in the history (the peak's analysis is done)
-  if (m_pair_side == 0) {
-    m_pair_low = *v;
-    m_pair_side = 1;
+  m_pair_value[m_pair_side > 0 ? 1 : 0] = *v;
+  if (++m_pair_measured < 2) {
+    m_pair_side = -m_pair_side;
     return s;
   }
+  m_pair_measured = 0;  // the next pair begins on this flank
   // f(c + w) - f(c - w) = -2 slope (c - c*) near the focus c*: one secant step, at most w / 2.
-  const double e = (*v - m_pair_low) / (2.0 * m_peak.slope);
+  const double e = (m_pair_value[1] - m_pair_value[0]) / (2.0 * m_peak.slope);
   m_target_um =
       std::clamp(m_target_um + std::clamp(e, -0.5 * w, 0.5 * w), m_config.min_um, m_config.max_um);
-  m_pair_side = 0;
   ++m_pairs_done;
   if (m_pairs_done >= m_config.refine_pairs) {
     m_phase = Phase::Final;

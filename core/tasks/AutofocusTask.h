@@ -29,6 +29,7 @@
 
 #include <optional>
 #include <string>
+#include <tuple>
 #include <utility>
 #include <vector>
 
@@ -88,7 +89,8 @@ class AutofocusTask final : public Task {
   std::optional<double> focusAt(Timestamp t) const;
   /// The sweep's analysis of the samples: whether the peak is bracketed, its centre, half width.
   struct Peak {
-    bool bracketed = false;
+    bool bracketed = false;  ///< both flanks fall to half of the rise within the samples
+    bool complete = false;   ///< bracketed, or a flank not at half runs to the range's end
     bool prominent = false;
     double centre = 0.0, half_width = 0.0, slope = 0.0, top = 0.0, prominence = 0.0;
   };
@@ -117,8 +119,13 @@ class AutofocusTask final : public Task {
   Timestamp m_last_frame{0};
   Peak m_peak;
   int m_pairs_done = 0;
-  int m_pair_side = 0;  ///< 0: the low flank next, 1: the high one
-  double m_pair_low = 0.0;
+  int m_pair_side = 1;      ///< the flank measured next: -1 the low one (c - w), +1 the high one
+  int m_pair_measured = 0;  ///< flanks of the current pair measured
+  double m_pair_value[2] = {0.0, 0.0};  ///< the current pair's measures (low, high flank)
+  /// The sweep's events (what, time since the start, drive position), in the result: where the
+  /// time went.
+  std::vector<std::tuple<std::string, double, double>> m_events;
+  void event(const TaskContext& ctx, std::string what);
 };
 
 }  // namespace umanip

@@ -6,6 +6,7 @@
 #include <cmath>
 #include <cstdint>
 #include <cstdio>
+#include <cstdlib>
 #include <string>
 #include <vector>
 
@@ -142,6 +143,16 @@ TEST(AutofocusSim, TheSweepFindsFocusWithinATenthOfTheDepthOfField) {
                   std::abs(found - r.trueFocusUm()), (*res)["time_s"].get<double>(),
                   (*res)["evaluations"].get<int>());
       EXPECT_EQ((*res)["evaluations"].get<int>(), static_cast<int>((*res)["history"].size()));
+      if (std::getenv("AF_DUMP")) {
+        for (const auto& h : (*res)["history"]) {
+          std::printf("    %.1f %.5f\n", h[0].get<double>() - r.startFocusUm(), h[1].get<double>());
+        }
+      }
+      for (const auto& e : (*res)["sweep"]["events"]) {
+        std::printf("  %.3f s at %.1f um: %s\n", e["t_s"].get<double>(),
+                    e["focus_um"].get<double>() - r.startFocusUm(),
+                    e["event"].get<std::string>().c_str());
+      }
     }
   }
 }
