@@ -30,6 +30,76 @@ std::string measureName(vision::FocusMeasure m) {
   return "?";
 }
 
+/// The centre of symmetry of a peak broad against the range (low zoom), where the flanks are not
+/// both swept to half and the top is flat to the noise: a Gaussian on a baseline, y = a + b
+/// exp(-(z - c)^2 / 2 s^2) with b > 0, fitted by least squares to every sample (the top and both
+/// flanks as far as they were swept; the long flank pins the shape). a and b are linear; c and s
+/// on a grid (c over the swept span, s from 3 % to 1.7 times it), then a parabola through the
+/// best c's neighbours. An even quartic over the samples above 30 % of the rise erred by up to
+/// 0.11 depths of field at 0.75x (its shape is not the measure's over a long flank); the
+/// Gaussian 0.07 on the same samples. Samples sorted by focus; nullopt when nothing fits.
+std::optional<double> centreOfSymmetry(const std::vector<std::pair<double, double>>& v) {
+  if (v.size() < 6) {
+    return std::nullopt;
+  }
+  const double zmin = v.front().first;
+  const double span = v.back().first - zmin;
+  if (!(span > 0.0)) {
+    return std::nullopt;
+  }
+  const auto ssrAt = [&](double c) {
+    double best = std::numeric_limits<double>::infinity();
+    for (int j = 0; j < 30; ++j) {
+      const double sd = span * 0.03 * std::pow(1.15, j);
+      double n = 0.0, sf = 0.0, sy = 0.0, sff = 0.0, sfy = 0.0, syy = 0.0;
+      for (const auto& [z, y] : v) {
+        const double u = (z - c) / sd;
+        const double f = std::exp(-0.5 * u * u);
+        n += 1.0;
+        sf += f;
+        sy += y;
+        sff += f * f;
+        sfy += f * y;
+        syy += y * y;
+      }
+      const double det = n * sff - sf * sf;
+      if (!(det > 1e-12 * n * n)) {
+        continue;
+      }
+      const double b = (n * sfy - sf * sy) / det;
+      const double a = (sy - b * sf) / n;
+      if (!(b > 0.0)) {
+        continue;  // a dip, not a peak
+      }
+      // The residual sum of squares of y - a - b f.
+      const double r =
+          syy - 2.0 * a * sy - 2.0 * b * sfy + a * a * n + 2.0 * a * b * sf + b * b * sff;
+      best = std::min(best, r);
+    }
+    return best;
+  };
+  constexpr int kGrid = 160;
+  std::vector<double> r(kGrid + 1);
+  int best_i = -1;
+  for (int i = 0; i <= kGrid; ++i) {
+    r[static_cast<std::size_t>(i)] = ssrAt(zmin + span * i / kGrid);
+    if (std::isfinite(r[static_cast<std::size_t>(i)]) &&
+        (best_i < 0 || r[static_cast<std::size_t>(i)] < r[static_cast<std::size_t>(best_i)])) {
+      best_i = i;
+    }
+  }
+  if (best_i < 0) {
+    return std::nullopt;
+  }
+  double c = zmin + span * best_i / kGrid;
+  const auto bi = static_cast<std::size_t>(best_i);
+  if (best_i > 0 && best_i < kGrid && std::isfinite(r[bi - 1]) && std::isfinite(r[bi + 1])) {
+    c += std::clamp(vision::detail::parabolaPeak(-r[bi - 1], -r[bi], -r[bi + 1]), -0.5, 0.5) *
+         span / kGrid;
+  }
+  return c;
+}
+
 }  // namespace
 
 Status checkAutofocusConfig(const AutofocusConfig& c) {
@@ -177,7 +247,8 @@ void AutofocusTask::recordMeasurements() {
     m_result["sweep"] = {{"legs_done", m_leg},
                          {"peak_prominence", m_peak.prominence},
                          {"peak_half_width_um", m_peak.half_width},
-                         {"refine_pairs", m_pairs_done}};
+                         {"refine_pairs", m_pairs_done},
+                         {"first_leg_um", m_legs.empty() ? 0.0 : m_legs.front()}};
     nlohmann::json ev = nlohmann::json::array();
     for (const auto& [what, t, f] : m_events) {
       ev.push_back({{"event", what}, {"t_s", t}, {"focus_um", f}});
@@ -388,61 +459,6 @@ AutofocusTask::Peak AutofocusTask::analyse() const {
     }
   }
   p.centre = levels > 0 ? sum / levels : v[m].first;
-  if (!p.bracketed) {
-    // A peak broad against the range (low zoom): its flanks are not both swept to half, and the
-    // crossings of the covered ones are biased. The centre of symmetry instead: an even quartic in
-    // (z - c) fitted to every sample above 30 % of the rise (the top and both flanks as far as
-    // they were swept, the same samples for every c), the c with the smallest squared residual
-    // and a top there (a grid over the swept span, then a parabola through its minimum). The long
-    // flank pins the curvature where the top is flat to the noise.
-    std::vector<std::pair<double, double>> sel;
-    for (const auto& x : v) {
-      if (x.second >= lo + 0.3 * (top - lo)) {
-        sel.push_back(x);
-      }
-    }
-    const double zmin = std::max(v.front().first, m_config.min_um);
-    const double zmax = std::min(v.back().first, m_config.max_um);
-    const double scale = std::max(sel.back().first - sel.front().first, 1e-9);
-    const auto ssr = [&](double c) {
-      Eigen::Matrix3d a = Eigen::Matrix3d::Zero();
-      Eigen::Vector3d b = Eigen::Vector3d::Zero();
-      double yy = 0.0;
-      for (const auto& [z, y] : sel) {
-        const double q = (z - c) * (z - c) / (scale * scale);
-        const Eigen::Vector3d row(1.0, q, q * q);
-        a += row * row.transpose();
-        b += row * y;
-        yy += y * y;
-      }
-      const Eigen::Vector3d x = a.ldlt().solve(b);
-      if (!(x[1] < 0.0)) {
-        return std::numeric_limits<double>::infinity();  // no top at c
-      }
-      return yy - 2.0 * x.dot(b) + x.dot(a * x);
-    };
-    if (sel.size() >= 6 && zmax > zmin) {
-      constexpr int kGrid = 200;
-      std::vector<double> r(kGrid + 1);
-      int best_i = -1;
-      for (int i = 0; i <= kGrid; ++i) {
-        r[static_cast<std::size_t>(i)] = ssr(zmin + (zmax - zmin) * i / kGrid);
-        if (std::isfinite(r[static_cast<std::size_t>(i)]) &&
-            (best_i < 0 || r[static_cast<std::size_t>(i)] < r[static_cast<std::size_t>(best_i)])) {
-          best_i = i;
-        }
-      }
-      if (best_i >= 0) {
-        double c = zmin + (zmax - zmin) * best_i / kGrid;
-        const auto bi = static_cast<std::size_t>(best_i);
-        if (best_i > 0 && best_i < kGrid && std::isfinite(r[bi - 1]) && std::isfinite(r[bi + 1])) {
-          const double off = vision::detail::parabolaPeak(-r[bi - 1], -r[bi], -r[bi + 1]);
-          c += std::clamp(off, -0.5, 0.5) * (zmax - zmin) / kGrid;
-        }
-        p.centre = c;
-      }
-    }
-  }
   const auto l4 = crossing(base + 0.4 * (top - base), -1);
   const auto r4 = crossing(base + 0.4 * (top - base), 1);
   const auto l6 = crossing(base + 0.6 * (top - base), -1);
@@ -582,16 +598,32 @@ TaskStep AutofocusTask::sweepStep(const TaskContext& ctx, TaskStep s, double t_s
       // A peak that does not fall to half on both sides within the range (low zoom: the range is
       // under a few depths of field): its flanks' crossings as far as they go.
     }
-    // The peak: refine it on its flanks, or go there.
+    // The peak: refine it on its flanks, or go there. The pairs travel about four half widths
+    // each: worth it for a narrow peak (high zoom, where the sweep's frames are few on its
+    // flanks), not for one a good part of the range wide, which is centred by its shape instead.
+    const bool broad = m_peak.half_width > (m_config.max_um - m_config.min_um) / 20.0;
+    if (!m_peak.bracketed || broad) {
+      std::vector<std::pair<double, double>> v = m_samples;
+      std::sort(v.begin(), v.end());
+      if (auto c = centreOfSymmetry(v)) {
+        m_peak.centre = *c;
+      }
+    }
     event(ctx, std::string(m_peak.bracketed ? "peak bracketed" : "peak not bracketed") + " at " +
                    formatNumber(std::round(m_peak.centre * 10) / 10) + ", half width " +
                    formatNumber(std::round(m_peak.half_width * 10) / 10));
     m_target_um = std::clamp(m_peak.centre, m_config.min_um, m_config.max_um);
     m_commanded = false;
     m_arrived.reset();
-    // The pairs travel about four half widths each: worth it for a narrow peak (high zoom, where
-    // the sweep's frames are few on its flanks), not for one a good part of the range wide.
-    const bool narrow = m_peak.half_width <= (m_config.max_um - m_config.min_um) / 20.0;
+    // The pairs only where the sweep's frames are few on the flanks: a half width under two of
+    // their spacings (8x and up at 1000 um/s and 30 Hz). Above, the crossings hold a tenth of the
+    // depth of field (4x: 0.031 without the pairs, 0.028 with two) and the pairs cost ~1 s.
+    std::vector<double> gaps;
+    for (std::size_t i = 1; i < m_samples.size(); ++i) {
+      gaps.push_back(std::abs(m_samples[i].first - m_samples[i - 1].first));
+    }
+    std::nth_element(gaps.begin(), gaps.begin() + static_cast<long>(gaps.size() / 2), gaps.end());
+    const bool narrow = !broad && !gaps.empty() && m_peak.half_width <= 2.0 * gaps[gaps.size() / 2];
     m_phase = (m_config.refine_pairs > 0 && m_peak.bracketed && narrow && m_peak.half_width > 0.0 &&
                m_peak.slope > 0.0)
                   ? Phase::Refine

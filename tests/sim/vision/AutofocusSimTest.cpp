@@ -115,7 +115,7 @@ TEST(AutofocusSim, TheSweepFindsFocusWithinATenthOfTheDepthOfField) {
   // Issue 17: measure while the drive sweeps, then refine on the peak's flanks. The worst starts:
   // 0.4 of the thesis's 1750 um range from the focus on either side (the experiment's limit), so
   // the peak lies behind the first leg's way or at the far end of the second.
-  for (double zoom : {0.75, 2.0, 4.0, 8.0, 11.25}) {
+  for (double zoom : {0.75, 1.0, 2.0, 4.0, 8.0, 11.25}) {
     for (double offset : {-700.0, 700.0}) {
       AutofocusRigOptions opt;
       opt.zoom = zoom;
@@ -129,15 +129,31 @@ TEST(AutofocusSim, TheSweepFindsFocusWithinATenthOfTheDepthOfField) {
       auto res = r.runTask(ac);
       ASSERT_TRUE(res) << "zoom " << zoom << " offset " << offset << ": " << res.error().toString();
       const double found = (*res)["best_focus_um"].get<double>();
-      // Issue 17's goal, a tenth of the depth of field, holds from 2x up; at 0.75x the range is
-      // barely one depth of field and the worst start leaves the focus near an end of it, on a
-      // top flat to the noise: 0.14 there (README, "Autofocus"), held to 0.2 until it is solved.
+      // Issue 17's goal, a tenth of the depth of field, holds from 1x up; at 0.75x the range is
+      // barely one depth of field and the worst start leaves the focus 175 um from an end of it,
+      // on a top flat to the noise: 0.11 there (README, "Autofocus"), held to 0.2 until solved.
       const double tolerance_dof = zoom < 1.0 ? 0.2 : 0.1;
       EXPECT_LE(std::abs(found - r.trueFocusUm()), tolerance_dof * dof)
           << "zoom " << zoom << " offset " << offset << " found " << found << " truth "
           << r.trueFocusUm() << " dof " << dof;
       EXPECT_NEAR(r.world().focusNowUm(), found, 0.25 * ac.resolution_um);  // parked there
       EXPECT_EQ((*res)["method"], "sweep");
+      // The time, simulated and so deterministic, against the drive (1000 um/s, the config's;
+      // it moves at that speed at once). With the focus on the first leg's way the sweep stops
+      // once the peak is found or its open flank runs into the range's end: issue 17's goal, one
+      // traverse plus 0.5 s (before, a peak 175 um from the end swept the whole range back and
+      // took 4.5 s at 2x). With the focus behind, the way to the end, back to the focus and a
+      // tenth of the range beyond it, plus 1 s for the frames and the pairs on a narrow peak.
+      const double speed = 1000.0;
+      const double first_leg = (*res)["sweep"]["first_leg_um"].get<double>() - r.startFocusUm();
+      const double to_focus = r.trueFocusUm() - r.startFocusUm();
+      const double t = (*res)["time_s"].get<double>();
+      if (first_leg * to_focus > 0.0) {
+        EXPECT_LE(t, 1750.0 / speed + 0.5) << "zoom " << zoom << " offset " << offset;
+      } else {
+        EXPECT_LE(t, (2.0 * std::abs(first_leg) + std::abs(to_focus) + 175.0) / speed + 1.0)
+            << "zoom " << zoom << " offset " << offset;
+      }
       std::printf("sweep zoom %.2f start %+.0f um: error %.3f dof (%.2f um), %.2f s, %d frames\n",
                   zoom, offset, std::abs(found - r.trueFocusUm()) / dof,
                   std::abs(found - r.trueFocusUm()), (*res)["time_s"].get<double>(),
