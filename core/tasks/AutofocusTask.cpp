@@ -425,6 +425,8 @@ AutofocusTask::Peak AutofocusTask::analyse() const {
   }
   const double half = lo + 0.5 * (top - lo);
   p.bracketed = m > 0 && m + 1 < n && low_l <= half && low_r <= half;
+  p.low_flank = m > 0 && low_l <= half;
+  p.high_flank = m + 1 < n && low_r <= half;
   // A flank that does not fall to half is complete when the samples reach the range's end on that
   // side: nothing more of it is to be had (a peak broad against the range, or near an end of it).
   // (The leg ends there and a frame exposed after the arrival is measured.)
@@ -433,19 +435,28 @@ AutofocusTask::Peak AutofocusTask::analyse() const {
   const bool left = low_l <= half || (m > 0 && v.front().first <= m_config.min_um + tol);
   const bool right = low_r <= half || (m + 1 < n && v.back().first >= m_config.max_um - tol);
   p.complete = p.bracketed || ((low_l <= half || low_r <= half) && left && right);
-  // Level crossings on the two flanks, from the peak outward, between the higher flank's foot and
+  // Level crossings on the two flanks (the outermost), between the higher flank's foot and
   // the top.
   const double base = std::max(low_l, low_r);
+  // The outermost crossing on each side: from the end inward, the first sample at the level and
+  // the one outside it. (From the peak outward, a noise dip on a flat top passed for the flank:
+  // a half width of 32 um on a 0.75x peak some 500 um wide, refined by pairs on the noise.)
   const auto crossing = [&](double level, int dir) -> std::optional<double> {
-    for (long i = static_cast<long>(m) + dir; i >= 0 && i < static_cast<long>(n); i += dir) {
-      const auto& a = v[static_cast<std::size_t>(i)];
-      if (a.second < level) {
-        const auto& b = v[static_cast<std::size_t>(i - dir)];
-        const double dv = b.second - a.second;
-        return dv > 0.0 ? a.first + (level - a.second) / dv * (b.first - a.first) : a.first;
+    const long mm = static_cast<long>(m);
+    long i = dir < 0 ? 0 : static_cast<long>(n) - 1;
+    for (; dir < 0 ? i < mm : i > mm; i -= dir) {
+      if (v[static_cast<std::size_t>(i)].second >= level) {
+        break;
       }
     }
-    return std::nullopt;
+    if (i == (dir < 0 ? 0L : static_cast<long>(n) - 1) &&
+        v[static_cast<std::size_t>(i)].second >= level) {
+      return std::nullopt;  // the flank does not fall to the level within the samples
+    }
+    const auto& b = v[static_cast<std::size_t>(i)];        // at or above the level
+    const auto& a = v[static_cast<std::size_t>(i + dir)];  // below it, outside
+    const double dv = b.second - a.second;
+    return dv > 0.0 ? a.first + (level - a.second) / dv * (b.first - a.first) : a.first;
   };
   double sum = 0.0;
   int levels = 0;
@@ -559,14 +570,23 @@ TaskStep AutofocusTask::sweepStep(const TaskContext& ctx, TaskStep s, double t_s
         frame->timestamp - fromSeconds(0.5e-6 * frame->exposure_us) >= *m_arrived &&
         m_last_frame == frame->timestamp;
     const bool found = m_peak.complete && m_peak.prominent;
-    if (!found && m_leg == 0 && !m_reversed && fallingFromStart()) {
+    // The peak passed on the first leg, its far flank swept to half but not its near one (the
+    // focus near the start): the near flank lies behind, so turn rather than run to the end.
+    // Only for a peak under a tenth of the range wide: on a broader top (0.75x, 1x) the noise
+    // makes such a fall (at 0.75x it turned on one and erred by 0.15 depths of field).
+    const bool down = !m_samples.empty() && m_legs[0] < m_samples.front().first;
+    const bool passed =
+        m_peak.prominent && m_peak.half_width > 0.0 &&
+        m_peak.half_width <= (m_config.max_um - m_config.min_um) / 10.0 &&
+        (down ? m_peak.low_flank && !m_peak.high_flank : m_peak.high_flank && !m_peak.low_flank);
+    if (!found && m_leg == 0 && !m_reversed && (passed || fallingFromStart())) {
       // The measure falls steadily from the start: the peak lies behind. Turn now (and come back
       // to this end last, should that be wrong).
       m_legs.push_back(m_legs[0]);
       m_leg = 1;
       m_reversed = true;
       m_commanded = false;
-      event(ctx, "turn: the measure falls");
+      event(ctx, passed ? "turn: the peak is passed" : "turn: the measure falls");
       s.message = "the measure falls this way: turning";
       return s;
     }

@@ -91,6 +91,7 @@ class AutofocusTask final : public Task {
   struct Peak {
     bool bracketed = false;  ///< both flanks fall to half of the rise within the samples
     bool complete = false;   ///< bracketed, or a flank not at half runs to the range's end
+    bool low_flank = false, high_flank = false;  ///< that flank falls to half within the samples
     bool prominent = false;
     double centre = 0.0, half_width = 0.0, slope = 0.0, top = 0.0, prominence = 0.0;
   };
