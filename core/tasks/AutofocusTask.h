@@ -4,19 +4,23 @@
 //  - SWEEP (default): the drive runs at its own speed to the nearer end of the range and then to
 //    the other, and every frame is measured on the way, at the drive's position at the frame's
 //    mid-exposure (interpolated between the engine's readings of the drive). The sweep stops as
-//    soon as the measure has risen out of its tail to a peak and fallen back below half of it on
-//    both sides. The peak's centre is the mean of the midpoints of the level crossings on its two
-//    flanks (levels at 50-80 % of the rise: the flanks are steep where the top is flat), then
-//    refined by pairs of still measurements on the two flanks (c - w, c + w, w the half width at
-//    60 %): the measure is symmetric about the focus, so the difference of the pair, over the
-//    flanks' slope, is the centre's error (one secant step a pair). A peak broader than the range
-//    (not both flanks swept: low zoom) is centred by a symmetric fit instead (an even quartic).
-//    When the measure falls steadily from the start on the first leg, the peak lies behind and the
-//    drive turns at once. Time: at most the way to the nearer end and one traverse (the peak may
-//    lie behind the start, where the measure is flat: high zoom) plus the pairs; less when the
-//    peak comes first or the measure shows the way. A sweep with no peak standing out of the noise
-//    (the measure's rise under min_prominence times the noise of its samples: an empty field) fails
-//    with that reason.
+//    soon as the measure has risen out of its tail to a peak (judged from 12 samples or more) and
+//    fallen back below half of it on both sides, or on one side with the other flank running into
+//    the range's end. On the first leg the drive turns at once when the measure falls steadily
+//    from the start, or when a peak under a tenth of the range wide has been passed (its far flank
+//    swept, the near one behind). A narrow peak is centred on the mean of the midpoints of the
+//    outermost level crossings on its two flanks (levels at 50-80 % of the rise) and, when its
+//    half width is under two frame spacings (the sweep's frames few on the flanks), refined by
+//    pairs of still measurements on the two flanks (c - w, c + w, w the half width at 60 %, the
+//    nearer flank first): the measure is symmetric about the focus, so the difference of the pair,
+//    over the flanks' slope, is the centre's error (one secant step a pair). A peak broad against
+//    the range, or not bracketed (low zoom), is centred by a Gaussian on a baseline fitted to
+//    every sample. Time: at most the way to the nearer end and one traverse (the peak may lie
+//    behind the start, where the measure is flat: high zoom) plus the pairs; less when the peak
+//    comes first or the measure shows the way. A sweep with no peak standing out of the noise
+//    (the measure's rise under min_prominence times the noise of its samples: an empty field)
+//    fails with that reason. The result's sweep.events lists each leg, turn, pair and the final
+//    move with its time and the drive's position.
 //  - FIBONACCI: the thesis's search. Per probe: command the drive, wait until it has arrived, wait
 //    for a frame whose exposure began after the arrival, measure. Optionally a coarse scan first
 //    (coarse_step_um).
