@@ -348,6 +348,7 @@ Expected<ExperimentOutcome> runAutofocus(ExperimentContext& ctx) {
         rig.taskConfig(range_um, resolution_um, ctx.params.number("coarse_step_dof") * dof_um);
     ac.sweep = ctx.params.text("method") == "sweep";
     ac.refine_pairs = static_cast<int>(ctx.params.integer("refine_pairs"));
+    ac.refine_by_return = ctx.params.text("refine") == "return";
     if (ac.min_um < rig.minFocusUm() || ac.max_um > rig.maxFocusUm()) {
       return makeError(
           ErrorCode::OutOfRange,
@@ -492,6 +493,14 @@ void registerAutofocusExperiment(ExperimentRegistry& registry) {
        {},
        "",
        "sweep: still measurement pairs on the peak's flanks after the sweep"},
+      {"refine",
+       ParamType::Text,
+       AutofocusConfig{}.refine_by_return ? "return" : "pairs",
+       0,
+       0,
+       {"pairs", "return"},
+       "",
+       "sweep: refine a narrow peak by still pairs on its flanks or by sweeping back through it"},
       {"coarse_step_dof",
        ParamType::Number,
        20.0,

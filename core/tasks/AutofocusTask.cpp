@@ -179,6 +179,7 @@ Expected<std::vector<PlannedTarget>> AutofocusTask::start(const TaskContext& ctx
                  : std::vector<double>{m_config.max_um, m_config.min_um};
     m_leg = 0;
     m_reversed = false;
+    m_returning = false;
     m_samples.clear();
     m_events.clear();
     m_focus_log = {{ctx.now, f}};
@@ -569,6 +570,25 @@ TaskStep AutofocusTask::sweepStep(const TaskContext& ctx, TaskStep s, double t_s
         m_arrived && frame &&
         frame->timestamp - fromSeconds(0.5e-6 * frame->exposure_us) >= *m_arrived &&
         m_last_frame == frame->timestamp;
+    if (m_returning) {
+      // The return through a narrow peak: every frame on the way, then the centre from both
+      // passes (their lags, of opposite sign, cancel in the crossings' midpoints).
+      if (!leg_done) {
+        s.message = "sweeping back through the peak";
+        return s;
+      }
+      m_returning = false;
+      const Peak again = analyse();
+      if (again.bracketed && again.prominent) {
+        m_peak = again;
+      }
+      m_target_um = std::clamp(m_peak.centre, m_config.min_um, m_config.max_um);
+      m_commanded = false;
+      m_arrived.reset();
+      m_phase = Phase::Final;
+      event(ctx, "back through the peak: " + formatNumber(std::round(m_target_um * 10) / 10));
+      return s;
+    }
     const bool found = m_peak.complete && m_peak.prominent;
     // The peak passed on the first leg, its far flank swept to half but not its near one (the
     // focus near the start): the near flank lies behind, so turn rather than run to the end.
@@ -644,10 +664,19 @@ TaskStep AutofocusTask::sweepStep(const TaskContext& ctx, TaskStep s, double t_s
     }
     std::nth_element(gaps.begin(), gaps.begin() + static_cast<long>(gaps.size() / 2), gaps.end());
     const bool narrow = !broad && !gaps.empty() && m_peak.half_width <= 2.0 * gaps[gaps.size() / 2];
-    m_phase = (m_config.refine_pairs > 0 && m_peak.bracketed && narrow && m_peak.half_width > 0.0 &&
-               m_peak.slope > 0.0)
-                  ? Phase::Refine
-                  : Phase::Final;
+    const bool refine = m_peak.bracketed && narrow && m_peak.half_width > 0.0;
+    if (refine && m_config.refine_by_return) {
+      // Back through the peak at the drive's speed to three half widths beyond it on the other
+      // side, measuring every frame, instead of the still pairs.
+      const double side = f_now >= m_target_um ? -1.0 : 1.0;
+      m_legs.push_back(std::clamp(m_target_um + side * 3.0 * m_peak.half_width, m_config.min_um,
+                                  m_config.max_um));
+      m_leg = m_legs.size() - 1;
+      m_returning = true;
+      return s;
+    }
+    m_phase =
+        (m_config.refine_pairs > 0 && refine && m_peak.slope > 0.0) ? Phase::Refine : Phase::Final;
     // The first pair begins on the flank the drive is nearer (it has just swept past the peak), and
     // each later one on the flank where the one before ended: the least travel.
     m_pair_side = f_now >= m_target_um ? 1 : -1;

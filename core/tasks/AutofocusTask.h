@@ -63,6 +63,9 @@ struct AutofocusConfig {
   /// Sweep: the still measurement pairs that refine the peak's centre (0: the sweep's estimate);
   /// made only for a peak whose half width is under a twentieth of the range (their travel).
   int refine_pairs = 2;
+  /// Sweep: refine a narrow peak by sweeping back through it (every frame measured) instead of
+  /// the still pairs.
+  bool refine_by_return = false;
   /// Sweep: the peak's rise above the measure's tail, in units of the noise of the samples, below
   /// which the field is taken as empty (nothing to focus on).
   double min_prominence = 12.0;
@@ -120,7 +123,8 @@ class AutofocusTask final : public Task {
   std::vector<std::pair<double, double>> m_samples;       ///< (focus at mid-exposure, measure)
   std::vector<double> m_legs;                             ///< sweep ends, in order
   std::size_t m_leg = 0;
-  bool m_reversed = false;  ///< turned back on the first leg
+  bool m_reversed = false;   ///< turned back on the first leg
+  bool m_returning = false;  ///< sweeping back through a narrow peak (refine_by_return)
   Timestamp m_last_frame{0};
   Peak m_peak;
   int m_pairs_done = 0;
