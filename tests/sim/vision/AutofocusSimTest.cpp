@@ -159,7 +159,7 @@ TEST(AutofocusSim, TheSweepFindsFocusWithinATenthOfTheDepthOfField) {
                   std::abs(found - r.trueFocusUm()), (*res)["time_s"].get<double>(),
                   (*res)["evaluations"].get<int>());
       EXPECT_EQ((*res)["evaluations"].get<int>(), static_cast<int>((*res)["history"].size()));
-      if (std::getenv("AF_DUMP")) {
+      if (std::getenv("AF_DUMP")) {  // AF_DUMP=1: every sample, to see where the time went
         for (const auto& h : (*res)["history"]) {
           std::printf("    %.1f %.5f\n", h[0].get<double>() - r.startFocusUm(), h[1].get<double>());
         }
