@@ -15,6 +15,9 @@ namespace umanip {
 
 namespace {
 
+/// The sweep's samples before its noise, and so a peak, is judged.
+constexpr std::size_t kMinSamples = 12;
+
 std::string measureName(vision::FocusMeasure m) {
   switch (m) {
     case vision::FocusMeasure::Tenengrad:
@@ -25,6 +28,76 @@ std::string measureName(vision::FocusMeasure m) {
       return "normalized_variance";
   }
   return "?";
+}
+
+/// The centre of symmetry of a peak broad against the range (low zoom), where the flanks are not
+/// both swept to half and the top is flat to the noise: a Gaussian on a baseline, y = a + b
+/// exp(-(z - c)^2 / 2 s^2) with b > 0, fitted by least squares to every sample (the top and both
+/// flanks as far as they were swept; the long flank pins the shape). a and b are linear; c and s
+/// on a grid (c over the swept span, s from 3 % to 1.7 times it), then a parabola through the
+/// best c's neighbours. An even quartic over the samples above 30 % of the rise erred by up to
+/// 0.11 depths of field at 0.75x (its shape is not the measure's over a long flank); the
+/// Gaussian 0.07 on the same samples. Samples sorted by focus; nullopt when nothing fits.
+std::optional<double> centreOfSymmetry(const std::vector<std::pair<double, double>>& v) {
+  if (v.size() < 6) {
+    return std::nullopt;
+  }
+  const double zmin = v.front().first;
+  const double span = v.back().first - zmin;
+  if (!(span > 0.0)) {
+    return std::nullopt;
+  }
+  const auto ssrAt = [&](double c) {
+    double best = std::numeric_limits<double>::infinity();
+    for (int j = 0; j < 30; ++j) {
+      const double sd = span * 0.03 * std::pow(1.15, j);
+      double n = 0.0, sf = 0.0, sy = 0.0, sff = 0.0, sfy = 0.0, syy = 0.0;
+      for (const auto& [z, y] : v) {
+        const double u = (z - c) / sd;
+        const double f = std::exp(-0.5 * u * u);
+        n += 1.0;
+        sf += f;
+        sy += y;
+        sff += f * f;
+        sfy += f * y;
+        syy += y * y;
+      }
+      const double det = n * sff - sf * sf;
+      if (!(det > 1e-12 * n * n)) {
+        continue;
+      }
+      const double b = (n * sfy - sf * sy) / det;
+      const double a = (sy - b * sf) / n;
+      if (!(b > 0.0)) {
+        continue;  // a dip, not a peak
+      }
+      // The residual sum of squares of y - a - b f.
+      const double r =
+          syy - 2.0 * a * sy - 2.0 * b * sfy + a * a * n + 2.0 * a * b * sf + b * b * sff;
+      best = std::min(best, r);
+    }
+    return best;
+  };
+  constexpr int kGrid = 160;
+  std::vector<double> r(kGrid + 1);
+  int best_i = -1;
+  for (int i = 0; i <= kGrid; ++i) {
+    r[static_cast<std::size_t>(i)] = ssrAt(zmin + span * i / kGrid);
+    if (std::isfinite(r[static_cast<std::size_t>(i)]) &&
+        (best_i < 0 || r[static_cast<std::size_t>(i)] < r[static_cast<std::size_t>(best_i)])) {
+      best_i = i;
+    }
+  }
+  if (best_i < 0) {
+    return std::nullopt;
+  }
+  double c = zmin + span * best_i / kGrid;
+  const auto bi = static_cast<std::size_t>(best_i);
+  if (best_i > 0 && best_i < kGrid && std::isfinite(r[bi - 1]) && std::isfinite(r[bi + 1])) {
+    c += std::clamp(vision::detail::parabolaPeak(-r[bi - 1], -r[bi], -r[bi + 1]), -0.5, 0.5) *
+         span / kGrid;
+  }
+  return c;
 }
 
 }  // namespace
@@ -106,11 +179,14 @@ Expected<std::vector<PlannedTarget>> AutofocusTask::start(const TaskContext& ctx
                  : std::vector<double>{m_config.max_um, m_config.min_um};
     m_leg = 0;
     m_reversed = false;
+    m_returning = false;
     m_samples.clear();
+    m_events.clear();
     m_focus_log = {{ctx.now, f}};
     m_last_frame = frame->second->timestamp;
     m_pairs_done = 0;
-    m_pair_side = 0;
+    m_pair_side = 1;
+    m_pair_measured = 0;
     m_peak = {};
     m_arrived.reset();
     m_planned = 1;
@@ -172,7 +248,13 @@ void AutofocusTask::recordMeasurements() {
     m_result["sweep"] = {{"legs_done", m_leg},
                          {"peak_prominence", m_peak.prominence},
                          {"peak_half_width_um", m_peak.half_width},
-                         {"refine_pairs", m_pairs_done}};
+                         {"refine_pairs", m_pairs_done},
+                         {"first_leg_um", m_legs.empty() ? 0.0 : m_legs.front()}};
+    nlohmann::json ev = nlohmann::json::array();
+    for (const auto& [what, t, f] : m_events) {
+      ev.push_back({{"event", what}, {"t_s", t}, {"focus_um", f}});
+    }
+    m_result["sweep"]["events"] = std::move(ev);
   }
 }
 
@@ -287,6 +369,11 @@ TaskStep AutofocusTask::step(const TaskContext& ctx) {
   return s;
 }
 
+void AutofocusTask::event(const TaskContext& ctx, std::string what) {
+  m_events.emplace_back(std::move(what), toSeconds(ctx.now - m_start),
+                        ctx.optics ? ctx.optics->focus_um : 0.0);
+}
+
 std::optional<double> AutofocusTask::focusAt(Timestamp t) const {
   if (m_focus_log.empty() || t < m_focus_log.front().first) {
     return std::nullopt;
@@ -329,7 +416,9 @@ AutofocusTask::Peak AutofocusTask::analyse() const {
   std::nth_element(d2.begin(), d2.begin() + static_cast<long>(d2.size() / 2), d2.end());
   const double sigma = std::max(1.4826 * d2[d2.size() / 2] / std::sqrt(6.0), 1e-12 * std::abs(top));
   p.prominence = (top - lo) / sigma;
-  p.prominent = p.prominence >= m_config.min_prominence;
+  // The noise from at least ten second differences: from fewer, one lucky median makes a flat top
+  // look like a peak (0.75x: seven samples on a top flat to the noise passed as bracketed).
+  p.prominent = n >= kMinSamples && p.prominence >= m_config.min_prominence;
   double low_l = top;
   double low_r = top;
   for (std::size_t i = 0; i < n; ++i) {
@@ -337,19 +426,38 @@ AutofocusTask::Peak AutofocusTask::analyse() const {
   }
   const double half = lo + 0.5 * (top - lo);
   p.bracketed = m > 0 && m + 1 < n && low_l <= half && low_r <= half;
-  // Level crossings on the two flanks, from the peak outward, between the higher flank's foot and
+  p.low_flank = m > 0 && low_l <= half;
+  p.high_flank = m + 1 < n && low_r <= half;
+  // A flank that does not fall to half is complete when the samples reach the range's end on that
+  // side: nothing more of it is to be had (a peak broad against the range, or near an end of it).
+  // (The leg ends there and a frame exposed after the arrival is measured.)
+  const double tol =
+      std::min(0.25 * m_config.resolution_um, 0.01 * (m_config.max_um - m_config.min_um));
+  const bool left = low_l <= half || (m > 0 && v.front().first <= m_config.min_um + tol);
+  const bool right = low_r <= half || (m + 1 < n && v.back().first >= m_config.max_um - tol);
+  p.complete = p.bracketed || ((low_l <= half || low_r <= half) && left && right);
+  // Level crossings on the two flanks (the outermost), between the higher flank's foot and
   // the top.
   const double base = std::max(low_l, low_r);
+  // The outermost crossing on each side: from the end inward, the first sample at the level and
+  // the one outside it. (From the peak outward, a noise dip on a flat top passed for the flank:
+  // a half width of 32 um on a 0.75x peak some 500 um wide, refined by pairs on the noise.)
   const auto crossing = [&](double level, int dir) -> std::optional<double> {
-    for (long i = static_cast<long>(m) + dir; i >= 0 && i < static_cast<long>(n); i += dir) {
-      const auto& a = v[static_cast<std::size_t>(i)];
-      if (a.second < level) {
-        const auto& b = v[static_cast<std::size_t>(i - dir)];
-        const double dv = b.second - a.second;
-        return dv > 0.0 ? a.first + (level - a.second) / dv * (b.first - a.first) : a.first;
+    const long mm = static_cast<long>(m);
+    long i = dir < 0 ? 0 : static_cast<long>(n) - 1;
+    for (; dir < 0 ? i < mm : i > mm; i -= dir) {
+      if (v[static_cast<std::size_t>(i)].second >= level) {
+        break;
       }
     }
-    return std::nullopt;
+    if (i == (dir < 0 ? 0L : static_cast<long>(n) - 1) &&
+        v[static_cast<std::size_t>(i)].second >= level) {
+      return std::nullopt;  // the flank does not fall to the level within the samples
+    }
+    const auto& b = v[static_cast<std::size_t>(i)];        // at or above the level
+    const auto& a = v[static_cast<std::size_t>(i + dir)];  // below it, outside
+    const double dv = b.second - a.second;
+    return dv > 0.0 ? a.first + (level - a.second) / dv * (b.first - a.first) : a.first;
   };
   double sum = 0.0;
   int levels = 0;
@@ -363,64 +471,6 @@ AutofocusTask::Peak AutofocusTask::analyse() const {
     }
   }
   p.centre = levels > 0 ? sum / levels : v[m].first;
-  if (!p.bracketed) {
-    // A peak broader than the range (low zoom): its flanks are not both covered, and the crossings
-    // of the covered ones are biased. The centre of symmetry instead: an even quartic in (z - c)
-    // fitted to the samples within a window about c, the c with the smallest mean squared
-    // residual (a grid, then a parabola through its minimum).
-    const double zmin = v.front().first;
-    const double zmax = v.back().first;
-    // The widest symmetric window the sweep covers, but at least a quarter of the range: a peak
-    // near an end of the range leaves a narrow window on a flat top, where noise decides; near
-    // its top an even quartic holds, and the longer flank pins its curvature.
-    const double w = std::max(std::min(v[m].first - zmin, zmax - v[m].first),
-                              0.25 * (m_config.max_um - m_config.min_um));
-    if (w > 0.0) {
-      const auto msr = [&](double c) {
-        Eigen::Matrix3d a = Eigen::Matrix3d::Zero();
-        Eigen::Vector3d b = Eigen::Vector3d::Zero();
-        double yy = 0.0;
-        int k = 0;
-        for (const auto& [z, y] : v) {
-          const double q = (z - c) * (z - c) / (w * w);
-          if (q <= 1.0) {
-            const Eigen::Vector3d row(1.0, q, q * q);
-            a += row * row.transpose();
-            b += row * y;
-            yy += y * y;
-            ++k;
-          }
-        }
-        if (k < 6) {
-          return std::numeric_limits<double>::infinity();
-        }
-        const Eigen::Vector3d x = a.ldlt().solve(b);
-        return (yy - 2.0 * x.dot(b) + x.dot(a * x)) / k;
-      };
-      constexpr int kGrid = 100;
-      double best_c = v[m].first;
-      double best_r = std::numeric_limits<double>::infinity();
-      int best_i = -1;
-      std::vector<double> r(kGrid + 1);
-      for (int i = 0; i <= kGrid; ++i) {
-        const double c = v[m].first - 0.5 * w + w * i / kGrid;
-        r[static_cast<std::size_t>(i)] = msr(c);
-        if (r[static_cast<std::size_t>(i)] < best_r) {
-          best_r = r[static_cast<std::size_t>(i)];
-          best_c = c;
-          best_i = i;
-        }
-      }
-      if (best_i > 0 && best_i < kGrid) {
-        const auto bi = static_cast<std::size_t>(best_i);
-        const double off = vision::detail::parabolaPeak(-r[bi - 1], -r[bi], -r[bi + 1]);
-        best_c += std::clamp(off, -0.5, 0.5) * w / kGrid;
-      }
-      if (std::isfinite(best_r)) {
-        p.centre = best_c;
-      }
-    }
-  }
   const auto l4 = crossing(base + 0.4 * (top - base), -1);
   const auto r4 = crossing(base + 0.4 * (top - base), 1);
   const auto l6 = crossing(base + 0.6 * (top - base), -1);
@@ -495,6 +545,7 @@ TaskStep AutofocusTask::sweepStep(const TaskContext& ctx, TaskStep s, double t_s
     if (!m_commanded) {
       s.focus_um = m_legs[m_leg];
       m_commanded = true;
+      event(ctx, "leg " + std::to_string(m_leg) + " to " + formatNumber(std::round(m_legs[m_leg])));
       m_arrived.reset();
       s.message = "sweeping the focus to " + formatNumber(std::round(m_legs[m_leg])) + " um";
       return s;
@@ -519,14 +570,43 @@ TaskStep AutofocusTask::sweepStep(const TaskContext& ctx, TaskStep s, double t_s
         m_arrived && frame &&
         frame->timestamp - fromSeconds(0.5e-6 * frame->exposure_us) >= *m_arrived &&
         m_last_frame == frame->timestamp;
-    const bool found = m_peak.bracketed && m_peak.prominent;
-    if (!found && m_leg == 0 && !m_reversed && fallingFromStart()) {
+    if (m_returning) {
+      // The return through a narrow peak: every frame on the way, then the centre from both
+      // passes (their lags, of opposite sign, cancel in the crossings' midpoints).
+      if (!leg_done) {
+        s.message = "sweeping back through the peak";
+        return s;
+      }
+      m_returning = false;
+      const Peak again = analyse();
+      if (again.bracketed && again.prominent) {
+        m_peak = again;
+      }
+      m_target_um = std::clamp(m_peak.centre, m_config.min_um, m_config.max_um);
+      m_commanded = false;
+      m_arrived.reset();
+      m_phase = Phase::Final;
+      event(ctx, "back through the peak: " + formatNumber(std::round(m_target_um * 10) / 10));
+      return s;
+    }
+    const bool found = m_peak.complete && m_peak.prominent;
+    // The peak passed on the first leg, its far flank swept to half but not its near one (the
+    // focus near the start): the near flank lies behind, so turn rather than run to the end.
+    // Only for a peak under a tenth of the range wide: on a broader top (0.75x, 1x) the noise
+    // makes such a fall (at 0.75x it turned on one and erred by 0.15 depths of field).
+    const bool down = !m_samples.empty() && m_legs[0] < m_samples.front().first;
+    const bool passed =
+        m_peak.prominent && m_peak.half_width > 0.0 &&
+        m_peak.half_width <= (m_config.max_um - m_config.min_um) / 10.0 &&
+        (down ? m_peak.low_flank && !m_peak.high_flank : m_peak.high_flank && !m_peak.low_flank);
+    if (!found && m_leg == 0 && !m_reversed && (passed || fallingFromStart())) {
       // The measure falls steadily from the start: the peak lies behind. Turn now (and come back
       // to this end last, should that be wrong).
       m_legs.push_back(m_legs[0]);
       m_leg = 1;
       m_reversed = true;
       m_commanded = false;
+      event(ctx, passed ? "turn: the peak is passed" : "turn: the measure falls");
       s.message = "the measure falls this way: turning";
       return s;
     }
@@ -537,6 +617,7 @@ TaskStep AutofocusTask::sweepStep(const TaskContext& ctx, TaskStep s, double t_s
       return s;
     }
     if (!found) {
+      event(ctx, "leg " + std::to_string(m_leg) + " done");
       ++m_leg;
       // After a turn the way not taken is where the measure fell: it is swept last only when the
       // rest of the range held no peak (the turn was wrong).
@@ -557,32 +638,63 @@ TaskStep AutofocusTask::sweepStep(const TaskContext& ctx, TaskStep s, double t_s
       // A peak that does not fall to half on both sides within the range (low zoom: the range is
       // under a few depths of field): its flanks' crossings as far as they go.
     }
-    // The peak: refine it on its flanks, or go there.
+    // The peak: refine it on its flanks, or go there. The pairs travel about four half widths
+    // each: worth it for a narrow peak (high zoom, where the sweep's frames are few on its
+    // flanks), not for one a good part of the range wide, which is centred by its shape instead.
+    const bool broad = m_peak.half_width > (m_config.max_um - m_config.min_um) / 20.0;
+    if (!m_peak.bracketed || broad) {
+      std::vector<std::pair<double, double>> v = m_samples;
+      std::sort(v.begin(), v.end());
+      if (auto c = centreOfSymmetry(v)) {
+        m_peak.centre = *c;
+      }
+    }
+    event(ctx, std::string(m_peak.bracketed ? "peak bracketed" : "peak not bracketed") + " at " +
+                   formatNumber(std::round(m_peak.centre * 10) / 10) + ", half width " +
+                   formatNumber(std::round(m_peak.half_width * 10) / 10));
     m_target_um = std::clamp(m_peak.centre, m_config.min_um, m_config.max_um);
     m_commanded = false;
     m_arrived.reset();
-    // The pairs travel about four half widths each: worth it for a narrow peak (high zoom, where
-    // the sweep's frames are few on its flanks), not for one a good part of the range wide.
-    const bool narrow = m_peak.half_width <= (m_config.max_um - m_config.min_um) / 20.0;
-    m_phase = (m_config.refine_pairs > 0 && m_peak.bracketed && narrow && m_peak.half_width > 0.0 &&
-               m_peak.slope > 0.0)
-                  ? Phase::Refine
-                  : Phase::Final;
-    m_pair_side = 0;
+    // The pairs only where the sweep's frames are few on the flanks: a half width under two of
+    // their spacings (8x and up at 1000 um/s and 30 Hz). Above, the crossings hold a tenth of the
+    // depth of field (4x: 0.031 without the pairs, 0.028 with two) and the pairs cost ~1 s.
+    std::vector<double> gaps;
+    for (std::size_t i = 1; i < m_samples.size(); ++i) {
+      gaps.push_back(std::abs(m_samples[i].first - m_samples[i - 1].first));
+    }
+    std::nth_element(gaps.begin(), gaps.begin() + static_cast<long>(gaps.size() / 2), gaps.end());
+    const bool narrow = !broad && !gaps.empty() && m_peak.half_width <= 2.0 * gaps[gaps.size() / 2];
+    const bool refine = m_peak.bracketed && narrow && m_peak.half_width > 0.0;
+    if (refine && m_config.refine_by_return) {
+      // Back through the peak at the drive's speed to three half widths beyond it on the other
+      // side, measuring every frame, instead of the still pairs.
+      const double side = f_now >= m_target_um ? -1.0 : 1.0;
+      m_legs.push_back(std::clamp(m_target_um + side * 3.0 * m_peak.half_width, m_config.min_um,
+                                  m_config.max_um));
+      m_leg = m_legs.size() - 1;
+      m_returning = true;
+      return s;
+    }
+    m_phase =
+        (m_config.refine_pairs > 0 && refine && m_peak.slope > 0.0) ? Phase::Refine : Phase::Final;
+    // The first pair begins on the flank the drive is nearer (it has just swept past the peak), and
+    // each later one on the flank where the one before ended: the least travel.
+    m_pair_side = f_now >= m_target_um ? 1 : -1;
+    m_pair_measured = 0;
     s.message = "peak near " + formatNumber(std::round(m_target_um * 10) / 10) + " um";
     return s;
   }
 
   // Refine (still measurements on the flanks) or Final (the move to the result).
   const double w = m_peak.half_width;
-  const double goal =
-      m_phase == Phase::Final
-          ? m_target_um
-          : std::clamp(m_target_um + (m_pair_side == 0 ? -w : w), m_config.min_um, m_config.max_um);
+  const double goal = m_phase == Phase::Final ? m_target_um
+                                              : std::clamp(m_target_um + m_pair_side * w,
+                                                           m_config.min_um, m_config.max_um);
   if (!m_commanded) {
     s.focus_um = goal;
     m_commanded = true;
     m_arrived.reset();
+    event(ctx, m_phase == Phase::Final ? "final move" : "pair move");
     s.message = m_phase == Phase::Final
                     ? "focus to " + formatNumber(std::round(goal * 10) / 10) + " um"
                     : "refining on the flanks";
@@ -596,6 +708,7 @@ TaskStep AutofocusTask::sweepStep(const TaskContext& ctx, TaskStep s, double t_s
     m_arrived = ctx.now;
   }
   if (m_phase == Phase::Final) {
+    event(ctx, "done");
     return succeed(s, t_s, m_target_um, m_peak.top, static_cast<int>(m_samples.size()));
   }
   if (!frame || frame->timestamp - fromSeconds(0.5e-6 * frame->exposure_us) < *m_arrived) {
@@ -606,17 +719,18 @@ TaskStep AutofocusTask::sweepStep(const TaskContext& ctx, TaskStep s, double t_s
     return fail(s, "measure at " + formatNumber(goal) + " um: " + v.error().message());
   }
   m_commanded = false;
+  event(ctx, "pair measured");
   m_samples.emplace_back(goal, *v);  // in the history (the peak's analysis is done)
-  if (m_pair_side == 0) {
-    m_pair_low = *v;
-    m_pair_side = 1;
+  m_pair_value[m_pair_side > 0 ? 1 : 0] = *v;
+  if (++m_pair_measured < 2) {
+    m_pair_side = -m_pair_side;
     return s;
   }
+  m_pair_measured = 0;  // the next pair begins on this flank
   // f(c + w) - f(c - w) = -2 slope (c - c*) near the focus c*: one secant step, at most w / 2.
-  const double e = (*v - m_pair_low) / (2.0 * m_peak.slope);
+  const double e = (m_pair_value[1] - m_pair_value[0]) / (2.0 * m_peak.slope);
   m_target_um =
       std::clamp(m_target_um + std::clamp(e, -0.5 * w, 0.5 * w), m_config.min_um, m_config.max_um);
-  m_pair_side = 0;
   ++m_pairs_done;
   if (m_pairs_done >= m_config.refine_pairs) {
     m_phase = Phase::Final;

@@ -4,19 +4,23 @@
 //  - SWEEP (default): the drive runs at its own speed to the nearer end of the range and then to
 //    the other, and every frame is measured on the way, at the drive's position at the frame's
 //    mid-exposure (interpolated between the engine's readings of the drive). The sweep stops as
-//    soon as the measure has risen out of its tail to a peak and fallen back below half of it on
-//    both sides. The peak's centre is the mean of the midpoints of the level crossings on its two
-//    flanks (levels at 50-80 % of the rise: the flanks are steep where the top is flat), then
-//    refined by pairs of still measurements on the two flanks (c - w, c + w, w the half width at
-//    60 %): the measure is symmetric about the focus, so the difference of the pair, over the
-//    flanks' slope, is the centre's error (one secant step a pair). A peak broader than the range
-//    (not both flanks swept: low zoom) is centred by a symmetric fit instead (an even quartic).
-//    When the measure falls steadily from the start on the first leg, the peak lies behind and the
-//    drive turns at once. Time: at most the way to the nearer end and one traverse (the peak may
-//    lie behind the start, where the measure is flat: high zoom) plus the pairs; less when the
-//    peak comes first or the measure shows the way. A sweep with no peak standing out of the noise
-//    (the measure's rise under min_prominence times the noise of its samples: an empty field) fails
-//    with that reason.
+//    soon as the measure has risen out of its tail to a peak (judged from 12 samples or more) and
+//    fallen back below half of it on both sides, or on one side with the other flank running into
+//    the range's end. On the first leg the drive turns at once when the measure falls steadily
+//    from the start, or when a peak under a tenth of the range wide has been passed (its far flank
+//    swept, the near one behind). A narrow peak is centred on the mean of the midpoints of the
+//    outermost level crossings on its two flanks (levels at 50-80 % of the rise) and, when its
+//    half width is under two frame spacings (the sweep's frames few on the flanks), refined by
+//    pairs of still measurements on the two flanks (c - w, c + w, w the half width at 60 %, the
+//    nearer flank first): the measure is symmetric about the focus, so the difference of the pair,
+//    over the flanks' slope, is the centre's error (one secant step a pair). A peak broad against
+//    the range, or not bracketed (low zoom), is centred by a Gaussian on a baseline fitted to
+//    every sample. Time: at most the way to the nearer end and one traverse (the peak may lie
+//    behind the start, where the measure is flat: high zoom) plus the pairs; less when the peak
+//    comes first or the measure shows the way. A sweep with no peak standing out of the noise
+//    (the measure's rise under min_prominence times the noise of its samples: an empty field)
+//    fails with that reason. The result's sweep.events lists each leg, turn, pair and the final
+//    move with its time and the drive's position.
 //  - FIBONACCI: the thesis's search. Per probe: command the drive, wait until it has arrived, wait
 //    for a frame whose exposure began after the arrival, measure. Optionally a coarse scan first
 //    (coarse_step_um).
@@ -29,6 +33,7 @@
 
 #include <optional>
 #include <string>
+#include <tuple>
 #include <utility>
 #include <vector>
 
@@ -58,6 +63,9 @@ struct AutofocusConfig {
   /// Sweep: the still measurement pairs that refine the peak's centre (0: the sweep's estimate);
   /// made only for a peak whose half width is under a twentieth of the range (their travel).
   int refine_pairs = 2;
+  /// Sweep: refine a narrow peak by sweeping back through it (every frame measured) instead of
+  /// the still pairs.
+  bool refine_by_return = false;
   /// Sweep: the peak's rise above the measure's tail, in units of the noise of the samples, below
   /// which the field is taken as empty (nothing to focus on).
   double min_prominence = 12.0;
@@ -88,7 +96,9 @@ class AutofocusTask final : public Task {
   std::optional<double> focusAt(Timestamp t) const;
   /// The sweep's analysis of the samples: whether the peak is bracketed, its centre, half width.
   struct Peak {
-    bool bracketed = false;
+    bool bracketed = false;  ///< both flanks fall to half of the rise within the samples
+    bool complete = false;   ///< bracketed, or a flank not at half runs to the range's end
+    bool low_flank = false, high_flank = false;  ///< that flank falls to half within the samples
     bool prominent = false;
     double centre = 0.0, half_width = 0.0, slope = 0.0, top = 0.0, prominence = 0.0;
   };
@@ -113,12 +123,18 @@ class AutofocusTask final : public Task {
   std::vector<std::pair<double, double>> m_samples;       ///< (focus at mid-exposure, measure)
   std::vector<double> m_legs;                             ///< sweep ends, in order
   std::size_t m_leg = 0;
-  bool m_reversed = false;  ///< turned back on the first leg
+  bool m_reversed = false;   ///< turned back on the first leg
+  bool m_returning = false;  ///< sweeping back through a narrow peak (refine_by_return)
   Timestamp m_last_frame{0};
   Peak m_peak;
   int m_pairs_done = 0;
-  int m_pair_side = 0;  ///< 0: the low flank next, 1: the high one
-  double m_pair_low = 0.0;
+  int m_pair_side = 1;      ///< the flank measured next: -1 the low one (c - w), +1 the high one
+  int m_pair_measured = 0;  ///< flanks of the current pair measured
+  double m_pair_value[2] = {0.0, 0.0};  ///< the current pair's measures (low, high flank)
+  /// The sweep's events (what, time since the start, drive position), in the result: where the
+  /// time went.
+  std::vector<std::tuple<std::string, double, double>> m_events;
+  void event(const TaskContext& ctx, std::string what);
 };
 
 }  // namespace umanip
