@@ -83,6 +83,12 @@ struct VariantFit {
   /// fitted or not separable.
   double relax_k_uN_per_um = 0.0;
   double relax_tau_s = 0.0;
+  /// Ours: a constant force in contact beside (4.40) (a rounded tip's Hertz onset leaves k1 x
+  /// short by about k1 x0 / 2 beyond a few x0). 0 when not fitted.
+  double onset_uN = 0.0;
+  /// Ours: the line of the force's residual taken as the bench's vibration (0: none found).
+  double vibration_hz = 0.0;
+  double vibration_uN = 0.0;  ///< its amplitude
 };
 
 /// Refuses mismatched series, a non-positive rate, no scored sample, a split or loading cycle
