@@ -30,6 +30,24 @@
 // force sensor's hysteresis that flips with the direction is, at the thesis's constant speed in
 // and out, exactly a damping (w sign(x') = (w / v) x'): it goes into b, for every method.
 //
+// Ours also (fitMembraneVariant with relaxation_aware; the thesis's method does none of it):
+//  - the unloading's rows from where the force first falls to 0.5 % of its peak leave the fit: the
+//    membrane has let go of the retreating probe (it pushes, never pulls). They stay scored, for
+//    both methods alike (scored is the caller's: in contact by the encoders), and ours' model force
+//    is never below 0 there or anywhere.
+//  - full and split fit on x* = x - s max x, s by the residual (0 included: then it is x): a set
+//    that follows the largest indentation, so the unloading's force reaches 0 while x > 0.
+//  - loading fits the loading on x and reconstructs the unloading on u = (x - s max x) / (1 - s)
+//    (x itself on the loading), s where the membrane let go: the loading's model (its b too) equals
+//    the force measured at the first released row (the set read off the force and the encoders,
+//    as the thesis read its offset off the images).
+//  - offset keeps, beside its own two forms, full's set form when its residual is smaller.
+//  - a constant force in contact beside (4.40) (the rounded tip's onset, onset_uN).
+//  - the residual's strongest line (a sinusoid at a fixed frequency: the bench's vibration moves
+//    the probe against the membrane, which the force sees and the encoders do not), found by the
+//    periodogram over the rows the variant fits, taken out of the force, and the variant fitted
+//    again; the reconstruction adds it where the model presses (vibration_hz, vibration_uN).
+//
 // Derivatives are the Savitzky-Golay ones of fitMembrane (MembraneModel.h), never raw differences.
 // Thread: pure functions.
 #pragma once
@@ -75,8 +93,9 @@ struct VariantFit {
   int fit_samples = 0;
   double offset_um = 0.0;          ///< A of (5.2) (offset variant)
   double offset_rate_per_s = 0.0;  ///< alpha of (5.2)
-  /// Ours' offset variant also tries x* = x - s max x (a set following the largest indentation)
-  /// and keeps it when its residual is smaller: s here (offset_um is then s max x), 0 otherwise.
+  /// Ours: s of x* = x - s max x (a set following the largest indentation; full, split, loading's
+  /// unloading, and offset when that form's residual is smaller; offset_um is then s max x), 0
+  /// otherwise.
   double set_fraction = 0.0;
   /// The relaxing branch beside (4.40) (MembraneFitOptions::relaxation_aware): F_hat adds
   /// kr R_tau(t), dR/dt = x' - R / tau (a Maxwell branch: spring kr, time constant tau). 0 when not

@@ -1218,11 +1218,14 @@ TaskStep CompressTask::finish(TaskStep s, const TaskContext& ctx) {
   if (m_variant == est::MembraneVariant::Offset) {
     m_result["offset_um"] = vfit->offset_um;
     m_result["offset_rate_per_s"] = vfit->offset_rate_per_s;
-    m_result["set_fraction"] = vfit->set_fraction;
   }
   if (o.relaxation_aware) {
+    m_result["set_fraction"] = vfit->set_fraction;
     m_result["relax_k_uN_per_um"] = vfit->relax_k_uN_per_um;
     m_result["relax_tau_s"] = vfit->relax_tau_s;
+    m_result["onset_uN"] = vfit->onset_uN;
+    m_result["vibration_hz"] = vfit->vibration_hz;
+    m_result["vibration_uN"] = vfit->vibration_uN;
   }
   m_result["force_safe"] = m_config.force_safe;
   m_result["max_force_limit_uN"] = m_config.max_force_uN;

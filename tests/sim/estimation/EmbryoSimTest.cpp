@@ -306,21 +306,22 @@ TEST(EmbryoSim, TheShippedEmbryoWorkstationLoadsAndCompresses) {
                               "speed_um_s=20", "--set", "max_force_uN=600", "--set", "gap_um=10"});
   ASSERT_EQ(r.code, 0) << r.err;
   // Its embryo is not (4.40) (issue 11 item 4): relaxation, a permanent set and a Hertz onset, all
-  // on, and the sensor's own error. So the full fit's k1 is not the spec's: the set lowers the
-  // loading's stiffness by set_fraction and shifts the unloading by set_fraction of the peak,
-  // which pulls k1 down by about twice set_fraction (-23 % measured at 5 um/s; bound 3 times).
-  // The (4.40) reconstruction carries a model error: ours, relaxation-aware, below the thesis's
-  // method on the same cycle.
+  // on, and the sensor's own error. (4.40) alone (the thesis's method) carries a model error; ours
+  // fits the set that follows the largest indentation (x* = x - s max x) and the onset's constant
+  // beside it, so its s is the simulator's set_fraction and its k1 the spec's, within what the
+  // sensor's nonlinearity and hysteresis and the onset's curvature leave (s 0.0986 for 0.1, k1
+  // -2.0 % measured; bounds 0.02 and 5 %). Without the set, k1 was 23 % low (5 um/s).
   const auto& gt = r.json["ground_truth"];
   EXPECT_GT(gt["relax_k_uN_per_um"].get<double>(), 0.0);
   EXPECT_GT(gt["set_fraction"].get<double>(), 0.0);
   EXPECT_GT(gt["chorion_modulus_MPa"].get<double>(), 0.0);
   const auto& m = r.json["metrics"];
-  EXPECT_LT(m["force_error_pct"].get<double>(), m["thesis_force_error_pct"].get<double>()) << r.out;
+  EXPECT_LT(m["force_error_pct"].get<double>(), 0.5 * m["thesis_force_error_pct"].get<double>())
+      << r.out;
   EXPECT_GT(m["thesis_force_error_pct"].get<double>(), 0.5) << "the plant is not (4.40)";
+  EXPECT_NEAR(gt["fit"]["set_fraction"].get<double>(), e.set_fraction, 0.02) << r.out;
   const double k1 = m["k1_uN_per_um"].get<double>();
-  EXPECT_LT(k1, e.k1_uN_per_um) << r.out;
-  EXPECT_GT(k1, (1.0 - 3.0 * e.set_fraction) * e.k1_uN_per_um) << r.out;
+  EXPECT_NEAR(k1, e.k1_uN_per_um, 0.05 * e.k1_uN_per_um) << r.out;
 }
 
 }  // namespace
