@@ -882,12 +882,21 @@ Expected<VariantFit> fitLoadingWithSet(const CycleSeries& c, const MembraneFitOp
                           f->relax_k_uN_per_um * relax[i] + extraForce(*f, us[i])
                     : 0.0;
   }
-  f->x_model_um = us;
+  // The membrane's own parameters, on x* = x - s max x = (1 - s) u: the same force.
+  const double q = 1.0 - s;
+  f->params = {p.m_uN_s2_per_um / q, p.b_uN_s_per_um / q, p.k1_uN_per_um / q,
+               p.k2_uN_per_um3 / (q * q * q)};
+  for (std::size_t i = 0; i < 3; ++i) {
+    f->se[i] /= q;
+  }
+  f->se[3] /= q * q * q;
+  f->relax_k_uN_per_um /= q;
+  f->x_model_um = setX(c, s);
   f->set_fraction = s;
   f->offset_um = s * xmax;
   f->notes.push_back("the unloading on (x - s max x) / (1 - s) with s = " + formatNumber(s) +
                      ": the membrane let go of the probe at x = " + formatNumber(c.x_um[j]) +
-                     " um");
+                     " um; m, b, k1, k2 reported on x - s max x");
   return f;
 }
 

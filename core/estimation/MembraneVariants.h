@@ -40,7 +40,8 @@
 //  - loading fits the loading on x and reconstructs the unloading on u = (x - s max x) / (1 - s)
 //    (x itself on the loading), s where the membrane let go: the loading's model (its b too) equals
 //    the force measured at the first released row (the set read off the force and the encoders,
-//    as the thesis read its offset off the images).
+//    as the thesis read its offset off the images); m, b, k1, k2 are then reported on
+//    x - s max x (the loading's divided by 1 - s, k2 by (1 - s)^3): the membrane's own.
 //  - offset keeps, beside its own two forms, full's set form when its residual is smaller.
 //  - a constant force in contact beside (4.40) (the rounded tip's onset, onset_uN).
 //  - the residual's strongest line (a sinusoid at a fixed frequency: the bench's vibration moves

@@ -218,6 +218,7 @@ TEST(MembraneVariants, OursLoadingTakesTheSetWhereTheMembraneLetGo) {
   auto f = fitMembraneVariant(c, MembraneVariant::Loading);
   ASSERT_TRUE(f) << f.error().toString();
   EXPECT_NEAR(f->set_fraction, s, 1e-6);
+  expectTruth(*f, 1e-6);  // reported on x - s max x: the membrane's own
   double xmax = 0.0;
   for (double x : c.x_um) {
     xmax = std::max(xmax, x);
