@@ -130,25 +130,30 @@ Status setUpPatternScene(sim::SimWorld& w, const PatternSceneOptions& o, Pattern
   const std::size_t want =
       static_cast<std::size_t>(std::max(0, static_cast<int>(offsets->size()) + o.spares));
   std::vector<Eigen::Vector2d> spheres;
-  for (int attempt = 0; attempt < 20000 && spheres.size() < want; ++attempt) {
-    const Eigen::Vector2d p = centre + reach * Eigen::Vector2d(uni(rng), uni(rng));
-    if ((p - centre).norm() > reach || !inView(p, 2.0 * d)) {
-      continue;
+  // Draws from draw() until there are n spheres: each where where() says, apart from each other,
+  // the targets and the probe (its body lies behind the tip).
+  const auto scatter = [&](std::size_t n, const auto& draw, const auto& where) {
+    for (int attempt = 0; attempt < 20000 && spheres.size() < n; ++attempt) {
+      const Eigen::Vector2d p = draw();
+      if (!where(p)) {
+        continue;
+      }
+      const Eigen::Vector2d r = p - tip_w;
+      bool ok = !(r.dot(ahead_w) < 2.0 * d && std::abs(r.dot(across_w)) < 3.0 * d);
+      for (const Eigen::Vector2d& t : scene.targets_w) {
+        ok = ok && (p - t).norm() >= 2.0 * d;
+      }
+      for (const Eigen::Vector2d& q : spheres) {
+        ok = ok && (p - q).norm() >= 2.5 * d;
+      }
+      if (ok) {
+        spheres.push_back(p);
+      }
     }
-    const Eigen::Vector2d r = p - tip_w;
-    const double along = r.dot(ahead_w);
-    const double lateral = std::abs(r.dot(across_w));
-    bool ok = !(along < 2.0 * d && lateral < 3.0 * d);
-    for (const Eigen::Vector2d& t : scene.targets_w) {
-      ok = ok && (p - t).norm() >= 2.0 * d;
-    }
-    for (const Eigen::Vector2d& s : spheres) {
-      ok = ok && (p - s).norm() >= 2.5 * d;
-    }
-    if (ok) {
-      spheres.push_back(p);
-    }
-  }
+  };
+  scatter(
+      want, [&] { return Eigen::Vector2d(centre + reach * Eigen::Vector2d(uni(rng), uni(rng))); },
+      [&](const Eigen::Vector2d& p) { return (p - centre).norm() <= reach && inView(p, 2.0 * d); });
   if (spheres.size() < want) {
     return makeError(ErrorCode::InvalidArgument,
                      "push-pattern: room for only " + std::to_string(spheres.size()) + " of " +
@@ -167,20 +172,10 @@ Status setUpPatternScene(sim::SimWorld& w, const PatternSceneOptions& o, Pattern
     // extent, then kept when outside the fine view (and its edge) and clear of the probe's body.
     const double span = std::max(coarse.width, coarse.height) * coarse.um_per_px;
     const std::size_t all = want + static_cast<std::size_t>(o.outside);
-    for (int attempt = 0; attempt < 20000 && spheres.size() < all; ++attempt) {
-      const Eigen::Vector2d p = tip_w + 0.5 * span * Eigen::Vector2d(uni(rng), uni(rng));
-      if (!inCoarse(p) || inView(p, -d)) {
-        continue;
-      }
-      const Eigen::Vector2d r = p - tip_w;
-      bool ok = !(r.dot(ahead_w) < 2.0 * d && std::abs(r.dot(across_w)) < 3.0 * d);
-      for (const Eigen::Vector2d& s : spheres) {
-        ok = ok && (p - s).norm() >= 2.5 * d;
-      }
-      if (ok) {
-        spheres.push_back(p);
-      }
-    }
+    scatter(
+        all,
+        [&] { return Eigen::Vector2d(tip_w + 0.5 * span * Eigen::Vector2d(uni(rng), uni(rng))); },
+        [&](const Eigen::Vector2d& p) { return inCoarse(p) && !inView(p, -d); });
     if (spheres.size() < all) {
       return makeError(ErrorCode::InvalidArgument,
                        "push-pattern: room for only " + std::to_string(spheres.size() - want) +
