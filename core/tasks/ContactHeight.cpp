@@ -60,6 +60,7 @@ nlohmann::json ContactHeightResult::json() const {
           {"spheres", spheres},
           {"matched", matched},
           {"matched_shared", matched_shared},
+          {"z_from_x", z_from_x},
           {"side_px_per_um_x", {side_px_per_um_x.x(), side_px_per_um_x.y()}},
           {"side_px_per_um_y", {side_px_per_um_y.x(), side_px_per_um_y.y()}},
           {"moves", moves},
@@ -172,6 +173,7 @@ ContactHeightResult ContactHeightSeek::resultAt(double z_um, double u_px) const 
   r.spheres = m_spheres;
   r.matched = m_matched;
   r.matched_shared = m_matched_shared;
+  r.z_from_x = m_z_from_x;
   r.side_px_per_um_x = m_dir_x;
   r.side_px_per_um_y = m_dir_y;
   r.moves = m_moves;
@@ -381,6 +383,23 @@ ContactHeightSeek::Step ContactHeightSeek::measured(const TaskContext& ctx, Step
   }
   if (m_station == 4) {
     m_dir_y = (tip - m_tip3) / (xyz.y() - m_xyz3.y());
+    // Weak perspective: the images of stage z and x are near perpendicular and of one length
+    // (the tilt aside). A z step read off a misread tip (a ring's edge: once 9 px aside, the
+    // scale 3 % low and the tip 35 um too high) disagrees; the x step, five times longer, then
+    // gives the z direction and the scale.
+    // Either right angle from x's image, the one pointing up; three of the z step's standard
+    // deviations (0.15 px of tip noise over 16 px: 1.3 % and 0.01 rad) before it is set aside.
+    const Eigen::Vector2d perp(-m_dir_x.y(), m_dir_x.x());
+    const Eigen::Vector2d up = perp.y() < 0.0 ? perp : Eigen::Vector2d(-perp);
+    const double ratio = m_scale / m_dir_x.norm();
+    const double angle = std::acos(std::clamp(up.dot(m_dir) / (up.norm() * m_scale), -1.0, 1.0));
+    if (std::abs(ratio - 1.0) > 0.04 || angle > 0.03) {
+      m_z_from_x = true;
+      m_dir = up;
+      m_scale = up.norm();
+      m_h1 = heightOf(m_tip1);
+      m_h_ref = m_h1;
+    }
     s.telemetry["side_v_px_per_um_x"] = m_dir_x.y();
     s.telemetry["side_v_px_per_um_y"] = m_dir_y.y();
     if (auto h = heightFromDepths(s)) {

@@ -87,6 +87,9 @@ struct ContactHeightResult {
   int matched = 0;  ///< of those, matched to the top view's and read with their depth (2b)
   /// Of those, at a column shared by several top-view spheres (read with their mean depth).
   int matched_shared = 0;
+  /// The z step's image disagreed with the x step's (a misread tip): the scale and z's image
+  /// direction are the x step's, turned a right angle.
+  bool z_from_x = false;
   /// The side view's image px per um of stage x and y (2b; zero when not measured).
   Eigen::Vector2d side_px_per_um_x = Eigen::Vector2d::Zero();
   Eigen::Vector2d side_px_per_um_y = Eigen::Vector2d::Zero();
@@ -176,6 +179,7 @@ class ContactHeightSeek {
   double m_step_x = 0.0, m_step_y = 0.0;  ///< the signed lateral steps taken
   int m_matched = 0;
   int m_matched_shared = 0;
+  bool m_z_from_x = false;
   double m_predicted_um = 0.0;
   std::optional<ContactHeightResult> m_result;
 };
