@@ -349,12 +349,12 @@ ContactHeightSeek::Step ContactHeightSeek::measured(const TaskContext& ctx, Step
       m_tip1 = tip;
       m_h1 = h;
       const double l = m_config.lateral_step_um;
-      m_step_x = allowed(xyz + Eigen::Vector3d(l, 0.0, 0.0), ctx)    ? l
-                 : allowed(xyz + Eigen::Vector3d(-l, 0.0, 0.0), ctx) ? -l
-                                                                     : 0.0;
-      if (m_step_x != 0.0) {
+      const double step_x = allowed(xyz + Eigen::Vector3d(l, 0.0, 0.0), ctx)    ? l
+                            : allowed(xyz + Eigen::Vector3d(-l, 0.0, 0.0), ctx) ? -l
+                                                                                : 0.0;
+      if (step_x != 0.0) {
         m_station = 3;
-        moveTo(xyz + Eigen::Vector3d(m_step_x, 0.0, 0.0), s, ctx);
+        moveTo(xyz + Eigen::Vector3d(step_x, 0.0, 0.0), s, ctx);
         s.message = "z movement: the side view's response to x (a step along x)";
         return s;
       }
@@ -367,17 +367,17 @@ ContactHeightSeek::Step ContactHeightSeek::measured(const TaskContext& ctx, Step
     m_xyz3 = xyz;
     m_tip3 = tip;
     const double l = m_config.lateral_step_um;
-    m_step_y = allowed(xyz + Eigen::Vector3d(0.0, l, 0.0), ctx)    ? l
-               : allowed(xyz + Eigen::Vector3d(0.0, -l, 0.0), ctx) ? -l
-                                                                   : 0.0;
-    if (m_step_y == 0.0) {
+    const double step_y = allowed(xyz + Eigen::Vector3d(0.0, l, 0.0), ctx)    ? l
+                          : allowed(xyz + Eigen::Vector3d(0.0, -l, 0.0), ctx) ? -l
+                                                                              : 0.0;
+    if (step_y == 0.0) {
       m_station = 5;
       moveTo(m_xyz1, s, ctx);
       s.message = "z movement: no room for the step along y; back";
       return s;
     }
     m_station = 4;
-    moveTo(xyz + Eigen::Vector3d(0.0, m_step_y, 0.0), s, ctx);
+    moveTo(xyz + Eigen::Vector3d(0.0, step_y, 0.0), s, ctx);
     s.message = "z movement: the side view's response to y (a step along y)";
     return s;
   }

@@ -176,7 +176,6 @@ class ContactHeightSeek {
   Eigen::Vector2d m_tip_ref = Eigen::Vector2d::Zero();
   double m_h_ref = 0.0;
   Eigen::Vector2d m_dir_x = Eigen::Vector2d::Zero(), m_dir_y = Eigen::Vector2d::Zero();
-  double m_step_x = 0.0, m_step_y = 0.0;  ///< the signed lateral steps taken
   int m_matched = 0;
   int m_matched_shared = 0;
   bool m_z_from_x = false;

@@ -208,9 +208,10 @@ double PatternTask::radiusPx() const {
   return 0.5 * m_config.sphere_diameter_um * m_view->pxPerUm();
 }
 
-Expected<vision::SphereDetections> PatternTask::detectSpheresIn(const cv::Mat& image) const {
+Expected<vision::SphereDetections> PatternTask::detectSpheresIn(
+    const cv::Mat& image, std::optional<double> px_per_um) const {
   vision::SphereDetectorParams dp = m_config.detector;
-  dp.expected_radius_px = radiusPx();
+  dp.expected_radius_px = px_per_um ? 0.5 * m_config.sphere_diameter_um * *px_per_um : radiusPx();
   return vision::detectSpheres(image, dp);
 }
 
@@ -541,9 +542,7 @@ void PatternTask::measureCoarse(const TaskContext& ctx, TaskStep& out) {
     skip(view.error().message());
     return;
   }
-  vision::SphereDetectorParams dp = m_config.detector;
-  dp.expected_radius_px = 0.5 * m_config.sphere_diameter_um * view->pxPerUm();
-  auto found = vision::detectSpheres(fr->second->image, dp);
+  auto found = detectSpheresIn(fr->second->image, view->pxPerUm());
   if (!found) {
     skip(found.error().message());
     return;

@@ -119,8 +119,10 @@ class PatternTask final : public Task {
   PointPx toImage(const Eigen::Vector2d& xy_um) const;
   /// A sphere's radius in the image through the mapping now.
   double radiusPx() const;
-  /// The spheres in image, the detector told the radius the mapping gives them now.
-  Expected<vision::SphereDetections> detectSpheresIn(const cv::Mat& image) const;
+  /// The spheres in image, the detector told the radius the mapping gives them now (or, for
+  /// another camera, its px_per_um).
+  Expected<vision::SphereDetections> detectSpheresIn(
+      const cv::Mat& image, std::optional<double> px_per_um = std::nullopt) const;
   /// Every sphere in the newest frame, matched to the map (new ones added). A mapped sphere not
   /// seen is kept while it lies where the probe (its tip at probe_xy_um, its body behind) may
   /// hide it; elsewhere, twice unseen, it is gone.
