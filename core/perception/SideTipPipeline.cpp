@@ -9,6 +9,36 @@
 
 namespace umanip {
 
+namespace {
+
+/// The flattened image's background grey (ZNCC is blind to the level; 8 bits keep the detail).
+constexpr double kFlatLevel = 200.0;
+
+/// matchProbeTemplate; with flat_kernel_px > 0, in the search region flattened (padded by half the
+/// kernel, so that the closing sees the same neighbourhood as over the whole image).
+Expected<vision::TemplateMatch> matchTemplate(const cv::Mat& image,
+                                              const vision::ProbeTemplate& tmpl,
+                                              const cv::Rect& search, double min_score,
+                                              int flat_kernel_px) {
+  if (flat_kernel_px <= 0) {
+    return vision::matchProbeTemplate(image, tmpl, search, min_score);
+  }
+  const cv::Rect full(0, 0, image.cols, image.rows);
+  const cv::Rect s = search.area() > 0 ? search & full : full;
+  const int pad = flat_kernel_px / 2 + 1;
+  const cv::Rect region =
+      cv::Rect(s.x - pad, s.y - pad, s.width + 2 * pad, s.height + 2 * pad) & full;
+  const cv::Mat flat = vision::flattenBackground(image(region), flat_kernel_px, kFlatLevel);
+  auto m = vision::matchProbeTemplate(flat, tmpl, s - region.tl(), min_score);
+  if (m) {
+    m->tip_u_px += region.x;
+    m->tip_v_px += region.y;
+  }
+  return m;
+}
+
+}  // namespace
+
 Status checkSideTipPipelineConfig(const SideTipPipelineConfig& c) {
   auto bad = [](const std::string& field, double value, const std::string& want) {
     return makeError(ErrorCode::InvalidArgument,
@@ -43,6 +73,9 @@ Status checkSideTipPipelineConfig(const SideTipPipelineConfig& c) {
   if (!(c.reacquire_s >= 0.0) || !std::isfinite(c.reacquire_s)) {
     return bad("reacquire_s", c.reacquire_s, ">= 0 s");
   }
+  if (!(c.research_after_s >= 0.0) || !std::isfinite(c.research_after_s)) {
+    return bad("research_after_s", c.research_after_s, ">= 0 s");
+  }
   return {};
 }
 
@@ -70,18 +103,25 @@ void SideTipPipeline::forget() {
   m_last_match->reset();
   m_next_search.reset();
   m_next_reacquire.reset();
+  m_lost_since.reset();
+  m_template_searched = false;
+  m_flat_kernel_px = 0;
   m_last = FeatureState{};
   m_last.name = m_config.feature;
   m_last.camera = m_config.camera;
 }
 
 Status SideTipPipeline::cutTemplate(const cv::Mat& image, const cv::Rect& patch, double tip_u,
-                                    double tip_v) {
-  auto t = vision::makeProbeTemplate(image, patch, tip_u, tip_v);
+                                    double tip_v, int flat_kernel_px) {
+  auto t = flat_kernel_px > 0 ? vision::makeProbeTemplate(
+                                    vision::flattenBackground(image, flat_kernel_px, kFlatLevel),
+                                    patch, tip_u, tip_v)
+                              : vision::makeProbeTemplate(image, patch, tip_u, tip_v);
   if (!t) {
     return t.error();
   }
   forget();
+  m_flat_kernel_px = flat_kernel_px;
   m_template = std::move(*t);
   m_template_tip = PointPx{tip_u, tip_v};
   // The detector: the template's tip anywhere in the tracker's window means its patch anywhere in
@@ -91,8 +131,8 @@ Status SideTipPipeline::cutTemplate(const cv::Mat& image, const cv::Rect& patch,
   const double min_score = m_config.min_score;
   m_tracker = std::make_unique<vision::FeatureTracker>(
       m_config.feature,
-      [tmpl, last, min_score](const cv::Mat& img,
-                              const cv::Rect& roi) -> Expected<Eigen::Vector2d> {
+      [tmpl, last, min_score, flat_kernel_px](const cv::Mat& img,
+                                              const cv::Rect& roi) -> Expected<Eigen::Vector2d> {
         cv::Rect search;
         if (roi.area() > 0) {
           const int tu = static_cast<int>(std::ceil(tmpl->tip_u_px));
@@ -101,7 +141,7 @@ Status SideTipPipeline::cutTemplate(const cv::Mat& image, const cv::Rect& patch,
                             roi.height + tmpl->patch.rows + 1) &
                    cv::Rect(0, 0, img.cols, img.rows);
         }
-        auto m = vision::matchProbeTemplate(img, *tmpl, search, min_score);
+        auto m = matchTemplate(img, *tmpl, search, min_score, flat_kernel_px);
         if (!m) {
           return m.error();
         }
@@ -127,7 +167,7 @@ Expected<Eigen::Vector2d> SideTipPipeline::locate(const cv::Mat& image, const cv
                       roi.height + tmpl.patch.rows + 1) &
              cv::Rect(0, 0, image.cols, image.rows);
   }
-  auto m = vision::matchProbeTemplate(image, tmpl, search, m_config.min_score);
+  auto m = matchTemplate(image, tmpl, search, m_config.min_score, m_flat_kernel_px);
   if (!m) {
     return m.error();
   }
@@ -192,18 +232,22 @@ void SideTipPipeline::acquire(const PerceptionInput& in, const FramePtr& frame,
       cv::Rect(static_cast<int>(std::floor(u0)), static_cast<int>(std::floor(v0)),
                static_cast<int>(std::ceil(u1 - u0)), static_cast<int>(std::ceil(v1 - v0))) &
       frame_rect;
-  if (Status s = cutTemplate(img, patch, tu, tv); !s) {
+  const int flat_kernel_px = found->background_flattened ? m_config.search.flatten_kernel_px : 0;
+  if (Status s = cutTemplate(img, patch, tu, tv, flat_kernel_px); !s) {
     failed("the probe's end at (" + formatNumber(tu) + ", " + formatNumber(tv) +
            ") px gives no template: " + s.message());
     return;
   }
+  m_template_searched = true;
   m_last_error.clear();
   out.events.emplace_back(m_config.feature + "_found",
                           m_config.camera + ": probe tip at (" + std::to_string(std::lround(tu)) +
                               ", " + std::to_string(std::lround(tv)) + ") px, entering from the " +
                               std::string(vision::imageBorderName(found->border)) + ", " +
                               std::to_string(std::lround(found->width_px)) + " px wide (" +
-                              std::to_string(found->candidates) + " candidate tools)");
+                              std::to_string(found->candidates) + " candidate tools" +
+                              (flat_kernel_px > 0 ? "; against the slide, matched flattened" : "") +
+                              ")");
 }
 
 void SideTipPipeline::perceive(const PerceptionInput& in, PerceptionOutput& out) {
@@ -243,7 +287,21 @@ void SideTipPipeline::perceive(const PerceptionInput& in, PerceptionOutput& out)
           }
         }
         m_last = st;
+        if (st.valid) {
+          m_lost_since.reset();
+        } else if (!m_lost_since) {
+          m_lost_since = in.now;
+        }
       }
+    }
+    if (m_lost_since && m_template_searched && m_config.search_automatically &&
+        m_config.research_after_s > 0.0 &&
+        toSeconds(in.now - *m_lost_since) > m_config.research_after_s) {
+      const double lost_s = toSeconds(in.now - *m_lost_since);
+      forget();
+      out.events.emplace_back(m_config.feature + "_search_again",
+                              m_config.camera + ": the probe's template lost for " +
+                                  formatNumber(lost_s) + " s: finding the probe again");
     }
   }
   if (m_tracker || m_last.valid) {

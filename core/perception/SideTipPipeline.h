@@ -9,6 +9,10 @@
 // cut follows the detect experiment: the box of the tip, template_ahead_px beyond it and
 // template_behind_px back along the probe, plus template_pad_px (an operator's point has no
 // direction: a square of template_half_px around it).
+// A tip the search found only with the slide flattened out (the probe's end in the slide's blurred
+// edge) gets its template cut from, and matched in, the flattened image, so that the slide's ramp
+// inside the template does not decide the match as the probe moves over it.
+// A track lost for research_after_s on a searched template: the probe is found again.
 // The feature's position is the tracker's filtered tip, its measurement the match.
 // Engine thread only, except setTemplateAt and requestSearch (any thread).
 #pragma once
@@ -45,6 +49,11 @@ struct SideTipPipelineConfig {
   int search_margin_px = 16;
   /// While the track is lost, the full image is matched at most this often (s).
   double reacquire_s = 0.5;
+  /// A track lost this long (s) on a template the search cut: the template is forgotten and the
+  /// probe found again. A template cut where the probe's end overlapped the slide's blurred edge or
+  /// a sphere's ring no longer matches the probe once it is clear of them. An operator's template
+  /// is kept. 0: never.
+  double research_after_s = 2.0;
 };
 
 /// Checks a side-tip config: InvalidArgument naming the field and value.
@@ -80,7 +89,10 @@ class SideTipPipeline final : public Perception {
     double u_px = 0.0;
     double v_px = 0.0;
   };
-  Status cutTemplate(const cv::Mat& image, const cv::Rect& patch, double tip_u, double tip_v);
+  /// `flat_kernel_px` > 0: the template is cut from, and matched in, the image flattened over
+  /// that kernel (vision::flattenBackground), for a tip the search found against the slide.
+  Status cutTemplate(const cv::Mat& image, const cv::Rect& patch, double tip_u, double tip_v,
+                     int flat_kernel_px = 0);
   void acquire(const PerceptionInput& in, const FramePtr& frame, PerceptionOutput& out);
   void forget();
 
@@ -96,6 +108,9 @@ class SideTipPipeline final : public Perception {
   std::unique_ptr<vision::FeatureTracker> m_tracker;
   std::optional<Timestamp> m_next_search;
   std::optional<Timestamp> m_next_reacquire;
+  std::optional<Timestamp> m_lost_since;  ///< the track lost since (the search's template)
+  bool m_template_searched = false;       ///< the template was cut where the search found the tip
+  int m_flat_kernel_px = 0;  ///< > 0: the template lives in the flattened image (see cutTemplate)
   std::optional<Timestamp> m_last_frame_t;
   std::string m_last_error;
   FeatureState m_last;

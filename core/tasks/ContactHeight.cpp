@@ -495,9 +495,11 @@ ContactHeightSeek::Step ContactHeightSeek::step(const TaskContext& ctx) {
   if (m_acc.n >= m_config.frames) {
     return measured(ctx, std::move(s));
   }
-  // The first measurement also waits for the side view's pipeline to find the tip at all.
-  const double wait_s = m_station == 0 && !m_relifted ? std::max(5.0, m_config.find_timeout_s)
-                                                      : m_config.find_timeout_s;
+  // The scale's two measurements also wait for the side view's pipeline to find the tip at all,
+  // or again: a template cut low over the slide holds the slide's edge and the spheres' rings,
+  // and loses the probe once it moves clear of them (the pipeline then finds it afresh).
+  const double wait_s =
+      m_station < 2 ? std::max(5.0, m_config.find_timeout_s) : m_config.find_timeout_s;
   if (toSeconds(ctx.now - m_still_since) > wait_s) {
     if (m_station == 3 || m_station == 4) {
       // Lost on a lateral step: back, and the equator line of step 2 alone.

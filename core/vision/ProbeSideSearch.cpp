@@ -24,6 +24,12 @@ constexpr int kRays = 161;
 // Crossings within this of the farthest one along the axis make the tip (the extreme of a contour
 // blurred by about a pixel is a flat arc; one ray's crossing alone carries its noise).
 constexpr double kApexBandPx = 0.5;
+// A candidate whose end, across the axis, is wider than this many bar widths plus the slack
+// (blur) ends in a blob: a sphere or a speck touching it.
+constexpr double kEndBlobFactor = 2.0;
+constexpr double kEndBlobSlackPx = 4.0;
+// The flattened view's tool replaces the plain view's when it is this much thinner (another tool).
+constexpr double kThinnerFactor = 0.7;
 
 struct Candidate {
   SideProbe probe;
@@ -50,48 +56,26 @@ std::string_view imageBorderName(ImageBorder b) noexcept {
   return "unknown";
 }
 
-Expected<SideProbe> findProbeSide(const cv::Mat& image, const ProbeSideSearchOptions& o) {
-  const char* who = "findProbeSide";
-  if (Status s = checkMono8(image, who); !s) {
-    return s;
-  }
-  auto bad = [&](const std::string& field, double value, const std::string& want) {
-    return makeError(ErrorCode::InvalidArgument, std::string(who) + ": " + field + "=" +
-                                                     std::to_string(value) + ": expected " + want);
-  };
-  if (!(o.threshold_fraction > 0.0 && o.threshold_fraction < 1.0)) {
-    return bad("threshold_fraction", o.threshold_fraction, "in (0, 1)");
-  }
-  if (!(o.smoothing_sigma_px >= 0.0 && o.smoothing_sigma_px <= 10.0)) {
-    return bad("smoothing_sigma_px", o.smoothing_sigma_px, "in [0, 10] px");
-  }
-  if (!(o.min_length_px >= 4.0) || !std::isfinite(o.min_length_px)) {
-    return bad("min_length_px", o.min_length_px, ">= 4 px");
-  }
-  if (!(o.min_elongation >= 1.0) || !std::isfinite(o.min_elongation)) {
-    return bad("min_elongation", o.min_elongation, ">= 1");
-  }
-  auto bg_or = backgroundLevel(image);
-  if (!bg_or) {
-    return bg_or.error().withContext(who);
-  }
-  const double bg = *bg_or;
-  cv::Mat sm;
-  image.convertTo(sm, CV_32F);
-  if (o.smoothing_sigma_px > 0.0) {
-    const int k = detail::kernelSize(o.smoothing_sigma_px);
-    cv::GaussianBlur(sm, sm, cv::Size(k, k), o.smoothing_sigma_px, o.smoothing_sigma_px,
-                     cv::BORDER_REPLICATE);
-  }
+namespace {
+
+// The search on a smoothed image whose background level is bg. `spanning` counts the dark
+// components across the whole view (the slide), for the caller's second try.
+struct SearchCounts {
+  int spanning = 0;
+};
+
+Expected<SideProbe> searchIn(const cv::Mat& sm, double bg, const ProbeSideSearchOptions& o,
+                             const char* who, SearchCounts& counts) {
   const cv::Mat dark = sm < static_cast<float>(o.threshold_fraction * bg);
   cv::Mat labels;
   cv::Mat stats;
   cv::Mat centroids;
   const int n = cv::connectedComponentsWithStats(dark, labels, stats, centroids, 8, CV_32S);
-  const int W = image.cols;
-  const int H = image.rows;
+  const int W = sm.cols;
+  const int H = sm.rows;
 
-  int spanning = 0, inside = 0, short_or_thick = 0, other_border = 0;
+  int& spanning = counts.spanning;
+  int inside = 0, short_or_thick = 0, other_border = 0, end_blob = 0;
   std::vector<Candidate> cands;
   for (int c = 1; c < n; ++c) {
     const int x = stats.at<int>(c, cv::CC_STAT_LEFT);
@@ -183,18 +167,32 @@ Expected<SideProbe> findProbeSide(const cv::Mat& image, const ProbeSideSearchOpt
       continue;
     }
     // The darkest point of the bar near its end: where the rays start.
+    // Across the axis near the end: a bar's end is no wider than the bar (a taper is narrower); a
+    // sphere or a speck the end touches makes it a blob there, and the end would be the blob's.
     const double near_px = 3.0 * width + 4.0;
+    const Eigen::Vector2d across(-d.y(), d.x());
+    double qmin = std::numeric_limits<double>::infinity();
+    double qmax = -qmin;
     cand.bar_min = std::numeric_limits<double>::infinity();
     for (int yy = y; yy < y + h; ++yy) {
       const int* row = labels.ptr<int>(yy);
       const float* srow = sm.ptr<float>(yy);
       for (int xx = x; xx < x + w; ++xx) {
-        if (row[xx] == c && d.dot(Eigen::Vector2d(xx, yy) - entry) >= pmax - near_px &&
-            srow[xx] < cand.bar_min) {
+        const Eigen::Vector2d p(xx, yy);
+        if (row[xx] != c || d.dot(p - entry) < pmax - near_px) {
+          continue;
+        }
+        qmin = std::min(qmin, across.dot(p));
+        qmax = std::max(qmax, across.dot(p));
+        if (srow[xx] < cand.bar_min) {
           cand.bar_min = srow[xx];
-          cand.start = Eigen::Vector2d(xx, yy);
+          cand.start = p;
         }
       }
+    }
+    if (qmax - qmin + 1.0 > kEndBlobFactor * width + kEndBlobSlackPx) {
+      ++end_blob;
+      continue;
     }
     cands.push_back(cand);
   }
@@ -204,6 +202,7 @@ Expected<SideProbe> findProbeSide(const cv::Mat& image, const ProbeSideSearchOpt
                          " dark components: " + std::to_string(spanning) + " across the view, " +
                          std::to_string(inside) + " not entering from a border, " +
                          std::to_string(short_or_thick) + " too short or too thick, " +
+                         std::to_string(end_blob) + " ending in a blob, " +
                          std::to_string(other_border) + " entering from another border than " +
                          std::string(imageBorderName(o.border)) + ")");
   }
@@ -258,6 +257,90 @@ Expected<SideProbe> findProbeSide(const cv::Mat& image, const ProbeSideSearchOpt
   out.tip_v_px = tip.y();
   out.candidates = static_cast<int>(cands.size());
   return out;
+}
+
+}  // namespace
+
+cv::Mat flattenBackground(const cv::Mat& image, int kernel_px, double level) {
+  if (kernel_px <= 0) {
+    return image.clone();
+  }
+  const int kw = kernel_px | 1;
+  cv::Mat closed;
+  cv::morphologyEx(image, closed, cv::MORPH_CLOSE,
+                   cv::getStructuringElement(cv::MORPH_RECT, cv::Size(kw, kw)), cv::Point(-1, -1),
+                   1, cv::BORDER_REPLICATE);
+  cv::Mat den;
+  cv::max(closed, 1.0, den);
+  cv::Mat out;
+  cv::divide(image, den, out, level, image.depth());
+  return out;
+}
+
+Expected<SideProbe> findProbeSide(const cv::Mat& image, const ProbeSideSearchOptions& o) {
+  const char* who = "findProbeSide";
+  if (Status s = checkMono8(image, who); !s) {
+    return s;
+  }
+  auto bad = [&](const std::string& field, double value, const std::string& want) {
+    return makeError(ErrorCode::InvalidArgument, std::string(who) + ": " + field + "=" +
+                                                     std::to_string(value) + ": expected " + want);
+  };
+  if (!(o.threshold_fraction > 0.0 && o.threshold_fraction < 1.0)) {
+    return bad("threshold_fraction", o.threshold_fraction, "in (0, 1)");
+  }
+  if (!(o.smoothing_sigma_px >= 0.0 && o.smoothing_sigma_px <= 10.0)) {
+    return bad("smoothing_sigma_px", o.smoothing_sigma_px, "in [0, 10] px");
+  }
+  if (!(o.min_length_px >= 4.0) || !std::isfinite(o.min_length_px)) {
+    return bad("min_length_px", o.min_length_px, ">= 4 px");
+  }
+  if (!(o.min_elongation >= 1.0) || !std::isfinite(o.min_elongation)) {
+    return bad("min_elongation", o.min_elongation, ">= 1");
+  }
+  if (o.flatten_kernel_px < 0 || o.flatten_kernel_px > 255) {
+    return bad("flatten_kernel_px", o.flatten_kernel_px, "in [0, 255] px");
+  }
+  auto bg_or = backgroundLevel(image);
+  if (!bg_or) {
+    return bg_or.error().withContext(who);
+  }
+  const double bg = *bg_or;
+  cv::Mat sm;
+  image.convertTo(sm, CV_32F);
+  if (o.smoothing_sigma_px > 0.0) {
+    const int k = detail::kernelSize(o.smoothing_sigma_px);
+    cv::GaussianBlur(sm, sm, cv::Size(k, k), o.smoothing_sigma_px, o.smoothing_sigma_px,
+                     cv::BORDER_REPLICATE);
+  }
+  SearchCounts counts;
+  auto found = searchIn(sm, bg, o, who, counts);
+  if (counts.spanning == 0 || o.flatten_kernel_px <= 0) {
+    return found;
+  }
+  // Something dark across the view joins the probe: the slide's edge-on band, whose blurred ramp
+  // the probe's end reaches into when it is low over the slide. Divided by the background closed
+  // over a window wider than the probe (the bar and the spheres' rings vanish from the closing;
+  // the slide's broad ramp stays), the slide becomes background and the probe stands alone.
+  const cv::Mat flat = flattenBackground(sm, o.flatten_kernel_px, bg);
+  SearchCounts again;
+  auto flattened = searchIn(flat, bg, o, who, again);
+  if (!flattened) {
+    if (found) {
+      return found;
+    }
+    return makeError(ErrorCode::NotSupported,
+                     found.error().message() +
+                         "; with the background flattened: " + flattened.error().message());
+  }
+  // The probe is the thinnest tool: the flattened view's when it shows a thinner one (the probe
+  // the slide hid, beside a gripper's jaws), else the plain view's (the same tool, its
+  // template without the division's noise).
+  if (found && !(flattened->width_px < kThinnerFactor * found->width_px)) {
+    return found;
+  }
+  flattened->background_flattened = true;
+  return flattened;
 }
 
 }  // namespace umanip::vision

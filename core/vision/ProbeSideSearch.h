@@ -13,9 +13,12 @@
 // the bar, one half-level crossing on each, the crossings within half a pixel of the farthest one
 // averaged. Of the candidates the probe is the thinnest (a needle or a pipette beside a gripper's
 // jaws), or the one entering from the border the operator names.
-// What it cannot do: find a probe that touches the slide or a sphere on it (their components
-// merge; the search then fails and is retried later), or tell the probe from a thinner bar of
-// something else entering the view (name the border then).
+// A probe low over the slide reaches into the slide's blurred edge, and their components merge;
+// then the search is tried again on the image divided by its grey closing (the background with the
+// thin bar and the spheres' rings closed over), where the slide is background.
+// What it cannot do: find a probe that touches a sphere on the slide or the slide itself (their
+// components merge; the search then fails and is retried later), or tell the probe from a thinner
+// bar of something else entering the view (name the border then).
 // Free function, reentrant; any thread.
 #pragma once
 
@@ -41,6 +44,10 @@ struct ProbeSideSearchOptions {
   double min_elongation = 4.0;
   /// The border the probe enters the view from (the operator knows); Any: the thinnest candidate.
   ImageBorder border = ImageBorder::Any;
+  /// When something dark across the view (the slide) leaves no candidate, the search is tried
+  /// again on the image divided by its grey closing over a square this wide (px; wider than the
+  /// probe, narrower than the slide's ramp). 0: no second try.
+  int flatten_kernel_px = 31;
 };
 
 struct SideProbe {
@@ -51,7 +58,14 @@ struct SideProbe {
   double length_px = 0.0;                 ///< extent along the axis inside the image
   ImageBorder border = ImageBorder::Any;  ///< the border it enters from
   int candidates = 0;                     ///< candidate tools seen (diagnostics)
+  bool background_flattened = false;      ///< found on the second try (the slide joined it)
 };
+
+/// The image divided by its grey closing over a kernel_px square, times `level` (same type as
+/// the image, CV_8UC1 or CV_32FC1): dark structures narrower than the kernel (the probe, the
+/// spheres' rings) stay, broad ones (the slide's edge-on band and its blurred ramp) become
+/// background. A kernel_px of 0 returns a copy.
+cv::Mat flattenBackground(const cv::Mat& image, int kernel_px, double level);
 
 /// The probe's tip in a side-view image. Errors: bad image or options (InvalidArgument naming the
 /// field), an all-black/saturated/flat image, no candidate tool (NotSupported, saying how many

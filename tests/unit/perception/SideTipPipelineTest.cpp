@@ -77,12 +77,42 @@ TEST(ProbeSideSearch, RefusesAViewWithoutAProbeAndSaysWhy) {
       << f.error().message();
   EXPECT_NE(f.error().message().find("another border than right"), std::string::npos)
       << f.error().message();
-  // A probe touching the slide merges with it: not found (a stated limitation).
-  auto touching = vision::findProbeSide(sideView({300.0, 418.0}, 5), o);
-  EXPECT_FALSE(touching);
+  // A probe touching a sphere on the slide merges with both: not found (a stated limitation).
+  auto on_sphere = vision::findProbeSide(sideView({386.0, 395.0}, 5), o);
+  EXPECT_FALSE(on_sphere);
   o.threshold_fraction = 1.5;
   EXPECT_EQ(vision::findProbeSide(sideView({300.0, 250.0}, 5), o).error().code(),
             ErrorCode::InvalidArgument);
+}
+
+TEST(ProbeSideSearch, AProbeLowOverTheSlideIsFoundWithTheSlideFlattenedOut) {
+  // The probe's end 2 px above the slide's edge: through the blur their dark pixels join, one
+  // component across the view. Divided by its grey closing the slide is background.
+  const Eigen::Vector2d tip(300.4, 418.0);
+  auto f = vision::findProbeSide(sideView(tip, 5));
+  ASSERT_TRUE(f) << f.error().toString();
+  EXPECT_TRUE(f->background_flattened);
+  EXPECT_NEAR(f->tip_u_px, tip.x(), kEndTolPx);
+  EXPECT_NEAR(f->tip_v_px, tip.y(), kEndTolPx);
+  EXPECT_EQ(f->border, vision::ImageBorder::Right);
+  // Without the second try the jaws, the one tool left, are taken for the probe; told the border,
+  // nothing is found, and the reason says something lies across the view.
+  vision::ProbeSideSearchOptions o;
+  o.flatten_kernel_px = 0;
+  auto plain = vision::findProbeSide(sideView(tip, 5), o);
+  ASSERT_TRUE(plain);
+  EXPECT_EQ(plain->border, vision::ImageBorder::Left);
+  o.border = vision::ImageBorder::Right;
+  plain = vision::findProbeSide(sideView(tip, 5), o);
+  ASSERT_FALSE(plain);
+  EXPECT_NE(plain.error().message().find("1 across the view"), std::string::npos);
+  o.border = vision::ImageBorder::Any;
+  // A probe clear of the slide is found without it.
+  auto clear = vision::findProbeSide(sideView({300.4, 250.7}, 5));
+  ASSERT_TRUE(clear);
+  EXPECT_FALSE(clear->background_flattened);
+  o.flatten_kernel_px = -1;
+  EXPECT_EQ(vision::findProbeSide(sideView(tip, 5), o).error().code(), ErrorCode::InvalidArgument);
 }
 
 /// Ticks the pipeline over a probe moved by `moves` (px) from `home`, checking each tip.
@@ -148,6 +178,78 @@ TEST(SideTipPipeline, TemplateFromTheOperatorsPoint) {
   pipe.setTemplateAt(-500.0, 20.0);
   out = rig.tick(pipe, "side", sideView(home, 60), t);
   EXPECT_TRUE(testing::hasEvent(out, "probe_tip_side_not_found"));
+}
+
+TEST(SideTipPipeline, AProbeFoundAgainstTheSlideIsTrackedClearOfIt) {
+  // The template cut against the slide is cut and matched flattened: the slide's edge inside it
+  // does not decide the match as the probe rises clear of it.
+  PerceptionRig rig;
+  SideTipPipeline pipe(SideTipPipelineConfig{});
+  const Eigen::Vector2d home(300.4, 418.0);
+  double t = 0.0;
+  auto out = rig.tick(pipe, "side", sideView(home, 20), t);
+  t += rig.frame_period_s;
+  ASSERT_TRUE(testing::hasEvent(out, "probe_tip_side_found"));
+  ASSERT_TRUE(pipe.templateTip());
+  const Eigen::Vector2d ref(pipe.templateTip()->u_px, pipe.templateTip()->v_px);
+  EXPECT_NEAR(ref.x(), home.x(), kEndTolPx);
+  EXPECT_NEAR(ref.y(), home.y(), kEndTolPx);
+  double se = 0.0;
+  const std::vector<Eigen::Vector2d> rise = {{0.0, -2.0},  {0.0, -5.0},  {1.0, -9.0},
+                                             {2.0, -14.0}, {2.0, -20.0}, {3.0, -28.0}};
+  for (std::size_t k = 0; k < rise.size(); ++k) {
+    out = rig.tick(pipe, "side", sideView(home + rise[k], 70 + k), t);
+    t += rig.frame_period_s;
+    ASSERT_TRUE(out.features.count("probe_tip_side")) << k;
+    const FeatureState& f = out.features.at("probe_tip_side");
+    ASSERT_TRUE(f.valid && f.detected) << "lost at step " << k;
+    const double e = dist(f.measured, ref + rise[k]);
+    se += e * e;
+  }
+  EXPECT_LE(std::sqrt(se / static_cast<double>(rise.size())), kMatchTolPx);
+}
+
+TEST(SideTipPipeline, ATrackLostTooLongFindsTheProbeAgain) {
+  PerceptionRig rig;
+  SideTipPipelineConfig cfg;
+  SideTipPipeline pipe(cfg);
+  double t = 0.0;
+  auto out = rig.tick(pipe, "side", sideView({300.4, 250.7}, 20), t);
+  t += rig.frame_period_s;
+  ASSERT_TRUE(testing::hasEvent(out, "probe_tip_side_found"));
+  // The probe leaves the view: the track is lost, and after research_after_s the template goes.
+  bool again = false;
+  double lost_s = 0.0;
+  for (int k = 0; k < 150 && !again; ++k, t += rig.frame_period_s, lost_s += rig.frame_period_s) {
+    out = rig.tick(pipe, "side", sideView({0, 0}, 100 + k, false), t);
+    again = testing::hasEvent(out, "probe_tip_side_search_again");
+  }
+  ASSERT_TRUE(again);
+  EXPECT_GT(lost_s, cfg.research_after_s);
+  EXPECT_LT(lost_s, cfg.research_after_s + 0.5);
+  EXPECT_FALSE(pipe.templateTip());
+  // It comes back elsewhere: found afresh there.
+  bool found = false;
+  const Eigen::Vector2d back(420.2, 180.3);
+  for (int k = 0; k < 60 && !found; ++k, t += rig.frame_period_s) {
+    out = rig.tick(pipe, "side", sideView(back, 300 + k), t);
+    found = testing::hasEvent(out, "probe_tip_side_found");
+  }
+  ASSERT_TRUE(found);
+  ASSERT_TRUE(pipe.templateTip());
+  EXPECT_NEAR(pipe.templateTip()->u_px, back.x(), kEndTolPx);
+  EXPECT_NEAR(pipe.templateTip()->v_px, back.y(), kEndTolPx);
+  // An operator's template is never dropped.
+  SideTipPipelineConfig manual;
+  manual.search_automatically = false;
+  SideTipPipeline kept(manual);
+  kept.setTemplateAt(back.x(), back.y());
+  rig.tick(kept, "side", sideView(back, 400), t);
+  for (int k = 0; k < 120; ++k, t += rig.frame_period_s) {
+    out = rig.tick(kept, "side", sideView({0, 0}, 500 + k, false), t);
+    EXPECT_FALSE(testing::hasEvent(out, "probe_tip_side_search_again"));
+  }
+  EXPECT_TRUE(kept.templateTip());
 }
 
 TEST(SideTipPipeline, BadConfigNamesTheField) {
