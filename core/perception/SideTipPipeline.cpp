@@ -11,6 +11,11 @@ namespace umanip {
 
 namespace {
 
+/// Found again, the probe is no wider than this many times its first width plus the slack (the
+/// same needle seen against another background; a gripper's jaws are several times wider).
+constexpr double kSameToolWidth = 1.5;
+constexpr double kSameToolSlackPx = 2.0;
+
 /// The flattened image's background grey (ZNCC is blind to the level; 8 bits keep the detail).
 constexpr double kFlatLevel = 200.0;
 
@@ -104,6 +109,7 @@ void SideTipPipeline::forget() {
   m_next_search.reset();
   m_next_reacquire.reset();
   m_lost_since.reset();
+  m_searching_again = false;
   m_template_searched = false;
   m_flat_kernel_px = 0;
   m_last = FeatureState{};
@@ -207,13 +213,25 @@ void SideTipPipeline::acquire(const PerceptionInput& in, const FramePtr& frame,
                                 std::to_string(std::lround(req->v_px)) + ") px");
     return;
   }
-  if (m_template || !m_config.search_automatically || (m_next_search && in.now < *m_next_search)) {
+  if ((m_template && !m_searching_again) || !m_config.search_automatically ||
+      (m_next_search && in.now < *m_next_search)) {
     return;
   }
   m_next_search = in.now + fromSeconds(m_config.search_retry_s);
-  auto found = vision::findProbeSide(img, m_config.search);
+  vision::ProbeSideSearchOptions options = m_config.search;
+  if (m_searching_again && options.border == vision::ImageBorder::Any) {
+    options.border = m_found_border;  // the probe comes back from where it entered
+  }
+  auto found = vision::findProbeSide(img, options);
   if (!found) {
     failed(found.error().message());
+    return;
+  }
+  if (m_searching_again && found->width_px > kSameToolWidth * m_found_width_px + kSameToolSlackPx) {
+    // With the probe out of the view the search finds what else enters it (a gripper's jaws):
+    // not the probe. The old template stays, for the probe's return.
+    failed("a tool " + formatNumber(found->width_px) + " px wide, not the probe (" +
+           formatNumber(m_found_width_px) + " px)");
     return;
   }
   // The box of the tip, ahead of it and back along the probe, padded (as the detect experiment).
@@ -239,6 +257,8 @@ void SideTipPipeline::acquire(const PerceptionInput& in, const FramePtr& frame,
     return;
   }
   m_template_searched = true;
+  m_found_border = found->border;
+  m_found_width_px = found->width_px;
   m_last_error.clear();
   out.events.emplace_back(m_config.feature + "_found",
                           m_config.camera + ": probe tip at (" + std::to_string(std::lround(tu)) +
@@ -289,19 +309,23 @@ void SideTipPipeline::perceive(const PerceptionInput& in, PerceptionOutput& out)
         m_last = st;
         if (st.valid) {
           m_lost_since.reset();
+          m_searching_again = false;  // the template matches again
         } else if (!m_lost_since) {
           m_lost_since = in.now;
         }
       }
     }
-    if (m_lost_since && m_template_searched && m_config.search_automatically &&
-        m_config.research_after_s > 0.0 &&
+    if (m_lost_since && !m_searching_again && m_template_searched &&
+        m_config.search_automatically && m_config.research_after_s > 0.0 &&
         toSeconds(in.now - *m_lost_since) > m_config.research_after_s) {
-      const double lost_s = toSeconds(in.now - *m_lost_since);
-      forget();
+      // The template is kept until the search finds the probe again (the same border, about
+      // the same width), for a probe that only left the view.
+      m_searching_again = true;
+      m_next_search.reset();
       out.events.emplace_back(m_config.feature + "_search_again",
                               m_config.camera + ": the probe's template lost for " +
-                                  formatNumber(lost_s) + " s: finding the probe again");
+                                  formatNumber(toSeconds(in.now - *m_lost_since)) +
+                                  " s: finding the probe again");
     }
   }
   if (m_tracker || m_last.valid) {

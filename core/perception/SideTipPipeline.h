@@ -12,7 +12,7 @@
 // A tip the search found only with the slide flattened out (the probe's end in the slide's blurred
 // edge) gets its template cut from, and matched in, the flattened image, so that the slide's ramp
 // inside the template does not decide the match as the probe moves over it.
-// A track lost for research_after_s on a searched template: the probe is found again.
+// A track lost for research_after_s on a searched template: the probe is searched for again.
 // The feature's position is the tracker's filtered tip, its measurement the match.
 // Engine thread only, except setTemplateAt and requestSearch (any thread).
 #pragma once
@@ -49,9 +49,11 @@ struct SideTipPipelineConfig {
   int search_margin_px = 16;
   /// While the track is lost, the full image is matched at most this often (s).
   double reacquire_s = 0.5;
-  /// A track lost this long (s) on a template the search cut: the template is forgotten and the
-  /// probe found again. A template cut where the probe's end overlapped the slide's blurred edge or
-  /// a sphere's ring no longer matches the probe once it is clear of them. An operator's template
+  /// A track lost this long (s) on a template the search cut: the probe is searched for again
+  /// (entering from the same border, at most 1.5 times as wide), and its new template replaces
+  /// the old one, which is kept until then (a probe that only left the view is matched by it on
+  /// its return). A template cut where the probe's end overlapped the slide's blurred edge or a
+  /// sphere's ring no longer matches the probe once it is clear of them. An operator's template
   /// is kept. 0: never.
   double research_after_s = 2.0;
 };
@@ -110,6 +112,9 @@ class SideTipPipeline final : public Perception {
   std::optional<Timestamp> m_next_reacquire;
   std::optional<Timestamp> m_lost_since;  ///< the track lost since (the search's template)
   bool m_template_searched = false;       ///< the template was cut where the search found the tip
+  bool m_searching_again = false;  ///< lost too long: the search runs beside the kept template
+  vision::ImageBorder m_found_border = vision::ImageBorder::Any;  ///< where the probe entered
+  double m_found_width_px = 0.0;                                  ///< its width when found
   int m_flat_kernel_px = 0;  ///< > 0: the template lives in the flattened image (see cutTemplate)
   std::optional<Timestamp> m_last_frame_t;
   std::string m_last_error;

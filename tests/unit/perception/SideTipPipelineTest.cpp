@@ -30,14 +30,15 @@ constexpr double kProbeWidthPx = 5.0;
 constexpr double kMatchTolPx = 0.25;
 constexpr double kEndTolPx = 0.3;
 
-cv::Mat sideView(const Eigen::Vector2d& tip, std::uint64_t seed, bool with_probe = true) {
+cv::Mat sideView(const Eigen::Vector2d& tip, std::uint64_t seed, bool with_probe = true,
+                 double probe_angle_rad = kProbeAngleRad) {
   SynthCanvas c(640, 480);
   c.probe(3000.0, 450.0, 0.0, 60.0, 6000.0, 0.0, 140.0);  // the slide: v 420-480, all across
   c.sphere(400.0, 406.0, 14.0);                           // spheres on the slide
   c.sphere(470.0, 406.0, 14.0);
   c.probe(150.0, 300.0, 0.0, 24.0, 400.0, 0.0, 20.0);  // a gripper's jaws, from the left
   if (with_probe) {
-    c.probe(tip.x(), tip.y(), kProbeAngleRad, kProbeWidthPx, 900.0, 0.0, 40.0);
+    c.probe(tip.x(), tip.y(), probe_angle_rad, kProbeWidthPx, 900.0, 0.0, 40.0);
   }
   return c.finish(0.8, 2.0, seed);
 }
@@ -214,10 +215,13 @@ TEST(SideTipPipeline, ATrackLostTooLongFindsTheProbeAgain) {
   SideTipPipelineConfig cfg;
   SideTipPipeline pipe(cfg);
   double t = 0.0;
-  auto out = rig.tick(pipe, "side", sideView({300.4, 250.7}, 20), t);
+  const Eigen::Vector2d home(300.4, 250.7);
+  auto out = rig.tick(pipe, "side", sideView(home, 20), t);
   t += rig.frame_period_s;
   ASSERT_TRUE(testing::hasEvent(out, "probe_tip_side_found"));
-  // The probe leaves the view: the track is lost, and after research_after_s the template goes.
+  // The probe leaves the view: the track is lost, and after research_after_s the search runs.
+  // Only the gripper's jaws enter the view then (from the other border, five times as wide): they
+  // are not taken for the probe, and the template stays.
   bool again = false;
   double lost_s = 0.0;
   for (int k = 0; k < 150 && !again; ++k, t += rig.frame_period_s, lost_s += rig.frame_period_s) {
@@ -227,19 +231,30 @@ TEST(SideTipPipeline, ATrackLostTooLongFindsTheProbeAgain) {
   ASSERT_TRUE(again);
   EXPECT_GT(lost_s, cfg.research_after_s);
   EXPECT_LT(lost_s, cfg.research_after_s + 0.5);
-  EXPECT_FALSE(pipe.templateTip());
-  // It comes back elsewhere: found afresh there.
+  for (int k = 0; k < 60; ++k, t += rig.frame_period_s) {
+    out = rig.tick(pipe, "side", sideView({0, 0}, 200 + k, false), t);
+    EXPECT_FALSE(testing::hasEvent(out, "probe_tip_side_found")) << k;
+  }
+  ASSERT_TRUE(pipe.templateTip());
+  EXPECT_NEAR(pipe.templateTip()->u_px, home.x(), kEndTolPx);
+  // It comes back elsewhere and turned by 12 degrees, which the old template does not match: the
+  // search finds it there and cuts a new one.
   bool found = false;
   const Eigen::Vector2d back(420.2, 180.3);
+  const double turned = kProbeAngleRad + 12.0 * M_PI / 180.0;
   for (int k = 0; k < 60 && !found; ++k, t += rig.frame_period_s) {
-    out = rig.tick(pipe, "side", sideView(back, 300 + k), t);
+    out = rig.tick(pipe, "side", sideView(back, 300 + k, true, turned), t);
     found = testing::hasEvent(out, "probe_tip_side_found");
   }
   ASSERT_TRUE(found);
   ASSERT_TRUE(pipe.templateTip());
   EXPECT_NEAR(pipe.templateTip()->u_px, back.x(), kEndTolPx);
   EXPECT_NEAR(pipe.templateTip()->v_px, back.y(), kEndTolPx);
-  // An operator's template is never dropped.
+  out = rig.tick(pipe, "side", sideView(back, 400, true, turned), t);
+  t += rig.frame_period_s;
+  ASSERT_TRUE(out.features.count("probe_tip_side"));
+  EXPECT_TRUE(out.features.at("probe_tip_side").detected);
+  // An operator's template is never replaced.
   SideTipPipelineConfig manual;
   manual.search_automatically = false;
   SideTipPipeline kept(manual);
@@ -249,7 +264,8 @@ TEST(SideTipPipeline, ATrackLostTooLongFindsTheProbeAgain) {
     out = rig.tick(kept, "side", sideView({0, 0}, 500 + k, false), t);
     EXPECT_FALSE(testing::hasEvent(out, "probe_tip_side_search_again"));
   }
-  EXPECT_TRUE(kept.templateTip());
+  ASSERT_TRUE(kept.templateTip());
+  EXPECT_DOUBLE_EQ(kept.templateTip()->u_px, back.x());
 }
 
 TEST(SideTipPipeline, BadConfigNamesTheField) {
