@@ -21,6 +21,8 @@ constexpr double kPushEndUm = 0.05;
 /// probe's encoders no more than kContactSlackUm behind the contact point.
 constexpr double kContactProgressUm = 0.6;
 constexpr double kContactSlackUm = 2.5;
+/// The in-contact reading's bias (see m_contact_bias_um) is held within this (um).
+constexpr double kMaxContactBiasUm = 1.5;
 
 bool finite(const PointPx& p) {
   return std::isfinite(p.u_px) && std::isfinite(p.v_px);
@@ -242,6 +244,7 @@ bool PushTask::checkPushLine(const TaskContext& ctx, const Eigen::Vector3d& p, T
     const Eigen::Vector2d back = backoffPoint(p.head<2>(), m_leg_dir, along);
     m_waypoints.push_back({{back.x(), back.y(), m_z_push_um}, m_config.travel_v_um_s, false, true});
     m_expected_um = xy;
+    m_leg_off_line = true;
     ++m_line_corrections;
     out.events.push_back({"push_off_line",
                           "the sphere left the push line by " + fmt(lateral) + " um: backing off",
@@ -253,7 +256,8 @@ bool PushTask::checkPushLine(const TaskContext& ctx, const Eigen::Vector3d& p, T
   }
   // The sphere's progress along the line: once it has moved (well past the detector's and the
   // edge fit's error), it moves with the probe and the image says where to stop.
-  const double progress = d.dot(m_leg_dir);
+  // Less the in-contact reading's bias, learnt from this sphere's earlier pushes.
+  const double progress = d.dot(m_leg_dir) - m_contact_bias_um;
   // Contact: the sphere seen to have moved, with the probe (its encoders) no farther behind the
   // contact point than their error (backlash, drift). The image alone is not enough: the edge fit
   // of a sphere a few um ahead of the probe blends their outlines (it read the sphere 0.6 um ahead
@@ -343,6 +347,7 @@ Status PushTask::queueNextLeg(const Eigen::Vector2d& probe_xy_um) {
   m_leg_to_um = leg.sphere_to_um;
   m_leg_dir = leg.direction;
   m_leg_contact = false;
+  m_leg_off_line = false;
   m_leg_end_max =
       (far_end -
        (leg.sphere_from_um -
@@ -645,6 +650,14 @@ TaskStep PushTask::step(const TaskContext& ctx) {
       return stop(TaskPhase::Failed, "the pushed sphere is not seen near where it should be");
     }
     const double moved = (toStage(*seen) - m_leg_from_um).dot(m_leg_dir);
+    if (m_leg_contact && !m_leg_off_line && m_expected_um) {
+      // The image set this leg's end from the sphere seen in contact with the probe, where their
+      // outlines blend and the sphere reads ahead of where it lies (0.3-0.6 um at 2x: four
+      // corrections of 0.45 um in a row each stopped with the sphere unmoved). Seen free now, the
+      // sphere says by how much: the leg's goal less what it moved, on top of the bias used.
+      const double goal = (m_leg_to_um - m_leg_from_um).dot(m_leg_dir);
+      m_contact_bias_um = std::clamp(m_contact_bias_um + goal - moved, 0.0, kMaxContactBiasUm);
+    }
     if (m_expected_um && moved < 0.3) {
       // Not touched: the probe fell short by more than the leg and its overrun.
       m_extra_overrun_um =
@@ -659,7 +672,8 @@ TaskStep PushTask::step(const TaskContext& ctx) {
                           {{"push", m_pushes},
                            {"error_um", m_error_um},
                            {"short_of_leg_um", (m_leg_to_um - m_sphere_um).dot(m_leg_dir)},
-                           {"image_stop", m_leg_contact}}});
+                           {"image_stop", m_leg_contact},
+                           {"contact_bias_um", m_contact_bias_um}}});
     out.overlays.push_back({Overlay::Shape::Point,
                             m_config.camera,
                             {*seen},
@@ -760,6 +774,7 @@ nlohmann::json PushTask::result() const {
           {"jacobian_follows", m_jacobian_follows},
           {"line_corrections", m_line_corrections},
           {"image_stops", m_image_stops},
+          {"contact_bias_um", m_contact_bias_um},
           {"time_approach_s", m_time.approach_s},
           {"time_push_s", m_time.push_s},
           {"time_measure_s", m_time.measure_s},

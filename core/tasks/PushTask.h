@@ -210,6 +210,11 @@ class PushTask final : public Task {
   double m_leg_end_max = 0.0;       ///< the farthest probe end along the line (planned + overrun)
   bool m_leg_contact = false;       ///< the sphere was seen moving with the probe on this leg
   double m_extra_overrun_um = 0.0;  ///< after a push that did not touch the sphere
+  bool m_leg_off_line = false;      ///< this leg was broken off: the sphere left its line
+  /// How far ahead of where it lies the sphere reads in contact with the probe, along the push
+  /// (their outlines blend): learnt from the free measurements after image-set ends; subtracted
+  /// from the in-contact progress.
+  double m_contact_bias_um = 0.0;
   Eigen::Vector2d m_play_now{0.0, 0.0};  ///< playShift this tick (held while pushing)
   bool m_play_held = false;
   int m_image_stops = 0;           ///< legs whose end the image set
