@@ -72,6 +72,27 @@ TEST(PatternExperimentSlow, NineSphereGridIsPlacedWithinAQuarterPixelAtBothZooms
   }
 }
 
+// The 20-seed sweep's failures of session 12, pinned. Seed 17 (both zooms) lost the side view's
+// tip at the first z measurement: its end reached into the slide's blurred edge (one dark
+// component across the view), and a template cut there lost the probe once it rose (now the
+// slide is flattened out, and the probe found again). Seeds 1 and 11 at 2x stopped four 0.45 um
+// corrections in a row with the sphere unmoved, read ahead of where it lay in contact (now that
+// bias is learnt from the free measurement after each push).
+TEST(PatternExperimentSlow, NineSphereGridIsMadeOnTheSweepsFailures) {
+  for (const auto& [seed, zoom] : {std::pair<const char*, const char*>{"17", "zoom=1"},
+                                   std::pair<const char*, const char*>{"17", "zoom=2"},
+                                   std::pair<const char*, const char*>{"1", "zoom=2"},
+                                   std::pair<const char*, const char*>{"11", "zoom=2"}}) {
+    const auto r = testing::runCliCapture(
+        {"run", "push-pattern", "--seed", seed, "--set", "pattern=grid9", "--set", zoom});
+    ASSERT_EQ(r.code, 0) << r.err;
+    SCOPED_TRACE(std::string(seed) + " " + zoom);
+    expectPatternMade(r.json, 9);
+    EXPECT_LE(r.json["metrics"]["placement_error_max_px"].get<double>(), 0.25) << r.json.dump();
+    EXPECT_LE(std::abs(r.json["metrics"]["contact_height_error_um"].get<double>()), 4.5);
+  }
+}
+
 TEST(PatternExperimentSlow, SquareAndCircleAreMade) {
   for (const char* p : {"pattern=square4", "pattern=circle8"}) {
     const auto r = testing::runCliCapture({"run", "push-pattern", "--seed", "2", "--set", p});
