@@ -3,6 +3,8 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
+#include <optional>
 
 #include <Eigen/Dense>
 
@@ -22,6 +24,9 @@ Status checkJacobianBootstrapConfig(const JacobianBootstrapConfig& c) {
     if (Status s = checkPositive(kWho, name, v); !s) {
       return s;
     }
+  }
+  if (c.search_half_px < 4) {
+    return makeError(ErrorCode::InvalidArgument, "jacobian bootstrap: search_half_px must be >= 4");
   }
   if (c.frames_per_point < 1) {
     return makeError(ErrorCode::InvalidArgument,
@@ -103,57 +108,163 @@ void JacobianBootstrap::planStations() {
   m_stations.push_back({m_home_um, false});  // back where it started
 }
 
-void JacobianBootstrap::solve() {
-  // image = c + J p over the stations, p relative to home (least squares, 3 x 2 unknowns). A
-  // station whose residual is more than four times the median and more than 0.15 px (the
-  // detector's noise is a few hundredths) was disturbed: it is dropped, the worst first, while
-  // six remain.
-  const auto n = static_cast<Eigen::Index>(m_home_um.size());
-  const int a0 = m_config.plane_axes[0], a1 = m_config.plane_axes[1];
-  std::vector<std::size_t> used(m_points.size());
-  for (std::size_t i = 0; i < used.size(); ++i) {
-    used[i] = i;
+namespace {
+
+/// The affine fit image = c + J dp (3 x 2: rows c, J col 0, J col 1) of the rows `use`.
+Eigen::Matrix<double, 3, 2> fitRows(const Eigen::MatrixXd& A, const Eigen::MatrixXd& B,
+                                    const std::vector<Eigen::Index>& use) {
+  Eigen::MatrixXd a(static_cast<Eigen::Index>(use.size()), 3);
+  Eigen::MatrixXd b(static_cast<Eigen::Index>(use.size()), 2);
+  for (std::size_t r = 0; r < use.size(); ++r) {
+    a.row(static_cast<Eigen::Index>(r)) = A.row(use[r]);
+    b.row(static_cast<Eigen::Index>(r)) = B.row(use[r]);
   }
-  Eigen::MatrixXd X;
-  for (;;) {
-    Eigen::MatrixXd A(static_cast<Eigen::Index>(used.size()), 3);
-    Eigen::MatrixXd B(static_cast<Eigen::Index>(used.size()), 2);
-    for (std::size_t r = 0; r < used.size(); ++r) {
-      const auto i = static_cast<Eigen::Index>(r);
-      const auto& p = m_points[used[r]].first;
-      A(i, 0) = 1.0;
-      A(i, 1) = p[static_cast<std::size_t>(a0)] - m_home_um[static_cast<std::size_t>(a0)];
-      A(i, 2) = p[static_cast<std::size_t>(a1)] - m_home_um[static_cast<std::size_t>(a1)];
-      B.row(i) = m_points[used[r]].second.transpose();
+  return a.colPivHouseholderQr().solve(b);
+}
+
+double medianOf(std::vector<double> v) {
+  const auto mid = static_cast<long>(v.size() / 2);
+  std::nth_element(v.begin(), v.begin() + mid, v.end());
+  return v[static_cast<std::size_t>(mid)];
+}
+
+}  // namespace
+
+Expected<RobustAffineFit> robustAffineFit(const Eigen::MatrixXd& dp, const Eigen::MatrixXd& px,
+                                          double floor_px, int min_inliers) {
+  const Eigen::Index n = dp.rows();
+  if (dp.cols() != 2 || px.cols() != 2 || px.rows() != n || !dp.allFinite() || !px.allFinite() ||
+      !(floor_px > 0.0) || min_inliers < 3) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "robust affine fit: n x 2 finite stage moves and image points, a floor > 0 "
+                     "and at least 3 inliers are needed");
+  }
+  if (n < min_inliers) {
+    return makeError(ErrorCode::InvalidArgument, "robust affine fit: " + std::to_string(n) +
+                                                     " stations, at least " +
+                                                     std::to_string(min_inliers) + " needed");
+  }
+  Eigen::MatrixXd A(n, 3);
+  A.col(0).setOnes();
+  A.rightCols<2>() = dp;
+  auto residuals = [&](const Eigen::Matrix<double, 3, 2>& X) {
+    const Eigen::MatrixXd R = A * X - px;
+    std::vector<double> res(static_cast<std::size_t>(n));
+    for (Eigen::Index i = 0; i < n; ++i) {
+      res[static_cast<std::size_t>(i)] = R.row(i).norm();
     }
-    X = A.colPivHouseholderQr().solve(B);  // 3 x 2
-    const Eigen::MatrixXd R = A * X - B;
-    std::vector<double> res(used.size());
-    for (std::size_t r = 0; r < used.size(); ++r) {
-      res[r] = R.row(static_cast<Eigen::Index>(r)).norm();
+    return res;
+  };
+  // 1. The least-median fit over every three stations that span the plane.
+  double span2 = 0.0;
+  for (Eigen::Index i = 0; i < n; ++i) {
+    span2 = std::max(span2, (dp.row(i) - dp.row(0)).squaredNorm());
+  }
+  double best_med = std::numeric_limits<double>::infinity();
+  std::optional<Eigen::Matrix<double, 3, 2>> X;
+  for (Eigen::Index i = 0; i < n; ++i) {
+    for (Eigen::Index j = i + 1; j < n; ++j) {
+      for (Eigen::Index k = j + 1; k < n; ++k) {
+        const Eigen::Vector2d d1 = (dp.row(j) - dp.row(i)).transpose();
+        const Eigen::Vector2d d2 = (dp.row(k) - dp.row(i)).transpose();
+        if (std::abs(d1.x() * d2.y() - d1.y() * d2.x()) < 0.05 * span2) {
+          continue;  // three stations (nearly) on a line do not fix the map
+        }
+        const Eigen::Matrix<double, 3, 2> Xs = fitRows(A, px, {i, j, k});
+        const double med = medianOf(residuals(Xs));
+        if (med < best_med) {
+          best_med = med;
+          X = Xs;
+        }
+      }
     }
-    std::vector<double> sorted = res;
-    std::nth_element(sorted.begin(), sorted.begin() + static_cast<long>(sorted.size() / 2),
-                     sorted.end());
-    const double limit = std::max(0.15, 4.0 * sorted[sorted.size() / 2]);
-    const auto worst =
-        static_cast<std::size_t>(std::max_element(res.begin(), res.end()) - res.begin());
-    m_residual_px = res[worst];
-    if (res[worst] <= limit || used.size() <= 6) {
+  }
+  if (!X) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "robust affine fit: the stations do not span the plane");
+  }
+  // 2. The robust scale and the bound.
+  RobustAffineFit out;
+  out.scale_px =
+      1.4826 * (1.0 + 5.0 / static_cast<double>(std::max<Eigen::Index>(1, n - 3))) * best_med;
+  out.bound_px = std::max(floor_px, 2.5 * out.scale_px);
+  // 3. Least squares on the stations within the bound, cut again, until the set stops changing.
+  std::vector<Eigen::Index> used;
+  std::vector<double> res;
+  for (int pass = 0; pass < 10; ++pass) {
+    res = residuals(*X);
+    std::vector<Eigen::Index> in;
+    for (Eigen::Index i = 0; i < n; ++i) {
+      if (res[static_cast<std::size_t>(i)] <= out.bound_px) {
+        in.push_back(i);
+      }
+    }
+    if (static_cast<int>(in.size()) < min_inliers) {
+      std::string off;
+      for (Eigen::Index i = 0; i < n; ++i) {
+        if (res[static_cast<std::size_t>(i)] > out.bound_px) {
+          off += (off.empty() ? "" : ", ") + std::to_string(i + 1) + " (" +
+                 formatNumber(std::round(res[static_cast<std::size_t>(i)] * 100.0) / 100.0) +
+                 " px)";
+        }
+      }
+      return makeError(ErrorCode::InvalidState,
+                       "only " + std::to_string(in.size()) + " of " + std::to_string(n) +
+                           " stations agree on one affine map within " +
+                           formatNumber(std::round(out.bound_px * 1000.0) / 1000.0) +
+                           " px; off it: stations " + off + " (is something at the feature?)");
+    }
+    if (in == used) {
       break;
     }
-    ++m_dropped;
-    used.erase(used.begin() + static_cast<long>(worst));
+    used = in;
+    X = fitRows(A, px, used);
   }
-  Eigen::Matrix2d j2;
-  j2.col(0) = X.row(1).transpose();
-  j2.col(1) = X.row(2).transpose();
+  res = residuals(*X);
+  out.offset_px = X->row(0).transpose();
+  out.jacobian.col(0) = X->row(1).transpose();
+  out.jacobian.col(1) = X->row(2).transpose();
+  out.inlier.assign(static_cast<std::size_t>(n), false);
+  for (Eigen::Index i : used) {
+    out.inlier[static_cast<std::size_t>(i)] = true;
+    out.residual_max_px = std::max(out.residual_max_px, res[static_cast<std::size_t>(i)]);
+  }
+  out.dropped = static_cast<int>(n) - static_cast<int>(used.size());
+  return out;
+}
+
+void JacobianBootstrap::solve() {
+  // image = c + J dp over the stations, dp relative to home: robustAffineFit's stated rule
+  // (JacobianBootstrap.h), a floor of 0.15 px (a few times the detector's noise of a few
+  // hundredths, and the lead screw's periodic error over a step) and at least five stations.
+  // Why not least squares and the worst station dropped while it stands out (the rule before):
+  // when several stations are off (at 4x with a 60 px search window the probe-tip detector's apex
+  // lay 1.1-2.6 px off along the probe's axis at four of nine, seed 1) least squares spreads them
+  // over every residual, none stood out by four times the median, and J came out 1.2 % off.
+  const int a0 = m_config.plane_axes[0], a1 = m_config.plane_axes[1];
+  const auto n = static_cast<Eigen::Index>(m_points.size());
+  Eigen::MatrixXd dp(n, 2);
+  Eigen::MatrixXd px(n, 2);
+  for (Eigen::Index i = 0; i < n; ++i) {
+    const auto& p = m_points[static_cast<std::size_t>(i)].first;
+    dp(i, 0) = p[static_cast<std::size_t>(a0)] - m_home_um[static_cast<std::size_t>(a0)];
+    dp(i, 1) = p[static_cast<std::size_t>(a1)] - m_home_um[static_cast<std::size_t>(a1)];
+    px.row(i) = m_points[static_cast<std::size_t>(i)].second.transpose();
+  }
+  auto fit = robustAffineFit(dp, px, 0.15, 5);
+  if (!fit) {
+    fail(fit.error().message());
+    return;
+  }
+  m_dropped = fit->dropped;
+  m_residual_px = fit->residual_max_px;
+  const Eigen::Matrix2d j2 = fit->jacobian;
   if (!j2.allFinite() || std::abs(j2.determinant()) < 1e-6 * j2.squaredNorm()) {
     fail("stage axes " + std::to_string(a0) + " and " + std::to_string(a1) +
          " move the feature along one line in camera '" + m_config.camera + "'");
     return;
   }
-  ImageJacobian j = ImageJacobian::Zero(2, n);
+  ImageJacobian j = ImageJacobian::Zero(2, static_cast<Eigen::Index>(m_home_um.size()));
   j.col(a0) = j2.col(0);
   j.col(a1) = j2.col(1);
   m_solved = j;
@@ -175,6 +286,7 @@ std::vector<StageCommand> JacobianBootstrap::step(const TaskContext& ctx) {
     plan.target_um = st.target_um;
     plan.measure = st.measure;
     plan.frames = m_config.frames_per_point;
+    plan.search_half_px = m_config.search_half_px;
     plan.settle_tolerance_um = m_config.settle_tolerance_um;
     plan.settle_timeout_s = 10.0;
     if (m_config.approach_um > 0.0) {

@@ -4,14 +4,17 @@
 // plane axes both ways and along the four diagonals, from where it is; the feature is located at
 // each station (StationVisit: in frames exposed after the stage stood still, by the locator of the
 // perception pipeline, never a fused position that would already depend on a Jacobian); J and an
-// offset are fitted to the nine stations by least squares, dropping a disturbed station (residual
-// above four times the median and 0.15 px: a speck at the tip), and the stage goes back. A first
-// step that moves the feature less than min_px is made larger until it does (the scale is not
-// known: any zoom): to about 1.3 min_px from what it moved, or x4 when it moved too little to tell.
-// The column of the third axis is not observed (set to 0: a servo leaves that axis alone), as with
-// a one-layer virtual pattern. Every target is checked against the supervisor's soft limits first
-// (the task fails with its reason, never clamps). A value type stepped once per tick by a task
-// (JacobianBootstrapTask, or a servo task that finds no Jacobian); engine thread.
+// offset are fitted to the nine stations, the disturbed ones (a speck at the tip, a detection off
+// along the probe's axis) rejected by one stated rule: the least-median-of-squares affine fit over
+// every three stations that span the plane, then least squares on the stations within
+// max(0.15 px, 2.5 robust scales) of it (at least five must remain; JacobianBootstrap.cpp,
+// solve()), and the stage goes back. A first step that moves the feature less than min_px is made
+// larger until it does (the scale is not known: any zoom): to about 1.3 min_px from what it moved,
+// or x4 when it moved too little to tell. The column of the third axis is not observed (set to 0: a
+// servo leaves that axis alone), as with a one-layer virtual pattern. Every target is checked
+// against the supervisor's soft limits first (the task fails with its reason, never clamps). A
+// value type stepped once per tick by a task (JacobianBootstrapTask, or a servo task that finds no
+// Jacobian); engine thread.
 #pragma once
 
 #include <optional>
@@ -34,6 +37,11 @@ struct JacobianBootstrapConfig {
   double min_px = 15.0;
   double max_step_um = 2000.0;
   int frames_per_point = 2;
+  /// The window (half size, px) each station searches first, centred on the home station's
+  /// detection. Wide, so that the probe's edges run through it the same way at every station:
+  /// the top-view tip detector's apex moves with how much of the body the window holds (at 4x, a
+  /// 60 px window put it 1.1-2.6 px off along the axis at four of nine stations; 150 px: 0.03 px).
+  int search_half_px = 150;
   double settle_tolerance_um = 0.3;  ///< encoders within this of the target, and still
   /// Every station approached from the same side, this far short of it on each plane axis (beyond
   /// the stage's backlash, 2 um on an M-111), so the play is the same at every station and does
@@ -100,6 +108,25 @@ class JacobianBootstrapTask final : public Task {
  private:
   JacobianBootstrap m_boot;
 };
+
+/// The bootstrap's fit: image = offset + J dp of n stations (dp: the plane axes' moves, um), with
+/// the stated outlier rule: (1) the least-median-of-squares fit, over every three stations that
+/// span the plane, of the 2-D residual (it holds while fewer than half the stations are off);
+/// (2) its robust scale s = 1.4826 (1 + 5 / (n - 3)) median (Rousseeuw's LMedS scale), the bound
+/// max(floor_px, 2.5 s); (3) least squares on the stations within the bound of the fit, cut again
+/// against the new fit until the set stops changing. Fewer than min_inliers within the bound: an
+/// InvalidState error naming the stations off it. InvalidArgument for bad shapes or values.
+struct RobustAffineFit {
+  Eigen::Matrix2d jacobian = Eigen::Matrix2d::Zero();  ///< px per um
+  Eigen::Vector2d offset_px = Eigen::Vector2d::Zero();
+  std::vector<bool> inlier;    ///< per station
+  int dropped = 0;             ///< stations off the bound
+  double scale_px = 0.0;       ///< the robust scale s
+  double bound_px = 0.0;       ///< max(floor_px, 2.5 s)
+  double residual_max_px = 0;  ///< the largest residual of the stations kept
+};
+Expected<RobustAffineFit> robustAffineFit(const Eigen::MatrixXd& dp_um, const Eigen::MatrixXd& px,
+                                          double floor_px, int min_inliers);
 
 /// A Jacobian (or any matrix, e.g. a side view's 2x3) as JSON rows ([[...], [...]], px per um).
 nlohmann::json jacobianToJson(const Eigen::Ref<const Eigen::MatrixXd>& j);
