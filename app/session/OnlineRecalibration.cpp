@@ -121,6 +121,19 @@ EstimatorStep OnlineRecalibration::update(const TaskContext& ctx) {
         m_last_error_px = st->prediction_error_px;
         m_last_lambda = st->lambda;
       }
+      if (st && st->refined_now) {
+        const ImageJacobian j = m_est.rebaseRefined();
+        out.jacobians.push_back({key, j});
+        m_installed = j;
+        const double M = magnification(j);
+        out.events.push_back({"online_calibration_refined",
+                              who + ": M " + formatNumber(std::round(M * 1e4) / 1e4) +
+                                  ", the Jacobian refined online on the tool's travel",
+                              {{"camera", m_config.camera},
+                               {"stage", m_config.stage},
+                               {"M", M},
+                               {"jacobian_px_per_um", jacobianToJson(j)}}});
+      }
       if (st && st->converged_now) {
         const double sd_rel = m_est.kSd() / std::abs(m_est.k());
         const ImageJacobian j = m_est.rebase();
@@ -145,7 +158,7 @@ EstimatorStep OnlineRecalibration::update(const TaskContext& ctx) {
   const est::ZoomScaleState state = m_est.state();
   out.telemetry["state"] = static_cast<double>(static_cast<int>(state));
   if (state != est::ZoomScaleState::Anchoring) {
-    const double M = magnification(m_est.jacobian());
+    const double M = magnification(m_est.currentJacobian());
     const double sd = m_est.kSd();
     out.telemetry["M"] = M;
     if (std::isfinite(sd)) {

@@ -6,6 +6,8 @@
 #include <limits>
 #include <string>
 
+#include <Eigen/Dense>
+
 #include "devices/api/Checks.h"
 
 namespace umanip::est {
@@ -62,6 +64,17 @@ Expected<ZoomScaleEstimator> ZoomScaleEstimator::create(const ZoomScaleOptions& 
   if (Status s = checkAtLeast("min_frames", o.min_frames, 1); !s) {
     return s;
   }
+  for (auto [name, v] : {std::pair{"jacobian_rel_sd", o.jacobian_rel_sd},
+                         std::pair{"refine_travel_px", o.refine_travel_px},
+                         std::pair{"refine_still_px", o.refine_still_px},
+                         std::pair{"refine_sd_factor", o.refine_sd_factor}}) {
+    if (Status s = checkPositive(kWho, name, v); !s) {
+      return s;
+    }
+  }
+  if (Status s = checkUnitInterval("refine_lambda", o.refine_lambda); !s) {
+    return s;
+  }
   return ZoomScaleEstimator(o);
 }
 
@@ -93,6 +106,12 @@ Status ZoomScaleEstimator::setReference(const Eigen::MatrixXd& j0, const Eigen::
   m_after_stop = 0;
   m_rejected_in_row = 0;
   m_recent_errors.clear();
+  m_full.reset();
+  m_refine_armed = false;
+  m_j_installed = j0;
+  m_last_u.reset();
+  m_travel_px = 0.0;
+  m_still = 0;
   return {};
 }
 
@@ -106,6 +125,18 @@ void ZoomScaleEstimator::finishAnchor() {
 void ZoomScaleEstimator::setZoomMoving(bool moving) {
   if (moving && m_state == ZoomScaleState::Anchoring && m_b0_n > 0 && !m_episode) {
     finishAnchor();  // the zoom starts before anchor_frames: anchor on what was seen (sd counts)
+  }
+  if (moving && m_full) {
+    // A zoom ends the refinement: the refined model becomes the reference k is estimated against.
+    const Eigen::MatrixXd j = fullJacobian();
+    const Eigen::VectorXd& th = m_full->theta();
+    const auto n = m_j0.cols();
+    const Eigen::Vector2d c(th(n), th(2 * n + 1));
+    m_b0 = c - j * m_pr;
+    m_j0 = j;
+    restartKeepingInformation();
+    m_full.reset();
+    m_refine_armed = false;
   }
   if (moving) {
     m_hold_left = 0;
@@ -197,6 +228,12 @@ Expected<ZoomScaleStep> ZoomScaleEstimator::update(const Eigen::VectorXd& p,
   st.used = true;
   st.lambda = lambda;
   st.prediction_error_px = r->prior_error.norm();
+  if (m_refine_armed && m_state == ZoomScaleState::Converged && !m_moving && m_hold_left == 0) {
+    if (!m_full) {
+      startRefine(p);
+    }
+    refineUpdate(p, u, st);
+  }
   if (m_state == ZoomScaleState::Converging && !m_moving && after_stop) {
     ++m_after_stop;
     m_recent_errors.push_back(st.prediction_error_px);
@@ -217,6 +254,114 @@ Expected<ZoomScaleStep> ZoomScaleEstimator::update(const Eigen::VectorXd& p,
     }
   }
   return st;
+}
+
+Eigen::MatrixXd ZoomScaleEstimator::fullJacobian() const {
+  const auto n = m_j0.cols();
+  const Eigen::VectorXd& th = m_full->theta();
+  Eigen::MatrixXd j(2, n);
+  j.row(0) = th.segment(0, n).transpose();
+  j.row(1) = th.segment(n + 1, n).transpose();
+  return j;
+}
+
+Eigen::MatrixXd ZoomScaleEstimator::currentJacobian() const {
+  return m_full ? fullJacobian() : jacobian();
+}
+
+Eigen::MatrixXd ZoomScaleEstimator::fullRegressor(const Eigen::VectorXd& p) const {
+  const auto n = m_j0.cols();
+  Eigen::MatrixXd phi = Eigen::MatrixXd::Zero(2 * (n + 1), 2);
+  phi.col(0).segment(0, n) = p - m_pr;
+  phi(n, 0) = 1.0;
+  phi.col(1).segment(n + 1, n) = p - m_pr;
+  phi(2 * n + 1, 1) = 1.0;
+  return phi;
+}
+
+void ZoomScaleEstimator::startRefine(const Eigen::VectorXd& p) {
+  const auto n = m_j0.cols();
+  m_pr = p;
+  const Eigen::MatrixXd j = jacobian();
+  const Eigen::Vector2d c = m_o + k() * (m_j0 * p + *m_b0 - m_o);
+  Eigen::VectorXd th0(2 * (n + 1));
+  th0 << j.row(0).transpose(), c(0), j.row(1).transpose(), c(1);
+  // J's entries known to jacobian_rel_sd of its scale (its largest singular value); the offset
+  // left to the data (the first frame sets it).
+  const Eigen::JacobiSVD<Eigen::MatrixXd> svd(j);
+  const double sd_j = m_opt.jacobian_rel_sd * std::max(1e-12, svd.singularValues()(0));
+  const double w_j = m_opt.detector_sd_px * m_opt.detector_sd_px / (sd_j * sd_j);
+  Eigen::VectorXd delta = Eigen::VectorXd::Constant(2 * (n + 1), w_j);
+  delta(n) = 1e-6;
+  delta(2 * n + 1) = 1e-6;
+  auto r = Rls::create(static_cast<int>(2 * (n + 1)), 2, th0, delta);
+  m_full = std::move(*r);  // sizes and values were checked above
+  m_last_u.reset();
+  m_travel_px = 0.0;
+  m_still = 0;
+}
+
+void ZoomScaleEstimator::refineUpdate(const Eigen::VectorXd& p, const Eigen::Vector2d& u,
+                                      ZoomScaleStep& st) {
+  auto r = m_full->update(fullRegressor(p), u, m_opt.refine_lambda);
+  if (!r) {
+    return;  // R + D is positive definite (D > 0): not reached
+  }
+  const double e = r->prior_error.norm();
+  st.prediction_error_px = e;
+  const double moved = m_last_u ? (u - *m_last_u).norm() : 0.0;
+  m_last_u = u;
+  m_travel_px += moved;
+  m_still = moved < m_opt.refine_still_px && e <= m_opt.error_max_px ? m_still + 1 : 0;
+  if (m_travel_px < m_opt.refine_travel_px || m_still < m_opt.min_frames) {
+    return;
+  }
+  // Significant: some entry of J moved from the installed one by refine_sd_factor of its sd.
+  const auto n = m_j0.cols();
+  const Eigen::MatrixXd info =
+      m_full->information() + Eigen::MatrixXd(m_full->delta().asDiagonal());
+  const Eigen::VectorXd var =
+      m_opt.detector_sd_px * m_opt.detector_sd_px * info.inverse().diagonal();
+  const Eigen::MatrixXd j = fullJacobian();
+  for (Eigen::Index row = 0; row < 2; ++row) {
+    for (Eigen::Index col = 0; col < n; ++col) {
+      const double sd = std::sqrt(std::max(0.0, var(row * (n + 1) + col)));
+      if (std::abs(j(row, col) - m_j_installed(row, col)) > m_opt.refine_sd_factor * sd) {
+        st.refined_now = true;
+        return;
+      }
+    }
+  }
+}
+
+Eigen::MatrixXd ZoomScaleEstimator::rebaseRefined() {
+  if (!m_full) {
+    return m_j0;
+  }
+  const auto n = m_j0.cols();
+  const Eigen::MatrixXd j = fullJacobian();
+  const Eigen::Vector2d c(m_full->theta()(n), m_full->theta()(2 * n + 1));
+  m_b0 = c - j * m_pr;
+  m_j0 = j;
+  m_j_installed = j;
+  restartKeepingInformation();
+  m_travel_px = 0.0;
+  m_still = 0;
+  return m_j0;
+}
+
+void ZoomScaleEstimator::restartKeepingInformation() {
+  // k = 1 against the new reference, with k's information carried over as in rebase() (the
+  // refined J differs from k J0 by a fraction of a percent): sd(k) / k stays what it was.
+  const double info = m_rls ? m_rls->information()(0, 0) : 0.0;
+  const double kk = k();
+  restartRls(1.0);
+  if (info > 0.0) {
+    const double lever = std::sqrt(info) * std::abs(kk);
+    Eigen::MatrixXd phi(1, 2);
+    phi << lever, 0.0;
+    (void)m_rls->update(phi, Eigen::Vector2d(lever, 0.0), 1.0);
+  }
 }
 
 Eigen::MatrixXd ZoomScaleEstimator::rebase() {
@@ -240,6 +385,8 @@ Eigen::MatrixXd ZoomScaleEstimator::rebase() {
     (void)m_rls->update(phi, Eigen::Vector2d(lever, 0.0), 1.0);
   }
   m_recent_errors.clear();
+  m_j_installed = m_j0;
+  m_refine_armed = m_opt.refine;
   return m_j0;
 }
 

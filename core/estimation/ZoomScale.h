@@ -33,6 +33,23 @@
 // at most rel_sd_max * k. Then rebase() makes k J0 and o + k (b0 - o) the new reference (k = 1):
 // the caller installs k J0 as the Jacobian.
 //
+// Refinement (refine = true): k J0 carries J0's own error (a bootstrap's 0.1-0.2 %: the lead
+// screw's periodic error over its small steps, the detector's noise), which the tool's travel
+// after the stop shows as a prediction error growing with the way it went (0.48 px after 300 px
+// at 1x). So once converged the full affine model at this magnification, u = J (p - p_r) + c
+// (2 (n + 1) parameters, p_r the position at the convergence frame), is estimated by a second
+// RLS on the same frames with the prior J = k J0 (weight detector_sd_px^2 / (jacobian_rel_sd
+// sigma_max(J0))^2 per entry: J0 known to jacobian_rel_sd) and c = the scale model's prediction
+// at p_r (weight ~0: the first frame sets it), forgetting at refine_lambda. The motion the tasks
+// make excites J along it; the directions they leave alone keep k J0. Its a-priori error is then
+// the one reported (prediction_error_px), and rebaseRefined() installs its J (and makes it the
+// reference) when the refined-install rule holds: the tool travelled at least refine_travel_px
+// in the image since the last install, then stood still (under refine_still_px between frames)
+// for min_frames frames, each predicted within error_max_px, and some entry of J moved from the
+// installed one by more than refine_sd_factor of its standard deviation (detector_sd_px^2 (R +
+// D)^-1 of the refinement). A zoom motion ends the refinement (k is estimated against the
+// refined J from there).
+//
 // Outliers: with the optics still and the estimate converged, a frame whose a-priori error is
 // above outlier_px is not used (after max_rejected in a row the offset is anchored again).
 // Assumptions (stated, not checked): the zoom is paracentric (it scales about the image centre o)
@@ -66,6 +83,13 @@ struct ZoomScaleOptions {
   /// max_rejected of them in a row the offset is anchored again (the tool moved on its own).
   double outlier_px = 1.5;
   int max_rejected = 30;
+  /// The full affine model refined after convergence (see the life cycle above).
+  bool refine = true;
+  double jacobian_rel_sd = 3e-3;   ///< J0's relative uncertainty (its prior's weight), > 0
+  double refine_lambda = 0.995;    ///< forgetting of the refinement, (0, 1]
+  double refine_travel_px = 50.0;  ///< image travel since the last install before another, > 0
+  double refine_still_px = 0.5;    ///< still: moved less than this between frames (px), > 0
+  double refine_sd_factor = 3.0;   ///< an install needs a change of this many sd, > 0
 };
 
 enum class ZoomScaleState : int { Anchoring = 0, Converging = 1, Converged = 2 };
@@ -76,6 +100,8 @@ struct ZoomScaleStep {
   double lambda = 1.0;               ///< the forgetting factor this update used
   bool converged_now = false;        ///< the convergence rule became true at this frame
   bool rejected = false;             ///< an outlier (outlier_px), not used
+  /// The refined-install rule became true at this frame: call rebaseRefined() and install it.
+  bool refined_now = false;
 };
 
 class ZoomScaleEstimator {
@@ -96,6 +122,13 @@ class ZoomScaleEstimator {
   /// After convergence: k J0 and o + k (b0 - o) become the reference, k = 1 (state stays
   /// Converged). Returns the new J0.
   Eigen::MatrixXd rebase();
+  /// After refined_now: the refined J becomes the reference J0 (and its offset b0), k = 1 and the
+  /// refinement goes on from it. Returns the new J0.
+  Eigen::MatrixXd rebaseRefined();
+  /// The refinement is running (converged, zoom still).
+  bool refining() const noexcept { return m_full.has_value(); }
+  /// The Jacobian in use now: the refined J while refining, else k J0.
+  Eigen::MatrixXd currentJacobian() const;
 
   ZoomScaleState state() const noexcept { return m_state; }
   bool hasReference() const noexcept { return m_j0.size() > 0; }
@@ -118,6 +151,12 @@ class ZoomScaleEstimator {
   explicit ZoomScaleEstimator(ZoomScaleOptions o) : m_opt(o) {}
   void restartRls(double k0);
   void finishAnchor();
+  void startRefine(const Eigen::VectorXd& p);
+  void restartKeepingInformation();
+  Eigen::MatrixXd fullJacobian() const;
+  Eigen::MatrixXd fullRegressor(const Eigen::VectorXd& p) const;
+  /// One refinement update on a frame the scale model used; fills st (error, refined_now).
+  void refineUpdate(const Eigen::VectorXd& p, const Eigen::Vector2d& u, ZoomScaleStep& st);
 
   ZoomScaleOptions m_opt;
   Eigen::MatrixXd m_j0;
@@ -135,6 +174,14 @@ class ZoomScaleEstimator {
   int m_after_stop = 0;
   int m_rejected_in_row = 0;
   std::deque<double> m_recent_errors;  ///< a-priori errors of the frames after the stop
+  // The refinement.
+  std::optional<Rls> m_full;
+  bool m_refine_armed = false;              ///< converged after a zoom: refine from the next frame
+  Eigen::VectorXd m_pr;                     ///< its reference position p_r
+  Eigen::MatrixXd m_j_installed;            ///< the J installed last (k J0 or a refined one)
+  std::optional<Eigen::Vector2d> m_last_u;  ///< the last frame's detection
+  double m_travel_px = 0.0;                 ///< image travel since the last install
+  int m_still = 0;                          ///< frames in a row still and predicted well
 };
 
 }  // namespace umanip::est
