@@ -206,12 +206,15 @@ Expected<ZoomScaleStep> ZoomScaleEstimator::update(const Eigen::VectorXd& p,
   const Eigen::MatrixXd phi = phi_v.transpose();  // 1 x 2: n = 1 parameter, m = 2 outputs
   const double lambda = m_moving || m_hold_left > 0 ? m_opt.lambda_moving : m_opt.lambda;
   if (m_state == ZoomScaleState::Converged && !m_moving && m_hold_left == 0) {
-    const double e = (u - m_o - k() * phi_v).norm();
+    // Gated on the model in use: while refining, the refined one (k J0 drifts from the image by
+    // J0's error over the tool's travel, 3 px for 1 % over 300 px, which is no outlier).
+    const double e = m_full ? (u - m_full->predict(fullRegressor(p)).value()).norm()
+                            : (u - m_o - k() * phi_v).norm();
     if (e > m_opt.outlier_px) {
       st.rejected = true;
       st.prediction_error_px = e;
       if (++m_rejected_in_row >= m_opt.max_rejected) {
-        (void)setReference(jacobian(), m_o);  // anchor again on what the image says now
+        (void)setReference(currentJacobian(), m_o);  // anchor again on what the image says now
       }
       return st;
     }

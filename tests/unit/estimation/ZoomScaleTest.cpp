@@ -3,9 +3,11 @@
 // on synthetic signals written out here (a homothety about the image centre, u - o = k (J0 p + b0 -
 // o)): the anchoring, the forgetting while the zoom turns against the closed-form weighted least
 // squares it must equal, the convergence rule after a zoom stop, the standard deviation it reports
-// against the spread over noise seeds, a tool at the image centre (no lever), and bad input.
+// against the spread over noise seeds, a tool at the image centre (no lever), the refinement of
+// the full model on the tool's travel after a zoom, and bad input.
 #include <cmath>
 #include <random>
+#include <vector>
 
 #include <Eigen/LU>
 #include <gtest/gtest.h>
@@ -250,6 +252,116 @@ TEST(ZoomScale, RejectsOutliersAndAnchorsAgainAfterTooMany) {
   EXPECT_LT((*e.predictPx(p) - (sy.image(p, 1.0) + Eigen::Vector2d(3.0, 0.0))).norm(), 1e-9);
 }
 
+// The refinement after a zoom: the reference J0 is 1 % off in its x column (a bootstrap's error),
+// the zoom 3x -> 4x, then the tool travels 200 um along x and stands still; detections carry
+// 0.03 px of noise per coordinate (a seeded normal). k J0 would be 1 % off over the travel (3.2
+// px); the refined model's x column is the truth within four of its standard deviations from the
+// noise, its a-priori error with the tool still is the noise's, and the refined J is installed
+// once (refined_now) and becomes the reference. The y column, never excited, keeps k J0's.
+TEST(ZoomScale, RefinesTheJacobianOnTheToolsTravelAfterAZoomAndInstallsItOnce) {
+  Synthetic sy;
+  ZoomScaleOptions o;
+  o.detector_sd_px = 0.03;
+  ZoomScaleEstimator e = make(o);
+  Eigen::Matrix<double, 2, 3> j_ref = sy.j0;
+  j_ref.col(0) *= 1.01;
+  ASSERT_TRUE(e.setReference(j_ref, sy.o).ok());
+  std::mt19937 rng(7);
+  std::normal_distribution<double> noise(0.0, o.detector_sd_px);
+  auto seen = [&](const Eigen::Vector3d& p, double k) {
+    return Eigen::Vector2d(sy.image(p, k) + Eigen::Vector2d(noise(rng), noise(rng)));
+  };
+  const Eigen::Vector3d p0 = parked(sy, {-150.0, 40.0});
+  for (int i = 0; i < o.anchor_frames + 10; ++i) {
+    ASSERT_TRUE(e.update(p0, seen(p0, 1.0)).hasValue());
+  }
+  const double k_true = 4.0 / 3.0;
+  e.setZoomMoving(true);
+  double k = 1.0;
+  for (int i = 0; i < 20; ++i) {
+    k = std::min(k_true, k + 1.0 / 60.0);
+    ASSERT_TRUE(e.update(p0, seen(p0, k)).hasValue());
+  }
+  e.setZoomMoving(false);
+  bool converged = false;
+  for (int i = 0; i < 10 && !converged; ++i) {
+    auto st = e.update(p0, seen(p0, k_true), true);
+    ASSERT_TRUE(st);
+    converged = st->converged_now;
+  }
+  ASSERT_TRUE(converged);
+  (void)e.rebase();
+  // The travel: 200 um along x in 40 frames, then 10 frames still.
+  std::vector<double> xs;
+  int refined = 0;
+  Eigen::MatrixXd installed;
+  double last_error = 0.0;
+  for (int i = 0; i <= 50; ++i) {
+    const Eigen::Vector3d p = p0 + Eigen::Vector3d(5.0 * std::min(i, 40), 0.0, 0.0);
+    xs.push_back(p.x());
+    auto st = e.update(p, seen(p, k_true));
+    ASSERT_TRUE(st);
+    ASSERT_TRUE(st->used) << "frame " << i;
+    ASSERT_TRUE(e.refining());
+    last_error = st->prediction_error_px;
+    if (st->refined_now) {
+      EXPECT_GT(i, 40) << "installed while the tool moved";
+      ++refined;
+      installed = e.rebaseRefined();
+    }
+  }
+  EXPECT_EQ(refined, 1);
+  ASSERT_EQ(installed.cols(), 3);
+  EXPECT_TRUE(installed.isApprox(e.referenceJacobian()));
+  // The x column against the truth: the least-squares sd of a slope over these x is
+  // sd / sqrt(sum (x - mean)^2).
+  double mean = 0.0;
+  for (double x : xs) {
+    mean += x / static_cast<double>(xs.size());
+  }
+  double sxx = 0.0;
+  for (double x : xs) {
+    sxx += (x - mean) * (x - mean);
+  }
+  const double sd_slope = o.detector_sd_px / std::sqrt(sxx);
+  const Eigen::Vector2d truth_x = k_true * sy.j0.col(0);
+  EXPECT_NEAR(installed(0, 0), truth_x(0), 4.0 * sd_slope);
+  EXPECT_NEAR(installed(1, 0), truth_x(1), 4.0 * sd_slope);
+  // k J0 is 1 % off along x; the refined one is not.
+  EXPECT_GT(std::abs(k_true * j_ref(0, 0) - truth_x(0)), 20.0 * sd_slope);
+  // The y column (not excited) is k J0's.
+  EXPECT_NEAR(installed(0, 1), k_true * j_ref(0, 1), 1e-3 * std::abs(j_ref(0, 1)) + 1e-4);
+  // With the tool still its a-priori error is the noise's (a norm of two 0.03 px coordinates).
+  EXPECT_LT(last_error, 5.0 * o.detector_sd_px);
+  const Eigen::Vector3d q = p0 + Eigen::Vector3d(100.0, 0.0, 0.0);
+  EXPECT_LT((*e.predictPx(q) - sy.image(q, k_true)).norm(), 5.0 * o.detector_sd_px);
+  // The next zoom starts from the refined model.
+  const Eigen::MatrixXd now = e.currentJacobian();
+  e.setZoomMoving(true);
+  EXPECT_FALSE(e.refining());
+  EXPECT_TRUE(e.referenceJacobian().isApprox(now, 1e-12));
+}
+
+// Only after a zoom: a tool travelling under the Jacobian it was anchored with (a calibration, a
+// bootstrap) is not refined, so no task sees its Jacobian replaced when no zoom changed it.
+TEST(ZoomScale, RefinesNothingWithoutAZoom) {
+  Synthetic sy;
+  ZoomScaleEstimator e = make();
+  ASSERT_TRUE(e.setReference(sy.j0, sy.o).ok());
+  const Eigen::Vector3d p0 = parked(sy, {-150.0, 40.0});
+  for (int i = 0; i < e.options().anchor_frames; ++i) {
+    ASSERT_TRUE(e.update(p0, sy.image(p0, 1.0)).hasValue());
+  }
+  for (int i = 0; i <= 50; ++i) {
+    const Eigen::Vector3d p = p0 + Eigen::Vector3d(5.0 * std::min(i, 40), 0.0, 0.0);
+    auto st = e.update(p, sy.image(p, 1.0));
+    ASSERT_TRUE(st);
+    EXPECT_FALSE(st->refined_now) << "frame " << i;
+    EXPECT_LT(st->prediction_error_px, 1e-9) << "frame " << i;
+  }
+  EXPECT_FALSE(e.refining());
+}
+
 TEST(ZoomScale, RefusesBadOptionsAndInput) {
   ZoomScaleOptions o;
   o.lambda_moving = 0.0;
@@ -261,6 +373,12 @@ TEST(ZoomScale, RefusesBadOptionsAndInput) {
   EXPECT_FALSE(ZoomScaleEstimator::create(o));
   o = {};
   o.detector_sd_px = -1.0;
+  EXPECT_FALSE(ZoomScaleEstimator::create(o));
+  o = {};
+  o.refine_lambda = 1.5;
+  EXPECT_FALSE(ZoomScaleEstimator::create(o));
+  o = {};
+  o.jacobian_rel_sd = 0.0;
   EXPECT_FALSE(ZoomScaleEstimator::create(o));
 
   ZoomScaleEstimator z = make();
