@@ -122,6 +122,7 @@ target_compile_definitions(test_sim_disc PRIVATE UMANIP_SOURCE_DIR="${PROJECT_SO
 
 umanip_add_gtest(test_engine
   SOURCES unit/engine/EngineTest.cpp unit/engine/TaskApiTest.cpp unit/engine/StillFeatureWaitTest.cpp
+          unit/engine/BootstrapFitTest.cpp
   LIBS umanip_engine umanip_tasks opencv_core LABELS unit)
 
 umanip_add_gtest(test_sim_engine

@@ -155,13 +155,15 @@ Expected<RobustAffineFit> robustAffineFit(const Eigen::MatrixXd& dp, const Eigen
     }
     return res;
   };
-  // 1. The least-median fit over every three stations that span the plane.
+  // 1. Every three stations that span the plane fit the map exactly; the least median residual
+  // over all of them gives the robust scale.
   double span2 = 0.0;
   for (Eigen::Index i = 0; i < n; ++i) {
     span2 = std::max(span2, (dp.row(i) - dp.row(0)).squaredNorm());
   }
   double best_med = std::numeric_limits<double>::infinity();
-  std::optional<Eigen::Matrix<double, 3, 2>> X;
+  std::vector<Eigen::Matrix<double, 3, 2>> fits;
+  std::vector<std::vector<double>> fit_res;
   for (Eigen::Index i = 0; i < n; ++i) {
     for (Eigen::Index j = i + 1; j < n; ++j) {
       for (Eigen::Index k = j + 1; k < n; ++k) {
@@ -170,16 +172,13 @@ Expected<RobustAffineFit> robustAffineFit(const Eigen::MatrixXd& dp, const Eigen
         if (std::abs(d1.x() * d2.y() - d1.y() * d2.x()) < 0.05 * span2) {
           continue;  // three stations (nearly) on a line do not fix the map
         }
-        const Eigen::Matrix<double, 3, 2> Xs = fitRows(A, px, {i, j, k});
-        const double med = medianOf(residuals(Xs));
-        if (med < best_med) {
-          best_med = med;
-          X = Xs;
-        }
+        fits.push_back(fitRows(A, px, {i, j, k}));
+        fit_res.push_back(residuals(fits.back()));
+        best_med = std::min(best_med, medianOf(fit_res.back()));
       }
     }
   }
-  if (!X) {
+  if (fits.empty()) {
     return makeError(ErrorCode::InvalidArgument,
                      "robust affine fit: the stations do not span the plane");
   }
@@ -188,6 +187,24 @@ Expected<RobustAffineFit> robustAffineFit(const Eigen::MatrixXd& dp, const Eigen
   out.scale_px =
       1.4826 * (1.0 + 5.0 / static_cast<double>(std::max<Eigen::Index>(1, n - 3))) * best_med;
   out.bound_px = std::max(floor_px, 2.5 * out.scale_px);
+  // 3. The fit with the least truncated cost sum min(r^2, bound^2): the most stations within the
+  // bound, the closest. Not the least median itself: a detector whose error grows along one
+  // image direction makes five of nine stations agree on a wrong map as closely as six on the
+  // right one (the simulator at 4x: 1.1 and 2.1 px off at (0, +1) and (-1, +1) lie on one plane
+  // with three good stations), and the median of nine cannot tell five from six.
+  std::optional<Eigen::Matrix<double, 3, 2>> X;
+  double best_cost = std::numeric_limits<double>::infinity();
+  const double b2 = out.bound_px * out.bound_px;
+  for (std::size_t f = 0; f < fits.size(); ++f) {
+    double cost = 0.0;
+    for (double r : fit_res[f]) {
+      cost += std::min(r * r, b2);
+    }
+    if (cost < best_cost) {
+      best_cost = cost;
+      X = fits[f];
+    }
+  }
   // 3. Least squares on the stations within the bound, cut again, until the set stops changing.
   std::vector<Eigen::Index> used;
   std::vector<double> res;

@@ -5,10 +5,10 @@
 // each station (StationVisit: in frames exposed after the stage stood still, by the locator of the
 // perception pipeline, never a fused position that would already depend on a Jacobian); J and an
 // offset are fitted to the nine stations, the disturbed ones (a speck at the tip, a detection off
-// along the probe's axis) rejected by one stated rule: the least-median-of-squares affine fit over
-// every three stations that span the plane, then least squares on the stations within
-// max(0.15 px, 2.5 robust scales) of it (at least five must remain; JacobianBootstrap.cpp,
-// solve()), and the stage goes back. A first step that moves the feature less than min_px is made
+// along the probe's axis) rejected by one stated rule: of the exact fits to every three stations
+// that span the plane, the one with the most stations within max(0.15 px, 2.5 robust scales), then
+// least squares on those (at least five must remain; robustAffineFit below), and the stage goes
+// back. A first step that moves the feature less than min_px is made
 // larger until it does (the scale is not known: any zoom): to about 1.3 min_px from what it moved,
 // or x4 when it moved too little to tell. The column of the third axis is not observed (set to 0: a
 // servo leaves that axis alone), as with a one-layer virtual pattern. Every target is checked
@@ -110,12 +110,14 @@ class JacobianBootstrapTask final : public Task {
 };
 
 /// The bootstrap's fit: image = offset + J dp of n stations (dp: the plane axes' moves, um), with
-/// the stated outlier rule: (1) the least-median-of-squares fit, over every three stations that
-/// span the plane, of the 2-D residual (it holds while fewer than half the stations are off);
-/// (2) its robust scale s = 1.4826 (1 + 5 / (n - 3)) median (Rousseeuw's LMedS scale), the bound
-/// max(floor_px, 2.5 s); (3) least squares on the stations within the bound of the fit, cut again
-/// against the new fit until the set stops changing. Fewer than min_inliers within the bound: an
-/// InvalidState error naming the stations off it. InvalidArgument for bad shapes or values.
+/// the stated outlier rule: (1) every three stations that span the plane fit the map exactly, and
+/// the least median of the 2-D residuals over them gives the robust scale s = 1.4826 (1 + 5 /
+/// (n - 3)) median (Rousseeuw's LMedS scale); (2) the bound is max(floor_px, 2.5 s); (3) of those
+/// fits the one with the least truncated cost sum min(r^2, bound^2) is kept (MSAC: the most
+/// stations within the bound, the closest); (4) least squares on the stations within the bound of
+/// it, cut again against the new fit until the set stops changing. Fewer than min_inliers within
+/// the bound: an InvalidState error naming the stations off it. InvalidArgument for bad shapes or
+/// values.
 struct RobustAffineFit {
   Eigen::Matrix2d jacobian = Eigen::Matrix2d::Zero();  ///< px per um
   Eigen::Vector2d offset_px = Eigen::Vector2d::Zero();

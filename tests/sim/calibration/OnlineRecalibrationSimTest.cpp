@@ -6,8 +6,10 @@
 // settles to the target within 1 px after the zoom stops; the Jacobian the online estimate
 // installed is the simulator's true one within the bootstrap's own error plus three of the
 // standard deviations the estimate reports (the detector's noise through the RLS); the same run
-// with the calibration kept fixed ends with the Jacobian off by the zoom ratio. The same through
-// 4x -> 1x (zooming out), and 1x -> 4x on a slide with no room refused up front.
+// with the calibration kept fixed ends with the Jacobian off by the zoom ratio; the online model's
+// prediction error with the tip held is the detector's noise. The same through 4x -> 1x (zooming
+// out, with the bootstrap's outliers at 4x rejected), and 1x -> 4x on a slide with no room refused
+// up front.
 #include <cmath>
 #include <string>
 
@@ -52,15 +54,23 @@ TEST(OnlineRecalibrationSim, AServoStepSettlesThroughAZoomChangeWithTheOnlineJac
       << m.dump();
   // Fixed: the Jacobian of 1x at 1.5x is off by a third of the true one.
   EXPECT_NEAR(m["fixed_jacobian_error_pct"].get<double>(), 100.0 / 3.0, 2.0) << m.dump();
+  // The a-priori prediction error of the online model over the last 30 ticks (the tip held at the
+  // target): the refined model's is the detector's noise (0.03-0.04 px per coordinate, a mean
+  // norm of about 0.04-0.05 px); k J0 alone carried J0's error over the tip's travel (up to
+  // 0.25 px over eight seeds).
+  ASSERT_TRUE(m["final_prediction_error_px"].is_number()) << m.dump();
+  EXPECT_LE(m["final_prediction_error_px"].get<double>(), 0.06) << m.dump();
   EXPECT_TRUE(r.json["passed"].get<bool>()) << m.dump();
 }
 
 // Zooming out, 4x -> 1x: the tip moves toward the image centre and shrinks; the tracker follows
 // it, the estimate installs k J0 after the stop and the servo drives the tip back to the target
-// pixel with it. Scored as above against the simulator's truth.
+// pixel with it. Scored as above against the simulator's truth. Seed 1: the bootstrap at 4x whose
+// tip detections lay 1.1-2.6 px off at four of nine stations with a 60 px search window (J 1.2 %
+// off, the online prediction error 1.08 px).
 TEST(OnlineRecalibrationSim, AServoStepSettlesThroughAZoomOutWithTheOnlineJacobian) {
   const testing::CliRun r =
-      run({"run", "online-calibration", "--seed", "4", "--set", "mode=servo-during-zoom", "--set",
+      run({"run", "online-calibration", "--seed", "1", "--set", "mode=servo-during-zoom", "--set",
            "zoom_from=4", "--set", "zoom_to=1", "--set", "timeout_s=4", "--json"});
   ASSERT_EQ(r.code, 0) << r.err;
   const nlohmann::json& m = r.json["metrics"];
@@ -92,6 +102,12 @@ TEST(OnlineRecalibrationSim, AServoStepSettlesThroughAZoomOutWithTheOnlineJacobi
   // never settles with it.
   EXPECT_NEAR(m["fixed_jacobian_error_pct"].get<double>(), 300.0, 4.0 * bound) << m.dump();
   EXPECT_TRUE(m["fixed_settle_after_stop_s"].is_null()) << m.dump();
+  // The bootstrap at 4x against the simulator's Jacobian: the lead screw's periodic error (0.15 um
+  // over a 400 um pitch: its slope is up to 0.24 %) and the detector's noise over its 22 um steps
+  // (about 0.1 %), no outlier left in.
+  EXPECT_LE(m["jacobian_error_before_pct"].get<double>(), 0.35) << m.dump();
+  ASSERT_TRUE(m["final_prediction_error_px"].is_number()) << m.dump();
+  EXPECT_LE(m["final_prediction_error_px"].get<double>(), 0.06) << m.dump();
   EXPECT_TRUE(r.json["passed"].get<bool>()) << m.dump();
 }
 
