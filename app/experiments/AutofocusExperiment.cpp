@@ -3,7 +3,9 @@
 // a focus measure on a region of interest, on the simulated workstation in lockstep. Per trial the
 // drive starts at a random defocus (uniform in +-0.4 range_um around the target, so the best focus
 // lies inside the searched range [start - range/2, start + range/2] with a margin of 0.1 range),
-// and the search probes that range to resolution_um. Metrics (over trials): focus_error_um and
+// or with start=worst at the limit, 0.4 range_um from the target, the side alternating from trial
+// to trial (below the focus on even trials: the sweep's first leg then runs away from it), and
+// the search probes that range to resolution_um. Metrics (over trials): focus_error_um and
 // focus_error_dof (rmse and max; the error is |found - true best focus|), evaluations, time_s
 // (simulated time of the search and the final move to the result: drive motion and waiting for
 // fresh frames, mean per trial), frames (frames the camera exposed, mean per trial).
@@ -331,8 +333,12 @@ Expected<ExperimentOutcome> runAutofocus(ExperimentContext& ctx) {
   double resolution_um = 0.0;
   double step_um = 0.0;
   nlohmann::json per_trial = nlohmann::json::array();
+  const bool worst_start = ctx.params.text("start") == "worst";
   for (int t = 0; t < trials; ++t) {
     opt.start_offset_um = offset(rng);
+    if (worst_start) {
+      opt.start_offset_um = (t % 2 == 0 ? -0.4 : 0.4) * range_um;
+    }
     const std::uint64_t seed = ctx.seed + static_cast<std::uint64_t>(t) * 7919U;
     auto rig_or = AutofocusRig::create(ctx.config, seed, opt);
     if (!rig_or) {
@@ -476,6 +482,15 @@ void registerAutofocusExperiment(ExperimentRegistry& registry) {
        "um",
        "sphere diameter (target=sphere)"},
       {"trials", ParamType::Integer, 5, 1, 200, {}, "", "random starts (and scenes)"},
+      {"start",
+       ParamType::Text,
+       "random",
+       0,
+       0,
+       {"random", "worst"},
+       "",
+       "random: uniform within 0.4 range of the focus; worst: at 0.4 range, below and above the "
+       "focus on alternate trials"},
       {"method",
        ParamType::Text,
        "sweep",
