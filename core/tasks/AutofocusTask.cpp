@@ -17,6 +17,9 @@ namespace {
 
 /// The sweep's samples before its noise, and so a peak, is judged.
 constexpr std::size_t kMinSamples = 12;
+/// A broad peak's flank counts as swept once it has fallen this many times the noise below the
+/// top; the first leg turns once the measure has fallen that far from the start.
+constexpr double kBroadFall = 10.0;
 
 std::string measureName(vision::FocusMeasure m) {
   switch (m) {
@@ -98,6 +101,76 @@ std::optional<double> centreOfSymmetry(const std::vector<std::pair<double, doubl
          span / kGrid;
   }
   return c;
+}
+
+/// The centre of a narrow peak from its flanks' samples (high zoom, where the sweep's frames are
+/// 33 um apart on a peak some 30 um wide): the measure is symmetric about the focus, so each
+/// sample on one flank at a level between kLevelLow and kLevelHigh of the rise above the lowest
+/// sample has its twin on the other flank at the same level, found between the two samples
+/// there that bracket the level (the outermost such pair), and the centre is the mean of the
+/// midpoints. The twin is interpolated in the logarithm of the measure above the lowest sample:
+/// the flanks fall exponentially over a decade or more (8x: ln of the measure falls 0.6-0.66 a
+/// frame from 42 to 275 um off focus), where a straight line between two samples 33 um apart cuts
+/// the curve's corner. Within ~40 % of the top the top's rounding bends the logarithm, so the
+/// levels stop below it. On the sweeps' samples at 8x and 11.25x (the worst starts) this put the
+/// centre within 0.033 depths of field with no still measurement, where the linear crossings
+/// erred by 0.225 at 11.25x. Samples sorted by focus; nullopt when no level has a twin.
+std::optional<double> centreByLogLevels(const std::vector<std::pair<double, double>>& v) {
+  constexpr double kLevelLow = 0.05, kLevelHigh = 0.6;
+  const std::size_t n = v.size();
+  if (n < 5) {
+    return std::nullopt;
+  }
+  std::size_t m = 0;
+  double lo = v[0].second;
+  for (std::size_t i = 0; i < n; ++i) {
+    if (v[i].second > v[m].second) {
+      m = i;
+    }
+    lo = std::min(lo, v[i].second);
+  }
+  const double rise = v[m].second - lo;
+  if (!(rise > 0.0)) {
+    return std::nullopt;
+  }
+  const auto lg = [&](double y) { return std::log(std::max(y - lo, 1e-9 * rise)); };
+  // The outermost crossing of the level on the side dir (-1 below the peak, +1 above).
+  const auto twin = [&](double level, int dir) -> std::optional<double> {
+    const long mm = static_cast<long>(m);
+    const long end = dir < 0 ? 0L : static_cast<long>(n) - 1;
+    long i = end;
+    for (; dir < 0 ? i < mm : i > mm; i -= dir) {
+      if (v[static_cast<std::size_t>(i)].second >= level) {
+        break;
+      }
+    }
+    if (i == end) {
+      return std::nullopt;  // the flank does not fall to the level within the samples
+    }
+    const auto& b = v[static_cast<std::size_t>(i)];        // at or above the level
+    const auto& a = v[static_cast<std::size_t>(i + dir)];  // below it, outside
+    const double la = lg(a.second), lb = lg(b.second);
+    if (!(lb > la)) {
+      return std::nullopt;
+    }
+    return a.first + (lg(level) - la) / (lb - la) * (b.first - a.first);
+  };
+  double sum = 0.0;
+  int count = 0;
+  for (std::size_t i = 0; i < n; ++i) {
+    const double y = v[i].second;
+    if (i == m || y < lo + kLevelLow * rise || y > lo + kLevelHigh * rise) {
+      continue;
+    }
+    if (auto t = twin(y, i < m ? 1 : -1)) {
+      sum += 0.5 * (v[i].first + *t);
+      ++count;
+    }
+  }
+  if (count == 0) {
+    return std::nullopt;
+  }
+  return sum / count;
 }
 
 }  // namespace
@@ -436,6 +509,21 @@ AutofocusTask::Peak AutofocusTask::analyse() const {
   const bool left = low_l <= half || (m > 0 && v.front().first <= m_config.min_um + tol);
   const bool right = low_r <= half || (m + 1 < n && v.back().first >= m_config.max_um - tol);
   p.complete = p.bracketed || ((low_l <= half || low_r <= half) && left && right);
+  // A peak broad against the range (low zoom: the measure varies by under half its top over the
+  // range, the top flat to the noise over hundreds of um) rarely falls to half within it: it is
+  // complete once both flanks, or one flank and the range's end, have fallen clearly below the
+  // top (kBroadFall times the noise), and is then centred by its shape (centreOfSymmetry). The
+  // sweep then stops near the symmetric point instead of running on to the range's ends (0.75x:
+  // 5.1 s with three legs).
+  p.sigma = sigma;
+  p.broad_rise = top > 0.0 && top - lo < 0.5 * top;
+  if (p.broad_rise && !p.complete) {
+    const double fall = top - kBroadFall * sigma;
+    const bool l = (m > 0 && low_l <= fall) || (m > 0 && v.front().first <= m_config.min_um + tol);
+    const bool r =
+        (m + 1 < n && low_r <= fall) || (m + 1 < n && v.back().first >= m_config.max_um - tol);
+    p.complete = l && r && (low_l <= fall || low_r <= fall);
+  }
   // Level crossings on the two flanks (the outermost), between the higher flank's foot and
   // the top.
   const double base = std::max(low_l, low_r);
@@ -500,9 +588,28 @@ bool AutofocusTask::fallingFromStart() const {
     }
   }
   const double first = m_samples.front().second;
-  return first > 0.0 && m_samples.back().second < 0.8 * first &&
+  if (first > 0.0 && m_samples.back().second < 0.8 * first &&
+      std::all_of(m_samples.begin(), m_samples.end(),
+                  [&](const auto& x) { return x.second <= first; })) {
+    return true;
+  }
+  // On a broad peak (low zoom) the measure falls by a few percent over the range: a fall of
+  // kBroadFall times the noise (m_peak.sigma, from seven samples or more) from the start, the last
+  // three samples all well below it and none above it by more than the noise (0.75x: the 80 %
+  // rule turned only after 600 um).
+  if (n < 7 || !(m_peak.sigma > 0.0)) {
+    return false;
+  }
+  const double sigma = m_peak.sigma;
+  double last = -std::numeric_limits<double>::infinity();
+  for (std::size_t i = n - 3; i < n; ++i) {
+    last = std::max(last, m_samples[i].second);
+  }
+  return last <= first - 0.5 * kBroadFall * sigma &&
+         (m_samples[n - 1].second + m_samples[n - 2].second + m_samples[n - 3].second) / 3.0 <=
+             first - kBroadFall * sigma &&
          std::all_of(m_samples.begin(), m_samples.end(),
-                     [&](const auto& x) { return x.second <= first; });
+                     [&](const auto& x) { return x.second <= first + 3.0 * sigma; });
 }
 
 TaskStep AutofocusTask::succeed(TaskStep s, double t_s, double best, double value,
@@ -541,13 +648,18 @@ TaskStep AutofocusTask::sweepStep(const TaskContext& ctx, TaskStep s, double t_s
     return vision::focusMeasure(f.image, m_config.measure, m_roi);
   };
 
+  // Commands the current leg (in the tick that decided it: a tick's wait is 33 um the wrong way
+  // and back at 1000 um/s and 30 Hz).
+  const auto commandLeg = [&](TaskStep& st) {
+    st.focus_um = m_legs[m_leg];
+    m_commanded = true;
+    event(ctx, "leg " + std::to_string(m_leg) + " to " + formatNumber(std::round(m_legs[m_leg])));
+    m_arrived.reset();
+    st.message = "sweeping the focus to " + formatNumber(std::round(m_legs[m_leg])) + " um";
+  };
   if (m_phase == Phase::Sweep) {
     if (!m_commanded) {
-      s.focus_um = m_legs[m_leg];
-      m_commanded = true;
-      event(ctx, "leg " + std::to_string(m_leg) + " to " + formatNumber(std::round(m_legs[m_leg])));
-      m_arrived.reset();
-      s.message = "sweeping the focus to " + formatNumber(std::round(m_legs[m_leg])) + " um";
+      commandLeg(s);
       return s;
     }
     if (frame && frame->timestamp > m_last_frame) {
@@ -565,11 +677,16 @@ TaskStep AutofocusTask::sweepStep(const TaskContext& ctx, TaskStep s, double t_s
     if (at_end && !m_arrived) {
       m_arrived = ctx.now;
     }
-    // The leg is done once a frame exposed after the arrival has been measured.
+    // The leg is done once a frame exposed after the arrival has been measured (the samples reach
+    // the range's end, which may complete a peak running into it); a leg with more to come and no
+    // peak in sight turns on the arrival, and the frames still in flight are measured on the way
+    // back at their own positions (a turn in the flat tail costs no frame wait).
+    const bool last_leg = m_returning || m_leg + 1 >= m_legs.size();
     const bool leg_done =
-        m_arrived && frame &&
-        frame->timestamp - fromSeconds(0.5e-6 * frame->exposure_us) >= *m_arrived &&
-        m_last_frame == frame->timestamp;
+        m_arrived &&
+        ((!last_leg && !m_peak.prominent) ||
+         (frame && frame->timestamp - fromSeconds(0.5e-6 * frame->exposure_us) >= *m_arrived &&
+          m_last_frame == frame->timestamp));
     if (m_returning) {
       // The return through a narrow peak: every frame on the way, then the centre from both
       // passes (their lags, of opposite sign, cancel in the crossings' midpoints).
@@ -605,8 +722,8 @@ TaskStep AutofocusTask::sweepStep(const TaskContext& ctx, TaskStep s, double t_s
       m_legs.push_back(m_legs[0]);
       m_leg = 1;
       m_reversed = true;
-      m_commanded = false;
       event(ctx, passed ? "turn: the peak is passed" : "turn: the measure falls");
+      commandLeg(s);
       s.message = "the measure falls this way: turning";
       return s;
     }
@@ -623,7 +740,7 @@ TaskStep AutofocusTask::sweepStep(const TaskContext& ctx, TaskStep s, double t_s
       // rest of the range held no peak (the turn was wrong).
       const bool turned_and_found = m_reversed && m_leg == 2 && m_peak.prominent;
       if (m_leg < m_legs.size() && !turned_and_found) {
-        m_commanded = false;
+        commandLeg(s);
         s.message = "sweep leg " + std::to_string(m_leg) + " done, no peak yet";
         return s;
       }
@@ -642,11 +759,15 @@ TaskStep AutofocusTask::sweepStep(const TaskContext& ctx, TaskStep s, double t_s
     // each: worth it for a narrow peak (high zoom, where the sweep's frames are few on its
     // flanks), not for one a good part of the range wide, which is centred by its shape instead.
     const bool broad = m_peak.half_width > (m_config.max_um - m_config.min_um) / 20.0;
-    if (!m_peak.bracketed || broad) {
+    {
       std::vector<std::pair<double, double>> v = m_samples;
       std::sort(v.begin(), v.end());
-      if (auto c = centreOfSymmetry(v)) {
-        m_peak.centre = *c;
+      if (!m_peak.bracketed || broad) {
+        if (auto c = centreOfSymmetry(v)) {
+          m_peak.centre = *c;
+        }
+      } else if (auto c = centreByLogLevels(v)) {
+        m_peak.centre = *c;  // a narrow peak: its flanks' twin levels
       }
     }
     event(ctx, std::string(m_peak.bracketed ? "peak bracketed" : "peak not bracketed") + " at " +
@@ -681,8 +802,7 @@ TaskStep AutofocusTask::sweepStep(const TaskContext& ctx, TaskStep s, double t_s
     // each later one on the flank where the one before ended: the least travel.
     m_pair_side = f_now >= m_target_um ? 1 : -1;
     m_pair_measured = 0;
-    s.message = "peak near " + formatNumber(std::round(m_target_um * 10) / 10) + " um";
-    return s;
+    // On to the first pair or the final move in this tick.
   }
 
   // Refine (still measurements on the flanks) or Final (the move to the result).

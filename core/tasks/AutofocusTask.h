@@ -62,7 +62,10 @@ struct AutofocusConfig {
   bool sweep = true;
   /// Sweep: the still measurement pairs that refine the peak's centre (0: the sweep's estimate);
   /// made only for a peak whose half width is under a twentieth of the range (their travel).
-  int refine_pairs = 2;
+  /// (Off by default: the sweep's own frames centre a narrow peak by its flanks' twin levels,
+  /// in the logarithm of the measure, within 0.04 depths of field at 8x and 11.25x; the two pairs
+  /// cost 0.7 s.)
+  int refine_pairs = 0;
   /// Sweep: refine a narrow peak by sweeping back through it (every frame measured) instead of
   /// the still pairs.
   bool refine_by_return = false;
@@ -100,7 +103,9 @@ class AutofocusTask final : public Task {
     bool complete = false;   ///< bracketed, or a flank not at half runs to the range's end
     bool low_flank = false, high_flank = false;  ///< that flank falls to half within the samples
     bool prominent = false;
+    bool broad_rise = false;  ///< the measure varies by under half its top (low zoom)
     double centre = 0.0, half_width = 0.0, slope = 0.0, top = 0.0, prominence = 0.0;
+    double sigma = 0.0;  ///< the noise of a sample
   };
   Peak analyse() const;
   /// Sweep, first leg: the measure falls steadily away from the start (the peak is behind).
