@@ -515,14 +515,64 @@ AutofocusTask::Peak AutofocusTask::analyse() const {
   // top (kBroadFall times the noise), and is then centred by its shape (centreOfSymmetry). The
   // sweep then stops near the symmetric point instead of running on to the range's ends (0.75x:
   // 5.1 s with three legs).
-  p.sigma = sigma;
+  // The noise along the sweep: second differences of consecutive frames on one leg (equally
+  // spaced at the drive's speed). Sorted by focus across legs the differences also hold the
+  // legs' offset at one focus (the backlight's flicker between the passes: 0.013 against 0.0045
+  // at 0.75x), which is right for the prominence (a slow drift is not a peak) but made a broad
+  // flank's 10-sigma fall take 1000 um.
+  {
+    std::vector<double> e;
+    for (std::size_t i = 1; i + 1 < m_samples.size(); ++i) {
+      const double a = m_samples[i].first - m_samples[i - 1].first;
+      const double b = m_samples[i + 1].first - m_samples[i].first;
+      if (a * b > 0.0 && std::abs(a - b) <= 0.25 * std::max(std::abs(a), std::abs(b))) {
+        e.push_back(std::abs(m_samples[i + 1].second - 2.0 * m_samples[i].second +
+                             m_samples[i - 1].second));
+      }
+    }
+    if (e.size() >= 4) {
+      std::nth_element(e.begin(), e.begin() + static_cast<long>(e.size() / 2), e.end());
+      p.sigma = std::max(1.4826 * e[e.size() / 2] / std::sqrt(6.0), 1e-12 * std::abs(top));
+    }
+  }
+  if (p.sigma > 0.0) {
+    // The prominence against the noise along the sweep (an empty field: 4.4 at 1x and 11.25x; the
+    // noise across the legs gave 4.1 there, and held a 0.75x peak to 12 of it until the sweep had
+    // gone 1000 um past the focus).
+    p.prominence = (top - lo) / p.sigma;
+    p.prominent = n >= kMinSamples && p.prominence >= m_config.min_prominence;
+  }
   p.broad_rise = top > 0.0 && top - lo < 0.5 * top;
-  if (p.broad_rise && !p.complete) {
-    const double fall = top - kBroadFall * sigma;
-    const bool l = (m > 0 && low_l <= fall) || (m > 0 && v.front().first <= m_config.min_um + tol);
-    const bool r =
-        (m + 1 < n && low_r <= fall) || (m + 1 < n && v.back().first >= m_config.max_um - tol);
-    p.complete = l && r && (low_l <= fall || low_r <= fall);
+  if (p.broad_rise) {
+    // Judged on the samples smoothed over five neighbours in focus (the extremes of raw samples
+    // stand ~2.5 sigma out each: a flat top's noise passed for falls to half of a small rise).
+    p.complete = false;
+    p.bracketed = false;
+    if (p.sigma > 0.0 && n >= 5) {
+      std::vector<double> sm(n);
+      for (std::size_t i = 0; i < n; ++i) {
+        const std::size_t a = i < 2 ? 0 : i - 2, b = std::min(n - 1, i + 2);
+        double sum = 0.0;
+        for (std::size_t j = a; j <= b; ++j) {
+          sum += v[j].second;
+        }
+        sm[i] = sum / static_cast<double>(b - a + 1);
+      }
+      const std::size_t ms =
+          static_cast<std::size_t>(std::max_element(sm.begin(), sm.end()) - sm.begin());
+      const double fall = sm[ms] - kBroadFall * p.sigma;
+      const double sl = *std::min_element(sm.begin(), sm.begin() + static_cast<long>(ms) + 1);
+      const double sr = *std::min_element(sm.begin() + static_cast<long>(ms), sm.end());
+      const bool at_min = v.front().first <= m_config.min_um + tol;
+      const bool at_max = v.back().first >= m_config.max_um - tol;
+      p.bracketed = sl <= fall && sr <= fall;
+      // With one side swept to the range's end, the other flank needs only half the fall: the
+      // top runs into the end, and the fit has the end's samples (0.75x, the focus 500-600 um
+      // from the start on the first leg's way: 0.07 depths of field from that leg alone, where
+      // the sweep back to the far flank's 10-sigma fall and the move back cost 1.6 s).
+      const double fall_end = sm[ms] - 0.5 * kBroadFall * p.sigma;
+      p.complete = p.bracketed || (at_max && sl <= fall_end) || (at_min && sr <= fall_end);
+    }
   }
   // Level crossings on the two flanks (the outermost), between the higher flank's foot and
   // the top.
@@ -600,16 +650,23 @@ bool AutofocusTask::fallingFromStart() const {
   if (n < 7 || !(m_peak.sigma > 0.0)) {
     return false;
   }
+  // The start's level and every later one as means of three frames (a single frame's noise on a
+  // flat top passed for a rise and kept the first leg running to the range's end).
   const double sigma = m_peak.sigma;
+  const auto mean3 = [&](std::size_t i) {
+    return (m_samples[i].second + m_samples[i + 1].second + m_samples[i + 2].second) / 3.0;
+  };
+  const double start = mean3(0);
   double last = -std::numeric_limits<double>::infinity();
   for (std::size_t i = n - 3; i < n; ++i) {
     last = std::max(last, m_samples[i].second);
   }
-  return last <= first - 0.5 * kBroadFall * sigma &&
-         (m_samples[n - 1].second + m_samples[n - 2].second + m_samples[n - 3].second) / 3.0 <=
-             first - kBroadFall * sigma &&
-         std::all_of(m_samples.begin(), m_samples.end(),
-                     [&](const auto& x) { return x.second <= first + 3.0 * sigma; });
+  for (std::size_t i = 0; i + 3 <= n; ++i) {
+    if (mean3(i) > start + 3.0 * sigma) {
+      return false;  // it rose on the way: the peak is ahead or passed
+    }
+  }
+  return last <= start - 0.5 * kBroadFall * sigma && mean3(n - 3) <= start - kBroadFall * sigma;
 }
 
 TaskStep AutofocusTask::succeed(TaskStep s, double t_s, double best, double value,
@@ -713,7 +770,7 @@ TaskStep AutofocusTask::sweepStep(const TaskContext& ctx, TaskStep s, double t_s
     // makes such a fall (at 0.75x it turned on one and erred by 0.15 depths of field).
     const bool down = !m_samples.empty() && m_legs[0] < m_samples.front().first;
     const bool passed =
-        m_peak.prominent && m_peak.half_width > 0.0 &&
+        m_peak.prominent && !m_peak.broad_rise && m_peak.half_width > 0.0 &&
         m_peak.half_width <= (m_config.max_um - m_config.min_um) / 10.0 &&
         (down ? m_peak.low_flank && !m_peak.high_flank : m_peak.high_flank && !m_peak.low_flank);
     if (!found && m_leg == 0 && !m_reversed && (passed || fallingFromStart())) {
@@ -758,12 +815,27 @@ TaskStep AutofocusTask::sweepStep(const TaskContext& ctx, TaskStep s, double t_s
     // The peak: refine it on its flanks, or go there. The pairs travel about four half widths
     // each: worth it for a narrow peak (high zoom, where the sweep's frames are few on its
     // flanks), not for one a good part of the range wide, which is centred by its shape instead.
-    const bool broad = m_peak.half_width > (m_config.max_um - m_config.min_um) / 20.0;
+    const bool broad =
+        m_peak.broad_rise || m_peak.half_width > (m_config.max_um - m_config.min_um) / 20.0;
     {
       std::vector<std::pair<double, double>> v = m_samples;
       std::sort(v.begin(), v.end());
       if (!m_peak.bracketed || broad) {
-        if (auto c = centreOfSymmetry(v)) {
+        // The fit on the samples above 30 % of the rise (the far tail's shape is not the top's:
+        // 0.75x from the worst starts, 0.093 depths of field at worst against 0.102 on every
+        // sample, ten starts; 0.039 against 0.058 over ten random ones), unless too few are.
+        double lo_v = v.front().second, top_v = v.front().second;
+        for (const auto& x : v) {
+          lo_v = std::min(lo_v, x.second);
+          top_v = std::max(top_v, x.second);
+        }
+        std::vector<std::pair<double, double>> upper;
+        for (const auto& x : v) {
+          if (x.second >= lo_v + 0.3 * (top_v - lo_v)) {
+            upper.push_back(x);
+          }
+        }
+        if (auto c = centreOfSymmetry(upper.size() >= kMinSamples ? upper : v)) {
           m_peak.centre = *c;
         }
       } else if (auto c = centreByLogLevels(v)) {

@@ -185,6 +185,7 @@ TEST(AutofocusSim, TheSweepRefusesAnEmptyFieldWithTheReason) {
     ASSERT_TRUE(rig) << rig.error().toString();
     auto res = (*rig)->runTask((*rig)->taskConfig(1750.0, 0.25 * (*rig)->dofUm()));
     ASSERT_FALSE(res) << "zoom " << zoom << ": focused on " << (*res)["best_focus_um"];
+    std::printf("empty field, zoom %.2f: %s\n", zoom, res.error().message().c_str());
     EXPECT_NE(res.error().message().find("no focus peak"), std::string::npos)
         << res.error().message();
   }
