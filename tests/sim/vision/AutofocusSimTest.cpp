@@ -129,10 +129,13 @@ TEST(AutofocusSim, TheSweepFindsFocusWithinATenthOfTheDepthOfField) {
       auto res = r.runTask(ac);
       ASSERT_TRUE(res) << "zoom " << zoom << " offset " << offset << ": " << res.error().toString();
       const double found = (*res)["best_focus_um"].get<double>();
-      // Issue 17's goal, a tenth of the depth of field, holds from 1x up; at 0.75x the range is
-      // barely one depth of field and the worst start leaves the focus 175 um from an end of it,
-      // on a top flat to the noise: 0.11 there (README, "Autofocus"), held to 0.2 until solved.
-      const double tolerance_dof = zoom < 1.0 ? 0.2 : 0.1;
+      // Issue 17's goal, a tenth of the depth of field, at every zoom. At 0.75x the range is
+      // barely one depth of field and this start leaves the focus 175 um from an end of it, on a
+      // top flat to the noise: the Gaussian on the samples above 30 % of the rise (0.066 here).
+      // At 8x and 11.25x no still pair is measured (refine_pairs 0): the sweep's own frames,
+      // 33 um apart on a peak ~30 um wide, centre it by their twin levels.
+      const double tolerance_dof = 0.1;
+      EXPECT_EQ((*res)["sweep"]["refine_pairs"].get<int>(), 0);
       EXPECT_LE(std::abs(found - r.trueFocusUm()), tolerance_dof * dof)
           << "zoom " << zoom << " offset " << offset << " found " << found << " truth "
           << r.trueFocusUm() << " dof " << dof;
