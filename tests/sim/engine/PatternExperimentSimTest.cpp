@@ -60,15 +60,21 @@ TEST(PatternExperimentSlow, NineSphereGridIsMadeOnTheSeedsThatFailed) {
 // its first sphere 12 times without getting within 0.39 um: each 1-2 um corrective push ran past
 // its end by its overrun before the image could stop it (now the overrun is taken only past the
 // planned end, slowly). Seed 10 at 1x was the slowest of the sweep.
+/// grid9 at (seed, "zoom=Z"): made, every sphere within a quarter pixel; the run's json.
+nlohmann::json expectGridPlaced(const char* seed, const char* zoom) {
+  const auto r = testing::runCliCapture(
+      {"run", "push-pattern", "--seed", seed, "--set", "pattern=grid9", "--set", zoom});
+  EXPECT_EQ(r.code, 0) << r.err;
+  SCOPED_TRACE(std::string(seed) + " " + zoom);
+  expectPatternMade(r.json, 9);
+  EXPECT_LE(r.json["metrics"]["placement_error_max_px"].get<double>(), 0.25) << r.json.dump();
+  return r.json;
+}
+
 TEST(PatternExperimentSlow, NineSphereGridIsPlacedWithinAQuarterPixelAtBothZooms) {
   for (const auto& [seed, zoom] : {std::pair<const char*, const char*>{"8", "zoom=2"},
                                    std::pair<const char*, const char*>{"10", "zoom=1"}}) {
-    const auto r = testing::runCliCapture(
-        {"run", "push-pattern", "--seed", seed, "--set", "pattern=grid9", "--set", zoom});
-    ASSERT_EQ(r.code, 0) << r.err;
-    SCOPED_TRACE(std::string(seed) + " " + zoom);
-    expectPatternMade(r.json, 9);
-    EXPECT_LE(r.json["metrics"]["placement_error_max_px"].get<double>(), 0.25) << r.json.dump();
+    expectGridPlaced(seed, zoom);
   }
 }
 
@@ -83,13 +89,9 @@ TEST(PatternExperimentSlow, NineSphereGridIsMadeOnTheSweepsFailures) {
                                    std::pair<const char*, const char*>{"17", "zoom=2"},
                                    std::pair<const char*, const char*>{"1", "zoom=2"},
                                    std::pair<const char*, const char*>{"11", "zoom=2"}}) {
-    const auto r = testing::runCliCapture(
-        {"run", "push-pattern", "--seed", seed, "--set", "pattern=grid9", "--set", zoom});
-    ASSERT_EQ(r.code, 0) << r.err;
-    SCOPED_TRACE(std::string(seed) + " " + zoom);
-    expectPatternMade(r.json, 9);
-    EXPECT_LE(r.json["metrics"]["placement_error_max_px"].get<double>(), 0.25) << r.json.dump();
-    EXPECT_LE(std::abs(r.json["metrics"]["contact_height_error_um"].get<double>()), 4.5);
+    const nlohmann::json j = expectGridPlaced(seed, zoom);
+    EXPECT_LE(std::abs(j["metrics"]["contact_height_error_um"].get<double>()), 4.5)
+        << seed << " " << zoom;
   }
 }
 
