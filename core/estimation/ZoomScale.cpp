@@ -354,12 +354,14 @@ Eigen::MatrixXd ZoomScaleEstimator::rebaseRefined() {
 }
 
 void ZoomScaleEstimator::restartKeepingInformation() {
-  // k = 1 against the new reference, with k's information carried over as in rebase() (the
-  // refined J differs from k J0 by a fraction of a percent): sd(k) / k stays what it was.
+  // k = 1 against the new reference, with k's information carried over (after rebase(), or a
+  // refined J, which differs from k J0 by a fraction of a percent): sd(k) / k stays what it was.
   const double info = m_rls ? m_rls->information()(0, 0) : 0.0;
   const double kk = k();
   restartRls(1.0);
   if (info > 0.0) {
+    // Seed the fresh estimator with the equivalent of that information at k = 1 (one synthetic
+    // sample whose lever carries it), so sd(k) stays what it was rather than jumping to the prior.
     const double lever = std::sqrt(info) * std::abs(kk);
     Eigen::MatrixXd phi(1, 2);
     phi << lever, 0.0;
@@ -377,16 +379,7 @@ Eigen::MatrixXd ZoomScaleEstimator::rebase() {
   }
   // The information about k carries over, rescaled: k' = k / kk and the lever grew by kk, so
   // R(k') = kk^2 R(k) (sd(k) / k is unchanged).
-  const double info = m_rls ? m_rls->information()(0, 0) : 0.0;
-  restartRls(1.0);
-  if (info > 0.0) {
-    // Seed the fresh estimator with the equivalent of that information at k = 1 (one synthetic
-    // sample whose lever carries it), so sd(k) stays what it was rather than jumping to the prior.
-    const double lever = std::sqrt(info) * std::abs(kk);
-    Eigen::MatrixXd phi(1, 2);
-    phi << lever, 0.0;
-    (void)m_rls->update(phi, Eigen::Vector2d(lever, 0.0), 1.0);
-  }
+  restartKeepingInformation();
   m_recent_errors.clear();
   m_j_installed = m_j0;
   m_refine_armed = m_opt.refine;

@@ -103,6 +103,19 @@ std::optional<double> centreOfSymmetry(const std::vector<std::pair<double, doubl
   return c;
 }
 
+/// The highest sample's index and the lowest measure (v not empty).
+std::pair<std::size_t, double> peakAndFloor(const std::vector<std::pair<double, double>>& v) {
+  std::size_t m = 0;
+  double lo = v[0].second;
+  for (std::size_t i = 0; i < v.size(); ++i) {
+    if (v[i].second > v[m].second) {
+      m = i;
+    }
+    lo = std::min(lo, v[i].second);
+  }
+  return {m, lo};
+}
+
 /// The centre of a narrow peak from its flanks' samples (high zoom, where the sweep's frames are
 /// 33 um apart on a peak some 30 um wide): the measure is symmetric about the focus, so each
 /// sample on one flank at a level between kLevelLow and kLevelHigh of the rise above the lowest
@@ -121,14 +134,7 @@ std::optional<double> centreByLogLevels(const std::vector<std::pair<double, doub
   if (n < 5) {
     return std::nullopt;
   }
-  std::size_t m = 0;
-  double lo = v[0].second;
-  for (std::size_t i = 0; i < n; ++i) {
-    if (v[i].second > v[m].second) {
-      m = i;
-    }
-    lo = std::min(lo, v[i].second);
-  }
+  const auto [m, lo] = peakAndFloor(v);
   const double rise = v[m].second - lo;
   if (!(rise > 0.0)) {
     return std::nullopt;
@@ -470,14 +476,7 @@ AutofocusTask::Peak AutofocusTask::analyse() const {
   std::vector<std::pair<double, double>> v = m_samples;
   std::sort(v.begin(), v.end());
   const std::size_t n = v.size();
-  std::size_t m = 0;
-  double lo = v[0].second;
-  for (std::size_t i = 0; i < n; ++i) {
-    if (v[i].second > v[m].second) {
-      m = i;
-    }
-    lo = std::min(lo, v[i].second);
-  }
+  const auto [m, lo] = peakAndFloor(v);
   const double top = v[m].second;
   p.top = top;
   // The noise of a sample: the robust spread of the second differences along the focus (a smooth
