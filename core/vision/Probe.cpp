@@ -846,7 +846,38 @@ Expected<ProbeTip> detectProbeTipTop(const cv::Mat& image, const ProbeTopParams&
         joined += gap[k] <= tol ? 1 : 0;
       }
     }
+    // And only with something dark beside the end, outside the body's strip, between where the
+    // side edges stop and the corners: a jaw or a sphere is wider than the probe. A probe whose
+    // end is a long point (the corners 11.5-12.2 px past the edges' stop at 0.9x, width 9.3 px,
+    // nothing near it) was refused as hidden at most stations of a Jacobian bootstrap.
+    bool dark_beside = false;
     if (defined > 0 && joined == 0) {
+      double t0 = std::numeric_limits<double>::infinity();
+      double t1 = -std::numeric_limits<double>::infinity();
+      for (std::size_t k = 0; k < 2; ++k) {
+        if (std::isfinite(gap[k])) {
+          t0 = std::min(t0, t_edge_end[k]);
+          t1 = std::max(t1, end.corner_t[k]);
+        }
+      }
+      const double clear = 2.0 + 2.0 * params.smoothing_sigma_px;  // past the edge's blur
+      const double level = 0.5 * (probe_level + bg);
+      for (double tt = t0; tt <= t1 + 1.0 && !dark_beside; tt += 1.0) {
+        for (const double side : {-1.0, 1.0}) {
+          for (double dd = clear; dd <= clear + 0.5 * width && !dark_beside; dd += 1.0) {
+            const Eigen::Vector2d q = (c_mid + side * (0.5 * width + dd)) * nf + tt * af;
+            double v = 0.0;
+            if (q.x() >= inner_box.x && q.y() >= inner_box.y &&
+                q.x() <= inner_box.x + inner_box.width - 1 &&
+                q.y() <= inner_box.y + inner_box.height - 1 &&
+                sampleBilinearF(smf, q.x(), q.y(), v) && v < level) {
+              dark_beside = true;
+            }
+          }
+        }
+      }
+    }
+    if (dark_beside) {
       return makeError(ErrorCode::NotSupported,
                        std::string(who) + ": the end's outline meets the probe's side edges " +
                            std::to_string(gap[0]) + " and " + std::to_string(gap[1]) +

@@ -306,5 +306,45 @@ TEST(ProbeOnTheGripper, AnEndBesideASphereIsFound) {
   EXPECT_EQ(n, 10);
 }
 
+// A probe with nothing near its end is never refused as hidden. At 0.9x the shipped probe's end is
+// a point whose outline meets the side edges 11.5-12.2 px past where they stop (the rule's slack
+// is 8.9 px): the rule refused it at most stations of the online-calibration experiment's Jacobian
+// bootstrap, every seed. The refusal now needs something dark beside the end, outside the body.
+TEST(ProbeOnTheGripper, AnEndWithNothingNearItIsFoundAtLowZoom) {
+  nlohmann::json cfg = detectConfig();
+  cfg["zoom_focus"]["zoom"] = 0.9;
+  int n = 0;
+  for (std::uint64_t seed : {3U, 6U, 7U, 8U}) {
+    auto w_or = SimWorld::create(cfg, seed);
+    ASSERT_TRUE(w_or) << w_or.error().toString();
+    SimWorld& w = **w_or;
+    std::vector<double> g = w.stageTruthUm("gripper");
+    ASSERT_GE(g.size(), 2U);
+    g[1] += 4000.0;
+    ASSERT_TRUE(w.placeStageUm("gripper", g));
+    w.setSpheres({});
+    const auto ct = w.cameraTruth("fine");
+    for (double fu : {0.45, 0.55}) {
+      const auto at = w.worldAtPixel("fine", fu * ct.width, fu * ct.height, 5.0);
+      ASSERT_TRUE(at);
+      ASSERT_TRUE(w.placeProbeTipUm(Eigen::Vector3d(at->x(), at->y(), 5.0)));
+      const cv::Mat img = w.renderNow("fine", true);
+      const cv::Mat clean = w.renderNow("fine", false);
+      const auto apex = w.probeTipApex("fine");
+      ASSERT_TRUE(apex);
+      const auto [p, roi] = tipSearch(w, *apex, img);
+      auto d = detectProbeTipTop(img, p, roi);
+      ASSERT_TRUE(d) << "seed " << seed << ": " << d.error().toString();
+      auto d0 = detectProbeTipTop(clean, p, roi);
+      ASSERT_TRUE(d0) << "seed " << seed << ": " << d0.error().toString();
+      const double bound = std::hypot(d0->u_px - apex->u_px, d0->v_px - apex->v_px) +
+                           6.0 * edgeSigmaPx(img, clean, roi);
+      EXPECT_LE(std::hypot(d->u_px - apex->u_px, d->v_px - apex->v_px), bound) << "seed " << seed;
+      ++n;
+    }
+  }
+  EXPECT_EQ(n, 8);
+}
+
 }  // namespace
 }  // namespace umanip::vision
