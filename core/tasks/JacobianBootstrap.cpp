@@ -32,6 +32,11 @@ Status checkJacobianBootstrapConfig(const JacobianBootstrapConfig& c) {
     return makeError(ErrorCode::InvalidArgument,
                      "jacobian bootstrap: frames_per_point must be >= 1");
   }
+  if (c.max_hidden < 0 || c.max_hidden > 2) {
+    return makeError(ErrorCode::InvalidArgument,
+                     "jacobian bootstrap: max_hidden must be 0 to 2 (five of the stations left "
+                     "must agree)");
+  }
   if (c.plane_axes[0] < 0 || c.plane_axes[1] < 0 || c.plane_axes[0] == c.plane_axes[1]) {
     return makeError(ErrorCode::InvalidArgument,
                      "jacobian bootstrap: plane axes " + std::to_string(c.plane_axes[0]) + " and " +
@@ -85,6 +90,7 @@ Status JacobianBootstrap::start(const TaskContext& ctx) {
   m_points.clear();
   m_result.reset();
   m_dropped = 0;
+  m_hidden = 0;
   m_next = 0;
   m_visit.reset();
   planStations();
@@ -323,6 +329,17 @@ std::vector<StageCommand> JacobianBootstrap::step(const TaskContext& ctx) {
   StationVisit::Step v = m_visit->step(ctx, m_config.locate);
   m_message = "measuring the image Jacobian: " + v.message;
   if (v.state == StationVisit::State::Failed) {
+    if (v.not_found && st.measure && m_next >= 2 && m_hidden < m_config.max_hidden) {
+      // Hidden here (the tip beside a sphere): on to the next station, the stage at this one.
+      ++m_hidden;
+      m_visit.reset();
+      ++m_next;
+      if (m_next == m_stations.size() - 1) {
+        solve();
+      }
+      m_message = "measuring the image Jacobian: passed over " + v.message;
+      return std::move(v.commands);
+    }
     fail(v.message);
     return {};
   }
@@ -404,11 +421,10 @@ TaskStep JacobianBootstrapTask::step(const TaskContext& ctx) {
 }
 
 nlohmann::json JacobianBootstrapTask::result() const {
-  nlohmann::json j = {{"camera", m_boot.config().camera},
-                      {"stage", m_boot.config().stage},
-                      {"step_um", m_boot.stepUm()},
-                      {"residual_max_px", m_boot.residualPx()},
-                      {"stations_dropped", m_boot.dropped()}};
+  nlohmann::json j = {
+      {"camera", m_boot.config().camera},     {"stage", m_boot.config().stage},
+      {"step_um", m_boot.stepUm()},           {"residual_max_px", m_boot.residualPx()},
+      {"stations_dropped", m_boot.dropped()}, {"stations_hidden", m_boot.hidden()}};
   if (m_boot.done() && *m_boot.result()) {
     j["jacobian_px_per_um"] = jacobianToJson(**m_boot.result());
   } else if (m_boot.done()) {

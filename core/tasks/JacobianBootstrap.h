@@ -8,7 +8,10 @@
 // along the probe's axis) rejected by one stated rule: of the exact fits to every three stations
 // that span the plane, the one with the most stations within max(0.15 px, 2.5 robust scales), then
 // least squares on those (at least five must remain; robustAffineFit below), and the stage goes
-// back. A first step that moves the feature less than min_px is made
+// back. A station where the feature is hidden (the locator's NotSupported: the probe's end merged
+// with a sphere or a gripper jaw beside it) is passed over, at most max_hidden of the seven after
+// the first step: home is the fit's origin and the first step sizes the rest. Two hidden leave
+// seven, of which five must agree. A first step that moves the feature less than min_px is made
 // larger until it does (the scale is not known: any zoom): to about 1.3 min_px from what it moved,
 // or x4 when it moved too little to tell. The column of the third axis is not observed (set to 0: a
 // servo leaves that axis alone), as with a one-layer virtual pattern. Every target is checked
@@ -47,6 +50,9 @@ struct JacobianBootstrapConfig {
   /// the stage's backlash, 2 um on an M-111), so the play is the same at every station and does
   /// not bias J (it would by play / step: 7 % with 2 um of play and a 15 um step). 0: straight.
   double approach_um = 8.0;
+  /// Stations after the first step passed over when the feature is hidden there (0 to 2; 0: a
+  /// hidden station fails the bootstrap).
+  int max_hidden = 2;
   double timeout_s = 30.0;
 };
 Status checkJacobianBootstrapConfig(const JacobianBootstrapConfig& c);
@@ -68,6 +74,8 @@ class JacobianBootstrap {
   /// The largest residual of the stations kept (px) and how many were dropped.
   double residualPx() const noexcept { return m_residual_px; }
   int dropped() const noexcept { return m_dropped; }
+  /// The stations passed over because the feature was hidden there.
+  int hidden() const noexcept { return m_hidden; }
   const JacobianBootstrapConfig& config() const noexcept { return m_config; }
 
  private:
@@ -91,11 +99,13 @@ class JacobianBootstrap {
   std::optional<ImageJacobian> m_solved;
   double m_residual_px = 0.0;
   int m_dropped = 0;
+  int m_hidden = 0;
   std::string m_message;
 };
 
 /// The bootstrap as a task of its own ("jacobian-bootstrap"): on success the engine installs the
-/// Jacobian for (camera, stage). Result: {"jacobian_px_per_um", "step_um", "camera", "stage"}.
+/// Jacobian for (camera, stage). Result: {"jacobian_px_per_um", "step_um", "camera", "stage",
+/// "stations_hidden"}.
 class JacobianBootstrapTask final : public Task {
  public:
   explicit JacobianBootstrapTask(JacobianBootstrapConfig config) : m_boot(std::move(config)) {}

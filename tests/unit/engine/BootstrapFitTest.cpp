@@ -10,7 +10,11 @@
 // u), the case where the least median alone took five stations for the six good ones.
 #include <algorithm>
 #include <cmath>
+#include <map>
+#include <memory>
 #include <random>
+#include <set>
+#include <string>
 #include <vector>
 
 #include <Eigen/Dense>
@@ -103,6 +107,124 @@ TEST(BootstrapFit, RefusesStationsOnALineAndBadInput) {
   nan(2, 1) = std::nan("");
   EXPECT_FALSE(robustAffineFit(s.dp, nan, 0.15, 5));
   EXPECT_FALSE(robustAffineFit(s.dp, s.px, 0.0, 5));
+}
+
+/// The bootstrap stepped against an ideal stage (at its last commanded target by the next tick)
+/// and camera (a frame each tick, exposed at the tick), the feature at c + J (p - home); at the
+/// stations in `hidden` (0 home, then +x, -x, +y, -y, +x+y, -x-y, +x-y, -x+y: the bootstrap's
+/// order) the locator says the tip is hidden (NotSupported), as the top-view detector does with
+/// the probe's end against a sphere.
+struct HiddenBench {
+  Eigen::Matrix2d j{{2.0, 0.1}, {-0.15, 1.9}};
+  Eigen::Vector2d c{400.0, 300.0};
+  std::vector<double> home{1000.0, 2000.0, 50.0};
+  std::vector<double> pos = home;
+  std::set<int> hidden;
+
+  /// The station the stage stands at, from the signs of its move from home.
+  int station() const {
+    const auto sign = [](double d) { return d > 1.0 ? 1 : (d < -1.0 ? -1 : 0); };
+    const int sx = sign(pos[0] - home[0]), sy = sign(pos[1] - home[1]);
+    const int order[9][2] = {{0, 0}, {1, 0},   {-1, 0}, {0, 1}, {0, -1},
+                             {1, 1}, {-1, -1}, {1, -1}, {-1, 1}};
+    for (int k = 0; k < 9; ++k) {
+      if (order[k][0] == sx && order[k][1] == sy) {
+        return k;
+      }
+    }
+    return -1;
+  }
+
+  JacobianBootstrapConfig config() {
+    JacobianBootstrapConfig cfg;
+    cfg.frames_per_point = 1;
+    cfg.locate = [this](const cv::Mat&, const cv::Rect&) -> Expected<Eigen::Vector2d> {
+      if (hidden.count(station()) != 0) {
+        return makeError(ErrorCode::NotSupported, "the tip is hidden");
+      }
+      const Eigen::Vector2d dp(pos[0] - home[0], pos[1] - home[1]);
+      return Eigen::Vector2d(c + j * dp);
+    };
+    return cfg;
+  }
+
+  /// Runs to the end; the bootstrap's result.
+  Expected<ImageJacobian> run(JacobianBootstrap& b) {
+    PerceptionOutput perception;
+    StageHistory stages;
+    std::map<std::string, std::vector<double>> limits;
+    JacobianStore jacobians;
+    std::map<std::string, FramePtr> frames;
+    std::map<std::string, std::vector<ForceSample>> forces;
+    std::map<std::string, double> stops;
+    double t_s = 0.0;
+    std::uint64_t seq = 0;
+    const auto ctx = [&] {
+      t_s += 1.0 / 30.0;
+      stages.record("probe", fromSeconds(t_s), pos);
+      auto f = std::make_shared<Frame>();
+      f->image = cv::Mat(8, 8, CV_8UC1, cv::Scalar(128));
+      f->sequence = ++seq;
+      f->timestamp = fromSeconds(t_s);
+      f->exposure_us = 1000.0;
+      frames["fine"] = f;
+      return TaskContext{fromSeconds(t_s), 1.0 / 30.0,   perception, stages, limits, jacobians, 1.0,
+                         frames,           std::nullopt, {},         forces, stops,  0};
+    };
+    if (Status st = b.start(ctx()); !st) {
+      return st;
+    }
+    for (int i = 0; i < 3000 && !b.done(); ++i) {
+      for (const StageCommand& cmd : b.step(ctx())) {
+        if (cmd.kind == StageCommand::Kind::MoveAbsolute) {
+          pos = cmd.values;
+        }
+      }
+    }
+    EXPECT_TRUE(b.done());
+    return b.done() ? *b.result() : Expected<ImageJacobian>(makeError(ErrorCode::Internal, "no"));
+  }
+};
+
+TEST(JacobianBootstrapHidden, PassesOverTwoStationsWhereTheTipIsHidden) {
+  HiddenBench bench;
+  bench.hidden = {3, 7};
+  JacobianBootstrap b(bench.config());
+  auto r = bench.run(b);
+  ASSERT_TRUE(r) << r.error().toString();
+  EXPECT_EQ(b.hidden(), 2);
+  EXPECT_EQ(b.dropped(), 0);
+  EXPECT_NEAR(((*r).leftCols<2>() - bench.j).norm(), 0.0, 1e-9);
+}
+
+TEST(JacobianBootstrapHidden, FailsOnAThirdHiddenStationOrAHiddenHome) {
+  {
+    HiddenBench bench;
+    bench.hidden = {2, 4, 6};
+    JacobianBootstrap b(bench.config());
+    auto r = bench.run(b);
+    ASSERT_FALSE(r);
+    EXPECT_NE(r.error().message().find("hidden"), std::string::npos) << r.error().toString();
+  }
+  {
+    HiddenBench bench;
+    bench.hidden = {0};
+    JacobianBootstrap b(bench.config());
+    auto r = bench.run(b);
+    ASSERT_FALSE(r);
+    EXPECT_NE(r.error().message().find("hidden"), std::string::npos) << r.error().toString();
+  }
+  {
+    // max_hidden 0: the first hidden station fails it, as before.
+    HiddenBench bench;
+    bench.hidden = {5};
+    auto cfg = bench.config();
+    cfg.max_hidden = 0;
+    JacobianBootstrap b(cfg);
+    auto r = bench.run(b);
+    ASSERT_FALSE(r);
+    EXPECT_EQ(b.hidden(), 0);
+  }
 }
 
 }  // namespace
