@@ -176,6 +176,19 @@ Outcome detectAt(const Scene& s, double back_um = 0.0) {
   return o;
 }
 
+/// The gripper moved 4 mm along y, out of the fine view.
+::testing::AssertionResult moveGripperOut(SimWorld& w) {
+  std::vector<double> g = w.stageTruthUm("gripper");
+  if (g.size() < 2) {
+    return ::testing::AssertionFailure() << "the gripper stage has " << g.size() << " axes";
+  }
+  g[1] += 4000.0;
+  if (Status st = w.placeStageUm("gripper", g); !st) {
+    return ::testing::AssertionFailure() << st.toString();
+  }
+  return ::testing::AssertionSuccess();
+}
+
 TEST(ProbeOnTheGripper, AHiddenEndIsRefusedNotReportedOnTheJaw) {
   for (const Scene& s : kOnTheJaw) {
     const Outcome o = detectAt(s);
@@ -232,10 +245,7 @@ TEST(ProbeOnTheGripper, AnEndBesideASphereIsFound) {
   auto w_or = SimWorld::create(detectConfig(), 71272);
   ASSERT_TRUE(w_or) << w_or.error().toString();
   SimWorld& w = **w_or;
-  std::vector<double> g = w.stageTruthUm("gripper");
-  ASSERT_GE(g.size(), 2U);
-  g[1] += 4000.0;
-  ASSERT_TRUE(w.placeStageUm("gripper", g));
+  ASSERT_TRUE(moveGripperOut(w));
   const auto ct = w.cameraTruth("fine");
   const auto centre = w.worldAtPixel("fine", 0.5 * ct.width, 0.5 * ct.height, 5.0);
   ASSERT_TRUE(centre);
@@ -318,10 +328,7 @@ TEST(ProbeOnTheGripper, AnEndWithNothingNearItIsFoundAtLowZoom) {
     auto w_or = SimWorld::create(cfg, seed);
     ASSERT_TRUE(w_or) << w_or.error().toString();
     SimWorld& w = **w_or;
-    std::vector<double> g = w.stageTruthUm("gripper");
-    ASSERT_GE(g.size(), 2U);
-    g[1] += 4000.0;
-    ASSERT_TRUE(w.placeStageUm("gripper", g));
+    ASSERT_TRUE(moveGripperOut(w));
     w.setSpheres({});
     const auto ct = w.cameraTruth("fine");
     for (double fu : {0.45, 0.55}) {

@@ -10,7 +10,6 @@
 // u), the case where the least median alone took five stations for the six good ones.
 #include <algorithm>
 #include <cmath>
-#include <map>
 #include <memory>
 #include <random>
 #include <set>
@@ -21,6 +20,7 @@
 #include <gtest/gtest.h>
 
 #include "core/tasks/JacobianBootstrap.h"
+#include "tests/unit/engine/TaskInputs.h"
 
 namespace umanip {
 namespace {
@@ -150,26 +150,19 @@ struct HiddenBench {
 
   /// Runs to the end; the bootstrap's result.
   Expected<ImageJacobian> run(JacobianBootstrap& b) {
-    PerceptionOutput perception;
-    StageHistory stages;
-    std::map<std::string, std::vector<double>> limits;
-    JacobianStore jacobians;
-    std::map<std::string, FramePtr> frames;
-    std::map<std::string, std::vector<ForceSample>> forces;
-    std::map<std::string, double> stops;
+    TaskInputs in;
     double t_s = 0.0;
     std::uint64_t seq = 0;
     const auto ctx = [&] {
       t_s += 1.0 / 30.0;
-      stages.record("probe", fromSeconds(t_s), pos);
+      in.stages.record("probe", fromSeconds(t_s), pos);
       auto f = std::make_shared<Frame>();
       f->image = cv::Mat(8, 8, CV_8UC1, cv::Scalar(128));
       f->sequence = ++seq;
       f->timestamp = fromSeconds(t_s);
       f->exposure_us = 1000.0;
-      frames["fine"] = f;
-      return TaskContext{fromSeconds(t_s), 1.0 / 30.0,   perception, stages, limits, jacobians, 1.0,
-                         frames,           std::nullopt, {},         forces, stops,  0};
+      in.frames["fine"] = f;
+      return in.context(t_s);
     };
     if (Status st = b.start(ctx()); !st) {
       return st;

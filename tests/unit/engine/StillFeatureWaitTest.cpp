@@ -10,18 +10,12 @@
 #include <gtest/gtest.h>
 
 #include "core/tasks/StationVisit.h"
+#include "tests/unit/engine/TaskInputs.h"
 
 namespace umanip {
 namespace {
 
-struct Bench {
-  PerceptionOutput perception;
-  StageHistory stages;
-  std::map<std::string, std::vector<double>> limits;
-  JacobianStore jacobians;
-  std::map<std::string, FramePtr> frames;
-  std::map<std::string, std::vector<ForceSample>> forces;
-  std::map<std::string, double> stops;
+struct Bench : TaskInputs {
   double t_s = 0.0;
 
   /// One tick at t_s: the stage at `pos`, the tip tracked at `tracked`, detected at `raw` (if
@@ -39,8 +33,7 @@ struct Bench {
     f.detected = raw.has_value();
     f.measured = raw.value_or(PointPx{});
     perception.features["probe_tip"] = f;
-    return TaskContext{fromSeconds(t_s), 1.0 / 30.0,   perception, stages, limits, jacobians, 1.0,
-                       frames,           std::nullopt, {},         forces, stops,  0};
+    return context(t_s);
   }
 };
 
