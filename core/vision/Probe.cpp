@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -268,7 +269,13 @@ EndFit fitEnd(const cv::Mat& img, const cv::Rect& box, const Eigen::Vector2d& af
   if (end_pts.size() < 5) {
     return fallback;
   }
-  // One straight end (flat, or a chisel meeting a side edge): a single line fits all of it.
+  // One straight end (flat, or a chisel meeting a side edge): a single line fits all of it. Kept
+  // unless the two-line fit below finds a point: two lines of their own at a clear angle, each
+  // closer to its points than the one line (a short point blurred round at 0.9x fitted one line
+  // within 0.35 px on noise-free frames, and the "flat end" put the tip 2.7 px short of where the
+  // flanks meet, against 0.1 px for them).
+  std::optional<EndFit> straight;
+  double straight_rms = 0.0;
   {
     // Away from the corners with the side edges, which the blur rounds.
     std::vector<Eigen::Vector2d> mid_pts;
@@ -294,10 +301,12 @@ EndFit fitEnd(const cv::Mat& img, const cv::Rect& box, const Eigen::Vector2d& af
       }
       out.corner_t = {tAtSide(one, -hw), tAtSide(one, hw)};
       if (std::isfinite(out.t) && std::abs(out.t - t_mid) < 4.0 * hw + 2.0) {
-        return out;
+        straight = out;
+        straight_rms = one.rms;
       }
     }
   }
+  const EndFit no_point = straight ? *straight : fallback;
   std::size_t imax = 0;
   for (std::size_t i = 0; i < end_pts.size(); ++i) {
     if (end_pts[i].y() > end_pts[imax].y()) {
@@ -329,15 +338,20 @@ EndFit fitEnd(const cv::Mat& img, const cv::Rect& box, const Eigen::Vector2d& af
     okr = true;
   }
   if (!okl || !okr) {
-    return fallback;
+    return no_point;
   }
   const double sin_angle = ll.n.x() * lr.n.y() - ll.n.y() * lr.n.x();
+  const bool own_lines = left.size() >= 4 && right.size() >= 4;
+  if (straight &&
+      !(own_lines && std::abs(sin_angle) >= 0.26 && std::max(ll.rms, lr.rms) < straight_rms)) {
+    return *straight;
+  }
   EndFit out;
   if (std::abs(sin_angle) < 0.26) {
     // Flat end: one line through every end point, crossed with the mid-line s = 0.
     Line2 all;
     if (!fitLineRobust(end_pts, all) || std::abs(all.n.y()) < 0.5) {
-      return fallback;
+      return no_point;
     }
     out = {0.0, all.c / all.n.y()};
     out.corner_t = {tAtSide(all, -hw), tAtSide(all, hw)};
@@ -350,7 +364,7 @@ EndFit fitEnd(const cv::Mat& img, const cv::Rect& box, const Eigen::Vector2d& af
   }
   if (!std::isfinite(out.s) || !std::isfinite(out.t) || std::abs(out.s) > hw + 1.0 ||
       std::hypot(out.s - apex0.x(), out.t - apex0.y()) > 2.0 * excl + 2.0) {
-    return fallback;
+    return no_point;
   }
   return out;
 }

@@ -347,6 +347,9 @@ TEST(ProbeOnTheGripper, AnEndWithNothingNearItIsFoundAtLowZoom) {
       const double bound = std::hypot(d0->u_px - apex->u_px, d0->v_px - apex->v_px) +
                            6.0 * edgeSigmaPx(img, clean, roi);
       EXPECT_LE(std::hypot(d->u_px - apex->u_px, d->v_px - apex->v_px), bound) << "seed " << seed;
+      // And no flat-end reading of the short point on the noise-free frame (2.7 px short on two of
+      // these before): the model's bias stays small.
+      EXPECT_LE(std::hypot(d0->u_px - apex->u_px, d0->v_px - apex->v_px), 0.3) << "seed " << seed;
       ++n;
     }
   }
