@@ -21,6 +21,12 @@ namespace {
 
 constexpr double kPiP = 3.14159265358979323846;
 
+/// q inside the box's pixels (the last row and column included).
+bool insideBox(const cv::Rect& box, const Eigen::Vector2d& q) {
+  return q.x() >= box.x && q.y() >= box.y && q.x() <= box.x + box.width - 1 &&
+         q.y() <= box.y + box.height - 1;
+}
+
 /// Bilinear sample of a CV_32FC1 image.
 bool sampleBilinearF(const cv::Mat& img, double x, double y, double& out) {
   return detail::sampleBilinearAs<float>(img, x, y, out);
@@ -153,10 +159,7 @@ EndFit fitEnd(const cv::Mat& img, const cv::Rect& box, const Eigen::Vector2d& af
   const double h = 0.2;
   const int n_rays = std::clamp(static_cast<int>(std::ceil(kPiP * (back + hw) / 0.5)), 48, 720);
   const double phi_max = 85.0 * kPiP / 180.0;
-  auto inside = [&](const Eigen::Vector2d& q) {
-    return q.x() >= box.x && q.y() >= box.y && q.x() <= box.x + box.width - 1 &&
-           q.y() <= box.y + box.height - 1;
-  };
+  auto inside = [&](const Eigen::Vector2d& q) { return insideBox(box, q); };
   struct Hit {
     Eigen::Vector2d q;
     double r = 0.0;
@@ -875,16 +878,12 @@ Expected<ProbeTip> detectProbeTipTop(const cv::Mat& image, const ProbeTopParams&
         }
       }
       const double clear = 2.0 + 2.0 * params.smoothing_sigma_px;  // past the edge's blur
-      const double level = 0.5 * (probe_level + bg);
       for (double tt = t0; tt <= t1 + 1.0 && !dark_beside; tt += 1.0) {
         for (const double side : {-1.0, 1.0}) {
           for (double dd = clear; dd <= clear + 0.5 * width && !dark_beside; dd += 1.0) {
             const Eigen::Vector2d q = (c_mid + side * (0.5 * width + dd)) * nf + tt * af;
             double v = 0.0;
-            if (q.x() >= inner_box.x && q.y() >= inner_box.y &&
-                q.x() <= inner_box.x + inner_box.width - 1 &&
-                q.y() <= inner_box.y + inner_box.height - 1 &&
-                sampleBilinearF(smf, q.x(), q.y(), v) && v < level) {
+            if (insideBox(inner_box, q) && sampleBilinearF(smf, q.x(), q.y(), v) && v < half) {
               dark_beside = true;
             }
           }
